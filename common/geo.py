@@ -1,0 +1,58 @@
+"""WGS84 <-> the site's local east/north metres, through pyproj.
+
+The local frame is a transverse Mercator projection centred on the site origin with
+scale 1 (east = x, north = y, metres). Over a 1 km site its distortion is below
+1e-8 relative, and the round trip is exact to well under a millimetre.
+Headings: on the wire, degrees clockwise from north; locally, yaw in radians
+counter-clockwise from east.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pyproj import CRS, Transformer
+
+from common.errors import ConfigError
+
+
+class LocalFrame:
+    """Converts between WGS84 (lat, lon degrees) and site metres (x east, y north)."""
+
+    def __init__(self, lat0_deg: float, lon0_deg: float):
+        if not (-85.0 <= lat0_deg <= 85.0 and -180.0 <= lon0_deg <= 180.0):
+            raise ConfigError(f"site origin ({lat0_deg}, {lon0_deg}) is not a valid WGS84 position")
+        self.lat0_deg = float(lat0_deg)
+        self.lon0_deg = float(lon0_deg)
+        local = CRS.from_proj4(
+            f"+proj=tmerc +lat_0={lat0_deg!r} +lon_0={lon0_deg!r} +k=1 +x_0=0 +y_0=0 +ellps=WGS84 +units=m +no_defs"
+        )
+        self._fwd = Transformer.from_crs(CRS.from_epsg(4326), local, always_xy=True)
+        self._inv = Transformer.from_crs(local, CRS.from_epsg(4326), always_xy=True)
+
+    def to_local(self, lat_deg, lon_deg):
+        """(lat, lon) degrees -> (x, y) metres; scalars or arrays."""
+        x, y = self._fwd.transform(lon_deg, lat_deg)
+        return x, y
+
+    def to_wgs84(self, x_m, y_m):
+        """(x, y) metres -> (lat, lon) degrees; scalars or arrays."""
+        lon, lat = self._inv.transform(x_m, y_m)
+        return lat, lon
+
+
+def heading_to_yaw(heading_deg: float) -> float:
+    """Compass heading (deg, clockwise from north) -> yaw (rad, CCW from east)."""
+    return math.radians(90.0 - heading_deg)
+
+
+def yaw_to_heading(yaw_rad: float) -> float:
+    """Yaw (rad, CCW from east) -> compass heading in [0, 360)."""
+    h = (90.0 - math.degrees(yaw_rad)) % 360.0
+    return 0.0 if h >= 360.0 else h
+
+
+def wrap_angle(a):
+    """Wrap radians to (-pi, pi]."""
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi

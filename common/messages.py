@@ -1,0 +1,390 @@
+"""Message schemas and the msgpack codec.
+
+Every message is a frozen dataclass. On the wire it is a msgpack map holding the
+header (``schema``, ``v``, ``source``, ``seq``, ``stamp_ns``, ``sent_ns``) and the
+message's own fields. :func:`decode` validates everything it reads and raises a
+:class:`~common.errors.DecodeError` subclass with a reason tag; it never lets a
+library exception or a half-built message through.
+
+Units are in the field names: ``*_deg`` degrees, ``*_m`` metres, ``*_mps`` m/s,
+``*_ns`` UTC nanoseconds. Positions on the wire are WGS84; headings are degrees
+clockwise from north. Packed arrays (``bytes``) are little-endian float32/uint8.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import msgpack
+import numpy as np
+
+from common.errors import DecodeError, FieldError, MalformedError, SchemaError
+
+MAX_PAYLOAD_BYTES = 4 * 1024 * 1024
+MAX_OBJECTS = 2000
+MAX_ANCHORS = 2_000_000
+MAX_PATH_POINTS = 10_000
+MAX_STR = 256
+INT64_MAX = 2**63 - 1
+
+OBJECT_CLASSES = ("car", "truck", "bus", "pedestrian", "cyclist", "unknown")
+MANEUVERS = ("left", "straight", "right")
+APPROACHES = ("N", "E", "S", "W")
+MODES = ("cooperative", "degraded", "minimal_risk")
+ROLES = ("rsu", "cloud", "veh", "recorder", "router", "launcher")
+
+
+# --------------------------------------------------------------------------- specs
+@dataclass(frozen=True)
+class Spec:
+    """How one field is validated. ``kind`` is one of: str, int, float, bool, bytes,
+    enum, list, map_int, map_float."""
+
+    kind: str
+    lo: float | None = None
+    hi: float | None = None
+    max_len: int | None = None
+    choices: tuple[str, ...] = ()
+    item: type | None = None  # dataclass of list items
+    multiple_of: int = 1  # bytes length must be a multiple of this
+
+
+def f(kind: str, default: Any = dataclasses.MISSING, **spec: Any) -> Any:
+    """Declare a dataclass field with its validation spec."""
+    md = {"spec": Spec(kind, **spec)}
+    if default is dataclasses.MISSING:
+        return field(metadata=md)
+    if isinstance(default, (list, dict)):
+        return field(default_factory=lambda d=default: type(d)(d), metadata=md)
+    return field(default=default, metadata=md)
+
+
+class Message:
+    """Mixin of every top-level message: header fields and the codec hooks."""
+
+    SCHEMA: ClassVar[str] = ""
+    VERSION: ClassVar[int] = 1
+
+    def encode(self) -> bytes:
+        return encode(self)
+
+
+# --------------------------------------------------------------------------- schemas
+@dataclass(frozen=True, kw_only=True)
+class DetectedObject:
+    """One object as a sensor reports it."""
+
+    obj_id: int = f("int", lo=0, hi=INT64_MAX)
+    cls: str = f("enum", choices=OBJECT_CLASSES)
+    lat_deg: float = f("float", lo=-90.0, hi=90.0)
+    lon_deg: float = f("float", lo=-180.0, hi=180.0)
+    heading_deg: float = f("float", lo=0.0, hi=360.0)
+    speed_mps: float = f("float", lo=0.0, hi=100.0)
+    length_m: float = f("float", lo=0.0, hi=50.0)
+    width_m: float = f("float", lo=0.0, hi=10.0)
+    confidence: float = f("float", 1.0, lo=0.0, hi=1.0)
+
+
+_HEADER = dict(
+    source=lambda: f("str", "", max_len=MAX_STR),
+    seq=lambda: f("int", 0, lo=0, hi=INT64_MAX),
+    stamp_ns=lambda: f("int", 0, lo=0, hi=INT64_MAX),
+    sent_ns=lambda: f("int", 0, lo=0, hi=INT64_MAX),
+)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ObjectList(Message):
+    """Detections of one roadside unit at one measurement time (``stamp_ns``)."""
+
+    SCHEMA: ClassVar[str] = "ObjectList"
+    objects: list = f("list", [], item=DetectedObject, max_len=MAX_OBJECTS)
+    sensor_lat_deg: float = f("float", 0.0, lo=-90.0, hi=90.0)
+    sensor_lon_deg: float = f("float", 0.0, lo=-180.0, hi=180.0)
+    range_m: float = f("float", 0.0, lo=0.0, hi=10_000.0)
+    source: str = _HEADER["source"]()
+    seq: int = _HEADER["seq"]()
+    stamp_ns: int = _HEADER["stamp_ns"]()
+    sent_ns: int = _HEADER["sent_ns"]()
+
+
+@dataclass(frozen=True, kw_only=True)
+class VehicleState(Message):
+    """An ICV's own pose, motion and mode at ``stamp_ns``."""
+
+    SCHEMA: ClassVar[str] = "VehicleState"
+    lat_deg: float = f("float", lo=-90.0, hi=90.0)
+    lon_deg: float = f("float", lo=-180.0, hi=180.0)
+    heading_deg: float = f("float", lo=0.0, hi=360.0)
+    speed_mps: float = f("float", lo=0.0, hi=100.0)
+    accel_mps2: float = f("float", 0.0, lo=-20.0, hi=20.0)
+    length_m: float = f("float", 4.5, lo=0.0, hi=50.0)
+    width_m: float = f("float", 1.8, lo=0.0, hi=10.0)
+    mode: str = f("enum", "cooperative", choices=MODES)
+    source: str = _HEADER["source"]()
+    seq: int = _HEADER["seq"]()
+    stamp_ns: int = _HEADER["stamp_ns"]()
+    sent_ns: int = _HEADER["sent_ns"]()
+
+
+@dataclass(frozen=True, kw_only=True)
+class Intention(Message):
+    """What an ICV means to do: the approach it comes from and its maneuver."""
+
+    SCHEMA: ClassVar[str] = "Intention"
+    approach: str = f("enum", choices=APPROACHES)
+    maneuver: str = f("enum", choices=MANEUVERS)
+    cruise_speed_mps: float = f("float", 8.0, lo=0.0, hi=60.0)
+    source: str = _HEADER["source"]()
+    seq: int = _HEADER["seq"]()
+    stamp_ns: int = _HEADER["stamp_ns"]()
+    sent_ns: int = _HEADER["sent_ns"]()
+
+
+@dataclass(frozen=True, kw_only=True)
+class RiskMap(Message):
+    """One RiskOcc frame: one uint8 per anchor (risk * 255) of layout ``layout_id``.
+
+    ``eta`` holds, per anchor, the smallest ETA that reached it in 0.1 s units
+    (255 = none), so a receiver knows when each risk materialises.
+    """
+
+    SCHEMA: ClassVar[str] = "RiskMap"
+    layout_id: str = f("str", max_len=64)
+    horizon_s: float = f("float", 3.0, lo=0.0, hi=60.0)
+    input_stamps: dict = f("map_int", {}, max_len=4096)
+    risk: bytes = f("bytes", max_len=MAX_ANCHORS)
+    eta: bytes = f("bytes", b"", max_len=MAX_ANCHORS)
+    source: str = _HEADER["source"]()
+    seq: int = _HEADER["seq"]()
+    stamp_ns: int = _HEADER["stamp_ns"]()
+    sent_ns: int = _HEADER["sent_ns"]()
+
+    def risk_array(self) -> np.ndarray:
+        """(N,) float64 in [0, 1], one value per anchor."""
+        return np.frombuffer(self.risk, dtype=np.uint8).astype(np.float64) / 255.0
+
+
+@dataclass(frozen=True, kw_only=True)
+class PlannedPath(Message):
+    """A path for one ICV in the site's local frame (east/north metres).
+
+    ``points`` is packed float32 (P, 2); ``speed_limit_mps`` packed float32 (P,).
+    When ``reaches_destination`` is false the last point is a stop point: the
+    vehicle's front must not pass it.
+    """
+
+    SCHEMA: ClassVar[str] = "PlannedPath"
+    vehicle_id: str = f("str", max_len=MAX_STR)
+    route_id: str = f("str", "", max_len=MAX_STR)
+    layout_id: str = f("str", "", max_len=64)
+    points: bytes = f("bytes", max_len=MAX_PATH_POINTS * 8, multiple_of=8)
+    speed_limit_mps: bytes = f("bytes", max_len=MAX_PATH_POINTS * 4, multiple_of=4)
+    valid_until_ns: int = f("int", 0, lo=0, hi=INT64_MAX)
+    reaches_destination: bool = f("bool", True)
+    source: str = _HEADER["source"]()
+    seq: int = _HEADER["seq"]()
+    stamp_ns: int = _HEADER["stamp_ns"]()
+    sent_ns: int = _HEADER["sent_ns"]()
+
+    def points_array(self) -> np.ndarray:
+        """(P, 2) float64 [m], site frame."""
+        return np.frombuffer(self.points, dtype="<f4").reshape(-1, 2).astype(np.float64)
+
+    def speed_array(self) -> np.ndarray:
+        """(P,) float64 [m/s]."""
+        return np.frombuffer(self.speed_limit_mps, dtype="<f4").astype(np.float64)
+
+
+@dataclass(frozen=True, kw_only=True)
+class RouteInfo:
+    """A route's lattice: ``nodes`` is packed int32 (rows, cols) of anchor ids (-1 = none),
+    ``preset`` packed uint8 (rows, cols), 1 where traffic rules allow the node."""
+
+    route_id: str = f("str", max_len=MAX_STR)
+    rows: int = f("int", lo=0, hi=100_000)
+    cols: int = f("int", lo=0, hi=1000)
+    nodes: bytes = f("bytes", max_len=MAX_ANCHORS * 4, multiple_of=4)
+    preset: bytes = f("bytes", max_len=MAX_ANCHORS)
+
+
+@dataclass(frozen=True, kw_only=True)
+class StaticInfo:
+    """A static factor: ``points`` packed float32 (K, 2) in the site frame."""
+
+    type: str = f("str", max_len=64)
+    points: bytes = f("bytes", max_len=MAX_ANCHORS * 8, multiple_of=8)
+
+
+@dataclass(frozen=True, kw_only=True)
+class SiteMap(Message):
+    """Answer of the map queryable: geo origin, anchor layout, routes, static factors."""
+
+    SCHEMA: ClassVar[str] = "SiteMap"
+    site: str = f("str", max_len=MAX_STR)
+    origin_lat_deg: float = f("float", lo=-90.0, hi=90.0)
+    origin_lon_deg: float = f("float", lo=-180.0, hi=180.0)
+    resolution_m: float = f("float", lo=0.01, hi=100.0)
+    layout_id: str = f("str", max_len=64)
+    anchors: bytes = f("bytes", max_len=MAX_ANCHORS * 8, multiple_of=8)
+    routes: list = f("list", [], item=RouteInfo, max_len=1000)
+    static: list = f("list", [], item=StaticInfo, max_len=10_000)
+    params: dict = f("map_float", {}, max_len=64)
+    source: str = _HEADER["source"]()
+    seq: int = _HEADER["seq"]()
+    stamp_ns: int = _HEADER["stamp_ns"]()
+    sent_ns: int = _HEADER["sent_ns"]()
+
+    def anchors_array(self) -> np.ndarray:
+        return np.frombuffer(self.anchors, dtype="<f4").reshape(-1, 2).astype(np.float64)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Health(Message):
+    """An agent's counters, ages [s] and timings [ms], published about once a second."""
+
+    SCHEMA: ClassVar[str] = "Health"
+    role: str = f("enum", choices=ROLES)
+    counters: dict = f("map_int", {}, max_len=4096)
+    values: dict = f("map_float", {}, max_len=4096)
+    source: str = _HEADER["source"]()
+    seq: int = _HEADER["seq"]()
+    stamp_ns: int = _HEADER["stamp_ns"]()
+    sent_ns: int = _HEADER["sent_ns"]()
+
+
+SCHEMAS: dict[str, type] = {
+    c.SCHEMA: c for c in (ObjectList, VehicleState, Intention, RiskMap, PlannedPath, SiteMap, Health)
+}
+
+
+# --------------------------------------------------------------------------- codec
+def _to_wire(value: Any) -> Any:
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {fl.name: _to_wire(getattr(value, fl.name)) for fl in dataclasses.fields(value)}
+    if isinstance(value, list | tuple):
+        return [_to_wire(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def encode(msg: Message) -> bytes:
+    """Serialise a message (header included) to msgpack bytes."""
+    body = {"schema": msg.SCHEMA, "v": msg.VERSION}
+    body.update(_to_wire(msg))
+    return msgpack.packb(body, use_bin_type=True)
+
+
+def _check(name: str, spec: Spec, value: Any) -> Any:
+    k = spec.kind
+    if k in ("str", "enum"):
+        if not isinstance(value, str):
+            raise FieldError(f"{name}: expected a string, got {type(value).__name__}", field=name, reason="wrong_type")
+        if spec.max_len is not None and len(value) > spec.max_len:
+            raise FieldError(f"{name}: string of {len(value)} chars exceeds {spec.max_len}", field=name, reason="oversize")
+        if k == "enum" and value not in spec.choices:
+            raise FieldError(f"{name}: {value!r} is not one of {', '.join(spec.choices)}", field=name, reason="out_of_range")
+        return value
+    if k == "bool":
+        if not isinstance(value, bool):
+            raise FieldError(f"{name}: expected a bool, got {type(value).__name__}", field=name, reason="wrong_type")
+        return value
+    if k == "int":
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise FieldError(f"{name}: expected an integer, got {type(value).__name__}", field=name, reason="wrong_type")
+        _range(name, spec, value)
+        return value
+    if k == "float":
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise FieldError(f"{name}: expected a number, got {type(value).__name__}", field=name, reason="wrong_type")
+        value = float(value)
+        if not math.isfinite(value):
+            raise FieldError(f"{name}: {value} is not finite", field=name, reason="not_finite")
+        _range(name, spec, value)
+        return value
+    if k == "bytes":
+        if not isinstance(value, bytes):
+            raise FieldError(f"{name}: expected bytes, got {type(value).__name__}", field=name, reason="wrong_type")
+        if spec.max_len is not None and len(value) > spec.max_len:
+            raise FieldError(f"{name}: {len(value)} bytes exceed {spec.max_len}", field=name, reason="oversize")
+        if len(value) % spec.multiple_of:
+            raise FieldError(f"{name}: length {len(value)} is not a multiple of {spec.multiple_of}", field=name, reason="wrong_type")
+        return value
+    if k == "list":
+        if not isinstance(value, list):
+            raise FieldError(f"{name}: expected a list, got {type(value).__name__}", field=name, reason="wrong_type")
+        if spec.max_len is not None and len(value) > spec.max_len:
+            raise FieldError(f"{name}: {len(value)} items exceed {spec.max_len}", field=name, reason="oversize")
+        return [_build(spec.item, item, f"{name}[{i}]") for i, item in enumerate(value)]
+    if k in ("map_int", "map_float"):
+        if not isinstance(value, dict):
+            raise FieldError(f"{name}: expected a map, got {type(value).__name__}", field=name, reason="wrong_type")
+        if spec.max_len is not None and len(value) > spec.max_len:
+            raise FieldError(f"{name}: {len(value)} entries exceed {spec.max_len}", field=name, reason="oversize")
+        inner = Spec("int", lo=-INT64_MAX, hi=INT64_MAX) if k == "map_int" else Spec("float")
+        out = {}
+        for key, v in value.items():
+            _check(f"{name} key", Spec("str", max_len=MAX_STR), key)
+            out[key] = _check(f"{name}[{key}]", inner, v)
+        return out
+    raise AssertionError(f"unknown spec kind {k}")  # a programming error, not input
+
+
+def _range(name: str, spec: Spec, value: float) -> None:
+    if (spec.lo is not None and value < spec.lo) or (spec.hi is not None and value > spec.hi):
+        raise FieldError(f"{name}: {value} outside [{spec.lo}, {spec.hi}]", field=name, reason="out_of_range")
+
+
+def _build(cls: type, data: Any, where: str) -> Any:
+    if not isinstance(data, dict):
+        raise FieldError(f"{where}: expected a map, got {type(data).__name__}", field=where, reason="wrong_type")
+    kwargs = {}
+    for fl in dataclasses.fields(cls):
+        spec: Spec = fl.metadata["spec"]
+        name = fl.name if where == "" else f"{where}.{fl.name}"
+        if fl.name not in data:
+            if fl.default is dataclasses.MISSING and fl.default_factory is dataclasses.MISSING:
+                raise FieldError(f"{name}: missing", field=name, reason="missing_field")
+            continue
+        kwargs[fl.name] = _check(name, spec, data[fl.name])
+    return cls(**kwargs)
+
+
+def decode(payload: bytes, expect: type | None = None) -> Message:
+    """Parse and validate one payload. Raises a :class:`DecodeError` on any defect."""
+    if not isinstance(payload, bytes | bytearray | memoryview):
+        raise MalformedError("payload is not bytes")
+    if len(payload) > MAX_PAYLOAD_BYTES:
+        raise MalformedError(f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD_BYTES}", reason="oversize")
+    try:
+        data = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True)
+    except Exception as exc:  # msgpack raises several unrelated types on garbage
+        raise MalformedError(f"not a msgpack document: {type(exc).__name__}") from exc
+    if not isinstance(data, dict):
+        raise MalformedError(f"top level is {type(data).__name__}, not a map")
+    name = data.get("schema")
+    cls = SCHEMAS.get(name) if isinstance(name, str) else None
+    if cls is None:
+        raise SchemaError(f"unknown schema {name!r}", field="schema")
+    if expect is not None and cls is not expect:
+        raise SchemaError(f"got {name}, expected {expect.SCHEMA} on this key", field="schema")
+    version = data.get("v")
+    if isinstance(version, bool) or version != cls.VERSION:
+        raise SchemaError(f"{name}: unsupported version {version!r} (this build speaks v{cls.VERSION})", field="v")
+    return _build(cls, data, "")
+
+
+def pack_f32(arr: np.ndarray) -> bytes:
+    return np.ascontiguousarray(arr, dtype="<f4").tobytes()
+
+
+def pack_u8(arr: np.ndarray) -> bytes:
+    return np.ascontiguousarray(arr, dtype=np.uint8).tobytes()
+
+
+def pack_i32(arr: np.ndarray) -> bytes:
+    return np.ascontiguousarray(arr, dtype="<i4").tobytes()

@@ -1,0 +1,343 @@
+"""Scenario files (TOML) and their playback: the ground truth at any time t.
+
+A scenario names the site (builder parameters and geo origin), the roadside units,
+the scripted actors (class, size, where they drive and a time-based speed profile),
+the ICVs (start, intention, initial speed), the duration, and optional ``[cloud]`` /
+``[vehicle]`` configuration tables. ``load_scenario`` validates every field and raises
+:class:`ConfigError` naming the one that is wrong. See ``common/scenarios/`` for the
+built-in ones and README "Scenario format" for every key.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from common.errors import ConfigError
+from common.geo import heading_to_yaw
+from common.geometry import Polyline
+from common.messages import APPROACHES, MANEUVERS, OBJECT_CLASSES
+from common.sitemap import Site, SiteParams, arm_point, build_site
+
+BUILTIN = ("occluded-pedestrian",)
+
+
+@dataclass(frozen=True)
+class RsuSpec:
+    id: str
+    x_m: float
+    y_m: float
+    heading_deg: float
+    range_m: float = 60.0
+    fov_deg: float = 120.0
+    noise_sd_m: float = 0.10
+    miss_prob: float = 0.02
+    rate_hz: float = 10.0
+
+
+@dataclass(frozen=True)
+class ActorState:
+    """Truth of one actor: position [m], yaw [rad], speed [m/s], size [m]."""
+
+    id: str
+    cls: str
+    x: float
+    y: float
+    yaw: float
+    speed: float
+    length: float
+    width: float
+
+
+@dataclass(frozen=True)
+class SpeedProfile:
+    """Piecewise-linear speed over time: points (t_s, v_mps), held beyond the ends."""
+
+    t: tuple[float, ...]
+    v: tuple[float, ...]
+
+    def speed(self, t: float) -> float:
+        return float(np.interp(t, self.t, self.v))
+
+    def distance(self, t: float) -> float:
+        """Distance travelled from 0 to t [m] (exact integral of the profile)."""
+        if t <= 0:
+            return 0.0
+        ts = [0.0] + [x for x in self.t if 0.0 < x < t] + [t]
+        vs = [self.speed(x) for x in ts]
+        return float(sum((ts[i + 1] - ts[i]) * (vs[i] + vs[i + 1]) / 2 for i in range(len(ts) - 1)))
+
+
+@dataclass(frozen=True)
+class ActorSpec:
+    id: str
+    cls: str
+    length_m: float
+    width_m: float
+    path: Polyline
+    start_s_m: float
+    profile: SpeedProfile
+    fixed_yaw: float | None = None  # for a single-point path
+
+    def state_at(self, t: float) -> ActorState:
+        s = self.start_s_m + self.profile.distance(t)
+        p = self.path.point_at(s)
+        moving = s < self.path.length - 1e-9
+        yaw = self.fixed_yaw if self.fixed_yaw is not None else self.path.yaw_at(s)
+        v = self.profile.speed(t) if moving and self.path.length > 0 else 0.0
+        return ActorState(self.id, self.cls, float(p[0]), float(p[1]), yaw, v, self.length_m, self.width_m)
+
+
+@dataclass(frozen=True)
+class IcvSpec:
+    id: str
+    approach: str
+    maneuver: str
+    lane: int
+    start_distance_m: float
+    speed_mps: float
+    cruise_speed_mps: float
+    length_m: float = 4.5
+    width_m: float = 1.8
+
+
+@dataclass
+class Scenario:
+    name: str
+    duration_s: float
+    seed: int
+    site_params: SiteParams
+    rsus: list[RsuSpec]
+    actors: list[ActorSpec]
+    icvs: list[IcvSpec]
+    cloud: dict[str, Any] = field(default_factory=dict)
+    vehicle: dict[str, Any] = field(default_factory=dict)
+    source: str = ""
+    _site: Site | None = None
+
+    @property
+    def site(self) -> Site:
+        if self._site is None:
+            self._site = build_site(self.site_params)
+        return self._site
+
+    @property
+    def site_id(self) -> str:
+        return self.site_params.site_id
+
+    def truth(self, t: float) -> list[ActorState]:
+        """Every scripted actor's state at scenario time t [s]."""
+        return [a.state_at(t) for a in self.actors]
+
+    def icv(self, icv_id: str) -> IcvSpec:
+        for v in self.icvs:
+            if v.id == icv_id:
+                return v
+        raise ConfigError(f"scenario {self.name!r} has no ICV {icv_id!r} (has: {', '.join(v.id for v in self.icvs)})")
+
+    def rsu(self, rsu_id: str) -> RsuSpec:
+        for r in self.rsus:
+            if r.id == rsu_id:
+                return r
+        raise ConfigError(f"scenario {self.name!r} has no roadside unit {rsu_id!r} (has: {', '.join(r.id for r in self.rsus)})")
+
+    def icv_start(self, icv: IcvSpec) -> tuple[float, float, float]:
+        """(x, y, yaw) of an ICV's start: its lane centre, ``start_distance_m`` before the box."""
+        d = self.site_params.box_half_m + icv.start_distance_m
+        lat = (icv.lane + 0.5) * self.site_params.lane_width_m
+        p = arm_point(icv.approach, d, lat)
+        from common.sitemap import ARM_DIRS
+
+        u = ARM_DIRS[icv.approach]
+        return float(p[0]), float(p[1]), math.atan2(-u[1], -u[0])
+
+
+# --------------------------------------------------------------------------- loading
+def resolve(name_or_path: str) -> Path:
+    """A built-in scenario name or a path to a TOML file."""
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists():
+        if not p.is_file():
+            raise ConfigError(f"scenario file {name_or_path!r} does not exist")
+        return p
+    if name_or_path in BUILTIN:
+        return Path(str(resources.files("common") / "scenarios" / f"{name_or_path}.toml"))
+    raise ConfigError(f"unknown scenario {name_or_path!r}: not a file and not a built-in ({', '.join(BUILTIN)})")
+
+
+def load_scenario(name_or_path: str) -> Scenario:
+    path = resolve(name_or_path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"scenario {path.name}: invalid TOML: {exc}") from exc
+    except OSError as exc:
+        raise ConfigError(f"scenario {path}: cannot read: {exc.strerror}") from exc
+    sc = parse_scenario(data, where=path.name)
+    sc.source = str(path)
+    return sc
+
+
+class _Table:
+    """Typed access to one TOML table that names the key in every error."""
+
+    def __init__(self, data: Any, where: str):
+        if not isinstance(data, dict):
+            raise ConfigError(f"{where}: expected a table")
+        self.data, self.where, self.used = data, where, set()
+
+    def get(self, key: str, kind: type | tuple, default: Any = ..., *, lo=None, hi=None, choices=None):
+        self.used.add(key)
+        if key not in self.data:
+            if default is ...:
+                raise ConfigError(f"{self.where}.{key}: missing")
+            return default
+        v = self.data[key]
+        kinds = kind if isinstance(kind, tuple) else (kind,)
+        if float in kinds and isinstance(v, int) and not isinstance(v, bool):
+            v = float(v)
+        if isinstance(v, bool) and bool not in kinds or not isinstance(v, kinds):
+            raise ConfigError(f"{self.where}.{key}: expected {'/'.join(k.__name__ for k in kinds)}, got {v!r}")
+        if isinstance(v, float) and not math.isfinite(v):
+            raise ConfigError(f"{self.where}.{key}: {v} is not finite")
+        if lo is not None and v < lo or hi is not None and v > hi:
+            raise ConfigError(f"{self.where}.{key}: {v} outside [{lo}, {hi}]")
+        if choices is not None and v not in choices:
+            raise ConfigError(f"{self.where}.{key}: {v!r} is not one of {', '.join(map(str, choices))}")
+        return v
+
+    def done(self) -> None:
+        extra = set(self.data) - self.used
+        if extra:
+            raise ConfigError(f"{self.where}: unknown key(s) {', '.join(sorted(extra))}")
+
+
+def _points(v: Any, where: str) -> np.ndarray:
+    try:
+        arr = np.asarray(v, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"{where}: expected a list of [x, y] pairs") from exc
+    if arr.ndim != 2 or arr.shape[1] != 2 or len(arr) < 1 or not np.isfinite(arr).all():
+        raise ConfigError(f"{where}: expected a list of [x, y] pairs of finite numbers")
+    return arr
+
+
+def parse_scenario(data: dict, where: str = "scenario") -> Scenario:
+    top = _Table(data, where)
+    from common.keys import check_id
+
+    name = top.get("name", str)
+    duration = top.get("duration_s", float, lo=0.1, hi=86400.0)
+    seed = top.get("seed", int, 0, lo=0)
+    st = _Table(top.get("site", dict), f"{where}.site")
+    origin = _Table(st.get("origin", dict), f"{where}.site.origin")
+    try:
+        params = SiteParams(
+            site_id=check_id(st.get("id", str), f"{where}.site.id"),
+            origin_lat_deg=origin.get("lat_deg", float, lo=-85.0, hi=85.0),
+            origin_lon_deg=origin.get("lon_deg", float, lo=-180.0, hi=180.0),
+            lanes_per_approach=st.get("lanes_per_approach", int, 2),
+            lane_width_m=st.get("lane_width_m", float, 3.5),
+            arm_length_m=st.get("arm_length_m", float, 60.0),
+            setback_m=st.get("setback_m", float, 6.0),
+            crosswalk_width_m=st.get("crosswalk_width_m", float, 4.0),
+            solid_before_stop_m=st.get("solid_before_stop_m", float, 20.0),
+            lane_divider=st.get("lane_divider", str, "dashed"),
+            resolution_m=st.get("anchor_resolution_m", float, 1.9),
+        )
+    except ConfigError as exc:
+        raise ConfigError(f"{where}: {exc}") from exc
+    origin.done()
+    st.done()
+
+    rsus = []
+    for i, raw in enumerate(top.get("rsus", list, [])):
+        t = _Table(raw, f"{where}.rsus[{i}]")
+        rsus.append(RsuSpec(
+            id=check_id(t.get("id", str), f"{t.where}.id"),
+            x_m=t.get("x_m", float), y_m=t.get("y_m", float),
+            heading_deg=t.get("heading_deg", float, lo=0.0, hi=360.0),
+            range_m=t.get("range_m", float, 60.0, lo=1.0, hi=1000.0),
+            fov_deg=t.get("fov_deg", float, 120.0, lo=1.0, hi=360.0),
+            noise_sd_m=t.get("noise_sd_m", float, 0.1, lo=0.0, hi=10.0),
+            miss_prob=t.get("miss_prob", float, 0.02, lo=0.0, hi=1.0),
+            rate_hz=t.get("rate_hz", float, 10.0, lo=0.1, hi=100.0),
+        ))
+        t.done()
+
+    site_cache: list[Site] = []
+
+    def site() -> Site:
+        if not site_cache:
+            site_cache.append(build_site(params))
+        return site_cache[0]
+
+    actors = []
+    for i, raw in enumerate(top.get("actors", list, [])):
+        t = _Table(raw, f"{where}.actors[{i}]")
+        aid = check_id(t.get("id", str), f"{t.where}.id")
+        cls = t.get("class", str, choices=OBJECT_CLASSES)
+        fixed_yaw = None
+        if "pose" in t.data:
+            pose = t.get("pose", list)
+            if len(pose) != 3 or not all(isinstance(v, int | float) and math.isfinite(v) for v in pose):
+                raise ConfigError(f"{t.where}.pose: expected [x_m, y_m, heading_deg]")
+            path = Polyline([pose[:2]])
+            fixed_yaw = heading_to_yaw(float(pose[2]))
+        elif "path" in t.data:
+            path = Polyline(_points(t.get("path", list), f"{t.where}.path"))
+        elif "route" in t.data:
+            rid = t.get("route", str)
+            if rid not in site().routes:
+                raise ConfigError(f"{t.where}.route: {rid!r} is not a route of this site (e.g. 'W-left')")
+            r = site().routes[rid]
+            lane = t.get("lane", int, r.legal_lanes[0], lo=0, hi=params.lanes_per_approach - 1)
+            path = Polyline(r.centreline(r.lane_centre_col(lane)))
+        else:
+            raise ConfigError(f"{t.where}: needs one of pose, path or route")
+        speed = t.get("speed", (list, float), 0.0)
+        if isinstance(speed, float):
+            prof = SpeedProfile((0.0,), (speed,))
+        else:
+            pts = _points(speed, f"{t.where}.speed")
+            if np.any(np.diff(pts[:, 0]) <= 0) or np.any(pts[:, 1] < 0):
+                raise ConfigError(f"{t.where}.speed: times must increase and speeds be >= 0")
+            prof = SpeedProfile(tuple(pts[:, 0]), tuple(pts[:, 1]))
+        actors.append(ActorSpec(
+            id=aid, cls=cls,
+            length_m=t.get("length_m", float, lo=0.1, hi=50.0),
+            width_m=t.get("width_m", float, lo=0.1, hi=10.0),
+            path=path, start_s_m=t.get("start_s_m", float, 0.0, lo=0.0), profile=prof, fixed_yaw=fixed_yaw,
+        ))
+        t.done()
+
+    icvs = []
+    for i, raw in enumerate(top.get("icvs", list, [])):
+        t = _Table(raw, f"{where}.icvs[{i}]")
+        icvs.append(IcvSpec(
+            id=check_id(t.get("id", str), f"{t.where}.id"),
+            approach=t.get("approach", str, choices=APPROACHES),
+            maneuver=t.get("maneuver", str, choices=MANEUVERS),
+            lane=t.get("lane", int, 0, lo=0, hi=params.lanes_per_approach - 1),
+            start_distance_m=t.get("start_distance_m", float, 30.0, lo=0.0, hi=params.arm_length_m),
+            speed_mps=t.get("speed_mps", float, 8.0, lo=0.0, hi=40.0),
+            cruise_speed_mps=t.get("cruise_speed_mps", float, 8.0, lo=0.0, hi=40.0),
+            length_m=t.get("length_m", float, 4.5, lo=1.0, hi=20.0),
+            width_m=t.get("width_m", float, 1.8, lo=0.5, hi=4.0),
+        ))
+        t.done()
+    ids = [x.id for x in rsus] + [x.id for x in actors] + [x.id for x in icvs]
+    dup = {x for x in ids if ids.count(x) > 1}
+    if dup:
+        raise ConfigError(f"{where}: duplicate id(s) {', '.join(sorted(dup))}")
+    cloud = top.get("cloud", dict, {})
+    vehicle = top.get("vehicle", dict, {})
+    top.done()
+    return Scenario(name=name, duration_s=duration, seed=seed, site_params=params, rsus=rsus, actors=actors,
+                    icvs=icvs, cloud=dict(cloud), vehicle=dict(vehicle))

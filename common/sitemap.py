@@ -1,0 +1,413 @@
+"""The site map: a parametric signal-free four-way intersection, its anchor layout
+and the rule-constrained route lattices RiskOcc plans on.
+
+Frame: origin at the intersection centre, x east, y north [m]. Right-hand traffic.
+Each arm (N, E, S, W) has ``n`` inbound and ``n`` outbound lanes of width ``w``.
+The junction box is the square of half-size ``B = n*w + setback``; its corners are
+cut by curb arcs of radius ``setback``.
+
+Arm coordinates: distance ``d`` from the centre along the arm's outward unit vector
+``u``, and ``lat`` along the inbound lanes' right normal, so inbound lane ``i`` has its
+centre at ``lat = (i + 0.5) * w`` and outbound lane ``i`` at ``lat = -(i + 0.5) * w``.
+
+Anchors (**ours**, METHOD.md section 2):
+* on the arms, a Frenet grid: rows every ``resolution`` in ``d``, columns at every lane
+  centre and every lane line (spacing ``w/2``, 1.75 m for 3.5 m lanes, so a column
+  runs down every lane centre);
+* in the box, the lattice points of every route, merged where two lie closer than
+  half the resolution, then a Cartesian fill where the box is still uncovered.
+
+A route (approach, maneuver) is a lattice of rows (along its reference line) by
+``2n-1`` columns (lateral position ``q`` from the road centre line, lane centres and
+lane lines of the travel direction). Its *preset* mask applies the traffic rules:
+any column in the dashed part of the approach; only the centres of the lanes from
+which the maneuver is legal in the solid part before the stop line and inside the
+box; any column on the exit arm.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from common.errors import ConfigError
+from common.messages import (
+    APPROACHES,
+    MANEUVERS,
+    RouteInfo,
+    SiteMap,
+    StaticInfo,
+    pack_f32,
+    pack_i32,
+    pack_u8,
+)
+
+ARM_DIRS = {"N": (0.0, 1.0), "E": (1.0, 0.0), "S": (0.0, -1.0), "W": (-1.0, 0.0)}
+
+DEFAULT_LANES = 2
+DEFAULT_LANE_WIDTH_M = 3.5
+DEFAULT_ARM_LENGTH_M = 60.0
+DEFAULT_SETBACK_M = 6.0
+DEFAULT_CROSSWALK_WIDTH_M = 4.0
+DEFAULT_SOLID_BEFORE_STOP_M = 20.0
+DEFAULT_RESOLUTION_M = 1.9
+
+ZONE_ENTRY, ZONE_SOLID, ZONE_BOX, ZONE_EXIT = 0, 1, 2, 3
+
+
+@dataclass(frozen=True)
+class SiteParams:
+    """Parameters of the intersection builder (validated on construction)."""
+
+    site_id: str
+    origin_lat_deg: float
+    origin_lon_deg: float
+    lanes_per_approach: int = DEFAULT_LANES
+    lane_width_m: float = DEFAULT_LANE_WIDTH_M
+    arm_length_m: float = DEFAULT_ARM_LENGTH_M
+    setback_m: float = DEFAULT_SETBACK_M
+    crosswalk_width_m: float = DEFAULT_CROSSWALK_WIDTH_M
+    solid_before_stop_m: float = DEFAULT_SOLID_BEFORE_STOP_M
+    lane_divider: str = "dashed"
+    resolution_m: float = DEFAULT_RESOLUTION_M
+
+    def __post_init__(self):
+        if not (1 <= self.lanes_per_approach <= 6):
+            raise ConfigError(f"site.lanes_per_approach must be 1..6, got {self.lanes_per_approach}")
+        for name in ("lane_width_m", "arm_length_m", "resolution_m"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ConfigError(f"site.{name} must be a positive number, got {v!r}")
+        if not (2.0 <= self.lane_width_m <= 6.0):
+            raise ConfigError(f"site.lane_width_m must be within 2..6 m, got {self.lane_width_m}")
+        if not (0.3 <= self.resolution_m <= 10.0):
+            raise ConfigError(f"site.resolution_m must be within 0.3..10 m, got {self.resolution_m}")
+        if not (1.0 <= self.setback_m <= 30.0):
+            raise ConfigError(f"site.setback_m must be within 1..30 m, got {self.setback_m}")
+        if self.lane_divider not in ("dashed", "solid"):
+            raise ConfigError(f"site.lane_divider must be 'dashed' or 'solid', got {self.lane_divider!r}")
+        if self.solid_before_stop_m < 0 or self.crosswalk_width_m < 0:
+            raise ConfigError("site.solid_before_stop_m and site.crosswalk_width_m must be >= 0")
+
+    @property
+    def box_half_m(self) -> float:
+        return self.lanes_per_approach * self.lane_width_m + self.setback_m
+
+
+@dataclass(frozen=True)
+class StaticFactor:
+    """A static risk factor: ``type`` (solid_line, dashed_line, curb, guardrail,
+    roadblock, cone, debris, pothole) and its points (K, 2) [m]; K > 1 is a polyline."""
+
+    type: str
+    points: np.ndarray
+
+
+@dataclass
+class Route:
+    """A route lattice. ``xy`` (R, C, 2) [m]; ``nodes`` (R, C) anchor ids; ``preset``
+    (R, C) bool; ``zone`` (R,) one of ZONE_*; ``s`` (R,) arc length of the reference
+    line [m]; ``q`` (C,) lateral position from the road centre line [m]."""
+
+    route_id: str
+    approach: str
+    maneuver: str
+    exit_arm: str
+    s: np.ndarray
+    zone: np.ndarray
+    q: np.ndarray
+    xy: np.ndarray
+    nodes: np.ndarray
+    preset: np.ndarray
+    legal_lanes: tuple[int, ...]
+    col_lane: np.ndarray  # (C,) lane index of a centre column, -1 on a lane line
+
+    @property
+    def rows(self) -> int:
+        return self.xy.shape[0]
+
+    @property
+    def cols(self) -> int:
+        return self.xy.shape[1]
+
+    def lane_centre_col(self, lane: int) -> int:
+        return 2 * lane
+
+    def centreline(self, col: int) -> np.ndarray:
+        """(R, 2) lattice points of one column: the lane's nominal route."""
+        return self.xy[:, col, :]
+
+    @property
+    def dest_xy(self) -> np.ndarray:
+        return self.xy[-1, self.lane_centre_col(self.legal_lanes[0])]
+
+
+@dataclass
+class Site:
+    params: SiteParams
+    anchors: np.ndarray  # (N, 2) [m]
+    routes: dict[str, Route]
+    static: list[StaticFactor]
+    crosswalks: list[np.ndarray] = field(default_factory=list)  # polygons (4, 2)
+    layout_id: str = ""
+
+    @property
+    def n_anchors(self) -> int:
+        return len(self.anchors)
+
+    def route(self, approach: str, maneuver: str) -> Route:
+        key = f"{approach}-{maneuver}"
+        if key not in self.routes:
+            raise ConfigError(f"no route {key!r} at site {self.params.site_id}")
+        return self.routes[key]
+
+    def drivable(self, x: float, y: float) -> bool:
+        """True on a carriageway (arm or box), false on a sidewalk."""
+        p = self.params
+        B, hw, L = p.box_half_m, p.lanes_per_approach * p.lane_width_m, p.box_half_m + p.arm_length_m
+        ax, ay = abs(x), abs(y)
+        if ax <= B and ay <= B:
+            return math.hypot(B - ax, B - ay) >= p.setback_m or (ax <= hw or ay <= hw)
+        return (ax <= hw and ay <= L) or (ay <= hw and ax <= L)
+
+    def to_message(self, *, source: str = "", stamp_ns: int = 0) -> SiteMap:
+        p = self.params
+        return SiteMap(
+            site=p.site_id,
+            origin_lat_deg=p.origin_lat_deg,
+            origin_lon_deg=p.origin_lon_deg,
+            resolution_m=p.resolution_m,
+            layout_id=self.layout_id,
+            anchors=pack_f32(self.anchors),
+            routes=[
+                RouteInfo(route_id=r.route_id, rows=r.rows, cols=r.cols, nodes=pack_i32(r.nodes), preset=pack_u8(r.preset))
+                for r in self.routes.values()
+            ],
+            static=[StaticInfo(type=s.type, points=pack_f32(s.points)) for s in self.static],
+            params={
+                "lanes_per_approach": float(p.lanes_per_approach),
+                "lane_width_m": p.lane_width_m,
+                "arm_length_m": p.arm_length_m,
+                "setback_m": p.setback_m,
+                "solid_before_stop_m": p.solid_before_stop_m,
+            },
+            source=source,
+            stamp_ns=stamp_ns,
+        )
+
+
+# --------------------------------------------------------------------------- builder
+def _rot_cw(v):
+    return np.array([v[1], -v[0]])
+
+
+def _rot_ccw(v):
+    return np.array([-v[1], v[0]])
+
+
+def arm_point(arm: str, d, lat) -> np.ndarray:
+    """Position of arm coordinates (d, lat) [m]; broadcasts over arrays."""
+    u = np.array(ARM_DIRS[arm])
+    r_in = _rot_cw(-u)
+    d = np.asarray(d, dtype=np.float64)[..., None]
+    lat = np.asarray(lat, dtype=np.float64)[..., None]
+    return u * d + r_in * lat
+
+
+def exit_arm(approach: str, maneuver: str) -> str:
+    t = -np.array(ARM_DIRS[approach])  # travel direction into the box
+    v = {"left": _rot_ccw(t), "right": _rot_cw(t), "straight": t}[maneuver]
+    for name, u in ARM_DIRS.items():
+        if np.allclose(u, v):
+            return name
+    raise AssertionError("unreachable")
+
+
+def legal_lanes(maneuver: str, n: int) -> tuple[int, ...]:
+    """Lanes of an approach from which a maneuver is legal (0 = next to the centre line)."""
+    if maneuver == "left":
+        return (0,)
+    if maneuver == "right":
+        return (n - 1,)
+    return tuple(range(n)) if n <= 2 else tuple(range(1, n - 1))
+
+
+def _arm_rows(p: SiteParams) -> np.ndarray:
+    B, res = p.box_half_m, p.resolution_m
+    k = int(math.floor((p.arm_length_m - res / 2) / res)) + 1
+    return B + res / 2 + res * np.arange(k)
+
+
+def _box_point(p: SiteParams, approach: str, maneuver: str, frac: float, q: np.ndarray) -> np.ndarray:
+    """Lattice points inside the box at fraction ``frac`` of the crossing, for lateral q."""
+    B = p.box_half_m
+    ex = exit_arm(approach, maneuver)
+    start = arm_point(approach, B, q)  # (C, 2)
+    if maneuver == "straight":
+        end = arm_point(ex, B, -q)
+        return start + frac * (end - start)
+    corner = np.array(ARM_DIRS[approach]) * B + np.array(ARM_DIRS[ex]) * B
+    v0 = start - corner
+    radius = np.linalg.norm(v0, axis=1)
+    th0 = np.arctan2(v0[:, 1], v0[:, 0])
+    sign = 1.0 if maneuver == "left" else -1.0
+    th = th0 + sign * frac * math.pi / 2
+    return corner + radius[:, None] * np.stack([np.cos(th), np.sin(th)], axis=1)
+
+
+def _box_length(p: SiteParams, maneuver: str, q_ref: float) -> float:
+    B = p.box_half_m
+    if maneuver == "straight":
+        return 2 * B
+    radius = B + q_ref if maneuver == "left" else B - q_ref
+    return math.pi / 2 * radius
+
+
+def build_site(p: SiteParams) -> Site:
+    """Build anchors, route lattices and static factors from the parameters."""
+    n, w, res, B = p.lanes_per_approach, p.lane_width_m, p.resolution_m, p.box_half_m
+    d_rows = _arm_rows(p)
+    d_max = float(d_rows[-1])
+    lat_cols = (np.arange(-(2 * n - 1), 2 * n) * (w / 2)).astype(np.float64)  # 4n-1 columns
+
+    anchors: list[np.ndarray] = []
+    arm_index: dict[str, np.ndarray] = {}
+    for arm in APPROACHES:
+        pts = arm_point(arm, d_rows[:, None], lat_cols[None, :])  # (K, 4n-1, 2)
+        base = sum(len(a) for a in anchors)
+        arm_index[arm] = base + np.arange(pts.shape[0] * pts.shape[1]).reshape(pts.shape[:2])
+        anchors.append(pts.reshape(-1, 2))
+    arm_anchor_count = sum(len(a) for a in anchors)
+    box_pts: list[np.ndarray] = []
+
+    def box_anchor(pt: np.ndarray) -> int:
+        """Id of the box anchor at pt, merging within half the resolution."""
+        if box_pts:
+            arr = np.asarray(box_pts)
+            d = np.linalg.norm(arr - pt, axis=1)
+            i = int(np.argmin(d))
+            if d[i] < res / 2:
+                return arm_anchor_count + i
+        box_pts.append(pt)
+        return arm_anchor_count + len(box_pts) - 1
+
+    q = (np.arange(1, 2 * n) * (w / 2)).astype(np.float64)  # 2n-1 columns
+    col_lane = np.array([c // 2 if c % 2 == 0 else -1 for c in range(len(q))])
+    routes: dict[str, Route] = {}
+    for approach in APPROACHES:
+        for maneuver in MANEUVERS:
+            ex = exit_arm(approach, maneuver)
+            lanes = legal_lanes(maneuver, n)
+            legal_cols = np.isin(col_lane, lanes)
+            q_ref = (lanes[0] + 0.5) * w
+            lb = _box_length(p, maneuver, q_ref)
+            m = max(1, int(round(lb / res)))
+            s_list, zone, xy, nodes = [], [], [], []
+            for k in range(len(d_rows) - 1, -1, -1):  # approach, far to near
+                d = d_rows[k]
+                s_list.append(d_max - d)
+                zone.append(ZONE_SOLID if d - B <= p.solid_before_stop_m else ZONE_ENTRY)
+                xy.append(arm_point(approach, np.full_like(q, d), q))
+                nodes.append(arm_index[approach][k, (2 * n - 1) + np.arange(1, 2 * n)])
+            for j in range(m):
+                frac = (j + 0.5) / m
+                s_list.append(d_max - B + frac * lb)
+                zone.append(ZONE_BOX)
+                pts = _box_point(p, approach, maneuver, frac, q)
+                xy.append(pts)
+                nodes.append(np.array([box_anchor(pt) for pt in pts]))
+            for k in range(len(d_rows)):
+                d = d_rows[k]
+                s_list.append(d_max - B + lb + (d - B))
+                zone.append(ZONE_EXIT)
+                xy.append(arm_point(ex, np.full_like(q, d), -q))
+                nodes.append(arm_index[ex][k, (2 * n - 1) - np.arange(1, 2 * n)])
+            zone_a = np.array(zone)
+            preset = np.ones((len(zone), len(q)), dtype=bool)
+            restricted = (zone_a == ZONE_SOLID) | (zone_a == ZONE_BOX)
+            preset[restricted] = legal_cols
+            if p.lane_divider == "solid":
+                preset[zone_a == ZONE_ENTRY] = legal_cols
+            rid = f"{approach}-{maneuver}"
+            routes[rid] = Route(
+                route_id=rid, approach=approach, maneuver=maneuver, exit_arm=ex,
+                s=np.array(s_list), zone=zone_a, q=q, xy=np.array(xy), nodes=np.array(nodes, dtype=np.int64),
+                preset=preset, legal_lanes=lanes, col_lane=col_lane,
+            )
+
+    # Cartesian fill of what the route lattices leave uncovered in the box.
+    fill = np.arange(-B + res / 2, B, res)
+    for x in fill:
+        for y in fill:
+            pt = np.array([x, y])
+            if not _in_box_drivable(p, x, y):
+                continue
+            if box_pts and np.min(np.linalg.norm(np.asarray(box_pts) - pt, axis=1)) < 0.75 * res:
+                continue
+            box_pts.append(pt)
+    all_anchors = np.concatenate([*anchors, np.asarray(box_pts).reshape(-1, 2)])
+    site = Site(params=p, anchors=all_anchors, routes=routes, static=_static_factors(p), crosswalks=_crosswalks(p))
+    site.layout_id = _layout_id(site)
+    return site
+
+
+def _in_box_drivable(p: SiteParams, x: float, y: float) -> bool:
+    B, hw = p.box_half_m, p.lanes_per_approach * p.lane_width_m
+    ax, ay = abs(x), abs(y)
+    if ax > B or ay > B:
+        return False
+    if ax <= hw or ay <= hw:
+        return True
+    return math.hypot(B - ax, B - ay) >= p.setback_m
+
+
+def _static_factors(p: SiteParams) -> list[StaticFactor]:
+    n, w, B = p.lanes_per_approach, p.lane_width_m, p.box_half_m
+    far = B + p.arm_length_m
+    out: list[StaticFactor] = []
+
+    def line(kind, arm, lat, d0, d1):
+        if d1 - d0 > 1e-6:
+            out.append(StaticFactor(kind, arm_point(arm, np.array([d0, d1]), np.array([lat, lat]))))
+
+    for arm in APPROACHES:
+        line("solid_line", arm, 0.0, B, far)  # centre line between the directions
+        for k in range(1, n):
+            split = min(B + p.solid_before_stop_m, far)
+            line("solid_line", arm, k * w, B, split)
+            line(f"{p.lane_divider}_line", arm, k * w, split, far)
+            line(f"{p.lane_divider}_line", arm, -k * w, B, far)
+        line("curb", arm, n * w, B, far)
+        line("curb", arm, -n * w, B, far)
+    for approach in APPROACHES:  # corner curb arcs, one per corner
+        ex = exit_arm(approach, "right")
+        corner = np.array(ARM_DIRS[approach]) * B + np.array(ARM_DIRS[ex]) * B
+        a = arm_point(approach, B, n * w) - corner
+        th0 = math.atan2(a[1], a[0])
+        th = th0 - np.linspace(0.0, math.pi / 2, 9)
+        out.append(StaticFactor("curb", corner + p.setback_m * np.stack([np.cos(th), np.sin(th)], axis=1)))
+    return out
+
+
+def _crosswalks(p: SiteParams) -> list[np.ndarray]:
+    n, w, B = p.lanes_per_approach, p.lane_width_m, p.box_half_m
+    if p.crosswalk_width_m <= 0:
+        return []
+    d0, d1 = B - p.crosswalk_width_m - 0.5, B - 0.5
+    out = []
+    for arm in APPROACHES:
+        out.append(arm_point(arm, np.array([d0, d1, d1, d0]), np.array([-n * w, -n * w, n * w, n * w])))
+    return out
+
+
+def _layout_id(site: Site) -> str:
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(site.anchors, dtype="<f4").tobytes())
+    for r in site.routes.values():
+        h.update(r.route_id.encode())
+        h.update(np.ascontiguousarray(r.nodes, dtype="<i4").tobytes())
+        h.update(np.ascontiguousarray(r.preset, dtype=np.uint8).tobytes())
+    return h.hexdigest()[:16]
