@@ -1,0 +1,1 @@
+"""Cloud agent: RiskOcc risk occupancy map and the rule-constrained path planner."""

@@ -1,0 +1,134 @@
+"""The cloud agent's core: fusion, the RiskOcc map and a path per ICV, at 10 Hz.
+
+Inputs: ObjectList from every roadside unit, VehicleState and Intention from every
+ICV of the site. Each tick it fuses the newest detections (predicted to the tick
+time), removes the ICVs themselves, evaluates the risk of every anchor
+(:mod:`cloud_agent.risk`) and plans each ICV's path on its route lattice
+(:mod:`cloud_agent.planner`). It also answers the SiteMap query.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from cloud_agent import fusion
+from cloud_agent.planner import PlannerConfig, plan
+from cloud_agent.risk import RiskConfig, compute_risk, eta_to_uint8, static_layer, to_uint8
+from common import keys
+from common.errors import ConfigError
+from common.geo import LocalFrame
+from common.messages import Intention, Message, ObjectList, PlannedPath, RiskMap, SiteMap, VehicleState, pack_f32
+from common.scenario import Scenario
+
+DEFAULT_RATE_HZ = 10.0
+DEFAULT_PATH_VALIDITY_S = 1.0
+
+
+@dataclass(frozen=True)
+class CloudConfig:
+    rate_hz: float = DEFAULT_RATE_HZ
+    max_input_age_s: float = fusion.DEFAULT_MAX_INPUT_AGE_S
+    gate_m: float = fusion.DEFAULT_GATE_M
+    ego_gate_m: float = fusion.DEFAULT_EGO_GATE_M
+    path_validity_s: float = DEFAULT_PATH_VALIDITY_S
+    clock_skew_s: float = 0.5
+    risk: RiskConfig = field(default_factory=RiskConfig)
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> CloudConfig:
+        d = dict(d)
+        risk = RiskConfig.from_dict(d.pop("risk", {}))
+        planner = PlannerConfig.from_dict(d.pop("planner", {}))
+        known = {"rate_hz", "max_input_age_s", "gate_m", "ego_gate_m", "path_validity_s", "clock_skew_s"}
+        bad = set(d) - known
+        if bad:
+            raise ConfigError(f"cloud: unknown key(s) {', '.join(sorted(bad))}")
+        for k, v in d.items():
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v <= 0:
+                raise ConfigError(f"cloud.{k}: expected a positive number, got {v!r}")
+        return cls(risk=risk, planner=planner, **{k: float(v) for k, v in d.items()})
+
+
+class CloudCore:
+    role = "cloud"
+
+    def __init__(self, scenario: Scenario, cloud_id: str = "cloud", cfg: CloudConfig | None = None):
+        self.scenario = scenario
+        self.agent_id = cloud_id
+        self.site = scenario.site_id
+        self.cfg = cfg or CloudConfig.from_dict(scenario.cloud)
+        self.tick_period_ns = int(1e9 / self.cfg.rate_hz)
+        self.map = scenario.site
+        self.frame = LocalFrame(scenario.site_params.origin_lat_deg, scenario.site_params.origin_lon_deg)
+        self.static = static_layer(self.map.anchors, self.map.static, self.cfg.risk)
+        self.rsu: dict[str, ObjectList] = {}
+        self.states: dict[str, VehicleState] = {}
+        self.intents: dict[str, Intention] = {}
+        self.last_risk: np.ndarray | None = None
+        self.counters = {"stale_inputs": 0, "future_inputs": 0, "egos_removed": 0, "plans": 0, "plans_stopped": 0}
+        self.frames = 0
+
+    def subscriptions(self) -> list[str]:
+        return [keys.all_rsu_objects(self.site), keys.all_veh_states(self.site), keys.all_veh_intents(self.site)]
+
+    def on_message(self, key: str, msg: Message, now_ns: int) -> None:
+        if msg.stamp_ns > now_ns + self.cfg.clock_skew_s * 1e9:
+            self.counters["future_inputs"] += 1
+            return
+        src = keys.id_from_key(key)
+        if isinstance(msg, ObjectList):
+            self.rsu[src] = msg
+        elif isinstance(msg, VehicleState):
+            self.states[src] = msg
+        elif isinstance(msg, Intention):
+            self.intents[src] = msg
+
+    def site_map(self, now_ns: int) -> SiteMap:
+        return self.map.to_message(source=self.agent_id, stamp_ns=now_ns)
+
+    def _fresh(self, msgs: dict, now_ns: int) -> dict:
+        out = {}
+        for k, m in msgs.items():
+            if (now_ns - m.stamp_ns) / 1e9 <= self.cfg.max_input_age_s:
+                out[k] = m
+            else:
+                self.counters["stale_inputs"] += 1
+        return out
+
+    def tick(self, now_ns: int) -> list[tuple[str, Message]]:
+        rsu = self._fresh(self.rsu, now_ns)
+        states = self._fresh(self.states, now_ns)
+        tracks = [t for m in rsu.values() for t in fusion.detections_at(self.frame, m, now_ns)]
+        fused = fusion.associate(tracks, self.cfg.gate_m)
+        egos = {vid: fusion.vehicle_at(self.frame, st, now_ns) for vid, st in states.items()}
+        hazards, removed = fusion.remove_egos(fused, list(egos.values()), self.cfg.ego_gate_m)
+        self.counters["egos_removed"] += removed
+        risk, eta = compute_risk(self.map.anchors, fusion.to_hazards(hazards), self.static, self.cfg.risk)
+        self.last_risk = risk
+        self.frames += 1
+        stamps = {f"rsu/{k}": m.stamp_ns for k, m in rsu.items()}
+        stamps.update({f"veh/{k}": m.stamp_ns for k, m in states.items()})
+        out: list[tuple[str, Message]] = [(keys.cloud_risk(self.site), RiskMap(
+            layout_id=self.map.layout_id, horizon_s=self.cfg.risk.horizon_s, input_stamps=stamps,
+            risk=to_uint8(risk), eta=eta_to_uint8(eta), stamp_ns=now_ns))]
+        for vid, ego in egos.items():
+            intent = self.intents.get(vid)
+            if intent is None:
+                continue
+            route = self.map.route(intent.approach, intent.maneuver)
+            res = plan(route, risk, np.array([ego.x, ego.y]), self.cfg.planner, intent.cruise_speed_mps)
+            self.counters["plans"] += 1
+            self.counters["plans_stopped"] += int(not res.reaches_destination)
+            out.append((keys.veh_path(self.site, vid), PlannedPath(
+                vehicle_id=vid, route_id=route.route_id, layout_id=self.map.layout_id,
+                points=pack_f32(res.points), speed_limit_mps=pack_f32(res.speed_limit),
+                valid_until_ns=now_ns + int(self.cfg.path_validity_s * 1e9),
+                reaches_destination=bool(res.reaches_destination), stamp_ns=now_ns)))
+        return out
+
+    def summary(self) -> dict:
+        return {"frames": self.frames, "anchors": self.map.n_anchors, "layout_id": self.map.layout_id, **self.counters}

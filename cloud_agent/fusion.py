@@ -1,0 +1,108 @@
+"""Fusion of roadside detections in the site frame.
+
+1. Each roadside ObjectList is converted to the local frame and every detection is
+   predicted from its measurement stamp to the tick time at constant speed and
+   heading (latency compensation).
+2. Detections of several units that lie within ``gate_m`` of each other (and are of
+   compatible classes) are one object: positions are averaged, the larger size kept.
+3. Detections that match an ICV's own VehicleState (predicted the same way) are the
+   ICV itself and are removed from the hazards.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from cloud_agent.risk import Hazard
+from common.geo import LocalFrame, heading_to_yaw
+from common.messages import ObjectList, VehicleState
+
+DEFAULT_GATE_M = 2.0
+DEFAULT_EGO_GATE_M = 2.5
+DEFAULT_MAX_INPUT_AGE_S = 1.0
+
+_GROUP = {"car": "veh", "truck": "veh", "bus": "veh", "unknown": "veh", "pedestrian": "vru", "cyclist": "vru"}
+
+
+@dataclass(frozen=True)
+class Track:
+    """A detection or a vehicle in the site frame at the tick time."""
+
+    x: float
+    y: float
+    yaw: float
+    speed: float
+    length: float
+    width: float
+    cls: str
+    sources: tuple[str, ...]
+
+
+def predict(x: float, y: float, yaw: float, speed: float, dt_s: float) -> tuple[float, float]:
+    return x + speed * dt_s * math.cos(yaw), y + speed * dt_s * math.sin(yaw)
+
+
+def detections_at(frame: LocalFrame, msg: ObjectList, now_ns: int) -> list[Track]:
+    dt = (now_ns - msg.stamp_ns) / 1e9
+    out = []
+    for o in msg.objects:
+        x, y = frame.to_local(o.lat_deg, o.lon_deg)
+        yaw = heading_to_yaw(o.heading_deg)
+        px, py = predict(float(x), float(y), yaw, o.speed_mps, dt)
+        out.append(Track(px, py, yaw, o.speed_mps, o.length_m, o.width_m, o.cls, (msg.source,)))
+    return out
+
+
+def vehicle_at(frame: LocalFrame, st: VehicleState, now_ns: int) -> Track:
+    x, y = frame.to_local(st.lat_deg, st.lon_deg)
+    yaw = heading_to_yaw(st.heading_deg)
+    px, py = predict(float(x), float(y), yaw, st.speed_mps, (now_ns - st.stamp_ns) / 1e9)
+    return Track(px, py, yaw, st.speed_mps, st.length_m, st.width_m, "car", (st.source,))
+
+
+def associate(tracks: list[Track], gate_m: float = DEFAULT_GATE_M) -> list[Track]:
+    """Greedy nearest-neighbour merge of detections from different sources."""
+    merged: list[list[Track]] = []
+    for t in sorted(tracks, key=lambda t: t.sources):
+        best, best_d = None, gate_m
+        for group in merged:
+            g = group[0]
+            if _GROUP.get(g.cls) != _GROUP.get(t.cls) or any(s in t.sources for m in group for s in m.sources):
+                continue
+            d = math.hypot(g.x - t.x, g.y - t.y)
+            if d <= best_d:
+                best, best_d = group, d
+        if best is None:
+            merged.append([t])
+        else:
+            best.append(t)
+    return [_mean(g) for g in merged]
+
+
+def _mean(group: list[Track]) -> Track:
+    if len(group) == 1:
+        return group[0]
+    n = len(group)
+    sx = sum(math.cos(t.yaw) for t in group)
+    sy = sum(math.sin(t.yaw) for t in group)
+    big = max(group, key=lambda t: t.length * t.width)
+    return Track(sum(t.x for t in group) / n, sum(t.y for t in group) / n, math.atan2(sy, sx),
+                 sum(t.speed for t in group) / n, big.length, big.width, big.cls,
+                 tuple(s for t in group for s in t.sources))
+
+
+def remove_egos(tracks: list[Track], egos: list[Track], gate_m: float = DEFAULT_EGO_GATE_M) -> tuple[list[Track], int]:
+    """Drop tracks that are an ICV itself; returns (hazards, how many were removed)."""
+    out, removed = [], 0
+    for t in tracks:
+        if _GROUP.get(t.cls) == "veh" and any(math.hypot(t.x - e.x, t.y - e.y) <= gate_m for e in egos):
+            removed += 1
+        else:
+            out.append(t)
+    return out, removed
+
+
+def to_hazards(tracks: list[Track]) -> list[Hazard]:
+    return [Hazard(x_m=t.x, y_m=t.y, yaw_rad=t.yaw, speed_mps=t.speed, length_m=t.length, width_m=t.width, cls=t.cls)
+            for t in tracks]

@@ -1,0 +1,253 @@
+"""Binds an agent core to a bus and a clock.
+
+A *core* is plain Python without I/O (see ``Core``). The runner:
+
+1. subscribes to the core's key expressions; the zenoh callback only appends
+   ``(key, payload, recv_ns)`` to a bounded inbox (ZENOH.md: one slow callback stalls
+   the whole session);
+2. passes each received message through the receiver's :class:`LinkTable`
+   (delay/drop) and, when it is due, decodes and validates it; a rejected message is
+   counted by reason and logged, never raised;
+3. calls ``core.tick(now_ns)`` at the core's rate and publishes what it returns,
+   filling the header (source, per-key seq from 0, sent_ns);
+4. declares the agent's liveliness token and publishes Health about once a second.
+
+The same runner drives live runs (:meth:`AgentRunner.run_live`, wall clock, zenoh)
+and virtual-time runs (:class:`Simulator`, in-process bus).
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import heapq
+import logging
+import threading
+from collections.abc import Callable
+from typing import Any, Protocol
+
+from common import keys
+from common.bus import Bus, Closeable
+from common.clock import Clock, VirtualClock
+from common.errors import DecodeError
+from common.link import LinkTable
+from common.messages import Health, Message, decode
+
+log = logging.getLogger("vrc.runner")
+
+DEFAULT_INBOX = 4096
+HEALTH_PERIOD_NS = 1_000_000_000
+
+
+class Core(Protocol):
+    role: str
+    agent_id: str
+    site: str
+    tick_period_ns: int
+
+    def subscriptions(self) -> list[str]: ...
+    def on_message(self, key: str, msg: Message, now_ns: int) -> None: ...
+    def tick(self, now_ns: int) -> list[tuple[str, Message]]: ...
+    def summary(self) -> dict: ...
+
+
+class Inbox:
+    """Bounded, thread-safe hand-over from bus callbacks to the agent loop.
+    When full, the oldest entry is dropped and counted (``overflow``)."""
+
+    def __init__(self, maxlen: int = DEFAULT_INBOX):
+        self._q: collections.deque = collections.deque()
+        self._maxlen = maxlen
+        self._cv = threading.Condition()
+        self.overflow = 0
+
+    def put(self, item: Any) -> None:
+        with self._cv:
+            if len(self._q) >= self._maxlen:
+                self._q.popleft()
+                self.overflow += 1
+            self._q.append(item)
+            self._cv.notify()
+
+    def drain(self) -> list:
+        with self._cv:
+            items = list(self._q)
+            self._q.clear()
+        return items
+
+    def wait(self, timeout_s: float) -> None:
+        with self._cv:
+            if not self._q and timeout_s > 0:
+                self._cv.wait(timeout_s)
+
+    def __len__(self) -> int:
+        return len(self._q)
+
+
+class AgentRunner:
+    def __init__(self, core: Core, bus: Bus, clock: Clock, links: LinkTable | None = None, *,
+                 inbox_size: int = DEFAULT_INBOX, queryables: dict[str, Callable[[int], Message]] | None = None,
+                 on_publish: Callable[[str, bytes, int], None] | None = None):
+        self.core = core
+        self.bus = bus
+        self.clock = clock
+        self.links = links or LinkTable(core.role)
+        self.inbox = Inbox(inbox_size)
+        self.queryables = queryables or {}
+        self.on_publish = on_publish
+        self._pending: list[tuple[int, int, str, bytes]] = []  # (due_ns, n, key, payload)
+        self._n = 0
+        self._handles: list[Closeable] = []
+        self._seq: dict[str, int] = collections.defaultdict(int)
+        self.sent: dict[str, int] = collections.defaultdict(int)
+        self.received: dict[str, int] = collections.defaultdict(int)
+        self.rejected: dict[str, int] = collections.defaultdict(int)
+        self.dropped_by_link = 0
+        self._next_tick_ns: int | None = None
+        self._next_health_ns: int | None = None
+        self.tick_ms: collections.deque = collections.deque(maxlen=1000)
+
+    # -- lifecycle ---------------------------------------------------------------
+    def start(self) -> None:
+        for ke in self.core.subscriptions():
+            self._handles.append(self.bus.subscribe(ke, self._on_sample))
+        for ke, make in self.queryables.items():
+            self._handles.append(self.bus.serve(ke, lambda _k, make=make: make(self.clock.now_ns()).encode()))
+        self._handles.append(self.bus.declare_alive(keys.alive(self.core.site, self.core.role, self.core.agent_id)))
+
+    def stop(self) -> None:
+        for h in reversed(self._handles):
+            h.close()
+        self._handles.clear()
+
+    def _on_sample(self, key: str, payload: bytes) -> None:
+        self.inbox.put((key, payload, self.clock.now_ns()))
+
+    # -- one step ----------------------------------------------------------------
+    def next_event_ns(self) -> int:
+        now = self.clock.now_ns()
+        if len(self.inbox):
+            return now
+        cands = [t for t in (self._next_tick_ns, self._next_health_ns) if t is not None]
+        if self._pending:
+            cands.append(self._pending[0][0])
+        return min(cands) if cands else now
+
+    def step(self) -> None:
+        now = self.clock.now_ns()
+        for key, payload, recv_ns in self.inbox.drain():
+            due = self.links.admit(key, recv_ns)
+            if due is None:
+                self.dropped_by_link += 1
+                continue
+            self._n += 1
+            heapq.heappush(self._pending, (due, self._n, key, payload))
+        while self._pending and self._pending[0][0] <= now:
+            _, _, key, payload = heapq.heappop(self._pending)
+            self._deliver(key, payload, now)
+        if self._next_tick_ns is None:
+            self._next_tick_ns = now
+            self._next_health_ns = now + HEALTH_PERIOD_NS
+        if now >= self._next_tick_ns:
+            t0 = self.clock.now_ns()
+            out = self.core.tick(now)
+            for key, msg in out:
+                self.publish(key, msg, now)
+            self.tick_ms.append((self.clock.now_ns() - t0) / 1e6)
+            # keep the schedule, but never try to catch up more than one period
+            self._next_tick_ns = max(self._next_tick_ns + self.core.tick_period_ns, now - self.core.tick_period_ns // 2)
+        if now >= self._next_health_ns:
+            self.publish(keys.health(self.core.site, self.core.role, self.core.agent_id), self.health(now), now)
+            self._next_health_ns += HEALTH_PERIOD_NS
+
+    def _deliver(self, key: str, payload: bytes, now: int) -> None:
+        expect = keys.schema_for_key(key)
+        try:
+            msg = decode(payload, expect=expect)
+        except DecodeError as exc:
+            self.rejected[exc.reason] += 1
+            log.warning("%s/%s rejected a message on %s: %s", self.core.role, self.core.agent_id, key, exc)
+            return
+        self.received[key] += 1
+        try:
+            self.core.on_message(key, msg, now)
+        except Exception:  # a core bug must not stop the agent: count it, log it
+            self.rejected["handler_error"] += 1
+            log.exception("%s/%s failed to handle %s", self.core.role, self.core.agent_id, key)
+
+    def publish(self, key: str, msg: Message, now: int) -> None:
+        msg = dataclasses.replace(msg, source=self.core.agent_id, seq=self._seq[key], sent_ns=self.clock.now_ns())
+        self._seq[key] += 1
+        payload = msg.encode()
+        self.bus.publish(key, payload)
+        self.sent[key] += 1
+        if self.on_publish is not None:
+            self.on_publish(key, payload, now)
+
+    def health(self, now: int) -> Health:
+        counters = {f"sent:{k}": v for k, v in self.sent.items()}
+        counters.update({f"received:{k}": v for k, v in self.received.items()})
+        counters.update({f"rejected:{k}": v for k, v in self.rejected.items()})
+        counters["inbox_overflow"] = self.inbox.overflow
+        counters["link_dropped"] = self.dropped_by_link
+        values = {}
+        if self.tick_ms:
+            ticks = sorted(self.tick_ms)
+            values["tick_ms_p50"] = ticks[len(ticks) // 2]
+            values["tick_ms_max"] = ticks[-1]
+        return Health(role=self.core.role, counters=counters, values=values, stamp_ns=now)
+
+    def counts(self) -> dict:
+        return {
+            "sent": dict(self.sent),
+            "received": dict(self.received),
+            "rejected": dict(self.rejected),
+            "sent_total": sum(self.sent.values()),
+            "received_total": sum(self.received.values()),
+            "rejected_total": sum(self.rejected.values()),
+            "inbox_overflow": self.inbox.overflow,
+            "link_dropped": self.dropped_by_link,
+            "links": self.links.stats(),
+        }
+
+    # -- live loop ---------------------------------------------------------------
+    def run_live(self, stop: threading.Event, until_ns: int | None = None) -> None:
+        """Run on the wall clock until ``stop`` is set or ``until_ns`` passes."""
+        self.start()
+        try:
+            while not stop.is_set():
+                now = self.clock.now_ns()
+                if until_ns is not None and now >= until_ns:
+                    break
+                self.step()
+                wait_ns = self.next_event_ns() - self.clock.now_ns()
+                if until_ns is not None:
+                    wait_ns = min(wait_ns, until_ns - self.clock.now_ns())
+                if wait_ns > 0:
+                    self.inbox.wait(min(wait_ns / 1e9, 0.1))
+        finally:
+            self.stop()
+
+
+class Simulator:
+    """Discrete-event run of several runners on one VirtualBus and VirtualClock."""
+
+    def __init__(self, clock: VirtualClock, runners: list[AgentRunner]):
+        self.clock = clock
+        self.runners = runners
+
+    def run_until(self, t_end_ns: int) -> None:
+        for r in self.runners:
+            r.start()
+        try:
+            while True:
+                t = min(r.next_event_ns() for r in self.runners)
+                if t > t_end_ns:
+                    break
+                self.clock.advance_to(max(t, self.clock.now_ns()))
+                for r in self.runners:
+                    if r.next_event_ns() <= self.clock.now_ns():
+                        r.step()
+        finally:
+            for r in self.runners:
+                r.stop()

@@ -1,0 +1,1 @@
+"""Roadside unit: senses the scene and publishes ObjectList detections."""

@@ -1,0 +1,81 @@
+"""The roadside unit's core: senses the scenario truth at its rate with range, field
+of view, occlusion, noise and misses, and returns ObjectList messages in WGS84.
+
+ICVs are part of the scene: their true poses come from their VehicleState messages
+(predicted to the measurement time), so the roadside sensor sees them and they
+occlude like any other object.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+import zlib
+
+from common import keys
+from common.geo import LocalFrame, heading_to_yaw, yaw_to_heading
+from common.messages import DetectedObject, Message, ObjectList, VehicleState
+from common.scenario import ActorState, Scenario
+from common.sensing import SensorSpec, sense
+
+
+def object_id(name: str) -> int:
+    """A stable numeric id for an actor name (what a tracker would assign)."""
+    return zlib.crc32(name.encode()) & 0x7FFFFFFF
+
+
+class RoadsideCore:
+    role = "rsu"
+
+    def __init__(self, scenario: Scenario, rsu_id: str, t0_ns: int, seed: int = 0):
+        self.scenario = scenario
+        self.spec = scenario.rsu(rsu_id)
+        self.agent_id = rsu_id
+        self.site = scenario.site_id
+        self.t0_ns = t0_ns
+        self.frame = LocalFrame(scenario.site_params.origin_lat_deg, scenario.site_params.origin_lon_deg)
+        self.tick_period_ns = int(1e9 / self.spec.rate_hz)
+        self.sensor = SensorSpec(self.spec.x_m, self.spec.y_m, heading_to_yaw(self.spec.heading_deg),
+                                 self.spec.range_m, self.spec.fov_deg, self.spec.noise_sd_m, self.spec.miss_prob)
+        self.rng = random.Random(f"{seed}:{rsu_id}")
+        self.vehicles: dict[str, tuple[VehicleState, float, float]] = {}
+        self.frames = 0
+        self.detections = 0
+
+    def subscriptions(self) -> list[str]:
+        return [keys.all_veh_states(self.site)]
+
+    def on_message(self, key: str, msg: Message, now_ns: int) -> None:
+        if isinstance(msg, VehicleState):
+            x, y = self.frame.to_local(msg.lat_deg, msg.lon_deg)
+            self.vehicles[msg.source or keys.id_from_key(key)] = (msg, float(x), float(y))
+
+    def _icv_truth(self, now_ns: int) -> list[ActorState]:
+        out = []
+        for vid, (st, x, y) in self.vehicles.items():
+            dt = max(0.0, min((now_ns - st.stamp_ns) / 1e9, 1.0))
+            yaw = heading_to_yaw(st.heading_deg)
+            out.append(ActorState(vid, "car", x + st.speed_mps * dt * math.cos(yaw), y + st.speed_mps * dt * math.sin(yaw),
+                                  yaw, st.speed_mps, st.length_m, st.width_m))
+        return out
+
+    def tick(self, now_ns: int) -> list[tuple[str, Message]]:
+        t = max(0.0, (now_ns - self.t0_ns) / 1e9)
+        scene = self.scenario.truth(t) + self._icv_truth(now_ns)
+        seen = sense(self.sensor, scene, self.rng)
+        objs = []
+        for o in seen:
+            lat, lon = self.frame.to_wgs84(o.x, o.y)
+            objs.append(DetectedObject(
+                obj_id=object_id(o.id), cls=o.cls, lat_deg=float(lat), lon_deg=float(lon),
+                heading_deg=yaw_to_heading(o.yaw), speed_mps=float(o.speed), length_m=o.length, width_m=o.width,
+            ))
+        lat0, lon0 = self.frame.to_wgs84(self.spec.x_m, self.spec.y_m)
+        self.frames += 1
+        self.detections += len(objs)
+        msg = ObjectList(objects=objs, sensor_lat_deg=float(lat0), sensor_lon_deg=float(lon0),
+                         range_m=self.spec.range_m, stamp_ns=now_ns)
+        return [(keys.rsu_objects(self.site, self.agent_id), msg)]
+
+    def summary(self) -> dict:
+        return {"frames": self.frames, "detections": self.detections}

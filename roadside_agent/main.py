@@ -1,0 +1,20 @@
+"""``roadside-agent`` / ``vrc roadside``: one roadside unit as its own process."""
+
+from __future__ import annotations
+
+import sys
+
+from common.agentmain import agent_parser, guard, run_agent
+from roadside_agent.core import RoadsideCore
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = agent_parser("roadside-agent", "A roadside unit: senses the scenario at its rate (range, field of view, "
+                     "occlusion, noise, misses) and publishes ObjectList on vrc/<site>/rsu/<id>/objects.",
+                     "roadside unit id, as listed in the scenario's [[rsus]]")
+    args = p.parse_args(argv)
+    return guard(lambda: run_agent(args, lambda sc: RoadsideCore(sc, args.id, args.t0_ns, args.seed)))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

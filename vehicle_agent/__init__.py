@@ -1,0 +1,1 @@
+"""Intelligent connected vehicle: follows the cloud's path, falls back on its own."""

@@ -1,0 +1,301 @@
+"""The ICV's core: a kinematic bicycle at 20 Hz that follows the cloud's path and
+falls back on its own when the cloud's data is late or missing.
+
+Speed is limited so that the vehicle can stop before
+(a) hazards its own onboard sensor sees (range, field of view, occlusion),
+(b) cloud anchors along its path whose risk exceeds ``risk_stop_threshold``,
+(c) the end of a cloud path that stops short of the destination,
+never braking harder than ``max_brake_mps2`` (4.0 m/s2, the paper's limit).
+
+Modes (see :mod:`vehicle_agent.modes`): ``cooperative`` follows the cloud path with
+(a)-(c); ``degraded`` follows its own lane route with (a) only and a speed cap;
+``minimal_risk`` brings the vehicle to a comfortable stop, braking harder only for a
+hazard it sees.
+
+Against the scenario truth it measures collisions and the minimum gap to every actor
+(footprint to footprint).
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from common import keys
+from common.errors import ConfigError
+from common.geo import LocalFrame, heading_to_yaw, yaw_to_heading
+from common.geometry import Polyline, box_corners, polygon_distance
+from common.messages import Intention, Message, PlannedPath, RiskMap, VehicleState
+from common.scenario import ActorState, Scenario
+from common.sensing import SensorSpec, sense
+from vehicle_agent.dynamics import BicycleState, pure_pursuit, step
+from vehicle_agent.modes import ModeConfig, ModeMachine
+
+
+@dataclass(frozen=True)
+class VehicleConfig:
+    """Every threshold of the vehicle, with its default. Set in a scenario's
+    ``[vehicle]`` table."""
+
+    rate_hz: float = 20.0
+    max_brake_mps2: float = 4.0
+    comfort_brake_mps2: float = 2.0
+    max_accel_mps2: float = 1.5
+    degraded_speed_cap_mps: float = 5.0
+    risk_stop_threshold: float = 0.7
+    risk_lateral_m: float = 1.0
+    stop_gap_m: float = 1.5
+    sensor_range_m: float = 50.0
+    sensor_fov_deg: float = 120.0
+    sensor_predict_s: float = 2.0
+    corridor_margin_m: float = 0.4
+    clock_skew_s: float = 0.5
+    degrade_after_s: float = 1.0
+    minimal_risk_after_s: float = 3.0
+    recover_after_s: float = 0.5
+    intent_period_s: float = 1.0
+
+    @classmethod
+    def from_dict(cls, d: dict) -> VehicleConfig:
+        names = {f.name for f in fields(cls)}
+        bad = set(d) - names
+        if bad:
+            raise ConfigError(f"vehicle: unknown key(s) {', '.join(sorted(bad))}")
+        out = {}
+        for k, v in d.items():
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
+                raise ConfigError(f"vehicle.{k}: expected a non-negative number, got {v!r}")
+            out[k] = float(v)
+        cfg = cls(**out)
+        ModeConfig(cfg.degrade_after_s, cfg.minimal_risk_after_s, cfg.recover_after_s)
+        if cfg.rate_hz <= 0 or cfg.max_brake_mps2 <= 0:
+            raise ConfigError("vehicle.rate_hz and vehicle.max_brake_mps2 must be > 0")
+        return cfg
+
+
+class VehicleCore:
+    role = "veh"
+
+    def __init__(self, scenario: Scenario, veh_id: str, t0_ns: int, cfg: VehicleConfig | None = None, seed: int = 0):
+        self.scenario = scenario
+        self.spec = scenario.icv(veh_id)
+        self.agent_id = veh_id
+        self.site = scenario.site_id
+        self.t0_ns = t0_ns
+        self.cfg = cfg or VehicleConfig.from_dict(scenario.vehicle)
+        self.tick_period_ns = int(1e9 / self.cfg.rate_hz)
+        self.frame = LocalFrame(scenario.site_params.origin_lat_deg, scenario.site_params.origin_lon_deg)
+        x, y, yaw = scenario.icv_start(self.spec)
+        self.state = BicycleState(x, y, yaw, self.spec.speed_mps)
+        self.accel = 0.0
+        self.route = scenario.site.route(self.spec.approach, self.spec.maneuver)
+        self.anchors = scenario.site.anchors
+        self.layout_id = scenario.site.layout_id
+        self.modes = ModeMachine(ModeConfig(self.cfg.degrade_after_s, self.cfg.minimal_risk_after_s, self.cfg.recover_after_s))
+        self.rng = random.Random(f"{seed}:{veh_id}")
+        self.path_msg: PlannedPath | None = None
+        self.path_line: Polyline | None = None
+        self.risk_msg: RiskMap | None = None
+        self.risk: np.ndarray | None = None
+        self.own_line = self._own_lane_line()
+        self.last_tick_ns: int | None = None
+        self.last_intent_ns = -(10**18)
+        self.min_gap: dict[str, float] = {}
+        self.collisions: dict[str, float] = {}  # actor -> first scenario time of contact
+        self.rejected_stale = 0
+        self.rejected_layout = 0
+        self.max_decel = 0.0
+        self.decel_sum = 0.0
+        self.decel_n = 0
+        self.limit_reason = ""
+
+    # -- inputs -------------------------------------------------------------------
+    def subscriptions(self) -> list[str]:
+        return [keys.cloud_risk(self.site), keys.veh_path(self.site, self.agent_id)]
+
+    def on_message(self, key: str, msg: Message, now_ns: int) -> None:
+        if msg.stamp_ns > now_ns + self.cfg.clock_skew_s * 1e9:
+            self.rejected_stale += 1  # from the future beyond the tolerated skew
+            return
+        if isinstance(msg, PlannedPath):
+            if msg.vehicle_id != self.agent_id or (self.path_msg and msg.stamp_ns <= self.path_msg.stamp_ns):
+                return
+            pts = msg.points_array()
+            if len(pts) < 2:
+                return
+            self.path_msg, self.path_line = msg, Polyline(pts)
+        elif isinstance(msg, RiskMap):
+            if msg.layout_id != self.layout_id or len(msg.risk) != len(self.anchors):
+                self.rejected_layout += 1
+                return
+            if self.risk_msg and msg.stamp_ns <= self.risk_msg.stamp_ns:
+                return
+            self.risk_msg, self.risk = msg, msg.risk_array()
+
+    def data_age_s(self, now_ns: int) -> float | None:
+        if self.path_msg is None or self.risk_msg is None:
+            return None
+        return (now_ns - min(self.path_msg.stamp_ns, self.risk_msg.stamp_ns)) / 1e9
+
+    # -- the loop -----------------------------------------------------------------
+    def scenario_time(self, now_ns: int) -> float:
+        return (now_ns - self.t0_ns) / 1e9
+
+    def tick(self, now_ns: int) -> list[tuple[str, Message]]:
+        mode = self.modes.update(now_ns, self.data_age_s(now_ns))
+        t = self.scenario_time(now_ns)
+        if t >= 0 and self.last_tick_ns is not None:
+            dt = min((now_ns - self.last_tick_ns) / 1e9, 0.2)
+            if dt > 0:
+                self._drive(mode, t, dt)
+        self.last_tick_ns = now_ns
+        if t >= 0:
+            self._measure(max(t, 0.0))
+        out: list[tuple[str, Message]] = [(keys.veh_state(self.site, self.agent_id), self._state_msg(now_ns, mode))]
+        if now_ns - self.last_intent_ns >= self.cfg.intent_period_s * 1e9:
+            self.last_intent_ns = now_ns
+            out.append((keys.veh_intent(self.site, self.agent_id), Intention(
+                approach=self.spec.approach, maneuver=self.spec.maneuver,
+                cruise_speed_mps=self.spec.cruise_speed_mps, stamp_ns=now_ns)))
+        return out
+
+    def _drive(self, mode: str, t: float, dt: float) -> None:
+        s = self.state
+        line = self.path_line if mode == "cooperative" and self.path_line is not None else self.own_line
+        steer = pure_pursuit(s, line, max(4.0, 0.8 * s.v))
+        v_target, hazard_stop, soft_stops = self._speed_plan(mode, line, t)
+        accel = self._accel(v_target, hazard_stop, soft_stops, mode)
+        self.state = step(s, accel, steer, dt)
+        self.accel = (self.state.v - s.v) / dt
+        if self.accel < 0:
+            self.max_decel = max(self.max_decel, -self.accel)
+            self.decel_sum += -self.accel
+            self.decel_n += 1
+
+    def _speed_plan(self, mode: str, line: Polyline, t: float) -> tuple[float, list[float], list[float]]:
+        """Target speed, distances [m] to hazard stops (hard braking allowed) and to
+        soft stops (comfortable braking), measured from the vehicle's front."""
+        s_here, _ = line.project((self.state.x, self.state.y))
+        front = self.spec.length_m / 2
+        cruise = self.spec.cruise_speed_mps
+        hazards = [d - front - self.cfg.stop_gap_m for d in self._sensed_obstacles(line, s_here, t)]
+        soft: list[float] = []
+        if mode == "cooperative":
+            pm = self.path_msg
+            lim = pm.speed_array()
+            if len(lim) == len(line.xy):
+                i = int(np.argmin(np.linalg.norm(line.xy - [self.state.x, self.state.y], axis=1)))
+                cruise = min(cruise, float(lim[min(i + 1, len(lim) - 1)]) + 0.5)
+            if not pm.reaches_destination:
+                soft.append(line.length - s_here - front)
+            hazards += [d - front - self.cfg.stop_gap_m for d in self._risky_anchors(line, s_here)]
+        elif mode == "degraded":
+            cruise = min(cruise, self.cfg.degraded_speed_cap_mps)
+        else:  # minimal_risk: a comfortable stop
+            cruise = 0.0
+        return cruise, hazards, soft
+
+    def _accel(self, v_target: float, hazards: list[float], soft: list[float], mode: str) -> float:
+        c, v = self.cfg, self.state.v
+        a = max(-c.comfort_brake_mps2, min(c.max_accel_mps2, 1.0 * (v_target - v)))
+        self.limit_reason = "cruise"
+        for dists, cap in ((soft, c.comfort_brake_mps2 * 1.5), (hazards, c.max_brake_mps2)):
+            for d in dists:
+                if d <= 0.05:
+                    need = c.max_brake_mps2 if v > 0 else 0.0
+                else:
+                    need = v * v / (2 * d)
+                if need > 0.3 or d <= 0.05:  # start braking early and gently
+                    brake = min(cap, max(need * 1.2, 0.0))
+                    if -brake < a:
+                        a = -brake
+                        self.limit_reason = "hazard" if cap == c.max_brake_mps2 else "path_end"
+                    if d <= 1.0 and v < 1.0:
+                        a = min(a, -v / 0.1)  # hold the stop
+        return max(a, -c.max_brake_mps2)
+
+    def _sensed_obstacles(self, line: Polyline, s_here: float, t: float) -> list[float]:
+        """Along-path distances from the vehicle centre to onboard-sensed objects that
+        are, or within ``sensor_predict_s`` will be, in the corridor ahead."""
+        c = self.cfg
+        me = self.state
+        sensor = SensorSpec(me.x + math.cos(me.yaw) * self.spec.length_m / 2, me.y + math.sin(me.yaw) * self.spec.length_m / 2,
+                            me.yaw, c.sensor_range_m, c.sensor_fov_deg)
+        ego = ActorState(self.agent_id, "car", me.x, me.y, me.yaw, me.v, self.spec.length_m, self.spec.width_m)
+        seen = sense(sensor, self.scenario.truth(t) + [ego], self.rng, exclude=self.agent_id)
+        half = self.spec.width_m / 2 + c.corridor_margin_m
+        out = []
+        for o in seen:
+            best = math.inf
+            for dt in np.arange(0.0, c.sensor_predict_s + 1e-9, 0.25):
+                ox, oy = o.x + o.speed * dt * math.cos(o.yaw), o.y + o.speed * dt * math.sin(o.yaw)
+                for p in [(ox, oy), *box_corners(ox, oy, o.yaw, o.length, o.width)]:
+                    sp, lat = line.project(p)
+                    if abs(lat) < half and s_here < sp <= line.length + 0.5:
+                        best = min(best, sp - s_here)
+            if best < math.inf:
+                out.append(best)
+        return out
+
+    def _risky_anchors(self, line: Polyline, s_here: float) -> list[float]:
+        if self.risk is None:
+            return []
+        hot = np.nonzero(self.risk > self.cfg.risk_stop_threshold)[0]
+        out = []
+        for i in hot:
+            sp, lat = line.project(self.anchors[i])
+            if abs(lat) <= self.cfg.risk_lateral_m and sp > s_here + self.spec.length_m / 2:
+                out.append(sp - s_here)
+        return out
+
+    def _own_lane_line(self) -> Polyline:
+        """The lane route the vehicle follows on its own: the nearest lane-centre column."""
+        r = self.route
+        centres = [c for c in range(r.cols) if r.col_lane[c] >= 0]
+        p = np.array([self.state.x, self.state.y])
+        col = min(centres, key=lambda c: float(np.min(np.linalg.norm(r.xy[:, c] - p, axis=1))))
+        return Polyline(r.centreline(col))
+
+    def _measure(self, t: float) -> None:
+        me = self.state
+        mine = box_corners(me.x, me.y, me.yaw, self.spec.length_m, self.spec.width_m)
+        for a in self.scenario.truth(t):
+            gap = polygon_distance(mine, box_corners(a.x, a.y, a.yaw, a.length, a.width))
+            self.min_gap[a.id] = min(self.min_gap.get(a.id, math.inf), gap)
+            if gap <= 0.0 and a.id not in self.collisions:
+                self.collisions[a.id] = t
+
+    def _state_msg(self, now_ns: int, mode: str) -> VehicleState:
+        lat, lon = self.frame.to_wgs84(self.state.x, self.state.y)
+        return VehicleState(lat_deg=float(lat), lon_deg=float(lon), heading_deg=yaw_to_heading(self.state.yaw),
+                            speed_mps=max(0.0, self.state.v), accel_mps2=max(-20.0, min(20.0, self.accel)),
+                            length_m=self.spec.length_m, width_m=self.spec.width_m, mode=mode, stamp_ns=now_ns)
+
+    def summary(self) -> dict:
+        gaps = {k: round(v, 3) for k, v in self.min_gap.items()}
+        peds = {k: v for k, v in gaps.items() if any(a.id == k and a.cls == "pedestrian" for a in self.scenario.actors)}
+        return {
+            "mode_timeline": [{"t_s": round((ns - self.t0_ns) / 1e9, 3), "mode": m, "reason": r}
+                              for ns, m, r in self.modes.transitions],
+            "final_mode": self.modes.mode,
+            "min_gap_m": gaps,
+            "min_gap_pedestrians_m": peds,
+            "collided": bool(self.collisions),
+            "collisions": {k: round(v, 3) for k, v in self.collisions.items()},
+            "final_speed_mps": round(self.state.v, 3),
+            "final_xy_m": [round(self.state.x, 2), round(self.state.y, 2)],
+            "max_decel_mps2": round(self.max_decel, 3),
+            "mean_decel_mps2": round(self.decel_sum / self.decel_n, 3) if self.decel_n else 0.0,
+            "rejected_stale": self.rejected_stale,
+            "rejected_layout": self.rejected_layout,
+        }
+
+
+def heading_of(yaw: float) -> float:
+    return yaw_to_heading(yaw)
+
+
+__all__ = ["VehicleConfig", "VehicleCore", "heading_to_yaw"]

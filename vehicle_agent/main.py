@@ -1,0 +1,21 @@
+"""``vehicle-agent`` / ``vrc vehicle``: one ICV as its own process."""
+
+from __future__ import annotations
+
+import sys
+
+from common.agentmain import agent_parser, guard, run_agent
+from vehicle_agent.core import VehicleCore
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = agent_parser("vehicle-agent", "An intelligent connected vehicle: publishes its state and intention, "
+                     "follows the cloud's path and falls back on its own (modes cooperative, degraded, "
+                     "minimal_risk) when the cloud's data is late or missing.",
+                     "vehicle id, as listed in the scenario's [[icvs]]")
+    args = p.parse_args(argv)
+    return guard(lambda: run_agent(args, lambda sc: VehicleCore(sc, args.id, args.t0_ns, seed=args.seed)))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

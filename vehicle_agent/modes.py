@@ -1,0 +1,68 @@
+"""The vehicle's mode machine: cooperative -> degraded -> minimal_risk, and back.
+
+It decides from the age of the newest usable cloud data (the older of the newest
+RiskMap and PlannedPath stamps, against the vehicle's own clock):
+
+* ``cooperative`` while that age is at most ``degrade_after_s``;
+* ``degraded`` once it is older (own lane route, onboard sensor only, speed cap);
+* ``minimal_risk`` once it is older than ``minimal_risk_after_s`` (the RiskMap's
+  3 s horizon: nothing the cloud said still covers the present);
+* back to ``cooperative`` only after the data has stayed fresh for
+  ``recover_after_s`` (hysteresis against flapping on a lossy link).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from common.errors import ConfigError
+
+DEFAULT_DEGRADE_AFTER_S = 1.0
+DEFAULT_MINIMAL_RISK_AFTER_S = 3.0
+DEFAULT_RECOVER_AFTER_S = 0.5
+
+
+@dataclass(frozen=True)
+class ModeConfig:
+    degrade_after_s: float = DEFAULT_DEGRADE_AFTER_S
+    minimal_risk_after_s: float = DEFAULT_MINIMAL_RISK_AFTER_S
+    recover_after_s: float = DEFAULT_RECOVER_AFTER_S
+
+    def __post_init__(self):
+        if not (0 < self.degrade_after_s < self.minimal_risk_after_s):
+            raise ConfigError("vehicle.modes: need 0 < degrade_after_s < minimal_risk_after_s")
+        if self.recover_after_s < 0:
+            raise ConfigError("vehicle.modes.recover_after_s must be >= 0")
+
+
+class ModeMachine:
+    def __init__(self, cfg: ModeConfig, start_mode: str = "degraded"):
+        self.cfg = cfg
+        self.mode = start_mode
+        self._fresh_since_ns: int | None = None
+        self.transitions: list[tuple[int, str, str]] = []  # (now_ns, mode, reason)
+
+    def update(self, now_ns: int, data_age_s: float | None) -> str:
+        """Feed the current data age (None = never had usable data); returns the mode."""
+        c = self.cfg
+        fresh = data_age_s is not None and data_age_s <= c.degrade_after_s
+        if fresh:
+            if self._fresh_since_ns is None:
+                self._fresh_since_ns = now_ns
+        else:
+            self._fresh_since_ns = None
+        new = self.mode
+        if self.mode == "cooperative":
+            if not fresh:
+                new = "minimal_risk" if data_age_s is None or data_age_s > c.minimal_risk_after_s else "degraded"
+        else:
+            if fresh and (now_ns - self._fresh_since_ns) / 1e9 >= c.recover_after_s:
+                new = "cooperative"
+            elif self.mode == "degraded" and (data_age_s is None or data_age_s > c.minimal_risk_after_s):
+                if self.transitions or data_age_s is not None:  # never demote before any data at start-up
+                    new = "minimal_risk"
+        if new != self.mode:
+            reason = "no data" if data_age_s is None else f"data age {data_age_s:.2f}s"
+            self.transitions.append((now_ns, new, reason))
+            self.mode = new
+        return self.mode

@@ -1,0 +1,1 @@
+"""Command line and orchestration: launch, router, record, sim, and the agents."""

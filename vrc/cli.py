@@ -1,0 +1,46 @@
+"""``vrc``: one entry point for every tool and agent.
+
+    vrc launch [SCENARIO]    the whole system as separate processes, recorded
+    vrc sim [SCENARIO]       the same cores in virtual time, in one process
+    vrc router               an embedded zenoh router
+    vrc record -o FILE       record key expressions to MCAP
+    vrc roadside|cloud|vehicle   one agent (same as roadside-agent, cloud-agent, vehicle-agent)
+"""
+
+from __future__ import annotations
+
+import sys
+
+COMMANDS = {
+    "launch": ("vrc.launch", "run a scenario as separate processes, recorded to MCAP"),
+    "sim": ("vrc.simcli", "run a scenario in virtual time in one process"),
+    "router": ("vrc.router", "run an embedded zenoh router"),
+    "record": ("vrc.record", "record key expressions to an MCAP file"),
+    "roadside": ("roadside_agent.main", "run one roadside unit"),
+    "cloud": ("cloud_agent.main", "run the cloud agent"),
+    "vehicle": ("vehicle_agent.main", "run one vehicle"),
+}
+
+
+def usage() -> str:
+    rows = "\n".join(f"  {name:<10}{help_}" for name, (_, help_) in COMMANDS.items())
+    return f"usage: vrc COMMAND [ARGS]  (vrc COMMAND --help for its flags)\n\ncommands:\n{rows}\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(usage(), end="")
+        return 0 if argv else 2
+    cmd, rest = argv[0], argv[1:]
+    if cmd not in COMMANDS:
+        print(f"Error: unknown command {cmd!r}\n{usage()}", file=sys.stderr, end="")
+        return 2
+    import importlib
+
+    mod = importlib.import_module(COMMANDS[cmd][0])
+    return mod.main(rest)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,72 @@
+"""``vrc router``: a zenoh router inside a small Python process (no zenohd binary).
+
+Agents connect to it as clients. ``--connect`` links it to other routers (several
+sites or hosts). Runs until Ctrl-C or SIGTERM.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import threading
+
+import zenoh
+
+from common.agentmain import ArgParser, guard
+from common.bus import DEFAULT_PORT, check_endpoint
+from common.errors import BusError, ConfigError
+
+
+def router_config(listen: list[str], connect: list[str] | None = None, config_file: str | None = None) -> zenoh.Config:
+    try:
+        conf = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
+    except Exception as exc:
+        raise ConfigError(f"zenoh config {config_file!r}: {exc}") from exc
+    conf.insert_json5("mode", '"router"')
+    conf.insert_json5("listen/endpoints", json.dumps([check_endpoint(e) for e in listen]))
+    if connect:
+        conf.insert_json5("connect/endpoints", json.dumps([check_endpoint(e) for e in connect]))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    return conf
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = ArgParser(prog="vrc router", description="Run a zenoh router (embedded, no separate binary) until "
+                  "Ctrl-C or SIGTERM.", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
+                   help=f"endpoint to listen on (repeatable; default tcp/127.0.0.1:{DEFAULT_PORT}; "
+                        "use tcp/0.0.0.0:PORT to accept other hosts)")
+    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", help="another router to link to")
+    p.add_argument("--config", default=None, metavar="FILE", help="a zenoh json5 router config to start from")
+    p.add_argument("--ready-file", default=None, metavar="FILE", help="write this file once the router listens")
+    args = p.parse_args(argv)
+
+    def body() -> int:
+        conf = router_config(args.listen or [f"tcp/127.0.0.1:{DEFAULT_PORT}"], args.connect, args.config)
+        stop = threading.Event()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: stop.set())
+        zenoh.init_log_from_env_or("error")
+        try:
+            session = zenoh.open(conf)
+        except Exception as exc:
+            raise BusError(f"cannot start the router on {', '.join(args.listen or [])}: {exc}") from exc
+        try:
+            if args.ready_file:
+                with open(args.ready_file, "w") as fh:
+                    fh.write(str(session.zid()))
+            print(f"router {session.zid()} listening on {', '.join(args.listen or ['tcp/127.0.0.1:7447'])}",
+                  file=sys.stderr, flush=True)
+            while not stop.wait(0.5):
+                pass
+        finally:
+            session.close()
+        return 0
+
+    return guard(body)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

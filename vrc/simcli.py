@@ -1,0 +1,44 @@
+"""``vrc sim``: a scenario in virtual time, in one process (fast, exactly repeatable)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+from common.agentmain import ArgParser, guard
+from common.link import parse_latency, vehicle_cloud_links
+from common.scenario import load_scenario
+from vrc.sim import run_virtual
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = ArgParser(prog="vrc sim", description="Run a scenario in virtual time (in-process bus, same cores and "
+                  "link impairment as a live run) and print each vehicle's summary as JSON.",
+                  formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("scenario", nargs="?", default="occluded-pedestrian", help="scenario file or built-in name")
+    p.add_argument("--latency", default="100ms", help="vehicle-cloud latency: '100ms' or '50-500ms'; '0' for none")
+    p.add_argument("--drop", type=float, default=0.0, help="vehicle-cloud drop probability")
+    p.add_argument("--seed", type=int, default=None, help="seed (default: the scenario's)")
+    p.add_argument("--duration", type=float, default=None, help="scenario seconds (default: the scenario's)")
+    p.add_argument("--kill-cloud-at", type=float, default=None, metavar="S", help="remove the cloud agent at time S")
+    args = p.parse_args(argv)
+
+    def body() -> int:
+        sc = load_scenario(args.scenario)
+        lat = None if args.latency in ("0", "none") else parse_latency(args.latency)
+        t = time.perf_counter()
+        res = run_virtual(sc, links=vehicle_cloud_links(lat, args.drop), seed=args.seed, duration_s=args.duration,
+                          kill_cloud_at_s=args.kill_cloud_at)
+        wall = time.perf_counter() - t
+        out = {"wall_s": round(wall, 2), "vehicles": {v.id: res.vehicle(v.id) for v in sc.icvs},
+               "agents": {k: r.counts()["sent_total"] for k, r in res.runners.items()}}
+        print(json.dumps(out, indent=2))
+        return 0
+
+    return guard(body)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
