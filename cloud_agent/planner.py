@@ -58,6 +58,7 @@ class PlannerConfig:
     risk_slowdown: float = 0.5  # speed factor 1 - risk_slowdown * risk
     horizon_rows: int | None = None  # rows ahead to plan; None = to the destination
     prune_dead_ends: bool = True  # drop preset nodes from which no preset path reaches the last row
+    preview_rows: int = 4  # local strategy: rank a successor by the worst risk of its column this many rows on
 
     def __post_init__(self):
         def need(name: str, ok: bool, what: str):
@@ -75,6 +76,8 @@ class PlannerConfig:
         need("risk_slowdown", num["risk_slowdown"] and 0.0 <= self.risk_slowdown <= 1.0, "a number in [0, 1]")
         need("strategy", self.strategy in STRATEGIES, f"one of {', '.join(STRATEGIES)}")
         need("prune_dead_ends", isinstance(self.prune_dead_ends, bool), "true or false")
+        pr = self.preview_rows
+        need("preview_rows", isinstance(pr, int) and not isinstance(pr, bool) and pr >= 0, "an integer >= 0")
         h = self.horizon_rows
         need("horizon_rows", h is None or (isinstance(h, int) and not isinstance(h, bool) and h >= 1),
              "None or an integer >= 1")
@@ -136,24 +139,47 @@ def start_node(route: Route, start_xy: np.ndarray) -> Node:
 
 
 def completable(route: Route) -> np.ndarray:
-    """(R, C) bool: preset nodes from which a preset path (one column per row at
-    most) reaches the last row. Without it a greedy search can enter a lane from which
-    the maneuver cannot legally be finished (e.g. the outer lane at a solid line)."""
-    ok = route.preset.copy()
+    """(R, C) bool: preset nodes from which a preset path (under the movement rules of
+    :func:`successors`) reaches the last row. Without it a greedy search can enter a
+    lane from which the maneuver cannot legally be finished (e.g. the outer lane at a
+    solid line)."""
+    preset = route.preset
+    ok = preset.copy()
     for r in range(route.rows - 2, -1, -1):
-        nxt = ok[r + 1]
-        reach = nxt | np.r_[nxt[1:], False] | np.r_[False, nxt[:-1]]
-        ok[r] &= reach
+        for c in np.flatnonzero(preset[r]):
+            ok[r, c] = any(ok[r + 1, cc] and (cc == c or (preset[r, cc] and preset[r + 1, c]))
+                           for cc in range(max(c - 1, 0), min(c + 2, route.cols)))
     return ok
 
 
 def successors(feasible: np.ndarray, node: Node) -> list[Node]:
-    """Feasible nodes of the next row at most one column away."""
+    """Feasible nodes of the next row at most one column away. **[ours]** A lateral
+    step must not cut a corner: moving from (r, c) to (r+1, c') with c' != c also needs
+    (r, c') and (r+1, c) feasible, so the swept path of a lane change stays clear of
+    the risk it goes around (one column per row is a steep 40-odd degrees)."""
     r, c = node
     if r + 1 >= feasible.shape[0]:
         return []
-    cols = range(max(c - 1, 0), min(c + 2, feasible.shape[1]))
-    return [(r + 1, cc) for cc in cols if feasible[r + 1, cc]]
+    out = []
+    for cc in range(max(c - 1, 0), min(c + 2, feasible.shape[1])):
+        if not feasible[r + 1, cc]:
+            continue
+        if cc != c and not (feasible[r, cc] and feasible[r + 1, c]):
+            continue
+        out.append((r + 1, cc))
+    return out
+
+
+def preview_risk(risk: np.ndarray, feasible: np.ndarray, rows: int) -> np.ndarray:
+    """(R, C) worst risk of each column over the node and the ``rows`` rows after it,
+    an infeasible node counting as 1. **[ours]** The local strategy ranks successors
+    with it, so that it leaves a lane a few rows before a block instead of at the
+    block itself."""
+    worst = np.where(feasible, risk, 1.0)
+    out = worst.copy()
+    for k in range(1, rows + 1):
+        out[:-k] = np.maximum(out[:-k], worst[k:])
+    return out
 
 
 # --------------------------------------------------------------------------- search
@@ -292,10 +318,13 @@ def plan(route: Route, anchor_risk, start_xy, cfg: PlannerConfig | None = None,
     legal = completable(route) if cfg.prune_dead_ends else route.preset
     feasible = legal & (risk < cfg.threshold)
     score = node_scores(route, risk, start_xy, cfg)
+    rank = score
+    if cfg.strategy == "local" and cfg.preview_rows > 0:
+        rank = node_scores(route, preview_risk(risk, feasible, cfg.preview_rows), start_xy, cfg)
     start = start_node(route, start_xy)
     last_row = route.rows - 1 if cfg.horizon_rows is None else min(route.rows - 1, start[0] + cfg.horizon_rows)
     search = search_global if cfg.strategy == "global" else search_local
-    nodes = search(feasible, score, start, last_row)
+    nodes = search(feasible, rank, start, last_row)
     reaches = nodes[-1][0] == last_row
 
     ahead = list(nodes)

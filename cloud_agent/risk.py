@@ -160,21 +160,25 @@ def object_points(hazards: Sequence[Hazard], cfg: RiskConfig | None = None):
     """Expand hazards into probe points.
 
     Returns ``xy`` (M, 2) float64 [m], ``speed`` (M,) [m/s], ``yaw`` (M,) [rad] and
-    ``weight`` (M,) (the class weight). A footprint longer than ``point_spacing_m``
-    becomes several points along its long axis (the heading axis, or across it when
-    width_m > length_m), each with the object's own speed and heading.
+    ``weight`` (M,) (the class weight). **[ours]** A footprint becomes a grid of points
+    at the centres of equal pieces no longer than ``point_spacing_m``, along its
+    heading and across it: a car (4.5 x 1.8 m) is a row of 3, a truck (10 x 2.5 m)
+    two rows of 6, so the 2 m sensing radius reaches the same distance beyond a wide
+    object's sides as beyond a narrow one's. Each point has the object's own speed
+    and heading, so its own probe.
     """
     cfg = cfg or RiskConfig()
     xy, speed, yaw, weight = [], [], [], []
     for h in hazards:
-        long_m = max(h.length_m, h.width_m)
-        axis_yaw = h.yaw_rad if h.length_m >= h.width_m else h.yaw_rad + math.pi / 2
-        off = _points_along(long_m, cfg.point_spacing_m)
-        axis = np.array([math.cos(axis_yaw), math.sin(axis_yaw)])
-        xy.append(np.array([h.x_m, h.y_m]) + off[:, None] * axis)
-        speed.append(np.full(len(off), h.speed_mps))
-        yaw.append(np.full(len(off), h.yaw_rad))
-        weight.append(np.full(len(off), cfg.class_weights[h.cls]))
+        along = _points_along(h.length_m, cfg.point_spacing_m)
+        across = _points_along(h.width_m, cfg.point_spacing_m)
+        fwd = np.array([math.cos(h.yaw_rad), math.sin(h.yaw_rad)])
+        left = np.array([-fwd[1], fwd[0]])
+        grid = (along[:, None, None] * fwd + across[None, :, None] * left).reshape(-1, 2)
+        xy.append(np.array([h.x_m, h.y_m]) + grid)
+        speed.append(np.full(len(grid), h.speed_mps))
+        yaw.append(np.full(len(grid), h.yaw_rad))
+        weight.append(np.full(len(grid), cfg.class_weights[h.cls]))
     if not xy:
         return np.zeros((0, 2)), np.zeros(0), np.zeros(0), np.zeros(0)
     return np.concatenate(xy), np.concatenate(speed), np.concatenate(yaw), np.concatenate(weight)

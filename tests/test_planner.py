@@ -186,7 +186,7 @@ def test_paper_mode_without_dead_end_pruning_can_trap_the_greedy_search():
     route = small_route()
     risk = risk_on(route, route.nodes.size, [(r, 1) for r in range(route.rows)], 0.1)
     start = route.xy[0, 2]
-    paper = plan(route, risk, start, PlannerConfig(prune_dead_ends=False), CRUISE)
+    paper = plan(route, risk, start, PlannerConfig(prune_dead_ends=False, preview_rows=0), CRUISE)
     assert not paper.reaches_destination and paper.nodes[-1] == (5, 2)
     ours = plan(route, risk, start, PlannerConfig(), CRUISE)
     assert ours.reaches_destination
@@ -195,8 +195,11 @@ def test_paper_mode_without_dead_end_pruning_can_trap_the_greedy_search():
 
 def test_completable_mask():
     ok = completable(small_route())
-    assert ok[5].tolist() == [True, True, False]
-    assert ok[4].tolist() == [True, True, True]
+    # No corner cutting: (5, 1) -> (6, 0) would need (6, 1), which the solid zone forbids,
+    # so a lane change must be finished one row before the solid zone starts.
+    assert ok[5].tolist() == [True, False, False]
+    assert ok[4].tolist() == [True, True, False]
+    assert ok[3].tolist() == [True, True, True]
     assert ok[6:9, 1:].sum() == 0
 
 
@@ -310,3 +313,18 @@ def test_bad_inputs(left):
         plan(left, np.zeros(3), left.xy[0, 0], PlannerConfig(), CRUISE)
     with pytest.raises(ValueError, match="cruise"):
         plan(left, np.zeros(left.nodes.max() + 1), left.xy[0, 0], PlannerConfig(), -1.0)
+
+
+def test_a_lane_change_never_cuts_the_corner_of_a_blocked_node(site, left):
+    """On random risk maps, every diagonal step has both corner nodes feasible."""
+    rng = np.random.default_rng(11)
+    changes = 0
+    for strategy in ("local", "global"):
+        for _ in range(30):
+            risk = (rng.uniform(0.0, 1.0, site.n_anchors) > 0.8).astype(float)
+            res = plan(left, risk, left.xy[0, 1], PlannerConfig(strategy=strategy), CRUISE)
+            for (r0, c0), (r1, c1) in zip(res.nodes, res.nodes[1:]):
+                if c1 != c0:
+                    changes += 1
+                    assert risk[left.nodes[r0, c1]] < 0.5 and risk[left.nodes[r1, c0]] < 0.5
+    assert changes > 10  # the property was exercised

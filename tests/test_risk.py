@@ -115,30 +115,33 @@ def test_paper_profile_artefact_right_at_a_stationary_object():
     assert risk_at([[0.0, 0.0]], h, RiskConfig(profile="monotone"))[0][0] == pytest.approx(0.5)
 
 
-def test_ten_metre_truck_yields_several_points():
+def test_ten_metre_truck_yields_two_rows_of_points():
     truck = Hazard(0.0, 0.0, math.radians(30), 0.0, 10.0, 2.5, "truck")
     xy, speed, yaw, w = object_points([truck])
-    assert len(xy) == 6  # ceil(10 / 1.9)
-    gaps = np.linalg.norm(np.diff(xy, axis=0), axis=1)
-    assert np.all(gaps <= 1.9 + 1e-12)
+    assert len(xy) == 12  # ceil(10 / 1.9) along x ceil(2.5 / 1.9) across
     along = xy @ np.array([math.cos(math.radians(30)), math.sin(math.radians(30))])
     across = xy @ np.array([-math.sin(math.radians(30)), math.cos(math.radians(30))])
-    np.testing.assert_allclose(across, 0.0, atol=1e-12)
-    assert along.min() >= -5.0 and along.max() <= 5.0
-    assert along.max() - along.min() >= 10.0 - 1.9
+    np.testing.assert_allclose(sorted(set(np.round(across, 9))), [-0.625, 0.625])
+    np.testing.assert_allclose(sorted(set(np.round(along, 9))), (np.arange(6) + 0.5) * 10 / 6 - 5.0)
     np.testing.assert_allclose(w, 0.9)
     np.testing.assert_allclose(yaw, math.radians(30))
 
 
-def test_wide_object_points_run_across_its_heading():
+def test_car_is_one_row_of_three_points():
+    car = Hazard(1.0, 2.0, 0.0, 0.0, 4.5, 1.8, "car")
+    xy = object_points([car])[0]
+    np.testing.assert_allclose(xy, [[-0.5, 2.0], [1.0, 2.0], [2.5, 2.0]])
+
+
+def test_wide_object_points_cover_its_width():
     h = Hazard(0.0, 0.0, 0.0, 0.0, 2.0, 6.0, "unknown")
     xy = object_points([h])[0]
-    np.testing.assert_allclose(xy[:, 0], 0.0, atol=1e-12)
-    assert len(xy) == 4 and np.ptp(xy[:, 1]) >= 6.0 - 1.9
+    np.testing.assert_allclose(sorted(set(np.round(xy[:, 0], 9))), [-0.5, 0.5])
+    assert len(xy) == 8 and np.ptp(xy[:, 1]) >= 6.0 - 1.9
 
 
 def test_every_point_of_a_moving_truck_has_its_own_probe():
-    truck = [Hazard(0.0, 0.0, 0.0, 2.0, 10.0, 2.5, "truck")]  # rear point at x = -5 + 10/12
+    truck = [Hazard(0.0, 0.0, 0.0, 2.0, 10.0, 1.8, "truck")]  # one row; rear point at x = -5 + 10/12
     risk, eta = risk_at([[-4.6, 0.0]], truck)
     d = abs(-4.6 - (-5.0 + 10.0 / 12))  # 0.43 m from the rear point; the next is 2.1 m away
     assert risk[0] == pytest.approx(0.9 * poly(d / 2.01), abs=1e-12)

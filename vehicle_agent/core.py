@@ -234,8 +234,9 @@ class VehicleCore:
                 ox, oy = o.x + o.speed * dt * math.cos(o.yaw), o.y + o.speed * dt * math.sin(o.yaw)
                 for p in [(ox, oy), *box_corners(ox, oy, o.yaw, o.length, o.width)]:
                     sp, lat = line.project(p)
-                    if abs(lat) < half and s_here < sp <= line.length + 0.5:
-                        best = min(best, sp - s_here)
+                    # ahead, or alongside the vehicle's own length (a side swipe): stop now
+                    if abs(lat) < half and s_here - self.spec.length_m / 2 < sp <= line.length + 0.5:
+                        best = min(best, max(sp - s_here, 0.0))
             if best < math.inf:
                 out.append(best)
         return out

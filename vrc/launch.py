@@ -231,7 +231,7 @@ class Launch:
         site = self.sc.site_id
         if not self.args.no_record:
             rec = self._child("recorder", "recorder", ["record", "-o", str(self.out / "traffic.mcap"), "--connect",
-                                                       self.endpoint, "--site", site, "--key", f"vrc/{site}/**",
+                                                       self.endpoint, "--site", site, "--key", f"vrc/{site}/**", "--query-map", site,
                                                        "--metadata", f"run={self.out / 'config.json'}"])
             rec.start(env)
             missing = self._wait_alive([f"recorder/recorder"], time.monotonic() + 30.0)

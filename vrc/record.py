@@ -71,6 +71,18 @@ class Recorder:
             self.received[key] += 1
             self.log.write(key, payload, log_time_ns=recv_ns, publish_time_ns=sent or recv_ns, sequence=seq)
 
+    def fetch_map(self, key: str, stop: threading.Event, period_s: float = 1.0) -> None:
+        """Query the SiteMap until one reply arrives, and record it like a sample."""
+        while not stop.is_set():
+            try:
+                replies = self.bus.query(key, timeout_s=period_s)
+            except Exception:
+                replies = []
+            if replies:
+                self._on_sample(key, replies[0][1])
+                return
+            stop.wait(period_s)
+
     def stop(self) -> None:
         for s in self._subs:
             s.close()
@@ -91,6 +103,9 @@ def main(argv: list[str] | None = None) -> int:
                    help=f"zenoh router to connect to (repeatable; default {DEFAULT_CONNECT})")
     p.add_argument("--site", default="all", help="site id used for the recorder's liveliness token")
     p.add_argument("--id", default="recorder", help="recorder id (liveliness token)")
+    p.add_argument("--query-map", default=None, metavar="SITE",
+                   help="also fetch the SiteMap of SITE from its queryable (retrying every second until it answers) "
+                        "and record it on vrc/SITE/map")
     p.add_argument("--metadata", action="append", default=[], metavar="NAME=JSONFILE",
                    help="add an MCAP metadata record from a JSON object of strings (repeatable)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop by itself after S seconds")
@@ -120,6 +135,8 @@ def main(argv: list[str] | None = None) -> int:
             rec = Recorder(bus, log, args.key or ["vrc/**"])
             rec.start()
             token = bus.declare_alive(keys.alive(args.site, "recorder", args.id))
+            if args.query_map:
+                threading.Thread(target=rec.fetch_map, args=(keys.site_map(args.query_map), stop), daemon=True).start()
             try:
                 stop.wait(args.duration)
             finally:
