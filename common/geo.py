@@ -54,5 +54,5 @@ def yaw_to_heading(yaw_rad: float) -> float:
 
 
 def wrap_angle(a):
-    """Wrap radians to (-pi, pi]."""
+    """Wrap radians to [-pi, pi)."""
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi

@@ -67,8 +67,11 @@ def parse_latency(text: str) -> LinkSpec:
     if "-" in t:
         a, _, b = t.partition("-")
         unit = re.sub(r"[\d.\s]", "", b) or "ms"
-        lo = parse_duration_ns(a if re.search(r"[a-z]", a) else a + unit, what="--latency")
-        hi = parse_duration_ns(b, what="--latency")
+        try:
+            lo = parse_duration_ns(a if re.search(r"[a-z]", a) else a + unit, what="--latency")
+            hi = parse_duration_ns(b, what="--latency")
+        except ConfigError as exc:
+            raise ConfigError(f"--latency: {text!r} is not a range like 50-500ms") from exc
         if hi < lo:
             raise ConfigError(f"--latency: range {text!r} goes backwards")
         return LinkSpec("uniform", lo, hi)
@@ -95,7 +98,11 @@ def parse_link_spec(text: str) -> LinkSpec:
                 else:
                     raise ConfigError(f"link spec: token {tok!r} has the wrong number of arguments")
             else:
-                s = parse_latency(value)
+                try:
+                    s = parse_latency(value)
+                except ConfigError as exc:
+                    raise ConfigError(f"link spec: token {tok!r}: expected fixed(D), uniform(A,B), D or A-B "
+                                      f"with durations like 100ms") from exc
                 kw.update(delay=s.delay, lo_ns=s.lo_ns, hi_ns=s.hi_ns)
         elif name == "loss":
             try:
@@ -108,6 +115,10 @@ def parse_link_spec(text: str) -> LinkSpec:
             kw["fifo"] = value == "true"
         else:
             raise ConfigError(f"link spec: unknown setting {name!r} in token {tok!r} (delay, loss, fifo)")
+        try:
+            LinkSpec(**kw)
+        except ConfigError as exc:
+            raise ConfigError(f"link spec: token {tok!r}: {exc}") from exc
     return LinkSpec(**kw)
 
 

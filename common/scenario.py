@@ -286,7 +286,8 @@ def parse_scenario(data: dict, where: str = "scenario") -> Scenario:
         fixed_yaw = None
         if "pose" in t.data:
             pose = t.get("pose", list)
-            if len(pose) != 3 or not all(isinstance(v, int | float) and math.isfinite(v) for v in pose):
+            if len(pose) != 3 or not all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+                                         for v in pose):
                 raise ConfigError(f"{t.where}.pose: expected [x_m, y_m, heading_deg]")
             path = Polyline([pose[:2]])
             fixed_yaw = heading_to_yaw(float(pose[2]))
@@ -303,6 +304,8 @@ def parse_scenario(data: dict, where: str = "scenario") -> Scenario:
             raise ConfigError(f"{t.where}: needs one of pose, path or route")
         speed = t.get("speed", (list, float), 0.0)
         if isinstance(speed, float):
+            if speed < 0 or speed > 100:
+                raise ConfigError(f"{t.where}.speed: {speed} must be within [0, 100] m/s")
             prof = SpeedProfile((0.0,), (speed,))
         else:
             pts = _points(speed, f"{t.where}.speed")

@@ -304,7 +304,9 @@ def build_site(p: SiteParams) -> Site:
             legal_cols = np.isin(col_lane, lanes)
             q_ref = (lanes[0] + 0.5) * w
             lb = _box_length(p, maneuver, q_ref)
-            m = max(1, int(round(lb / res)))
+            # rows as many as the longest column's arc needs, so no column steps > res
+            longest = max(_box_length(p, maneuver, float(qq)) for qq in q)
+            m = max(1, int(math.ceil(longest / res)))
             s_list, zone, xy, nodes = [], [], [], []
             for k in range(len(d_rows) - 1, -1, -1):  # approach, far to near
                 d = d_rows[k]

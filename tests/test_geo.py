@@ -152,7 +152,7 @@ def test_invalid_origin(lat0, lon0):
         LocalFrame(lat0, lon0)
 
 
-@pytest.mark.xfail(strict=True, reason="wrap_angle documents (-pi, pi] but returns -pi for pi (its range is [-pi, pi))")
 def test_wrap_angle_documented_interval():
-    assert float(wrap_angle(math.pi)) == pytest.approx(math.pi)
-    assert float(wrap_angle(-math.pi)) == pytest.approx(math.pi)
+    assert float(wrap_angle(math.pi)) == pytest.approx(-math.pi)
+    assert float(wrap_angle(-math.pi)) == pytest.approx(-math.pi)
+    assert float(wrap_angle(3 * math.pi / 2)) == pytest.approx(-math.pi / 2)

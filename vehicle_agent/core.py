@@ -201,6 +201,8 @@ class VehicleCore:
     def _accel(self, v_target: float, hazards: list[float], soft: list[float], mode: str) -> float:
         c, v = self.cfg, self.state.v
         a = max(-c.comfort_brake_mps2, min(c.max_accel_mps2, 1.0 * (v_target - v)))
+        if v_target <= 0.0 and v < 0.5:
+            a = -c.comfort_brake_mps2  # finish the stop instead of creeping towards 0
         self.limit_reason = "cruise"
         for dists, cap in ((soft, c.comfort_brake_mps2 * 1.5), (hazards, c.max_brake_mps2)):
             for d in dists:

@@ -9,7 +9,8 @@ events, stops everything cleanly at the scenario's end or on Ctrl-C/SIGTERM
 summaries into ``summary.json`` and prints a short report.
 
 Exit status: 0 when every agent ran and stopped as planned, 1 when one failed,
-2 for a usage or configuration error.
+2 for a usage or configuration error, 130 when interrupted (everything is still
+stopped in order and the summary and MCAP are complete).
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ from common.bus import ZenohBus, client_config
 from common.errors import ConfigError, VrcError
 from common.link import parse_duration_ns, parse_latency
 from common.mcaplog import topic_counts
+from common.messages import Health, decode
 from common.scenario import load_scenario
 
 DEFAULT_LEAD_S = 4.0
@@ -147,6 +149,7 @@ class Launch:
         self.fault_log: list[dict] = []
         self.alive: dict[str, bool] = {}
         self.alive_lock = threading.Lock()
+        self.recorded: dict[str, int] = {}
 
     # -- children --------------------------------------------------------------------
     def _child(self, role: str, agent_id: str, sub: list[str], summary: bool = True) -> Child:
@@ -173,6 +176,37 @@ class Launch:
         if len(parts) >= 5:
             with self.alive_lock:
                 self.alive[f"{parts[3]}/{parts[4]}"] = alive
+
+    def _on_rec_health(self, key: str, payload: bytes) -> None:
+        try:
+            h = decode(payload, expect=Health)
+        except VrcError:
+            return
+        with self.alive_lock:
+            self.recorded = {k.split(":", 1)[1]: v for k, v in h.counters.items() if k.startswith("recorded:")}
+
+    def _wait_recorded(self, timeout_s: float) -> None:
+        """Wait until the recorder reports at least what the agents say they sent."""
+        sent = self._sent_by_agents()
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            with self.alive_lock:
+                rec = dict(self.recorded)
+            if all(rec.get(k, 0) >= v for k, v in sent.items()):
+                return
+            time.sleep(0.05)
+
+    def _sent_by_agents(self) -> dict[str, int]:
+        sent: dict[str, int] = {}
+        for c in self.children:
+            if c.summary_path and c.summary_path.exists() and c.role != "recorder":
+                try:
+                    data = json.loads(c.summary_path.read_text())
+                except json.JSONDecodeError:
+                    continue
+                for k, v in data.get("sent", {}).items():
+                    sent[k] = sent.get(k, 0) + v
+        return sent
 
     def _wait_alive(self, names: list[str], deadline: float) -> list[str]:
         while time.monotonic() < deadline and not self.stop.is_set():
@@ -209,9 +243,11 @@ class Launch:
                 return self._finish(t_start)
             with ZenohBus(client_config([self.endpoint])) as bus:
                 watch = bus.watch_alive("vrc/**", self._on_alive)
+                rec_health = bus.subscribe(keys.health(self.sc.site_id, "recorder", "recorder"), self._on_rec_health)
                 try:
                     return self._run_agents(env, router, t_start)
                 finally:
+                    rec_health.close()
                     watch.close()
         finally:
             for s, h in handlers.items():
@@ -294,7 +330,8 @@ class Launch:
             code = c.wait(STOP_TIMEOUT_S)
             if code not in (0, None) and not c.expected_exit:
                 self.failures.append(f"{c.name} exited with code {code}")
-        time.sleep(0.5)  # let the recorder take the last messages in flight
+        if not self.args.no_record:
+            self._wait_recorded(5.0)  # the last messages in flight reach the recorder
         for role in ("recorder", "router"):
             for c in self.children:
                 if c.role == role:
@@ -308,6 +345,8 @@ class Launch:
             print(self.out)
         else:
             print(render_report(summary))
+        if self.failures == ["interrupted"]:
+            return 130
         return 1 if self.failures else 0
 
     def _summary(self, t0_ns: int | None, wall_s: float) -> dict:

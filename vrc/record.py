@@ -5,7 +5,9 @@ writes it. Each payload is stored as received (``log_time`` = receive time,
 ``publish_time`` = the message's ``sent_ns``, ``sequence`` = its ``seq``). The
 recorder has no link impairment: it sees what was sent. It declares a liveliness
 token (``vrc/<site>/alive/recorder/<id>``) once it is subscribed, so a launcher can
-wait for it before starting the agents.
+wait for it before starting the agents, and publishes its own Health (per-topic
+counts of what it has written, ``recorded:<topic>``) twice a second, so a launcher
+or a test can wait until it has everything instead of sleeping.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from common import keys
 from common.agentmain import DEFAULT_CONNECT, ArgParser, guard, setup_logging, write_summary
 from common.bus import ZenohBus, client_config
 from common.mcaplog import McapLog
+from common.messages import Health
 
 _STOP = object()
 
@@ -42,8 +45,9 @@ def _header(payload: bytes) -> tuple[int, int]:
 class Recorder:
     """Subscribes to key expressions on a bus and writes every sample to an McapLog."""
 
-    def __init__(self, bus, log: McapLog, keyexprs: list[str], max_queue: int = 100_000):
+    def __init__(self, bus, log: McapLog, keyexprs: list[str], max_queue: int = 100_000, own_health: str = ""):
         self.bus, self.log, self.keyexprs = bus, log, keyexprs
+        self.own_health = own_health  # not recorded: it would count itself
         self.q: queue.Queue = queue.Queue(maxsize=max_queue)
         self.dropped = 0
         self.received = collections.Counter()
@@ -56,6 +60,8 @@ class Recorder:
             self._subs.append(self.bus.subscribe(ke, self._on_sample))
 
     def _on_sample(self, key: str, payload: bytes) -> None:
+        if key == self.own_health:
+            return
         try:
             self.q.put_nowait((key, payload, time.time_ns()))
         except queue.Full:
@@ -70,6 +76,12 @@ class Recorder:
             seq, sent = _header(payload)
             self.received[key] += 1
             self.log.write(key, payload, log_time_ns=recv_ns, publish_time_ns=sent or recv_ns, sequence=seq)
+
+    def health(self, seq: int) -> Health:
+        counters = {f"recorded:{k}": v for k, v in dict(self.log.counts).items()}
+        counters["queue_dropped"] = self.dropped
+        return Health(role="recorder", counters=counters, source="recorder", seq=seq, stamp_ns=time.time_ns(),
+                      sent_ns=time.time_ns())
 
     def fetch_map(self, key: str, stop: threading.Event, period_s: float = 1.0) -> None:
         """Query the SiteMap until one reply arrives, and record it like a sample."""
@@ -132,13 +144,20 @@ def main(argv: list[str] | None = None) -> int:
         started = time.time_ns()
         log = McapLog(args.out, metadata=meta)
         with ZenohBus(client_config(args.connect or [DEFAULT_CONNECT])) as bus:
-            rec = Recorder(bus, log, args.key or ["vrc/**"])
+            health_key = keys.health(args.site, "recorder", args.id)
+            rec = Recorder(bus, log, args.key or ["vrc/**"], own_health=health_key)
             rec.start()
             token = bus.declare_alive(keys.alive(args.site, "recorder", args.id))
             if args.query_map:
                 threading.Thread(target=rec.fetch_map, args=(keys.site_map(args.query_map), stop), daemon=True).start()
+            deadline = None if args.duration is None else time.monotonic() + args.duration
             try:
-                stop.wait(args.duration)
+                seq = 0
+                while not stop.wait(0.5):
+                    bus.publish(health_key, rec.health(seq).encode())
+                    seq += 1
+                    if deadline is not None and time.monotonic() >= deadline:
+                        break
             finally:
                 token.close()
                 rec.stop()

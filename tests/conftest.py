@@ -1,0 +1,70 @@
+"""Shared fixtures: free ports, child processes cleaned up by pid, polling waits."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_for(cond, timeout: float, what: str, period: float = 0.02):
+    """Poll ``cond`` until it returns a truthy value or ``timeout`` passes."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        v = cond()
+        if v:
+            return v
+        time.sleep(period)
+    raise AssertionError(f"timed out after {timeout:.0f}s waiting for {what}")
+
+
+class Procs:
+    """Starts `python -m vrc.cli ...` children and makes sure they are gone afterwards."""
+
+    def __init__(self, tmp: Path):
+        self.tmp = tmp
+        self.children: list[subprocess.Popen] = []
+
+    def start(self, *args: str, log: str | None = None) -> subprocess.Popen:
+        out = open(self.tmp / (log or f"proc-{len(self.children)}.log"), "wb")
+        p = subprocess.Popen([sys.executable, "-m", "vrc.cli", *args], stdout=out, stderr=subprocess.STDOUT,
+                             stdin=subprocess.DEVNULL, cwd=REPO, start_new_session=True,
+                             env=dict(os.environ, PYTHONUNBUFFERED="1"))
+        self.children.append(p)
+        return p
+
+    def run(self, *args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-m", "vrc.cli", *args], capture_output=True, text=True,
+                              timeout=timeout, cwd=REPO, stdin=subprocess.DEVNULL)
+
+    def stop_all(self) -> None:
+        for p in self.children:
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in self.children:
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(5)
+
+
+@pytest.fixture
+def procs(tmp_path):
+    pr = Procs(tmp_path)
+    yield pr
+    pr.stop_all()

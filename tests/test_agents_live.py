@@ -1,0 +1,173 @@
+"""Agents and tools started on their own, as a user would on separate hosts, against a
+router process; hostile input to a running cloud agent; Ctrl-C of a launch."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+
+import msgpack
+import pytest
+from mcap.reader import make_reader
+
+from common.bus import ZenohBus
+from common.mcaplog import read_metadata, topic_counts
+from common.messages import Health, ObjectList, VehicleState, decode
+from tests.conftest import REPO, free_port, wait_for
+
+pytestmark = pytest.mark.live
+
+
+@pytest.fixture
+def router(procs, tmp_path):
+    port = free_port()
+    ready = tmp_path / "router.ready"
+    procs.start("router", "--listen", f"tcp/127.0.0.1:{port}", "--ready-file", str(ready), log="router.log")
+    wait_for(ready.exists, 30, "the router")
+    return f"tcp/127.0.0.1:{port}"
+
+
+def alive_watcher(bus: ZenohBus):
+    seen: dict[str, bool] = {}
+    lock = threading.Lock()
+
+    def cb(key, alive):
+        with lock:
+            seen[key] = alive
+
+    bus.watch_alive("vrc/**", cb)
+    return seen
+
+
+def test_record_counts_every_sample_exactly(procs, router, tmp_path):
+    out = tmp_path / "rec.mcap"
+    summ = tmp_path / "rec.json"
+    meta = tmp_path / "meta.json"
+    meta.write_text(json.dumps({"purpose": "test"}))
+    health: list[Health] = []
+
+    def on_health(key, payload):
+        health.append(decode(payload))
+
+    with ZenohBus.connect([router]) as bus:
+        seen = alive_watcher(bus)
+        bus.subscribe("vrc/x1/health/recorder/recorder", on_health)
+        rec = procs.start("record", "-o", str(out), "--connect", router, "--site", "x1", "--key", "vrc/x1/**",
+                          "--metadata", f"run={meta}", "--summary", str(summ), log="rec.log")
+        wait_for(lambda: seen.get("vrc/x1/alive/recorder/recorder"), 30, "the recorder's token")
+        for i in range(300):
+            st = VehicleState(lat_deg=31.0, lon_deg=121.0, heading_deg=0.0, speed_mps=1.0, source="icv-1", seq=i,
+                              stamp_ns=i)
+            bus.publish("vrc/x1/veh/icv-1/state", st.encode())
+        for i in range(7):
+            bus.publish("vrc/x1/rsu/evil/objects", b"\xff\x00garbage")  # recorded as received, not judged
+        bus.publish("vrc/other/veh/icv-1/state", b"another site: not recorded")
+        wait_for(lambda: health and sum(v for k, v in health[-1].counters.items() if k.startswith("recorded:")) >= 307,
+                 20, "the recorder's Health to count 307 samples")
+        rec.send_signal(signal.SIGTERM)
+        assert rec.wait(30) == 0
+    counts = topic_counts(out)
+    assert counts == {"vrc/x1/veh/icv-1/state": 300, "vrc/x1/rsu/evil/objects": 7}
+    assert json.loads(summ.read_text())["counts"] == counts
+    assert read_metadata(out)["run"] == {"purpose": "test"}
+    with open(out, "rb") as fh:
+        seqs = [m.sequence for _, ch, m in make_reader(fh).iter_messages() if ch.topic.endswith("state")]
+    assert seqs == list(range(300))
+
+
+def hostile_payloads() -> list[tuple[str, bytes]]:
+    good = ObjectList(objects=[], source="evil", stamp_ns=0).encode()
+    d = msgpack.unpackb(good)
+    cases = [
+        ("malformed", b"\xc1\xc1\xc1"),
+        ("malformed", msgpack.packb([1, 2, 3])),
+        ("schema", msgpack.packb({**d, "schema": "Nope"})),
+        ("schema", msgpack.packb({**d, "v": 99})),
+        ("schema", VehicleState(lat_deg=0, lon_deg=0, heading_deg=0, speed_mps=0).encode()),  # wrong kind for key
+        ("missing_field", msgpack.packb({k: v for k, v in d.items() if k != "objects"} | {"objects": [{"cls": "car"}]})),
+        ("wrong_type", msgpack.packb({**d, "range_m": "far"})),
+        ("not_finite", msgpack.packb({**d, "range_m": math.nan})),
+        ("out_of_range", msgpack.packb({**d, "sensor_lat_deg": 123.0})),
+        ("oversize", msgpack.packb({**d, "objects": [{}] * 5000})),
+    ]
+    return cases
+
+
+def test_cloud_counts_hostile_input_and_keeps_running(procs, router, tmp_path):
+    summ = tmp_path / "cloud.json"
+    health: list[Health] = []
+    risk_count = [0]
+    lock = threading.Lock()
+
+    def on_health(key, payload):
+        with lock:
+            health.append(decode(payload))
+
+    def on_risk(key, payload):
+        with lock:
+            risk_count[0] += 1
+
+    with ZenohBus.connect([router]) as bus:
+        seen = alive_watcher(bus)
+        bus.subscribe("vrc/x1/health/cloud/cloud", on_health)
+        bus.subscribe("vrc/x1/cloud/risk", on_risk)
+        cloud = procs.start("cloud", "--connect", router, "--summary", str(summ), log="cloud.log")
+        wait_for(lambda: seen.get("vrc/x1/alive/cloud/cloud"), 60, "the cloud agent")
+        cases = hostile_payloads()
+        for _, payload in cases:
+            bus.publish("vrc/x1/rsu/evil/objects", payload)
+        expected: dict[str, int] = {}
+        for reason, _ in cases:
+            expected[reason] = expected.get(reason, 0) + 1
+
+        def rejected_in_health():
+            with lock:
+                if not health:
+                    return None
+                c = health[-1].counters
+            got = {k.split(":", 1)[1]: v for k, v in c.items() if k.startswith("rejected:")}
+            return got if got == expected else None
+
+        wait_for(rejected_in_health, 20, f"Health to count {expected}")
+        with lock:
+            before = risk_count[0]
+        wait_for(lambda: risk_count[0] >= before + 10, 10, "RiskMap to keep flowing")
+        cloud.send_signal(signal.SIGTERM)
+        assert cloud.wait(30) == 0
+    data = json.loads(summ.read_text())
+    assert data["rejected"] == expected
+    assert data["received"] == {}
+
+
+def test_ctrl_c_stops_everything_and_keeps_the_logs(procs, tmp_path):
+    port = free_port()
+    out = tmp_path / "run"
+    launch = subprocess.Popen([sys.executable, "-m", "vrc.cli", "launch", "--duration", "60", "--port", str(port),
+                               "--out", str(out)], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                              stdin=subprocess.DEVNULL)
+    try:
+        wait_for(lambda: (out / "logs" / "router.ready").exists(), 60, "the launch's router")
+        with ZenohBus.connect([f"tcp/127.0.0.1:{port}"]) as bus:
+            seen = alive_watcher(bus)
+            names = ["rsu/rsu-1", "rsu/rsu-2", "cloud/cloud", "veh/icv-1"]
+            wait_for(lambda: all(seen.get(f"vrc/x1/alive/{n}") for n in names), 90, "every agent")
+        launch.send_signal(signal.SIGINT)
+        stdout, _ = launch.communicate(timeout=60)
+    finally:
+        if launch.poll() is None:
+            launch.kill()
+    assert launch.returncode == 130, stdout
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["failures"] == ["interrupted"]
+    for name in ("rsu/rsu-1", "rsu/rsu-2", "cloud/cloud", "veh/icv-1"):
+        a = summary["agents"][name]
+        assert a["exit_code"] == 0 and a["summary"] is not None, name
+        with pytest.raises(ProcessLookupError):
+            os.kill(a["summary"]["pid"], 0)
+    assert summary["mcap"]["complete"], summary["mcap"]["mismatch"]
+    assert sum(topic_counts(out / "traffic.mcap").values()) == summary["mcap"]["messages"] > 0

@@ -1,0 +1,84 @@
+"""The Bus contract, the same tests over the in-process bus and over real zenoh
+(a router in its own process, clients in this one)."""
+
+from __future__ import annotations
+
+import threading
+
+import pytest
+
+from common.bus import VirtualBus, ZenohBus
+from tests.conftest import free_port, wait_for
+
+
+@pytest.fixture(scope="module")
+def router(tmp_path_factory):
+    from tests.conftest import Procs
+
+    tmp = tmp_path_factory.mktemp("router")
+    pr = Procs(tmp)
+    port = free_port()
+    ready = tmp / "ready"
+    pr.start("router", "--listen", f"tcp/127.0.0.1:{port}", "--ready-file", str(ready))
+    wait_for(ready.exists, 30, "the router")
+    yield f"tcp/127.0.0.1:{port}"
+    pr.stop_all()
+
+
+@pytest.fixture(params=["virtual", "zenoh"])
+def two_buses(request):
+    """(publisher side, subscriber side): the same bus twice, or two zenoh sessions."""
+    if request.param == "virtual":
+        b = VirtualBus()
+        yield b, b
+        b.close()
+    else:
+        ep = request.getfixturevalue("router")
+        with ZenohBus.connect([ep]) as a, ZenohBus.connect([ep]) as b:
+            yield a, b
+
+
+def test_publish_reaches_matching_subscribers_only(two_buses):
+    a, b = two_buses
+    got, lock = [], threading.Lock()
+
+    def cb(key, payload):
+        with lock:
+            got.append((key, payload))
+
+    sub = b.subscribe("vrc/x1/rsu/*/objects", cb)
+    wait_for(lambda: (a.publish("vrc/x1/rsu/probe/objects", b"p") or True) and got, 10, "subscription to be active",
+             period=0.1)
+    for i in range(50):
+        a.publish("vrc/x1/rsu/rsu-1/objects", bytes([i]))
+        a.publish("vrc/x1/veh/icv-1/state", b"not for this subscriber")
+    real = lambda: [(k, p) for k, p in got if "probe" not in k]  # noqa: E731
+    wait_for(lambda: len(real()) >= 50, 10, "50 samples")
+    assert [p for _, p in real()] == [bytes([i]) for i in range(50)]  # in order, nothing else
+    assert {k for k, _ in got} <= {"vrc/x1/rsu/rsu-1/objects", "vrc/x1/rsu/probe/objects"}
+    sub.close()
+    sub.close()  # closing twice is fine
+
+
+def test_query_reaches_the_queryable(two_buses):
+    a, b = two_buses
+    q = a.serve("vrc/x1/map", lambda key: b"the map")
+    replies = wait_for(lambda: b.query("vrc/x1/map", timeout_s=1.0), 10, "a reply")
+    assert replies == [("vrc/x1/map", b"the map")]
+    q.close()
+
+
+def test_liveliness_appears_and_disappears(two_buses):
+    a, b = two_buses
+    seen, lock = {}, threading.Lock()
+
+    def cb(key, alive):
+        with lock:
+            seen[key] = alive
+
+    w = b.watch_alive("vrc/x1/alive/**", cb)
+    tok = a.declare_alive("vrc/x1/alive/rsu/rsu-1")
+    wait_for(lambda: seen.get("vrc/x1/alive/rsu/rsu-1") is True, 10, "token to appear")
+    tok.close()
+    wait_for(lambda: seen.get("vrc/x1/alive/rsu/rsu-1") is False, 10, "token to disappear")
+    w.close()
