@@ -47,7 +47,8 @@ def agent_parser(prog: str, description: str, id_help: str, default_id: str | No
     p.add_argument("--site", default=None, help="site id used in key expressions (default: the scenario's site id)")
     p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
                    help=f"zenoh router to connect to, e.g. tcp/HOST:PORT (repeatable; default {DEFAULT_CONNECT})")
-    p.add_argument("--zenoh-config", default=None, metavar="FILE", help="a zenoh json5 config file to start from")
+    p.add_argument("--zenoh-config", default=None, metavar="FILE",
+                   help="a zenoh json5 config file to start from (its connect endpoints stand unless --connect is given)")
     p.add_argument("--t0-ns", type=int, default=None,
                    help="scenario start time t=0 in UTC ns, the same for every process (default: now + 1 s)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
@@ -110,7 +111,8 @@ def run_agent(args: argparse.Namespace, make_core: Callable[[Scenario], object],
     sc = load_for_agent(args)
     core = make_core(sc)
     links = LinkTable(core.role, parse_links(args), seed=args.seed)
-    conf = client_config(args.connect or [DEFAULT_CONNECT], config_file=args.zenoh_config)
+    connect = args.connect or ([] if args.zenoh_config else [DEFAULT_CONNECT])
+    conf = client_config(connect, config_file=args.zenoh_config)
     until = None if args.duration is None else args.t0_ns + int(args.duration * 1e9)
     started = time.time_ns()
     with ZenohBus(conf) as bus:

@@ -171,3 +171,19 @@ def test_ctrl_c_stops_everything_and_keeps_the_logs(procs, tmp_path):
             os.kill(a["summary"]["pid"], 0)
     assert summary["mcap"]["complete"], summary["mcap"]["mismatch"]
     assert sum(topic_counts(out / "traffic.mcap").values()) == summary["mcap"]["messages"] > 0
+
+
+def test_deploy_configs_run_a_router_and_an_agent(procs, tmp_path):
+    """deploy/router.json5 starts a router (listen overridden to a free loopback port)
+    and deploy/client.json5 connects an agent to it (endpoint overridden)."""
+    port = free_port()
+    ready = tmp_path / "ready"
+    procs.start("router", "--config", str(REPO / "deploy" / "router.json5"), "--listen", f"tcp/127.0.0.1:{port}",
+                "--ready-file", str(ready), log="router.log")
+    wait_for(ready.exists, 30, "the router")
+    ep = f"tcp/127.0.0.1:{port}"
+    with ZenohBus.connect([ep]) as bus:
+        seen = alive_watcher(bus)
+        procs.start("roadside", "--id", "rsu-1", "--zenoh-config", str(REPO / "deploy" / "client.json5"),
+                    "--connect", ep, log="rsu.log")
+        wait_for(lambda: seen.get("vrc/x1/alive/rsu/rsu-1"), 60, "the roadside unit via the deploy config")

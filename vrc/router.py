@@ -19,16 +19,19 @@ from common.bus import DEFAULT_PORT, check_endpoint
 from common.errors import BusError, ConfigError
 
 
-def router_config(listen: list[str], connect: list[str] | None = None, config_file: str | None = None) -> zenoh.Config:
+def router_config(listen: list[str] | None, connect: list[str] | None = None, config_file: str | None = None) -> zenoh.Config:
     try:
         conf = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
     except Exception as exc:
         raise ConfigError(f"zenoh config {config_file!r}: {exc}") from exc
     conf.insert_json5("mode", '"router"')
-    conf.insert_json5("listen/endpoints", json.dumps([check_endpoint(e) for e in listen]))
+    if listen or not config_file:  # the file's own listen endpoints stand unless --listen is given
+        listen = listen or [f"tcp/127.0.0.1:{DEFAULT_PORT}"]
+        conf.insert_json5("listen/endpoints", json.dumps([check_endpoint(e) for e in listen]))
     if connect:
         conf.insert_json5("connect/endpoints", json.dumps([check_endpoint(e) for e in connect]))
-    conf.insert_json5("scouting/multicast/enabled", "false")
+    if not config_file:
+        conf.insert_json5("scouting/multicast/enabled", "false")
     return conf
 
 
@@ -36,15 +39,15 @@ def main(argv: list[str] | None = None) -> int:
     p = ArgParser(prog="vrc router", description="Run a zenoh router (embedded, no separate binary) until "
                   "Ctrl-C or SIGTERM.", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
-                   help=f"endpoint to listen on (repeatable; default tcp/127.0.0.1:{DEFAULT_PORT}; "
-                        "use tcp/0.0.0.0:PORT to accept other hosts)")
+                   help=f"endpoint to listen on (repeatable; default: the --config file's, else "
+                        f"tcp/127.0.0.1:{DEFAULT_PORT}; use tcp/0.0.0.0:PORT to accept other hosts)")
     p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", help="another router to link to")
     p.add_argument("--config", default=None, metavar="FILE", help="a zenoh json5 router config to start from")
     p.add_argument("--ready-file", default=None, metavar="FILE", help="write this file once the router listens")
     args = p.parse_args(argv)
 
     def body() -> int:
-        conf = router_config(args.listen or [f"tcp/127.0.0.1:{DEFAULT_PORT}"], args.connect, args.config)
+        conf = router_config(args.listen, args.connect, args.config)
         stop = threading.Event()
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: stop.set())
@@ -57,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
             if args.ready_file:
                 with open(args.ready_file, "w") as fh:
                     fh.write(str(session.zid()))
-            print(f"router {session.zid()} listening on {', '.join(args.listen or ['tcp/127.0.0.1:7447'])}",
+            print(f"router {session.zid()} listening on {', '.join(args.listen or ['(see config)'])}",
                   file=sys.stderr, flush=True)
             while not stop.wait(0.5):
                 pass
