@@ -1,0 +1,107 @@
+"""Two hosts for real: Linux network namespaces joined by a veth pair. Host A runs
+the router, the recorder and the cloud; host B the roadside units and the vehicle.
+B's agents reach A only over the veth link (A's loopback is not B's).
+
+Needs root and iproute2 (`ip netns`); skipped where either is missing."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from common.mcaplog import topic_counts
+from tests.conftest import REPO, wait_for
+
+pytestmark = pytest.mark.live
+
+ADDR_A, ADDR_B = "10.231.77.1", "10.231.77.2"  # inside our own namespaces only
+PORT = 7447
+
+
+def ip(*args: str) -> None:
+    subprocess.run(["ip", *args], check=True, capture_output=True, timeout=20)
+
+
+@pytest.fixture
+def hosts():
+    if os.geteuid() != 0 or shutil.which("ip") is None:
+        pytest.skip("needs root and iproute2 for network namespaces")
+    a, b = f"vrcA{os.getpid()}", f"vrcB{os.getpid()}"
+    try:
+        ip("netns", "add", a)
+        ip("netns", "add", b)
+    except subprocess.CalledProcessError as exc:
+        for ns in (a, b):
+            subprocess.run(["ip", "netns", "del", ns], capture_output=True)
+        pytest.skip(f"cannot create network namespaces here: {exc.stderr.decode().strip()}")
+    try:
+        ip("link", "add", f"va{os.getpid() % 10000}", "type", "veth", "peer", "name", f"vb{os.getpid() % 10000}")
+        ip("link", "set", f"va{os.getpid() % 10000}", "netns", a)
+        ip("link", "set", f"vb{os.getpid() % 10000}", "netns", b)
+        for ns, dev, addr in ((a, f"va{os.getpid() % 10000}", ADDR_A), (b, f"vb{os.getpid() % 10000}", ADDR_B)):
+            ip("-n", ns, "addr", "add", f"{addr}/30", "dev", dev)
+            ip("-n", ns, "link", "set", dev, "up")
+            ip("-n", ns, "link", "set", "lo", "up")
+        yield a, b
+    finally:
+        for ns in (a, b):
+            subprocess.run(["ip", "netns", "del", ns], capture_output=True)
+
+
+def test_agents_on_two_hosts(hosts, tmp_path):
+    a, b = hosts
+    ep = f"tcp/{ADDR_A}:{PORT}"
+    t0 = time.time_ns() + 12_000_000_000
+    duration = 12.0
+    children: list[subprocess.Popen] = []
+
+    def start(ns: str, name: str, *args: str) -> subprocess.Popen:
+        log = open(tmp_path / f"{name}.log", "wb")
+        p = subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, "-m", "vrc.cli", *args], cwd=REPO,
+                             stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                             env=dict(os.environ, PYTHONUNBUFFERED="1"))
+        children.append(p)
+        return p
+
+    common = ["--connect", ep, "--t0-ns", str(t0), "--duration", str(duration), "--latency", "100ms"]
+    try:
+        start(a, "router", "router", "--listen", ep, "--ready-file", str(tmp_path / "ready"))
+        wait_for((tmp_path / "ready").exists, 30, "the router on host A")
+        rec = start(a, "recorder", "record", "-o", str(tmp_path / "a.mcap"), "--connect", ep, "--site", "x1",
+                    "--key", "vrc/x1/**")
+        agents = [
+            start(a, "cloud", "cloud", *common, "--summary", str(tmp_path / "cloud.json")),
+            start(b, "rsu-1", "roadside", "--id", "rsu-1", *common, "--summary", str(tmp_path / "rsu-1.json")),
+            start(b, "rsu-2", "roadside", "--id", "rsu-2", *common, "--summary", str(tmp_path / "rsu-2.json")),
+            start(b, "icv-1", "vehicle", "--id", "icv-1", *common, "--summary", str(tmp_path / "icv-1.json")),
+        ]
+        for p in agents:  # each stops by itself after --duration
+            assert p.wait(timeout=duration + 60) == 0
+        rec.send_signal(signal.SIGTERM)
+        assert rec.wait(30) == 0
+    finally:
+        for p in children:
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in children:
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    veh = json.loads((tmp_path / "icv-1.json").read_text())
+    cloud = json.loads((tmp_path / "cloud.json").read_text())
+    assert veh["core"]["collided"] is False
+    assert [m["mode"] for m in veh["core"]["mode_timeline"]][:1] == ["cooperative"]
+    assert veh["received"].get("vrc/x1/veh/icv-1/path", 0) > 50  # paths crossed from host A to host B
+    assert cloud["received"].get("vrc/x1/rsu/rsu-1/objects", 0) > 50  # detections crossed from B to A
+    counts = topic_counts(tmp_path / "a.mcap")
+    # the recorder is stopped as soon as the agents exit, without waiting for its own
+    # count (that exactness is tested in test_agents_live); the last few may be in flight
+    assert counts["vrc/x1/veh/icv-1/state"] >= veh["sent"]["vrc/x1/veh/icv-1/state"] - 5
