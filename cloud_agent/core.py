@@ -18,6 +18,7 @@ from cloud_agent import fusion
 from cloud_agent.planner import PlannerConfig, plan
 from cloud_agent.risk import RiskConfig, compute_risk, eta_to_uint8, static_layer, to_uint8
 from common import keys
+from common.config import from_table
 from common.errors import ConfigError
 from common.geo import LocalFrame
 from common.messages import Intention, Message, ObjectList, PlannedPath, RiskMap, SiteMap, VehicleState, pack_f32
@@ -38,19 +39,21 @@ class CloudConfig:
     risk: RiskConfig = field(default_factory=RiskConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
 
+    def __post_init__(self):
+        for name in ("rate_hz", "max_input_age_s", "gate_m", "ego_gate_m", "path_validity_s", "clock_skew_s"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v <= 0:
+                raise ConfigError(f"cloud.{name}: expected a positive number, got {v!r}")
+
     @classmethod
     def from_dict(cls, d: dict) -> CloudConfig:
+        """Build from a scenario's ``[cloud]`` table (with ``[cloud.risk]``, ``[cloud.planner]``)."""
+        if not isinstance(d, dict):
+            return from_table(cls, d, "cloud")  # raises: not a table
         d = dict(d)
         risk = RiskConfig.from_dict(d.pop("risk", {}))
         planner = PlannerConfig.from_dict(d.pop("planner", {}))
-        known = {"rate_hz", "max_input_age_s", "gate_m", "ego_gate_m", "path_validity_s", "clock_skew_s"}
-        bad = set(d) - known
-        if bad:
-            raise ConfigError(f"cloud: unknown key(s) {', '.join(sorted(bad))}")
-        for k, v in d.items():
-            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v <= 0:
-                raise ConfigError(f"cloud.{k}: expected a positive number, got {v!r}")
-        return cls(risk=risk, planner=planner, **{k: float(v) for k, v in d.items()})
+        return from_table(cls, d, "cloud", risk=risk, planner=planner)
 
 
 class CloudCore:

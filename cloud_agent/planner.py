@@ -24,12 +24,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.interpolate import make_interp_spline
 from scipy.ndimage import gaussian_filter1d
 
+from common.config import from_table
 from common.errors import ConfigError
 from common.sitemap import Route
 
@@ -85,14 +86,7 @@ class PlannerConfig:
     @classmethod
     def from_dict(cls, d: Mapping) -> PlannerConfig:
         """Build from the keys of a ``[cloud.planner]`` TOML table; unknown keys are rejected."""
-        if not isinstance(d, Mapping):
-            raise ConfigError(f"cloud.planner must be a table, got {type(d).__name__}")
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise ConfigError(f"cloud.planner: unknown key(s) {', '.join(map(repr, unknown))} "
-                              f"(known: {', '.join(sorted(known))})")
-        return cls(**d)
+        return from_table(cls, d, "cloud.planner")
 
 
 @dataclass

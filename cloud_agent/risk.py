@@ -17,11 +17,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.spatial import cKDTree
 
+from common.config import from_table
 from common.errors import ConfigError
 from common.sitemap import StaticFactor
 
@@ -92,14 +93,7 @@ class RiskConfig:
     @classmethod
     def from_dict(cls, d: Mapping) -> RiskConfig:
         """Build from the keys of a ``[cloud.risk]`` TOML table; unknown keys are rejected."""
-        if not isinstance(d, Mapping):
-            raise ConfigError(f"cloud.risk must be a table, got {type(d).__name__}")
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise ConfigError(f"cloud.risk: unknown key(s) {', '.join(map(repr, unknown))} "
-                              f"(known: {', '.join(sorted(known))})")
-        return cls(**d)
+        return from_table(cls, d, "cloud.risk")
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,7 @@ from __future__ import annotations
 import re
 
 from common.errors import ConfigError
-from common.messages import SCHEMAS, Health, Intention, ObjectList, PlannedPath, RiskMap, SiteMap, VehicleState
+from common.messages import Health, Intention, ObjectList, PlannedPath, RiskMap, SiteMap, VehicleState
 
 ROOT = "vrc"
 _ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")

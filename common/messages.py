@@ -21,7 +21,7 @@ from typing import Any, ClassVar
 import msgpack
 import numpy as np
 
-from common.errors import DecodeError, FieldError, MalformedError, SchemaError
+from common.errors import FieldError, MalformedError, SchemaError
 
 MAX_PAYLOAD_BYTES = 4 * 1024 * 1024
 MAX_OBJECTS = 2000

@@ -25,8 +25,9 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from common import keys
+from common.config import from_table
 from common.errors import ConfigError
-from common.geo import LocalFrame, heading_to_yaw, yaw_to_heading
+from common.geo import LocalFrame, yaw_to_heading
 from common.geometry import Polyline, box_corners, polygon_distance
 from common.messages import Intention, Message, PlannedPath, RiskMap, VehicleState
 from common.scenario import ActorState, Scenario
@@ -58,22 +59,19 @@ class VehicleConfig:
     recover_after_s: float = 0.5
     intent_period_s: float = 1.0
 
+    def __post_init__(self):
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
+                raise ConfigError(f"vehicle.{f.name}: expected a non-negative number, got {v!r}")
+        if self.rate_hz <= 0 or self.max_brake_mps2 <= 0:
+            raise ConfigError("vehicle.rate_hz and vehicle.max_brake_mps2 must be > 0")
+        ModeConfig(self.degrade_after_s, self.minimal_risk_after_s, self.recover_after_s)
+
     @classmethod
     def from_dict(cls, d: dict) -> VehicleConfig:
-        names = {f.name for f in fields(cls)}
-        bad = set(d) - names
-        if bad:
-            raise ConfigError(f"vehicle: unknown key(s) {', '.join(sorted(bad))}")
-        out = {}
-        for k, v in d.items():
-            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
-                raise ConfigError(f"vehicle.{k}: expected a non-negative number, got {v!r}")
-            out[k] = float(v)
-        cfg = cls(**out)
-        ModeConfig(cfg.degrade_after_s, cfg.minimal_risk_after_s, cfg.recover_after_s)
-        if cfg.rate_hz <= 0 or cfg.max_brake_mps2 <= 0:
-            raise ConfigError("vehicle.rate_hz and vehicle.max_brake_mps2 must be > 0")
-        return cfg
+        """Build from the keys of a scenario's ``[vehicle]`` table."""
+        return from_table(cls, d, "vehicle")
 
 
 class VehicleCore:
@@ -296,9 +294,3 @@ class VehicleCore:
             "rejected_layout": self.rejected_layout,
         }
 
-
-def heading_of(yaw: float) -> float:
-    return yaw_to_heading(yaw)
-
-
-__all__ = ["VehicleConfig", "VehicleCore", "heading_to_yaw"]

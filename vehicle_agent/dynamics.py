@@ -8,6 +8,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from common.geometry import Polyline
 
 DEFAULT_WHEELBASE_M = 2.7
@@ -43,7 +45,7 @@ def pure_pursuit(s: BicycleState, path: Polyline, lookahead_m: float, wheelbase_
     if s_here + lookahead_m > path.length:  # past the end: aim along the last segment
         extra = s_here + lookahead_m - path.length
         yaw_end = path.yaw_at(path.length)
-        target = target + extra * __import__("numpy").array([math.cos(yaw_end), math.sin(yaw_end)])
+        target = target + extra * np.array([math.cos(yaw_end), math.sin(yaw_end)])
     dx, dy = target[0] - s.x, target[1] - s.y
     alpha = math.atan2(dy, dx) - s.yaw
     ld = max(math.hypot(dx, dy), 1e-3)

@@ -30,9 +30,9 @@ class ModeConfig:
 
     def __post_init__(self):
         if not (0 < self.degrade_after_s < self.minimal_risk_after_s):
-            raise ConfigError("vehicle.modes: need 0 < degrade_after_s < minimal_risk_after_s")
+            raise ConfigError("vehicle: need 0 < degrade_after_s < minimal_risk_after_s")
         if self.recover_after_s < 0:
-            raise ConfigError("vehicle.modes.recover_after_s must be >= 0")
+            raise ConfigError("vehicle.recover_after_s must be >= 0")
 
 
 class ModeMachine:

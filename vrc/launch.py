@@ -29,6 +29,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from cloud_agent.core import CloudConfig
 from common import keys
 from common.agentmain import ArgParser, guard
 from common.bus import ZenohBus, client_config
@@ -37,6 +38,7 @@ from common.link import parse_duration_ns, parse_latency
 from common.mcaplog import topic_counts
 from common.messages import Health, decode
 from common.scenario import load_scenario
+from vehicle_agent.core import VehicleConfig
 
 DEFAULT_LEAD_S = 4.0
 STOP_TIMEOUT_S = 15.0
@@ -138,6 +140,8 @@ class Launch:
             parse_latency(args.latency)
         if not (0.0 <= args.drop <= 1.0):
             raise ConfigError(f"--drop {args.drop} is not a probability in [0, 1]")
+        CloudConfig.from_dict(self.sc.cloud)  # a bad [cloud] or [vehicle] table fails here, not in a child
+        VehicleConfig.from_dict(self.sc.vehicle)
         self.faults = sorted((parse_fault(f) for f in args.fault), key=lambda f: f.at_s)
         self.port = args.port or free_port()
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
@@ -270,7 +274,7 @@ class Launch:
                                                        self.endpoint, "--site", site, "--key", f"vrc/{site}/**", "--query-map", site,
                                                        "--metadata", f"run={self.out / 'config.json'}"])
             rec.start(env)
-            missing = self._wait_alive([f"recorder/recorder"], time.monotonic() + 30.0)
+            missing = self._wait_alive(["recorder/recorder"], time.monotonic() + 30.0)
             if missing:
                 self.failures.append("recorder did not come up (see logs/recorder-recorder.log)")
                 return self._finish(t_start)
