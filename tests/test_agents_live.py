@@ -187,3 +187,44 @@ def test_deploy_configs_run_a_router_and_an_agent(procs, tmp_path):
         procs.start("roadside", "--id", "rsu-1", "--zenoh-config", str(REPO / "deploy" / "client.json5"),
                     "--connect", ep, log="rsu.log")
         wait_for(lambda: seen.get("vrc/x1/alive/rsu/rsu-1"), 60, "the roadside unit via the deploy config")
+
+
+def _pids_with(*needles: str) -> list[int]:
+    out = []
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                cmd = open(f"/proc/{d}/cmdline", "rb").read().replace(b"\0", b" ").decode(errors="replace")
+            except OSError:
+                continue
+            if all(n in cmd for n in needles):
+                out.append(int(d))
+    return out
+
+
+def test_launch_reports_an_agent_that_dies_unexpectedly(procs, tmp_path):
+    port = free_port()
+    out = tmp_path / "run"
+    launch = subprocess.Popen([sys.executable, "-m", "vrc.cli", "launch", "--duration", "60", "--port", str(port),
+                               "--out", str(out)], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                              stdin=subprocess.DEVNULL)
+    try:
+        wait_for(lambda: (out / "logs" / "router.ready").exists(), 60, "the launch's router")
+        with ZenohBus.connect([f"tcp/127.0.0.1:{port}"]) as bus:
+            seen = alive_watcher(bus)
+            names = ["rsu/rsu-1", "rsu/rsu-2", "cloud/cloud", "veh/icv-1"]
+            wait_for(lambda: all(seen.get(f"vrc/x1/alive/{n}") for n in names), 90, "every agent")
+        pids = _pids_with("vrc.cli roadside", "--id rsu-2", f":{port}")
+        assert len(pids) == 1, pids
+        os.kill(pids[0], signal.SIGKILL)  # not announced to the launcher as a fault
+        stdout, _ = launch.communicate(timeout=60)
+    finally:
+        if launch.poll() is None:
+            launch.kill()
+    assert launch.returncode == 1, stdout
+    summary = json.loads((out / "summary.json").read_text())
+    assert any("rsu/rsu-2 exited unexpectedly with code -9" in f for f in summary["failures"]), summary["failures"]
+    assert b"rsu/rsu-2 exited unexpectedly" in stdout
+    # everything else was still stopped cleanly and flushed its summary
+    for name in ("rsu/rsu-1", "cloud/cloud", "veh/icv-1"):
+        assert summary["agents"][name]["exit_code"] == 0 and summary["agents"][name]["summary"], name

@@ -289,7 +289,14 @@ class Launch:
         ready_s = time.time_ns() / 1e9 - (t0_ns / 1e9 - self.args.lead)
         self.ready_s = round(ready_s, 3)
         if missing:
-            self.failures.append(f"not connected: {', '.join(missing)}")
+            for c in agents:
+                if c.name in missing and not c.alive():
+                    c.expected_exit = True  # reported here, not again as a stop failure
+                    self.failures.append(f"{c.name} exited during start-up with code {c.proc.returncode}"
+                                         f" (see logs/{c.role}-{c.agent_id}.log)")
+            silent = [c.name for c in agents if c.name in missing and c.alive()]
+            if silent:
+                self.failures.append(f"not connected: {', '.join(silent)}")
             return self._finish(t_start, t0_ns)
         if time.time_ns() > t0_ns:
             self.failures.append(f"agents were ready only {ready_s:.1f}s after start, after t0 (raise --lead)")
