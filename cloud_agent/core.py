@@ -72,6 +72,7 @@ class CloudCore:
         self.states: dict[str, VehicleState] = {}
         self.intents: dict[str, Intention] = {}
         self.last_risk: np.ndarray | None = None
+        self._site_map: SiteMap | None = None
         self.counters = {"stale_inputs": 0, "future_inputs": 0, "egos_removed": 0, "plans": 0, "plans_stopped": 0}
         self.frames = 0
 
@@ -91,7 +92,10 @@ class CloudCore:
             self.intents[src] = msg
 
     def site_map(self, now_ns: int) -> SiteMap:
-        return self.map.to_message(source=self.agent_id, stamp_ns=now_ns)
+        """The SiteMap answer (built once: it runs in a zenoh query callback)."""
+        if self._site_map is None:
+            self._site_map = self.map.to_message(source=self.agent_id, stamp_ns=now_ns)
+        return self._site_map
 
     def _fresh(self, msgs: dict, now_ns: int) -> dict:
         out = {}

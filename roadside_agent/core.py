@@ -19,6 +19,9 @@ from common.scenario import ActorState, Scenario
 from common.sensing import SensorSpec, sense
 
 
+CLOCK_SKEW_NS = 500_000_000  # VehicleStates stamped further in the future are ignored
+
+
 def object_id(name: str) -> int:
     """A stable numeric id for an actor name (what a tracker would assign)."""
     return zlib.crc32(name.encode()) & 0x7FFFFFFF
@@ -41,11 +44,15 @@ class RoadsideCore:
         self.vehicles: dict[str, tuple[VehicleState, float, float]] = {}
         self.frames = 0
         self.detections = 0
+        self.rejected_future = 0
 
     def subscriptions(self) -> list[str]:
         return [keys.all_veh_states(self.site)]
 
     def on_message(self, key: str, msg: Message, now_ns: int) -> None:
+        if msg.stamp_ns > now_ns + CLOCK_SKEW_NS:
+            self.rejected_future += 1
+            return
         if isinstance(msg, VehicleState):
             x, y = self.frame.to_local(msg.lat_deg, msg.lon_deg)
             self.vehicles[msg.source or keys.id_from_key(key)] = (msg, float(x), float(y))
@@ -78,4 +85,4 @@ class RoadsideCore:
         return [(keys.rsu_objects(self.site, self.agent_id), msg)]
 
     def summary(self) -> dict:
-        return {"frames": self.frames, "detections": self.detections}
+        return {"frames": self.frames, "detections": self.detections, "rejected_future": self.rejected_future}
