@@ -22,8 +22,8 @@ from pathlib import Path
 
 from common.bus import DEFAULT_PORT, ZenohBus, client_config
 from common.clock import WallClock
-from common.errors import ConfigError, VrcError
-from common.link import LinkSpec, LinkTable, parse_latency, parse_link_spec, vehicle_cloud_links
+from common.errors import VrcError
+from common.link import LinkSpec, LinkTable, resolve_links
 from common.runner import AgentRunner
 from common.scenario import Scenario, load_scenario
 
@@ -57,25 +57,19 @@ def agent_parser(prog: str, description: str, id_help: str, default_id: str | No
                    help="receive-side vehicle-cloud latency: fixed '100ms' or uniform range '50-500ms'")
     p.add_argument("--drop", type=float, default=0.0, metavar="P", help="receive-side vehicle-cloud drop probability")
     p.add_argument("--link", action="append", default=[], metavar="'SND->RCV: SPEC'",
-                   help="a receive-side link, e.g. 'rsu->cloud: delay=fixed(10ms) loss=0.01'")
+                   help="a receive-side link, replacing the scenario's, e.g. 'veh->cloud: delay=uniform(50ms,500ms) "
+                        "loss=ge(0.05,0.5)' (delay fixed/uniform/normal/gamma, corr, loss P or ge(p,r[,bad[,good]]), "
+                        "outage, dup, fifo)")
+    p.add_argument("--outage", action="append", default=[], metavar="'SND->RCV: T1-T2'",
+                   help="scenario-time windows in which a link carries nothing, e.g. 'cloud->veh: 8s-11s'")
     p.add_argument("--seed", type=int, default=None, help="seed of noise and link impairment (default: the scenario's)")
     p.add_argument("--summary", default=None, metavar="FILE", help="write this agent's summary JSON here on exit")
     p.add_argument("--log-level", default="warning", choices=["debug", "info", "warning", "error"], help="log level")
     return p
 
 
-def parse_links(args: argparse.Namespace) -> dict[str, LinkSpec]:
-    if not (0.0 <= args.drop <= 1.0):
-        raise ConfigError(f"--drop: {args.drop} is not a probability in [0, 1]")
-    specs = vehicle_cloud_links(parse_latency(args.latency) if args.latency else None, args.drop)
-    for text in args.link:
-        name, colon, spec = text.partition(":")
-        name = name.strip().replace(" ", "")
-        snd, arrow, rcv = name.partition("->")
-        if not colon or not arrow or not snd or not rcv:
-            raise ConfigError(f"--link {text!r}: expected 'SENDER->RECEIVER: SPEC', e.g. 'veh->cloud: delay=100ms'")
-        specs[name] = parse_link_spec(spec)
-    return specs
+def parse_links(args: argparse.Namespace, sc: Scenario | None = None) -> dict[str, LinkSpec]:
+    return resolve_links(sc.links if sc else None, args.latency, args.drop, args.link, args.outage)
 
 
 def load_for_agent(args: argparse.Namespace) -> Scenario:
@@ -110,7 +104,7 @@ def run_agent(args: argparse.Namespace, make_core: Callable[[Scenario], object],
         signal.signal(sig, on_signal)
     sc = load_for_agent(args)
     core = make_core(sc)
-    links = LinkTable(core.role, parse_links(args), seed=args.seed)
+    links = LinkTable(core.role, parse_links(args, sc), seed=args.seed, t0_ns=args.t0_ns)
     connect = args.connect or ([] if args.zenoh_config else [DEFAULT_CONNECT])
     conf = client_config(connect, config_file=args.zenoh_config)
     until = None if args.duration is None else args.t0_ns + int(args.duration * 1e9)

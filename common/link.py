@@ -1,28 +1,55 @@
-"""Receiver-side link impairment: delay, drop, FIFO, seeded and counted.
+"""Receiver-side link impairment: delay, loss, outages, duplication, reordering;
+seeded and counted.
 
 A link is what one receiver sees of one sender role (``veh->cloud``, ``cloud->veh``,
 ``rsu->cloud``, ...). The same code runs in live zenoh runs and in virtual time:
-:meth:`Link.admit` takes the receive time and returns the delivery time, or ``None``
-when the message is dropped.
+:meth:`Link.deliveries` takes the receive time and returns the delivery times (none
+when the message is lost, two when it is duplicated).
 
-Spec syntax (one token per setting)::
+Models
+------
+Delay (``lo_ns``/``hi_ns`` mean different things per model):
 
-    delay=fixed(100ms)  delay=uniform(50ms,500ms)  delay=100ms  delay=50-500ms
-    loss=0.05           fifo=true
+=========  ==========================  ============================================
+``fixed``  ``fixed(D)``                always D (lo = hi = D)
+``uniform`` ``uniform(A,B)``           uniform on [A, B] (lo = A, hi = B)
+``normal`` ``normal(M,S)``             normal, mean M, sd S, truncated at 0 (lo = M, hi = S)
+``gamma``  ``gamma(MIN,MEAN)``         MIN + Gamma(shape 2, scale (MEAN-MIN)/2), mean MEAN;
+                                       Eclipse MOSAIC's GammaRandomDelay (lo = MIN, hi = MEAN)
+=========  ==========================  ============================================
+
+``corr=C`` correlates each delay with the previous one as netem does: the uniform
+random number that drives the model is ``(1-C)*u + C*previous``. (As in netem, this
+also narrows the spread of the delays; the mean stays.)
+
+Loss: ``loss=P`` independent; ``loss=ge(p,r[,loss_bad[,loss_good]])`` Gilbert-Elliott
+(p: good->bad, r: bad->good per message; loss probability in each state, defaults 1
+and 0); ``outage=8s-11s[,15s-16s]`` windows of scenario time in which the link
+carries nothing. ``dup=P`` delivers a second copy (its own delay). ``fifo=false``
+lets later messages overtake earlier ones; by default a link is FIFO.
+
+Spec syntax, one token per setting::
+
+    delay=uniform(50ms,500ms) corr=0.25 loss=ge(0.05,0.5) outage=8s-11s dup=0.01 fifo=true
 """
 
 from __future__ import annotations
 
+import math
 import random
 import re
+import statistics
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.special import gammaincinv
 
 from common.errors import ConfigError
 
 _DUR = re.compile(r"^\s*(\d+(?:\.\d+)?)\s*(ns|us|ms|s)?\s*$")
 _UNIT_NS = {"ns": 1, "us": 1_000, "ms": 1_000_000, "s": 1_000_000_000}
+DELAY_MODELS = ("fixed", "uniform", "normal", "gamma")
+_STD_NORMAL = statistics.NormalDist()
 
 
 def parse_duration_ns(text: str, *, default_unit: str = "ms", what: str = "duration") -> int:
@@ -33,34 +60,70 @@ def parse_duration_ns(text: str, *, default_unit: str = "ms", what: str = "durat
     return int(round(float(m.group(1)) * _UNIT_NS[m.group(2) or default_unit]))
 
 
+def _prob(v: float) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and 0.0 <= v <= 1.0
+
+
 @dataclass(frozen=True)
 class LinkSpec:
-    """Delay model ``fixed`` (lo_ns) or ``uniform`` (lo_ns..hi_ns), drop probability, FIFO."""
+    """One link's impairment (see the module docstring for the models)."""
 
     delay: str = "fixed"
     lo_ns: int = 0
     hi_ns: int = 0
     loss: float = 0.0
     fifo: bool = True
+    corr: float = 0.0
+    ge: tuple[float, float, float, float] | None = None  # (p, r, loss_bad, loss_good)
+    outages: tuple[tuple[float, float], ...] = ()  # scenario seconds [start, end)
+    dup: float = 0.0
 
     def __post_init__(self):
-        if self.delay not in ("fixed", "uniform"):
-            raise ConfigError(f"link delay model {self.delay!r} is not one of fixed, uniform")
-        if self.lo_ns < 0 or self.hi_ns < self.lo_ns:
-            raise ConfigError(f"link delay range {self.lo_ns}..{self.hi_ns} ns is not valid")
-        if not (0.0 <= self.loss <= 1.0):
-            raise ConfigError(f"link loss {self.loss} must be within [0, 1]")
+        if self.delay not in DELAY_MODELS:
+            raise ConfigError(f"link delay model {self.delay!r} is not one of {', '.join(DELAY_MODELS)}")
+        if self.lo_ns < 0 or self.hi_ns < 0:
+            raise ConfigError("link delays must be >= 0")
+        if self.delay in ("fixed", "uniform", "gamma") and self.hi_ns < self.lo_ns:
+            what = {"fixed": "delay", "uniform": "range", "gamma": "mean below its minimum"}[self.delay]
+            raise ConfigError(f"link {self.delay} {what} {self.lo_ns / 1e6:g}..{self.hi_ns / 1e6:g} ms is not valid")
+        for name in ("loss", "corr", "dup"):
+            if not _prob(getattr(self, name)):
+                raise ConfigError(f"link {name} {getattr(self, name)} must be within [0, 1]")
+        if self.corr >= 1.0:
+            raise ConfigError("link corr must be below 1 (1 would repeat the first delay forever)")
+        if self.ge is not None and (len(self.ge) != 4 or not all(_prob(v) for v in self.ge)):
+            raise ConfigError(f"link ge{self.ge} needs probabilities p, r, loss_bad, loss_good in [0, 1]")
+        for a, b in self.outages:
+            if not (0 <= a < b):
+                raise ConfigError(f"link outage {a:g}s-{b:g}s must start at or after 0 and end after it starts")
 
     @property
     def is_ideal(self) -> bool:
-        return self.hi_ns == 0 and self.loss == 0.0
+        return (self.hi_ns == 0 and self.lo_ns == 0 and self.loss == 0.0 and self.ge is None
+                and not self.outages and self.dup == 0.0)
 
     def describe(self) -> str:
-        d = (f"fixed({self.lo_ns / 1e6:g}ms)" if self.delay == "fixed"
-             else f"uniform({self.lo_ns / 1e6:g}ms,{self.hi_ns / 1e6:g}ms)")
-        return f"delay={d} loss={self.loss:g}" + ("" if self.fifo else " fifo=false")
+        ms = lambda ns: f"{ns / 1e6:g}ms"  # noqa: E731
+        d = {"fixed": f"fixed({ms(self.lo_ns)})", "uniform": f"uniform({ms(self.lo_ns)},{ms(self.hi_ns)})",
+             "normal": f"normal({ms(self.lo_ns)},{ms(self.hi_ns)})",
+             "gamma": f"gamma({ms(self.lo_ns)},{ms(self.hi_ns)})"}[self.delay]
+        parts = [f"delay={d}"]
+        if self.corr:
+            parts.append(f"corr={self.corr:g}")
+        if self.ge is not None:
+            parts.append("loss=ge(" + ",".join(f"{v:g}" for v in self.ge) + ")")
+        else:
+            parts.append(f"loss={self.loss:g}")
+        if self.outages:
+            parts.append("outage=" + ",".join(f"{a:g}s-{b:g}s" for a, b in self.outages))
+        if self.dup:
+            parts.append(f"dup={self.dup:g}")
+        if not self.fifo:
+            parts.append("fifo=false")
+        return " ".join(parts)
 
 
+# --------------------------------------------------------------------------- parsing
 def parse_latency(text: str) -> LinkSpec:
     """``--latency`` value: '100ms' (fixed) or '50-500ms' (uniform)."""
     t = str(text).strip()
@@ -79,42 +142,90 @@ def parse_latency(text: str) -> LinkSpec:
     return LinkSpec("fixed", lo, lo)
 
 
+def _call(value: str, tok: str) -> tuple[str, list[str]] | None:
+    m = re.match(r"^([a-z]+)\((.*)\)$", value)
+    if not m:
+        return None
+    return m.group(1), [a.strip() for a in m.group(2).split(",") if a.strip()]
+
+
+def _number(text: str, tok: str, what: str) -> float:
+    try:
+        v = float(text)
+    except ValueError as exc:
+        raise ConfigError(f"link spec: token {tok!r}: {what} {text!r} is not a number") from exc
+    if not math.isfinite(v):
+        raise ConfigError(f"link spec: token {tok!r}: {what} must be finite")
+    return v
+
+
+def parse_outages(text: str, where: str) -> tuple[tuple[float, float], ...]:
+    """'8s-11s,15s-16.5s' -> ((8.0, 11.0), (15.0, 16.5)) scenario seconds."""
+    out = []
+    for part in str(text).split(","):
+        a, sep, b = part.strip().partition("-")
+        if not sep:
+            raise ConfigError(f"{where}: {part.strip()!r} is not a window like 8s-11s")
+        lo = parse_duration_ns(a, default_unit="s", what=where) / 1e9
+        hi = parse_duration_ns(b, default_unit="s", what=where) / 1e9
+        if hi <= lo:
+            raise ConfigError(f"{where}: window {part.strip()!r} ends before it starts")
+        out.append((lo, hi))
+    return tuple(out)
+
+
+def _parse_delay(value: str, tok: str) -> dict:
+    call = _call(value, tok)
+    if call is None:
+        try:
+            s = parse_latency(value)
+        except ConfigError as exc:
+            raise ConfigError(f"link spec: token {tok!r}: expected fixed(D), uniform(A,B), normal(M,S), "
+                              f"gamma(MIN,MEAN), D or A-B with durations like 100ms") from exc
+        return dict(delay=s.delay, lo_ns=s.lo_ns, hi_ns=s.hi_ns)
+    name, args = call
+    arity = {"fixed": 1, "uniform": 2, "normal": 2, "gamma": 2}
+    if name not in arity:
+        raise ConfigError(f"link spec: token {tok!r}: unknown delay model {name!r} ({', '.join(DELAY_MODELS)})")
+    if len(args) != arity[name]:
+        raise ConfigError(f"link spec: token {tok!r}: {name} takes {arity[name]} duration(s)")
+    ns = [parse_duration_ns(a, what=f"link spec token {tok!r}") for a in args]
+    return dict(delay=name, lo_ns=ns[0], hi_ns=ns[-1])
+
+
+def _parse_loss(value: str, tok: str) -> dict:
+    call = _call(value, tok)
+    if call is None:
+        return dict(loss=_number(value, tok, "loss"), ge=None)
+    name, args = call
+    if name != "ge" or not 2 <= len(args) <= 4:
+        raise ConfigError(f"link spec: token {tok!r}: expected a probability or ge(p,r[,loss_bad[,loss_good]])")
+    v = [_number(a, tok, "ge argument") for a in args] + [1.0, 0.0][len(args) - 2:]
+    return dict(ge=tuple(v), loss=0.0)
+
+
 def parse_link_spec(text: str) -> LinkSpec:
-    """Parse 'delay=uniform(50ms,500ms) loss=0.05 fifo=true'."""
+    """Parse 'delay=uniform(50ms,500ms) loss=ge(0.05,0.5) outage=8s-11s fifo=true'."""
     kw: dict = {}
     for tok in str(text).split():
         name, eq, value = tok.partition("=")
         if not eq:
             raise ConfigError(f"link spec: token {tok!r} is not name=value")
         if name == "delay":
-            m = re.match(r"^(fixed|uniform)\((.*)\)$", value)
-            if m:
-                args = [a for a in m.group(2).split(",") if a.strip()]
-                ns = [parse_duration_ns(a, what=f"link spec token {tok!r}") for a in args]
-                if m.group(1) == "fixed" and len(ns) == 1:
-                    kw.update(delay="fixed", lo_ns=ns[0], hi_ns=ns[0])
-                elif m.group(1) == "uniform" and len(ns) == 2:
-                    kw.update(delay="uniform", lo_ns=ns[0], hi_ns=ns[1])
-                else:
-                    raise ConfigError(f"link spec: token {tok!r} has the wrong number of arguments")
-            else:
-                try:
-                    s = parse_latency(value)
-                except ConfigError as exc:
-                    raise ConfigError(f"link spec: token {tok!r}: expected fixed(D), uniform(A,B), D or A-B "
-                                      f"with durations like 100ms") from exc
-                kw.update(delay=s.delay, lo_ns=s.lo_ns, hi_ns=s.hi_ns)
+            kw.update(_parse_delay(value, tok))
         elif name == "loss":
-            try:
-                kw["loss"] = float(value)
-            except ValueError as exc:
-                raise ConfigError(f"link spec: token {tok!r}: loss must be a probability") from exc
+            kw.update(_parse_loss(value, tok))
+        elif name in ("corr", "dup"):
+            kw[name] = _number(value, tok, name)
+        elif name == "outage":
+            kw["outages"] = kw.get("outages", ()) + parse_outages(value, f"link spec token {tok!r}")
         elif name == "fifo":
             if value not in ("true", "false"):
                 raise ConfigError(f"link spec: token {tok!r}: fifo must be true or false")
             kw["fifo"] = value == "true"
         else:
-            raise ConfigError(f"link spec: unknown setting {name!r} in token {tok!r} (delay, loss, fifo)")
+            raise ConfigError(f"link spec: unknown setting {name!r} in token {tok!r} "
+                              f"(delay, corr, loss, outage, dup, fifo)")
         try:
             LinkSpec(**kw)
         except ConfigError as exc:
@@ -122,45 +233,121 @@ def parse_link_spec(text: str) -> LinkSpec:
     return LinkSpec(**kw)
 
 
+def parse_link_arg(text: str) -> tuple[str, LinkSpec]:
+    """``--link 'veh->cloud: delay=100ms'`` -> ('veh->cloud', spec)."""
+    name, colon, spec = str(text).partition(":")
+    name = name.strip().replace(" ", "")
+    snd, arrow, rcv = name.partition("->")
+    if not colon or not arrow or not snd or not rcv:
+        raise ConfigError(f"--link {text!r}: expected 'SENDER->RECEIVER: SPEC', e.g. 'veh->cloud: delay=100ms'")
+    return name, parse_link_spec(spec)
+
+
+def parse_outage_arg(text: str) -> tuple[str, tuple[tuple[float, float], ...]]:
+    """``--outage 'cloud->veh: 8s-11s'`` -> ('cloud->veh', ((8.0, 11.0),))."""
+    name, colon, windows = str(text).partition(":")
+    name = name.strip().replace(" ", "")
+    if not colon or "->" not in name:
+        raise ConfigError(f"--outage {text!r}: expected 'SENDER->RECEIVER: 8s-11s'")
+    return name, parse_outages(windows, f"--outage {text!r}")
+
+
+# --------------------------------------------------------------------------- the link
 @dataclass
 class Link:
-    """One impaired link at one receiver. Deterministic for a given seed."""
+    """One impaired link at one receiver. Deterministic for a given seed.
+
+    ``t0_ns`` is the scenario start, for outage windows."""
 
     name: str
     spec: LinkSpec
     seed: int = 0
+    t0_ns: int = 0
     offered: int = 0
     delivered: int = 0
-    dropped: int = 0
+    dropped_loss: int = 0
+    dropped_outage: int = 0
+    duplicated: int = 0
     _delays_ns: list = field(default_factory=list)
     _last_ns: int = 0
+    _last_u: float | None = None
+    _bad: bool = False
 
     def __post_init__(self):
         self._rng = random.Random(f"{self.seed}:{self.name}")
 
-    def admit(self, recv_ns: int) -> int | None:
-        """Delivery time for a message received at ``recv_ns``, or None if dropped."""
+    @property
+    def dropped(self) -> int:
+        return self.dropped_loss + self.dropped_outage
+
+    def _lost(self) -> bool:
+        s = self.spec
+        if s.ge is not None:
+            p, r, loss_bad, loss_good = s.ge
+            self._bad = (self._rng.random() >= r) if self._bad else (self._rng.random() < p)
+            return self._rng.random() < (loss_bad if self._bad else loss_good)
+        return s.loss > 0.0 and self._rng.random() < s.loss
+
+    def draw_delay_ns(self) -> int:
+        """One delay from the model (correlated with the previous one if corr > 0)."""
+        s = self.spec
+        if s.delay == "fixed":
+            return s.lo_ns
+        u = self._rng.random()
+        if s.corr and self._last_u is not None:
+            u = (1.0 - s.corr) * u + s.corr * self._last_u
+        self._last_u = u
+        if s.delay == "uniform":
+            return int(s.lo_ns + u * (s.hi_ns - s.lo_ns))
+        if s.delay == "normal":
+            if s.hi_ns == 0:
+                return s.lo_ns
+            mu, sd = s.lo_ns, s.hi_ns
+            p0 = _STD_NORMAL.cdf(-mu / sd)  # inverse transform of the normal truncated at 0
+            q = min(max(p0 + u * (1.0 - p0), 1e-12), 1.0 - 1e-12)
+            return max(0, int(mu + sd * _STD_NORMAL.inv_cdf(q)))
+        scale = (s.hi_ns - s.lo_ns) / 2.0  # gamma: shape 2, so the mean is MIN + 2 * scale
+        return int(s.lo_ns + scale * float(gammaincinv(2.0, min(u, 1.0 - 1e-12))))
+
+    def deliveries(self, recv_ns: int) -> list[int]:
+        """Delivery times [ns] of a message received at ``recv_ns`` ([] = dropped)."""
         self.offered += 1
         s = self.spec
-        if s.loss > 0.0 and self._rng.random() < s.loss:
-            self.dropped += 1
-            return None
-        d = s.lo_ns if s.delay == "fixed" else int(self._rng.uniform(s.lo_ns, s.hi_ns))
-        t = recv_ns + d
-        if s.fifo:
-            t = max(t, self._last_ns)
-            self._last_ns = t
-        self.delivered += 1
-        if len(self._delays_ns) < 100_000:
-            self._delays_ns.append(t - recv_ns)
-        return t
+        if s.outages:
+            t = (recv_ns - self.t0_ns) / 1e9
+            if any(a <= t < b for a, b in s.outages):
+                self.dropped_outage += 1
+                return []
+        if self._lost():
+            self.dropped_loss += 1
+            return []
+        copies = 2 if s.dup > 0.0 and self._rng.random() < s.dup else 1
+        self.duplicated += copies - 1
+        out = []
+        for _ in range(copies):
+            t = recv_ns + self.draw_delay_ns()
+            if s.fifo:
+                t = max(t, self._last_ns)
+                self._last_ns = t
+            out.append(t)
+            self.delivered += 1
+            if len(self._delays_ns) < 100_000:
+                self._delays_ns.append(t - recv_ns)
+        return out
+
+    def admit(self, recv_ns: int) -> int | None:
+        """The first delivery time, or None when dropped (see :meth:`deliveries`)."""
+        d = self.deliveries(recv_ns)
+        return d[0] if d else None
 
     def stats(self) -> dict:
         arr = np.asarray(self._delays_ns, dtype=np.float64) / 1e6
-        out = {"spec": self.spec.describe(), "offered": self.offered, "delivered": self.delivered, "dropped": self.dropped}
+        out = {"spec": self.spec.describe(), "offered": self.offered, "delivered": self.delivered,
+               "dropped": self.dropped, "dropped_loss": self.dropped_loss, "dropped_outage": self.dropped_outage,
+               "duplicated": self.duplicated}
         if len(arr):
-            out.update(delay_p50_ms=float(np.percentile(arr, 50)), delay_p99_ms=float(np.percentile(arr, 99)),
-                       delay_max_ms=float(arr.max()))
+            out.update(delay_p50_ms=float(np.percentile(arr, 50)), delay_p90_ms=float(np.percentile(arr, 90)),
+                       delay_p99_ms=float(np.percentile(arr, 99)), delay_max_ms=float(arr.max()))
         return out
 
 
@@ -182,18 +369,22 @@ def sender_role(key: str) -> str:
 class LinkTable:
     """The links of one receiver, by sender role. Unlisted senders get an ideal link."""
 
-    def __init__(self, receiver_role: str, specs: dict[str, LinkSpec] | None = None, seed: int = 0):
+    def __init__(self, receiver_role: str, specs: dict[str, LinkSpec] | None = None, seed: int = 0, t0_ns: int = 0):
         self.receiver = receiver_role
         self.seed = seed
         self.links: dict[str, Link] = {}
         for name, spec in (specs or {}).items():
             snd, _, rcv = name.partition("->")
             if rcv == receiver_role and not spec.is_ideal:
-                self.links[snd] = Link(name, spec, seed)
+                self.links[snd] = Link(name, spec, seed, t0_ns)
+
+    def deliveries(self, key: str, recv_ns: int) -> list[int]:
+        link = self.links.get(sender_role(key))
+        return [recv_ns] if link is None else link.deliveries(recv_ns)
 
     def admit(self, key: str, recv_ns: int) -> int | None:
-        link = self.links.get(sender_role(key))
-        return recv_ns if link is None else link.admit(recv_ns)
+        d = self.deliveries(key, recv_ns)
+        return d[0] if d else None
 
     def stats(self) -> dict:
         return {link.name: link.stats() for link in self.links.values()}
@@ -210,3 +401,30 @@ def vehicle_cloud_links(latency: LinkSpec | None, drop: float = 0.0, rsu_delay: 
     if rsu_delay is not None:
         specs["rsu->cloud"] = rsu_delay
     return specs
+
+
+def merge_links(base: dict[str, LinkSpec], links: list[str], outages: list[str]) -> dict[str, LinkSpec]:
+    """Apply ``--link`` (replaces that link) then ``--outage`` (adds windows) to ``base``."""
+    out = dict(base)
+    for text in links:
+        name, spec = parse_link_arg(text)
+        out[name] = spec
+    for text in outages:
+        name, windows = parse_outage_arg(text)
+        cur = out.get(name, LinkSpec())
+        out[name] = LinkSpec(cur.delay, cur.lo_ns, cur.hi_ns, cur.loss, cur.fifo, cur.corr, cur.ge,
+                             cur.outages + windows, cur.dup)
+    return out
+
+
+def resolve_links(scenario_links: dict[str, LinkSpec] | None, latency: str | None = None, drop: float = 0.0,
+                  links: list[str] | None = None, outages: list[str] | None = None) -> dict[str, LinkSpec]:
+    """Every link of a run, in order of precedence: the scenario's ``[links]`` table,
+    then ``--latency``/``--drop`` (both vehicle-cloud directions), then each
+    ``--link`` (replaces that link), then each ``--outage`` (adds windows)."""
+    if not _prob(drop):
+        raise ConfigError(f"--drop: {drop} is not a probability in [0, 1]")
+    out = dict(scenario_links or {})
+    lat = None if latency in (None, "none") else parse_latency(latency)
+    out.update(vehicle_cloud_links(lat, drop))
+    return merge_links(out, list(links or []), list(outages or []))

@@ -136,12 +136,12 @@ class AgentRunner:
     def step(self) -> None:
         now = self.clock.now_ns()
         for key, payload, recv_ns in self.inbox.drain():
-            due = self.links.admit(key, recv_ns)
-            if due is None:
+            times = self.links.deliveries(key, recv_ns)
+            if not times:
                 self.dropped_by_link += 1
-                continue
-            self._n += 1
-            heapq.heappush(self._pending, (due, self._n, key, payload))
+            for due in times:
+                self._n += 1
+                heapq.heappush(self._pending, (due, self._n, key, payload))
         while self._pending and self._pending[0][0] <= now:
             _, _, key, payload = heapq.heappop(self._pending)
             self._deliver(key, payload, now)
@@ -191,6 +191,12 @@ class AgentRunner:
         counters["inbox_overflow"] = self.inbox.overflow
         counters["link_dropped"] = self.dropped_by_link
         values = {}
+        for name, st in self.links.stats().items():
+            for k in ("offered", "delivered", "dropped_loss", "dropped_outage", "duplicated"):
+                counters[f"link:{name}:{k}"] = st[k]
+            for k in ("delay_p50_ms", "delay_p90_ms", "delay_max_ms"):
+                if k in st:
+                    values[f"link:{name}:{k}"] = st[k]
         if self.tick_ms:
             ticks = sorted(self.tick_ms)
             values["tick_ms_p50"] = ticks[len(ticks) // 2]

@@ -118,6 +118,7 @@ class Scenario:
     icvs: list[IcvSpec]
     cloud: dict[str, Any] = field(default_factory=dict)
     vehicle: dict[str, Any] = field(default_factory=dict)
+    links: dict[str, Any] = field(default_factory=dict)  # "snd->rcv" -> common.link.LinkSpec
     source: str = ""
     _site: Site | None = None
 
@@ -341,6 +342,25 @@ def parse_scenario(data: dict, where: str = "scenario") -> Scenario:
         raise ConfigError(f"{where}: duplicate id(s) {', '.join(sorted(dup))}")
     cloud = top.get("cloud", dict, {})
     vehicle = top.get("vehicle", dict, {})
+    links = _links(top.get("links", dict, {}), f"{where}.links")
     top.done()
     return Scenario(name=name, duration_s=duration, seed=seed, site_params=params, rsus=rsus, actors=actors,
-                    icvs=icvs, cloud=dict(cloud), vehicle=dict(vehicle))
+                    icvs=icvs, cloud=dict(cloud), vehicle=dict(vehicle), links=links)
+
+
+def _links(table: dict, where: str) -> dict:
+    """``[links]``: "SENDER->RECEIVER" = "delay=... loss=... outage=..." (common.link syntax)."""
+    from common.link import parse_link_spec
+
+    out = {}
+    for name, text in table.items():
+        snd, arrow, rcv = str(name).partition("->")
+        if not arrow or not snd or not rcv:
+            raise ConfigError(f"{where}: key {name!r} is not SENDER->RECEIVER, e.g. \"veh->cloud\"")
+        if not isinstance(text, str):
+            raise ConfigError(f"{where}.{name}: expected a link spec string like \"delay=100ms loss=0.01\"")
+        try:
+            out[name] = parse_link_spec(text)
+        except ConfigError as exc:
+            raise ConfigError(f"{where}.{name}: {exc}") from exc
+    return out

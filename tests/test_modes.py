@@ -27,10 +27,11 @@ def test_starts_degraded():
     assert m.transitions == []
 
 
-def test_no_data_at_start_up_stays_degraded():
+def test_no_data_at_start_up_degraded_then_minimal_risk():
+    """Never any data: degraded until minimal_risk_after_s since the first update."""
     m = ModeMachine(CFG)
-    assert run(m, [(t, None) for t in (0.0, 1.0, 5.0, 30.0)]) == ["degraded"] * 4
-    assert m.transitions == []
+    assert run(m, [(t, None) for t in (10.0, 11.0, 13.0, 13.05, 30.0)]) == ["degraded"] * 3 + ["minimal_risk"] * 2
+    assert m.transitions == [(ns(13.05), "minimal_risk", "no data")]
 
 
 def test_becomes_cooperative_only_after_recover_time():

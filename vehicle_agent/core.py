@@ -146,7 +146,7 @@ class VehicleCore:
         mode = self.modes.update(now_ns, self.data_age_s(now_ns))
         t = self.scenario_time(now_ns)
         if t >= 0 and self.last_tick_ns is not None:
-            dt = min((now_ns - self.last_tick_ns) / 1e9, 0.2)
+            dt = min((now_ns - max(self.last_tick_ns, self.t0_ns)) / 1e9, 0.2)  # the scene starts at t0
             if dt > 0:
                 self._drive(mode, t, dt)
         self.last_tick_ns = now_ns
@@ -198,11 +198,14 @@ class VehicleCore:
 
     def _accel(self, v_target: float, hazards: list[float], soft: list[float], mode: str) -> float:
         c, v = self.cfg, self.state.v
-        a = max(-c.comfort_brake_mps2, min(c.max_accel_mps2, 1.0 * (v_target - v)))
-        if v_target <= 0.0 and v < 0.5:
-            a = -c.comfort_brake_mps2  # finish the stop instead of creeping towards 0
+        if v > v_target + 0.05:
+            a = -c.comfort_brake_mps2  # down to the target (a cap, a stop) at a comfortable rate
+        else:
+            a = max(-c.comfort_brake_mps2, min(c.max_accel_mps2, 1.0 * (v_target - v)))
         self.limit_reason = "cruise"
-        for dists, cap in ((soft, c.comfort_brake_mps2 * 1.5), (hazards, c.max_brake_mps2)):
+        # a stop point (the end of a path that stops short) must not be passed either:
+        # both kinds may brake up to the limit; they start gently, when v^2/2d > 0.3
+        for dists, cap in ((soft, c.max_brake_mps2), (hazards, c.max_brake_mps2)):
             for d in dists:
                 if d <= 0.05:
                     need = c.max_brake_mps2 if v > 0 else 0.0
@@ -212,7 +215,7 @@ class VehicleCore:
                     brake = min(cap, max(need * 1.2, 0.0))
                     if -brake < a:
                         a = -brake
-                        self.limit_reason = "hazard" if cap == c.max_brake_mps2 else "path_end"
+                        self.limit_reason = "hazard" if dists is hazards else "path_end"
                     if d <= 1.0 and v < 1.0:
                         a = min(a, -v / 0.1)  # hold the stop
         return max(a, -c.max_brake_mps2)

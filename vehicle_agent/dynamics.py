@@ -29,7 +29,8 @@ def step(s: BicycleState, accel_mps2: float, steer_rad: float, dt_s: float,
     """Advance the kinematic bicycle model (centre-referenced, no slip) by ``dt_s``.
     Speed never goes negative (no reversing)."""
     steer = max(-max_steer_rad, min(max_steer_rad, steer_rad))
-    v_new = max(0.0, s.v + accel_mps2 * dt_s)
+    v_new = s.v + accel_mps2 * dt_s
+    v_new = 0.0 if v_new < 1e-9 else v_new  # no reversing, and no float dust at a stop
     v_mid = 0.5 * (s.v + v_new)
     beta = math.atan(0.5 * math.tan(steer))
     x = s.x + v_mid * math.cos(s.yaw + beta) * dt_s

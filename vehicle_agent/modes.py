@@ -9,6 +9,10 @@ RiskMap and PlannedPath stamps, against the vehicle's own clock):
   3 s horizon: nothing the cloud said still covers the present);
 * back to ``cooperative`` only after the data has stayed fresh for
   ``recover_after_s`` (hysteresis against flapping on a lossy link).
+
+A vehicle starts ``degraded``. If no usable data arrives at all, it goes to
+``minimal_risk`` once ``minimal_risk_after_s`` have passed since its first update;
+from ``minimal_risk`` it only leaves for ``cooperative`` (through the same recovery).
 """
 
 from __future__ import annotations
@@ -40,11 +44,20 @@ class ModeMachine:
         self.cfg = cfg
         self.mode = start_mode
         self._fresh_since_ns: int | None = None
+        self._first_ns: int | None = None
+        self._had_data = False
         self.transitions: list[tuple[int, str, str]] = []  # (now_ns, mode, reason)
 
     def update(self, now_ns: int, data_age_s: float | None) -> str:
         """Feed the current data age (None = never had usable data); returns the mode."""
         c = self.cfg
+        if self._first_ns is None:
+            self._first_ns = now_ns
+        if data_age_s is None:  # no data: as old as the uptime, or lost altogether after some
+            data_age_s_eff = float("inf") if self._had_data else (now_ns - self._first_ns) / 1e9
+        else:
+            self._had_data = True
+            data_age_s_eff = data_age_s
         fresh = data_age_s is not None and data_age_s <= c.degrade_after_s
         if fresh:
             if self._fresh_since_ns is None:
@@ -58,9 +71,8 @@ class ModeMachine:
         else:
             if fresh and (now_ns - self._fresh_since_ns) / 1e9 >= c.recover_after_s:
                 new = "cooperative"
-            elif self.mode == "degraded" and (data_age_s is None or data_age_s > c.minimal_risk_after_s):
-                if self.transitions or data_age_s is not None:  # never demote before any data at start-up
-                    new = "minimal_risk"
+            elif self.mode == "degraded" and data_age_s_eff > c.minimal_risk_after_s:
+                new = "minimal_risk"
         if new != self.mode:
             reason = "no data" if data_age_s is None else f"data age {data_age_s:.2f}s"
             self.transitions.append((now_ns, new, reason))

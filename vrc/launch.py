@@ -5,8 +5,20 @@ roadside unit, the cloud agent and every vehicle with one shared ``t0``. It wait
 until each agent's liveliness token is seen (not a sleep), supervises the children
 (a child that dies unexpectedly is reported and fails the run), applies ``--fault``
 events, stops everything cleanly at the scenario's end or on Ctrl-C/SIGTERM
-(agents first, so the recorder still hears their last messages), collects the
+(agents first, then it waits until the recorder holds what they sent), collects the
 summaries into ``summary.json`` and prints a short report.
+
+Faults (``ACTION:TARGET@T``, T in scenario seconds; TARGET a role such as ``cloud``,
+``rsu`` or ``router``, or an agent id such as ``rsu-2``):
+
+==========  ==========================================================
+``kill``    SIGKILL (a crash: no summary, no goodbye)
+``term``    SIGTERM (a clean stop)
+``stop``    SIGSTOP (frozen: sockets stay open, nothing is sent)
+``cont``    SIGCONT (thawed)
+``start``   start it again (after kill/term), same flags, a new instance
+``restart`` SIGKILL, then start again at once
+==========  ==========================================================
 
 Exit status: 0 when every agent ran and stopped as planned, 1 when one failed,
 2 for a usage or configuration error, 130 when interrupted (everything is still
@@ -34,7 +46,7 @@ from common import keys
 from common.agentmain import ArgParser, guard
 from common.bus import ZenohBus, client_config
 from common.errors import ConfigError, VrcError
-from common.link import parse_duration_ns, parse_latency
+from common.link import parse_duration_ns, resolve_links
 from common.mcaplog import topic_counts
 from common.messages import Health, decode
 from common.scenario import load_scenario
@@ -42,25 +54,47 @@ from vehicle_agent.core import VehicleConfig
 
 DEFAULT_LEAD_S = 4.0
 STOP_TIMEOUT_S = 15.0
+FAULT_ACTIONS = ("kill", "term", "stop", "cont", "start", "restart")
+REACTION_WINDOW_S = 10.0
 
 
 @dataclass
 class Child:
+    """One supervised process. Each (re)start is a new instance with its own summary file."""
+
     name: str  # e.g. "rsu/rsu-1"
     role: str
     agent_id: str
     argv: list[str]
     log_path: Path
-    summary_path: Path | None
+    summary_dir: Path | None
     proc: subprocess.Popen | None = None
     expected_exit: bool = False
     exit_code: int | None = None
+    instance: int = 0
     events: list[str] = field(default_factory=list)
+    exit_codes: list[int] = field(default_factory=list)
+
+    def summary_path(self, instance: int) -> Path | None:
+        if self.summary_dir is None:
+            return None
+        suffix = "" if instance <= 1 else f".{instance}"
+        return self.summary_dir / f"{self.role}-{self.agent_id}{suffix}.json"
+
+    def summary_paths(self) -> list[Path]:
+        return [p for i in range(1, self.instance + 1) if (p := self.summary_path(i)) is not None]
 
     def start(self, env: dict) -> None:
+        self.instance += 1
+        argv = list(self.argv)
+        summ = self.summary_path(self.instance)
+        if summ is not None:
+            argv += ["--summary", str(summ)]
         self.log_fh = open(self.log_path, "ab")
-        self.proc = subprocess.Popen(self.argv, stdout=self.log_fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+        self.proc = subprocess.Popen(argv, stdout=self.log_fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                      env=env, start_new_session=True)
+        self.expected_exit = False
+        self.exit_code = None
 
     def alive(self) -> bool:
         return self.proc is not None and self.proc.poll() is None
@@ -72,7 +106,8 @@ class Child:
             except ProcessLookupError:
                 pass
 
-    def wait(self, timeout: float) -> int | None:
+    def reap(self, timeout: float) -> int | None:
+        """Wait for the current instance to end (SIGKILL after ``timeout``)."""
         if self.proc is None:
             return None
         try:
@@ -81,22 +116,25 @@ class Child:
             self.proc.kill()
             self.exit_code = self.proc.wait(5)
             self.events.append(f"did not stop within {timeout:.0f}s: killed")
+        self.exit_codes.append(self.exit_code)
         self.log_fh.close()
+        self.proc = None
         return self.exit_code
 
 
 @dataclass(frozen=True)
 class Fault:
-    action: str  # kill | stop | cont
-    target: str  # role or id, e.g. cloud, rsu-2, icv-1
+    action: str
+    target: str  # role or id, e.g. cloud, rsu-2, icv-1, router
     at_s: float
     text: str
 
 
 def parse_fault(text: str) -> Fault:
-    m = re.match(r"^(kill|stop|cont):([A-Za-z0-9_.-]+)@(.+)$", text.strip())
-    if not m:
-        raise ConfigError(f"--fault {text!r}: expected ACTION:TARGET@TIME, e.g. kill:cloud@6s (actions: kill, stop, cont)")
+    m = re.match(r"^([a-z]+):([A-Za-z0-9_.-]+)@(.+)$", text.strip())
+    if not m or m.group(1) not in FAULT_ACTIONS:
+        raise ConfigError(f"--fault {text!r}: expected ACTION:TARGET@TIME, e.g. kill:cloud@6s "
+                          f"(actions: {', '.join(FAULT_ACTIONS)})")
     at = parse_duration_ns(m.group(3), default_unit="s", what=f"--fault {text!r}") / 1e9
     return Fault(m.group(1), m.group(2), at, text)
 
@@ -112,8 +150,14 @@ def build_parser() -> ArgParser:
                   "roadside units, cloud agent and vehicles; record everything to MCAP and summarise.",
                   formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("scenario", nargs="?", default="occluded-pedestrian", help="scenario file or built-in name")
-    p.add_argument("--latency", default="100ms", help="vehicle-cloud latency, both directions: '100ms' or '50-500ms'; '0' for none")
+    p.add_argument("--latency", default=None,
+                   help="vehicle-cloud latency, both directions: '100ms' or '50-500ms' (default: the scenario's "
+                        "[links], else none)")
     p.add_argument("--drop", type=float, default=0.0, metavar="P", help="vehicle-cloud drop probability, both directions")
+    p.add_argument("--link", action="append", default=[], metavar="'SND->RCV: SPEC'",
+                   help="one link's impairment, e.g. 'veh->cloud: delay=uniform(50ms,500ms) loss=ge(0.05,0.5)'")
+    p.add_argument("--outage", action="append", default=[], metavar="'SND->RCV: T1-T2'",
+                   help="a window of scenario time in which a link carries nothing, e.g. 'cloud->veh: 8s-11s'")
     p.add_argument("--seed", type=int, default=None, help="seed (default: the scenario's)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="scenario seconds to run (default: the scenario's)")
     p.add_argument("--out", default=None, metavar="DIR", help="run folder (default: runs/<scenario>-<time>)")
@@ -121,8 +165,8 @@ def build_parser() -> ArgParser:
     p.add_argument("--lead", type=float, default=DEFAULT_LEAD_S, metavar="S",
                    help="seconds between starting the agents and t0, for them to connect")
     p.add_argument("--fault", action="append", default=[], metavar="ACTION:TARGET@T",
-                   help="inject a fault at scenario time T: kill (SIGKILL), stop (SIGSTOP), cont (SIGCONT); "
-                        "e.g. kill:cloud@6s")
+                   help=f"inject a fault at scenario time T ({', '.join(FAULT_ACTIONS)}), e.g. kill:cloud@6s, "
+                        "start:cloud@9s, stop:rsu-2@4s, restart:router@12s")
     p.add_argument("--no-record", action="store_true", help="do not run the MCAP recorder")
     p.add_argument("--quiet", action="store_true", help="print only the run folder")
     return p
@@ -136,10 +180,7 @@ class Launch:
         self.duration = self.sc.duration_s if args.duration is None else args.duration
         if self.duration <= 0:
             raise ConfigError(f"--duration {self.duration} must be > 0")
-        if args.latency not in ("0", "none"):
-            parse_latency(args.latency)
-        if not (0.0 <= args.drop <= 1.0):
-            raise ConfigError(f"--drop {args.drop} is not a probability in [0, 1]")
+        self.links = resolve_links(self.sc.links, args.latency, args.drop, args.link, args.outage)
         CloudConfig.from_dict(self.sc.cloud)  # a bad [cloud] or [vehicle] table fails here, not in a child
         VehicleConfig.from_dict(self.sc.vehicle)
         self.faults = sorted((parse_fault(f) for f in args.fault), key=lambda f: f.at_s)
@@ -154,25 +195,31 @@ class Launch:
         self.alive: dict[str, bool] = {}
         self.alive_lock = threading.Lock()
         self.recorded: dict[str, int] = {}
+        self.env = dict(os.environ, PYTHONUNBUFFERED="1")
+        self.ready_s: float | None = None
+        targets = {"router"} | {r.id for r in self.sc.rsus} | {v.id for v in self.sc.icvs} | {"rsu", "veh", "cloud"}
+        for f in self.faults:
+            if f.target not in targets:
+                raise ConfigError(f"--fault {f.text!r}: no target {f.target!r} (have: {', '.join(sorted(targets))})")
 
     # -- children --------------------------------------------------------------------
     def _child(self, role: str, agent_id: str, sub: list[str], summary: bool = True) -> Child:
-        name = f"{role}/{agent_id}"
-        summ = self.out / "agents" / f"{role}-{agent_id}.json" if summary else None
-        argv = [sys.executable, "-m", "vrc.cli", *sub]
-        if summ:
-            argv += ["--summary", str(summ)]
-        c = Child(name, role, agent_id, argv, self.out / "logs" / f"{role}-{agent_id}.log", summ)
+        c = Child(f"{role}/{agent_id}", role, agent_id, [sys.executable, "-m", "vrc.cli", *sub],
+                  self.out / "logs" / f"{role}-{agent_id}.log", self.out / "agents" if summary else None)
         self.children.append(c)
         return c
 
     def _agent_argv(self, sub: str, agent_id: str, t0_ns: int) -> list[str]:
         argv = [sub, "--id", agent_id, "--scenario", self.sc.source, "--connect", self.endpoint,
                 "--t0-ns", str(t0_ns), "--seed", str(self.seed)]
-        if self.args.latency not in ("0", "none"):
+        if self.args.latency:
             argv += ["--latency", self.args.latency]
         if self.args.drop:
             argv += ["--drop", str(self.args.drop)]
+        for text in self.args.link:
+            argv += ["--link", text]
+        for text in self.args.outage:
+            argv += ["--outage", text]
         return argv
 
     def _on_alive(self, key: str, alive: bool) -> None:
@@ -200,14 +247,22 @@ class Launch:
                 return
             time.sleep(0.05)
 
+    def _summaries(self, c: Child) -> list[dict]:
+        out = []
+        for p in c.summary_paths():
+            if p.exists():
+                try:
+                    out.append(json.loads(p.read_text()))
+                except json.JSONDecodeError:
+                    pass
+        return out
+
     def _sent_by_agents(self) -> dict[str, int]:
         sent: dict[str, int] = {}
         for c in self.children:
-            if c.summary_path and c.summary_path.exists() and c.role != "recorder":
-                try:
-                    data = json.loads(c.summary_path.read_text())
-                except json.JSONDecodeError:
-                    continue
+            if c.role == "recorder":
+                continue
+            for data in self._summaries(c):
                 for k, v in data.get("sent", {}).items():
                     sent[k] = sent.get(k, 0) + v
         return sent
@@ -230,9 +285,8 @@ class Launch:
         for sub in ("logs", "agents"):
             (self.out / sub).mkdir(parents=True, exist_ok=True)
         shutil.copy(self.sc.source, self.out / "scenario.toml")
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
         config = {"scenario": self.sc.name, "seed": self.seed, "duration_s": self.duration,
-                  "latency": self.args.latency, "drop": self.args.drop, "faults": [f.text for f in self.faults],
+                  "links": {k: v.describe() for k, v in self.links.items()}, "faults": [f.text for f in self.faults],
                   "router": self.endpoint, "site": self.sc.site_id, "origin_lat_deg": self.sc.site_params.origin_lat_deg,
                   "origin_lon_deg": self.sc.site_params.origin_lon_deg}
         (self.out / "config.json").write_text(json.dumps({k: str(v) for k, v in config.items()}, indent=2))
@@ -241,7 +295,7 @@ class Launch:
         try:
             router = self._child("router", "router", ["router", "--listen", self.endpoint,
                                                       "--ready-file", str(self.out / "logs" / "router.ready")], summary=False)
-            router.start(env)
+            router.start(self.env)
             if not self._wait_file(self.out / "logs" / "router.ready", router, 20.0):
                 self.failures.append("router did not start (see logs/router-router.log)")
                 return self._finish(t_start)
@@ -249,7 +303,7 @@ class Launch:
                 watch = bus.watch_alive("vrc/**", self._on_alive)
                 rec_health = bus.subscribe(keys.health(self.sc.site_id, "recorder", "recorder"), self._on_rec_health)
                 try:
-                    return self._run_agents(env, router, t_start)
+                    return self._run_agents(t_start)
                 finally:
                     rec_health.close()
                     watch.close()
@@ -267,13 +321,13 @@ class Launch:
             time.sleep(0.02)
         return False
 
-    def _run_agents(self, env: dict, router: Child, t_start: float) -> int:
+    def _run_agents(self, t_start: float) -> int:
         site = self.sc.site_id
         if not self.args.no_record:
             rec = self._child("recorder", "recorder", ["record", "-o", str(self.out / "traffic.mcap"), "--connect",
-                                                       self.endpoint, "--site", site, "--key", f"vrc/{site}/**", "--query-map", site,
-                                                       "--metadata", f"run={self.out / 'config.json'}"])
-            rec.start(env)
+                                                       self.endpoint, "--site", site, "--key", f"vrc/{site}/**",
+                                                       "--query-map", site, "--metadata", f"run={self.out / 'config.json'}"])
+            rec.start(self.env)
             missing = self._wait_alive(["recorder/recorder"], time.monotonic() + 30.0)
             if missing:
                 self.failures.append("recorder did not come up (see logs/recorder-recorder.log)")
@@ -283,11 +337,10 @@ class Launch:
         agents.append(self._child("cloud", "cloud", self._agent_argv("cloud", "cloud", t0_ns)))
         agents += [self._child("veh", v.id, self._agent_argv("vehicle", v.id, t0_ns)) for v in self.sc.icvs]
         for a in agents:
-            a.start(env)
+            a.start(self.env)
         deadline = time.monotonic() + max(self.args.lead, 1.0) + 30.0
         missing = self._wait_alive([a.name for a in agents], deadline)
-        ready_s = time.time_ns() / 1e9 - (t0_ns / 1e9 - self.args.lead)
-        self.ready_s = round(ready_s, 3)
+        self.ready_s = round(time.time_ns() / 1e9 - (t0_ns / 1e9 - self.args.lead), 3)
         if missing:
             for c in agents:
                 if c.name in missing and not c.alive():
@@ -299,7 +352,7 @@ class Launch:
                 self.failures.append(f"not connected: {', '.join(silent)}")
             return self._finish(t_start, t0_ns)
         if time.time_ns() > t0_ns:
-            self.failures.append(f"agents were ready only {ready_s:.1f}s after start, after t0 (raise --lead)")
+            self.failures.append(f"agents were ready only {self.ready_s:.1f}s after start, after t0 (raise --lead)")
         end_ns = t0_ns + int(self.duration * 1e9)
         pending = list(self.faults)
         while not self.stop.is_set() and time.time_ns() < end_ns:
@@ -307,10 +360,9 @@ class Launch:
             while pending and pending[0].at_s <= t:
                 self._apply(pending.pop(0), t)
             for c in self.children:
-                if c.proc is not None and not c.alive() and not c.expected_exit and c.exit_code is None:
-                    c.exit_code = c.proc.returncode
-                    self.failures.append(f"{c.name} exited unexpectedly with code {c.exit_code} at t={t:.2f}s")
-                    c.expected_exit = True
+                if c.proc is not None and not c.alive() and not c.expected_exit:
+                    code = c.reap(1.0)
+                    self.failures.append(f"{c.name} exited unexpectedly with code {code} at t={t:.2f}s")
             if any("unexpectedly" in f for f in self.failures):
                 break
             time.sleep(0.02)
@@ -319,18 +371,26 @@ class Launch:
         return self._finish(t_start, t0_ns)
 
     def _apply(self, f: Fault, t: float) -> None:
-        targets = [c for c in self.children if f.target in (c.role, c.agent_id) and c.role not in ("router", "recorder")]
-        if not targets:
-            self.failures.append(f"--fault {f.text}: no agent named {f.target!r}")
-            return
-        sig = {"kill": signal.SIGKILL, "stop": signal.SIGSTOP, "cont": signal.SIGCONT}[f.action]
+        targets = [c for c in self.children if f.target in (c.role, c.agent_id) and c.role != "recorder"]
         for c in targets:
-            if f.action == "kill":
+            if f.action in ("kill", "term", "restart"):
                 c.expected_exit = True
-            c.signal(sig)
+                c.signal(signal.SIGCONT)  # a frozen process must be able to die
+                c.signal(signal.SIGKILL if f.action != "term" else signal.SIGTERM)
+                if c.proc is not None:
+                    c.reap(STOP_TIMEOUT_S)
+            elif f.action == "stop":
+                c.signal(signal.SIGSTOP)
+            elif f.action == "cont":
+                c.signal(signal.SIGCONT)
+            if f.action in ("start", "restart"):
+                if c.alive():
+                    self.failures.append(f"--fault {f.text}: {c.name} is still running")
+                    continue
+                c.start(self.env)
             c.events.append(f"{f.action} at t={t:.3f}s")
-            self.fault_log.append({"fault": f.text, "target": c.name, "applied_t_s": round(t, 3),
-                                   "applied_ns": time.time_ns()})
+            self.fault_log.append({"fault": f.text, "action": f.action, "target": c.name,
+                                   "applied_t_s": round(t, 3), "applied_ns": time.time_ns()})
 
     def _finish(self, t_start: float, t0_ns: int | None = None) -> int:
         agents = [c for c in self.children if c.role not in ("router", "recorder")]
@@ -338,17 +398,20 @@ class Launch:
             c.signal(signal.SIGCONT)
             c.signal(signal.SIGTERM)
         for c in agents:
-            code = c.wait(STOP_TIMEOUT_S)
-            if code not in (0, None) and not c.expected_exit:
+            if c.proc is None:
+                continue
+            code = c.reap(STOP_TIMEOUT_S)
+            if code != 0 and not c.expected_exit:
                 self.failures.append(f"{c.name} exited with code {code}")
         if not self.args.no_record:
             self._wait_recorded(5.0)  # the last messages in flight reach the recorder
         for role in ("recorder", "router"):
             for c in self.children:
-                if c.role == role:
+                if c.role == role and c.proc is not None:
+                    c.signal(signal.SIGCONT)
                     c.signal(signal.SIGTERM)
-                    code = c.wait(STOP_TIMEOUT_S)
-                    if code not in (0, None):
+                    code = c.reap(STOP_TIMEOUT_S)
+                    if code != 0:
                         self.failures.append(f"{c.name} exited with code {code}")
         summary = self._summary(t0_ns, time.monotonic() - t_start)
         (self.out / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True))
@@ -363,13 +426,10 @@ class Launch:
     def _summary(self, t0_ns: int | None, wall_s: float) -> dict:
         agents = {}
         for c in self.children:
-            data = None
-            if c.summary_path and c.summary_path.exists():
-                try:
-                    data = json.loads(c.summary_path.read_text())
-                except json.JSONDecodeError:
-                    data = None
-            agents[c.name] = {"exit_code": c.exit_code, "events": c.events, "summary": data}
+            instances = self._summaries(c)
+            agents[c.name] = {"exit_code": c.exit_code, "exit_codes": c.exit_codes, "events": c.events,
+                              "instances": c.instance, "summary": instances[-1] if instances else None,
+                              "summaries": instances}
         mcap_path = self.out / "traffic.mcap"
         recorded = {}
         if mcap_path.exists():
@@ -377,39 +437,57 @@ class Launch:
                 recorded = topic_counts(mcap_path)
             except VrcError as exc:
                 self.failures.append(f"recording unreadable: {exc}")
-        sent: dict[str, int] = {}
-        for a in agents.values():
-            s = a["summary"]
-            if s and a["summary"].get("role") != "recorder":
-                for k, v in s.get("sent", {}).items():
-                    sent[k] = sent.get(k, 0) + v
-        missing = {k: {"sent": v, "recorded": recorded.get(k, 0)} for k, v in sent.items() if recorded.get(k, 0) != v}
-        vehicles = {name: a["summary"]["core"] for name, a in agents.items()
-                    if name.startswith("veh/") and a["summary"]}
+        sent = self._sent_by_agents()
+        lost = {k: {"sent": v, "recorded": recorded.get(k, 0)} for k, v in sent.items() if recorded.get(k, 0) < v}
+        extra = {k: {"sent": v, "recorded": recorded.get(k, 0)} for k, v in sent.items() if recorded.get(k, 0) > v}
+        vehicles = {name: a["summary"]["core"] for name, a in agents.items() if name.startswith("veh/") and a["summary"]}
         return {
-            "scenario": self.sc.name, "seed": self.seed, "duration_s": self.duration, "latency": self.args.latency,
-            "drop": self.args.drop, "t0_ns": t0_ns, "wall_s": round(wall_s, 2), "run_folder": str(self.out),
-            "ready_after_s": getattr(self, "ready_s", None), "faults": self.fault_log, "failures": self.failures,
-            "ok": not self.failures, "agents": agents, "vehicles": vehicles,
+            "scenario": self.sc.name, "seed": self.seed, "duration_s": self.duration,
+            "links": {k: v.describe() for k, v in self.links.items()}, "t0_ns": t0_ns, "wall_s": round(wall_s, 2),
+            "run_folder": str(self.out), "ready_after_s": self.ready_s,
+            "faults": self._reactions(vehicles), "failures": self.failures, "ok": not self.failures,
+            "agents": agents, "vehicles": vehicles,
             "mcap": {"path": str(mcap_path) if mcap_path.exists() else None, "topics": recorded,
-                     "messages": sum(recorded.values()), "complete": bool(recorded) and not missing,
-                     "mismatch": missing},
+                     "messages": sum(recorded.values()), "complete": bool(recorded) and not lost,
+                     "lost": lost, "unreported": extra},
         }
+
+    def _reactions(self, vehicles: dict) -> list[dict]:
+        """Each fault with what the vehicles did in the following seconds."""
+        out = []
+        for f in self.fault_log:
+            react = {}
+            for name, v in vehicles.items():
+                react[name] = [m for m in v["mode_timeline"]
+                               if f["applied_t_s"] <= m["t_s"] <= f["applied_t_s"] + REACTION_WINDOW_S]
+            out.append({**f, "vehicle_modes_after": react})
+        return out
 
 
 def render_report(s: dict) -> str:
+    links = "; ".join(f"{k} {v}" for k, v in s["links"].items()) or "ideal"
     lines = [f"run folder: {s['run_folder']}",
-             f"scenario {s['scenario']}  seed {s['seed']}  {s['duration_s']:g}s  latency {s['latency']}  drop {s['drop']:g}",
+             f"scenario {s['scenario']}  seed {s['seed']}  {s['duration_s']:g}s  links: {links}",
              "", f"{'agent':<22}{'sent':>8}{'received':>10}{'rejected':>10}  exit"]
     for name, a in s["agents"].items():
         if name.startswith("router"):
+            if a["events"]:
+                lines.append(f"{name:<22}{'':>28}  {a['exit_code']} {'; '.join(a['events'])}")
             continue
-        sm = a["summary"] or {}
+        rows = a["summaries"] or [{}]
+        sm_all = {"sent_total": 0, "received_total": 0, "rejected_total": 0}
+        for sm in rows:
+            for k in sm_all:
+                sm_all[k] += sm.get(k, 0) if sm else 0
+        sm = rows[-1]
         if sm.get("role") == "recorder":
             sent, recv, rej = "-", sum(sm.get("counts", {}).values()), sm.get("queue_dropped", 0)
+        elif not a["summaries"]:
+            sent, recv, rej = "?", "?", "?"
         else:
-            sent, recv, rej = sm.get("sent_total", "?"), sm.get("received_total", "?"), sm.get("rejected_total", "?")
-        lines.append(f"{name:<22}{sent!s:>8}{recv!s:>10}{rej!s:>10}  {a['exit_code']}{' ' + '; '.join(a['events']) if a['events'] else ''}")
+            sent, recv, rej = sm_all["sent_total"], sm_all["received_total"], sm_all["rejected_total"]
+        codes = ",".join(str(c) for c in a["exit_codes"]) or str(a["exit_code"])
+        lines.append(f"{name:<22}{sent!s:>8}{recv!s:>10}{rej!s:>10}  {codes}{' ' + '; '.join(a['events']) if a['events'] else ''}")
     for name, v in s["vehicles"].items():
         lines.append("")
         tl = ", ".join(f"{m['t_s']:.2f}s {m['mode']}" for m in v["mode_timeline"]) or "(no transition)"
@@ -421,9 +499,11 @@ def render_report(s: dict) -> str:
     m = s["mcap"]
     lines.append("")
     lines.append(f"mcap: {m['path']}  {m['messages']} messages on {len(m['topics'])} topics;"
-                 f" every sent message recorded: {'yes' if m['complete'] else 'NO ' + json.dumps(m['mismatch'])}")
+                 f" every sent message recorded: {'yes' if m['complete'] else 'NO ' + json.dumps(m['lost'])}")
     for f in s["faults"]:
-        lines.append(f"fault: {f['fault']} -> {f['target']} at t={f['applied_t_s']:.2f}s")
+        react = "; ".join(f"{veh}: " + (", ".join(f"{x['t_s']:.2f}s {x['mode']}" for x in modes) or "no mode change")
+                          for veh, modes in f["vehicle_modes_after"].items())
+        lines.append(f"fault: {f['fault']} -> {f['target']} at t={f['applied_t_s']:.2f}s; {react}")
     lines.append("result: " + ("ok" if s["ok"] else "FAILED: " + "; ".join(s["failures"])))
     return "\n".join(lines)
 

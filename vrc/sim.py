@@ -43,7 +43,7 @@ def run_virtual(sc: Scenario, *, links: dict[str, LinkSpec] | None = None, seed:
 
     def add(core) -> AgentRunner:
         q = {keys.site_map(core.site): core.site_map} if isinstance(core, CloudCore) else None
-        r = AgentRunner(core, bus, clock, LinkTable(core.role, links, seed), queryables=q, on_publish=on_pub)
+        r = AgentRunner(core, bus, clock, LinkTable(core.role, links, seed, T0_NS), queryables=q, on_publish=on_pub)
         result.runners[f"{core.role}/{core.agent_id}"] = r
         return r
 

@@ -1,0 +1,218 @@
+"""Fusion of roadside detections (cloud_agent/fusion.py): latency compensation,
+association across roadside units, ego removal and the conversion to hazards.
+
+Every input is a real ObjectList / VehicleState in WGS84, built with the site's
+LocalFrame; expected positions are worked out by hand in the local frame.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from cloud_agent import fusion
+from cloud_agent.risk import Hazard
+from common.geo import LocalFrame
+from common.messages import DetectedObject, ObjectList, VehicleState
+
+FRAME = LocalFrame(31.2304, 121.4737)
+NOW = 1_700_000_000 * 1_000_000_000
+S = 1_000_000_000
+TOL = 1e-3  # m; the WGS84 round trip is exact to well under a millimetre
+
+
+def obj(x, y, *, cls="car", heading=90.0, speed=0.0, length=4.5, width=1.8, obj_id=1) -> DetectedObject:
+    lat, lon = FRAME.to_wgs84(x, y)
+    return DetectedObject(obj_id=obj_id, cls=cls, lat_deg=float(lat), lon_deg=float(lon), heading_deg=heading,
+                          speed_mps=speed, length_m=length, width_m=width)
+
+
+def olist(source: str, *objects: DetectedObject, stamp_ns: int = NOW) -> ObjectList:
+    return ObjectList(objects=list(objects), source=source, stamp_ns=stamp_ns, range_m=70.0)
+
+
+def vstate(x, y, *, heading=90.0, speed=0.0, stamp_ns=NOW, source="icv-1") -> VehicleState:
+    lat, lon = FRAME.to_wgs84(x, y)
+    return VehicleState(lat_deg=float(lat), lon_deg=float(lon), heading_deg=heading, speed_mps=speed,
+                        length_m=4.5, width_m=1.8, source=source, stamp_ns=stamp_ns)
+
+
+def tracks_of(*lists: ObjectList, now: int = NOW) -> list[fusion.Track]:
+    return [t for m in lists for t in fusion.detections_at(FRAME, m, now)]
+
+
+# --------------------------------------------------------------------------- latency compensation
+def test_detection_half_a_second_old_at_10_mps_east_is_5_m_further_east():
+    m = olist("rsu-1", obj(10.0, 20.0, heading=90.0, speed=10.0), stamp_ns=NOW - S // 2)
+    (t,) = fusion.detections_at(FRAME, m, NOW)
+    assert t.x == pytest.approx(15.0, abs=TOL)
+    assert t.y == pytest.approx(20.0, abs=TOL)
+    assert t.speed == pytest.approx(10.0)
+    assert t.yaw == pytest.approx(0.0, abs=1e-9)  # east
+    assert t.sources == ("rsu-1",)
+
+
+@pytest.mark.parametrize("heading, dx, dy", [
+    (0.0, 0.0, 5.0),                                   # north
+    (180.0, 0.0, -5.0),                                # south
+    (270.0, -5.0, 0.0),                                # west
+    (45.0, 5 / math.sqrt(2), 5 / math.sqrt(2)),        # north-east
+])
+def test_prediction_follows_the_compass_heading(heading, dx, dy):
+    m = olist("rsu-1", obj(-3.0, 7.0, heading=heading, speed=10.0), stamp_ns=NOW - S // 2)
+    (t,) = fusion.detections_at(FRAME, m, NOW)
+    assert (t.x, t.y) == (pytest.approx(-3.0 + dx, abs=TOL), pytest.approx(7.0 + dy, abs=TOL))
+
+
+def test_fresh_or_stationary_detections_stay_put():
+    fresh = olist("rsu-1", obj(1.0, 2.0, speed=10.0), stamp_ns=NOW)
+    still = olist("rsu-1", obj(1.0, 2.0, speed=0.0), stamp_ns=NOW - 2 * S)
+    for m in (fresh, still):
+        (t,) = fusion.detections_at(FRAME, m, NOW)
+        assert (t.x, t.y) == (pytest.approx(1.0, abs=TOL), pytest.approx(2.0, abs=TOL))
+
+
+def test_detection_keeps_class_size_and_source():
+    m = olist("rsu-2", obj(0.0, 30.0, cls="pedestrian", heading=270.0, speed=1.4, length=0.6, width=0.5))
+    (t,) = fusion.detections_at(FRAME, m, NOW)
+    assert (t.cls, t.length, t.width, t.sources) == ("pedestrian", 0.6, 0.5, ("rsu-2",))
+    assert t.yaw == pytest.approx(math.pi, abs=1e-9) or t.yaw == pytest.approx(-math.pi, abs=1e-9)
+
+
+# --------------------------------------------------------------------------- association
+def test_same_object_from_two_units_is_one_averaged_track():
+    a = olist("rsu-1", obj(10.0, 0.0, speed=4.0))
+    b = olist("rsu-2", obj(11.0, 0.5, speed=6.0))
+    (t,) = fusion.associate(tracks_of(a, b))
+    assert t.x == pytest.approx(10.5, abs=TOL)
+    assert t.y == pytest.approx(0.25, abs=TOL)
+    assert t.speed == pytest.approx(5.0)
+    assert sorted(t.sources) == ["rsu-1", "rsu-2"]
+
+
+def test_association_after_latency_compensation():
+    # rsu-1 saw the car 0.2 s ago at x=8, rsu-2 just now at x=10: both are x=10 now.
+    a = olist("rsu-1", obj(8.0, 0.0, speed=10.0), stamp_ns=NOW - S // 5)
+    b = olist("rsu-2", obj(10.0, 0.0, speed=10.0), stamp_ns=NOW)
+    (t,) = fusion.associate(tracks_of(a, b))
+    assert t.x == pytest.approx(10.0, abs=TOL)
+
+
+def test_three_units_average_over_all_three():
+    ms = [olist(f"rsu-{i}", obj(x, y, cls="pedestrian", length=0.6, width=0.6))
+          for i, (x, y) in enumerate([(0.0, 0.0), (0.6, 0.0), (0.0, 0.9)])]
+    (t,) = fusion.associate(tracks_of(*ms))
+    assert (t.x, t.y) == (pytest.approx(0.2, abs=TOL), pytest.approx(0.3, abs=TOL))
+    assert len(t.sources) == 3
+
+
+def test_merged_track_keeps_the_larger_footprint():
+    a = olist("rsu-1", obj(0.0, 0.0, cls="car", length=4.5, width=1.8))
+    b = olist("rsu-2", obj(1.0, 0.0, cls="truck", length=10.0, width=2.5))
+    (t,) = fusion.associate(tracks_of(a, b))
+    assert (t.length, t.width, t.cls) == (10.0, 2.5, "truck")
+
+
+def test_headings_are_averaged_on_the_circle():
+    # 350 deg and 10 deg average to north (0 deg), not to south (180 deg)
+    a = olist("rsu-1", obj(0.0, 0.0, heading=350.0, speed=5.0))
+    b = olist("rsu-2", obj(0.5, 0.0, heading=10.0, speed=5.0))
+    (t,) = fusion.associate(tracks_of(a, b))
+    assert t.yaw == pytest.approx(math.pi / 2, abs=1e-6)
+
+
+def test_pedestrian_and_car_one_metre_apart_are_not_merged():
+    a = olist("rsu-1", obj(0.0, 0.0, cls="pedestrian", length=0.6, width=0.6))
+    b = olist("rsu-2", obj(1.0, 0.0, cls="car"))
+    out = fusion.associate(tracks_of(a, b))
+    assert sorted(t.cls for t in out) == ["car", "pedestrian"]
+    ped = next(t for t in out if t.cls == "pedestrian")
+    assert (ped.x, ped.y) == (pytest.approx(0.0, abs=TOL), pytest.approx(0.0, abs=TOL))
+
+
+def test_two_detections_of_the_same_source_are_not_merged():
+    m = olist("rsu-1", obj(0.0, 0.0, obj_id=1), obj(1.0, 0.0, obj_id=2))
+    out = fusion.associate(tracks_of(m))
+    assert sorted(round(t.x, 3) for t in out) == [0.0, 1.0]
+
+
+def test_detections_beyond_the_gate_are_not_merged():
+    a = olist("rsu-1", obj(0.0, 0.0))
+    b = olist("rsu-2", obj(2.5, 0.0))
+    assert len(fusion.associate(tracks_of(a, b), gate_m=2.0)) == 2
+    assert len(fusion.associate(tracks_of(a, b), gate_m=3.0)) == 1
+
+
+def test_a_second_unit_joins_the_nearest_of_two_close_objects():
+    # rsu-1 sees two cars 1.5 m apart; rsu-2 sees one of them, 0.1 m off the second
+    a = olist("rsu-1", obj(0.0, 0.0, obj_id=1), obj(1.5, 0.0, obj_id=2))
+    b = olist("rsu-2", obj(1.4, 0.0))
+    out = sorted(fusion.associate(tracks_of(a, b)), key=lambda t: t.x)
+    assert len(out) == 2
+    assert out[0].x == pytest.approx(0.0, abs=TOL) and out[0].sources == ("rsu-1",)
+    assert out[1].x == pytest.approx(1.45, abs=TOL) and sorted(out[1].sources) == ["rsu-1", "rsu-2"]
+
+
+def test_no_detections_no_tracks():
+    assert fusion.associate([]) == []
+
+
+# --------------------------------------------------------------------------- ego removal
+def test_car_detection_within_ego_gate_of_a_vehicle_state_is_removed_pedestrian_kept():
+    ego = fusion.vehicle_at(FRAME, vstate(-20.0, -1.75), NOW)
+    dets = fusion.associate(tracks_of(
+        olist("rsu-1", obj(-18.0, -1.0, cls="car"),  # 2.14 m from the ego: the ego itself
+              obj(-20.0, -1.75, cls="pedestrian", length=0.6, width=0.6, obj_id=2),
+              obj(-10.0, -1.75, cls="car", obj_id=3)),  # another car, 10 m ahead
+    ))
+    hazards, removed = fusion.remove_egos(dets, [ego])
+    assert removed == 1
+    assert sorted((t.cls, round(t.x, 2)) for t in hazards) == [("car", -10.0), ("pedestrian", -20.0)]
+
+
+def test_vehicle_classes_other_than_car_are_removed_too_but_not_cyclists():
+    ego = fusion.vehicle_at(FRAME, vstate(0.0, 0.0), NOW)
+    dets = tracks_of(olist("rsu-1", obj(1.0, 0.0, cls="unknown"), obj(0.0, 1.0, cls="cyclist", obj_id=2)))
+    hazards, removed = fusion.remove_egos(dets, [ego])
+    assert removed == 1
+    assert [t.cls for t in hazards] == ["cyclist"]
+
+
+def test_car_just_outside_the_ego_gate_is_kept():
+    ego = fusion.vehicle_at(FRAME, vstate(0.0, 0.0), NOW)
+    dets = tracks_of(olist("rsu-1", obj(2.6, 0.0)))
+    hazards, removed = fusion.remove_egos(dets, [ego], gate_m=2.5)
+    assert removed == 0 and len(hazards) == 1
+
+
+def test_ego_is_matched_at_its_predicted_position():
+    # the VehicleState is 0.5 s old at 10 m/s east: the ICV is at x=5 now
+    ego = fusion.vehicle_at(FRAME, vstate(0.0, 0.0, speed=10.0, stamp_ns=NOW - S // 2), NOW)
+    assert (ego.x, ego.y) == (pytest.approx(5.0, abs=TOL), pytest.approx(0.0, abs=TOL))
+    assert ego.sources == ("icv-1",)
+    at_now = tracks_of(olist("rsu-1", obj(5.0, 0.0, speed=10.0)))
+    at_old = tracks_of(olist("rsu-1", obj(0.0, 0.0, speed=0.0)))
+    assert fusion.remove_egos(at_now, [ego])[1] == 1
+    assert fusion.remove_egos(at_old, [ego])[1] == 0
+
+
+def test_no_egos_removes_nothing():
+    dets = tracks_of(olist("rsu-1", obj(0.0, 0.0)))
+    assert fusion.remove_egos(dets, []) == (dets, 0)
+
+
+# --------------------------------------------------------------------------- hazards
+def test_to_hazards_copies_every_field():
+    m = olist("rsu-2", obj(3.0, 4.0, cls="pedestrian", heading=270.0, speed=1.4, length=0.6, width=0.5),
+              obj(-7.0, 1.0, cls="truck", heading=0.0, speed=0.0, length=10.0, width=2.5, obj_id=2))
+    hz = fusion.to_hazards(tracks_of(m))
+    assert all(isinstance(h, Hazard) for h in hz)
+    ped, truck = hz
+    assert (ped.x_m, ped.y_m) == (pytest.approx(3.0, abs=TOL), pytest.approx(4.0, abs=TOL))
+    assert abs(abs(ped.yaw_rad) - math.pi) < 1e-9
+    assert (ped.speed_mps, ped.length_m, ped.width_m, ped.cls) == (1.4, 0.6, 0.5, "pedestrian")
+    assert (truck.x_m, truck.y_m) == (pytest.approx(-7.0, abs=TOL), pytest.approx(1.0, abs=TOL))
+    assert truck.yaw_rad == pytest.approx(math.pi / 2)
+    assert (truck.speed_mps, truck.length_m, truck.width_m, truck.cls) == (0.0, 10.0, 2.5, "truck")
+    assert fusion.to_hazards([]) == []

@@ -1,0 +1,285 @@
+"""common/runner.py in virtual time: AgentRunner and Simulator on a VirtualBus and a
+VirtualClock, with small fake cores.
+
+Fake cores publish VehicleState on ``vrc/s1/veh/<id>/state`` (sender role ``veh``)
+and a fake ``cloud`` core records what it is handed, so the ``veh->cloud`` link of
+the receiving runner applies.
+"""
+
+from __future__ import annotations
+
+import msgpack
+
+from common import keys
+from common.bus import VirtualBus
+from common.clock import VirtualClock
+from common.link import LinkSpec, LinkTable
+from common.messages import Health, Intention, VehicleState, decode
+from common.runner import HEALTH_PERIOD_NS, AgentRunner, Inbox, Simulator
+
+SITE = "s1"
+MS = 1_000_000
+S = 1_000_000_000
+START = 1_700_000_000 * S
+
+
+def state(stamp_ns: int, speed: float = 1.0) -> VehicleState:
+    return VehicleState(lat_deg=31.0, lon_deg=121.0, heading_deg=90.0, speed_mps=speed, stamp_ns=stamp_ns)
+
+
+class Talker:
+    """role veh: a VehicleState (and every other tick an Intention) each tick."""
+
+    role = "veh"
+    site = SITE
+
+    def __init__(self, agent_id: str = "a", period_ns: int = 50 * MS, intents: bool = False):
+        self.agent_id = agent_id
+        self.tick_period_ns = period_ns
+        self.intents = intents
+        self.ticks: list[int] = []
+
+    def subscriptions(self):
+        return []
+
+    def on_message(self, key, msg, now_ns):
+        raise AssertionError("a talker subscribes to nothing")
+
+    def tick(self, now_ns):
+        self.ticks.append(now_ns)
+        out = [(keys.veh_state(SITE, self.agent_id), state(now_ns))]
+        if self.intents and len(self.ticks) % 2 == 1:
+            out.append((keys.veh_intent(SITE, self.agent_id), Intention(approach="W", maneuver="left", stamp_ns=now_ns)))
+        return out
+
+    def summary(self):
+        return {}
+
+
+class Listener:
+    """role cloud: records (key, msg, now_ns) of everything it is handed."""
+
+    role = "cloud"
+    site = SITE
+    agent_id = "cloud"
+
+    def __init__(self, period_ns: int = 100 * MS, fail_on: set[int] | None = None):
+        self.tick_period_ns = period_ns
+        self.got: list[tuple[str, object, int]] = []
+        self.fail_on = fail_on or set()
+        self.calls = 0
+        self.ticks: list[int] = []
+
+    def subscriptions(self):
+        return [keys.all_veh_states(SITE), keys.all_veh_intents(SITE)]
+
+    def on_message(self, key, msg, now_ns):
+        self.calls += 1
+        if self.calls in self.fail_on:
+            raise RuntimeError("core bug")
+        self.got.append((key, msg, now_ns))
+
+    def tick(self, now_ns):
+        self.ticks.append(now_ns)
+        return []
+
+    def summary(self):
+        return {}
+
+
+def capture(bus: VirtualBus, keyexpr: str) -> list[tuple[str, bytes]]:
+    seen: list[tuple[str, bytes]] = []
+    bus.subscribe(keyexpr, lambda k, p: seen.append((k, p)))
+    return seen
+
+
+def sim(*cores, links: dict | None = None, inbox_size: int = 4096):
+    clock = VirtualClock(START)
+    bus = VirtualBus()
+    runners = [AgentRunner(c, bus, clock, LinkTable(c.role, links, seed=1), inbox_size=inbox_size) for c in cores]
+    return clock, bus, runners, Simulator(clock, runners)
+
+
+# --------------------------------------------------------------------------- header
+def test_seq_counts_from_zero_per_key_and_the_runner_fills_source_and_sent_ns():
+    talker = Talker("a", intents=True)
+    clock, bus, (runner,), s = sim(talker)
+    seen = capture(bus, f"vrc/{SITE}/veh/**")
+    s.run_until(START + 500 * MS)
+    states = [decode(p) for k, p in seen if k.endswith("/state")]
+    intents = [decode(p) for k, p in seen if k.endswith("/intent")]
+    assert [m.seq for m in states] == list(range(11))  # ticks at 0, 50, ..., 500 ms
+    assert [m.seq for m in intents] == list(range(6))
+    assert all(m.source == "a" for m in states + intents)
+    assert [m.sent_ns for m in states] == [START + i * 50 * MS for i in range(11)]
+    assert [m.stamp_ns for m in states] == talker.ticks
+    assert runner.sent == {keys.veh_state(SITE, "a"): 11, keys.veh_intent(SITE, "a"): 6}
+
+
+def test_seq_is_per_key_not_per_runner():
+    clock, bus, runners, s = sim(Talker("a"), Talker("b"))
+    seen = capture(bus, f"vrc/{SITE}/veh/*/state")
+    s.run_until(START + 200 * MS)
+    for who in ("a", "b"):
+        msgs = [decode(p) for k, p in seen if k == keys.veh_state(SITE, who)]
+        assert [m.seq for m in msgs] == list(range(5)) and {m.source for m in msgs} == {who}
+
+
+# --------------------------------------------------------------------------- rejections
+def test_malformed_payload_is_counted_by_reason_and_never_reaches_the_core():
+    listener = Listener()
+    clock, bus, (runner,), s = sim(listener)
+    health = capture(bus, keys.health(SITE, "cloud", "cloud"))
+    runner.start()
+    key = keys.veh_state(SITE, "x")
+    bus.publish(key, b"\xc1 not msgpack")  # 0xc1 is never valid msgpack
+    bus.publish(key, msgpack.packb({"schema": "Intention", "v": 1, "approach": "W", "maneuver": "left"}))
+    bus.publish(key, state(START, speed=-5.0).encode())  # speed below 0
+    bus.publish(key, msgpack.packb({"schema": "VehicleState", "v": 1, "lat_deg": 1.0}))  # fields missing
+    bus.publish(key, state(START).encode())  # one good one
+    runner.step()
+    assert dict(runner.rejected) == {"malformed": 1, "schema": 1, "out_of_range": 1, "missing_field": 1}
+    assert [m.speed_mps for _, m, _ in listener.got] == [1.0]
+    assert runner.received == {key: 1}
+    runner.stop()
+    s.run_until(START + 1500 * MS)  # the Simulator starts it again; Health comes at 1 s
+    assert health, "no Health published"
+    h = decode(health[0][1], expect=Health)
+    assert h.role == "cloud" and h.source == "cloud"
+    assert h.counters["rejected:malformed"] == 1
+    assert h.counters["rejected:schema"] == 1
+    assert h.counters["rejected:out_of_range"] == 1
+    assert h.counters["rejected:missing_field"] == 1
+    assert h.counters[f"received:{key}"] == 1
+    assert runner.counts()["rejected_total"] == 4
+
+
+def test_a_core_that_raises_is_counted_as_handler_error_and_the_runner_keeps_going():
+    listener = Listener(fail_on={2, 3})
+    talker = Talker("a")
+    clock, bus, runners, s = sim(talker, listener)
+    s.run_until(START + 1000 * MS)
+    cloud = runners[1]
+    assert cloud.rejected["handler_error"] == 2
+    assert listener.calls == len(talker.ticks) == 21
+    assert len(listener.got) == 19
+    assert len(listener.ticks) == 11  # it kept ticking at 10 Hz
+
+
+# --------------------------------------------------------------------------- links
+def test_fixed_100ms_link_delivers_exactly_100ms_later():
+    talker, listener = Talker("a"), Listener()
+    clock, bus, runners, s = sim(talker, listener, links={"veh->cloud": LinkSpec("fixed", 100 * MS, 100 * MS)})
+    s.run_until(START + 1000 * MS)
+    assert listener.got
+    for key, msg, now in listener.got:
+        assert now - msg.sent_ns == 100 * MS
+        assert msg.stamp_ns == msg.sent_ns
+    # published at 0..1000 ms every 50 ms; the ones from 0 to 900 ms have arrived
+    assert [m.seq for _, m, _ in listener.got] == list(range(19))
+    st = runners[1].counts()["links"]["veh->cloud"]
+    assert st["offered"] == 21 and st["dropped"] == 0 and st["delay_max_ms"] == 100.0
+
+
+def test_without_a_link_delivery_is_immediate():
+    talker, listener = Talker("a"), Listener()
+    clock, bus, runners, s = sim(talker, listener)
+    s.run_until(START + 300 * MS)
+    assert [now - m.sent_ns for _, m, now in listener.got] == [0] * 7
+
+
+def test_a_link_only_applies_to_its_receiver():
+    # the link is the cloud runner's veh->cloud: on the bus itself the talker's messages are on time
+    talker, listener = Talker("a"), Listener()
+    clock, bus, runners, s = sim(talker, listener, links={"veh->cloud": LinkSpec("fixed", 100 * MS, 100 * MS)})
+    seen = capture(bus, keys.veh_state(SITE, "a"))
+    s.run_until(START + 200 * MS)
+    assert [decode(p).sent_ns for _, p in seen] == [START + i * 50 * MS for i in range(5)]
+
+
+def test_loss_one_link_delivers_nothing_and_counts_drops():
+    talker, listener = Talker("a"), Listener()
+    clock, bus, runners, s = sim(talker, listener, links={"veh->cloud": LinkSpec("fixed", 0, 0, loss=1.0)})
+    health = capture(bus, keys.health(SITE, "cloud", "cloud"))
+    s.run_until(START + 1000 * MS)
+    assert listener.got == []
+    cloud = runners[1]
+    assert cloud.dropped_by_link == 21
+    assert cloud.counts()["link_dropped"] == 21
+    assert cloud.counts()["links"]["veh->cloud"]["dropped"] == 21
+    h = decode(health[-1][1], expect=Health)
+    assert h.counters["link_dropped"] == 21
+
+
+# --------------------------------------------------------------------------- inbox
+def test_inbox_overflow_drops_the_oldest_and_counts_it():
+    box = Inbox(3)
+    for i in range(5):
+        box.put(i)
+    assert len(box) == 3 and box.overflow == 2
+    assert box.drain() == [2, 3, 4]
+    assert box.drain() == [] and box.overflow == 2
+
+
+def test_runner_inbox_overflow_is_counted_and_only_the_newest_reach_the_core():
+    listener = Listener()
+    clock, bus, (runner,), s = sim(listener, inbox_size=2)
+    runner.start()
+    key = keys.veh_state(SITE, "x")
+    for i in range(5):
+        bus.publish(key, state(START + i).encode())
+    runner.step()
+    assert [m.stamp_ns for _, m, _ in listener.got] == [START + 3, START + 4]
+    assert runner.counts()["inbox_overflow"] == 3
+    assert runner.health(clock.now_ns()).counters["inbox_overflow"] == 3
+    runner.stop()
+
+
+# --------------------------------------------------------------------------- schedule
+def test_ticks_happen_at_the_cores_period():
+    fast, slow = Talker("a", period_ns=50 * MS), Listener(period_ns=100 * MS)
+    clock, bus, runners, s = sim(fast, slow)
+    s.run_until(START + 2 * S)
+    assert fast.ticks == [START + i * 50 * MS for i in range(41)]
+    assert slow.ticks == [START + i * 100 * MS for i in range(21)]
+
+
+def test_odd_period_keeps_its_schedule():
+    core = Talker("a", period_ns=30 * MS)
+    clock, bus, runners, s = sim(core)
+    s.run_until(START + 1 * S)
+    assert core.ticks == [START + i * 30 * MS for i in range(34)]
+
+
+def test_health_is_published_about_once_per_virtual_second():
+    talker = Talker("a")
+    clock, bus, (runner,), s = sim(talker)
+    health = capture(bus, keys.health(SITE, "veh", "a"))
+    s.run_until(START + 5 * S + 10 * MS)
+    msgs = [decode(p, expect=Health) for _, p in health]
+    assert [m.stamp_ns for m in msgs] == [START + i * HEALTH_PERIOD_NS for i in range(1, 6)]
+    assert HEALTH_PERIOD_NS == S
+    assert [m.seq for m in msgs] == list(range(5))
+    assert all(m.role == "veh" and m.source == "a" for m in msgs)
+    # at 1 s the ticks at 0..1000 ms have been counted (the tick comes first)
+    assert msgs[0].counters[f"sent:{keys.veh_state(SITE, 'a')}"] == 21
+    assert "tick_ms_p50" in msgs[0].values and "tick_ms_max" in msgs[0].values
+
+
+def test_runner_declares_liveliness_while_running():
+    clock, bus, (runner,), s = sim(Talker("a"))
+    seen = []
+    bus.watch_alive(keys.all_alive(SITE), lambda k, alive: seen.append((k, alive)))
+    runner.start()
+    assert seen == [(keys.alive(SITE, "veh", "a"), True)]
+    runner.stop()
+    assert seen[-1] == (keys.alive(SITE, "veh", "a"), False)
+
+
+def test_handler_error_is_in_health():
+    listener = Listener(fail_on={1})
+    clock, bus, runners, s = sim(Talker("a"), listener)
+    health = capture(bus, keys.health(SITE, "cloud", "cloud"))
+    s.run_until(START + 1 * S)
+    h = decode(health[-1][1], expect=Health)
+    assert h.counters["rejected:handler_error"] == 1
