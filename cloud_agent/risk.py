@@ -20,7 +20,6 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from common.config import from_table
 from common.errors import ConfigError
@@ -123,7 +122,7 @@ class Hazard:
 # --------------------------------------------------------------------------- dynamic
 def _paper_poly(eta: np.ndarray) -> np.ndarray:
     """The paper's fitted Risk-ETA curve: 1.0 at ETA 0, ~0.20 at ETA 3 s."""
-    return 0.0667 * eta**3 - 0.3 * eta**2 + 0.0333 * eta + 1.0
+    return 0.0667 * eta * eta * eta - 0.3 * eta * eta + 0.0333 * eta + 1.0
 
 
 def dyn_risk(eta, speed, profile: str = "paper") -> np.ndarray:
@@ -150,6 +149,41 @@ def _points_along(length: float, spacing: float) -> np.ndarray:
     return (np.arange(k) + 0.5) * (length / k) - length / 2
 
 
+def _expand(hazards: Sequence[Hazard], cfg: RiskConfig):
+    """Probe points of all hazards, vectorised over hazards.
+
+    Returns x, y, speed, cos(yaw), sin(yaw), weight, each (M,) float64, and the
+    hazard index of every point (M,). The offsets
+    and positions are computed with the same operations as :func:`_points_along`
+    and the reference (centre + (a * forward + b * left)), so they are bit-identical.
+    """
+    if not hazards:
+        z = np.zeros(0)
+        return z, z, z, z, z, z, np.zeros(0, dtype=np.intp)
+    hx = np.array([h.x_m for h in hazards], dtype=np.float64)
+    hy = np.array([h.y_m for h in hazards], dtype=np.float64)
+    hv = np.array([h.speed_mps for h in hazards], dtype=np.float64)
+    hl = np.array([h.length_m for h in hazards], dtype=np.float64)
+    hw = np.array([h.width_m for h in hazards], dtype=np.float64)
+    fx = np.array([math.cos(h.yaw_rad) for h in hazards], dtype=np.float64)  # math.cos, as the reference
+    fy = np.array([math.sin(h.yaw_rad) for h in hazards], dtype=np.float64)
+    weights = cfg.class_weights
+    hwt = np.array([weights[h.cls] for h in hazards], dtype=np.float64)
+    s = cfg.point_spacing_m
+    ka = np.maximum(1, np.ceil(hl / s - 1e-9)).astype(np.intp)
+    kw = np.maximum(1, np.ceil(hw / s - 1e-9)).astype(np.intp)
+    n = ka * kw
+    owner = np.repeat(np.arange(len(hazards)), n)
+    j = np.arange(len(owner)) - np.repeat(np.cumsum(n) - n, n)  # point number within its hazard
+    ia, ib = j // kw[owner], j % kw[owner]  # along-major order, as object_points documents
+    a = (ia + 0.5) * (hl[owner] / ka[owner]) - hl[owner] / 2
+    b = (ib + 0.5) * (hw[owner] / kw[owner]) - hw[owner] / 2
+    ofx, ofy = fx[owner], fy[owner]
+    x = hx[owner] + (a * ofx + b * -ofy)
+    y = hy[owner] + (a * ofy + b * ofx)
+    return x, y, hv[owner], ofx, ofy, hwt[owner], owner
+
+
 def object_points(hazards: Sequence[Hazard], cfg: RiskConfig | None = None):
     """Expand hazards into probe points.
 
@@ -162,70 +196,149 @@ def object_points(hazards: Sequence[Hazard], cfg: RiskConfig | None = None):
     and heading, so its own probe.
     """
     cfg = cfg or RiskConfig()
-    xy, speed, yaw, weight = [], [], [], []
-    for h in hazards:
-        along = _points_along(h.length_m, cfg.point_spacing_m)
-        across = _points_along(h.width_m, cfg.point_spacing_m)
-        fwd = np.array([math.cos(h.yaw_rad), math.sin(h.yaw_rad)])
-        left = np.array([-fwd[1], fwd[0]])
-        grid = (along[:, None, None] * fwd + across[None, :, None] * left).reshape(-1, 2)
-        xy.append(np.array([h.x_m, h.y_m]) + grid)
-        speed.append(np.full(len(grid), h.speed_mps))
-        yaw.append(np.full(len(grid), h.yaw_rad))
-        weight.append(np.full(len(grid), cfg.class_weights[h.cls]))
-    if not xy:
-        return np.zeros((0, 2)), np.zeros(0), np.zeros(0), np.zeros(0)
-    return np.concatenate(xy), np.concatenate(speed), np.concatenate(yaw), np.concatenate(weight)
+    x, y, v, _, _, w, owner = _expand(hazards, cfg)
+    yaw = np.array([h.yaw_rad for h in hazards], dtype=np.float64)[owner] if hazards else np.zeros(0)
+    return np.stack([x, y], axis=1).reshape(-1, 2), v, yaw, w
 
 
-def _probe_pairs(anchors: np.ndarray, p0: np.ndarray, p1: np.ndarray, radius: float):
-    """(anchor index, point index) pairs whose anchor lies within ``radius`` of the
-    probe p0-p1 (inclusive).
+DEFAULT_CELL_M = 4.0  # grid cell of the anchor index: twice the dynamic radius measured fastest
 
-    Prefilter: each probe is cut into pieces no longer than ``2 * max(radius, 0.5)``
-    and a k-d tree finds the anchors within ``radius`` + half a piece of each piece's
-    midpoint. A pair is kept once, by the piece holding the probe point nearest to the
-    anchor, and only if that nearest point is within ``radius``.
+
+class AnchorIndex:
+    """The anchors of a site, (N, 2) float64 [m], bucketed into square cells of
+    ``cell_m``: built once per site (the paper's "anchor network construction"), then
+    shared by every frame. ``xy`` is a private read-only copy, so the index can
+    never go stale. Anchor ids are the row numbers of ``xy``."""
+
+    __slots__ = ("xy", "cell_m", "origin", "nx", "ny", "order", "keys", "start", "count")
+
+    def __init__(self, anchors, cell_m: float = DEFAULT_CELL_M):
+        xy = np.array(anchors, dtype=np.float64).reshape(-1, 2)
+        if not np.isfinite(xy).all():
+            raise ValueError("anchors must be finite")
+        if not (_is_number(cell_m) and cell_m > 0):
+            raise ValueError(f"cell_m must be a number > 0, got {cell_m!r}")
+        xy.setflags(write=False)
+        self.xy, self.cell_m = xy, float(cell_m)
+        self.origin = xy.min(axis=0) if len(xy) else np.zeros(2)
+        ij = np.floor((xy - self.origin) / self.cell_m).astype(np.int64)
+        self.nx = int(ij[:, 0].max()) + 1 if len(xy) else 0
+        self.ny = int(ij[:, 1].max()) + 1 if len(xy) else 0
+        key = ij[:, 0] * self.ny + ij[:, 1]
+        self.order = np.argsort(key, kind="stable")  # anchor ids, cell by cell
+        self.keys, self.start, self.count = np.unique(key[self.order], return_index=True, return_counts=True)
+
+    def __len__(self) -> int:
+        return len(self.xy)
+
+
+_MEMO: dict[tuple[int, tuple[int, ...]], AnchorIndex] = {}
+_MEMO_SIZE = 4
+
+
+def anchor_index(anchors) -> AnchorIndex:
+    """``anchors`` itself if it is an :class:`AnchorIndex`, else the index of that
+    array: reused from the last few calls when the array holds exactly the same
+    values (compared on every call, so never stale), else built."""
+    if isinstance(anchors, AnchorIndex):
+        return anchors
+    arr = np.asarray(anchors, dtype=np.float64).reshape(-1, 2)
+    key = (id(anchors), arr.shape)
+    idx = _MEMO.get(key)
+    if idx is not None and np.array_equal(idx.xy, arr):
+        return idx
+    idx = AnchorIndex(arr)
+    if len(_MEMO) >= _MEMO_SIZE:
+        _MEMO.pop(next(iter(_MEMO)))
+    _MEMO[key] = idx
+    return idx
+
+
+def _ragged(counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For groups of ``counts`` items: the group of every item and its number in it."""
+    group = np.repeat(np.arange(len(counts)), counts)
+    return group, np.arange(len(group)) - np.repeat(np.cumsum(counts) - counts, counts)
+
+
+def _nearest_on_segment(rx, ry, dx, dy):
+    """Offset (ex, ey) from the nearest point of the segment t*(dx, dy), t in [0, 1],
+    to the point (rx, ry) relative to the segment start; the reference's operations."""
+    l2 = dx * dx + dy * dy
+    long_ = l2 > 1e-12
+    t = np.where(long_, (rx * dx + ry * dy) / np.where(long_, l2, 1.0), 0.0)
+    t = np.minimum(np.maximum(t, 0.0), 1.0)
+    return rx - t * dx, ry - t * dy
+
+
+def _segment_pairs(index: AnchorIndex, x0, y0, dx, dy, radius: float):
+    """Anchor-segment pairs that may lie within ``radius`` of each other, with their
+    exact distance.
+
+    Segments are (x0, y0) + t (dx, dy), t in [0, 1] (dx = dy = 0: a point). For each,
+    the index cells of its bounding box grown by ``radius`` whose centre lies within
+    ``radius`` + half a cell diagonal of the segment (so no anchor within ``radius``
+    is missed), then every anchor of those cells. Each pair appears once. Returns
+    anchor ids, segment ids, the distance and the anchor's offset (rx, ry) from
+    (x0, y0), computed in the reference's order of operations; callers compare the
+    distance with <= or <.
     """
-    d = p1 - p0
-    length = np.linalg.norm(d, axis=1)
-    piece_m = 2.0 * max(radius, 0.5)
-    n_pieces = np.maximum(1, np.ceil(length / piece_m)).astype(np.intp)
-    owner = np.repeat(np.arange(len(p0)), n_pieces)  # point of each piece
-    k = np.arange(len(owner)) - np.repeat(np.cumsum(n_pieces) - n_pieces, n_pieces)  # piece number
-    mid = p0[owner] + ((k + 0.5) / n_pieces[owner])[:, None] * d[owner]
-    ball = radius + piece_m / 2 + 1e-6
-    pairs = cKDTree(mid).sparse_distance_matrix(cKDTree(anchors), ball, output_type="ndarray")
-    piece, ai = pairs["i"].astype(np.intp), pairs["j"].astype(np.intp)
-    pi = owner[piece]
-    L2 = length[pi] ** 2
-    rel = anchors[ai] - p0[pi]
-    t = np.clip(np.where(L2 > 1e-12, (rel * d[pi]).sum(axis=1) / np.maximum(L2, 1e-12), 0.0), 0.0, 1.0)
-    own_piece = np.minimum((t * n_pieces[pi]).astype(np.intp), n_pieces[pi] - 1) == k[piece]
-    near = np.linalg.norm(rel - t[:, None] * d[pi], axis=1) <= radius
-    keep = own_piece & near
-    return ai[keep], pi[keep]
+    empty = np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp), np.zeros(0), np.zeros(0), np.zeros(0)
+    if len(index) == 0 or len(x0) == 0:
+        return empty
+    h, (ox, oy) = index.cell_m, index.origin
+    x1, y1 = x0 + dx, y0 + dy
+
+    def cells(lo, hi, o, n):
+        a = np.clip(np.floor((lo - radius - o) / h), -1, n).astype(np.int64)
+        b = np.clip(np.floor((hi + radius - o) / h), -1, n).astype(np.int64)
+        return np.maximum(a, 0), np.minimum(b, n - 1)
+
+    ix0, ix1 = cells(np.minimum(x0, x1), np.maximum(x0, x1), ox, index.nx)
+    iy0, iy1 = cells(np.minimum(y0, y1), np.maximum(y0, y1), oy, index.ny)
+    nys = np.maximum(iy1 - iy0 + 1, 0)
+    seg, loc = _ragged(np.maximum(ix1 - ix0 + 1, 0) * nys)
+    cx, cy = ix0[seg] + loc // nys[seg], iy0[seg] + loc % nys[seg]
+    ex, ey = _nearest_on_segment(ox + (cx + 0.5) * h - x0[seg], oy + (cy + 0.5) * h - y0[seg], dx[seg], dy[seg])
+    reach = radius + h * math.sqrt(0.5) + 1e-6
+    ok = ex * ex + ey * ey <= reach * reach
+    seg, key = seg[ok], cx[ok] * index.ny + cy[ok]
+    pos = np.minimum(np.searchsorted(index.keys, key), len(index.keys) - 1)
+    hit = index.keys[pos] == key
+    seg, pos = seg[hit], pos[hit]
+    cnt = index.count[pos]
+    grp, j = _ragged(cnt)
+    ai = index.order[index.start[pos][grp] + j]
+    si = seg[grp]
+    rx = index.xy[ai, 0] - x0[si]
+    ry = index.xy[ai, 1] - y0[si]
+    ex, ey = _nearest_on_segment(rx, ry, dx[si], dy[si])
+    return ai, si, np.sqrt(ex * ex + ey * ey), rx, ry
 
 
 def compute_risk(anchors, hazards: Sequence[Hazard], static=None, cfg: RiskConfig | None = None):
     """One RiskOcc frame.
 
-    ``anchors`` (N, 2) float64 [m], site frame; ``hazards`` the fused objects;
-    ``static`` (N,) the precomputed :func:`static_layer` (None = no static factors).
-    Returns ``risk`` (N,) float64 in [0, 1] and ``eta`` (N,) float64 [s], the smallest
-    ETA of any probe that reached each anchor (np.inf where none did).
+    ``anchors`` (N, 2) float64 [m] in the site frame, or an :class:`AnchorIndex` of
+    them (faster: built once per site); ``hazards`` the fused objects; ``static`` (N,)
+    the precomputed :func:`static_layer` (None = no static factors). Returns ``risk``
+    (N,) float64 in [0, 1] and ``eta`` (N,) float64 [s], the smallest ETA of any probe
+    that reached each anchor (np.inf where none did).
     """
     cfg = cfg or RiskConfig()
-    anchors = np.asarray(anchors, dtype=np.float64).reshape(-1, 2)
-    n = len(anchors)
+    index = anchor_index(anchors)
+    n = len(index)
     risk = np.zeros(n)
     eta = np.full(n, np.inf)
-    xy, speed, yaw, weight = object_points(hazards, cfg)
-    if n and len(xy):
-        p1 = xy + (cfg.horizon_s * speed)[:, None] * np.stack([np.cos(yaw), np.sin(yaw)], axis=1)
-        ai, pi = _probe_pairs(anchors, xy, p1, cfg.dyn_radius_m)
-        pair_eta = np.linalg.norm(anchors[ai] - xy[pi], axis=1) / (speed[pi] + SPEED_EPS_MPS)
-        contrib = weight[pi] * dyn_risk(pair_eta, speed[pi], cfg.profile)
+    if n and hazards:
+        x, y, v, fx, fy, w, _ = _expand(hazards, cfg)
+        hv = cfg.horizon_s * v
+        dx = (x + hv * fx) - x  # p1 - p0, as the reference computes it
+        dy = (y + hv * fy) - y
+        ai, pi, dist, rx, ry = _segment_pairs(index, x, y, dx, dy, cfg.dyn_radius_m)
+        near = dist <= cfg.dyn_radius_m
+        ai, pi, rx, ry = ai[near], pi[near], rx[near], ry[near]
+        pair_eta = np.sqrt(rx * rx + ry * ry) / (v[pi] + SPEED_EPS_MPS)
+        contrib = w[pi] * dyn_risk(pair_eta, v[pi], cfg.profile)
         risk += np.bincount(ai, weights=contrib, minlength=n)
         np.minimum.at(eta, ai, pair_eta)
     if static is not None:
@@ -237,18 +350,6 @@ def compute_risk(anchors, hazards: Sequence[Hazard], static=None, cfg: RiskConfi
 
 
 # --------------------------------------------------------------------------- static
-def _factor_distance(anchors: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """(N,) distance [m] from each anchor to a point (K = 1) or polyline (K > 1)."""
-    if len(points) == 1:
-        return np.linalg.norm(anchors - points[0], axis=1)
-    a, b = points[:-1], points[1:]  # (S, 2) segments
-    d = b - a
-    L2 = np.maximum((d * d).sum(axis=1), 1e-12)
-    rel = anchors[:, None, :] - a[None, :, :]  # (N, S, 2)
-    t = np.clip((rel * d).sum(axis=2) / L2, 0.0, 1.0)
-    return np.linalg.norm(rel - t[..., None] * d, axis=2).min(axis=1)
-
-
 def static_layer(anchors, static_factors: Sequence[StaticFactor], cfg: RiskConfig | None = None) -> np.ndarray:
     """(N,) float64 static risk per anchor (not clipped; :func:`compute_risk` clips).
 
@@ -257,15 +358,31 @@ def static_layer(anchors, static_factors: Sequence[StaticFactor], cfg: RiskConfi
     Computed once per site. An unknown factor type raises ConfigError.
     """
     cfg = cfg or RiskConfig()
-    anchors = np.asarray(anchors, dtype=np.float64).reshape(-1, 2)
-    out = np.zeros(len(anchors))
+    index = anchor_index(anchors)
+    n = len(index)
+    out = np.zeros(n)
+    x0, y0, x1, y1, fac = [], [], [], [], []
     for k, sf in enumerate(static_factors):
         if sf.type not in cfg.static_weights:
             raise ConfigError(f"static factor {k}: unknown type {sf.type!r} (known: {', '.join(cfg.static_weights)})")
         pts = np.asarray(sf.points, dtype=np.float64).reshape(-1, 2)
-        if len(pts) == 0 or len(anchors) == 0:
+        if len(pts) == 0:
             continue
-        out[_factor_distance(anchors, pts) < cfg.static_radius_m] += cfg.static_weights[sf.type]
+        a, b = (pts, pts) if len(pts) == 1 else (pts[:-1], pts[1:])
+        x0.append(a[:, 0]), y0.append(a[:, 1]), x1.append(b[:, 0]), y1.append(b[:, 1])
+        fac.append(np.full(len(a), k))
+    if not n or not fac:
+        return out
+    x0, y0, x1, y1 = (np.concatenate(v) for v in (x0, y0, x1, y1))
+    seg_factor = np.concatenate(fac)
+    ai, si, dist, _, _ = _segment_pairs(index, x0, y0, x1 - x0, y1 - y0, cfg.static_radius_m)
+    near = dist < cfg.static_radius_m
+    f = seg_factor[si[near]]
+    key = np.unique(ai[near].astype(np.int64) * len(static_factors) + f)  # each factor once per anchor
+    weight_of = np.zeros(len(static_factors))
+    for k, sf in enumerate(static_factors):
+        weight_of[k] = cfg.static_weights[sf.type]
+    np.add.at(out, key // len(static_factors), weight_of[key % len(static_factors)])
     return out
 
 
