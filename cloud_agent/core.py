@@ -69,12 +69,17 @@ class CloudCore:
         self.frame = LocalFrame(scenario.site_params.origin_lat_deg, scenario.site_params.origin_lon_deg)
         self.static = static_layer(self.map.anchors, self.map.static, self.cfg.risk)
         self.rsu: dict[str, ObjectList] = {}
+        self.rsu_ids = [r.id for r in scenario.rsus]  # the units this site expects
+        self.rsu_alive: dict[str, bool] = {}
+        self.alive_watch = f"vrc/{self.site}/alive/rsu/*"
         self.states: dict[str, VehicleState] = {}
         self.intents: dict[str, Intention] = {}
         self.last_risk: np.ndarray | None = None
         self._site_map: SiteMap | None = None
-        self.counters = {"stale_inputs": 0, "future_inputs": 0, "egos_removed": 0, "plans": 0, "plans_stopped": 0}
+        self.counters = {"stale_inputs": 0, "future_inputs": 0, "egos_removed": 0, "plans": 0, "plans_stopped": 0,
+                         "rsu_lost": 0, "rsu_back": 0, "silent_rsu_inputs": 0}
         self.frames = 0
+        self.coverage_missing: list[str] = []
 
     def subscriptions(self) -> list[str]:
         return [keys.all_rsu_objects(self.site), keys.all_veh_states(self.site), keys.all_veh_intents(self.site)]
@@ -85,11 +90,25 @@ class CloudCore:
             return
         src = keys.id_from_key(key)
         if isinstance(msg, ObjectList):
+            if self.rsu_alive.get(src) is False:  # gone: a late frame must not bring it back
+                self.counters["silent_rsu_inputs"] += 1
+                return
             self.rsu[src] = msg
         elif isinstance(msg, VehicleState):
             self.states[src] = msg
         elif isinstance(msg, Intention):
             self.intents[src] = msg
+
+    def on_alive(self, key: str, alive: bool, now_ns: int) -> None:
+        """Presence of a roadside unit: a silent one is dropped from fusion at once."""
+        rsu_id = keys.id_from_key(key)
+        was = self.rsu_alive.get(rsu_id)
+        self.rsu_alive[rsu_id] = alive
+        if not alive and was:
+            self.counters["rsu_lost"] += 1
+            self.rsu.pop(rsu_id, None)
+        elif alive and was is False:
+            self.counters["rsu_back"] += 1
 
     def site_map(self, now_ns: int) -> SiteMap:
         """The SiteMap answer (built once: it runs in a zenoh query callback)."""
@@ -119,9 +138,11 @@ class CloudCore:
         self.frames += 1
         stamps = {f"rsu/{k}": m.stamp_ns for k, m in rsu.items()}
         stamps.update({f"veh/{k}": m.stamp_ns for k, m in states.items()})
+        missing = sorted((set(self.rsu_ids) | set(self.rsu)) - set(rsu))
         out: list[tuple[str, Message]] = [(keys.cloud_risk(self.site), RiskMap(
             layout_id=self.map.layout_id, horizon_s=self.cfg.risk.horizon_s, input_stamps=stamps,
-            risk=to_uint8(risk), eta=eta_to_uint8(eta), stamp_ns=now_ns))]
+            risk=to_uint8(risk), eta=eta_to_uint8(eta), coverage_missing=missing, stamp_ns=now_ns))]
+        self.coverage_missing = missing
         for vid, ego in egos.items():
             intent = self.intents.get(vid)
             if intent is None:
@@ -138,4 +159,5 @@ class CloudCore:
         return out
 
     def summary(self) -> dict:
-        return {"frames": self.frames, "anchors": self.map.n_anchors, "layout_id": self.map.layout_id, **self.counters}
+        return {"frames": self.frames, "anchors": self.map.n_anchors, "layout_id": self.map.layout_id,
+                "coverage_missing": self.coverage_missing, **self.counters}

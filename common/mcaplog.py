@@ -148,6 +148,8 @@ def _spec_schema(spec: Spec) -> dict:
         return {"type": "string", "contentEncoding": "base64", "contentMediaType": "application/octet-stream"}
     if k == "list":
         return _with_limit({"type": "array", "items": _object_schema(spec.item)}, "maxItems", spec.max_len)
+    if k == "list_str":
+        return _with_limit({"type": "array", "items": {"type": "string", "maxLength": MAX_STR}}, "maxItems", spec.max_len)
     if k in ("map_int", "map_float"):
         value = {"type": "integer", "minimum": -INT64_MAX, "maximum": INT64_MAX} if k == "map_int" else {"type": "number"}
         out = {"type": "object", "propertyNames": {"maxLength": MAX_STR}, "additionalProperties": value}

@@ -41,7 +41,7 @@ ROLES = ("rsu", "cloud", "veh", "recorder", "router", "launcher")
 @dataclass(frozen=True)
 class Spec:
     """How one field is validated. ``kind`` is one of: str, int, float, bool, bytes,
-    enum, list, map_int, map_float."""
+    enum, list, list_str, map_int, map_float."""
 
     kind: str
     lo: float | None = None
@@ -150,6 +150,8 @@ class RiskMap(Message):
 
     ``eta`` holds, per anchor, the smallest ETA that reached it in 0.1 s units
     (255 = none), so a receiver knows when each risk materialises.
+    ``coverage_missing`` names the roadside units of the site whose detections this
+    frame lacks (silent, gone, or stale): what they cover is not in the map.
     """
 
     SCHEMA: ClassVar[str] = "RiskMap"
@@ -158,6 +160,7 @@ class RiskMap(Message):
     input_stamps: dict = f("map_int", {}, max_len=4096)
     risk: bytes = f("bytes", max_len=MAX_ANCHORS)
     eta: bytes = f("bytes", b"", max_len=MAX_ANCHORS)
+    coverage_missing: list = f("list_str", [], max_len=1024)
     source: str = _HEADER["source"]()
     seq: int = _HEADER["seq"]()
     stamp_ns: int = _HEADER["stamp_ns"]()
@@ -320,6 +323,12 @@ def _check(name: str, spec: Spec, value: Any) -> Any:
         if spec.max_len is not None and len(value) > spec.max_len:
             raise FieldError(f"{name}: {len(value)} items exceed {spec.max_len}", field=name, reason="oversize")
         return [_build(spec.item, item, f"{name}[{i}]") for i, item in enumerate(value)]
+    if k == "list_str":
+        if not isinstance(value, list):
+            raise FieldError(f"{name}: expected a list, got {type(value).__name__}", field=name, reason="wrong_type")
+        if spec.max_len is not None and len(value) > spec.max_len:
+            raise FieldError(f"{name}: {len(value)} items exceed {spec.max_len}", field=name, reason="oversize")
+        return [_check(f"{name}[{i}]", Spec("str", max_len=MAX_STR), v) for i, v in enumerate(value)]
     if k in ("map_int", "map_float"):
         if not isinstance(value, dict):
             raise FieldError(f"{name}: expected a map, got {type(value).__name__}", field=name, reason="wrong_type")

@@ -36,6 +36,7 @@ from common.messages import Health, Message, decode
 log = logging.getLogger("vrc.runner")
 
 DEFAULT_INBOX = 4096
+ALIVE, GONE = object(), object()  # liveliness events in the inbox
 HEALTH_PERIOD_NS = 1_000_000_000
 
 
@@ -46,6 +47,7 @@ class Core(Protocol):
     tick_period_ns: int
 
     def subscriptions(self) -> list[str]: ...
+    # optional: ``alive_watch`` (a key expression) and ``on_alive(key, alive, now_ns)``
     def on_message(self, key: str, msg: Message, now_ns: int) -> None: ...
     def tick(self, now_ns: int) -> list[tuple[str, Message]]: ...
     def summary(self) -> dict: ...
@@ -113,12 +115,18 @@ class AgentRunner:
             self._handles.append(self.bus.subscribe(ke, self._on_sample))
         for ke, make in self.queryables.items():
             self._handles.append(self.bus.serve(ke, lambda _k, make=make: make(self.clock.now_ns()).encode()))
+        watch = getattr(self.core, "alive_watch", None)  # optional: a core that wants presence events
+        if watch:
+            self._handles.append(self.bus.watch_alive(watch, self._on_alive))
         self._handles.append(self.bus.declare_alive(keys.alive(self.core.site, self.core.role, self.core.agent_id)))
 
     def stop(self) -> None:
         for h in reversed(self._handles):
             h.close()
         self._handles.clear()
+
+    def _on_alive(self, key: str, alive: bool) -> None:
+        self.inbox.put((key, ALIVE if alive else GONE, self.clock.now_ns()))
 
     def _on_sample(self, key: str, payload: bytes) -> None:
         self.inbox.put((key, payload, self.clock.now_ns()))
@@ -136,6 +144,9 @@ class AgentRunner:
     def step(self) -> None:
         now = self.clock.now_ns()
         for key, payload, recv_ns in self.inbox.drain():
+            if payload is ALIVE or payload is GONE:  # presence events bypass the links and the codec
+                self.core.on_alive(key, payload is ALIVE, now)
+                continue
             times = self.links.deliveries(key, recv_ns)
             if not times:
                 self.dropped_by_link += 1

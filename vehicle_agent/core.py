@@ -35,6 +35,8 @@ from common.sensing import SensorSpec, sense
 from vehicle_agent.dynamics import BicycleState, pure_pursuit, step
 from vehicle_agent.modes import ModeConfig, ModeMachine
 
+MATERIALISED_GRACE_S = 1.0  # a moving object's risk stays this long past its ETA
+
 
 @dataclass(frozen=True)
 class VehicleConfig:
@@ -98,6 +100,7 @@ class VehicleCore:
         self.path_line: Polyline | None = None
         self.risk_msg: RiskMap | None = None
         self.risk: np.ndarray | None = None
+        self.eta: np.ndarray = np.zeros(0, dtype=np.uint8)
         self.own_line = self._own_lane_line()
         self.last_tick_ns: int | None = None
         self.last_intent_ns = -(10**18)
@@ -132,6 +135,7 @@ class VehicleCore:
             if self.risk_msg and msg.stamp_ns <= self.risk_msg.stamp_ns:
                 return
             self.risk_msg, self.risk = msg, msg.risk_array()
+            self.eta = np.frombuffer(msg.eta, dtype=np.uint8)
 
     def data_age_s(self, now_ns: int) -> float | None:
         if self.path_msg is None or self.risk_msg is None:
@@ -192,6 +196,8 @@ class VehicleCore:
             hazards += [d - front - self.cfg.stop_gap_m for d in self._risky_anchors(line, s_here)]
         elif mode == "degraded":
             cruise = min(cruise, self.cfg.degraded_speed_cap_mps)
+            # the last RiskMap still covers what it predicted beyond its age
+            hazards += [d - front - self.cfg.stop_gap_m for d in self._risky_anchors(line, s_here, aged=True)]
         else:  # minimal_risk: a comfortable stop
             cruise = 0.0
         return cruise, hazards, soft
@@ -244,10 +250,23 @@ class VehicleCore:
                 out.append(best)
         return out
 
-    def _risky_anchors(self, line: Polyline, s_here: float) -> list[float]:
+    def _risky_anchors(self, line: Polyline, s_here: float, aged: bool = False) -> list[float]:
+        """Along-path distances to anchors on the path with risk above the threshold.
+
+        With ``aged`` (degraded mode) the RiskMap is used for the ``horizon - age`` it
+        still covers: nothing once it is older than its horizon, and of a moving
+        object's risks only those whose ETA has not passed by more than
+        ``MATERIALISED_GRACE_S`` (stationary risks carry no ETA and stay)."""
         if self.risk is None:
             return []
-        hot = np.nonzero(self.risk > self.cfg.risk_stop_threshold)[0]
+        hot_mask = self.risk > self.cfg.risk_stop_threshold
+        if aged:
+            age = (self.last_tick_ns - self.risk_msg.stamp_ns) / 1e9 if self.last_tick_ns else 0.0
+            if age > self.risk_msg.horizon_s:
+                return []
+            if len(self.eta) == len(self.risk):
+                hot_mask &= (self.eta == 255) | (self.eta / 10.0 + MATERIALISED_GRACE_S >= age)
+        hot = np.nonzero(hot_mask)[0]
         out = []
         for i in hot:
             sp, lat = line.project(self.anchors[i])
