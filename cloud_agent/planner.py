@@ -7,23 +7,33 @@ A :class:`~common.sitemap.Route` is a lattice of rows (along the route) by colum
    collision-free dynamic node set), without the preset dead ends from which the
    maneuver cannot be finished under the rules (``prune_dead_ends``, ours);
 2. from the lattice node nearest to the ICV, step row by row: from (r, c) the
-   successors are the feasible (r + 1, c') with |c' - c| <= 1;
+   successors are the feasible (r + 1, c') with |c' - c| <= 1, and (ours,
+   ``cut_corners = false``) a lateral step also needs the node beside and the node
+   ahead feasible;
 3. score of a node = w_risk * risk + w_dis * |node - dest| / |ICV - dest|; the
-   ``local`` strategy takes the lowest-score successor of each row (the paper), the
+   ``local`` strategy takes the lowest-score successor of each row (the paper; ours:
+   ranked with the worst risk of its column over the next ``preview_rows`` rows), the
    ``global`` one the lowest total score over all paths that reach the furthest
    reachable row (dynamic programming over rows);
 4. the path stops at the destination row or at the last node with no feasible
    successor (the stop point: the vehicle's front must not pass it);
 5. Gaussian smoothing over the node sequence, a chord-length spline resampled every
-   ``step_m``, and a speed limit per point.
+   ``step_m``, and a speed limit per point from the curvature, the risk and the stop
+   point ahead.
+
+:class:`Lattice` is steps 1-3 without the search (the part every planner on this
+graph shares, see :mod:`cloud_agent.baselines`), :func:`finish` steps 4-5.
+``PlannerConfig.paper()`` is the paper's plain planner: no dead-end pruning, corner
+cutting allowed, no risk preview.
 
 Pure numpy/scipy, no I/O. Positions are float64 metres in the site frame.
 """
 
 from __future__ import annotations
 
+import functools
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -46,20 +56,22 @@ def _is_number(v) -> bool:
 
 @dataclass(frozen=True)
 class PlannerConfig:
-    """Parameters of the planner (the ``[cloud.planner]`` table)."""
+    """Parameters of the planner (the ``[cloud.planner]`` table). The defaults marked
+    ours are not in the paper; :meth:`paper` switches them off."""
 
-    threshold: float = 0.5  # feasible = preset and risk < threshold
-    w_risk: float = 1.0
+    threshold: float = 0.5  # feasible = preset and risk < threshold (ours: the value)
+    w_risk: float = 1.0  # ours: the paper calls the weights empirical
     w_dis: float = 1.0
     strategy: str = "local"
     smooth_sigma_nodes: float = 1.0  # Gaussian sigma over the node sequence [nodes]
     step_m: float = 0.5  # spacing of the output points [m]
     a_lat_max_mps2: float = 3.0
-    stop_decel_mps2: float = 2.5
+    stop_decel_mps2: float = 2.5  # braking the speed limits allow for: to the stop point and to slower points ahead
     risk_slowdown: float = 0.5  # speed factor 1 - risk_slowdown * risk
     horizon_rows: int | None = None  # rows ahead to plan; None = to the destination
-    prune_dead_ends: bool = True  # drop preset nodes from which no preset path reaches the last row
-    preview_rows: int = 4  # local strategy: rank a successor by the worst risk of its column this many rows on
+    prune_dead_ends: bool = True  # ours: drop preset nodes from which no preset path reaches the last row
+    preview_rows: int = 4  # ours: local strategy ranks a successor by the worst risk of its column this many rows on
+    cut_corners: bool = False  # ours (false): a lateral step also needs the node beside and the node ahead feasible
 
     def __post_init__(self):
         def need(name: str, ok: bool, what: str):
@@ -76,7 +88,8 @@ class PlannerConfig:
             need(name, num[name] and getattr(self, name) > 0.0, "a number > 0")
         need("risk_slowdown", num["risk_slowdown"] and 0.0 <= self.risk_slowdown <= 1.0, "a number in [0, 1]")
         need("strategy", self.strategy in STRATEGIES, f"one of {', '.join(STRATEGIES)}")
-        need("prune_dead_ends", isinstance(self.prune_dead_ends, bool), "true or false")
+        for name in ("prune_dead_ends", "cut_corners"):
+            need(name, isinstance(getattr(self, name), bool), "true or false")
         pr = self.preview_rows
         need("preview_rows", isinstance(pr, int) and not isinstance(pr, bool) and pr >= 0, "an integer >= 0")
         h = self.horizon_rows
@@ -87,6 +100,12 @@ class PlannerConfig:
     def from_dict(cls, d: Mapping) -> PlannerConfig:
         """Build from the keys of a ``[cloud.planner]`` TOML table; unknown keys are rejected."""
         return from_table(cls, d, "cloud.planner")
+
+    @classmethod
+    def paper(cls, **overrides) -> PlannerConfig:
+        """The paper's plain planner: greedy per row on the score alone, a lateral step
+        needs only its target feasible, no dead-end pruning."""
+        return cls(**{"prune_dead_ends": False, "preview_rows": 0, "cut_corners": True, **overrides})
 
 
 @dataclass
@@ -119,9 +138,16 @@ def node_risk(route: Route, anchor_risk) -> np.ndarray:
 
 def node_scores(route: Route, risk: np.ndarray, start_xy: np.ndarray, cfg: PlannerConfig) -> np.ndarray:
     """(R, C) score = w_risk * risk + w_dis * |node - dest| / |ICV - dest|."""
-    dest = route.dest_xy
-    d0 = max(float(np.linalg.norm(start_xy - dest)), 1e-6)
-    return cfg.w_risk * risk + cfg.w_dis * np.linalg.norm(route.xy - dest, axis=2) / d0
+    return cfg.w_risk * risk + cfg.w_dis * _dest_distance(route) / _start_distance(route, start_xy)
+
+
+def _dest_distance(route: Route) -> np.ndarray:
+    """(R, C) Euclidean distance [m] of every node to the route's destination."""
+    return np.linalg.norm(route.xy - route.dest_xy, axis=2)
+
+
+def _start_distance(route: Route, start_xy: np.ndarray) -> float:
+    return max(float(np.linalg.norm(start_xy - route.dest_xy)), 1e-6)
 
 
 def start_node(route: Route, start_xy: np.ndarray) -> Node:
@@ -132,25 +158,34 @@ def start_node(route: Route, start_xy: np.ndarray) -> Node:
     return int(r), int(c)
 
 
-def completable(route: Route) -> np.ndarray:
+def completable(route: Route, cut_corners: bool = False) -> np.ndarray:
     """(R, C) bool: preset nodes from which a preset path (under the movement rules of
     :func:`successors`) reaches the last row. Without it a greedy search can enter a
     lane from which the maneuver cannot legally be finished (e.g. the outer lane at a
-    solid line)."""
-    preset = route.preset
+    solid line). Depends only on the preset mask, so it is computed once per mask."""
+    preset = np.ascontiguousarray(route.preset, dtype=bool)
+    return _completable(preset.tobytes(), preset.shape, bool(cut_corners)).copy()
+
+
+@functools.lru_cache(maxsize=64)
+def _completable(preset_bytes: bytes, shape: tuple[int, int], cut_corners: bool) -> np.ndarray:
+    preset = np.frombuffer(preset_bytes, dtype=bool).reshape(shape)
+    rows, cols = shape
     ok = preset.copy()
-    for r in range(route.rows - 2, -1, -1):
+    for r in range(rows - 2, -1, -1):
         for c in np.flatnonzero(preset[r]):
-            ok[r, c] = any(ok[r + 1, cc] and (cc == c or (preset[r, cc] and preset[r + 1, c]))
-                           for cc in range(max(c - 1, 0), min(c + 2, route.cols)))
+            ok[r, c] = any(ok[r + 1, cc] and (cc == c or cut_corners or (preset[r, cc] and preset[r + 1, c]))
+                           for cc in range(max(c - 1, 0), min(c + 2, cols)))
+    ok.setflags(write=False)
     return ok
 
 
-def successors(feasible: np.ndarray, node: Node) -> list[Node]:
-    """Feasible nodes of the next row at most one column away. **[ours]** A lateral
-    step must not cut a corner: moving from (r, c) to (r+1, c') with c' != c also needs
-    (r, c') and (r+1, c) feasible, so the swept path of a lane change stays clear of
-    the risk it goes around (one column per row is a steep 40-odd degrees)."""
+def successors(feasible: np.ndarray, node: Node, cut_corners: bool = False) -> list[Node]:
+    """Feasible nodes of the next row at most one column away. **[ours]** unless
+    ``cut_corners``: a lateral step must not cut a corner, moving from (r, c) to
+    (r+1, c') with c' != c also needs (r, c') and (r+1, c) feasible, so the swept path
+    of a lane change stays clear of the risk it goes around (one column per row is a
+    steep 40-odd degrees)."""
     r, c = node
     if r + 1 >= feasible.shape[0]:
         return []
@@ -158,9 +193,26 @@ def successors(feasible: np.ndarray, node: Node) -> list[Node]:
     for cc in range(max(c - 1, 0), min(c + 2, feasible.shape[1])):
         if not feasible[r + 1, cc]:
             continue
-        if cc != c and not (feasible[r, cc] and feasible[r + 1, c]):
+        if cc != c and not cut_corners and not (feasible[r, cc] and feasible[r + 1, c]):
             continue
         out.append((r + 1, cc))
+    return out
+
+
+def successor_table(feasible: np.ndarray, cut_corners: bool = False) -> list[list[tuple[int, ...]]]:
+    """succ[r][c] = the columns of row r + 1 reachable from (r, c), as
+    :func:`successors` gives them (an empty tuple in the last row). Plain lists: the
+    searches walk them faster than numpy."""
+    f = feasible.tolist()
+    n_rows, n_cols = feasible.shape
+    out = []
+    for r in range(n_rows - 1):
+        here, ahead, row = f[r], f[r + 1], []
+        for c in range(n_cols):
+            row.append(tuple(cc for cc in range(max(c - 1, 0), min(c + 2, n_cols))
+                             if ahead[cc] and (cc == c or cut_corners or (here[cc] and ahead[c]))))
+        out.append(row)
+    out.append([()] * n_cols)
     return out
 
 
@@ -176,42 +228,94 @@ def preview_risk(risk: np.ndarray, feasible: np.ndarray, rows: int) -> np.ndarra
     return out
 
 
+@dataclass
+class Lattice:
+    """One frame's search problem on a route: what every planner on this graph
+    shares. ``risk``, ``score`` (R, C) float64; ``feasible`` (R, C) bool; the search
+    runs from ``start`` (row, col) to ``last_row``; ``succ`` the successor table."""
+
+    route: Route
+    risk: np.ndarray
+    feasible: np.ndarray
+    score: np.ndarray
+    start: Node
+    last_row: int
+    cut_corners: bool
+    start_xy: np.ndarray
+    d0_m: float  # |ICV - dest| [m]
+    succ: list[list[tuple[int, ...]]]
+
+    @classmethod
+    def build(cls, route: Route, anchor_risk, start_xy, cfg: PlannerConfig) -> Lattice:
+        start_xy = np.asarray(start_xy, dtype=np.float64).reshape(2)
+        if not np.isfinite(start_xy).all():
+            raise ValueError(f"start_xy must be finite, got {start_xy}")
+        risk = node_risk(route, anchor_risk)
+        legal = completable(route, cfg.cut_corners) if cfg.prune_dead_ends else route.preset
+        feasible = legal & (risk < cfg.threshold)
+        d0 = _start_distance(route, start_xy)
+        score = cfg.w_risk * risk + cfg.w_dis * _dest_distance(route) / d0
+        start = start_node(route, start_xy)
+        last_row = route.rows - 1 if cfg.horizon_rows is None else min(route.rows - 1, start[0] + cfg.horizon_rows)
+        return cls(route, risk, feasible, score, start, last_row, cfg.cut_corners, start_xy, d0,
+                   successor_table(feasible, cfg.cut_corners))
+
+    def cost(self, nodes: list[Node]) -> float:
+        return float(sum(self.score[n] for n in nodes))
+
+
 # --------------------------------------------------------------------------- search
-def search_local(feasible: np.ndarray, score: np.ndarray, start: Node, last_row: int) -> list[Node]:
+def search_local(feasible: np.ndarray, score: np.ndarray, start: Node, last_row: int,
+                 cut_corners: bool = False, succ=None) -> list[Node]:
     """Greedy: from ``start``, take the lowest-score successor of each row (ties: the
-    one in the same column) until ``last_row`` or no successor remains."""
+    one in the same column, then the left one) until ``last_row`` or no successor
+    remains."""
+    succ = succ if succ is not None else successor_table(feasible, cut_corners)
+    sc = score.tolist()
+    r, c = start
     path = [start]
-    while path[-1][0] < last_row:
-        nxt = successors(feasible, path[-1])
+    while r < last_row:
+        nxt = succ[r][c]
         if not nxt:
             break
-        c = path[-1][1]
-        path.append(min(nxt, key=lambda n: (score[n], abs(n[1] - c))))
+        row = sc[r + 1]
+        c = min(nxt, key=lambda cc, c=c: (row[cc], abs(cc - c)))
+        r += 1
+        path.append((r, c))
     return path
 
 
-def search_global(feasible: np.ndarray, score: np.ndarray, start: Node, last_row: int) -> list[Node]:
+def search_global(feasible: np.ndarray, score: np.ndarray, start: Node, last_row: int,
+                  cut_corners: bool = False, succ=None) -> list[Node]:
     """Dynamic programming over rows: among the paths from ``start`` that reach the
     furthest reachable row (at most ``last_row``), the one of lowest total score."""
-    n_rows, n_cols = score.shape
-    total = np.full((n_rows, n_cols), np.inf)  # best cost-to-come
-    back = np.full((n_rows, n_cols), -1, dtype=np.intp)  # column in the previous row
+    succ = succ if succ is not None else successor_table(feasible, cut_corners)
+    sc = score.tolist()
+    n_cols = score.shape[1]
+    inf = math.inf
     r0, c0 = start
-    total[r0, c0] = score[r0, c0]
+    total = [inf] * n_cols
+    total[c0] = sc[r0][c0]
+    back: list[list[int]] = []
     end_row = r0
     for r in range(r0, last_row):
-        for c in np.flatnonzero(np.isfinite(total[r])):
-            for _, cc in successors(feasible, (r, int(c))):
-                cand = total[r, c] + score[r + 1, cc]
-                if cand < total[r + 1, cc]:
-                    total[r + 1, cc], back[r + 1, cc] = cand, c
-        if not np.isfinite(total[r + 1]).any():
+        nxt, bk, row = [inf] * n_cols, [-1] * n_cols, sc[r + 1]
+        for c in range(n_cols):
+            if total[c] < inf:
+                for cc in succ[r][c]:
+                    cand = total[c] + row[cc]
+                    if cand < nxt[cc]:
+                        nxt[cc], bk[cc] = cand, c
+        if min(nxt) == inf:
             break
+        total = nxt
+        back.append(bk)
         end_row = r + 1
-    path = [(end_row, int(np.argmin(total[end_row])))]
-    while path[-1][0] > r0:
-        r, c = path[-1]
-        path.append((r - 1, int(back[r, c])))
+    c = min(range(n_cols), key=lambda cc: total[cc])
+    path = [(end_row, c)]
+    for r in range(end_row, r0, -1):
+        c = back[r - r0 - 1][c]
+        path.append((r - 1, c))
     return path[::-1]
 
 
@@ -275,23 +379,74 @@ def smooth_path(way: np.ndarray, sigma_nodes: float, step_m: float) -> tuple[np.
 
 def speed_limits(points: np.ndarray, curvature: np.ndarray, point_risk: np.ndarray, stops: bool,
                  cruise_mps: float, cfg: PlannerConfig) -> np.ndarray:
-    """(P,) speed limit [m/s]: min(cruise, sqrt(a_lat / |curvature|),
-    cruise * (1 - risk_slowdown * risk)) and, if the path stops, sqrt(2 * decel * d)
-    with d the distance left to the stop point along the path."""
+    """(P,) speed limit [m/s] from the risk and the curvature ahead.
+
+    Pointwise: v = min(cruise, sqrt(a_lat / |curvature|), cruise * (1 - risk_slowdown
+    * risk)), and 0 at the last point if the path stops. Then **[ours]** the limit
+    looks ahead: a point's limit is at most sqrt(v_q^2 + 2 * stop_decel * d) for every
+    point q ahead at distance d along the path, so the vehicle can slow down for a
+    risky node, a bend or the stop point in time at ``stop_decel_mps2``.
+    """
     v = np.full(len(points), float(cruise_mps))
     with np.errstate(divide="ignore"):
         v = np.minimum(v, np.sqrt(cfg.a_lat_max_mps2 / np.abs(curvature)))
     v = np.minimum(v, cruise_mps * (1.0 - cfg.risk_slowdown * np.clip(point_risk, 0.0, 1.0)))
-    if stops:
-        seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
-        to_end = np.concatenate([np.cumsum(seg[::-1])[::-1], [0.0]])
-        v = np.minimum(v, np.sqrt(2.0 * cfg.stop_decel_mps2 * to_end))
+    if stops and len(v):
+        v[-1] = 0.0
+    if len(v) > 1:
+        seg = np.linalg.norm(np.diff(points, axis=0), axis=1).tolist()
+        out = v.tolist()
+        a2 = 2.0 * cfg.stop_decel_mps2
+        for i in range(len(out) - 2, -1, -1):
+            reach = math.sqrt(out[i + 1] * out[i + 1] + a2 * seg[i])
+            if reach < out[i]:
+                out[i] = reach
+        v = np.array(out)
     return np.maximum(v, 0.0)
 
 
 # --------------------------------------------------------------------------- plan
+def finish(lat: Lattice, nodes: list[Node], cfg: PlannerConfig, cruise_speed_mps: float) -> PlanResult:
+    """Turn a node sequence of a search on ``lat`` into a path: leading nodes behind
+    the vehicle dropped, smoothing and spline, speed limits, the stop point."""
+    route, start_xy = lat.route, lat.start_xy
+    reaches = nodes[-1][0] == lat.last_row
+    ahead = list(nodes)
+    while ahead and _is_behind(route, ahead[0], start_xy):
+        ahead.pop(0)
+    node_xy = route.xy[tuple(np.array(ahead, dtype=np.intp).reshape(-1, 2).T)].reshape(-1, 2)
+    points, curvature = smooth_path(_way_points(start_xy, node_xy), cfg.smooth_sigma_nodes, cfg.step_m)
+    idx = tuple(np.array(nodes, dtype=np.intp).T)
+    all_xy = route.xy[idx]
+    nearest = np.argmin(((points[:, None, :] - all_xy[None, :, :]) ** 2).sum(axis=2), axis=1)
+    point_risk = lat.risk[idx][nearest]
+    speed = speed_limits(points, curvature, point_risk, not reaches, cruise_speed_mps, cfg)
+    return PlanResult(
+        points=points,
+        speed_limit=speed,
+        reaches_destination=bool(reaches),
+        nodes=list(nodes),
+        cost=float(lat.score[idx].sum()),
+        stop_xy=None if reaches else route.xy[nodes[-1]].copy(),
+    )
+
+
+Search = Callable[[Lattice, PlannerConfig], list[Node]]
+
+
+def riskocc_search(lat: Lattice, cfg: PlannerConfig) -> list[Node]:
+    """The RiskOcc search of ``cfg.strategy`` on a prepared lattice (the paper's
+    "anchor connection" phase)."""
+    if cfg.strategy == "global":
+        return search_global(lat.feasible, lat.score, lat.start, lat.last_row, lat.cut_corners, lat.succ)
+    rank = lat.score
+    if cfg.preview_rows > 0:
+        rank = lat.score + cfg.w_risk * (preview_risk(lat.risk, lat.feasible, cfg.preview_rows) - lat.risk)
+    return search_local(lat.feasible, rank, lat.start, lat.last_row, lat.cut_corners, lat.succ)
+
+
 def plan(route: Route, anchor_risk, start_xy, cfg: PlannerConfig | None = None,
-         cruise_speed_mps: float = 8.0) -> PlanResult:
+         cruise_speed_mps: float = 8.0, search: Search | None = None) -> PlanResult:
     """Plan on ``route`` with the (N,) anchor risk from the ICV at ``start_xy`` (2,) [m].
 
     The search starts at the preset node nearest to the ICV (taken even if its risk is
@@ -300,42 +455,12 @@ def plan(route: Route, anchor_risk, start_xy, cfg: PlannerConfig | None = None,
     (the destination row, or the horizon's end) is reached; otherwise the last node is
     the stop point and the speed limit falls to 0 there. If every node of the path
     lies behind the vehicle (it is already at or past the stop point), ``points`` is
-    just ``start_xy`` with speed limit 0.
+    just ``start_xy`` with speed limit 0. ``search`` replaces the RiskOcc search on
+    the same lattice (the baselines do this); ``cost`` is always the sum of scores.
     """
     cfg = cfg or PlannerConfig()
-    start_xy = np.asarray(start_xy, dtype=np.float64).reshape(2)
-    if not np.isfinite(start_xy).all():
-        raise ValueError(f"start_xy must be finite, got {start_xy}")
     if not (_is_number(cruise_speed_mps) and cruise_speed_mps >= 0):
         raise ValueError(f"cruise_speed_mps must be a finite number >= 0, got {cruise_speed_mps!r}")
-    risk = node_risk(route, anchor_risk)
-    legal = completable(route) if cfg.prune_dead_ends else route.preset
-    feasible = legal & (risk < cfg.threshold)
-    score = node_scores(route, risk, start_xy, cfg)
-    rank = score
-    if cfg.strategy == "local" and cfg.preview_rows > 0:
-        rank = node_scores(route, preview_risk(risk, feasible, cfg.preview_rows), start_xy, cfg)
-    start = start_node(route, start_xy)
-    last_row = route.rows - 1 if cfg.horizon_rows is None else min(route.rows - 1, start[0] + cfg.horizon_rows)
-    search = search_global if cfg.strategy == "global" else search_local
-    nodes = search(feasible, rank, start, last_row)
-    reaches = nodes[-1][0] == last_row
-
-    ahead = list(nodes)
-    while ahead and _is_behind(route, ahead[0], start_xy):
-        ahead.pop(0)
-    node_xy = np.array([route.xy[n] for n in ahead]).reshape(-1, 2)
-    points, curvature = smooth_path(_way_points(start_xy, node_xy), cfg.smooth_sigma_nodes, cfg.step_m)
-
-    all_xy = np.array([route.xy[n] for n in nodes])
-    nearest = np.argmin(np.linalg.norm(points[:, None, :] - all_xy[None, :, :], axis=2), axis=1)
-    point_risk = np.array([risk[n] for n in nodes])[nearest]
-    speed = speed_limits(points, curvature, point_risk, not reaches, cruise_speed_mps, cfg)
-    return PlanResult(
-        points=points,
-        speed_limit=speed,
-        reaches_destination=bool(reaches),
-        nodes=nodes,
-        cost=float(sum(score[n] for n in nodes)),
-        stop_xy=None if reaches else route.xy[nodes[-1]].copy(),
-    )
+    lat = Lattice.build(route, anchor_risk, start_xy, cfg)
+    nodes = (search or riskocc_search)(lat, cfg)
+    return finish(lat, nodes, cfg, cruise_speed_mps)

@@ -328,3 +328,87 @@ def test_a_lane_change_never_cuts_the_corner_of_a_blocked_node(site, left):
                     changes += 1
                     assert risk[left.nodes[r0, c1]] < 0.5 and risk[left.nodes[r1, c0]] < 0.5
     assert changes > 10  # the property was exercised
+
+
+# --------------------------------------------------------------------------- strategies by hand
+def trap_route_and_risk():
+    """4 rows x 3 columns, all preset, start (0, 1). Risk by row (w_dis = 0, so the
+    score is the risk): row 1 = [0.1, 0.3, 0.4], row 2 = [0.45, 0.45, 0.0], row 3 =
+    [0.1, 0.1, 0.0]. Greedy takes (1, 0), then 0.45 and 0.1: 0.65 in total; the best
+    path is (1, 1) -> (2, 2) -> (3, 2): 0.3."""
+    route = small_route(rows=4, solid=(4, 4))
+    risk = np.zeros(route.nodes.size)
+    for (r, c), v in {(1, 0): 0.1, (1, 1): 0.3, (1, 2): 0.4, (2, 0): 0.45, (2, 1): 0.45, (2, 2): 0.0,
+                     (3, 0): 0.1, (3, 1): 0.1}.items():
+        risk[route.nodes[r, c]] = v
+    return route, risk
+
+
+def test_global_beats_local_on_a_hand_checked_lattice():
+    route, risk = trap_route_and_risk()
+    start = route.xy[0, 1]
+    paper = plan(route, risk, start, PlannerConfig.paper(w_dis=0.0), CRUISE)
+    ours = plan(route, risk, start, PlannerConfig(w_dis=0.0), CRUISE)
+    glo = plan(route, risk, start, PlannerConfig(strategy="global", w_dis=0.0), CRUISE)
+    assert paper.nodes == [(0, 1), (1, 0), (2, 0), (3, 0)] and paper.cost == pytest.approx(0.65)
+    # ours ranks by the worst risk of the column over 4 rows: (1, 2) with 0.4 wins over 0.45
+    assert ours.nodes == [(0, 1), (1, 2), (2, 2), (3, 2)] and ours.cost == pytest.approx(0.4)
+    assert glo.nodes == [(0, 1), (1, 1), (2, 2), (3, 2)] and glo.cost == pytest.approx(0.3)
+    for res in (paper, ours, glo):
+        assert_legal(route, risk, res)
+
+
+def test_paper_config_switches_off_our_choices():
+    cfg = PlannerConfig.paper()
+    assert (cfg.prune_dead_ends, cfg.preview_rows, cfg.cut_corners, cfg.strategy) == (False, 0, True, "local")
+    ours = PlannerConfig()
+    assert (ours.prune_dead_ends, ours.preview_rows, ours.cut_corners) == (True, 4, False)
+    assert PlannerConfig.from_dict({"cut_corners": True}).cut_corners is True
+    with pytest.raises(ConfigError, match="cut_corners"):
+        PlannerConfig(cut_corners=1)
+
+
+def test_corner_cutting_only_when_configured():
+    """Column 0 blocked from row 3 on: from (2, 0) the diagonal to (3, 1) passes the
+    blocked corner (3, 0). The paper's rule takes it; ours does not, so without the
+    preview the greedy search stops at (2, 0), and with it leaves column 0 early."""
+    route = small_route(rows=8, solid=(8, 8))
+    risk = risk_on(route, route.nodes.size, [(r, 0) for r in range(3, 8)])
+    start = route.xy[0, 0]
+    paper = plan(route, risk, start, PlannerConfig.paper(), CRUISE)
+    assert paper.reaches_destination and (2, 0) in paper.nodes and (3, 1) in paper.nodes
+    no_preview = plan(route, risk, start, PlannerConfig(preview_rows=0), CRUISE)
+    assert not no_preview.reaches_destination and no_preview.nodes[-1] == (2, 0)  # the corner is not cut
+    ours = plan(route, risk, start, PlannerConfig(), CRUISE)  # the preview leaves column 0 at once
+    assert ours.reaches_destination and ours.nodes[:2] == [(0, 0), (1, 1)]
+    for res in (no_preview, ours):
+        for (r0, c0), (r1, c1) in itertools.pairwise(res.nodes):
+            if c1 != c0:
+                assert risk[route.nodes[r0, c1]] < 0.5 and risk[route.nodes[r1, c0]] < 0.5
+
+
+def test_completable_follows_the_preset_and_the_corner_rule():
+    route = small_route()
+    assert completable(route)[5].tolist() == [True, False, False]
+    assert completable(route, cut_corners=True)[5].tolist() == [True, True, False]
+    other = small_route()
+    other.preset = other.preset.copy()
+    other.preset[6:9, 1] = True  # the lane line open through the solid zone
+    assert completable(other)[5].tolist() == [True, True, False]
+    assert completable(route)[5].tolist() == [True, False, False]  # no answer carried over
+
+
+def test_speed_limit_slows_down_ahead_of_risk():
+    """Risk 0.4 from row 8 on: 8 * (1 - 0.5 * 0.4) = 6.4 m/s there, and before it at
+    most sqrt(6.4^2 + 2 * 2.5 * d) at distance d from the first risky point."""
+    route = small_route(rows=14, solid=(14, 14))
+    risk = risk_on(route, route.nodes.size, [(r, c) for r in range(8, 14) for c in range(3)], 0.4)
+    res = plan(route, risk, route.xy[0, 0], PlannerConfig(), CRUISE)
+    assert res.reaches_destination
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(res.points, axis=0), axis=1))])
+    risky = res.points[:, 0] > 7 * ROW_M + ROW_M / 2  # nearest node in row 8 or later
+    i0 = int(np.argmax(risky))
+    np.testing.assert_allclose(res.speed_limit[risky], 6.4, atol=1e-9)
+    expected = np.minimum(CRUISE, np.sqrt(6.4**2 + 2 * 2.5 * (s[i0] - s[:i0])))
+    np.testing.assert_allclose(res.speed_limit[:i0], expected, atol=1e-9)
+    assert res.speed_limit[i0 - 1] < 6.7 and res.speed_limit[0] == CRUISE
