@@ -369,13 +369,15 @@ def sender_role(key: str) -> str:
 class LinkTable:
     """The links of one receiver, by sender role. Unlisted senders get an ideal link."""
 
-    def __init__(self, receiver_role: str, specs: dict[str, LinkSpec] | None = None, seed: int = 0, t0_ns: int = 0):
+    def __init__(self, receiver_role: str, specs: dict[str, LinkSpec] | None = None, seed: int = 0, t0_ns: int = 0,
+                 keep_ideal: bool = False):
+        """``keep_ideal`` keeps links that change nothing (a benchmark measures their cost)."""
         self.receiver = receiver_role
         self.seed = seed
         self.links: dict[str, Link] = {}
         for name, spec in (specs or {}).items():
             snd, _, rcv = name.partition("->")
-            if rcv == receiver_role and not spec.is_ideal:
+            if rcv == receiver_role and (keep_ideal or not spec.is_ideal):
                 self.links[snd] = Link(name, spec, seed, t0_ns)
 
     def deliveries(self, key: str, recv_ns: int) -> list[int]:

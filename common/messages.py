@@ -14,6 +14,7 @@ clockwise from north. Packed arrays (``bytes``) are little-endian float32/uint8.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
@@ -265,21 +266,38 @@ SCHEMAS: dict[str, type] = {
 
 
 # --------------------------------------------------------------------------- codec
-def _to_wire(value: Any) -> Any:
-    if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        return {fl.name: _to_wire(getattr(value, fl.name)) for fl in dataclasses.fields(value)}
-    if isinstance(value, list | tuple):
-        return [_to_wire(v) for v in value]
+@functools.cache
+def _fields(cls: type) -> tuple[tuple[str, Spec, bool, Any], ...]:
+    """(name, spec, required, default) of every field of a message class, built once."""
+    out = []
+    for fl in dataclasses.fields(cls):
+        required = fl.default is dataclasses.MISSING and fl.default_factory is dataclasses.MISSING
+        default = fl.default if fl.default is not dataclasses.MISSING else fl.default_factory
+        out.append((fl.name, fl.metadata["spec"], required, default))
+    return tuple(out)
+
+
+def _to_wire(obj: Any) -> dict:
+    """A message (or list item) as a plain dict; nested items recursively."""
+    out = {}
+    for name, spec, _, _ in _fields(type(obj)):
+        value = getattr(obj, name)
+        out[name] = [_to_wire(v) for v in value] if spec.kind == "list" else value
+    return out
+
+
+def _np_scalar(value: Any) -> Any:
+    """msgpack ``default`` hook: numpy scalars become Python numbers."""
     if isinstance(value, np.generic):
         return value.item()
-    return value
+    raise TypeError(f"cannot encode {type(value).__name__}")
 
 
 def encode(msg: Message) -> bytes:
     """Serialise a message (header included) to msgpack bytes."""
     body = {"schema": msg.SCHEMA, "v": msg.VERSION}
     body.update(_to_wire(msg))
-    return msgpack.packb(body, use_bin_type=True)
+    return msgpack.packb(body, use_bin_type=True, default=_np_scalar)
 
 
 def _check(name: str, spec: Spec, value: Any) -> Any:
@@ -352,14 +370,21 @@ def _build(cls: type, data: Any, where: str) -> Any:
     if not isinstance(data, dict):
         raise FieldError(f"{where}: expected a map, got {type(data).__name__}", field=where, reason="wrong_type")
     kwargs = {}
-    for fl in dataclasses.fields(cls):
-        spec: Spec = fl.metadata["spec"]
-        name = fl.name if where == "" else f"{where}.{fl.name}"
-        if fl.name not in data:
-            if fl.default is dataclasses.MISSING and fl.default_factory is dataclasses.MISSING:
-                raise FieldError(f"{name}: missing", field=name, reason="missing_field")
+    for name, spec, required, default in _fields(cls):
+        if name not in data:
+            if required:
+                path = name if where == "" else f"{where}.{name}"
+                raise FieldError(f"{path}: missing", field=path, reason="missing_field")
             continue
-        kwargs[fl.name] = _check(name, spec, data[fl.name])
+        value = data[name]
+        kind = spec.kind  # fast paths for the common, valid cases; everything else is checked in full
+        if kind == "float" and type(value) is float and spec.lo is not None and spec.hi is not None and (
+                spec.lo <= value <= spec.hi):
+            kwargs[name] = value  # finite bounds: NaN and inf fail the comparison and take the full check
+        elif kind == "int" and type(value) is int and spec.lo <= value <= spec.hi:
+            kwargs[name] = value
+        else:
+            kwargs[name] = _check(name if where == "" else f"{where}.{name}", spec, value)
     return cls(**kwargs)
 
 

@@ -1,0 +1,38 @@
+"""``vrc bench WHAT``: benchmarks that print figures and write JSON (never run as timed tests).
+
+    vrc bench bus        our bus against raw zenoh-python, one hop through the router
+    vrc bench planners   RiskOcc against A*, Dijkstra, ARA*, LPA* on the same frames
+    vrc bench risk       risk evaluation time against anchors and objects
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+BENCHES = {
+    "bus": "vrc.bench_bus",
+    "planners": "vrc.bench_planners",
+    "risk": "vrc.bench_risk",
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(__doc__.strip())
+        return 0 if argv else 2
+    name, rest = argv[0], argv[1:]
+    if name not in BENCHES:
+        print(f"Error: unknown benchmark {name!r} (have: {', '.join(BENCHES)})", file=sys.stderr)
+        return 2
+    try:
+        mod = importlib.import_module(BENCHES[name])
+    except ModuleNotFoundError:
+        print(f"Error: benchmark {name!r} is not available in this build", file=sys.stderr)
+        return 2
+    return mod.main(rest)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

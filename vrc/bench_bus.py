@@ -1,0 +1,245 @@
+"""``vrc bench bus``: what our bus costs over raw zenoh-python, one hop through the router.
+
+Two processes and a router process: this one sends, an echo process sends back, so
+a round trip is two hops (publisher -> router -> subscriber, twice); the figures are
+round trip / 2. In the same run, for each payload:
+
+* **raw**: bytes put with zenoh-python, the echo puts them straight back from its
+  callback, the sender's callback sets an event its main thread waits on;
+* **ours**: a real message encoded by our codec and published on a ``ZenohBus``; the
+  echo's callback only queues the sample (the runner's ``Inbox``), its loop passes it
+  through the link layer (a zero-delay link that is kept, so its code runs), decodes
+  and validates it, encodes it again and publishes; the sender does the same on the
+  way back.
+
+Payloads: a RiskMap of the demo site's size class (4 KB) and an ObjectList of 20
+detections. zenoh's shared memory (on by default for large payloads on one host)
+is measured both on and off; every figure says which. Writes JSON to ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from common.agentmain import ArgParser, guard
+from common.bus import ZenohBus, client_config
+from common.keys import schema_for_key
+from common.link import LinkSpec, LinkTable
+from common.messages import DetectedObject, ObjectList, RiskMap, decode
+from common.runner import Inbox
+
+KEYS = {  # (out key, echo key) per payload kind; the echo's keys carry the same schema
+    "riskmap_4kB": ("vrc/benchping/cloud/risk", "vrc/benchpong/cloud/risk"),
+    "objectlist_20": ("vrc/benchping/rsu/b/objects", "vrc/benchpong/rsu/b/objects"),
+}
+
+
+def sample_messages() -> dict[str, bytes]:
+    rng = np.random.default_rng(0)
+    risk = RiskMap(layout_id="0123456789abcdef", input_stamps={"rsu/rsu-1": 1, "rsu/rsu-2": 2, "veh/icv-1": 3},
+                   risk=rng.integers(0, 256, 2000, dtype=np.uint8).tobytes(),
+                   eta=rng.integers(0, 256, 2000, dtype=np.uint8).tobytes(), source="cloud", stamp_ns=1)
+    objs = [DetectedObject(obj_id=i, cls="car", lat_deg=31.23 + i * 1e-5, lon_deg=121.47, heading_deg=90.0,
+                           speed_mps=8.0, length_m=4.5, width_m=1.8) for i in range(20)]
+    ol = ObjectList(objects=objs, sensor_lat_deg=31.23, sensor_lon_deg=121.47, range_m=70.0, source="b", stamp_ns=1)
+    return {"riskmap_4kB": risk.encode(), "objectlist_20": ol.encode()}
+
+
+def session_config(endpoint: str, shm: bool) -> zenoh.Config:
+    conf = client_config([endpoint])
+    conf.insert_json5("transport/shared_memory/enabled", "true" if shm else "false")
+    return conf
+
+
+# ------------------------------------------------------------------------- echo side
+def run_echo(endpoint: str, shm: bool, ready_file: str) -> int:
+    """Echo raw and ours until stdin closes."""
+    zenoh.init_log_from_env_or("error")
+    bus = ZenohBus(session_config(endpoint, shm))
+    session = bus.session
+    pubs = {}
+    for kind, (ping, pong) in KEYS.items():
+        pub = session.declare_publisher(f"{pong}/raw")
+        pubs[kind] = pub
+        session.declare_subscriber(f"{ping}/raw", lambda s, pub=pub: pub.put(s.payload.to_bytes()))
+    inbox = Inbox()
+    link = next(iter(LinkTable("echo", {"bench->echo": LinkSpec()}, keep_ideal=True).links.values()))
+    stop = threading.Event()
+
+    def loop():
+        while not stop.is_set():
+            inbox.wait(0.1)
+            for key, payload, recv_ns in inbox.drain():
+                for _ in link.deliveries(recv_ns):  # zero delay: at once
+                    msg = decode(payload, expect=schema_for_key(key))
+                    pong = key.replace("benchping", "benchpong")
+                    bus.publish(pong, msg.encode())
+
+    for ping, _ in KEYS.values():
+        bus.subscribe(ping, lambda k, p: inbox.put((k, p, time.time_ns())))
+    t = threading.Thread(target=loop, daemon=True)
+    t.start()
+    Path(ready_file).write_text("ready")
+    sys.stdin.read()  # until the parent closes our stdin
+    stop.set()
+    t.join(2)
+    bus.close()
+    return 0
+
+
+# ------------------------------------------------------------------------- sender side
+def measure(endpoint: str, shm: bool, n: int, warmup: int) -> list[dict]:
+    bus = ZenohBus(session_config(endpoint, shm))
+    session = bus.session
+    msgs = sample_messages()
+    results = []
+    try:
+        for kind, (ping, pong) in KEYS.items():
+            payload = msgs[kind]
+            # raw
+            got = threading.Event()
+            session.declare_subscriber(f"{pong}/raw", lambda s: got.set())
+            pub = session.declare_publisher(f"{ping}/raw")
+            raw = _loop(lambda: pub.put(payload), lambda: (got.wait(2.0), got.clear())[0], n, warmup)
+            # ours
+            inbox = Inbox()
+            link = LinkTable("echo", {"bench->echo": LinkSpec()}, keep_ideal=True)
+            link = next(iter(link.links.values()))
+            msg = decode(payload)
+            expect = type(msg)
+            bus.subscribe(pong, lambda k, p: inbox.put((k, p, time.time_ns())))
+
+            def send():
+                bus.publish(ping, msg.encode())
+
+            def recv() -> bool:
+                deadline = time.monotonic() + 2.0
+                while time.monotonic() < deadline:
+                    inbox.wait(0.5)
+                    for key, p, recv_ns in inbox.drain():
+                        for _ in link.deliveries(recv_ns):
+                            decode(p, expect=expect)
+                            return True
+                return False
+
+            ours = _loop(send, recv, n, warmup)
+            results.append(_row(kind, len(payload), shm, raw, ours))
+    finally:
+        bus.close()
+    return results
+
+
+def _loop(send, recv, n: int, warmup: int) -> np.ndarray:
+    out = []
+    for i in range(n + warmup):
+        t = time.perf_counter_ns()
+        send()
+        if not recv():
+            raise RuntimeError("an echo did not come back within 2 s")
+        if i >= warmup:
+            out.append((time.perf_counter_ns() - t) / 2 / 1e6)  # one hop = round trip / 2 [ms]
+    return np.asarray(out)
+
+
+def _row(kind: str, size: int, shm: bool, raw: np.ndarray, ours: np.ndarray) -> dict:
+    p = lambda a, q: round(float(np.percentile(a, q)), 4)  # noqa: E731
+    return {"payload": kind, "bytes": size, "shared_memory": shm, "n": len(raw),
+            "raw_p50_ms": p(raw, 50), "raw_p90_ms": p(raw, 90), "ours_p50_ms": p(ours, 50), "ours_p90_ms": p(ours, 90),
+            "ratio_p50": round(float(np.percentile(ours, 50) / np.percentile(raw, 50)), 3),
+            "overhead_p50_ms": round(float(np.percentile(ours, 50) - np.percentile(raw, 50)), 4)}
+
+
+def table(rows: list[dict]) -> str:
+    head = ("| payload | bytes | shared memory | raw p50 / p90 [ms] | ours p50 / p90 [ms] | ours / raw at p50 |\n"
+            "| --- | ---: | --- | ---: | ---: | ---: |")
+    lines = [head] + [
+        f"| {r['payload']} | {r['bytes']} | {'on' if r['shared_memory'] else 'off'} | {r['raw_p50_ms']:.3f} / "
+        f"{r['raw_p90_ms']:.3f} | {r['ours_p50_ms']:.3f} / {r['ours_p90_ms']:.3f} | {r['ratio_p50']:.2f} |"
+        for r in rows]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = ArgParser(prog="vrc bench bus", description=__doc__.split("\n\n")[0].split(": ", 1)[1],
+                  formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("-n", type=int, default=2000, help="round trips per case")
+    p.add_argument("--warmup", type=int, default=200, help="round trips discarded first")
+    p.add_argument("--shm", choices=["on", "off", "both"], default="both", help="zenoh shared memory setting")
+    p.add_argument("--out", default=None, help="JSON file (default runs/bench-bus-<time>.json)")
+    p.add_argument("--echo", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--connect", default=None, help=argparse.SUPPRESS)
+    p.add_argument("--ready-file", default=None, help=argparse.SUPPRESS)
+    p.add_argument("--shm-on", action="store_true", help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+    if args.echo:
+        return run_echo(args.connect, args.shm_on, args.ready_file)
+    if args.n < 10 or args.warmup < 0:
+        p.error("-n must be >= 10 and --warmup >= 0")
+    return guard(lambda: _bench(args))
+
+
+def _bench(args) -> int:
+    from vrc.launch import free_port
+
+    out = Path(args.out or f"runs/bench-bus-{time.strftime('%Y%m%d-%H%M%S')}.json")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    tmp = out.with_suffix(".tmp")
+    tmp.mkdir(exist_ok=True)
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    router = subprocess.Popen([sys.executable, "-m", "vrc.cli", "router", "--listen", ep, "--ready-file",
+                               str(tmp / "router")], stderr=subprocess.DEVNULL, env=env)
+    rows: list[dict] = []
+    try:
+        _wait(tmp / "router")
+        for shm in ([True, False] if args.shm == "both" else [args.shm == "on"]):
+            ready = tmp / f"echo-{shm}"
+            echo = subprocess.Popen([sys.executable, "-m", "vrc.bench_bus", "--echo", "--connect", ep, "--ready-file",
+                                     str(ready)] + (["--shm-on"] if shm else []), stdin=subprocess.PIPE, env=env)
+            try:
+                _wait(ready)
+                time.sleep(0.5)  # let the echo's subscriptions propagate through the router
+                rows += measure(ep, shm, args.n, args.warmup)
+            finally:
+                echo.stdin.close()
+                echo.wait(10)
+            for r in rows[-len(KEYS):]:
+                print(f"{r['payload']:<14} {r['bytes']:>6} B  shm {'on ' if shm else 'off'}  raw p50 {r['raw_p50_ms']:.3f} ms"
+                      f"  ours p50 {r['ours_p50_ms']:.3f} ms  ratio {r['ratio_p50']:.2f}", file=sys.stderr)
+    finally:
+        router.terminate()
+        router.wait(10)
+        for f in tmp.iterdir():
+            f.unlink()
+        tmp.rmdir()
+    result = {"bench": "bus", "machine": {"cpus": os.cpu_count(), "python": sys.version.split()[0],
+                                          "zenoh": zenoh.__version__ if hasattr(zenoh, "__version__") else "?"},
+              "hop": "round trip / 2, client -> router -> client, separate processes", "rows": rows,
+              "goal": "ours at most 1.25 x raw at p50"}
+    out.write_text(json.dumps(result, indent=2))
+    print(table(rows))
+    print(f"wrote {out}")
+    return 0
+
+
+def _wait(path: Path, timeout: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not path.exists():
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"{path.name} did not get ready in {timeout:.0f}s")
+        time.sleep(0.02)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
