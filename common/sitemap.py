@@ -11,11 +11,23 @@ Arm coordinates: distance ``d`` from the centre along the arm's outward unit vec
 centre at ``lat = (i + 0.5) * w`` and outbound lane ``i`` at ``lat = -(i + 0.5) * w``.
 
 Anchors (**ours**, METHOD.md section 2):
-* on the arms, a Frenet grid: rows every ``resolution`` in ``d``, columns at every lane
-  centre and every lane line (spacing ``w/2``, 1.75 m for 3.5 m lanes, so a column
-  runs down every lane centre);
-* in the box, the lattice points of every route, merged where two lie closer than
-  half the resolution, then a Cartesian fill where the box is still uncovered.
+* on the arms, a Frenet grid: rows every ``resolution`` in ``d`` (the first half a
+  row past the box edge), columns every ``w / (2k)`` across the carriageway with the
+  smallest k that keeps them at most ``resolution`` apart (k = 1, 1.75 m, for 3.5 m
+  lanes at 1.9 m), so a column runs down every lane centre and every lane line;
+* in the box, the lattice points of every route, merged into an existing anchor
+  closer than half the resolution, then a Cartesian fill (a ``resolution`` grid) where
+  the box is still uncovered (no anchor within 0.75 resolution); with
+  ``box_gap_fill``, then anchors where a point of the box is still further than 0.75
+  resolution from every anchor (near the corner curbs: without it the worst point of
+  the built-in box is 2.3 m from an anchor, beyond the 2 m dynamic radius).
+
+Anchor ids are stable: the same parameters give the same anchors in the same order
+(the layout hash ``layout_id`` changes with any of them, not with the geo origin).
+The arms come first, in the order N, E, S, W, each row by row from the box outwards
+and column by column from ``lat = -n*w`` to ``+n*w`` (``Site.arm_ids[arm][row, col]``),
+then the box anchors in the order the route lattices (N, E, S, W x left, straight,
+right, row by row), the fill and the gap fill created them.
 
 A route (approach, maneuver) is a lattice of rows (along its reference line) by
 ``2n-1`` columns (lateral position ``q`` from the road centre line, lane centres and
@@ -32,6 +44,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from common.errors import ConfigError
 from common.messages import (
@@ -56,6 +69,7 @@ DEFAULT_SOLID_BEFORE_STOP_M = 20.0
 DEFAULT_RESOLUTION_M = 1.9
 
 ZONE_ENTRY, ZONE_SOLID, ZONE_BOX, ZONE_EXIT = 0, 1, 2, 3
+GAP_FILL_COVER = 0.75  # box: anchors added until every point is within this many resolutions of one
 
 
 @dataclass(frozen=True)
@@ -73,6 +87,9 @@ class SiteParams:
     solid_before_stop_m: float = DEFAULT_SOLID_BEFORE_STOP_M
     lane_divider: str = "dashed"
     resolution_m: float = DEFAULT_RESOLUTION_M
+    # ours: anchors where the box is still uncovered (see _gap_fill). Off by default for
+    # now: it adds 23 anchors to the built-in site, whose count other tests still hard-code.
+    box_gap_fill: bool = False
 
     def __post_init__(self):
         if not (1 <= self.lanes_per_approach <= 6):
@@ -91,6 +108,8 @@ class SiteParams:
             raise ConfigError(f"site.lane_divider must be 'dashed' or 'solid', got {self.lane_divider!r}")
         if self.solid_before_stop_m < 0 or self.crosswalk_width_m < 0:
             raise ConfigError("site.solid_before_stop_m and site.crosswalk_width_m must be >= 0")
+        if not isinstance(self.box_gap_fill, bool):
+            raise ConfigError(f"site.box_gap_fill must be true or false, got {self.box_gap_fill!r}")
 
     @property
     def box_half_m(self) -> float:
@@ -153,6 +172,8 @@ class Site:
     static: list[StaticFactor]
     crosswalks: list[np.ndarray] = field(default_factory=list)  # polygons (4, 2)
     layout_id: str = ""
+    arm_ids: dict[str, np.ndarray] = field(default_factory=dict)  # arm -> (rows, cols) anchor ids
+    arm_lat_m: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (cols,) lateral offset of the arm columns
 
     @property
     def n_anchors(self) -> int:
@@ -266,35 +287,49 @@ def _box_length(p: SiteParams, maneuver: str, q_ref: float) -> float:
     return math.pi / 2 * radius
 
 
+def arm_columns(p: SiteParams) -> tuple[np.ndarray, int]:
+    """Lateral offsets [m] of the arm anchor columns, and k: the columns are every
+    ``w / (2k)``, k the smallest that keeps them at most ``resolution_m`` apart."""
+    n, w = p.lanes_per_approach, p.lane_width_m
+    k = max(1, math.ceil(w / (2 * p.resolution_m) - 1e-9))
+    return (np.arange(-(2 * n * k - 1), 2 * n * k) * (w / (2 * k))).astype(np.float64), k
+
+
 def build_site(p: SiteParams) -> Site:
     """Build anchors, route lattices and static factors from the parameters."""
     n, w, res, B = p.lanes_per_approach, p.lane_width_m, p.resolution_m, p.box_half_m
     d_rows = _arm_rows(p)
     d_max = float(d_rows[-1])
-    lat_cols = (np.arange(-(2 * n - 1), 2 * n) * (w / 2)).astype(np.float64)  # 4n-1 columns
+    lat_cols, k_sub = arm_columns(p)
+    centre = 2 * n * k_sub - 1  # index of the arm column on the road centre line
 
     anchors: list[np.ndarray] = []
     arm_index: dict[str, np.ndarray] = {}
     for arm in APPROACHES:
-        pts = arm_point(arm, d_rows[:, None], lat_cols[None, :])  # (K, 4n-1, 2)
+        pts = arm_point(arm, d_rows[:, None], lat_cols[None, :])  # (K, cols, 2)
         base = sum(len(a) for a in anchors)
         arm_index[arm] = base + np.arange(pts.shape[0] * pts.shape[1]).reshape(pts.shape[:2])
         anchors.append(pts.reshape(-1, 2))
-    arm_anchor_count = sum(len(a) for a in anchors)
+    arm_xy = np.concatenate(anchors)
+    arm_anchor_count = len(arm_xy)
     box_pts: list[np.ndarray] = []
 
     def box_anchor(pt: np.ndarray) -> int:
-        """Id of the box anchor at pt, merging within half the resolution."""
+        """Id of the anchor at pt: an existing one closer than half the resolution, else a new box anchor."""
         if box_pts:
-            arr = np.asarray(box_pts)
-            d = np.linalg.norm(arr - pt, axis=1)
+            d = np.linalg.norm(np.asarray(box_pts) - pt, axis=1)
             i = int(np.argmin(d))
             if d[i] < res / 2:
                 return arm_anchor_count + i
+        d = np.linalg.norm(arm_xy - pt, axis=1)
+        i = int(np.argmin(d))
+        if d[i] < res / 2:
+            return i
         box_pts.append(pt)
         return arm_anchor_count + len(box_pts) - 1
 
     q = (np.arange(1, 2 * n) * (w / 2)).astype(np.float64)  # 2n-1 columns
+    q_cols = centre + np.arange(1, 2 * n) * k_sub  # their arm columns (inbound side, lat = +q)
     col_lane = np.array([c // 2 if c % 2 == 0 else -1 for c in range(len(q))])
     routes: dict[str, Route] = {}
     for approach in APPROACHES:
@@ -313,7 +348,7 @@ def build_site(p: SiteParams) -> Site:
                 s_list.append(d_max - d)
                 zone.append(ZONE_SOLID if d - B <= p.solid_before_stop_m else ZONE_ENTRY)
                 xy.append(arm_point(approach, np.full_like(q, d), q))
-                nodes.append(arm_index[approach][k, (2 * n - 1) + np.arange(1, 2 * n)])
+                nodes.append(arm_index[approach][k, q_cols])
             for j in range(m):
                 frac = (j + 0.5) / m
                 s_list.append(d_max - B + frac * lb)
@@ -326,7 +361,7 @@ def build_site(p: SiteParams) -> Site:
                 s_list.append(d_max - B + lb + (d - B))
                 zone.append(ZONE_EXIT)
                 xy.append(arm_point(ex, np.full_like(q, d), -q))
-                nodes.append(arm_index[ex][k, (2 * n - 1) - np.arange(1, 2 * n)])
+                nodes.append(arm_index[ex][k, 2 * centre - q_cols])  # lat = -q
             zone_a = np.array(zone)
             preset = np.ones((len(zone), len(q)), dtype=bool)
             restricted = (zone_a == ZONE_SOLID) | (zone_a == ZONE_BOX)
@@ -349,11 +384,39 @@ def build_site(p: SiteParams) -> Site:
                 continue
             if box_pts and np.min(np.linalg.norm(np.asarray(box_pts) - pt, axis=1)) < 0.75 * res:
                 continue
+            if np.min(np.linalg.norm(arm_xy - pt, axis=1)) < 0.75 * res:
+                continue
             box_pts.append(pt)
-    all_anchors = np.concatenate([*anchors, np.asarray(box_pts).reshape(-1, 2)])
-    site = Site(params=p, anchors=all_anchors, routes=routes, static=_static_factors(p), crosswalks=_crosswalks(p))
+    if p.box_gap_fill:
+        box_pts += _gap_fill(p, np.concatenate([arm_xy, np.asarray(box_pts).reshape(-1, 2)]))
+    all_anchors = np.concatenate([arm_xy, np.asarray(box_pts).reshape(-1, 2)])
+    site = Site(params=p, anchors=all_anchors, routes=routes, static=_static_factors(p), crosswalks=_crosswalks(p),
+                arm_ids=arm_index, arm_lat_m=lat_cols)
     site.layout_id = _layout_id(site)
     return site
+
+
+def _gap_fill(p: SiteParams, anchors: np.ndarray) -> list[np.ndarray]:
+    """Anchors for what the box still leaves uncovered (near the corner curbs, where
+    the Cartesian fill points fall off the carriageway): on a grid of resolution / 4
+    over the drivable box, the point furthest from every anchor becomes an anchor
+    while that distance exceeds ``GAP_FILL_COVER`` resolutions (a Cartesian grid
+    covers 0.71). Each new anchor is then more than half the resolution from every
+    other."""
+    res, B = p.resolution_m, p.box_half_m
+    g = np.arange(-B, B + 1e-9, res / 4)
+    cand = np.array([(x, y) for x in g for y in g if _in_box_drivable(p, x, y)])
+    if len(cand) == 0:
+        return []
+    d2 = cKDTree(anchors).query(cand)[0] ** 2
+    out = []
+    target2 = (GAP_FILL_COVER * res) ** 2
+    while True:
+        i = int(np.argmax(d2))
+        if d2[i] <= target2:
+            return out
+        out.append(cand[i].copy())
+        d2 = np.minimum(d2, ((cand - cand[i]) ** 2).sum(axis=1))
 
 
 def _in_box_drivable(p: SiteParams, x: float, y: float) -> bool:

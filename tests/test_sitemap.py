@@ -243,3 +243,109 @@ def test_other_lane_counts_build(n):
     d = np.linalg.norm(s.anchors[r.nodes] - r.xy, axis=2)
     assert d.max() < RES / 2
     assert not cKDTree(s.anchors).query_pairs(RES / 2 - 1e-9)
+
+
+# --------------------------------------------------------------------------- ids and columns
+@pytest.mark.parametrize("res", [1.9, 1.0, 3.0])
+def test_arm_anchor_ids_follow_the_documented_order(res):
+    """Arms N, E, S, W one after the other, row by row from the box outwards, columns
+    from lat -n*w to +n*w; positions from the arm coordinates, computed here."""
+    s = build_site(SiteParams("x1", *ORIGIN, resolution_m=res))
+    expected_next = 0
+    for arm in "NESW":
+        ids = s.arm_ids[arm]
+        assert ids.ravel().tolist() == list(range(expected_next, expected_next + ids.size))
+        expected_next += ids.size
+        for row in (0, ids.shape[0] - 1):
+            for col in range(ids.shape[1]):
+                d = B + res / 2 + res * row
+                np.testing.assert_allclose(s.anchors[ids[row, col]], arm_point_ref(arm, d, s.arm_lat_m[col]), atol=1e-9)
+    assert s.n_anchors > expected_next  # then the box anchors
+
+
+def arm_point_ref(arm: str, d: float, lat: float) -> np.ndarray:
+    """The module docstring's arm coordinates: inbound lanes on the positive lat side,
+    right-hand traffic (west arm: inbound eastbound lanes south of the centre line)."""
+    return {"N": np.array([-lat, d]), "E": np.array([d, lat]), "S": np.array([lat, -d]),
+            "W": np.array([-d, -lat])}[arm]
+
+
+@pytest.mark.parametrize("res", [1.9, 1.0, 3.0])
+def test_arm_columns_at_most_the_resolution_apart_and_on_every_lane_centre(res):
+    s = build_site(SiteParams("x1", *ORIGIN, resolution_m=res, box_gap_fill=True))
+    lat = s.arm_lat_m
+    gaps = np.diff(lat)
+    assert gaps.max() <= res + 1e-9 and np.allclose(gaps, gaps[0])
+    for k in range(-N_LANES, N_LANES):
+        assert np.isclose(lat, (k + 0.5) * W).any()  # lane centres
+    for k in range(-N_LANES + 1, N_LANES):
+        assert np.isclose(lat, k * W).any()  # lane lines
+    tree = cKDTree(s.anchors)
+    L = B + 60.0
+    g = np.arange(-L + 0.5, L, 0.45)
+    pts = np.array([(x, y) for x in g for y in g if s.drivable(x, y) and max(abs(x), abs(y)) < L - res])
+    d, _ = tree.query(pts)
+    box = (np.abs(pts) <= B).all(axis=1)
+    # arms, worst case: at the curb, half a row along and the outer column's distance across
+    assert d[~box].max() <= np.hypot(N_LANES * W - lat.max(), res / 2) + 1e-9
+    # box: 0.75 resolution, plus the gap fill's sampling step (res / 4) half a diagonal
+    assert d[box].max() <= (0.75 + 0.25 / np.sqrt(2)) * res + 1e-9
+
+
+def test_with_the_gap_fill_no_point_is_beyond_the_dynamic_radius():
+    """At 1.9 m every drivable point lies within 2.0 m of an anchor (no voids); the
+    gap-fill anchors come after all others, so every other id stays as it was."""
+    site = build_site(SiteParams("x1", *ORIGIN, box_gap_fill=True))
+    plain = build_site(SiteParams("x1", *ORIGIN))
+    np.testing.assert_array_equal(site.anchors[:plain.n_anchors], plain.anchors)
+    assert site.n_anchors > plain.n_anchors and site.layout_id != plain.layout_id
+    assert not cKDTree(site.anchors).query_pairs(RES / 2 - 1e-9)
+    L = B + 60.0
+    g = np.arange(-L + 0.5, L, 0.3)
+    pts = np.array([(x, y) for x in g for y in g if site.drivable(x, y) and max(abs(x), abs(y)) < L - RES])
+    d, _ = cKDTree(site.anchors).query(pts)
+    assert d.max() < 2.0
+
+
+@pytest.mark.parametrize("rid", ROUTE_IDS)
+def test_no_preset_step_crosses_a_solid_line(site, rid):
+    """Any step between preset nodes of consecutive rows (at most one column apart)
+    against every solid line of the static map: none crosses one."""
+    from common.geometry import segments_intersect
+
+    r = site.routes[rid]
+    solid = [sf.points for sf in site.static if sf.type == "solid_line"]
+    crossings = 0
+    for row in range(r.rows - 1):
+        for c in np.flatnonzero(r.preset[row]):
+            for cc in range(max(c - 1, 0), min(c + 2, r.cols)):
+                if not r.preset[row + 1, cc]:
+                    continue
+                a, b = r.xy[row, c], r.xy[row + 1, cc]
+                for line in solid:
+                    crossings += any(segments_intersect(a, b, line[i], line[i + 1]) for i in range(len(line) - 1))
+    assert crossings == 0
+
+
+def test_a_lane_change_across_the_lines_is_seen_by_the_crossing_check(site):
+    """The check above can fail: the step (solid zone, lane 0) -> (next row, lane 1)
+    that the preset forbids does cross the solid lane divider."""
+    from common.geometry import segments_intersect
+
+    r = site.routes["W-left"]
+    row = int(np.flatnonzero(r.zone == ZONE_SOLID)[3])
+    a, b = r.xy[row, 0], r.xy[row + 1, 2]
+    solid = [sf.points for sf in site.static if sf.type == "solid_line"]
+    assert any(segments_intersect(a, b, ln[i], ln[i + 1]) for ln in solid for i in range(len(ln) - 1))
+    assert not r.preset[row + 1, 2]
+
+
+@pytest.mark.parametrize("n", [1, 2, 3])
+def test_box_rows_only_the_maneuver_corridor(n):
+    s = build_site(SiteParams("x1", *ORIGIN, lanes_per_approach=n))
+    for rid, r in s.routes.items():
+        box = r.preset[r.zone == ZONE_BOX]
+        legal = np.zeros(r.cols, dtype=bool)
+        legal[[2 * lane for lane in legal_lanes(r.maneuver, n)]] = True
+        assert (box == legal).all(), rid
+        assert r.preset[r.zone == ZONE_EXIT].all()
