@@ -36,11 +36,17 @@ class CloudConfig:
     ego_gate_m: float = fusion.DEFAULT_EGO_GATE_M
     path_validity_s: float = DEFAULT_PATH_VALIDITY_S
     clock_skew_s: float = 0.5
+    cycle: str = "periodic"  # or "event": run once every live RSU's new frame is in (rate-capped)
+    event_min_interval_s: float = 0.05  # event cycle: at most one per this; the periodic tick is the fallback
+    cycle_offset_s: float = 0.02  # periodic cycle: this long after the roadside units' shared sampling grid
     risk: RiskConfig = field(default_factory=RiskConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
 
     def __post_init__(self):
-        for name in ("rate_hz", "max_input_age_s", "gate_m", "ego_gate_m", "path_validity_s", "clock_skew_s"):
+        if self.cycle not in ("periodic", "event"):
+            raise ConfigError(f"cloud.cycle: {self.cycle!r} is not one of periodic, event")
+        for name in ("rate_hz", "max_input_age_s", "gate_m", "ego_gate_m", "path_validity_s", "clock_skew_s",
+                     "event_min_interval_s", "cycle_offset_s"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v <= 0:
                 raise ConfigError(f"cloud.{name}: expected a positive number, got {v!r}")
@@ -59,18 +65,25 @@ class CloudConfig:
 class CloudCore:
     role = "cloud"
 
-    def __init__(self, scenario: Scenario, cloud_id: str = "cloud", cfg: CloudConfig | None = None):
+    def __init__(self, scenario: Scenario, cloud_id: str = "cloud", cfg: CloudConfig | None = None,
+                 t0_ns: int | None = None):
         self.scenario = scenario
         self.agent_id = cloud_id
         self.site = scenario.site_id
         self.cfg = cfg or CloudConfig.from_dict(scenario.cloud)
         self.tick_period_ns = int(1e9 / self.cfg.rate_hz)
+        self.event_driven = self.cfg.cycle == "event"
+        # periodic: compute just after the roadside units sample (they tick on the t0 grid)
+        self.tick_align_ns = None if t0_ns is None or self.event_driven else t0_ns + int(self.cfg.cycle_offset_s * 1e9)
         self.map = scenario.site
         self.frame = LocalFrame(scenario.site_params.origin_lat_deg, scenario.site_params.origin_lon_deg)
         self.static = static_layer(self.map.anchors, self.map.static, self.cfg.risk)
         self.rsu: dict[str, ObjectList] = {}
         self.rsu_ids = [r.id for r in scenario.rsus]  # the units this site expects
         self.rsu_alive: dict[str, bool] = {}
+        self.rsu_recv_ns: dict[str, int] = {}
+        self._new_frames: set[str] = set()
+        self._last_tick_ns: int | None = None
         self.alive_watch = f"vrc/{self.site}/alive/rsu/*"
         self.states: dict[str, VehicleState] = {}
         self.intents: dict[str, Intention] = {}
@@ -94,6 +107,8 @@ class CloudCore:
                 self.counters["silent_rsu_inputs"] += 1
                 return
             self.rsu[src] = msg
+            self.rsu_recv_ns[src] = now_ns
+            self._new_frames.add(src)
         elif isinstance(msg, VehicleState):
             self.states[src] = msg
         elif isinstance(msg, Intention):
@@ -125,7 +140,18 @@ class CloudCore:
                 self.counters["stale_inputs"] += 1
         return out
 
+    def wants_tick(self, now_ns: int) -> bool:
+        """Event-driven cycle: every live roadside unit has delivered a new frame."""
+        if self.cfg.cycle != "event" or not self._new_frames:
+            return False
+        if self._last_tick_ns is not None and now_ns - self._last_tick_ns < self.cfg.event_min_interval_s * 1e9:
+            return False
+        live = {r for r in self.rsu_ids if self.rsu_alive.get(r, r in self.rsu)}
+        return live <= self._new_frames
+
     def tick(self, now_ns: int) -> list[tuple[str, Message]]:
+        self._last_tick_ns = now_ns
+        self._new_frames = set()
         rsu = self._fresh(self.rsu, now_ns)
         states = self._fresh(self.states, now_ns)
         tracks = [t for m in rsu.values() for t in fusion.detections_at(self.frame, m, now_ns)]
@@ -138,10 +164,12 @@ class CloudCore:
         self.frames += 1
         stamps = {f"rsu/{k}": m.stamp_ns for k, m in rsu.items()}
         stamps.update({f"veh/{k}": m.stamp_ns for k, m in states.items()})
+        recv = {f"rsu/{k}": self.rsu_recv_ns[k] for k in rsu if k in self.rsu_recv_ns}
         missing = sorted((set(self.rsu_ids) | set(self.rsu)) - set(rsu))
         out: list[tuple[str, Message]] = [(keys.cloud_risk(self.site), RiskMap(
             layout_id=self.map.layout_id, horizon_s=self.cfg.risk.horizon_s, input_stamps=stamps,
-            risk=to_uint8(risk), eta=eta_to_uint8(eta), coverage_missing=missing, stamp_ns=now_ns))]
+            risk=to_uint8(risk), eta=eta_to_uint8(eta), coverage_missing=missing, input_recv_ns=recv,
+            cycle_start_ns=now_ns, stamp_ns=now_ns))]
         self.coverage_missing = missing
         for vid, ego in egos.items():
             intent = self.intents.get(vid)
@@ -155,7 +183,8 @@ class CloudCore:
                 vehicle_id=vid, route_id=route.route_id, layout_id=self.map.layout_id,
                 points=pack_f32(res.points), speed_limit_mps=pack_f32(res.speed_limit),
                 valid_until_ns=now_ns + int(self.cfg.path_validity_s * 1e9),
-                reaches_destination=bool(res.reaches_destination), stamp_ns=now_ns)))
+                reaches_destination=bool(res.reaches_destination), input_stamps=stamps, input_recv_ns=recv,
+                cycle_start_ns=now_ns, stamp_ns=now_ns)))
         return out
 
     def summary(self) -> dict:

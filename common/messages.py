@@ -162,6 +162,8 @@ class RiskMap(Message):
     risk: bytes = f("bytes", max_len=MAX_ANCHORS)
     eta: bytes = f("bytes", b"", max_len=MAX_ANCHORS)
     coverage_missing: list = f("list_str", [], max_len=1024)
+    input_recv_ns: dict = f("map_int", {}, max_len=4096)
+    cycle_start_ns: int = f("int", 0, lo=0, hi=INT64_MAX)
     source: str = _HEADER["source"]()
     seq: int = _HEADER["seq"]()
     stamp_ns: int = _HEADER["stamp_ns"]()
@@ -178,7 +180,9 @@ class PlannedPath(Message):
 
     ``points`` is packed float32 (P, 2); ``speed_limit_mps`` packed float32 (P,).
     When ``reaches_destination`` is false the last point is a stop point: the
-    vehicle's front must not pass it.
+    vehicle's front must not pass it. ``input_stamps`` / ``input_recv_ns`` (source ->
+    ns) say which inputs it used and when the cloud received them, ``cycle_start_ns``
+    when the cloud's cycle began: together, the end-to-end timing.
     """
 
     SCHEMA: ClassVar[str] = "PlannedPath"
@@ -189,6 +193,9 @@ class PlannedPath(Message):
     speed_limit_mps: bytes = f("bytes", max_len=MAX_PATH_POINTS * 4, multiple_of=4)
     valid_until_ns: int = f("int", 0, lo=0, hi=INT64_MAX)
     reaches_destination: bool = f("bool", True)
+    input_stamps: dict = f("map_int", {}, max_len=4096)
+    input_recv_ns: dict = f("map_int", {}, max_len=4096)
+    cycle_start_ns: int = f("int", 0, lo=0, hi=INT64_MAX)
     source: str = _HEADER["source"]()
     seq: int = _HEADER["seq"]()
     stamp_ns: int = _HEADER["stamp_ns"]()

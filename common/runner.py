@@ -47,7 +47,10 @@ class Core(Protocol):
     tick_period_ns: int
 
     def subscriptions(self) -> list[str]: ...
-    # optional: ``alive_watch`` (a key expression) and ``on_alive(key, alive, now_ns)``
+    # optional: ``alive_watch`` (a key expression) and ``on_alive(key, alive, now_ns)``;
+    # ``wants_tick(now_ns) -> bool`` for a core that ticks on events as well as on time;
+    # ``tick_align_ns``: tick on the grid align + k * period instead of from the first step;
+    # ``event_driven``: with wants_tick, the periodic tick is a fallback 1.5 periods after the last
     def on_message(self, key: str, msg: Message, now_ns: int) -> None: ...
     def tick(self, now_ns: int) -> list[tuple[str, Message]]: ...
     def summary(self) -> dict: ...
@@ -157,19 +160,36 @@ class AgentRunner:
             _, _, key, payload = heapq.heappop(self._pending)
             self._deliver(key, payload, now)
         if self._next_tick_ns is None:
-            self._next_tick_ns = now
+            self._next_tick_ns = self._first_tick(now)
             self._next_health_ns = now + HEALTH_PERIOD_NS
-        if now >= self._next_tick_ns:
+        event = False
+        if now < self._next_tick_ns:
+            wants = getattr(self.core, "wants_tick", None)  # optional: an event-driven core
+            event = bool(wants and wants(now))
+        if now >= self._next_tick_ns or event:
             t0 = self.clock.now_ns()
             out = self.core.tick(now)
             for key, msg in out:
                 self.publish(key, msg, now)
             self.tick_ms.append((self.clock.now_ns() - t0) / 1e6)
-            # keep the schedule, but never try to catch up more than one period
-            self._next_tick_ns = max(self._next_tick_ns + self.core.tick_period_ns, now - self.core.tick_period_ns // 2)
+            if getattr(self.core, "wants_tick", None) and getattr(self.core, "event_driven", False):
+                # event-driven: the clock is only the fallback, later than the next event is due
+                self._next_tick_ns = now + int(1.5 * self.core.tick_period_ns)
+            else:  # keep the schedule, but never try to catch up more than one period
+                self._next_tick_ns = max(self._next_tick_ns + self.core.tick_period_ns,
+                                         now - self.core.tick_period_ns // 2)
         if now >= self._next_health_ns:
             self.publish(keys.health(self.core.site, self.core.role, self.core.agent_id), self.health(now), now)
             self._next_health_ns += HEALTH_PERIOD_NS
+
+    def _first_tick(self, now: int) -> int:
+        """Now, or for a core with ``tick_align_ns`` the next instant of its tick grid
+        (a synchronised sensor samples on a shared clock grid, e.g. every 100 ms from t0)."""
+        align = getattr(self.core, "tick_align_ns", None)
+        if align is None:
+            return now
+        period = self.core.tick_period_ns
+        return align + -(-(now - align) // period) * period
 
     def _deliver(self, key: str, payload: bytes, now: int) -> None:
         expect = keys.schema_for_key(key)

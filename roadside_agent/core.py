@@ -38,6 +38,7 @@ class RoadsideCore:
         self.t0_ns = t0_ns
         self.frame = LocalFrame(scenario.site_params.origin_lat_deg, scenario.site_params.origin_lon_deg)
         self.tick_period_ns = int(1e9 / self.spec.rate_hz)
+        self.tick_align_ns = t0_ns  # every unit samples on the same grid (PTP-triggered sensors)
         self.sensor = SensorSpec(self.spec.x_m, self.spec.y_m, heading_to_yaw(self.spec.heading_deg),
                                  self.spec.range_m, self.spec.fov_deg, self.spec.noise_sd_m, self.spec.miss_prob)
         self.rng = random.Random(f"{seed}:{rsu_id}")

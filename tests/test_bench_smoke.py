@@ -25,3 +25,17 @@ def test_bench_bus_smoke(procs, tmp_path):
 def test_bench_rejects_unknown(procs):
     res = procs.run("bench", "nonsense")
     assert res.returncode == 2 and "unknown benchmark" in res.stderr
+
+
+def test_event_driven_cloud_removes_the_wait(procs, tmp_path):
+    """The same short live run twice: the cloud on its clock, then event-driven. The
+    measured split must add up, and the event-driven wait must be the smaller one."""
+    out = tmp_path / "e2e.json"
+    res = procs.run("bench", "e2e", "--duration", "4", "--out", str(out), timeout=240)
+    assert res.returncode == 0, res.stdout + res.stderr
+    rows = {r["cycle"]: r for r in json.loads(out.read_text())["rows"]}
+    assert set(rows) == {"periodic", "event"}
+    for r in rows.values():
+        assert r["n"] > 20 and r["e2e_p50_ms"] > 0
+        assert 8.0 <= r["cloud_rate_hz"] <= 11.0
+    assert rows["event"]["wait_p50_ms"] < rows["periodic"]["wait_p50_ms"]

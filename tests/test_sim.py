@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import pytest
 
+from cloud_agent.core import CloudConfig
 from common import keys
 from common.link import parse_latency, vehicle_cloud_links
 from common.messages import decode
@@ -63,7 +64,9 @@ def test_cloud_killed_at_6s_vehicle_degrades_in_time_and_stops_in_minimal_risk(k
     cloud_msgs = [decode(p) for _, k, p in killed.published if k in cloud_keys]
     assert cloud_msgs
     last_ns = max(m.stamp_ns for m in cloud_msgs)
-    assert last_ns == T0_NS + 6 * S  # the cloud's tick at exactly 6 s was its last
+    # the cloud ticks on the roadside units' grid plus its offset: its last tick before 6 s
+    off_ns, period_ns = int(CloudConfig().cycle_offset_s * S), int(S / CloudConfig().rate_hz)
+    assert last_ns == T0_NS + off_ns + ((6 * S - off_ns) // period_ns) * period_ns
     assert max(now for now, k, _ in killed.published if k in cloud_keys) == last_ns
 
     core = killed.runners["veh/icv-1"].core

@@ -1,6 +1,7 @@
 """``vrc bench WHAT``: benchmarks that print figures and write JSON (never run as timed tests).
 
     vrc bench bus        our bus against raw zenoh-python, one hop through the router
+    vrc bench e2e        detection-to-vehicle latency, the cloud periodic and event-driven
     vrc bench planners   RiskOcc against A*, Dijkstra, ARA*, LPA* on the same frames
     vrc bench risk       risk evaluation time against anchors and objects
 """
@@ -12,6 +13,7 @@ import sys
 
 BENCHES = {
     "bus": "vrc.bench_bus",
+    "e2e": "vrc.bench_e2e",
     "planners": "vrc.bench_planners",
     "risk": "vrc.bench_risk",
 }

@@ -4,7 +4,7 @@
     vrc sim [SCENARIO]       the same cores in virtual time, in one process
     vrc router               an embedded zenoh router
     vrc record -o FILE       record key expressions to MCAP
-    vrc bench WHAT           benchmarks (bus, planners, risk)
+    vrc bench WHAT           benchmarks (bus, e2e, planners, risk)
     vrc experiment WHAT      experiments (max-safe-speed)
     vrc roadside|cloud|vehicle   one agent (same as roadside-agent, cloud-agent, vehicle-agent)
 """
@@ -18,7 +18,7 @@ COMMANDS = {
     "sim": ("vrc.simcli", "run a scenario in virtual time in one process"),
     "router": ("vrc.router", "run an embedded zenoh router"),
     "record": ("vrc.record", "record key expressions to an MCAP file"),
-    "bench": ("vrc.bench", "benchmarks: bus, planners, risk (print figures, write JSON)"),
+    "bench": ("vrc.bench", "benchmarks: bus, e2e, planners, risk (print figures, write JSON)"),
     "experiment": ("vrc.experiment", "experiments: max-safe-speed (the paper's three schemes over latency)"),
     "roadside": ("roadside_agent.main", "run one roadside unit"),
     "cloud": ("cloud_agent.main", "run the cloud agent"),

@@ -167,6 +167,8 @@ def build_parser() -> ArgParser:
     p.add_argument("--fault", action="append", default=[], metavar="ACTION:TARGET@T",
                    help=f"inject a fault at scenario time T ({', '.join(FAULT_ACTIONS)}), e.g. kill:cloud@6s, "
                         "start:cloud@9s, stop:rsu-2@4s, restart:router@12s")
+    p.add_argument("--cloud-cycle", choices=["periodic", "event"], default=None,
+                   help="the cloud's cycle: its 10 Hz clock or event-driven (default: the scenario's)")
     p.add_argument("--no-record", action="store_true", help="do not run the MCAP recorder")
     p.add_argument("--quiet", action="store_true", help="print only the run folder")
     return p
@@ -334,7 +336,10 @@ class Launch:
                 return self._finish(t_start)
         t0_ns = time.time_ns() + int(self.args.lead * 1e9)
         agents = [self._child("rsu", r.id, self._agent_argv("roadside", r.id, t0_ns)) for r in self.sc.rsus]
-        agents.append(self._child("cloud", "cloud", self._agent_argv("cloud", "cloud", t0_ns)))
+        cloud_argv = self._agent_argv("cloud", "cloud", t0_ns)
+        if self.args.cloud_cycle:
+            cloud_argv += ["--cycle", self.args.cloud_cycle]
+        agents.append(self._child("cloud", "cloud", cloud_argv))
         agents += [self._child("veh", v.id, self._agent_argv("vehicle", v.id, t0_ns)) for v in self.sc.icvs]
         for a in agents:
             a.start(self.env)
