@@ -501,6 +501,18 @@ def render_report(s: dict) -> str:
         lines.append(f"{name} min gap to pedestrians: {gaps}")
         lines.append(f"{name} collided: {'YES ' + str(v['collisions']) if v['collided'] else 'no'};"
                      f" final speed {v['final_speed_mps']:.2f} m/s at {v['final_xy_m']}")
+    link_rows = []
+    for name, a in s["agents"].items():
+        for sm in a["summaries"]:
+            for link, st in (sm.get("links") or {}).items():
+                delay = (f", delay p50 {st['delay_p50_ms']:.0f} / p90 {st['delay_p90_ms']:.0f} / max "
+                         f"{st['delay_max_ms']:.0f} ms" if "delay_p50_ms" in st else "")
+                link_rows.append(f"link {link} at {name}: offered {st['offered']}, delivered {st['delivered']}, "
+                                 f"lost {st['dropped_loss']}, outage {st['dropped_outage']}, "
+                                 f"duplicated {st['duplicated']}{delay}")
+    if link_rows:
+        lines.append("")
+        lines += link_rows
     m = s["mcap"]
     lines.append("")
     lines.append(f"mcap: {m['path']}  {m['messages']} messages on {len(m['topics'])} topics;"
