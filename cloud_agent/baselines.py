@@ -257,9 +257,13 @@ class LPAStar:
         goal = self.goal
         while True:
             k, u = self._top()
-            # ">" not ">=": the goal is a virtual node behind edges of cost 0, so a
-            # last-row node can tie with it on both keys and must still be processed
-            if u is None or (k > self._calc_key(goal) and self.rhs[goal] == self.g[goal]):
+            # Stop once the top key is above the goal's, by a margin: a node whose key
+            # equals the goal's in exact arithmetic (the heuristic is exact along a
+            # risk-free lane, and the goal sits behind edges of cost 0) must still be
+            # processed even when rounding puts its key an ulp above; a stale g of the
+            # goal would survive otherwise. Processing a few more nodes is always safe.
+            gk = self._calc_key(goal)
+            if u is None or (k[0] > gk[0] + 1e-9 * (1.0 + abs(gk[0])) and self.rhs[goal] == self.g[goal]):
                 return
             heapq.heappop(self.heap)
             del self.queued[u]

@@ -203,15 +203,23 @@ def successor_table(feasible: np.ndarray, cut_corners: bool = False) -> list[lis
     """succ[r][c] = the columns of row r + 1 reachable from (r, c), as
     :func:`successors` gives them (an empty tuple in the last row). Plain lists: the
     searches walk them faster than numpy."""
-    f = feasible.tolist()
-    n_rows, n_cols = feasible.shape
-    out = []
-    for r in range(n_rows - 1):
-        here, ahead, row = f[r], f[r + 1], []
-        for c in range(n_cols):
-            row.append(tuple(cc for cc in range(max(c - 1, 0), min(c + 2, n_cols))
-                             if ahead[cc] and (cc == c or cut_corners or (here[cc] and ahead[c]))))
-        out.append(row)
+    f = np.asarray(feasible, dtype=bool)
+    n_rows, n_cols = f.shape
+    here, ahead = f[:-1], f[1:]
+    steps = []  # (dc, (R-1, C) mask of "(r, c) -> (r + 1, c + dc) allowed")
+    for dc in (-1, 0, 1):
+        ok = np.zeros_like(here)
+        lo, hi = max(0, -dc), n_cols - max(0, dc)  # columns c with c + dc inside
+        tgt = ahead[:, lo + dc:hi + dc]
+        if dc == 0 or cut_corners:
+            ok[:, lo:hi] = tgt
+        else:
+            ok[:, lo:hi] = tgt & here[:, lo + dc:hi + dc] & ahead[:, lo:hi]
+        steps.append((dc, ok.astype(np.int8)))
+    code = (steps[0][1] * 4 + steps[1][1] * 2 + steps[2][1]).tolist()  # bits: left, same, right
+    table = [[tuple(c + dc for dc, bit in ((-1, 4), (0, 2), (1, 1)) if k & bit) for k in range(8)]
+             for c in range(n_cols)]
+    out = [[table[c][k] for c, k in enumerate(row)] for row in code]
     out.append([()] * n_cols)
     return out
 
@@ -333,14 +341,16 @@ def _way_points(start_xy: np.ndarray, node_xy: np.ndarray) -> np.ndarray:
     coincides with start_xy)."""
     if len(node_xy) == 0:
         return start_xy[None, :].copy()
-    kept = [start_xy]
-    for p in node_xy[:-1]:
-        if np.linalg.norm(p - kept[-1]) >= MIN_POINT_SEP_M:
-            kept.append(p)
-    while len(kept) > 1 and np.linalg.norm(node_xy[-1] - kept[-1]) < MIN_POINT_SEP_M:
+    pts = node_xy.tolist()
+    kept = [start_xy.tolist()]
+    for x, y in pts[:-1]:
+        if math.hypot(x - kept[-1][0], y - kept[-1][1]) >= MIN_POINT_SEP_M:
+            kept.append([x, y])
+    lx, ly = pts[-1]
+    while len(kept) > 1 and math.hypot(lx - kept[-1][0], ly - kept[-1][1]) < MIN_POINT_SEP_M:
         kept.pop()
-    if np.linalg.norm(node_xy[-1] - start_xy) > 1e-9:
-        kept.append(node_xy[-1])
+    if math.hypot(lx - start_xy[0], ly - start_xy[1]) > 1e-9:
+        kept.append([lx, ly])
     return np.array(kept, dtype=np.float64)
 
 
@@ -370,8 +380,8 @@ def smooth_path(way: np.ndarray, sigma_nodes: float, step_m: float) -> tuple[np.
     s = np.append(s[t[-1] - s > 1e-6 * step_m], t[-1])
     pts = spline(s)
     pts[0], pts[-1] = way[0], way[-1]
-    d1 = spline.derivative(1)(s)
-    d2 = spline.derivative(2)(s) if k > 1 else np.zeros_like(d1)
+    d1 = spline(s, nu=1)
+    d2 = spline(s, nu=2) if k > 1 else np.zeros_like(d1)
     speed = np.maximum(np.linalg.norm(d1, axis=1), 1e-9)
     curvature = (d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]) / speed**3
     return pts, curvature
@@ -418,7 +428,9 @@ def finish(lat: Lattice, nodes: list[Node], cfg: PlannerConfig, cruise_speed_mps
     points, curvature = smooth_path(_way_points(start_xy, node_xy), cfg.smooth_sigma_nodes, cfg.step_m)
     idx = tuple(np.array(nodes, dtype=np.intp).T)
     all_xy = route.xy[idx]
-    nearest = np.argmin(((points[:, None, :] - all_xy[None, :, :]) ** 2).sum(axis=2), axis=1)
+    dx = points[:, 0, None] - all_xy[None, :, 0]
+    dy = points[:, 1, None] - all_xy[None, :, 1]
+    nearest = np.argmin(dx * dx + dy * dy, axis=1)
     point_risk = lat.risk[idx][nearest]
     speed = speed_limits(points, curvature, point_risk, not reaches, cruise_speed_mps, cfg)
     return PlanResult(

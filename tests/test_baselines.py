@@ -199,3 +199,26 @@ def test_plan_with_a_baseline_on_the_site_equals_the_global_strategy():
             assert res.cost == pytest.approx(glo.cost, abs=1e-9)
             assert res.reaches_destination == glo.reaches_destination
             assert len(res.points) == len(res.speed_limit) >= 1
+
+
+def test_lpastar_on_the_site_while_the_icv_creeps_forward():
+    """The case of the planner benchmark: every cost changes each frame (the ICV moves,
+    so |ICV - dest| does), the start node stays, the destination lane is risk-free
+    (the heuristic is exact along it, keys tie with the goal's up to rounding)."""
+    site = build_site(SiteParams("x1", 31.23, 121.47))
+    left = site.route("W", "left")
+    rng = np.random.default_rng(7)
+    risk = np.zeros(site.n_anchors)
+    lpa = LPAStar()
+    cfg = PlannerConfig()
+    for k in range(40):
+        cells = rng.integers(0, left.rows, 4), rng.integers(0, left.cols, 4)
+        risk[left.nodes[cells]] = rng.choice([0.0, 0.3, 0.8], 4)
+        start = left.xy[10, 0] + [0.02 * k, 0.0]  # eastbound on the west arm: the same start node
+        lat = Lattice.build(left, risk, start, cfg)
+        nodes = lpa(lat, cfg)
+        ref = astar(lat, cfg)
+        assert_valid(lat, nodes)
+        assert nodes[-1][0] == ref[-1][0]
+        assert lat.cost(nodes) == pytest.approx(lat.cost(ref), abs=1e-9)
+    assert lpa.stats["repaired"] == 39

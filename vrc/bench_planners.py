@@ -1,0 +1,327 @@
+"""``vrc bench planners``: the RiskOcc planner against A*, Dijkstra, ARA* and LPA*
+on the same frames, after the paper's Table "Comparison of rule-based path planning
+methods" (130 DAIR-V2X-Seq frames of a left turn).
+
+The frames: the built-in scenario runs in virtual time (the vehicle follows the
+cloud's RiskOcc paths), everything published is kept, and the roadside detections
+and vehicle messages are replayed into the cloud pipeline at each of the cloud's
+10 Hz ticks. Per frame every planner plans from the ICV's position to the route's
+destination on the same route lattice with the same cost (open loop: the ICV's
+positions are those of the recorded run). Anchors and the static layer are built
+once per site; fusion, risk and planning run per frame.
+
+Printed: per planner the path length, the total and maximum risk of its nodes, the
+minimum clearance of the path to the true footprints of the other road users, the
+success rate (the destination reached), and the time per plan (median, p90, FPS)
+for the search alone (the paper's "anchor connection" phase) and for the whole
+pipeline; the paper's figures beside ours; the cloud cycle as deployed
+(``CloudCore.tick``); a markdown table. Written: JSON to ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import inspect
+import json
+import math
+import os
+import platform
+import sys
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+
+import numpy as np
+
+from cloud_agent import fusion
+from cloud_agent.baselines import LPAStar, arastar, astar, dijkstra
+from cloud_agent.core import CloudConfig, CloudCore
+from cloud_agent.planner import Lattice, PlannerConfig, finish, riskocc_search
+from cloud_agent.risk import AnchorIndex, compute_risk, static_layer
+from common import keys
+from common.agentmain import ArgParser, guard
+from common.errors import ConfigError
+from common.geo import LocalFrame
+from common.link import parse_latency, vehicle_cloud_links
+from common.messages import Intention, ObjectList, RiskMap, VehicleState, decode
+from common.scenario import load_scenario
+from vrc.sim import T0_NS, run_virtual
+
+PAPER = {  # METHOD.md section 6: path length [m] and FPS; RiskOcc FPS: whole pipeline / anchor connection only
+    "astar": {"path_length_m": 65.55, "fps": 166.7},
+    "lpastar": {"path_length_m": 69.64, "fps": 32.3},
+    "arastar": {"path_length_m": 65.55, "fps": 100.0},
+    "dijkstra": {"path_length_m": 70.27, "fps": 124.6},
+    "riskocc": {"path_length_m": 38.51, "fps": 1.4, "fps_anchor_connection": 274.3},
+}
+NAMES = {"riskocc": "RiskOcc (local, ours)", "riskocc-paper": "RiskOcc (local, paper's plain rules)",
+         "riskocc-global": "RiskOcc (global)", "astar": "A*", "dijkstra": "Dijkstra", "arastar": "ARA*",
+         "lpastar": "LPA*"}
+GOAL_CLOUD_HZ = 500.0
+
+
+def pin_one_core() -> int | None:
+    """Run on one core (the goals say 'on one core'); returns it, or None if not possible."""
+    if not hasattr(os, "sched_setaffinity"):
+        return None
+    core = min(os.sched_getaffinity(0))
+    os.sched_setaffinity(0, {core})
+    return core
+
+
+def machine() -> dict:
+    return {"platform": platform.platform(), "python": platform.python_version(), "numpy": np.__version__,
+            "cpu_count": os.cpu_count(), "processor": platform.processor() or platform.machine()}
+
+
+def percentile(xs, q: float) -> float:
+    return float(np.percentile(np.asarray(xs, dtype=float), q)) if len(xs) else math.nan
+
+
+# --------------------------------------------------------------------------- frames
+def record_frames(sc, n_frames: int, latency: str, seed: int | None) -> tuple[list[dict], list]:
+    """Run the scenario and cut it into the cloud's ticks: per tick the newest
+    ObjectList per roadside unit, the ICV's newest VehicleState and Intention (as
+    received so far, without link delay) and the tick time."""
+    duration = min(sc.duration_s, n_frames / 10.0 + 2.0)
+    links = vehicle_cloud_links(None if latency in ("0", "none") else parse_latency(latency), 0.0)
+    res = run_virtual(sc, links=links, seed=seed, duration_s=duration, record=True)
+    site = sc.site_id
+    rsu: dict[str, ObjectList] = {}
+    states: dict[str, VehicleState] = {}
+    intents: dict[str, Intention] = {}
+    frames, feed = [], []
+    for now, key, payload in sorted(res.published, key=lambda e: e[0]):
+        msg = decode(payload)
+        if isinstance(msg, ObjectList | VehicleState | Intention):
+            feed.append((now, key, msg))
+        if isinstance(msg, ObjectList):
+            rsu[keys.id_from_key(key)] = msg
+        elif isinstance(msg, VehicleState):
+            states[keys.id_from_key(key)] = msg
+        elif isinstance(msg, Intention):
+            intents[keys.id_from_key(key)] = msg
+        elif isinstance(msg, RiskMap) and key == keys.cloud_risk(site) and now >= T0_NS:
+            for vid, st in states.items():
+                if vid in intents and rsu:
+                    frames.append({"now_ns": now, "vid": vid, "rsu": dict(rsu), "state": st, "intent": intents[vid],
+                                   "feed_upto": len(feed)})
+                    break
+    return frames[:n_frames], feed
+
+
+def box_clearance(points: np.ndarray, actors) -> float:
+    """Smallest distance [m] from any path point to any actor's footprint (0 inside)."""
+    best = math.inf
+    for a in actors:
+        c, s = math.cos(a.yaw), math.sin(a.yaw)
+        rel = points - [a.x, a.y]
+        along, across = rel @ [c, s], rel @ [-s, c]
+        dx = np.maximum(np.abs(along) - a.length / 2, 0.0)
+        dy = np.maximum(np.abs(across) - a.width / 2, 0.0)
+        best = min(best, float(np.sqrt(dx * dx + dy * dy).min()))
+    return best
+
+
+# --------------------------------------------------------------------------- the bench
+def make_planners(cfg: PlannerConfig) -> dict:
+    """name -> (search function or object, the config it runs with)."""
+    return {
+        "riskocc": (riskocc_search, cfg),
+        "riskocc-paper": (riskocc_search, PlannerConfig.paper()),
+        "riskocc-global": (riskocc_search, PlannerConfig(strategy="global")),
+        "astar": (astar, cfg),
+        "dijkstra": (dijkstra, cfg),
+        "arastar": (arastar, cfg),
+        "lpastar": (LPAStar(), cfg),
+    }
+
+
+def timed(fn, repeat: int):
+    """(result of the last call, median time [s] of ``repeat`` calls)."""
+    ts = []
+    out = None
+    for _ in range(repeat):
+        t = time.perf_counter()
+        out = fn()
+        ts.append(time.perf_counter() - t)
+    return out, float(np.median(ts))
+
+
+def run_bench(sc, frames: list[dict], feed: list, repeat: int) -> dict:
+    cloud_cfg = CloudConfig.from_dict(sc.cloud)
+    site = sc.site
+    frame_geo = LocalFrame(sc.site_params.origin_lat_deg, sc.site_params.origin_lon_deg)
+    t = time.perf_counter()
+    index = AnchorIndex(site.anchors)
+    static = static_layer(index, site.static, cloud_cfg.risk)
+    build_s = time.perf_counter() - t
+    planners = make_planners(cloud_cfg.planner)
+    per: dict[str, dict[str, list]] = {n: {k: [] for k in ("search_s", "lattice_s", "finish_s", "length_m", "risk_sum",
+                                                          "risk_max", "clearance_m", "reached", "cost", "expanded")}
+                                       for n in planners}
+    stages = {"fusion_s": [], "risk_s": []}
+    for fr in frames:
+        now = fr["now_ns"]
+
+        def fuse(fr=fr, now=now):
+            tracks = [t for m in fr["rsu"].values() for t in fusion.detections_at(frame_geo, m, now)]
+            fused = fusion.associate(tracks, cloud_cfg.gate_m)
+            ego = fusion.vehicle_at(frame_geo, fr["state"], now)
+            hz, _ = fusion.remove_egos(fused, [ego], cloud_cfg.ego_gate_m)
+            return fusion.to_hazards(hz), ego
+
+        (hazards, ego), t_fuse = timed(fuse, repeat)
+        (risk, _), t_risk = timed(lambda: compute_risk(index, hazards, static, cloud_cfg.risk), repeat)
+        stages["fusion_s"].append(t_fuse)
+        stages["risk_s"].append(t_risk)
+        intent = fr["intent"]
+        route = site.route(intent.approach, intent.maneuver)
+        start = np.array([ego.x, ego.y])
+        truth = sc.truth((now - T0_NS) / 1e9)
+        for name, (search, pcfg) in planners.items():
+            lat, t_lat = timed(lambda pcfg=pcfg: Lattice.build(route, risk, start, pcfg), repeat)
+            if isinstance(search, LPAStar):  # time each repeat from the state the previous frame left
+                ts = []
+                for _ in range(repeat):
+                    trial = copy.deepcopy(search)
+                    t = time.perf_counter()
+                    nodes = trial(lat, pcfg)
+                    ts.append(time.perf_counter() - t)
+                search(lat, pcfg)  # advance the kept search by one frame
+                t_search, expanded = float(np.median(ts)), trial.stats["expanded"]
+            else:
+                nodes, t_search = timed(lambda s=search, lat=lat, pcfg=pcfg: s(lat, pcfg), repeat)
+                expanded = None
+            res, t_fin = timed(lambda: finish(lat, nodes, pcfg, intent.cruise_speed_mps), repeat)
+            node_risk = np.array([lat.risk[n] for n in nodes])
+            rec = per[name]
+            rec["search_s"].append(t_search)
+            rec["lattice_s"].append(t_lat)
+            rec["finish_s"].append(t_fin)
+            rec["length_m"].append(float(np.linalg.norm(np.diff(res.points, axis=0), axis=1).sum()))
+            rec["risk_sum"].append(float(node_risk.sum()))
+            rec["risk_max"].append(float(node_risk.max()))
+            rec["clearance_m"].append(box_clearance(res.points, truth))
+            rec["reached"].append(bool(res.reaches_destination))
+            rec["cost"].append(res.cost)
+            rec["expanded"].append(expanded)
+    summary = {}
+    for name, rec in per.items():
+        whole = [a + b + c + d + e for a, b, c, d, e in zip(stages["fusion_s"], stages["risk_s"], rec["lattice_s"],
+                                                              rec["search_s"], rec["finish_s"])]
+        summary[name] = {
+            "label": NAMES[name],
+            "path_length_m_mean": float(np.mean(rec["length_m"])),
+            "risk_sum_mean": float(np.mean(rec["risk_sum"])),
+            "risk_max_max": float(np.max(rec["risk_max"])),
+            "clearance_m_min": float(np.min(rec["clearance_m"])),
+            "clearance_m_median": float(np.median(rec["clearance_m"])),
+            "success_rate": float(np.mean(rec["reached"])),
+            "cost_mean": float(np.mean(rec["cost"])),
+            "search_ms_median": 1e3 * float(np.median(rec["search_s"])),
+            "search_ms_p90": 1e3 * percentile(rec["search_s"], 90),
+            "search_fps": 1.0 / float(np.median(rec["search_s"])),
+            "pipeline_ms_median": 1e3 * float(np.median(whole)),
+            "pipeline_ms_p90": 1e3 * percentile(whole, 90),
+            "pipeline_fps": 1.0 / float(np.median(whole)),
+            "lattice_ms_median": 1e3 * float(np.median(rec["lattice_s"])),
+            "finish_ms_median": 1e3 * float(np.median(rec["finish_s"])),
+        }
+    if isinstance(planners["lpastar"][0], LPAStar):
+        summary["lpastar"]["lpa_stats"] = dict(planners["lpastar"][0].stats)
+    cycle = cloud_cycle(sc, frames, feed, repeat)
+    return {"anchors": site.n_anchors, "anchor_build_s": build_s, "frames": len(frames),
+            "stages_ms_median": {k: 1e3 * float(np.median(v)) for k, v in stages.items()},
+            "planners": summary, "cloud_cycle": cycle}
+
+
+def cloud_cycle(sc, frames: list[dict], feed: list, repeat: int) -> dict:
+    """``CloudCore.tick`` as deployed (fusion, risk, a plan per ICV, the messages),
+    with the recorded inputs fed in up to each frame."""
+    kwargs = {"t0_ns": T0_NS} if "t0_ns" in inspect.signature(CloudCore).parameters else {}
+    core = CloudCore(sc, **kwargs)
+    fed = 0
+    ts = []
+    for fr in frames:
+        for now, key, msg in feed[fed:fr["feed_upto"]]:
+            core.on_message(key, msg, now)
+        fed = fr["feed_upto"]
+        _, t = timed(lambda: core.tick(fr["now_ns"]), repeat)
+        ts.append(t)
+    med = float(np.median(ts))
+    return {"tick_ms_median": 1e3 * med, "tick_ms_p90": 1e3 * percentile(ts, 90), "hz": 1.0 / med,
+            "goal_hz": GOAL_CLOUD_HZ, "goal_met": 1.0 / med >= GOAL_CLOUD_HZ}
+
+
+# --------------------------------------------------------------------------- output
+def markdown(out: dict) -> str:
+    rows = ["| planner | path length [m] | risk sum / max | min clearance [m] | success | "
+            "search median / p90 [ms] | search FPS | pipeline median / p90 [ms] | pipeline FPS | paper: length, FPS |",
+            "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |"]
+    for name, s in out["planners"].items():
+        pp = PAPER.get(name)
+        if name == "riskocc":
+            paper = f"{pp['path_length_m']}, {pp['fps']} / {pp['fps_anchor_connection']}"
+        else:
+            paper = f"{pp['path_length_m']}, {pp['fps']}" if pp else "-"
+        rows.append(f"| {s['label']} | {s['path_length_m_mean']:.2f} | {s['risk_sum_mean']:.2f} / "
+                    f"{s['risk_max_max']:.2f} | {s['clearance_m_min']:.2f} | {100 * s['success_rate']:.0f} % | "
+                    f"{s['search_ms_median']:.3f} / {s['search_ms_p90']:.3f} | {s['search_fps']:.0f} | "
+                    f"{s['pipeline_ms_median']:.3f} / {s['pipeline_ms_p90']:.3f} | {s['pipeline_fps']:.0f} | {paper} |")
+    return "\n".join(rows)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = ArgParser(prog="vrc bench planners", description=__doc__.split("\n\n")[0],
+                  formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--scenario", default="occluded-pedestrian", help="scenario file or built-in name")
+    p.add_argument("--frames", type=int, default=130, help="consecutive cloud frames to plan on")
+    p.add_argument("--repeat", type=int, default=5, help="timed runs per frame and stage (the median is kept)")
+    p.add_argument("--latency", default="100ms", help="vehicle-cloud latency of the recorded run")
+    p.add_argument("--seed", type=int, default=None, help="seed of the recorded run (default: the scenario's)")
+    p.add_argument("--no-pin", action="store_true", help="do not pin the process to one core")
+    p.add_argument("--out", default=None, metavar="FILE",
+                   help="JSON results (default: runs/bench-planners-<UTC time>.json)")
+    args = p.parse_args(argv)
+
+    def body() -> int:
+        if args.frames < 1 or args.repeat < 1:
+            raise ConfigError("--frames and --repeat must be >= 1")
+        core = None if args.no_pin else pin_one_core()
+        sc = load_scenario(args.scenario)
+        frames, feed = record_frames(sc, args.frames, args.latency, args.seed)
+        if len(frames) < args.frames:
+            raise ConfigError(f"--frames {args.frames}: the scenario gives only {len(frames)} frames with an ICV")
+        res = run_bench(sc, frames, feed, args.repeat)
+        ours, astar_ = res["planners"]["riskocc"], res["planners"]["astar"]
+        speedup = astar_["search_ms_median"] / ours["search_ms_median"]
+        out = {"bench": "planners", "scenario": sc.name, "created_utc": datetime.now(UTC).isoformat(),
+               "machine": {**machine(), "pinned_core": core}, "repeat": args.repeat, "paper": PAPER, **res,
+               "goals": {"cloud_cycle_hz": {"goal": GOAL_CLOUD_HZ, "measured": res["cloud_cycle"]["hz"],
+                                            "met": res["cloud_cycle"]["goal_met"]},
+                         "riskocc_faster_than_astar": {"astar_over_riskocc_search_time": speedup,
+                                                       "met": speedup > 1.0}}}
+        out["markdown"] = markdown(out)
+        path = Path(args.out) if args.out else Path("runs") / f"bench-planners-{datetime.now(UTC):%Y%m%dT%H%M%SZ}.json"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(out, indent=2))
+        cyc = res["cloud_cycle"]
+        print(f"{res['frames']} frames of {sc.name}, {res['anchors']} anchors (built once: "
+              f"{1e3 * res['anchor_build_s']:.1f} ms), {machine()['cpu_count']} cores, pinned to core {core}")
+        print(f"per frame, median: fusion {res['stages_ms_median']['fusion_s']:.3f} ms, "
+              f"risk {res['stages_ms_median']['risk_s']:.3f} ms")
+        print(out["markdown"])
+        print(f"cloud cycle (CloudCore.tick, one ICV): median {cyc['tick_ms_median']:.3f} ms, p90 "
+              f"{cyc['tick_ms_p90']:.3f} ms = {cyc['hz']:.0f} Hz (goal {GOAL_CLOUD_HZ:.0f} Hz: "
+              f"{'met' if cyc['goal_met'] else 'missed'})")
+        print(f"A* search time / RiskOcc search time: {speedup:.2f} ({'met' if speedup > 1 else 'missed'})")
+        print(f"wrote {path}")
+        return 0
+
+    return guard(body)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
