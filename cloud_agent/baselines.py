@@ -25,6 +25,7 @@ LPA* keeps its search between frames, so it is an object (:class:`LPAStar`).
 from __future__ import annotations
 
 import heapq
+import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -130,7 +131,7 @@ def arastar(lat: Lattice, cfg: PlannerConfig, stats: SearchStats | None = None,
     the g-values and re-expand only the inconsistent nodes, down to 1.0 (optimal).
     Every published solution costs at most epsilon times the optimum; the path of the
     last one is returned (run to the end: no time budget here)."""
-    if not epsilons or any(b > a for a, b in zip(epsilons, epsilons[1:])) or min(epsilons) < 1.0:
+    if not epsilons or any(b > a for a, b in itertools.pairwise(epsilons)) or min(epsilons) < 1.0:
         raise ValueError(f"epsilons must decrease to >= 1.0, got {epsilons!r}")
     stats = stats or SearchStats()
     h = row_heuristic(lat, cfg)

@@ -204,7 +204,7 @@ def successor_table(feasible: np.ndarray, cut_corners: bool = False) -> list[lis
     :func:`successors` gives them (an empty tuple in the last row). Plain lists: the
     searches walk them faster than numpy."""
     f = np.asarray(feasible, dtype=bool)
-    n_rows, n_cols = f.shape
+    n_cols = f.shape[1]
     here, ahead = f[:-1], f[1:]
     steps = []  # (dc, (R-1, C) mask of "(r, c) -> (r + 1, c + dc) allowed")
     for dc in (-1, 0, 1):

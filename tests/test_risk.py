@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from cloud_agent.risk import (
-    AnchorIndex,
     DEFAULT_CLASS_WEIGHTS,
     DEFAULT_STATIC_WEIGHTS,
+    AnchorIndex,
     Hazard,
     RiskConfig,
     compute_risk,

@@ -130,7 +130,7 @@ def boundary_scene(rng, n=40):
 def test_boundaries_equal_the_reference(profile):
     anchors, hazards, statics = boundary_scene(np.random.default_rng(1))
     cfg = RiskConfig(profile=profile)
-    risk, ref = assert_same(anchors, hazards, statics, cfg)
+    _, ref = assert_same(anchors, hazards, statics, cfg)
     assert np.unique(np.round(ref, 6)).size > 5
 
 

@@ -12,6 +12,17 @@ Modes (see :mod:`vehicle_agent.modes`): ``cooperative`` follows the cloud path w
 ``minimal_risk`` brings the vehicle to a comfortable stop, braking harder only for a
 hazard it sees.
 
+``scheme`` selects how much of the cloud the vehicle uses, after the three schemes of
+the RiskOcc paper's quantitative experiment:
+
+* 1 - onboard sensing only: its own lane route and (a), no cloud data at all (it
+  subscribes to nothing and asks for no path), no speed cap: it drives at its cruise
+  speed. No mode machine; it reports ``degraded`` (own route, own sensor).
+* 2 - plus the cloud's RiskMap: its own lane route, (a) and (b) on that route; its
+  cloud data is the RiskMap alone. The mode machine runs on the RiskMap's age;
+  ``cooperative`` has no speed cap, ``degraded`` and ``minimal_risk`` as above.
+* 3 - plus the cloud's path (the default): everything above.
+
 Against the scenario truth it measures collisions and the minimum gap to every actor
 (footprint to footprint).
 """
@@ -36,6 +47,8 @@ from vehicle_agent.dynamics import BicycleState, pure_pursuit, step
 from vehicle_agent.modes import ModeConfig, ModeMachine
 
 MATERIALISED_GRACE_S = 1.0  # a moving object's risk stays this long past its ETA
+SCHEMES = (1, 2, 3)  # onboard only; + RiskMap; + RiskMap and path (the paper's three)
+DEFAULT_SCHEME = 3
 
 
 @dataclass(frozen=True)
@@ -60,6 +73,7 @@ class VehicleConfig:
     minimal_risk_after_s: float = 3.0
     recover_after_s: float = 0.5
     intent_period_s: float = 1.0
+    scheme: int = DEFAULT_SCHEME  # 1 onboard only, 2 + RiskMap, 3 + RiskMap and path
 
     def __post_init__(self):
         for f in fields(self):
@@ -68,6 +82,9 @@ class VehicleConfig:
                 raise ConfigError(f"vehicle.{f.name}: expected a non-negative number, got {v!r}")
         if self.rate_hz <= 0 or self.max_brake_mps2 <= 0:
             raise ConfigError("vehicle.rate_hz and vehicle.max_brake_mps2 must be > 0")
+        if isinstance(self.scheme, bool) or self.scheme not in SCHEMES:
+            raise ConfigError(f"vehicle.scheme: expected 1 (onboard only), 2 (+ RiskMap) or 3 (+ RiskMap and path), "
+                              f"got {self.scheme!r}")
         ModeConfig(self.degrade_after_s, self.minimal_risk_after_s, self.recover_after_s)
 
     @classmethod
@@ -115,9 +132,13 @@ class VehicleCore:
 
     # -- inputs -------------------------------------------------------------------
     def subscriptions(self) -> list[str]:
-        return [keys.cloud_risk(self.site), keys.veh_path(self.site, self.agent_id)]
+        scheme = self.cfg.scheme
+        return ([keys.cloud_risk(self.site)] if scheme >= 2 else []) + \
+            ([keys.veh_path(self.site, self.agent_id)] if scheme >= 3 else [])
 
     def on_message(self, key: str, msg: Message, now_ns: int) -> None:
+        if self.cfg.scheme == 1 or (self.cfg.scheme == 2 and isinstance(msg, PlannedPath)):
+            return  # data this scheme does not use
         if msg.stamp_ns > now_ns + self.cfg.clock_skew_s * 1e9:
             self.rejected_stale += 1  # from the future beyond the tolerated skew
             return
@@ -138,6 +159,8 @@ class VehicleCore:
             self.eta = np.frombuffer(msg.eta, dtype=np.uint8)
 
     def data_age_s(self, now_ns: int) -> float | None:
+        if self.cfg.scheme == 2:
+            return None if self.risk_msg is None else (now_ns - self.risk_msg.stamp_ns) / 1e9
         if self.path_msg is None or self.risk_msg is None:
             return None
         return (now_ns - min(self.path_msg.stamp_ns, self.risk_msg.stamp_ns)) / 1e9
@@ -147,7 +170,8 @@ class VehicleCore:
         return (now_ns - self.t0_ns) / 1e9
 
     def tick(self, now_ns: int) -> list[tuple[str, Message]]:
-        mode = self.modes.update(now_ns, self.data_age_s(now_ns))
+        # scheme 1 has no cloud data to judge: no mode machine, own route and sensor
+        mode = "degraded" if self.cfg.scheme == 1 else self.modes.update(now_ns, self.data_age_s(now_ns))
         t = self.scenario_time(now_ns)
         if t >= 0 and self.last_tick_ns is not None:
             dt = min((now_ns - max(self.last_tick_ns, self.t0_ns)) / 1e9, 0.2)  # the scene starts at t0
@@ -157,7 +181,7 @@ class VehicleCore:
         if t >= 0:
             self._measure(max(t, 0.0))
         out: list[tuple[str, Message]] = [(keys.veh_state(self.site, self.agent_id), self._state_msg(now_ns, mode))]
-        if now_ns - self.last_intent_ns >= self.cfg.intent_period_s * 1e9:
+        if self.cfg.scheme >= 3 and now_ns - self.last_intent_ns >= self.cfg.intent_period_s * 1e9:
             self.last_intent_ns = now_ns
             out.append((keys.veh_intent(self.site, self.agent_id), Intention(
                 approach=self.spec.approach, maneuver=self.spec.maneuver,
@@ -166,7 +190,8 @@ class VehicleCore:
 
     def _drive(self, mode: str, t: float, dt: float) -> None:
         s = self.state
-        line = self.path_line if mode == "cooperative" and self.path_line is not None else self.own_line
+        follow_path = self.cfg.scheme >= 3 and mode == "cooperative" and self.path_line is not None
+        line = self.path_line if follow_path else self.own_line
         steer = pure_pursuit(s, line, max(4.0, 0.8 * s.v))
         v_target, hazard_stop, soft_stops = self._speed_plan(mode, line, t)
         accel = self._accel(v_target, hazard_stop, soft_stops, mode)
@@ -185,7 +210,12 @@ class VehicleCore:
         cruise = self.spec.cruise_speed_mps
         hazards = [d - front - self.cfg.stop_gap_m for d in self._sensed_obstacles(line, s_here, t)]
         soft: list[float] = []
-        if mode == "cooperative":
+        if self.cfg.scheme == 1:
+            pass  # onboard only, at its cruise speed
+        elif self.cfg.scheme == 2 and mode == "cooperative":
+            # its own route at its cruise speed, stopping before risky anchors on it
+            hazards += [d - front - self.cfg.stop_gap_m for d in self._risky_anchors(line, s_here)]
+        elif mode == "cooperative":
             pm = self.path_msg
             lim = pm.speed_array()
             if len(lim) == len(line.xy):

@@ -18,7 +18,7 @@ from common.link import LinkSpec, LinkTable
 from common.runner import AgentRunner, Simulator
 from common.scenario import Scenario
 from roadside_agent.core import RoadsideCore
-from vehicle_agent.core import VehicleCore
+from vehicle_agent.core import VehicleConfig, VehicleCore
 
 T0_NS = 1_700_000_000 * 1_000_000_000  # an arbitrary fixed epoch: runs are repeatable
 
@@ -34,8 +34,11 @@ class SimResult:
 
 def run_virtual(sc: Scenario, *, links: dict[str, LinkSpec] | None = None, seed: int | None = None,
                 duration_s: float | None = None, kill_cloud_at_s: float | None = None,
-                lead_s: float = 1.0, record: bool = False) -> SimResult:
+                lead_s: float = 1.0, record: bool = False, vehicle_overrides: dict | None = None) -> SimResult:
+    """Run ``sc`` in virtual time. ``vehicle_overrides`` sets keys of the scenario's
+    ``[vehicle]`` table for every vehicle (e.g. ``{"scheme": 1}``)."""
     seed = sc.seed if seed is None else seed
+    vcfg = VehicleConfig.from_dict({**sc.vehicle, **(vehicle_overrides or {})})
     clock = VirtualClock(T0_NS - int(lead_s * 1e9))
     bus = VirtualBus()
     result = SimResult(runners={})
@@ -51,7 +54,7 @@ def run_virtual(sc: Scenario, *, links: dict[str, LinkSpec] | None = None, seed:
         add(RoadsideCore(sc, rsu.id, T0_NS, seed))
     cloud = add(CloudCore(sc))
     for icv in sc.icvs:
-        add(VehicleCore(sc, icv.id, T0_NS, seed=seed))
+        add(VehicleCore(sc, icv.id, T0_NS, vcfg, seed=seed))
     end_ns = T0_NS + int((duration_s if duration_s is not None else sc.duration_s) * 1e9)
     sim = Simulator(clock, list(result.runners.values()))
     if kill_cloud_at_s is None:
