@@ -1,0 +1,579 @@
+"""``vrc experiment max-safe-speed``: the RiskOcc paper's three-scheme safety experiment
+in virtual time, with the same cores and link impairment as a live run.
+
+Schemes (``[vehicle] scheme``, see :mod:`vehicle_agent.core`): 1 onboard sensing only,
+2 plus the cloud's RiskMap, 3 plus the cloud's path. For each scheme it finds the
+highest initial speed at which the ICV still ends the run without any collision (the
+pedestrian included), braking at most ``max_brake_mps2`` (4.0 m/s2), by bisection over
+[``--lo``, ``--hi``] to ``--tol`` (0.05 m/s); and the mean acceleration at 8.0 m/s
+initial speed. Then the same over vehicle-cloud latency x loss (scheme 1 uses no
+cloud data: it is computed once).
+
+Each point of a bisection is one virtual-time run of a scenario made from the base
+scenario (default ``occluded-pedestrian-safe-speed``, see its header comment):
+
+* the ICV's ``speed_mps`` and ``cruise_speed_mps`` are the initial speed (it keeps it
+  as its cruise speed), ``[vehicle] scheme`` the scheme;
+* the pedestrian is timed relative to the ICV's arrival: every time of its speed
+  profile is shifted by ``d / v - d / v_file``, with ``d`` the distance from the ICV's
+  front to the pedestrian's path and ``v_file`` the scenario's own ``speed_mps``;
+* the run lasts until ``TAIL_S`` after that arrival (nothing later bears on the
+  pedestrian, and short runs make the sweep affordable).
+
+The same scenario, written as TOML by :func:`scenario_toml`, runs live with
+``vrc launch FILE`` (the live test does exactly that).
+
+Mean acceleration [m/s2] = (v(t_pass) - v0) / t_pass, from the vehicle's published
+states, with ``t_pass`` the time its front passes the pedestrian's path (the end of the
+run if it never does): the average over the approach to the pedestrian.
+
+Outputs in ``--out``: ``max_safe_speed.csv`` (one row per scheme x latency x loss),
+``table.md`` (ours beside the paper's figures) and ``max_safe_speed.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import csv
+import math
+import multiprocessing
+import sys
+import time
+import tomllib
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from importlib import resources
+from pathlib import Path
+
+from common.agentmain import ArgParser, guard
+from common.errors import ConfigError
+from common.geo import LocalFrame, heading_to_yaw
+from common.link import LinkSpec, parse_latency, vehicle_cloud_links
+from common.messages import VehicleState, decode
+from common.scenario import parse_scenario, resolve
+from vehicle_agent.core import SCHEMES
+
+DEFAULT_SCENARIO = "occluded-pedestrian-safe-speed"
+PEDESTRIAN_ID = "ped-1"
+SPEED_LO_MPS = 2.0  # the stated search range of initial speeds
+SPEED_HI_MPS = 20.0
+TOL_MPS = 0.05
+ACCEL_AT_MPS = 8.0  # the paper's initial braking speed for the mean acceleration
+LATENCIES_MS = (0, 50, 100, 200, 300, 500)
+LOSSES = (0.0, 0.1, 0.3)
+QUICK_LATENCIES_MS = (0, 100, 300)
+QUICK_LOSSES = (0.0,)
+QUICK_TOL_MPS = 0.2
+TAIL_S = 4.0  # simulated seconds after the ICV's nominal arrival at the pedestrian's path
+LEAD_S = 2.5  # virtual seconds before t0: the vehicle's modes settle as in a live run
+SCHEME_NAMES = {1: "onboard sensing only", 2: "+ cloud RiskMap", 3: "+ cloud RiskMap and path"}
+# the paper's Table "Comparison of three scenarios": max safe initial speed [m/s], mean acceleration [m/s2]
+PAPER = {1: (5.42, -0.634), 2: (8.875, -0.536), 3: (9.00, -0.507)}
+PAPER_REDUNDANCY_PCT = 12.5  # (v_max(3) - 8) / 8
+PAPER_DECEL_CHANGE_PCT = -5.41  # (|a(3)| - |a(2)|) / |a(2)| at 8 m/s
+
+
+# ----------------------------------------------------------------------------- scenario
+def scenario_path(name_or_path: str) -> Path:
+    """A scenario file, a built-in name or the name of a file shipped in ``common/scenarios``."""
+    shipped = Path(str(resources.files("common") / "scenarios" / f"{name_or_path}.toml"))
+    if not name_or_path.endswith(".toml") and shipped.is_file():
+        return shipped
+    return resolve(name_or_path)
+
+
+def load_base(name_or_path: str = DEFAULT_SCENARIO) -> dict:
+    """The base scenario as its TOML table (validated once here)."""
+    path = scenario_path(name_or_path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"scenario {path.name}: invalid TOML: {exc}") from exc
+    sc = parse_scenario(copy.deepcopy(data), where=path.name)
+    if len(sc.icvs) != 1:
+        raise ConfigError(f"scenario {path.name}: the experiment needs exactly one ICV, has {len(sc.icvs)}")
+    if not any(a.id == PEDESTRIAN_ID for a in sc.actors):
+        raise ConfigError(f"scenario {path.name}: no actor {PEDESTRIAN_ID!r}")
+    return data
+
+
+def arrival_distance_m(base: dict) -> float:
+    """Distance [m] from the ICV's front at its start to the pedestrian's path, along
+    its own route (the ICV's lane centre line)."""
+    sc = parse_scenario(copy.deepcopy(base))
+    icv = sc.icvs[0]
+    ped = next(a for a in sc.actors if a.id == PEDESTRIAN_ID)
+    route = sc.site.route(icv.approach, icv.maneuver)
+    from common.geometry import Polyline
+
+    line = Polyline(route.centreline(route.lane_centre_col(icv.lane)))
+    x, y, _ = sc.icv_start(icv)
+    s_start, _ = line.project((x, y))
+    crossing = _crossing_s(line, ped.path.xy)
+    if crossing is None:
+        raise ConfigError(f"scenario: {PEDESTRIAN_ID}'s path does not cross the ICV's route")
+    d = crossing - s_start - icv.length_m / 2
+    if d <= 0:
+        raise ConfigError(f"scenario: the ICV starts past {PEDESTRIAN_ID}'s path")
+    return d
+
+
+def _crossing_s(line, path_xy) -> float | None:
+    """Arc length along ``line`` where the polyline ``path_xy`` first crosses it."""
+    import numpy as np
+
+    pts = np.asarray(path_xy, dtype=float)
+    for a, b in zip(pts[:-1], pts[1:]):
+        sa, la = line.project(a)
+        sb, lb = line.project(b)
+        if la == 0.0:
+            return sa
+        if la * lb < 0:
+            f = la / (la - lb)
+            return line.project(a + f * (b - a))[0]
+    return None
+
+
+def point_table(base: dict, scheme: int, speed_mps: float) -> dict:
+    """The base scenario's table for one point: initial speed = cruise speed, the
+    scheme, the pedestrian timed to the ICV's arrival, the run's duration."""
+    if scheme not in SCHEMES:
+        raise ConfigError(f"scheme {scheme!r}: expected one of {', '.join(map(str, SCHEMES))}")
+    if not (speed_mps > 0 and math.isfinite(speed_mps)):
+        raise ConfigError(f"initial speed {speed_mps!r} must be > 0")
+    d = arrival_distance_m(base)
+    t = copy.deepcopy(base)
+    icv = t["icvs"][0]
+    v_file = float(icv.get("speed_mps", 8.0))
+    shift = d / speed_mps - d / v_file
+    icv["speed_mps"] = icv["cruise_speed_mps"] = round(float(speed_mps), 6)
+    t.setdefault("vehicle", {})["scheme"] = int(scheme)
+    ped = next(a for a in t["actors"] if a["id"] == PEDESTRIAN_ID)
+    prof = ped.get("speed", 0.0)
+    if isinstance(prof, list):
+        ped["speed"] = _shift_profile(prof, shift, speed_mps, d)
+    t["duration_s"] = round(d / speed_mps + TAIL_S, 3)
+    t["name"] = f"{base['name']}-s{scheme}-v{speed_mps:g}"
+    return t
+
+
+def _shift_profile(prof: list, shift_s: float, speed_mps: float, d: float) -> list:
+    """A piecewise-linear speed profile [[t_s, v_mps], ...] later by ``shift_s`` (earlier
+    if negative), cut at t = 0; the pedestrian must still stand at t = 0 (the scene
+    holds still before t0, so walking they would lose the distance before it)."""
+    shifted = [[round(float(ts) + shift_s, 6), float(v)] for ts, v in prof]
+    before = [p for p in shifted if p[0] < 0]
+    after = [p for p in shifted if p[0] >= 0]
+    if before:
+        if not after or any(v > 0 for _, v in before) or after[0][1] > 0 and after[0][0] > 0:
+            raise ConfigError(f"initial speed {speed_mps:g} m/s: {PEDESTRIAN_ID} would have to start before t=0 "
+                              f"(the ICV starts {d:.1f} m before their path; lower the speed or start it further)")
+        if after[0][0] > 0:
+            after.insert(0, [0.0, 0.0])
+    return after
+
+
+def scenario_toml(base: dict, scheme: int, speed_mps: float) -> str:
+    """:func:`point_table` as a TOML file, for ``vrc launch``."""
+    return dump_toml(point_table(base, scheme, speed_mps))
+
+
+def dump_toml(d: dict) -> str:
+    """TOML for the tables a scenario uses: scalars, arrays of numbers/strings, tables
+    and arrays of tables."""
+    out: list[str] = []
+
+    def value(v) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, int):
+            return str(v)
+        if isinstance(v, float):
+            if not math.isfinite(v):
+                raise ConfigError(f"cannot write {v!r} to TOML")
+            return repr(v)
+        if isinstance(v, str):
+            return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+        if isinstance(v, list):
+            return "[" + ", ".join(value(x) for x in v) + "]"
+        raise ConfigError(f"cannot write {type(v).__name__} to TOML")
+
+    def is_table(v) -> bool:
+        return isinstance(v, dict)
+
+    def is_table_array(v) -> bool:
+        return isinstance(v, list) and bool(v) and all(isinstance(x, dict) for x in v)
+
+    def table(prefix: str, t: dict) -> None:
+        for k, v in t.items():
+            if not is_table(v) and not is_table_array(v):
+                out.append(f"{k} = {value(v)}")
+        for k, v in t.items():
+            name = f"{prefix}.{k}" if prefix else k
+            if is_table(v):
+                out.append(f"\n[{name}]")
+                table(name, v)
+            elif is_table_array(v):
+                for item in v:
+                    out.append(f"\n[[{name}]]")
+                    table(name, item)
+
+    table("", d)
+    return "\n".join(out) + "\n"
+
+
+# ----------------------------------------------------------------------------- one run
+@dataclass(frozen=True)
+class Outcome:
+    """One virtual-time run. ``safe``: no collision at all."""
+
+    scheme: int
+    speed_mps: float
+    latency_ms: float
+    loss: float
+    safe: bool
+    collisions: dict
+    min_gap_pedestrian_m: float
+    mean_accel_mps2: float
+    passed: bool  # the front passed the pedestrian's path before the end of the run
+
+
+def links_for(latency_ms: float, loss: float) -> dict[str, LinkSpec]:
+    lat = parse_latency(f"{latency_ms:g}ms") if latency_ms > 0 else None
+    return vehicle_cloud_links(lat, loss)
+
+
+def run_point(base: dict, scheme: int, speed_mps: float, latency_ms: float = 0.0, loss: float = 0.0,
+              seed: int | None = None) -> Outcome:
+    from vrc.sim import T0_NS, run_virtual
+
+    sc = parse_scenario(point_table(base, scheme, speed_mps))
+    res = run_virtual(sc, links=links_for(latency_ms, loss), seed=seed, lead_s=LEAD_S, record=True)
+    icv = sc.icvs[0]
+    summ = res.vehicle(icv.id)
+    ped = next(a for a in sc.actors if a.id == PEDESTRIAN_ID)
+    accel, passed = mean_acceleration(res.published, sc, icv, ped.path.xy, T0_NS)
+    return Outcome(scheme, float(speed_mps), float(latency_ms), float(loss), not summ["collided"],
+                   summ["collisions"], float(summ["min_gap_m"].get(PEDESTRIAN_ID, math.inf)), accel, passed)
+
+
+def mean_acceleration(published, sc, icv, ped_xy, t0_ns: int) -> tuple[float, bool]:
+    """(v(t_pass) - v0) / t_pass from the ICV's published states (see the module doc)."""
+    import numpy as np
+
+    frame = LocalFrame(sc.site_params.origin_lat_deg, sc.site_params.origin_lon_deg)
+    key_suffix = f"/veh/{icv.id}/state"
+    a, b = np.asarray(ped_xy[0], float), np.asarray(ped_xy[-1], float)
+    normal = np.array([-(b - a)[1], (b - a)[0]])
+    x0, y0, _ = sc.icv_start(icv)
+    side0 = float(np.dot(np.array([x0, y0]) - a, normal))
+    last = None
+    for now, key, payload in published:
+        if not key.endswith(key_suffix):
+            continue
+        m = decode(payload, expect=VehicleState)
+        t = (m.stamp_ns - t0_ns) / 1e9
+        if t <= 0:
+            continue
+        x, y = frame.to_local(m.lat_deg, m.lon_deg)
+        yaw = heading_to_yaw(m.heading_deg)
+        front = np.array([x + math.cos(yaw) * icv.length_m / 2, y + math.sin(yaw) * icv.length_m / 2])
+        last = (t, m.speed_mps)
+        if float(np.dot(front - a, normal)) * side0 <= 0:
+            return (m.speed_mps - icv.speed_mps) / t, True
+    if last is None:
+        return 0.0, False
+    return (last[1] - icv.speed_mps) / last[0], False
+
+
+# ----------------------------------------------------------------------------- bisection
+@dataclass(frozen=True)
+class Bisection:
+    """``max_safe``: the highest safe speed found (None: not even ``lo`` is safe);
+    ``min_unsafe``: the lowest unsafe one (None: ``hi`` is safe, so the answer is
+    at least ``hi``); ``evaluations``: (speed, safe) in the order tried."""
+
+    max_safe: float | None
+    min_unsafe: float | None
+    evaluations: tuple[tuple[float, bool], ...]
+
+    @property
+    def censored(self) -> str:
+        if self.max_safe is None:
+            return "below range"
+        if self.min_unsafe is None:
+            return "at or above range"
+        return ""
+
+
+def bisect_max_safe(is_safe: Callable[[float], bool], lo: float, hi: float, tol: float = TOL_MPS) -> Bisection:
+    """The highest x in [lo, hi] with ``is_safe(x)``, to ``tol``, assuming safety is
+    monotone (safe below some speed, unsafe above). Evaluates ``lo`` and ``hi`` first,
+    then halves the bracket until it is at most ``tol`` wide."""
+    if not (lo < hi) or not (tol > 0):
+        raise ConfigError(f"bisection needs lo < hi and tol > 0, got lo={lo} hi={hi} tol={tol}")
+    evals: list[tuple[float, bool]] = []
+
+    def ev(x: float) -> bool:
+        ok = bool(is_safe(x))
+        evals.append((x, ok))
+        return ok
+
+    if not ev(lo):
+        return Bisection(None, lo, tuple(evals))
+    if ev(hi):
+        return Bisection(hi, None, tuple(evals))
+    a, b = lo, hi
+    while b - a > tol + 1e-12:
+        mid = round((a + b) / 2, 6)
+        if ev(mid):
+            a = mid
+        else:
+            b = mid
+    return Bisection(a, b, tuple(evals))
+
+
+# ----------------------------------------------------------------------------- the sweep
+@dataclass(frozen=True)
+class Task:
+    scheme: int
+    latency_ms: float
+    loss: float
+    lo: float
+    hi: float
+    tol: float
+    seed: int | None
+
+
+@dataclass(frozen=True)
+class Row:
+    scheme: int
+    latency_ms: float
+    loss: float
+    max_safe_mps: float | None
+    min_unsafe_mps: float | None
+    censored: str
+    runs: int
+    mean_accel_at_8_mps2: float
+    safe_at_8: bool
+    min_gap_ped_at_8_m: float
+    wall_s: float
+
+
+_BASE: dict | None = None
+
+
+def _init_worker(base: dict) -> None:
+    global _BASE
+    _BASE = base
+
+
+def max_safe_speed(base: dict, scheme: int, latency_ms: float = 0.0, loss: float = 0.0, *, lo: float = SPEED_LO_MPS,
+                   hi: float = SPEED_HI_MPS, tol: float = TOL_MPS, seed: int | None = None) -> Bisection:
+    return bisect_max_safe(lambda v: run_point(base, scheme, v, latency_ms, loss, seed).safe, lo, hi, tol)
+
+
+def run_task(task: Task, base: dict | None = None) -> Row:
+    base = base if base is not None else _BASE
+    t = time.perf_counter()
+    b = max_safe_speed(base, task.scheme, task.latency_ms, task.loss, lo=task.lo, hi=task.hi, tol=task.tol,
+                       seed=task.seed)
+    at8 = run_point(base, task.scheme, ACCEL_AT_MPS, task.latency_ms, task.loss, task.seed)
+    return Row(task.scheme, task.latency_ms, task.loss, b.max_safe, b.min_unsafe, b.censored, len(b.evaluations) + 1,
+               round(at8.mean_accel_mps2, 4), at8.safe, round(at8.min_gap_pedestrian_m, 3),
+               round(time.perf_counter() - t, 2))
+
+
+def tasks_for(latencies: tuple, losses: tuple, lo: float, hi: float, tol: float, seed: int | None) -> list[Task]:
+    """Scheme 1 once (it uses no cloud data), schemes 2 and 3 at every latency x loss;
+    the no-impairment points first."""
+    out = [Task(1, 0.0, 0.0, lo, hi, tol, seed)]
+    pts = sorted(((float(la), float(lo_)) for la in latencies for lo_ in losses), key=lambda p: (p != (0.0, 0.0), p[1], p[0]))
+    for lat, loss in pts:
+        for s in (2, 3):
+            out.append(Task(s, lat, loss, lo, hi, tol, seed))
+    return out
+
+
+def sweep(base: dict, tasks: list[Task], jobs: int, progress: Callable[[Row, int, int], None] | None = None) -> list[Row]:
+    rows: list[Row] = []
+    if jobs <= 1:
+        for task in tasks:
+            rows.append(run_task(task, base))
+            if progress:
+                progress(rows[-1], len(rows), len(tasks))
+        return rows
+    ctx = multiprocessing.get_context("spawn")
+    with ctx.Pool(jobs, initializer=_init_worker, initargs=(base,)) as pool:
+        for row in pool.imap_unordered(run_task, tasks):
+            rows.append(row)
+            if progress:
+                progress(row, len(rows), len(tasks))
+    return rows
+
+
+# ----------------------------------------------------------------------------- outputs
+def _fmt_speed(r: Row) -> str:
+    if r.max_safe_mps is None:
+        return f"< {r.min_unsafe_mps:g}"
+    if r.min_unsafe_mps is None:
+        return f">= {r.max_safe_mps:g}"
+    return f"{r.max_safe_mps:.2f}"
+
+
+def write_csv(rows: list[Row], path: Path) -> None:
+    names = list(asdict(rows[0]).keys()) if rows else [f for f in Row.__dataclass_fields__]
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=names)
+        w.writeheader()
+        for r in sorted(rows, key=lambda r: (r.scheme, r.loss, r.latency_ms)):
+            w.writerow({k: ("" if v is None else v) for k, v in asdict(r).items()})
+
+
+def _pct(a: float, b: float) -> str:
+    return f"{100.0 * (a - b) / b:+.1f} %" if b else "n/a"
+
+
+def render_table(rows: list[Row], meta: dict) -> str:
+    by = {(r.scheme, r.latency_ms, r.loss): r for r in rows}
+    base = {s: by.get((s, 0.0, 0.0)) for s in SCHEMES}
+    lines = [
+        f"Scenario `{meta['scenario']}`, seed {meta['seed']}, initial speeds searched in "
+        f"[{meta['lo']:g}, {meta['hi']:g}] m/s to {meta['tol']:g} m/s, braking at most 4.0 m/s2; "
+        "safe = no collision at all. Mean acceleration at 8.0 m/s initial speed, over the approach "
+        "until the front passes the pedestrian's path.",
+        "",
+        "No network impairment (schemes 2 and 3: vehicle-cloud latency 0, loss 0):",
+        "",
+        "| scheme | uses | max safe initial speed, ours | paper | mean acceleration at 8 m/s, ours | paper |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for s in SCHEMES:
+        r = base[s]
+        ours_v = _fmt_speed(r) + " m/s" if r else "-"
+        ours_a = (f"{r.mean_accel_at_8_mps2:.3f} m/s2" + ("" if r.safe_at_8 else " (collided)")) if r else "-"
+        lines.append(f"| {s} | {SCHEME_NAMES[s]} | {ours_v} | {PAPER[s][0]:g} m/s | {ours_a} | {PAPER[s][1]:g} m/s2 |")
+    r2, r3 = base[2], base[3]
+    if r2 and r3 and r3.max_safe_mps is not None:
+        red = _pct(r3.max_safe_mps, ACCEL_AT_MPS)
+        dec = _pct(abs(r3.mean_accel_at_8_mps2), abs(r2.mean_accel_at_8_mps2)) if r2.mean_accel_at_8_mps2 else "n/a"
+        lines += ["", f"Headline (scheme 3): max safe initial speed over 8 m/s {red} (paper {PAPER_REDUNDANCY_PCT:+.1f} %); "
+                  f"mean deceleration at 8 m/s against scheme 2 {dec} (paper {PAPER_DECEL_CHANGE_PCT:+.2f} %)."]
+    lats = sorted({r.latency_ms for r in rows})
+    losses = sorted({r.loss for r in rows})
+    if len(lats) > 1 or len(losses) > 1:
+        lines += ["", "Max safe initial speed [m/s] against vehicle-cloud latency (both directions) and loss; "
+                  f"scheme 1 (no cloud data) is {_fmt_speed(base[1]) if base[1] else '-'} throughout:", ""]
+        lines.append("| scheme | loss | " + " | ".join(f"{la:g} ms" for la in lats) + " |")
+        lines.append("| --- | --- | " + " | ".join("---" for _ in lats) + " |")
+        for s in (2, 3):
+            for loss in losses:
+                cells = [(_fmt_speed(by[(s, la, loss)]) if (s, la, loss) in by else "-") for la in lats]
+                lines.append(f"| {s} | {loss * 100:g} % | " + " | ".join(cells) + " |")
+    lines += ["", f"{meta['runs']} virtual-time runs in {meta['wall_s']:.0f} s with {meta['jobs']} job(s)."]
+    return "\n".join(lines) + "\n"
+
+
+def plot(rows: list[Row], path: Path, meta: dict) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7.5, 4.5), dpi=120)
+    lats = sorted({r.latency_ms for r in rows})
+    losses = sorted({r.loss for r in rows})
+    styles = {0.0: "-", 0.1: "--", 0.3: ":"}
+    colours = {1: "tab:red", 2: "tab:blue", 3: "tab:green"}
+    s1 = next((r for r in rows if r.scheme == 1), None)
+    if s1 and s1.max_safe_mps is not None:
+        ax.plot(lats, [s1.max_safe_mps] * len(lats), color=colours[1], marker="o", label="scheme 1: " + SCHEME_NAMES[1])
+    for s in (2, 3):
+        for loss in losses:
+            pts = sorted((r.latency_ms, r.max_safe_mps) for r in rows
+                         if r.scheme == s and r.loss == loss and r.max_safe_mps is not None)
+            if pts:
+                ax.plot([p[0] for p in pts], [p[1] for p in pts], color=colours[s], linestyle=styles.get(loss, "-."),
+                        marker="o", label=f"scheme {s}: {SCHEME_NAMES[s]}, loss {loss * 100:g} %")
+    for s in SCHEMES:
+        ax.axhline(PAPER[s][0], color=colours[s], linewidth=0.8, alpha=0.4)
+    ax.set_xlabel("vehicle-cloud latency, each direction [ms]")
+    ax.set_ylabel("max safe initial speed [m/s]")
+    ax.set_title(f"Max safe initial speed ({meta['scenario']}); faint lines: the paper's figures", fontsize=9)
+    ax.set_ylim(bottom=0)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="lower left")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+# ----------------------------------------------------------------------------- CLI
+def build_parser() -> ArgParser:
+    p = ArgParser(prog="vrc experiment", description="The RiskOcc paper's three-scheme safety experiment in "
+                  "virtual time: max safe initial speed per scheme by bisection, the mean acceleration at 8 m/s, "
+                  "swept over vehicle-cloud latency and loss.", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    sub = p.add_subparsers(dest="experiment", required=True, metavar="EXPERIMENT")
+    m = sub.add_parser("max-safe-speed", help="max safe initial speed per scheme, over latency and loss",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    m.error = p.error  # type: ignore[method-assign]  # one 'Error: ...' line and exit 2
+    m.add_argument("--scenario", default=DEFAULT_SCENARIO, help="base scenario file or shipped name")
+    m.add_argument("--out", default=None, metavar="DIR", help="output folder (default: runs/experiment-<time>)")
+    m.add_argument("--quick", action="store_true",
+                   help=f"a coarse subset for a smoke run: latency {', '.join(map(str, QUICK_LATENCIES_MS))} ms, "
+                        f"no loss, to {QUICK_TOL_MPS} m/s")
+    m.add_argument("--seed", type=int, default=None, help="seed of every run (default: the scenario's)")
+    m.add_argument("--jobs", type=int, default=1, metavar="N", help="worker processes, one point each")
+    m.add_argument("--lo", type=float, default=SPEED_LO_MPS, help="lowest initial speed searched [m/s]")
+    m.add_argument("--hi", type=float, default=SPEED_HI_MPS, help="highest initial speed searched [m/s]")
+    m.add_argument("--tol", type=float, default=None, help=f"bisection tolerance [m/s] (default {TOL_MPS}, --quick {QUICK_TOL_MPS})")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+
+    def body() -> int:
+        if args.jobs < 1:
+            raise ConfigError(f"--jobs {args.jobs} must be >= 1")
+        if not (0 < args.lo < args.hi):
+            raise ConfigError(f"need 0 < --lo < --hi, got {args.lo} and {args.hi}")
+        tol = args.tol if args.tol is not None else (QUICK_TOL_MPS if args.quick else TOL_MPS)
+        if not tol > 0:
+            raise ConfigError(f"--tol {tol} must be > 0")
+        base = load_base(args.scenario)
+        point_table(base, 1, args.hi)  # the pedestrian can be timed over the whole range
+        seed = args.seed if args.seed is not None else int(base.get("seed", 0))
+        out = Path(args.out or f"runs/experiment-{time.strftime('%Y%m%d-%H%M%S')}")
+        out.mkdir(parents=True, exist_ok=True)
+        lats, losses = (QUICK_LATENCIES_MS, QUICK_LOSSES) if args.quick else (LATENCIES_MS, LOSSES)
+        tasks = tasks_for(lats, losses, args.lo, args.hi, tol, seed)
+        print(f"{len(tasks)} points ({base['name']}, [{args.lo:g}, {args.hi:g}] m/s to {tol:g} m/s, "
+              f"{args.jobs} job(s)) -> {out}", file=sys.stderr, flush=True)
+        t0 = time.perf_counter()
+
+        def progress(r: Row, done: int, total: int) -> None:
+            print(f"[{done}/{total}] {time.perf_counter() - t0:6.0f}s  scheme {r.scheme}  latency {r.latency_ms:g} ms  "
+                  f"loss {r.loss * 100:g} %:  max safe {_fmt_speed(r)} m/s  mean accel at 8 m/s "
+                  f"{r.mean_accel_at_8_mps2:.3f} m/s2{'' if r.safe_at_8 else ' (collided)'}  ({r.runs} runs, "
+                  f"{r.wall_s:.0f}s)", file=sys.stderr, flush=True)
+
+        rows = sweep(base, tasks, args.jobs, progress)
+        wall = time.perf_counter() - t0
+        meta = {"scenario": base["name"], "seed": seed, "lo": args.lo, "hi": args.hi, "tol": tol, "jobs": args.jobs,
+                "runs": sum(r.runs for r in rows), "wall_s": wall}
+        write_csv(rows, out / "max_safe_speed.csv")
+        table = render_table(rows, meta)
+        (out / "table.md").write_text(table)
+        plot(rows, out / "max_safe_speed.png", meta)
+        print(table)
+        print(f"wrote {out / 'max_safe_speed.csv'}, {out / 'table.md'}, {out / 'max_safe_speed.png'} "
+              f"({wall:.0f} s)", file=sys.stderr)
+        return 0
+
+    return guard(body)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
