@@ -89,7 +89,7 @@ class SiteParams:
     resolution_m: float = DEFAULT_RESOLUTION_M
     # ours: anchors where the box is still uncovered (see _gap_fill). Off by default for
     # now: it adds 23 anchors to the built-in site, whose count other tests still hard-code.
-    box_gap_fill: bool = False
+    box_gap_fill: bool = True
 
     def __post_init__(self):
         if not (1 <= self.lanes_per_approach <= 6):

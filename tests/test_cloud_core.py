@@ -122,7 +122,7 @@ def test_one_riskmap_and_one_path_for_the_icv(baseline):
     key, rm = risk[0]
     assert key == f"vrc/{SITE}/cloud/risk"
     assert rm.layout_id == SC.site.layout_id
-    assert len(rm.risk) == len(ANCHORS) == 1097 and len(rm.eta) == len(ANCHORS)
+    assert len(rm.risk) == len(ANCHORS) == SC.site.n_anchors and len(rm.eta) == len(ANCHORS)
     assert rm.stamp_ns == NOW
     assert rm.horizon_s == pytest.approx(3.0)
     assert rm.input_stamps == {"rsu/rsu-2": NOW - int(PED_AGE_S * S), "rsu/rsu-1": NOW, "veh/icv-1": NOW}

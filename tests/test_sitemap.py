@@ -296,7 +296,7 @@ def test_with_the_gap_fill_no_point_is_beyond_the_dynamic_radius():
     """At 1.9 m every drivable point lies within 2.0 m of an anchor (no voids); the
     gap-fill anchors come after all others, so every other id stays as it was."""
     site = build_site(SiteParams("x1", *ORIGIN, box_gap_fill=True))
-    plain = build_site(SiteParams("x1", *ORIGIN))
+    plain = build_site(SiteParams("x1", *ORIGIN, box_gap_fill=False))
     np.testing.assert_array_equal(site.anchors[:plain.n_anchors], plain.anchors)
     assert site.n_anchors > plain.n_anchors and site.layout_id != plain.layout_id
     assert not cKDTree(site.anchors).query_pairs(RES / 2 - 1e-9)
