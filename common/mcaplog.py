@@ -26,6 +26,7 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from typing import Any, BinaryIO
 
+import msgpack
 import zstandard
 from mcap.exceptions import McapError
 from mcap.reader import McapReader, make_reader
@@ -40,6 +41,7 @@ MESSAGE_ENCODING = "msgpack"
 SCHEMA_ENCODING = "jsonschema"
 JSON_SCHEMA_DIALECT = "https://json-schema.org/draft/2020-12/schema"
 UINT64_MAX = 2**64 - 1
+DEFAULT_FLUSH_PERIOD_S = 1.0
 
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE, "": CompressionType.NONE}
 
@@ -207,6 +209,13 @@ class McapLog:
     bytes handed to :meth:`write` (not the compressed file size). Writes that
     arrive after :meth:`close` (a late subscriber callback) are dropped and
     counted in ``late_writes``.
+
+    Bounded loss on a crash: with ``flush_period_s`` (default 1 s) the chunk in
+    progress is closed and handed to the OS at the first write (or
+    :meth:`maybe_flush` call) at least that long after the previous flush, so a
+    SIGKILLed writer loses at most the last period; :mod:`vrc.recover` rescues
+    the rest. ``None`` flushes only when a chunk is full. ``clock_ns`` is the
+    monotonic clock the period is measured on (a parameter for tests).
     """
 
     def __init__(
@@ -216,11 +225,22 @@ class McapLog:
         metadata: dict[str, dict[str, str]] | None = None,
         chunk_size: int = 256 * 1024,
         compression: str = "zstd",
+        flush_period_s: float | None = DEFAULT_FLUSH_PERIOD_S,
+        clock_ns: Any = time.monotonic_ns,
     ):
         self.path = os.fspath(path)
         self.counts: dict[str, int] = {}
         self.bytes_written = 0
         self.late_writes = 0
+        self.flushes = 0
+        self.flushed_messages = 0  # messages handed to the OS: what a SIGKILL from now on cannot take
+        self._n = 0
+        self._clock_ns = clock_ns
+        if flush_period_s is not None and not (isinstance(flush_period_s, int | float) and flush_period_s > 0):
+            raise ConfigError(f"flush period must be a positive number of seconds, got {flush_period_s!r}")
+        self._flush_period_ns = None if flush_period_s is None else int(flush_period_s * 1e9)
+        self._last_flush_ns = clock_ns()
+        self._dirty = False
         self._lock = threading.Lock()
         self._channels: dict[str, int] = {}
         self._schemas: dict[type, int] = {}
@@ -251,11 +271,14 @@ class McapLog:
         log_time_ns: int,
         publish_time_ns: int | None = None,
         sequence: int = 0,
+        schema_key: str | None = None,
     ) -> None:
         """Log one sample received on ``key``.
 
         ``log_time_ns``/``publish_time_ns`` are UTC ns (publish defaults to log
         time). ``sequence`` is stored modulo 2**32 (MCAP's field is uint32).
+        ``schema_key`` is the key whose message type the channel's schema is (default
+        ``key``; an agent's I/O log uses topics ``in/<key>`` and ``out/<key>``).
         """
         publish = log_time_ns if publish_time_ns is None else publish_time_ns
         _check_time("log_time_ns", log_time_ns)
@@ -265,10 +288,31 @@ class McapLog:
             if self._closed:
                 self.late_writes += 1
                 return
-            channel_id = self._channel_for(key)
+            channel_id = self._channel_for(key, schema_key or key)
             self._call("write to", self._writer.add_message, channel_id, log_time_ns, data, publish, int(sequence) & 0xFFFFFFFF)
             self.counts[key] = self.counts.get(key, 0) + 1
             self.bytes_written += len(data)
+            self._n += 1
+            self._dirty = True
+            self._maybe_flush_locked()
+
+    def flush(self) -> None:
+        """Close the chunk in progress and hand everything written so far to the OS
+        (not an fsync: it survives the process being killed, not a power cut)."""
+        with self._lock:
+            if not self._closed:
+                self._flush_locked()
+
+    def maybe_flush(self) -> None:
+        """Flush if something was written and the flush period has passed (call it when idle)."""
+        with self._lock:
+            if not self._closed:
+                self._maybe_flush_locked()
+
+    def file_size(self) -> int:
+        """Bytes in the file so far (flushed chunks; the chunk in progress is not counted)."""
+        with self._lock:
+            return self._stream.tell() if not self._stream.closed else os.path.getsize(self.path)
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         """Add one MCAP metadata record (string keys and values only)."""
@@ -315,10 +359,30 @@ class McapLog:
         self.close()
 
     # -- internals (called with the lock held)
-    def _channel_for(self, key: str) -> int:
+    def _maybe_flush_locked(self) -> None:
+        if self._flush_period_ns is None or not self._dirty:
+            return
+        if self._clock_ns() - self._last_flush_ns >= self._flush_period_ns:
+            self._flush_locked()
+
+    def _flush_locked(self) -> None:
+        flush = getattr(self._writer, "flush", None)
+        if flush is None:  # mcap before 1.3 has no Writer.flush: finish the chunk by hand
+            flush = self._legacy_flush
+        self._call("flush", flush)
+        self._last_flush_ns = self._clock_ns()
+        self._dirty = False
+        self.flushes += 1
+        self.flushed_messages = self._n
+
+    def _legacy_flush(self) -> None:
+        self._writer._Writer__finalize_chunk()  # noqa: SLF001 - the same steps as Writer.flush in mcap >= 1.3
+        self._stream.flush()
+
+    def _channel_for(self, key: str, schema_key: str) -> int:
         channel_id = self._channels.get(key)
         if channel_id is None:
-            cls = schema_for_key(key)
+            cls = schema_for_key(schema_key)
             schema_id = 0 if cls is None else self._schema_for(cls)
             channel_id = self._call("register a channel in", self._writer.register_channel, key, MESSAGE_ENCODING, schema_id, {})
             self._channels[key] = channel_id
@@ -342,6 +406,224 @@ class McapLog:
             raise ConfigError(f"cannot {what} MCAP log {self.path}: {exc}") from exc
 
 
+class RotatingMcapLog:
+    """An :class:`McapLog` that moves on to a new file when the current one reaches
+    ``max_bytes`` (flushed bytes) or spans ``max_duration_s`` of log time.
+
+    Without a limit it writes ``path`` itself. With one, the files are
+    ``<stem>_0<suffix>``, ``<stem>_1<suffix>``, ... (as rosbag2 names its splits);
+    each is a complete, indexed MCAP with the same metadata plus a ``split`` record
+    (``index``, ``base``). ``before_close(log)`` is called with each file just before
+    it is closed (the recorder adds its per-topic seq gaps there). ``counts`` and
+    ``bytes_written`` add up over every file; ``paths`` lists them in order.
+    """
+
+    def __init__(self, path: str | os.PathLike, *, metadata: dict[str, dict[str, str]] | None = None,
+                 max_bytes: int | None = None, max_duration_s: float | None = None,
+                 before_close: Any = None, **log_kwargs: Any):
+        for name, v in (("max_bytes", max_bytes), ("max_duration_s", max_duration_s)):
+            if v is not None and (isinstance(v, bool) or not isinstance(v, int | float) or v <= 0):
+                raise ConfigError(f"rotation {name} must be a positive number, got {v!r}")
+        self.base = os.fspath(path)
+        self.max_bytes = max_bytes
+        self.max_duration_ns = None if max_duration_s is None else int(max_duration_s * 1e9)
+        self.metadata = dict(metadata or {})
+        self.before_close = before_close
+        self._kwargs = log_kwargs
+        self._lock = threading.RLock()
+        self.paths: list[str] = []
+        self._done_counts: dict[str, int] = {}
+        self._done_bytes = 0
+        self._done_late = 0
+        self._first_log_ns: int | None = None
+        self._closed = False
+        self._attachments: list[tuple[tuple, dict]] = []
+        self.log = self._open_next()
+
+    @property
+    def rotating(self) -> bool:
+        return self.max_bytes is not None or self.max_duration_ns is not None
+
+    def _open_next(self) -> McapLog:
+        index = len(self.paths)
+        if self.rotating:
+            root, ext = os.path.splitext(self.base)
+            path = f"{root}_{index}{ext or '.mcap'}"
+            meta = {**self.metadata, "split": {"index": str(index), "base": os.path.basename(self.base)}}
+        else:
+            path, meta = self.base, self.metadata
+        log = McapLog(path, metadata=meta, **self._kwargs)
+        for args, kwargs in self._attachments:  # every split carries the attachments (the scenario)
+            log.add_attachment(*args, **kwargs)
+        self.paths.append(path)
+        self._first_log_ns = None
+        return log
+
+    @property
+    def counts(self) -> dict[str, int]:
+        with self._lock:
+            out = dict(self._done_counts)
+            if self._closed:  # the current file's counts are in _done_counts already
+                return out
+            for k, v in self.log.counts.items():
+                out[k] = out.get(k, 0) + v
+            return out
+
+    @property
+    def bytes_written(self) -> int:
+        return self._done_bytes + (0 if self._closed else self.log.bytes_written)
+
+    @property
+    def late_writes(self) -> int:
+        return self._done_late + self.log.late_writes
+
+    @property
+    def flushed_messages(self) -> int:
+        """Messages in closed files plus those flushed in the current one."""
+        return sum(self._done_counts.values()) + (0 if self._closed else self.log.flushed_messages)
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def write(self, key: str, payload: bytes, *, log_time_ns: int, **kwargs: Any) -> None:
+        with self._lock:
+            if self._closed:
+                self.log.write(key, payload, log_time_ns=log_time_ns, **kwargs)  # counted as late
+                return
+            if self.rotating and self._due(log_time_ns):
+                self._rotate()
+            if self._first_log_ns is None:
+                self._first_log_ns = log_time_ns
+            self.log.write(key, payload, log_time_ns=log_time_ns, **kwargs)
+
+    def _due(self, log_time_ns: int) -> bool:
+        if not self.log.counts:
+            return False
+        if self.max_duration_ns is not None and self._first_log_ns is not None and \
+                log_time_ns - self._first_log_ns >= self.max_duration_ns:
+            return True
+        return self.max_bytes is not None and self.log.file_size() >= self.max_bytes
+
+    def _rotate(self) -> None:
+        self._close_current()
+        self.log = self._open_next()
+
+    def _close_current(self) -> None:
+        if self.before_close is not None:
+            self.before_close(self.log)
+        self.log.close()
+        for k, v in self.log.counts.items():
+            self._done_counts[k] = self._done_counts.get(k, 0) + v
+        self._done_bytes += self.log.bytes_written
+        self._done_late += self.log.late_writes
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        with self._lock:
+            self.log.add_metadata(name, data)
+
+    def add_attachment(self, *args: Any, **kwargs: Any) -> None:
+        with self._lock:
+            self.log.add_attachment(*args, **kwargs)
+            self._attachments.append((args, kwargs))
+
+    def flush(self) -> None:
+        self.log.flush()
+
+    def maybe_flush(self) -> None:
+        self.log.maybe_flush()
+
+    def close(self) -> None:
+        """Close the current file (``before_close`` first). A second call does nothing."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            self._close_current()
+
+    def __enter__(self) -> RotatingMcapLog:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
+
+
+class SeqTracker:
+    """Per-publisher ``seq`` bookkeeping per topic: what was never seen.
+
+    Each publisher (``source``) numbers its messages on each key from 0. A seq
+    more than one past the last is a gap (``missing`` counts the numbers
+    skipped); one at or below the last is ``out_of_order`` (a duplicate or a
+    late delivery), except a drop back to 0, which is a ``restart`` (a new
+    instance of the agent). Pure bookkeeping, no I/O.
+    """
+
+    MAX_GAPS = 50  # gap ranges kept per topic (all are counted)
+
+    def __init__(self) -> None:
+        self._last: dict[tuple[str, str], int] = {}
+        self.stats: dict[str, dict[str, Any]] = {}
+
+    def observe(self, topic: str, source: str, seq: int) -> None:
+        st = self.stats.get(topic)
+        if st is None:
+            st = self.stats[topic] = {"messages": 0, "publishers": 0, "missing": 0, "gaps": 0, "out_of_order": 0,
+                                      "restarts": 0, "gap_ranges": []}
+        st["messages"] += 1
+        key = (topic, source)
+        last = self._last.get(key)
+        if last is None:
+            st["publishers"] += 1
+            if seq > 0:  # the publisher's first messages were never seen
+                self._gap(st, source, 0, seq - 1)
+            self._last[key] = seq
+            return
+        if seq == last + 1:
+            self._last[key] = seq
+        elif seq > last + 1:
+            self._gap(st, source, last + 1, seq - 1)
+            self._last[key] = seq
+        elif seq == 0:
+            st["restarts"] += 1
+            self._last[key] = 0
+        else:
+            st["out_of_order"] += 1
+
+    def _gap(self, st: dict, source: str, first: int, last: int) -> None:
+        st["missing"] += last - first + 1
+        st["gaps"] += 1
+        if len(st["gap_ranges"]) < self.MAX_GAPS:
+            st["gap_ranges"].append([source, first, last])
+
+    def missing_total(self) -> int:
+        return sum(st["missing"] for st in self.stats.values())
+
+    def as_metadata(self) -> dict[str, str]:
+        """Per topic its stats as a JSON string (MCAP metadata values are strings)."""
+        return {topic: json.dumps(st, separators=(",", ":")) for topic, st in sorted(self.stats.items())}
+
+
+def message_header(payload: bytes) -> dict[str, Any]:
+    """The header fields (source, seq, stamp_ns, sent_ns, schema) of one of our payloads;
+    missing or malformed fields are left out (never raises)."""
+    try:
+        d = msgpack.unpackb(payload, raw=False, strict_map_key=False)
+    except Exception:
+        return {}
+    if not isinstance(d, dict):
+        return {}
+    out: dict[str, Any] = {}
+    for name in ("seq", "stamp_ns", "sent_ns"):
+        v = d.get(name)
+        if isinstance(v, int) and not isinstance(v, bool) and 0 <= v <= INT64_MAX:
+            out[name] = v
+    for name in ("source", "schema", "mode"):
+        v = d.get(name)
+        if isinstance(v, str):
+            out[name] = v
+    return out
+
+
 def _check_time(name: str, value: int) -> None:
     if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= UINT64_MAX:
         raise ConfigError(f"{name} must be an integer in [0, 2**64) ns, got {value!r}")
@@ -360,9 +642,11 @@ class LoggedMessage:
     payload: bytes
 
 
-def read_messages(path: str | os.PathLike, topics: Iterable[str] | None = None) -> Iterator[LoggedMessage]:
-    """Messages of ``path`` in log-time order, optionally only those of ``topics`` (exact keys;
-    a single string is one topic).
+def read_messages(path: str | os.PathLike, topics: Iterable[str] | None = None, *,
+                  log_time_order: bool = True) -> Iterator[LoggedMessage]:
+    """Messages of ``path`` in log-time order (or, with ``log_time_order=False``, in the
+    order they were written), optionally only those of ``topics`` (exact keys; a single
+    string is one topic).
 
     The file is checked before this returns, so a missing or invalid file raises
     :class:`ConfigError` here, not at the first ``next()``.
@@ -371,12 +655,13 @@ def read_messages(path: str | os.PathLike, topics: Iterable[str] | None = None) 
     wanted = None if topics is None else [topics] if isinstance(topics, str) else list(topics)
     with _reading(path) as reader:
         reader.get_summary()
-    return _iter_messages(path, wanted)
+    return _iter_messages(path, wanted, log_time_order)
 
 
-def _iter_messages(path: str, topics: list[str] | None) -> Iterator[LoggedMessage]:
+def _iter_messages(path: str, topics: list[str] | None, log_time_order: bool = True) -> Iterator[LoggedMessage]:
     with _reading(path) as reader:
-        for schema, channel, message in _guarded(path, reader.iter_messages(topics=topics, log_time_order=True)):
+        for schema, channel, message in _guarded(path, reader.iter_messages(topics=topics,
+                                                                            log_time_order=log_time_order)):
             yield LoggedMessage(
                 topic=channel.topic,
                 schema_name=schema.name if schema is not None else "",
@@ -402,6 +687,30 @@ def topic_counts(path: str | os.PathLike) -> dict[str, int]:
     for msg in read_messages(path):
         counts[msg.topic] = counts.get(msg.topic, 0) + 1
     return counts
+
+
+def file_summary(path: str | os.PathLike) -> dict[str, Any]:
+    """The file's summary section in brief: ``chunks``, ``compression`` (sorted names),
+    ``attachments`` (names), ``indexed`` (false when the summary is missing),
+    ``start_ns``/``end_ns`` (log times of the first and last message, None if unknown)."""
+    path = os.fspath(path)
+    with _reading(path) as reader:
+        summary = _call_reader(path, reader.get_summary)
+    if summary is None:
+        return {"chunks": 0, "compression": [], "attachments": [], "indexed": False, "start_ns": None, "end_ns": None}
+    stats = summary.statistics
+    return {"start_ns": stats.message_start_time if stats and stats.message_count else None,
+            "end_ns": stats.message_end_time if stats and stats.message_count else None,
+            "chunks": len(summary.chunk_indexes),
+            "compression": sorted({c.compression or "none" for c in summary.chunk_indexes}),
+            "attachments": [a.name for a in summary.attachment_indexes], "indexed": True}
+
+
+def read_attachments(path: str | os.PathLike) -> dict[str, bytes]:
+    """Attachment name -> data."""
+    path = os.fspath(path)
+    with _reading(path) as reader:
+        return {a.name: bytes(a.data) for a in _guarded(path, reader.iter_attachments())}
 
 
 def read_metadata(path: str | os.PathLike) -> dict[str, dict[str, str]]:

@@ -8,6 +8,13 @@ token (``vrc/<site>/alive/recorder/<id>``) once it is subscribed, so a launcher 
 wait for it before starting the agents, and publishes its own Health (per-topic
 counts of what it has written, ``recorded:<topic>``) twice a second, so a launcher
 or a test can wait until it has everything instead of sleeping.
+
+Bounded loss: the chunk in progress goes to the OS at least every ``--flush-period``
+(1 s), also when idle, so a SIGKILLed recorder loses at most that much (``vrc
+recover`` makes the rest a valid file). ``--split-size`` / ``--split-duration``
+rotate files. Drops are visible: every publisher's ``seq`` is tracked per topic and
+its gaps are in the summary (``seq_gaps``) and in each file's ``seq_gaps`` metadata
+record (JSON per topic); the ``versions`` record names the software that wrote it.
 """
 
 from __future__ import annotations
@@ -15,44 +22,59 @@ from __future__ import annotations
 import argparse
 import collections
 import json
+import os
+import platform
 import queue
 import signal
 import sys
 import threading
 import time
-
-import msgpack
+from importlib import metadata as importlib_metadata
 
 from common import keys
 from common.agentmain import DEFAULT_CONNECT, ArgParser, guard, setup_logging, write_summary
 from common.bus import ZenohBus, client_config
-from common.mcaplog import McapLog
+from common.errors import ConfigError
+from common.mcaplog import DEFAULT_FLUSH_PERIOD_S, McapLog, RotatingMcapLog, SeqTracker, message_header
 from common.messages import Health
 
 _STOP = object()
+IDLE_WAKE_S = 0.2  # the writer wakes this often when idle, to flush on time
 
 
-def _header(payload: bytes) -> tuple[int, int]:
-    """(seq, sent_ns) of a payload, (0, 0) when it is not one of ours."""
-    try:
-        d = msgpack.unpackb(payload, raw=False)
-        seq, sent = d.get("seq", 0), d.get("sent_ns", 0)
-        return (seq if isinstance(seq, int) and seq >= 0 else 0), (sent if isinstance(sent, int) and sent >= 0 else 0)
-    except Exception:
-        return 0, 0
+def versions() -> dict[str, str]:
+    """Software versions for the file's ``versions`` metadata record."""
+    out = {"python": platform.python_version()}
+    for dist in ("riskocc-vrc", "mcap", "eclipse-zenoh", "numpy", "msgpack", "zstandard"):
+        try:
+            out[dist] = importlib_metadata.version(dist)
+        except importlib_metadata.PackageNotFoundError:
+            out[dist] = "unknown"
+    return out
 
 
 class Recorder:
-    """Subscribes to key expressions on a bus and writes every sample to an McapLog."""
+    """Subscribes to key expressions on a bus and writes every sample to an McapLog
+    (or a RotatingMcapLog), tracking every publisher's seq per topic."""
 
-    def __init__(self, bus, log: McapLog, keyexprs: list[str], max_queue: int = 100_000, own_health: str = ""):
+    def __init__(self, bus, log: McapLog | RotatingMcapLog, keyexprs: list[str], max_queue: int = 100_000,
+                 own_health: str = ""):
         self.bus, self.log, self.keyexprs = bus, log, keyexprs
         self.own_health = own_health  # not recorded: it would count itself
         self.q: queue.Queue = queue.Queue(maxsize=max_queue)
         self.dropped = 0
         self.received = collections.Counter()
+        self.seqs = SeqTracker()
         self._thread = threading.Thread(target=self._write_loop, name="mcap-writer", daemon=True)
         self._subs = []
+        if isinstance(log, RotatingMcapLog):
+            log.before_close = self._before_close
+
+    def _before_close(self, log: McapLog) -> None:
+        """Each file ends with the seq gaps so far and the recorder's own drop count."""
+        log.add_metadata("seq_gaps", self.seqs.as_metadata())
+        log.add_metadata("recorder", {"queue_dropped": str(self.dropped), "keys": " ".join(self.keyexprs),
+                                      "seq_missing": str(self.seqs.missing_total())})
 
     def start(self) -> None:
         self._thread.start()
@@ -69,17 +91,26 @@ class Recorder:
 
     def _write_loop(self) -> None:
         while True:
-            item = self.q.get()
+            try:
+                item = self.q.get(timeout=IDLE_WAKE_S)
+            except queue.Empty:
+                self.log.maybe_flush()  # idle: what was written still reaches the OS on time
+                continue
             if item is _STOP:
                 return
             key, payload, recv_ns = item
-            seq, sent = _header(payload)
+            h = message_header(payload)
+            seq, sent = h.get("seq", 0), h.get("sent_ns", 0)
+            if "seq" in h:
+                self.seqs.observe(key, h.get("source", ""), seq)
             self.received[key] += 1
             self.log.write(key, payload, log_time_ns=recv_ns, publish_time_ns=sent or recv_ns, sequence=seq)
 
     def health(self, seq: int) -> Health:
         counters = {f"recorded:{k}": v for k, v in dict(self.log.counts).items()}
         counters["queue_dropped"] = self.dropped
+        counters["seq_missing"] = self.seqs.missing_total()
+        counters["flushed"] = self.log.flushed_messages
         return Health(role="recorder", counters=counters, source="recorder", seq=seq, stamp_ns=time.time_ns(),
                       sent_ns=time.time_ns())
 
@@ -101,6 +132,8 @@ class Recorder:
         self._subs.clear()
         self.q.put(_STOP)
         self._thread.join(timeout=30)
+        if not isinstance(self.log, RotatingMcapLog):
+            self._before_close(self.log)
         self.log.close()
 
 
@@ -120,6 +153,17 @@ def main(argv: list[str] | None = None) -> int:
                         "and record it on vrc/SITE/map")
     p.add_argument("--metadata", action="append", default=[], metavar="NAME=JSONFILE",
                    help="add an MCAP metadata record from a JSON object of strings (repeatable)")
+    p.add_argument("--attach", action="append", default=[], metavar="FILE",
+                   help="attach a file (e.g. the scenario TOML) to the MCAP (repeatable)")
+    p.add_argument("--flush-period", type=float, default=DEFAULT_FLUSH_PERIOD_S, metavar="S",
+                   help="hand the chunk in progress to the OS at least this often: the most a SIGKILL loses")
+    p.add_argument("--split-size", type=float, default=None, metavar="MB",
+                   help="start a new file (<stem>_N.mcap) when the current one reaches MB megabytes")
+    p.add_argument("--split-duration", type=float, default=None, metavar="S",
+                   help="start a new file (<stem>_N.mcap) every S seconds of log time")
+    p.add_argument("--compression", choices=["zstd", "lz4", "none"], default="zstd", help="chunk compression")
+    p.add_argument("--chunk-size", type=int, default=256 * 1024, metavar="BYTES",
+                   help="uncompressed size at which a chunk is closed (a flush closes it earlier)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop by itself after S seconds")
     p.add_argument("--summary", default=None, metavar="FILE", help="write per-topic counts as JSON here on exit")
     p.add_argument("--log-level", default="warning", choices=["debug", "info", "warning", "error"])
@@ -129,20 +173,22 @@ def main(argv: list[str] | None = None) -> int:
         setup_logging(args.log_level)
         keys.check_id(args.site, "--site")
         keys.check_id(args.id, "--id")
-        meta = {}
+        meta = {"versions": versions()}
         for item in args.metadata:
-            name, eq, path = item.partition("=")
-            if not eq:
-                from common.errors import ConfigError
-
-                raise ConfigError(f"--metadata {item!r}: expected NAME=JSONFILE")
-            with open(path, encoding="utf-8") as fh:
-                meta[name] = {str(k): str(v) for k, v in json.load(fh).items()}
+            meta.update(_read_metadata_arg(item))
+        attachments = [_read_attachment(path) for path in args.attach]
+        if args.flush_period <= 0 or args.chunk_size <= 0:
+            raise ConfigError("--flush-period and --chunk-size must be > 0")
         stop = threading.Event()
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: stop.set())
         started = time.time_ns()
-        log = McapLog(args.out, metadata=meta)
+        log = RotatingMcapLog(args.out, metadata=meta, compression=args.compression, chunk_size=args.chunk_size,
+                              flush_period_s=args.flush_period,
+                              max_bytes=None if args.split_size is None else int(args.split_size * 1e6),
+                              max_duration_s=args.split_duration)
+        for name, data in attachments:
+            log.add_attachment(name, data, "application/toml" if name.endswith(".toml") else "application/octet-stream")
         with ZenohBus(client_config(args.connect or [DEFAULT_CONNECT])) as bus:
             health_key = keys.health(args.site, "recorder", args.id)
             rec = Recorder(bus, log, args.key or ["vrc/**"], own_health=health_key)
@@ -164,10 +210,37 @@ def main(argv: list[str] | None = None) -> int:
                 if args.summary:
                     write_summary(args.summary, {"role": "recorder", "id": args.id, "out": args.out,
                                                  "started_ns": started, "stopped_ns": time.time_ns(),
-                                                 "counts": dict(log.counts), "queue_dropped": rec.dropped})
+                                                 "counts": dict(log.counts), "queue_dropped": rec.dropped,
+                                                 "files": log.paths, "seq_gaps": rec.seqs.stats,
+                                                 "seq_missing": rec.seqs.missing_total(),
+                                                 "late_writes": log.late_writes})
         return 0
 
     return guard(body)
+
+
+def _read_metadata_arg(item: str) -> dict[str, dict[str, str]]:
+    name, eq, path = item.partition("=")
+    if not eq or not name:
+        raise ConfigError(f"--metadata {item!r}: expected NAME=JSONFILE")
+    try:
+        with open(path, encoding="utf-8") as fh:
+            data = json.load(fh)
+    except OSError as exc:
+        raise ConfigError(f"--metadata {item!r}: cannot read {path}: {exc.strerror or exc}") from exc
+    except json.JSONDecodeError as exc:
+        raise ConfigError(f"--metadata {item!r}: {path} is not JSON: {exc}") from exc
+    if not isinstance(data, dict):
+        raise ConfigError(f"--metadata {item!r}: {path} must hold a JSON object")
+    return {name: {str(k): v if isinstance(v, str) else json.dumps(v) for k, v in data.items()}}
+
+
+def _read_attachment(path: str) -> tuple[str, bytes]:
+    try:
+        with open(path, "rb") as fh:
+            return os.path.basename(path), fh.read()
+    except OSError as exc:
+        raise ConfigError(f"--attach {path}: {exc.strerror or exc}") from exc
 
 
 if __name__ == "__main__":

@@ -1,0 +1,173 @@
+"""``vrc info FILE``: what an MCAP recording holds, per topic and per vehicle.
+
+Per topic: the schema, message count, rate [Hz], payload bytes, gaps in every
+publisher's ``seq`` (what the recorder never got), and the stamp-to-log latency
+(``log_time - stamp_ns``: how old a message was when the recorder stored it)
+p50/p90/max [ms]. Per vehicle: its mode timeline from its VehicleState messages.
+The file's metadata records (the run's scenario, links, faults, seed, software
+versions, the recorder's own seq-gap report) are shown as they are.
+
+Times ``t_s`` are seconds from the scenario's ``t0`` when the file's ``run`` (or
+``io``) metadata holds ``t0_ns``, else from the first message (or the earliest
+VehicleState stamp, if that is earlier).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from typing import Any
+
+import numpy as np
+
+from common.agentmain import ArgParser, guard
+from common.keys import schema_for_key
+from common.mcaplog import SeqTracker, file_summary, message_header, read_messages, read_metadata
+from common.messages import VehicleState
+
+
+def _pct(values: list[float]) -> dict[str, float]:
+    if not values:
+        return {}
+    a = np.asarray(values, dtype=np.float64)
+    return {"p50": round(float(np.percentile(a, 50)), 3), "p90": round(float(np.percentile(a, 90)), 3),
+            "max": round(float(a.max()), 3)}
+
+
+def _t0_ns(meta: dict[str, dict[str, str]]) -> int | None:
+    for rec in ("run", "io"):
+        v = meta.get(rec, {}).get("t0_ns")
+        if v is not None:
+            try:
+                return int(v)
+            except ValueError:
+                pass
+    return None
+
+
+def file_info(path: str | os.PathLike) -> dict[str, Any]:
+    """Everything ``vrc info`` shows, as plain JSON-able data."""
+    path = os.fspath(path)
+    meta = read_metadata(path)
+    fs = file_summary(path)
+    topics: dict[str, dict[str, Any]] = {}
+    latency: dict[str, list[float]] = {}
+    seqs = SeqTracker()
+    modes: dict[str, list[dict[str, Any]]] = {}
+    last_mode: dict[str, str] = {}
+    first_ns = last_ns = None
+    n = 0
+    for m in read_messages(path):
+        n += 1
+        first_ns = m.log_time_ns if first_ns is None else first_ns
+        last_ns = m.log_time_ns
+        t = topics.get(m.topic)
+        if t is None:
+            t = topics[m.topic] = {"schema": m.schema_name, "count": 0, "bytes": 0, "first_ns": m.log_time_ns,
+                                   "last_ns": m.log_time_ns}
+            latency[m.topic] = []
+        t["count"] += 1
+        t["bytes"] += len(m.payload)
+        t["last_ns"] = m.log_time_ns
+        h = message_header(m.payload)
+        if "seq" in h:
+            seqs.observe(m.topic, h.get("source", ""), h["seq"])
+        if h.get("stamp_ns"):
+            latency[m.topic].append((m.log_time_ns - h["stamp_ns"]) / 1e6)
+        cls = schema_for_key(m.topic)
+        if cls is VehicleState and "mode" in h:
+            vid = m.topic.split("/")[3]
+            if last_mode.get(vid) != h["mode"]:
+                last_mode[vid] = h["mode"]
+                modes.setdefault(vid, []).append({"stamp_ns": h.get("stamp_ns", m.log_time_ns), "mode": h["mode"]})
+    t0 = _t0_ns(meta)
+    stamps = [e["stamp_ns"] for tl in modes.values() for e in tl]
+    origin = t0 if t0 is not None else min([first_ns or 0, *stamps])
+    for topic, t in topics.items():
+        span = (t["last_ns"] - t["first_ns"]) / 1e9
+        t["rate_hz"] = round((t["count"] - 1) / span, 3) if span > 0 and t["count"] > 1 else None
+        t["latency_ms"] = _pct(latency[topic])
+        st = seqs.stats.get(topic)
+        t["seq"] = {k: st[k] for k in ("publishers", "missing", "gaps", "out_of_order", "restarts", "gap_ranges")} \
+            if st else None
+    for timeline in modes.values():
+        for entry in timeline:
+            entry["t_s"] = round((entry["stamp_ns"] - origin) / 1e9, 3)
+    return {
+        "path": path,
+        "file_bytes": os.path.getsize(path),
+        "messages": n,
+        "start_ns": first_ns,
+        "end_ns": last_ns,
+        "duration_s": round((last_ns - first_ns) / 1e9, 3) if n else 0.0,
+        "t0_ns": t0,
+        "chunks": fs["chunks"],
+        "compression": fs["compression"],
+        "attachments": fs["attachments"],
+        "topics": dict(sorted(topics.items())),
+        "seq_missing": seqs.missing_total(),
+        "modes": modes,
+        "metadata": meta,
+    }
+
+
+def render_table(info: dict[str, Any]) -> str:
+    """The readable report."""
+    lines = [f"file: {info['path']}  {info['file_bytes'] / 1e6:.2f} MB  {info['messages']} messages  "
+             f"{info['duration_s']:.2f} s  {info['chunks']} chunks ({', '.join(info['compression']) or '-'})"]
+    if info["attachments"]:
+        lines.append(f"attachments: {', '.join(info['attachments'])}")
+    head = f"{'topic':<34}{'schema':<13}{'count':>7}{'rate Hz':>9}{'missing':>9}{'p50 ms':>9}{'p90 ms':>9}" \
+           f"{'max ms':>9}{'kB':>9}"
+    lines += ["", head, "-" * len(head)]
+    for topic, t in info["topics"].items():
+        lat = t["latency_ms"]
+        missing = "-" if t["seq"] is None else str(t["seq"]["missing"])
+        rate = "-" if t["rate_hz"] is None else f"{t['rate_hz']:.2f}"
+        ms = [f"{lat[k]:.1f}" if k in lat else "-" for k in ("p50", "p90", "max")]
+        lines.append(f"{topic:<34}{t['schema'] or '-':<13}{t['count']:>7}{rate:>9}{missing:>9}"
+                     f"{ms[0]:>9}{ms[1]:>9}{ms[2]:>9}{t['bytes'] / 1e3:>9.1f}")
+    gaps = [(topic, t["seq"]) for topic, t in info["topics"].items() if t["seq"] and t["seq"]["missing"]]
+    lines.append("")
+    lines.append(f"seq gaps: {info['seq_missing']} messages never recorded" if gaps else "seq gaps: none")
+    for topic, st in gaps:
+        ranges = ", ".join(f"{src} {a}-{b}" if a != b else f"{src} {a}" for src, a, b in st["gap_ranges"][:8])
+        lines.append(f"  {topic}: {st['missing']} missing in {st['gaps']} gaps ({ranges})")
+    origin = "t0" if info["t0_ns"] is not None else "the first message"
+    for vid, timeline in info["modes"].items():
+        tl = ", ".join(f"{e['t_s']:.2f}s {e['mode']}" for e in timeline)
+        lines.append(f"{vid} modes (from {origin}): {tl}")
+    for name, rec in info["metadata"].items():
+        if name == "seq_gaps":
+            continue
+        lines.append(f"metadata {name}: " + ", ".join(f"{k}={v}" for k, v in rec.items()))
+    return "\n".join(lines)
+
+
+def _print(text: str) -> None:
+    try:
+        print(text)
+    except BrokenPipeError:  # piped into head: not an error
+        sys.stderr.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = ArgParser(prog="vrc info", description="Summarise an MCAP recording: per topic count, rate, seq gaps, "
+                  "stamp-to-log latency and size; the vehicles' mode timeline; the file's metadata.",
+                  formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("file", help="the MCAP file")
+    p.add_argument("--json", action="store_true", help="print JSON instead of the table")
+    args = p.parse_args(argv)
+
+    def body() -> int:
+        info = file_info(args.file)
+        _print(json.dumps(info, indent=2) if args.json else render_table(info))
+        return 0
+
+    return guard(body)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
