@@ -64,6 +64,9 @@ def agent_parser(prog: str, description: str, id_help: str, default_id: str | No
                    help="scenario-time windows in which a link carries nothing, e.g. 'cloud->veh: 8s-11s'")
     p.add_argument("--seed", type=int, default=None, help="seed of noise and link impairment (default: the scenario's)")
     p.add_argument("--summary", default=None, metavar="FILE", help="write this agent's summary JSON here on exit")
+    p.add_argument("--log-io", default=None, metavar="FILE",
+                   help="log to this MCAP file what the agent received after impairment (with receive times) "
+                        "and what it sent, for an exact replay into its core (vrc replay --verify)")
     p.add_argument("--log-level", default="warning", choices=["debug", "info", "warning", "error"], help="log level")
     return p
 
@@ -109,11 +112,20 @@ def run_agent(args: argparse.Namespace, make_core: Callable[[Scenario], object],
     conf = client_config(connect, config_file=args.zenoh_config)
     until = None if args.duration is None else args.t0_ns + int(args.duration * 1e9)
     started = time.time_ns()
+    io_log = None
+    if getattr(args, "log_io", None):
+        from common.iolog import IoLog
+
+        io_log = IoLog(args.log_io, role=core.role, agent_id=core.agent_id, site=core.site, t0_ns=args.t0_ns,
+                       seed=args.seed, args=vars(args), scenario_path=sc.source)
     with ZenohBus(conf) as bus:
-        runner = AgentRunner(core, bus, WallClock(), links, queryables=queryables(core) if queryables else None)
+        runner = AgentRunner(core, bus, WallClock(), links, queryables=queryables(core) if queryables else None,
+                             io_log=io_log)
         try:
             runner.run_live(stop, until_ns=until)
         finally:
+            if io_log is not None:
+                io_log.close()
             if args.summary:
                 write_summary(args.summary, {
                     "role": core.role, "id": core.agent_id, "site": core.site, "pid": os.getpid(),

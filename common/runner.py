@@ -92,7 +92,8 @@ class Inbox:
 class AgentRunner:
     def __init__(self, core: Core, bus: Bus, clock: Clock, links: LinkTable | None = None, *,
                  inbox_size: int = DEFAULT_INBOX, queryables: dict[str, Callable[[int], Message]] | None = None,
-                 on_publish: Callable[[str, bytes, int], None] | None = None):
+                 on_publish: Callable[[str, bytes, int], None] | None = None,
+                 io_log: Callable[[str, str, bytes, int], None] | None = None):
         self.core = core
         self.bus = bus
         self.clock = clock
@@ -100,6 +101,9 @@ class AgentRunner:
         self.inbox = Inbox(inbox_size)
         self.queryables = queryables or {}
         self.on_publish = on_publish
+        # optional I/O log: io_log(direction, key, payload, now_ns) with direction "in" (handed to the core:
+        # after the link, decoding and limits), "out" (published), "alive"/"gone" (presence events)
+        self.io_log = io_log
         self._pending: list[tuple[int, int, str, bytes]] = []  # (due_ns, n, key, payload)
         self._n = 0
         self._handles: list[Closeable] = []
@@ -148,6 +152,8 @@ class AgentRunner:
         now = self.clock.now_ns()
         for key, payload, recv_ns in self.inbox.drain():
             if payload is ALIVE or payload is GONE:  # presence events bypass the links and the codec
+                if self.io_log is not None:
+                    self.io_log("alive" if payload is ALIVE else "gone", key, b"", now)
                 self.core.on_alive(key, payload is ALIVE, now)
                 continue
             times = self.links.deliveries(key, recv_ns)
@@ -199,6 +205,8 @@ class AgentRunner:
             self.rejected[exc.reason] += 1
             log.warning("%s/%s rejected a message on %s: %s", self.core.role, self.core.agent_id, key, exc)
             return
+        if self.io_log is not None:  # what the core gets: after the link, the codec and the limits
+            self.io_log("in", key, payload, now)
         self.received[key] += 1
         try:
             self.core.on_message(key, msg, now)
@@ -214,6 +222,8 @@ class AgentRunner:
         self.sent[key] += 1
         if self.on_publish is not None:
             self.on_publish(key, payload, now)
+        if self.io_log is not None:
+            self.io_log("out", key, payload, now)
 
     def health(self, now: int) -> Health:
         counters = {f"sent:{k}": v for k, v in self.sent.items()}

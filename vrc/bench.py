@@ -4,6 +4,7 @@
     vrc bench e2e        detection-to-vehicle latency, the cloud periodic and event-driven
     vrc bench planners   RiskOcc against A*, Dijkstra, ARA*, LPA* on the same frames
     vrc bench risk       risk evaluation time against anchors and objects
+    vrc bench replay     replay schedule error and drift over a 60 s recording, through a router
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ BENCHES = {
     "e2e": "vrc.bench_e2e",
     "planners": "vrc.bench_planners",
     "risk": "vrc.bench_risk",
+    "replay": "vrc.bench_replay",
 }
 
 

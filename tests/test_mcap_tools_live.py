@@ -1,0 +1,103 @@
+"""The MCAP toolchain against real processes and real zenoh: a SIGKILLed recorder
+loses nothing it had flushed and ``vrc recover`` makes its file whole; ``vrc replay``
+puts exactly the recorded messages back on the wire."""
+
+from __future__ import annotations
+
+import collections
+import json
+import signal
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from common.bus import ZenohBus
+from common.mcaplog import file_summary, read_messages, topic_counts
+from common.messages import Health, VehicleState, decode
+from tests.conftest import free_port, wait_for
+
+pytestmark = pytest.mark.live
+
+TRAFFIC = Path(__file__).parent / "data" / "golden-traffic.mcap"
+
+
+@pytest.fixture
+def router(procs, tmp_path):
+    port = free_port()
+    ready = tmp_path / "router.ready"
+    procs.start("router", "--listen", f"tcp/127.0.0.1:{port}", "--ready-file", str(ready), log="router.log")
+    wait_for(ready.exists, 30, "the router")
+    return f"tcp/127.0.0.1:{port}"
+
+
+def test_sigkilled_recorder_keeps_everything_flushed(procs, router, tmp_path):
+    out = tmp_path / "rec.mcap"
+    health: list[Health] = []
+    n = 400
+    with ZenohBus.connect([router]) as bus:
+        alive = threading.Event()
+        bus.watch_alive("vrc/x1/alive/recorder/*", lambda k, a: alive.set() if a else None)
+        bus.subscribe("vrc/x1/health/recorder/recorder", lambda k, p: health.append(decode(p)))
+        rec = procs.start("record", "-o", str(out), "--connect", router, "--site", "x1", "--key", "vrc/x1/**",
+                          log="rec.log")
+        wait_for(alive.is_set, 30, "the recorder's token")
+        for i in range(n):
+            st = VehicleState(lat_deg=31.0, lon_deg=121.0, heading_deg=0.0, speed_mps=1.0, source="icv-1", seq=i,
+                              stamp_ns=time.time_ns())
+            bus.publish("vrc/x1/veh/icv-1/state", st.encode())
+        # the recorder says it has handed all of them to the OS (at most a flush period after the last)
+        wait_for(lambda: health and health[-1].counters.get("flushed", 0) >= n, 30, "the recorder to flush")
+        rec.send_signal(signal.SIGKILL)
+        assert rec.wait(10) == -signal.SIGKILL
+    assert not file_summary_ok(out)  # killed: no summary section
+    res = procs.run("recover", str(out), str(tmp_path / "fixed.mcap"), "--json")
+    assert res.returncode == 0, res.stderr
+    report = json.loads(res.stdout)
+    assert report["messages"] == {"vrc/x1/veh/icv-1/state": n} and not report["complete"]
+    seqs = [decode(m.payload).seq for m in read_messages(tmp_path / "fixed.mcap")]
+    assert seqs == list(range(n))
+    info = procs.run("info", str(tmp_path / "fixed.mcap"), "--json")
+    assert json.loads(info.stdout)["topics"]["vrc/x1/veh/icv-1/state"]["seq"]["missing"] == 0
+
+
+def file_summary_ok(path: Path) -> bool:
+    try:
+        return file_summary(path)["indexed"]
+    except Exception:
+        return False
+
+
+def test_replay_puts_exactly_the_recording_back_on_the_wire(procs, router, tmp_path):
+    expected = topic_counts(TRAFFIC)
+    got: collections.Counter = collections.Counter()
+    stamps: list[tuple[int, int]] = []
+    lock = threading.Lock()
+
+    def on_sample(key, payload):
+        with lock:
+            got[key] += 1
+            if key.endswith("/state"):
+                stamps.append((decode(payload).stamp_ns, time.time_ns()))
+
+    with ZenohBus.connect([router]) as bus:
+        bus.subscribe("vrc/**", on_sample)  # the replay waits until its publishers match it
+        res = procs.run("replay", str(TRAFFIC), "--connect", router, "--rate", "4", "--restamp", "--json",
+                        "--no-keys", timeout=120)
+        assert res.returncode == 0, res.stderr
+        summary = json.loads(res.stdout)
+        assert summary["published"] == expected and not summary["interrupted"]
+        wait_for(lambda: sum(got.values()) >= sum(expected.values()), 20, "every replayed message")
+    assert dict(got) == expected
+    # restamped: each state is as old on arrival as it was when recorded (well under a second), not days
+    ages = sorted(recv - stamp for stamp, recv in stamps)
+    assert ages[len(ages) // 2] < 1_000_000_000
+
+    # a selection: only the cloud's output, from 1 s to 2 s
+    first = file_summary(TRAFFIC)["start_ns"]
+    want = collections.Counter(m.topic for m in read_messages(TRAFFIC)
+                               if m.topic.startswith("vrc/x1/cloud") and first + 10**9 <= m.log_time_ns <= first + 2 * 10**9)
+    res = procs.run("replay", str(TRAFFIC), "--connect", router, "--topics", "vrc/*/cloud/**", "--start", "1s",
+                    "--end", "2s", "--json", "--no-keys", "--wait-subscribers", "0")
+    assert res.returncode == 0 and json.loads(res.stdout)["published"] == dict(want)
