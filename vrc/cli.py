@@ -4,6 +4,11 @@
     vrc sim [SCENARIO]       the same cores in virtual time, in one process
     vrc router               an embedded zenoh router
     vrc record -o FILE       record key expressions to MCAP
+    vrc info FILE            what a recording holds: per topic count, rate, gaps, latency; modes
+    vrc recover BROKEN OUT   rescue every complete record of a truncated MCAP file
+    vrc replay FILE          publish a recording with its timing (--verify cloud: regression check)
+    vrc render FILE          bird's-eye view of a recording: --at T -o frame.png, --video out.gif
+    vrc export --foxglove FILE OUT   the recording as Foxglove well-known schemas
     vrc bench WHAT           benchmarks (bus, e2e, planners, risk)
     vrc experiment WHAT      experiments (max-safe-speed)
     vrc roadside|cloud|vehicle   one agent (same as roadside-agent, cloud-agent, vehicle-agent)
@@ -18,6 +23,11 @@ COMMANDS = {
     "sim": ("vrc.simcli", "run a scenario in virtual time in one process"),
     "router": ("vrc.router", "run an embedded zenoh router"),
     "record": ("vrc.record", "record key expressions to an MCAP file"),
+    "info": ("vrc.info", "summarise an MCAP recording: topics, rates, seq gaps, latency, modes"),
+    "recover": ("vrc.recover", "rescue a truncated MCAP file into a valid, indexed one"),
+    "replay": ("vrc.replay", "publish a recording with its timing; --verify cloud re-runs the cloud on it"),
+    "render": ("vrc.render", "draw a recording: a frame (--at T -o PNG) or a GIF (--video)"),
+    "export": ("vrc.export", "export a recording: --foxglove (Foxglove well-known schemas)"),
     "bench": ("vrc.bench", "benchmarks: bus, e2e, planners, risk (print figures, write JSON)"),
     "experiment": ("vrc.experiment", "experiments: max-safe-speed (the paper's three schemes over latency)"),
     "roadside": ("roadside_agent.main", "run one roadside unit"),

@@ -170,6 +170,8 @@ def build_parser() -> ArgParser:
     p.add_argument("--cloud-cycle", choices=["periodic", "event"], default=None,
                    help="the cloud's cycle: its 10 Hz clock or event-driven (default: the scenario's)")
     p.add_argument("--no-record", action="store_true", help="do not run the MCAP recorder")
+    p.add_argument("--log-io", action="store_true",
+                   help="every agent also logs what it received and sent to io/<agent>-<id>.mcap (for vrc replay --verify)")
     p.add_argument("--quiet", action="store_true", help="print only the run folder")
     return p
 
@@ -222,6 +224,9 @@ class Launch:
             argv += ["--link", text]
         for text in self.args.outage:
             argv += ["--outage", text]
+        if self.args.log_io:
+            (self.out / "io").mkdir(parents=True, exist_ok=True)
+            argv += ["--log-io", str(self.out / "io" / f"{sub}-{agent_id}.mcap")]
         return argv
 
     def _on_alive(self, key: str, alive: bool) -> None:
@@ -328,7 +333,8 @@ class Launch:
         if not self.args.no_record:
             rec = self._child("recorder", "recorder", ["record", "-o", str(self.out / "traffic.mcap"), "--connect",
                                                        self.endpoint, "--site", site, "--key", f"vrc/{site}/**",
-                                                       "--query-map", site, "--metadata", f"run={self.out / 'config.json'}"])
+                                                       "--query-map", site, "--metadata", f"run={self.out / 'config.json'}",
+                                                       "--attach", str(self.out / "scenario.toml")])
             rec.start(self.env)
             missing = self._wait_alive(["recorder/recorder"], time.monotonic() + 30.0)
             if missing:
@@ -419,6 +425,8 @@ class Launch:
                     if code != 0:
                         self.failures.append(f"{c.name} exited with code {code}")
         summary = self._summary(t0_ns, time.monotonic() - t_start)
+        if not self.args.no_record and (self.out / "traffic.mcap").exists():
+            summary["critical"] = self._critical_png()
         (self.out / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True))
         if self.args.quiet:
             print(self.out)
@@ -427,6 +435,15 @@ class Launch:
         if self.failures == ["interrupted"]:
             return 130
         return 1 if self.failures else 0
+
+    def _critical_png(self) -> dict:
+        """critical.png: the recording at its most critical moment (never fails the run)."""
+        try:
+            from vrc.render import render_critical
+
+            return render_critical(str(self.out / "traffic.mcap"), str(self.out / "critical.png"))
+        except Exception as exc:  # matplotlib or a damaged file: the run's result stands, the reason is kept
+            return {"error": f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"}
 
     def _summary(self, t0_ns: int | None, wall_s: float) -> dict:
         agents = {}

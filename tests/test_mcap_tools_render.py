@@ -1,0 +1,175 @@
+"""``vrc render`` draws the risk map in the paper's colours where the anchors are, and
+``vrc export --foxglove`` writes messages that decode with the schemas they declare."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from common.geo import LocalFrame
+from common.mcaplog import read_messages
+from common.messages import ObjectList, RiskMap, VehicleState, decode
+from vrc import export as export_mod
+from vrc import render as render_mod
+
+TRAFFIC = Path(__file__).parent / "data" / "golden-traffic.mcap"
+
+
+def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    ab = b - a
+    t = np.clip(((p - a) @ ab) / max(float(ab @ ab), 1e-12), 0.0, 1.0)
+    return np.linalg.norm(p - (a + t[:, None] * ab), axis=1)
+
+
+def test_render_colours_anchors_by_their_risk(tmp_path):
+    import matplotlib.image as mpimg
+
+    tl = render_mod.load(str(TRAFFIC))
+    t_ns = tl.risk[len(tl.risk) // 2][0]
+    r = render_mod.Renderer(tl, size_px=800, extent_m=40.0)
+    r.draw(t_ns)
+    png = tmp_path / "frame.png"
+    r.save(str(png))
+    to_px = r.ax.transData.transform
+    r.close()
+    img = mpimg.imread(str(png))[:, :, :3]
+    h = img.shape[0]
+    risk = render_mod.Timeline.latest(tl.risk, t_ns).risk_array()
+    anchors = tl.site_map.anchors_array()
+    # anchors clear of everything drawn over the map: lane lines, boxes, the path, labels
+    clear = np.all(np.abs(anchors) < 36.0, axis=1)
+    for st in tl.site_map.static:
+        pts = np.frombuffer(st.points, dtype="<f4").reshape(-1, 2).astype(float)
+        for a, b in zip(pts, pts[1:]):
+            clear &= _segment_distance(anchors, a, b) > 0.6
+    frame = LocalFrame(tl.site_map.origin_lat_deg, tl.site_map.origin_lon_deg)
+    drawn = []
+    for items in tl.objects.values():
+        ol: ObjectList = render_mod.Timeline.latest(items, t_ns)
+        drawn += [frame.to_local(o.lat_deg, o.lon_deg) for o in ol.objects] if ol else []
+    for items in tl.states.values():
+        st: VehicleState = render_mod.Timeline.latest(items, t_ns)
+        x, y = frame.to_local(st.lat_deg, st.lon_deg)
+        clear &= np.hypot(anchors[:, 0] - x, anchors[:, 1] - y) > 14.0  # the ICV, its label
+    for x, y in drawn:
+        clear &= np.hypot(anchors[:, 0] - x, anchors[:, 1] - y) > 4.0
+    for items in tl.paths.values():
+        pts = render_mod.Timeline.latest(items, t_ns).points_array()
+        for a, b in zip(pts, pts[1:]):
+            clear &= _segment_distance(anchors, a, b) > 1.2
+    idx = np.nonzero(clear)[0]
+    levels = np.unique(np.round(risk[idx], 2))
+    assert len(idx) > 100 and len(levels) >= 2, "the frame should show anchors at several risk levels"
+    expected = export_mod.risk_colors(risk[idx])[:, :3]
+    px = to_px(anchors[idx])
+    got = np.array([img[int(round(h - y)), int(round(x))] for x, y in px])
+    err = np.abs(got - expected).max(axis=1)
+    assert np.mean(err < 0.05) > 0.97, f"{np.sum(err >= 0.05)} of {len(idx)} anchors are not their risk's colour"
+    hot = idx[risk[idx] > 0.5]
+    cold = idx[risk[idx] == 0.0]
+    assert len(cold) > 0
+    dark_blue = export_mod.risk_colors(np.array([0.0]))[0, :3]
+    assert np.allclose(got[np.isin(idx, cold)][:5], dark_blue, atol=0.05)
+    if len(hot):
+        assert (got[np.isin(idx, hot)][:, 0] > 0.5).all()  # red end of the map
+
+
+def test_render_cli_frame_and_gif(tmp_path, capsys):
+    assert render_mod.main([str(TRAFFIC), "--at", "4s", "-o", str(tmp_path / "f.png"), "--size", "300"]) == 0
+    assert (tmp_path / "f.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert render_mod.main([str(TRAFFIC), "--video", str(tmp_path / "v.gif"), "--fps", "1", "--size", "200"]) == 0
+    from PIL import Image
+
+    tl = render_mod.load(str(TRAFFIC))
+    with Image.open(tmp_path / "v.gif") as im:
+        assert im.n_frames == (tl.last_ns - tl.first_ns) // 10**9 + 1 >= 5  # one a second of recording
+    assert render_mod.main([str(TRAFFIC), "--video", str(tmp_path / "v.mp4")]) == 2
+    assert render_mod.main([str(TRAFFIC)]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 2 and all(e.startswith("Error: ") for e in err)
+
+
+def test_critical_moment_is_the_riskiest_frame_near_the_icv():
+    tl = render_mod.load(str(TRAFFIC))
+    t, v = render_mod.critical_moment(tl)
+    assert any(t == ts for ts, _ in tl.risk) and 0.0 <= v <= 1.0
+    for ts, _ in tl.risk[::7]:
+        sub = render_mod.Timeline(site_map=tl.site_map, risk=[(ts, render_mod.Timeline.latest(tl.risk, ts))],
+                                  states=tl.states)
+        assert render_mod.critical_moment(sub)[1] <= v
+
+
+# --------------------------------------------------------------------------- Foxglove export
+def validate(value, schema: dict, where: str = "$") -> None:
+    """The subset of JSON Schema the export uses: type, properties, required, items, enum, min/max."""
+    t = schema.get("type")
+    kinds = {"object": dict, "array": list, "string": str, "boolean": bool}
+    if t in kinds:
+        assert isinstance(value, kinds[t]), f"{where}: expected {t}, got {type(value).__name__}"
+    elif t == "integer":
+        assert isinstance(value, int) and not isinstance(value, bool), f"{where}: expected an integer"
+    elif t == "number":
+        assert isinstance(value, int | float) and not isinstance(value, bool), f"{where}: expected a number"
+    if "enum" in schema:
+        assert value in schema["enum"], f"{where}: {value!r} not in {schema['enum']}"
+    if "minimum" in schema:
+        assert value >= schema["minimum"], where
+    if "maximum" in schema:
+        assert value <= schema["maximum"], where
+    if t == "object":
+        for name in schema.get("required", []):
+            assert name in value, f"{where}: missing {name}"
+        for name, v in value.items():
+            assert name in schema["properties"], f"{where}: {name} is not in the schema"
+            validate(v, schema["properties"][name], f"{where}.{name}")
+    if t == "array":
+        assert len(value) >= schema.get("minItems", 0) and len(value) <= schema.get("maxItems", 10**9), where
+        for i, v in enumerate(value):
+            validate(v, schema["items"], f"{where}[{i}]")
+
+
+def test_export_foxglove_decodes_with_its_declared_schemas(tmp_path):
+    out = tmp_path / "fox.mcap"
+    counts = export_mod.export_foxglove(TRAFFIC, out)
+    src = list(read_messages(TRAFFIC))
+    n_state = sum(1 for m in src if m.topic.endswith("/state"))
+    n_risk = sum(1 for m in src if m.topic.endswith("/cloud/risk"))
+    assert counts["/icvs"] == counts["/icv/icv-1/fix"] == n_state and counts["/risk"] == n_risk
+    assert counts["/site"] == 1
+    seen = {}
+    with open(out, "rb") as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        assert {s.name for s in summary.schemas.values()} == {"foxglove.SceneUpdate", "foxglove.LocationFix"}
+        for schema, channel, message in reader.iter_messages():
+            assert channel.message_encoding == "json" and schema.encoding == "jsonschema"
+            doc = json.loads(message.data)
+            validate(doc, json.loads(schema.data))
+            seen[channel.topic] = seen.get(channel.topic, 0) + 1
+            if channel.topic == "/risk":
+                cubes = doc["entities"][0]["cubes"]
+                risk_first = decode(next(m for m in src if m.topic.endswith("/cloud/risk")).payload,
+                                    expect=RiskMap).risk_array()
+                assert len(cubes) == len(risk_first)
+            if channel.topic == "/icv/icv-1/fix":
+                assert 31.0 < doc["latitude"] < 31.5 and 121.0 < doc["longitude"] < 122.0
+    assert seen == counts
+
+
+def test_export_rejects_a_file_without_a_site_map(tmp_path, capsys):
+    from common.mcaplog import McapLog
+
+    p = tmp_path / "nomap.mcap"
+    with McapLog(p) as log:
+        log.write("vrc/x1/veh/icv-1/state", b"\x80", log_time_ns=1)
+    assert export_mod.main(["--foxglove", str(p), str(tmp_path / "o.mcap")]) == 2
+    assert "no SiteMap" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("risk,rgb", [(0.0, (0.0, 0.0, 0.5)), (1.0, (0.5, 0.0, 0.0))])
+def test_risk_colour_map_ends(risk, rgb):
+    assert np.allclose(export_mod.risk_colors(np.array([risk]))[0, :3], rgb, atol=0.01)

@@ -1,0 +1,278 @@
+"""``vrc render FILE --at T -o frame.png`` / ``--video out.gif``: a bird's-eye view of a recording.
+
+What is drawn at time T (the newest message of each kind logged at or before T):
+the carriageway and its lane markings (from the recorded SiteMap: solid and dashed
+lines white, curbs dark grey), the RiskMap, one square per anchor coloured from
+dark blue (risk 0) to dark red (risk 1) as in the RiskOcc paper (the ``jet``
+colour map), every roadside detection as an oriented box, the ICVs in white with
+their planned path in yellow and their mode written beside them.
+
+T is an offset from the file's first message (``4.5``, ``4.5s``, ``800ms``) or a UTC ns
+time. :func:`critical_moment` finds the RiskMap frame with the highest risk
+around any ICV (used by ``vrc launch`` for ``critical.png`` in every run folder).
+"""
+
+from __future__ import annotations
+
+import argparse
+import bisect
+import math
+import os
+import sys
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from common.agentmain import ArgParser, guard
+from common.errors import ConfigError, DecodeError
+from common.geo import LocalFrame, heading_to_yaw
+from common.keys import schema_for_key
+from common.mcaplog import read_messages
+from common.messages import Message, ObjectList, PlannedPath, RiskMap, SiteMap, VehicleState, decode
+
+COLORMAP = "jet"  # dark blue (0) .. dark red (1)
+CLASS_COLORS = {"pedestrian": "#ff66cc", "cyclist": "#ff9900", "car": "#33ccff", "truck": "#99ff66",
+                "bus": "#99ff66", "unknown": "#cccccc"}
+ROAD_COLOR, BACKGROUND = "#3a3a3a", "#1e2a1e"
+CRITICAL_RADIUS_M = 6.0
+DEFAULT_EXTENT_M = 45.0  # half the view [m]: the box and the first 25-30 m of every arm
+
+
+@dataclass
+class Timeline:
+    """Decoded messages of a recording by kind, each list sorted by log time [UTC ns]."""
+
+    site_map: SiteMap | None = None
+    risk: list[tuple[int, RiskMap]] = field(default_factory=list)
+    objects: dict[str, list[tuple[int, ObjectList]]] = field(default_factory=dict)  # per roadside unit
+    states: dict[str, list[tuple[int, VehicleState]]] = field(default_factory=dict)  # per vehicle
+    paths: dict[str, list[tuple[int, PlannedPath]]] = field(default_factory=dict)
+    first_ns: int = 0
+    last_ns: int = 0
+
+    @staticmethod
+    def latest(items: list[tuple[int, Message]], t_ns: int) -> Message | None:
+        i = bisect.bisect_right([t for t, _ in items], t_ns)
+        return items[i - 1][1] if i else None
+
+
+def load(path: str) -> Timeline:
+    tl = Timeline()
+    n = 0
+    for m in read_messages(path):
+        cls = schema_for_key(m.topic)
+        if cls not in (SiteMap, RiskMap, ObjectList, VehicleState, PlannedPath):
+            continue
+        try:
+            msg = decode(m.payload, expect=cls)
+        except DecodeError:
+            continue
+        if n == 0:
+            tl.first_ns = m.log_time_ns
+        n += 1
+        tl.last_ns = m.log_time_ns
+        ident = m.topic.split("/")[3] if len(m.topic.split("/")) > 3 else ""
+        if cls is SiteMap:
+            tl.site_map = tl.site_map or msg
+        elif cls is RiskMap:
+            tl.risk.append((m.log_time_ns, msg))
+        elif cls is ObjectList:
+            tl.objects.setdefault(ident, []).append((m.log_time_ns, msg))
+        elif cls is VehicleState:
+            tl.states.setdefault(ident, []).append((m.log_time_ns, msg))
+        else:
+            tl.paths.setdefault(ident, []).append((m.log_time_ns, msg))
+    if tl.site_map is None:
+        raise ConfigError(f"{path} holds no SiteMap (record with --query-map SITE): nothing to draw on")
+    return tl
+
+
+def _box(x: float, y: float, heading_deg: float, length: float, width: float) -> np.ndarray:
+    """(4, 2) corners of an oriented box [m], site frame."""
+    yaw = heading_to_yaw(heading_deg)
+    c, s = math.cos(yaw), math.sin(yaw)
+    hl, hw = max(length, 0.3) / 2, max(width, 0.3) / 2
+    local = np.array([[hl, hw], [hl, -hw], [-hl, -hw], [-hl, hw]])
+    return local @ np.array([[c, s], [-s, c]]) + np.array([x, y])
+
+
+class Renderer:
+    """Draws frames of one Timeline onto a matplotlib figure (Agg, no display)."""
+
+    def __init__(self, tl: Timeline, size_px: int = 900, extent_m: float | None = None):
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        self.plt = plt
+        self.tl = tl
+        sm = tl.site_map
+        self.frame = LocalFrame(sm.origin_lat_deg, sm.origin_lon_deg)
+        self.anchors = sm.anchors_array()
+        p = sm.params
+        self.half_road = p.get("lanes_per_approach", 2.0) * p.get("lane_width_m", 3.5)
+        self.box = self.half_road + p.get("setback_m", 6.0)
+        self.reach = self.box + p.get("arm_length_m", 60.0)
+        self.extent = extent_m or min(self.reach, DEFAULT_EXTENT_M)
+        self.cmap = matplotlib.colormaps[COLORMAP]
+        dpi = 100
+        self.fig = plt.figure(figsize=(size_px / dpi, size_px / dpi), dpi=dpi, facecolor=BACKGROUND)
+        self.ax = self.fig.add_axes([0, 0, 1, 1])
+        self.res = sm.resolution_m
+
+    def draw(self, t_ns: int, t0_ns: int | None = None) -> None:
+        from matplotlib.patches import Polygon, Rectangle
+
+        ax, tl = self.ax, self.tl
+        ax.clear()
+        ax.set_facecolor(BACKGROUND)
+        ax.set_xlim(-self.extent, self.extent)
+        ax.set_ylim(-self.extent, self.extent)
+        ax.set_aspect("equal")
+        ax.axis("off")
+        hw, r = self.half_road, self.reach
+        for rect in ((-hw, -r, 2 * hw, 2 * r), (-r, -hw, 2 * r, 2 * hw), (-self.box, -self.box, 2 * self.box, 2 * self.box)):
+            ax.add_patch(Rectangle(rect[:2], rect[2], rect[3], color=ROAD_COLOR, zorder=0))
+        for st in tl.site_map.static:
+            pts = np.frombuffer(st.points, dtype="<f4").reshape(-1, 2)
+            if len(pts) < 2:
+                continue
+            style = {"solid_line": ("white", "-", 1.2), "dashed_line": ("white", (0, (4, 4)), 1.0),
+                     "curb": ("#777777", "-", 1.5)}.get(st.type, ("#aaaaaa", "-", 1.0))
+            ax.plot(pts[:, 0], pts[:, 1], color=style[0], linestyle=style[1], linewidth=style[2], zorder=3,
+                    alpha=0.8)
+        risk_msg = Timeline.latest(tl.risk, t_ns)
+        if risk_msg is not None:
+            risk = risk_msg.risk_array()
+            if len(risk) == len(self.anchors):
+                pts_per_m = self.fig.get_size_inches()[0] * self.fig.dpi / (2 * self.extent)
+                side_pt = self.res * pts_per_m * 72 / self.fig.dpi * 0.9
+                ax.scatter(self.anchors[:, 0], self.anchors[:, 1], c=risk, cmap=self.cmap, vmin=0.0, vmax=1.0,
+                           marker="s", s=side_pt ** 2, linewidths=0, zorder=2)
+        for items in tl.objects.values():
+            ol = Timeline.latest(items, t_ns)
+            if ol is None or (t_ns - ol.stamp_ns) > 2e9:
+                continue
+            for o in ol.objects:
+                x, y = self.frame.to_local(o.lat_deg, o.lon_deg)
+                ax.add_patch(Polygon(_box(float(x), float(y), o.heading_deg, o.length_m, o.width_m), closed=True,
+                                     fill=False, edgecolor=CLASS_COLORS.get(o.cls, "#cccccc"), linewidth=1.5, zorder=4))
+        for vid, items in tl.paths.items():
+            pp = Timeline.latest(items, t_ns)
+            if pp is not None and len(pp.points):
+                pts = pp.points_array()
+                ax.plot(pts[:, 0], pts[:, 1], color="yellow", linewidth=2.0, zorder=5)
+        for vid, items in tl.states.items():
+            st = Timeline.latest(items, t_ns)
+            if st is None:
+                continue
+            x, y = self.frame.to_local(st.lat_deg, st.lon_deg)
+            ax.add_patch(Polygon(_box(float(x), float(y), st.heading_deg, st.length_m, st.width_m), closed=True,
+                                 facecolor="white", edgecolor="black", linewidth=1.0, zorder=6))
+            ax.text(float(x) + 3.0, float(y) + 2.0, f"{vid}\n{st.mode}\n{st.speed_mps:.1f} m/s", color="white",
+                    fontsize=9, zorder=7, bbox={"facecolor": "black", "alpha": 0.5, "pad": 2, "linewidth": 0})
+        origin = tl.first_ns if t0_ns is None else t0_ns
+        ax.text(-self.extent + 2, self.extent - 4, f"t = {(t_ns - origin) / 1e9:.2f} s", color="white", fontsize=11,
+                zorder=7)
+
+    def save(self, path: str) -> None:
+        self.fig.savefig(path, dpi=self.fig.dpi, facecolor=BACKGROUND)
+
+    def close(self) -> None:
+        self.plt.close(self.fig)
+
+
+def critical_moment(tl: Timeline, radius_m: float = CRITICAL_RADIUS_M) -> tuple[int, float]:
+    """(log time [UTC ns], risk) of the RiskMap frame with the highest risk within
+    ``radius_m`` of any ICV (the ICV's own position at that time)."""
+    frame = LocalFrame(tl.site_map.origin_lat_deg, tl.site_map.origin_lon_deg)
+    anchors = tl.site_map.anchors_array()
+    best = (tl.first_ns, -1.0)
+    for t, rm in tl.risk:
+        risk = rm.risk_array()
+        if len(risk) != len(anchors):
+            continue
+        for items in tl.states.values():
+            st = Timeline.latest(items, t)
+            if st is None:
+                continue
+            x, y = frame.to_local(st.lat_deg, st.lon_deg)
+            near = np.hypot(anchors[:, 0] - float(x), anchors[:, 1] - float(y)) <= radius_m
+            v = float(risk[near].max()) if near.any() else 0.0
+            if v > best[1]:
+                best = (t, v)
+    return best
+
+
+def render_critical(path: str, out_png: str) -> dict:
+    """Render the most critical moment of a recording to ``out_png``; returns what was drawn."""
+    tl = load(path)
+    t, v = critical_moment(tl)
+    r = Renderer(tl)
+    try:
+        r.draw(t)
+        r.save(out_png)
+    finally:
+        r.close()
+    return {"png": out_png, "t_s": round((t - tl.first_ns) / 1e9, 3), "risk_near_icv": round(max(v, 0.0), 3)}
+
+
+def _time(tl: Timeline, text: str) -> int:
+    from vrc.replay import parse_when
+
+    kind, ns = parse_when(text, "--at")
+    return ns if kind == "abs" else tl.first_ns + ns
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = ArgParser(prog="vrc render", description="Bird's-eye view of a recording: roads and lane markings, the "
+                  "risk map (dark blue 0 .. dark red 1), detections as oriented boxes, ICVs in white with their "
+                  "planned path in yellow and their mode.", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("file", help="the MCAP recording (with the SiteMap)")
+    p.add_argument("--at", default=None, metavar="T",
+                   help="time: offset from the first message (4.5s, 800ms) or UTC ns (default: the critical moment)")
+    p.add_argument("-o", "--out", default=None, metavar="PNG", help="write one frame here")
+    p.add_argument("--video", default=None, metavar="GIF", help="write an animated GIF of the whole file here")
+    p.add_argument("--fps", type=float, default=5.0, help="video frames per second of recording")
+    p.add_argument("--size", type=int, default=900, metavar="PX", help="image width and height")
+    p.add_argument("--extent", type=float, default=None, metavar="M",
+                   help=f"half the width of the view [m] around the centre (default: {DEFAULT_EXTENT_M:g}, at most "
+                        "the whole site)")
+    args = p.parse_args(argv)
+
+    def body() -> int:
+        if not args.out and not args.video:
+            raise ConfigError("give -o FRAME.png and/or --video OUT.gif")
+        if args.video and not args.video.lower().endswith(".gif"):
+            raise ConfigError(f"--video {args.video!r}: only .gif is supported (no ffmpeg needed)")
+        if args.fps <= 0 or args.size < 100:
+            raise ConfigError("--fps must be > 0 and --size at least 100")
+        tl = load(args.file)
+        r = Renderer(tl, args.size, args.extent)
+        try:
+            if args.out:
+                t = _time(tl, args.at) if args.at else critical_moment(tl)[0]
+                r.draw(t)
+                r.save(args.out)
+                print(f"wrote {args.out} (t = {(t - tl.first_ns) / 1e9:.2f} s)")
+            if args.video:
+                from matplotlib.animation import PillowWriter
+
+                step = int(1e9 / args.fps)
+                times = list(range(tl.first_ns, tl.last_ns + 1, step))
+                writer = PillowWriter(fps=args.fps)
+                with writer.saving(r.fig, args.video, dpi=r.fig.dpi):
+                    for t in times:
+                        r.draw(t)
+                        writer.grab_frame(facecolor=BACKGROUND)
+                print(f"wrote {args.video} ({len(times)} frames)")
+        finally:
+            r.close()
+        return 0
+
+    return guard(body)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
