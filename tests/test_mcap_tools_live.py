@@ -70,29 +70,44 @@ def file_summary_ok(path: Path) -> bool:
 
 
 def test_replay_puts_exactly_the_recording_back_on_the_wire(procs, router, tmp_path):
+    """Round trip: the golden recording replayed (4x, restamped) into a new recorder gives the
+    same messages per topic, in order, byte for byte apart from the shifted times."""
     expected = topic_counts(TRAFFIC)
-    got: collections.Counter = collections.Counter()
-    stamps: list[tuple[int, int]] = []
-    lock = threading.Lock()
-
-    def on_sample(key, payload):
-        with lock:
-            got[key] += 1
-            if key.endswith("/state"):
-                stamps.append((decode(payload).stamp_ns, time.time_ns()))
-
+    again = tmp_path / "again.mcap"
+    health: list[Health] = []
     with ZenohBus.connect([router]) as bus:
-        bus.subscribe("vrc/**", on_sample)  # the replay waits until its publishers match it
+        alive = threading.Event()
+        bus.watch_alive("vrc/x1/alive/recorder/*", lambda k, a: alive.set() if a else None)
+        bus.subscribe("vrc/x1/health/recorder/recorder", lambda k, p: health.append(decode(p)))
+        rec = procs.start("record", "-o", str(again), "--connect", router, "--site", "x1", "--key", "vrc/x1/**",
+                          log="rec.log")
+        wait_for(alive.is_set, 30, "the recorder's token")
         res = procs.run("replay", str(TRAFFIC), "--connect", router, "--rate", "4", "--restamp", "--json",
                         "--no-keys", timeout=120)
         assert res.returncode == 0, res.stderr
         summary = json.loads(res.stdout)
         assert summary["published"] == expected and not summary["interrupted"]
-        wait_for(lambda: sum(got.values()) >= sum(expected.values()), 20, "every replayed message")
-    assert dict(got) == expected
-    # restamped: each state is as old on arrival as it was when recorded (well under a second), not days
-    ages = sorted(recv - stamp for stamp, recv in stamps)
-    assert ages[len(ages) // 2] < 1_000_000_000
+        total = sum(expected.values())
+        wait_for(lambda: health and sum(v for k, v in health[-1].counters.items() if k.startswith("recorded:"))
+                 >= total, 30, "the recorder to hold every replayed message")
+        rec.send_signal(signal.SIGTERM)
+        assert rec.wait(30) == 0
+    assert topic_counts(again) == expected
+    for topic in expected:
+        a = [decode(m.payload) for m in read_messages(TRAFFIC, topic)]
+        b = [(decode(m.payload), m.log_time_ns) for m in read_messages(again, topic)]
+        shift = b[0][0].stamp_ns - a[0].stamp_ns
+        assert [m.seq for m in a] == [m.seq for m, _ in b]
+        for orig, (new, _) in zip(a, b):  # restamped: every time moved by one shift, the rest as recorded
+            assert new.stamp_ns - orig.stamp_ns == shift  # (a time of 0, "not set", stays 0)
+            assert new.sent_ns - orig.sent_ns == (shift if orig.sent_ns else 0)
+            assert orig.__class__(**{**orig.__dict__, "stamp_ns": new.stamp_ns, "sent_ns": new.sent_ns,
+                                     **{k: getattr(new, k) for k in ("valid_until_ns", "input_stamps",
+                                                                     "input_recv_ns", "cycle_start_ns")
+                                        if hasattr(new, k)}}) == new
+        # as old on arrival as when recorded (a few seconds at most under load), not the days since
+        ages = sorted(t - m.stamp_ns for m, t in b)
+        assert ages[len(ages) // 2] < 5_000_000_000
 
     # a selection: only the cloud's output, from 1 s to 2 s
     first = file_summary(TRAFFIC)["start_ns"]
