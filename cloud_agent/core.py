@@ -9,23 +9,29 @@ time), removes the ICVs themselves, evaluates the risk of every anchor
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from cloud_agent import fusion
+from cloud_agent.plausibility import Plausibility, PlausibilityConfig
 from cloud_agent.planner import PlannerConfig, plan
 from cloud_agent.risk import RiskConfig, compute_risk, eta_to_uint8, static_layer, to_uint8
 from common import keys
 from common.config import from_table
 from common.errors import ConfigError
 from common.geo import LocalFrame
+from common.limits import Limits
 from common.messages import Intention, Message, ObjectList, PlannedPath, RiskMap, SiteMap, VehicleState, pack_f32
 from common.scenario import Scenario
 
 DEFAULT_RATE_HZ = 10.0
 DEFAULT_PATH_VALIDITY_S = 1.0
+# the cloud's receive path: each publisher key at most 50 messages/s (bucket 20): roadside units and
+# vehicles send 10 Hz; more is a fault or a flood (see common/limits.py)
+DEFAULT_LIMITS = Limits(rate_hz=50.0, rate_burst=20)
 
 
 @dataclass(frozen=True)
@@ -41,6 +47,8 @@ class CloudConfig:
     cycle_offset_s: float = 0.02  # periodic cycle: this long after the roadside units' shared sampling grid
     risk: RiskConfig = field(default_factory=RiskConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
+    limits: Limits = DEFAULT_LIMITS
+    plausibility: PlausibilityConfig = field(default_factory=PlausibilityConfig)
 
     def __post_init__(self):
         if self.cycle not in ("periodic", "event"):
@@ -59,7 +67,9 @@ class CloudConfig:
         d = dict(d)
         risk = RiskConfig.from_dict(d.pop("risk", {}))
         planner = PlannerConfig.from_dict(d.pop("planner", {}))
-        return from_table(cls, d, "cloud", risk=risk, planner=planner)
+        limits = Limits.from_dict(d.pop("limits", {}), "cloud.limits", base=DEFAULT_LIMITS)
+        plaus = PlausibilityConfig.from_dict(d.pop("plausibility", {}))
+        return from_table(cls, d, "cloud", risk=risk, planner=planner, limits=limits, plausibility=plaus)
 
 
 class CloudCore:
@@ -93,26 +103,59 @@ class CloudCore:
                          "rsu_lost": 0, "rsu_back": 0, "silent_rsu_inputs": 0}
         self.frames = 0
         self.coverage_missing: list[str] = []
+        self.limits = self.cfg.limits  # read by the runner: sizes, queues, rate per publisher
+        self.plaus = Plausibility(self.map.anchors, self.cfg.plausibility)
 
     def subscriptions(self) -> list[str]:
         return [keys.all_rsu_objects(self.site), keys.all_veh_states(self.site), keys.all_veh_intents(self.site)]
 
-    def on_message(self, key: str, msg: Message, now_ns: int) -> None:
+    def on_message(self, key: str, msg: Message, now_ns: int) -> str | None:
+        """Take one input; a reason string when it is refused (the runner counts it)."""
         if msg.stamp_ns > now_ns + self.cfg.clock_skew_s * 1e9:
             self.counters["future_inputs"] += 1
-            return
+            return None
         src = keys.id_from_key(key)
+        held = {ObjectList: self.rsu, VehicleState: self.states, Intention: self.intents}.get(type(msg))
+        if held is not None:
+            old = held.get(src)
+            if old is not None and msg.stamp_ns <= old.stamp_ns:
+                return "out_of_order"  # repeated or older than what we hold: newest wins
+            if old is None and len(held) >= self.cfg.limits.max_sources:
+                return "too_many_sources"
         if isinstance(msg, ObjectList):
             if self.rsu_alive.get(src) is False:  # gone: a late frame must not bring it back
                 self.counters["silent_rsu_inputs"] += 1
-                return
+                return None
+            msg = self._plausible_objects(msg)
             self.rsu[src] = msg
             self.rsu_recv_ns[src] = now_ns
             self._new_frames.add(src)
         elif isinstance(msg, VehicleState):
+            x, y = self.frame.to_local(msg.lat_deg, msg.lon_deg)
+            reason = self.plaus.vehicle(src, float(x), float(y), msg.speed_mps, msg.stamp_ns)
+            if reason is not None:
+                return reason
             self.states[src] = msg
         elif isinstance(msg, Intention):
             self.intents[src] = msg
+        return None
+
+    def _plausible_objects(self, msg: ObjectList) -> ObjectList:
+        """The list without detections outside the site or faster than their class (counted)."""
+        if not msg.objects:
+            return msg
+        xs, ys = self.frame.to_local(np.array([o.lat_deg for o in msg.objects]),
+                                     np.array([o.lon_deg for o in msg.objects]))
+        keep = [o for o, x, y in zip(msg.objects, xs, ys)
+                if self.plaus.detection(float(x), float(y), o.speed_mps, o.cls) is None]
+        return msg if len(keep) == len(msg.objects) else dataclasses.replace(msg, objects=keep)
+
+    def health_counters(self) -> dict[str, int]:
+        """Detections dropped as implausible, by reason, and believed jumps (for Health)."""
+        out = {f"implausible:{k}": v for k, v in self.plaus.marked.items()}
+        if self.plaus.jump_resets:
+            out["jump_reset"] = self.plaus.jump_resets
+        return out
 
     def on_alive(self, key: str, alive: bool, now_ns: int) -> None:
         """Presence of a roadside unit: a silent one is dropped from fusion at once."""
@@ -189,4 +232,4 @@ class CloudCore:
 
     def summary(self) -> dict:
         return {"frames": self.frames, "anchors": self.map.n_anchors, "layout_id": self.map.layout_id,
-                "coverage_missing": self.coverage_missing, **self.counters}
+                "coverage_missing": self.coverage_missing, **self.counters, **self.health_counters()}

@@ -51,6 +51,7 @@ class Spec:
     choices: tuple[str, ...] = ()
     item: type | None = None  # dataclass of list items
     multiple_of: int = 1  # bytes length must be a multiple of this
+    f32: bool = False  # bytes are packed float32 that must all be finite
 
 
 def f(kind: str, default: Any = dataclasses.MISSING, **spec: Any) -> Any:
@@ -189,8 +190,8 @@ class PlannedPath(Message):
     vehicle_id: str = f("str", max_len=MAX_STR)
     route_id: str = f("str", "", max_len=MAX_STR)
     layout_id: str = f("str", "", max_len=64)
-    points: bytes = f("bytes", max_len=MAX_PATH_POINTS * 8, multiple_of=8)
-    speed_limit_mps: bytes = f("bytes", max_len=MAX_PATH_POINTS * 4, multiple_of=4)
+    points: bytes = f("bytes", max_len=MAX_PATH_POINTS * 8, multiple_of=8, f32=True)
+    speed_limit_mps: bytes = f("bytes", max_len=MAX_PATH_POINTS * 4, multiple_of=4, f32=True)
     valid_until_ns: int = f("int", 0, lo=0, hi=INT64_MAX)
     reaches_destination: bool = f("bool", True)
     input_stamps: dict = f("map_int", {}, max_len=4096)
@@ -227,7 +228,7 @@ class StaticInfo:
     """A static factor: ``points`` packed float32 (K, 2) in the site frame."""
 
     type: str = f("str", max_len=64)
-    points: bytes = f("bytes", max_len=MAX_ANCHORS * 8, multiple_of=8)
+    points: bytes = f("bytes", max_len=MAX_ANCHORS * 8, multiple_of=8, f32=True)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -240,7 +241,7 @@ class SiteMap(Message):
     origin_lon_deg: float = f("float", lo=-180.0, hi=180.0)
     resolution_m: float = f("float", lo=0.01, hi=100.0)
     layout_id: str = f("str", max_len=64)
-    anchors: bytes = f("bytes", max_len=MAX_ANCHORS * 8, multiple_of=8)
+    anchors: bytes = f("bytes", max_len=MAX_ANCHORS * 8, multiple_of=8, f32=True)
     routes: list = f("list", [], item=RouteInfo, max_len=1000)
     static: list = f("list", [], item=StaticInfo, max_len=10_000)
     params: dict = f("map_float", {}, max_len=64)
@@ -341,6 +342,8 @@ def _check(name: str, spec: Spec, value: Any) -> Any:
             raise FieldError(f"{name}: {len(value)} bytes exceed {spec.max_len}", field=name, reason="oversize")
         if len(value) % spec.multiple_of:
             raise FieldError(f"{name}: length {len(value)} is not a multiple of {spec.multiple_of}", field=name, reason="wrong_type")
+        if spec.f32 and value and not np.isfinite(np.frombuffer(value, dtype="<f4")).all():
+            raise FieldError(f"{name}: holds NaN or inf", field=name, reason="not_finite")
         return value
     if k == "list":
         if not isinstance(value, list):

@@ -30,6 +30,7 @@ from common import keys
 from common.bus import Bus, Closeable
 from common.clock import Clock, VirtualClock
 from common.errors import DecodeError
+from common.limits import Limits, RateLimiter
 from common.link import LinkTable
 from common.messages import Health, Message, decode
 
@@ -37,6 +38,7 @@ log = logging.getLogger("vrc.runner")
 
 DEFAULT_INBOX = 4096
 ALIVE, GONE = object(), object()  # liveliness events in the inbox
+OVERSIZE = object()  # a payload refused in the callback for its size (not kept)
 HEALTH_PERIOD_NS = 1_000_000_000
 
 
@@ -51,6 +53,9 @@ class Core(Protocol):
     # ``wants_tick(now_ns) -> bool`` for a core that ticks on events as well as on time;
     # ``tick_align_ns``: tick on the grid align + k * period instead of from the first step;
     # ``event_driven``: with wants_tick, the periodic tick is a fallback 1.5 periods after the last
+    # ``limits``: a common.limits.Limits for its receive path (sizes, queues, rate per publisher);
+    # ``on_message`` may return a reason string: the message is refused and counted as rejected:<reason>;
+    # ``health_counters() -> dict[str, int]``: more counters for Health (e.g. marked detections)
     def on_message(self, key: str, msg: Message, now_ns: int) -> None: ...
     def tick(self, now_ns: int) -> list[tuple[str, Message]]: ...
     def summary(self) -> dict: ...
@@ -98,7 +103,10 @@ class AgentRunner:
         self.bus = bus
         self.clock = clock
         self.links = links or LinkTable(core.role)
-        self.inbox = Inbox(inbox_size)
+        self.limits: Limits = getattr(core, "limits", None) or Limits(inbox=inbox_size)
+        self.inbox = Inbox(inbox_size if inbox_size != DEFAULT_INBOX else self.limits.inbox)
+        self.rate = (RateLimiter(self.limits.rate_hz, self.limits.rate_burst, self.limits.max_publishers)
+                     if self.limits.rate_hz > 0 else None)
         self.queryables = queryables or {}
         self.on_publish = on_publish
         # optional I/O log: io_log(direction, key, payload, now_ns) with direction "in" (handed to the core:
@@ -136,6 +144,8 @@ class AgentRunner:
         self.inbox.put((key, ALIVE if alive else GONE, self.clock.now_ns()))
 
     def _on_sample(self, key: str, payload: bytes) -> None:
+        if len(payload) > self.limits.max_payload_bytes:  # not even queued: counted in the loop
+            payload = OVERSIZE
         self.inbox.put((key, payload, self.clock.now_ns()))
 
     # -- one step ----------------------------------------------------------------
@@ -156,10 +166,16 @@ class AgentRunner:
                     self.io_log("alive" if payload is ALIVE else "gone", key, b"", now)
                 self.core.on_alive(key, payload is ALIVE, now)
                 continue
+            if payload is OVERSIZE:
+                self.rejected["oversize"] += 1
+                continue
             times = self.links.deliveries(key, recv_ns)
             if not times:
                 self.dropped_by_link += 1
             for due in times:
+                if len(self._pending) >= self.limits.max_pending:
+                    self.rejected["link_queue_full"] += 1
+                    continue
                 self._n += 1
                 heapq.heappush(self._pending, (due, self._n, key, payload))
         while self._pending and self._pending[0][0] <= now:
@@ -198,21 +214,34 @@ class AgentRunner:
         return align + -(-(now - align) // period) * period
 
     def _deliver(self, key: str, payload: bytes, now: int) -> None:
+        if self.rate is not None and not self.rate.allow(key, now):  # before decoding: a flood costs little
+            self.rejected["rate_limited"] += 1
+            return
         expect = keys.schema_for_key(key)
         try:
             msg = decode(payload, expect=expect)
+            objects = getattr(msg, "objects", None)
+            if objects is not None and len(objects) > self.limits.max_objects:
+                raise DecodeError(f"{len(objects)} objects exceed {self.limits.max_objects}", field="objects",
+                                  reason="oversize")
         except DecodeError as exc:
             self.rejected[exc.reason] += 1
             log.warning("%s/%s rejected a message on %s: %s", self.core.role, self.core.agent_id, key, exc)
             return
         if self.io_log is not None:  # what the core gets: after the link, the codec and the limits
             self.io_log("in", key, payload, now)
-        self.received[key] += 1
         try:
-            self.core.on_message(key, msg, now)
+            reason = self.core.on_message(key, msg, now)
         except Exception:  # a core bug must not stop the agent: count it, log it
+            self.received[key] += 1
             self.rejected["handler_error"] += 1
             log.exception("%s/%s failed to handle %s", self.core.role, self.core.agent_id, key)
+            return
+        if isinstance(reason, str):  # the core refused it (implausible, out of order, ...)
+            self.rejected[reason] += 1
+            log.info("%s/%s refused a message on %s: %s", self.core.role, self.core.agent_id, key, reason)
+        else:
+            self.received[key] += 1
 
     def publish(self, key: str, msg: Message, now: int) -> None:
         msg = dataclasses.replace(msg, source=self.core.agent_id, seq=self._seq[key], sent_ns=self.clock.now_ns())
@@ -231,6 +260,9 @@ class AgentRunner:
         counters.update({f"rejected:{k}": v for k, v in self.rejected.items()})
         counters["inbox_overflow"] = self.inbox.overflow
         counters["link_dropped"] = self.dropped_by_link
+        extra = getattr(self.core, "health_counters", None)
+        if extra is not None:
+            counters.update(extra())
         values = {}
         for name, st in self.links.stats().items():
             for k in ("offered", "delivered", "dropped_loss", "dropped_outage", "duplicated"):

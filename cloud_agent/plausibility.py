@@ -1,0 +1,117 @@
+"""Plausibility of the cloud's inputs: what decodes may still be nonsense.
+
+The decoder checks types and ranges; these checks use what the cloud knows about
+its site and about physics. A refused message is counted as ``rejected:<reason>``
+by the runner; a refused detection inside an otherwise good ObjectList is dropped
+and counted as ``implausible:<reason>`` (the rest of the list is used).
+
+==========================  ========================================================
+reason                      when
+==========================  ========================================================
+``implausible_position``    farther than ``site_margin_m`` beyond the outermost anchor
+                            (a VehicleState or a roadside unit refused; a detection dropped)
+``implausible_speed``       faster than its class can move (pedestrian 12 m/s, cyclist
+                            25 m/s, vehicles 70 m/s)
+``implausible_jump``        a vehicle moved farther since its previous report than
+                            ``max_speed * dt + jump_tolerance_m``; after
+                            ``jump_resets`` such reports in a row the new place is
+                            believed (a restarted vehicle), counted as ``jump_reset``
+``out_of_order``            a stamp not newer than the one already held from this source
+==========================  ========================================================
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from common.config import from_table
+from common.errors import ConfigError
+
+DEFAULT_MAX_SPEED_MPS = {"pedestrian": 12.0, "cyclist": 25.0, "car": 70.0, "truck": 70.0, "bus": 70.0,
+                         "unknown": 70.0}
+DEFAULT_SITE_MARGIN_M = 100.0
+DEFAULT_JUMP_TOLERANCE_M = 10.0
+DEFAULT_JUMP_RESETS = 5
+
+
+@dataclass(frozen=True)
+class PlausibilityConfig:
+    site_margin_m: float = DEFAULT_SITE_MARGIN_M
+    jump_tolerance_m: float = DEFAULT_JUMP_TOLERANCE_M
+    jump_resets: int = DEFAULT_JUMP_RESETS
+    max_speed_mps: dict = field(default_factory=lambda: dict(DEFAULT_MAX_SPEED_MPS))
+
+    def __post_init__(self):
+        for name in ("site_margin_m", "jump_tolerance_m"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
+                raise ConfigError(f"cloud.plausibility.{name}: expected a number >= 0, got {v!r}")
+        if isinstance(self.jump_resets, bool) or not isinstance(self.jump_resets, int) or self.jump_resets < 1:
+            raise ConfigError(f"cloud.plausibility.jump_resets: expected a positive integer, got {self.jump_resets!r}")
+        if not isinstance(self.max_speed_mps, dict):
+            raise ConfigError("cloud.plausibility.max_speed_mps must be a table")
+        for k, v in self.max_speed_mps.items():
+            if k not in DEFAULT_MAX_SPEED_MPS or isinstance(v, bool) or not isinstance(v, int | float) \
+                    or not math.isfinite(v) or v <= 0:
+                raise ConfigError(f"cloud.plausibility.max_speed_mps.{k}: expected a known class and a positive "
+                                  f"number, got {v!r}")
+
+    @classmethod
+    def from_dict(cls, d) -> PlausibilityConfig:
+        cfg = from_table(cls, d, "cloud.plausibility")
+        return cls(**{**cfg.__dict__, "max_speed_mps": {**DEFAULT_MAX_SPEED_MPS, **cfg.max_speed_mps}})
+
+
+class Plausibility:
+    """Checks against one site: its anchors (site frame, metres) set the extent."""
+
+    def __init__(self, anchors: np.ndarray, cfg: PlausibilityConfig):
+        self.cfg = cfg
+        extent = float(np.hypot(anchors[:, 0], anchors[:, 1]).max()) if len(anchors) else 0.0
+        self.radius_m = extent + cfg.site_margin_m
+        self.vmax_vehicle = max(cfg.max_speed_mps.get(c, 70.0) for c in ("car", "truck", "bus"))
+        self._last: dict[str, tuple[float, float, int]] = {}  # vehicle -> x, y, stamp of the last accepted report
+        self._jumps: dict[str, int] = {}
+        self.marked: dict[str, int] = {}  # detections dropped, by reason
+        self.jump_resets = 0
+
+    def inside(self, x: float, y: float) -> bool:
+        return math.isfinite(x) and math.isfinite(y) and math.hypot(x, y) <= self.radius_m
+
+    def detection(self, x: float, y: float, speed_mps: float, cls: str) -> str | None:
+        """None when plausible, else the reason (also counted in ``marked``)."""
+        if not self.inside(x, y):
+            reason = "implausible_position"
+        elif speed_mps > self.cfg.max_speed_mps.get(cls, self.vmax_vehicle):
+            reason = "implausible_speed"
+        else:
+            return None
+        self.marked[reason] = self.marked.get(reason, 0) + 1
+        return reason
+
+    def vehicle(self, vid: str, x: float, y: float, speed_mps: float, stamp_ns: int) -> str | None:
+        """None when this report of vehicle ``vid`` is plausible (and then it is remembered)."""
+        if not self.inside(x, y):
+            return "implausible_position"
+        if speed_mps > self.vmax_vehicle:
+            return "implausible_speed"
+        last = self._last.get(vid)
+        if last is not None:
+            lx, ly, lstamp = last
+            dt = max(0.0, (stamp_ns - lstamp) / 1e9)
+            if math.hypot(x - lx, y - ly) > self.vmax_vehicle * dt + self.cfg.jump_tolerance_m:
+                n = self._jumps.get(vid, 0) + 1
+                if n < self.cfg.jump_resets:
+                    self._jumps[vid] = n
+                    return "implausible_jump"
+                self.jump_resets += 1  # it insists: a restarted vehicle, believe it
+        self._jumps.pop(vid, None)
+        self._last[vid] = (x, y, stamp_ns)
+        return None
+
+    def forget(self, vid: str) -> None:
+        self._last.pop(vid, None)
+        self._jumps.pop(vid, None)
