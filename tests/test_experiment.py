@@ -102,7 +102,7 @@ def _states(res) -> list:
 
 
 def test_scheme1_uses_no_cloud_data_and_keeps_its_speed_until_it_sees_the_pedestrian():
-    sc, res = _run(1, 12.0)
+    _sc, res = _run(1, 12.0)
     core: VehicleCore = res.runners["veh/icv-1"].core
     assert core.subscriptions() == []
     assert core.risk_msg is None and core.path_msg is None and core.modes.transitions == []
@@ -194,7 +194,9 @@ def test_table_and_csv_hold_ours_beside_the_papers(tmp_path):
         got = list(csv.DictReader(fh))
     assert len(got) == len(rows)
     assert got[0]["scheme"] == "1" and got[0]["max_safe_mps"] == "8.7"
-    assert [r for r in got if r["censored"]][0]["min_unsafe_mps"] == ""
+    assert next(r for r in got if r["censored"])["min_unsafe_mps"] == ""
+    key = lambda r: (r.scheme, r.loss, r.latency_ms)
+    assert sorted(E.read_csv(tmp_path / "out.csv"), key=key) == sorted(rows, key=key)
 
 
 def test_plot_writes_a_png(tmp_path):

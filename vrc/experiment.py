@@ -36,8 +36,10 @@ from __future__ import annotations
 import argparse
 import copy
 import csv
+import itertools
 import math
 import multiprocessing
+import signal
 import sys
 import time
 import tomllib
@@ -66,7 +68,7 @@ QUICK_LATENCIES_MS = (0, 100, 300)
 QUICK_LOSSES = (0.0,)
 QUICK_TOL_MPS = 0.2
 TAIL_S = 4.0  # simulated seconds after the ICV's nominal arrival at the pedestrian's path
-LEAD_S = 2.5  # virtual seconds before t0: the vehicle's modes settle as in a live run
+LEAD_S = 4.0  # virtual seconds before t0, as the launcher's default lead: the vehicle's modes settle
 SCHEME_NAMES = {1: "onboard sensing only", 2: "+ cloud RiskMap", 3: "+ cloud RiskMap and path"}
 # the paper's Table "Comparison of three scenarios": max safe initial speed [m/s], mean acceleration [m/s2]
 PAPER = {1: (5.42, -0.634), 2: (8.875, -0.536), 3: (9.00, -0.507)}
@@ -124,9 +126,9 @@ def _crossing_s(line, path_xy) -> float | None:
     import numpy as np
 
     pts = np.asarray(path_xy, dtype=float)
-    for a, b in zip(pts[:-1], pts[1:]):
+    for a, b in itertools.pairwise(pts):
         sa, la = line.project(a)
-        sb, lb = line.project(b)
+        _sb, lb = line.project(b)
         if la == 0.0:
             return sa
         if la * lb < 0:
@@ -422,6 +424,16 @@ def _fmt_speed(r: Row) -> str:
     return f"{r.max_safe_mps:.2f}"
 
 
+def read_csv(path: Path) -> list[Row]:
+    """The rows of a ``max_safe_speed.csv`` (to redraw a table or plot)."""
+    conv = {"scheme": int, "runs": int, "safe_at_8": lambda v: v == "True", "censored": str}
+    rows = []
+    with open(path, newline="") as fh:
+        for rec in csv.DictReader(fh):
+            rows.append(Row(**{k: (None if v == "" and k != "censored" else conv.get(k, float)(v)) for k, v in rec.items()}))
+    return rows
+
+
 def write_csv(rows: list[Row], path: Path) -> None:
     names = list(asdict(rows[0]).keys()) if rows else [f for f in Row.__dataclass_fields__]
     with open(path, "w", newline="") as fh:
@@ -439,10 +451,10 @@ def render_table(rows: list[Row], meta: dict) -> str:
     by = {(r.scheme, r.latency_ms, r.loss): r for r in rows}
     base = {s: by.get((s, 0.0, 0.0)) for s in SCHEMES}
     lines = [
-        f"Scenario `{meta['scenario']}`, seed {meta['seed']}, initial speeds searched in "
+        (f"Scenario `{meta['scenario']}`, seed {meta['seed']}, initial speeds searched in "
         f"[{meta['lo']:g}, {meta['hi']:g}] m/s to {meta['tol']:g} m/s, braking at most 4.0 m/s2; "
         "safe = no collision at all. Mean acceleration at 8.0 m/s initial speed, over the approach "
-        "until the front passes the pedestrian's path.",
+        "until the front passes the pedestrian's path."),
         "",
         "No network impairment (schemes 2 and 3: vehicle-cloud latency 0, loss 0):",
         "",
@@ -458,13 +470,13 @@ def render_table(rows: list[Row], meta: dict) -> str:
     if r2 and r3 and r3.max_safe_mps is not None:
         red = _pct(r3.max_safe_mps, ACCEL_AT_MPS)
         dec = _pct(abs(r3.mean_accel_at_8_mps2), abs(r2.mean_accel_at_8_mps2)) if r2.mean_accel_at_8_mps2 else "n/a"
-        lines += ["", f"Headline (scheme 3): max safe initial speed over 8 m/s {red} (paper {PAPER_REDUNDANCY_PCT:+.1f} %); "
-                  f"mean deceleration at 8 m/s against scheme 2 {dec} (paper {PAPER_DECEL_CHANGE_PCT:+.2f} %)."]
+        lines += ["", (f"Headline (scheme 3): max safe initial speed over 8 m/s {red} (paper {PAPER_REDUNDANCY_PCT:+.1f} %); "
+                  f"mean deceleration at 8 m/s against scheme 2 {dec} (paper {PAPER_DECEL_CHANGE_PCT:+.2f} %).")]
     lats = sorted({r.latency_ms for r in rows})
     losses = sorted({r.loss for r in rows})
     if len(lats) > 1 or len(losses) > 1:
-        lines += ["", "Max safe initial speed [m/s] against vehicle-cloud latency (both directions) and loss; "
-                  f"scheme 1 (no cloud data) is {_fmt_speed(base[1]) if base[1] else '-'} throughout:", ""]
+        lines += ["", ("Max safe initial speed [m/s] against vehicle-cloud latency (both directions) and loss; "
+                  f"scheme 1 (no cloud data) is {_fmt_speed(base[1]) if base[1] else '-'} throughout:"), ""]
         lines.append("| scheme | loss | " + " | ".join(f"{la:g} ms" for la in lats) + " |")
         lines.append("| --- | --- | " + " | ".join("---" for _ in lats) + " |")
         for s in (2, 3):
@@ -496,11 +508,14 @@ def plot(rows: list[Row], path: Path, meta: dict) -> None:
             if pts:
                 ax.plot([p[0] for p in pts], [p[1] for p in pts], color=colours[s], linestyle=styles.get(loss, "-."),
                         marker="o", label=f"scheme {s}: {SCHEME_NAMES[s]}, loss {loss * 100:g} %")
-    for s in SCHEMES:
-        ax.axhline(PAPER[s][0], color=colours[s], linewidth=0.8, alpha=0.4)
+    for s in SCHEMES:  # the paper's figures (no latency given there)
+        ax.axhline(PAPER[s][0], color=colours[s], linewidth=0.8, linestyle="-.", alpha=0.5)
+        ax.annotate(f"paper, scheme {s}: {PAPER[s][0]:g}", (1.0, PAPER[s][0]), xycoords=("axes fraction", "data"),
+                    xytext=(-4, 2 if s != 2 else -9), textcoords="offset points", ha="right", fontsize=7,
+                    color=colours[s], alpha=0.8)
     ax.set_xlabel("vehicle-cloud latency, each direction [ms]")
     ax.set_ylabel("max safe initial speed [m/s]")
-    ax.set_title(f"Max safe initial speed ({meta['scenario']}); faint lines: the paper's figures", fontsize=9)
+    ax.set_title(f"Max safe initial speed, braking at most 4 m/s2 ({meta['scenario']})", fontsize=9)
     ax.set_ylim(bottom=0)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="lower left")
@@ -531,48 +546,61 @@ def build_parser() -> ArgParser:
     return p
 
 
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt  # SIGTERM as Ctrl-C: the pool's workers are terminated on the way out
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
 
     def body() -> int:
-        if args.jobs < 1:
-            raise ConfigError(f"--jobs {args.jobs} must be >= 1")
-        if not (0 < args.lo < args.hi):
-            raise ConfigError(f"need 0 < --lo < --hi, got {args.lo} and {args.hi}")
-        tol = args.tol if args.tol is not None else (QUICK_TOL_MPS if args.quick else TOL_MPS)
-        if not tol > 0:
-            raise ConfigError(f"--tol {tol} must be > 0")
-        base = load_base(args.scenario)
-        point_table(base, 1, args.hi)  # the pedestrian can be timed over the whole range
-        seed = args.seed if args.seed is not None else int(base.get("seed", 0))
-        out = Path(args.out or f"runs/experiment-{time.strftime('%Y%m%d-%H%M%S')}")
-        out.mkdir(parents=True, exist_ok=True)
-        lats, losses = (QUICK_LATENCIES_MS, QUICK_LOSSES) if args.quick else (LATENCIES_MS, LOSSES)
-        tasks = tasks_for(lats, losses, args.lo, args.hi, tol, seed)
-        print(f"{len(tasks)} points ({base['name']}, [{args.lo:g}, {args.hi:g}] m/s to {tol:g} m/s, "
-              f"{args.jobs} job(s)) -> {out}", file=sys.stderr, flush=True)
-        t0 = time.perf_counter()
-
-        def progress(r: Row, done: int, total: int) -> None:
-            print(f"[{done}/{total}] {time.perf_counter() - t0:6.0f}s  scheme {r.scheme}  latency {r.latency_ms:g} ms  "
-                  f"loss {r.loss * 100:g} %:  max safe {_fmt_speed(r)} m/s  mean accel at 8 m/s "
-                  f"{r.mean_accel_at_8_mps2:.3f} m/s2{'' if r.safe_at_8 else ' (collided)'}  ({r.runs} runs, "
-                  f"{r.wall_s:.0f}s)", file=sys.stderr, flush=True)
-
-        rows = sweep(base, tasks, args.jobs, progress)
-        wall = time.perf_counter() - t0
-        meta = {"scenario": base["name"], "seed": seed, "lo": args.lo, "hi": args.hi, "tol": tol, "jobs": args.jobs,
-                "runs": sum(r.runs for r in rows), "wall_s": wall}
-        write_csv(rows, out / "max_safe_speed.csv")
-        table = render_table(rows, meta)
-        (out / "table.md").write_text(table)
-        plot(rows, out / "max_safe_speed.png", meta)
-        print(table)
-        print(f"wrote {out / 'max_safe_speed.csv'}, {out / 'table.md'}, {out / 'max_safe_speed.png'} "
-              f"({wall:.0f} s)", file=sys.stderr)
-        return 0
+        previous = signal.signal(signal.SIGTERM, _interrupt)
+        try:
+            return run(args)
+        finally:
+            signal.signal(signal.SIGTERM, previous)
 
     return guard(body)
+
+
+def run(args: argparse.Namespace) -> int:
+    """The body of ``max-safe-speed`` (parsed arguments in, exit status out)."""
+    if args.jobs < 1:
+        raise ConfigError(f"--jobs {args.jobs} must be >= 1")
+    if not (0 < args.lo < args.hi):
+        raise ConfigError(f"need 0 < --lo < --hi, got {args.lo} and {args.hi}")
+    tol = args.tol if args.tol is not None else (QUICK_TOL_MPS if args.quick else TOL_MPS)
+    if not tol > 0:
+        raise ConfigError(f"--tol {tol} must be > 0")
+    base = load_base(args.scenario)
+    point_table(base, 1, args.hi)  # the pedestrian can be timed over the whole range
+    seed = args.seed if args.seed is not None else int(base.get("seed", 0))
+    out = Path(args.out or f"runs/experiment-{time.strftime('%Y%m%d-%H%M%S')}")
+    out.mkdir(parents=True, exist_ok=True)
+    lats, losses = (QUICK_LATENCIES_MS, QUICK_LOSSES) if args.quick else (LATENCIES_MS, LOSSES)
+    tasks = tasks_for(lats, losses, args.lo, args.hi, tol, seed)
+    print(f"{len(tasks)} points ({base['name']}, [{args.lo:g}, {args.hi:g}] m/s to {tol:g} m/s, "
+          f"{args.jobs} job(s)) -> {out}", file=sys.stderr, flush=True)
+    t0 = time.perf_counter()
+
+    def progress(r: Row, done: int, total: int) -> None:
+        print(f"[{done}/{total}] {time.perf_counter() - t0:6.0f}s  scheme {r.scheme}  latency {r.latency_ms:g} ms  "
+              f"loss {r.loss * 100:g} %:  max safe {_fmt_speed(r)} m/s  mean accel at 8 m/s "
+              f"{r.mean_accel_at_8_mps2:.3f} m/s2{'' if r.safe_at_8 else ' (collided)'}  ({r.runs} runs, "
+              f"{r.wall_s:.0f}s)", file=sys.stderr, flush=True)
+
+    rows = sweep(base, tasks, args.jobs, progress)
+    wall = time.perf_counter() - t0
+    meta = {"scenario": base["name"], "seed": seed, "lo": args.lo, "hi": args.hi, "tol": tol, "jobs": args.jobs,
+            "runs": sum(r.runs for r in rows), "wall_s": wall}
+    write_csv(rows, out / "max_safe_speed.csv")
+    table = render_table(rows, meta)
+    (out / "table.md").write_text(table)
+    plot(rows, out / "max_safe_speed.png", meta)
+    print(table)
+    print(f"wrote {out / 'max_safe_speed.csv'}, {out / 'table.md'}, {out / 'max_safe_speed.png'} "
+          f"({wall:.0f} s)", file=sys.stderr)
+    return 0
 
 
 if __name__ == "__main__":
