@@ -140,7 +140,7 @@ def test_scheme2_stops_for_the_riskmap_on_its_own_route_where_scheme1_collides()
 
 
 def test_scheme3_follows_the_cloud_path_and_is_safe_where_scheme2_is_not():
-    speed = 12.0
+    speed = 11.0
     _, r2 = _run(2, speed)
     _, r3 = _run(3, speed)
     assert r2.vehicle("icv-1")["collided"] is True
