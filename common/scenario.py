@@ -25,7 +25,7 @@ from common.geometry import Polyline
 from common.messages import APPROACHES, MANEUVERS, OBJECT_CLASSES
 from common.sitemap import Site, SiteParams, arm_point, build_site
 
-BUILTIN = ("occluded-pedestrian",)
+BUILTIN = ("occluded-pedestrian", "occluded-pedestrian-safe-speed")
 
 
 @dataclass(frozen=True)
