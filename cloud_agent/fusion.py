@@ -92,14 +92,27 @@ def _mean(group: list[Track]) -> Track:
                  tuple(s for t in group for s in t.sources))
 
 
-def remove_egos(tracks: list[Track], egos: list[Track], gate_m: float = DEFAULT_EGO_GATE_M) -> tuple[list[Track], int]:
-    """Drop tracks that are an ICV itself; returns (hazards, how many were removed)."""
+def remove_egos(tracks: list[Track], egos: list[Track], gate_m: float = DEFAULT_EGO_GATE_M,
+                ages_s: list[float] | None = None) -> tuple[list[Track], int]:
+    """Drop tracks that are an ICV itself; returns (hazards, how many were removed).
+
+    Every vehicle-class track within ``gate_m`` of an ICV goes; beyond it, the one
+    nearest track within ``gate_m + 0.5 * speed * age`` goes too, where ``age`` is how
+    old the ICV's state was (over a slow link its speed may have changed since: without
+    this a late state leaves the ICV's own detection behind as a hazard in its path)."""
     out, removed = [], 0
     for t in tracks:
         if _GROUP.get(t.cls) == "veh" and any(math.hypot(t.x - e.x, t.y - e.y) <= gate_m for e in egos):
             removed += 1
         else:
             out.append(t)
+    for i, e in enumerate(egos):
+        grown = gate_m + 0.5 * e.speed * max(ages_s[i] if ages_s else 0.0, 0.0)
+        near = [(math.hypot(t.x - e.x, t.y - e.y), j) for j, t in enumerate(out) if _GROUP.get(t.cls) == "veh"]
+        near = [(d, j) for d, j in near if d <= grown]
+        if near:
+            out.pop(min(near)[1])
+            removed += 1
     return out, removed
 
 

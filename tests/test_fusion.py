@@ -216,3 +216,20 @@ def test_to_hazards_copies_every_field():
     assert truck.yaw_rad == pytest.approx(math.pi / 2)
     assert (truck.speed_mps, truck.length_m, truck.width_m, truck.cls) == (0.0, 10.0, 2.5, "truck")
     assert fusion.to_hazards([]) == []
+
+
+def _car(x: float, y: float, speed: float = 0.0, src: str = "rsu-1") -> fusion.Track:
+    return fusion.Track(x, y, 0.0, speed, 4.5, 1.8, "car", (src,))
+
+
+def test_ego_gate_grows_with_the_age_of_its_state():
+    """A state 0.5 s old at 8 m/s may be 2 m off: its own detection 4 m away still goes,
+    but only the nearest one; with a fresh state nothing beyond 2.5 m goes."""
+    ego = _car(0.0, 0.0, speed=8.0, src="icv-1")
+    own, other = _car(4.0, 0.0), _car(-4.2, 0.0)
+    kept, removed = fusion.remove_egos([own, other], [ego], 2.5, [0.5])  # gate 2.5 + 0.5 * 8 * 0.5 = 4.5 m
+    assert removed == 1 and kept == [other]
+    kept, removed = fusion.remove_egos([own, other], [ego], 2.5, [0.0])
+    assert removed == 0 and kept == [own, other]
+    kept, removed = fusion.remove_egos([_car(4.6, 0.0)], [ego], 2.5, [0.5])  # beyond 4.5 m: a hazard
+    assert removed == 0
