@@ -5,8 +5,11 @@ of a recorded run (tiled in time: the golden run of the tests, or ``--file``),
 then replayed at ``--rate`` through a real router process onto a subscriber in this
 process. Printed and written as JSON: the publish-side schedule error (actual
 publish minus schedule) p50/p99/max, the same at the subscriber (receive minus
-schedule, the router hop included), and the drift: the error's linear trend over
-the run [ms per minute] and its last tenth minus its first tenth.
+schedule, the router hop included), how many messages were more than 10 ms late,
+and the drift: the error's linear trend over the run [ms per minute] and its last
+tenth minus its first tenth. For scale, how late plain 5 ms sleeps wake up on the
+machine at the same time (a VM that stalls for 100 ms makes every message due in
+that time late, whatever the player does).
 """
 
 from __future__ import annotations
@@ -55,10 +58,24 @@ def tiled(src: str, out: str, duration_s: float) -> int:
 def _stats(ms: np.ndarray, t_s: np.ndarray) -> dict:
     tenth = max(1, len(ms) // 10)
     slope = float(np.polyfit(t_s, ms, 1)[0]) * 60.0 if len(ms) > 2 else 0.0
-    return {"n": int(len(ms)), "p50_ms": round(float(np.percentile(ms, 50)), 3),
+    return {"n": int(len(ms)), "late_over_10ms": int(np.sum(ms > 10.0)),
+            "p50_ms": round(float(np.percentile(ms, 50)), 3),
             "p99_ms": round(float(np.percentile(ms, 99)), 3), "max_ms": round(float(ms.max()), 3),
             "trend_ms_per_min": round(slope, 3), "last_minus_first_tenth_ms": round(float(ms[-tenth:].mean()
                                                                                              - ms[:tenth].mean()), 3)}
+
+
+def sleep_baseline(seconds: float = 5.0, period_s: float = 0.005) -> dict:
+    """How late plain 5 ms sleeps wake up on this machine right now: the floor under any schedule."""
+    over = []
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        t = time.monotonic_ns()
+        time.sleep(period_s)
+        over.append((time.monotonic_ns() - t) / 1e6 - period_s * 1e3)
+    a = np.asarray(over)
+    return {"n": len(a), "p50_ms": round(float(np.percentile(a, 50)), 3), "p99_ms": round(float(np.percentile(a, 99)), 3),
+            "max_ms": round(float(a.max()), 3)}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -93,16 +110,21 @@ def main(argv: list[str] | None = None) -> int:
             finally:
                 router.terminate()
                 router.wait(10)
+        result["sleep_baseline"] = sleep_baseline()
         result.update({"messages": n, "duration_s": args.duration, "rate": args.rate,
                        "cpus": os.cpu_count(), "load_1min": round(os.getloadavg()[0], 2)})
         Path(args.out).write_text(json.dumps(result, indent=2))
         pub, sub = result["publish"], result["receive"]
         print(f"replay of {n} messages over {args.duration:g} s at rate {args.rate:g} "
               f"(load {result['load_1min']} on {result['cpus']} CPUs)")
-        print(f"| side | n | p50 ms | p99 ms | max ms | trend ms/min | last-first tenth ms |\n|---|---|---|---|---|---|---|")
+        print("| side | n | late > 10 ms | p50 ms | p99 ms | max ms | trend ms/min | last-first tenth ms |\n"
+              "|---|---|---|---|---|---|---|---|")
         for name, st in (("publish", pub), ("receive", sub)):
-            print(f"| {name} | {st['n']} | {st['p50_ms']} | {st['p99_ms']} | {st['max_ms']} | "
+            print(f"| {name} | {st['n']} | {st['late_over_10ms']} | {st['p50_ms']} | {st['p99_ms']} | {st['max_ms']} | "
                   f"{st['trend_ms_per_min']} | {st['last_minus_first_tenth_ms']} |")
+        b = result["sleep_baseline"]
+        print(f"machine floor: a 5 ms sleep wakes late by p50 {b['p50_ms']} ms, p99 {b['p99_ms']} ms, "
+              f"max {b['max_ms']} ms")
         print(f"wrote {args.out}")
         return 0
 
