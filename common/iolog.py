@@ -11,7 +11,8 @@ payload). ``log_time`` is the runner's ``now`` [UTC ns] at that step (wall clock
 live, virtual in ``vrc sim``). Metadata record ``io``: role, id, site, ``t0_ns``,
 seed and the agent's arguments that decide what its core computes (``ARG_KEYS``)
 as JSON; the scenario file is attached as
-``scenario.toml``.
+``scenario.toml``. An existing file is not overwritten: the log goes to
+``<stem>.2<suffix>`` (then ``.3``, ...), so a restarted agent keeps both.
 """
 
 from __future__ import annotations
@@ -32,6 +33,8 @@ class IoLog:
 
     def __init__(self, path: str | os.PathLike, *, role: str, agent_id: str, site: str, t0_ns: int, seed: int,
                  args: dict[str, Any] | None = None, scenario_path: str | None = None):
+        path = free_path(path)
+        self.path = path
         kept = {k: v for k, v in (args or {}).items() if k in ARG_KEYS}
         meta = {"io": {"role": role, "id": agent_id, "site": site, "t0_ns": str(t0_ns), "seed": str(seed),
                        "args": json.dumps(kept, default=str, sort_keys=True)}}
@@ -53,6 +56,19 @@ class IoLog:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def free_path(path: str | os.PathLike) -> str:
+    """``path``, or ``<stem>.2<suffix>``, ``.3``, ... if it exists: a restarted agent
+    (``vrc launch --fault start:...``) keeps the log of the instance before it."""
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        return path
+    root, ext = os.path.splitext(path)
+    n = 2
+    while os.path.exists(f"{root}.{n}{ext}"):
+        n += 1
+    return f"{root}.{n}{ext}"
 
 
 def split_topic(topic: str) -> tuple[str, str]:

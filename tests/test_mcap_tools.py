@@ -429,3 +429,15 @@ def test_io_log_hook_records_what_the_core_saw(tmp_path):
     res = verify_mod.verify_cloud(path)
     assert res.identical and res.frames == counts["out/vrc/x1/cloud/risk"]
     assert read_attachments(path)["scenario.toml"] == Path(sc.source).read_bytes()
+
+
+def test_io_log_never_overwrites_an_earlier_instance(tmp_path):
+    from common.iolog import IoLog
+
+    paths = []
+    for _ in range(3):
+        with IoLog(tmp_path / "cloud.mcap", role="cloud", agent_id="cloud", site="x1", t0_ns=T0, seed=1) as log:
+            log("out", "vrc/x1/cloud/risk", b"\x80", T0)
+            paths.append(Path(log.path).name)
+    assert paths == ["cloud.mcap", "cloud.2.mcap", "cloud.3.mcap"]
+    assert all(topic_counts(tmp_path / p) == {"out/vrc/x1/cloud/risk": 1} for p in paths)

@@ -538,6 +538,12 @@ def render_report(s: dict) -> str:
         react = "; ".join(f"{veh}: " + (", ".join(f"{x['t_s']:.2f}s {x['mode']}" for x in modes) or "no mode change")
                           for veh, modes in f["vehicle_modes_after"].items())
         lines.append(f"fault: {f['fault']} -> {f['target']} at t={f['applied_t_s']:.2f}s; {react}")
+    crit = s.get("critical") or {}
+    if crit.get("png"):
+        lines.append(f"picture of the most critical moment (t={crit['t_s']:.2f}s of the recording, risk "
+                     f"{crit['risk_near_icv']:.2f} near an ICV): {crit['png']}")
+    elif crit.get("error"):
+        lines.append(f"no critical.png: {crit['error']}")
     lines.append("result: " + ("ok" if s["ok"] else "FAILED: " + "; ".join(s["failures"])))
     return "\n".join(lines)
 
