@@ -116,3 +116,54 @@ def test_replay_puts_exactly_the_recording_back_on_the_wire(procs, router, tmp_p
     res = procs.run("replay", str(TRAFFIC), "--connect", router, "--topics", "vrc/*/cloud/**", "--start", "1s",
                     "--end", "2s", "--json", "--no-keys", "--wait-subscribers", "0")
     assert res.returncode == 0 and json.loads(res.stdout)["published"] == dict(want)
+
+
+def test_replay_pauses_steps_and_quits_from_the_keyboard(router, tmp_path):
+    """On a terminal (a pty here): space pauses, s publishes one message, q quits with the counts."""
+    import os
+    import pty
+    import re
+    import select
+    import subprocess
+    import sys
+
+    from tests.conftest import REPO
+
+    master, slave = pty.openpty()
+    proc = subprocess.Popen([sys.executable, "-m", "vrc.cli", "replay", str(TRAFFIC), "--connect", router,
+                             "--rate", "0.5", "--wait-subscribers", "0", "--json"], stdin=slave, stderr=slave,
+                            stdout=subprocess.PIPE, cwd=REPO, start_new_session=True)
+    os.close(slave)
+    seen = b""
+
+    def read_until(needle: bytes, timeout: float) -> None:
+        nonlocal seen
+        deadline = time.monotonic() + timeout
+        while needle not in seen:
+            left = deadline - time.monotonic()
+            assert left > 0, f"no {needle!r} on the terminal; it showed {seen[-300:]!r}"
+            if select.select([master], [], [], min(left, 0.2))[0]:
+                try:
+                    seen += os.read(master, 4096)
+                except OSError:
+                    break
+
+    try:
+        read_until(b"space: pause", 60)  # playing, progress line shown
+        os.write(master, b" ")
+        read_until(b"paused (space: resume, s: step)", 30)
+        paused_at = int(re.findall(rb"(\d+) msgs  paused", seen)[-1])
+        for k in (1, 2):  # each s publishes exactly one more message, and it stays paused
+            seen = b""
+            os.write(master, b"s")
+            read_until(b"%d msgs  paused" % (paused_at + k), 30)
+        os.write(master, b"q")
+        out, _ = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5)
+        os.close(master)
+    summary = json.loads(out)
+    assert proc.returncode == 130 and summary["interrupted"]
+    assert 0 < summary["messages"] < sum(topic_counts(TRAFFIC).values())

@@ -201,12 +201,16 @@ class Player:
         self.stats = PlayStats()
         self.base_ns: int | None = None  # the schedule's origin [monotonic ns] (pauses move it)
 
-    def _wait_until(self, target_ns: int) -> None:
+    def _wait_until(self, target_ns: int) -> bool:
+        """Sleep until ``target_ns``: True when it is reached, False when paused or stopped first."""
         while not self.stop.is_set():
+            if self.paused.is_set():
+                return False
             d = target_ns - self.now_ns()
             if d <= 0:
-                return
+                return True
             self.sleep(min(d / 1e9, 0.05))
+        return False
 
     def play(self, messages: Iterator[LoggedMessage]) -> None:
         """One pass over ``messages``."""
@@ -220,18 +224,23 @@ class Player:
                 shift = self.wall_ns() - m.log_time_ns
                 self.base_ns = base
             target = base + int((m.log_time_ns - first) / self.rate)
-            if self.paused.is_set():
-                held = self.now_ns()
-                while self.paused.is_set() and not self.stop.is_set() and not self.step_once.is_set():
-                    self.sleep(0.05)
-                self.step_once.clear()
-                base += self.now_ns() - held  # the pause does not count
-                target = base + int((m.log_time_ns - first) / self.rate)
-                if self.paused.is_set():  # a step: this message now, the schedule moves along
-                    base -= max(0, target - self.now_ns())
-                    target = min(target, self.now_ns())
+            while not self.stop.is_set():
+                if self.paused.is_set():  # takes effect at once, also while waiting for this message
+                    held = self.now_ns()
+                    while self.paused.is_set() and not self.stop.is_set() and not self.step_once.is_set():
+                        self.sleep(0.05)
+                    stepped = self.step_once.is_set()
+                    self.step_once.clear()
+                    base += self.now_ns() - held  # the pause does not count
+                    target = base + int((m.log_time_ns - first) / self.rate)
+                    if stepped and self.paused.is_set():  # a step: this message now, the schedule moves along
+                        base -= max(0, target - self.now_ns())
+                        target = min(target, self.now_ns())
+                        break
+                    continue
+                if self._wait_until(target):
+                    break
             self.base_ns = base
-            self._wait_until(target)
             if self.stop.is_set():
                 break
             payload = restamp(m.payload, shift) if self.do_restamp else m.payload
@@ -251,6 +260,7 @@ class Terminal:
         self.player, self.total_ns, self.enabled = player, total_ns, enabled
         self._old = None
         self._last = 0.0
+        self._state = (0, 0)
 
     def __enter__(self) -> Terminal:
         if self.enabled and sys.stdin.isatty():
@@ -273,16 +283,22 @@ class Terminal:
                     self.player.paused.clear()
                 else:
                     self.player.paused.set()
+                self._draw(force=True)
             elif ch in (b"s", b"S") and self.player.paused.is_set():
                 self.player.step_once.set()
 
     def progress(self, played_ns: int, n: int, _unused: int) -> None:
+        self._state = (played_ns, n)
+        self._draw(force=self.player.paused.is_set())  # while paused every step shows
+
+    def _draw(self, force: bool = False) -> None:
         if not self.enabled:
             return
         now = time.monotonic()
-        if now - self._last < 0.2:
+        if not force and now - self._last < 0.2:
             return
         self._last = now
+        played_ns, n = self._state
         total = self.total_ns or 0
         frac = min(1.0, played_ns / total) if total > 0 else 0.0
         bar = "#" * int(frac * 30)
