@@ -441,3 +441,16 @@ def test_io_log_never_overwrites_an_earlier_instance(tmp_path):
             paths.append(Path(log.path).name)
     assert paths == ["cloud.mcap", "cloud.2.mcap", "cloud.3.mcap"]
     assert all(topic_counts(tmp_path / p) == {"out/vrc/x1/cloud/risk": 1} for p in paths)
+
+
+def test_info_reads_the_splits_of_a_rotated_recording_as_one(tmp_path):
+    log = RotatingMcapLog(tmp_path / "rot.mcap", max_duration_s=1.0)
+    for s in list(range(5)) + list(range(7, 30)):  # 5 and 6 lost, across a split
+        log.write("vrc/x1/veh/icv-1/state", state(s), log_time_ns=T0 + s * 100_000_000)
+    log.close()
+    assert len(log.paths) == 3
+    code, out = run_main(info_mod.main, [*log.paths, "--json"])
+    inf = json.loads(out)
+    t = inf["topics"]["vrc/x1/veh/icv-1/state"]
+    assert code == 0 and t["count"] == 28 and t["seq"]["gap_ranges"] == [["icv-1", 5, 6]]
+    assert inf["path"] == log.paths and inf["chunks"] >= 3

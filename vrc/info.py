@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from common.agentmain import ArgParser, guard
+from common.errors import ConfigError
 from common.keys import schema_for_key
 from common.mcaplog import SeqTracker, file_summary, message_header, read_messages, read_metadata
 from common.messages import VehicleState
@@ -47,11 +48,21 @@ def _t0_ns(meta: dict[str, dict[str, str]]) -> int | None:
     return None
 
 
-def file_info(path: str | os.PathLike) -> dict[str, Any]:
-    """Everything ``vrc info`` shows, as plain JSON-able data."""
-    path = os.fspath(path)
-    meta = read_metadata(path)
-    fs = file_summary(path)
+def file_info(path: str | os.PathLike | list) -> dict[str, Any]:
+    """Everything ``vrc info`` shows, as plain JSON-able data. A list of paths (the
+    splits of a rotated recording, in order) is summarised as one recording."""
+    paths = [os.fspath(p) for p in path] if isinstance(path, list | tuple) else [os.fspath(path)]
+    if not paths:
+        raise ConfigError("no file given")
+    meta: dict[str, dict[str, str]] = {}
+    fs = {"chunks": 0, "compression": [], "attachments": []}
+    for p in paths:
+        for name, rec in read_metadata(p).items():
+            meta.setdefault(name, {}).update(rec)
+        one = file_summary(p)
+        fs["chunks"] += one["chunks"]
+        fs["compression"] = sorted(set(fs["compression"]) | set(one["compression"]))
+        fs["attachments"] += [a for a in one["attachments"] if a not in fs["attachments"]]
     topics: dict[str, dict[str, Any]] = {}
     latency: dict[str, list[float]] = {}
     seqs = SeqTracker()
@@ -59,7 +70,7 @@ def file_info(path: str | os.PathLike) -> dict[str, Any]:
     last_mode: dict[str, str] = {}
     first_ns = last_ns = None
     n = 0
-    for m in read_messages(path):
+    for m in (m for p in paths for m in read_messages(p)):
         n += 1
         first_ns = m.log_time_ns if first_ns is None else first_ns
         last_ns = m.log_time_ns
@@ -96,8 +107,8 @@ def file_info(path: str | os.PathLike) -> dict[str, Any]:
         for entry in timeline:
             entry["t_s"] = round((entry["stamp_ns"] - origin) / 1e9, 3)
     return {
-        "path": path,
-        "file_bytes": os.path.getsize(path),
+        "path": paths[0] if len(paths) == 1 else paths,
+        "file_bytes": sum(os.path.getsize(p) for p in paths),
         "messages": n,
         "start_ns": first_ns,
         "end_ns": last_ns,
@@ -115,7 +126,8 @@ def file_info(path: str | os.PathLike) -> dict[str, Any]:
 
 def render_table(info: dict[str, Any]) -> str:
     """The readable report."""
-    lines = [f"file: {info['path']}  {info['file_bytes'] / 1e6:.2f} MB  {info['messages']} messages  "
+    where = info["path"] if isinstance(info["path"], str) else f"{len(info['path'])} files ({info['path'][0]} ...)"
+    lines = [f"file: {where}  {info['file_bytes'] / 1e6:.2f} MB  {info['messages']} messages  "
              f"{info['duration_s']:.2f} s  {info['chunks']} chunks ({', '.join(info['compression']) or '-'})"]
     if info["attachments"]:
         lines.append(f"attachments: {', '.join(info['attachments'])}")
@@ -157,12 +169,12 @@ def main(argv: list[str] | None = None) -> int:
     p = ArgParser(prog="vrc info", description="Summarise an MCAP recording: per topic count, rate, seq gaps, "
                   "stamp-to-log latency and size; the vehicles' mode timeline; the file's metadata.",
                   formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("file", help="the MCAP file")
+    p.add_argument("file", nargs="+", help="the MCAP file (or the splits of one rotated recording, in order)")
     p.add_argument("--json", action="store_true", help="print JSON instead of the table")
     args = p.parse_args(argv)
 
     def body() -> int:
-        info = file_info(args.file)
+        info = file_info(args.file if len(args.file) > 1 else args.file[0])
         _print(json.dumps(info, indent=2) if args.json else render_table(info))
         return 0
 
