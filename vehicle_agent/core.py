@@ -45,6 +45,7 @@ from common.scenario import ActorState, Scenario
 from common.sensing import SensorSpec, sense
 from vehicle_agent.dynamics import BicycleState, pure_pursuit, step
 from vehicle_agent.modes import ModeConfig, ModeMachine
+from vehicle_agent.timing import PathTiming
 
 MATERIALISED_GRACE_S = 1.0  # a moving object's risk stays this long past its ETA
 SCHEMES = (1, 2, 3)  # onboard only; + RiskMap; + RiskMap and path (the paper's three)
@@ -124,6 +125,7 @@ class VehicleCore:
         self.min_gap: dict[str, float] = {}
         self.collisions: dict[str, float] = {}  # actor -> first scenario time of contact
         self.rejected_stale = 0
+        self.timing = PathTiming()
         self.rejected_layout = 0
         self.max_decel = 0.0
         self.decel_sum = 0.0
@@ -149,6 +151,7 @@ class VehicleCore:
             if len(pts) < 2:
                 return
             self.path_msg, self.path_line = msg, Polyline(pts)
+            self.timing.add(msg, now_ns)
         elif isinstance(msg, RiskMap):
             if msg.layout_id != self.layout_id or len(msg.risk) != len(self.anchors):
                 self.rejected_layout += 1
@@ -344,5 +347,6 @@ class VehicleCore:
             "mean_decel_mps2": round(self.decel_sum / self.decel_n, 3) if self.decel_n else 0.0,
             "rejected_stale": self.rejected_stale,
             "rejected_layout": self.rejected_layout,
+            "path_timing": self.timing.summary(),
         }
 

@@ -52,7 +52,7 @@ def run_virtual(sc: Scenario, *, links: dict[str, LinkSpec] | None = None, seed:
 
     for rsu in sc.rsus:
         add(RoadsideCore(sc, rsu.id, T0_NS, seed))
-    cloud = add(CloudCore(sc))
+    cloud = add(CloudCore(sc, t0_ns=T0_NS))
     for icv in sc.icvs:
         add(VehicleCore(sc, icv.id, T0_NS, vcfg, seed=seed))
     end_ns = T0_NS + int((duration_s if duration_s is not None else sc.duration_s) * 1e9)
