@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import bisect
 import math
-import os
 import sys
 from dataclasses import dataclass, field
 
