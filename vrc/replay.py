@@ -418,7 +418,10 @@ def main(argv: list[str] | None = None) -> int:
             for s, h in handlers.items():
                 signal.signal(s, h)
         summary = player.stats.summary()
-        print(json.dumps(summary, indent=2) if args.json else render(summary))
+        try:
+            print(json.dumps(summary, indent=2) if args.json else render(summary))
+        except BrokenPipeError:  # piped into head: the counts were not wanted in full
+            sys.stderr.close()
         return 130 if summary["interrupted"] and args.loop != 0 else 0
 
     return guard(body)
