@@ -14,6 +14,7 @@ Callbacks get ``(key: str, payload: bytes)``; liveliness watchers get
 from __future__ import annotations
 
 import json
+import os
 import threading
 from collections.abc import Callable
 from typing import Protocol
@@ -27,6 +28,9 @@ AliveCallback = Callable[[str, bool], None]
 Handler = Callable[[str], "bytes | None"]
 
 DEFAULT_PORT = 7447
+# a zenoh config file every client session starts from when no file is given (the secure
+# profile's credentials: ``vrc launch --secure`` sets it per child process)
+CONFIG_ENV = "VRC_ZENOH_CONFIG"
 
 
 class Closeable(Protocol):
@@ -55,7 +59,9 @@ def check_endpoint(ep: str) -> str:
 def client_config(connect: list[str], *, mode: str = "client", listen: list[str] | None = None,
                   config_file: str | None = None, retry_ms: tuple[int, int] = (100, 500)) -> zenoh.Config:
     """A zenoh config for an agent: connect to routers, no multicast scouting, and
-    keep retrying (an agent may start before its router)."""
+    keep retrying (an agent may start before its router). Without ``config_file`` the
+    file named by ``$VRC_ZENOH_CONFIG`` (TLS certificates, user/password) is the base."""
+    config_file = config_file or os.environ.get(CONFIG_ENV) or None
     try:
         conf = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
     except Exception as exc:
@@ -69,6 +75,15 @@ def client_config(connect: list[str], *, mode: str = "client", listen: list[str]
         conf.insert_json5("listen/endpoints", json.dumps([check_endpoint(e) for e in listen]))
     conf.insert_json5("scouting/multicast/enabled", "false")
     return conf
+
+
+def authenticated(conf: zenoh.Config) -> bool:
+    """Whether a session config carries credentials (a client certificate or a user)."""
+    try:
+        return conf.get_json("transport/link/tls/enable_mtls") == "true" or \
+            conf.get_json("transport/auth/usrpwd/user") not in ("null", '""')
+    except Exception:
+        return False
 
 
 class _Handle:
@@ -96,6 +111,10 @@ class ZenohBus:
             raise BusError(f"cannot open zenoh session: {exc}") from exc
         self._pubs: dict[str, zenoh.Publisher] = {}
         self._lock = threading.Lock()
+        # an authenticated session (mutual TLS or user/password) puts without declared publishers:
+        # a zenoh 1.10 router's access control lets only the first put of a declared publisher
+        # through (its later puts are judged by a cached key prefix and dropped without a word)
+        self.declare_publishers = not authenticated(conf)
         self._closed = False
 
     @classmethod
@@ -103,6 +122,9 @@ class ZenohBus:
         return cls(client_config(endpoints, **kw))
 
     def publish(self, key: str, payload: bytes) -> None:
+        if not self.declare_publishers:
+            self.session.put(key, payload)
+            return
         with self._lock:
             pub = self._pubs.get(key)
             if pub is None:

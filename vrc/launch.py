@@ -44,7 +44,7 @@ from pathlib import Path
 from cloud_agent.core import CloudConfig
 from common import keys
 from common.agentmain import ArgParser, guard
-from common.bus import ZenohBus, client_config
+from common.bus import CONFIG_ENV, ZenohBus, client_config
 from common.errors import ConfigError, VrcError
 from common.link import parse_duration_ns, resolve_links
 from common.mcaplog import topic_counts
@@ -74,6 +74,7 @@ class Child:
     instance: int = 0
     events: list[str] = field(default_factory=list)
     exit_codes: list[int] = field(default_factory=list)
+    env_extra: dict = field(default_factory=dict)  # e.g. the secure profile's credentials
 
     def summary_path(self, instance: int) -> Path | None:
         if self.summary_dir is None:
@@ -92,7 +93,7 @@ class Child:
             argv += ["--summary", str(summ)]
         self.log_fh = open(self.log_path, "ab")
         self.proc = subprocess.Popen(argv, stdout=self.log_fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                     env=env, start_new_session=True)
+                                     env={**env, **self.env_extra}, start_new_session=True)
         self.expected_exit = False
         self.exit_code = None
 
@@ -173,6 +174,10 @@ def build_parser() -> ArgParser:
     p.add_argument("--log-io", action="store_true",
                    help="every agent also logs what it received and sent to io/<agent>-<id>.mcap (for vrc replay --verify)")
     p.add_argument("--quiet", action="store_true", help="print only the run folder")
+    p.add_argument("--secure", nargs="?", const="mtls", default=None, choices=["mtls", "usrpwd"],
+                   help="the secure profile: TLS links, a certificate per agent (CN = its id; or user/password "
+                        "with 'usrpwd') and router access control by role, default deny; everything is made "
+                        "into the run folder's secure/")
     return p
 
 
@@ -189,7 +194,9 @@ class Launch:
         VehicleConfig.from_dict(self.sc.vehicle)
         self.faults = sorted((parse_fault(f) for f in args.fault), key=lambda f: f.at_s)
         self.port = args.port or free_port()
-        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.secure = getattr(args, "secure", None)
+        self.endpoint = f"{'tls' if self.secure else 'tcp'}/127.0.0.1:{self.port}"
+        self.profile: dict[str, Path] = {}  # secure profile: name -> zenoh config file
         stamp = time.strftime("%Y%m%d-%H%M%S")
         self.out = Path(args.out or f"runs/{self.sc.name}-{stamp}")
         self.children: list[Child] = []
@@ -210,8 +217,17 @@ class Launch:
     def _child(self, role: str, agent_id: str, sub: list[str], summary: bool = True) -> Child:
         c = Child(f"{role}/{agent_id}", role, agent_id, [sys.executable, "-m", "vrc.cli", *sub],
                   self.out / "logs" / f"{role}-{agent_id}.log", self.out / "agents" if summary else None)
+        if role != "router" and agent_id in self.profile:
+            c.env_extra[CONFIG_ENV] = str(self.profile[agent_id])
         self.children.append(c)
         return c
+
+    def _make_profile(self) -> None:
+        """Certificates, the router's access control and a client config per agent, in the run folder."""
+        from vrc.secure import make_profile, principals_of
+
+        who = principals_of(self.sc)
+        self.profile = make_profile(self.out / "secure", self.sc.site_id, who, self.endpoint, self.secure)
 
     def _agent_argv(self, sub: str, agent_id: str, t0_ns: int) -> list[str]:
         argv = [sub, "--id", agent_id, "--scenario", self.sc.source, "--connect", self.endpoint,
@@ -300,13 +316,16 @@ class Launch:
         handlers = {s: signal.signal(s, lambda *_: self.stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
         t_start = time.monotonic()
         try:
-            router = self._child("router", "router", ["router", "--listen", self.endpoint,
+            if self.secure:
+                self._make_profile()
+            router_conf = ["--config", str(self.profile["router"])] if self.secure else []
+            router = self._child("router", "router", ["router", "--listen", self.endpoint, *router_conf,
                                                       "--ready-file", str(self.out / "logs" / "router.ready")], summary=False)
             router.start(self.env)
             if not self._wait_file(self.out / "logs" / "router.ready", router, 20.0):
                 self.failures.append("router did not start (see logs/router-router.log)")
                 return self._finish(t_start)
-            with ZenohBus(client_config([self.endpoint])) as bus:
+            with ZenohBus(client_config([self.endpoint], config_file=str(self.profile.get("launcher", "")) or None)) as bus:
                 watch = bus.watch_alive("vrc/**", self._on_alive)
                 rec_health = bus.subscribe(keys.health(self.sc.site_id, "recorder", "recorder"), self._on_rec_health)
                 try:

@@ -1,0 +1,206 @@
+"""The secure deployment profile: mutual TLS (or user/password over TLS) and router
+access control by role, default deny.
+
+Who may do what (``S`` = the site, the name is the certificate's CN or the user name):
+
+==============  =============================================  ==========================================
+role (name)     may publish (put) / declare                    may receive
+==============  =============================================  ==========================================
+roadside <id>   ``vrc/S/rsu/<id>/**``, its Health, its token   VehicleStates ``vrc/S/veh/*/state``
+vehicle <id>    ``vrc/S/veh/<id>/state``, ``.../intent``,      the RiskMap ``vrc/S/cloud/risk`` and its
+                its Health, its token                          own path ``vrc/S/veh/<id>/path``
+cloud <id>      ``vrc/S/cloud/risk``, ``vrc/S/veh/*/path``,    detections, states, intents, roadside
+                answers ``vrc/S/map``, its Health, its token   presence ``vrc/S/alive/rsu/*``
+recorder <id>   nothing but its own Health and token           everything under ``vrc/S/**``, the map
+launcher        nothing                                        Health of the site, presence (to supervise)
+==============  =============================================  ==========================================
+
+Everything else is denied by the router, which drops a forbidden put without telling
+the sender (ZENOH.md). :func:`make_profile` writes the certificates (with
+``deploy/secure/make-certs.sh``), the router's config and one client config per
+agent into a folder; ``vrc launch --secure`` calls it for every run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import secrets
+import sys
+import shutil
+import subprocess
+from dataclasses import dataclass
+from pathlib import Path
+
+from common.errors import ConfigError
+from common.keys import check_id
+
+SCRIPT = Path(__file__).resolve().parents[1] / "deploy" / "secure" / "make-certs.sh"
+MODES = ("mtls", "usrpwd")
+
+_PUT = ["put", "delete"]
+
+
+@dataclass(frozen=True)
+class Principal:
+    role: str  # rsu, veh, cloud, recorder, launcher
+    name: str  # certificate CN / user name = agent id
+
+
+def _rule(rid: str, messages: list[str], flows: list[str], key_exprs: list[str]) -> dict:
+    return {"id": rid, "messages": messages, "flows": flows, "permission": "allow", "key_exprs": key_exprs}
+
+
+def rules_for(p: Principal, site: str) -> list[dict]:
+    """The allow rules of one principal (ingress = what it sends, egress = what it gets)."""
+    v = f"vrc/{site}"
+    own_health = [f"{v}/health/{p.role}/{p.name}"]
+    token = _rule("token", ["liveliness_token"], ["ingress"], [f"{v}/alive/{p.role}/{p.name}"])
+
+    def sub(keys_: list[str]) -> list[dict]:  # subscribing: the declaration in, the samples out
+        return [_rule("sub", ["declare_subscriber"], ["ingress"], keys_),
+                _rule("sub_data", ["put", "delete"], ["egress"], keys_)]
+
+    def pub(keys_: list[str]) -> dict:
+        return _rule("pub", _PUT, ["ingress"], keys_)
+
+    def watch(keys_: list[str]) -> list[dict]:  # liveliness subscriber with history
+        return [_rule("watch", ["declare_liveliness_subscriber", "liveliness_query"], ["ingress"], keys_),
+                _rule("watch_data", ["liveliness_token", "reply"], ["egress"], keys_)]
+
+    if p.role == "rsu":
+        out = [pub([f"{v}/rsu/{p.name}/**"] + own_health), token, *sub([f"{v}/veh/*/state"])]
+    elif p.role == "veh":
+        out = [pub([f"{v}/veh/{p.name}/state", f"{v}/veh/{p.name}/intent"] + own_health), token,
+               *sub([f"{v}/cloud/risk", f"{v}/veh/{p.name}/path"])]
+    elif p.role == "cloud":
+        out = [pub([f"{v}/cloud/risk", f"{v}/veh/*/path"] + own_health), token,
+               _rule("serve", ["declare_queryable", "reply"], ["ingress"], [f"{v}/map"]),
+               _rule("serve_q", ["query"], ["egress"], [f"{v}/map"]),
+               *sub([f"{v}/rsu/*/objects", f"{v}/veh/*/state", f"{v}/veh/*/intent"]), *watch([f"{v}/alive/rsu/*"])]
+    elif p.role == "recorder":
+        out = [pub(own_health), token, *sub([f"{v}/**"]),
+               _rule("map", ["query"], ["ingress"], [f"{v}/map"]), _rule("map_r", ["reply"], ["egress"], [f"{v}/map"])]
+    elif p.role == "launcher":
+        out = [*sub([f"{v}/health/**"]), *watch(["vrc/**"])]  # presence of everything, nothing else
+    else:
+        raise ConfigError(f"no access rules for role {p.role!r}")
+    for i, r in enumerate(out):
+        r["id"] = f"{p.role}.{p.name}.{r['id']}.{i}"
+    return out
+
+
+def access_control(principals: list[Principal], site: str, mode: str = "mtls") -> dict:
+    """The router's ``access_control`` section: default deny, a policy per principal."""
+    rules, subjects, policies = [], [], []
+    for p in principals:
+        rs = rules_for(p, site)
+        rules += rs
+        sid = f"subject.{p.role}.{p.name}"
+        subjects.append({"id": sid, ("cert_common_names" if mode == "mtls" else "usernames"): [p.name]})
+        policies.append({"id": f"policy.{p.role}.{p.name}", "rules": [r["id"] for r in rs], "subjects": [sid]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
+
+
+def make_certs(folder: Path, names: list[str], host: str = "127.0.0.1") -> None:
+    if shutil.which("openssl") is None:
+        raise ConfigError("--secure needs openssl on the PATH to make the certificates")
+    if not SCRIPT.exists():
+        raise ConfigError(f"--secure: the certificate script {SCRIPT.name} is missing from deploy/secure")
+    res = subprocess.run(["bash", str(SCRIPT), str(folder), host, *names], capture_output=True, text=True)
+    if res.returncode != 0:
+        raise ConfigError(f"making certificates failed: {res.stderr.strip() or res.stdout.strip()}")
+
+
+def router_config(folder: Path, listen: str, principals: list[Principal], site: str, mode: str) -> dict:
+    tls = {"root_ca_certificate": str(folder / "ca.pem"), "listen_certificate": str(folder / "router.pem"),
+           "listen_private_key": str(folder / "router.key"), "enable_mtls": mode == "mtls"}
+    conf = {"mode": "router", "listen": {"endpoints": [listen]},
+            "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+            "transport": {"link": {"tls": tls}},
+            "access_control": access_control(principals, site, mode)}
+    if mode == "usrpwd":
+        conf["transport"]["auth"] = {"usrpwd": {"dictionary_file": str(folder / "users.txt")}}
+    return conf
+
+
+def client_config(folder: Path, name: str, mode: str) -> dict:
+    tls = {"root_ca_certificate": str(folder / "ca.pem"), "verify_name_on_connect": True}
+    if mode == "mtls":
+        tls.update(enable_mtls=True, connect_certificate=str(folder / f"{name}.pem"),
+                   connect_private_key=str(folder / f"{name}.key"))
+    conf: dict = {"transport": {"link": {"tls": tls}}}
+    if mode == "usrpwd":
+        password = (folder / "passwords" / name).read_text().strip()
+        conf["transport"]["auth"] = {"usrpwd": {"user": name, "password": password}}
+    return conf
+
+
+def make_profile(folder: Path, site: str, principals: list[Principal], listen: str, mode: str = "mtls",
+                 host: str = "127.0.0.1") -> dict[str, Path]:
+    """Certificates and configs in ``folder``: ``router.json5`` and ``<name>.json5`` per
+    principal (returned by name, plus ``"router"``). ``host`` is the router's address as
+    the agents dial it (the SAN of its certificate)."""
+    if mode not in MODES:
+        raise ConfigError(f"secure mode {mode!r} is not one of {', '.join(MODES)}")
+    for p in principals:
+        check_id(p.name, f"{p.role} name")
+    folder.mkdir(parents=True, exist_ok=True)
+    make_certs(folder, [p.name for p in principals] if mode == "mtls" else [], host)
+    if mode == "usrpwd":
+        (folder / "passwords").mkdir(mode=0o700, exist_ok=True)
+        lines = []
+        for p in principals:
+            pw = folder / "passwords" / p.name
+            if not pw.exists():
+                pw.write_text(secrets.token_urlsafe(18))
+                pw.chmod(0o600)
+            lines.append(f"{p.name}:{pw.read_text().strip()}")
+        users = folder / "users.txt"
+        users.write_text("\n".join(lines) + "\n")
+        users.chmod(0o600)
+    out = {"router": folder / "router.json5"}
+    out["router"].write_text(json.dumps(router_config(folder, listen, principals, site, mode), indent=1))
+    for p in principals:
+        path = folder / f"{p.name}.json5"
+        path.write_text(json.dumps(client_config(folder, p.name, mode), indent=1))
+        out[p.name] = path
+    return out
+
+
+def principals_of(scenario) -> list[Principal]:
+    """Every agent of a scenario, plus the recorder and the launcher."""
+    who = [Principal("rsu", r.id) for r in scenario.rsus] + [Principal("cloud", "cloud")]
+    who += [Principal("veh", v.id) for v in scenario.icvs]
+    return who + [Principal("recorder", "recorder"), Principal("launcher", "launcher")]
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m vrc.secure OUT``: the secure profile of a scenario, for agents on several hosts."""
+    from common.agentmain import ArgParser, guard
+    from common.scenario import load_scenario
+
+    p = ArgParser(prog="python -m vrc.secure", description="Make the secure profile of a scenario: a CA, the "
+                  "router's certificate and one per agent (CN = agent id), the router's config with access "
+                  "control by role (default deny) and one client config per agent.",
+                  formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("out", help="folder for certificates and configs (keep ca.key and the router's files private)")
+    p.add_argument("--scenario", default="occluded-pedestrian", help="scenario file or built-in name")
+    p.add_argument("--host", default="127.0.0.1", help="the router's address as agents dial it (certificate SAN)")
+    p.add_argument("--listen", default="tls/0.0.0.0:7447", help="the router's listen endpoint")
+    p.add_argument("--mode", choices=MODES, default="mtls", help="client certificates, or user/password over TLS")
+    args = p.parse_args(argv)
+
+    def body() -> int:
+        sc = load_scenario(args.scenario)
+        files = make_profile(Path(args.out), sc.site_id, principals_of(sc), args.listen, args.mode, args.host)
+        print(f"router: vrc router --config {files.pop('router')}")
+        for name, path in files.items():
+            print(f"{name}: --zenoh-config {path} --connect tls/{args.host}:{args.listen.rsplit(':', 1)[-1]}")
+        return 0
+
+    return guard(body)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
