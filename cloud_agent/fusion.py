@@ -62,7 +62,40 @@ def vehicle_at(frame: LocalFrame, st: VehicleState, now_ns: int) -> Track:
 
 
 def associate(tracks: list[Track], gate_m: float = DEFAULT_GATE_M) -> list[Track]:
-    """Greedy nearest-neighbour merge of detections from different sources."""
+    """Greedy nearest-neighbour merge of detections from different sources.
+
+    Tracks are taken in source order; each joins the nearest group (measured to the
+    group's first track, ties to the later group) within ``gate_m`` of a compatible
+    class that holds none of its sources, else starts a group. Candidate groups come
+    from a grid of ``gate_m`` cells (O(n) instead of O(n^2); the same result as the
+    scan over every group, see ``associate_bruteforce``)."""
+    if not tracks:
+        return []
+    cell = max(gate_m, 1e-6)
+    grid: dict[tuple[int, int], list[int]] = {}
+    merged: list[list[Track]] = []
+    for t in sorted(tracks, key=lambda t: t.sources):
+        cx, cy = math.floor(t.x / cell), math.floor(t.y / cell)
+        cands = sorted(i for dx in (-1, 0, 1) for dy in (-1, 0, 1) for i in grid.get((cx + dx, cy + dy), ()))
+        best, best_d = None, gate_m
+        for i in cands:
+            group = merged[i]
+            g = group[0]
+            if _GROUP.get(g.cls) != _GROUP.get(t.cls) or any(s in t.sources for m in group for s in m.sources):
+                continue
+            d = math.hypot(g.x - t.x, g.y - t.y)
+            if d <= best_d:
+                best, best_d = group, d
+        if best is None:
+            grid.setdefault((cx, cy), []).append(len(merged))
+            merged.append([t])
+        else:
+            best.append(t)
+    return [_mean(g) for g in merged]
+
+
+def associate_bruteforce(tracks: list[Track], gate_m: float = DEFAULT_GATE_M) -> list[Track]:
+    """The reference: every group scanned for every track (O(n^2))."""
     merged: list[list[Track]] = []
     for t in sorted(tracks, key=lambda t: t.sources):
         best, best_d = None, gate_m

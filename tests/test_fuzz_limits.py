@@ -155,3 +155,24 @@ def test_too_many_sources_are_refused():
         bus.publish(keys.veh_intent(SITE, f"v{i}"), Intention(approach="W", maneuver="left", stamp_ns=T0).encode())
     runner.step()
     assert runner.rejected == {"malformed": 5, "too_many_sources": 2} and len(core.intents) == 3
+
+
+# --------------------------------------------------------------------------- association under load
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+from cloud_agent.fusion import Track, associate, associate_bruteforce  # noqa: E402
+
+_track = st.builds(lambda x, y, cls, src: Track(x, y, 0.0, 1.0, 1.0, 1.0, cls, (src,)),
+                   st.floats(-10, 10), st.floats(-10, 10), st.sampled_from(["car", "pedestrian", "truck"]),
+                   st.sampled_from(["rsu-1", "rsu-2", "rsu-3"]))
+
+
+@settings(max_examples=400, deadline=None, database=None)
+@given(st.lists(_track, max_size=40), st.sampled_from([0.5, 2.0, 3.0]))
+def test_grid_association_equals_the_full_scan(tracks, gate):
+    """The grid-indexed association (O(n), for 8 x 200 detections a frame) gives exactly the scan's result,
+    also on cell borders and ties (positions on a 0.5 m lattice make both common)."""
+    snapped = [Track(round(t.x * 2) / 2, round(t.y * 2) / 2, *list(t.__dict__.values())[2:]) for t in tracks[::2]]
+    tracks = tracks[1::2] + snapped
+    assert associate(tracks, gate) == associate_bruteforce(tracks, gate)

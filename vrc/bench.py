@@ -2,6 +2,7 @@
 
     vrc bench bus        our bus against raw zenoh-python, one hop through the router
     vrc bench e2e        detection-to-vehicle latency, the cloud periodic and event-driven
+    vrc bench load       one cloud agent under 8 RSUs x 200 objects and 50 ICVs at 10 Hz
     vrc bench planners   RiskOcc against A*, Dijkstra, ARA*, LPA* on the same frames
     vrc bench risk       risk evaluation time against anchors and objects
     vrc bench replay     replay schedule error and drift over a 60 s recording, through a router
@@ -15,6 +16,7 @@ import sys
 BENCHES = {
     "bus": "vrc.bench_bus",
     "e2e": "vrc.bench_e2e",
+    "load": "vrc.bench_load",
     "planners": "vrc.bench_planners",
     "risk": "vrc.bench_risk",
     "replay": "vrc.bench_replay",

@@ -1,0 +1,337 @@
+"""``vrc bench load``: one cloud agent under a site's worth of traffic, over real zenoh.
+
+A router and a cloud agent run as their own processes; this process plays ``--rsus``
+roadside units (``--objects`` detections each) and ``--icvs`` vehicles (a
+VehicleState each tick, an Intention every second, so the cloud plans a path for
+every one), all at ``--rate-hz``, for ``--duration`` seconds. It reads what the cloud
+says about itself:
+
+* the RiskMap rate and, per frame, the cycle time (``cycle_start_ns`` to the last
+  path's ``sent_ns``) and the input age (``cycle_start_ns`` minus each input's stamp);
+* every queue drop and rejection from the cloud's Health (inbox overflow, link queue,
+  rate limit, ...), and how many of the messages sent here the cloud received;
+* where the time goes: the same inputs through an in-process CloudCore, each stage of
+  its tick timed (fusion: to the site frame and predicted, association, ego removal;
+  risk; planning).
+
+Figures are printed and written as JSON (``--out``). The load generator shares the
+machine with the cloud: on 2 cores, say so when quoting the figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import random
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import msgpack
+import numpy as np
+
+from common import keys
+from common.agentmain import ArgParser, guard
+from common.bus import ZenohBus, client_config
+from common.errors import BusError, VrcError
+from common.geo import LocalFrame
+from common.messages import DetectedObject, Health, Intention, ObjectList, VehicleState, decode
+from common.scenario import IcvSpec, load_scenario
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _pct(xs: list[float], q: float) -> float | None:
+    return round(float(np.percentile(xs, q)), 3) if xs else None
+
+
+class Load:
+    """Pre-built traffic of one site: detections on the arms, vehicles on their approaches."""
+
+    def __init__(self, sc, n_rsus: int, n_objects: int, n_icvs: int, seed: int = 1):
+        rng = random.Random(seed)
+        self.sc = sc
+        self.site = sc.site_id
+        self.frame = LocalFrame(sc.site_params.origin_lat_deg, sc.site_params.origin_lon_deg)
+        anchors = sc.site.anchors
+        self.rsu_ids = [f"load-rsu-{i}" for i in range(n_rsus)]
+        self.objects: dict[str, list[dict]] = {}
+        for rid in self.rsu_ids:
+            idx = rng.sample(range(len(anchors)), n_objects)
+            xy = anchors[idx]
+            lat, lon = self.frame.to_wgs84(xy[:, 0], xy[:, 1])
+            objs = []
+            for j in range(n_objects):
+                cls = rng.choice(["car", "car", "pedestrian", "cyclist", "truck"])
+                objs.append(msgpack.unpackb(msgpack.packb(DetectedObject(
+                    obj_id=j, cls=cls, lat_deg=float(lat[j]), lon_deg=float(lon[j]),
+                    heading_deg=rng.uniform(0, 359), speed_mps=rng.uniform(0, 1.5 if cls == "pedestrian" else 8.0),
+                    length_m=4.5 if cls in ("car", "truck") else 0.6, width_m=1.8 if cls in ("car", "truck") else 0.6,
+                ).__dict__)))
+            self.objects[rid] = objs
+        self.icvs = []
+        approaches, n = ("N", "E", "S", "W"), sc.site_params.lanes_per_approach
+        for i in range(n_icvs):
+            a = approaches[i % 4]
+            m = ("left", "straight", "right")[(i // 4) % 3]
+            lane = 0 if m == "right" else n - 1 if m == "left" else (i // 12) % n
+            spec = IcvSpec(id=f"load-icv-{i}", approach=a, maneuver=m, lane=lane,
+                           start_distance_m=8.0 + 9.0 * ((i // 12) % 6), speed_mps=0.0, cruise_speed_mps=8.0)
+            x, y, yaw = sc.icv_start(spec)
+            lat, lon = self.frame.to_wgs84(x, y)
+            heading = (90.0 - math.degrees(yaw)) % 360.0
+            self.icvs.append((spec, float(lat), float(lon), heading))
+
+    def rsu_payload(self, rid: str, seq: int, now_ns: int) -> bytes:
+        return msgpack.packb({"schema": "ObjectList", "v": 1, "objects": self.objects[rid], "source": rid,
+                              "seq": seq, "stamp_ns": now_ns, "sent_ns": now_ns}, use_bin_type=True)
+
+    def state(self, i: int, seq: int, now_ns: int) -> VehicleState:
+        spec, lat, lon, heading = self.icvs[i]
+        return VehicleState(lat_deg=lat, lon_deg=lon, heading_deg=heading, speed_mps=0.0, source=spec.id, seq=seq,
+                            stamp_ns=now_ns, sent_ns=now_ns)
+
+    def intent(self, i: int, seq: int, now_ns: int) -> Intention:
+        spec = self.icvs[i][0]
+        return Intention(approach=spec.approach, maneuver=spec.maneuver, cruise_speed_mps=8.0, source=spec.id,
+                         seq=seq, stamp_ns=now_ns, sent_ns=now_ns)
+
+
+def where_time_goes(load: Load, ticks: int = 5) -> dict:
+    """The same inputs through an in-process CloudCore; each stage of a tick timed [ms]."""
+    from cloud_agent import core as cc
+    from cloud_agent import fusion
+    from cloud_agent.planner import plan
+    from cloud_agent.risk import compute_risk
+
+    sc = load.sc
+    cfg = cc.CloudConfig.from_dict(sc.cloud)
+    core = cc.CloudCore(sc, cfg=cfg)
+    now = time.time_ns()
+    for rid in load.rsu_ids:
+        core.on_message(keys.rsu_objects(load.site, rid), decode(load.rsu_payload(rid, 0, now)), now)
+    for i in range(len(load.icvs)):
+        vid = load.icvs[i][0].id
+        core.on_message(keys.veh_state(load.site, vid), load.state(i, 0, now), now)
+        core.on_message(keys.veh_intent(load.site, vid), load.intent(i, 0, now), now)
+    stages: dict[str, list[float]] = {k: [] for k in ("to_site_frame", "associate", "remove_egos", "risk", "plan_all",
+                                                      "tick_total")}
+    for k in range(ticks):
+        t_now = now + (k + 1) * 10_000_000
+        t = time.perf_counter()
+        tracks = [tr for m in core.rsu.values() for tr in fusion.detections_at(core.frame, m, t_now)]
+        t1 = time.perf_counter()
+        fused = fusion.associate(tracks, cfg.gate_m)
+        t2 = time.perf_counter()
+        egos = {vid: fusion.vehicle_at(core.frame, st, t_now) for vid, st in core.states.items()}
+        hazards, _ = fusion.remove_egos(fused, list(egos.values()), cfg.ego_gate_m)
+        t3 = time.perf_counter()
+        risk, _ = compute_risk(core.map.anchors, fusion.to_hazards(hazards), core.static, cfg.risk)
+        t4 = time.perf_counter()
+        for vid, ego in egos.items():
+            it = core.intents[vid]
+            plan(core.map.route(it.approach, it.maneuver), risk, np.array([ego.x, ego.y]), cfg.planner,
+                 it.cruise_speed_mps)
+        t5 = time.perf_counter()
+        core.tick(t_now)
+        t6 = time.perf_counter()
+        for name, dt in zip(stages, (t1 - t, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5)):
+            stages[name].append(dt * 1e3)
+    return {"detections": len(tracks), "fused": len(fused), "hazards": len(hazards), "vehicles": len(egos),
+            **{f"{k}_ms_p50": _pct(v, 50) for k, v in stages.items()}}
+
+
+def run(args, folder: Path) -> dict:
+    sc = load_scenario(args.scenario)
+    load = Load(sc, args.rsus, args.objects, args.icvs)
+    site = sc.site_id
+    port = _free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    procs: list[subprocess.Popen] = []
+    logs = []
+
+    def start(name: str, *argv: str) -> subprocess.Popen:
+        fh = open(folder / f"{name}.log", "wb")
+        logs.append(fh)
+        p = subprocess.Popen([sys.executable, "-m", "vrc.cli", *argv], stdout=fh, stderr=subprocess.STDOUT,
+                             stdin=subprocess.DEVNULL, env=env, start_new_session=True)
+        procs.append(p)
+        return p
+
+    frames: list[dict] = []
+    paths_sent: dict[int, int] = {}  # cycle_start_ns -> latest path sent_ns
+    health: list[Health] = []
+    lock = threading.Lock()
+    alive: dict[str, bool] = {}
+
+    def on_risk(_k, payload):
+        d = msgpack.unpackb(payload)
+        with lock:
+            frames.append({"cycle_start_ns": d["cycle_start_ns"], "sent_ns": d["sent_ns"],
+                           "stamps": d["input_stamps"]})
+
+    def on_path(_k, payload):
+        d = msgpack.unpackb(payload)
+        with lock:
+            c = d["cycle_start_ns"]
+            paths_sent[c] = max(paths_sent.get(c, 0), d["sent_ns"])
+
+    def on_health(_k, payload):
+        with lock:
+            health.append(decode(payload, expect=Health))
+
+    try:
+        ready = folder / "router.ready"
+        start("router", "router", "--listen", ep, "--ready-file", str(ready))
+        deadline = time.monotonic() + 30
+        while not ready.exists():
+            if time.monotonic() > deadline:
+                raise BusError("the router did not start")
+            time.sleep(0.05)
+        summ = folder / "cloud.json"
+        with ZenohBus(client_config([ep])) as bus:
+            bus.watch_alive(f"vrc/{site}/alive/**", lambda k, a: alive.__setitem__(k, a))
+            bus.subscribe(keys.cloud_risk(site), on_risk)
+            bus.subscribe(f"vrc/{site}/veh/*/path", on_path)
+            bus.subscribe(keys.health(site, "cloud", "cloud"), on_health)
+            cloud = start("cloud", "cloud", "--connect", ep, "--summary", str(summ), "--cycle", args.cycle)
+            deadline = time.monotonic() + 60
+            while not alive.get(keys.alive(site, "cloud", "cloud")):
+                if time.monotonic() > deadline or cloud.poll() is not None:
+                    raise BusError("the cloud agent did not come up (see its log)")
+                time.sleep(0.05)
+            period = 1.0 / args.rate_hz
+            sent = {"objects": 0, "state": 0, "intent": 0}
+            gen_ms: list[float] = []
+            t0 = time.monotonic()
+            start_ns = time.time_ns()
+            k = 0
+            while time.monotonic() - t0 < args.duration:
+                t_tick = t0 + k * period
+                delay = t_tick - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+                g = time.perf_counter()
+                now = time.time_ns()
+                for rid in load.rsu_ids:
+                    bus.publish(keys.rsu_objects(site, rid), load.rsu_payload(rid, k, now))
+                    sent["objects"] += 1
+                for i, (spec, *_rest) in enumerate(load.icvs):
+                    bus.publish(keys.veh_state(site, spec.id), load.state(i, k, now).encode())
+                    sent["state"] += 1
+                    if k % int(args.rate_hz) == 0:
+                        bus.publish(keys.veh_intent(site, spec.id), load.intent(i, k // int(args.rate_hz), now).encode())
+                        sent["intent"] += 1
+                gen_ms.append((time.perf_counter() - g) * 1e3)
+                k += 1
+            end_ns = time.time_ns()
+            time.sleep(1.5)  # the last frames and one more Health
+            cloud.terminate()
+            try:
+                cloud.wait(30)
+            except subprocess.TimeoutExpired:
+                cloud.kill()
+        cloud_summary = json.loads(summ.read_text()) if summ.exists() else {}
+    finally:
+        for p in reversed(procs):
+            if p.poll() is None:
+                p.terminate()
+                try:
+                    p.wait(10)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+        for fh in logs:
+            fh.close()
+
+    with lock:
+        during = [f for f in frames if start_ns <= f["cycle_start_ns"] <= end_ns]
+        last_health = health[-1].counters if health else {}
+        paths = dict(paths_sent)
+    window_s = (end_ns - start_ns) / 1e9
+    risk_ms = [(f["sent_ns"] - f["cycle_start_ns"]) / 1e6 for f in during]
+    cycle_ms = [(paths.get(f["cycle_start_ns"], f["sent_ns"]) - f["cycle_start_ns"]) / 1e6 for f in during]
+    age_rsu = [(f["cycle_start_ns"] - s) / 1e6 for f in during for src, s in f["stamps"].items() if src.startswith("rsu/")]
+    age_veh = [(f["cycle_start_ns"] - s) / 1e6 for f in during for src, s in f["stamps"].items() if src.startswith("veh/")]
+    received = cloud_summary.get("received", {})
+    recv = {"objects": sum(v for kk, v in received.items() if kk.endswith("/objects")),
+            "state": sum(v for kk, v in received.items() if kk.endswith("/state")),
+            "intent": sum(v for kk, v in received.items() if kk.endswith("/intent"))}
+    drops = {kk: v for kk, v in last_health.items() if (kk.startswith("rejected:") or kk in ("inbox_overflow",
+             "link_dropped")) and v}
+    drops.update({f"summary_{kk}": v for kk, v in cloud_summary.get("rejected", {}).items()})
+    drops["summary_inbox_overflow"] = cloud_summary.get("inbox_overflow")
+    core = cloud_summary.get("core", {})
+    return {
+        "bench": "load", "machine": {"cpus": os.cpu_count(), "python": sys.version.split()[0]},
+        "load": {"rsus": args.rsus, "objects_per_rsu": args.objects, "icvs": args.icvs, "rate_hz": args.rate_hz,
+                 "duration_s": args.duration, "cloud_cycle": args.cycle,
+                 "note": "load generator in the same machine as the cloud; shared memory transport at zenoh's default"},
+        "generator_ms_p50": _pct(gen_ms, 50), "generator_ms_max": round(max(gen_ms), 3) if gen_ms else None,
+        "sent": sent, "cloud_received": recv,
+        "riskmaps": len(during), "riskmap_rate_hz": round(len(during) / window_s, 2),
+        "riskmap_ms_p50": _pct(risk_ms, 50), "riskmap_ms_p90": _pct(risk_ms, 90),
+        "cycle_ms_p50": _pct(cycle_ms, 50), "cycle_ms_p90": _pct(cycle_ms, 90),
+        "input_age_rsu_ms_p50": _pct(age_rsu, 50), "input_age_rsu_ms_p90": _pct(age_rsu, 90),
+        "input_age_veh_ms_p50": _pct(age_veh, 50), "input_age_veh_ms_p90": _pct(age_veh, 90),
+        "drops": drops, "stale_inputs": core.get("stale_inputs"), "plans": core.get("plans"),
+        "in_process_stages": where_time_goes(load),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = ArgParser(prog="vrc bench load", description="One cloud agent under RSU and ICV load over real zenoh: "
+                  "its output rate, cycle time, input age and every drop; and where its time goes.",
+                  formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--rsus", type=int, default=8, help="roadside units")
+    p.add_argument("--objects", type=int, default=200, help="detections per roadside frame")
+    p.add_argument("--icvs", type=int, default=50, help="vehicles (a state each tick, an intent each second)")
+    p.add_argument("--rate-hz", type=float, default=10.0, help="roadside and vehicle rate")
+    p.add_argument("--duration", type=float, default=10.0, help="seconds of load")
+    p.add_argument("--cycle", choices=["periodic", "event"], default="periodic", help="the cloud's cycle")
+    p.add_argument("--scenario", default="occluded-pedestrian", help="the site")
+    p.add_argument("--out", default=None, help="JSON file (default runs/bench-load-<time>.json)")
+    args = p.parse_args(argv)
+
+    def body() -> int:
+        for name in ("rsus", "objects", "icvs"):
+            if getattr(args, name) < 0 or (name == "objects" and args.objects > 1000):
+                raise VrcError(f"--{name} {getattr(args, name)} is out of range")
+        if not (0.5 <= args.rate_hz <= 100) or args.duration <= 0:
+            raise VrcError("--rate-hz must be in [0.5, 100] and --duration > 0")
+        out = Path(args.out or f"runs/bench-load-{time.strftime('%Y%m%d-%H%M%S')}.json")
+        out.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory() as tmp:
+            res = run(args, Path(tmp))
+        out.write_text(json.dumps(res, indent=2))
+        st = res["in_process_stages"]
+        print(f"load: {args.rsus} RSUs x {args.objects} objects + {args.icvs} ICVs at {args.rate_hz:g} Hz, "
+              f"{args.duration:g} s, cloud {args.cycle}")
+        print(f"cloud RiskMap rate {res['riskmap_rate_hz']} Hz ({res['riskmaps']} frames); cycle p50/p90 "
+              f"{res['cycle_ms_p50']} / {res['cycle_ms_p90']} ms (RiskMap out at {res['riskmap_ms_p50']} / "
+              f"{res['riskmap_ms_p90']} ms)")
+        print(f"input age at the cycle start p50/p90: rsu {res['input_age_rsu_ms_p50']} / "
+              f"{res['input_age_rsu_ms_p90']} ms, veh {res['input_age_veh_ms_p50']} / {res['input_age_veh_ms_p90']} ms")
+        print(f"sent {res['sent']}, the cloud received {res['cloud_received']}; drops {res['drops']}; "
+              f"stale inputs {res['stale_inputs']}")
+        print("where a tick's time goes (in process, p50 ms): " + ", ".join(
+            f"{k[:-7]} {v}" for k, v in st.items() if k.endswith("_ms_p50")))
+        print(f"wrote {out}")
+        return 0
+
+    return guard(body)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
