@@ -100,6 +100,8 @@ class SiteParams:
                 raise ConfigError(f"site.{name} must be a positive number, got {v!r}")
         if not (2.0 <= self.lane_width_m <= 6.0):
             raise ConfigError(f"site.lane_width_m must be within 2..6 m, got {self.lane_width_m}")
+        if not (self.arm_length_m <= 500.0):  # longer arms build millions of anchors (minutes)
+            raise ConfigError(f"site.arm_length_m must be at most 500 m, got {self.arm_length_m}")
         if not (0.3 <= self.resolution_m <= 10.0):
             raise ConfigError(f"site.resolution_m must be within 0.3..10 m, got {self.resolution_m}")
         if not (1.0 <= self.setback_m <= 30.0):
