@@ -71,7 +71,7 @@ def associate(tracks: list[Track], gate_m: float = DEFAULT_GATE_M) -> list[Track
     scan over every group, see ``associate_bruteforce``)."""
     if not tracks:
         return []
-    cell = max(gate_m, 1e-6)
+    cell = max(gate_m, 1e-6) * 1.001  # a little wider than the gate: rounding never hides a neighbour two cells off
     grid: dict[tuple[int, int], list[int]] = {}
     merged: list[list[Track]] = []
     for t in sorted(tracks, key=lambda t: t.sources):

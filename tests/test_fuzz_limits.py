@@ -176,3 +176,10 @@ def test_grid_association_equals_the_full_scan(tracks, gate):
     snapped = [Track(round(t.x * 2) / 2, round(t.y * 2) / 2, *list(t.__dict__.values())[2:]) for t in tracks[::2]]
     tracks = tracks[1::2] + snapped
     assert associate(tracks, gate) == associate_bruteforce(tracks, gate)
+
+
+def test_grid_association_at_the_gate_across_a_cell_border():
+    """Two detections exactly one gate apart, one a hair below zero: the grid must still pair them."""
+    a = Track(-1e-17, 0.0, 0.0, 1.0, 1.0, 1.0, "car", ("rsu-1",))
+    b = Track(2.0, 0.0, 0.0, 1.0, 1.0, 1.0, "car", ("rsu-2",))
+    assert len(associate([a, b], 2.0)) == 1 == len(associate_bruteforce([a, b], 2.0))
