@@ -492,3 +492,19 @@ def test_link_spec_fuzz(text):
         resolve_links(None, text, 0.0, [], [])
     except ConfigError:
         pass
+
+
+def test_launcher_callbacks_take_anything(tmp_path):
+    """The launcher's own subscribers (presence of every agent, the recorder's Health)."""
+    from vrc.launch import Launch, build_parser
+
+    launch = Launch(build_parser().parse_args(["--out", str(tmp_path / "run"), "--no-record"]))
+    rng = random.Random(5)
+    for i in range(3000):
+        key = rng.choice(["vrc", "vrc/x1", "vrc/x1/alive", "vrc/x1/alive/rsu", "vrc/x1/alive/rsu/rsu-1/extra", "",
+                          "vrc/x1/alive/veh/" + "x" * 300, f"vrc/x1/alive/rsu/r{i}"])
+        launch._on_alive(key, rng.random() < 0.5)
+        launch._on_rec_health(keys.health(SITE, "recorder", "recorder"), hostile(rng, "Health"))
+    h = Health(role="recorder", counters={"recorded:vrc/x1/cloud/risk": 3, "recorded:": 1, "recorded": 2})
+    launch._on_rec_health(keys.health(SITE, "recorder", "recorder"), h.encode())
+    assert launch.recorded == {"vrc/x1/cloud/risk": 3, "": 1}
