@@ -200,7 +200,8 @@ class CloudCore:
         tracks = [t for m in rsu.values() for t in fusion.detections_at(self.frame, m, now_ns)]
         fused = fusion.associate(tracks, self.cfg.gate_m)
         egos = {vid: fusion.vehicle_at(self.frame, st, now_ns) for vid, st in states.items()}
-        hazards, removed = fusion.remove_egos(fused, list(egos.values()), self.cfg.ego_gate_m)
+        ages = [(now_ns - states[vid].stamp_ns) / 1e9 for vid in egos]
+        hazards, removed = fusion.remove_egos(fused, list(egos.values()), self.cfg.ego_gate_m, ages)
         self.counters["egos_removed"] += removed
         risk, eta = compute_risk(self.map.anchors, fusion.to_hazards(hazards), self.static, self.cfg.risk)
         self.last_risk = risk

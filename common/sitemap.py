@@ -69,6 +69,7 @@ DEFAULT_SOLID_BEFORE_STOP_M = 20.0
 DEFAULT_RESOLUTION_M = 1.9
 
 ZONE_ENTRY, ZONE_SOLID, ZONE_BOX, ZONE_EXIT = 0, 1, 2, 3
+MAX_BUILD_COST = 200_000  # about 20 s of building on one core; larger sites are refused
 GAP_FILL_COVER = 0.75  # box: anchors added until every point is within this many resolutions of one
 
 
@@ -104,6 +105,10 @@ class SiteParams:
             raise ConfigError(f"site.arm_length_m must be at most 500 m, got {self.arm_length_m}")
         if not (0.3 <= self.resolution_m <= 10.0):
             raise ConfigError(f"site.resolution_m must be within 0.3..10 m, got {self.resolution_m}")
+        cost = self.build_cost_estimate()
+        if cost > MAX_BUILD_COST:
+            raise ConfigError(f"site: about {cost:,.0f} anchors' worth of work to build (limit {MAX_BUILD_COST:,}); "
+                              f"raise anchor_resolution_m or shorten arm_length_m")
         if not (1.0 <= self.setback_m <= 30.0):
             raise ConfigError(f"site.setback_m must be within 1..30 m, got {self.setback_m}")
         if self.lane_divider not in ("dashed", "solid"):
@@ -112,6 +117,14 @@ class SiteParams:
             raise ConfigError("site.solid_before_stop_m and site.crosswalk_width_m must be >= 0")
         if not isinstance(self.box_gap_fill, bool):
             raise ConfigError(f"site.box_gap_fill must be true or false, got {self.box_gap_fill!r}")
+
+    def build_cost_estimate(self) -> float:
+        """Arm anchors plus the box's candidate points, the box weighted for its pairwise
+        merging (a rough count that bounds how long :func:`build_site` takes)."""
+        res = self.resolution_m
+        arm = 4 * (self.arm_length_m / res) * (2 * self.lanes_per_approach * self.lane_width_m / res + 1)
+        box = (2 * (self.lanes_per_approach * self.lane_width_m + self.setback_m) / res) ** 2
+        return arm + 20 * box
 
     @property
     def box_half_m(self) -> float:

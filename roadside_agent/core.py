@@ -56,7 +56,7 @@ class RoadsideCore:
             return
         if isinstance(msg, VehicleState):
             x, y = self.frame.to_local(msg.lat_deg, msg.lon_deg)
-            self.vehicles[msg.source or keys.id_from_key(key)] = (msg, float(x), float(y))
+            self.vehicles[keys.id_from_key(key)] = (msg, float(x), float(y))  # the key, not the header, says who
 
     def _icv_truth(self, now_ns: int) -> list[ActorState]:
         out = []

@@ -349,3 +349,9 @@ def test_box_rows_only_the_maneuver_corridor(n):
         legal[[2 * lane for lane in legal_lanes(r.maneuver, n)]] = True
         assert (box == legal).all(), rid
         assert r.preset[r.zone == ZONE_EXIT].all()
+
+
+def test_a_site_too_costly_to_build_is_refused_with_a_clear_error():
+    with pytest.raises(ConfigError, match="anchor_resolution_m"):
+        SiteParams("x1", *ORIGIN, arm_length_m=500.0, resolution_m=0.3, lanes_per_approach=6)
+    assert SiteParams("x1", *ORIGIN).build_cost_estimate() < 10_000  # the built-in site is far below the limit

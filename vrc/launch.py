@@ -174,10 +174,11 @@ def build_parser() -> ArgParser:
     p.add_argument("--log-io", action="store_true",
                    help="every agent also logs what it received and sent to io/<agent>-<id>.mcap (for vrc replay --verify)")
     p.add_argument("--quiet", action="store_true", help="print only the run folder")
-    p.add_argument("--secure", nargs="?", const="mtls", default=None, choices=["mtls", "usrpwd"],
-                   help="the secure profile: TLS links, a certificate per agent (CN = its id; or user/password "
-                        "with 'usrpwd') and router access control by role, default deny; everything is made "
-                        "into the run folder's secure/")
+    p.add_argument("--secure", action="store_true",
+                   help="the secure profile: TLS links, a credential per agent (see --auth) and router access "
+                        "control by role, default deny; everything is made into the run folder's secure/")
+    p.add_argument("--auth", choices=["mtls", "usrpwd"], default="mtls",
+                   help="with --secure: a certificate per agent (CN = its id) or user/password")
     return p
 
 
@@ -194,7 +195,7 @@ class Launch:
         VehicleConfig.from_dict(self.sc.vehicle)
         self.faults = sorted((parse_fault(f) for f in args.fault), key=lambda f: f.at_s)
         self.port = args.port or free_port()
-        self.secure = getattr(args, "secure", None)
+        self.secure = args.auth if getattr(args, "secure", False) else None
         self.endpoint = f"{'tls' if self.secure else 'tcp'}/127.0.0.1:{self.port}"
         self.profile: dict[str, Path] = {}  # secure profile: name -> zenoh config file
         stamp = time.strftime("%Y%m%d-%H%M%S")
