@@ -68,3 +68,13 @@ def procs(tmp_path):
     pr = Procs(tmp_path)
     yield pr
     pr.stop_all()
+
+
+@pytest.fixture
+def router(procs, tmp_path):
+    """A router process on a free loopback port; its endpoint."""
+    port = free_port()
+    ready = tmp_path / "router.ready"
+    procs.start("router", "--listen", f"tcp/127.0.0.1:{port}", "--ready-file", str(ready), log="router.log")
+    wait_for(ready.exists, 30, "the router")
+    return f"tcp/127.0.0.1:{port}"

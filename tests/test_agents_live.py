@@ -23,15 +23,6 @@ from tests.conftest import REPO, free_port, wait_for
 pytestmark = pytest.mark.live
 
 
-@pytest.fixture
-def router(procs, tmp_path):
-    port = free_port()
-    ready = tmp_path / "router.ready"
-    procs.start("router", "--listen", f"tcp/127.0.0.1:{port}", "--ready-file", str(ready), log="router.log")
-    wait_for(ready.exists, 30, "the router")
-    return f"tcp/127.0.0.1:{port}"
-
-
 def alive_watcher(bus: ZenohBus):
     seen: dict[str, bool] = {}
     lock = threading.Lock()

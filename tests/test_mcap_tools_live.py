@@ -16,20 +16,11 @@ import pytest
 from common.bus import ZenohBus
 from common.mcaplog import file_summary, read_messages, topic_counts
 from common.messages import Health, VehicleState, decode
-from tests.conftest import free_port, wait_for
+from tests.conftest import wait_for
 
 pytestmark = pytest.mark.live
 
 TRAFFIC = Path(__file__).parent / "data" / "golden-traffic.mcap"
-
-
-@pytest.fixture
-def router(procs, tmp_path):
-    port = free_port()
-    ready = tmp_path / "router.ready"
-    procs.start("router", "--listen", f"tcp/127.0.0.1:{port}", "--ready-file", str(ready), log="router.log")
-    wait_for(ready.exists, 30, "the router")
-    return f"tcp/127.0.0.1:{port}"
 
 
 def test_sigkilled_recorder_keeps_everything_flushed(procs, router, tmp_path):

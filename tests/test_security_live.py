@@ -104,7 +104,7 @@ def test_credentials_are_held_to_their_role(secure_router, procs, tmp_path):
             session(ep, files, "icv-2") as v2_bus, session(ep, files, "rsu-2") as r2_bus:
         sup.watch_alive("vrc/**", lambda k, a: alive.__setitem__(k, a))
         sup.subscribe(keys.health(SITE, "cloud", "cloud"), lambda k, p: health.append(decode(p, expect=Health)))
-        cloud = procs.start("cloud", "--connect", ep, "--zenoh-config", str(files["cloud"]), log="cloud.log")
+        procs.start("cloud", "--connect", ep, "--zenoh-config", str(files["cloud"]), log="cloud.log")
         wait_for(lambda: alive.get(keys.alive(SITE, "cloud", "cloud")), 60, "the cloud agent")
         rec = Observer(rec_bus, [f"vrc/{SITE}/**"])  # the recorder may see everything on the site
         v2 = Observer(v2_bus, [keys.cloud_risk(SITE), keys.veh_path(SITE, "icv-2")])

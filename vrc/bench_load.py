@@ -40,7 +40,7 @@ from common.agentmain import ArgParser, guard
 from common.bus import ZenohBus, client_config
 from common.errors import BusError, VrcError
 from common.geo import LocalFrame
-from common.messages import DetectedObject, Health, Intention, ObjectList, VehicleState, decode
+from common.messages import DetectedObject, Health, Intention, VehicleState, decode
 from common.scenario import IcvSpec, load_scenario
 
 
