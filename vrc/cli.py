@@ -28,7 +28,7 @@ COMMANDS = {
     "replay": ("vrc.replay", "publish a recording with its timing; --verify cloud re-runs the cloud on it"),
     "render": ("vrc.render", "draw a recording: a frame (--at T -o PNG) or a GIF (--video)"),
     "export": ("vrc.export", "export a recording: --foxglove (Foxglove well-known schemas)"),
-    "bench": ("vrc.bench", "benchmarks: bus, e2e, planners, risk (print figures, write JSON)"),
+    "bench": ("vrc.bench", "benchmarks: bus, e2e, planners, risk, load, replay (print figures, write JSON)"),
     "experiment": ("vrc.experiment", "experiments: max-safe-speed (the paper's three schemes over latency)"),
     "roadside": ("roadside_agent.main", "run one roadside unit"),
     "cloud": ("cloud_agent.main", "run the cloud agent"),
@@ -37,7 +37,7 @@ COMMANDS = {
 
 
 def usage() -> str:
-    rows = "\n".join(f"  {name:<10}{help_}" for name, (_, help_) in COMMANDS.items())
+    rows = "\n".join(f"  {name:<12}{help_}" for name, (_, help_) in COMMANDS.items())
     return f"usage: vrc COMMAND [ARGS]  (vrc COMMAND --help for its flags)\n\ncommands:\n{rows}\n"
 
 
