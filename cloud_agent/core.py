@@ -10,7 +10,6 @@ time), removes the ICVs themselves, evaluates the risk of every anchor
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -20,7 +19,7 @@ from cloud_agent.plausibility import Plausibility, PlausibilityConfig
 from cloud_agent.planner import PlannerConfig, plan
 from cloud_agent.risk import RiskConfig, compute_risk, eta_to_uint8, static_layer, to_uint8
 from common import keys
-from common.config import from_table
+from common.config import from_table, is_number
 from common.errors import ConfigError
 from common.geo import LocalFrame
 from common.limits import Limits
@@ -56,7 +55,7 @@ class CloudConfig:
         for name in ("rate_hz", "max_input_age_s", "gate_m", "ego_gate_m", "path_validity_s", "clock_skew_s",
                      "event_min_interval_s", "cycle_offset_s"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v <= 0:
+            if not is_number(v) or v <= 0:
                 raise ConfigError(f"cloud.{name}: expected a positive number, got {v!r}")
 
     @classmethod

@@ -40,7 +40,7 @@ import numpy as np
 from scipy.interpolate import make_interp_spline
 from scipy.ndimage import gaussian_filter1d
 
-from common.config import from_table
+from common.config import from_table, is_number
 from common.errors import ConfigError
 from common.sitemap import Route
 
@@ -48,10 +48,6 @@ STRATEGIES = ("local", "global")
 MIN_POINT_SEP_M = 0.2  # way points closer than this to the previous one are dropped
 
 Node = tuple[int, int]
-
-
-def _is_number(v) -> bool:
-    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
 
 
 @dataclass(frozen=True)
@@ -78,7 +74,7 @@ class PlannerConfig:
             if not ok:
                 raise ConfigError(f"cloud.planner.{name} must be {what}, got {getattr(self, name)!r}")
 
-        num = {n: _is_number(getattr(self, n)) for n in (
+        num = {n: is_number(getattr(self, n)) for n in (
             "threshold", "w_risk", "w_dis", "smooth_sigma_nodes", "step_m",
             "a_lat_max_mps2", "stop_decel_mps2", "risk_slowdown")}
         need("threshold", num["threshold"] and 0.0 < self.threshold <= 1.0, "a number in (0, 1]")
@@ -471,7 +467,7 @@ def plan(route: Route, anchor_risk, start_xy, cfg: PlannerConfig | None = None,
     the same lattice (the baselines do this); ``cost`` is always the sum of scores.
     """
     cfg = cfg or PlannerConfig()
-    if not (_is_number(cruise_speed_mps) and cruise_speed_mps >= 0):
+    if not (is_number(cruise_speed_mps) and cruise_speed_mps >= 0):
         raise ValueError(f"cruise_speed_mps must be a finite number >= 0, got {cruise_speed_mps!r}")
     lat = Lattice.build(route, anchor_risk, start_xy, cfg)
     nodes = (search or riskocc_search)(lat, cfg)

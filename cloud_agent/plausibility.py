@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from common.config import from_table
+from common.config import from_table, is_number
 from common.errors import ConfigError
 
 DEFAULT_MAX_SPEED_MPS = {"pedestrian": 12.0, "cyclist": 25.0, "car": 70.0, "truck": 70.0, "bus": 70.0,
@@ -47,15 +47,14 @@ class PlausibilityConfig:
     def __post_init__(self):
         for name in ("site_margin_m", "jump_tolerance_m"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
+            if not is_number(v) or v < 0:
                 raise ConfigError(f"cloud.plausibility.{name}: expected a number >= 0, got {v!r}")
         if isinstance(self.jump_resets, bool) or not isinstance(self.jump_resets, int) or self.jump_resets < 1:
             raise ConfigError(f"cloud.plausibility.jump_resets: expected a positive integer, got {self.jump_resets!r}")
         if not isinstance(self.max_speed_mps, dict):
             raise ConfigError("cloud.plausibility.max_speed_mps must be a table")
         for k, v in self.max_speed_mps.items():
-            if k not in DEFAULT_MAX_SPEED_MPS or isinstance(v, bool) or not isinstance(v, int | float) \
-                    or not math.isfinite(v) or v <= 0:
+            if k not in DEFAULT_MAX_SPEED_MPS or not is_number(v) or v <= 0:
                 raise ConfigError(f"cloud.plausibility.max_speed_mps.{k}: expected a known class and a positive "
                                   f"number, got {v!r}")
 

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from common.config import from_table
+from common.config import from_table, is_number
 from common.errors import ConfigError
 from common.sitemap import StaticFactor
 
@@ -43,10 +43,6 @@ STATIONARY_RISK = 0.5
 MONOTONE_STATIONARY_MPS = 0.5  # monotone profile: slower than this counts as stationary
 
 
-def _is_number(v) -> bool:
-    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
-
-
 def _check_weights(name: str, given, defaults: Mapping[str, float]) -> dict[str, float]:
     """The defaults overridden by ``given``; every key known, every value in [0, 1]."""
     if not isinstance(given, Mapping):
@@ -55,7 +51,7 @@ def _check_weights(name: str, given, defaults: Mapping[str, float]) -> dict[str,
     for key, w in given.items():
         if key not in defaults:
             raise ConfigError(f"cloud.risk.{name}: unknown type {key!r} (known: {', '.join(defaults)})")
-        if not _is_number(w) or not 0.0 <= w <= 1.0:
+        if not is_number(w) or not 0.0 <= w <= 1.0:
             raise ConfigError(f"cloud.risk.{name}.{key} must be a number in [0, 1], got {w!r}")
         out[key] = float(w)
     return out
@@ -82,9 +78,9 @@ class RiskConfig:
             raise ConfigError(f"cloud.risk.profile must be one of {', '.join(PROFILES)}, got {self.profile!r}")
         for name in ("dyn_radius_m", "static_radius_m", "horizon_s"):
             v = getattr(self, name)
-            if not _is_number(v) or v < 0:
+            if not is_number(v) or v < 0:
                 raise ConfigError(f"cloud.risk.{name} must be a number >= 0, got {v!r}")
-        if not _is_number(self.point_spacing_m) or self.point_spacing_m <= 0:
+        if not is_number(self.point_spacing_m) or self.point_spacing_m <= 0:
             raise ConfigError(f"cloud.risk.point_spacing_m must be a number > 0, got {self.point_spacing_m!r}")
         for name, defaults in (("class_weights", DEFAULT_CLASS_WEIGHTS), ("static_weights", DEFAULT_STATIC_WEIGHTS)):
             object.__setattr__(self, name, _check_weights(name, getattr(self, name), defaults))
@@ -113,7 +109,7 @@ class Hazard:
             raise ValueError(f"Hazard.cls must be one of {', '.join(DEFAULT_CLASS_WEIGHTS)}, got {self.cls!r}")
         for name in ("x_m", "y_m", "yaw_rad", "speed_mps", "length_m", "width_m"):
             v = getattr(self, name)
-            if not _is_number(v):
+            if not is_number(v):
                 raise ValueError(f"Hazard.{name} must be a finite number, got {v!r}")
         if self.speed_mps < 0 or self.length_m < 0 or self.width_m < 0:
             raise ValueError("Hazard.speed_mps, length_m and width_m must be >= 0")
@@ -216,7 +212,7 @@ class AnchorIndex:
         xy = np.array(anchors, dtype=np.float64).reshape(-1, 2)
         if not np.isfinite(xy).all():
             raise ValueError("anchors must be finite")
-        if not (_is_number(cell_m) and cell_m > 0):
+        if not (is_number(cell_m) and cell_m > 0):
             raise ValueError(f"cell_m must be a number > 0, got {cell_m!r}")
         xy.setflags(write=False)
         self.xy, self.cell_m = xy, float(cell_m)

@@ -7,6 +7,7 @@ table, and unknown keys are errors that list the known ones.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import fields
 from typing import Any, TypeVar
@@ -14,6 +15,11 @@ from typing import Any, TypeVar
 from common.errors import ConfigError
 
 T = TypeVar("T")
+
+
+def is_number(v: Any) -> bool:
+    """A finite int or float, and not a bool (TOML and msgpack both have real booleans)."""
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
 
 
 def from_table(cls: type[T], d: Any, where: str, **overrides: Any) -> T:

@@ -26,10 +26,9 @@ before decoding (``rejected:rate_limited``). ``rate_hz = 0`` turns the limiter o
 from __future__ import annotations
 
 import collections
-import math
 from dataclasses import dataclass
 
-from common.config import from_table
+from common.config import from_table, is_number
 from common.errors import ConfigError
 
 DEFAULT_MAX_PAYLOAD_BYTES = 1024 * 1024
@@ -60,7 +59,7 @@ class Limits:
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ConfigError(f"limits.{name}: expected a positive integer, got {v!r}")
         v = self.rate_hz
-        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
+        if not is_number(v) or v < 0:
             raise ConfigError(f"limits.rate_hz: expected a number >= 0, got {v!r}")
 
     @classmethod

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from common.config import is_number
 from common.errors import ConfigError
 from common.geo import heading_to_yaw
 from common.geometry import Polyline
@@ -287,8 +288,7 @@ def parse_scenario(data: dict, where: str = "scenario") -> Scenario:
         fixed_yaw = None
         if "pose" in t.data:
             pose = t.get("pose", list)
-            if len(pose) != 3 or not all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
-                                         for v in pose):
+            if len(pose) != 3 or not all(is_number(v) for v in pose):
                 raise ConfigError(f"{t.where}.pose: expected [x_m, y_m, heading_deg]")
             path = Polyline([pose[:2]])
             fixed_yaw = heading_to_yaw(float(pose[2]))

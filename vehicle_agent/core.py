@@ -36,7 +36,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from common import keys
-from common.config import from_table
+from common.config import from_table, is_number
 from common.errors import ConfigError
 from common.geo import LocalFrame, yaw_to_heading
 from common.geometry import Polyline, box_corners, polygon_distance
@@ -79,7 +79,7 @@ class VehicleConfig:
     def __post_init__(self):
         for f in fields(self):
             v = getattr(self, f.name)
-            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
+            if not is_number(v) or v < 0:
                 raise ConfigError(f"vehicle.{f.name}: expected a non-negative number, got {v!r}")
         if self.rate_hz <= 0 or self.max_brake_mps2 <= 0:
             raise ConfigError("vehicle.rate_hz and vehicle.max_brake_mps2 must be > 0")
