@@ -35,6 +35,7 @@ Spec syntax, one token per setting::
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import random
 import re
@@ -396,8 +397,7 @@ def vehicle_cloud_links(latency: LinkSpec | None, drop: float = 0.0, rsu_delay: 
     """The launcher's link set: the same latency/drop on both vehicle-cloud directions."""
     specs: dict[str, LinkSpec] = {}
     if latency is not None or drop:
-        base = latency or LinkSpec()
-        s = LinkSpec(base.delay, base.lo_ns, base.hi_ns, drop, base.fifo)
+        s = dataclasses.replace(latency or LinkSpec(), loss=drop)
         specs["veh->cloud"] = s
         specs["cloud->veh"] = s
     if rsu_delay is not None:
@@ -414,8 +414,7 @@ def merge_links(base: dict[str, LinkSpec], links: list[str], outages: list[str])
     for text in outages:
         name, windows = parse_outage_arg(text)
         cur = out.get(name, LinkSpec())
-        out[name] = LinkSpec(cur.delay, cur.lo_ns, cur.hi_ns, cur.loss, cur.fifo, cur.corr, cur.ge,
-                             cur.outages + windows, cur.dup)
+        out[name] = dataclasses.replace(cur, outages=cur.outages + windows)
     return out
 
 
