@@ -3,6 +3,7 @@ router process; hostile input to a running cloud agent; Ctrl-C of a launch."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -135,7 +136,10 @@ def test_cloud_counts_hostile_input_and_keeps_running(procs, router, tmp_path):
     assert data["received"] == {}
 
 
-def test_ctrl_c_stops_everything_and_keeps_the_logs(procs, tmp_path):
+@contextlib.contextmanager
+def running_launch(tmp_path):
+    """A 60 s ``vrc launch`` in the background, yielded as (process, port, run folder)
+    once every agent's liveliness token is seen; killed if still running afterwards."""
     port = free_port()
     out = tmp_path / "run"
     launch = subprocess.Popen([sys.executable, "-m", "vrc.cli", "launch", "--duration", "60", "--port", str(port),
@@ -147,11 +151,16 @@ def test_ctrl_c_stops_everything_and_keeps_the_logs(procs, tmp_path):
             seen = alive_watcher(bus)
             names = ["rsu/rsu-1", "rsu/rsu-2", "cloud/cloud", "veh/icv-1"]
             wait_for(lambda: all(seen.get(f"vrc/x1/alive/{n}") for n in names), 90, "every agent")
-        launch.send_signal(signal.SIGINT)
-        stdout, _ = launch.communicate(timeout=60)
+        yield launch, port, out
     finally:
         if launch.poll() is None:
             launch.kill()
+
+
+def test_ctrl_c_stops_everything_and_keeps_the_logs(procs, tmp_path):
+    with running_launch(tmp_path) as (launch, _, out):
+        launch.send_signal(signal.SIGINT)
+        stdout, _ = launch.communicate(timeout=60)
     assert launch.returncode == 130, stdout
     summary = json.loads((out / "summary.json").read_text())
     assert summary["failures"] == ["interrupted"]
@@ -160,7 +169,7 @@ def test_ctrl_c_stops_everything_and_keeps_the_logs(procs, tmp_path):
         assert a["exit_code"] == 0 and a["summary"] is not None, name
         with pytest.raises(ProcessLookupError):
             os.kill(a["summary"]["pid"], 0)
-    assert summary["mcap"]["complete"], summary["mcap"]["mismatch"]
+    assert summary["mcap"]["complete"], summary["mcap"]["lost"]
     assert sum(topic_counts(out / "traffic.mcap").values()) == summary["mcap"]["messages"] > 0
 
 
@@ -194,24 +203,11 @@ def _pids_with(*needles: str) -> list[int]:
 
 
 def test_launch_reports_an_agent_that_dies_unexpectedly(procs, tmp_path):
-    port = free_port()
-    out = tmp_path / "run"
-    launch = subprocess.Popen([sys.executable, "-m", "vrc.cli", "launch", "--duration", "60", "--port", str(port),
-                               "--out", str(out)], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                              stdin=subprocess.DEVNULL)
-    try:
-        wait_for(lambda: (out / "logs" / "router.ready").exists(), 60, "the launch's router")
-        with ZenohBus.connect([f"tcp/127.0.0.1:{port}"]) as bus:
-            seen = alive_watcher(bus)
-            names = ["rsu/rsu-1", "rsu/rsu-2", "cloud/cloud", "veh/icv-1"]
-            wait_for(lambda: all(seen.get(f"vrc/x1/alive/{n}") for n in names), 90, "every agent")
+    with running_launch(tmp_path) as (launch, port, out):
         pids = _pids_with("vrc.cli roadside", "--id rsu-2", f":{port}")
         assert len(pids) == 1, pids
         os.kill(pids[0], signal.SIGKILL)  # not announced to the launcher as a fault
         stdout, _ = launch.communicate(timeout=60)
-    finally:
-        if launch.poll() is None:
-            launch.kill()
     assert launch.returncode == 1, stdout
     summary = json.loads((out / "summary.json").read_text())
     assert any("rsu/rsu-2 exited unexpectedly with code -9" in f for f in summary["failures"]), summary["failures"]
