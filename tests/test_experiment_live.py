@@ -18,8 +18,8 @@ pytestmark = pytest.mark.live
 
 SEED = 7
 MARGIN_MPS = 0.5
-# (scheme, vehicle-cloud latency [ms]): onboard only, and the cloud's path over a slow link
-POINTS = [(1, 0), (3, 100)]
+# (scheme, vehicle-cloud latency [ms]): onboard only, and the cloud's risk map over a slow link
+POINTS = [(1, 0), (2, 100)]
 
 
 @pytest.fixture(scope="module")
