@@ -47,6 +47,7 @@ from vehicle_agent.dynamics import BicycleState, pure_pursuit, step
 from vehicle_agent.modes import ModeConfig, ModeMachine
 from vehicle_agent.timing import PathTiming
 
+SUBSTEP_S = 0.005  # collision check between ticks: sub-step [s]
 MATERIALISED_GRACE_S = 1.0  # a moving object's risk stays this long past its ETA
 SCHEMES = (1, 2, 3)  # onboard only; + RiskMap; + RiskMap and path (the paper's three)
 DEFAULT_SCHEME = 3
@@ -121,6 +122,7 @@ class VehicleCore:
         self.eta: np.ndarray = np.zeros(0, dtype=np.uint8)
         self.own_line = self._own_lane_line()
         self.last_tick_ns: int | None = None
+        self._measured: tuple | None = None  # (t, own state, truth, gaps) at the last measurement
         self.last_intent_ns = -(10**18)
         self.min_gap: dict[str, float] = {}
         self.collisions: dict[str, float] = {}  # actor -> first scenario time of contact
@@ -316,13 +318,47 @@ class VehicleCore:
         return Polyline(r.centreline(col))
 
     def _measure(self, t: float) -> None:
+        """Gaps to every actor at scenario time ``t`` and, where contact was possible
+        since the last tick, in between: the vehicle moves up to a metre per tick, so
+        a pedestrian can pass its corner between two samples. Between ticks the
+        vehicle's pose is interpolated linearly and the actors' states
+        are the scenario's at each sub-step (5 ms)."""
         me = self.state
-        mine = box_corners(me.x, me.y, me.yaw, self.spec.length_m, self.spec.width_m)
-        for a in self.scenario.truth(t):
-            gap = polygon_distance(mine, box_corners(a.x, a.y, a.yaw, a.length, a.width))
+        truth = self.scenario.truth(t)
+        prev = self._measured
+        gaps = [_gap(me, self.spec, a) for a in truth]
+        self._measured = (t, me, truth, gaps)
+        for i, a in enumerate(truth):
+            gap = gaps[i]
+            if prev is not None and gap > 0.0:
+                t_p, me_p, truth_p, gaps_p = prev
+                a_p, g_p = truth_p[i], gaps_p[i]
+                reach = _displacement(me_p, me, self.spec.length_m, self.spec.width_m) + \
+                    _displacement(a_p, a, a.length, a.width)
+                if g_p + gap <= reach + 1e-6:  # contact in between is not ruled out
+                    gap, t_hit = self._between(t_p, me_p, t, me, i, gap)
+                    if gap <= 0.0 and a.id not in self.collisions:
+                        self.collisions[a.id] = t_hit
             self.min_gap[a.id] = min(self.min_gap.get(a.id, math.inf), gap)
             if gap <= 0.0 and a.id not in self.collisions:
                 self.collisions[a.id] = t
+
+    def _between(self, t0: float, me0: BicycleState, t1: float, me1: BicycleState, idx: int,
+                 gap1: float) -> tuple[float, float]:
+        """(smallest gap, time of the first contact or ``t1``) to actor ``idx`` of the
+        scenario over (t0, t1], in sub-steps."""
+        n = max(2, math.ceil((t1 - t0) / SUBSTEP_S))
+        dyaw = math.atan2(math.sin(me1.yaw - me0.yaw), math.cos(me1.yaw - me0.yaw))
+        best = gap1
+        for k in range(1, n):
+            f = k / n
+            tk = t0 + f * (t1 - t0)
+            me = BicycleState(me0.x + f * (me1.x - me0.x), me0.y + f * (me1.y - me0.y), me0.yaw + f * dyaw, me1.v)
+            g = _gap(me, self.spec, self.scenario.actors[idx].state_at(tk))
+            best = min(best, g)
+            if g <= 0.0:
+                return 0.0, tk
+        return best, t1
 
     def _state_msg(self, now_ns: int, mode: str) -> VehicleState:
         lat, lon = self.frame.to_wgs84(self.state.x, self.state.y)
@@ -350,3 +386,15 @@ class VehicleCore:
             "path_timing": self.timing.summary(),
         }
 
+
+
+def _gap(me: BicycleState, spec, a: ActorState) -> float:
+    """Footprint-to-footprint distance [m] from the vehicle to an actor."""
+    return polygon_distance(box_corners(me.x, me.y, me.yaw, spec.length_m, spec.width_m),
+                            box_corners(a.x, a.y, a.yaw, a.length, a.width))
+
+
+def _displacement(p, q, length: float, width: float) -> float:
+    """An upper bound on how far any point of a box moved from pose ``p`` to ``q``."""
+    dyaw = abs(math.atan2(math.sin(q.yaw - p.yaw), math.cos(q.yaw - p.yaw)))
+    return math.hypot(q.x - p.x, q.y - p.y) + dyaw * math.hypot(length, width) / 2
