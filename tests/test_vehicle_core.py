@@ -16,6 +16,8 @@ import numpy as np
 import pytest
 
 from common import keys
+from common.bus import VirtualBus
+from common.clock import VirtualClock
 from common.errors import ConfigError
 from common.geo import LocalFrame
 from common.messages import (
@@ -23,8 +25,10 @@ from common.messages import (
     PlannedPath,
     RiskMap,
     VehicleState,
+    decode,
     pack_f32,
 )
+from common.runner import AgentRunner, Simulator
 from common.scenario import load_scenario
 from vehicle_agent.core import VehicleConfig, VehicleCore
 from vehicle_agent.dynamics import BicycleState
@@ -406,3 +410,13 @@ def test_passing_alongside_between_two_ticks_is_not():
     core = _passing(0.0)  # 4 m to the truck's side: 3.1 m between the footprints
     assert "truck-1" not in core.collisions
     assert core.summary()["min_gap_m"]["truck-1"] == pytest.approx(3.1, abs=1e-3)
+
+
+def test_the_control_loop_ticks_on_the_grid_from_t0_whenever_it_starts():
+    clock = VirtualClock(T0 - 4 * S + 17_000_000)  # a process up 17 ms past a grid instant
+    bus = VirtualBus()
+    stamps: list[int] = []
+    bus.subscribe(keys.veh_state(SITE, "icv-1"), lambda _k, p: stamps.append(decode(p).stamp_ns))
+    Simulator(clock, [AgentRunner(VehicleCore(EMPTY, "icv-1", T0), bus, clock)]).run_until(T0 - 3 * S)
+    assert stamps[0] == T0 - 4 * S + TICK_NS
+    assert len(stamps) == 20 and all((t - T0) % TICK_NS == 0 for t in stamps)

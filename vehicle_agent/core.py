@@ -106,6 +106,10 @@ class VehicleCore:
         self.t0_ns = t0_ns
         self.cfg = cfg or VehicleConfig.from_dict(scenario.vehicle)
         self.tick_period_ns = int(1e9 / self.cfg.rate_hz)
+        # the control loop runs on the shared time grid from t0 (as the roadside units sample on it):
+        # when in its period a cloud message lands does not depend on when the process started, so a
+        # live run and a virtual-time run of the same scenario react at the same instants
+        self.tick_align_ns = t0_ns
         self.frame = LocalFrame(scenario.site_params.origin_lat_deg, scenario.site_params.origin_lon_deg)
         x, y, yaw = scenario.icv_start(self.spec)
         self.state = BicycleState(x, y, yaw, self.spec.speed_mps)
