@@ -55,15 +55,22 @@ def occluded(sensor: SensorSpec, target: ActorState, others: list[ActorState]) -
 
 
 def sense(sensor: SensorSpec, objects: list[ActorState], rng: random.Random | None = None,
-          exclude: str | None = None) -> list[ActorState]:
+          exclude: str | None = None, *, noise_key: str | None = None) -> list[ActorState]:
     """What the sensor reports of ``objects`` (truth): visible ones, with noise and misses.
-    ``exclude`` is the id of the sensor's own carrier (an ICV does not see itself)."""
+    ``exclude`` is the id of the sensor's own carrier (an ICV does not see itself).
+
+    Misses and noise are drawn from ``rng`` in order or, with ``noise_key``, for each
+    object from its own generator seeded with the key and the object's id: then an
+    object's noise in a sample depends on nothing else in view and on no earlier sample
+    (a unit that started late, or was restarted, reports the same sample alike)."""
     rng = rng or random.Random(0)
     scene = [o for o in objects if o.id != exclude]
     out = []
     for o in scene:
         if not in_fov(sensor, o.x, o.y) or occluded(sensor, o, scene):
             continue
+        if noise_key is not None and (sensor.miss_prob > 0 or sensor.noise_sd_m > 0):
+            rng = random.Random(f"{noise_key}:{o.id}")
         if sensor.miss_prob > 0 and rng.random() < sensor.miss_prob:
             continue
         if sensor.noise_sd_m > 0:

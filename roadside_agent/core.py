@@ -9,7 +9,6 @@ occlude like any other object.
 from __future__ import annotations
 
 import math
-import random
 import zlib
 
 from common import keys
@@ -41,7 +40,8 @@ class RoadsideCore:
         self.tick_align_ns = t0_ns  # every unit samples on the same grid (PTP-triggered sensors)
         self.sensor = SensorSpec(self.spec.x_m, self.spec.y_m, heading_to_yaw(self.spec.heading_deg),
                                  self.spec.range_m, self.spec.fov_deg, self.spec.noise_sd_m, self.spec.miss_prob)
-        self.rng = random.Random(f"{seed}:{rsu_id}")
+        self.seed = seed
+        self.last_sample: int | None = None
         self.vehicles: dict[str, tuple[VehicleState, float, float]] = {}
         self.frames = 0
         self.detections = 0
@@ -67,10 +67,21 @@ class RoadsideCore:
                                   yaw, st.speed_mps, st.length_m, st.width_m))
         return out
 
+    def sample_ns(self, now_ns: int) -> tuple[int, int]:
+        """(index, instant) of the sample a tick at ``now_ns`` takes: the latest instant of
+        the shared grid t0 + k * period. The sensor is triggered on the grid; the process
+        reading it out a few ms late does not move the scene it saw."""
+        k = (now_ns - self.t0_ns) // self.tick_period_ns
+        return k, self.t0_ns + k * self.tick_period_ns
+
     def tick(self, now_ns: int) -> list[tuple[str, Message]]:
-        t = max(0.0, (now_ns - self.t0_ns) / 1e9)
-        scene = self.scenario.truth(t) + self._icv_truth(now_ns)
-        seen = sense(self.sensor, scene, self.rng)
+        k, stamp_ns = self.sample_ns(now_ns)
+        if k == self.last_sample:
+            return []  # a tick late by a period or more: that sample is out already
+        self.last_sample = k
+        t = max(0.0, (stamp_ns - self.t0_ns) / 1e9)
+        scene = self.scenario.truth(t) + self._icv_truth(stamp_ns)
+        seen = sense(self.sensor, scene, noise_key=f"{self.seed}:{self.agent_id}:{k}")
         objs = []
         for o in seen:
             lat, lon = self.frame.to_wgs84(o.x, o.y)
@@ -82,7 +93,7 @@ class RoadsideCore:
         self.frames += 1
         self.detections += len(objs)
         msg = ObjectList(objects=objs, sensor_lat_deg=float(lat0), sensor_lon_deg=float(lon0),
-                         range_m=self.spec.range_m, stamp_ns=now_ns)
+                         range_m=self.spec.range_m, stamp_ns=stamp_ns)
         return [(keys.rsu_objects(self.site, self.agent_id), msg)]
 
     def summary(self) -> dict:
