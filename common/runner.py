@@ -98,7 +98,7 @@ class AgentRunner:
     def __init__(self, core: Core, bus: Bus, clock: Clock, links: LinkTable | None = None, *,
                  inbox_size: int = DEFAULT_INBOX, queryables: dict[str, Callable[[int], Message]] | None = None,
                  on_publish: Callable[[str, bytes, int], None] | None = None,
-                 io_log: Callable[[str, str, bytes, int], None] | None = None):
+                 io_log: Callable[[str, str, bytes, int], None] | None = None, transit_ns: int = 0):
         self.core = core
         self.bus = bus
         self.clock = clock
@@ -112,6 +112,9 @@ class AgentRunner:
         # optional I/O log: io_log(direction, key, payload, now_ns) with direction "in" (handed to the core:
         # after the link, decoding and limits), "out" (published), "alive"/"gone" (presence events)
         self.io_log = io_log
+        # virtual time only: the sender's processing and the transport before a message can be used
+        # (a live message always arrives after the instant it was sent; in virtual time the bus is instant)
+        self.transit_ns = int(transit_ns)
         self._pending: list[tuple[int, int, str, bytes]] = []  # (due_ns, n, key, payload)
         self._n = 0
         self._handles: list[Closeable] = []
@@ -146,7 +149,7 @@ class AgentRunner:
     def _on_sample(self, key: str, payload: bytes) -> None:
         if len(payload) > self.limits.max_payload_bytes:  # not even queued: counted in the loop
             payload = OVERSIZE
-        self.inbox.put((key, payload, self.clock.now_ns()))
+        self.inbox.put((key, payload, self.clock.now_ns() + self.transit_ns))
 
     # -- one step ----------------------------------------------------------------
     def next_event_ns(self) -> int:

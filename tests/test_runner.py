@@ -181,6 +181,17 @@ def test_fixed_100ms_link_delivers_exactly_100ms_later():
     assert st["offered"] == 21 and st["dropped"] == 0 and st["delay_max_ms"] == 100.0
 
 
+def test_transit_time_comes_before_the_link_in_virtual_time():
+    talker, listener = Talker("a"), Listener()
+    clock, bus = VirtualClock(START), VirtualBus()
+    link = LinkTable("cloud", {"veh->cloud": LinkSpec("fixed", 100 * MS, 100 * MS)}, seed=1)
+    runners = [AgentRunner(talker, bus, clock), AgentRunner(listener, bus, clock, link, transit_ns=1 * MS)]
+    Simulator(clock, runners).run_until(START + 1000 * MS)
+    assert listener.got and all(now - m.sent_ns == 101 * MS for _, m, now in listener.got)
+    # a message sent on a 100 ms tick of both is used on the listener's next tick, not on that one
+    assert all(now not in listener.ticks for *_, now in listener.got)
+
+
 def test_without_a_link_delivery_is_immediate():
     talker, listener = Talker("a"), Listener()
     clock, bus, runners, s = sim(talker, listener)

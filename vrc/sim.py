@@ -21,6 +21,11 @@ from roadside_agent.core import RoadsideCore
 from vehicle_agent.core import VehicleConfig, VehicleCore
 
 T0_NS = 1_700_000_000 * 1_000_000_000  # an arbitrary fixed epoch: runs are repeatable
+# every message reaches its receiver this long after it was sent: the sender's processing
+# and one hop through the router take about that long live (``vrc bench e2e``), and it
+# keeps a message sent on a tick of the shared grid from being used at that same instant,
+# which a live receiver on the grid never does
+TRANSIT_MS = 1.0
 
 
 @dataclass
@@ -34,9 +39,11 @@ class SimResult:
 
 def run_virtual(sc: Scenario, *, links: dict[str, LinkSpec] | None = None, seed: int | None = None,
                 duration_s: float | None = None, kill_cloud_at_s: float | None = None,
-                lead_s: float = 1.0, record: bool = False, vehicle_overrides: dict | None = None) -> SimResult:
+                lead_s: float = 1.0, record: bool = False, vehicle_overrides: dict | None = None,
+                transit_ms: float = TRANSIT_MS) -> SimResult:
     """Run ``sc`` in virtual time. ``vehicle_overrides`` sets keys of the scenario's
-    ``[vehicle]`` table for every vehicle (e.g. ``{"scheme": 1}``)."""
+    ``[vehicle]`` table for every vehicle (e.g. ``{"scheme": 1}``); ``transit_ms`` is
+    the time from sending to receiving, before any link impairment."""
     seed = sc.seed if seed is None else seed
     vcfg = VehicleConfig.from_dict({**sc.vehicle, **(vehicle_overrides or {})})
     clock = VirtualClock(T0_NS - int(lead_s * 1e9))
@@ -46,7 +53,8 @@ def run_virtual(sc: Scenario, *, links: dict[str, LinkSpec] | None = None, seed:
 
     def add(core) -> AgentRunner:
         q = {keys.site_map(core.site): core.site_map} if isinstance(core, CloudCore) else None
-        r = AgentRunner(core, bus, clock, LinkTable(core.role, links, seed, T0_NS), queryables=q, on_publish=on_pub)
+        r = AgentRunner(core, bus, clock, LinkTable(core.role, links, seed, T0_NS), queryables=q, on_publish=on_pub,
+                        transit_ns=int(transit_ms * 1e6))
         result.runners[f"{core.role}/{core.agent_id}"] = r
         return r
 
