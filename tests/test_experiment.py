@@ -48,6 +48,38 @@ def test_bisection_rejects_a_bad_range(lo, hi, tol):
         E.bisect_max_safe(lambda v: True, lo, hi, tol)
 
 
+@pytest.mark.parametrize("threshold", [2.2, 5.4321, 13.0, 19.99])
+def test_scan_then_bisection_finds_the_threshold_to_tol(threshold):
+    b = E.search_max_safe(lambda v: v <= threshold, 2.0, 20.0, 0.05, scan=0.5)
+    assert b.max_safe <= threshold < b.min_unsafe
+    assert b.min_unsafe - b.max_safe <= 0.05 + 1e-9
+    tried = [v for v, _ in b.evaluations]
+    n_scan = math.floor((threshold - 2.0) / 0.5) + 2  # lo, the safe steps, the first unsafe one
+    assert tried[:n_scan] == pytest.approx([2.0 + 0.5 * k for k in range(n_scan)])
+    assert len(tried) == n_scan + math.ceil(math.log2(0.5 / 0.05))
+
+
+def test_scan_stops_at_the_first_unsafe_band_where_bisection_lands_on_an_island():
+    # safe up to 9, unsafe from 9 to 11, an isolated safe band 11 to 11.3, unsafe above
+    def safe(v):
+        return v <= 9.0 or 11.0 <= v <= 11.3
+
+    scanned = E.search_max_safe(safe, 2.0, 20.0, 0.05, scan=0.5)
+    assert 8.95 <= scanned.max_safe <= 9.0 < scanned.min_unsafe <= 9.05
+    bisected = E.bisect_max_safe(safe, 2.0, 20.0, 0.05)  # 11, then 11.25 are safe: it ends on the island
+    assert 11.0 <= bisected.max_safe <= 11.3
+
+
+def test_scan_reports_a_censored_range_and_rejects_a_bad_step():
+    top = E.search_max_safe(lambda v: True, 2.0, 20.0, scan=0.7)
+    assert (top.max_safe, top.min_unsafe, top.censored) == (20.0, None, "at or above range")
+    assert top.evaluations[-1] == (20.0, True)  # the last step is clipped to hi
+    bottom = E.search_max_safe(lambda v: False, 2.0, 20.0)
+    assert (bottom.max_safe, bottom.min_unsafe, len(bottom.evaluations)) == (None, 2.0, 1)
+    with pytest.raises(ConfigError):
+        E.search_max_safe(lambda v: True, 2.0, 20.0, scan=0.0)
+
+
 # ----------------------------------------------------------------------------- the point's scenario
 @pytest.mark.parametrize("speed", [2.0, 8.0, 13.3, 20.0])
 def test_point_scenario_times_the_pedestrian_to_the_icvs_arrival(speed):
@@ -140,7 +172,7 @@ def test_scheme2_stops_for_the_riskmap_on_its_own_route_where_scheme1_collides()
 
 
 def test_scheme3_follows_the_cloud_path_and_is_safe_where_scheme2_is_not():
-    speed = 11.0
+    speed = 10.75
     _, r2 = _run(2, speed)
     _, r3 = _run(3, speed)
     assert r2.vehicle("icv-1")["collided"] is True

@@ -4,12 +4,14 @@ in virtual time, with the same cores and link impairment as a live run.
 Schemes (``[vehicle] scheme``, see :mod:`vehicle_agent.core`): 1 onboard sensing only,
 2 plus the cloud's RiskMap, 3 plus the cloud's path. For each scheme it finds the
 highest initial speed at which the ICV still ends the run without any collision (the
-pedestrian included), braking at most ``max_brake_mps2`` (4.0 m/s2), by bisection over
-[``--lo``, ``--hi``] to ``--tol`` (0.05 m/s); and the mean acceleration at 8.0 m/s
+pedestrian included), braking at most ``max_brake_mps2`` (4.0 m/s2), and at every lower
+speed too: a scan up from ``--lo`` in steps of ``--scan`` (0.5 m/s) to the first unsafe
+speed, then bisection to ``--tol`` (0.05 m/s), see :func:`search_max_safe`; and the
+mean acceleration at 8.0 m/s
 initial speed. Then the same over vehicle-cloud latency x loss (scheme 1 uses no
 cloud data: it is computed once).
 
-Each point of a bisection is one virtual-time run of a scenario made from the base
+Each speed tried is one virtual-time run of a scenario made from the base
 scenario (default ``occluded-pedestrian-safe-speed``, see its header comment):
 
 * the ICV's ``speed_mps`` and ``cruise_speed_mps`` are the initial speed (it keeps it
@@ -61,6 +63,8 @@ PEDESTRIAN_ID = "ped-1"
 SPEED_LO_MPS = 2.0  # the stated search range of initial speeds
 SPEED_HI_MPS = 20.0
 TOL_MPS = 0.05
+SCAN_MPS = 0.5  # the scan's step up from the lowest speed, before the bisection
+QUICK_SCAN_MPS = 1.0
 ACCEL_AT_MPS = 8.0  # the paper's initial braking speed for the mean acceleration
 LATENCIES_MS = (0, 50, 100, 200, 300, 500)
 LOSSES = (0.0, 0.1, 0.3)
@@ -313,20 +317,58 @@ def bisect_max_safe(is_safe: Callable[[float], bool], lo: float, hi: float, tol:
     """The highest x in [lo, hi] with ``is_safe(x)``, to ``tol``, assuming safety is
     monotone (safe below some speed, unsafe above). Evaluates ``lo`` and ``hi`` first,
     then halves the bracket until it is at most ``tol`` wide."""
-    if not (lo < hi) or not (tol > 0):
-        raise ConfigError(f"bisection needs lo < hi and tol > 0, got lo={lo} hi={hi} tol={tol}")
+    _check_range(lo, hi, tol)
     evals: list[tuple[float, bool]] = []
-
-    def ev(x: float) -> bool:
-        ok = bool(is_safe(x))
-        evals.append((x, ok))
-        return ok
-
+    ev = _recorder(is_safe, evals)
     if not ev(lo):
         return Bisection(None, lo, tuple(evals))
     if ev(hi):
         return Bisection(hi, None, tuple(evals))
-    a, b = lo, hi
+    return _bisect(ev, lo, hi, tol, evals)
+
+
+def search_max_safe(is_safe: Callable[[float], bool], lo: float, hi: float, tol: float = TOL_MPS,
+                    scan: float = SCAN_MPS) -> Bisection:
+    """The top of the safe range that starts at ``lo``: scans up from ``lo`` in steps of
+    ``scan`` to the first unsafe speed, then bisects between it and the last safe one
+    to ``tol``.
+
+    Safety is not monotone in speed in this experiment (the pedestrian's timing against
+    the 10 Hz cycles leaves isolated safe speeds above unsafe ones), so a bisection over
+    the whole range can land on such an island; the scan cannot, unless an unsafe band
+    is narrower than its step."""
+    _check_range(lo, hi, tol)
+    if not scan > 0:
+        raise ConfigError(f"the scan step must be > 0, got {scan}")
+    evals: list[tuple[float, bool]] = []
+    ev = _recorder(is_safe, evals)
+    if not ev(lo):
+        return Bisection(None, lo, tuple(evals))
+    a, k = lo, 1
+    while True:
+        x = min(round(lo + k * scan, 6), hi)
+        if not ev(x):
+            return _bisect(ev, a, x, tol, evals)
+        if x >= hi:
+            return Bisection(hi, None, tuple(evals))
+        a, k = x, k + 1
+
+
+def _check_range(lo: float, hi: float, tol: float) -> None:
+    if not (lo < hi) or not (tol > 0):
+        raise ConfigError(f"bisection needs lo < hi and tol > 0, got lo={lo} hi={hi} tol={tol}")
+
+
+def _recorder(is_safe: Callable[[float], bool], evals: list) -> Callable[[float], bool]:
+    def ev(x: float) -> bool:
+        ok = bool(is_safe(x))
+        evals.append((x, ok))
+        return ok
+    return ev
+
+
+def _bisect(ev: Callable[[float], bool], a: float, b: float, tol: float, evals: list) -> Bisection:
+    """``a`` safe, ``b`` unsafe: halve until the bracket is at most ``tol`` wide."""
     while b - a > tol + 1e-12:
         mid = round((a + b) / 2, 6)
         if ev(mid):
@@ -346,6 +388,7 @@ class Task:
     hi: float
     tol: float
     seed: int | None
+    scan: float = SCAN_MPS
 
 
 @dataclass(frozen=True)
@@ -372,29 +415,32 @@ def _init_worker(base: dict) -> None:
 
 
 def max_safe_speed(base: dict, scheme: int, latency_ms: float = 0.0, loss: float = 0.0, *, lo: float = SPEED_LO_MPS,
-                   hi: float = SPEED_HI_MPS, tol: float = TOL_MPS, seed: int | None = None) -> Bisection:
-    return bisect_max_safe(lambda v: run_point(base, scheme, v, latency_ms, loss, seed).safe, lo, hi, tol)
+                   hi: float = SPEED_HI_MPS, tol: float = TOL_MPS, scan: float = SCAN_MPS,
+                   seed: int | None = None) -> Bisection:
+    """The max safe initial speed of one point (:func:`search_max_safe`)."""
+    return search_max_safe(lambda v: run_point(base, scheme, v, latency_ms, loss, seed).safe, lo, hi, tol, scan)
 
 
 def run_task(task: Task, base: dict | None = None) -> Row:
     base = base if base is not None else _BASE
     t = time.perf_counter()
     b = max_safe_speed(base, task.scheme, task.latency_ms, task.loss, lo=task.lo, hi=task.hi, tol=task.tol,
-                       seed=task.seed)
+                       scan=task.scan, seed=task.seed)
     at8 = run_point(base, task.scheme, ACCEL_AT_MPS, task.latency_ms, task.loss, task.seed)
     return Row(task.scheme, task.latency_ms, task.loss, b.max_safe, b.min_unsafe, b.censored, len(b.evaluations) + 1,
                round(at8.mean_accel_mps2, 4), at8.safe, round(at8.min_gap_pedestrian_m, 3),
                round(time.perf_counter() - t, 2))
 
 
-def tasks_for(latencies: tuple, losses: tuple, lo: float, hi: float, tol: float, seed: int | None) -> list[Task]:
+def tasks_for(latencies: tuple, losses: tuple, lo: float, hi: float, tol: float, seed: int | None,
+              scan: float = SCAN_MPS) -> list[Task]:
     """Scheme 1 once (it uses no cloud data), schemes 2 and 3 at every latency x loss;
     the no-impairment points first."""
-    out = [Task(1, 0.0, 0.0, lo, hi, tol, seed)]
+    out = [Task(1, 0.0, 0.0, lo, hi, tol, seed, scan)]
     pts = sorted(((float(la), float(lo_)) for la in latencies for lo_ in losses), key=lambda p: (p != (0.0, 0.0), p[1], p[0]))
     for lat, loss in pts:
         for s in (2, 3):
-            out.append(Task(s, lat, loss, lo, hi, tol, seed))
+            out.append(Task(s, lat, loss, lo, hi, tol, seed, scan))
     return out
 
 
@@ -452,7 +498,8 @@ def render_table(rows: list[Row], meta: dict) -> str:
     base = {s: by.get((s, 0.0, 0.0)) for s in SCHEMES}
     lines = [
         (f"Scenario `{meta['scenario']}`, seed {meta['seed']}, initial speeds searched in "
-        f"[{meta['lo']:g}, {meta['hi']:g}] m/s to {meta['tol']:g} m/s, braking at most 4.0 m/s2; "
+        f"[{meta['lo']:g}, {meta['hi']:g}] m/s (a scan up in {meta.get('scan', SCAN_MPS):g} m/s steps to the first "
+        f"unsafe speed, then bisection to {meta['tol']:g} m/s), braking at most 4.0 m/s2; "
         "safe = no collision at all. Mean acceleration at 8.0 m/s initial speed, over the approach "
         "until the front passes the pedestrian's path."),
         "",
@@ -527,7 +574,7 @@ def plot(rows: list[Row], path: Path, meta: dict) -> None:
 # ----------------------------------------------------------------------------- CLI
 def build_parser() -> ArgParser:
     p = ArgParser(prog="vrc experiment", description="The RiskOcc paper's three-scheme safety experiment in "
-                  "virtual time: max safe initial speed per scheme by bisection, the mean acceleration at 8 m/s, "
+                  "virtual time: max safe initial speed per scheme (a scan up, then bisection), the mean acceleration at 8 m/s, "
                   "swept over vehicle-cloud latency and loss.", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     sub = p.add_subparsers(dest="experiment", required=True, metavar="EXPERIMENT")
     m = sub.add_parser("max-safe-speed", help="max safe initial speed per scheme, over latency and loss",
@@ -543,6 +590,8 @@ def build_parser() -> ArgParser:
     m.add_argument("--lo", type=float, default=SPEED_LO_MPS, help="lowest initial speed searched [m/s]")
     m.add_argument("--hi", type=float, default=SPEED_HI_MPS, help="highest initial speed searched [m/s]")
     m.add_argument("--tol", type=float, default=None, help=f"bisection tolerance [m/s] (default {TOL_MPS}, --quick {QUICK_TOL_MPS})")
+    m.add_argument("--scan", type=float, default=None,
+                   help=f"step [m/s] of the scan up from --lo before the bisection (default {SCAN_MPS}, --quick {QUICK_SCAN_MPS})")
     return p
 
 
@@ -572,13 +621,16 @@ def run(args: argparse.Namespace) -> int:
     tol = args.tol if args.tol is not None else (QUICK_TOL_MPS if args.quick else TOL_MPS)
     if not tol > 0:
         raise ConfigError(f"--tol {tol} must be > 0")
+    scan = args.scan if args.scan is not None else (QUICK_SCAN_MPS if args.quick else SCAN_MPS)
+    if not scan > 0:
+        raise ConfigError(f"--scan {scan} must be > 0")
     base = load_base(args.scenario)
     point_table(base, 1, args.hi)  # the pedestrian can be timed over the whole range
     seed = args.seed if args.seed is not None else int(base.get("seed", 0))
     out = Path(args.out or f"runs/experiment-{time.strftime('%Y%m%d-%H%M%S')}")
     out.mkdir(parents=True, exist_ok=True)
     lats, losses = (QUICK_LATENCIES_MS, QUICK_LOSSES) if args.quick else (LATENCIES_MS, LOSSES)
-    tasks = tasks_for(lats, losses, args.lo, args.hi, tol, seed)
+    tasks = tasks_for(lats, losses, args.lo, args.hi, tol, seed, scan)
     print(f"{len(tasks)} points ({base['name']}, [{args.lo:g}, {args.hi:g}] m/s to {tol:g} m/s, "
           f"{args.jobs} job(s)) -> {out}", file=sys.stderr, flush=True)
     t0 = time.perf_counter()
@@ -591,7 +643,8 @@ def run(args: argparse.Namespace) -> int:
 
     rows = sweep(base, tasks, args.jobs, progress)
     wall = time.perf_counter() - t0
-    meta = {"scenario": base["name"], "seed": seed, "lo": args.lo, "hi": args.hi, "tol": tol, "jobs": args.jobs,
+    meta = {"scenario": base["name"], "seed": seed, "lo": args.lo, "hi": args.hi, "tol": tol, "scan": scan,
+            "jobs": args.jobs,
             "runs": sum(r.runs for r in rows), "wall_s": wall}
     write_csv(rows, out / "max_safe_speed.csv")
     table = render_table(rows, meta)
