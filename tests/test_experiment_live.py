@@ -1,10 +1,14 @@
-"""Live and virtual time agree on the safety experiment: for a point of the sweep,
-the maximum safe initial speed is found in virtual time (quick bisection, seeded),
-then real launches (router, roadside unit, cloud and vehicle as separate processes
-over zenoh) 0.5 m/s below and above it must end safe and unsafe respectively.
+"""Live and virtual time agree on the safety experiment: for two points of the sweep,
+the maximum safe initial speed is found in virtual time (scan and bisection to 0.1
+m/s, seeded), then real launches (router, roadside unit, cloud and vehicle as
+separate processes over zenoh) 0.5 m/s below and above it must end safe and unsafe
+respectively, as the virtual-time runs at those speeds do.
 
-Four launches of about 8 scenario seconds each; the whole module takes about 1.5 to
-2 minutes on a 2-core machine."""
+They agree because both run the same cores on the same time grid: every agent ticks
+on t0 + k * period, a roadside unit's sample is the scene at its grid instant with
+noise drawn for that sample, and in virtual time a message arrives 1 ms after it was
+sent, so it is used on the same tick as live (see vrc/sim.py). Four launches of about
+8 scenario seconds each; the module takes about 2 minutes on a 2-core machine."""
 
 from __future__ import annotations
 
@@ -18,10 +22,12 @@ pytestmark = pytest.mark.live
 
 SEED = 7
 MARGIN_MPS = 0.5
-# (scheme, vehicle-cloud latency [ms]): onboard only. The cloud schemes (2 and 3 at 100 ms)
-# do not agree yet: their safe/unsafe boundary is sharp and not monotone in speed, and the
-# live cloud's compute time moved it past the 0.5 m/s margin in two fresh-clone runs.
-POINTS = [(1, 0)]
+# (scheme, vehicle-cloud latency [ms]): the cloud's RiskMap 100 ms late each way, and the cloud's
+# path 50 ms late. Near its maximum, safety is not monotone in speed at most points of the sweep
+# (the README's "Network effects"): there virtual time itself has safe speeds 0.5 m/s above the
+# maximum, and a live run cannot be held to anything else. These two points are clean in virtual
+# time from 0.4 to 0.6 m/s either side of the maximum, so a few ms of live timing cannot matter.
+POINTS = [(2, 100), (3, 50)]
 
 
 @pytest.fixture(scope="module")
@@ -49,15 +55,18 @@ def test_live_runs_agree_with_the_virtual_time_maximum(procs, tmp_path, base, sc
     b = E.max_safe_speed(base, scheme, latency_ms, 0.0, lo=4.0, hi=16.0, tol=0.1, seed=SEED)
     assert b.censored == "", b  # a maximum inside the range, or there is nothing to compare
     v_max = b.max_safe
-    below = _launch(procs, tmp_path, base, scheme, latency_ms, v_max - MARGIN_MPS)
-    above = _launch(procs, tmp_path, base, scheme, latency_ms, v_max + MARGIN_MPS)
+    lo_v, hi_v = v_max - MARGIN_MPS, v_max + MARGIN_MPS
+    virt_lo = E.run_point(base, scheme, lo_v, latency_ms, 0.0, SEED)
+    virt_hi = E.run_point(base, scheme, hi_v, latency_ms, 0.0, SEED)
     where = f"scheme {scheme}, {latency_ms} ms, virtual-time max safe {v_max:.2f} m/s"
-    assert below["collided"] is False, f"{where}: live run at {v_max - MARGIN_MPS:.2f} m/s collided: {below['collisions']}"
-    assert above["collided"] is True, f"{where}: live run at {v_max + MARGIN_MPS:.2f} m/s ended safe, " \
-                                      f"min gap {above['min_gap_pedestrians_m']}"
+    # what the live runs are held to: virtual time itself says safe below and unsafe above
+    assert virt_lo.safe and not virt_hi.safe, f"{where}: virtual time at {lo_v:.2f} / {hi_v:.2f} m/s: {virt_lo}, {virt_hi}"
+    below = _launch(procs, tmp_path, base, scheme, latency_ms, lo_v)
+    above = _launch(procs, tmp_path, base, scheme, latency_ms, hi_v)
+    assert below["collided"] is False, f"{where}: live run at {lo_v:.2f} m/s collided: {below['collisions']} " \
+                                       f"(virtual time: min gap {virt_lo.min_gap_pedestrian_m:.3f} m)"
+    assert above["collided"] is True, f"{where}: live run at {hi_v:.2f} m/s ended safe, min gap " \
+                                      f"{above['min_gap_pedestrians_m']} (virtual time: collided at {virt_hi.collisions})"
     assert E.PEDESTRIAN_ID in above["collisions"]
-    if scheme == 1:
-        assert below["mode_timeline"] == []  # no cloud data, no mode machine
-    else:
-        modes = [m["mode"] for m in below["mode_timeline"] if m["t_s"] > 0]
-        assert "minimal_risk" not in modes, below["mode_timeline"]
+    modes = [m["mode"] for m in below["mode_timeline"] if m["t_s"] > 0]
+    assert "minimal_risk" not in modes, below["mode_timeline"]  # the cloud's data kept coming
