@@ -48,9 +48,12 @@ def test_bisection_rejects_a_bad_range(lo, hi, tol):
         E.bisect_max_safe(lambda v: True, lo, hi, tol)
 
 
+FAR = 10.0  # a min gap [m] well over FINE_GAP_M: the scan keeps its coarse step
+
+
 @pytest.mark.parametrize("threshold", [2.2, 5.4321, 13.0, 19.99])
 def test_scan_then_bisection_finds_the_threshold_to_tol(threshold):
-    b = E.search_max_safe(lambda v: v <= threshold, 2.0, 20.0, 0.05, scan=0.5)
+    b = E.search_max_safe(lambda v: (v <= threshold, FAR), 2.0, 20.0, 0.05, scan=0.5)
     assert b.max_safe <= threshold < b.min_unsafe
     assert b.min_unsafe - b.max_safe <= 0.05 + 1e-9
     tried = [v for v, _ in b.evaluations]
@@ -64,20 +67,34 @@ def test_scan_stops_at_the_first_unsafe_band_where_bisection_lands_on_an_island(
     def safe(v):
         return v <= 9.0 or 11.0 <= v <= 11.3
 
-    scanned = E.search_max_safe(safe, 2.0, 20.0, 0.05, scan=0.5)
+    scanned = E.search_max_safe(lambda v: (safe(v), FAR), 2.0, 20.0, 0.05, scan=0.5)
     assert 8.95 <= scanned.max_safe <= 9.0 < scanned.min_unsafe <= 9.05
     bisected = E.bisect_max_safe(safe, 2.0, 20.0, 0.05)  # 11, then 11.25 are safe: it ends on the island
     assert 11.0 <= bisected.max_safe <= 11.3
 
 
+def test_scan_takes_fine_steps_where_the_vehicle_passes_close():
+    # an unsafe pocket 9.62-9.78 m/s, narrower than the coarse step, in a band of small gaps from 8 m/s
+    def probe(v):
+        return not (9.62 <= v <= 9.78 or v > 12.0), (0.05 if v >= 8.0 else 2.0)
+
+    b = E.search_max_safe(probe, 2.0, 20.0, 0.05, scan=0.5, fine=0.1, fine_gap_m=0.5)
+    assert 9.55 <= b.max_safe < 9.62 <= b.min_unsafe <= 9.7
+    steps = [round(y - x, 6) for (x, _), (y, _) in zip(b.evaluations, b.evaluations[1:])]
+    assert steps[:12] == [0.5] * 12 and steps[12] == 0.1  # coarse up to 8.0, fine from there
+    coarse = E.search_max_safe(lambda v: (probe(v)[0], FAR), 2.0, 20.0, 0.05, scan=0.5)
+    assert coarse.max_safe > 11.9  # the same pocket, stepped over
+
+
 def test_scan_reports_a_censored_range_and_rejects_a_bad_step():
-    top = E.search_max_safe(lambda v: True, 2.0, 20.0, scan=0.7)
+    top = E.search_max_safe(lambda v: (True, FAR), 2.0, 20.0, scan=0.7)
     assert (top.max_safe, top.min_unsafe, top.censored) == (20.0, None, "at or above range")
     assert top.evaluations[-1] == (20.0, True)  # the last step is clipped to hi
-    bottom = E.search_max_safe(lambda v: False, 2.0, 20.0)
+    bottom = E.search_max_safe(lambda v: (False, 0.0), 2.0, 20.0)
     assert (bottom.max_safe, bottom.min_unsafe, len(bottom.evaluations)) == (None, 2.0, 1)
-    with pytest.raises(ConfigError):
-        E.search_max_safe(lambda v: True, 2.0, 20.0, scan=0.0)
+    for bad in ({"scan": 0.0}, {"fine": -0.1}):
+        with pytest.raises(ConfigError):
+            E.search_max_safe(lambda v: (True, FAR), 2.0, 20.0, **bad)
 
 
 # ----------------------------------------------------------------------------- the point's scenario
@@ -246,3 +263,40 @@ def test_cli_rejects_bad_arguments(capsys):
     with pytest.raises(SystemExit) as exc:
         E.main(["no-such-experiment"])
     assert exc.value.code == 2
+
+
+def test_scan_prints_and_writes_one_row_per_speed(tmp_path, capsys):
+    out = tmp_path / "scan.csv"
+    assert E.main(["scan", "--scheme", "1", "--from", "8.0", "--to", "12.0", "--step", "4.0", "--csv", str(out)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == 3 and "8.00  yes" in lines[1] and "12.00  NO" in lines[2]
+    with open(out, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    direct = E.run_point(BASE, 1, 12.0, seed=7)
+    assert [r["safe"] for r in rows] == ["True", "False"]
+    assert float(rows[1]["collision_s"]) == direct.collisions[E.PEDESTRIAN_ID]
+
+
+def test_scenario_writes_the_points_toml(tmp_path):
+    out = tmp_path / "p.toml"
+    assert E.main(["scenario", "--scheme", "2", "--speed", "9.5", "--out", str(out)]) == 0
+    assert tomllib.loads(out.read_text()) == E.point_table(BASE, 2, 9.5)
+
+
+@pytest.mark.parametrize("argv", [
+    ["scan", "--scheme", "2", "--from", "9", "--to", "8"],
+    ["scan", "--scheme", "2", "--from", "8", "--to", "9", "--step", "0"],
+    ["scan", "--scheme", "2", "--from", "8", "--to", "9", "--loss", "1.5"],
+    ["scan", "--scheme", "4", "--from", "8", "--to", "9"],
+    ["scenario", "--scheme", "2", "--speed", "-1", "--out", "x.toml"],
+])
+def test_scan_and_scenario_reject_bad_arguments(argv, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    try:
+        rc = E.main(argv)
+    except SystemExit as exc:  # argparse's own errors (a bad choice) exit from the parser
+        rc = exc.code
+    assert rc == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("Error:")
+    assert not (tmp_path / "x.toml").exists()

@@ -10,7 +10,7 @@
     vrc render FILE          bird's-eye view of a recording: --at T -o frame.png, --video out.gif
     vrc export --foxglove FILE OUT   the recording as Foxglove well-known schemas
     vrc bench WHAT           benchmarks (bus, e2e, planners, risk)
-    vrc experiment WHAT      experiments (max-safe-speed)
+    vrc experiment WHAT      experiments (max-safe-speed, scan, scenario)
     vrc roadside|cloud|vehicle   one agent (same as roadside-agent, cloud-agent, vehicle-agent)
 """
 
@@ -29,7 +29,7 @@ COMMANDS = {
     "render": ("vrc.render", "draw a recording: a frame (--at T -o PNG) or a GIF (--video)"),
     "export": ("vrc.export", "export a recording: --foxglove (Foxglove well-known schemas)"),
     "bench": ("vrc.bench", "benchmarks: bus, e2e, planners, risk, load, replay (print figures, write JSON)"),
-    "experiment": ("vrc.experiment", "experiments: max-safe-speed (the paper's three schemes over latency)"),
+    "experiment": ("vrc.experiment", "experiments: max-safe-speed (the paper's three schemes over latency), scan, scenario"),
     "roadside": ("roadside_agent.main", "run one roadside unit"),
     "cloud": ("cloud_agent.main", "run the cloud agent"),
     "vehicle": ("vehicle_agent.main", "run one vehicle"),

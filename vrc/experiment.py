@@ -5,8 +5,9 @@ Schemes (``[vehicle] scheme``, see :mod:`vehicle_agent.core`): 1 onboard sensing
 2 plus the cloud's RiskMap, 3 plus the cloud's path. For each scheme it finds the
 highest initial speed at which the ICV still ends the run without any collision (the
 pedestrian included), braking at most ``max_brake_mps2`` (4.0 m/s2), and at every lower
-speed too: a scan up from ``--lo`` in steps of ``--scan`` (0.5 m/s) to the first unsafe
-speed, then bisection to ``--tol`` (0.05 m/s), see :func:`search_max_safe`; and the
+speed too: a scan up from ``--lo`` in steps of ``--scan`` (0.5 m/s; 0.1 m/s where the
+vehicle passes the pedestrian closer than 0.5 m) to the first unsafe speed, then
+bisection to ``--tol`` (0.05 m/s), see :func:`search_max_safe`; and the
 mean acceleration at 8.0 m/s
 initial speed. Then the same over vehicle-cloud latency x loss (scheme 1 uses no
 cloud data: it is computed once).
@@ -64,6 +65,8 @@ SPEED_LO_MPS = 2.0  # the stated search range of initial speeds
 SPEED_HI_MPS = 20.0
 TOL_MPS = 0.05
 SCAN_MPS = 0.5  # the scan's step up from the lowest speed, before the bisection
+FINE_MPS = 0.1  # its step once the vehicle passes the pedestrian closer than FINE_GAP_M
+FINE_GAP_M = 1.0
 QUICK_SCAN_MPS = 1.0
 ACCEL_AT_MPS = 8.0  # the paper's initial braking speed for the mean acceleration
 LATENCIES_MS = (0, 50, 100, 200, 300, 500)
@@ -327,31 +330,42 @@ def bisect_max_safe(is_safe: Callable[[float], bool], lo: float, hi: float, tol:
     return _bisect(ev, lo, hi, tol, evals)
 
 
-def search_max_safe(is_safe: Callable[[float], bool], lo: float, hi: float, tol: float = TOL_MPS,
-                    scan: float = SCAN_MPS) -> Bisection:
-    """The top of the safe range that starts at ``lo``: scans up from ``lo`` in steps of
-    ``scan`` to the first unsafe speed, then bisects between it and the last safe one
-    to ``tol``.
+def search_max_safe(probe: Callable[[float], tuple[bool, float]], lo: float, hi: float, tol: float = TOL_MPS,
+                    scan: float = SCAN_MPS, fine: float = FINE_MPS, fine_gap_m: float = FINE_GAP_M) -> Bisection:
+    """The top of the safe range that starts at ``lo``. ``probe(v)`` is (safe, min gap
+    [m] to the pedestrian). Scans up from ``lo`` in steps of ``scan``, or of ``fine``
+    once the last safe speed passed the pedestrian closer than ``fine_gap_m``, to the
+    first unsafe speed, then bisects between it and the last safe one to ``tol``.
 
-    Safety is not monotone in speed in this experiment (the pedestrian's timing against
-    the 10 Hz cycles leaves isolated safe speeds above unsafe ones), so a bisection over
-    the whole range can land on such an island; the scan cannot, unless an unsafe band
-    is narrower than its step."""
+    Safety is not monotone in speed in this experiment: the pedestrian's timing moves
+    against the 10 Hz cycles as the speed changes, so the vehicle reacts a cycle
+    earlier or later and the gap it leaves is a sawtooth in speed; where that sawtooth
+    grazes zero, safe and unsafe speeds alternate over a band 0.4 to 1 m/s wide. A
+    bisection over the whole range can end on a safe island in that band; the scan
+    stops at the band's first unsafe speed, unless that unsafe pocket is narrower than
+    ``fine`` (the fine step applies where gaps are small, i.e. near such a band)."""
     _check_range(lo, hi, tol)
-    if not scan > 0:
-        raise ConfigError(f"the scan step must be > 0, got {scan}")
+    if not (scan > 0 and fine > 0):
+        raise ConfigError(f"the scan steps must be > 0, got {scan} and {fine}")
     evals: list[tuple[float, bool]] = []
-    ev = _recorder(is_safe, evals)
-    if not ev(lo):
+
+    def ev(x: float) -> tuple[bool, float]:
+        ok, gap = probe(x)
+        evals.append((x, bool(ok)))
+        return bool(ok), gap
+
+    ok, gap = ev(lo)
+    if not ok:
         return Bisection(None, lo, tuple(evals))
-    a, k = lo, 1
+    a = lo
     while True:
-        x = min(round(lo + k * scan, 6), hi)
-        if not ev(x):
-            return _bisect(ev, a, x, tol, evals)
+        x = min(round(a + (fine if gap < fine_gap_m else scan), 6), hi)
+        ok, gap = ev(x)
+        if not ok:
+            return _bisect(lambda v: ev(v)[0], a, x, tol, evals)
         if x >= hi:
             return Bisection(hi, None, tuple(evals))
-        a, k = x, k + 1
+        a = x
 
 
 def _check_range(lo: float, hi: float, tol: float) -> None:
@@ -418,7 +432,11 @@ def max_safe_speed(base: dict, scheme: int, latency_ms: float = 0.0, loss: float
                    hi: float = SPEED_HI_MPS, tol: float = TOL_MPS, scan: float = SCAN_MPS,
                    seed: int | None = None) -> Bisection:
     """The max safe initial speed of one point (:func:`search_max_safe`)."""
-    return search_max_safe(lambda v: run_point(base, scheme, v, latency_ms, loss, seed).safe, lo, hi, tol, scan)
+    def probe(v: float) -> tuple[bool, float]:
+        o = run_point(base, scheme, v, latency_ms, loss, seed)
+        return o.safe, o.min_gap_pedestrian_m
+
+    return search_max_safe(probe, lo, hi, tol, scan)
 
 
 def run_task(task: Task, base: dict | None = None) -> Row:
@@ -498,7 +516,8 @@ def render_table(rows: list[Row], meta: dict) -> str:
     base = {s: by.get((s, 0.0, 0.0)) for s in SCHEMES}
     lines = [
         (f"Scenario `{meta['scenario']}`, seed {meta['seed']}, initial speeds searched in "
-        f"[{meta['lo']:g}, {meta['hi']:g}] m/s (a scan up in {meta.get('scan', SCAN_MPS):g} m/s steps to the first "
+        f"[{meta['lo']:g}, {meta['hi']:g}] m/s (a scan up in {meta.get('scan', SCAN_MPS):g} m/s steps, "
+        f"{FINE_MPS:g} m/s once the gap to the pedestrian is under {FINE_GAP_M:g} m, to the first "
         f"unsafe speed, then bisection to {meta['tol']:g} m/s), braking at most 4.0 m/s2; "
         "safe = no collision at all. Mean acceleration at 8.0 m/s initial speed, over the approach "
         "until the front passes the pedestrian's path."),
@@ -591,7 +610,32 @@ def build_parser() -> ArgParser:
     m.add_argument("--hi", type=float, default=SPEED_HI_MPS, help="highest initial speed searched [m/s]")
     m.add_argument("--tol", type=float, default=None, help=f"bisection tolerance [m/s] (default {TOL_MPS}, --quick {QUICK_TOL_MPS})")
     m.add_argument("--scan", type=float, default=None,
-                   help=f"step [m/s] of the scan up from --lo before the bisection (default {SCAN_MPS}, --quick {QUICK_SCAN_MPS})")
+                   help=f"step [m/s] of the scan up from --lo before the bisection, where the vehicle passes the "
+                        f"pedestrian {FINE_GAP_M:g} m or more away ({FINE_MPS:g} m/s where closer) "
+                        f"(default {SCAN_MPS}, --quick {QUICK_SCAN_MPS})")
+
+    def point_args(q: argparse.ArgumentParser, speed: bool) -> None:
+        q.error = p.error  # type: ignore[method-assign]
+        q.add_argument("--scenario", default=DEFAULT_SCENARIO, help="base scenario file or shipped name")
+        q.add_argument("--scheme", type=int, required=True, choices=SCHEMES, help="1, 2 or 3")
+        if speed:
+            q.add_argument("--speed", type=float, required=True, help="initial speed [m/s]")
+
+    sc = sub.add_parser("scan", help="every speed of a range at one point: safe, min gap, collision time",
+                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    point_args(sc, speed=False)
+    sc.add_argument("--latency", type=float, default=0.0, metavar="MS", help="vehicle-cloud latency, each way [ms]")
+    sc.add_argument("--loss", type=float, default=0.0, help="vehicle-cloud loss probability, each way")
+    sc.add_argument("--from", dest="v_from", type=float, required=True, help="first initial speed [m/s]")
+    sc.add_argument("--to", dest="v_to", type=float, required=True, help="last initial speed [m/s]")
+    sc.add_argument("--step", type=float, default=0.1, help="speed step [m/s]")
+    sc.add_argument("--seed", type=int, default=None, help="seed of every run (default: the scenario's)")
+    sc.add_argument("--jobs", type=int, default=1, metavar="N", help="worker processes")
+    sc.add_argument("--csv", default=None, metavar="FILE", help="also write the rows as CSV")
+    pt = sub.add_parser("scenario", help="write one point's scenario as TOML, to run it live with vrc launch",
+                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    point_args(pt, speed=True)
+    pt.add_argument("--out", required=True, metavar="FILE", help="the TOML file to write")
     return p
 
 
@@ -605,7 +649,7 @@ def main(argv: list[str] | None = None) -> int:
     def body() -> int:
         previous = signal.signal(signal.SIGTERM, _interrupt)
         try:
-            return run(args)
+            return {"max-safe-speed": run, "scan": run_scan, "scenario": run_scenario}[args.experiment](args)
         finally:
             signal.signal(signal.SIGTERM, previous)
 
@@ -653,6 +697,62 @@ def run(args: argparse.Namespace) -> int:
     print(table)
     print(f"wrote {out / 'max_safe_speed.csv'}, {out / 'table.md'}, {out / 'max_safe_speed.png'} "
           f"({wall:.0f} s)", file=sys.stderr)
+    return 0
+
+
+def _scan_one(job: tuple) -> Outcome:
+    base, scheme, speed, latency_ms, loss, seed = job
+    return run_point(base, scheme, speed, latency_ms, loss, seed)
+
+
+def run_scan(args: argparse.Namespace) -> int:
+    """``scan``: one virtual-time run per speed of a range, one line each (and CSV)."""
+    if not (0 < args.v_from <= args.v_to) or not args.step > 0:
+        raise ConfigError(f"need 0 < --from <= --to and --step > 0, got {args.v_from}, {args.v_to}, {args.step}")
+    if args.latency < 0 or not (0.0 <= args.loss <= 1.0):
+        raise ConfigError(f"need --latency >= 0 and --loss in [0, 1], got {args.latency} and {args.loss}")
+    if args.jobs < 1:
+        raise ConfigError(f"--jobs {args.jobs} must be >= 1")
+    base = load_base(args.scenario)
+    seed = args.seed if args.seed is not None else int(base.get("seed", 0))
+    n = math.floor((args.v_to - args.v_from) / args.step + 1e-9) + 1
+    speeds = [round(args.v_from + k * args.step, 6) for k in range(n)]
+    point_table(base, args.scheme, max(speeds))  # the pedestrian can be timed for the fastest one
+    jobs = [(base, args.scheme, v, args.latency, args.loss, seed) for v in speeds]
+    print(f"scheme {args.scheme}, latency {args.latency:g} ms, loss {args.loss * 100:g} %, seed {seed}: "
+          f"{len(speeds)} runs", file=sys.stderr, flush=True)
+    print(f"{'speed m/s':>9}  {'safe':<4}  {'min gap m':>9}  collision at s")
+    rows = []
+    if args.jobs == 1:
+        outcomes = map(_scan_one, jobs)
+        pool = None
+    else:
+        pool = multiprocessing.get_context("spawn").Pool(args.jobs)
+        outcomes = pool.imap(_scan_one, jobs)
+    try:
+        for o in outcomes:
+            hit = o.collisions.get(PEDESTRIAN_ID, min(o.collisions.values(), default=None))
+            print(f"{o.speed_mps:9.2f}  {'yes' if o.safe else 'NO':<4}  {o.min_gap_pedestrian_m:9.3f}  "
+                  f"{'' if hit is None else f'{hit:.3f}'}", flush=True)
+            rows.append({"speed_mps": o.speed_mps, "safe": o.safe, "min_gap_ped_m": round(o.min_gap_pedestrian_m, 4),
+                         "collision_s": "" if hit is None else hit})
+    finally:
+        if pool is not None:
+            pool.terminate()
+    if args.csv:
+        with open(args.csv, "w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+            w.writeheader()
+            w.writerows(rows)
+    return 0
+
+
+def run_scenario(args: argparse.Namespace) -> int:
+    """``scenario``: one point's scenario as a TOML file for ``vrc launch``."""
+    base = load_base(args.scenario)
+    Path(args.out).write_text(scenario_toml(base, args.scheme, args.speed))
+    print(f"wrote {args.out}: scheme {args.scheme} at {args.speed:g} m/s; run it with "
+          f"vrc launch {args.out} --seed {int(base.get('seed', 0))} [--latency MS]", file=sys.stderr)
     return 0
 
 
