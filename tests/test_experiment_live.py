@@ -1,14 +1,14 @@
-"""Live and virtual time agree on the safety experiment: for two points of the sweep,
-the maximum safe initial speed is found in virtual time (scan and bisection to 0.1
-m/s, seeded), then real launches (router, roadside unit, cloud and vehicle as
+"""Live and virtual time agree on the safety experiment: for three points of the sweep,
+the maximum safe initial speed is found in virtual time (a scan to 0.1 m/s,
+seeded), then real launches (router, roadside unit, cloud and vehicle as
 separate processes over zenoh) 0.5 m/s below and above it must end safe and unsafe
 respectively, as the virtual-time runs at those speeds do.
 
 They agree because both run the same cores on the same time grid: every agent ticks
 on t0 + k * period, a roadside unit's sample is the scene at its grid instant with
 noise drawn for that sample, and in virtual time a message arrives 1 ms after it was
-sent, so it is used on the same tick as live (see vrc/sim.py). Four launches of about
-8 scenario seconds each; the module takes about 2 minutes on a 2-core machine."""
+sent, so it is used on the same tick as live (see vrc/sim.py). Two launches of about
+8 scenario seconds each per point; the module takes about 2.5 minutes on a 2-core machine."""
 
 from __future__ import annotations
 
@@ -22,12 +22,11 @@ pytestmark = pytest.mark.live
 
 SEED = 7
 MARGIN_MPS = 0.5
-# (scheme, vehicle-cloud latency [ms]): the cloud's RiskMap 100 ms late each way, and the cloud's
-# path 50 ms late. Near its maximum, safety is not monotone in speed at most points of the sweep
-# (the README's "Network effects"): there virtual time itself has safe speeds 0.5 m/s above the
-# maximum, and a live run cannot be held to anything else. These two points are clean in virtual
-# time from 0.4 to 0.6 m/s either side of the maximum, so a few ms of live timing cannot matter.
-POINTS = [(2, 100), (3, 50)]
+# (scheme, vehicle-cloud latency [ms]): onboard only, and each cloud scheme 50 ms late each way.
+# Safety is not monotone in speed near the maximum (the README's "Network effects"): at several
+# other points (scheme 2 at 0 and 100 ms, scheme 3 at 0, 100 and 200 ms) virtual time itself
+# is safe 0.5 m/s above its maximum, so a live run there cannot be held to "unsafe".
+POINTS = [(1, 0), (2, 50), (3, 50)]
 
 
 @pytest.fixture(scope="module")
@@ -68,5 +67,8 @@ def test_live_runs_agree_with_the_virtual_time_maximum(procs, tmp_path, base, sc
     assert above["collided"] is True, f"{where}: live run at {hi_v:.2f} m/s ended safe, min gap " \
                                       f"{above['min_gap_pedestrians_m']} (virtual time: collided at {virt_hi.collisions})"
     assert E.PEDESTRIAN_ID in above["collisions"]
-    modes = [m["mode"] for m in below["mode_timeline"] if m["t_s"] > 0]
-    assert "minimal_risk" not in modes, below["mode_timeline"]  # the cloud's data kept coming
+    if scheme == 1:
+        assert below["mode_timeline"] == []  # no cloud data, no mode machine
+    else:
+        modes = [m["mode"] for m in below["mode_timeline"] if m["t_s"] > 0]
+        assert "minimal_risk" not in modes, below["mode_timeline"]  # the cloud's data kept coming
