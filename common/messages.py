@@ -34,7 +34,7 @@ INT64_MAX = 2**63 - 1
 OBJECT_CLASSES = ("car", "truck", "bus", "pedestrian", "cyclist", "unknown")
 MANEUVERS = ("left", "straight", "right")
 APPROACHES = ("N", "E", "S", "W")
-MODES = ("cooperative", "degraded", "minimal_risk")
+MODES = ("cooperative", "degraded", "minimal_risk", "onboard")  # onboard: a vehicle that uses no cloud data by design
 ROLES = ("rsu", "cloud", "veh", "recorder", "router", "launcher")
 
 

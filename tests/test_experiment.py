@@ -159,6 +159,7 @@ def test_scheme1_uses_no_cloud_data_and_keeps_its_speed_until_it_sees_the_pedest
     assert res.runners["cloud/cloud"].core.counters["plans"] == 0
     v = [(m.stamp_ns - T0_NS) / 1e9 for m, _ in _states(res) if m.speed_mps == pytest.approx(12.0)]
     assert max(v) > 1.0  # no 5 m/s cap: at its cruise speed well into the run
+    assert {m.mode for m, _ in _states(res)} == {"onboard"}  # not "degraded", whose 5 m/s cap it does not have
     s = res.vehicle("icv-1")
     assert s["collided"] and set(s["collisions"]) == {E.PEDESTRIAN_ID}  # sees them too late
     assert s["max_decel_mps2"] <= 4.0 + 1e-9

@@ -17,7 +17,7 @@ the RiskOcc paper's quantitative experiment:
 
 * 1 - onboard sensing only: its own lane route and (a), no cloud data at all (it
   subscribes to nothing and asks for no path), no speed cap: it drives at its cruise
-  speed. No mode machine; it reports ``degraded`` (own route, own sensor).
+  speed. No mode machine; it reports mode ``onboard``.
 * 2 - plus the cloud's RiskMap: its own lane route, (a) and (b) on that route; its
   cloud data is the RiskMap alone. The mode machine runs on the RiskMap's age;
   ``cooperative`` has no speed cap, ``degraded`` and ``minimal_risk`` as above.
@@ -180,7 +180,7 @@ class VehicleCore:
 
     def tick(self, now_ns: int) -> list[tuple[str, Message]]:
         # scheme 1 has no cloud data to judge: no mode machine, own route and sensor
-        mode = "degraded" if self.cfg.scheme == 1 else self.modes.update(now_ns, self.data_age_s(now_ns))
+        mode = "onboard" if self.cfg.scheme == 1 else self.modes.update(now_ns, self.data_age_s(now_ns))
         t = self.scenario_time(now_ns)
         if t >= 0 and self.last_tick_ns is not None:
             dt = min((now_ns - max(self.last_tick_ns, self.t0_ns)) / 1e9, 0.2)  # the scene starts at t0
