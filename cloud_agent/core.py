@@ -82,6 +82,7 @@ class CloudCore:
         self.cfg = cfg or CloudConfig.from_dict(scenario.cloud)
         self.tick_period_ns = int(1e9 / self.cfg.rate_hz)
         self.event_driven = self.cfg.cycle == "event"
+        self.t0_ns = t0_ns
         # periodic: compute just after the roadside units sample (they tick on the t0 grid)
         self.tick_align_ns = None if t0_ns is None or self.event_driven else t0_ns + int(self.cfg.cycle_offset_s * 1e9)
         self.map = scenario.site

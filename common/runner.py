@@ -126,6 +126,10 @@ class AgentRunner:
         self._next_tick_ns: int | None = None
         self._next_health_ns: int | None = None
         self.tick_ms: collections.deque = collections.deque(maxlen=1000)
+        # how late periodic ticks ran against their schedule, from the core's t0 on (a stalled host
+        # shows here: a live run is only a model of virtual time while these stay small)
+        self.tick_late_ms_max = 0.0
+        self.ticks_late = 0  # ticks later than a quarter of the period
 
     # -- lifecycle ---------------------------------------------------------------
     def start(self) -> None:
@@ -192,6 +196,11 @@ class AgentRunner:
             wants = getattr(self.core, "wants_tick", None)  # optional: an event-driven core
             event = bool(wants and wants(now))
         if now >= self._next_tick_ns or event:
+            start = getattr(self.core, "t0_ns", None)
+            if now >= self._next_tick_ns and (start is None or self._next_tick_ns >= start):
+                late = now - self._next_tick_ns
+                self.tick_late_ms_max = max(self.tick_late_ms_max, late / 1e6)
+                self.ticks_late += late > self.core.tick_period_ns // 4
             t0 = self.clock.now_ns()
             out = self.core.tick(now)
             for key, msg in out:
@@ -201,8 +210,12 @@ class AgentRunner:
                 # event-driven: the clock is only the fallback, later than the next event is due
                 self._next_tick_ns = now + int(1.5 * self.core.tick_period_ns)
             else:  # keep the schedule, but never try to catch up more than one period
-                self._next_tick_ns = max(self._next_tick_ns + self.core.tick_period_ns,
-                                         now - self.core.tick_period_ns // 2)
+                period = self.core.tick_period_ns
+                late = now - period // 2
+                # after a stall, a core on a grid skips to its grid's next instant: it stays in phase
+                self._next_tick_ns = max(self._next_tick_ns + period,
+                                         late if getattr(self.core, "tick_align_ns", None) is None
+                                         else self._on_grid(late))
         if now >= self._next_health_ns:
             self.publish(keys.health(self.core.site, self.core.role, self.core.agent_id), self.health(now), now)
             self._next_health_ns += HEALTH_PERIOD_NS
@@ -210,11 +223,12 @@ class AgentRunner:
     def _first_tick(self, now: int) -> int:
         """Now, or for a core with ``tick_align_ns`` the next instant of its tick grid
         (a synchronised sensor samples on a shared clock grid, e.g. every 100 ms from t0)."""
-        align = getattr(self.core, "tick_align_ns", None)
-        if align is None:
-            return now
-        period = self.core.tick_period_ns
-        return align + -(-(now - align) // period) * period
+        return now if getattr(self.core, "tick_align_ns", None) is None else self._on_grid(now)
+
+    def _on_grid(self, t: int) -> int:
+        """The first instant of the core's tick grid at or after ``t``."""
+        align, period = self.core.tick_align_ns, self.core.tick_period_ns
+        return align + -(-(t - align) // period) * period
 
     def _deliver(self, key: str, payload: bytes, now: int) -> None:
         if self.rate is not None and not self.rate.allow(key, now):  # before decoding: a flood costs little
@@ -277,6 +291,7 @@ class AgentRunner:
             ticks = sorted(self.tick_ms)
             values["tick_ms_p50"] = ticks[len(ticks) // 2]
             values["tick_ms_max"] = ticks[-1]
+        values["tick_late_ms_max"] = round(self.tick_late_ms_max, 3)
         return Health(role=self.core.role, counters=counters, values=values, stamp_ns=now)
 
     def counts(self) -> dict:
@@ -290,6 +305,8 @@ class AgentRunner:
             "inbox_overflow": self.inbox.overflow,
             "link_dropped": self.dropped_by_link,
             "links": self.links.stats(),
+            "tick_late_ms_max": round(self.tick_late_ms_max, 3),
+            "ticks_late": self.ticks_late,
         }
 
     # -- live loop ---------------------------------------------------------------

@@ -294,3 +294,24 @@ def test_handler_error_is_in_health():
     s.run_until(START + 1 * S)
     h = decode(health[-1][1], expect=Health)
     assert h.counters["rejected:handler_error"] == 1
+
+
+class OnGrid(Listener):
+    """A listener whose 100 ms ticks are on the grid START + 20 ms + k * 100 ms."""
+
+    tick_align_ns = START + 20 * MS
+    t0_ns = START
+
+
+def test_a_core_on_a_grid_stays_in_phase_after_a_stall_and_the_lateness_is_counted():
+    core = OnGrid()
+    clock, bus = VirtualClock(START), VirtualBus()
+    r = AgentRunner(core, bus, clock)
+    r.start()
+    for t_ms in (20, 120, 400, 420, 520):  # the tick due at 220 ms runs 180 ms late (a stalled host)
+        clock.advance_to(START + t_ms * MS)
+        r.step()
+    # the missed ticks are skipped and it is back on the grid at once (not at 400 - 50 + k * 100 ms)
+    assert [(t - START) // MS for t in core.ticks] == [20, 120, 400, 420, 520]
+    c = r.counts()
+    assert c["tick_late_ms_max"] == 180.0 and c["ticks_late"] == 1
