@@ -413,10 +413,17 @@ def test_passing_alongside_between_two_ticks_is_not():
 
 
 def test_the_control_loop_ticks_on_the_grid_from_t0_whenever_it_starts():
-    clock = VirtualClock(T0 - 4 * S + 17_000_000)  # a process up 17 ms past a grid instant
+    clock = VirtualClock(T0 - 4 * S + 17_000_000)  # a process up 17 ms past a roadside sampling instant
     bus = VirtualBus()
     stamps: list[int] = []
     bus.subscribe(keys.veh_state(SITE, "icv-1"), lambda _k, p: stamps.append(decode(p).stamp_ns))
     Simulator(clock, [AgentRunner(VehicleCore(EMPTY, "icv-1", T0), bus, clock)]).run_until(T0 - 3 * S)
-    assert stamps[0] == T0 - 4 * S + TICK_NS
-    assert len(stamps) == 20 and all((t - T0) % TICK_NS == 0 for t in stamps)
+    offset = round(VehicleConfig().tick_offset_s * S)
+    assert offset == 45_000_000  # 45 ms after the roadside units' instants
+    assert stamps[0] == T0 - 4 * S + offset
+    assert len(stamps) == 20 and all((t - T0 - offset) % TICK_NS == 0 for t in stamps)
+
+
+def test_a_tick_offset_of_a_whole_tick_is_refused():
+    with pytest.raises(ConfigError, match="tick_offset_s"):
+        VehicleConfig(tick_offset_s=0.05)

@@ -59,6 +59,7 @@ class VehicleConfig:
     ``[vehicle]`` table."""
 
     rate_hz: float = 20.0
+    tick_offset_s: float = 0.045  # its ticks are this long after the roadside units' sampling grid
     max_brake_mps2: float = 4.0
     comfort_brake_mps2: float = 2.0
     max_accel_mps2: float = 1.5
@@ -84,6 +85,8 @@ class VehicleConfig:
                 raise ConfigError(f"vehicle.{f.name}: expected a non-negative number, got {v!r}")
         if self.rate_hz <= 0 or self.max_brake_mps2 <= 0:
             raise ConfigError("vehicle.rate_hz and vehicle.max_brake_mps2 must be > 0")
+        if self.tick_offset_s * self.rate_hz >= 1.0:
+            raise ConfigError(f"vehicle.tick_offset_s {self.tick_offset_s} must be shorter than a tick (1 / rate_hz)")
         if isinstance(self.scheme, bool) or self.scheme not in SCHEMES:
             raise ConfigError(f"vehicle.scheme: expected 1 (onboard only), 2 (+ RiskMap) or 3 (+ RiskMap and path), "
                               f"got {self.scheme!r}")
@@ -108,8 +111,11 @@ class VehicleCore:
         self.tick_period_ns = int(1e9 / self.cfg.rate_hz)
         # the control loop runs on the shared time grid from t0 (as the roadside units sample on it):
         # when in its period a cloud message lands does not depend on when the process started, so a
-        # live run and a virtual-time run of the same scenario react at the same instants
-        self.tick_align_ns = t0_ns
+        # live run and a virtual-time run of the same scenario react at the same instants. Its ticks
+        # are tick_offset_s (45 ms) after the units' sampling instants: clear of their read-out and of
+        # the cloud's cycle (20 ms after them), and with latencies in multiples of 50 ms its states and
+        # the cloud's output land about 25 ms before the tick that uses them
+        self.tick_align_ns = t0_ns + round(self.cfg.tick_offset_s * 1e9)
         self.frame = LocalFrame(scenario.site_params.origin_lat_deg, scenario.site_params.origin_lon_deg)
         x, y, yaw = scenario.icv_start(self.spec)
         self.state = BicycleState(x, y, yaw, self.spec.speed_mps)
