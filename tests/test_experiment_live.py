@@ -22,9 +22,13 @@ pytestmark = pytest.mark.live
 
 SEED = 7
 MARGIN_MPS = 0.5
+# the closest a message lands to the tick that uses it is about 20 ms (vehicle ticks 45 ms, the
+# cloud's cycle 20 ms after the roadside instants, latencies in multiples of 50 ms)
+STALL_MS = 15.0
+ATTEMPTS = 3
 # (scheme, vehicle-cloud latency [ms]): onboard only, and each cloud scheme 50 ms late each way.
 # Safety is not monotone in speed near the maximum (the README's "Network effects"): at several
-# other points (scheme 2 at 0 and 100 ms, scheme 3 at 0, 100 and 200 ms) virtual time itself
+# other points (scheme 2 at 0 and 100 ms, scheme 3 at 0, 100, 200 and 300 ms) virtual time itself
 # is safe 0.5 m/s above its maximum, so a live run there cannot be held to "unsafe".
 POINTS = [(1, 0), (2, 50), (3, 50)]
 
@@ -34,8 +38,9 @@ def base():
     return E.load_base()
 
 
-def _launch(procs, tmp_path, base, scheme: int, latency_ms: int, speed: float) -> dict:
-    name = f"s{scheme}-{latency_ms}ms-{speed:.2f}"
+def _launch(procs, tmp_path, base, scheme: int, latency_ms: int, speed: float, attempt: int) -> tuple[dict, float]:
+    """One live run: the vehicle's summary and the latest any agent's tick ran [ms]."""
+    name = f"s{scheme}-{latency_ms}ms-{speed:.2f}-{attempt}"
     scenario = tmp_path / f"{name}.toml"
     scenario.write_text(E.scenario_toml(base, scheme, speed))
     out = tmp_path / name
@@ -46,7 +51,22 @@ def _launch(procs, tmp_path, base, scheme: int, latency_ms: int, speed: float) -
     assert res.returncode == 0, res.stdout + res.stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["ok"], summary["failures"]
-    return summary["vehicles"]["veh/icv-1"]
+    late = {a: info["summary"]["tick_late_ms_max"] for a, info in summary["agents"].items()
+            if "tick_late_ms_max" in (info.get("summary") or {})}
+    assert set(late) >= {"cloud/cloud", "rsu/rsu-1", "veh/icv-1"}, late
+    return summary["vehicles"]["veh/icv-1"], max(late.values())
+
+
+def _live_outcome(procs, tmp_path, base, scheme: int, latency_ms: int, speed: float, collides: bool) -> dict:
+    """The live run at ``speed``. A run that ends otherwise than ``collides`` while some
+    tick ran more than STALL_MS late is run again (up to ATTEMPTS in all): the host
+    stalled, so it was not the real-time system virtual time models. A run that
+    disagrees with every tick on time is the answer at once."""
+    for attempt in range(ATTEMPTS):
+        veh, late_ms = _launch(procs, tmp_path, base, scheme, latency_ms, speed, attempt)
+        if veh["collided"] is collides or late_ms <= STALL_MS:
+            return veh
+    return veh
 
 
 @pytest.mark.parametrize("scheme, latency_ms", POINTS)
@@ -60,8 +80,8 @@ def test_live_runs_agree_with_the_virtual_time_maximum(procs, tmp_path, base, sc
     where = f"scheme {scheme}, {latency_ms} ms, virtual-time max safe {v_max:.2f} m/s"
     # what the live runs are held to: virtual time itself says safe below and unsafe above
     assert virt_lo.safe and not virt_hi.safe, f"{where}: virtual time at {lo_v:.2f} / {hi_v:.2f} m/s: {virt_lo}, {virt_hi}"
-    below = _launch(procs, tmp_path, base, scheme, latency_ms, lo_v)
-    above = _launch(procs, tmp_path, base, scheme, latency_ms, hi_v)
+    below = _live_outcome(procs, tmp_path, base, scheme, latency_ms, lo_v, collides=False)
+    above = _live_outcome(procs, tmp_path, base, scheme, latency_ms, hi_v, collides=True)
     assert below["collided"] is False, f"{where}: live run at {lo_v:.2f} m/s collided: {below['collisions']} " \
                                        f"(virtual time: min gap {virt_lo.min_gap_pedestrian_m:.3f} m)"
     assert above["collided"] is True, f"{where}: live run at {hi_v:.2f} m/s ended safe, min gap " \
