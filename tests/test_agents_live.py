@@ -11,6 +11,7 @@ import signal
 import subprocess
 import sys
 import threading
+import time
 
 import msgpack
 import pytest
@@ -206,6 +207,11 @@ def test_launch_reports_an_agent_that_dies_unexpectedly(procs, tmp_path):
     with running_launch(tmp_path) as (launch, port, out):
         pids = _pids_with("vrc.cli roadside", "--id rsu-2", f":{port}")
         assert len(pids) == 1, pids
+        # after t0: the launcher has seen every agent come up and is running (killed earlier, the
+        # agent may be reported as one that died during start-up, which is another test)
+        argv = open(f"/proc/{pids[0]}/cmdline", "rb").read().split(b"\0")
+        t0_ns = int(argv[argv.index(b"--t0-ns") + 1])
+        wait_for(lambda: time.time_ns() > t0_ns + 500_000_000, 30, "t0")
         os.kill(pids[0], signal.SIGKILL)  # not announced to the launcher as a fault
         stdout, _ = launch.communicate(timeout=60)
     assert launch.returncode == 1, stdout
