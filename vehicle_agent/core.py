@@ -336,7 +336,8 @@ class VehicleCore:
         me = self.state
         truth = self.scenario.truth(t)
         prev = self._measured
-        gaps = [_gap(me, self.spec, a) for a in truth]
+        mine = _footprint(me, self.spec)
+        gaps = [_gap(mine, a) for a in truth]
         self._measured = (t, me, truth, gaps)
         for i, a in enumerate(truth):
             gap = gaps[i]
@@ -364,7 +365,7 @@ class VehicleCore:
             f = k / n
             tk = t0 + f * (t1 - t0)
             me = BicycleState(me0.x + f * (me1.x - me0.x), me0.y + f * (me1.y - me0.y), me0.yaw + f * dyaw, me1.v)
-            g = _gap(me, self.spec, self.scenario.actors[idx].state_at(tk))
+            g = _gap(_footprint(me, self.spec), self.scenario.actors[idx].state_at(tk))
             best = min(best, g)
             if g <= 0.0:
                 return 0.0, tk
@@ -398,10 +399,14 @@ class VehicleCore:
 
 
 
-def _gap(me: BicycleState, spec, a: ActorState) -> float:
-    """Footprint-to-footprint distance [m] from the vehicle to an actor."""
-    return polygon_distance(box_corners(me.x, me.y, me.yaw, spec.length_m, spec.width_m),
-                            box_corners(a.x, a.y, a.yaw, a.length, a.width))
+def _footprint(me: BicycleState, spec) -> np.ndarray:
+    """The vehicle's corners at pose ``me``."""
+    return box_corners(me.x, me.y, me.yaw, spec.length_m, spec.width_m)
+
+
+def _gap(mine: np.ndarray, a: ActorState) -> float:
+    """Footprint-to-footprint distance [m] from the vehicle's corners to an actor."""
+    return polygon_distance(mine, box_corners(a.x, a.y, a.yaw, a.length, a.width))
 
 
 def _displacement(p, q, length: float, width: float) -> float:
