@@ -44,7 +44,6 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from common.errors import ConfigError
 from common.messages import (
@@ -423,7 +422,9 @@ def _gap_fill(p: SiteParams, anchors: np.ndarray) -> list[np.ndarray]:
     cand = np.array([(x, y) for x in g for y in g if _in_box_drivable(p, x, y)])
     if len(cand) == 0:
         return []
-    d2 = cKDTree(anchors).query(cand)[0] ** 2
+    step, ax, ay = max(1, (1 << 20) // len(anchors)), anchors[:, 0], anchors[:, 1]  # nearest anchor, numpy
+    d2 = np.concatenate([np.sqrt(((c[:, :1] - ax) ** 2 + (c[:, 1:] - ay) ** 2).min(axis=1)) ** 2  # in blocks
+                         for c in (cand[i:i + step] for i in range(0, len(cand), step))])
     out = []
     target2 = (GAP_FILL_COVER * res) ** 2
     while True:
