@@ -43,7 +43,6 @@ import statistics
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.special import gammaincinv
 
 from common.errors import ConfigError
 
@@ -51,6 +50,14 @@ _DUR = re.compile(r"^\s*(\d+(?:\.\d+)?)\s*(ns|us|ms|s)?\s*$")
 _UNIT_NS = {"ns": 1, "us": 1_000, "ms": 1_000_000, "s": 1_000_000_000}
 DELAY_MODELS = ("fixed", "uniform", "normal", "gamma")
 _STD_NORMAL = statistics.NormalDist()
+
+
+def _gammaincinv():
+    """scipy.special.gammaincinv, imported only where the gamma delay model is used: scipy.special alone
+    adds about half a second to an agent's start-up on a slow host."""
+    from scipy.special import gammaincinv
+
+    return gammaincinv
 
 
 def parse_duration_ns(text: str, *, default_unit: str = "ms", what: str = "duration") -> int:
@@ -276,6 +283,8 @@ class Link:
 
     def __post_init__(self):
         self._rng = random.Random(f"{self.seed}:{self.name}")
+        if self.spec.delay == "gamma":
+            _gammaincinv()  # imported while the link is set up, not on its first message
 
     @property
     def dropped(self) -> int:
@@ -308,7 +317,7 @@ class Link:
             q = min(max(p0 + u * (1.0 - p0), 1e-12), 1.0 - 1e-12)
             return max(0, int(mu + sd * _STD_NORMAL.inv_cdf(q)))
         scale = (s.hi_ns - s.lo_ns) / 2.0  # gamma: shape 2, so the mean is MIN + 2 * scale
-        return int(s.lo_ns + scale * float(gammaincinv(2.0, min(u, 1.0 - 1e-12))))
+        return int(s.lo_ns + scale * float(_gammaincinv()(2.0, min(u, 1.0 - 1e-12))))
 
     def deliveries(self, recv_ns: int) -> list[int]:
         """Delivery times [ns] of a message received at ``recv_ns`` ([] = dropped)."""
