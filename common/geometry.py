@@ -8,6 +8,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+CHUNK = 8  # Polyline.project_many: segments per chunk of its coarse search
+
 
 class Polyline:
     """A polyline with arc-length parameterisation.
@@ -64,6 +66,69 @@ class Polyline:
         cross = d[i, 0] * (p[1] - a[i, 1]) - d[i, 1] * (p[0] - a[i, 0])
         return float(s), float(math.copysign(dist[i], cross))
 
+    def project_many(self, points) -> tuple[np.ndarray, np.ndarray]:
+        """(s, lateral) arrays (N,) of points (N, 2), each as :meth:`project` gives it.
+
+        Each point is measured against the segments of those chunks (runs of
+        ``CHUNK`` segments) whose bounding box is no farther from it than the nearest
+        chunk's first vertex: a segment elsewhere cannot be the nearest, so the result
+        is the full search's."""
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        if len(self.xy) == 1:
+            d = p - self.xy[0]
+            return np.zeros(len(p)), np.hypot(d[:, 0], d[:, 1])
+        if len(p) == 0:
+            return np.zeros(0), np.zeros(0)
+        a, d, L2, root, box, first = self._segments()
+        px, py = p[:, 0], p[:, 1]
+        if len(a) <= CHUNK or len(p) * len(a) <= 256:
+            pi = np.repeat(np.arange(len(p)), len(a))
+            seg = np.tile(np.arange(len(a)), len(p))
+        else:
+            # a lower bound of each point's distance to each chunk, and an upper bound of its nearest
+            gx = np.maximum(np.maximum(box[:, 0] - px[:, None], px[:, None] - box[:, 2]), 0.0)
+            gy = np.maximum(np.maximum(box[:, 1] - py[:, None], py[:, None] - box[:, 3]), 0.0)
+            lower = np.hypot(gx, gy)  # (N, chunks)
+            upper = np.hypot(first[:, 0] - px[:, None], first[:, 1] - py[:, None]).min(axis=1)
+            pi, ci = np.nonzero(lower <= upper[:, None] * (1.0 + 1e-9) + 1e-9)  # by point, then chunk
+            seg = ((ci * CHUNK)[:, None] + np.arange(CHUNK)).ravel()
+            pi = np.repeat(pi, CHUNK)
+            keep = seg < len(a)
+            pi, seg = pi[keep], seg[keep]
+        ax, ay, dx, dy = a[seg, 0], a[seg, 1], d[seg, 0], d[seg, 1]
+        qx, qy = px[pi], py[pi]
+        t = np.clip(((qx - ax) * dx + (qy - ay) * dy) / L2[seg], 0.0, 1.0)
+        ex, ey = qx - (ax + t * dx), qy - (ay + t * dy)
+        dist = np.sqrt(ex * ex + ey * ey)
+        # per point, the first of its nearest segments (as argmin over all of them)
+        starts = np.flatnonzero(np.concatenate([[True], pi[1:] != pi[:-1]]))
+        low = np.minimum.reduceat(dist, starts)
+        hits = np.flatnonzero(dist == low[np.cumsum(np.concatenate([[False], pi[1:] != pi[:-1]]))])
+        k = hits[np.concatenate([[True], pi[hits][1:] != pi[hits][:-1]])]
+        i = seg[k]
+        s = self.s[i] + t[k] * root[i]
+        cross = d[i, 0] * (py - a[i, 1]) - d[i, 1] * (px - a[i, 0])
+        return s, np.copysign(dist[k], cross)
+
+    def _segments(self):
+        """Segment starts, vectors, squared and plain lengths, and per chunk of
+        ``CHUNK`` segments its bounding box (xmin, ymin, xmax, ymax) and first vertex."""
+        cached = self.__dict__.get("_seg_cache")
+        if cached is None:
+            a = self.xy[:-1]
+            d = self.xy[1:] - a
+            L2 = np.maximum((d * d).sum(axis=1), 1e-12)
+            n = len(a)
+            starts = np.arange(0, n, CHUNK)
+            nxt = np.minimum(starts + CHUNK, n)  # a chunk's last segment ends at this vertex
+            x, y = self.xy[:, 0], self.xy[:, 1]
+            box = np.stack([np.minimum(np.minimum.reduceat(x, starts), x[nxt]),
+                            np.minimum(np.minimum.reduceat(y, starts), y[nxt]),
+                            np.maximum(np.maximum.reduceat(x, starts), x[nxt]),
+                            np.maximum(np.maximum.reduceat(y, starts), y[nxt])], axis=1)
+            cached = self._seg_cache = (a, d, L2, np.sqrt(L2), box, self.xy[starts])
+        return cached
+
     def resample(self, step: float) -> np.ndarray:
         n = max(2, int(math.ceil(self.length / step)) + 1)
         return np.array([self.point_at(s) for s in np.linspace(0.0, self.length, n)])
@@ -76,6 +141,57 @@ def box_corners(x: float, y: float, yaw: float, length: float, width: float) -> 
     local = np.array([[hl, hw], [-hl, hw], [-hl, -hw], [hl, -hw]])
     rot = np.array([[c, -s], [s, c]])
     return local @ rot.T + np.array([x, y])
+
+
+def boxes_corners(x, y, yaw, length, width) -> np.ndarray:
+    """(N, 4, 2) corners of N oriented boxes, as :func:`box_corners` gives each; the
+    arguments are arrays (N,) or scalars (then (4, 2))."""
+    x, y, yaw, length, width = np.broadcast_arrays(*(np.asarray(v, dtype=np.float64) for v in (x, y, yaw, length, width)))
+    c, s = np.cos(yaw), np.sin(yaw)
+    hl, hw = length / 2.0, width / 2.0
+    lx = np.stack([hl, -hl, -hl, hl], axis=-1)  # (N, 4), counter-clockwise as box_corners
+    ly = np.stack([hw, hw, -hw, -hw], axis=-1)
+    out = np.empty(lx.shape + (2,))
+    out[..., 0] = lx * c[..., None] - ly * s[..., None] + x[..., None]
+    out[..., 1] = lx * s[..., None] + ly * c[..., None] + y[..., None]
+    return out
+
+
+def convex_distances(pa, pb) -> np.ndarray:
+    """Smallest distances (N,) between pairs of convex polygons ``pa`` (N, K, 2) and
+    ``pb`` (N, L, 2) (0 where a pair overlaps or touches), exact as
+    :func:`polygon_distance`; one polygon (K, 2) or (1, K, 2) pairs with every
+    polygon of the other side. A pair is apart when an edge normal of one separates
+    them (the separating-axis theorem), and then its distance is the smallest from a
+    vertex of one to an edge of the other."""
+    pa = np.asarray(pa, dtype=np.float64).reshape(-1, *np.shape(pa)[-2:])
+    pb = np.asarray(pb, dtype=np.float64).reshape(-1, *np.shape(pb)[-2:])
+    n = max(len(pa), len(pb))  # one polygon (1, K, 2) pairs with each of the other side's
+    pa, pb = np.broadcast_to(pa, (n, *pa.shape[1:])), np.broadcast_to(pb, (n, *pb.shape[1:]))
+    apart = _separated(pa, pb) | _separated(pb, pa)
+    dist = np.minimum(_vertex_edge(pa, pb), _vertex_edge(pb, pa))
+    return np.where(apart, dist, 0.0)
+
+
+def _separated(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """(N,) True where an edge normal of polygon ``p`` separates it from ``q``."""
+    e = np.roll(p, -1, axis=1) - p  # (N, K, 2) edges
+    nx, ny = -e[..., 1], e[..., 0]  # their normals (any sign)
+    pp = nx[:, :, None] * p[:, None, :, 0] + ny[:, :, None] * p[:, None, :, 1]  # (N, axes, K)
+    qq = nx[:, :, None] * q[:, None, :, 0] + ny[:, :, None] * q[:, None, :, 1]  # (N, axes, L)
+    return ((pp.max(axis=2) < qq.min(axis=2)) | (qq.max(axis=2) < pp.min(axis=2))).any(axis=1)
+
+
+def _vertex_edge(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """(N,) smallest distance from a vertex of ``p`` (N, K, 2) to an edge of ``q`` (N, L, 2)."""
+    a = q
+    d = np.roll(q, -1, axis=1) - a  # (N, L, 2)
+    L2 = (d * d).sum(axis=2)  # (N, L)
+    rel = p[:, :, None, :] - a[:, None, :, :]  # (N, K, L, 2)
+    safe = np.where(L2 < 1e-12, 1.0, L2)[:, None, :]
+    t = np.where(L2[:, None, :] < 1e-12, 0.0, np.clip((rel * d[:, None, :, :]).sum(axis=3) / safe, 0.0, 1.0))
+    diff = p[:, :, None, :] - (a[:, None, :, :] + t[..., None] * d[:, None, :, :])
+    return np.sqrt((diff * diff).sum(axis=3)).min(axis=(1, 2))
 
 
 def segments_intersect(p1, p2, q1, q2) -> bool:

@@ -206,3 +206,29 @@ def test_noise_spread():
     assert abs(mean) < 4 * sd / math.sqrt(n)
     # standard error of the sample variance of a normal: sd^2 * sqrt(2/(n-1))
     assert abs(var - sd**2) < 4 * sd**2 * math.sqrt(2 / (n - 1))
+
+
+def test_occlusion_of_every_object_at_once_is_the_one_by_one_test():
+    """occluded_all against a plain loop over sight lines and footprint edges."""
+    import numpy as np
+
+    from common.geometry import box_corners, segment_hits_polygon
+    from common.sensing import occluded_all
+
+    def one(sensor, target, scene):
+        eye = np.array([sensor.x, sensor.y])
+        polys = [box_corners(o.x, o.y, o.yaw, o.length, o.width) for o in scene if o.id != target.id]
+        ends = [np.array([target.x, target.y]), *box_corners(target.x, target.y, target.yaw, target.length, target.width)]
+        return bool(polys) and all(any(segment_hits_polygon(eye, p, q) for q in polys) for p in ends)
+
+    r = random.Random(3)
+    hidden = total = 0
+    for _ in range(300):
+        scene = [ActorState(f"o{i}", "car", r.uniform(-15, 15), r.uniform(-15, 15), r.uniform(-3, 3), 0.0,
+                            r.uniform(0.5, 8), r.uniform(0.5, 3)) for i in range(r.randint(0, 8))]
+        s = SensorSpec(r.uniform(-3, 3), r.uniform(-3, 3), 0.0, 50.0, 360.0)
+        want = [one(s, o, scene) for o in scene]
+        assert list(occluded_all(s, scene)) == want
+        assert [occluded(s, o, scene) for o in scene] == want
+        hidden, total = hidden + sum(want), total + len(want)
+    assert 0.05 * total < hidden < 0.5 * total  # both outcomes well represented

@@ -39,7 +39,7 @@ from common import keys
 from common.config import from_table, is_number
 from common.errors import ConfigError
 from common.geo import LocalFrame, yaw_to_heading
-from common.geometry import Polyline, box_corners, polygon_distance
+from common.geometry import Polyline, box_corners, boxes_corners, polygon_distance
 from common.messages import Intention, Message, PlannedPath, RiskMap, VehicleState
 from common.scenario import ActorState, Scenario
 from common.sensing import SensorSpec, sense
@@ -280,20 +280,26 @@ class VehicleCore:
                             me.yaw, c.sensor_range_m, c.sensor_fov_deg)
         ego = ActorState(self.agent_id, "car", me.x, me.y, me.yaw, me.v, self.spec.length_m, self.spec.width_m)
         seen = sense(sensor, self.scenario.truth(t) + [ego], self.rng, exclude=self.agent_id)
+        if not seen:
+            return []
         half = self.spec.width_m / 2 + c.corridor_margin_m
-        out = []
-        for o in seen:
-            best = math.inf
-            for dt in np.arange(0.0, c.sensor_predict_s + 1e-9, 0.25):
-                ox, oy = o.x + o.speed * dt * math.cos(o.yaw), o.y + o.speed * dt * math.sin(o.yaw)
-                for p in [(ox, oy), *box_corners(ox, oy, o.yaw, o.length, o.width)]:
-                    sp, lat = line.project(p)
-                    # ahead, or alongside the vehicle's own length (a side swipe): stop now
-                    if abs(lat) < half and s_here - self.spec.length_m / 2 < sp <= line.length + 0.5:
-                        best = min(best, max(sp - s_here, 0.0))
-            if best < math.inf:
-                out.append(best)
-        return out
+        # every object's centre and corners at every prediction step (each 0.25 s, at its
+        # own speed and heading), projected onto the line at once
+        o = np.array([(o.x, o.y, o.yaw, o.speed, o.length, o.width) for o in seen])  # (N, 6)
+        cos, sin = np.array([(math.cos(y), math.sin(y)) for y in o[:, 2]]).T
+        run = o[:, 3:4] * np.arange(0.0, c.sensor_predict_s + 1e-9, 0.25)  # (N, steps) [m]
+        ox, oy = o[:, 0:1] + run * cos[:, None], o[:, 1:2] + run * sin[:, None]
+        shape = ox.shape
+        corners = boxes_corners(ox, oy, o[:, 2:3], o[:, 4:5], o[:, 5:6])  # (N, steps, 4, 2)
+        pts = np.concatenate([np.stack([ox, oy], axis=-1)[:, :, None, :], corners], axis=2)  # (N, steps, 5, 2)
+        moves = (o[:, 3:4] != 0.0) | (np.arange(shape[1]) == 0)  # (N, steps): a standing object once
+        sp, lat = line.project_many(pts[moves].reshape(-1, 2))
+        # ahead, or alongside the vehicle's own length (a side swipe): stop now
+        inside = (np.abs(lat) < half) & (s_here - self.spec.length_m / 2 < sp) & (sp <= line.length + 0.5)
+        ahead = np.full((*shape, 5), math.inf)
+        ahead[moves] = np.where(inside, np.maximum(sp - s_here, 0.0), math.inf).reshape(-1, 5)
+        best = ahead.reshape(shape[0], -1).min(axis=1)
+        return [float(b) for b in best if b < math.inf]
 
     def _risky_anchors(self, line: Polyline, s_here: float, aged: bool = False) -> list[float]:
         """Along-path distances to anchors on the path with risk above the threshold.
@@ -311,13 +317,11 @@ class VehicleCore:
                 return []
             if len(self.eta) == len(self.risk):
                 hot_mask &= (self.eta == 255) | (self.eta / 10.0 + MATERIALISED_GRACE_S >= age)
-        hot = np.nonzero(hot_mask)[0]
-        out = []
-        for i in hot:
-            sp, lat = line.project(self.anchors[i])
-            if abs(lat) <= self.cfg.risk_lateral_m and sp > s_here + self.spec.length_m / 2:
-                out.append(sp - s_here)
-        return out
+        if not hot_mask.any():
+            return []
+        sp, lat = line.project_many(self.anchors[hot_mask])
+        on = (np.abs(lat) <= self.cfg.risk_lateral_m) & (sp > s_here + self.spec.length_m / 2)
+        return [float(d) for d in sp[on] - s_here]
 
     def _own_lane_line(self) -> Polyline:
         """The lane route the vehicle follows on its own: the nearest lane-centre column."""

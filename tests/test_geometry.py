@@ -1,0 +1,63 @@
+"""Plane geometry (common/geometry.py): the batched forms against the one-at-a-time ones."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from common.geometry import Polyline, box_corners, boxes_corners, convex_distances, polygon_distance
+
+
+def _lines(rng):
+    yield Polyline([[3.0, 4.0]])  # a single point
+    yield Polyline([[0.0, 0.0], [10.0, 0.0]])
+    yield Polyline([[0.0, 0.0], [0.0, 0.0], [5.0, 5.0], [5.0, 5.0], [9.0, 1.0]])  # duplicates removed
+    for m in (3, 9, 17, 40, 230):
+        yield Polyline(rng.uniform(-20, 20, (m, 2)))  # zig-zags: many near ties
+        yield Polyline(np.cumsum(rng.uniform(-1.0, 1.5, (m, 2)), axis=0))  # a path-like walk
+
+
+def test_project_many_equals_project_point_by_point():
+    rng = np.random.default_rng(4)
+    for line in _lines(rng):
+        for n in (1, 5, 60, 400):
+            pts = rng.uniform(-30, 30, (n, 2))
+            pts[: min(n, len(line.xy))] = line.xy[: min(n, len(line.xy))]  # on vertices: equal distances
+            s, lat = line.project_many(pts)
+            ref = np.array([line.project(p) for p in pts])
+            assert s.shape == lat.shape == (n,)
+            assert np.array_equal(s, ref[:, 0]) and np.array_equal(lat, ref[:, 1]), (len(line.xy), n)
+
+
+def test_project_many_of_no_points():
+    s, lat = Polyline([[0, 0], [1, 0]]).project_many(np.zeros((0, 2)))
+    assert s.shape == lat.shape == (0,)
+
+
+def test_boxes_corners_equal_box_corners():
+    rng = np.random.default_rng(5)
+    b = rng.uniform([-50, -50, -4, 0.2, 0.2], [50, 50, 4, 12, 4], (200, 5))
+    many = boxes_corners(*b.T)
+    assert many.shape == (200, 4, 2)
+    for row, got in zip(b, many):
+        assert np.allclose(got, box_corners(*row), rtol=0, atol=1e-12)
+    assert np.allclose(boxes_corners(*b[0]), box_corners(*b[0]), rtol=0, atol=1e-12)
+
+
+def test_convex_distances_equal_polygon_distance_over_random_boxes():
+    rng = np.random.default_rng(6)
+    lo, hi = [-6, -6, -4, 0.2, 0.2], [6, 6, 4, 8, 3]
+    a, b = rng.uniform(lo, hi, (3000, 5)), rng.uniform(lo, hi, (3000, 5))
+    got = convex_distances(boxes_corners(*a.T), boxes_corners(*b.T))
+    ref = np.array([polygon_distance(box_corners(*p), box_corners(*q)) for p, q in zip(a, b)])
+    assert (ref == 0).sum() > 300 and (ref > 0).sum() > 300  # both kinds well represented
+    assert np.array_equal(got == 0, ref == 0)
+    assert np.abs(got - ref).max() < 1e-9
+
+
+@pytest.mark.parametrize("dx, gap", [(3.0, 1.0), (2.0, 0.0), (1.0, 0.0), (0.0, 0.0), (-5.5, 3.5)])
+def test_convex_distances_of_one_box_against_many(dx, gap):
+    me = box_corners(0.0, 0.0, 0.0, 2.0, 2.0)  # x -1..1
+    others = boxes_corners(np.array([dx, 0.0]), np.array([0.0, 50.0]), 0.0, 2.0, 2.0)
+    d = convex_distances(me, others)
+    assert d[0] == pytest.approx(gap, abs=1e-12) and d[1] == pytest.approx(48.0)
