@@ -37,9 +37,8 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.interpolate import make_interp_spline
-from scipy.ndimage import gaussian_filter1d
 
+from cloud_agent.smoothing import gaussian_filter1d, make_interp_spline
 from common.config import from_table, is_number
 from common.errors import ConfigError
 from common.sitemap import Route
