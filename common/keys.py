@@ -10,6 +10,7 @@
 | vrc/<site>/map (queryable)            | SiteMap      |
 | vrc/<site>/health/<role>/<id>         | Health       |
 | vrc/<site>/alive/<role>/<id> (token)  | presence     |
+| vrc/<site>/run (queryable)            | t0 (JSON)    |
 """
 
 from __future__ import annotations
@@ -60,6 +61,11 @@ def health(site: str, role: str, agent_id: str) -> str:
 
 def alive(site: str, role: str, agent_id: str) -> str:
     return f"{ROOT}/{site}/alive/{role}/{agent_id}"
+
+
+def run(site: str) -> str:
+    """The launcher's start barrier: it answers the run's t0 here once every agent is ready."""
+    return f"{ROOT}/{site}/run"
 
 
 def all_rsu_objects(site: str) -> str:

@@ -98,7 +98,8 @@ class AgentRunner:
     def __init__(self, core: Core, bus: Bus, clock: Clock, links: LinkTable | None = None, *,
                  inbox_size: int = DEFAULT_INBOX, queryables: dict[str, Callable[[int], Message]] | None = None,
                  on_publish: Callable[[str, bytes, int], None] | None = None,
-                 io_log: Callable[[str, str, bytes, int], None] | None = None, transit_ns: int = 0):
+                 io_log: Callable[[str, str, bytes, int], None] | None = None, transit_ns: int = 0,
+                 declare_alive: bool = True):
         self.core = core
         self.bus = bus
         self.clock = clock
@@ -108,6 +109,9 @@ class AgentRunner:
         self.rate = (RateLimiter(self.limits.rate_hz, self.limits.rate_burst, self.limits.max_publishers)
                      if self.limits.rate_hz > 0 else None)
         self.queryables = queryables or {}
+        # False: the caller holds the agent's liveliness token already (an agent that declared it
+        # when it was ready, before it knew t0 and built this runner)
+        self.declare_alive = declare_alive
         self.on_publish = on_publish
         # optional I/O log: io_log(direction, key, payload, now_ns) with direction "in" (handed to the core:
         # after the link, decoding and limits), "out" (published), "alive"/"gone" (presence events)
@@ -140,7 +144,8 @@ class AgentRunner:
         watch = getattr(self.core, "alive_watch", None)  # optional: a core that wants presence events
         if watch:
             self._handles.append(self.bus.watch_alive(watch, self._on_alive))
-        self._handles.append(self.bus.declare_alive(keys.alive(self.core.site, self.core.role, self.core.agent_id)))
+        if self.declare_alive:
+            self._handles.append(self.bus.declare_alive(keys.alive(self.core.site, self.core.role, self.core.agent_id)))
 
     def stop(self) -> None:
         for h in reversed(self._handles):

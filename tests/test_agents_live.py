@@ -17,6 +17,8 @@ import msgpack
 import pytest
 from mcap.reader import make_reader
 
+from common import keys
+from common.agentmain import decode_t0
 from common.bus import ZenohBus
 from common.mcaplog import read_metadata, topic_counts
 from common.messages import Health, ObjectList, VehicleState, decode
@@ -140,7 +142,8 @@ def test_cloud_counts_hostile_input_and_keeps_running(procs, router, tmp_path):
 @contextlib.contextmanager
 def running_launch(tmp_path):
     """A 60 s ``vrc launch`` in the background, yielded as (process, port, run folder)
-    once every agent's liveliness token is seen; killed if still running afterwards."""
+    once every agent's liveliness token is seen and the run is half a second past the
+    t0 the launcher hands out; killed if still running afterwards."""
     port = free_port()
     out = tmp_path / "run"
     launch = subprocess.Popen([sys.executable, "-m", "vrc.cli", "launch", "--duration", "60", "--port", str(port),
@@ -152,6 +155,9 @@ def running_launch(tmp_path):
             seen = alive_watcher(bus)
             names = ["rsu/rsu-1", "rsu/rsu-2", "cloud/cloud", "veh/icv-1"]
             wait_for(lambda: all(seen.get(f"vrc/x1/alive/{n}") for n in names), 90, "every agent")
+            # the tokens mean "ready": t0 comes from the launcher's start barrier afterwards
+            t0_ns = wait_for(lambda: next((decode_t0(p) for _, p in bus.query(keys.run("x1"))), None), 30, "t0")
+        wait_for(lambda: time.time_ns() > t0_ns + 500_000_000, 30, "t0")
         yield launch, port, out
     finally:
         if launch.poll() is None:
@@ -207,11 +213,8 @@ def test_launch_reports_an_agent_that_dies_unexpectedly(procs, tmp_path):
     with running_launch(tmp_path) as (launch, port, out):
         pids = _pids_with("vrc.cli roadside", "--id rsu-2", f":{port}")
         assert len(pids) == 1, pids
-        # after t0: the launcher has seen every agent come up and is running (killed earlier, the
-        # agent may be reported as one that died during start-up, which is another test)
-        argv = open(f"/proc/{pids[0]}/cmdline", "rb").read().split(b"\0")
-        t0_ns = int(argv[argv.index(b"--t0-ns") + 1])
-        wait_for(lambda: time.time_ns() > t0_ns + 500_000_000, 30, "t0")
+        # after t0 (running_launch): the launcher has seen every agent come up and is running (killed
+        # earlier, the agent may be reported as one that died during start-up, which is another test)
         os.kill(pids[0], signal.SIGKILL)  # not announced to the launcher as a fault
         stdout, _ = launch.communicate(timeout=60)
     assert launch.returncode == 1, stdout

@@ -5,6 +5,10 @@ The MCAP is read back with the mcap library itself."""
 from __future__ import annotations
 
 import json
+import signal
+import subprocess
+import sys
+import time
 from collections import Counter
 
 import pytest
@@ -113,3 +117,74 @@ def test_cloud_killed_vehicle_falls_back_and_stops(procs, tmp_path):
     assert veh["final_speed_mps"] < 0.01
     assert veh["collided"] is False, veh["collisions"]
     assert "kill" in " ".join(summary["agents"]["cloud/cloud"]["events"])
+
+
+def test_start_barrier_under_load_picks_t0_after_every_agent_is_ready(procs, tmp_path):
+    """Two busy loops take the host's two cores while the agents start, and the margin is
+    half a second, less than any agent's start-up under that load: the run still ends ok,
+    with t0 picked after the last agent was ready and every agent on that t0."""
+    busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+    try:
+        out = tmp_path / "loaded"
+        res = procs.run("launch", "--duration", "4", "--lead", "0.5", "--no-record", "--out", str(out), timeout=240)
+    finally:
+        for p in busy:
+            p.kill()
+            p.wait()
+    assert res.returncode == 0, res.stdout + res.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["ok"], s["failures"]
+    st = s["startup"]
+    handed, t0 = st["t0_handed_out_ns"], s["t0_ns"]
+    assert t0 == handed + 500_000_000
+    names = ["rsu/rsu-1", "rsu/rsu-2", "cloud/cloud", "veh/icv-1"]
+    assert set(st["agents"]) == set(names)
+    for name in names:
+        a = s["agents"][name]
+        ready = a["ready_ns"][0]
+        assert a["started_ns"][0] < ready <= handed < t0, name  # seen ready before t0 was picked
+        sm = a["summary"]
+        assert sm["t0_source"] == "launcher" and sm["t0_ns"] == t0, name
+        assert sm["ready_ns"] <= handed <= sm["t0_received_ns"] <= sm["started_ns"], name  # its own clock: same host
+        assert sm["cpu_s"] > 0 and st["agents"][name]["startup_s"] > 0
+    print("start-up under load [s]:", {n: st["agents"][n]["startup_s"] for n in names},
+          "t0 handed out at", st["t0_handed_out_s"])
+    assert "start s" in res.stdout and "t0 handed out at" in res.stdout
+
+
+def test_agent_waits_at_the_barrier_and_stops_cleanly_without_t0(procs, router, tmp_path):
+    """An agent started with --await-t0 declares its token and waits; a SIGTERM then ends it
+    with exit 0 and a summary that says it never ran. Answered, it runs on the t0 it got."""
+    from common import keys
+    from common.agentmain import encode_t0
+    from common.bus import ZenohBus
+    from tests.conftest import wait_for
+
+    seen: dict = {}
+    with ZenohBus.connect([router]) as bus:
+        bus.watch_alive("vrc/**", lambda k, a: seen.__setitem__(k, a))
+        summ = tmp_path / "rsu.json"
+        p = procs.start("roadside", "--id", "rsu-1", "--connect", router, "--await-t0", "--summary", str(summ))
+        wait_for(lambda: seen.get(keys.alive("x1", "rsu", "rsu-1")), 60, "the waiting unit's token")
+        p.send_signal(signal.SIGTERM)
+        assert p.wait(30) == 0
+        sm = json.loads(summ.read_text())
+        assert sm["t0_ns"] is None and sm["core"] is None and sm["sent_total"] == 0 and sm["t0_queries"] >= 1
+        assert sm["cpu_s"] > 0
+
+        t0 = time.time_ns() + 1_000_000_000
+        bus.serve(keys.run("x1"), lambda _k: encode_t0(t0))
+        summ2 = tmp_path / "rsu2.json"
+        p2 = procs.start("roadside", "--id", "rsu-1", "--connect", router, "--await-t0", "--duration", "1.5",
+                         "--summary", str(summ2))
+        assert p2.wait(60) == 0
+    sm = json.loads(summ2.read_text())
+    assert sm["t0_ns"] == t0 and sm["t0_source"] == "launcher" and sm["sent_total"] > 0
+    assert sm["core"]["frames"] > 0
+
+
+def test_await_t0_and_t0_ns_exclude_each_other(procs):
+    res = procs.run("vehicle", "--id", "icv-1", "--await-t0", "--t0-ns", "1", timeout=60)
+    assert res.returncode == 2
+    err = res.stderr.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("Error:") and "--await-t0" in err[0], res.stderr

@@ -1,8 +1,14 @@
 """``vrc launch``: the whole system of a scenario as separate OS processes.
 
 Order: the router, then the recorder (waits for its liveliness token), then every
-roadside unit, the cloud agent and every vehicle with one shared ``t0``. It waits
-until each agent's liveliness token is seen (not a sleep), supervises the children
+roadside unit, the cloud agent and every vehicle. The start barrier: the agents start
+without a t0 (``--await-t0``); each imports, builds what it needs, declares its
+liveliness token ("ready") and asks for t0 on ``vrc/<site>/run``. Once every token
+is seen (not a sleep), the launcher picks ``t0 = now + --lead`` and answers it there,
+for the whole run (an agent restarted by a fault gets the same t0 and joins at the
+scenario time it finds). However slow the start-up, no agent starts its scenario
+late; the report and ``summary.json`` say how long each agent took from process
+start to ready and when t0 was handed out. It supervises the children
 (a child that dies unexpectedly is reported and fails the run), applies ``--fault``
 events, stops everything cleanly at the scenario's end or on Ctrl-C/SIGTERM
 (agents first, then it waits until the recorder holds what they sent), collects the
@@ -43,7 +49,7 @@ from pathlib import Path
 
 from cloud_agent.core import CloudConfig
 from common import keys
-from common.agentmain import ArgParser, guard
+from common.agentmain import ArgParser, encode_t0, guard
 from common.bus import CONFIG_ENV, ZenohBus, client_config
 from common.errors import ConfigError, VrcError
 from common.link import parse_duration_ns, resolve_links
@@ -52,7 +58,8 @@ from common.messages import Health, decode
 from common.scenario import load_scenario
 from vehicle_agent.core import VehicleConfig
 
-DEFAULT_LEAD_S = 4.0
+DEFAULT_LEAD_S = 2.0  # from "every agent is ready" to t0: they get t0, subscribe and start publishing
+STARTUP_TIMEOUT_S = 120.0  # an agent not ready by then never will be (it is reported as not connected)
 STOP_TIMEOUT_S = 15.0
 FAULT_ACTIONS = ("kill", "term", "stop", "cont", "start", "restart")
 REACTION_WINDOW_S = 10.0
@@ -75,6 +82,8 @@ class Child:
     events: list[str] = field(default_factory=list)
     exit_codes: list[int] = field(default_factory=list)
     env_extra: dict = field(default_factory=dict)  # e.g. the secure profile's credentials
+    started_ns: list[int] = field(default_factory=list)  # per instance: when the process was started
+    ready_ns: list[int | None] = field(default_factory=list)  # per instance: when its token was first seen
 
     def summary_path(self, instance: int) -> Path | None:
         if self.summary_dir is None:
@@ -92,6 +101,8 @@ class Child:
         if summ is not None:
             argv += ["--summary", str(summ)]
         self.log_fh = open(self.log_path, "ab")
+        self.started_ns.append(time.time_ns())
+        self.ready_ns.append(None)
         self.proc = subprocess.Popen(argv, stdout=self.log_fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                      env={**env, **self.env_extra}, start_new_session=True)
         self.expected_exit = False
@@ -99,6 +110,10 @@ class Child:
 
     def alive(self) -> bool:
         return self.proc is not None and self.proc.poll() is None
+
+    def startup_s(self) -> list[float | None]:
+        """Per instance: seconds from process start to its liveliness token (None: never ready)."""
+        return [None if r is None else round((r - s) / 1e9, 3) for s, r in zip(self.started_ns, self.ready_ns)]
 
     def signal(self, sig: int) -> None:
         if self.alive():
@@ -164,7 +179,8 @@ def build_parser() -> ArgParser:
     p.add_argument("--out", default=None, metavar="DIR", help="run folder (default: runs/<scenario>-<time>)")
     p.add_argument("--port", type=int, default=None, help="router port on 127.0.0.1 (default: a free one)")
     p.add_argument("--lead", type=float, default=DEFAULT_LEAD_S, metavar="S",
-                   help="seconds between starting the agents and t0, for them to connect")
+                   help="the start barrier's margin: t0 is this long after every agent is ready (however long "
+                        "their start-up took), for them to get t0, subscribe and publish")
     p.add_argument("--fault", action="append", default=[], metavar="ACTION:TARGET@T",
                    help=f"inject a fault at scenario time T ({', '.join(FAULT_ACTIONS)}), e.g. kill:cloud@6s, "
                         "start:cloud@9s, stop:rsu-2@4s, restart:router@12s")
@@ -190,6 +206,8 @@ class Launch:
         self.duration = self.sc.duration_s if args.duration is None else args.duration
         if self.duration <= 0:
             raise ConfigError(f"--duration {self.duration} must be > 0")
+        if not args.lead > 0:
+            raise ConfigError(f"--lead {args.lead} must be > 0")
         self.links = resolve_links(self.sc.links, args.latency, args.drop, args.link, args.outage)
         CloudConfig.from_dict(self.sc.cloud)  # a bad [cloud] or [vehicle] table fails here, not in a child
         VehicleConfig.from_dict(self.sc.vehicle)
@@ -208,7 +226,10 @@ class Launch:
         self.alive_lock = threading.Lock()
         self.recorded: dict[str, int] = {}
         self.env = dict(os.environ, PYTHONUNBUFFERED="1")
-        self.ready_s: float | None = None
+        self.ready_s: float | None = None  # from starting the agents until every one was ready
+        self.t0_ns: int | None = None  # the start barrier's answer on vrc/<site>/run, once picked
+        self.t0_handed_ns: int | None = None
+        self.agents_started_ns: int | None = None
         targets = {"router"} | {r.id for r in self.sc.rsus} | {v.id for v in self.sc.icvs} | {"rsu", "veh", "cloud"}
         for f in self.faults:
             if f.target not in targets:
@@ -230,9 +251,9 @@ class Launch:
         who = principals_of(self.sc)
         self.profile = make_profile(self.out / "secure", self.sc.site_id, who, self.endpoint, self.secure)
 
-    def _agent_argv(self, sub: str, agent_id: str, t0_ns: int) -> list[str]:
+    def _agent_argv(self, sub: str, agent_id: str) -> list[str]:
         argv = [sub, "--id", agent_id, "--scenario", self.sc.source, "--connect", self.endpoint,
-                "--t0-ns", str(t0_ns), "--seed", str(self.seed)]
+                "--await-t0", "--seed", str(self.seed)]
         if self.args.latency:
             argv += ["--latency", self.args.latency]
         if self.args.drop:
@@ -249,8 +270,19 @@ class Launch:
     def _on_alive(self, key: str, alive: bool) -> None:
         parts = key.split("/")
         if len(parts) >= 5:
+            now = time.time_ns()
+            name = f"{parts[3]}/{parts[4]}"
             with self.alive_lock:
-                self.alive[f"{parts[3]}/{parts[4]}"] = alive
+                self.alive[name] = alive
+                for c in self.children:
+                    if alive and c.name == name and c.ready_ns and c.ready_ns[-1] is None:
+                        c.ready_ns[-1] = now
+
+    def _on_run_query(self, _key: str) -> bytes | None:
+        """The start barrier: t0 once it is picked, no answer before (the agents ask again)."""
+        with self.alive_lock:
+            t0 = self.t0_ns
+        return None if t0 is None else encode_t0(t0)
 
     def _on_rec_health(self, key: str, payload: bytes) -> None:
         try:
@@ -329,9 +361,11 @@ class Launch:
             with ZenohBus(client_config([self.endpoint], config_file=str(self.profile.get("launcher", "")) or None)) as bus:
                 watch = bus.watch_alive("vrc/**", self._on_alive)
                 rec_health = bus.subscribe(keys.health(self.sc.site_id, "recorder", "recorder"), self._on_rec_health)
+                barrier = bus.serve(keys.run(self.sc.site_id), self._on_run_query)
                 try:
                     return self._run_agents(t_start)
                 finally:
+                    barrier.close()
                     rec_health.close()
                     watch.close()
         finally:
@@ -360,30 +394,33 @@ class Launch:
             if missing:
                 self.failures.append("recorder did not come up (see logs/recorder-recorder.log)")
                 return self._finish(t_start)
-        t0_ns = time.time_ns() + int(self.args.lead * 1e9)
-        agents = [self._child("rsu", r.id, self._agent_argv("roadside", r.id, t0_ns)) for r in self.sc.rsus]
-        cloud_argv = self._agent_argv("cloud", "cloud", t0_ns)
+        agents = [self._child("rsu", r.id, self._agent_argv("roadside", r.id)) for r in self.sc.rsus]
+        cloud_argv = self._agent_argv("cloud", "cloud")
         if self.args.cloud_cycle:
             cloud_argv += ["--cycle", self.args.cloud_cycle]
         agents.append(self._child("cloud", "cloud", cloud_argv))
-        agents += [self._child("veh", v.id, self._agent_argv("vehicle", v.id, t0_ns)) for v in self.sc.icvs]
+        agents += [self._child("veh", v.id, self._agent_argv("vehicle", v.id)) for v in self.sc.icvs]
+        self.agents_started_ns = time.time_ns()
         for a in agents:
             a.start(self.env)
-        deadline = time.monotonic() + max(self.args.lead, 1.0) + 30.0
-        missing = self._wait_alive([a.name for a in agents], deadline)
-        self.ready_s = round(time.time_ns() / 1e9 - (t0_ns / 1e9 - self.args.lead), 3)
-        if missing:
+        missing = self._wait_alive([a.name for a in agents], time.monotonic() + STARTUP_TIMEOUT_S)
+        if missing or self.stop.is_set():
             for c in agents:
                 if c.name in missing and not c.alive():
                     c.expected_exit = True  # reported here, not again as a stop failure
                     self.failures.append(f"{c.name} exited during start-up with code {c.proc.returncode}"
                                          f" (see logs/{c.role}-{c.agent_id}.log)")
             silent = [c.name for c in agents if c.name in missing and c.alive()]
-            if silent:
-                self.failures.append(f"not connected: {', '.join(silent)}")
-            return self._finish(t_start, t0_ns)
-        if time.time_ns() > t0_ns:
-            self.failures.append(f"agents were ready only {self.ready_s:.1f}s after start, after t0 (raise --lead)")
+            if silent and not self.stop.is_set():
+                self.failures.append(f"not connected within {STARTUP_TIMEOUT_S:.0f}s: {', '.join(silent)}")
+            if self.stop.is_set():
+                self.failures.append("interrupted")
+            return self._finish(t_start)
+        now = time.time_ns()
+        self.ready_s = round((now - self.agents_started_ns) / 1e9, 3)
+        t0_ns = now + int(self.args.lead * 1e9)
+        with self.alive_lock:  # from here on, vrc/<site>/run answers it
+            self.t0_ns, self.t0_handed_ns = t0_ns, now
         end_ns = t0_ns + int(self.duration * 1e9)
         pending = list(self.faults)
         while not self.stop.is_set() and time.time_ns() < end_ns:
@@ -471,7 +508,11 @@ class Launch:
             instances = self._summaries(c)
             agents[c.name] = {"exit_code": c.exit_code, "exit_codes": c.exit_codes, "events": c.events,
                               "instances": c.instance, "summary": instances[-1] if instances else None,
-                              "summaries": instances}
+                              "summaries": instances, "started_ns": c.started_ns, "ready_ns": c.ready_ns,
+                              "startup_s": c.startup_s()}
+            if t0_ns is not None and c.role not in ("router", "recorder") and any(
+                    sm.get("t0_source") == "launcher" and sm.get("t0_ns") is None for sm in instances):
+                self.failures.append(f"{c.name} never got t0 from the launcher (see logs/{c.role}-{c.agent_id}.log)")
         mcap_path = self.out / "traffic.mcap"
         recorded = {}
         if mcap_path.exists():
@@ -482,17 +523,34 @@ class Launch:
         sent = self._sent_by_agents()
         lost = {k: {"sent": v, "recorded": recorded.get(k, 0)} for k, v in sent.items() if recorded.get(k, 0) < v}
         extra = {k: {"sent": v, "recorded": recorded.get(k, 0)} for k, v in sent.items() if recorded.get(k, 0) > v}
-        vehicles = {name: a["summary"]["core"] for name, a in agents.items() if name.startswith("veh/") and a["summary"]}
+        vehicles = {name: a["summary"]["core"] for name, a in agents.items()
+                    if name.startswith("veh/") and a["summary"] and a["summary"].get("core")}
         return {
             "scenario": self.sc.name, "seed": self.seed, "duration_s": self.duration,
             "links": {k: v.describe() for k, v in self.links.items()}, "t0_ns": t0_ns, "wall_s": round(wall_s, 2),
-            "run_folder": str(self.out), "ready_after_s": self.ready_s,
+            "run_folder": str(self.out), "ready_after_s": self.ready_s, "startup": self._startup(t0_ns, agents),
             "faults": self._reactions(vehicles), "failures": self.failures, "ok": not self.failures,
             "agents": agents, "vehicles": vehicles,
             "mcap": {"path": str(mcap_path) if mcap_path.exists() else None, "topics": recorded,
                      "messages": sum(recorded.values()), "complete": bool(recorded) and not lost,
                      "lost": lost, "unreported": extra},
         }
+
+    def _startup(self, t0_ns: int | None, agents: dict) -> dict:
+        """The start barrier in figures: each agent's first start-up (process start -> ready), when
+        t0 was handed out and when each agent had it (seconds from starting the agents)."""
+        base = self.agents_started_ns
+        rel = (lambda ns: None if ns is None or base is None else round((ns - base) / 1e9, 3))
+        per = {}
+        for c in self.children:
+            if c.role in ("router", "recorder") or not c.started_ns:
+                continue
+            first = next(iter(agents[c.name]["summaries"]), None) or {}
+            per[c.name] = {"startup_s": c.startup_s()[0], "ready_s": rel(c.ready_ns[0]),
+                           "t0_received_s": rel(first.get("t0_received_ns")), "cpu_ready_s": first.get("cpu_ready_s")}
+        return {"lead_s": self.args.lead, "agents_started_ns": base, "all_ready_s": self.ready_s,
+                "t0_handed_out_ns": self.t0_handed_ns, "t0_handed_out_s": rel(self.t0_handed_ns),
+                "t0_s": rel(t0_ns), "agents": per}
 
     def _reactions(self, vehicles: dict) -> list[dict]:
         """Each fault with what the vehicles did in the following seconds."""
@@ -510,11 +568,11 @@ def render_report(s: dict) -> str:
     links = "; ".join(f"{k} {v}" for k, v in s["links"].items()) or "ideal"
     lines = [f"run folder: {s['run_folder']}",
              f"scenario {s['scenario']}  seed {s['seed']}  {s['duration_s']:g}s  links: {links}",
-             "", f"{'agent':<22}{'sent':>8}{'received':>10}{'rejected':>10}  exit"]
+             "", f"{'agent':<22}{'sent':>8}{'received':>10}{'rejected':>10}{'cpu s':>8} {'start s':>8}  exit"]
     for name, a in s["agents"].items():
         if name.startswith("router"):
             if a["events"]:
-                lines.append(f"{name:<22}{'':>28}  {a['exit_code']} {'; '.join(a['events'])}")
+                lines.append(f"{name:<22}{'':>45}  {a['exit_code']} {'; '.join(a['events'])}")
             continue
         rows = a["summaries"] or [{}]
         sm_all = {"sent_total": 0, "received_total": 0, "rejected_total": 0}
@@ -528,8 +586,19 @@ def render_report(s: dict) -> str:
             sent, recv, rej = "?", "?", "?"
         else:
             sent, recv, rej = sm_all["sent_total"], sm_all["received_total"], sm_all["rejected_total"]
+        cpu = [sm["cpu_s"] for sm in a["summaries"] if sm.get("cpu_s") is not None]
+        cpu_s = f"{sum(cpu):.1f}" if cpu else "?"
+        start_s = ",".join("?" if x is None else f"{x:.2f}" for x in a.get("startup_s", [])) or "-"
         codes = ",".join(str(c) for c in a["exit_codes"]) or str(a["exit_code"])
-        lines.append(f"{name:<22}{sent!s:>8}{recv!s:>10}{rej!s:>10}  {codes}{' ' + '; '.join(a['events']) if a['events'] else ''}")
+        lines.append(f"{name:<22}{sent!s:>8}{recv!s:>10}{rej!s:>10}{cpu_s:>8} {start_s:>8}  {codes}"
+                     f"{' ' + '; '.join(a['events']) if a['events'] else ''}")
+    st = s.get("startup") or {}
+    ready = {n: a["startup_s"] for n, a in (st.get("agents") or {}).items() if a.get("startup_s") is not None}
+    if ready and st.get("t0_handed_out_s") is not None:
+        slowest = max(ready, key=ready.get)
+        lines.append(f"start-up: every agent ready {st['all_ready_s']:.2f}s after they were started (slowest "
+                     f"{slowest} {ready[slowest]:.2f}s); t0 handed out at {st['t0_handed_out_s']:.2f}s, "
+                     f"{st['lead_s']:g}s ahead of t0")
     for name, v in s["vehicles"].items():
         lines.append("")
         tl = ", ".join(f"{m['t_s']:.2f}s {m['mode']}" for m in v["mode_timeline"]) or "(no transition)"

@@ -12,8 +12,10 @@ vehicle <id>    ``vrc/S/veh/<id>/state``, ``.../intent``,      the RiskMap ``vrc
 cloud <id>      ``vrc/S/cloud/risk``, ``vrc/S/veh/*/path``,    detections, states, intents, roadside
                 answers ``vrc/S/map``, its Health, its token   presence ``vrc/S/alive/rsu/*``
 recorder <id>   nothing but its own Health and token           everything under ``vrc/S/**``, the map
-launcher        nothing                                        Health of the site, presence (to supervise)
+launcher        answers ``vrc/S/run`` (t0, the start barrier)  Health of the site, presence (to supervise)
 ==============  =============================================  ==========================================
+
+Every roadside unit, vehicle and cloud may also ask ``vrc/S/run`` for t0.
 
 Everything else is denied by the router, which drops a forbidden put without telling
 the sender (ZENOH.md). :func:`make_profile` writes the certificates (with
@@ -64,25 +66,31 @@ def rules_for(p: Principal, site: str) -> list[dict]:
     def pub(keys_: list[str]) -> dict:
         return _rule("pub", _PUT, ["ingress"], keys_)
 
+    # the start barrier: an agent asks the launcher for t0 (the query in, its reply out)
+    t0 = [_rule("t0", ["query"], ["ingress"], [f"{v}/run"]), _rule("t0_r", ["reply"], ["egress"], [f"{v}/run"])]
+
     def watch(keys_: list[str]) -> list[dict]:  # liveliness subscriber with history
         return [_rule("watch", ["declare_liveliness_subscriber", "liveliness_query"], ["ingress"], keys_),
                 _rule("watch_data", ["liveliness_token", "reply"], ["egress"], keys_)]
 
     if p.role == "rsu":
-        out = [pub([f"{v}/rsu/{p.name}/**"] + own_health), token, *sub([f"{v}/veh/*/state"])]
+        out = [pub([f"{v}/rsu/{p.name}/**"] + own_health), token, *sub([f"{v}/veh/*/state"]), *t0]
     elif p.role == "veh":
         out = [pub([f"{v}/veh/{p.name}/state", f"{v}/veh/{p.name}/intent"] + own_health), token,
-               *sub([f"{v}/cloud/risk", f"{v}/veh/{p.name}/path"])]
+               *sub([f"{v}/cloud/risk", f"{v}/veh/{p.name}/path"]), *t0]
     elif p.role == "cloud":
         out = [pub([f"{v}/cloud/risk", f"{v}/veh/*/path"] + own_health), token,
                _rule("serve", ["declare_queryable", "reply"], ["ingress"], [f"{v}/map"]),
                _rule("serve_q", ["query"], ["egress"], [f"{v}/map"]),
-               *sub([f"{v}/rsu/*/objects", f"{v}/veh/*/state", f"{v}/veh/*/intent"]), *watch([f"{v}/alive/rsu/*"])]
+               *sub([f"{v}/rsu/*/objects", f"{v}/veh/*/state", f"{v}/veh/*/intent"]), *watch([f"{v}/alive/rsu/*"]),
+               *t0]
     elif p.role == "recorder":
         out = [pub(own_health), token, *sub([f"{v}/**"]),
                _rule("map", ["query"], ["ingress"], [f"{v}/map"]), _rule("map_r", ["reply"], ["egress"], [f"{v}/map"])]
     elif p.role == "launcher":
-        out = [*sub([f"{v}/health/**"]), *watch(["vrc/**"])]  # presence of everything, nothing else
+        out = [*sub([f"{v}/health/**"]), *watch(["vrc/**"]),  # presence of everything, and t0
+               _rule("run", ["declare_queryable", "reply"], ["ingress"], [f"{v}/run"]),
+               _rule("run_q", ["query"], ["egress"], [f"{v}/run"])]
     else:
         raise ConfigError(f"no access rules for role {p.role!r}")
     for i, r in enumerate(out):
