@@ -78,6 +78,7 @@ def test_agents_on_two_hosts(hosts, tmp_path):
                     "--key", "vrc/x1/**")
         agents = [
             start(a, "cloud", "cloud", *common, "--summary", str(tmp_path / "cloud.json")),
+            start(a, "referee", "referee", *common, "--summary", str(tmp_path / "referee.json")),
             start(b, "rsu-1", "roadside", "--id", "rsu-1", *common, "--summary", str(tmp_path / "rsu-1.json")),
             start(b, "rsu-2", "roadside", "--id", "rsu-2", *common, "--summary", str(tmp_path / "rsu-2.json")),
             start(b, "icv-1", "vehicle", "--id", "icv-1", *common, "--summary", str(tmp_path / "icv-1.json")),
@@ -97,7 +98,9 @@ def test_agents_on_two_hosts(hosts, tmp_path):
                 p.kill()
     veh = json.loads((tmp_path / "icv-1.json").read_text())
     cloud = json.loads((tmp_path / "cloud.json").read_text())
-    assert veh["core"]["collided"] is False
+    referee = json.loads((tmp_path / "referee.json").read_text())
+    assert referee["core"]["vehicles"]["icv-1"]["collided"] is False  # the vehicle's states judged on host A
+    assert referee["core"]["states"]["icv-1"] > 200
     assert [m["mode"] for m in veh["core"]["mode_timeline"]][:1] == ["cooperative"]
     assert veh["received"].get("vrc/x1/veh/icv-1/path", 0) > 50  # paths crossed from host A to host B
     assert cloud["received"].get("vrc/x1/rsu/rsu-1/objects", 0) > 50  # detections crossed from B to A

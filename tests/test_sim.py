@@ -7,7 +7,7 @@ import pytest
 
 from cloud_agent.core import CloudConfig
 from common import keys
-from common.link import parse_latency, vehicle_cloud_links
+from common.link import parse_latency, resolve_links, vehicle_cloud_links
 from common.messages import decode
 from common.scenario import load_scenario
 from vehicle_agent.core import VehicleConfig
@@ -38,7 +38,7 @@ def test_same_seed_gives_identical_vehicle_summaries(demo):
 
 
 def test_demo_runs_every_agent(demo):
-    assert set(demo.runners) == {"rsu/rsu-1", "rsu/rsu-2", "cloud/cloud", "veh/icv-1"}
+    assert set(demo.runners) == {"rsu/rsu-1", "rsu/rsu-2", "cloud/cloud", "veh/icv-1", "referee/referee"}
     cloud = demo.runners["cloud/cloud"].counts()
     # 10 Hz RiskMap from 1 s before t0 to 20 s, and a path each tick once the intention is in
     assert 205 <= cloud["sent"][keys.cloud_risk(SC.site_id)] <= 212
@@ -91,3 +91,17 @@ def test_uniform_50_to_500ms_latency_no_collision():
     assert v["max_decel_mps2"] <= VCFG.max_brake_mps2 + 1e-9
     st = res.runners["veh/icv-1"].counts()["links"]["cloud->veh"]
     assert 50.0 <= st["delay_p50_ms"] <= 500.0 and st["delay_max_ms"] <= 500.0
+
+
+def test_the_referee_sees_every_state_unimpaired_and_its_verdict_is_in_the_vehicle_summary():
+    links = resolve_links(SC.links, "100ms", 0.0, ["veh->referee: loss=0.5"], [])  # never applied to it
+    res = run_virtual(SC, links=links, duration_s=3.0)
+    key = keys.veh_state(SC.site_id, "icv-1")
+    referee = res.runners["referee/referee"]
+    assert referee.counts()["received"][key] >= res.runners["veh/icv-1"].counts()["sent"][key] - 1  # 1 in transit
+    assert referee.core.summary()["states"]["icv-1"] == 60  # t 0.045 .. 2.995 s
+    v = res.vehicle("icv-1")
+    assert {k: v[k] for k in ("min_gap_m", "min_gap_pedestrians_m", "collided", "collisions")} == \
+        referee.core.verdict("icv-1")
+    assert set(v["min_gap_m"]) == {a.id for a in SC.actors} and "mode_timeline" in v
+    assert "min_gap_m" not in res.runners["veh/icv-1"].core.summary()  # the vehicle does not judge itself

@@ -31,7 +31,7 @@ from common.messages import (
 from common.runner import AgentRunner, Simulator
 from common.scenario import load_scenario
 from vehicle_agent.core import VehicleConfig, VehicleCore
-from vehicle_agent.dynamics import BicycleState
+from vrc.referee import RefereeCore
 
 S = 1_000_000_000
 T0 = 1_700_000_000 * S
@@ -285,7 +285,14 @@ def test_never_brakes_harder_than_4_mps2_in_the_full_scene_without_cloud():
     core = VehicleCore(SC, "icv-1", T0)
     recs = drive(core, -0.5, 20.0)
     assert_braking_within_limit(recs)
-    assert not core.summary()["collided"]
+    referee = RefereeCore(SC, T0)  # the vehicle does not judge itself
+    for r in recs:
+        for key, msg in r.out:
+            if isinstance(msg, VehicleState):
+                assert referee.on_message(key, msg, msg.stamp_ns) is None
+    assert referee.summary()["states"]["icv-1"] == 401
+    assert not referee.verdict("icv-1")["collided"]
+    assert "collided" not in core.summary() and "min_gap_m" not in core.summary()
 
 
 # --------------------------------------------------------------------------- inputs rejected
@@ -386,30 +393,6 @@ def test_vehicle_config_from_dict_rejects_negative_and_non_numbers(key, value):
 def test_vehicle_config_from_dict_rejects_inconsistent_values(d):
     with pytest.raises(ConfigError):
         VehicleConfig.from_dict(d)
-
-
-# --------------------------------------------------------------------------- collisions between ticks
-def _passing(x: float) -> VehicleCore:
-    """The vehicle heading north at x, from 5.75 m before parked truck-1 (x 4-6.5,
-    y 20-30) to 5.75 m past it within one tick: both samples are clear of it."""
-    core = VehicleCore(SC, "icv-1", T0)
-    core.state = BicycleState(x, 12.0, math.pi / 2, 8.0)
-    core._measure(1.0)
-    core.state = BicycleState(x, 38.0, math.pi / 2, 8.0)
-    core._measure(1.0 + DT)
-    return core
-
-
-def test_contact_between_two_ticks_is_a_collision():
-    core = _passing(5.25)
-    assert 1.0 < core.collisions["truck-1"] < 1.0 + DT
-    assert core.summary()["min_gap_m"]["truck-1"] == 0.0
-
-
-def test_passing_alongside_between_two_ticks_is_not():
-    core = _passing(0.0)  # 4 m to the truck's side: 3.1 m between the footprints
-    assert "truck-1" not in core.collisions
-    assert core.summary()["min_gap_m"]["truck-1"] == pytest.approx(3.1, abs=1e-3)
 
 
 def test_the_control_loop_ticks_on_the_grid_from_t0_whenever_it_starts():

@@ -23,8 +23,9 @@ the RiskOcc paper's quantitative experiment:
   ``cooperative`` has no speed cap, ``degraded`` and ``minimal_risk`` as above.
 * 3 - plus the cloud's path (the default): everything above.
 
-Against the scenario truth it measures collisions and the minimum gap to every actor
-(footprint to footprint).
+It knows only what it senses and is told: whether it touched anything, and how close
+it came to every actor, is measured against the scenario's truth by the referee
+(``vrc referee``), which watches every vehicle's state.
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ from common import keys
 from common.config import from_table, is_number
 from common.errors import ConfigError
 from common.geo import LocalFrame, yaw_to_heading
-from common.geometry import Polyline, box_corners, boxes_corners, polygon_distance
+from common.geometry import Polyline, boxes_corners
 from common.messages import Intention, Message, PlannedPath, RiskMap, VehicleState
 from common.scenario import ActorState, Scenario
 from common.sensing import SensorSpec, sense
@@ -47,7 +48,6 @@ from vehicle_agent.dynamics import BicycleState, pure_pursuit, step
 from vehicle_agent.modes import ModeConfig, ModeMachine
 from vehicle_agent.timing import PathTiming
 
-SUBSTEP_S = 0.005  # collision check between ticks: sub-step [s]
 MATERIALISED_GRACE_S = 1.0  # a moving object's risk stays this long past its ETA
 SCHEMES = (1, 2, 3)  # onboard only; + RiskMap; + RiskMap and path (the paper's three)
 DEFAULT_SCHEME = 3
@@ -132,10 +132,7 @@ class VehicleCore:
         self.eta: np.ndarray = np.zeros(0, dtype=np.uint8)
         self.own_line = self._own_lane_line()
         self.last_tick_ns: int | None = None
-        self._measured: tuple | None = None  # (t, own state, truth, gaps) at the last measurement
         self.last_intent_ns = -(10**18)
-        self.min_gap: dict[str, float] = {}
-        self.collisions: dict[str, float] = {}  # actor -> first scenario time of contact
         self.rejected_stale = 0
         self.timing = PathTiming()
         self.rejected_layout = 0
@@ -193,8 +190,6 @@ class VehicleCore:
             if dt > 0:
                 self._drive(mode, t, dt)
         self.last_tick_ns = now_ns
-        if t >= 0:
-            self._measure(max(t, 0.0))
         out: list[tuple[str, Message]] = [(keys.veh_state(self.site, self.agent_id), self._state_msg(now_ns, mode))]
         if self.cfg.scheme >= 3 and now_ns - self.last_intent_ns >= self.cfg.intent_period_s * 1e9:
             self.last_intent_ns = now_ns
@@ -331,50 +326,6 @@ class VehicleCore:
         col = min(centres, key=lambda c: float(np.min(np.linalg.norm(r.xy[:, c] - p, axis=1))))
         return Polyline(r.centreline(col))
 
-    def _measure(self, t: float) -> None:
-        """Gaps to every actor at scenario time ``t`` and, where contact was possible
-        since the last tick, in between: the vehicle moves up to a metre per tick, so
-        a pedestrian can pass its corner between two samples. Between ticks the
-        vehicle's pose is interpolated linearly and the actors' states
-        are the scenario's at each sub-step (5 ms)."""
-        me = self.state
-        truth = self.scenario.truth(t)
-        prev = self._measured
-        mine = _footprint(me, self.spec)
-        gaps = [_gap(mine, a) for a in truth]
-        self._measured = (t, me, truth, gaps)
-        for i, a in enumerate(truth):
-            gap = gaps[i]
-            if prev is not None and gap > 0.0:
-                t_p, me_p, truth_p, gaps_p = prev
-                a_p, g_p = truth_p[i], gaps_p[i]
-                reach = _displacement(me_p, me, self.spec.length_m, self.spec.width_m) + \
-                    _displacement(a_p, a, a.length, a.width)
-                if g_p + gap <= reach + 1e-6:  # contact in between is not ruled out
-                    gap, t_hit = self._between(t_p, me_p, t, me, i, gap)
-                    if gap <= 0.0 and a.id not in self.collisions:
-                        self.collisions[a.id] = t_hit
-            self.min_gap[a.id] = min(self.min_gap.get(a.id, math.inf), gap)
-            if gap <= 0.0 and a.id not in self.collisions:
-                self.collisions[a.id] = t
-
-    def _between(self, t0: float, me0: BicycleState, t1: float, me1: BicycleState, idx: int,
-                 gap1: float) -> tuple[float, float]:
-        """(smallest gap, time of the first contact or ``t1``) to actor ``idx`` of the
-        scenario over (t0, t1], in sub-steps."""
-        n = max(2, math.ceil((t1 - t0) / SUBSTEP_S))
-        dyaw = math.atan2(math.sin(me1.yaw - me0.yaw), math.cos(me1.yaw - me0.yaw))
-        best = gap1
-        for k in range(1, n):
-            f = k / n
-            tk = t0 + f * (t1 - t0)
-            me = BicycleState(me0.x + f * (me1.x - me0.x), me0.y + f * (me1.y - me0.y), me0.yaw + f * dyaw, me1.v)
-            g = _gap(_footprint(me, self.spec), self.scenario.actors[idx].state_at(tk))
-            best = min(best, g)
-            if g <= 0.0:
-                return 0.0, tk
-        return best, t1
-
     def _state_msg(self, now_ns: int, mode: str) -> VehicleState:
         lat, lon = self.frame.to_wgs84(self.state.x, self.state.y)
         return VehicleState(lat_deg=float(lat), lon_deg=float(lon), heading_deg=yaw_to_heading(self.state.yaw),
@@ -382,16 +333,10 @@ class VehicleCore:
                             length_m=self.spec.length_m, width_m=self.spec.width_m, mode=mode, stamp_ns=now_ns)
 
     def summary(self) -> dict:
-        gaps = {k: round(v, 3) for k, v in self.min_gap.items()}
-        peds = {k: v for k, v in gaps.items() if any(a.id == k and a.cls == "pedestrian" for a in self.scenario.actors)}
         return {
             "mode_timeline": [{"t_s": round((ns - self.t0_ns) / 1e9, 3), "mode": m, "reason": r}
                               for ns, m, r in self.modes.transitions],
             "final_mode": self.modes.mode,
-            "min_gap_m": gaps,
-            "min_gap_pedestrians_m": peds,
-            "collided": bool(self.collisions),
-            "collisions": {k: round(v, 3) for k, v in self.collisions.items()},
             "final_speed_mps": round(self.state.v, 3),
             "final_xy_m": [round(self.state.x, 2), round(self.state.y, 2)],
             "max_decel_mps2": round(self.max_decel, 3),
@@ -400,20 +345,3 @@ class VehicleCore:
             "rejected_layout": self.rejected_layout,
             "path_timing": self.timing.summary(),
         }
-
-
-
-def _footprint(me: BicycleState, spec) -> np.ndarray:
-    """The vehicle's corners at pose ``me``."""
-    return box_corners(me.x, me.y, me.yaw, spec.length_m, spec.width_m)
-
-
-def _gap(mine: np.ndarray, a: ActorState) -> float:
-    """Footprint-to-footprint distance [m] from the vehicle's corners to an actor."""
-    return polygon_distance(mine, box_corners(a.x, a.y, a.yaw, a.length, a.width))
-
-
-def _displacement(p, q, length: float, width: float) -> float:
-    """An upper bound on how far any point of a box moved from pose ``p`` to ``q``."""
-    dyaw = abs(math.atan2(math.sin(q.yaw - p.yaw), math.cos(q.yaw - p.yaw)))
-    return math.hypot(q.x - p.x, q.y - p.y) + dyaw * math.hypot(length, width) / 2

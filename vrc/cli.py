@@ -12,6 +12,7 @@
     vrc bench WHAT           benchmarks (bus, e2e, planners, risk)
     vrc experiment WHAT      experiments (max-safe-speed, scan, scenario)
     vrc roadside|cloud|vehicle   one agent (same as roadside-agent, cloud-agent, vehicle-agent)
+    vrc referee              scores every vehicle against the scenario's truth (collisions, gaps)
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ COMMANDS = {
     "roadside": ("roadside_agent.main", "run one roadside unit"),
     "cloud": ("cloud_agent.main", "run the cloud agent"),
     "vehicle": ("vehicle_agent.main", "run one vehicle"),
+    "referee": ("vrc.referee", "score every vehicle against the scenario's truth: collisions, smallest gaps"),
 }
 
 

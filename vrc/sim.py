@@ -1,5 +1,6 @@
 """A whole scenario in virtual time, in one process: the same cores, the same link
-impairment and the same runner as a live run, on an in-process bus. Exactly
+impairment and the same runner as a live run, on an in-process bus, with the
+referee (``vrc.referee``) scoring every vehicle against the truth. Exactly
 repeatable for a given seed, and much faster than real time.
 
 Use it for experiments and unit tests; it is never a stand-in for the distributed
@@ -19,6 +20,7 @@ from common.runner import AgentRunner, Simulator
 from common.scenario import Scenario
 from roadside_agent.core import RoadsideCore
 from vehicle_agent.core import VehicleConfig, VehicleCore
+from vrc.referee import RefereeCore
 
 T0_NS = 1_700_000_000 * 1_000_000_000  # an arbitrary fixed epoch: runs are repeatable
 # every message reaches its receiver this long after it was sent: the sender's processing
@@ -34,7 +36,11 @@ class SimResult:
     published: list[tuple[int, str, bytes]] = field(default_factory=list)
 
     def vehicle(self, vid: str) -> dict:
-        return self.runners[f"veh/{vid}"].core.summary()
+        """The vehicle's own summary with the referee's verdict on it (collided,
+        collisions, min_gap_m, min_gap_pedestrians_m)."""
+        summ = self.runners[f"veh/{vid}"].core.summary()
+        referee = self.runners.get("referee/referee")
+        return {**summ, **referee.core.verdict(vid)} if referee is not None else summ
 
 
 def run_virtual(sc: Scenario, *, links: dict[str, LinkSpec] | None = None, seed: int | None = None,
@@ -51,10 +57,10 @@ def run_virtual(sc: Scenario, *, links: dict[str, LinkSpec] | None = None, seed:
     result = SimResult(runners={})
     on_pub = (lambda key, payload, now: result.published.append((now, key, payload))) if record else None
 
-    def add(core) -> AgentRunner:
+    def add(core, impaired: bool = True) -> AgentRunner:
         q = {keys.site_map(core.site): core.site_map} if isinstance(core, CloudCore) else None
-        r = AgentRunner(core, bus, clock, LinkTable(core.role, links, seed, T0_NS), queryables=q, on_publish=on_pub,
-                        transit_ns=int(transit_ms * 1e6))
+        r = AgentRunner(core, bus, clock, LinkTable(core.role, links if impaired else None, seed, T0_NS), queryables=q,
+                        on_publish=on_pub, transit_ns=int(transit_ms * 1e6))
         result.runners[f"{core.role}/{core.agent_id}"] = r
         return r
 
@@ -63,6 +69,7 @@ def run_virtual(sc: Scenario, *, links: dict[str, LinkSpec] | None = None, seed:
     cloud = add(CloudCore(sc, t0_ns=T0_NS))
     for icv in sc.icvs:
         add(VehicleCore(sc, icv.id, T0_NS, vcfg, seed=seed))
+    add(RefereeCore(sc, T0_NS), impaired=False)  # it sees every state as sent: it judges, it is not judged
     end_ns = T0_NS + int((duration_s if duration_s is not None else sc.duration_s) * 1e9)
     sim = Simulator(clock, list(result.runners.values()))
     if kill_cloud_at_s is None:

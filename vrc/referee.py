@@ -1,0 +1,197 @@
+"""``vrc referee``: scores every vehicle against the scenario's truth.
+
+A vehicle only knows what it senses; whether it touched anything, and how close it
+came, is for an observer that knows where every scripted actor really was. The
+referee subscribes to every vehicle's state and, for each state, measures the
+footprint-to-footprint gap from that vehicle to every actor at the state's scenario
+time ``(stamp_ns - t0_ns) / 1e9``, with the pose the state reports (WGS84 position
+in the site's local frame, heading, length and width).
+
+Between two consecutive states of a vehicle it checks for contact as well: at 10 m/s
+a vehicle moves half a metre per 50 ms state, so a pedestrian could pass its corner
+between two samples. Where the two samples cannot rule contact out (the gaps at both
+ends are within how far the two boxes can have moved), the vehicle's pose is
+interpolated linearly and the actors' states are the scenario's, in 5 ms sub-steps.
+Two states further apart than ``MAX_BETWEEN_S`` (a killed or restarted vehicle, lost
+states) are not interpolated: what the vehicle did in between is unknown.
+
+It runs as its own process in live runs (``vrc referee``, the usual agent flags) and
+in-process in ``vrc sim``; it publishes nothing but its liveliness and Health.
+Its summary, per vehicle: ``min_gap_m`` and ``min_gap_pedestrians_m`` (actor id ->
+metres), ``collided`` and ``collisions`` (actor id -> scenario time of the first
+contact).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+
+import numpy as np
+
+from common import keys
+from common.geo import LocalFrame, heading_to_yaw
+from common.geometry import boxes_corners, convex_distances
+from common.messages import Message, VehicleState
+from common.scenario import Scenario
+
+SUBSTEP_S = 0.005  # contact check between two states: sub-step [s]
+MAX_BETWEEN_S = 0.25  # states further apart than this are not interpolated [s]
+
+
+class _Track:
+    """What the referee knows of one vehicle."""
+
+    def __init__(self, n_actors: int):
+        self.last_stamp_ns: int | None = None
+        self.last: tuple | None = None  # (t, (x, y, yaw, length, width), actor poses (A, 3), gaps (A,))
+        self.min_gap = np.full(n_actors, math.inf)
+        self.collisions: dict[str, float] = {}  # actor -> first scenario time of contact
+        self.states = 0  # states measured (at t >= 0)
+        self.not_interpolated = 0  # consecutive states too far apart to interpolate
+
+
+class RefereeCore:
+    role = "referee"
+
+    def __init__(self, scenario: Scenario, t0_ns: int, agent_id: str = "referee"):
+        self.scenario = scenario
+        self.agent_id = keys.check_id(agent_id, "referee id")
+        self.site = scenario.site_id
+        self.t0_ns = t0_ns
+        self.tick_period_ns = 1_000_000_000  # it acts on states; the tick only keeps the runner's Health going
+        self.frame = LocalFrame(scenario.site_params.origin_lat_deg, scenario.site_params.origin_lon_deg)
+        self.actors = list(scenario.actors)
+        self.ids = [a.id for a in self.actors]
+        self.size = np.array([(a.length_m, a.width_m) for a in self.actors], dtype=np.float64).reshape(-1, 2)
+        self.pedestrians = {a.id for a in self.actors if a.cls == "pedestrian"}
+        self.tracks: dict[str, _Track] = {}
+
+    # -- inputs -------------------------------------------------------------------
+    def subscriptions(self) -> list[str]:
+        return [keys.all_veh_states(self.site)]
+
+    def on_message(self, key: str, msg: Message, now_ns: int) -> str | None:
+        if not isinstance(msg, VehicleState):
+            return "not_a_state"
+        vid = keys.id_from_key(key)
+        track = self._track(vid)
+        if track.last_stamp_ns is not None and msg.stamp_ns <= track.last_stamp_ns:
+            return "out_of_order"  # a late duplicate or an older state: the newer one was measured
+        track.last_stamp_ns = msg.stamp_ns
+        t = (msg.stamp_ns - self.t0_ns) / 1e9
+        if t < 0:
+            return None  # the scene starts at t0
+        x, y = self.frame.to_local(msg.lat_deg, msg.lon_deg)
+        self.measure(vid, t, float(x), float(y), heading_to_yaw(msg.heading_deg), msg.length_m, msg.width_m)
+        return None
+
+    def tick(self, now_ns: int) -> list:
+        return []
+
+    # -- the measurement ----------------------------------------------------------
+    def _track(self, vid: str) -> _Track:
+        if vid not in self.tracks:
+            self.tracks[vid] = _Track(len(self.actors))
+        return self.tracks[vid]
+
+    def measure(self, vid: str, t: float, x: float, y: float, yaw: float, length: float, width: float) -> None:
+        """Vehicle ``vid`` at pose (x, y [m], yaw [rad]) at scenario time ``t``: its gap
+        to every actor then and, where contact since its previous state is possible, in
+        between."""
+        track = self._track(vid)
+        track.states += 1
+        me = (x, y, yaw, length, width)
+        poses = self._poses(t)
+        gaps = convex_distances(boxes_corners(x, y, yaw, length, width), self._corners(poses))
+        prev, track.last = track.last, (t, me, poses, gaps)
+        hit_at: dict[int, float] = {}
+        best = gaps.copy()
+        if prev is not None and t - prev[0] > MAX_BETWEEN_S:
+            track.not_interpolated += 1
+        elif prev is not None and t > prev[0]:
+            t_p, me_p, poses_p, gaps_p = prev
+            reach = _displacement(np.array(me_p[:3]), np.array(me[:3]), length, width) + \
+                _displacement(poses_p, poses, self.size[:, 0], self.size[:, 1])
+            maybe = np.flatnonzero((gaps > 0.0) & (gaps_p + gaps <= reach + 1e-6))  # contact not ruled out
+            if len(maybe):
+                low, first = self._between(t_p, me_p, t, me, maybe)
+                for j, i in enumerate(maybe):
+                    best[i] = min(best[i], low[j])
+                    if first[j] is not None:
+                        best[i] = 0.0
+                        hit_at[i] = first[j]
+        track.min_gap = np.minimum(track.min_gap, best)
+        for i, aid in enumerate(self.ids):
+            if best[i] <= 0.0 and aid not in track.collisions:
+                track.collisions[aid] = hit_at.get(i, t)
+
+    def _poses(self, t: float) -> np.ndarray:
+        """(A, 3) every actor's x, y, yaw at scenario time ``t``."""
+        return np.array([(s.x, s.y, s.yaw) for s in (a.state_at(t) for a in self.actors)],
+                        dtype=np.float64).reshape(-1, 3)
+
+    def _corners(self, poses: np.ndarray, idx=slice(None)) -> np.ndarray:
+        size = self.size[idx]
+        return boxes_corners(poses[..., 0], poses[..., 1], poses[..., 2], size[..., 0], size[..., 1])
+
+    def _between(self, t0: float, me0: tuple, t1: float, me1: tuple, idx: np.ndarray):
+        """For actors ``idx``: the smallest gap over the sub-steps in (t0, t1) and the
+        time of the first contact there (None if none)."""
+        n = max(2, math.ceil((t1 - t0) / SUBSTEP_S))
+        f = np.arange(1, n) / n  # (K,)
+        tk = t0 + f * (t1 - t0)
+        dyaw = math.atan2(math.sin(me1[2] - me0[2]), math.cos(me1[2] - me0[2]))
+        mine = boxes_corners(me0[0] + f * (me1[0] - me0[0]), me0[1] + f * (me1[1] - me0[1]), me0[2] + f * dyaw,
+                             me1[3], me1[4])  # (K, 4, 2)
+        poses = np.array([[(s.x, s.y, s.yaw) for s in (self.actors[i].state_at(float(tt)) for tt in tk)]
+                          for i in idx], dtype=np.float64)  # (C, K, 3)
+        theirs = self._corners(poses, idx[:, None])  # (C, K, 4, 2)
+        g = convex_distances(np.broadcast_to(mine, theirs.shape).reshape(-1, 4, 2),
+                             theirs.reshape(-1, 4, 2)).reshape(len(idx), len(f))
+        contact = g <= 0.0
+        first = [float(tk[int(np.argmax(c))]) if c.any() else None for c in contact]
+        return g.min(axis=1), first
+
+    # -- outputs ------------------------------------------------------------------
+    def verdict(self, vid: str) -> dict:
+        """One vehicle's scores (empty, and no collision, for a vehicle never seen)."""
+        track = self.tracks.get(vid)
+        gaps = {} if track is None else \
+            {aid: round(float(g), 3) for aid, g in zip(self.ids, track.min_gap) if g < math.inf}
+        collisions = {} if track is None else {k: round(v, 3) for k, v in track.collisions.items()}
+        return {
+            "min_gap_m": gaps,
+            "min_gap_pedestrians_m": {k: v for k, v in gaps.items() if k in self.pedestrians},
+            "collided": bool(collisions),
+            "collisions": collisions,
+        }
+
+    def summary(self) -> dict:
+        vids = [v.id for v in self.scenario.icvs] + sorted(set(self.tracks) - {v.id for v in self.scenario.icvs})
+        return {
+            "vehicles": {vid: self.verdict(vid) for vid in vids},
+            "states": {vid: t.states for vid, t in self.tracks.items()},
+            "not_interpolated": {vid: t.not_interpolated for vid, t in self.tracks.items()},
+        }
+
+
+def _displacement(p: np.ndarray, q: np.ndarray, length, width):
+    """An upper bound on how far any point of a box moved from pose ``p`` to ``q``
+    (x, y, yaw in the last axis)."""
+    dyaw = np.abs(np.arctan2(np.sin(q[..., 2] - p[..., 2]), np.cos(q[..., 2] - p[..., 2])))
+    return np.hypot(q[..., 0] - p[..., 0], q[..., 1] - p[..., 1]) + dyaw * np.hypot(length, width) / 2
+
+
+def main(argv: list[str] | None = None) -> int:
+    from common.agentmain import agent_parser, guard, run_agent
+
+    p = agent_parser("vrc referee", "The referee: watches every vehicle's state and measures, against the "
+                     "scenario's truth, its collisions and its smallest gap to every actor (summary: per vehicle "
+                     "min_gap_m, min_gap_pedestrians_m, collided, collisions).", "referee id", default_id="referee")
+    args = p.parse_args(argv)
+    return guard(lambda: run_agent(args, lambda sc: RefereeCore(sc, args.t0_ns, agent_id=args.id)))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
