@@ -345,7 +345,8 @@ def parse_scenario(data: dict, where: str = "scenario") -> Scenario:
     links = _links(top.get("links", dict, {}), f"{where}.links")
     top.done()
     return Scenario(name=name, duration_s=duration, seed=seed, site_params=params, rsus=rsus, actors=actors,
-                    icvs=icvs, cloud=dict(cloud), vehicle=dict(vehicle), links=links)
+                    icvs=icvs, cloud=dict(cloud), vehicle=dict(vehicle), links=links,
+                    _site=site_cache[0] if site_cache else None)  # built once, for the actors' routes or later
 
 
 def _links(table: dict, where: str) -> dict:
