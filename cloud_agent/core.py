@@ -16,7 +16,7 @@ import numpy as np
 
 from cloud_agent import fusion
 from cloud_agent.plausibility import Plausibility, PlausibilityConfig
-from cloud_agent.planner import PlannerConfig, plan
+from cloud_agent.planner import ConflictZone, PlannerConfig, movers_array, plan
 from cloud_agent.risk import RiskConfig, compute_risk, eta_to_uint8, static_layer, to_uint8
 from common import keys
 from common.config import from_table, is_number
@@ -105,6 +105,7 @@ class CloudCore:
         self.coverage_missing: list[str] = []
         self.limits = self.cfg.limits  # read by the runner: sizes, queues, rate per publisher
         self.plaus = Plausibility(self.map.anchors, self.cfg.plausibility)
+        self._zones: dict[str, ConflictZone] = {}  # route id -> its conflict zone (built on first use)
 
     def subscriptions(self) -> list[str]:
         return [keys.all_rsu_objects(self.site), keys.all_veh_states(self.site), keys.all_veh_intents(self.site)]
@@ -203,7 +204,9 @@ class CloudCore:
         ages = [(now_ns - states[vid].stamp_ns) / 1e9 for vid in egos]
         hazards, removed = fusion.remove_egos(fused, list(egos.values()), self.cfg.ego_gate_m, ages)
         self.counters["egos_removed"] += removed
-        risk, eta = compute_risk(self.map.anchors, fusion.to_hazards(hazards), self.static, self.cfg.risk)
+        fused_hazards = fusion.to_hazards(hazards)
+        risk, eta = compute_risk(self.map.anchors, fused_hazards, self.static, self.cfg.risk)
+        movers = movers_array(fused_hazards)
         self.last_risk = risk
         self.frames += 1
         stamps = {f"rsu/{k}": m.stamp_ns for k, m in rsu.items()}
@@ -220,7 +223,12 @@ class CloudCore:
             if intent is None:
                 continue
             route = self.map.route(intent.approach, intent.maneuver)
-            res = plan(route, risk, np.array([ego.x, ego.y]), self.cfg.planner, intent.cruise_speed_mps)
+            zone = self._zones.get(route.route_id)
+            if zone is None:
+                zone = self._zones[route.route_id] = ConflictZone.of(self.map, route)
+            st = states[vid]
+            res = plan(route, risk, np.array([ego.x, ego.y]), self.cfg.planner, intent.cruise_speed_mps, zone=zone,
+                       anchor_eta=eta, speed_mps=st.speed_mps, vehicle_length_m=st.length_m, movers=movers)
             self.counters["plans"] += 1
             self.counters["plans_stopped"] += int(not res.reaches_destination)
             out.append((keys.veh_path(self.site, vid), PlannedPath(

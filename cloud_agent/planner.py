@@ -16,7 +16,12 @@ A :class:`~common.sitemap.Route` is a lattice of rows (along the route) by colum
    ``global`` one the lowest total score over all paths that reach the furthest
    reachable row (dynamic programming over rows);
 4. the path stops at the destination row or at the last node with no feasible
-   successor (the stop point: the vehicle's front must not pass it);
+   successor (the stop point: the vehicle's front must not pass it); **[ours]** given
+   the route's :class:`ConflictZone`, a stop point whose vehicle would stand in
+   other lanes' traffic inside the box moves to the zone's entry, or, once the
+   vehicle is committed to the zone, along its lane past the exit; and a vehicle
+   that could not be out of the zone before moving traffic reaches it stops at the
+   entry (:func:`keep_clear`);
 5. Gaussian smoothing over the node sequence, a chord-length spline resampled every
    ``step_m``, and a speed limit per point from the curvature, the risk and the stop
    point ahead.
@@ -41,10 +46,26 @@ import numpy as np
 from cloud_agent.smoothing import gaussian_filter1d, make_interp_spline
 from common.config import from_table, is_number
 from common.errors import ConfigError
-from common.sitemap import Route
+from common.geometry import Polyline
+from common.sitemap import Route, Site, conflict_interval
 
 STRATEGIES = ("local", "global")
 MIN_POINT_SEP_M = 0.2  # way points closer than this to the previous one are dropped
+ENTERED_TOL_M = 0.3  # a front this far past the conflict zone's entry has entered it
+# keep_clear: a node with risk at or above the threshold stops a path that clears the zone only
+# when the hazard is about there now (ETA up to the first value) or stands still (no ETA: at or
+# beyond the second, the RiskMap's "none"); crossing traffic still on its way does not
+CLEAR_BLOCK_ETA_S = 1.0
+STATIONARY_ETA_S = 25.5
+DEFAULT_VEHICLE_LENGTH_M = 4.5
+# keep_clear's give-way: the vehicle yields at the zone's entry when moving traffic (at constant
+# velocity, looked at YIELD_HORIZON_S ahead in YIELD_STEP_S steps) reaches the zone before the vehicle,
+# speeding up at CLEAR_ACCEL_MPS2 to CLEAR_SPEED_MPS, is out of it, plus YIELD_MARGIN_S
+YIELD_MARGIN_S = 1.5
+YIELD_HORIZON_S = 10.0
+YIELD_STEP_S = 0.25
+CLEAR_ACCEL_MPS2 = 1.5
+CLEAR_SPEED_MPS = 5.0
 
 Node = tuple[int, int]
 
@@ -438,6 +459,123 @@ def finish(lat: Lattice, nodes: list[Node], cfg: PlannerConfig, cruise_speed_mps
     )
 
 
+@dataclass(frozen=True)
+class ConflictZone:
+    """Where on a route a vehicle would stand in other lanes' traffic inside the box:
+    per lattice column ``enter`` and ``exit`` (C,) [m] along that column's own
+    polyline (NaN: no zone), ``s`` (R, C) the arc length of every node along its
+    column's polyline. Built once per route with :meth:`of`."""
+
+    s: np.ndarray
+    enter: np.ndarray
+    exit: np.ndarray
+
+    @classmethod
+    def of(cls, site: Site, route: Route) -> ConflictZone:
+        cols = route.cols
+        s = np.zeros((route.rows, cols))
+        enter, exit_ = np.full(cols, np.nan), np.full(cols, np.nan)
+        for c in range(cols):
+            line = route.xy[:, c]
+            s[1:, c] = np.cumsum(np.linalg.norm(np.diff(line, axis=0), axis=1))
+            iv = conflict_interval(site, line, route.approach)
+            if iv is not None:
+                enter[c], exit_[c] = iv
+        return cls(s, enter, exit_)
+
+
+def time_to_clear(dist_m: float, v0_mps: float, accel_mps2: float = CLEAR_ACCEL_MPS2,
+                  v_max_mps: float = CLEAR_SPEED_MPS) -> float:
+    """Seconds to cover ``dist_m`` from ``v0_mps``, speeding up at ``accel_mps2`` to at
+    most ``max(v0, v_max)``."""
+    d, v0 = max(float(dist_m), 0.0), max(float(v0_mps), 0.0)
+    vmax = max(v0, v_max_mps)
+    d_acc = (vmax * vmax - v0 * v0) / (2 * accel_mps2)
+    if d <= d_acc:
+        return (math.sqrt(v0 * v0 + 2 * accel_mps2 * d) - v0) / accel_mps2
+    return (vmax - v0) / accel_mps2 + (d - d_acc) / vmax
+
+
+def traffic_arrival(zone_xy: np.ndarray, movers: np.ndarray, horizon_s: float = YIELD_HORIZON_S) -> float:
+    """Earliest time [s] within ``horizon_s`` at which a mover, at constant velocity,
+    comes within its reach of a point of ``zone_xy`` (K, 2); inf if none does.
+    ``movers`` (M, 5): x, y, vx, vy [m, m/s] and reach [m]."""
+    if len(movers) == 0 or len(zone_xy) == 0:
+        return math.inf
+    t = np.arange(0.0, horizon_s + 1e-9, YIELD_STEP_S)  # (T,)
+    px = movers[:, 0:1] + movers[:, 2:3] * t  # (M, T)
+    py = movers[:, 1:2] + movers[:, 3:4] * t
+    d2 = (px[..., None] - zone_xy[:, 0]) ** 2 + (py[..., None] - zone_xy[:, 1]) ** 2  # (M, T, K)
+    near = (d2.min(axis=2) <= movers[:, 4:5] ** 2).any(axis=0)  # (T,)
+    return float(t[np.argmax(near)]) if near.any() else math.inf
+
+
+def keep_clear(lat: Lattice, nodes: list[Node], zone: ConflictZone, cfg: PlannerConfig, *, speed_mps: float = 0.0,
+               vehicle_length_m: float = DEFAULT_VEHICLE_LENGTH_M, node_eta: np.ndarray | None = None,
+               movers: np.ndarray | None = None) -> list[Node]:
+    """**[ours]** The node sequence with the conflict zone kept clear. The zone is that
+    of the column in which the path first runs into one. While the vehicle can still
+    stop before it (front not past the entry, and the entry at least its braking
+    distance at ``stop_decel_mps2`` away), the path ends at the last node at or before
+    the entry (a stop line) if it would stop inside the zone (a vehicle stopped at its
+    end would overlap it), or if moving traffic (``movers``, see
+    :func:`traffic_arrival`) reaches the zone before the vehicle could be out of it
+    (:func:`time_to_clear`) plus ``YIELD_MARGIN_S``: a left turn that cannot complete
+    yields before it enters the oncoming lanes. Once committed, a path that would stop
+    inside goes on down the same column until a vehicle stopped at its end has its
+    rear past the exit, and from there on while the nodes are feasible (or to the
+    last row). Nodes on the way on count as free unless their risk is at or above the
+    threshold from a hazard that is there now (ETA up to ``CLEAR_BLOCK_ETA_S``,
+    ``node_eta`` (R, C) [s]) or stands still: a hazard in its own lane stops it,
+    traffic still on its way to the zone does not."""
+    first = next((i for i, n in enumerate(nodes) if not math.isnan(zone.enter[n[1]]) and zone.s[n] > zone.enter[n[1]]),
+                 None)
+    if first is None:
+        return nodes  # the path does not run into a zone
+    c = nodes[first][1]
+    a, b, L = float(zone.enter[c]), float(zone.exit[c]), float(vehicle_length_m)
+    s_col = zone.s[:, c]
+    r_last = nodes[-1][0]
+    reaches = r_last >= lat.last_row
+    stops_inside = not reaches and nodes[-1][1] == c and s_col[r_last] > a and s_col[r_last] - L < b
+    front = Polyline(lat.route.xy[:, c]).project(lat.start_xy)[0] + L / 2
+    v = max(float(speed_mps), 0.0)
+    if front <= a + ENTERED_TOL_M and a - front >= v * v / (2 * cfg.stop_decel_mps2) - 0.05:
+        give_way = stops_inside
+        if not give_way and movers is not None and len(movers):
+            in_zone = (s_col >= a) & (s_col <= b)
+            arrival = traffic_arrival(lat.route.xy[in_zone, c], movers)
+            give_way = arrival < time_to_clear(b + L - front, v) + YIELD_MARGIN_S
+        if not give_way:
+            return nodes
+        keep = [n for n in nodes if zone.s[n] <= a]
+        return keep or nodes[:1]  # a stop line at the entry (the start node alone: stop where it is)
+    if not stops_inside:
+        return nodes
+    out = list(nodes)
+    for r in range(r_last + 1, lat.last_row + 1):
+        if not lat.route.preset[r, c]:
+            break
+        if lat.risk[r, c] >= cfg.threshold and node_eta is not None:
+            e = float(node_eta[r, c])
+            if e <= CLEAR_BLOCK_ETA_S or not (e < STATIONARY_ETA_S):
+                break
+        if s_col[r] - L >= b and not lat.feasible[r, c]:
+            break  # past the exit: on while the nodes are free, so that it need not crawl out
+        out.append((r, c))
+    return out
+
+
+def movers_array(hazards, ego_half_width_m: float = 0.9, margin_m: float = 0.35, min_speed_mps: float = 0.5) -> np.ndarray:
+    """(M, 5) x, y, vx, vy, reach of the moving hazards (objects with ``x_m, y_m,
+    yaw_rad, speed_mps, length_m, width_m``) for :func:`traffic_arrival`: reach = the
+    ego's half width + margin + the hazard's half diagonal."""
+    rows = [(h.x_m, h.y_m, h.speed_mps * math.cos(h.yaw_rad), h.speed_mps * math.sin(h.yaw_rad),
+             ego_half_width_m + margin_m + math.hypot(h.length_m / 2, h.width_m / 2))
+            for h in hazards if h.speed_mps >= min_speed_mps]
+    return np.array(rows, dtype=np.float64).reshape(-1, 5)
+
+
 Search = Callable[[Lattice, PlannerConfig], list[Node]]
 
 
@@ -453,7 +591,9 @@ def riskocc_search(lat: Lattice, cfg: PlannerConfig) -> list[Node]:
 
 
 def plan(route: Route, anchor_risk, start_xy, cfg: PlannerConfig | None = None,
-         cruise_speed_mps: float = 8.0, search: Search | None = None) -> PlanResult:
+         cruise_speed_mps: float = 8.0, search: Search | None = None, *, zone: ConflictZone | None = None,
+         anchor_eta=None, speed_mps: float = 0.0, vehicle_length_m: float = DEFAULT_VEHICLE_LENGTH_M,
+         movers: np.ndarray | None = None) -> PlanResult:
     """Plan on ``route`` with the (N,) anchor risk from the ICV at ``start_xy`` (2,) [m].
 
     The search starts at the preset node nearest to the ICV (taken even if its risk is
@@ -464,10 +604,17 @@ def plan(route: Route, anchor_risk, start_xy, cfg: PlannerConfig | None = None,
     lies behind the vehicle (it is already at or past the stop point), ``points`` is
     just ``start_xy`` with speed limit 0. ``search`` replaces the RiskOcc search on
     the same lattice (the baselines do this); ``cost`` is always the sum of scores.
+    With ``zone`` (the route's :class:`ConflictZone`) the path keeps it clear
+    (:func:`keep_clear`, with the vehicle's ``speed_mps`` and ``vehicle_length_m``,
+    the (N,) ``anchor_eta`` [s] of the risk and the moving traffic ``movers``).
     """
     cfg = cfg or PlannerConfig()
     if not (is_number(cruise_speed_mps) and cruise_speed_mps >= 0):
         raise ValueError(f"cruise_speed_mps must be a finite number >= 0, got {cruise_speed_mps!r}")
     lat = Lattice.build(route, anchor_risk, start_xy, cfg)
     nodes = (search or riskocc_search)(lat, cfg)
+    if zone is not None:
+        node_eta = None if anchor_eta is None else np.asarray(anchor_eta, dtype=np.float64)[route.nodes]
+        nodes = keep_clear(lat, nodes, zone, cfg, speed_mps=speed_mps, vehicle_length_m=vehicle_length_m,
+                           node_eta=node_eta, movers=movers)
     return finish(lat, nodes, cfg, cruise_speed_mps)

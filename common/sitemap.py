@@ -492,3 +492,63 @@ def _layout_id(site: Site) -> str:
         h.update(np.ascontiguousarray(r.nodes, dtype="<i4").tobytes())
         h.update(np.ascontiguousarray(r.preset, dtype=np.uint8).tobytes())
     return h.hexdigest()[:16]
+
+
+# --------------------------------------------------------------------------- conflict zone
+CONFLICT_CLEARANCE_M = 2.5  # two lane paths closer than this (centre to centre) share road: two 1.8 m cars, 0.35 m each side
+CONFLICT_SAMPLE_M = 0.25  # the polyline is tested every this many metres
+
+
+def lane_paths_in_box(site: Site, exclude_approach: str | None = None) -> list[np.ndarray]:
+    """The paths of other traffic through the junction box: for every route (from
+    every approach but ``exclude_approach``) and every lane it may legally be driven
+    from, the lane-centre polyline (K, 2) [m] from the box edge it enters at to the
+    box edge it leaves at."""
+    p = site.params
+    B = p.box_half_m
+    out = []
+    for r in site.routes.values():
+        if r.approach == exclude_approach:
+            continue
+        box = r.zone == ZONE_BOX
+        for lane in r.legal_lanes:
+            c = r.lane_centre_col(lane)
+            q = float(r.q[c])
+            out.append(np.concatenate([arm_point(r.approach, B, q)[None], r.xy[box, c], arm_point(r.exit_arm, B, -q)[None]]))
+    return out
+
+
+def conflict_interval(site: Site, path_xy, approach: str | None = None,
+                      clearance_m: float = CONFLICT_CLEARANCE_M) -> tuple[float, float] | None:
+    """The conflict zone of a path: the interval ``(s_enter, s_exit)`` of arc length
+    [m] along the polyline ``path_xy`` (K, 2) in which, inside the junction box, it
+    comes closer than ``clearance_m`` to the path of a lane of another approach
+    (:func:`lane_paths_in_box`: crossing, merging and oncoming traffic), or None
+    when it has no such stretch. ``approach`` is the path's own approach (its traffic
+    follows it and does not count); None counts every route. Pure geometry on the site
+    parameters; a vehicle whose front is before ``s_enter`` is outside the zone, one
+    whose rear is past ``s_exit`` has cleared it."""
+    xy = np.asarray(path_xy, dtype=np.float64).reshape(-1, 2)
+    if len(xy) < 2:
+        return None
+    seg = np.linalg.norm(np.diff(xy, axis=0), axis=1)
+    s_pts = np.concatenate([[0.0], np.cumsum(seg)])
+    if s_pts[-1] <= 0.0:
+        return None
+    s = np.append(np.arange(0.0, s_pts[-1], CONFLICT_SAMPLE_M), s_pts[-1])
+    pts = np.stack([np.interp(s, s_pts, xy[:, 0]), np.interp(s, s_pts, xy[:, 1])], axis=1)
+    B = site.params.box_half_m
+    inside = (np.abs(pts[:, 0]) <= B + 1e-9) & (np.abs(pts[:, 1]) <= B + 1e-9)
+    if not inside.any():
+        return None
+    lanes = lane_paths_in_box(site, approach)
+    a = np.concatenate([ln[:-1] for ln in lanes])  # (M, 2) segment starts
+    d = np.concatenate([np.diff(ln, axis=0) for ln in lanes])  # (M, 2)
+    q = pts[inside]
+    rel = q[:, None, :] - a[None, :, :]  # (S, M, 2)
+    t = np.clip((rel * d).sum(axis=2) / np.maximum((d * d).sum(axis=1), 1e-12), 0.0, 1.0)
+    gap = np.linalg.norm(rel - t[..., None] * d, axis=2).min(axis=1)
+    hit = s[inside][gap < clearance_m]
+    if len(hit) == 0:
+        return None
+    return float(hit.min()), float(hit.max())

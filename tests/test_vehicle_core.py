@@ -186,7 +186,13 @@ def test_after_losing_cloud_data_it_stops_in_minimal_risk():
     assert_braking_within_limit(mr, limit=core.cfg.comfort_brake_mps2)
     assert_braking_within_limit(recs)
     stopped = next(r for r in mr if r.v == 0.0)
-    assert stopped.t <= mr[0].t + mr[0].v / core.cfg.comfort_brake_mps2 + 2.0
+    # minimal_risk began inside the junction's conflict zone (a comfortable stop would have
+    # left it in the oncoming lanes): it drives out, at no more than the clearing speed, and
+    # stops once its rear is past the zone's exit
+    assert core.keep_clear.locate(mr[0].x, mr[0].y, mr[0].v)[0] == "committed"
+    assert core.keep_clear.locate(stopped.x, stopped.y, 0.0)[0] == "cleared"
+    assert max(r.v for r in mr) <= mr[0].v + 0.05
+    assert stopped.t <= mr[0].t + 12.0
 
 
 def test_degraded_speed_stays_under_the_cap():

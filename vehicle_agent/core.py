@@ -44,6 +44,7 @@ from common.geometry import Polyline, boxes_corners
 from common.messages import Intention, Message, PlannedPath, RiskMap, VehicleState
 from common.scenario import ActorState, Scenario
 from common.sensing import SensorSpec, sense
+from vehicle_agent.conflict import VRU_CLASSES, KeepClear
 from vehicle_agent.dynamics import BicycleState, pure_pursuit, step
 from vehicle_agent.modes import ModeConfig, ModeMachine
 from vehicle_agent.timing import PathTiming
@@ -131,6 +132,11 @@ class VehicleCore:
         self.risk: np.ndarray | None = None
         self.eta: np.ndarray = np.zeros(0, dtype=np.uint8)
         self.own_line = self._own_lane_line()
+        # the stretch of the box where it would stand in other lanes' traffic: no stop of its choosing there
+        self.keep_clear = KeepClear(scenario.site, self.own_line.xy, self.spec.approach, self.spec.length_m,
+                                    min(self.cfg.degraded_speed_cap_mps, self.spec.cruise_speed_mps),
+                                    self.cfg.max_brake_mps2, self.cfg.comfort_brake_mps2)
+        self.zone_state = ""
         self.last_tick_ns: int | None = None
         self.last_intent_ns = -(10**18)
         self.rejected_stale = 0
@@ -218,13 +224,15 @@ class VehicleCore:
         s_here, _ = line.project((self.state.x, self.state.y))
         front = self.spec.length_m / 2
         cruise = self.spec.cruise_speed_mps
-        hazards = [d - front - self.cfg.stop_gap_m for d in self._sensed_obstacles(line, s_here, t)]
+        predict = self.keep_clear.predict_vehicles(self.state.x, self.state.y, self.state.v)
+        hazards = [d - front - self.cfg.stop_gap_m for d in self._sensed_obstacles(line, s_here, t, predict)]
         soft: list[float] = []
+        risky: list[float] = []  # stops for the cloud's data: kept out of the conflict zone with soft
         if self.cfg.scheme == 1:
             pass  # onboard only, at its cruise speed
         elif self.cfg.scheme == 2 and mode == "cooperative":
             # its own route at its cruise speed, stopping before risky anchors on it
-            hazards += [d - front - self.cfg.stop_gap_m for d in self._risky_anchors(line, s_here)]
+            risky = [d - front - self.cfg.stop_gap_m for d in self._risky_anchors(line, s_here)]
         elif mode == "cooperative":
             pm = self.path_msg
             lim = pm.speed_array()
@@ -233,14 +241,16 @@ class VehicleCore:
                 cruise = min(cruise, float(lim[min(i + 1, len(lim) - 1)]) + 0.5)
             if not pm.reaches_destination:
                 soft.append(line.length - s_here - front)
-            hazards += [d - front - self.cfg.stop_gap_m for d in self._risky_anchors(line, s_here)]
+            risky = [d - front - self.cfg.stop_gap_m for d in self._risky_anchors(line, s_here)]
         elif mode == "degraded":
             cruise = min(cruise, self.cfg.degraded_speed_cap_mps)
             # the last RiskMap still covers what it predicted beyond its age
-            hazards += [d - front - self.cfg.stop_gap_m for d in self._risky_anchors(line, s_here, aged=True)]
+            risky = [d - front - self.cfg.stop_gap_m for d in self._risky_anchors(line, s_here, aged=True)]
         else:  # minimal_risk: a comfortable stop
             cruise = 0.0
-        return cruise, hazards, soft
+        zp = self.keep_clear.apply(self.state.x, self.state.y, self.state.v, cruise, hazards, risky, soft)
+        self.zone_state = zp.state
+        return zp.v_target, zp.hazards, zp.soft
 
     def _accel(self, v_target: float, hazards: list[float], soft: list[float], mode: str) -> float:
         c, v = self.cfg, self.state.v
@@ -266,9 +276,10 @@ class VehicleCore:
                         a = min(a, -v / 0.1)  # hold the stop
         return max(a, -c.max_brake_mps2)
 
-    def _sensed_obstacles(self, line: Polyline, s_here: float, t: float) -> list[float]:
+    def _sensed_obstacles(self, line: Polyline, s_here: float, t: float, predict_vehicles: bool = True) -> list[float]:
         """Along-path distances from the vehicle centre to onboard-sensed objects that
-        are, or within ``sensor_predict_s`` will be, in the corridor ahead."""
+        are, or within ``sensor_predict_s`` will be, in the corridor ahead (vehicles
+        only where they are now, without ``predict_vehicles``)."""
         c = self.cfg
         me = self.state
         sensor = SensorSpec(me.x + math.cos(me.yaw) * self.spec.length_m / 2, me.y + math.sin(me.yaw) * self.spec.length_m / 2,
@@ -280,7 +291,8 @@ class VehicleCore:
         half = self.spec.width_m / 2 + c.corridor_margin_m
         # every object's centre and corners at every prediction step (each 0.25 s, at its
         # own speed and heading), projected onto the line at once
-        o = np.array([(o.x, o.y, o.yaw, o.speed, o.length, o.width) for o in seen])  # (N, 6)
+        o = np.array([(o.x, o.y, o.yaw, o.speed if predict_vehicles or o.cls in VRU_CLASSES else 0.0, o.length, o.width)
+                      for o in seen])  # (N, 6)
         cos, sin = np.array([(math.cos(y), math.sin(y)) for y in o[:, 2]]).T
         run = o[:, 3:4] * np.arange(0.0, c.sensor_predict_s + 1e-9, 0.25)  # (N, steps) [m]
         ox, oy = o[:, 0:1] + run * cos[:, None], o[:, 1:2] + run * sin[:, None]
