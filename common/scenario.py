@@ -24,7 +24,8 @@ from common.errors import ConfigError
 from common.geo import heading_to_yaw
 from common.geometry import Polyline
 from common.messages import APPROACHES, MANEUVERS, OBJECT_CLASSES
-from common.sitemap import Site, SiteParams, arm_point, build_site
+from common.sitecache import load_site
+from common.sitemap import Site, SiteParams, arm_point
 
 BUILTIN = ("occluded-pedestrian", "occluded-pedestrian-safe-speed")
 
@@ -126,7 +127,7 @@ class Scenario:
     @property
     def site(self) -> Site:
         if self._site is None:
-            self._site = build_site(self.site_params)
+            self._site = load_site(self.site_params)
         return self._site
 
     @property
@@ -277,7 +278,7 @@ def parse_scenario(data: dict, where: str = "scenario") -> Scenario:
 
     def site() -> Site:
         if not site_cache:
-            site_cache.append(build_site(params))
+            site_cache.append(load_site(params))
         return site_cache[0]
 
     actors = []
