@@ -39,3 +39,19 @@ def test_event_driven_cloud_removes_the_wait(procs, tmp_path):
         assert r["n"] > 20 and r["e2e_p50_ms"] > 0
         assert 8.0 <= r["cloud_rate_hz"] <= 11.0
     assert rows["event"]["wait_p50_ms"] < rows["periodic"]["wait_p50_ms"]
+
+
+def test_bench_startup_smoke(procs, tmp_path):
+    out = tmp_path / "startup.json"
+    res = procs.run("bench", "startup", "--agents", "roadside,cloud", "--repeat", "1", "--out", str(out), timeout=240)
+    assert res.returncode == 0, res.stdout + res.stderr
+    data = json.loads(out.read_text())
+    assert data["loop_3m_additions_s"]["mean"] > 0
+    assert set(data["agents"]) == {"roadside", "cloud"}
+    for a in data["agents"].values():
+        parts = sum(a[p]["median_s"] for p in ("python", "imports", "scenario", "core"))
+        assert a["start"]["median_s"] == pytest.approx(parts, abs=2e-3)
+        assert a["ready"]["median_s"] > 0 and len(a["ready"]["samples_s"]) == 1
+    assert "| cloud |" in res.stdout
+    bad = procs.run("bench", "startup", "--agents", "nobody")
+    assert bad.returncode == 2 and bad.stderr.startswith("Error:")

@@ -6,6 +6,7 @@
     vrc bench planners   RiskOcc against A*, Dijkstra, ARA*, LPA* on the same frames
     vrc bench risk       risk evaluation time against anchors and objects
     vrc bench replay     replay schedule error and drift over a 60 s recording, through a router
+    vrc bench startup    each agent's start-up: interpreter, imports, scenario and site, until ready
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ BENCHES = {
     "planners": "vrc.bench_planners",
     "risk": "vrc.bench_risk",
     "replay": "vrc.bench_replay",
+    "startup": "vrc.bench_startup",
 }
 
 
