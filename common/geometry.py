@@ -3,6 +3,7 @@ segment tests. Arrays are float64, metres; yaw in radians CCW from east."""
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 
@@ -27,44 +28,55 @@ class Polyline:
         seg = np.linalg.norm(np.diff(self.xy, axis=0), axis=1)
         self.s = np.concatenate([[0.0], np.cumsum(seg)])
         self.length = float(self.s[-1])
+        self.xy.setflags(write=False)  # what is derived from them is cached
+        self.s.setflags(write=False)
+        self._s_list = self.s.tolist()  # plain floats: point_at and yaw_at run on them, as on the arrays
+        self._xy_list = self.xy.tolist()
+        self._last: tuple = (None, None)  # project(): the last point asked for and its answer
+
+    def _index(self, s: float) -> tuple[float, int]:
+        """``s`` clamped to the line and the index of the segment it lies on."""
+        s = min(max(float(s), 0.0), self.length)
+        i = bisect.bisect_right(self._s_list, s) - 1
+        return s, min(max(i, 0), len(self._s_list) - 2)
 
     def point_at(self, s: float) -> np.ndarray:
         """(2,) position at arc length ``s`` (clamped to the ends)."""
         if len(self.xy) == 1:
             return self.xy[0].copy()
-        s = min(max(float(s), 0.0), self.length)
-        i = int(np.searchsorted(self.s, s, side="right") - 1)
-        i = min(max(i, 0), len(self.xy) - 2)
-        t = (s - self.s[i]) / max(self.s[i + 1] - self.s[i], 1e-12)
-        return self.xy[i] + t * (self.xy[i + 1] - self.xy[i])
+        s, i = self._index(s)
+        s0, s1 = self._s_list[i], self._s_list[i + 1]
+        t = (s - s0) / max(s1 - s0, 1e-12)
+        (x0, y0), (x1, y1) = self._xy_list[i], self._xy_list[i + 1]
+        return np.array([x0 + t * (x1 - x0), y0 + t * (y1 - y0)])
 
     def yaw_at(self, s: float) -> float:
         """Tangent direction [rad] at arc length ``s``."""
         if len(self.xy) == 1:
             return 0.0
-        s = min(max(float(s), 0.0), self.length)
-        i = int(np.searchsorted(self.s, s, side="right") - 1)
-        i = min(max(i, 0), len(self.xy) - 2)
-        d = self.xy[i + 1] - self.xy[i]
-        return math.atan2(d[1], d[0])
+        _, i = self._index(s)
+        (x0, y0), (x1, y1) = self._xy_list[i], self._xy_list[i + 1]
+        return math.atan2(y1 - y0, x1 - x0)
 
     def project(self, p) -> tuple[float, float]:
         """(s, lateral) of point ``p``: arc length of the nearest point and signed
         offset (positive to the left of the direction of travel)."""
         p = np.asarray(p, dtype=np.float64)
+        key = (float(p[0]), float(p[1]))
+        if self._last[0] == key:  # a vehicle's tracker and speed plan ask for the same point in a tick
+            return self._last[1]
         if len(self.xy) == 1:
             d = p - self.xy[0]
             return 0.0, float(np.hypot(*d))
-        a = self.xy[:-1]
-        d = self.xy[1:] - a
-        L2 = np.maximum((d * d).sum(axis=1), 1e-12)
+        a, d, L2, root, _, _ = self._segments()
         t = np.clip(((p - a) * d).sum(axis=1) / L2, 0.0, 1.0)
         proj = a + t[:, None] * d
         dist = np.linalg.norm(p - proj, axis=1)
         i = int(np.argmin(dist))
-        s = self.s[i] + t[i] * math.sqrt(L2[i])
+        s = self.s[i] + t[i] * root[i]
         cross = d[i, 0] * (p[1] - a[i, 1]) - d[i, 1] * (p[0] - a[i, 0])
-        return float(s), float(math.copysign(dist[i], cross))
+        self._last = (key, (float(s), float(math.copysign(dist[i], cross))))
+        return self._last[1]
 
     def project_many(self, points) -> tuple[np.ndarray, np.ndarray]:
         """(s, lateral) arrays (N,) of points (N, 2), each as :meth:`project` gives it.
@@ -110,6 +122,20 @@ class Polyline:
         cross = d[i, 0] * (py - a[i, 1]) - d[i, 1] * (px - a[i, 0])
         return s, np.copysign(dist[k], cross)
 
+    def near(self, points, dist) -> np.ndarray:
+        """(N,) mask of points (N, 2) that may lie within ``dist`` (a scalar or one per
+        point) of the line: False only where the bounding box of every chunk of it is
+        farther (a cheap test before :meth:`project_many`)."""
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        reach = np.asarray(dist, dtype=np.float64) * (1.0 + 1e-9) + 1e-9  # never False at ``dist`` exactly
+        if len(self.xy) == 1:
+            return np.hypot(p[:, 0] - self.xy[0, 0], p[:, 1] - self.xy[0, 1]) <= reach
+        box = self._segments()[4]
+        px, py = p[:, 0:1], p[:, 1:2]
+        gx = np.maximum(np.maximum(box[:, 0] - px, px - box[:, 2]), 0.0)
+        gy = np.maximum(np.maximum(box[:, 1] - py, py - box[:, 3]), 0.0)
+        return (gx * gx + gy * gy).min(axis=1) <= reach * reach
+
     def _segments(self):
         """Segment starts, vectors, squared and plain lengths, and per chunk of
         ``CHUNK`` segments its bounding box (xmin, ymin, xmax, ymax) and first vertex."""
@@ -146,15 +172,14 @@ def box_corners(x: float, y: float, yaw: float, length: float, width: float) -> 
 def boxes_corners(x, y, yaw, length, width) -> np.ndarray:
     """(N, 4, 2) corners of N oriented boxes, as :func:`box_corners` gives each; the
     arguments are arrays (N,) or scalars (then (4, 2))."""
-    x, y, yaw, length, width = np.broadcast_arrays(*(np.asarray(v, dtype=np.float64) for v in (x, y, yaw, length, width)))
+    x, y, yaw, length, width = (np.asarray(v, dtype=np.float64)[..., None] for v in (x, y, yaw, length, width))
     c, s = np.cos(yaw), np.sin(yaw)
-    hl, hw = length / 2.0, width / 2.0
-    lx = np.stack([hl, -hl, -hl, hl], axis=-1)  # (N, 4), counter-clockwise as box_corners
-    ly = np.stack([hw, hw, -hw, -hw], axis=-1)
-    out = np.empty(lx.shape + (2,))
-    out[..., 0] = lx * c[..., None] - ly * s[..., None] + x[..., None]
-    out[..., 1] = lx * s[..., None] + ly * c[..., None] + y[..., None]
-    return out
+    lx, ly = length / 2.0 * _ALONG, width / 2.0 * _ACROSS  # (N, 4), counter-clockwise as box_corners
+    return np.stack([lx * c - ly * s + x, lx * s + ly * c + y], axis=-1)
+
+
+_ALONG = np.array([1.0, -1.0, -1.0, 1.0])  # a box's corners: signs of half its length and width
+_ACROSS = np.array([1.0, 1.0, -1.0, -1.0])
 
 
 def convex_distances(pa, pb) -> np.ndarray:

@@ -13,9 +13,12 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from common.geo import wrap_angle
-from common.geometry import boxes_corners
 from common.scenario import ActorState
+
+
+_ALONG = np.array([1.0, -1.0, -1.0, 1.0])  # a box's corners, counter-clockwise as box_corners gives them
+_ACROSS = np.array([1.0, 1.0, -1.0, -1.0])
+_NEXT = [1, 2, 3, 0]
 
 
 @dataclass(frozen=True)
@@ -37,8 +40,8 @@ def in_fov(sensor: SensorSpec, x: float, y: float) -> bool:
         return False
     if sensor.fov_deg >= 360.0:
         return True
-    bearing = math.atan2(dy, dx)
-    return abs(float(wrap_angle(bearing - sensor.yaw))) <= math.radians(sensor.fov_deg) / 2
+    off = (math.atan2(dy, dx) - sensor.yaw + math.pi) % (2 * math.pi) - math.pi  # as common.geo.wrap_angle
+    return abs(off) <= math.radians(sensor.fov_deg) / 2
 
 
 def occluded(sensor: SensorSpec, target: ActorState, others: list[ActorState]) -> bool:
@@ -46,29 +49,33 @@ def occluded(sensor: SensorSpec, target: ActorState, others: list[ActorState]) -
     return bool(occluded_all(sensor, [target, *(o for o in others if o.id != target.id)])[0])
 
 
-def occluded_all(sensor: SensorSpec, scene: list[ActorState]) -> np.ndarray:
-    """(N,) :func:`occluded` of every object of ``scene`` by the others, all at once:
-    each sight line from the sensor to an object's centre and corners is tested
-    against every edge of every other object's footprint (a proper crossing, as
-    :func:`common.geometry.segments_intersect`)."""
+def occluded_all(sensor: SensorSpec, scene: list[ActorState], targets: list[int] | None = None) -> np.ndarray:
+    """:func:`occluded` of every object of ``scene`` (or of those at indices
+    ``targets``) by the others, all at once: each sight line from the sensor to an
+    object's centre and corners is tested against every edge of every other object's
+    footprint (a proper crossing, as :func:`common.geometry.segments_intersect`)."""
     n = len(scene)
-    if n < 2:
-        return np.zeros(n, dtype=bool)
-    a = np.array([(o.x, o.y, o.yaw, o.length, o.width) for o in scene], dtype=np.float64)
-    q1 = boxes_corners(a[:, 0], a[:, 1], a[:, 2], a[:, 3], a[:, 4])  # (N, 4, 2) footprints
-    q2 = np.roll(q1, -1, axis=1)  # their edges run q1 -> q2
-    pts = np.concatenate([a[:, None, :2], q1], axis=1)  # (N, 5, 2) sight-line ends: centre, corners
+    idx = list(range(n)) if targets is None else list(targets)
+    if n < 2 or not idx:
+        return np.zeros(len(idx), dtype=bool)
+    x, y, yaw, length, width = np.array([(o.x, o.y, o.yaw, o.length, o.width) for o in scene], dtype=np.float64).T
+    c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+    lx, ly = (length / 2.0)[:, None] * _ALONG, (width / 2.0)[:, None] * _ACROSS
+    ax, ay = lx * c - ly * s + x[:, None], lx * s + ly * c + y[:, None]  # (N, 4) footprints, as box_corners
+    bx, by = ax[:, _NEXT], ay[:, _NEXT]  # their edges run a -> b
+    px = np.concatenate([x[idx, None], ax[idx]], axis=1).reshape(-1, 1)  # (T * 5, 1) sight-line ends:
+    py = np.concatenate([y[idx, None], ay[idx]], axis=1).reshape(-1, 1)  # each target's centre and corners
+    ax, ay, bx, by = ax.reshape(-1), ay.reshape(-1), bx.reshape(-1), by.reshape(-1)  # (N * 4,) edges
     ex, ey = sensor.x, sensor.y
-    px, py = pts[:, :, None, None, 0], pts[:, :, None, None, 1]  # (N, 5, 1, 1): target i, point k
-    ax, ay, bx, by = q1[..., 0], q1[..., 1], q2[..., 0], q2[..., 1]  # (N, 4): object j, edge m
-    d1 = (bx - ax) * (ey - ay) - (by - ay) * (ex - ax)  # the eye against each edge
-    d2 = (bx - ax) * (py - ay) - (by - ay) * (px - ax)  # each sight-line end against each edge
-    d3 = (px - ex) * (ay - ey) - (py - ey) * (ax - ex)  # each edge's ends against each sight line
-    d4 = (px - ex) * (by - ey) - (py - ey) * (bx - ex)
-    hit = (d1 * d2 < 0) & (d3 * d4 < 0)  # (N, 5, N, 4)
-    ids = [o.id for o in scene]
-    other = np.array([[i != j for j in ids] for i in ids])  # (N, N): an object never blocks itself
-    blocked = (hit.any(axis=3) & other[:, None, :]).any(axis=2)  # (N, 5)
+    ux, uy = bx - ax, by - ay
+    d1 = ux * (ey - ay) - uy * (ex - ax)  # the eye against each edge
+    d2 = ux * (py - ay) - uy * (px - ax)  # each sight-line end against each edge
+    vx, vy = px - ex, py - ey
+    d3 = vx * (ay - ey) - vy * (ax - ex)  # each edge's ends against each sight line
+    d4 = vx * (by - ey) - vy * (bx - ex)
+    hit = ((d1 * d2 < 0) & (d3 * d4 < 0)).reshape(len(idx), 5, n, 4)
+    other = np.array([[scene[i].id != o.id for o in scene] for i in idx])  # (T, N): an object never blocks itself
+    blocked = (hit.any(axis=3) & other[:, None, :]).any(axis=2)  # (T, 5)
     return blocked.all(axis=1)
 
 
@@ -84,10 +91,11 @@ def sense(sensor: SensorSpec, objects: list[ActorState], rng: random.Random | No
     rng = rng or random.Random(0)
     scene = [o for o in objects if o.id != exclude]
     out = []
-    hidden = occluded_all(sensor, scene)
-    for o, h in zip(scene, hidden):
-        if h or not in_fov(sensor, o.x, o.y):
+    in_view = [i for i, o in enumerate(scene) if in_fov(sensor, o.x, o.y)]
+    for i, h in zip(in_view, occluded_all(sensor, scene, in_view)):
+        if h:
             continue
+        o = scene[i]
         if noise_key is not None and (sensor.miss_prob > 0 or sensor.noise_sd_m > 0):
             rng = random.Random(f"{noise_key}:{o.id}")
         if sensor.miss_prob > 0 and rng.random() < sensor.miss_prob:

@@ -61,3 +61,25 @@ def test_convex_distances_of_one_box_against_many(dx, gap):
     others = boxes_corners(np.array([dx, 0.0]), np.array([0.0, 50.0]), 0.0, 2.0, 2.0)
     d = convex_distances(me, others)
     assert d[0] == pytest.approx(gap, abs=1e-12) and d[1] == pytest.approx(48.0)
+
+
+def test_near_keeps_every_point_within_the_distance():
+    rng = np.random.default_rng(7)
+    for line in _lines(rng):
+        pts = rng.uniform(-30, 30, (500, 2))
+        _, lat = line.project_many(pts)
+        for dist in (0.5, 1.3, 4.0):
+            near = line.near(pts, dist)
+            assert near[np.abs(lat) <= dist].all()  # never drops a point that is within
+            if len(line.xy) == 1:
+                assert np.array_equal(near, np.abs(lat) <= dist)
+        assert line.near(pts, 1.0).sum() < len(pts)  # and does drop some
+
+
+def test_point_and_yaw_along_a_line():
+    line = Polyline([[0.0, 0.0], [4.0, 0.0], [4.0, 3.0]])
+    assert line.length == 7.0
+    for s, xy, yaw in ((-1.0, (0, 0), 0.0), (2.0, (2, 0), 0.0), (4.0, (4, 0), np.pi / 2), (5.5, (4, 1.5), np.pi / 2),
+                       (9.0, (4, 3), np.pi / 2)):
+        assert np.allclose(line.point_at(s), xy) and line.yaw_at(s) == pytest.approx(yaw)
+    assert not line.xy.flags.writeable  # what is derived from it is cached

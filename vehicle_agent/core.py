@@ -132,6 +132,7 @@ class VehicleCore:
         self.risk: np.ndarray | None = None
         self.eta: np.ndarray = np.zeros(0, dtype=np.uint8)
         self.own_line = self._own_lane_line()
+        self._standing = {i: a.state_at(0.0) for i, a in enumerate(scenario.actors) if not any(a.profile.v)}
         # the stretch of the box where it would stand in other lanes' traffic: no stop of its choosing there
         self.keep_clear = KeepClear(scenario.site, self.own_line.xy, self.spec.approach, self.spec.length_m,
                                     min(self.cfg.degraded_speed_cap_mps, self.spec.cruise_speed_mps),
@@ -285,27 +286,35 @@ class VehicleCore:
         sensor = SensorSpec(me.x + math.cos(me.yaw) * self.spec.length_m / 2, me.y + math.sin(me.yaw) * self.spec.length_m / 2,
                             me.yaw, c.sensor_range_m, c.sensor_fov_deg)
         ego = ActorState(self.agent_id, "car", me.x, me.y, me.yaw, me.v, self.spec.length_m, self.spec.width_m)
-        seen = sense(sensor, self.scenario.truth(t) + [ego], self.rng, exclude=self.agent_id)
+        seen = sense(sensor, self._truth(t) + [ego], self.rng, exclude=self.agent_id)
         if not seen:
             return []
         half = self.spec.width_m / 2 + c.corridor_margin_m
-        # every object's centre and corners at every prediction step (each 0.25 s, at its
-        # own speed and heading), projected onto the line at once
-        o = np.array([(o.x, o.y, o.yaw, o.speed if predict_vehicles or o.cls in VRU_CLASSES else 0.0, o.length, o.width)
-                      for o in seen])  # (N, 6)
+        # every object's centre at every prediction step (each 0.25 s, at its own speed and
+        # heading; a standing object once), and where the centre is near enough the line for
+        # a corner to be within ``half`` of it, its corners too, projected onto the line at once
+        o = np.array([(o.x, o.y, o.yaw, o.speed, o.length, o.width) for o in seen])  # (N, 6)
+        steps = np.arange(0.0, c.sensor_predict_s + 1e-9, 0.25)
         cos, sin = np.array([(math.cos(y), math.sin(y)) for y in o[:, 2]]).T
-        run = o[:, 3:4] * np.arange(0.0, c.sensor_predict_s + 1e-9, 0.25)  # (N, steps) [m]
+        run = o[:, 3:4] * steps  # (N, steps) [m]
         ox, oy = o[:, 0:1] + run * cos[:, None], o[:, 1:2] + run * sin[:, None]
-        shape = ox.shape
-        corners = boxes_corners(ox, oy, o[:, 2:3], o[:, 4:5], o[:, 5:6])  # (N, steps, 4, 2)
-        pts = np.concatenate([np.stack([ox, oy], axis=-1)[:, :, None, :], corners], axis=2)  # (N, steps, 5, 2)
-        moves = (o[:, 3:4] != 0.0) | (np.arange(shape[1]) == 0)  # (N, steps): a standing object once
-        sp, lat = line.project_many(pts[moves].reshape(-1, 2))
-        # ahead, or alongside the vehicle's own length (a side swipe): stop now
-        inside = (np.abs(lat) < half) & (s_here - self.spec.length_m / 2 < sp) & (sp <= line.length + 0.5)
-        ahead = np.full((*shape, 5), math.inf)
-        ahead[moves] = np.where(inside, np.maximum(sp - s_here, 0.0), math.inf).reshape(-1, 5)
-        best = ahead.reshape(shape[0], -1).min(axis=1)
+        reach = np.repeat(half + np.hypot(o[:, 4], o[:, 5]) / 2, len(steps))
+        keep = ((o[:, 3:4] != 0.0) | (steps == 0.0)).ravel() & line.near(np.stack([ox.ravel(), oy.ravel()], axis=1), reach)
+        if not keep.any():
+            return []
+        which = np.repeat(np.arange(len(o)), len(steps))[keep]  # the object of each kept step
+        cx, cy = ox.ravel()[keep], oy.ravel()[keep]
+        corners = boxes_corners(cx, cy, o[which, 2], o[which, 4], o[which, 5])  # (K, 4, 2)
+        pts = np.concatenate([np.stack([cx, cy], axis=1)[:, None, :], corners], axis=1).reshape(-1, 2)
+        near = line.near(pts, half)  # the others are farther than half from the line
+        d = np.full(len(pts), math.inf)
+        if near.any():
+            sp, lat = line.project_many(pts[near])
+            # ahead, or alongside the vehicle's own length (a side swipe): stop now
+            inside = (np.abs(lat) < half) & (s_here - self.spec.length_m / 2 < sp) & (sp <= line.length + 0.5)
+            d[near] = np.where(inside, np.maximum(sp - s_here, 0.0), math.inf)
+        best = np.full(len(o), math.inf)
+        np.minimum.at(best, which, d.reshape(-1, 5).min(axis=1))
         return [float(b) for b in best if b < math.inf]
 
     def _risky_anchors(self, line: Polyline, s_here: float, aged: bool = False) -> list[float]:
@@ -324,11 +333,18 @@ class VehicleCore:
                 return []
             if len(self.eta) == len(self.risk):
                 hot_mask &= (self.eta == 255) | (self.eta / 10.0 + MATERIALISED_GRACE_S >= age)
-        if not hot_mask.any():
+        hot = self.anchors[hot_mask]
+        hot = hot[line.near(hot, self.cfg.risk_lateral_m)]  # the others are farther from the line
+        if not len(hot):
             return []
-        sp, lat = line.project_many(self.anchors[hot_mask])
+        sp, lat = line.project_many(hot)
         on = (np.abs(lat) <= self.cfg.risk_lateral_m) & (sp > s_here + self.spec.length_m / 2)
         return [float(d) for d in sp[on] - s_here]
+
+    def _truth(self, t: float) -> list[ActorState]:
+        """The scenario's truth at ``t`` (``Scenario.truth``), an actor that never moves
+        taken from a copy made once."""
+        return [self._standing.get(i) or a.state_at(t) for i, a in enumerate(self.scenario.actors)]
 
     def _own_lane_line(self) -> Polyline:
         """The lane route the vehicle follows on its own: the nearest lane-centre column."""

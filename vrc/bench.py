@@ -7,6 +7,7 @@
     vrc bench risk       risk evaluation time against anchors and objects
     vrc bench replay     replay schedule error and drift over a 60 s recording, through a router
     vrc bench startup    each agent's start-up: interpreter, imports, scenario and site, until ready
+    vrc bench sim        vrc sim's wall time and each agent's tick in it (the vehicle's), beside the machine's speed
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ BENCHES = {
     "risk": "vrc.bench_risk",
     "replay": "vrc.bench_replay",
     "startup": "vrc.bench_startup",
+    "sim": "vrc.bench_sim",
 }
 
 

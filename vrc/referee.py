@@ -65,6 +65,9 @@ class RefereeCore:
         self.ids = [a.id for a in self.actors]
         self.size = np.array([(a.length_m, a.width_m) for a in self.actors], dtype=np.float64).reshape(-1, 2)
         self.pedestrians = {a.id for a in self.actors if a.cls == "pedestrian"}
+        self._moving = [i for i, a in enumerate(self.actors) if any(a.profile.v)]  # the others stand: once
+        self._standing = np.array([(s.x, s.y, s.yaw) for s in (a.state_at(0.0) for a in self.actors)],
+                                  dtype=np.float64).reshape(-1, 3)
         self.tracks: dict[str, _Track] = {}
 
     # -- inputs -------------------------------------------------------------------
@@ -128,8 +131,11 @@ class RefereeCore:
 
     def _poses(self, t: float) -> np.ndarray:
         """(A, 3) every actor's x, y, yaw at scenario time ``t``."""
-        return np.array([(s.x, s.y, s.yaw) for s in (a.state_at(t) for a in self.actors)],
-                        dtype=np.float64).reshape(-1, 3)
+        poses = self._standing.copy()
+        for i in self._moving:
+            s = self.actors[i].state_at(t)
+            poses[i] = (s.x, s.y, s.yaw)
+        return poses
 
     def _corners(self, poses: np.ndarray, idx=slice(None)) -> np.ndarray:
         size = self.size[idx]

@@ -1,0 +1,148 @@
+"""``vrc bench sim``: how long ``vrc sim`` of a scenario takes, and each agent's tick
+in it (the vehicle's above all), beside the machine's speed.
+
+Each run is ``run_virtual`` of the scenario (the demo's 100 ms vehicle-cloud latency
+by default), timed from the call to its return, as ``vrc sim`` prints ``wall_s``.
+Every core's tick is timed with a monotonic clock around the call, and the referee's
+work on each vehicle state around its ``on_message``. The figures are the median
+over ``--runs`` runs of each run's median (p50) and 90th percentile.
+
+Next to them, the machine's speed: the seconds a CPython loop of 3 million additions
+takes (``loop_s``, before and after the runs), and the budgets scaled to it: a vehicle
+tick p50 of 2 ms and a 20 s demo in 3 s on a machine where that loop takes 1.06 s.
+
+Printed: the figures and the budgets; written: JSON to ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from collections import defaultdict
+from datetime import UTC, datetime
+from pathlib import Path
+
+from common.agentmain import ArgParser, guard
+from common.errors import ConfigError
+
+REF_LOOP_S = 1.06  # the 3-million-addition loop on the machine class the budgets are for
+BUDGET_VEH_TICK_MS = 2.0
+BUDGET_DEMO_S = 3.0  # for the 20 s demo
+
+
+@contextlib.contextmanager
+def timed_cores(samples: dict[str, list[float]]):
+    """Time every core's tick (and the referee's on_message) into ``samples`` [ms]."""
+    from cloud_agent.core import CloudCore
+    from roadside_agent.core import RoadsideCore
+    from vehicle_agent.core import VehicleCore
+    from vrc.referee import RefereeCore
+
+    patched = [(VehicleCore, "tick", "vehicle tick"), (RoadsideCore, "tick", "roadside tick"),
+               (CloudCore, "tick", "cloud tick"), (RefereeCore, "on_message", "referee per state")]
+    originals = [(cls, name, cls.__dict__[name]) for cls, name, _ in patched]
+
+    def wrap(fn, label):
+        def call(self, *args):
+            t = time.perf_counter()
+            try:
+                return fn(self, *args)
+            finally:
+                samples[label].append((time.perf_counter() - t) * 1e3)
+        return call
+
+    for cls, name, label in patched:
+        setattr(cls, name, wrap(cls.__dict__[name], label))
+    try:
+        yield
+    finally:
+        for cls, name, fn in originals:
+            setattr(cls, name, fn)
+
+
+def pct(xs: list[float], q: float) -> float:
+    xs = sorted(xs)
+    return xs[min(len(xs) - 1, int(q * len(xs)))]
+
+
+def one_run(sc, links, seed: int | None) -> dict:
+    from vrc.sim import run_virtual
+
+    samples: dict[str, list[float]] = defaultdict(list)
+    with timed_cores(samples):
+        t = time.perf_counter()
+        res = run_virtual(sc, links=links, seed=seed)
+        wall = time.perf_counter() - t
+    ticks = {k: {"n": len(v), "p50_ms": pct(v, 0.5), "p90_ms": pct(v, 0.9), "max_ms": max(v)}
+             for k, v in samples.items() if v}
+    vehicles = {v.id: res.vehicle(v.id) for v in sc.icvs}
+    return {"wall_s": wall, "ticks": ticks, "collided": any(v["collided"] for v in vehicles.values())}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = ArgParser(prog="vrc bench sim", description=__doc__.split("\n\n")[0],
+                  formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("scenario", nargs="?", default="occluded-pedestrian", help="scenario file or built-in name")
+    p.add_argument("--latency", default="100ms", help="vehicle-cloud latency, as vrc sim")
+    p.add_argument("--seed", type=int, default=7, help="seed of the runs")
+    p.add_argument("--runs", type=int, default=3, help="runs (the median of their figures is kept)")
+    p.add_argument("--out", default=None, metavar="FILE", help="JSON results (default: runs/bench-sim-<UTC time>.json)")
+    args = p.parse_args(argv)
+
+    def body() -> int:
+        from common.link import resolve_links
+        from common.scenario import load_scenario
+        from vrc.bench_startup import loop_seconds
+
+        if args.runs < 1:
+            raise ConfigError("--runs must be >= 1")
+        sc = load_scenario(args.scenario)
+        links = resolve_links(sc.links, args.latency, 0.0, [], [])
+        loop_before = loop_seconds()
+        runs = [one_run(sc, links, args.seed) for _ in range(args.runs)]
+        loop_s = (loop_before + loop_seconds()) / 2
+        scale = loop_s / REF_LOOP_S
+        wall = statistics.median(r["wall_s"] for r in runs)
+        labels = [k for k in ("vehicle tick", "roadside tick", "cloud tick", "referee per state")
+                  if all(k in r["ticks"] for r in runs)]
+        ticks = {k: {f: statistics.median(r["ticks"][k][f] for r in runs) for f in ("p50_ms", "p90_ms", "max_ms")}
+                 | {"n": runs[0]["ticks"][k]["n"]} for k in labels}
+        demo_budget = BUDGET_DEMO_S * sc.duration_s / 20.0 * scale
+        veh = ticks.get("vehicle tick", {}).get("p50_ms")
+        goals = {"vehicle_tick_p50_ms": {"budget_here": BUDGET_VEH_TICK_MS * scale, "measured": veh,
+                                         "met": veh is not None and veh <= BUDGET_VEH_TICK_MS * scale},
+                 "sim_wall_s": {"budget_here": demo_budget, "measured": wall, "met": wall <= demo_budget}}
+        print(f"machine: a CPython loop of 3 million additions takes {loop_s:.3f} s "
+              f"(the budgets are for {REF_LOOP_S} s: here they are x{scale:.2f})")
+        print(f"vrc sim {args.scenario} --seed {args.seed} --latency {args.latency} ({sc.duration_s:g} s of scenario): "
+              f"wall {wall:.3f} s, median of {args.runs} (min {min(r['wall_s'] for r in runs):.3f} s); "
+              f"{wall / loop_s:.2f} loops")
+        for k, v in ticks.items():
+            print(f"  {k:<18} p50 {v['p50_ms']:7.3f} ms  p90 {v['p90_ms']:7.3f} ms  max {v['max_ms']:7.3f} ms  "
+                  f"({v['n']} per run; p50 {v['p50_ms'] / loop_s:.2f} ms per loop-second)")
+        for name, g in goals.items():
+            meas = "n/a" if g["measured"] is None else f"{g['measured']:.3f}"
+            print(f"budget {name}: {meas} against {g['budget_here']:.3f} on this machine: "
+                  f"{'met' if g['met'] else 'missed'}")
+        out = {"bench": "sim", "created_utc": datetime.now(UTC).isoformat(),
+               "machine": {"platform": platform.platform(), "python": platform.python_version(),
+                           "cpu_count": os.cpu_count(), "loop_s": loop_s, "loop_s_before": loop_before},
+               "scenario": args.scenario, "latency": args.latency, "seed": args.seed, "runs": runs,
+               "wall_s": wall, "ticks": ticks, "reference_loop_s": REF_LOOP_S, "goals": goals}
+        path = Path(args.out) if args.out else Path("runs") / f"bench-sim-{datetime.now(UTC):%Y%m%dT%H%M%SZ}.json"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(out, indent=2))
+        print(f"wrote {path}")
+        return 0
+
+    return guard(body)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
