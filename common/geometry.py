@@ -193,30 +193,34 @@ def convex_distances(pa, pb) -> np.ndarray:
     pb = np.asarray(pb, dtype=np.float64).reshape(-1, *np.shape(pb)[-2:])
     n = max(len(pa), len(pb))  # one polygon (1, K, 2) pairs with each of the other side's
     pa, pb = np.broadcast_to(pa, (n, *pa.shape[1:])), np.broadcast_to(pb, (n, *pb.shape[1:]))
-    apart = _separated(pa, pb) | _separated(pb, pa)
-    dist = np.minimum(_vertex_edge(pa, pb), _vertex_edge(pb, pa))
+    ax, ay, bx, by = pa[..., 0], pa[..., 1], pb[..., 0], pb[..., 1]
+    apart = _separated(ax, ay, bx, by) | _separated(bx, by, ax, ay)
+    dist = np.minimum(_vertex_edge(ax, ay, bx, by), _vertex_edge(bx, by, ax, ay))
     return np.where(apart, dist, 0.0)
 
 
-def _separated(p: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """(N,) True where an edge normal of polygon ``p`` separates it from ``q``."""
-    e = np.roll(p, -1, axis=1) - p  # (N, K, 2) edges
-    nx, ny = -e[..., 1], e[..., 0]  # their normals (any sign)
-    pp = nx[:, :, None] * p[:, None, :, 0] + ny[:, :, None] * p[:, None, :, 1]  # (N, axes, K)
-    qq = nx[:, :, None] * q[:, None, :, 0] + ny[:, :, None] * q[:, None, :, 1]  # (N, axes, L)
+def _separated(px: np.ndarray, py: np.ndarray, qx: np.ndarray, qy: np.ndarray) -> np.ndarray:
+    """(N,) True where an edge normal of polygon p (vertices px, py (N, K)) separates
+    it from polygon q (qx, qy (N, L))."""
+    nxt = np.roll(np.arange(px.shape[1]), -1)
+    nx, ny = py - py[:, nxt], px[:, nxt] - px  # the edges' normals (any sign)
+    pp = nx[:, :, None] * px[:, None, :] + ny[:, :, None] * py[:, None, :]  # (N, axes, K)
+    qq = nx[:, :, None] * qx[:, None, :] + ny[:, :, None] * qy[:, None, :]  # (N, axes, L)
     return ((pp.max(axis=2) < qq.min(axis=2)) | (qq.max(axis=2) < pp.min(axis=2))).any(axis=1)
 
 
-def _vertex_edge(p: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """(N,) smallest distance from a vertex of ``p`` (N, K, 2) to an edge of ``q`` (N, L, 2)."""
-    a = q
-    d = np.roll(q, -1, axis=1) - a  # (N, L, 2)
-    L2 = (d * d).sum(axis=2)  # (N, L)
-    rel = p[:, :, None, :] - a[:, None, :, :]  # (N, K, L, 2)
-    safe = np.where(L2 < 1e-12, 1.0, L2)[:, None, :]
-    t = np.where(L2[:, None, :] < 1e-12, 0.0, np.clip((rel * d[:, None, :, :]).sum(axis=3) / safe, 0.0, 1.0))
-    diff = p[:, :, None, :] - (a[:, None, :, :] + t[..., None] * d[:, None, :, :])
-    return np.sqrt((diff * diff).sum(axis=3)).min(axis=(1, 2))
+def _vertex_edge(px: np.ndarray, py: np.ndarray, qx: np.ndarray, qy: np.ndarray) -> np.ndarray:
+    """(N,) smallest distance from a vertex of polygon p (px, py (N, K)) to an edge of
+    polygon q (qx, qy (N, L))."""
+    nxt = np.roll(np.arange(qx.shape[1]), -1)
+    dx, dy = (qx[:, nxt] - qx)[:, None, :], (qy[:, nxt] - qy)[:, None, :]  # (N, 1, L) edges
+    L2 = dx * dx + dy * dy
+    ax, ay = qx[:, None, :], qy[:, None, :]
+    vx, vy = px[:, :, None], py[:, :, None]  # (N, K, 1) vertices
+    flat = L2 < 1e-12  # a degenerate edge: its first point
+    t = np.where(flat, 0.0, np.clip(((vx - ax) * dx + (vy - ay) * dy) / np.where(flat, 1.0, L2), 0.0, 1.0))
+    ex, ey = vx - (ax + t * dx), vy - (ay + t * dy)
+    return np.sqrt(ex * ex + ey * ey).min(axis=(1, 2))
 
 
 def segments_intersect(p1, p2, q1, q2) -> bool:
