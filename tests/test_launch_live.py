@@ -54,8 +54,13 @@ def test_demo_ends_without_collision_and_mostly_cooperative(demo_run):
     assert veh["collided"] is False, veh["collisions"]
     assert veh["min_gap_pedestrians_m"]["ped-1"] > 0.5
     assert cooperative_fraction(veh["mode_timeline"], summary["duration_s"]) > 0.8
+    # collisions and gaps are the referee's verdict on the vehicle's states, merged into the vehicle's entry
+    referee = summary["agents"]["referee/referee"]["summary"]["core"]
+    assert referee["vehicles"]["icv-1"]["min_gap_pedestrians_m"] == veh["min_gap_pedestrians_m"]
+    assert referee["states"]["icv-1"] > 300
     # the report a user sees names every agent and the outcome
-    for name in ("rsu/rsu-1", "rsu/rsu-2", "cloud/cloud", "veh/icv-1", "collided: no", "result: ok"):
+    for name in ("rsu/rsu-1", "rsu/rsu-2", "cloud/cloud", "veh/icv-1", "referee/referee", "collided: no",
+                 "result: ok"):
         assert name in res.stdout
 
 
@@ -137,7 +142,7 @@ def test_start_barrier_under_load_picks_t0_after_every_agent_is_ready(procs, tmp
     st = s["startup"]
     handed, t0 = st["t0_handed_out_ns"], s["t0_ns"]
     assert t0 == handed + 500_000_000
-    names = ["rsu/rsu-1", "rsu/rsu-2", "cloud/cloud", "veh/icv-1"]
+    names = ["rsu/rsu-1", "rsu/rsu-2", "cloud/cloud", "veh/icv-1", "referee/referee"]
     assert set(st["agents"]) == set(names)
     for name in names:
         a = s["agents"][name]

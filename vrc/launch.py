@@ -1,7 +1,9 @@
 """``vrc launch``: the whole system of a scenario as separate OS processes.
 
 Order: the router, then the recorder (waits for its liveliness token), then every
-roadside unit, the cloud agent and every vehicle. The start barrier: the agents start
+roadside unit, the cloud agent, every vehicle and the referee (``vrc referee``: it
+scores every vehicle's collisions and gaps against the truth; its verdict is merged
+into ``summary["vehicles"]``). The start barrier: the agents start
 without a t0 (``--await-t0``); each imports, builds what it needs, declares its
 liveliness token ("ready") and asks for t0 on ``vrc/<site>/run``. Once every token
 is seen (not a sleep), the launcher picks ``t0 = now + --lead`` and answers it there,
@@ -58,7 +60,7 @@ from common.messages import Health, decode
 from common.scenario import load_scenario
 from vehicle_agent.core import VehicleConfig
 
-DEFAULT_LEAD_S = 2.0  # from "every agent is ready" to t0: they get t0, subscribe and start publishing
+DEFAULT_LEAD_S = 3.0  # from "every agent is ready" to t0: they get t0, build, subscribe and settle (cooperative)
 STARTUP_TIMEOUT_S = 120.0  # an agent not ready by then never will be (it is reported as not connected)
 STOP_TIMEOUT_S = 15.0
 FAULT_ACTIONS = ("kill", "term", "stop", "cont", "start", "restart")
@@ -162,7 +164,7 @@ def free_port() -> int:
 
 
 def build_parser() -> ArgParser:
-    p = ArgParser(prog="vrc launch", description="Run a scenario as separate processes: router, recorder, "
+    p = ArgParser(prog="vrc launch", description="Run a scenario as separate processes: router, recorder, referee, "
                   "roadside units, cloud agent and vehicles; record everything to MCAP and summarise.",
                   formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("scenario", nargs="?", default="occluded-pedestrian", help="scenario file or built-in name")
@@ -251,9 +253,11 @@ class Launch:
         who = principals_of(self.sc)
         self.profile = make_profile(self.out / "secure", self.sc.site_id, who, self.endpoint, self.secure)
 
-    def _agent_argv(self, sub: str, agent_id: str) -> list[str]:
+    def _agent_argv(self, sub: str, agent_id: str, impaired: bool = True) -> list[str]:
         argv = [sub, "--id", agent_id, "--scenario", self.sc.source, "--connect", self.endpoint,
                 "--await-t0", "--seed", str(self.seed)]
+        if not impaired:  # the referee sees every state as sent: it judges, it is not judged
+            return argv
         if self.args.latency:
             argv += ["--latency", self.args.latency]
         if self.args.drop:
@@ -400,6 +404,7 @@ class Launch:
             cloud_argv += ["--cycle", self.args.cloud_cycle]
         agents.append(self._child("cloud", "cloud", cloud_argv))
         agents += [self._child("veh", v.id, self._agent_argv("vehicle", v.id)) for v in self.sc.icvs]
+        agents.append(self._child("referee", "referee", self._agent_argv("referee", "referee", impaired=False)))
         self.agents_started_ns = time.time_ns()
         for a in agents:
             a.start(self.env)
@@ -461,7 +466,8 @@ class Launch:
                                    "applied_t_s": round(t, 3), "applied_ns": time.time_ns()})
 
     def _finish(self, t_start: float, t0_ns: int | None = None) -> int:
-        agents = [c for c in self.children if c.role not in ("router", "recorder")]
+        # the agents first; the referee, recorder and router once the agents' last messages are in
+        agents = [c for c in self.children if c.role not in ("router", "recorder", "referee")]
         for c in agents:
             c.signal(signal.SIGCONT)
             c.signal(signal.SIGTERM)
@@ -472,15 +478,17 @@ class Launch:
             if code != 0 and not c.expected_exit:
                 self.failures.append(f"{c.name} exited with code {code}")
         if not self.args.no_record:
-            self._wait_recorded(5.0)  # the last messages in flight reach the recorder
-        for role in ("recorder", "router"):
+            self._wait_recorded(5.0)  # the last messages in flight reach the recorder (and the referee)
+        for role in ("referee", "recorder", "router"):
             for c in self.children:
                 if c.role == role and c.proc is not None:
                     c.signal(signal.SIGCONT)
                     c.signal(signal.SIGTERM)
                     code = c.reap(STOP_TIMEOUT_S)
-                    if code != 0:
+                    if code != 0 and not c.expected_exit:
                         self.failures.append(f"{c.name} exited with code {code}")
+            if role == "referee" and not self.args.no_record:
+                self._wait_recorded(5.0)  # and its own last Health
         summary = self._summary(t0_ns, time.monotonic() - t_start)
         if not self.args.no_record and (self.out / "traffic.mcap").exists():
             summary["critical"] = self._critical_png()
@@ -523,7 +531,10 @@ class Launch:
         sent = self._sent_by_agents()
         lost = {k: {"sent": v, "recorded": recorded.get(k, 0)} for k, v in sent.items() if recorded.get(k, 0) < v}
         extra = {k: {"sent": v, "recorded": recorded.get(k, 0)} for k, v in sent.items() if recorded.get(k, 0) > v}
-        vehicles = {name: a["summary"]["core"] for name, a in agents.items()
+        ref = (agents.get("referee/referee") or {}).get("summary") or {}
+        verdicts = (ref.get("core") or {}).get("vehicles") or {}  # collisions and gaps, judged by the referee
+        vehicles = {name: {**a["summary"]["core"], **verdicts.get(name.split("/", 1)[1], {})}
+                    for name, a in agents.items()
                     if name.startswith("veh/") and a["summary"] and a["summary"].get("core")}
         return {
             "scenario": self.sc.name, "seed": self.seed, "duration_s": self.duration,
@@ -603,10 +614,13 @@ def render_report(s: dict) -> str:
         lines.append("")
         tl = ", ".join(f"{m['t_s']:.2f}s {m['mode']}" for m in v["mode_timeline"]) or "(no transition)"
         lines.append(f"{name} modes: {tl}")
-        gaps = ", ".join(f"{k} {g:.2f} m" for k, g in v["min_gap_pedestrians_m"].items()) or "none"
-        lines.append(f"{name} min gap to pedestrians: {gaps}")
-        lines.append(f"{name} collided: {'YES ' + str(v['collisions']) if v['collided'] else 'no'};"
-                     f" final speed {v['final_speed_mps']:.2f} m/s at {v['final_xy_m']}")
+        if "collided" in v:
+            gaps = ", ".join(f"{k} {g:.2f} m" for k, g in v["min_gap_pedestrians_m"].items()) or "none"
+            lines.append(f"{name} min gap to pedestrians: {gaps}")
+            collided = "YES " + str(v["collisions"]) if v["collided"] else "no"
+        else:
+            collided = "unknown (no verdict of the referee)"
+        lines.append(f"{name} collided: {collided}; final speed {v['final_speed_mps']:.2f} m/s at {v['final_xy_m']}")
     link_rows = []
     for name, a in s["agents"].items():
         for sm in a["summaries"]:

@@ -12,10 +12,11 @@ vehicle <id>    ``vrc/S/veh/<id>/state``, ``.../intent``,      the RiskMap ``vrc
 cloud <id>      ``vrc/S/cloud/risk``, ``vrc/S/veh/*/path``,    detections, states, intents, roadside
                 answers ``vrc/S/map``, its Health, its token   presence ``vrc/S/alive/rsu/*``
 recorder <id>   nothing but its own Health and token           everything under ``vrc/S/**``, the map
+referee <id>    nothing but its own Health and token           VehicleStates ``vrc/S/veh/*/state``
 launcher        answers ``vrc/S/run`` (t0, the start barrier)  Health of the site, presence (to supervise)
 ==============  =============================================  ==========================================
 
-Every roadside unit, vehicle and cloud may also ask ``vrc/S/run`` for t0.
+Every roadside unit, vehicle, cloud and referee may also ask ``vrc/S/run`` for t0.
 
 Everything else is denied by the router, which drops a forbidden put without telling
 the sender (ZENOH.md). :func:`make_profile` writes the certificates (with
@@ -45,7 +46,7 @@ _PUT = ["put", "delete"]
 
 @dataclass(frozen=True)
 class Principal:
-    role: str  # rsu, veh, cloud, recorder, launcher
+    role: str  # rsu, veh, cloud, referee, recorder, launcher
     name: str  # certificate CN / user name = agent id
 
 
@@ -84,6 +85,8 @@ def rules_for(p: Principal, site: str) -> list[dict]:
                _rule("serve_q", ["query"], ["egress"], [f"{v}/map"]),
                *sub([f"{v}/rsu/*/objects", f"{v}/veh/*/state", f"{v}/veh/*/intent"]), *watch([f"{v}/alive/rsu/*"]),
                *t0]
+    elif p.role == "referee":
+        out = [pub(own_health), token, *sub([f"{v}/veh/*/state"]), *t0]
     elif p.role == "recorder":
         out = [pub(own_health), token, *sub([f"{v}/**"]),
                _rule("map", ["query"], ["ingress"], [f"{v}/map"]), _rule("map_r", ["reply"], ["egress"], [f"{v}/map"])]
@@ -177,9 +180,9 @@ def make_profile(folder: Path, site: str, principals: list[Principal], listen: s
 
 
 def principals_of(scenario) -> list[Principal]:
-    """Every agent of a scenario, plus the recorder and the launcher."""
+    """Every agent of a scenario, plus the referee, the recorder and the launcher."""
     who = [Principal("rsu", r.id) for r in scenario.rsus] + [Principal("cloud", "cloud")]
-    who += [Principal("veh", v.id) for v in scenario.icvs]
+    who += [Principal("veh", v.id) for v in scenario.icvs] + [Principal("referee", "referee")]
     return who + [Principal("recorder", "recorder"), Principal("launcher", "launcher")]
 
 
