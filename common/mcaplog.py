@@ -309,6 +309,14 @@ class McapLog:
             if not self._closed:
                 self._maybe_flush_locked()
 
+    def flush_due_in_s(self) -> float | None:
+        """Seconds until what was written is due to reach the OS (0: now); None when
+        nothing waits for a flush or there is no flush period."""
+        with self._lock:
+            if self._closed or self._flush_period_ns is None or not self._dirty:
+                return None
+            return max(0.0, (self._last_flush_ns + self._flush_period_ns - self._clock_ns()) / 1e9)
+
     def file_size(self) -> int:
         """Bytes in the file so far (flushed chunks; the chunk in progress is not counted)."""
         with self._lock:
@@ -485,6 +493,10 @@ class RotatingMcapLog:
     @property
     def closed(self) -> bool:
         return self._closed
+
+    def flush_due_in_s(self) -> float | None:
+        with self._lock:
+            return None if self._closed else self.log.flush_due_in_s()
 
     def write(self, key: str, payload: bytes, *, log_time_ns: int, **kwargs: Any) -> None:
         with self._lock:

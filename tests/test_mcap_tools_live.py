@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import collections
 import json
+import random
 import signal
 import threading
 import time
@@ -51,6 +52,46 @@ def test_sigkilled_recorder_keeps_everything_flushed(procs, router, tmp_path):
     assert seqs == list(range(n))
     info = procs.run("info", str(tmp_path / "fixed.mcap"), "--json")
     assert json.loads(info.stdout)["topics"]["vrc/x1/veh/icv-1/state"]["seq"]["missing"] == 0
+
+
+def test_a_recorder_sigkilled_mid_stream_loses_at_most_a_second(procs, router, tmp_path):
+    """Killed while a 200 Hz stream runs, with no wait for a flush: what the recovered
+    file lacks of the traffic sent before the kill spans at most 1 s (the recorder
+    hands its chunk to the OS every --flush-period, 0.25 s by default)."""
+    out = tmp_path / "rec.mcap"
+    sent_ns: list[int] = []
+    with ZenohBus.connect([router]) as bus:
+        alive = threading.Event()
+        bus.watch_alive("vrc/x1/alive/recorder/*", lambda k, a: alive.set() if a else None)
+        rec = procs.start("record", "-o", str(out), "--connect", router, "--site", "x1", "--key", "vrc/x1/**",
+                          log="rec.log")
+        wait_for(alive.is_set, 30, "the recorder's token")
+        kill_at = 2.0 + random.random()  # anywhere in the recorder's flush cycle
+        start = time.monotonic()
+        kill_ns = None
+        i = 0
+        while time.monotonic() - start < 3.2:
+            if kill_ns is None and time.monotonic() - start >= kill_at:
+                kill_ns = time.time_ns()
+                rec.send_signal(signal.SIGKILL)
+            now = time.time_ns()
+            st = VehicleState(lat_deg=31.0, lon_deg=121.0, heading_deg=0.0, speed_mps=1.0, source="icv-1", seq=i,
+                              stamp_ns=now)
+            bus.publish("vrc/x1/veh/icv-1/state", st.encode())
+            sent_ns.append(now)
+            i += 1
+            time.sleep(0.005)
+        assert rec.wait(10) == -signal.SIGKILL
+    res = procs.run("recover", str(out), str(tmp_path / "fixed.mcap"), "--json")
+    assert res.returncode == 0, res.stderr
+    seqs = [decode(m.payload).seq for m in read_messages(tmp_path / "fixed.mcap")]
+    assert seqs == list(range(len(seqs)))  # what is kept is everything up to a point
+    before = sum(1 for t in sent_ns if t < kill_ns)
+    lost_s = 0.0 if len(seqs) >= before else (kill_ns - sent_ns[len(seqs)]) / 1e9
+    print(f"killed {kill_at:.2f} s into the stream: sent before the kill {before}, recovered {len(seqs)}, "
+          f"lost the last {lost_s:.3f} s")
+    assert sent_ns[before - 1] - sent_ns[0] >= 1.5e9  # the stream before the kill is longer than the bound
+    assert lost_s <= 1.0, (before, len(seqs), lost_s)
 
 
 def file_summary_ok(path: Path) -> bool:

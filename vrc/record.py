@@ -9,9 +9,10 @@ wait for it before starting the agents, and publishes its own Health (per-topic
 counts of what it has written, ``recorded:<topic>``) twice a second, so a launcher
 or a test can wait until it has everything instead of sleeping.
 
-Bounded loss: the chunk in progress goes to the OS at least every ``--flush-period``
-(1 s), also when idle, so a SIGKILLed recorder loses at most that much (``vrc
-recover`` makes the rest a valid file). ``--split-size`` / ``--split-duration``
+Bounded loss: the chunk in progress goes to the OS every ``--flush-period`` (0.25 s),
+also when idle (the writer wakes when a flush is due), so a SIGKILLed recorder loses
+that period plus however late its writer runs (``vrc recover`` makes the rest a valid
+file). ``--split-size`` / ``--split-duration``
 rotate files. Drops are visible: every publisher's ``seq`` is tracked per topic and
 its gaps are in the summary (``seq_gaps``) and in each file's ``seq_gaps`` metadata
 record (JSON per topic); the ``versions`` record names the software that wrote it.
@@ -35,11 +36,14 @@ from common import keys
 from common.agentmain import DEFAULT_CONNECT, ArgParser, guard, setup_logging, write_summary
 from common.bus import ZenohBus, client_config
 from common.errors import ConfigError
-from common.mcaplog import DEFAULT_FLUSH_PERIOD_S, McapLog, RotatingMcapLog, SeqTracker, message_header
+from common.mcaplog import McapLog, RotatingMcapLog, SeqTracker, message_header
 from common.messages import Health
 
 _STOP = object()
-IDLE_WAKE_S = 0.2  # the writer wakes this often when idle, to flush on time
+IDLE_WAKE_S = 0.2  # the writer wakes at least this often when idle
+# the recorder hands its chunk to the OS this often: what a SIGKILL loses is this plus how late the
+# writer runs (on a loaded 2-core host a second's period lost up to a second and more)
+RECORD_FLUSH_PERIOD_S = 0.25
 
 
 def versions() -> dict[str, str]:
@@ -91,8 +95,9 @@ class Recorder:
 
     def _write_loop(self) -> None:
         while True:
+            due = self.log.flush_due_in_s()  # wake when written data is due to reach the OS, not later
             try:
-                item = self.q.get(timeout=IDLE_WAKE_S)
+                item = self.q.get(timeout=IDLE_WAKE_S if due is None else min(IDLE_WAKE_S, max(due, 0.001)))
             except queue.Empty:
                 self.log.maybe_flush()  # idle: what was written still reaches the OS on time
                 continue
@@ -155,7 +160,7 @@ def main(argv: list[str] | None = None) -> int:
                    help="add an MCAP metadata record from a JSON object of strings (repeatable)")
     p.add_argument("--attach", action="append", default=[], metavar="FILE",
                    help="attach a file (e.g. the scenario TOML) to the MCAP (repeatable)")
-    p.add_argument("--flush-period", type=float, default=DEFAULT_FLUSH_PERIOD_S, metavar="S",
+    p.add_argument("--flush-period", type=float, default=RECORD_FLUSH_PERIOD_S, metavar="S",
                    help="hand the chunk in progress to the OS at least this often: the most a SIGKILL loses")
     p.add_argument("--split-size", type=float, default=None, metavar="MB",
                    help="start a new file (<stem>_N.mcap) when the current one reaches MB megabytes")
