@@ -395,6 +395,10 @@ class Launch:
                                                        "--attach", str(self.out / "scenario.toml")])
             rec.start(self.env)
             missing = self._wait_alive(["recorder/recorder"], time.monotonic() + 30.0)
+            if self.stop.is_set():
+                rec.expected_exit = bool(missing)  # stopped by us in the middle of its start-up
+                self.failures.append("interrupted")
+                return self._finish(t_start)
             if missing:
                 self.failures.append("recorder did not come up (see logs/recorder-recorder.log)")
                 return self._finish(t_start)
@@ -420,6 +424,8 @@ class Launch:
                 self.failures.append(f"not connected within {STARTUP_TIMEOUT_S:.0f}s: {', '.join(silent)}")
             if self.stop.is_set():
                 self.failures.append("interrupted")
+                for c in agents:  # stopped by us in the middle of its start-up: its exit code says so, no failure
+                    c.expected_exit = c.expected_exit or c.name in missing
             return self._finish(t_start)
         now = time.time_ns()
         self.ready_s = round((now - self.agents_started_ns) / 1e9, 3)
