@@ -19,8 +19,12 @@ recorder queue      100,000 samples                        new sample dropped (`
 A payload longer than ``max_payload_bytes`` is refused in the bus callback before
 it is queued (``rejected:oversize``); an ObjectList with more than ``max_objects``
 detections is refused after decoding (``rejected:oversize``). ``rate_hz`` (with a
-bucket of ``rate_burst``) limits each publisher key; beyond it a message is refused
-before decoding (``rejected:rate_limited``). ``rate_hz = 0`` turns the limiter off.
+bucket of ``rate_burst``) limits each publisher key, on the times the messages arrived
+(a receiver working off a backlog must not see a well-behaved publisher as a burst);
+beyond it a message is refused before decoding (``rejected:rate_limited``).
+``rate_hz = 0`` turns the limiter off. An ObjectList payload long enough to hold more
+than ``max_objects`` detections is counted before it is decoded, so such a flood costs
+a walk over the msgpack structure, not building a thousand detections each time.
 """
 
 from __future__ import annotations
@@ -96,3 +100,30 @@ class RateLimiter:
             b[0] -= 1.0
             return True
         return False
+
+
+class LogLimiter:
+    """Which of many like events to log: per kind, the first ``burst`` in each
+    ``period_ns`` window; the rest are only counted (a flood of bad messages must not
+    turn into a flood of log lines, which costs more than refusing them).
+
+    :meth:`allow` returns None (do not log) or how many of that kind went unlogged
+    since the last one logged."""
+
+    def __init__(self, burst: int = 5, period_ns: int = 1_000_000_000):
+        self.burst = burst
+        self.period_ns = period_ns
+        self._w: dict[str, list[int]] = {}  # kind -> [window start, logged in window, skipped since]
+
+    def allow(self, kind: str, now_ns: int) -> int | None:
+        w = self._w.get(kind)
+        if w is None or now_ns - w[0] >= self.period_ns or now_ns < w[0]:
+            skipped = 0 if w is None else w[2]
+            self._w[kind] = [now_ns, 1, 0]
+            return skipped
+        if w[1] < self.burst:
+            w[1] += 1
+            skipped, w[2] = w[2], 0
+            return skipped
+        w[2] += 1
+        return None

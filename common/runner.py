@@ -26,13 +26,15 @@ import threading
 from collections.abc import Callable
 from typing import Any, Protocol
 
+import msgpack
+
 from common import keys
 from common.bus import Bus, Closeable
 from common.clock import Clock, VirtualClock
 from common.errors import DecodeError
-from common.limits import Limits, RateLimiter
+from common.limits import Limits, LogLimiter, RateLimiter
 from common.link import LinkTable
-from common.messages import Health, Message, decode
+from common.messages import DetectedObject, Health, Message, ObjectList, decode
 
 log = logging.getLogger("vrc.runner")
 
@@ -59,6 +61,43 @@ class Core(Protocol):
     def on_message(self, key: str, msg: Message, now_ns: int) -> None: ...
     def tick(self, now_ns: int) -> list[tuple[str, Message]]: ...
     def summary(self) -> dict: ...
+
+
+def _min_wire_bytes(cls: type) -> int:
+    """The fewest msgpack bytes one ``cls`` map can take: its required keys, each with a one-byte value."""
+    names = [f.name for f in dataclasses.fields(cls)
+             if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING]
+    return 1 + sum(2 + len(n.encode()) for n in names)
+
+
+def _refuse_too_many_objects(payload: bytes, max_objects: int) -> None:
+    """Raise the ``oversize`` DecodeError of an ObjectList with more than ``max_objects``
+    detections, found by walking the msgpack structure without building it (a few
+    hundred microseconds for a thousand detections, where the decoder takes
+    milliseconds to build and check them); anything else wrong with the payload is
+    left to the decoder to name."""
+    try:
+        u = msgpack.Unpacker(raw=False, strict_map_key=True, max_buffer_size=max(len(payload), 1))
+        u.feed(payload)
+        head: dict = {}
+        count = -1
+        for _ in range(u.read_map_header()):
+            name = u.unpack()
+            if name == "objects" and count < 0:
+                try:
+                    count = u.read_array_header()
+                except msgpack.UnpackValueError:
+                    return  # not a list: the decoder's wrong_type
+                for _ in range(count):
+                    u.skip()
+            elif name in ("schema", "v"):
+                head[name] = u.unpack()
+            else:
+                u.skip()
+    except Exception:  # not msgpack, not a map, cut short: the decoder says what
+        return
+    if head.get("schema") == ObjectList.SCHEMA and head.get("v") == ObjectList.VERSION and count > max_objects:
+        raise DecodeError(f"{count} objects exceed {max_objects}", field="objects", reason="oversize")
 
 
 class Inbox:
@@ -119,7 +158,9 @@ class AgentRunner:
         # virtual time only: the sender's processing and the transport before a message can be used
         # (a live message always arrives after the instant it was sent; in virtual time the bus is instant)
         self.transit_ns = int(transit_ns)
-        self._pending: list[tuple[int, int, str, bytes]] = []  # (due_ns, n, key, payload)
+        self._pending: list[tuple[int, int, str, bytes, int]] = []  # (due_ns, n, key, payload, recv_ns)
+        self._log_limit = LogLimiter()  # rejections are counted each, logged a few a second per reason
+        self._objects_bound = self.limits.max_objects * _min_wire_bytes(DetectedObject)  # payload bytes
         self._n = 0
         self._handles: list[Closeable] = []
         self._seq: dict[str, int] = collections.defaultdict(int)
@@ -189,10 +230,16 @@ class AgentRunner:
                     self.rejected["link_queue_full"] += 1
                     continue
                 self._n += 1
-                heapq.heappush(self._pending, (due, self._n, key, payload))
+                heapq.heappush(self._pending, (due, self._n, key, payload, recv_ns))
+        tick_at = self._next_tick_ns
         while self._pending and self._pending[0][0] <= now:
-            _, _, key, payload = heapq.heappop(self._pending)
-            self._deliver(key, payload, now)
+            _, _, key, payload, recv_ns = heapq.heappop(self._pending)
+            self._deliver(key, payload, now, recv_ns)
+            if tick_at is not None and now < tick_at <= self.clock.now_ns():
+                # live, behind a backlog: the tick that fell due meanwhile runs now, the rest of the
+                # backlog after it (virtual time never gets here: its clock stands still in a step)
+                now = self.clock.now_ns()
+                break
         if self._next_tick_ns is None:
             self._next_tick_ns = self._first_tick(now)
             self._next_health_ns = now + HEALTH_PERIOD_NS
@@ -235,12 +282,16 @@ class AgentRunner:
         align, period = self.core.tick_align_ns, self.core.tick_period_ns
         return align + -(-(t - align) // period) * period
 
-    def _deliver(self, key: str, payload: bytes, now: int) -> None:
-        if self.rate is not None and not self.rate.allow(key, now):  # before decoding: a flood costs little
+    def _deliver(self, key: str, payload: bytes, now: int, recv_ns: int | None = None) -> None:
+        # before decoding, so a flood costs little; on the time the message arrived, not the time a
+        # backlog lets it through (in a backlog, a publisher within its rate would look like a burst)
+        if self.rate is not None and not self.rate.allow(key, now if recv_ns is None else recv_ns):
             self.rejected["rate_limited"] += 1
             return
         expect = keys.schema_for_key(key)
         try:
+            if expect is ObjectList and len(payload) > self._objects_bound:
+                _refuse_too_many_objects(payload, self.limits.max_objects)  # before building any of them
             msg = decode(payload, expect=expect)
             objects = getattr(msg, "objects", None)
             if objects is not None and len(objects) > self.limits.max_objects:
@@ -248,7 +299,10 @@ class AgentRunner:
                                   reason="oversize")
         except DecodeError as exc:
             self.rejected[exc.reason] += 1
-            log.warning("%s/%s rejected a message on %s: %s", self.core.role, self.core.agent_id, key, exc)
+            more = self._log_limit.allow(exc.reason, now)
+            if more is not None:
+                log.warning("%s/%s rejected a message on %s: %s%s", self.core.role, self.core.agent_id, key, exc,
+                            f" ({more} more rejected for {exc.reason} since the last one logged)" if more else "")
             return
         if self.io_log is not None:  # what the core gets: after the link, the codec and the limits
             self.io_log("in", key, payload, now)
@@ -261,7 +315,8 @@ class AgentRunner:
             return
         if isinstance(reason, str):  # the core refused it (implausible, out of order, ...)
             self.rejected[reason] += 1
-            log.info("%s/%s refused a message on %s: %s", self.core.role, self.core.agent_id, key, reason)
+            if self._log_limit.allow(reason, now) is not None:
+                log.info("%s/%s refused a message on %s: %s", self.core.role, self.core.agent_id, key, reason)
         else:
             self.received[key] += 1
 
