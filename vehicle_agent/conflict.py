@@ -64,6 +64,7 @@ class KeepClear:
         self.comfort_brake = float(comfort_brake_mps2)
         self.own = Polyline(route_xy)
         self.zone = conflict_interval(site, self.own.xy, approach)  # (s_enter, s_exit) along the own route
+        self._last: tuple | None = None
 
     def locate(self, x: float, y: float, v: float) -> tuple[str, float]:
         """(state, front): where the vehicle (centre) at ``(x, y)`` at speed ``v`` stands
@@ -72,6 +73,12 @@ class KeepClear:
         (rear past the exit) -- and its front's arc length along the own route [m]."""
         if self.zone is None:
             return "none", 0.0
+        if self._last is not None and self._last[0] == (x, y, v):
+            return self._last[1]  # the same pose twice in a tick (predict_vehicles, then apply)
+        self._last = ((x, y, v), self._locate(x, y, v))
+        return self._last[1]
+
+    def _locate(self, x: float, y: float, v: float) -> tuple[str, float]:
         s_here, _ = self.own.project((x, y))
         front = s_here + self.length / 2
         a, b = self.zone
