@@ -13,6 +13,7 @@ sent, so it is used on the same tick as live (see vrc/sim.py). Two launches of a
 from __future__ import annotations
 
 import json
+import warnings
 
 import pytest
 
@@ -31,6 +32,10 @@ ATTEMPTS = 3
 # other points (scheme 2 at 0 and 100 ms, scheme 3 at 0, 100, 200 and 300 ms) virtual time itself
 # is safe 0.5 m/s above its maximum, so a live run there cannot be held to "unsafe".
 POINTS = [(1, 0), (2, 50), (3, 50)]
+
+
+class LiveRerun(UserWarning):
+    """A live run was run again because the host stalled it."""
 
 
 @pytest.fixture(scope="module")
@@ -66,6 +71,12 @@ def _live_outcome(procs, tmp_path, base, scheme: int, latency_ms: int, speed: fl
         veh, late_ms = _launch(procs, tmp_path, base, scheme, latency_ms, speed, attempt)
         if veh["collided"] is collides or late_ms <= STALL_MS:
             return veh
+        # never silent: the rerun and why are in the test report's warnings summary
+        warnings.warn(f"scheme {scheme}, {latency_ms} ms, {speed:.2f} m/s: live run {attempt + 1} of {ATTEMPTS} "
+                      f"ended {'with' if veh['collided'] else 'without'} a collision while a tick ran {late_ms:.1f} ms "
+                      f"late (over {STALL_MS:g} ms: a stalled host)"
+                      + ("; running it again" if attempt + 1 < ATTEMPTS else "; no attempts left"), LiveRerun,
+                      stacklevel=2)
     return veh
 
 
