@@ -202,23 +202,26 @@ def convex_distances(pa, pb) -> np.ndarray:
 def _separated(px: np.ndarray, py: np.ndarray, qx: np.ndarray, qy: np.ndarray) -> np.ndarray:
     """(N,) True where an edge normal of polygon p (vertices px, py (N, K)) separates
     it from polygon q (qx, qy (N, L))."""
-    nxt = np.roll(np.arange(px.shape[1]), -1)
-    nx, ny = py - py[:, nxt], px[:, nxt] - px  # the edges' normals (any sign)
+    nx, ny = py - _next(py), _next(px) - px  # the edges' normals (any sign)
     pp = nx[:, :, None] * px[:, None, :] + ny[:, :, None] * py[:, None, :]  # (N, axes, K)
     qq = nx[:, :, None] * qx[:, None, :] + ny[:, :, None] * qy[:, None, :]  # (N, axes, L)
     return ((pp.max(axis=2) < qq.min(axis=2)) | (qq.max(axis=2) < pp.min(axis=2))).any(axis=1)
 
 
+def _next(v: np.ndarray) -> np.ndarray:
+    """Each polygon's vertices (N, K) from the second on, then the first: the ends of its edges."""
+    return np.concatenate([v[:, 1:], v[:, :1]], axis=1)
+
+
 def _vertex_edge(px: np.ndarray, py: np.ndarray, qx: np.ndarray, qy: np.ndarray) -> np.ndarray:
     """(N,) smallest distance from a vertex of polygon p (px, py (N, K)) to an edge of
     polygon q (qx, qy (N, L))."""
-    nxt = np.roll(np.arange(qx.shape[1]), -1)
-    dx, dy = (qx[:, nxt] - qx)[:, None, :], (qy[:, nxt] - qy)[:, None, :]  # (N, 1, L) edges
+    dx, dy = (_next(qx) - qx)[:, None, :], (_next(qy) - qy)[:, None, :]  # (N, 1, L) edges
     L2 = dx * dx + dy * dy
     ax, ay = qx[:, None, :], qy[:, None, :]
     vx, vy = px[:, :, None], py[:, :, None]  # (N, K, 1) vertices
     flat = L2 < 1e-12  # a degenerate edge: its first point
-    t = np.where(flat, 0.0, np.clip(((vx - ax) * dx + (vy - ay) * dy) / np.where(flat, 1.0, L2), 0.0, 1.0))
+    t = np.where(flat, 0.0, np.minimum(np.maximum(((vx - ax) * dx + (vy - ay) * dy) / np.where(flat, 1.0, L2), 0.0), 1.0))
     ex, ey = vx - (ax + t * dx), vy - (ay + t * dy)
     return np.sqrt(ex * ex + ey * ey).min(axis=(1, 2))
 
