@@ -293,7 +293,8 @@ class VehicleCore:
         # every object's centre at every prediction step (each 0.25 s, at its own speed and
         # heading; a standing object once), and where the centre is near enough the line for
         # a corner to be within ``half`` of it, its corners too, projected onto the line at once
-        o = np.array([(o.x, o.y, o.yaw, o.speed, o.length, o.width) for o in seen])  # (N, 6)
+        o = np.array([(o.x, o.y, o.yaw, o.speed if predict_vehicles or o.cls in VRU_CLASSES else 0.0, o.length, o.width)
+                      for o in seen])  # (N, 6)
         steps = np.arange(0.0, c.sensor_predict_s + 1e-9, 0.25)
         cos, sin = np.array([(math.cos(y), math.sin(y)) for y in o[:, 2]]).T
         run = o[:, 3:4] * steps  # (N, steps) [m]
