@@ -61,21 +61,19 @@ class Polyline:
     def project(self, p) -> tuple[float, float]:
         """(s, lateral) of point ``p``: arc length of the nearest point and signed
         offset (positive to the left of the direction of travel)."""
-        p = np.asarray(p, dtype=np.float64)
-        key = (float(p[0]), float(p[1]))
+        key = (x, y) = (float(p[0]), float(p[1]))
         if self._last[0] == key:  # a vehicle's tracker and speed plan ask for the same point in a tick
             return self._last[1]
         if len(self.xy) == 1:
-            d = p - self.xy[0]
-            return 0.0, float(np.hypot(*d))
-        a, d, L2, root, _, _ = self._segments()
-        t = np.clip(((p - a) * d).sum(axis=1) / L2, 0.0, 1.0)
-        proj = a + t[:, None] * d
-        dist = np.linalg.norm(p - proj, axis=1)
-        i = int(np.argmin(dist))
-        s = self.s[i] + t[i] * root[i]
-        cross = d[i, 0] * (p[1] - a[i, 1]) - d[i, 1] * (p[0] - a[i, 0])
-        self._last = (key, (float(s), float(math.copysign(dist[i], cross))))
+            return 0.0, float(np.hypot(x - self.xy[0, 0], y - self.xy[0, 1]))
+        _, _, L2, root, _, _, (ax, ay, dx, dy) = self._segments()
+        t = np.minimum(np.maximum(((x - ax) * dx + (y - ay) * dy) / L2, 0.0), 1.0)
+        ex, ey = x - (ax + t * dx), y - (ay + t * dy)  # from the nearest point of each segment
+        dist = np.sqrt(ex * ex + ey * ey)
+        i = int(dist.argmin())
+        s = self._s_list[i] + float(t[i]) * float(root[i])
+        cross = float(dx[i]) * (y - float(ay[i])) - float(dy[i]) * (x - float(ax[i]))
+        self._last = (key, (s, math.copysign(float(dist[i]), cross)))
         return self._last[1]
 
     def project_many(self, points) -> tuple[np.ndarray, np.ndarray]:
@@ -91,7 +89,7 @@ class Polyline:
             return np.zeros(len(p)), np.hypot(d[:, 0], d[:, 1])
         if len(p) == 0:
             return np.zeros(0), np.zeros(0)
-        a, d, L2, root, box, first = self._segments()
+        a, d, L2, root, box, first, _ = self._segments()
         px, py = p[:, 0], p[:, 1]
         if len(a) <= CHUNK or len(p) * len(a) <= 256:
             pi = np.repeat(np.arange(len(p)), len(a))
@@ -137,8 +135,9 @@ class Polyline:
         return (gx * gx + gy * gy).min(axis=1) <= reach * reach
 
     def _segments(self):
-        """Segment starts, vectors, squared and plain lengths, and per chunk of
-        ``CHUNK`` segments its bounding box (xmin, ymin, xmax, ymax) and first vertex."""
+        """Segment starts, vectors, squared and plain lengths, per chunk of ``CHUNK``
+        segments its bounding box (xmin, ymin, xmax, ymax) and first vertex, and the
+        starts' and vectors' x and y apart."""
         cached = self.__dict__.get("_seg_cache")
         if cached is None:
             a = self.xy[:-1]
@@ -152,7 +151,8 @@ class Polyline:
                             np.minimum(np.minimum.reduceat(y, starts), y[nxt]),
                             np.maximum(np.maximum.reduceat(x, starts), x[nxt]),
                             np.maximum(np.maximum.reduceat(y, starts), y[nxt])], axis=1)
-            cached = self._seg_cache = (a, d, L2, np.sqrt(L2), box, self.xy[starts])
+            cols = tuple(np.ascontiguousarray(v) for v in (a[:, 0], a[:, 1], d[:, 0], d[:, 1]))
+            cached = self._seg_cache = (a, d, L2, np.sqrt(L2), box, self.xy[starts], cols)
         return cached
 
     def resample(self, step: float) -> np.ndarray:
