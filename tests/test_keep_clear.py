@@ -183,6 +183,13 @@ def test_downlink_outage_in_the_run(seed, window):
     assert_no_collision(run(seed, outages=[f"cloud->veh: {window}"]))
 
 
+@pytest.mark.parametrize("seed,window", [(7, "2s-5s"), (1, "3s-6s")])
+def test_uplink_outage_in_the_run(seed, window):
+    # 7, 2-5 s: the cloud, without the ICV's state, left its own detection in the RiskMap; the ICV,
+    # too fast to stop before the entry, braked for it and stood at the zone's edge until car-1 came
+    assert_no_collision(run(seed, outages=[f"veh->cloud: {window}"]))
+
+
 @pytest.mark.parametrize("seed", [1, 2, 3, 4, 5, 6, 7, 8])
 def test_thirty_percent_gilbert_elliott_loss_both_ways(seed):
     assert_no_collision(run(seed, links=[f"cloud->veh: {GE}", f"veh->cloud: {GE}"]))

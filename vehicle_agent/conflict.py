@@ -115,9 +115,14 @@ class KeepClear:
         def inside(d: float) -> bool:  # the body, stopped with its front at front + d, overlaps (a, b)
             return front + d > a and front + d - self.length < b
 
+        def short_of_exit(d: float) -> bool:  # stopped with its front at front + d, the rear is not past b
+            return front + d - self.length < b
+
         if state == "committed":
-            keep = [d for d in zone_stops if not inside(d)]
-            kept_soft = [d for d in soft if not inside(d)]
+            # committed, it can no longer stop before the entry either: every stop short of the
+            # point where its rear is past the exit would leave it inside
+            keep = [d for d in zone_stops if not short_of_exit(d)]
+            kept_soft = [d for d in soft if not short_of_exit(d)]
             # contested (the cloud's data would stop it inside) or a target that would stop it here
             # (minimal_risk's): it leaves at no less than the clearing speed; else its own target stands
             contested = len(keep) < len(zone_stops) or len(kept_soft) < len(soft)
