@@ -15,7 +15,8 @@ from vrc.sim import run_virtual
 
 def main(argv: list[str] | None = None) -> int:
     p = ArgParser(prog="vrc sim", description="Run a scenario in virtual time (in-process bus, same cores and "
-                  "link impairment as a live run) and print each vehicle's summary as JSON.",
+                  "link impairment as a live run) and print each vehicle's summary, with the referee's verdict on it "
+                  "(collided, collisions, min_gap_m, min_gap_pedestrians_m), as JSON.",
                   formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("scenario", nargs="?", default="occluded-pedestrian", help="scenario file or built-in name")
     p.add_argument("--latency", default="100ms", help="vehicle-cloud latency: '100ms' or '50-500ms'; '0' for none")
