@@ -6,6 +6,7 @@ windows, each ending without a collision."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -206,3 +207,56 @@ def test_demo_unchanged():
     v = run_virtual(SC, links=resolve_links(SC.links, "100ms", 0.0, [], [])).vehicle("icv-1")
     assert_no_collision(v)
     assert v["min_gap_pedestrians_m"]["ped-1"] == pytest.approx(3.9, abs=0.1)
+
+
+# --------------------------------------------------------------------------- the vehicle's rule
+def keep_clear_at(front_s: float):
+    """The ICV's KeepClear and its centre (x, y) with the front at arc length front_s of its route."""
+    from vehicle_agent.conflict import KeepClear
+
+    kc = KeepClear(SITE, lane_line("W-left"), "W", 4.5, 5.0, 4.0, 2.0)
+    x, y = point_at(lane_line("W-left"), front_s - 2.25)
+    return kc, float(x), float(y)
+
+
+def test_vehicle_before_the_zone_stops_at_its_entry_instead_of_inside():
+    a, b = conflict_interval(SITE, lane_line("W-left"), "W")
+    kc, x, y = keep_clear_at(a - 20.0)
+    zp = kc.apply(x, y, 4.0, 8.0, sensed=[30.0], zone_stops=[25.0], soft=[22.0])
+    assert zp.state == "before"
+    assert zp.soft == [pytest.approx(20.0, abs=0.3)] and zp.hazards == [30.0, pytest.approx(20.0, abs=0.3)]
+    assert kc.apply(x, y, 4.0, 8.0, [], [], [b + 30.0 - (a - 20.0)]).soft == [pytest.approx(b + 30.0 - a + 20.0)]
+    # minimal_risk's comfortable stop (v 8: 16 m at 2 m/s2) would end inside: a stop line at the entry
+    kc, x, y = keep_clear_at(a - 12.0)
+    zp = kc.apply(x, y, 8.0, 0.0, [], [], [])
+    assert zp.v_target == 0.0 and zp.soft == [pytest.approx(12.0, abs=0.3)]
+
+
+def test_vehicle_in_the_zone_drives_out_unless_its_own_sensor_sees_a_hazard():
+    a, b = conflict_interval(SITE, lane_line("W-left"), "W")
+    kc, x, y = keep_clear_at(a + 4.0)
+    zp = kc.apply(x, y, 2.0, 0.0, sensed=[6.0], zone_stops=[1.0], soft=[3.0])  # minimal_risk
+    assert zp.state == "committed" and zp.v_target == 5.0
+    assert zp.hazards == [6.0] and zp.soft == []  # the cloud's stops inside go, the sensed hazard stays
+    assert not kc.predict_vehicles(x, y, 2.0)
+    # a stop far beyond waits while it can be made from the exit at 60 % of the braking limit
+    far = b + 40.0 - (a + 4.0)
+    assert kc.apply(x, y, 5.0, 0.0, [], [far], []).hazards == []
+    # rear past the exit: everything as it was
+    kc, x, y = keep_clear_at(b + 5.0)
+    zp = kc.apply(x, y, 2.0, 0.0, sensed=[6.0], zone_stops=[1.0], soft=[3.0])
+    assert zp.state == "cleared" and zp.v_target == 0.0 and zp.hazards == [6.0, 1.0] and zp.soft == [3.0]
+    assert kc.predict_vehicles(x, y, 2.0)
+
+
+def test_committed_vehicle_sees_crossing_traffic_where_it_is_now():
+    a, _ = conflict_interval(SITE, lane_line("W-left"), "W")
+    core = VehicleCore(SC, "icv-1", T0_NS)
+    x, y = point_at(lane_line("W-left"), a + 3.0 - 2.25)
+    core.state = dataclasses.replace(core.state, x=float(x), y=float(y), yaw=math.radians(30.0), v=3.0)
+    line = core.own_line
+    s_here, _ = line.project((core.state.x, core.state.y))
+    t = 9.0  # car-1 is about 15 m up the north arm, heading for the ICV's path
+    # predicted, car-1 would stop the ICV in its lane; where it is now, only the roadblock far ahead counts
+    assert min(core._sensed_obstacles(line, s_here, t, True)) < 15.0
+    assert min(core._sensed_obstacles(line, s_here, t, False)) > 30.0
