@@ -11,6 +11,9 @@ Modes (see :mod:`vehicle_agent.modes`): ``cooperative`` follows the cloud path w
 (a)-(c); ``degraded`` follows its own lane route with (a) only and a speed cap;
 ``minimal_risk`` brings the vehicle to a comfortable stop, braking harder only for a
 hazard it sees.
+In every mode no stop of its own choosing falls inside the junction's conflict zone
+(:mod:`vehicle_agent.conflict`): before it such a stop moves to the zone's entry, once
+committed the vehicle drives out, stopping there only for what its own sensor sees.
 
 ``scheme`` selects how much of the cloud the vehicle uses, after the three schemes of
 the RiskOcc paper's quantitative experiment:
