@@ -10,6 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 CHUNK = 8  # Polyline.project_many: segments per chunk of its coarse search
+DENSE_MAX = 4096  # Polyline.project_many: points x segments up to which it measures every pair
 
 
 class Polyline:
@@ -79,35 +80,39 @@ class Polyline:
     def project_many(self, points) -> tuple[np.ndarray, np.ndarray]:
         """(s, lateral) arrays (N,) of points (N, 2), each as :meth:`project` gives it.
 
-        Each point is measured against the segments of those chunks (runs of
-        ``CHUNK`` segments) whose bounding box is no farther from it than the nearest
-        chunk's first vertex: a segment elsewhere cannot be the nearest, so the result
-        is the full search's."""
+        A few points are measured against every segment at once; more, each against the
+        segments of those chunks (runs of ``CHUNK`` segments) whose bounding box is no
+        farther from it than the nearest chunk's first vertex: a segment elsewhere
+        cannot be the nearest, so the result is the full search's."""
         p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
         if len(self.xy) == 1:
             d = p - self.xy[0]
             return np.zeros(len(p)), np.hypot(d[:, 0], d[:, 1])
         if len(p) == 0:
             return np.zeros(0), np.zeros(0)
-        a, d, L2, root, box, first, _ = self._segments()
+        a, d, L2, root, box, first, (sx, sy, vx, vy) = self._segments()
         px, py = p[:, 0], p[:, 1]
-        if len(a) <= CHUNK or len(p) * len(a) <= 256:
-            pi = np.repeat(np.arange(len(p)), len(a))
-            seg = np.tile(np.arange(len(a)), len(p))
-        else:
-            # a lower bound of each point's distance to each chunk, and an upper bound of its nearest
-            gx = np.maximum(np.maximum(box[:, 0] - px[:, None], px[:, None] - box[:, 2]), 0.0)
-            gy = np.maximum(np.maximum(box[:, 1] - py[:, None], py[:, None] - box[:, 3]), 0.0)
-            lower = np.hypot(gx, gy)  # (N, chunks)
-            upper = np.hypot(first[:, 0] - px[:, None], first[:, 1] - py[:, None]).min(axis=1)
-            pi, ci = np.nonzero(lower <= upper[:, None] * (1.0 + 1e-9) + 1e-9)  # by point, then chunk
-            seg = ((ci * CHUNK)[:, None] + np.arange(CHUNK)).ravel()
-            pi = np.repeat(pi, CHUNK)
-            keep = seg < len(a)
-            pi, seg = pi[keep], seg[keep]
-        ax, ay, dx, dy = a[seg, 0], a[seg, 1], d[seg, 0], d[seg, 1]
+        if len(a) <= CHUNK or len(p) * len(a) <= DENSE_MAX:  # (N, segments) arrays, as project's
+            t = np.minimum(np.maximum(((px[:, None] - sx) * vx + (py[:, None] - sy) * vy) / L2, 0.0), 1.0)
+            ex, ey = px[:, None] - (sx + t * vx), py[:, None] - (sy + t * vy)
+            dist = np.sqrt(ex * ex + ey * ey)
+            i = dist.argmin(axis=1)
+            rows = np.arange(len(p))
+            cross = vx[i] * (py - sy[i]) - vy[i] * (px - sx[i])
+            return self.s[i] + t[rows, i] * root[i], np.copysign(dist[rows, i], cross)
+        # a lower bound of each point's distance to each chunk, and an upper bound of its nearest
+        gx = np.maximum(np.maximum(box[:, 0] - px[:, None], px[:, None] - box[:, 2]), 0.0)
+        gy = np.maximum(np.maximum(box[:, 1] - py[:, None], py[:, None] - box[:, 3]), 0.0)
+        lower = np.hypot(gx, gy)  # (N, chunks)
+        upper = np.hypot(first[:, 0] - px[:, None], first[:, 1] - py[:, None]).min(axis=1)
+        pi, ci = np.nonzero(lower <= upper[:, None] * (1.0 + 1e-9) + 1e-9)  # by point, then chunk
+        seg = ((ci * CHUNK)[:, None] + np.arange(CHUNK)).ravel()
+        pi = np.repeat(pi, CHUNK)
+        keep = seg < len(a)
+        pi, seg = pi[keep], seg[keep]
+        ax, ay, dx, dy = sx[seg], sy[seg], vx[seg], vy[seg]
         qx, qy = px[pi], py[pi]
-        t = np.clip(((qx - ax) * dx + (qy - ay) * dy) / L2[seg], 0.0, 1.0)
+        t = np.minimum(np.maximum(((qx - ax) * dx + (qy - ay) * dy) / L2[seg], 0.0), 1.0)
         ex, ey = qx - (ax + t * dx), qy - (ay + t * dy)
         dist = np.sqrt(ex * ex + ey * ey)
         # per point, the first of its nearest segments (as argmin over all of them)

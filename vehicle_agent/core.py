@@ -43,7 +43,7 @@ from common import keys
 from common.config import from_table, is_number
 from common.errors import ConfigError
 from common.geo import LocalFrame, yaw_to_heading
-from common.geometry import Polyline, boxes_corners
+from common.geometry import Polyline
 from common.messages import Intention, Message, PlannedPath, RiskMap, VehicleState
 from common.scenario import ActorState, Scenario
 from common.sensing import SensorSpec, sense
@@ -52,6 +52,8 @@ from vehicle_agent.dynamics import BicycleState, pure_pursuit, step
 from vehicle_agent.modes import ModeConfig, ModeMachine
 from vehicle_agent.timing import PathTiming
 
+_ALONG = np.array([0.0, 1.0, -1.0, -1.0, 1.0])  # a box's centre, then its corners counter-clockwise:
+_ACROSS = np.array([0.0, 1.0, 1.0, -1.0, -1.0])  # signs of half its length and width
 MATERIALISED_GRACE_S = 1.0  # a moving object's risk stays this long past its ETA
 SCHEMES = (1, 2, 3)  # onboard only; + RiskMap; + RiskMap and path (the paper's three)
 DEFAULT_SCHEME = 3
@@ -307,9 +309,13 @@ class VehicleCore:
         if not keep.any():
             return []
         which = np.repeat(np.arange(len(o)), len(steps))[keep]  # the object of each kept step
-        cx, cy = ox.ravel()[keep], oy.ravel()[keep]
-        corners = boxes_corners(cx, cy, o[which, 2], o[which, 4], o[which, 5])  # (K, 4, 2)
-        pts = np.concatenate([np.stack([cx, cy], axis=1)[:, None, :], corners], axis=1).reshape(-1, 2)
+        # each kept step's centre and corners (K, 5), the corners as common.geometry.boxes_corners
+        yaw, hl, hw = o[which, 2:3], o[which, 4:5] / 2.0, o[which, 5:6] / 2.0
+        c, s, lx, ly = np.cos(yaw), np.sin(yaw), hl * _ALONG, hw * _ACROSS
+        pts = np.empty((len(which), 5, 2))
+        pts[:, :, 0] = lx * c - ly * s + ox.ravel()[keep][:, None]
+        pts[:, :, 1] = lx * s + ly * c + oy.ravel()[keep][:, None]
+        pts = pts.reshape(-1, 2)
         near = line.near(pts, half)  # the others are farther than half from the line
         d = np.full(len(pts), math.inf)
         if near.any():
