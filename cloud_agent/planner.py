@@ -566,7 +566,8 @@ def keep_clear(lat: Lattice, nodes: list[Node], zone: ConflictZone, cfg: Planner
     return out
 
 
-def movers_array(hazards, ego_half_width_m: float = 0.9, margin_m: float = 0.35, min_speed_mps: float = 0.5) -> np.ndarray:
+def movers_array(hazards, ego_half_width_m: float = 0.9, margin_m: float = 0.35,
+                 min_speed_mps: float = 0.5) -> np.ndarray:
     """(M, 5) x, y, vx, vy, reach of the moving hazards (objects with ``x_m, y_m,
     yaw_rad, speed_mps, length_m, width_m``) for :func:`traffic_arrival`: reach = the
     ego's half width + margin + the hazard's half diagonal."""

@@ -495,7 +495,8 @@ def _layout_id(site: Site) -> str:
 
 
 # --------------------------------------------------------------------------- conflict zone
-CONFLICT_CLEARANCE_M = 2.5  # two lane paths closer than this (centre to centre) share road: two 1.8 m cars, 0.35 m each side
+# two lane paths closer than this (centre to centre) share road: two 1.8 m cars and 0.35 m each side
+CONFLICT_CLEARANCE_M = 2.5
 CONFLICT_SAMPLE_M = 0.25  # the polyline is tested every this many metres
 
 
@@ -514,7 +515,8 @@ def lane_paths_in_box(site: Site, exclude_approach: str | None = None) -> list[n
         for lane in r.legal_lanes:
             c = r.lane_centre_col(lane)
             q = float(r.q[c])
-            out.append(np.concatenate([arm_point(r.approach, B, q)[None], r.xy[box, c], arm_point(r.exit_arm, B, -q)[None]]))
+            edges = arm_point(r.approach, B, q)[None], arm_point(r.exit_arm, B, -q)[None]
+            out.append(np.concatenate([edges[0], r.xy[box, c], edges[1]]))
     return out
 
 
