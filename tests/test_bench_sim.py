@@ -15,10 +15,10 @@ def test_bench_sim_prints_and_writes_its_figures(tmp_path, capsys):
     assert data["bench"] == "sim" and data["machine"]["loop_s"] > 0 and len(data["runs"]) == 1
     assert set(data["ticks"]) == {"vehicle tick", "roadside tick", "cloud tick", "referee per state"}
     veh = data["ticks"]["vehicle tick"]
-    assert veh["n"] == 420 and 0 < veh["p50_ms"] <= veh["p90_ms"] <= veh["max_ms"]
+    assert veh["n"] == 420 and 0 < veh["p50_ms"] <= veh["p90_ms"] <= veh["max_ms"] and veh["cpu_p50_ms"] > 0
     assert data["runs"][0]["collided"] is False and data["wall_s"] > 0
-    assert set(data["goals"]) == {"vehicle_tick_p50_ms", "sim_wall_s"}
-    for phrase in ("3 million additions", "vehicle tick", "wall", "budget vehicle_tick_p50_ms", str(out)):
+    assert set(data["goals"]) == {"vehicle_tick_cpu_p50_ms", "sim_wall_s"}
+    for phrase in ("3 million additions", "vehicle tick", "wall", "budget vehicle_tick_cpu_p50_ms", str(out)):
         assert phrase in text
 
 

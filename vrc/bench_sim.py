@@ -8,8 +8,14 @@ work on each vehicle state around its ``on_message``. The figures are the median
 over ``--runs`` runs of each run's median (p50) and 90th percentile.
 
 Next to them, the machine's speed: the seconds a CPython loop of 3 million additions
-takes (``loop_s``, before and after the runs), and the budgets scaled to it: a vehicle
-tick p50 of 2 ms and a 20 s demo in 3 s on a machine where that loop takes 1.06 s.
+takes (``loop_s``, before and after the runs, in a fresh interpreter), and the budgets
+scaled to it: a vehicle tick p50 of 2 ms and a 20 s demo in 3 s on a machine where that
+loop takes 1.06 s. The loop's CPU seconds (``loop_cpu_s``) are printed as well: where
+the process is held back by a CPU quota rather than by a slower CPU, a short tick runs at
+full speed between the pauses, and its p50 compares with the CPU seconds, not the wall
+seconds (on an unshared machine the two are the same): each tick's CPU time is measured
+too (the thread's), and the tick's budget is for its CPU p50 scaled by the loop's CPU
+seconds, the wall time's by the loop's wall seconds.
 
 Printed: the figures and the budgets; written: JSON to ``--out``.
 """
@@ -22,6 +28,7 @@ import json
 import os
 import platform
 import statistics
+import subprocess
 import sys
 import time
 from collections import defaultdict
@@ -50,11 +57,12 @@ def timed_cores(samples: dict[str, list[float]]):
 
     def wrap(fn, label):
         def call(self, *args):
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.thread_time()
             try:
                 return fn(self, *args)
             finally:
                 samples[label].append((time.perf_counter() - t) * 1e3)
+                samples[label + " cpu"].append((time.thread_time() - c) * 1e3)
         return call
 
     for cls, name, label in patched:
@@ -64,6 +72,23 @@ def timed_cores(samples: dict[str, list[float]]):
     finally:
         for cls, name, fn in originals:
             setattr(cls, name, fn)
+
+
+_LOOP = """import time
+t, c = time.perf_counter(), time.process_time()
+s = 0
+for i in range(3_000_000):
+    s += i
+print(time.perf_counter() - t, time.process_time() - c)
+"""
+
+
+def loop_seconds() -> tuple[float, float]:
+    """Wall and CPU seconds of a CPython loop of 3 million additions at a script's top
+    level, in a fresh interpreter (as ``vrc bench startup`` measures it)."""
+    res = subprocess.run([sys.executable, "-c", _LOOP], capture_output=True, text=True, timeout=120, check=True)
+    wall, cpu = res.stdout.split()
+    return float(wall), float(cpu)
 
 
 def pct(xs: list[float], q: float) -> float:
@@ -79,8 +104,9 @@ def one_run(sc, links, seed: int | None) -> dict:
         t = time.perf_counter()
         res = run_virtual(sc, links=links, seed=seed)
         wall = time.perf_counter() - t
-    ticks = {k: {"n": len(v), "p50_ms": pct(v, 0.5), "p90_ms": pct(v, 0.9), "max_ms": max(v)}
-             for k, v in samples.items() if v}
+    ticks = {k: {"n": len(v), "p50_ms": pct(v, 0.5), "p90_ms": pct(v, 0.9), "max_ms": max(v),
+                 "cpu_p50_ms": pct(samples[k + " cpu"], 0.5)}
+             for k, v in samples.items() if v and not k.endswith(" cpu")}
     vehicles = {v.id: res.vehicle(v.id) for v in sc.icvs}
     return {"wall_s": wall, "ticks": ticks, "collided": any(v["collided"] for v in vehicles.values())}
 
@@ -98,41 +124,45 @@ def main(argv: list[str] | None = None) -> int:
     def body() -> int:
         from common.link import resolve_links
         from common.scenario import load_scenario
-        from vrc.bench_startup import loop_seconds
 
         if args.runs < 1:
             raise ConfigError("--runs must be >= 1")
         sc = load_scenario(args.scenario)
         links = resolve_links(sc.links, args.latency, 0.0, [], [])
-        loop_before = loop_seconds()
+        before = loop_seconds()
         runs = [one_run(sc, links, args.seed) for _ in range(args.runs)]
-        loop_s = (loop_before + loop_seconds()) / 2
+        after = loop_seconds()
+        loop_s, loop_cpu_s = (before[0] + after[0]) / 2, (before[1] + after[1]) / 2
         scale = loop_s / REF_LOOP_S
         wall = statistics.median(r["wall_s"] for r in runs)
         labels = [k for k in ("vehicle tick", "roadside tick", "cloud tick", "referee per state")
                   if all(k in r["ticks"] for r in runs)]
-        ticks = {k: {f: statistics.median(r["ticks"][k][f] for r in runs) for f in ("p50_ms", "p90_ms", "max_ms")}
-                 | {"n": runs[0]["ticks"][k]["n"]} for k in labels}
+        ticks = {k: {f: statistics.median(r["ticks"][k][f] for r in runs)
+                     for f in ("p50_ms", "p90_ms", "max_ms", "cpu_p50_ms")} | {"n": runs[0]["ticks"][k]["n"]}
+                 for k in labels}
         demo_budget = BUDGET_DEMO_S * sc.duration_s / 20.0 * scale
-        veh = ticks.get("vehicle tick", {}).get("p50_ms")
-        goals = {"vehicle_tick_p50_ms": {"budget_here": BUDGET_VEH_TICK_MS * scale, "measured": veh,
-                                         "met": veh is not None and veh <= BUDGET_VEH_TICK_MS * scale},
+        veh = ticks.get("vehicle tick", {}).get("cpu_p50_ms")
+        tick_budget = BUDGET_VEH_TICK_MS * loop_cpu_s / REF_LOOP_S  # CPU seconds against CPU seconds
+        goals = {"vehicle_tick_cpu_p50_ms": {"budget_here": tick_budget, "measured": veh,
+                                         "met": veh is not None and veh <= tick_budget},
                  "sim_wall_s": {"budget_here": demo_budget, "measured": wall, "met": wall <= demo_budget}}
-        print(f"machine: a CPython loop of 3 million additions takes {loop_s:.3f} s "
-              f"(the budgets are for {REF_LOOP_S} s: here they are x{scale:.2f})")
+        print(f"machine: a CPython loop of 3 million additions takes {loop_s:.3f} s ({loop_cpu_s:.3f} s of CPU; "
+              f"the budgets are for {REF_LOOP_S} s: here they are x{scale:.2f})")
         print(f"vrc sim {args.scenario} --seed {args.seed} --latency {args.latency} ({sc.duration_s:g} s of scenario): "
               f"wall {wall:.3f} s, median of {args.runs} (min {min(r['wall_s'] for r in runs):.3f} s); "
               f"{wall / loop_s:.2f} loops")
         for k, v in ticks.items():
             print(f"  {k:<18} p50 {v['p50_ms']:7.3f} ms  p90 {v['p90_ms']:7.3f} ms  max {v['max_ms']:7.3f} ms  "
-                  f"({v['n']} per run; p50 {v['p50_ms'] / loop_s:.2f} ms per loop-second)")
+                  f"CPU p50 {v['cpu_p50_ms']:7.3f} ms ({v['n']} per run; {v['cpu_p50_ms'] / loop_cpu_s:.2f} ms per "
+                  f"CPU loop-second)")
         for name, g in goals.items():
             meas = "n/a" if g["measured"] is None else f"{g['measured']:.3f}"
             print(f"budget {name}: {meas} against {g['budget_here']:.3f} on this machine: "
                   f"{'met' if g['met'] else 'missed'}")
         out = {"bench": "sim", "created_utc": datetime.now(UTC).isoformat(),
                "machine": {"platform": platform.platform(), "python": platform.python_version(),
-                           "cpu_count": os.cpu_count(), "loop_s": loop_s, "loop_s_before": loop_before},
+                           "cpu_count": os.cpu_count(), "loop_s": loop_s, "loop_cpu_s": loop_cpu_s,
+                           "loop_s_before_after": [before[0], after[0]]},
                "scenario": args.scenario, "latency": args.latency, "seed": args.seed, "runs": runs,
                "wall_s": wall, "ticks": ticks, "reference_loop_s": REF_LOOP_S, "goals": goals}
         path = Path(args.out) if args.out else Path("runs") / f"bench-sim-{datetime.now(UTC):%Y%m%dT%H%M%SZ}.json"
