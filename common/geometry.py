@@ -67,7 +67,7 @@ class Polyline:
             return self._last[1]
         if len(self.xy) == 1:
             return 0.0, float(np.hypot(x - self.xy[0, 0], y - self.xy[0, 1]))
-        _, _, L2, root, _, _, (ax, ay, dx, dy) = self._segments()
+        ax, ay, dx, dy, L2, root, _, _ = self._segments()
         t = np.minimum(np.maximum(((x - ax) * dx + (y - ay) * dy) / L2, 0.0), 1.0)
         ex, ey = x - (ax + t * dx), y - (ay + t * dy)  # from the nearest point of each segment
         dist = np.sqrt(ex * ex + ey * ey)
@@ -90,9 +90,9 @@ class Polyline:
             return np.zeros(len(p)), np.hypot(d[:, 0], d[:, 1])
         if len(p) == 0:
             return np.zeros(0), np.zeros(0)
-        a, d, L2, root, box, first, (sx, sy, vx, vy) = self._segments()
+        sx, sy, vx, vy, L2, root, (xmin, ymin, xmax, ymax), (fx, fy) = self._segments()
         px, py = p[:, 0], p[:, 1]
-        if len(a) <= CHUNK or len(p) * len(a) <= DENSE_MAX:  # (N, segments) arrays, as project's
+        if len(sx) <= CHUNK or len(p) * len(sx) <= DENSE_MAX:  # (N, segments) arrays, as project's
             t = np.minimum(np.maximum(((px[:, None] - sx) * vx + (py[:, None] - sy) * vy) / L2, 0.0), 1.0)
             ex, ey = px[:, None] - (sx + t * vx), py[:, None] - (sy + t * vy)
             dist = np.sqrt(ex * ex + ey * ey)
@@ -101,14 +101,14 @@ class Polyline:
             cross = vx[i] * (py - sy[i]) - vy[i] * (px - sx[i])
             return self.s[i] + t[rows, i] * root[i], np.copysign(dist[rows, i], cross)
         # a lower bound of each point's distance to each chunk, and an upper bound of its nearest
-        gx = np.maximum(np.maximum(box[:, 0] - px[:, None], px[:, None] - box[:, 2]), 0.0)
-        gy = np.maximum(np.maximum(box[:, 1] - py[:, None], py[:, None] - box[:, 3]), 0.0)
+        gx = np.maximum(np.maximum(xmin - px[:, None], px[:, None] - xmax), 0.0)
+        gy = np.maximum(np.maximum(ymin - py[:, None], py[:, None] - ymax), 0.0)
         lower = np.hypot(gx, gy)  # (N, chunks)
-        upper = np.hypot(first[:, 0] - px[:, None], first[:, 1] - py[:, None]).min(axis=1)
+        upper = np.hypot(fx - px[:, None], fy - py[:, None]).min(axis=1)
         pi, ci = np.nonzero(lower <= upper[:, None] * (1.0 + 1e-9) + 1e-9)  # by point, then chunk
         seg = ((ci * CHUNK)[:, None] + np.arange(CHUNK)).ravel()
         pi = np.repeat(pi, CHUNK)
-        keep = seg < len(a)
+        keep = seg < len(sx)
         pi, seg = pi[keep], seg[keep]
         ax, ay, dx, dy = sx[seg], sy[seg], vx[seg], vy[seg]
         qx, qy = px[pi], py[pi]
@@ -122,7 +122,7 @@ class Polyline:
         k = hits[np.concatenate([[True], pi[hits][1:] != pi[hits][:-1]])]
         i = seg[k]
         s = self.s[i] + t[k] * root[i]
-        cross = d[i, 0] * (py - a[i, 1]) - d[i, 1] * (px - a[i, 0])
+        cross = vx[i] * (py - sy[i]) - vy[i] * (px - sx[i])
         return s, np.copysign(dist[k], cross)
 
     def near(self, points, dist) -> np.ndarray:
@@ -133,31 +133,32 @@ class Polyline:
         reach = np.asarray(dist, dtype=np.float64) * (1.0 + 1e-9) + 1e-9  # never False at ``dist`` exactly
         if len(self.xy) == 1:
             return np.hypot(p[:, 0] - self.xy[0, 0], p[:, 1] - self.xy[0, 1]) <= reach
-        box = self._segments()[4]
+        xmin, ymin, xmax, ymax = self._segments()[6]
         px, py = p[:, 0:1], p[:, 1:2]
-        gx = np.maximum(np.maximum(box[:, 0] - px, px - box[:, 2]), 0.0)
-        gy = np.maximum(np.maximum(box[:, 1] - py, py - box[:, 3]), 0.0)
+        gx = np.maximum(np.maximum(xmin - px, px - xmax), 0.0)
+        gy = np.maximum(np.maximum(ymin - py, py - ymax), 0.0)
         return (gx * gx + gy * gy).min(axis=1) <= reach * reach
 
     def _segments(self):
-        """Segment starts, vectors, squared and plain lengths, per chunk of ``CHUNK``
-        segments its bounding box (xmin, ymin, xmax, ymax) and first vertex, and the
-        starts' and vectors' x and y apart."""
+        """Per segment its start (x, y), vector (x, y), squared and plain length; per
+        chunk of ``CHUNK`` segments its bounding box (xmin, ymin, xmax, ymax) and first
+        vertex (x, y): arrays, computed once."""
         cached = self.__dict__.get("_seg_cache")
         if cached is None:
-            a = self.xy[:-1]
-            d = self.xy[1:] - a
-            L2 = np.maximum((d * d).sum(axis=1), 1e-12)
-            n = len(a)
-            starts = np.arange(0, n, CHUNK)
-            nxt = np.minimum(starts + CHUNK, n)  # a chunk's last segment ends at this vertex
-            x, y = self.xy[:, 0], self.xy[:, 1]
-            box = np.stack([np.minimum(np.minimum.reduceat(x, starts), x[nxt]),
-                            np.minimum(np.minimum.reduceat(y, starts), y[nxt]),
-                            np.maximum(np.maximum.reduceat(x, starts), x[nxt]),
-                            np.maximum(np.maximum.reduceat(y, starts), y[nxt])], axis=1)
-            cols = tuple(np.ascontiguousarray(v) for v in (a[:, 0], a[:, 1], d[:, 0], d[:, 1]))
-            cached = self._seg_cache = (a, d, L2, np.sqrt(L2), box, self.xy[starts], cols)
+            x, y = self.xy[:, 0].copy(), self.xy[:, 1].copy()
+            sx, sy = x[:-1], y[:-1]
+            vx, vy = x[1:] - sx, y[1:] - sy
+            L2 = np.maximum(vx * vx + vy * vy, 1e-12)
+            chunks = -(-len(sx) // CHUNK)
+            pad = chunks * CHUNK + 1 - len(x)  # the last vertex repeated: chunk k spans vertices kC..kC+C
+            bounds = []
+            for v in (x, y):
+                vp = np.concatenate([v, np.repeat(v[-1:], pad)])
+                runs, ends = vp[:-1].reshape(chunks, CHUNK), vp[CHUNK::CHUNK]
+                bounds.append((np.minimum(runs.min(axis=1), ends), np.maximum(runs.max(axis=1), ends)))
+            (xmin, xmax), (ymin, ymax) = bounds
+            cached = self._seg_cache = (sx, sy, vx, vy, L2, np.sqrt(L2), (xmin, ymin, xmax, ymax),
+                                        (x[::CHUNK][:chunks], y[::CHUNK][:chunks]))
         return cached
 
     def resample(self, step: float) -> np.ndarray:

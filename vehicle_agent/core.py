@@ -137,6 +137,8 @@ class VehicleCore:
         self.risk: np.ndarray | None = None
         self.eta: np.ndarray = np.zeros(0, dtype=np.uint8)
         self.own_line = self._own_lane_line()
+        self._steps = np.arange(0.0, self.cfg.sensor_predict_s + 1e-9, 0.25)  # the onboard sensor's predictions
+        self._first_step = self._steps == 0.0
         self._standing = {i: a.state_at(0.0) for i, a in enumerate(scenario.actors) if not any(a.profile.v)}
         # the stretch of the box where it would stand in other lanes' traffic: no stop of its choosing there
         self.keep_clear = KeepClear(scenario.site, self.own_line.xy, self.spec.approach, self.spec.length_m,
@@ -243,7 +245,8 @@ class VehicleCore:
             pm = self.path_msg
             lim = pm.speed_array()
             if len(lim) == len(line.xy):
-                i = int(np.argmin(np.linalg.norm(line.xy - [self.state.x, self.state.y], axis=1)))
+                dx, dy = line.xy[:, 0] - self.state.x, line.xy[:, 1] - self.state.y
+                i = int(np.sqrt(dx * dx + dy * dy).argmin())  # the nearest point's limit
                 cruise = min(cruise, float(lim[min(i + 1, len(lim) - 1)]) + 0.5)
             if not pm.reaches_destination:
                 soft.append(line.length - s_here - front)
@@ -298,14 +301,13 @@ class VehicleCore:
         # every object's centre at every prediction step (each 0.25 s, at its own speed and
         # heading; a standing object once), and where the centre is near enough the line for
         # a corner to be within ``half`` of it, its corners too, projected onto the line at once
-        o = np.array([(o.x, o.y, o.yaw, o.speed if predict_vehicles or o.cls in VRU_CLASSES else 0.0, o.length, o.width)
-                      for o in seen])  # (N, 6)
-        steps = np.arange(0.0, c.sensor_predict_s + 1e-9, 0.25)
-        cos, sin = np.array([(math.cos(y), math.sin(y)) for y in o[:, 2]]).T
+        o = np.array([(o.x, o.y, o.yaw, o.speed if predict_vehicles or o.cls in VRU_CLASSES else 0.0, o.length, o.width,
+                       math.cos(o.yaw), math.sin(o.yaw)) for o in seen])  # (N, 8)
+        steps = self._steps
         run = o[:, 3:4] * steps  # (N, steps) [m]
-        ox, oy = o[:, 0:1] + run * cos[:, None], o[:, 1:2] + run * sin[:, None]
+        ox, oy = o[:, 0:1] + run * o[:, 6:7], o[:, 1:2] + run * o[:, 7:8]
         reach = np.repeat(half + np.hypot(o[:, 4], o[:, 5]) / 2, len(steps))
-        keep = ((o[:, 3:4] != 0.0) | (steps == 0.0)).ravel() & line.near(np.stack([ox.ravel(), oy.ravel()], axis=1), reach)
+        keep = ((o[:, 3:4] != 0.0) | self._first_step).ravel() & line.near(np.stack([ox.ravel(), oy.ravel()], axis=1), reach)
         if not keep.any():
             return []
         which = np.repeat(np.arange(len(o)), len(steps))[keep]  # the object of each kept step
