@@ -298,18 +298,15 @@ class VehicleCore:
         if not seen:
             return []
         half = self.spec.width_m / 2 + c.corridor_margin_m
-        # every object's centre at every prediction step (each 0.25 s, at its own speed and
-        # heading; a standing object once), and where the centre is near enough the line for
-        # a corner to be within ``half`` of it, its corners too, projected onto the line at once
+        # every object's centre and corners at every prediction step (each 0.25 s, at its own
+        # speed and heading; a standing object once); those that may be within ``half`` of the
+        # line are projected onto it at once
         o = np.array([(o.x, o.y, o.yaw, o.speed if predict_vehicles or o.cls in VRU_CLASSES else 0.0, o.length, o.width,
                        math.cos(o.yaw), math.sin(o.yaw)) for o in seen])  # (N, 8)
         steps = self._steps
         run = o[:, 3:4] * steps  # (N, steps) [m]
         ox, oy = o[:, 0:1] + run * o[:, 6:7], o[:, 1:2] + run * o[:, 7:8]
-        reach = np.repeat(half + np.hypot(o[:, 4], o[:, 5]) / 2, len(steps))
-        keep = ((o[:, 3:4] != 0.0) | self._first_step).ravel() & line.near(np.stack([ox.ravel(), oy.ravel()], axis=1), reach)
-        if not keep.any():
-            return []
+        keep = ((o[:, 3:4] != 0.0) | self._first_step).ravel()
         which = np.repeat(np.arange(len(o)), len(steps))[keep]  # the object of each kept step
         # each kept step's centre and corners (K, 5), the corners as common.geometry.boxes_corners
         yaw, hl, hw = o[which, 2:3], o[which, 4:5] / 2.0, o[which, 5:6] / 2.0
@@ -319,12 +316,13 @@ class VehicleCore:
         pts[:, :, 1] = lx * s + ly * c + oy.ravel()[keep][:, None]
         pts = pts.reshape(-1, 2)
         near = line.near(pts, half)  # the others are farther than half from the line
+        if not near.any():
+            return []
         d = np.full(len(pts), math.inf)
-        if near.any():
-            sp, lat = line.project_many(pts[near])
-            # ahead, or alongside the vehicle's own length (a side swipe): stop now
-            inside = (np.abs(lat) < half) & (s_here - self.spec.length_m / 2 < sp) & (sp <= line.length + 0.5)
-            d[near] = np.where(inside, np.maximum(sp - s_here, 0.0), math.inf)
+        sp, lat = line.project_many(pts[near])
+        # ahead, or alongside the vehicle's own length (a side swipe): stop now
+        inside = (np.abs(lat) < half) & (s_here - self.spec.length_m / 2 < sp) & (sp <= line.length + 0.5)
+        d[near] = np.where(inside, np.maximum(sp - s_here, 0.0), math.inf)
         best = np.full(len(o), math.inf)
         np.minimum.at(best, which, d.reshape(-1, 5).min(axis=1))
         return [float(b) for b in best if b < math.inf]
