@@ -13,6 +13,7 @@ Callbacks get ``(key: str, payload: bytes)``; liveliness watchers get
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import threading
@@ -194,6 +195,7 @@ class ZenohBus:
         self.close()
 
 
+@functools.lru_cache(maxsize=4096)  # a run uses a handful of keys, each published thousands of times
 def _matches(keyexpr: str, key: str) -> bool:
     return zenoh.KeyExpr(keyexpr).intersects(zenoh.KeyExpr(key))
 

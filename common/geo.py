@@ -9,6 +9,7 @@ counter-clockwise from east.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -25,11 +26,7 @@ class LocalFrame:
             raise ConfigError(f"site origin ({lat0_deg}, {lon0_deg}) is not a valid WGS84 position")
         self.lat0_deg = float(lat0_deg)
         self.lon0_deg = float(lon0_deg)
-        local = CRS.from_proj4(
-            f"+proj=tmerc +lat_0={lat0_deg!r} +lon_0={lon0_deg!r} +k=1 +x_0=0 +y_0=0 +ellps=WGS84 +units=m +no_defs"
-        )
-        self._fwd = Transformer.from_crs(CRS.from_epsg(4326), local, always_xy=True)
-        self._inv = Transformer.from_crs(local, CRS.from_epsg(4326), always_xy=True)
+        self._fwd, self._inv = _transformers(self.lat0_deg, self.lon0_deg)
 
     def to_local(self, lat_deg, lon_deg):
         """(lat, lon) degrees -> (x, y) metres; scalars or arrays."""
@@ -40,6 +37,19 @@ class LocalFrame:
         """(x, y) metres -> (lat, lon) degrees; scalars or arrays."""
         lon, lat = self._inv.transform(x_m, y_m)
         return lat, lon
+
+
+@functools.lru_cache(maxsize=16)
+def _transformers(lat0_deg: float, lon0_deg: float) -> tuple[Transformer, Transformer]:
+    """The forward and inverse transformers of the frame at an origin, made once per
+    process (each takes tens of ms to build; every agent of a virtual-time run shares
+    them). A pyproj Transformer is safe to share between threads: it keeps a PROJ
+    object per thread."""
+    local = CRS.from_proj4(
+        f"+proj=tmerc +lat_0={lat0_deg!r} +lon_0={lon0_deg!r} +k=1 +x_0=0 +y_0=0 +ellps=WGS84 +units=m +no_defs"
+    )
+    return (Transformer.from_crs(CRS.from_epsg(4326), local, always_xy=True),
+            Transformer.from_crs(local, CRS.from_epsg(4326), always_xy=True))
 
 
 def heading_to_yaw(heading_deg: float) -> float:
