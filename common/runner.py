@@ -206,10 +206,14 @@ class AgentRunner:
         now = self.clock.now_ns()
         if len(self.inbox):
             return now
-        cands = [t for t in (self._next_tick_ns, self._next_health_ns) if t is not None]
+        t, h = self._next_tick_ns, self._next_health_ns  # the earliest of these that is set, else now
+        if h is not None and (t is None or h < t):
+            t = h
         if self._pending:
-            cands.append(self._pending[0][0])
-        return min(cands) if cands else now
+            p = self._pending[0][0]
+            if t is None or p < t:
+                t = p
+        return now if t is None else t
 
     def step(self) -> None:
         now = self.clock.now_ns()
@@ -399,13 +403,15 @@ class Simulator:
         for r in self.runners:
             r.start()
         try:
+            runners, clock = self.runners, self.clock
             while True:
-                t = min(r.next_event_ns() for r in self.runners)
+                t = min([r.next_event_ns() for r in runners])
                 if t > t_end_ns:
                     break
-                self.clock.advance_to(max(t, self.clock.now_ns()))
-                for r in self.runners:
-                    if r.next_event_ns() <= self.clock.now_ns():
+                now = max(t, clock.now_ns())
+                clock.advance_to(now)  # and only here: the clock stands still while the runners step
+                for r in runners:
+                    if r.next_event_ns() <= now:
                         r.step()
         finally:
             for r in self.runners:
