@@ -13,11 +13,16 @@ sent, so it is used on the same tick as live (see vrc/sim.py). Two launches of a
 from __future__ import annotations
 
 import json
+import math
 import warnings
 
 import pytest
 
+from cloud_agent.core import CloudConfig
+from common.scenario import parse_scenario
+from vehicle_agent.core import VehicleConfig
 from vrc import experiment as E
+from vrc.sim import TRANSIT_MS
 
 pytestmark = pytest.mark.live
 
@@ -43,8 +48,22 @@ def base():
     return E.load_base()
 
 
+def path_use_tick_ms(sc, latency_ms: float) -> float:
+    """After a roadside instant, the vehicle tick [ms] on which virtual time uses the cloud's
+    path from that instant's frame: the cloud's cycle runs cycle_offset_s after the instant,
+    its path arrives latency + TRANSIT_MS later, the vehicle ticks tick_offset_s + k / rate_hz
+    after the instant. A live path that arrives after that tick is used a tick later than in
+    virtual time: the live run then no longer models the same system."""
+    cloud, vehicle = CloudConfig.from_dict(sc.cloud), VehicleConfig.from_dict(sc.vehicle)
+    arrives = cloud.cycle_offset_s * 1e3 + latency_ms + TRANSIT_MS
+    first, period = vehicle.tick_offset_s * 1e3, 1e3 / vehicle.rate_hz
+    return first + math.ceil((arrives - first) / period) * period
+
+
 def _launch(procs, tmp_path, base, scheme: int, latency_ms: int, speed: float, attempt: int) -> tuple[dict, float]:
-    """One live run: the vehicle's summary and the latest any agent's tick ran [ms]."""
+    """One live run: the vehicle's summary and how far it strayed from virtual time's timing [ms]:
+    the latest any agent's tick ran, or how much later than the tick virtual time uses them
+    one path in ten reached the vehicle, whichever is more."""
     name = f"s{scheme}-{latency_ms}ms-{speed:.2f}-{attempt}"
     scenario = tmp_path / f"{name}.toml"
     scenario.write_text(E.scenario_toml(base, scheme, speed))
@@ -59,22 +78,29 @@ def _launch(procs, tmp_path, base, scheme: int, latency_ms: int, speed: float, a
     late = {a: info["summary"]["tick_late_ms_max"] for a, info in summary["agents"].items()
             if "tick_late_ms_max" in (info.get("summary") or {})}
     assert set(late) >= {"cloud/cloud", "rsu/rsu-1", "veh/icv-1"}, late
-    return summary["vehicles"]["veh/icv-1"], max(late.values())
+    veh = summary["vehicles"]["veh/icv-1"]
+    timing = veh.get("path_timing") or {}
+    if timing.get("n"):  # a cloud scheme: its paths must land before the tick that uses them
+        use_at = path_use_tick_ms(parse_scenario(E.point_table(base, scheme, speed)), latency_ms)
+        late["paths (e2e p90 past the tick that uses them)"] = timing["e2e_p90_ms"] - use_at
+    return veh, max(late.values())
 
 
 def _live_outcome(procs, tmp_path, base, scheme: int, latency_ms: int, speed: float, collides: bool) -> dict:
     """The live run at ``speed``. A run that ends otherwise than ``collides`` while some
-    tick ran more than STALL_MS late is run again (up to ATTEMPTS in all): the host
+    tick ran more than STALL_MS late, or while one path in ten reached the vehicle after
+    the tick virtual time uses it on, is run again (up to ATTEMPTS in all): the host
     stalled, so it was not the real-time system virtual time models. A run that
-    disagrees with every tick on time is the answer at once."""
+    disagrees with its timing within the model is the answer at once."""
     for attempt in range(ATTEMPTS):
         veh, late_ms = _launch(procs, tmp_path, base, scheme, latency_ms, speed, attempt)
         if veh["collided"] is collides or late_ms <= STALL_MS:
             return veh
         # never silent: the rerun and why are in the test report's warnings summary
         warnings.warn(f"scheme {scheme}, {latency_ms} ms, {speed:.2f} m/s: live run {attempt + 1} of {ATTEMPTS} "
-                      f"ended {'with' if veh['collided'] else 'without'} a collision while a tick ran {late_ms:.1f} ms "
-                      f"late (over {STALL_MS:g} ms: a stalled host)"
+                      f"ended {'with' if veh['collided'] else 'without'} a collision while its timing strayed "
+                      f"{late_ms:.1f} ms from virtual time's (a late tick or late paths, over {STALL_MS:g} ms: "
+                      f"a stalled host)"
                       + ("; running it again" if attempt + 1 < ATTEMPTS else "; no attempts left"), LiveRerun,
                       stacklevel=2)
     return veh
