@@ -308,6 +308,11 @@ def encode(msg: Message) -> bytes:
     return msgpack.packb(body, use_bin_type=True, default=_np_scalar)
 
 
+_STR_SPEC = Spec("str", max_len=MAX_STR)  # a list_str item, a map key
+_MAP_INT_SPEC = Spec("int", lo=-INT64_MAX, hi=INT64_MAX)
+_MAP_FLOAT_SPEC = Spec("float")
+
+
 def _check(name: str, spec: Spec, value: Any) -> Any:
     k = spec.kind
     if k in ("str", "enum"):
@@ -356,17 +361,21 @@ def _check(name: str, spec: Spec, value: Any) -> Any:
             raise FieldError(f"{name}: expected a list, got {type(value).__name__}", field=name, reason="wrong_type")
         if spec.max_len is not None and len(value) > spec.max_len:
             raise FieldError(f"{name}: {len(value)} items exceed {spec.max_len}", field=name, reason="oversize")
-        return [_check(f"{name}[{i}]", Spec("str", max_len=MAX_STR), v) for i, v in enumerate(value)]
+        return [_check(f"{name}[{i}]", _STR_SPEC, v) for i, v in enumerate(value)]
     if k in ("map_int", "map_float"):
         if not isinstance(value, dict):
             raise FieldError(f"{name}: expected a map, got {type(value).__name__}", field=name, reason="wrong_type")
         if spec.max_len is not None and len(value) > spec.max_len:
             raise FieldError(f"{name}: {len(value)} entries exceed {spec.max_len}", field=name, reason="oversize")
-        inner = Spec("int", lo=-INT64_MAX, hi=INT64_MAX) if k == "map_int" else Spec("float")
+        inner = _MAP_INT_SPEC if k == "map_int" else _MAP_FLOAT_SPEC
         out = {}
         for key, v in value.items():
-            _check(f"{name} key", Spec("str", max_len=MAX_STR), key)
-            out[key] = _check(f"{name}[{key}]", inner, v)
+            if type(key) is not str or len(key) > MAX_STR:  # the valid case at once, else checked in full
+                _check(f"{name} key", _STR_SPEC, key)
+            if k == "map_int" and type(v) is int and -INT64_MAX <= v <= INT64_MAX:
+                out[key] = v
+            else:
+                out[key] = _check(f"{name}[{key}]", inner, v)
         return out
     raise AssertionError(f"unknown spec kind {k}")  # a programming error, not input
 
@@ -376,34 +385,97 @@ def _range(name: str, spec: Spec, value: float) -> None:
         raise FieldError(f"{name}: {value} outside [{spec.lo}, {spec.hi}]", field=name, reason="out_of_range")
 
 
+_FAST_FLOAT, _FAST_INT, _FAST_STR, _FAST_ENUM = 1, 2, 3, 4
+
+
+@functools.cache
+def _plan(cls: type) -> tuple[tuple[str, Spec, bool, int, Any, Any], ...]:
+    """(name, spec, required, fast, a, b) of every field of a class: ``fast`` says which
+    fast path takes a valid value at once (0: none) and ``a``, ``b`` are its bounds
+    (lo and hi; the longest string; the choices)."""
+    out = []
+    for name, spec, required, _ in _fields(cls):
+        fast, a, b = 0, None, None
+        if spec.kind == "float" and spec.lo is not None and spec.hi is not None:
+            fast, a, b = _FAST_FLOAT, spec.lo, spec.hi  # finite bounds: NaN and inf fail the comparison
+        elif spec.kind == "int":
+            fast, a, b = _FAST_INT, spec.lo, spec.hi
+        elif spec.kind == "str":
+            fast, a = _FAST_STR, spec.max_len
+        elif spec.kind == "enum" and spec.max_len is None:
+            fast, b = _FAST_ENUM, frozenset(spec.choices)
+        out.append((name, spec, required, fast, a, b))
+    return tuple(out)
+
+
 def _build(cls: type, data: Any, where: str) -> Any:
     if not isinstance(data, dict):
         raise FieldError(f"{where}: expected a map, got {type(data).__name__}", field=where, reason="wrong_type")
     kwargs = {}
-    for name, spec, required, default in _fields(cls):
+    for name, spec, required, fast, a, b in _plan(cls):
         if name not in data:
             if required:
                 path = name if where == "" else f"{where}.{name}"
                 raise FieldError(f"{path}: missing", field=path, reason="missing_field")
             continue
         value = data[name]
-        kind = spec.kind  # fast paths for the common, valid cases; everything else is checked in full
-        if kind == "float" and type(value) is float and spec.lo is not None and spec.hi is not None and (
-                spec.lo <= value <= spec.hi):
-            kwargs[name] = value  # finite bounds: NaN and inf fail the comparison and take the full check
-        elif kind == "int" and type(value) is int and spec.lo <= value <= spec.hi:
-            kwargs[name] = value
-        else:
-            kwargs[name] = _check(name if where == "" else f"{where}.{name}", spec, value)
+        # fast paths for the common, valid cases; everything else is checked in full
+        if fast == _FAST_FLOAT:
+            if type(value) is float and a <= value <= b:
+                kwargs[name] = value
+                continue
+        elif fast == _FAST_INT:
+            if type(value) is int and a <= value <= b:
+                kwargs[name] = value
+                continue
+        elif fast == _FAST_STR:
+            if type(value) is str and (a is None or len(value) <= a):
+                kwargs[name] = value
+                continue
+        elif fast == _FAST_ENUM:
+            if type(value) is str and value in b:
+                kwargs[name] = value
+                continue
+        kwargs[name] = _check(name if where == "" else f"{where}.{name}", spec, value)
     return cls(**kwargs)
 
 
+_SCALAR_KINDS = frozenset({"str", "int", "float", "bool", "enum", "bytes"})
+SHARED_MAX_BYTES = 512  # payloads up to this size may be answered from the recent decodes
+_SHARED_SIZE = 64
+_shared: dict[bytes, Message] = {}  # payload -> its message, for messages of scalar fields only
+
+
+@functools.cache
+def _immutable(cls: type) -> bool:
+    """True if a message of ``cls`` holds nothing mutable (a frozen dataclass of scalars)."""
+    return all(spec.kind in _SCALAR_KINDS for _, spec, _, _ in _fields(cls))
+
+
 def decode(payload: bytes, expect: type | None = None) -> Message:
-    """Parse and validate one payload. Raises a :class:`DecodeError` on any defect."""
+    """Parse and validate one payload. Raises a :class:`DecodeError` on any defect.
+
+    A small payload of a message that holds nothing mutable (a VehicleState, an
+    Intention) decoded a moment ago is answered with the same message object: every
+    subscriber of a process that receives it gets one decode, not one each."""
     if not isinstance(payload, bytes | bytearray | memoryview):
         raise MalformedError("payload is not bytes")
     if len(payload) > MAX_PAYLOAD_BYTES:
         raise MalformedError(f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD_BYTES}", reason="oversize")
+    small = type(payload) is bytes and len(payload) <= SHARED_MAX_BYTES
+    if small:
+        hit = _shared.get(payload)
+        if hit is not None and (expect is None or type(hit) is expect):
+            return hit
+    msg = _decode(payload, expect)
+    if small and _immutable(type(msg)):
+        if len(_shared) >= _SHARED_SIZE:
+            _shared.pop(next(iter(_shared), None), None)
+        _shared[payload] = msg
+    return msg
+
+
+def _decode(payload: bytes, expect: type | None) -> Message:
     try:
         data = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True)
     except Exception as exc:  # msgpack raises several unrelated types on garbage
