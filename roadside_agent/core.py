@@ -11,6 +11,8 @@ from __future__ import annotations
 import math
 import zlib
 
+import numpy as np
+
 from common import keys
 from common.geo import LocalFrame, heading_to_yaw, yaw_to_heading
 from common.messages import DetectedObject, Message, ObjectList, VehicleState
@@ -19,6 +21,9 @@ from common.sensing import SensorSpec, sense
 
 
 CLOCK_SKEW_NS = 500_000_000  # VehicleStates stamped further in the future are ignored
+# the scripted actors' states of the last sample taken: (actors, t, states). Every unit
+# samples on the same grid, so in one process (virtual time) they share the scene
+_last_truth: tuple = (None, None, ())
 
 
 def object_id(name: str) -> int:
@@ -38,6 +43,8 @@ class RoadsideCore:
         self.frame = LocalFrame(scenario.site_params.origin_lat_deg, scenario.site_params.origin_lon_deg)
         self.tick_period_ns = int(1e9 / self.spec.rate_hz)
         self.tick_align_ns = t0_ns  # every unit samples on the same grid (PTP-triggered sensors)
+        lat0, lon0 = self.frame.to_wgs84(self.spec.x_m, self.spec.y_m)
+        self.sensor_lat_lon = (float(lat0), float(lon0))  # where it stands, on every ObjectList
         self.sensor = SensorSpec(self.spec.x_m, self.spec.y_m, heading_to_yaw(self.spec.heading_deg),
                                  self.spec.range_m, self.spec.fov_deg, self.spec.noise_sd_m, self.spec.miss_prob)
         self.seed = seed
@@ -67,6 +74,18 @@ class RoadsideCore:
                                   yaw, st.speed_mps, st.length_m, st.width_m))
         return out
 
+    def _truth(self, t: float) -> list[ActorState]:
+        """The scripted actors at scenario time ``t``: the states another unit of this
+        process took at the same instant, if it did (they are immutable)."""
+        global _last_truth
+        actors, t_last, states = _last_truth
+        current = self.scenario.actors
+        if t_last != t or actors is None or len(actors) != len(current) or any(
+                a is not b for a, b in zip(actors, current)):
+            states = tuple(self.scenario.truth(t))
+            _last_truth = (tuple(current), t, states)
+        return list(states)
+
     def sample_ns(self, now_ns: int) -> tuple[int, int]:
         """(index, instant) of the sample a tick at ``now_ns`` takes: the latest instant of
         the shared grid t0 + k * period. The sensor is triggered on the grid; the process
@@ -80,19 +99,21 @@ class RoadsideCore:
             return []  # a tick late by a period or more: that sample is out already
         self.last_sample = k
         t = max(0.0, (stamp_ns - self.t0_ns) / 1e9)
-        scene = self.scenario.truth(t) + self._icv_truth(stamp_ns)
+        scene = self._truth(t) + self._icv_truth(stamp_ns)
         seen = sense(self.sensor, scene, noise_key=f"{self.seed}:{self.agent_id}:{k}")
         objs = []
-        for o in seen:
-            lat, lon = self.frame.to_wgs84(o.x, o.y)
-            objs.append(DetectedObject(
-                obj_id=object_id(o.id), cls=o.cls, lat_deg=float(lat), lon_deg=float(lon),
-                heading_deg=yaw_to_heading(o.yaw), speed_mps=float(o.speed), length_m=o.length, width_m=o.width,
-            ))
-        lat0, lon0 = self.frame.to_wgs84(self.spec.x_m, self.spec.y_m)
+        if seen:
+            lats, lons = self.frame.to_wgs84(np.array([o.x for o in seen], dtype=np.float64),
+                                             np.array([o.y for o in seen], dtype=np.float64))
+            for o, lat, lon in zip(seen, lats.tolist(), lons.tolist()):
+                objs.append(DetectedObject(
+                    obj_id=object_id(o.id), cls=o.cls, lat_deg=lat, lon_deg=lon,
+                    heading_deg=yaw_to_heading(o.yaw), speed_mps=float(o.speed), length_m=o.length, width_m=o.width,
+                ))
+        lat0, lon0 = self.sensor_lat_lon
         self.frames += 1
         self.detections += len(objs)
-        msg = ObjectList(objects=objs, sensor_lat_deg=float(lat0), sensor_lon_deg=float(lon0),
+        msg = ObjectList(objects=objs, sensor_lat_deg=lat0, sensor_lon_deg=lon0,
                          range_m=self.spec.range_m, stamp_ns=stamp_ns)
         return [(keys.rsu_objects(self.site, self.agent_id), msg)]
 
