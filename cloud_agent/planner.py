@@ -232,12 +232,19 @@ def successor_table(feasible: np.ndarray, cut_corners: bool = False) -> list[lis
         else:
             ok[:, lo:hi] = tgt & here[:, lo + dc:hi + dc] & ahead[:, lo:hi]
         steps.append((dc, ok.astype(np.int8)))
-    code = (steps[0][1] * 4 + steps[1][1] * 2 + steps[2][1]).tolist()  # bits: left, same, right
-    table = [[tuple(c + dc for dc, bit in ((-1, 4), (0, 2), (1, 1)) if k & bit) for k in range(8)]
-             for c in range(n_cols)]
-    out = [[table[c][k] for c, k in enumerate(row)] for row in code]
+    code = steps[0][1] * 4 + steps[1][1] * 2 + steps[2][1]  # bits: left, same, right
+    pick = _successor_choices(n_cols).__getitem__
+    out = [list(map(pick, row)) for row in (code + np.arange(0, 8 * n_cols, 8)).tolist()]
     out.append([()] * n_cols)
     return out
+
+
+@functools.lru_cache(maxsize=64)
+def _successor_choices(n_cols: int) -> tuple[tuple[int, ...], ...]:
+    """[8 * c + k]: the columns reachable from column c with the bits k (left, same,
+    right) of :func:`successor_table`."""
+    return tuple(tuple(c + dc for dc, bit in ((-1, 4), (0, 2), (1, 1)) if k & bit)
+                 for c in range(n_cols) for k in range(8))
 
 
 def preview_risk(risk: np.ndarray, feasible: np.ndarray, rows: int) -> np.ndarray:
@@ -370,6 +377,13 @@ def _way_points(start_xy: np.ndarray, node_xy: np.ndarray) -> np.ndarray:
     return np.array(kept, dtype=np.float64)
 
 
+def _norms(d: np.ndarray) -> np.ndarray:
+    """(K,) lengths of (K, 2) vectors: ``np.linalg.norm(d, axis=1)`` (the same sum of
+    squares, so the same values), without its overhead."""
+    x, y = d[:, 0], d[:, 1]
+    return np.sqrt(x * x + y * y)
+
+
 def _gaussian(way: np.ndarray, sigma_nodes: float) -> np.ndarray:
     """Gaussian-weighted average over the way points, both ends held fixed; interior
     points that collapse onto a neighbour are dropped (no zero-length chords)."""
@@ -378,7 +392,7 @@ def _gaussian(way: np.ndarray, sigma_nodes: float) -> np.ndarray:
     sm = gaussian_filter1d(way, sigma_nodes, axis=0, mode="nearest")
     sm[0], sm[-1] = way[0], way[-1]
     inner = sm[1:-1]
-    apart = (np.linalg.norm(inner - sm[:-2], axis=1) > 1e-9) & (np.linalg.norm(inner - sm[-1], axis=1) > 1e-9)
+    apart = (_norms(inner - sm[:-2]) > 1e-9) & (_norms(inner - sm[-1]) > 1e-9)
     return np.concatenate([sm[:1], inner[apart], sm[-1:]])
 
 
@@ -389,16 +403,18 @@ def smooth_path(way: np.ndarray, sigma_nodes: float, step_m: float) -> tuple[np.
     if len(way) < 2:
         return way.copy(), np.zeros(len(way))
     sm = _gaussian(way, sigma_nodes)
-    t = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(sm, axis=0), axis=1))])
+    t = np.concatenate([[0.0], np.cumsum(_norms(np.diff(sm, axis=0)))])
     k = min(3, len(sm) - 1)
     spline = make_interp_spline(t, sm, k=k, bc_type="natural" if k == 3 else None)
     s = np.arange(0.0, t[-1], step_m)
     s = np.append(s[t[-1] - s > 1e-6 * step_m], t[-1])
-    pts = spline(s)
+    if k == 3:
+        pts, d1, d2 = spline.values_and_derivatives(s)
+    else:
+        pts, d1 = spline(s), spline(s, nu=1)
+        d2 = spline(s, nu=2) if k > 1 else np.zeros_like(d1)
     pts[0], pts[-1] = way[0], way[-1]
-    d1 = spline(s, nu=1)
-    d2 = spline(s, nu=2) if k > 1 else np.zeros_like(d1)
-    speed = np.maximum(np.linalg.norm(d1, axis=1), 1e-9)
+    speed = np.maximum(_norms(d1), 1e-9)
     curvature = (d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]) / speed**3
     return pts, curvature
 
@@ -420,7 +436,7 @@ def speed_limits(points: np.ndarray, curvature: np.ndarray, point_risk: np.ndarr
     if stops and len(v):
         v[-1] = 0.0
     if len(v) > 1:
-        seg = np.linalg.norm(np.diff(points, axis=0), axis=1).tolist()
+        seg = _norms(np.diff(points, axis=0)).tolist()
         out = v.tolist()
         a2 = 2.0 * cfg.stop_decel_mps2
         for i in range(len(out) - 2, -1, -1):

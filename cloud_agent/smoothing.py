@@ -70,6 +70,23 @@ class _PiecewiseCubic:
             return A * m0 + B * m1
         raise ValueError(f"derivative order {nu} is not supported (0, 1 or 2)")
 
+    def values_and_derivatives(self, s) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(self(s), self(s, nu=1), self(s, nu=2))``, the same values, with the
+        interval of each ``s`` looked up once for all three."""
+        if self.quad is not None or self.m is None:
+            return self(s), self(s, nu=1), self(s, nu=2)
+        s = np.asarray(s, dtype=np.float64)
+        t, y = self.t, self.y
+        j = np.clip(np.searchsorted(t, s, side="right") - 1, 0, len(t) - 2)
+        h = (t[j + 1] - t[j])[..., None]
+        A = (t[j + 1][..., None] - s[..., None]) / h
+        B = 1.0 - A
+        y0, y1 = y[j], y[j + 1]
+        m0, m1 = self.m[j], self.m[j + 1]
+        value = A * y0 + B * y1 + ((A**3 - A) * m0 + (B**3 - B) * m1) * h * h / 6.0
+        d1 = (y1 - y0) / h - (3.0 * A * A - 1.0) * h * m0 / 6.0 + (3.0 * B * B - 1.0) * h * m1 / 6.0
+        return value, d1, A * m0 + B * m1
+
 
 def make_interp_spline(t, y, k: int = 3, bc_type: str | None = None) -> _PiecewiseCubic:
     """The interpolating spline of degree ``k`` through ``(t[i], y[i])`` (``y`` (n, D)),
