@@ -14,6 +14,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from cloud_agent.risk import Hazard
 from common.geo import LocalFrame, heading_to_yaw
 from common.messages import ObjectList, VehicleState
@@ -46,10 +48,13 @@ def predict(x: float, y: float, yaw: float, speed: float, dt_s: float) -> tuple[
 def detections_at(frame: LocalFrame, msg: ObjectList, now_ns: int) -> list[Track]:
     dt = (now_ns - msg.stamp_ns) / 1e9
     out = []
-    for o in msg.objects:
-        x, y = frame.to_local(o.lat_deg, o.lon_deg)
+    if not msg.objects:
+        return out
+    xs, ys = frame.to_local(np.array([o.lat_deg for o in msg.objects], dtype=np.float64),
+                            np.array([o.lon_deg for o in msg.objects], dtype=np.float64))  # one call for all
+    for o, x, y in zip(msg.objects, xs.tolist(), ys.tolist()):
         yaw = heading_to_yaw(o.heading_deg)
-        px, py = predict(float(x), float(y), yaw, o.speed_mps, dt)
+        px, py = predict(x, y, yaw, o.speed_mps, dt)
         out.append(Track(px, py, yaw, o.speed_mps, o.length_m, o.width_m, o.cls, (msg.source,)))
     return out
 

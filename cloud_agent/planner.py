@@ -485,6 +485,14 @@ class ConflictZone:
     s: np.ndarray
     enter: np.ndarray
     exit: np.ndarray
+    _lines: dict = field(default_factory=dict, compare=False, repr=False)  # column -> (route.xy, its Polyline)
+
+    def line(self, route: Route, c: int) -> Polyline:
+        """Column ``c`` of ``route`` as a Polyline, built once per column."""
+        hit = self._lines.get(c)
+        if hit is None or hit[0] is not route.xy:
+            hit = self._lines[c] = (route.xy, Polyline(route.xy[:, c]))
+        return hit[1]
 
     @classmethod
     def of(cls, site: Site, route: Route) -> ConflictZone:
@@ -554,7 +562,7 @@ def keep_clear(lat: Lattice, nodes: list[Node], zone: ConflictZone, cfg: Planner
     r_last = nodes[-1][0]
     reaches = r_last >= lat.last_row
     stops_inside = not reaches and nodes[-1][1] == c and s_col[r_last] > a and s_col[r_last] - L < b
-    front = Polyline(lat.route.xy[:, c]).project(lat.start_xy)[0] + L / 2
+    front = zone.line(lat.route, c).project(lat.start_xy)[0] + L / 2
     v = max(float(speed_mps), 0.0)
     if front <= a + ENTERED_TOL_M and a - front >= v * v / (2 * cfg.stop_decel_mps2) - 0.05:
         give_way = stops_inside
