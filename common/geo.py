@@ -26,10 +26,21 @@ class LocalFrame:
             raise ConfigError(f"site origin ({lat0_deg}, {lon0_deg}) is not a valid WGS84 position")
         self.lat0_deg = float(lat0_deg)
         self.lon0_deg = float(lon0_deg)
-        self._fwd, self._inv = _transformers(self.lat0_deg, self.lon0_deg)
+        self._fwd, self._inv, self._recent = _transformers(self.lat0_deg, self.lon0_deg)
 
     def to_local(self, lat_deg, lon_deg):
-        """(lat, lon) degrees -> (x, y) metres; scalars or arrays."""
+        """(lat, lon) degrees -> (x, y) metres; scalars or arrays. A position given as
+        two floats that this process converted a moment ago (every receiver of one
+        VehicleState does) is answered from memory, the same values."""
+        if type(lat_deg) is float and type(lon_deg) is float and lat_deg and lon_deg:  # (0.0 == -0.0 as keys)
+            key = (lat_deg, lon_deg)
+            hit = self._recent.get(key)
+            if hit is None:
+                hit = self._fwd.transform(lon_deg, lat_deg)
+                if len(self._recent) >= _RECENT_SIZE:
+                    self._recent.pop(next(iter(self._recent), None), None)
+                self._recent[key] = hit
+            return hit
         x, y = self._fwd.transform(lon_deg, lat_deg)
         return x, y
 
@@ -39,17 +50,20 @@ class LocalFrame:
         return lat, lon
 
 
+_RECENT_SIZE = 64
+
+
 @functools.lru_cache(maxsize=16)
-def _transformers(lat0_deg: float, lon0_deg: float) -> tuple[Transformer, Transformer]:
+def _transformers(lat0_deg: float, lon0_deg: float) -> tuple[Transformer, Transformer, dict]:
     """The forward and inverse transformers of the frame at an origin, made once per
     process (each takes tens of ms to build; every agent of a virtual-time run shares
-    them). A pyproj Transformer is safe to share between threads: it keeps a PROJ
-    object per thread."""
+    them), and the recent scalar conversions to the local frame. A pyproj Transformer
+    is safe to share between threads: it keeps a PROJ object per thread."""
     local = CRS.from_proj4(
         f"+proj=tmerc +lat_0={lat0_deg!r} +lon_0={lon0_deg!r} +k=1 +x_0=0 +y_0=0 +ellps=WGS84 +units=m +no_defs"
     )
     return (Transformer.from_crs(CRS.from_epsg(4326), local, always_xy=True),
-            Transformer.from_crs(local, CRS.from_epsg(4326), always_xy=True))
+            Transformer.from_crs(local, CRS.from_epsg(4326), always_xy=True), {})
 
 
 def heading_to_yaw(heading_deg: float) -> float:
