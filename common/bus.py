@@ -208,18 +208,27 @@ class VirtualBus:
         self._serve: list[tuple[str, Handler]] = []
         self._alive: set[str] = set()
         self._watch: list[tuple[str, AliveCallback]] = []
+        self._route: dict[str, list[Callback]] = {}  # key -> its subscribers, in order (until they change)
         self.published = 0
 
     def publish(self, key: str, payload: bytes) -> None:
         self.published += 1
-        for ke, cb in list(self._subs):
-            if _matches(ke, key):
-                cb(key, payload)
+        cbs = self._route.get(key)
+        if cbs is None:
+            cbs = self._route[key] = [cb for ke, cb in self._subs if _matches(ke, key)]
+        for cb in cbs:  # a list of its own: a subscription made or closed meanwhile counts from the next one
+            cb(key, payload)
 
     def subscribe(self, keyexpr: str, callback: Callback) -> Closeable:
         entry = (keyexpr, callback)
         self._subs.append(entry)
-        return _Handle(lambda: self._subs.remove(entry))
+        self._route = {}
+
+        def close():
+            self._subs.remove(entry)
+            self._route = {}
+
+        return _Handle(close)
 
     def serve(self, keyexpr: str, handler: Handler) -> Closeable:
         entry = (keyexpr, handler)
@@ -259,6 +268,7 @@ class VirtualBus:
 
     def close(self) -> None:
         self._subs.clear()
+        self._route = {}
         self._serve.clear()
         self._watch.clear()
 
