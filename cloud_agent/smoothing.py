@@ -11,6 +11,8 @@ host); these take nothing to import.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 
@@ -20,17 +22,25 @@ def gaussian_filter1d(a: np.ndarray, sigma: float, axis: int = 0, mode: str = "n
     the kernel reaches ``truncate`` standard deviations, as scipy's."""
     if mode != "nearest":
         raise ValueError(f"mode {mode!r} is not supported (only 'nearest')")
-    a = np.moveaxis(np.asarray(a, dtype=np.float64), axis, 0)
-    radius = int(truncate * float(sigma) + 0.5)
-    x = np.arange(-radius, radius + 1)
-    w = np.exp(-0.5 / (float(sigma) * float(sigma)) * x**2)
-    w = w / w.sum()
+    a = np.asarray(a, dtype=np.float64)
+    if axis != 0:
+        a = np.moveaxis(a, axis, 0)
+    radius, w = _kernel(float(sigma), float(truncate))
     n = len(a)
     pad = np.concatenate([np.repeat(a[:1], radius, axis=0), a, np.repeat(a[-1:], radius, axis=0)])
     out = pad[radius:radius + n] * w[radius]
     for j in range(radius, 0, -1):  # a symmetric kernel: pairs from the outside in, as scipy sums them
         out += (pad[radius + j:radius + j + n] + pad[radius - j:radius - j + n]) * w[radius + j]
-    return np.moveaxis(out, 0, axis)
+    return out if axis == 0 else np.moveaxis(out, 0, axis)
+
+
+@functools.lru_cache(maxsize=16)
+def _kernel(sigma: float, truncate: float) -> tuple[int, list[float]]:
+    """The radius and weights of the Gaussian kernel (built once per sigma)."""
+    radius = int(truncate * sigma + 0.5)
+    x = np.arange(-radius, radius + 1)
+    w = np.exp(-0.5 / (sigma * sigma) * x**2)
+    return radius, (w / w.sum()).tolist()
 
 
 class _PiecewiseCubic:
