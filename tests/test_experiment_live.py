@@ -60,7 +60,7 @@ def path_use_tick_ms(sc, latency_ms: float) -> float:
     return first + math.ceil((arrives - first) / period) * period
 
 
-def _launch(procs, tmp_path, base, scheme: int, latency_ms: int, speed: float, attempt: int) -> tuple[dict, float]:
+def _launch(procs, tmp_path, base, scheme: int, latency_ms: int, speed: float, attempt: int) -> tuple[dict, str, float]:
     """One live run: the vehicle's summary and how far it strayed from virtual time's timing [ms]:
     the latest any agent's tick ran, or how much later than the tick virtual time uses them
     one path in ten reached the vehicle, whichever is more."""
@@ -83,24 +83,28 @@ def _launch(procs, tmp_path, base, scheme: int, latency_ms: int, speed: float, a
     if timing.get("n"):  # a cloud scheme: its paths must land before the tick that uses them
         use_at = path_use_tick_ms(parse_scenario(E.point_table(base, scheme, speed)), latency_ms)
         late["paths (e2e p90 past the tick that uses them)"] = timing["e2e_p90_ms"] - use_at
-    return veh, max(late.values())
+    worst = max(late, key=late.get)
+    return veh, worst, late[worst]
 
 
 def _live_outcome(procs, tmp_path, base, scheme: int, latency_ms: int, speed: float, collides: bool) -> dict:
-    """The live run at ``speed``. A run that ends otherwise than ``collides`` while some
+    """The live run at ``speed``. A run that ends otherwise than ``collides`` (with the
+    pedestrian, as virtual time's run does) while some
     tick ran more than STALL_MS late, or while one path in ten reached the vehicle after
     the tick virtual time uses it on, is run again (up to ATTEMPTS in all): the host
     stalled, so it was not the real-time system virtual time models. A run that
     disagrees with its timing within the model is the answer at once."""
     for attempt in range(ATTEMPTS):
-        veh, late_ms = _launch(procs, tmp_path, base, scheme, latency_ms, speed, attempt)
-        if veh["collided"] is collides or late_ms <= STALL_MS:
+        veh, worst, late_ms = _launch(procs, tmp_path, base, scheme, latency_ms, speed, attempt)
+        agrees = veh["collided"] is collides and (not collides or E.PEDESTRIAN_ID in veh["collisions"])
+        if agrees or late_ms <= STALL_MS:
             return veh
         # never silent: the rerun and why are in the test report's warnings summary
+        ended = f"with a collision {veh['collisions']}" if veh["collided"] else "without a collision"
         warnings.warn(f"scheme {scheme}, {latency_ms} ms, {speed:.2f} m/s: live run {attempt + 1} of {ATTEMPTS} "
-                      f"ended {'with' if veh['collided'] else 'without'} a collision while its timing strayed "
-                      f"{late_ms:.1f} ms from virtual time's (a late tick or late paths, over {STALL_MS:g} ms: "
-                      f"a stalled host)"
+                      f"ended {ended} "
+                      f"while its timing strayed {late_ms:.1f} ms from virtual time's ({worst}; over "
+                      f"{STALL_MS:g} ms: a stalled host)"
                       + ("; running it again" if attempt + 1 < ATTEMPTS else "; no attempts left"), LiveRerun,
                       stacklevel=2)
     return veh
