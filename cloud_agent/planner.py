@@ -439,10 +439,12 @@ def speed_limits(points: np.ndarray, curvature: np.ndarray, point_risk: np.ndarr
         seg = _norms(np.diff(points, axis=0)).tolist()
         out = v.tolist()
         a2 = 2.0 * cfg.stop_decel_mps2
+        sqrt, nxt = math.sqrt, out[-1]  # nxt: out[i + 1]
         for i in range(len(out) - 2, -1, -1):
-            reach = math.sqrt(out[i + 1] * out[i + 1] + a2 * seg[i])
-            if reach < out[i]:
-                out[i] = reach
+            reach = sqrt(nxt * nxt + a2 * seg[i])
+            nxt = out[i]
+            if reach < nxt:
+                out[i] = nxt = reach
         v = np.array(out)
     return np.maximum(v, 0.0)
 

@@ -285,8 +285,9 @@ def _segment_pairs(index: AnchorIndex, x0, y0, dx, dy, radius: float):
     x1, y1 = x0 + dx, y0 + dy
 
     def cells(lo, hi, o, n):
-        a = np.clip(np.floor((lo - radius - o) / h), -1, n).astype(np.int64)
-        b = np.clip(np.floor((hi + radius - o) / h), -1, n).astype(np.int64)
+        # np.clip's bounds, without its overhead (a -0.0 floor becomes cell 0 either way)
+        a = np.minimum(np.maximum(np.floor((lo - radius - o) / h), -1), n).astype(np.int64)
+        b = np.minimum(np.maximum(np.floor((hi + radius - o) / h), -1), n).astype(np.int64)
         return np.maximum(a, 0), np.minimum(b, n - 1)
 
     ix0, ix1 = cells(np.minimum(x0, x1), np.maximum(x0, x1), ox, index.nx)

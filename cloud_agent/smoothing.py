@@ -87,7 +87,7 @@ class _PiecewiseCubic:
             return self(s), self(s, nu=1), self(s, nu=2)
         s = np.asarray(s, dtype=np.float64)
         t, y = self.t, self.y
-        j = np.clip(np.searchsorted(t, s, side="right") - 1, 0, len(t) - 2)
+        j = np.minimum(np.maximum(np.searchsorted(t, s, side="right") - 1, 0), len(t) - 2)  # as np.clip
         h = (t[j + 1] - t[j])[..., None]
         A = (t[j + 1][..., None] - s[..., None]) / h
         B = 1.0 - A
