@@ -222,19 +222,16 @@ def successor_table(feasible: np.ndarray, cut_corners: bool = False) -> list[lis
     f = np.asarray(feasible, dtype=bool)
     n_cols = f.shape[1]
     here, ahead = f[:-1], f[1:]
-    steps = []  # (dc, (R-1, C) mask of "(r, c) -> (r + 1, c + dc) allowed")
-    for dc in (-1, 0, 1):
-        ok = np.zeros_like(here)
-        lo, hi = max(0, -dc), n_cols - max(0, dc)  # columns c with c + dc inside
-        tgt = ahead[:, lo + dc:hi + dc]
-        if dc == 0 or cut_corners:
-            ok[:, lo:hi] = tgt
-        else:
-            ok[:, lo:hi] = tgt & here[:, lo + dc:hi + dc] & ahead[:, lo:hi]
-        steps.append((dc, ok.astype(np.int8)))
-    code = steps[0][1] * 4 + steps[1][1] * 2 + steps[2][1]  # bits: left, same, right
-    pick = _successor_choices(n_cols).__getitem__
-    out = [list(map(pick, row)) for row in (code + np.arange(0, 8 * n_cols, 8)).tolist()]
+    code = ahead.astype(np.intp) * 2  # bits of (r, c): 4 to c - 1, 2 to c, 1 to c + 1 in row r + 1
+    if cut_corners:
+        code[:, 1:] += ahead[:, :-1] * 4
+        code[:, :-1] += ahead[:, 1:]
+    else:  # a lateral step also needs (r, c') and (r + 1, c) feasible
+        code[:, 1:] += (ahead[:, :-1] & here[:, :-1] & ahead[:, 1:]) * 4
+        code[:, :-1] += ahead[:, 1:] & here[:, 1:] & ahead[:, :-1]
+    code += np.arange(0, 8 * n_cols, 8)
+    picks = list(map(_successor_choices(n_cols).__getitem__, code.ravel().tolist()))
+    out = [picks[k:k + n_cols] for k in range(0, len(picks), n_cols)]
     out.append([()] * n_cols)
     return out
 
