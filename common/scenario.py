@@ -10,9 +10,11 @@ built-in ones and README "Scenario format" for every key.
 
 from __future__ import annotations
 
+import bisect
 import math
 import tomllib
 from dataclasses import dataclass, field
+from functools import cached_property
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -67,13 +69,24 @@ class SpeedProfile:
     def speed(self, t: float) -> float:
         return float(np.interp(t, self.t, self.v))
 
+    @cached_property
+    def _table(self) -> tuple[list, list, list]:
+        """The knots from 0 on, the speed at each and the distance up to each: the trapezoids
+        summed one after another from 0, as ``distance`` sums them, so the same floats."""
+        ts = [0.0] + [x for x in self.t if x > 0.0]
+        vs = [self.speed(x) for x in ts]
+        cum = [0]
+        for i in range(len(ts) - 1):
+            cum.append(cum[-1] + (ts[i + 1] - ts[i]) * (vs[i] + vs[i + 1]) / 2)
+        return ts, vs, cum
+
     def distance(self, t: float) -> float:
         """Distance travelled from 0 to t [m] (exact integral of the profile)."""
         if t <= 0:
             return 0.0
-        ts = [0.0] + [x for x in self.t if 0.0 < x < t] + [t]
-        vs = [self.speed(x) for x in ts]
-        return float(sum((ts[i + 1] - ts[i]) * (vs[i] + vs[i + 1]) / 2 for i in range(len(ts) - 1)))
+        ts, vs, cum = self._table
+        k = bisect.bisect_left(ts, t, 1) - 1  # the last knot before t (the times increase)
+        return float(cum[k] + (t - ts[k]) * (vs[k] + self.speed(t)) / 2)
 
 
 @dataclass(frozen=True)
@@ -87,7 +100,20 @@ class ActorSpec:
     profile: SpeedProfile
     fixed_yaw: float | None = None  # for a single-point path
 
+    @cached_property
+    def _last(self) -> dict:
+        # state_at(): the last instant asked for and its state (a pure function of t; the
+        # vehicle, the referee and the roadside units ask for the same instants in turn)
+        return {}
+
     def state_at(self, t: float) -> ActorState:
+        if self._last.get("t") == t:
+            return self._last["state"]
+        state = self._state_at(t)
+        self._last.update(t=t, state=state)
+        return state
+
+    def _state_at(self, t: float) -> ActorState:
         s = self.start_s_m + self.profile.distance(t)
         p = self.path.point_at(s)
         moving = s < self.path.length - 1e-9
