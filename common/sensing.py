@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 import random
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -74,7 +74,8 @@ def occluded_all(sensor: SensorSpec, scene: list[ActorState], targets: list[int]
     d3 = vx * (ay - ey) - vy * (ax - ex)  # each edge's ends against each sight line
     d4 = vx * (by - ey) - vy * (bx - ex)
     hit = ((d1 * d2 < 0) & (d3 * d4 < 0)).reshape(len(idx), 5, n, 4)
-    other = np.array([[scene[i].id != o.id for o in scene] for i in idx])  # (T, N): an object never blocks itself
+    ids = np.array([o.id for o in scene], dtype=object)
+    other = ids[idx, None] != ids[None, :]  # (T, N): an object never blocks itself
     blocked = (hit.any(axis=3) & other[:, None, :]).any(axis=2)  # (T, 5)
     return blocked.all(axis=1)
 
@@ -89,6 +90,7 @@ def sense(sensor: SensorSpec, objects: list[ActorState], rng: random.Random | No
     object's noise in a sample depends on nothing else in view and on no earlier sample
     (a unit that started late, or was restarted, reports the same sample alike)."""
     rng = rng or random.Random(0)
+    keyed = random.Random(0)  # with noise_key, re-seeded for each object: the same draws as a new generator
     scene = [o for o in objects if o.id != exclude]
     out = []
     in_view = [i for i, o in enumerate(scene) if in_fov(sensor, o.x, o.y)]
@@ -97,10 +99,12 @@ def sense(sensor: SensorSpec, objects: list[ActorState], rng: random.Random | No
             continue
         o = scene[i]
         if noise_key is not None and (sensor.miss_prob > 0 or sensor.noise_sd_m > 0):
-            rng = random.Random(f"{noise_key}:{o.id}")
+            keyed.seed(f"{noise_key}:{o.id}")
+            rng = keyed
         if sensor.miss_prob > 0 and rng.random() < sensor.miss_prob:
             continue
         if sensor.noise_sd_m > 0:
-            o = replace(o, x=o.x + rng.gauss(0.0, sensor.noise_sd_m), y=o.y + rng.gauss(0.0, sensor.noise_sd_m))
+            x = o.x + rng.gauss(0.0, sensor.noise_sd_m)
+            o = ActorState(o.id, o.cls, x, o.y + rng.gauss(0.0, sensor.noise_sd_m), o.yaw, o.speed, o.length, o.width)
         out.append(o)
     return out
