@@ -148,6 +148,9 @@ class AgentRunner:
         self.rate = (RateLimiter(self.limits.rate_hz, self.limits.rate_burst, self.limits.max_publishers)
                      if self.limits.rate_hz > 0 else None)
         self.queryables = queryables or {}
+        # the core's optional event hooks, looked up once rather than on every step (a core has them or not)
+        self._wants_tick = getattr(core, "wants_tick", None)
+        self._event_driven = bool(self._wants_tick) and getattr(core, "event_driven", False)
         # False: the caller holds the agent's liveliness token already (an agent that declared it
         # when it was ready, before it knew t0 and built this runner)
         self.declare_alive = declare_alive
@@ -249,7 +252,7 @@ class AgentRunner:
             self._next_health_ns = now + HEALTH_PERIOD_NS
         event = False
         if now < self._next_tick_ns:
-            wants = getattr(self.core, "wants_tick", None)  # optional: an event-driven core
+            wants = self._wants_tick  # optional: an event-driven core
             event = bool(wants and wants(now))
         if now >= self._next_tick_ns or event:
             start = getattr(self.core, "t0_ns", None)
@@ -262,7 +265,7 @@ class AgentRunner:
             for key, msg in out:
                 self.publish(key, msg, now)
             self.tick_ms.append((self.clock.now_ns() - t0) / 1e6)
-            if getattr(self.core, "wants_tick", None) and getattr(self.core, "event_driven", False):
+            if self._event_driven:
                 # event-driven: the clock is only the fallback, later than the next event is due
                 self._next_tick_ns = now + int(1.5 * self.core.tick_period_ns)
             else:  # keep the schedule, but never try to catch up more than one period
