@@ -62,22 +62,22 @@ def occluded_all(sensor: SensorSpec, scene: list[ActorState], targets: list[int]
     c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
     lx, ly = (length / 2.0)[:, None] * _ALONG, (width / 2.0)[:, None] * _ACROSS
     ax, ay = lx * c - ly * s + x[:, None], lx * s + ly * c + y[:, None]  # (N, 4) footprints, as box_corners
-    bx, by = ax[:, _NEXT], ay[:, _NEXT]  # their edges run a -> b
     px = np.concatenate([x[idx, None], ax[idx]], axis=1).reshape(-1, 1)  # (T * 5, 1) sight-line ends:
     py = np.concatenate([y[idx, None], ay[idx]], axis=1).reshape(-1, 1)  # each target's centre and corners
-    ax, ay, bx, by = ax.reshape(-1), ay.reshape(-1), bx.reshape(-1), by.reshape(-1)  # (N * 4,) edges
+    nxt = (4 * np.arange(n)[:, None] + _NEXT).reshape(-1)  # each edge's end is the next edge's start
+    ax, ay = ax.reshape(-1), ay.reshape(-1)  # (N * 4,) edges, each running a -> b
+    bx, by = ax[nxt], ay[nxt]
     ex, ey = sensor.x, sensor.y
     ux, uy = bx - ax, by - ay
     d1 = ux * (ey - ay) - uy * (ex - ax)  # the eye against each edge
     d2 = ux * (py - ay) - uy * (px - ax)  # each sight-line end against each edge
     vx, vy = px - ex, py - ey
-    d3 = vx * (ay - ey) - vy * (ax - ex)  # each edge's ends against each sight line
-    d4 = vx * (by - ey) - vy * (bx - ex)
+    d3 = vx * (ay - ey) - vy * (ax - ex)  # each edge's ends against each sight line: a here,
+    d4 = d3[:, nxt]  # and b, the same floats as vx * (by - ey) - vy * (bx - ex)
     hit = ((d1 * d2 < 0) & (d3 * d4 < 0)).reshape(len(idx), 5, n, 4)
     ids = np.array([o.id for o in scene], dtype=object)
-    other = ids[idx, None] != ids[None, :]  # (T, N): an object never blocks itself
-    blocked = (hit.any(axis=3) & other[:, None, :]).any(axis=2)  # (T, 5)
-    return blocked.all(axis=1)
+    hit &= (ids[idx, None] != ids[None, :])[:, None, :, None]  # an object never blocks itself
+    return hit.reshape(len(idx), 5, -1).any(axis=2).all(axis=1)
 
 
 def sense(sensor: SensorSpec, objects: list[ActorState], rng: random.Random | None = None,
