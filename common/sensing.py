@@ -90,7 +90,8 @@ def sense(sensor: SensorSpec, objects: list[ActorState], rng: random.Random | No
     object's noise in a sample depends on nothing else in view and on no earlier sample
     (a unit that started late, or was restarted, reports the same sample alike)."""
     rng = rng or random.Random(0)
-    keyed = random.Random(0)  # with noise_key, re-seeded for each object: the same draws as a new generator
+    # with noise_key: one generator re-seeded for each object, the same draws as a new one each
+    keyed = random.Random(0) if noise_key is not None else None
     scene = [o for o in objects if o.id != exclude]
     out = []
     in_view = [i for i, o in enumerate(scene) if in_fov(sensor, o.x, o.y)]
