@@ -106,3 +106,26 @@ def test_report_shows_cpu_and_start_up_per_agent():
     row = next(line for line in text.splitlines() if line.startswith("rsu/rsu-1"))
     assert row.split()[1:7] == ["20", "40", "0", "1.7", "1.50,0.75", "-9,0"], row
     assert "every agent ready 1.51s after they were started (slowest rsu/rsu-1 1.50s); t0 handed out at 1.51s" in text
+
+
+def test_launch_compiles_the_agents_modules_for_their_start(tmp_path, monkeypatch):
+    """warm_bytecode leaves an up-to-date bytecode file beside every agent module, so an agent
+    started where imports write no bytecode does not compile its modules itself."""
+    import importlib.util
+    from pathlib import Path
+
+    import vrc.launch as launch
+
+    root = tmp_path / "tree"
+    (root / "vrc").mkdir(parents=True)
+    (root / "vrc" / "launch.py").write_text("")
+    for pkg in launch.AGENT_PACKAGES:
+        (root / pkg).mkdir(exist_ok=True)
+        (root / pkg / "mod.py").write_text("X = 1\n")
+    monkeypatch.setattr(launch, "__file__", str(root / "vrc" / "launch.py"))
+    launch.warm_bytecode()
+    for pkg in launch.AGENT_PACKAGES:
+        src = root / pkg / "mod.py"
+        pyc = Path(importlib.util.cache_from_source(str(src)))
+        assert pyc.exists(), pkg
+        assert pyc.stat().st_mtime >= src.stat().st_mtime

@@ -157,6 +157,25 @@ def parse_fault(text: str) -> Fault:
     return Fault(m.group(1), m.group(2), at, text)
 
 
+AGENT_PACKAGES = ("common", "roadside_agent", "cloud_agent", "vehicle_agent", "vrc")
+
+
+def warm_bytecode() -> None:
+    """Compile the project's modules once, before the agents start. Where bytecode is
+    not written on import (PYTHONDONTWRITEBYTECODE, a read-only cache), every agent
+    would compile every module it imports at each start: about 0.1 s of each start
+    on a fast host, several times that on a slow one. Best effort: a source tree that
+    cannot be written to is left as it is."""
+    import compileall
+
+    root = Path(__file__).resolve().parent.parent
+    for pkg in AGENT_PACKAGES:
+        try:
+            compileall.compile_dir(root / pkg, quiet=2)
+        except OSError:
+            pass
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -352,6 +371,7 @@ class Launch:
         (self.out / "config.json").write_text(json.dumps({k: str(v) for k, v in config.items()}, indent=2))
         handlers = {s: signal.signal(s, lambda *_: self.stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
         t_start = time.monotonic()
+        warm_bytecode()
         try:
             if self.secure:
                 self._make_profile()
