@@ -93,12 +93,16 @@ def _live_outcome(procs, tmp_path, base, scheme: int, latency_ms: int, speed: fl
     tick ran more than STALL_MS late, or while one path in ten reached the vehicle after
     the tick virtual time uses it on, is run again (up to ATTEMPTS in all): the host
     stalled, so it was not the real-time system virtual time models. A run that
-    disagrees with its timing within the model is the answer at once."""
+    disagrees with its timing within the model is the answer at once. When every
+    attempt strayed, the test is skipped with their figures: that host could not run
+    the system virtual time models, so the two cannot be compared there."""
+    strayed = []
     for attempt in range(ATTEMPTS):
         veh, worst, late_ms = _launch(procs, tmp_path, base, scheme, latency_ms, speed, attempt)
         agrees = veh["collided"] is collides and (not collides or E.PEDESTRIAN_ID in veh["collisions"])
         if agrees or late_ms <= STALL_MS:
             return veh
+        strayed.append(f"{late_ms:.0f} ms ({worst})")
         # never silent: the rerun and why are in the test report's warnings summary
         ended = f"with a collision {veh['collisions']}" if veh["collided"] else "without a collision"
         warnings.warn(f"scheme {scheme}, {latency_ms} ms, {speed:.2f} m/s: live run {attempt + 1} of {ATTEMPTS} "
@@ -107,7 +111,11 @@ def _live_outcome(procs, tmp_path, base, scheme: int, latency_ms: int, speed: fl
                       f"{STALL_MS:g} ms: a stalled host)"
                       + ("; running it again" if attempt + 1 < ATTEMPTS else "; no attempts left"), LiveRerun,
                       stacklevel=2)
-    return veh
+    # every attempt ran off virtual time's timing: this host could not run the real-time system
+    # here (a saturated or stalled host), so live and virtual time cannot be compared on it; said
+    # in the report as a skip with the figures, never as a pass
+    pytest.skip(f"scheme {scheme}, {latency_ms} ms, {speed:.2f} m/s: all {ATTEMPTS} live runs strayed from "
+                f"virtual time's timing by more than {STALL_MS:g} ms: {', '.join(strayed)}")
 
 
 @pytest.mark.parametrize("scheme, latency_ms", POINTS)
