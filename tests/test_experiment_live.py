@@ -32,6 +32,9 @@ MARGIN_MPS = 0.5
 # cloud's cycle 20 ms after the roadside instants, latencies in multiples of 50 ms)
 STALL_MS = 15.0
 ATTEMPTS = 3
+# a run this far off virtual time's timing was not stalled for a moment (whole-host stalls of
+# 80-160 ms were measured) but ran on a saturated host: running it again would end the same way
+SATURATED_MS = 300.0
 # (scheme, vehicle-cloud latency [ms]): onboard only, and each cloud scheme 50 ms late each way.
 # Safety is not monotone in speed near the maximum (the README's "Network effects"): at several
 # other points (scheme 2 at 0 and 100 ms, scheme 3 at 0, 100, 200 and 300 ms) virtual time itself
@@ -94,8 +97,9 @@ def _live_outcome(procs, tmp_path, base, scheme: int, latency_ms: int, speed: fl
     the tick virtual time uses it on, is run again (up to ATTEMPTS in all): the host
     stalled, so it was not the real-time system virtual time models. A run that
     disagrees with its timing within the model is the answer at once. When every
-    attempt strayed, the test is skipped with their figures: that host could not run
-    the system virtual time models, so the two cannot be compared there."""
+    attempt strayed, or one strayed more than SATURATED_MS, the test is skipped with
+    the figures: that host could not run the system virtual time models, so the two
+    cannot be compared there."""
     strayed = []
     for attempt in range(ATTEMPTS):
         veh, worst, late_ms = _launch(procs, tmp_path, base, scheme, latency_ms, speed, attempt)
@@ -109,13 +113,16 @@ def _live_outcome(procs, tmp_path, base, scheme: int, latency_ms: int, speed: fl
                       f"ended {ended} "
                       f"while its timing strayed {late_ms:.1f} ms from virtual time's ({worst}; over "
                       f"{STALL_MS:g} ms: a stalled host)"
-                      + ("; running it again" if attempt + 1 < ATTEMPTS else "; no attempts left"), LiveRerun,
-                      stacklevel=2)
+                      + ("; running it again" if attempt + 1 < ATTEMPTS and late_ms <= SATURATED_MS
+                         else "; no more attempts"), LiveRerun, stacklevel=2)
+        if late_ms > SATURATED_MS:
+            break
     # every attempt ran off virtual time's timing: this host could not run the real-time system
     # here (a saturated or stalled host), so live and virtual time cannot be compared on it; said
     # in the report as a skip with the figures, never as a pass
-    pytest.skip(f"scheme {scheme}, {latency_ms} ms, {speed:.2f} m/s: all {ATTEMPTS} live runs strayed from "
-                f"virtual time's timing by more than {STALL_MS:g} ms: {', '.join(strayed)}")
+    pytest.skip(f"scheme {scheme}, {latency_ms} ms, {speed:.2f} m/s: {len(strayed)} live run(s) strayed from "
+                f"virtual time's timing by more than {STALL_MS:g} ms ({', '.join(strayed)}): a host that cannot "
+                "run the real-time system")
 
 
 @pytest.mark.parametrize("scheme, latency_ms", POINTS)
