@@ -28,7 +28,6 @@ import json
 import os
 import platform
 import statistics
-import subprocess
 import sys
 import time
 from collections import defaultdict
@@ -37,6 +36,7 @@ from pathlib import Path
 
 from common.agentmain import ArgParser, guard
 from common.errors import ConfigError
+from vrc.bench_startup import loop_cpu_seconds
 
 REF_LOOP_S = 1.06  # the 3-million-addition loop on the machine class the budgets are for
 BUDGET_VEH_TICK_MS = 2.0
@@ -72,23 +72,6 @@ def timed_cores(samples: dict[str, list[float]]):
     finally:
         for cls, name, fn in originals:
             setattr(cls, name, fn)
-
-
-_LOOP = """import time
-t, c = time.perf_counter(), time.process_time()
-s = 0
-for i in range(3_000_000):
-    s += i
-print(time.perf_counter() - t, time.process_time() - c)
-"""
-
-
-def loop_seconds() -> tuple[float, float]:
-    """Wall and CPU seconds of a CPython loop of 3 million additions at a script's top
-    level, in a fresh interpreter (as ``vrc bench startup`` measures it)."""
-    res = subprocess.run([sys.executable, "-c", _LOOP], capture_output=True, text=True, timeout=120, check=True)
-    wall, cpu = res.stdout.split()
-    return float(wall), float(cpu)
 
 
 def pct(xs: list[float], q: float) -> float:
@@ -129,9 +112,9 @@ def main(argv: list[str] | None = None) -> int:
             raise ConfigError("--runs must be >= 1")
         sc = load_scenario(args.scenario)
         links = resolve_links(sc.links, args.latency, 0.0, [], [])
-        before = loop_seconds()
+        before = loop_cpu_seconds()
         runs = [one_run(sc, links, args.seed) for _ in range(args.runs)]
-        after = loop_seconds()
+        after = loop_cpu_seconds()
         loop_s, loop_cpu_s = (before[0] + after[0]) / 2, (before[1] + after[1]) / 2
         scale = loop_s / REF_LOOP_S
         wall = statistics.median(r["wall_s"] for r in runs)

@@ -67,19 +67,26 @@ print(json.dumps({"first_ns": first, "imports_ns": imported - first, "rc": rc, *
 
 
 _LOOP = """import time
-t = time.perf_counter()
+t, c = time.perf_counter(), time.process_time()
 s = 0
 for i in range(3_000_000):
     s += i
-print(time.perf_counter() - t)
+print(time.perf_counter() - t, time.process_time() - c)
 """
 
 
-def loop_seconds() -> float:
-    """Seconds of a CPython loop of 3 million additions at a script's top level, in a fresh
-    interpreter (the machine's speed for Python; 0.2 s on a fast machine, 1 s on a slow one)."""
+def loop_cpu_seconds() -> tuple[float, float]:
+    """Wall and CPU seconds of a CPython loop of 3 million additions at a script's top
+    level, in a fresh interpreter: the machine's speed for Python (0.2 s on a fast
+    machine, 1 s on a slow one). Every benchmark that states the speed uses this."""
     res = subprocess.run([sys.executable, "-c", _LOOP], capture_output=True, text=True, timeout=120, check=True)
-    return float(res.stdout.strip())
+    wall, cpu = res.stdout.split()
+    return float(wall), float(cpu)
+
+
+def loop_seconds() -> float:
+    """Wall seconds of :func:`loop_cpu_seconds`'s loop."""
+    return loop_cpu_seconds()[0]
 
 
 def agent_args(role: str, scenario: str) -> list[str]:
