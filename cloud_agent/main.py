@@ -7,7 +7,7 @@ import sys
 
 from cloud_agent.core import CloudConfig, CloudCore
 from common import keys
-from common.agentmain import agent_parser, guard, run_agent
+from runtime.agentmain import agent_parser, guard, run_agent
 
 
 def main(argv: list[str] | None = None) -> int:

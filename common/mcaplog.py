@@ -213,7 +213,7 @@ class McapLog:
     Bounded loss on a crash: with ``flush_period_s`` (default 1 s) the chunk in
     progress is closed and handed to the OS at the first write (or
     :meth:`maybe_flush` call) at least that long after the previous flush, so a
-    SIGKILLed writer loses at most the last period; :mod:`vrc.recover` rescues
+    SIGKILLed writer loses at most the last period; :mod:`vrc.tools.recover` rescues
     the rest. ``None`` flushes only when a chunk is full. ``clock_ns`` is the
     monotonic clock the period is measured on (a parameter for tests).
     """

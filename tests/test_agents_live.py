@@ -18,8 +18,8 @@ import pytest
 from mcap.reader import make_reader
 
 from common import keys
-from common.agentmain import decode_t0
-from common.bus import ZenohBus
+from runtime.agentmain import decode_t0
+from runtime.bus import ZenohBus
 from common.mcaplog import read_metadata, topic_counts
 from common.messages import Health, ObjectList, VehicleState, decode
 from tests.conftest import REPO, free_port, wait_for

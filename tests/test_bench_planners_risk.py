@@ -6,7 +6,8 @@ from __future__ import annotations
 
 import json
 
-from vrc import bench_planners, bench_risk
+from vrc.bench import planners as bench_planners
+from vrc.bench import risk as bench_risk
 
 PLANNERS = ("riskocc", "riskocc-paper", "riskocc-global", "astar", "dijkstra", "arastar", "lpastar")
 PLANNER_FIELDS = ("path_length_m_mean", "risk_sum_mean", "risk_max_max", "clearance_m_min", "success_rate",

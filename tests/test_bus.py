@@ -7,7 +7,7 @@ import threading
 
 import pytest
 
-from common.bus import VirtualBus, ZenohBus
+from runtime.bus import VirtualBus, ZenohBus
 from tests.conftest import free_port, wait_for
 
 

@@ -254,10 +254,10 @@ def test_decoder_fuzz(name):
 # --------------------------------------------------------------------------- callback paths
 from cloud_agent.core import CloudCore  # noqa: E402
 from common import keys  # noqa: E402
-from common.bus import VirtualBus  # noqa: E402
+from runtime.bus import VirtualBus  # noqa: E402
 from common.clock import VirtualClock  # noqa: E402
 from common.messages import _fields  # noqa: E402
-from common.runner import AgentRunner  # noqa: E402
+from runtime.runner import AgentRunner  # noqa: E402
 from common.scenario import load_scenario  # noqa: E402
 from roadside_agent.core import RoadsideCore  # noqa: E402
 from vehicle_agent.core import VehicleCore  # noqa: E402
@@ -392,7 +392,7 @@ def test_callback_paths_survive_anything(core_name):
 
 
 def test_recorder_callback_takes_anything():
-    from vrc.record import Recorder
+    from vrc.tools.record import Recorder
 
     class NullLog:
         counts: dict = {}

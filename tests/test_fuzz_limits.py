@@ -10,14 +10,14 @@ import pytest
 from cloud_agent.core import DEFAULT_LIMITS, CloudConfig, CloudCore
 from cloud_agent.plausibility import PlausibilityConfig
 from common import keys
-from common.bus import VirtualBus
+from runtime.bus import VirtualBus
 from common.clock import VirtualClock
 from common.errors import ConfigError
 from common.geo import LocalFrame
 from common.limits import Limits, RateLimiter
 from common.link import LinkSpec, LinkTable
 from common.messages import DetectedObject, Health, ObjectList, VehicleState, decode
-from common.runner import AgentRunner
+from runtime.runner import AgentRunner
 from common.scenario import load_scenario
 
 SC = load_scenario("occluded-pedestrian")

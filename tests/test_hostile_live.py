@@ -17,7 +17,7 @@ import pytest
 import zenoh
 
 from common import keys
-from common.bus import ZenohBus, client_config
+from runtime.bus import ZenohBus, client_config
 from common.geo import LocalFrame
 from common.messages import DetectedObject, Health, ObjectList, VehicleState, decode
 from common.scenario import load_scenario

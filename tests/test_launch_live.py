@@ -161,8 +161,8 @@ def test_agent_waits_at_the_barrier_and_stops_cleanly_without_t0(procs, router, 
     """An agent started with --await-t0 declares its token and waits; a SIGTERM then ends it
     with exit 0 and a summary that says it never ran. Answered, it runs on the t0 it got."""
     from common import keys
-    from common.agentmain import encode_t0
-    from common.bus import ZenohBus
+    from runtime.agentmain import encode_t0
+    from runtime.bus import ZenohBus
     from tests.conftest import wait_for
 
     seen: dict = {}

@@ -21,7 +21,7 @@ import pytest
 from mcap.reader import make_reader
 
 from cloud_agent.core import CloudConfig, CloudCore
-from common.bus import VirtualBus
+from runtime.bus import VirtualBus
 from common.errors import ConfigError
 from common.mcaplog import (
     McapLog,
@@ -34,11 +34,11 @@ from common.mcaplog import (
     topic_counts,
 )
 from common.messages import VehicleState, decode
-from vrc import info as info_mod
-from vrc import recover as recover_mod
-from vrc import replay as replay_mod
-from vrc import verify as verify_mod
-from vrc.record import Recorder, versions
+from vrc.tools import info as info_mod
+from vrc.tools import recover as recover_mod
+from vrc.tools import replay as replay_mod
+from vrc.tools import verify as verify_mod
+from vrc.tools.record import Recorder, versions
 
 DATA = Path(__file__).parent / "data"
 TRAFFIC = DATA / "golden-traffic.mcap"
@@ -405,9 +405,9 @@ def test_verify_rejects_other_logs(tmp_path):
 def test_io_log_hook_records_what_the_core_saw(tmp_path):
     """A virtual-time cloud with the I/O hook verifies against itself (and shows the log's shape)."""
     from common.clock import VirtualClock
-    from common.iolog import IoLog
+    from runtime.iolog import IoLog
     from common.link import LinkTable
-    from common.runner import AgentRunner, Simulator
+    from runtime.runner import AgentRunner, Simulator
     from common.scenario import load_scenario
     from roadside_agent.core import RoadsideCore
 
@@ -432,7 +432,7 @@ def test_io_log_hook_records_what_the_core_saw(tmp_path):
 
 
 def test_io_log_never_overwrites_an_earlier_instance(tmp_path):
-    from common.iolog import IoLog
+    from runtime.iolog import IoLog
 
     paths = []
     for _ in range(3):

@@ -13,8 +13,8 @@ from mcap.reader import make_reader
 from common.geo import LocalFrame
 from common.mcaplog import read_messages
 from common.messages import ObjectList, RiskMap, VehicleState, decode
-from vrc import export as export_mod
-from vrc import render as render_mod
+from vrc.tools import export as export_mod
+from vrc.tools import render as render_mod
 
 TRAFFIC = Path(__file__).parent / "data" / "golden-traffic.mcap"
 

@@ -9,12 +9,13 @@ import logging
 import msgpack
 import pytest
 
-from common import keys, runner as runner_mod
-from common.bus import VirtualBus
+from common import keys
+from runtime import runner as runner_mod
+from runtime.bus import VirtualBus
 from common.clock import VirtualClock
 from common.limits import Limits, LogLimiter
 from common.messages import DetectedObject, ObjectList
-from common.runner import AgentRunner
+from runtime.runner import AgentRunner
 
 SITE = "s1"
 MS = 1_000_000

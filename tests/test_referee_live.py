@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from common.bus import ZenohBus
+from runtime.bus import ZenohBus
 from tests.conftest import wait_for
 
 pytestmark = pytest.mark.live

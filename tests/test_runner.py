@@ -1,4 +1,4 @@
-"""common/runner.py in virtual time: AgentRunner and Simulator on a VirtualBus and a
+"""runtime/runner.py in virtual time: AgentRunner and Simulator on a VirtualBus and a
 VirtualClock, with small fake cores.
 
 Fake cores publish VehicleState on ``vrc/s1/veh/<id>/state`` (sender role ``veh``)
@@ -11,11 +11,11 @@ from __future__ import annotations
 import msgpack
 
 from common import keys
-from common.bus import VirtualBus
+from runtime.bus import VirtualBus
 from common.clock import VirtualClock
 from common.link import LinkSpec, LinkTable
 from common.messages import Health, Intention, VehicleState, decode
-from common.runner import HEALTH_PERIOD_NS, AgentRunner, Inbox, Simulator
+from runtime.runner import HEALTH_PERIOD_NS, AgentRunner, Inbox, Simulator
 
 SITE = "s1"
 MS = 1_000_000

@@ -17,7 +17,7 @@ import time
 import pytest
 
 from common import keys
-from common.bus import ZenohBus, client_config
+from runtime.bus import ZenohBus, client_config
 from common.errors import BusError
 from common.messages import Health, ObjectList, PlannedPath, RiskMap, VehicleState, decode
 from tests.conftest import REPO, free_port, wait_for

@@ -10,8 +10,8 @@ import threading
 import pytest
 
 from common import keys
-from common.agentmain import await_t0, decode_t0, encode_t0
-from common.bus import VirtualBus
+from runtime.agentmain import await_t0, decode_t0, encode_t0
+from runtime.bus import VirtualBus
 from common.errors import DecodeError
 from vrc.launch import Child, Launch, render_report
 

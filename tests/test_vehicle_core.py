@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from common import keys
-from common.bus import VirtualBus
+from runtime.bus import VirtualBus
 from common.clock import VirtualClock
 from common.errors import ConfigError
 from common.geo import LocalFrame
@@ -28,7 +28,7 @@ from common.messages import (
     decode,
     pack_f32,
 )
-from common.runner import AgentRunner, Simulator
+from runtime.runner import AgentRunner, Simulator
 from common.scenario import load_scenario
 from vehicle_agent.core import VehicleConfig, VehicleCore
 from vrc.referee import RefereeCore

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 
-from common.agentmain import agent_parser, guard, run_agent
+from runtime.agentmain import agent_parser, guard, run_agent
 from vehicle_agent.core import VehicleCore
 
 

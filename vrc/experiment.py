@@ -51,7 +51,7 @@ from dataclasses import asdict, dataclass
 from importlib import resources
 from pathlib import Path
 
-from common.agentmain import ArgParser, guard
+from runtime.agentmain import ArgParser, guard
 from common.errors import ConfigError
 from common.geo import LocalFrame, heading_to_yaw
 from common.link import LinkSpec, parse_latency, vehicle_cloud_links

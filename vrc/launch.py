@@ -51,8 +51,8 @@ from pathlib import Path
 
 from cloud_agent.core import CloudConfig
 from common import keys
-from common.agentmain import ArgParser, encode_t0, guard
-from common.bus import CONFIG_ENV, ZenohBus, client_config
+from runtime.agentmain import ArgParser, encode_t0, guard
+from runtime.bus import CONFIG_ENV, ZenohBus, client_config
 from common.errors import ConfigError, VrcError
 from common.link import parse_duration_ns, resolve_links
 from common.mcaplog import topic_counts
@@ -157,7 +157,7 @@ def parse_fault(text: str) -> Fault:
     return Fault(m.group(1), m.group(2), at, text)
 
 
-AGENT_PACKAGES = ("common", "roadside_agent", "cloud_agent", "vehicle_agent", "vrc")
+AGENT_PACKAGES = ("common", "runtime", "roadside_agent", "cloud_agent", "vehicle_agent", "vrc")
 
 
 def warm_bytecode() -> None:
@@ -530,7 +530,7 @@ class Launch:
     def _critical_png(self) -> dict:
         """critical.png: the recording at its most critical moment (never fails the run)."""
         try:
-            from vrc.render import render_critical
+            from vrc.tools.render import render_critical
 
             return render_critical(str(self.out / "traffic.mcap"), str(self.out / "critical.png"))
         except Exception as exc:  # matplotlib or a damaged file: the run's result stands, the reason is kept

@@ -190,7 +190,7 @@ def _displacement(p: np.ndarray, q: np.ndarray, length, width):
 
 
 def main(argv: list[str] | None = None) -> int:
-    from common.agentmain import agent_parser, guard, run_agent
+    from runtime.agentmain import agent_parser, guard, run_agent
 
     p = agent_parser("vrc referee", "The referee: watches every vehicle's state and measures, against the "
                      "scenario's truth, its collisions and its smallest gap to every actor (summary: per vehicle "

@@ -14,8 +14,8 @@ import threading
 
 import zenoh
 
-from common.agentmain import ArgParser, guard
-from common.bus import DEFAULT_PORT, check_endpoint
+from runtime.agentmain import ArgParser, guard
+from runtime.bus import DEFAULT_PORT, check_endpoint
 from common.errors import BusError, ConfigError
 
 

@@ -188,7 +188,7 @@ def principals_of(scenario) -> list[Principal]:
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m vrc.secure OUT``: the secure profile of a scenario, for agents on several hosts."""
-    from common.agentmain import ArgParser, guard
+    from runtime.agentmain import ArgParser, guard
     from common.scenario import load_scenario
 
     p = ArgParser(prog="python -m vrc.secure", description="Make the secure profile of a scenario: a CA, the "

@@ -13,10 +13,10 @@ from dataclasses import dataclass, field
 
 from cloud_agent.core import CloudCore
 from common import keys
-from common.bus import VirtualBus
+from runtime.bus import VirtualBus
 from common.clock import VirtualClock
 from common.link import LinkSpec, LinkTable
-from common.runner import AgentRunner, Simulator
+from runtime.runner import AgentRunner, Simulator
 from common.scenario import Scenario
 from roadside_agent.core import RoadsideCore
 from vehicle_agent.core import VehicleConfig, VehicleCore

@@ -7,7 +7,7 @@ import json
 import sys
 import time
 
-from common.agentmain import ArgParser, guard
+from runtime.agentmain import ArgParser, guard
 from common.link import resolve_links
 from common.scenario import load_scenario
 from vrc.sim import run_virtual

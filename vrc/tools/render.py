@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from common.agentmain import ArgParser, guard
+from runtime.agentmain import ArgParser, guard
 from common.errors import ConfigError, DecodeError
 from common.geo import LocalFrame, heading_to_yaw
 from common.keys import schema_for_key
@@ -218,7 +218,7 @@ def render_critical(path: str, out_png: str) -> dict:
 
 
 def _time(tl: Timeline, text: str) -> int:
-    from vrc.replay import parse_when
+    from vrc.tools.replay import parse_when
 
     kind, ns = parse_when(text, "--at")
     return ns if kind == "abs" else tl.first_ns + ns

@@ -29,7 +29,7 @@ from typing import Any, Protocol
 import msgpack
 
 from common import keys
-from common.bus import Bus, Closeable
+from runtime.bus import Bus, Closeable
 from common.clock import Clock, VirtualClock
 from common.errors import DecodeError
 from common.limits import Limits, LogLimiter, RateLimiter

@@ -36,8 +36,8 @@ import msgpack
 import numpy as np
 
 from common import keys
-from common.agentmain import ArgParser, guard
-from common.bus import ZenohBus, client_config
+from runtime.agentmain import ArgParser, guard
+from runtime.bus import ZenohBus, client_config
 from common.errors import BusError, VrcError
 from common.geo import LocalFrame
 from common.messages import DetectedObject, Health, Intention, VehicleState, decode

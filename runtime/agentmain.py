@@ -29,11 +29,11 @@ from collections.abc import Callable
 from pathlib import Path
 
 from common import keys
-from common.bus import DEFAULT_PORT, Bus, ZenohBus, client_config
+from runtime.bus import DEFAULT_PORT, Bus, ZenohBus, client_config
 from common.clock import WallClock
 from common.errors import DecodeError, VrcError
 from common.link import LinkSpec, LinkTable, resolve_links
-from common.runner import AgentRunner
+from runtime.runner import AgentRunner
 from common.scenario import Scenario, load_scenario
 
 log = logging.getLogger("vrc")
@@ -201,7 +201,7 @@ def run_agent(args: argparse.Namespace, make_core: Callable[[Scenario], object],
             until = None if args.duration is None else args.t0_ns + int(args.duration * 1e9)
             io_log = None
             if getattr(args, "log_io", None):
-                from common.iolog import IoLog
+                from runtime.iolog import IoLog
 
                 io_log = IoLog(args.log_io, role=core.role, agent_id=core.agent_id, site=core.site,
                                t0_ns=args.t0_ns, seed=args.seed, args=vars(args), scenario_path=sc.source)

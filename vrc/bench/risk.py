@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from cloud_agent.risk import DEFAULT_CLASS_WEIGHTS, AnchorIndex, Hazard, RiskConfig, compute_risk, static_layer
-from common.agentmain import ArgParser, guard
+from runtime.agentmain import ArgParser, guard
 from common.errors import ConfigError
 from common.scenario import load_scenario
 
@@ -44,7 +44,7 @@ GOAL_SPEEDUP = 100.0
 def load_reference():
     """The literal Algorithm 1 from the source tree's tests, or None when not there
     (an installed copy has no tests)."""
-    path = Path(__file__).resolve().parents[1] / "tests" / "reference_risk.py"
+    path = Path(__file__).resolve().parents[2] / "tests" / "reference_risk.py"
     if not path.exists():
         return None
     spec = importlib.util.spec_from_file_location("reference_risk", path)

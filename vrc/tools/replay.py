@@ -14,7 +14,7 @@ recorded and live staleness checks pass. In an interactive terminal: a progress
 line, space to pause and resume, ``s`` to step one message while paused, ``q`` to
 quit. Ctrl-C or SIGTERM stop it cleanly; it always ends with the counts.
 
-``--verify cloud`` does not publish: see :mod:`vrc.verify`.
+``--verify cloud`` does not publish: see :mod:`vrc.tools.verify`.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ import msgpack
 import numpy as np
 import zenoh
 
-from common.agentmain import DEFAULT_CONNECT, ArgParser, guard, setup_logging
+from runtime.agentmain import DEFAULT_CONNECT, ArgParser, guard, setup_logging
 from common.errors import ConfigError
 from common.link import parse_duration_ns
 from common.mcaplog import LoggedMessage, file_summary, read_messages
@@ -377,10 +377,10 @@ def main(argv: list[str] | None = None) -> int:
     def body() -> int:
         setup_logging(args.log_level)
         if args.verify:
-            from vrc.verify import main_verify
+            from vrc.tools.verify import main_verify
 
             return main_verify(args)
-        from common.bus import ZenohBus, client_config
+        from runtime.bus import ZenohBus, client_config
 
         if args.loop < 0:
             raise ConfigError(f"--loop {args.loop} must be >= 0")

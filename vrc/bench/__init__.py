@@ -16,14 +16,14 @@ import importlib
 import sys
 
 BENCHES = {
-    "bus": "vrc.bench_bus",
-    "e2e": "vrc.bench_e2e",
-    "load": "vrc.bench_load",
-    "planners": "vrc.bench_planners",
-    "risk": "vrc.bench_risk",
-    "replay": "vrc.bench_replay",
-    "startup": "vrc.bench_startup",
-    "sim": "vrc.bench_sim",
+    "bus": "vrc.bench.bus",
+    "e2e": "vrc.bench.e2e",
+    "load": "vrc.bench.load",
+    "planners": "vrc.bench.planners",
+    "risk": "vrc.bench.risk",
+    "replay": "vrc.bench.replay",
+    "startup": "vrc.bench.startup",
+    "sim": "vrc.bench.sim",
 }
 
 

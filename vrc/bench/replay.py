@@ -27,13 +27,13 @@ from pathlib import Path
 
 import numpy as np
 
-from common.agentmain import ArgParser, guard
-from common.bus import ZenohBus, client_config
+from runtime.agentmain import ArgParser, guard
+from runtime.bus import ZenohBus, client_config
 from common.errors import ConfigError
 from common.mcaplog import McapLog, read_messages
-from vrc.replay import Player
+from vrc.tools.replay import Player
 
-GOLDEN = Path(__file__).resolve().parents[1] / "tests" / "data" / "golden-traffic.mcap"
+GOLDEN = Path(__file__).resolve().parents[2] / "tests" / "data" / "golden-traffic.mcap"
 
 
 def tiled(src: str, out: str, duration_s: float) -> int:

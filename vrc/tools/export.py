@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
-from common.agentmain import ArgParser, guard
+from runtime.agentmain import ArgParser, guard
 from common.errors import ConfigError, DecodeError
 from common.geo import LocalFrame, heading_to_yaw
 from common.keys import schema_for_key

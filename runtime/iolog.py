@@ -1,6 +1,6 @@
 """An agent's own I/O log (``--log-io FILE``): what it received after impairment and
 what it sent, with the times its runner saw, so that the run can be replayed into
-the same core exactly (:mod:`vrc.verify`).
+the same core exactly (:mod:`vrc.tools.verify`).
 
 An MCAP file (written by :class:`~common.mcaplog.McapLog`, flushed every second) with
 topics ``in/<key>`` (a payload as it was handed to the core: after the

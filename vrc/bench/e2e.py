@@ -18,7 +18,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from common.agentmain import ArgParser, guard
+from runtime.agentmain import ArgParser, guard
 from common.errors import VrcError
 from vehicle_agent.timing import PARTS
 

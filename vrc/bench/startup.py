@@ -30,7 +30,7 @@ import time
 from pathlib import Path
 
 from common import keys
-from common.agentmain import ArgParser, guard
+from runtime.agentmain import ArgParser, guard
 from common.errors import ConfigError
 from common.sitecache import cache_dir
 
@@ -47,7 +47,7 @@ first = time.time_ns()
 import importlib
 mod = importlib.import_module(sys.argv[1])
 imported = time.time_ns()
-from common import agentmain
+from runtime import agentmain
 from common.link import LinkTable
 out = {}
 def measured(args, make_core, *a, queryables=None, **kw):
@@ -106,7 +106,7 @@ def agent_args(role: str, scenario: str) -> list[str]:
 
 def _env() -> dict[str, str]:
     env = dict(os.environ)
-    root = str(Path(__file__).resolve().parents[1])
+    root = str(Path(__file__).resolve().parents[2])
     env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     return env
 
@@ -132,7 +132,7 @@ class _Watcher:
     """A zenoh session that notes when each liveliness token of the site first appears."""
 
     def __init__(self, endpoint: str, site: str):
-        from common.bus import ZenohBus, client_config
+        from runtime.bus import ZenohBus, client_config
 
         self.seen: dict[str, int] = {}
         self.cv = threading.Condition()

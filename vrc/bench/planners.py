@@ -40,7 +40,7 @@ from cloud_agent.core import CloudConfig, CloudCore
 from cloud_agent.planner import Lattice, PlannerConfig, finish, riskocc_search
 from cloud_agent.risk import AnchorIndex, compute_risk, static_layer
 from common import keys
-from common.agentmain import ArgParser, guard
+from runtime.agentmain import ArgParser, guard
 from common.errors import ConfigError
 from common.geo import LocalFrame
 from common.link import parse_latency, vehicle_cloud_links

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from common.agentmain import ArgParser, guard
+from runtime.agentmain import ArgParser, guard
 from common.errors import ConfigError
 from common.keys import schema_for_key
 from common.mcaplog import SeqTracker, file_summary, message_header, read_messages, read_metadata

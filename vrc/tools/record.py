@@ -33,8 +33,8 @@ import time
 from importlib import metadata as importlib_metadata
 
 from common import keys
-from common.agentmain import DEFAULT_CONNECT, ArgParser, guard, setup_logging, write_summary
-from common.bus import ZenohBus, client_config
+from runtime.agentmain import DEFAULT_CONNECT, ArgParser, guard, setup_logging, write_summary
+from runtime.bus import ZenohBus, client_config
 from common.errors import ConfigError
 from common.mcaplog import McapLog, RotatingMcapLog, SeqTracker, message_header
 from common.messages import Health

@@ -31,12 +31,12 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from common.agentmain import ArgParser, guard
-from common.bus import ZenohBus, client_config
+from runtime.agentmain import ArgParser, guard
+from runtime.bus import ZenohBus, client_config
 from common.keys import schema_for_key
 from common.link import LinkSpec, LinkTable
 from common.messages import DetectedObject, ObjectList, RiskMap, decode
-from common.runner import Inbox
+from runtime.runner import Inbox
 
 KEYS = {  # (out key, echo key) per payload kind; the echo's keys carry the same schema
     "riskmap_4kB": ("vrc/benchping/cloud/risk", "vrc/benchpong/cloud/risk"),
@@ -205,7 +205,7 @@ def _bench(args) -> int:
         _wait(tmp / "router")
         for shm in ([True, False] if args.shm == "both" else [args.shm == "on"]):
             ready = tmp / f"echo-{shm}"
-            echo = subprocess.Popen([sys.executable, "-m", "vrc.bench_bus", "--echo", "--connect", ep, "--ready-file",
+            echo = subprocess.Popen([sys.executable, "-m", "vrc.bench.bus", "--echo", "--connect", ep, "--ready-file",
                                      str(ready)] + (["--shm-on"] if shm else []), stdin=subprocess.PIPE, env=env)
             try:
                 _wait(ready)

@@ -34,9 +34,9 @@ from collections import defaultdict
 from datetime import UTC, datetime
 from pathlib import Path
 
-from common.agentmain import ArgParser, guard
+from runtime.agentmain import ArgParser, guard
 from common.errors import ConfigError
-from vrc.bench_startup import loop_cpu_seconds
+from vrc.bench.startup import loop_cpu_seconds
 
 REF_LOOP_S = 1.06  # the 3-million-addition loop on the machine class the budgets are for
 BUDGET_VEH_TICK_MS = 2.0

@@ -1,0 +1,1 @@
+"""The I/O shell around the sans-I/O cores: bus, runner, agent main, I/O log."""

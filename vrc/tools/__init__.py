@@ -1,0 +1,1 @@
+"""Tools over recordings and live traffic: record, info, recover, replay, render, export, verify."""
