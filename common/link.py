@@ -40,6 +40,7 @@ import math
 import random
 import re
 import statistics
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -48,7 +49,6 @@ from common.errors import ConfigError
 
 _DUR = re.compile(r"^\s*(\d+(?:\.\d+)?)\s*(ns|us|ms|s)?\s*$")
 _UNIT_NS = {"ns": 1, "us": 1_000, "ms": 1_000_000, "s": 1_000_000_000}
-DELAY_MODELS = ("fixed", "uniform", "normal", "gamma")
 _STD_NORMAL = statistics.NormalDist()
 
 
@@ -58,6 +58,43 @@ def _gammaincinv():
     from scipy.special import gammaincinv
 
     return gammaincinv
+
+
+# --------------------------------------------------------------------------- delay models
+@dataclass(frozen=True)
+class DelayModel:
+    """One delay model of a spec's ``delay=NAME(A[,B])``: ``arity`` durations (1: lo = hi = A; 2: lo = A,
+    hi = B), and ``draw(u, lo_ns, hi_ns)``, the delay [ns] for the uniform random number ``u`` in [0, 1)
+    (already correlated by ``corr``). ``random=False``: no random number is drawn (u is 0). ``order``: the
+    error's wording when hi < lo is invalid (None: any order). ``prepare``: called when a link is set up."""
+
+    arity: int
+    draw: Callable[[float, int, int], int]
+    random: bool = True
+    order: str | None = None
+    prepare: Callable[[], object] | None = None
+
+
+def _normal_ns(u: float, mu: int, sd: int) -> int:
+    if sd == 0:
+        return mu
+    p0 = _STD_NORMAL.cdf(-mu / sd)  # inverse transform of the normal truncated at 0
+    q = min(max(p0 + u * (1.0 - p0), 1e-12), 1.0 - 1e-12)
+    return max(0, int(mu + sd * _STD_NORMAL.inv_cdf(q)))
+
+
+def _gamma_ns(u: float, lo: int, hi: int) -> int:
+    scale = (hi - lo) / 2.0  # shape 2, so the mean is MIN + 2 * scale
+    return int(lo + scale * float(_gammaincinv()(2.0, min(u, 1.0 - 1e-12))))
+
+
+# name -> model; a new model is one entry here (docs/extending.md, "A new impairment model")
+DELAY_MODELS: dict[str, DelayModel] = {
+    "fixed": DelayModel(1, lambda u, lo, hi: lo, random=False, order="delay"),
+    "uniform": DelayModel(2, lambda u, lo, hi: int(lo + u * (hi - lo)), order="range"),
+    "normal": DelayModel(2, _normal_ns),
+    "gamma": DelayModel(2, _gamma_ns, order="mean below its minimum", prepare=_gammaincinv),
+}
 
 
 def parse_duration_ns(text: str, *, default_unit: str = "ms", what: str = "duration") -> int:
@@ -91,8 +128,8 @@ class LinkSpec:
             raise ConfigError(f"link delay model {self.delay!r} is not one of {', '.join(DELAY_MODELS)}")
         if self.lo_ns < 0 or self.hi_ns < 0:
             raise ConfigError("link delays must be >= 0")
-        if self.delay in ("fixed", "uniform", "gamma") and self.hi_ns < self.lo_ns:
-            what = {"fixed": "delay", "uniform": "range", "gamma": "mean below its minimum"}[self.delay]
+        what = DELAY_MODELS[self.delay].order
+        if what is not None and self.hi_ns < self.lo_ns:
             raise ConfigError(f"link {self.delay} {what} {self.lo_ns / 1e6:g}..{self.hi_ns / 1e6:g} ms is not valid")
         for name in ("loss", "corr", "dup"):
             if not _prob(getattr(self, name)):
@@ -112,10 +149,8 @@ class LinkSpec:
 
     def describe(self) -> str:
         ms = lambda ns: f"{ns / 1e6:g}ms"  # noqa: E731
-        d = {"fixed": f"fixed({ms(self.lo_ns)})", "uniform": f"uniform({ms(self.lo_ns)},{ms(self.hi_ns)})",
-             "normal": f"normal({ms(self.lo_ns)},{ms(self.hi_ns)})",
-             "gamma": f"gamma({ms(self.lo_ns)},{ms(self.hi_ns)})"}[self.delay]
-        parts = [f"delay={d}"]
+        args = (self.lo_ns,) if DELAY_MODELS[self.delay].arity == 1 else (self.lo_ns, self.hi_ns)
+        parts = [f"delay={self.delay}(" + ",".join(ms(a) for a in args) + ")"]
         if self.corr:
             parts.append(f"corr={self.corr:g}")
         if self.ge is not None:
@@ -192,11 +227,11 @@ def _parse_delay(value: str, tok: str) -> dict:
                               f"gamma(MIN,MEAN), D or A-B with durations like 100ms") from exc
         return dict(delay=s.delay, lo_ns=s.lo_ns, hi_ns=s.hi_ns)
     name, args = call
-    arity = {"fixed": 1, "uniform": 2, "normal": 2, "gamma": 2}
-    if name not in arity:
+    model = DELAY_MODELS.get(name)
+    if model is None:
         raise ConfigError(f"link spec: token {tok!r}: unknown delay model {name!r} ({', '.join(DELAY_MODELS)})")
-    if len(args) != arity[name]:
-        raise ConfigError(f"link spec: token {tok!r}: {name} takes {arity[name]} duration(s)")
+    if len(args) != model.arity:
+        raise ConfigError(f"link spec: token {tok!r}: {name} takes {model.arity} duration(s)")
     ns = [parse_duration_ns(a, what=f"link spec token {tok!r}") for a in args]
     return dict(delay=name, lo_ns=ns[0], hi_ns=ns[-1])
 
@@ -283,8 +318,9 @@ class Link:
 
     def __post_init__(self):
         self._rng = random.Random(f"{self.seed}:{self.name}")
-        if self.spec.delay == "gamma":
-            _gammaincinv()  # imported while the link is set up, not on its first message
+        prepare = DELAY_MODELS[self.spec.delay].prepare
+        if prepare is not None:
+            prepare()  # e.g. an import, while the link is set up, not on its first message
 
     @property
     def dropped(self) -> int:
@@ -301,23 +337,14 @@ class Link:
     def draw_delay_ns(self) -> int:
         """One delay from the model (correlated with the previous one if corr > 0)."""
         s = self.spec
-        if s.delay == "fixed":
-            return s.lo_ns
+        model = DELAY_MODELS[s.delay]
+        if not model.random:
+            return model.draw(0.0, s.lo_ns, s.hi_ns)
         u = self._rng.random()
         if s.corr and self._last_u is not None:
             u = (1.0 - s.corr) * u + s.corr * self._last_u
         self._last_u = u
-        if s.delay == "uniform":
-            return int(s.lo_ns + u * (s.hi_ns - s.lo_ns))
-        if s.delay == "normal":
-            if s.hi_ns == 0:
-                return s.lo_ns
-            mu, sd = s.lo_ns, s.hi_ns
-            p0 = _STD_NORMAL.cdf(-mu / sd)  # inverse transform of the normal truncated at 0
-            q = min(max(p0 + u * (1.0 - p0), 1e-12), 1.0 - 1e-12)
-            return max(0, int(mu + sd * _STD_NORMAL.inv_cdf(q)))
-        scale = (s.hi_ns - s.lo_ns) / 2.0  # gamma: shape 2, so the mean is MIN + 2 * scale
-        return int(s.lo_ns + scale * float(_gammaincinv()(2.0, min(u, 1.0 - 1e-12))))
+        return model.draw(u, s.lo_ns, s.hi_ns)
 
     def deliveries(self, recv_ns: int) -> list[int]:
         """Delivery times [ns] of a message received at ``recv_ns`` ([] = dropped)."""
