@@ -73,7 +73,7 @@ def associate(tracks: list[Track], gate_m: float = DEFAULT_GATE_M) -> list[Track
     group's first track, ties to the later group) within ``gate_m`` of a compatible
     class that holds none of its sources, else starts a group. Candidate groups come
     from a grid of ``gate_m`` cells (O(n) instead of O(n^2); the same result as the
-    scan over every group, see ``associate_bruteforce``)."""
+    scan over every group, which tests/reference_fusion.py keeps as the test's oracle)."""
     if not tracks:
         return []
     cell = max(gate_m, 1e-6) * 1.001  # a little wider than the gate: rounding never hides a neighbour two cells off
@@ -93,25 +93,6 @@ def associate(tracks: list[Track], gate_m: float = DEFAULT_GATE_M) -> list[Track
                 best, best_d = group, d
         if best is None:
             grid.setdefault((cx, cy), []).append(len(merged))
-            merged.append([t])
-        else:
-            best.append(t)
-    return [_mean(g) for g in merged]
-
-
-def associate_bruteforce(tracks: list[Track], gate_m: float = DEFAULT_GATE_M) -> list[Track]:
-    """The reference: every group scanned for every track (O(n^2))."""
-    merged: list[list[Track]] = []
-    for t in sorted(tracks, key=lambda t: t.sources):
-        best, best_d = None, gate_m
-        for group in merged:
-            g = group[0]
-            if _GROUP.get(g.cls) != _GROUP.get(t.cls) or any(s in t.sources for m in group for s in m.sources):
-                continue
-            d = math.hypot(g.x - t.x, g.y - t.y)
-            if d <= best_d:
-                best, best_d = group, d
-        if best is None:
             merged.append([t])
         else:
             best.append(t)

@@ -161,7 +161,8 @@ def test_too_many_sources_are_refused():
 from hypothesis import given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-from cloud_agent.fusion import Track, associate, associate_bruteforce  # noqa: E402
+from cloud_agent.fusion import Track, associate  # noqa: E402
+from reference_fusion import associate_bruteforce  # noqa: E402
 
 _track = st.builds(lambda x, y, cls, src: Track(x, y, 0.0, 1.0, 1.0, 1.0, cls, (src,)),
                    st.floats(-10, 10), st.floats(-10, 10), st.sampled_from(["car", "pedestrian", "truck"]),
