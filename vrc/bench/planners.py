@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from cloud_agent import fusion
-from cloud_agent.baselines import LPAStar, arastar, astar, dijkstra
+from cloud_agent.baselines import BASELINES, LPAStar
 from cloud_agent.core import CloudConfig, CloudCore
 from cloud_agent.planner import Lattice, PlannerConfig, finish, riskocc_search
 from cloud_agent.risk import AnchorIndex, compute_risk, static_layer
@@ -126,14 +126,13 @@ def box_clearance(points: np.ndarray, actors) -> float:
 
 # --------------------------------------------------------------------------- the bench
 def make_planners(cfg: PlannerConfig) -> dict:
-    """name -> (search function or object, the config it runs with)."""
+    """name -> (search function or object, the config it runs with): the RiskOcc strategies, every
+    entry of ``cloud_agent.baselines.BASELINES``, and LPA* (a search kept between frames)."""
     return {
         "riskocc": (riskocc_search, cfg),
         "riskocc-paper": (riskocc_search, PlannerConfig.paper()),
         "riskocc-global": (riskocc_search, PlannerConfig(strategy="global")),
-        "astar": (astar, cfg),
-        "dijkstra": (dijkstra, cfg),
-        "arastar": (arastar, cfg),
+        **{name: (search, cfg) for name, search in BASELINES.items()},
         "lpastar": (LPAStar(), cfg),
     }
 
@@ -212,7 +211,7 @@ def run_bench(sc, frames: list[dict], feed: list, repeat: int) -> dict:
         whole = [a + b + c + d + e for a, b, c, d, e in zip(stages["fusion_s"], stages["risk_s"], rec["lattice_s"],
                                                               rec["search_s"], rec["finish_s"])]
         summary[name] = {
-            "label": NAMES[name],
+            "label": NAMES.get(name, name),
             "path_length_m_mean": float(np.mean(rec["length_m"])),
             "risk_sum_mean": float(np.mean(rec["risk_sum"])),
             "risk_max_max": float(np.max(rec["risk_max"])),
