@@ -22,7 +22,8 @@ from runtime.agentmain import decode_t0
 from runtime.bus import ZenohBus
 from common.mcaplog import read_metadata, topic_counts
 from common.messages import Health, ObjectList, VehicleState, decode
-from tests.conftest import REPO, free_port, wait_for
+from runtime.net import free_port
+from tests.conftest import REPO, wait_for
 
 pytestmark = pytest.mark.live
 

@@ -8,7 +8,8 @@ import threading
 import pytest
 
 from runtime.bus import VirtualBus, ZenohBus
-from tests.conftest import free_port, wait_for
+from runtime.net import free_port
+from tests.conftest import wait_for
 
 
 @pytest.fixture(scope="module")

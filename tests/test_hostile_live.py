@@ -21,7 +21,8 @@ from runtime.bus import ZenohBus, client_config
 from common.geo import LocalFrame
 from common.messages import DetectedObject, Health, ObjectList, VehicleState, decode
 from common.scenario import load_scenario
-from tests.conftest import free_port, wait_for
+from runtime.net import free_port
+from tests.conftest import wait_for
 
 pytestmark = pytest.mark.live
 

@@ -20,7 +20,8 @@ from common import keys
 from runtime.bus import ZenohBus, client_config
 from common.errors import BusError
 from common.messages import Health, ObjectList, PlannedPath, RiskMap, VehicleState, decode
-from tests.conftest import REPO, free_port, wait_for
+from runtime.net import free_port
+from tests.conftest import REPO, wait_for
 from vrc.secure import Principal, make_certs, make_profile
 
 pytestmark = pytest.mark.live

@@ -41,7 +41,6 @@ import os
 import re
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -53,6 +52,7 @@ from cloud_agent.core import CloudConfig
 from common import keys
 from runtime.agentmain import ArgParser, encode_t0, guard
 from runtime.bus import CONFIG_ENV, ZenohBus, client_config
+from runtime.net import free_port
 from common.errors import ConfigError, VrcError
 from common.link import parse_duration_ns, resolve_links
 from common.mcaplog import topic_counts
@@ -174,12 +174,6 @@ def warm_bytecode() -> None:
             compileall.compile_dir(root / pkg, quiet=2)
         except OSError:
             pass
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def build_parser() -> ArgParser:

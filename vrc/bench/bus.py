@@ -33,6 +33,7 @@ import zenoh
 
 from runtime.agentmain import ArgParser, guard
 from runtime.bus import ZenohBus, client_config
+from runtime.net import free_port
 from common.keys import schema_for_key
 from common.link import LinkSpec, LinkTable
 from common.messages import DetectedObject, ObjectList, RiskMap, decode
@@ -189,8 +190,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _bench(args) -> int:
-    from vrc.launch import free_port
-
     out = Path(args.out or f"runs/bench-bus-{time.strftime('%Y%m%d-%H%M%S')}.json")
     out.parent.mkdir(parents=True, exist_ok=True)
     port = free_port()

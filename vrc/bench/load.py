@@ -38,18 +38,11 @@ import numpy as np
 from common import keys
 from runtime.agentmain import ArgParser, guard
 from runtime.bus import ZenohBus, client_config
+from runtime.net import free_port
 from common.errors import BusError, VrcError
 from common.geo import LocalFrame
 from common.messages import DetectedObject, Health, Intention, VehicleState, decode
 from common.scenario import IcvSpec, load_scenario
-
-
-def _free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _pct(xs: list[float], q: float) -> float | None:
@@ -156,7 +149,7 @@ def run(args, folder: Path) -> dict:
     sc = load_scenario(args.scenario)
     load = Load(sc, args.rsus, args.objects, args.icvs)
     site = sc.site_id
-    port = _free_port()
+    port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     procs: list[subprocess.Popen] = []

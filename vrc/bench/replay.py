@@ -29,6 +29,7 @@ import numpy as np
 
 from runtime.agentmain import ArgParser, guard
 from runtime.bus import ZenohBus, client_config
+from runtime.net import free_port
 from common.errors import ConfigError
 from common.mcaplog import McapLog, read_messages
 from vrc.tools.replay import Player
@@ -94,12 +95,11 @@ def main(argv: list[str] | None = None) -> int:
             rec = os.path.join(tmp, "tiled.mcap")
             n = tiled(args.file, rec, args.duration)
             msgs = list(read_messages(rec))
-            with socket_port() as port:
-                endpoint = f"tcp/127.0.0.1:{port}"
-                ready = os.path.join(tmp, "ready")
-                router = subprocess.Popen([sys.executable, "-m", "vrc.cli", "router", "--listen", endpoint,
-                                           "--ready-file", ready], stdout=subprocess.DEVNULL,
-                                          stderr=subprocess.DEVNULL, start_new_session=True)
+            endpoint = f"tcp/127.0.0.1:{free_port()}"
+            ready = os.path.join(tmp, "ready")
+            router = subprocess.Popen([sys.executable, "-m", "vrc.cli", "router", "--listen", endpoint,
+                                       "--ready-file", ready], stdout=subprocess.DEVNULL,
+                                      stderr=subprocess.DEVNULL, start_new_session=True)
             try:
                 deadline = time.monotonic() + 30
                 while not os.path.exists(ready):
@@ -129,18 +129,6 @@ def main(argv: list[str] | None = None) -> int:
         return 0
 
     return guard(body)
-
-
-class socket_port:
-    def __enter__(self) -> int:
-        import socket
-
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            return s.getsockname()[1]
-
-    def __exit__(self, *exc: object) -> None:
-        return None
 
 
 def _run(endpoint: str, msgs, rate: float) -> dict:

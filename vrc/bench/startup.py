@@ -31,6 +31,7 @@ from pathlib import Path
 
 from common import keys
 from runtime.agentmain import ArgParser, guard
+from runtime.net import free_port
 from common.errors import ConfigError
 from common.sitecache import cache_dir
 
@@ -184,12 +185,7 @@ def measure_ready(role: str, args: list[str], endpoint: str, watcher: _Watcher, 
 
 class _Router:
     def __init__(self, tmp: str):
-        import socket
-
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            port = s.getsockname()[1]
-        self.endpoint = f"tcp/127.0.0.1:{port}"
+        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
         ready = os.path.join(tmp, "router-ready")
         self.proc = subprocess.Popen([sys.executable, "-m", "vrc.cli", "router", "--listen", self.endpoint,
                                       "--ready-file", ready], stdout=subprocess.DEVNULL,
