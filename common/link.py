@@ -46,6 +46,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from common.errors import ConfigError
+from common.keys import sender_role  # a receiver's link is picked by the sender's role
 
 _DUR = re.compile(r"^\s*(\d+(?:\.\d+)?)\s*(ns|us|ms|s)?\s*$")
 _UNIT_NS = {"ns": 1, "us": 1_000, "ms": 1_000_000, "s": 1_000_000_000}
@@ -386,21 +387,6 @@ class Link:
             out.update(delay_p50_ms=float(np.percentile(arr, 50)), delay_p90_ms=float(np.percentile(arr, 90)),
                        delay_p99_ms=float(np.percentile(arr, 99)), delay_max_ms=float(arr.max()))
         return out
-
-
-def sender_role(key: str) -> str:
-    """Which role sends on a key: rsu, veh or cloud (health keys: their role chunk)."""
-    parts = key.split("/")
-    if len(parts) >= 3:
-        if parts[2] == "rsu":
-            return "rsu"
-        if parts[2] == "veh":
-            return "cloud" if parts[-1] == "path" else "veh"
-        if parts[2] in ("cloud", "map"):
-            return "cloud"
-        if parts[2] == "health" and len(parts) >= 4:
-            return parts[3]
-    return "other"
 
 
 class LinkTable:

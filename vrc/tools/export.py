@@ -39,7 +39,7 @@ from mcap.writer import CompressionType, Writer
 from runtime.agentmain import ArgParser, guard
 from common.errors import ConfigError, DecodeError
 from common.geo import LocalFrame, heading_to_yaw
-from common.keys import schema_for_key
+from common.keys import id_from_key, schema_for_key
 from common.mcaplog import read_messages
 from common.messages import ObjectList, PlannedPath, RiskMap, SiteMap, VehicleState, decode
 
@@ -239,11 +239,11 @@ def export_foxglove(src: str | os.PathLike, dst: str | os.PathLike) -> dict[str,
             if cls is RiskMap:
                 ex.risk(m.log_time_ns, msg, sm.resolution_m)
             elif cls is ObjectList:
-                ex.objects(m.log_time_ns, m.topic.split("/")[3], msg)
+                ex.objects(m.log_time_ns, id_from_key(m.topic), msg)
             elif cls is VehicleState:
-                ex.icv(m.log_time_ns, m.topic.split("/")[3], msg)
+                ex.icv(m.log_time_ns, id_from_key(m.topic), msg)
             else:
-                ex.path(m.log_time_ns, m.topic.split("/")[3], msg)
+                ex.path(m.log_time_ns, id_from_key(m.topic), msg)
         ex.finish()
     return dict(sorted(ex.counts.items()))
 

@@ -24,7 +24,7 @@ import numpy as np
 
 from runtime.agentmain import ArgParser, guard
 from common.errors import ConfigError
-from common.keys import schema_for_key
+from common.keys import id_from_key, schema_for_key
 from common.mcaplog import SeqTracker, file_summary, message_header, read_messages, read_metadata
 from common.messages import VehicleState
 
@@ -89,7 +89,7 @@ def file_info(path: str | os.PathLike | list) -> dict[str, Any]:
             latency[m.topic].append((m.log_time_ns - h["stamp_ns"]) / 1e6)
         cls = schema_for_key(m.topic)
         if cls is VehicleState and "mode" in h:
-            vid = m.topic.split("/")[3]
+            vid = id_from_key(m.topic)
             if last_mode.get(vid) != h["mode"]:
                 last_mode[vid] = h["mode"]
                 modes.setdefault(vid, []).append({"stamp_ns": h.get("stamp_ns", m.log_time_ns), "mode": h["mode"]})

@@ -25,7 +25,7 @@ import numpy as np
 from runtime.agentmain import ArgParser, guard
 from common.errors import ConfigError, DecodeError
 from common.geo import LocalFrame, heading_to_yaw
-from common.keys import schema_for_key
+from common.keys import id_from_key, schema_for_key
 from common.mcaplog import read_messages
 from common.messages import Message, ObjectList, PlannedPath, RiskMap, SiteMap, VehicleState, decode
 
@@ -70,7 +70,7 @@ def load(path: str) -> Timeline:
             tl.first_ns = m.log_time_ns
         n += 1
         tl.last_ns = m.log_time_ns
-        ident = m.topic.split("/")[3] if len(m.topic.split("/")) > 3 else ""
+        ident = id_from_key(m.topic)
         if cls is SiteMap:
             tl.site_map = tl.site_map or msg
         elif cls is RiskMap:
