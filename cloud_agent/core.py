@@ -73,6 +73,11 @@ class CloudConfig:
 
 class CloudCore:
     role = "cloud"
+    # what it sends, receives, watches (roadside presence) and answers; vrc.roster reads these
+    publishes = (keys.Topic("risk"), keys.Topic("path"))
+    subscribes = (keys.Topic("objects"), keys.Topic("state"), keys.Topic("intent"))
+    watches = (keys.Topic("alive", role="rsu"),)
+    serves = (keys.Topic("map"),)
 
     def __init__(self, scenario: Scenario, cloud_id: str = "cloud", cfg: CloudConfig | None = None,
                  t0_ns: int | None = None):
@@ -94,7 +99,7 @@ class CloudCore:
         self.rsu_recv_ns: dict[str, int] = {}
         self._new_frames: set[str] = set()
         self._last_tick_ns: int | None = None
-        self.alive_watch = f"vrc/{self.site}/alive/rsu/*"
+        self.alive_watch = self.watches[0].expr(self.site, cloud_id)
         self.states: dict[str, VehicleState] = {}
         self.intents: dict[str, Intention] = {}
         self.last_risk: np.ndarray | None = None
@@ -108,7 +113,7 @@ class CloudCore:
         self._zones: dict[str, ConflictZone] = {}  # route id -> its conflict zone (built on first use)
 
     def subscriptions(self) -> list[str]:
-        return [keys.all_rsu_objects(self.site), keys.all_veh_states(self.site), keys.all_veh_intents(self.site)]
+        return keys.exprs(self.subscribes, self.site, self.agent_id)
 
     def on_message(self, key: str, msg: Message, now_ns: int) -> str | None:
         """Take one input; a reason string when it is refused (the runner counts it)."""

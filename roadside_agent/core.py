@@ -33,6 +33,9 @@ def object_id(name: str) -> int:
 
 class RoadsideCore:
     role = "rsu"
+    # what it sends and receives (vrc.roster reads these: the router's access rules come from them)
+    publishes = (keys.Topic("objects", keys.SELF),)
+    subscribes = (keys.Topic("state"),)
 
     def __init__(self, scenario: Scenario, rsu_id: str, t0_ns: int, seed: int = 0):
         self.scenario = scenario
@@ -55,7 +58,7 @@ class RoadsideCore:
         self.rejected_future = 0
 
     def subscriptions(self) -> list[str]:
-        return [keys.all_veh_states(self.site)]
+        return keys.exprs(self.subscribes, self.site, self.agent_id)
 
     def on_message(self, key: str, msg: Message, now_ns: int) -> None:
         if msg.stamp_ns > now_ns + CLOCK_SKEW_NS:

@@ -106,6 +106,9 @@ class VehicleConfig:
 
 class VehicleCore:
     role = "veh"
+    # what it sends and, at the most (scheme 3), receives; vrc.roster reads these
+    publishes = (keys.Topic("state", keys.SELF), keys.Topic("intent", keys.SELF))
+    subscribes = (keys.Topic("risk"), keys.Topic("path", keys.SELF))
 
     def __init__(self, scenario: Scenario, veh_id: str, t0_ns: int, cfg: VehicleConfig | None = None, seed: int = 0):
         self.scenario = scenario
@@ -157,9 +160,8 @@ class VehicleCore:
 
     # -- inputs -------------------------------------------------------------------
     def subscriptions(self) -> list[str]:
-        scheme = self.cfg.scheme
-        return ([keys.cloud_risk(self.site)] if scheme >= 2 else []) + \
-            ([keys.veh_path(self.site, self.agent_id)] if scheme >= 3 else [])
+        uses = {"risk": self.cfg.scheme >= 2, "path": self.cfg.scheme >= 3}  # what this scheme uses
+        return keys.exprs([t for t in self.subscribes if uses[t.kind]], self.site, self.agent_id)
 
     def on_message(self, key: str, msg: Message, now_ns: int) -> None:
         if self.cfg.scheme == 1 or (self.cfg.scheme == 2 and isinstance(msg, PlannedPath)):

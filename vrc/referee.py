@@ -53,6 +53,8 @@ class _Track:
 
 class RefereeCore:
     role = "referee"
+    publishes = ()  # nothing but its Health (vrc.roster reads these declarations)
+    subscribes = (keys.Topic("state"),)
 
     def __init__(self, scenario: Scenario, t0_ns: int, agent_id: str = "referee"):
         self.scenario = scenario
@@ -72,7 +74,7 @@ class RefereeCore:
 
     # -- inputs -------------------------------------------------------------------
     def subscriptions(self) -> list[str]:
-        return [keys.all_veh_states(self.site)]
+        return keys.exprs(self.subscribes, self.site, self.agent_id)
 
     def on_message(self, key: str, msg: Message, now_ns: int) -> str | None:
         if not isinstance(msg, VehicleState):
