@@ -9,8 +9,11 @@
     |   +-- SchemaError           unknown schema name or version, or schema/key mismatch
     |   +-- FieldError            a missing field, a wrong type, NaN/inf, out-of-range value
     +-- BusError                  the transport failed (zenoh open, connect)
+    +-- RecordingError            an MCAP recording cannot be read or written (``reason`` is a short tag)
 
-Library exceptions are converted at the boundary with ``raise ... from exc``.
+Library exceptions are converted at the boundary with ``raise ... from exc``. Values are
+checked against declarative specs by :mod:`common.config`, which words every failure
+the same way: ``<where>.<field>: expected <what>, got <value>``.
 """
 
 from __future__ import annotations
@@ -21,11 +24,39 @@ class VrcError(Exception):
 
 
 class ConfigError(VrcError):
-    """A configuration, scenario or command-line value is wrong."""
+    """A configuration, scenario or command-line value is wrong.
+
+    ``field`` names the offending key's path (``cloud.planner.threshold``) where there is
+    one, ``reason`` is the same kind of tag a :class:`DecodeError` carries."""
+
+    reason = "config"
+
+    def __init__(self, message: str, *, field: str | None = None, reason: str | None = None):
+        super().__init__(message)
+        self.field = field
+        if reason is not None:
+            self.reason = reason
 
 
 class BusError(VrcError):
     """The message bus could not be opened or used."""
+
+
+class RecordingError(VrcError):
+    """An MCAP recording could not be read or written.
+
+    ``reason`` is a stable short tag: ``unreadable`` (the file cannot be opened),
+    ``corrupt`` (not MCAP, truncated, or a damaged record or chunk) or ``write``
+    (creating or writing a recording failed); ``path`` names the file.
+    """
+
+    reason = "recording"
+
+    def __init__(self, message: str, *, path: str | None = None, reason: str | None = None):
+        super().__init__(message)
+        self.path = path
+        if reason is not None:
+            self.reason = reason
 
 
 class DecodeError(VrcError):

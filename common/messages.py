@@ -13,22 +13,22 @@ clockwise from north. Packed arrays (``bytes``) are little-endian float32/uint8.
 
 from __future__ import annotations
 
-import dataclasses
 import functools
-import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import msgpack
 import numpy as np
 
+from common.config import MAX_KEY_LEN, build, field_specs, spec_field
+from common.config import Spec as Spec  # the field spec, declared here with f()
 from common.errors import FieldError, MalformedError, SchemaError
 
 MAX_PAYLOAD_BYTES = 4 * 1024 * 1024
 MAX_OBJECTS = 2000
 MAX_ANCHORS = 2_000_000
 MAX_PATH_POINTS = 10_000
-MAX_STR = 256
+MAX_STR = MAX_KEY_LEN  # 256
 INT64_MAX = 2**63 - 1
 
 OBJECT_CLASSES = ("car", "truck", "bus", "pedestrian", "cyclist", "unknown")
@@ -39,29 +39,10 @@ ROLES = ("rsu", "cloud", "veh", "recorder", "router", "launcher", "referee")
 
 
 # --------------------------------------------------------------------------- specs
-@dataclass(frozen=True)
-class Spec:
-    """How one field is validated. ``kind`` is one of: str, int, float, bool, bytes,
-    enum, list, list_str, map_int, map_float."""
-
-    kind: str
-    lo: float | None = None
-    hi: float | None = None
-    max_len: int | None = None
-    choices: tuple[str, ...] = ()
-    item: type | None = None  # dataclass of list items
-    multiple_of: int = 1  # bytes length must be a multiple of this
-    f32: bool = False  # bytes are packed float32 that must all be finite
-
-
-def f(kind: str, default: Any = dataclasses.MISSING, **spec: Any) -> Any:
-    """Declare a dataclass field with its validation spec."""
-    md = {"spec": Spec(kind, **spec)}
-    if default is dataclasses.MISSING:
-        return field(metadata=md)
-    if isinstance(default, (list, dict)):
-        return field(default_factory=lambda d=default: type(d)(d), metadata=md)
-    return field(default=default, metadata=md)
+# Each field declares its Spec (common.config) with f(): decode checks every field
+# against it with common.config's one validator, which names the field's path.
+f = spec_field
+_fields = field_specs  # (name, spec, required, default) of each field of a message class
 
 
 class Message:
@@ -274,17 +255,6 @@ SCHEMAS: dict[str, type] = {
 
 
 # --------------------------------------------------------------------------- codec
-@functools.cache
-def _fields(cls: type) -> tuple[tuple[str, Spec, bool, Any], ...]:
-    """(name, spec, required, default) of every field of a message class, built once."""
-    out = []
-    for fl in dataclasses.fields(cls):
-        required = fl.default is dataclasses.MISSING and fl.default_factory is dataclasses.MISSING
-        default = fl.default if fl.default is not dataclasses.MISSING else fl.default_factory
-        out.append((fl.name, fl.metadata["spec"], required, default))
-    return tuple(out)
-
-
 def _to_wire(obj: Any) -> dict:
     """A message (or list item) as a plain dict; nested items recursively."""
     out = {}
@@ -308,136 +278,10 @@ def encode(msg: Message) -> bytes:
     return msgpack.packb(body, use_bin_type=True, default=_np_scalar)
 
 
-_STR_SPEC = Spec("str", max_len=MAX_STR)  # a list_str item, a map key
-_MAP_INT_SPEC = Spec("int", lo=-INT64_MAX, hi=INT64_MAX)
-_MAP_FLOAT_SPEC = Spec("float")
-
-
-def _check(name: str, spec: Spec, value: Any) -> Any:
-    k = spec.kind
-    if k in ("str", "enum"):
-        if not isinstance(value, str):
-            raise FieldError(f"{name}: expected a string, got {type(value).__name__}", field=name, reason="wrong_type")
-        if spec.max_len is not None and len(value) > spec.max_len:
-            raise FieldError(f"{name}: string of {len(value)} chars exceeds {spec.max_len}", field=name, reason="oversize")
-        if k == "enum" and value not in spec.choices:
-            raise FieldError(f"{name}: {value!r} is not one of {', '.join(spec.choices)}", field=name, reason="out_of_range")
-        return value
-    if k == "bool":
-        if not isinstance(value, bool):
-            raise FieldError(f"{name}: expected a bool, got {type(value).__name__}", field=name, reason="wrong_type")
-        return value
-    if k == "int":
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise FieldError(f"{name}: expected an integer, got {type(value).__name__}", field=name, reason="wrong_type")
-        _range(name, spec, value)
-        return value
-    if k == "float":
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise FieldError(f"{name}: expected a number, got {type(value).__name__}", field=name, reason="wrong_type")
-        value = float(value)
-        if not math.isfinite(value):
-            raise FieldError(f"{name}: {value} is not finite", field=name, reason="not_finite")
-        _range(name, spec, value)
-        return value
-    if k == "bytes":
-        if not isinstance(value, bytes):
-            raise FieldError(f"{name}: expected bytes, got {type(value).__name__}", field=name, reason="wrong_type")
-        if spec.max_len is not None and len(value) > spec.max_len:
-            raise FieldError(f"{name}: {len(value)} bytes exceed {spec.max_len}", field=name, reason="oversize")
-        if len(value) % spec.multiple_of:
-            raise FieldError(f"{name}: length {len(value)} is not a multiple of {spec.multiple_of}", field=name, reason="wrong_type")
-        if spec.f32 and value and not np.isfinite(np.frombuffer(value, dtype="<f4")).all():
-            raise FieldError(f"{name}: holds NaN or inf", field=name, reason="not_finite")
-        return value
-    if k == "list":
-        if not isinstance(value, list):
-            raise FieldError(f"{name}: expected a list, got {type(value).__name__}", field=name, reason="wrong_type")
-        if spec.max_len is not None and len(value) > spec.max_len:
-            raise FieldError(f"{name}: {len(value)} items exceed {spec.max_len}", field=name, reason="oversize")
-        return [_build(spec.item, item, f"{name}[{i}]") for i, item in enumerate(value)]
-    if k == "list_str":
-        if not isinstance(value, list):
-            raise FieldError(f"{name}: expected a list, got {type(value).__name__}", field=name, reason="wrong_type")
-        if spec.max_len is not None and len(value) > spec.max_len:
-            raise FieldError(f"{name}: {len(value)} items exceed {spec.max_len}", field=name, reason="oversize")
-        return [_check(f"{name}[{i}]", _STR_SPEC, v) for i, v in enumerate(value)]
-    if k in ("map_int", "map_float"):
-        if not isinstance(value, dict):
-            raise FieldError(f"{name}: expected a map, got {type(value).__name__}", field=name, reason="wrong_type")
-        if spec.max_len is not None and len(value) > spec.max_len:
-            raise FieldError(f"{name}: {len(value)} entries exceed {spec.max_len}", field=name, reason="oversize")
-        inner = _MAP_INT_SPEC if k == "map_int" else _MAP_FLOAT_SPEC
-        out = {}
-        for key, v in value.items():
-            if type(key) is not str or len(key) > MAX_STR:  # the valid case at once, else checked in full
-                _check(f"{name} key", _STR_SPEC, key)
-            if k == "map_int" and type(v) is int and -INT64_MAX <= v <= INT64_MAX:
-                out[key] = v
-            else:
-                out[key] = _check(f"{name}[{key}]", inner, v)
-        return out
-    raise AssertionError(f"unknown spec kind {k}")  # a programming error, not input
-
-
-def _range(name: str, spec: Spec, value: float) -> None:
-    if (spec.lo is not None and value < spec.lo) or (spec.hi is not None and value > spec.hi):
-        raise FieldError(f"{name}: {value} outside [{spec.lo}, {spec.hi}]", field=name, reason="out_of_range")
-
-
-_FAST_FLOAT, _FAST_INT, _FAST_STR, _FAST_ENUM = 1, 2, 3, 4
-
-
-@functools.cache
-def _plan(cls: type) -> tuple[tuple[str, Spec, bool, int, Any, Any], ...]:
-    """(name, spec, required, fast, a, b) of every field of a class: ``fast`` says which
-    fast path takes a valid value at once (0: none) and ``a``, ``b`` are its bounds
-    (lo and hi; the longest string; the choices)."""
-    out = []
-    for name, spec, required, _ in _fields(cls):
-        fast, a, b = 0, None, None
-        if spec.kind == "float" and spec.lo is not None and spec.hi is not None:
-            fast, a, b = _FAST_FLOAT, spec.lo, spec.hi  # finite bounds: NaN and inf fail the comparison
-        elif spec.kind == "int":
-            fast, a, b = _FAST_INT, spec.lo, spec.hi
-        elif spec.kind == "str":
-            fast, a = _FAST_STR, spec.max_len
-        elif spec.kind == "enum" and spec.max_len is None:
-            fast, b = _FAST_ENUM, frozenset(spec.choices)
-        out.append((name, spec, required, fast, a, b))
-    return tuple(out)
-
-
 def _build(cls: type, data: Any, where: str) -> Any:
-    if not isinstance(data, dict):
-        raise FieldError(f"{where}: expected a map, got {type(data).__name__}", field=where, reason="wrong_type")
-    kwargs = {}
-    for name, spec, required, fast, a, b in _plan(cls):
-        if name not in data:
-            if required:
-                path = name if where == "" else f"{where}.{name}"
-                raise FieldError(f"{path}: missing", field=path, reason="missing_field")
-            continue
-        value = data[name]
-        # fast paths for the common, valid cases; everything else is checked in full
-        if fast == _FAST_FLOAT:
-            if type(value) is float and a <= value <= b:
-                kwargs[name] = value
-                continue
-        elif fast == _FAST_INT:
-            if type(value) is int and a <= value <= b:
-                kwargs[name] = value
-                continue
-        elif fast == _FAST_STR:
-            if type(value) is str and (a is None or len(value) <= a):
-                kwargs[name] = value
-                continue
-        elif fast == _FAST_ENUM:
-            if type(value) is str and value in b:
-                kwargs[name] = value
-                continue
-        kwargs[name] = _check(name if where == "" else f"{where}.{name}", spec, value)
-    return cls(**kwargs)
+    """Check ``data`` against the field specs of ``cls`` and build it (common.config.build):
+    a defect raises FieldError with its reason tag and the field's path."""
+    return build(cls, data, where, FieldError)
 
 
 _SCALAR_KINDS = frozenset({"str", "int", "float", "bool", "enum", "bytes"})
