@@ -47,6 +47,7 @@ import numpy as np
 
 from common.errors import ConfigError
 from common.keys import sender_role  # a receiver's link is picked by the sender's role
+from common.stats import percentile
 
 _DUR = re.compile(r"^\s*(\d+(?:\.\d+)?)\s*(ns|us|ms|s)?\s*$")
 _UNIT_NS = {"ns": 1, "us": 1_000, "ms": 1_000_000, "s": 1_000_000_000}
@@ -384,8 +385,8 @@ class Link:
                "dropped": self.dropped, "dropped_loss": self.dropped_loss, "dropped_outage": self.dropped_outage,
                "duplicated": self.duplicated}
         if len(arr):
-            out.update(delay_p50_ms=float(np.percentile(arr, 50)), delay_p90_ms=float(np.percentile(arr, 90)),
-                       delay_p99_ms=float(np.percentile(arr, 99)), delay_max_ms=float(arr.max()))
+            out.update(delay_p50_ms=percentile(arr, 50), delay_p90_ms=percentile(arr, 90),
+                       delay_p99_ms=percentile(arr, 99), delay_max_ms=float(arr.max()))
         return out
 
 

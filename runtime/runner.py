@@ -35,6 +35,7 @@ from common.errors import DecodeError
 from common.limits import Limits, LogLimiter, RateLimiter
 from common.link import LinkTable
 from common.messages import DetectedObject, Health, Message, ObjectList, decode
+from common.stats import percentile
 
 log = logging.getLogger("vrc.runner")
 
@@ -355,9 +356,8 @@ class AgentRunner:
                 if k in st:
                     values[f"link:{name}:{k}"] = st[k]
         if self.tick_ms:
-            ticks = sorted(self.tick_ms)
-            values["tick_ms_p50"] = ticks[len(ticks) // 2]
-            values["tick_ms_max"] = ticks[-1]
+            values["tick_ms_p50"] = percentile(self.tick_ms, 50)
+            values["tick_ms_max"] = max(self.tick_ms)
         values["tick_late_ms_max"] = round(self.tick_late_ms_max, 3)
         return Health(role=self.core.role, counters=counters, values=values, stamp_ns=now)
 

@@ -16,6 +16,7 @@ import collections
 import numpy as np
 
 from common.messages import PlannedPath
+from common.stats import percentile
 
 PARTS = ("e2e", "hop_rsu_cloud", "wait", "cycle", "hop_cloud_veh")
 
@@ -40,6 +41,6 @@ class PathTiming:
         arr = np.asarray(self.rows)
         out = {"n": len(arr)}
         for i, name in enumerate(PARTS):
-            out[f"{name}_p50_ms"] = round(float(np.percentile(arr[:, i], 50)), 3)
-            out[f"{name}_p90_ms"] = round(float(np.percentile(arr[:, i], 90)), 3)
+            out[f"{name}_p50_ms"] = round(percentile(arr[:, i], 50), 3)
+            out[f"{name}_p90_ms"] = round(percentile(arr[:, i], 90), 3)
         return out

@@ -37,6 +37,7 @@ from runtime.net import free_port
 from common.keys import schema_for_key
 from common.link import LinkSpec, LinkTable
 from common.messages import DetectedObject, ObjectList, RiskMap, decode
+from common.stats import percentile
 from runtime.runner import Inbox
 
 KEYS = {  # (out key, echo key) per payload kind; the echo's keys carry the same schema
@@ -153,11 +154,13 @@ def _loop(send, recv, n: int, warmup: int) -> np.ndarray:
 
 
 def _row(kind: str, size: int, shm: bool, raw: np.ndarray, ours: np.ndarray) -> dict:
-    p = lambda a, q: round(float(np.percentile(a, q)), 4)  # noqa: E731
+    def p(a: np.ndarray, q: float) -> float:
+        return round(percentile(a, q), 4)
+
     return {"payload": kind, "bytes": size, "shared_memory": shm, "n": len(raw),
             "raw_p50_ms": p(raw, 50), "raw_p90_ms": p(raw, 90), "ours_p50_ms": p(ours, 50), "ours_p90_ms": p(ours, 90),
-            "ratio_p50": round(float(np.percentile(ours, 50) / np.percentile(raw, 50)), 3),
-            "overhead_p50_ms": round(float(np.percentile(ours, 50) - np.percentile(raw, 50)), 4)}
+            "ratio_p50": round(percentile(ours, 50) / percentile(raw, 50), 3),
+            "overhead_p50_ms": round(percentile(ours, 50) - percentile(raw, 50), 4)}
 
 
 def table(rows: list[dict]) -> str:

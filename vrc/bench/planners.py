@@ -46,6 +46,7 @@ from common.geo import LocalFrame
 from common.link import parse_latency, vehicle_cloud_links
 from common.messages import Intention, ObjectList, RiskMap, VehicleState, decode
 from common.scenario import load_scenario
+from common.stats import percentile
 from vrc.sim import T0_NS, run_virtual
 
 PAPER = {  # METHOD.md section 6: path length [m] and FPS; RiskOcc FPS: whole pipeline / anchor connection only
@@ -73,10 +74,6 @@ def pin_one_core() -> int | None:
 def machine() -> dict:
     return {"platform": platform.platform(), "python": platform.python_version(), "numpy": np.__version__,
             "cpu_count": os.cpu_count(), "processor": platform.processor() or platform.machine()}
-
-
-def percentile(xs, q: float) -> float:
-    return float(np.percentile(np.asarray(xs, dtype=float), q)) if len(xs) else math.nan
 
 
 # --------------------------------------------------------------------------- frames

@@ -32,6 +32,7 @@ from runtime.bus import ZenohBus, client_config
 from runtime.net import free_port
 from common.errors import ConfigError
 from common.mcaplog import McapLog, read_messages
+from common.stats import percentile
 from vrc.tools.replay import Player
 
 GOLDEN = Path(__file__).resolve().parents[2] / "tests" / "data" / "golden-traffic.mcap"
@@ -60,8 +61,8 @@ def _stats(ms: np.ndarray, t_s: np.ndarray) -> dict:
     tenth = max(1, len(ms) // 10)
     slope = float(np.polyfit(t_s, ms, 1)[0]) * 60.0 if len(ms) > 2 else 0.0
     return {"n": int(len(ms)), "late_over_10ms": int(np.sum(ms > 10.0)),
-            "p50_ms": round(float(np.percentile(ms, 50)), 3),
-            "p99_ms": round(float(np.percentile(ms, 99)), 3), "max_ms": round(float(ms.max()), 3),
+            "p50_ms": round(percentile(ms, 50), 3),
+            "p99_ms": round(percentile(ms, 99), 3), "max_ms": round(float(ms.max()), 3),
             "trend_ms_per_min": round(slope, 3), "last_minus_first_tenth_ms": round(float(ms[-tenth:].mean()
                                                                                              - ms[:tenth].mean()), 3)}
 
@@ -75,7 +76,7 @@ def sleep_baseline(seconds: float = 5.0, period_s: float = 0.005) -> dict:
         time.sleep(period_s)
         over.append((time.monotonic_ns() - t) / 1e6 - period_s * 1e3)
     a = np.asarray(over)
-    return {"n": len(a), "p50_ms": round(float(np.percentile(a, 50)), 3), "p99_ms": round(float(np.percentile(a, 99)), 3),
+    return {"n": len(a), "p50_ms": round(percentile(a, 50), 3), "p99_ms": round(percentile(a, 99), 3),
             "max_ms": round(float(a.max()), 3)}
 
 

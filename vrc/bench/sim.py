@@ -36,6 +36,7 @@ from pathlib import Path
 
 from runtime.agentmain import ArgParser, guard
 from common.errors import ConfigError
+from common.stats import percentile
 from vrc.bench.startup import loop_cpu_seconds
 
 REF_LOOP_S = 1.06  # the 3-million-addition loop on the machine class the budgets are for
@@ -74,11 +75,6 @@ def timed_cores(samples: dict[str, list[float]]):
             setattr(cls, name, fn)
 
 
-def pct(xs: list[float], q: float) -> float:
-    xs = sorted(xs)
-    return xs[min(len(xs) - 1, int(q * len(xs)))]
-
-
 def one_run(sc, links, seed: int | None) -> dict:
     from vrc.sim import run_virtual
 
@@ -87,8 +83,8 @@ def one_run(sc, links, seed: int | None) -> dict:
         t = time.perf_counter()
         res = run_virtual(sc, links=links, seed=seed)
         wall = time.perf_counter() - t
-    ticks = {k: {"n": len(v), "p50_ms": pct(v, 0.5), "p90_ms": pct(v, 0.9), "max_ms": max(v),
-                 "cpu_p50_ms": pct(samples[k + " cpu"], 0.5)}
+    ticks = {k: {"n": len(v), "p50_ms": percentile(v, 50), "p90_ms": percentile(v, 90), "max_ms": max(v),
+                 "cpu_p50_ms": percentile(samples[k + " cpu"], 50)}
              for k, v in samples.items() if v and not k.endswith(" cpu")}
     vehicles = {v.id: res.vehicle(v.id) for v in sc.icvs}
     return {"wall_s": wall, "ticks": ticks, "collided": any(v["collided"] for v in vehicles.values())}

@@ -27,13 +27,14 @@ from common.errors import ConfigError
 from common.keys import id_from_key, schema_for_key
 from common.mcaplog import SeqTracker, file_summary, message_header, read_messages, read_metadata
 from common.messages import VehicleState
+from common.stats import percentile
 
 
 def _pct(values: list[float]) -> dict[str, float]:
     if not values:
         return {}
     a = np.asarray(values, dtype=np.float64)
-    return {"p50": round(float(np.percentile(a, 50)), 3), "p90": round(float(np.percentile(a, 90)), 3),
+    return {"p50": round(percentile(a, 50), 3), "p90": round(percentile(a, 90), 3),
             "max": round(float(a.max()), 3)}
 
 

@@ -37,6 +37,7 @@ from runtime.agentmain import DEFAULT_CONNECT, ArgParser, guard, setup_logging
 from common.errors import ConfigError
 from common.link import parse_duration_ns
 from common.mcaplog import LoggedMessage, file_summary, read_messages
+from common.stats import percentile
 
 ABSOLUTE_NS = 10**15  # a --start/--end at least this large is a UTC time [ns], smaller an offset
 _MAP_TIMES = ("input_stamps", "input_recv_ns")
@@ -167,8 +168,8 @@ class PlayStats:
         if self.errors_ns:
             e = np.asarray(self.errors_ns, dtype=np.float64) / 1e6
             tenth = max(1, len(e) // 10)
-            out["schedule_error_ms"] = {"p50": round(float(np.percentile(e, 50)), 3),
-                                        "p99": round(float(np.percentile(e, 99)), 3), "max": round(float(e.max()), 3),
+            out["schedule_error_ms"] = {"p50": round(percentile(e, 50), 3),
+                                        "p99": round(percentile(e, 99), 3), "max": round(float(e.max()), 3),
                                         "drift": round(float(e[-tenth:].mean() - e[:tenth].mean()), 3)}
         return out
 
