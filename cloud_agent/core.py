@@ -77,7 +77,7 @@ class CloudCore:
     publishes = (keys.Topic("risk"), keys.Topic("path"))
     subscribes = (keys.Topic("objects"), keys.Topic("state"), keys.Topic("intent"))
     watches = (keys.Topic("alive", role="rsu"),)
-    serves = (keys.Topic("map"),)
+    serves = {keys.Topic("map"): "site_map"}  # topic -> the method that answers it
 
     def __init__(self, scenario: Scenario, cloud_id: str = "cloud", cfg: CloudConfig | None = None,
                  t0_ns: int | None = None):

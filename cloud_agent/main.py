@@ -10,6 +10,15 @@ from common import keys
 from runtime.agentmain import agent_parser, guard, run_agent
 
 
+def make_core(sc, agent_id: str, t0_ns: int, seed: int, *, cycle: str | None = None, **_options) -> CloudCore:
+    """The cloud's core (the roster's factory: ``vrc sim`` builds it so too); ``cycle``
+    replaces the scenario's ``[cloud] cycle``."""
+    cfg = CloudConfig.from_dict(sc.cloud)
+    if cycle:
+        cfg = dataclasses.replace(cfg, cycle=cycle)
+    return CloudCore(sc, agent_id, cfg, t0_ns=t0_ns)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = agent_parser("cloud-agent", "The cloud agent: fuses roadside detections, computes the RiskOcc map "
                      "and plans a path per ICV at 10 Hz; answers the SiteMap query on vrc/<site>/map.",
@@ -18,15 +27,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="when the cloud computes: on its 10 Hz clock, or as soon as every live roadside unit's new "
                         "frame is in (rate-capped; the clock stays as the fallback). Default: the scenario's [cloud]")
     args = p.parse_args(argv)
-
-    def make(sc):
-        cfg = CloudConfig.from_dict(sc.cloud)
-        if args.cycle:
-            cfg = dataclasses.replace(cfg, cycle=args.cycle)
-        return CloudCore(sc, args.id, cfg, t0_ns=args.t0_ns)
-
-    return guard(lambda: run_agent(args, make,
-                                   queryables=lambda core: {keys.site_map(core.site): core.site_map}))
+    return guard(lambda: run_agent(args, lambda sc: make_core(sc, args.id, args.t0_ns, args.seed, cycle=args.cycle),
+                                   queryables=keys.queryables))
 
 
 if __name__ == "__main__":

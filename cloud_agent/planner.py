@@ -1,4 +1,4 @@
-"""The RiskOcc path planner on one route lattice (METHOD.md section 5).
+"""The RiskOcc path planner on one route lattice (docs/method.md, "The planner").
 
 A :class:`~common.sitemap.Route` is a lattice of rows (along the route) by columns
 (lateral positions). Its ``preset`` mask holds the traffic rules. Each frame:

@@ -1,4 +1,5 @@
-"""The RiskOcc risk model (METHOD.md sections 3-4, the paper's Algorithm 1).
+"""The RiskOcc risk model (docs/method.md, "Objects as probes" and
+"The risk of one frame"; the paper's Algorithm 1).
 
 Pure numpy, no I/O. One frame is one risk value in [0, 1] per anchor:
 

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import functools
 import re
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from common.errors import ConfigError
@@ -161,7 +162,15 @@ EVERYTHING = Topic("all")  # every key of the site (the recorder)
 
 
 def exprs(topics: tuple[Topic, ...] | list[Topic], site: str, agent_id: str, role: str | None = None) -> list[str]:
+    """The key expressions of some topics for one agent."""
     return [t.expr(site, agent_id, role) for t in topics]
+
+
+def queryables(core) -> dict[str, Callable]:
+    """What a core answers, for its runner: key expression -> the method that answers it,
+    from the core's ``serves`` declaration (Topic -> that method's name)."""
+    serves = getattr(core, "serves", None) or {}
+    return {t.expr(core.site, core.agent_id, core.role): getattr(core, name) for t, name in serves.items()}
 
 
 # -- the builders by name (what the cores and tools call) --------------------------------

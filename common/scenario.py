@@ -5,7 +5,7 @@ the scripted actors (class, size, where they drive and a time-based speed profil
 the ICVs (start, intention, initial speed), the duration, and optional ``[cloud]`` /
 ``[vehicle]`` configuration tables. ``load_scenario`` validates every field and raises
 :class:`ConfigError` naming the one that is wrong. See ``common/scenarios/`` for the
-built-in ones and README "Scenario format" for every key.
+built-in ones and docs/scenarios.md, "Scenario format", for every key.
 """
 
 from __future__ import annotations

@@ -10,7 +10,7 @@ Arm coordinates: distance ``d`` from the centre along the arm's outward unit vec
 ``u``, and ``lat`` along the inbound lanes' right normal, so inbound lane ``i`` has its
 centre at ``lat = (i + 0.5) * w`` and outbound lane ``i`` at ``lat = -(i + 0.5) * w``.
 
-Anchors (**ours**, METHOD.md section 2):
+Anchors (**ours**, docs/method.md "Anchors"):
 * on the arms, a Frenet grid: rows every ``resolution`` in ``d`` (the first half a
   row past the box edge), columns every ``w / (2k)`` across the carriageway with the
   smallest k that keeps them at most ``resolution`` apart (k = 1, 1.75 m, for 3.5 m

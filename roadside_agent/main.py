@@ -8,12 +8,17 @@ from runtime.agentmain import agent_parser, guard, run_agent
 from roadside_agent.core import RoadsideCore
 
 
+def make_core(sc, agent_id: str, t0_ns: int, seed: int, **_options) -> RoadsideCore:
+    """The core of one roadside unit (the roster's factory: ``vrc sim`` builds it so too)."""
+    return RoadsideCore(sc, agent_id, t0_ns, seed)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = agent_parser("roadside-agent", "A roadside unit: senses the scenario at its rate (range, field of view, "
                      "occlusion, noise, misses) and publishes ObjectList on vrc/<site>/rsu/<id>/objects.",
                      "roadside unit id, as listed in the scenario's [[rsus]]")
     args = p.parse_args(argv)
-    return guard(lambda: run_agent(args, lambda sc: RoadsideCore(sc, args.id, args.t0_ns, args.seed)))
+    return guard(lambda: run_agent(args, lambda sc: make_core(sc, args.id, args.t0_ns, args.seed)))
 
 
 if __name__ == "__main__":

@@ -3,8 +3,8 @@
 A *core* is plain Python without I/O (see ``Core``). The runner:
 
 1. subscribes to the core's key expressions; the zenoh callback only appends
-   ``(key, payload, recv_ns)`` to a bounded inbox (ZENOH.md: one slow callback stalls
-   the whole session);
+   ``(key, payload, recv_ns)`` to a bounded inbox (one slow zenoh callback stalls
+   the whole session; docs/architecture.md, "Cores and the runner");
 2. passes each received message through the receiver's :class:`LinkTable`
    (delay/drop) and, when it is due, decodes and validates it; a rejected message is
    counted by reason and logged, never raised;

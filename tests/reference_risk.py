@@ -3,7 +3,7 @@ static factors. The oracle that ``cloud_agent.risk`` is compared with.
 
 Written for clarity, not speed (about a microsecond per anchor-point pair), and on
 purpose without numpy or the code under test: every parameter is passed in. The
-numbers follow METHOD.md section 4:
+numbers follow docs/method.md, "The risk of one frame":
 
 * each dynamic object is a grid of points (**ours**: the centres of equal pieces no
   longer than ``spacing`` along and across its footprint), every point with its own

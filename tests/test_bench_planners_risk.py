@@ -1,5 +1,5 @@
 """Smoke runs of ``vrc bench planners`` and ``vrc bench risk`` (a few frames, tiny
-scenes): they finish, and the JSON holds every field the README tables are made of.
+scenes): they finish, and the JSON holds every field the tables of docs/results.md are made of.
 No figure is checked: speed belongs in the benchmarks themselves."""
 
 from __future__ import annotations

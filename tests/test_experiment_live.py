@@ -36,7 +36,7 @@ ATTEMPTS = 3
 # 80-160 ms were measured) but ran on a saturated host: running it again would end the same way
 SATURATED_MS = 300.0
 # (scheme, vehicle-cloud latency [ms]): onboard only, and each cloud scheme 50 ms late each way.
-# Safety is not monotone in speed near the maximum (the README's "Network effects"): at several
+# Safety is not monotone in speed near the maximum (docs/network.md, "The safety experiment"): at several
 # other points (scheme 2 at 0 and 100 ms, scheme 3 at 0, 100, 200 and 300 ms) virtual time itself
 # is safe 0.5 m/s above its maximum, so a live run there cannot be held to "unsafe".
 POINTS = [(1, 0), (2, 50), (3, 50)]

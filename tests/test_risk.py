@@ -1,4 +1,4 @@
-"""The RiskOcc risk model against hand-computed numbers (METHOD.md section 4)."""
+"""The RiskOcc risk model against hand-computed numbers (docs/method.md, "The risk of one frame")."""
 
 from __future__ import annotations
 
@@ -183,7 +183,7 @@ def test_empty_inputs():
 
 
 def test_default_weights_are_the_method_numbers():
-    """METHOD.md section 4, written out here independently of the module."""
+    """docs/method.md, "The risk of one frame", written out here independently of the module."""
     assert DEFAULT_CLASS_WEIGHTS == {"pedestrian": 1.0, "cyclist": 1.0, "truck": 0.9, "bus": 0.9, "car": 0.8,
                                      "unknown": 0.9}
     assert DEFAULT_STATIC_WEIGHTS == {"curb": 0.6, "guardrail": 0.6, "roadblock": 0.8, "cone": 0.8, "debris": 0.8,

@@ -5,7 +5,13 @@ from __future__ import annotations
 import sys
 
 from runtime.agentmain import agent_parser, guard, run_agent
-from vehicle_agent.core import VehicleCore
+from vehicle_agent.core import VehicleConfig, VehicleCore
+
+
+def make_core(sc, agent_id: str, t0_ns: int, seed: int, *, vehicle: dict | None = None, **_options) -> VehicleCore:
+    """The core of one ICV (the roster's factory: ``vrc sim`` builds it so too); ``vehicle``
+    overrides keys of the scenario's ``[vehicle]`` table."""
+    return VehicleCore(sc, agent_id, t0_ns, VehicleConfig.from_dict({**sc.vehicle, **(vehicle or {})}), seed=seed)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -14,7 +20,7 @@ def main(argv: list[str] | None = None) -> int:
                      "minimal_risk) when the cloud's data is late or missing.",
                      "vehicle id, as listed in the scenario's [[icvs]]")
     args = p.parse_args(argv)
-    return guard(lambda: run_agent(args, lambda sc: VehicleCore(sc, args.id, args.t0_ns, seed=args.seed)))
+    return guard(lambda: run_agent(args, lambda sc: make_core(sc, args.id, args.t0_ns, args.seed)))
 
 
 if __name__ == "__main__":

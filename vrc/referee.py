@@ -34,6 +34,7 @@ from common.geo import LocalFrame, heading_to_yaw
 from common.geometry import boxes_corners, convex_distances
 from common.messages import Message, VehicleState
 from common.scenario import Scenario
+from runtime.core import Core
 
 SUBSTEP_S = 0.005  # contact check between two states: sub-step [s]
 MAX_BETWEEN_S = 0.25  # states further apart than this are not interpolated [s]
@@ -51,7 +52,7 @@ class _Track:
         self.not_interpolated = 0  # consecutive states too far apart to interpolate
 
 
-class RefereeCore:
+class RefereeCore(Core):
     role = "referee"
     publishes = ()  # nothing but its Health (vrc.roster reads these declarations)
     subscribes = (keys.Topic("state"),)
@@ -191,6 +192,11 @@ def _displacement(p: np.ndarray, q: np.ndarray, length, width):
     return np.hypot(q[..., 0] - p[..., 0], q[..., 1] - p[..., 1]) + dyaw * np.hypot(length, width) / 2
 
 
+def make_core(sc, agent_id: str, t0_ns: int, seed: int, **_options) -> RefereeCore:
+    """The referee's core (the roster's factory)."""
+    return RefereeCore(sc, t0_ns, agent_id=agent_id)
+
+
 def main(argv: list[str] | None = None) -> int:
     from runtime.agentmain import agent_parser, guard, run_agent
 
@@ -198,7 +204,7 @@ def main(argv: list[str] | None = None) -> int:
                      "scenario's truth, its collisions and its smallest gap to every actor (summary: per vehicle "
                      "min_gap_m, min_gap_pedestrians_m, collided, collisions).", "referee id", default_id="referee")
     args = p.parse_args(argv)
-    return guard(lambda: run_agent(args, lambda sc: RefereeCore(sc, args.t0_ns, agent_id=args.id)))
+    return guard(lambda: run_agent(args, lambda sc: make_core(sc, args.id, args.t0_ns, args.seed)))
 
 
 if __name__ == "__main__":

@@ -19,7 +19,7 @@ launcher        answers ``vrc/S/run`` (t0, the start barrier)  Health of the sit
 Every roadside unit, vehicle, cloud and referee may also ask ``vrc/S/run`` for t0.
 
 Everything else is denied by the router, which drops a forbidden put without telling
-the sender (ZENOH.md). :func:`make_profile` writes the certificates (with
+the sender (docs/security.md). :func:`make_profile` writes the certificates (with
 ``deploy/secure/make-certs.sh``), the router's config and one client config per
 agent into a folder; ``vrc launch --secure`` calls it for every run.
 """

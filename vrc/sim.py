@@ -11,16 +11,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from cloud_agent.core import CloudCore
 from common import keys
 from runtime.bus import VirtualBus
 from common.clock import VirtualClock
 from common.link import LinkSpec, LinkTable
 from runtime.runner import AgentRunner, Simulator
 from common.scenario import Scenario
-from roadside_agent.core import RoadsideCore
-from vehicle_agent.core import VehicleConfig, VehicleCore
-from vrc.referee import RefereeCore
+from vrc import roster
 
 T0_NS = 1_700_000_000 * 1_000_000_000  # an arbitrary fixed epoch: runs are repeatable
 # every message reaches its receiver this long after it was sent: the sender's processing
@@ -38,8 +35,8 @@ class SimResult:
     def vehicle(self, vid: str) -> dict:
         """The vehicle's own summary with the referee's verdict on it (collided,
         collisions, min_gap_m, min_gap_pedestrians_m)."""
-        summ = self.runners[f"veh/{vid}"].core.summary()
-        referee = self.runners.get("referee/referee")
+        summ = self.runners[roster.unit("veh", vid)].core.summary()
+        referee = self.runners.get(roster.unit("referee", "referee"))
         return {**summ, **referee.core.verdict(vid)} if referee is not None else summ
 
 
@@ -51,25 +48,18 @@ def run_virtual(sc: Scenario, *, links: dict[str, LinkSpec] | None = None, seed:
     ``[vehicle]`` table for every vehicle (e.g. ``{"scheme": 1}``); ``transit_ms`` is
     the time from sending to receiving, before any link impairment."""
     seed = sc.seed if seed is None else seed
-    vcfg = VehicleConfig.from_dict({**sc.vehicle, **(vehicle_overrides or {})})
     clock = VirtualClock(T0_NS - int(lead_s * 1e9))
     bus = VirtualBus()
     result = SimResult(runners={})
     on_pub = (lambda key, payload, now: result.published.append((now, key, payload))) if record else None
-
-    def add(core, impaired: bool = True) -> AgentRunner:
-        q = {keys.site_map(core.site): core.site_map} if isinstance(core, CloudCore) else None
-        r = AgentRunner(core, bus, clock, LinkTable(core.role, links if impaired else None, seed, T0_NS), queryables=q,
-                        on_publish=on_pub, transit_ns=int(transit_ms * 1e6))
-        result.runners[f"{core.role}/{core.agent_id}"] = r
-        return r
-
-    for rsu in sc.rsus:
-        add(RoadsideCore(sc, rsu.id, T0_NS, seed))
-    cloud = add(CloudCore(sc, t0_ns=T0_NS))
-    for icv in sc.icvs:
-        add(VehicleCore(sc, icv.id, T0_NS, vcfg, seed=seed))
-    add(RefereeCore(sc, T0_NS), impaired=False)  # it sees every state as sent: it judges, it is not judged
+    cloud = None
+    for role in roster.agents():  # every agent of every role, in the roster's order
+        for agent_id in role.ids(sc):
+            core = role.build(sc, agent_id, T0_NS, seed, vehicle=vehicle_overrides or {})
+            r = AgentRunner(core, bus, clock, LinkTable(role.name, links if role.impaired else None, seed, T0_NS),
+                            queryables=keys.queryables(core), on_publish=on_pub, transit_ns=int(transit_ms * 1e6))
+            result.runners[roster.unit(role.name, agent_id)] = r
+            cloud = r if role.name == "cloud" else cloud
     end_ns = T0_NS + int((duration_s if duration_s is not None else sc.duration_s) * 1e9)
     sim = Simulator(clock, list(result.runners.values()))
     if kill_cloud_at_s is None:

@@ -49,7 +49,7 @@ from common.scenario import load_scenario
 from common.stats import percentile
 from vrc.sim import T0_NS, run_virtual
 
-PAPER = {  # METHOD.md section 6: path length [m] and FPS; RiskOcc FPS: whole pipeline / anchor connection only
+PAPER = {  # docs/method.md, "The paper's figures we compare with": path length [m] and FPS; RiskOcc FPS: whole pipeline / anchor connection only
     "astar": {"path_length_m": 65.55, "fps": 166.7},
     "lpastar": {"path_length_m": 69.64, "fps": 32.3},
     "arastar": {"path_length_m": 65.55, "fps": 100.0},
