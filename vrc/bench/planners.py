@@ -49,7 +49,9 @@ from common.scenario import load_scenario
 from common.stats import percentile
 from vrc.sim import T0_NS, run_virtual
 
-PAPER = {  # docs/method.md, "The paper's figures we compare with": path length [m] and FPS; RiskOcc FPS: whole pipeline / anchor connection only
+# the paper's figures (docs/method.md, "The paper's figures we compare with"): path length [m] and FPS;
+# RiskOcc's FPS for the whole pipeline / the anchor-connection search only
+PAPER = {
     "astar": {"path_length_m": 65.55, "fps": 166.7},
     "lpastar": {"path_length_m": 69.64, "fps": 32.3},
     "arastar": {"path_length_m": 65.55, "fps": 100.0},
