@@ -2,7 +2,7 @@
 what it sent, with the times its runner saw, so that the run can be replayed into
 the same core exactly (:mod:`vrc.tools.verify`).
 
-An MCAP file (written by :class:`~common.mcaplog.McapLog`, flushed every second) with
+An MCAP file (written by :class:`~runtime.recording.McapLog`, flushed every second) with
 topics ``in/<key>`` (a payload as it was handed to the core: after the
 receive-side link, the decoder and the runner's limits; what they rejected is
 counted in the agent's summary, not logged), ``out/<key>`` (as published) and
@@ -21,7 +21,7 @@ import json
 import os
 from typing import Any
 
-from common.mcaplog import McapLog
+from runtime.recording import McapLog
 
 DIRECTIONS = ("in", "out", "alive", "gone")
 # the arguments that decide what a core computes (no host paths, endpoints or file names)

@@ -20,7 +20,7 @@ from mcap.reader import make_reader
 from common import keys
 from runtime.agentmain import decode_t0
 from runtime.bus import ZenohBus
-from common.mcaplog import read_metadata, topic_counts
+from runtime.recording import read_metadata, topic_counts
 from common.messages import Health, ObjectList, VehicleState, decode
 from runtime.net import free_port
 from tests.conftest import REPO, wait_for

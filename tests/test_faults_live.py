@@ -8,7 +8,7 @@ import json
 
 import pytest
 
-from common.mcaplog import read_messages
+from runtime.recording import read_messages
 from common.messages import decode
 from vehicle_agent.core import VehicleConfig
 

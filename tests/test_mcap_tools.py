@@ -23,7 +23,7 @@ from mcap.reader import make_reader
 from cloud_agent.core import CloudConfig, CloudCore
 from runtime.bus import VirtualBus
 from common.errors import ConfigError
-from common.mcaplog import (
+from runtime.recording import (
     McapLog,
     RotatingMcapLog,
     SeqTracker,

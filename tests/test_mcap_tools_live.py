@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from runtime.bus import ZenohBus
-from common.mcaplog import file_summary, read_messages, topic_counts
+from runtime.recording import file_summary, read_messages, topic_counts
 from common.messages import Health, VehicleState, decode
 from tests.conftest import wait_for
 

@@ -11,7 +11,7 @@ import pytest
 from mcap.reader import make_reader
 
 from common.geo import LocalFrame
-from common.mcaplog import read_messages
+from runtime.recording import read_messages
 from common.messages import ObjectList, RiskMap, VehicleState, decode
 from vrc.tools import export as export_mod
 from vrc.tools import render as render_mod
@@ -161,7 +161,7 @@ def test_export_foxglove_decodes_with_its_declared_schemas(tmp_path):
 
 
 def test_export_rejects_a_file_without_a_site_map(tmp_path, capsys):
-    from common.mcaplog import McapLog
+    from runtime.recording import McapLog
 
     p = tmp_path / "nomap.mcap"
     with McapLog(p) as log:

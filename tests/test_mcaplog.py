@@ -13,8 +13,8 @@ from mcap.reader import make_reader
 from mcap.writer import Writer
 
 from common import keys
-from common.errors import ConfigError, VrcError
-from common.mcaplog import LoggedMessage, McapLog, json_schema, read_messages, read_metadata, topic_counts
+from common.errors import ConfigError, RecordingError, VrcError
+from runtime.recording import LoggedMessage, McapLog, json_schema, read_decoded, read_messages, read_metadata, topic_counts
 from common.messages import (
     SCHEMAS,
     DetectedObject,
@@ -217,29 +217,34 @@ def test_write_after_close_is_dropped(tmp_path):
     assert topic_counts(tmp_path / "late.mcap") == {}
 
 
-def test_missing_and_invalid_files_raise_config_error(tmp_path):
+def test_missing_and_invalid_files_raise_recording_error(tmp_path):
     missing = tmp_path / "nope.mcap"
-    for fn in (read_messages, topic_counts, read_metadata):
-        with pytest.raises(ConfigError, match="nope.mcap"):
+    for fn in (read_messages, read_decoded, topic_counts, read_metadata):
+        with pytest.raises(RecordingError, match="nope.mcap") as info:
             fn(missing)
+        assert info.value.reason == "unreadable"
     garbage = tmp_path / "garbage.mcap"
     garbage.write_bytes(b"this is not an mcap file at all" * 10)
-    with pytest.raises(ConfigError, match="garbage.mcap") as info:
-        list(read_messages(garbage))
-    assert isinstance(info.value, VrcError) and "\n" not in str(info.value)
+    for fn in (read_messages, read_decoded):
+        with pytest.raises(RecordingError, match="garbage.mcap") as info:
+            list(fn(garbage))
+        assert isinstance(info.value, VrcError) and not isinstance(info.value, ConfigError)
+        assert info.value.reason == "corrupt" and "\n" not in str(info.value)
     truncated = tmp_path / "truncated.mcap"
     with McapLog(tmp_path / "full.mcap") as log:
         log.write(keys.cloud_risk(SITE), b"abc", log_time_ns=1)
     truncated.write_bytes((tmp_path / "full.mcap").read_bytes()[:-40])
-    with pytest.raises(ConfigError, match="truncated.mcap"):
+    with pytest.raises(RecordingError, match="truncated.mcap") as info:
         topic_counts(truncated)
+    assert info.value.reason == "corrupt"
 
 
 def test_bad_arguments_raise_config_error(tmp_path):
     with pytest.raises(ConfigError, match="compression"):
         McapLog(tmp_path / "a.mcap", compression="brotli")
-    with pytest.raises(ConfigError, match="cannot create"):
+    with pytest.raises(RecordingError, match="cannot create") as info:
         McapLog(tmp_path / "no" / "such" / "dir.mcap")
+    assert info.value.reason == "write"
     with McapLog(tmp_path / "b.mcap") as log:
         with pytest.raises(ConfigError, match="log_time_ns"):
             log.write("vrc/t1/map", b"", log_time_ns=-1)

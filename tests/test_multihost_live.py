@@ -16,7 +16,7 @@ import time
 
 import pytest
 
-from common.mcaplog import topic_counts
+from runtime.recording import topic_counts
 from tests.conftest import REPO, wait_for
 
 pytestmark = pytest.mark.live

@@ -16,8 +16,9 @@ events, stops everything cleanly at the scenario's end or on Ctrl-C/SIGTERM
 (agents first, then it waits until the recorder holds what they sent), collects the
 summaries into ``summary.json`` and prints a short report.
 
-Faults (``ACTION:TARGET@T``, T in scenario seconds; TARGET a role such as ``cloud``,
-``rsu`` or ``router``, or an agent id such as ``rsu-2``):
+Faults (``ACTION:TARGET@T``, T in scenario seconds; TARGET ``router``, a role of the
+roster (``vrc.roster``) such as ``cloud``, ``rsu``, ``veh`` or ``referee``, or an agent id
+such as ``rsu-2``):
 
 ==========  ==========================================================
 ``kill``    SIGKILL (a crash: no summary, no goodbye)
@@ -55,10 +56,11 @@ from runtime.bus import CONFIG_ENV, ZenohBus, client_config
 from runtime.net import free_port
 from common.errors import ConfigError, VrcError
 from common.link import parse_duration_ns, resolve_links
-from common.mcaplog import topic_counts
+from runtime.recording import topic_counts
 from common.messages import Health, decode
 from common.scenario import load_scenario
 from vehicle_agent.core import VehicleConfig
+from vrc import roster
 
 DEFAULT_LEAD_S = 3.0  # from "every agent is ready" to t0: they get t0, build, subscribe and settle (cooperative)
 STARTUP_TIMEOUT_S = 120.0  # an agent not ready by then never will be (it is reported as not connected)
@@ -71,7 +73,7 @@ REACTION_WINDOW_S = 10.0
 class Child:
     """One supervised process. Each (re)start is a new instance with its own summary file."""
 
-    name: str  # e.g. "rsu/rsu-1"
+    name: str  # e.g. "rsu/rsu-1" (roster.unit)
     role: str
     agent_id: str
     argv: list[str]
@@ -91,7 +93,7 @@ class Child:
         if self.summary_dir is None:
             return None
         suffix = "" if instance <= 1 else f".{instance}"
-        return self.summary_dir / f"{self.role}-{self.agent_id}{suffix}.json"
+        return self.summary_dir / f"{roster.file_stem(self.role, self.agent_id)}{suffix}.json"
 
     def summary_paths(self) -> list[Path]:
         return [p for i in range(1, self.instance + 1) if (p := self.summary_path(i)) is not None]
@@ -143,7 +145,7 @@ class Child:
 @dataclass(frozen=True)
 class Fault:
     action: str
-    target: str  # role or id, e.g. cloud, rsu-2, icv-1, router
+    target: str  # router, a role or an agent id, e.g. cloud, rsu-2, icv-1
     at_s: float
     text: str
 
@@ -245,15 +247,15 @@ class Launch:
         self.t0_ns: int | None = None  # the start barrier's answer on vrc/<site>/run, once picked
         self.t0_handed_ns: int | None = None
         self.agents_started_ns: int | None = None
-        targets = {"router"} | {r.id for r in self.sc.rsus} | {v.id for v in self.sc.icvs} | {"rsu", "veh", "cloud"}
+        targets = {"router"} | {r.name for r in roster.agents()} | {i for r in roster.agents() for i in r.ids(self.sc)}
         for f in self.faults:
             if f.target not in targets:
                 raise ConfigError(f"--fault {f.text!r}: no target {f.target!r} (have: {', '.join(sorted(targets))})")
 
     # -- children --------------------------------------------------------------------
     def _child(self, role: str, agent_id: str, sub: list[str], summary: bool = True) -> Child:
-        c = Child(f"{role}/{agent_id}", role, agent_id, [sys.executable, "-m", "vrc.cli", *sub],
-                  self.out / "logs" / f"{role}-{agent_id}.log", self.out / "agents" if summary else None)
+        c = Child(roster.unit(role, agent_id), role, agent_id, [sys.executable, "-m", "vrc.cli", *sub],
+                  self.out / "logs" / f"{roster.file_stem(role, agent_id)}.log", self.out / "agents" if summary else None)
         if role != "router" and agent_id in self.profile:
             c.env_extra[CONFIG_ENV] = str(self.profile[agent_id])
         self.children.append(c)
@@ -266,10 +268,12 @@ class Launch:
         who = principals_of(self.sc)
         self.profile = make_profile(self.out / "secure", self.sc.site_id, who, self.endpoint, self.secure)
 
-    def _agent_argv(self, sub: str, agent_id: str, impaired: bool = True) -> list[str]:
-        argv = [sub, "--id", agent_id, "--scenario", self.sc.source, "--connect", self.endpoint,
+    def _agent_argv(self, role: roster.Role, agent_id: str) -> list[str]:
+        argv = [role.command, "--id", agent_id, "--scenario", self.sc.source, "--connect", self.endpoint,
                 "--await-t0", "--seed", str(self.seed)]
-        if not impaired:  # the referee sees every state as sent: it judges, it is not judged
+        if role.name == "cloud" and self.args.cloud_cycle:
+            argv += ["--cycle", self.args.cloud_cycle]
+        if not role.impaired:  # the referee sees every state as sent: it judges, it is not judged
             return argv
         if self.args.latency:
             argv += ["--latency", self.args.latency]
@@ -281,14 +285,14 @@ class Launch:
             argv += ["--outage", text]
         if self.args.log_io:
             (self.out / "io").mkdir(parents=True, exist_ok=True)
-            argv += ["--log-io", str(self.out / "io" / f"{sub}-{agent_id}.mcap")]
+            argv += ["--log-io", str(self.out / "io" / f"{roster.file_stem(role.name, agent_id)}.mcap")]
         return argv
 
     def _on_alive(self, key: str, alive: bool) -> None:
-        parts = key.split("/")
-        if len(parts) >= 5:
+        k = keys.parse(key)
+        if k is not None and k.kind == "alive":
             now = time.time_ns()
-            name = f"{parts[3]}/{parts[4]}"
+            name = roster.unit(k.role, k.id)
             with self.alive_lock:
                 self.alive[name] = alive
                 for c in self.children:
@@ -377,8 +381,9 @@ class Launch:
                 self.failures.append("router did not start (see logs/router-router.log)")
                 return self._finish(t_start)
             with ZenohBus(client_config([self.endpoint], config_file=str(self.profile.get("launcher", "")) or None)) as bus:
-                watch = bus.watch_alive("vrc/**", self._on_alive)
-                rec_health = bus.subscribe(keys.health(self.sc.site_id, "recorder", "recorder"), self._on_rec_health)
+                site = self.sc.site_id
+                watch = bus.watch_alive(keys.exprs(roster.get("launcher").watches, site, "launcher")[0], self._on_alive)
+                rec_health = bus.subscribe(keys.health(site, "recorder", "recorder"), self._on_rec_health)
                 barrier = bus.serve(keys.run(self.sc.site_id), self._on_run_query)
                 try:
                     return self._run_agents(t_start)
@@ -404,7 +409,7 @@ class Launch:
         site = self.sc.site_id
         if not self.args.no_record:
             rec = self._child("recorder", "recorder", ["record", "-o", str(self.out / "traffic.mcap"), "--connect",
-                                                       self.endpoint, "--site", site, "--key", f"vrc/{site}/**",
+                                                       self.endpoint, "--site", site, "--key", keys.everything(site),
                                                        "--query-map", site, "--metadata", f"run={self.out / 'config.json'}",
                                                        "--attach", str(self.out / "scenario.toml")])
             rec.start(self.env)
@@ -416,13 +421,8 @@ class Launch:
             if missing:
                 self.failures.append("recorder did not come up (see logs/recorder-recorder.log)")
                 return self._finish(t_start)
-        agents = [self._child("rsu", r.id, self._agent_argv("roadside", r.id)) for r in self.sc.rsus]
-        cloud_argv = self._agent_argv("cloud", "cloud")
-        if self.args.cloud_cycle:
-            cloud_argv += ["--cycle", self.args.cloud_cycle]
-        agents.append(self._child("cloud", "cloud", cloud_argv))
-        agents += [self._child("veh", v.id, self._agent_argv("vehicle", v.id)) for v in self.sc.icvs]
-        agents.append(self._child("referee", "referee", self._agent_argv("referee", "referee", impaired=False)))
+        agents = [self._child(role.name, agent_id, self._agent_argv(role, agent_id))
+                  for role in roster.agents() for agent_id in role.ids(self.sc)]  # in the roster's order
         self.agents_started_ns = time.time_ns()
         for a in agents:
             a.start(self.env)

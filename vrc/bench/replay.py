@@ -31,7 +31,7 @@ from runtime.agentmain import ArgParser, guard
 from runtime.bus import ZenohBus, client_config
 from runtime.net import free_port
 from common.errors import ConfigError
-from common.mcaplog import McapLog, read_messages
+from runtime.recording import McapLog, read_messages
 from common.stats import percentile
 from vrc.tools.replay import Player
 

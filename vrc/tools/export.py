@@ -40,7 +40,7 @@ from runtime.agentmain import ArgParser, guard
 from common.errors import ConfigError, DecodeError
 from common.geo import LocalFrame, heading_to_yaw
 from common.keys import id_from_key, schema_for_key
-from common.mcaplog import read_messages
+from runtime.recording import read_messages
 from common.messages import ObjectList, PlannedPath, RiskMap, SiteMap, VehicleState, decode
 
 FRAME = "site"

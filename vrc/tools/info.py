@@ -25,7 +25,7 @@ import numpy as np
 from runtime.agentmain import ArgParser, guard
 from common.errors import ConfigError
 from common.keys import id_from_key, schema_for_key
-from common.mcaplog import SeqTracker, file_summary, message_header, read_messages, read_metadata
+from runtime.recording import SeqTracker, file_summary, message_header, read_messages, read_metadata
 from common.messages import VehicleState
 from common.stats import percentile
 

@@ -36,7 +36,7 @@ from common import keys
 from runtime.agentmain import DEFAULT_CONNECT, ArgParser, guard, setup_logging, write_summary
 from runtime.bus import ZenohBus, client_config
 from common.errors import ConfigError
-from common.mcaplog import McapLog, RotatingMcapLog, SeqTracker, message_header
+from runtime.recording import McapLog, RotatingMcapLog, SeqTracker, message_header
 from common.messages import Health
 
 _STOP = object()

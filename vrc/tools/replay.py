@@ -36,7 +36,7 @@ import zenoh
 from runtime.agentmain import DEFAULT_CONNECT, ArgParser, guard, setup_logging
 from common.errors import ConfigError
 from common.link import parse_duration_ns
-from common.mcaplog import LoggedMessage, file_summary, read_messages
+from runtime.recording import LoggedMessage, file_summary, read_messages
 from common.stats import percentile
 
 ABSOLUTE_NS = 10**15  # a --start/--end at least this large is a UTC time [ns], smaller an offset
@@ -117,7 +117,7 @@ def window_for(path: str, start: str | None, end: str | None) -> Window:
 
 def topic_list(path: str) -> list[str]:
     """Every topic of the file (from its summary, else by reading it)."""
-    from common.mcaplog import topic_counts
+    from runtime.recording import topic_counts
 
     return sorted(topic_counts(path))
 

@@ -30,7 +30,7 @@ from cloud_agent.core import CloudConfig, CloudCore
 from common import keys
 from common.errors import ConfigError, DecodeError
 from runtime.iolog import split_topic
-from common.mcaplog import read_attachments, read_messages, read_metadata
+from runtime.recording import read_attachments, read_messages, read_metadata
 from common.messages import Message, PlannedPath, RiskMap, decode
 from common.scenario import Scenario, load_scenario
 
