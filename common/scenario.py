@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from common.config import is_number
+from common.config import Spec, check, check_keys, fail, is_number, show
 from common.errors import ConfigError
 from common.geo import heading_to_yaw
 from common.geometry import Polyline
@@ -213,47 +213,45 @@ def load_scenario(name_or_path: str) -> Scenario:
     return sc
 
 
+_KINDS = {str: "str", int: "int", float: "float", bool: "bool", dict: "table", list: "list"}
+
+
 class _Table:
-    """Typed access to one TOML table that names the key in every error."""
+    """One TOML table whose keys are checked with :func:`common.config.check`, each named
+    ``<where>.<key>`` in an error."""
 
     def __init__(self, data: Any, where: str):
         if not isinstance(data, dict):
-            raise ConfigError(f"{where}: expected a table")
+            fail(where, "a table", data, reason="wrong_type")
         self.data, self.where, self.used = data, where, set()
 
-    def get(self, key: str, kind: type | tuple, default: Any = ..., *, lo=None, hi=None, choices=None):
+    def get(self, key: str, spec: Spec | type, default: Any = ..., **bounds: Any) -> Any:
+        """The value of ``key`` checked against ``spec`` (or a Spec of that Python type and
+        ``bounds``: lo, hi, choices, unit); ``default`` when absent, else it is required."""
         self.used.add(key)
+        if isinstance(spec, type):
+            spec = Spec(_KINDS[spec], **bounds)
         if key not in self.data:
             if default is ...:
-                raise ConfigError(f"{self.where}.{key}: missing")
+                fail(f"{self.where}.{key}", spec, reason="missing_field", got="nothing (missing)")
             return default
-        v = self.data[key]
-        kinds = kind if isinstance(kind, tuple) else (kind,)
-        if float in kinds and isinstance(v, int) and not isinstance(v, bool):
-            v = float(v)
-        if isinstance(v, bool) and bool not in kinds or not isinstance(v, kinds):
-            raise ConfigError(f"{self.where}.{key}: expected {'/'.join(k.__name__ for k in kinds)}, got {v!r}")
-        if isinstance(v, float) and not math.isfinite(v):
-            raise ConfigError(f"{self.where}.{key}: {v} is not finite")
-        if lo is not None and v < lo or hi is not None and v > hi:
-            raise ConfigError(f"{self.where}.{key}: {v} outside [{lo}, {hi}]")
-        if choices is not None and v not in choices:
-            raise ConfigError(f"{self.where}.{key}: {v!r} is not one of {', '.join(map(str, choices))}")
-        return v
+        return check(f"{self.where}.{key}", spec, self.data[key])
 
-    def done(self) -> None:
-        extra = set(self.data) - self.used
-        if extra:
-            raise ConfigError(f"{self.where}: unknown key(s) {', '.join(sorted(extra))}")
+    def done(self, *also: str) -> None:
+        """Every key was read (``also``: the optional keys it may hold besides)."""
+        check_keys(self.where, self.data, self.used | set(also))
+
+
+_POINTS = "a list of [x, y] pairs of finite numbers"
 
 
 def _points(v: Any, where: str) -> np.ndarray:
     try:
         arr = np.asarray(v, dtype=np.float64)
     except (TypeError, ValueError) as exc:
-        raise ConfigError(f"{where}: expected a list of [x, y] pairs") from exc
+        raise ConfigError(f"{where}: expected {_POINTS}, got {show(v)}", field=where, reason="wrong_type") from exc
     if arr.ndim != 2 or arr.shape[1] != 2 or len(arr) < 1 or not np.isfinite(arr).all():
-        raise ConfigError(f"{where}: expected a list of [x, y] pairs of finite numbers")
+        fail(where, _POINTS, v, reason="wrong_type")
     return arr
 
 
@@ -262,26 +260,28 @@ def parse_scenario(data: dict, where: str = "scenario") -> Scenario:
     from common.keys import check_id
 
     name = top.get("name", str)
-    duration = top.get("duration_s", float, lo=0.1, hi=86400.0)
+    duration = top.get("duration_s", float, lo=0.1, hi=86400.0, unit="s")
     seed = top.get("seed", int, 0, lo=0)
     st = _Table(top.get("site", dict), f"{where}.site")
     origin = _Table(st.get("origin", dict), f"{where}.site.origin")
+    site_kw = dict(
+        site_id=check_id(st.get("id", str), f"{where}.site.id"),
+        origin_lat_deg=origin.get("lat_deg", float, lo=-85.0, hi=85.0, unit="deg"),
+        origin_lon_deg=origin.get("lon_deg", float, lo=-180.0, hi=180.0, unit="deg"),
+        lanes_per_approach=st.get("lanes_per_approach", int, 2),
+        lane_width_m=st.get("lane_width_m", float, 3.5),
+        arm_length_m=st.get("arm_length_m", float, 60.0),
+        setback_m=st.get("setback_m", float, 6.0),
+        crosswalk_width_m=st.get("crosswalk_width_m", float, 4.0),
+        solid_before_stop_m=st.get("solid_before_stop_m", float, 20.0),
+        lane_divider=st.get("lane_divider", str, "dashed"),
+        resolution_m=st.get("anchor_resolution_m", float, 1.9),
+    )
     try:
-        params = SiteParams(
-            site_id=check_id(st.get("id", str), f"{where}.site.id"),
-            origin_lat_deg=origin.get("lat_deg", float, lo=-85.0, hi=85.0),
-            origin_lon_deg=origin.get("lon_deg", float, lo=-180.0, hi=180.0),
-            lanes_per_approach=st.get("lanes_per_approach", int, 2),
-            lane_width_m=st.get("lane_width_m", float, 3.5),
-            arm_length_m=st.get("arm_length_m", float, 60.0),
-            setback_m=st.get("setback_m", float, 6.0),
-            crosswalk_width_m=st.get("crosswalk_width_m", float, 4.0),
-            solid_before_stop_m=st.get("solid_before_stop_m", float, 20.0),
-            lane_divider=st.get("lane_divider", str, "dashed"),
-            resolution_m=st.get("anchor_resolution_m", float, 1.9),
-        )
+        params = SiteParams(**site_kw)  # its own checks name site.<field>
     except ConfigError as exc:
-        raise ConfigError(f"{where}: {exc}") from exc
+        path = f"{where}.{exc.field}" if exc.field else where
+        raise ConfigError(f"{where}.{exc}" if exc.field else f"{where}: {exc}", field=path, reason=exc.reason) from exc
     origin.done()
     st.done()
 
@@ -291,12 +291,12 @@ def parse_scenario(data: dict, where: str = "scenario") -> Scenario:
         rsus.append(RsuSpec(
             id=check_id(t.get("id", str), f"{t.where}.id"),
             x_m=t.get("x_m", float), y_m=t.get("y_m", float),
-            heading_deg=t.get("heading_deg", float, lo=0.0, hi=360.0),
-            range_m=t.get("range_m", float, 60.0, lo=1.0, hi=1000.0),
-            fov_deg=t.get("fov_deg", float, 120.0, lo=1.0, hi=360.0),
-            noise_sd_m=t.get("noise_sd_m", float, 0.1, lo=0.0, hi=10.0),
+            heading_deg=t.get("heading_deg", float, lo=0.0, hi=360.0, unit="deg"),
+            range_m=t.get("range_m", float, 60.0, lo=1.0, hi=1000.0, unit="m"),
+            fov_deg=t.get("fov_deg", float, 120.0, lo=1.0, hi=360.0, unit="deg"),
+            noise_sd_m=t.get("noise_sd_m", float, 0.1, lo=0.0, hi=10.0, unit="m"),
             miss_prob=t.get("miss_prob", float, 0.02, lo=0.0, hi=1.0),
-            rate_hz=t.get("rate_hz", float, 10.0, lo=0.1, hi=100.0),
+            rate_hz=t.get("rate_hz", float, 10.0, lo=0.1, hi=100.0, unit="Hz"),
         ))
         t.done()
 
@@ -313,40 +313,40 @@ def parse_scenario(data: dict, where: str = "scenario") -> Scenario:
         aid = check_id(t.get("id", str), f"{t.where}.id")
         cls = t.get("class", str, choices=OBJECT_CLASSES)
         fixed_yaw = None
+        given = [k for k in ("pose", "path", "route") if k in t.data]
+        if len(given) != 1:
+            fail(t.where, "one of pose, path or route", reason="missing_field" if not given else "out_of_range",
+                 got=" and ".join(given) or "none")
         if "pose" in t.data:
             pose = t.get("pose", list)
             if len(pose) != 3 or not all(is_number(v) for v in pose):
-                raise ConfigError(f"{t.where}.pose: expected [x_m, y_m, heading_deg]")
+                fail(f"{t.where}.pose", "[x_m, y_m, heading_deg] numbers", pose, reason="wrong_type")
             path = Polyline([pose[:2]])
             fixed_yaw = heading_to_yaw(float(pose[2]))
         elif "path" in t.data:
             path = Polyline(_points(t.get("path", list), f"{t.where}.path"))
-        elif "route" in t.data:
-            rid = t.get("route", str)
-            if rid not in site().routes:
-                raise ConfigError(f"{t.where}.route: {rid!r} is not a route of this site (e.g. 'W-left')")
-            r = site().routes[rid]
+        else:
+            routes = site().routes
+            rid = t.get("route", Spec("str", choices=tuple(sorted(routes))))
+            r = routes[rid]
             lane = t.get("lane", int, r.legal_lanes[0], lo=0, hi=params.lanes_per_approach - 1)
             path = Polyline(r.centreline(r.lane_centre_col(lane)))
-        else:
-            raise ConfigError(f"{t.where}: needs one of pose, path or route")
-        speed = t.get("speed", (list, float), 0.0)
-        if isinstance(speed, float):
-            if speed < 0 or speed > 100:
-                raise ConfigError(f"{t.where}.speed: {speed} must be within [0, 100] m/s")
-            prof = SpeedProfile((0.0,), (speed,))
-        else:
-            pts = _points(speed, f"{t.where}.speed")
+        if isinstance(t.data.get("speed"), list):
+            pts = _points(t.get("speed", list), f"{t.where}.speed")
             if np.any(np.diff(pts[:, 0]) <= 0) or np.any(pts[:, 1] < 0):
-                raise ConfigError(f"{t.where}.speed: times must increase and speeds be >= 0")
+                fail(f"{t.where}.speed", "[t_s, v_mps] pairs whose times increase and speeds are >= 0",
+                     t.data["speed"])
             prof = SpeedProfile(tuple(pts[:, 0]), tuple(pts[:, 1]))
+        else:
+            speed = t.get("speed", float, 0.0, lo=0.0, hi=100.0, unit="m/s")
+            prof = SpeedProfile((0.0,), (speed,))
         actors.append(ActorSpec(
             id=aid, cls=cls,
-            length_m=t.get("length_m", float, lo=0.1, hi=50.0),
-            width_m=t.get("width_m", float, lo=0.1, hi=10.0),
-            path=path, start_s_m=t.get("start_s_m", float, 0.0, lo=0.0), profile=prof, fixed_yaw=fixed_yaw,
+            length_m=t.get("length_m", float, lo=0.1, hi=50.0, unit="m"),
+            width_m=t.get("width_m", float, lo=0.1, hi=10.0, unit="m"),
+            path=path, start_s_m=t.get("start_s_m", float, 0.0, lo=0.0, unit="m"), profile=prof, fixed_yaw=fixed_yaw,
         ))
-        t.done()
+        t.done("speed")
 
     icvs = []
     for i, raw in enumerate(top.get("icvs", list, [])):
@@ -356,17 +356,17 @@ def parse_scenario(data: dict, where: str = "scenario") -> Scenario:
             approach=t.get("approach", str, choices=APPROACHES),
             maneuver=t.get("maneuver", str, choices=MANEUVERS),
             lane=t.get("lane", int, 0, lo=0, hi=params.lanes_per_approach - 1),
-            start_distance_m=t.get("start_distance_m", float, 30.0, lo=0.0, hi=params.arm_length_m),
-            speed_mps=t.get("speed_mps", float, 8.0, lo=0.0, hi=40.0),
-            cruise_speed_mps=t.get("cruise_speed_mps", float, 8.0, lo=0.0, hi=40.0),
-            length_m=t.get("length_m", float, 4.5, lo=1.0, hi=20.0),
-            width_m=t.get("width_m", float, 1.8, lo=0.5, hi=4.0),
+            start_distance_m=t.get("start_distance_m", float, 30.0, lo=0.0, hi=params.arm_length_m, unit="m"),
+            speed_mps=t.get("speed_mps", float, 8.0, lo=0.0, hi=40.0, unit="m/s"),
+            cruise_speed_mps=t.get("cruise_speed_mps", float, 8.0, lo=0.0, hi=40.0, unit="m/s"),
+            length_m=t.get("length_m", float, 4.5, lo=1.0, hi=20.0, unit="m"),
+            width_m=t.get("width_m", float, 1.8, lo=0.5, hi=4.0, unit="m"),
         ))
         t.done()
     ids = [x.id for x in rsus] + [x.id for x in actors] + [x.id for x in icvs]
     dup = {x for x in ids if ids.count(x) > 1}
     if dup:
-        raise ConfigError(f"{where}: duplicate id(s) {', '.join(sorted(dup))}")
+        fail(f"{where}", "unique ids", got=f"duplicate id(s) {', '.join(sorted(dup))}")
     cloud = top.get("cloud", dict, {})
     vehicle = top.get("vehicle", dict, {})
     links = _links(top.get("links", dict, {}), f"{where}.links")
@@ -384,11 +384,11 @@ def _links(table: dict, where: str) -> dict:
     for name, text in table.items():
         snd, arrow, rcv = str(name).partition("->")
         if not arrow or not snd or not rcv:
-            raise ConfigError(f"{where}: key {name!r} is not SENDER->RECEIVER, e.g. \"veh->cloud\"")
+            fail(where, 'keys SENDER->RECEIVER, e.g. "veh->cloud"', name, reason="wrong_type")
         if not isinstance(text, str):
-            raise ConfigError(f"{where}.{name}: expected a link spec string like \"delay=100ms loss=0.01\"")
+            fail(f"{where}.{name}", 'a link spec string like "delay=100ms loss=0.01"', text, reason="wrong_type")
         try:
             out[name] = parse_link_spec(text)
         except ConfigError as exc:
-            raise ConfigError(f"{where}.{name}: {exc}") from exc
+            raise ConfigError(f"{where}.{name}: {exc}", field=f"{where}.{name}", reason=exc.reason) from exc
     return out

@@ -45,6 +45,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from common.config import Spec, check_fields, fail
 from common.errors import ConfigError
 from common.messages import (
     APPROACHES,
@@ -72,6 +73,19 @@ MAX_BUILD_COST = 200_000  # about 20 s of building on one core; larger sites are
 GAP_FILL_COVER = 0.75  # box: anchors added until every point is within this many resolutions of one
 
 
+_SITE_SPECS = {  # SiteParams' checks, in order (the build cost is checked after them)
+    "lanes_per_approach": Spec("int", lo=1, hi=6),
+    "lane_width_m": Spec("float", lo=2.0, hi=6.0, unit="m"),
+    "arm_length_m": Spec("float", lo=0.0, hi=500.0, lo_open=True, unit="m"),
+    "resolution_m": Spec("float", lo=0.3, hi=10.0, unit="m"),
+    "setback_m": Spec("float", lo=1.0, hi=30.0, unit="m"),
+    "crosswalk_width_m": Spec("float", lo=0.0, unit="m"),
+    "solid_before_stop_m": Spec("float", lo=0.0, unit="m"),
+    "lane_divider": Spec("str", choices=("dashed", "solid")),
+    "box_gap_fill": Spec("bool"),
+}
+
+
 @dataclass(frozen=True)
 class SiteParams:
     """Parameters of the intersection builder (validated on construction)."""
@@ -92,30 +106,11 @@ class SiteParams:
     box_gap_fill: bool = True
 
     def __post_init__(self):
-        if not (1 <= self.lanes_per_approach <= 6):
-            raise ConfigError(f"site.lanes_per_approach must be 1..6, got {self.lanes_per_approach}")
-        for name in ("lane_width_m", "arm_length_m", "resolution_m"):
-            v = getattr(self, name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
-                raise ConfigError(f"site.{name} must be a positive number, got {v!r}")
-        if not (2.0 <= self.lane_width_m <= 6.0):
-            raise ConfigError(f"site.lane_width_m must be within 2..6 m, got {self.lane_width_m}")
-        if not (self.arm_length_m <= 500.0):  # longer arms build millions of anchors (minutes)
-            raise ConfigError(f"site.arm_length_m must be at most 500 m, got {self.arm_length_m}")
-        if not (0.3 <= self.resolution_m <= 10.0):
-            raise ConfigError(f"site.resolution_m must be within 0.3..10 m, got {self.resolution_m}")
+        check_fields(self, "site", _SITE_SPECS)
         cost = self.build_cost_estimate()
-        if cost > MAX_BUILD_COST:
-            raise ConfigError(f"site: about {cost:,.0f} anchors' worth of work to build (limit {MAX_BUILD_COST:,}); "
-                              f"raise anchor_resolution_m or shorten arm_length_m")
-        if not (1.0 <= self.setback_m <= 30.0):
-            raise ConfigError(f"site.setback_m must be within 1..30 m, got {self.setback_m}")
-        if self.lane_divider not in ("dashed", "solid"):
-            raise ConfigError(f"site.lane_divider must be 'dashed' or 'solid', got {self.lane_divider!r}")
-        if self.solid_before_stop_m < 0 or self.crosswalk_width_m < 0:
-            raise ConfigError("site.solid_before_stop_m and site.crosswalk_width_m must be >= 0")
-        if not isinstance(self.box_gap_fill, bool):
-            raise ConfigError(f"site.box_gap_fill must be true or false, got {self.box_gap_fill!r}")
+        if cost > MAX_BUILD_COST:  # longer arms or finer anchors build millions of anchors (minutes)
+            fail("site", f"at most {MAX_BUILD_COST:,} anchors' worth of work to build (raise anchor_resolution_m "
+                 f"or shorten arm_length_m)", got=f"about {cost:,.0f}")
 
     def build_cost_estimate(self) -> float:
         """Arm anchors plus the box's candidate points, the box weighted for its pairwise

@@ -1,22 +1,26 @@
 """The secure deployment profile: mutual TLS (or user/password over TLS) and router
 access control by role, default deny.
 
-Who may do what (``S`` = the site, the name is the certificate's CN or the user name):
+Who may do what (``S`` = the site, the name is the certificate's CN or the user name).
+The rules are written from each role's declaration in the roster (``vrc.roster``: a core's
+``publishes``, ``subscribes``, ``watches`` and ``serves``), never spelled here, so a core
+that starts receiving something new is allowed to receive it. Today that gives:
 
 ==============  =============================================  ==========================================
 role (name)     may publish (put) / declare                    may receive
 ==============  =============================================  ==========================================
-roadside <id>   ``vrc/S/rsu/<id>/**``, its Health, its token   VehicleStates ``vrc/S/veh/*/state``
-vehicle <id>    ``vrc/S/veh/<id>/state``, ``.../intent``,      the RiskMap ``vrc/S/cloud/risk`` and its
+rsu <id>        ``vrc/S/rsu/<id>/objects``, Health, token      VehicleStates ``vrc/S/veh/*/state``
+veh <id>        ``vrc/S/veh/<id>/state``, ``.../intent``,      the RiskMap ``vrc/S/cloud/risk`` and its
                 its Health, its token                          own path ``vrc/S/veh/<id>/path``
 cloud <id>      ``vrc/S/cloud/risk``, ``vrc/S/veh/*/path``,    detections, states, intents, roadside
                 answers ``vrc/S/map``, its Health, its token   presence ``vrc/S/alive/rsu/*``
 recorder <id>   nothing but its own Health and token           everything under ``vrc/S/**``, the map
 referee <id>    nothing but its own Health and token           VehicleStates ``vrc/S/veh/*/state``
-launcher        answers ``vrc/S/run`` (t0, the start barrier)  Health of the site, presence (to supervise)
+launcher        answers ``vrc/S/run`` (t0, the start barrier)  Health ``vrc/S/health/*/*``, presence
+                                                               ``vrc/S/alive/*/*`` (to supervise)
 ==============  =============================================  ==========================================
 
-Every roadside unit, vehicle, cloud and referee may also ask ``vrc/S/run`` for t0.
+Every agent on the runner (rsu, cloud, veh, referee) may also ask ``vrc/S/run`` for t0.
 
 Everything else is denied by the router, which drops a forbidden put without telling
 the sender (docs/security.md). :func:`make_profile` writes the certificates (with
@@ -35,8 +39,10 @@ import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 
+from common import keys
 from common.errors import ConfigError
 from common.keys import check_id
+from vrc import roster
 
 SCRIPT = Path(__file__).resolve().parents[1] / "deploy" / "secure" / "make-certs.sh"
 MODES = ("mtls", "usrpwd")
@@ -46,7 +52,7 @@ _PUT = ["put", "delete"]
 
 @dataclass(frozen=True)
 class Principal:
-    role: str  # rsu, veh, cloud, referee, recorder, launcher
+    role: str  # a role of the roster: rsu, cloud, veh, referee, recorder, launcher
     name: str  # certificate CN / user name = agent id
 
 
