@@ -44,8 +44,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from cloud_agent.smoothing import gaussian_filter1d, make_interp_spline
-from common.config import from_table, is_number
-from common.errors import ConfigError
+from common.config import Spec, check_fields, from_table, is_number
 from common.geometry import Polyline
 from common.sitemap import Route, Site, conflict_interval
 
@@ -70,6 +69,23 @@ CLEAR_SPEED_MPS = 5.0
 Node = tuple[int, int]
 
 
+_PLANNER_SPECS = {  # PlannerConfig's checks (common.config)
+    "threshold": Spec("float", lo=0.0, hi=1.0, lo_open=True),
+    "w_risk": Spec("float", lo=0.0),
+    "w_dis": Spec("float", lo=0.0),
+    "smooth_sigma_nodes": Spec("float", lo=0.0, unit="nodes"),
+    "step_m": Spec("float", lo=0.0, lo_open=True, unit="m"),
+    "a_lat_max_mps2": Spec("float", lo=0.0, lo_open=True, unit="m/s^2"),
+    "stop_decel_mps2": Spec("float", lo=0.0, lo_open=True, unit="m/s^2"),
+    "risk_slowdown": Spec("float", lo=0.0, hi=1.0),
+    "strategy": Spec("str", choices=STRATEGIES),
+    "prune_dead_ends": Spec("bool"),
+    "cut_corners": Spec("bool"),
+    "preview_rows": Spec("int", lo=0),
+    "horizon_rows": Spec("int", lo=1, optional=True),
+}
+
+
 @dataclass(frozen=True)
 class PlannerConfig:
     """Parameters of the planner (the ``[cloud.planner]`` table). The defaults marked
@@ -90,27 +106,7 @@ class PlannerConfig:
     cut_corners: bool = False  # ours (false): a lateral step also needs the node beside and the node ahead feasible
 
     def __post_init__(self):
-        def need(name: str, ok: bool, what: str):
-            if not ok:
-                raise ConfigError(f"cloud.planner.{name} must be {what}, got {getattr(self, name)!r}")
-
-        num = {n: is_number(getattr(self, n)) for n in (
-            "threshold", "w_risk", "w_dis", "smooth_sigma_nodes", "step_m",
-            "a_lat_max_mps2", "stop_decel_mps2", "risk_slowdown")}
-        need("threshold", num["threshold"] and 0.0 < self.threshold <= 1.0, "a number in (0, 1]")
-        for name in ("w_risk", "w_dis", "smooth_sigma_nodes"):
-            need(name, num[name] and getattr(self, name) >= 0.0, "a number >= 0")
-        for name in ("step_m", "a_lat_max_mps2", "stop_decel_mps2"):
-            need(name, num[name] and getattr(self, name) > 0.0, "a number > 0")
-        need("risk_slowdown", num["risk_slowdown"] and 0.0 <= self.risk_slowdown <= 1.0, "a number in [0, 1]")
-        need("strategy", self.strategy in STRATEGIES, f"one of {', '.join(STRATEGIES)}")
-        for name in ("prune_dead_ends", "cut_corners"):
-            need(name, isinstance(getattr(self, name), bool), "true or false")
-        pr = self.preview_rows
-        need("preview_rows", isinstance(pr, int) and not isinstance(pr, bool) and pr >= 0, "an integer >= 0")
-        h = self.horizon_rows
-        need("horizon_rows", h is None or (isinstance(h, int) and not isinstance(h, bool) and h >= 1),
-             "None or an integer >= 1")
+        check_fields(self, "cloud.planner", _PLANNER_SPECS)
 
     @classmethod
     def from_dict(cls, d: Mapping) -> PlannerConfig:
