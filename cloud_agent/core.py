@@ -25,6 +25,7 @@ from common.geo import LocalFrame
 from common.limits import Limits
 from common.messages import Intention, Message, ObjectList, PlannedPath, RiskMap, SiteMap, VehicleState, pack_f32
 from common.scenario import Scenario
+from common.stats import StageTimes
 
 DEFAULT_RATE_HZ = 10.0
 DEFAULT_PATH_VALIDITY_S = 1.0
@@ -111,6 +112,8 @@ class CloudCore:
         self.limits = self.cfg.limits  # read by the runner: sizes, queues, rate per publisher
         self.plaus = Plausibility(self.map.anchors, self.cfg.plausibility)
         self._zones: dict[str, ConflictZone] = {}  # route id -> its conflict zone (built on first use)
+        # time per stage of the tick over the last second; timed only once given a timer (stages.timer)
+        self.stages = StageTimes()
 
     def subscriptions(self) -> list[str]:
         return keys.exprs(self.subscribes, self.site, self.agent_id)
@@ -201,14 +204,18 @@ class CloudCore:
     def tick(self, now_ns: int) -> list[tuple[str, Message]]:
         self._last_tick_ns = now_ns
         self._new_frames = set()
+        self.stages.start(now_ns)
         rsu = self._fresh(self.rsu, now_ns)
         states = self._fresh(self.states, now_ns)
         tracks = [t for m in rsu.values() for t in fusion.detections_at(self.frame, m, now_ns)]
+        self.stages.lap("to_site_frame")
         fused = fusion.associate(tracks, self.cfg.gate_m)
+        self.stages.lap("associate")
         egos = {vid: fusion.vehicle_at(self.frame, st, now_ns) for vid, st in states.items()}
         ages = [(now_ns - states[vid].stamp_ns) / 1e9 for vid in egos]
         hazards, removed = fusion.remove_egos(fused, list(egos.values()), self.cfg.ego_gate_m, ages)
         self.counters["egos_removed"] += removed
+        self.stages.lap("remove_egos")
         fused_hazards = fusion.to_hazards(hazards)
         risk, eta = compute_risk(self.map.anchors, fused_hazards, self.static, self.cfg.risk)
         movers = movers_array(fused_hazards)
@@ -223,6 +230,7 @@ class CloudCore:
             risk=to_uint8(risk), eta=eta_to_uint8(eta), coverage_missing=missing, input_recv_ns=recv,
             cycle_start_ns=now_ns, stamp_ns=now_ns))]
         self.coverage_missing = missing
+        self.stages.lap("risk")
         for vid, ego in egos.items():
             intent = self.intents.get(vid)
             if intent is None:
@@ -242,6 +250,7 @@ class CloudCore:
                 valid_until_ns=now_ns + int(self.cfg.path_validity_s * 1e9),
                 reaches_destination=bool(res.reaches_destination), input_stamps=stamps, input_recv_ns=recv,
                 cycle_start_ns=now_ns, stamp_ns=now_ns)))
+        self.stages.lap("plan_all")
         return out
 
     def summary(self) -> dict:

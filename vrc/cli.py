@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import sys
 
+from vrc import roster
+
 COMMANDS = {
     "launch": ("vrc.launch", "run a scenario as separate processes, recorded to MCAP"),
     "sim": ("vrc.simcli", "run a scenario in virtual time in one process"),
@@ -31,11 +33,8 @@ COMMANDS = {
     "export": ("vrc.tools.export", "export a recording: --foxglove (Foxglove well-known schemas)"),
     "bench": ("vrc.bench", "benchmarks: bus, e2e, planners, risk, load, replay (print figures, write JSON)"),
     "experiment": ("vrc.experiment", "experiments: max-safe-speed (the paper's three schemes over latency), scan, scenario"),
-    "roadside": ("roadside_agent.main", "run one roadside unit"),
-    "cloud": ("cloud_agent.main", "run the cloud agent"),
-    "vehicle": ("vehicle_agent.main", "run one vehicle"),
-    "referee": ("vrc.referee", "score every vehicle against the scenario's truth: collisions, smallest gaps"),
 }
+COMMANDS.update({role.command: (role.main, role.help) for role in roster.agents()})  # one agent of each role
 
 
 def usage() -> str:

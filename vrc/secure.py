@@ -61,47 +61,33 @@ def _rule(rid: str, messages: list[str], flows: list[str], key_exprs: list[str])
 
 
 def rules_for(p: Principal, site: str) -> list[dict]:
-    """The allow rules of one principal (ingress = what it sends, egress = what it gets)."""
-    v = f"vrc/{site}"
-    own_health = [f"{v}/health/{p.role}/{p.name}"]
-    token = _rule("token", ["liveliness_token"], ["ingress"], [f"{v}/alive/{p.role}/{p.name}"])
+    """The allow rules of one principal (ingress = what it sends, egress = what it gets),
+    from its role's declaration in the roster."""
+    try:
+        role = roster.get(p.role)
+    except ConfigError:
+        raise ConfigError(f"no access rules for role {p.role!r}") from None
 
-    def sub(keys_: list[str]) -> list[dict]:  # subscribing: the declaration in, the samples out
-        return [_rule("sub", ["declare_subscriber"], ["ingress"], keys_),
-                _rule("sub_data", ["put", "delete"], ["egress"], keys_)]
+    def ke(topics) -> list[str]:
+        return keys.exprs(list(topics), site, p.name, p.role)
 
-    def pub(keys_: list[str]) -> dict:
-        return _rule("pub", _PUT, ["ingress"], keys_)
-
-    # the start barrier: an agent asks the launcher for t0 (the query in, its reply out)
-    t0 = [_rule("t0", ["query"], ["ingress"], [f"{v}/run"]), _rule("t0_r", ["reply"], ["egress"], [f"{v}/run"])]
-
-    def watch(keys_: list[str]) -> list[dict]:  # liveliness subscriber with history
-        return [_rule("watch", ["declare_liveliness_subscriber", "liveliness_query"], ["ingress"], keys_),
-                _rule("watch_data", ["liveliness_token", "reply"], ["egress"], keys_)]
-
-    if p.role == "rsu":
-        out = [pub([f"{v}/rsu/{p.name}/**"] + own_health), token, *sub([f"{v}/veh/*/state"]), *t0]
-    elif p.role == "veh":
-        out = [pub([f"{v}/veh/{p.name}/state", f"{v}/veh/{p.name}/intent"] + own_health), token,
-               *sub([f"{v}/cloud/risk", f"{v}/veh/{p.name}/path"]), *t0]
-    elif p.role == "cloud":
-        out = [pub([f"{v}/cloud/risk", f"{v}/veh/*/path"] + own_health), token,
-               _rule("serve", ["declare_queryable", "reply"], ["ingress"], [f"{v}/map"]),
-               _rule("serve_q", ["query"], ["egress"], [f"{v}/map"]),
-               *sub([f"{v}/rsu/*/objects", f"{v}/veh/*/state", f"{v}/veh/*/intent"]), *watch([f"{v}/alive/rsu/*"]),
-               *t0]
-    elif p.role == "referee":
-        out = [pub(own_health), token, *sub([f"{v}/veh/*/state"]), *t0]
-    elif p.role == "recorder":
-        out = [pub(own_health), token, *sub([f"{v}/**"]),
-               _rule("map", ["query"], ["ingress"], [f"{v}/map"]), _rule("map_r", ["reply"], ["egress"], [f"{v}/map"])]
-    elif p.role == "launcher":
-        out = [*sub([f"{v}/health/**"]), *watch(["vrc/**"]),  # presence of everything, and t0
-               _rule("run", ["declare_queryable", "reply"], ["ingress"], [f"{v}/run"]),
-               _rule("run_q", ["query"], ["egress"], [f"{v}/run"])]
-    else:
-        raise ConfigError(f"no access rules for role {p.role!r}")
+    out: list[dict] = []
+    pub = ke(role.publishes) + ([keys.health(site, p.role, p.name)] if role.reports else [])
+    if pub:
+        out.append(_rule("pub", _PUT, ["ingress"], pub))
+    if role.reports:
+        out.append(_rule("token", ["liveliness_token"], ["ingress"], [keys.alive(site, p.role, p.name)]))
+    if sub := ke(role.subscribes):  # subscribing: the declaration in, the samples out
+        out += [_rule("sub", ["declare_subscriber"], ["ingress"], sub),
+                _rule("sub_data", ["put", "delete"], ["egress"], sub)]
+    if watch := ke(role.watches):  # a liveliness subscriber with history
+        out += [_rule("watch", ["declare_liveliness_subscriber", "liveliness_query"], ["ingress"], watch),
+                _rule("watch_data", ["liveliness_token", "reply"], ["egress"], watch)]
+    if serve := ke(role.serves):  # a queryable: declared and answering, the queries out to it
+        out += [_rule("serve", ["declare_queryable", "reply"], ["ingress"], serve),
+                _rule("serve_q", ["query"], ["egress"], serve)]
+    if ask := ke(role.queries):  # asking (the start barrier's t0, the recorder's map): the query in, replies out
+        out += [_rule("query", ["query"], ["ingress"], ask), _rule("query_r", ["reply"], ["egress"], ask)]
     for i, r in enumerate(out):
         r["id"] = f"{p.role}.{p.name}.{r['id']}.{i}"
     return out
@@ -186,10 +172,9 @@ def make_profile(folder: Path, site: str, principals: list[Principal], listen: s
 
 
 def principals_of(scenario) -> list[Principal]:
-    """Every agent of a scenario, plus the referee, the recorder and the launcher."""
-    who = [Principal("rsu", r.id) for r in scenario.rsus] + [Principal("cloud", "cloud")]
-    who += [Principal("veh", v.id) for v in scenario.icvs] + [Principal("referee", "referee")]
-    return who + [Principal("recorder", "recorder"), Principal("launcher", "launcher")]
+    """Every principal of a run: each role of the roster, once per id (the agents, the
+    referee, the recorder and the launcher)."""
+    return [Principal(role.name, agent_id) for role in roster.ROLES.values() for agent_id in role.ids(scenario)]
 
 
 def main(argv: list[str] | None = None) -> int:

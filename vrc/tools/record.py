@@ -196,7 +196,7 @@ def main(argv: list[str] | None = None) -> int:
             log.add_attachment(name, data, "application/toml" if name.endswith(".toml") else "application/octet-stream")
         with ZenohBus(client_config(args.connect or [DEFAULT_CONNECT])) as bus:
             health_key = keys.health(args.site, "recorder", args.id)
-            rec = Recorder(bus, log, args.key or ["vrc/**"], own_health=health_key)
+            rec = Recorder(bus, log, args.key or [keys.everything()], own_health=health_key)
             rec.start()
             token = bus.declare_alive(keys.alive(args.site, "recorder", args.id))
             if args.query_map:
