@@ -26,6 +26,7 @@ from common.limits import Limits
 from common.messages import Intention, Message, ObjectList, PlannedPath, RiskMap, SiteMap, VehicleState, pack_f32
 from common.scenario import Scenario
 from common.stats import StageTimes
+from runtime.core import Core
 
 DEFAULT_RATE_HZ = 10.0
 DEFAULT_PATH_VALIDITY_S = 1.0
@@ -72,7 +73,7 @@ class CloudConfig:
         return from_table(cls, d, "cloud", risk=risk, planner=planner, limits=limits, plausibility=plaus)
 
 
-class CloudCore:
+class CloudCore(Core):
     role = "cloud"
     # what it sends, receives, watches (roadside presence) and answers; vrc.roster reads these
     publishes = (keys.Topic("risk"), keys.Topic("path"))

@@ -50,6 +50,7 @@ class Message:
 
     SCHEMA: ClassVar[str] = ""
     VERSION: ClassVar[int] = 1
+    ITEMS: ClassVar[str | None] = None  # its list field that decode's ``max_items`` (a receiver's limit) bounds
 
     def encode(self) -> bytes:
         return encode(self)
@@ -84,6 +85,7 @@ class ObjectList(Message):
     """Detections of one roadside unit at one measurement time (``stamp_ns``)."""
 
     SCHEMA: ClassVar[str] = "ObjectList"
+    ITEMS: ClassVar[str] = "objects"
     objects: list = f("list", [], item=DetectedObject, max_len=MAX_OBJECTS)
     sensor_lat_deg: float = f("float", 0.0, lo=-90.0, hi=90.0)
     sensor_lon_deg: float = f("float", 0.0, lo=-180.0, hi=180.0)
@@ -296,27 +298,79 @@ def _immutable(cls: type) -> bool:
     return all(spec.kind in _SCALAR_KINDS for _, spec, _, _ in _fields(cls))
 
 
-def decode(payload: bytes, expect: type | None = None) -> Message:
+def decode(payload: bytes, expect: type | None = None, max_items: int | None = None) -> Message:
     """Parse and validate one payload. Raises a :class:`DecodeError` on any defect.
 
     A small payload of a message that holds nothing mutable (a VehicleState, an
     Intention) decoded a moment ago is answered with the same message object: every
-    subscriber of a process that receives it gets one decode, not one each."""
+    subscriber of a process that receives it gets one decode, not one each.
+
+    ``max_items`` is a receiver's bound on the items of the message's list field (the
+    field its class names in ``ITEMS``, an ObjectList's ``objects``): more is refused as
+    ``oversize``. For an ``expect`` class, a payload long enough to hold more is counted
+    by walking the msgpack structure before any item is built (a few hundred
+    microseconds for a thousand items, where building them takes milliseconds)."""
     if not isinstance(payload, bytes | bytearray | memoryview):
         raise MalformedError("payload is not bytes")
     if len(payload) > MAX_PAYLOAD_BYTES:
         raise MalformedError(f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD_BYTES}", reason="oversize")
+    if max_items is not None and expect is not None and expect.ITEMS is not None \
+            and len(payload) > max_items * _min_item_bytes(expect):
+        _refuse_too_many_items(payload, expect, max_items)
     small = type(payload) is bytes and len(payload) <= SHARED_MAX_BYTES
     if small:
         hit = _shared.get(payload)
         if hit is not None and (expect is None or type(hit) is expect):
             return hit
     msg = _decode(payload, expect)
+    if max_items is not None and msg.ITEMS is not None and len(getattr(msg, msg.ITEMS)) > max_items:
+        _too_many_items(len(getattr(msg, msg.ITEMS)), msg.ITEMS, max_items)
     if small and _immutable(type(msg)):
         if len(_shared) >= _SHARED_SIZE:
             _shared.pop(next(iter(_shared), None), None)
         _shared[payload] = msg
     return msg
+
+
+def _too_many_items(count: int, name: str, max_items: int) -> None:
+    raise FieldError(f"{count} {name} exceed {max_items}", field=name, reason="oversize")
+
+
+@functools.cache
+def _min_item_bytes(cls: type) -> int:
+    """The fewest msgpack bytes one item of ``cls``'s ``ITEMS`` list can take: a map of
+    the item's required keys, each with a one-byte value."""
+    item = next(spec.item for name, spec, _, _ in _fields(cls) if name == cls.ITEMS)
+    return 1 + sum(2 + len(name.encode()) for name, _, required, _ in _fields(item) if required)
+
+
+def _refuse_too_many_items(payload: bytes, cls: type, max_items: int) -> None:
+    """Raise the ``oversize`` FieldError of a ``cls`` payload whose ``ITEMS`` list holds
+    more than ``max_items``, found by walking the msgpack structure without building it;
+    anything else wrong with the payload is left to the decoder to name."""
+    name = cls.ITEMS
+    try:
+        u = msgpack.Unpacker(raw=False, strict_map_key=True, max_buffer_size=max(len(payload), 1))
+        u.feed(payload)
+        head: dict = {}
+        count = -1
+        for _ in range(u.read_map_header()):
+            key = u.unpack()
+            if key == name and count < 0:
+                try:
+                    count = u.read_array_header()
+                except msgpack.UnpackValueError:
+                    return  # not a list: the decoder's wrong_type
+                for _ in range(count):
+                    u.skip()
+            elif key in ("schema", "v"):
+                head[key] = u.unpack()
+            else:
+                u.skip()
+    except Exception:  # not msgpack, not a map, cut short: the decoder says what
+        return
+    if head.get("schema") == cls.SCHEMA and head.get("v") == cls.VERSION and count > max_items:
+        _too_many_items(count, name, max_items)
 
 
 def _decode(payload: bytes, expect: type | None) -> Message:

@@ -18,6 +18,7 @@ from common.geo import LocalFrame, heading_to_yaw, yaw_to_heading
 from common.messages import DetectedObject, Message, ObjectList, VehicleState
 from common.scenario import ActorState, Scenario
 from common.sensing import SensorSpec, sense
+from runtime.core import Core
 
 
 CLOCK_SKEW_NS = 500_000_000  # VehicleStates stamped further in the future are ignored
@@ -31,7 +32,7 @@ def object_id(name: str) -> int:
     return zlib.crc32(name.encode()) & 0x7FFFFFFF
 
 
-class RoadsideCore:
+class RoadsideCore(Core):
     role = "rsu"
     # what it sends and receives (vrc.roster reads these: the router's access rules come from them)
     publishes = (keys.Topic("objects", keys.SELF),)

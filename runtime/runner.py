@@ -1,6 +1,7 @@
 """Binds an agent core to a bus and a clock.
 
-A *core* is plain Python without I/O (see ``Core``). The runner:
+A *core* is plain Python without I/O (:class:`runtime.core.Core`: its hooks and what
+their defaults mean). The runner:
 
 1. subscribes to the core's key expressions; the zenoh callback only appends
    ``(key, payload, recv_ns)`` to a bounded inbox (one slow zenoh callback stalls
@@ -24,17 +25,16 @@ import heapq
 import logging
 import threading
 from collections.abc import Callable
-from typing import Any, Protocol
-
-import msgpack
+from typing import Any
 
 from common import keys
-from runtime.bus import Bus, Closeable
 from common.clock import Clock, VirtualClock
 from common.errors import DecodeError
 from common.limits import Limits, LogLimiter, RateLimiter
 from common.link import LinkTable
-from common.messages import DetectedObject, Health, Message, ObjectList, decode
+from common.messages import Health, Message, decode
+from runtime.bus import Bus, Closeable
+from runtime.core import Core
 from common.stats import percentile
 
 log = logging.getLogger("vrc.runner")
@@ -43,62 +43,6 @@ DEFAULT_INBOX = 4096
 ALIVE, GONE = object(), object()  # liveliness events in the inbox
 OVERSIZE = object()  # a payload refused in the callback for its size (not kept)
 HEALTH_PERIOD_NS = 1_000_000_000
-
-
-class Core(Protocol):
-    role: str
-    agent_id: str
-    site: str
-    tick_period_ns: int
-
-    def subscriptions(self) -> list[str]: ...
-    # optional: ``alive_watch`` (a key expression) and ``on_alive(key, alive, now_ns)``;
-    # ``wants_tick(now_ns) -> bool`` for a core that ticks on events as well as on time;
-    # ``tick_align_ns``: tick on the grid align + k * period instead of from the first step;
-    # ``event_driven``: with wants_tick, the periodic tick is a fallback 1.5 periods after the last
-    # ``limits``: a common.limits.Limits for its receive path (sizes, queues, rate per publisher);
-    # ``on_message`` may return a reason string: the message is refused and counted as rejected:<reason>;
-    # ``health_counters() -> dict[str, int]``: more counters for Health (e.g. marked detections)
-    def on_message(self, key: str, msg: Message, now_ns: int) -> None: ...
-    def tick(self, now_ns: int) -> list[tuple[str, Message]]: ...
-    def summary(self) -> dict: ...
-
-
-def _min_wire_bytes(cls: type) -> int:
-    """The fewest msgpack bytes one ``cls`` map can take: its required keys, each with a one-byte value."""
-    names = [f.name for f in dataclasses.fields(cls)
-             if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING]
-    return 1 + sum(2 + len(n.encode()) for n in names)
-
-
-def _refuse_too_many_objects(payload: bytes, max_objects: int) -> None:
-    """Raise the ``oversize`` DecodeError of an ObjectList with more than ``max_objects``
-    detections, found by walking the msgpack structure without building it (a few
-    hundred microseconds for a thousand detections, where the decoder takes
-    milliseconds to build and check them); anything else wrong with the payload is
-    left to the decoder to name."""
-    try:
-        u = msgpack.Unpacker(raw=False, strict_map_key=True, max_buffer_size=max(len(payload), 1))
-        u.feed(payload)
-        head: dict = {}
-        count = -1
-        for _ in range(u.read_map_header()):
-            name = u.unpack()
-            if name == "objects" and count < 0:
-                try:
-                    count = u.read_array_header()
-                except msgpack.UnpackValueError:
-                    return  # not a list: the decoder's wrong_type
-                for _ in range(count):
-                    u.skip()
-            elif name in ("schema", "v"):
-                head[name] = u.unpack()
-            else:
-                u.skip()
-    except Exception:  # not msgpack, not a map, cut short: the decoder says what
-        return
-    if head.get("schema") == ObjectList.SCHEMA and head.get("v") == ObjectList.VERSION and count > max_objects:
-        raise DecodeError(f"{count} objects exceed {max_objects}", field="objects", reason="oversize")
 
 
 class Inbox:
@@ -144,14 +88,12 @@ class AgentRunner:
         self.bus = bus
         self.clock = clock
         self.links = links or LinkTable(core.role)
-        self.limits: Limits = getattr(core, "limits", None) or Limits(inbox=inbox_size)
+        self.limits: Limits = core.limits or Limits(inbox=inbox_size)
         self.inbox = Inbox(inbox_size if inbox_size != DEFAULT_INBOX else self.limits.inbox)
         self.rate = (RateLimiter(self.limits.rate_hz, self.limits.rate_burst, self.limits.max_publishers)
                      if self.limits.rate_hz > 0 else None)
         self.queryables = queryables or {}
-        # the core's optional event hooks, looked up once rather than on every step (a core has them or not)
-        self._wants_tick = getattr(core, "wants_tick", None)
-        self._event_driven = bool(self._wants_tick) and getattr(core, "event_driven", False)
+        self._event_driven = bool(core.event_driven)
         # False: the caller holds the agent's liveliness token already (an agent that declared it
         # when it was ready, before it knew t0 and built this runner)
         self.declare_alive = declare_alive
@@ -164,7 +106,6 @@ class AgentRunner:
         self.transit_ns = int(transit_ns)
         self._pending: list[tuple[int, int, str, bytes, int]] = []  # (due_ns, n, key, payload, recv_ns)
         self._log_limit = LogLimiter()  # rejections are counted each, logged a few a second per reason
-        self._objects_bound = self.limits.max_objects * _min_wire_bytes(DetectedObject)  # payload bytes
         self._n = 0
         self._handles: list[Closeable] = []
         self._seq: dict[str, int] = collections.defaultdict(int)
@@ -186,9 +127,8 @@ class AgentRunner:
             self._handles.append(self.bus.subscribe(ke, self._on_sample))
         for ke, make in self.queryables.items():
             self._handles.append(self.bus.serve(ke, lambda _k, make=make: make(self.clock.now_ns()).encode()))
-        watch = getattr(self.core, "alive_watch", None)  # optional: a core that wants presence events
-        if watch:
-            self._handles.append(self.bus.watch_alive(watch, self._on_alive))
+        if self.core.alive_watch:
+            self._handles.append(self.bus.watch_alive(self.core.alive_watch, self._on_alive))
         if self.declare_alive:
             self._handles.append(self.bus.declare_alive(keys.alive(self.core.site, self.core.role, self.core.agent_id)))
 
@@ -220,97 +160,112 @@ class AgentRunner:
         return now if t is None else t
 
     def step(self) -> None:
+        """One turn of the loop: take what the callbacks handed over, hand the core what
+        its links let through by now, tick if a tick is due, publish Health if due."""
         now = self.clock.now_ns()
-        for key, payload, recv_ns in self.inbox.drain():
-            if payload is ALIVE or payload is GONE:  # presence events bypass the links and the codec
-                if self.io_log is not None:
-                    self.io_log("alive" if payload is ALIVE else "gone", key, b"", now)
-                self.core.on_alive(key, payload is ALIVE, now)
-                continue
-            if payload is OVERSIZE:
-                self.rejected["oversize"] += 1
-                continue
-            times = self.links.deliveries(key, recv_ns)
-            if not times:
-                self.dropped_by_link += 1
-            for due in times:
-                if len(self._pending) >= self.limits.max_pending:
-                    self.rejected["link_queue_full"] += 1
-                    continue
-                self._n += 1
-                heapq.heappush(self._pending, (due, self._n, key, payload, recv_ns))
-        tick_at = self._next_tick_ns
-        while self._pending and self._pending[0][0] <= now:
-            _, _, key, payload, recv_ns = heapq.heappop(self._pending)
-            self._deliver(key, payload, now, recv_ns)
-            if tick_at is not None and now < tick_at <= self.clock.now_ns():
-                # live, behind a backlog: the tick that fell due meanwhile runs now, the rest of the
-                # backlog after it (virtual time never gets here: its clock stands still in a step)
-                now = self.clock.now_ns()
-                break
-        if self._next_tick_ns is None:
+        self._take_inbox(now)
+        now = self._deliver_due(now)
+        if self._next_tick_ns is None:  # the first step: the schedules start here
             self._next_tick_ns = self._first_tick(now)
             self._next_health_ns = now + HEALTH_PERIOD_NS
-        event = False
-        if now < self._next_tick_ns:
-            wants = self._wants_tick  # optional: an event-driven core
-            event = bool(wants and wants(now))
-        if now >= self._next_tick_ns or event:
-            start = getattr(self.core, "t0_ns", None)
-            if now >= self._next_tick_ns and (start is None or self._next_tick_ns >= start):
-                late = now - self._next_tick_ns
-                self.tick_late_ms_max = max(self.tick_late_ms_max, late / 1e6)
-                self.ticks_late += late > self.core.tick_period_ns // 4
-            t0 = self.clock.now_ns()
-            out = self.core.tick(now)
-            for key, msg in out:
-                self.publish(key, msg, now)
-            self.tick_ms.append((self.clock.now_ns() - t0) / 1e6)
-            if self._event_driven:
-                # event-driven: the clock is only the fallback, later than the next event is due
-                self._next_tick_ns = now + int(1.5 * self.core.tick_period_ns)
-            else:  # keep the schedule, but never try to catch up more than one period
-                period = self.core.tick_period_ns
-                late = now - period // 2
-                # after a stall, a core on a grid skips to its grid's next instant: it stays in phase
-                self._next_tick_ns = max(self._next_tick_ns + period,
-                                         late if getattr(self.core, "tick_align_ns", None) is None
-                                         else self._on_grid(late))
+        if now >= self._next_tick_ns or self.core.wants_tick(now):
+            self._tick(now)
         if now >= self._next_health_ns:
-            self.publish(keys.health(self.core.site, self.core.role, self.core.agent_id), self.health(now), now)
-            self._next_health_ns += HEALTH_PERIOD_NS
+            self._publish_health(now)
+
+    # -- presence, links, delivery -------------------------------------------------
+    def _take_inbox(self, now: int) -> None:
+        """What the callbacks queued: presence events go to the core now, payloads to the links."""
+        for key, payload, recv_ns in self.inbox.drain():
+            if payload is ALIVE or payload is GONE:
+                self._presence(key, payload is ALIVE, now)
+            elif payload is OVERSIZE:
+                self.rejected["oversize"] += 1
+            else:
+                self._schedule(key, payload, recv_ns)
+
+    def _presence(self, key: str, alive: bool, now: int) -> None:
+        """A liveliness token came or went: it bypasses the links and the codec."""
+        if self.io_log is not None:
+            self.io_log("alive" if alive else "gone", key, b"", now)
+        self.core.on_alive(key, alive, now)
+
+    def _schedule(self, key: str, payload: bytes, recv_ns: int) -> None:
+        """The receiver's link decides when (and how many times) a payload is handed over."""
+        times = self.links.deliveries(key, recv_ns)
+        if not times:
+            self.dropped_by_link += 1
+        for due in times:
+            if len(self._pending) >= self.limits.max_pending:
+                self.rejected["link_queue_full"] += 1
+                continue
+            self._n += 1
+            heapq.heappush(self._pending, (due, self._n, key, payload, recv_ns))
+
+    def _deliver_due(self, now: int) -> int:
+        """Hand over every payload due by ``now``; returns the time the tick runs at.
+        Live, behind a backlog, a tick that falls due meanwhile runs then, with the rest
+        of the backlog after it (virtual time's clock stands still in a step)."""
+        tick_at = self._next_tick_ns
+        pending = self._pending
+        while pending and pending[0][0] <= now:
+            _, _, key, payload, recv_ns = heapq.heappop(pending)
+            self._deliver(key, payload, now, recv_ns)
+            if tick_at is not None and now < tick_at <= self.clock.now_ns():
+                return self.clock.now_ns()
+        return now
+
+    # -- the tick policies -----------------------------------------------------------
+    def _tick(self, now: int) -> None:
+        """Run the core's tick (due on the schedule or asked for by the core) and publish its output."""
+        if now >= self._next_tick_ns:
+            self._count_lateness(now)
+        started = self.clock.now_ns()
+        for key, msg in self.core.tick(now):
+            self.publish(key, msg, now)
+        self.tick_ms.append((self.clock.now_ns() - started) / 1e6)
+        self._next_tick_ns = self._next_tick(now)
 
     def _first_tick(self, now: int) -> int:
         """Now, or for a core with ``tick_align_ns`` the next instant of its tick grid
         (a synchronised sensor samples on a shared clock grid, e.g. every 100 ms from t0)."""
-        return now if getattr(self.core, "tick_align_ns", None) is None else self._on_grid(now)
+        return now if self.core.tick_align_ns is None else self._on_grid(now)
+
+    def _next_tick(self, now: int) -> int:
+        """When the tick after one at ``now`` is due. Event-driven: the clock is only the
+        fallback, 1.5 periods on. Periodic: the schedule is kept but never caught up by more
+        than one period; a core on a grid skips to the grid's next instant (it stays in phase)."""
+        period = self.core.tick_period_ns
+        if self._event_driven:
+            return now + int(1.5 * period)
+        late = now - period // 2
+        return max(self._next_tick_ns + period, late if self.core.tick_align_ns is None else self._on_grid(late))
 
     def _on_grid(self, t: int) -> int:
         """The first instant of the core's tick grid at or after ``t``."""
         align, period = self.core.tick_align_ns, self.core.tick_period_ns
         return align + -(-(t - align) // period) * period
 
+    def _count_lateness(self, now: int) -> None:
+        """How late a tick due on the schedule runs, once the core's scenario has begun
+        (``t0_ns``; a stalled host shows here)."""
+        due, start = self._next_tick_ns, self.core.t0_ns
+        if start is None or due >= start:
+            late = now - due
+            self.tick_late_ms_max = max(self.tick_late_ms_max, late / 1e6)
+            self.ticks_late += late > self.core.tick_period_ns // 4
+
     def _deliver(self, key: str, payload: bytes, now: int, recv_ns: int | None = None) -> None:
+        """Rate limit, decode and validate one payload, and hand it to the core; a refusal is counted."""
         # before decoding, so a flood costs little; on the time the message arrived, not the time a
         # backlog lets it through (in a backlog, a publisher within its rate would look like a burst)
         if self.rate is not None and not self.rate.allow(key, now if recv_ns is None else recv_ns):
             self.rejected["rate_limited"] += 1
             return
-        expect = keys.schema_for_key(key)
         try:
-            if expect is ObjectList and len(payload) > self._objects_bound:
-                _refuse_too_many_objects(payload, self.limits.max_objects)  # before building any of them
-            msg = decode(payload, expect=expect)
-            objects = getattr(msg, "objects", None)
-            if objects is not None and len(objects) > self.limits.max_objects:
-                raise DecodeError(f"{len(objects)} objects exceed {self.limits.max_objects}", field="objects",
-                                  reason="oversize")
+            msg = decode(payload, expect=keys.schema_for_key(key), max_items=self.limits.max_objects)
         except DecodeError as exc:
-            self.rejected[exc.reason] += 1
-            more = self._log_limit.allow(exc.reason, now)
-            if more is not None:
-                log.warning("%s/%s rejected a message on %s: %s%s", self.core.role, self.core.agent_id, key, exc,
-                            f" ({more} more rejected for {exc.reason} since the last one logged)" if more else "")
+            self._rejected(key, exc, now)
             return
         if self.io_log is not None:  # what the core gets: after the link, the codec and the limits
             self.io_log("in", key, payload, now)
@@ -328,6 +283,15 @@ class AgentRunner:
         else:
             self.received[key] += 1
 
+    def _rejected(self, key: str, exc: DecodeError, now: int) -> None:
+        """Count a payload the codec or the limits refused; log a few a second per reason."""
+        self.rejected[exc.reason] += 1
+        more = self._log_limit.allow(exc.reason, now)
+        if more is not None:
+            log.warning("%s/%s rejected a message on %s: %s%s", self.core.role, self.core.agent_id, key, exc,
+                        f" ({more} more rejected for {exc.reason} since the last one logged)" if more else "")
+
+    # -- output ---------------------------------------------------------------------
     def publish(self, key: str, msg: Message, now: int) -> None:
         msg = dataclasses.replace(msg, source=self.core.agent_id, seq=self._seq[key], sent_ns=self.clock.now_ns())
         self._seq[key] += 1
@@ -339,15 +303,17 @@ class AgentRunner:
         if self.io_log is not None:
             self.io_log("out", key, payload, now)
 
+    def _publish_health(self, now: int) -> None:
+        self.publish(keys.health(self.core.site, self.core.role, self.core.agent_id), self.health(now), now)
+        self._next_health_ns += HEALTH_PERIOD_NS
+
     def health(self, now: int) -> Health:
         counters = {f"sent:{k}": v for k, v in self.sent.items()}
         counters.update({f"received:{k}": v for k, v in self.received.items()})
         counters.update({f"rejected:{k}": v for k, v in self.rejected.items()})
         counters["inbox_overflow"] = self.inbox.overflow
         counters["link_dropped"] = self.dropped_by_link
-        extra = getattr(self.core, "health_counters", None)
-        if extra is not None:
-            counters.update(extra())
+        counters.update(self.core.health_counters())
         values = {}
         for name, st in self.links.stats().items():
             for k in ("offered", "delivered", "dropped_loss", "dropped_outage", "duplicated"):

@@ -10,11 +10,12 @@ import msgpack
 import pytest
 
 from common import keys
-from runtime import runner as runner_mod
+from common import messages as messages_mod
 from runtime.bus import VirtualBus
 from common.clock import VirtualClock
 from common.limits import Limits, LogLimiter
 from common.messages import DetectedObject, ObjectList
+from runtime.core import Core
 from runtime.runner import AgentRunner
 
 SITE = "s1"
@@ -29,7 +30,7 @@ def objects_list(n: int, stamp_ns: int = START) -> bytes:
     return ObjectList(objects=[obj] * n, stamp_ns=stamp_ns).encode()
 
 
-class Sink:
+class Sink(Core):
     """role cloud: keeps what it is handed, ticks every 100 ms."""
 
     role = "cloud"
@@ -70,9 +71,9 @@ class SteppingClock:
 def test_a_too_large_object_list_is_refused_before_it_is_built(monkeypatch):
     core = Sink(Limits(max_objects=100))
     r = AgentRunner(core, VirtualBus(), VirtualClock(START))
-    decoded = []
-    real = runner_mod.decode
-    monkeypatch.setattr(runner_mod, "decode", lambda p, expect=None: decoded.append(len(p)) or real(p, expect))
+    decoded = []  # payloads the codec parsed in full (it builds the items as it goes)
+    real = messages_mod._decode
+    monkeypatch.setattr(messages_mod, "_decode", lambda p, expect: decoded.append(len(p)) or real(p, expect))
     key = keys.rsu_objects(SITE, "a")
     r._deliver(key, objects_list(101), START)
     assert r.rejected == {"oversize": 1} and decoded == []  # counted as before, never built
@@ -156,3 +157,18 @@ def test_log_limiter_counts_what_it_skips(burst):
     assert logged == [w + j for w in (0, 10, 20) for j in range(burst)]
     assert sum(v for v in said if v) == 2 * (10 - burst)  # each window's skipped, told at the next window
     assert lim.allow("y", START) == 0  # kinds are apart
+
+
+def test_decode_bounds_the_items_of_the_message_list_field():
+    """The item limit is the codec's: declared by the message (ObjectList.ITEMS), counted
+    before building for an expected class, after it otherwise; other messages pass."""
+    from common.errors import FieldError
+    from common.messages import VehicleState, decode
+
+    for expect in (ObjectList, None):
+        with pytest.raises(FieldError) as err:
+            decode(objects_list(101), expect=expect, max_items=100)
+        assert err.value.reason == "oversize" and err.value.field == "objects" and "101 objects exceed 100" in str(err.value)
+        assert len(decode(objects_list(100), expect=expect, max_items=100).objects) == 100
+    state = VehicleState(lat_deg=31.0, lon_deg=121.0, heading_deg=0.0, speed_mps=1.0, stamp_ns=START).encode()
+    assert decode(state, expect=VehicleState, max_items=0).stamp_ns == START

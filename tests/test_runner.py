@@ -15,6 +15,7 @@ from runtime.bus import VirtualBus
 from common.clock import VirtualClock
 from common.link import LinkSpec, LinkTable
 from common.messages import Health, Intention, VehicleState, decode
+from runtime.core import Core
 from runtime.runner import HEALTH_PERIOD_NS, AgentRunner, Inbox, Simulator
 
 SITE = "s1"
@@ -27,7 +28,7 @@ def state(stamp_ns: int, speed: float = 1.0) -> VehicleState:
     return VehicleState(lat_deg=31.0, lon_deg=121.0, heading_deg=90.0, speed_mps=speed, stamp_ns=stamp_ns)
 
 
-class Talker:
+class Talker(Core):
     """role veh: a VehicleState (and every other tick an Intention) each tick."""
 
     role = "veh"
@@ -56,7 +57,7 @@ class Talker:
         return {}
 
 
-class Listener:
+class Listener(Core):
     """role cloud: records (key, msg, now_ns) of everything it is handed."""
 
     role = "cloud"

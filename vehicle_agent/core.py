@@ -47,6 +47,7 @@ from common.geometry import Polyline
 from common.messages import Intention, Message, PlannedPath, RiskMap, VehicleState
 from common.scenario import ActorState, Scenario
 from common.sensing import SensorSpec, sense
+from runtime.core import Core
 from vehicle_agent.conflict import VRU_CLASSES, KeepClear
 from vehicle_agent.dynamics import BicycleState, pure_pursuit, step
 from vehicle_agent.modes import ModeConfig, ModeMachine
@@ -104,7 +105,7 @@ class VehicleConfig:
         return from_table(cls, d, "vehicle")
 
 
-class VehicleCore:
+class VehicleCore(Core):
     role = "veh"
     # what it sends and, at the most (scheme 3), receives; vrc.roster reads these
     publishes = (keys.Topic("state", keys.SELF), keys.Topic("intent", keys.SELF))

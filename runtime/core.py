@@ -1,0 +1,101 @@
+"""The contract between an agent core and the runner that drives it.
+
+A *core* is plain Python without I/O: it reads no clock, sleeps not, opens no
+socket. Time comes in as ``now_ns`` arguments, messages as decoded objects, and what
+it sends goes out as the return value of :meth:`Core.tick`. The runner
+(:mod:`runtime.runner`) binds it to a bus and a clock, live or in virtual time.
+
+Subclass :class:`Core`, set the four required attributes and override
+:meth:`Core.tick`; everything else is optional and does nothing (or holds ``None``)
+until a core overrides it. The runner calls every hook directly.
+
+Required:
+
+``role``, ``agent_id``, ``site``
+    who the agent is; its keys (Health, liveliness) are built from them.
+``tick_period_ns``
+    how often :meth:`tick` runs.
+:meth:`tick`
+    one cycle: returns ``(key, message)`` pairs; the runner fills their header
+    (source, per-key seq from 0, sent_ns) and publishes them.
+
+Optional, with what the default means:
+
+``limits = None``
+    the receive path's :class:`~common.limits.Limits` (payload size, queues, rate
+    per publisher, items per list); None: the runner's defaults.
+``t0_ns = None``
+    scenario start: lateness of ticks is counted from here on (None: from the first).
+``tick_align_ns = None``
+    tick on the grid ``tick_align_ns + k * tick_period_ns`` instead of from the
+    first step (a synchronised sensor samples on a shared clock grid).
+``event_driven = False``
+    True: :meth:`wants_tick` decides when to tick, the periodic tick is only a
+    fallback 1.5 periods after the last one.
+``alive_watch = None``
+    a key expression of liveliness tokens whose appearing and going
+    :meth:`on_alive` hears.
+:meth:`subscriptions`
+    key expressions to receive (none).
+:meth:`on_message`
+    one received, decoded and validated message; may return a reason string to
+    refuse it (counted as ``rejected:<reason>``).
+:meth:`wants_tick`
+    True to tick now, ahead of the schedule (never).
+:meth:`on_alive`
+    a liveliness token of ``alive_watch`` appeared or went (ignored).
+:meth:`health_counters`
+    more counters for Health (none).
+:meth:`summary`
+    what the agent reports when it stops (nothing).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # annotations only: a core needs neither at run time
+    from common.limits import Limits
+    from common.messages import Message
+
+
+class Core:
+    """Base class of every agent core; see the module docstring for the contract."""
+
+    role: str
+    agent_id: str
+    site: str
+    tick_period_ns: int
+
+    limits: Limits | None = None
+    t0_ns: int | None = None
+    tick_align_ns: int | None = None
+    event_driven: bool = False
+    alive_watch: str | None = None
+
+    def subscriptions(self) -> list[str]:
+        """Key expressions the runner subscribes to for this core."""
+        return []
+
+    def on_message(self, key: str, msg: Message, now_ns: int) -> str | None:
+        """Take one message received on ``key``; a reason string refuses it."""
+        return None
+
+    def tick(self, now_ns: int) -> list[tuple[str, Message]]:
+        """One cycle at ``now_ns``: the messages to publish, by key."""
+        raise NotImplementedError(f"{type(self).__name__} must define tick()")
+
+    def wants_tick(self, now_ns: int) -> bool:
+        """True to tick now, before the periodic schedule says so."""
+        return False
+
+    def on_alive(self, key: str, alive: bool, now_ns: int) -> None:
+        """The liveliness token ``key`` (matching ``alive_watch``) appeared or went."""
+
+    def health_counters(self) -> dict[str, int]:
+        """Counters of the core's own to add to Health."""
+        return {}
+
+    def summary(self) -> dict:
+        """What the agent reports when it stops."""
+        return {}
