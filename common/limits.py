@@ -32,8 +32,7 @@ from __future__ import annotations
 import collections
 from dataclasses import dataclass
 
-from common.config import from_table, is_number
-from common.errors import ConfigError
+from common.config import Spec, check_fields, from_table
 
 DEFAULT_MAX_PAYLOAD_BYTES = 1024 * 1024
 DEFAULT_MAX_OBJECTS = 1000
@@ -43,6 +42,14 @@ DEFAULT_RATE_HZ = 0.0  # off; the cloud turns it on (see cloud_agent.core.DEFAUL
 DEFAULT_RATE_BURST = 20
 DEFAULT_MAX_PUBLISHERS = 1024
 DEFAULT_MAX_SOURCES = 256
+
+
+_POSITIVE_INT = Spec("int", lo=1)
+_LIMITS_SPECS = {  # Limits' checks (common.config)
+    "max_payload_bytes": _POSITIVE_INT, "max_objects": _POSITIVE_INT, "inbox": _POSITIVE_INT,
+    "max_pending": _POSITIVE_INT, "rate_hz": Spec("float", lo=0.0, unit="Hz"), "rate_burst": _POSITIVE_INT,
+    "max_publishers": _POSITIVE_INT, "max_sources": _POSITIVE_INT,
+}
 
 
 @dataclass(frozen=True)
@@ -57,14 +64,7 @@ class Limits:
     max_sources: int = DEFAULT_MAX_SOURCES
 
     def __post_init__(self):
-        for name in ("max_payload_bytes", "max_objects", "inbox", "max_pending", "rate_burst", "max_publishers",
-                     "max_sources"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ConfigError(f"limits.{name}: expected a positive integer, got {v!r}")
-        v = self.rate_hz
-        if not is_number(v) or v < 0:
-            raise ConfigError(f"limits.rate_hz: expected a number >= 0, got {v!r}")
+        check_fields(self, "limits", _LIMITS_SPECS)
 
     @classmethod
     def from_dict(cls, d, where: str = "limits", base: Limits | None = None) -> Limits:

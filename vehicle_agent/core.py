@@ -40,8 +40,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from common import keys
-from common.config import from_table, is_number
-from common.errors import ConfigError
+from common.config import Spec, check_fields, fail, from_table
 from common.geo import LocalFrame, yaw_to_heading
 from common.geometry import Polyline
 from common.messages import Intention, Message, PlannedPath, RiskMap, VehicleState
@@ -86,17 +85,11 @@ class VehicleConfig:
     scheme: int = DEFAULT_SCHEME  # 1 onboard only, 2 + RiskMap, 3 + RiskMap and path
 
     def __post_init__(self):
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if not is_number(v) or v < 0:
-                raise ConfigError(f"vehicle.{f.name}: expected a non-negative number, got {v!r}")
-        if self.rate_hz <= 0 or self.max_brake_mps2 <= 0:
-            raise ConfigError("vehicle.rate_hz and vehicle.max_brake_mps2 must be > 0")
+        check_fields(self, "vehicle", _VEHICLE_SPECS)
         if self.tick_offset_s * self.rate_hz >= 1.0:
-            raise ConfigError(f"vehicle.tick_offset_s {self.tick_offset_s} must be shorter than a tick (1 / rate_hz)")
+            fail("vehicle.tick_offset_s", f"less than a tick (1 / rate_hz = {1 / self.rate_hz:g} s)", self.tick_offset_s)
         if isinstance(self.scheme, bool) or self.scheme not in SCHEMES:
-            raise ConfigError(f"vehicle.scheme: expected 1 (onboard only), 2 (+ RiskMap) or 3 (+ RiskMap and path), "
-                              f"got {self.scheme!r}")
+            fail("vehicle.scheme", "1 (onboard only), 2 (+ RiskMap) or 3 (+ RiskMap and path)", self.scheme)
         ModeConfig(self.degrade_after_s, self.minimal_risk_after_s, self.recover_after_s)
 
     @classmethod

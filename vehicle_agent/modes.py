@@ -19,7 +19,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from common.errors import ConfigError
+from common.config import Spec, check_fields, fail
 
 DEFAULT_DEGRADE_AFTER_S = 1.0
 DEFAULT_MINIMAL_RISK_AFTER_S = 3.0
@@ -33,10 +33,17 @@ class ModeConfig:
     recover_after_s: float = DEFAULT_RECOVER_AFTER_S
 
     def __post_init__(self):
-        if not (0 < self.degrade_after_s < self.minimal_risk_after_s):
-            raise ConfigError("vehicle: need 0 < degrade_after_s < minimal_risk_after_s")
-        if self.recover_after_s < 0:
-            raise ConfigError("vehicle.recover_after_s must be >= 0")
+        check_fields(self, "vehicle", _MODE_SPECS)
+        if self.degrade_after_s >= self.minimal_risk_after_s:
+            fail("vehicle.degrade_after_s", f"less than minimal_risk_after_s ({self.minimal_risk_after_s:g} s)",
+                 self.degrade_after_s)
+
+
+_MODE_SPECS = {  # ModeConfig's checks (common.config)
+    "degrade_after_s": Spec("float", lo=0.0, lo_open=True, unit="s"),
+    "minimal_risk_after_s": Spec("float", lo=0.0, lo_open=True, unit="s"),
+    "recover_after_s": Spec("float", lo=0.0, unit="s"),
+}
 
 
 class ModeMachine:
