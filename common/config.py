@@ -146,7 +146,8 @@ def show(value: Any) -> str:
 def fail(where: str, what: str | Spec, value: Any = None, *, reason: str = "out_of_range",
          error: type[Exception] = ConfigError, got: str | None = None) -> None:
     """Raise ``<where>: expected <what>, got <value>`` as ``error`` (``got`` replaces the shown value)."""
-    text = f"{where}: expected {describe(what) if isinstance(what, Spec) else what}, got {show(value) if got is None else got}"
+    what = describe(what) if isinstance(what, Spec) else what
+    text = f"{where}: expected {what}, got {show(value) if got is None else got}"
     if hasattr(error, "reason"):  # the project's errors carry the path and the reason tag
         raise error(text, field=where, reason=reason)
     raise error(text)

@@ -20,7 +20,7 @@ from typing import Any, ClassVar
 import msgpack
 import numpy as np
 
-from common.config import MAX_KEY_LEN, build, field_specs, spec_field
+from common.config import MAX_KEY_LEN, build, fail, field_specs, spec_field
 from common.config import Spec as Spec  # the field spec, declared here with f()
 from common.errors import FieldError, MalformedError, SchemaError
 
@@ -333,7 +333,8 @@ def decode(payload: bytes, expect: type | None = None, max_items: int | None = N
 
 
 def _too_many_items(count: int, name: str, max_items: int) -> None:
-    raise FieldError(f"{count} {name} exceed {max_items}", field=name, reason="oversize")
+    fail(name, f"a list of at most {max_items} items (this receiver's limit)", reason="oversize", error=FieldError,
+         got=f"a list of {count} items")
 
 
 @functools.cache

@@ -174,7 +174,8 @@ class Scenario:
         for r in self.rsus:
             if r.id == rsu_id:
                 return r
-        raise ConfigError(f"scenario {self.name!r} has no roadside unit {rsu_id!r} (has: {', '.join(r.id for r in self.rsus)})")
+        raise ConfigError(f"scenario {self.name!r} has no roadside unit {rsu_id!r} "
+                          f"(has: {', '.join(r.id for r in self.rsus)})")
 
     def icv_start(self, icv: IcvSpec) -> tuple[float, float, float]:
         """(x, y, yaw) of an ICV's start: its lane centre, ``start_distance_m`` before the box."""

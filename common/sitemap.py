@@ -213,7 +213,8 @@ class Site:
             layout_id=self.layout_id,
             anchors=pack_f32(self.anchors),
             routes=[
-                RouteInfo(route_id=r.route_id, rows=r.rows, cols=r.cols, nodes=pack_i32(r.nodes), preset=pack_u8(r.preset))
+                RouteInfo(route_id=r.route_id, rows=r.rows, cols=r.cols, nodes=pack_i32(r.nodes),
+                          preset=pack_u8(r.preset))
                 for r in self.routes.values()
             ],
             static=[StaticInfo(type=s.type, points=pack_f32(s.points)) for s in self.static],

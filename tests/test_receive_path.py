@@ -168,7 +168,9 @@ def test_decode_bounds_the_items_of_the_message_list_field():
     for expect in (ObjectList, None):
         with pytest.raises(FieldError) as err:
             decode(objects_list(101), expect=expect, max_items=100)
-        assert err.value.reason == "oversize" and err.value.field == "objects" and "101 objects exceed 100" in str(err.value)
+        text = str(err.value)
+        assert err.value.reason == "oversize" and err.value.field == "objects"
+        assert "at most 100 items" in text and "got a list of 101 items" in text
         assert len(decode(objects_list(100), expect=expect, max_items=100).objects) == 100
     state = VehicleState(lat_deg=31.0, lon_deg=121.0, heading_deg=0.0, speed_mps=1.0, stamp_ns=START).encode()
     assert decode(state, expect=VehicleState, max_items=0).stamp_ns == START
