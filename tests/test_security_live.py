@@ -22,6 +22,7 @@ from common.errors import BusError
 from common.messages import Health, ObjectList, PlannedPath, RiskMap, VehicleState, decode
 from runtime.net import free_port
 from tests.conftest import REPO, wait_for
+from vrc import roster
 from vrc.secure import Principal, make_certs, make_profile
 
 pytestmark = pytest.mark.live
@@ -103,11 +104,13 @@ def test_credentials_are_held_to_their_role(secure_router, procs, tmp_path):
     # a real cloud agent with its own credential: it subscribes to detections, states and intents
     with session(ep, files, "launcher") as sup, session(ep, files, "recorder") as rec_bus, \
             session(ep, files, "icv-2") as v2_bus, session(ep, files, "rsu-2") as r2_bus:
-        sup.watch_alive("vrc/**", lambda k, a: alive.__setitem__(k, a))
+        # as the launcher does: the presence it declares it watches (the router allows that and no wider)
+        sup.watch_alive(keys.exprs(roster.get("launcher").watches, SITE, "launcher")[0],
+                        lambda k, a: alive.__setitem__(k, a))
         sup.subscribe(keys.health(SITE, "cloud", "cloud"), lambda k, p: health.append(decode(p, expect=Health)))
         procs.start("cloud", "--connect", ep, "--zenoh-config", str(files["cloud"]), log="cloud.log")
         wait_for(lambda: alive.get(keys.alive(SITE, "cloud", "cloud")), 60, "the cloud agent")
-        rec = Observer(rec_bus, [f"vrc/{SITE}/**"])  # the recorder may see everything on the site
+        rec = Observer(rec_bus, [keys.everything(SITE)])  # the recorder may see everything on the site
         v2 = Observer(v2_bus, [keys.cloud_risk(SITE), keys.veh_path(SITE, "icv-2")])
         r2 = Observer(r2_bus, [keys.all_veh_states(SITE)])
         wait_for(lambda: v2.keys() >= {keys.cloud_risk(SITE)}, 30, "the cloud's RiskMap at icv-2")

@@ -51,6 +51,7 @@ from dataclasses import asdict, dataclass
 from importlib import resources
 from pathlib import Path
 
+from common import keys
 from runtime.agentmain import ArgParser, guard
 from common.errors import ConfigError
 from common.geo import LocalFrame, heading_to_yaw
@@ -272,14 +273,14 @@ def mean_acceleration(published, sc, icv, ped_xy, t0_ns: int) -> tuple[float, bo
     import numpy as np
 
     frame = LocalFrame(sc.site_params.origin_lat_deg, sc.site_params.origin_lon_deg)
-    key_suffix = f"/veh/{icv.id}/state"
+    key = keys.veh_state(sc.site_id, icv.id)
     a, b = np.asarray(ped_xy[0], float), np.asarray(ped_xy[-1], float)
     normal = np.array([-(b - a)[1], (b - a)[0]])
     x0, y0, _ = sc.icv_start(icv)
     side0 = float(np.dot(np.array([x0, y0]) - a, normal))
     last = None
-    for now, key, payload in published:
-        if not key.endswith(key_suffix):
+    for now, k, payload in published:
+        if k != key:
             continue
         m = decode(payload, expect=VehicleState)
         t = (m.stamp_ns - t0_ns) / 1e9

@@ -34,15 +34,15 @@ import zenoh
 from runtime.agentmain import ArgParser, guard
 from runtime.bus import ZenohBus, client_config
 from runtime.net import free_port
-from common.keys import schema_for_key
+from common.keys import cloud_risk, rsu_objects, schema_for_key
 from common.link import LinkSpec, LinkTable
 from common.messages import DetectedObject, ObjectList, RiskMap, decode
 from common.stats import percentile
 from runtime.runner import Inbox
 
 KEYS = {  # (out key, echo key) per payload kind; the echo's keys carry the same schema
-    "riskmap_4kB": ("vrc/benchping/cloud/risk", "vrc/benchpong/cloud/risk"),
-    "objectlist_20": ("vrc/benchping/rsu/b/objects", "vrc/benchpong/rsu/b/objects"),
+    "riskmap_4kB": (cloud_risk("benchping"), cloud_risk("benchpong")),
+    "objectlist_20": (rsu_objects("benchping", "b"), rsu_objects("benchpong", "b")),
 }
 
 

@@ -20,6 +20,8 @@ from pathlib import Path
 
 from runtime.agentmain import ArgParser, guard
 from common.errors import VrcError
+from common.keys import schema_for_key
+from common.messages import RiskMap
 from vehicle_agent.timing import PARTS
 
 GOAL_MS = 5.0  # everything but the wait, at p50
@@ -37,7 +39,7 @@ def run_one(cycle: str, duration: float, scenario: str, folder: Path) -> dict:
         raise VrcError(f"the {cycle} run produced no path timing")
     cloud = s["agents"]["cloud/cloud"]["summary"]
     wall = (cloud["stopped_ns"] - cloud["started_ns"]) / 1e9
-    rate = sum(v for k, v in cloud["sent"].items() if k.endswith("/cloud/risk")) / wall
+    rate = sum(v for k, v in cloud["sent"].items() if schema_for_key(k) is RiskMap) / wall
     but_wait = timing["hop_rsu_cloud_p50_ms"] + timing["cycle_p50_ms"] + timing["hop_cloud_veh_p50_ms"]
     return {"cycle": cycle, **timing, "all_but_wait_p50_ms": round(but_wait, 3), "cloud_rate_hz": round(rate, 2)}
 

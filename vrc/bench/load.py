@@ -195,9 +195,9 @@ def run(args, folder: Path) -> dict:
             time.sleep(0.05)
         summ = folder / "cloud.json"
         with ZenohBus(client_config([ep])) as bus:
-            bus.watch_alive(f"vrc/{site}/alive/**", lambda k, a: alive.__setitem__(k, a))
+            bus.watch_alive(keys.all_alive(site), lambda k, a: alive.__setitem__(k, a))
             bus.subscribe(keys.cloud_risk(site), on_risk)
-            bus.subscribe(f"vrc/{site}/veh/*/path", on_path)
+            bus.subscribe(keys.all_veh_paths(site), on_path)
             bus.subscribe(keys.health(site, "cloud", "cloud"), on_health)
             cloud = start("cloud", "cloud", "--connect", ep, "--summary", str(summ), "--cycle", args.cycle)
             deadline = time.monotonic() + 60
@@ -258,9 +258,8 @@ def run(args, folder: Path) -> dict:
     age_rsu = [(f["cycle_start_ns"] - s) / 1e6 for f in during for src, s in f["stamps"].items() if src.startswith("rsu/")]
     age_veh = [(f["cycle_start_ns"] - s) / 1e6 for f in during for src, s in f["stamps"].items() if src.startswith("veh/")]
     received = cloud_summary.get("received", {})
-    recv = {"objects": sum(v for kk, v in received.items() if kk.endswith("/objects")),
-            "state": sum(v for kk, v in received.items() if kk.endswith("/state")),
-            "intent": sum(v for kk, v in received.items() if kk.endswith("/intent"))}
+    kinds = [(getattr(keys.parse(kk), "kind", ""), v) for kk, v in received.items()]
+    recv = {kind: sum(v for k, v in kinds if k == kind) for kind in ("objects", "state", "intent")}
     drops = {kk: v for kk, v in last_health.items() if (kk.startswith("rejected:") or kk in ("inbox_overflow",
              "link_dropped")) and v}
     drops.update({f"summary_{kk}": v for kk, v in cloud_summary.get("rejected", {}).items()})

@@ -30,6 +30,7 @@ import numpy as np
 from runtime.agentmain import ArgParser, guard
 from runtime.bus import ZenohBus, client_config
 from runtime.net import free_port
+from common import keys
 from common.errors import ConfigError
 from runtime.recording import McapLog, read_messages
 from common.stats import percentile
@@ -142,7 +143,7 @@ def _run(endpoint: str, msgs, rate: float) -> dict:
             recv[key].append(t)
 
     with ZenohBus(client_config([endpoint])) as sub_bus, ZenohBus(client_config([endpoint])) as pub_bus:
-        sub_bus.subscribe("vrc/**", on_sample)
+        sub_bus.subscribe(keys.everything(), on_sample)
         topics = sorted({m.topic for m in msgs})
         pubs = {t: pub_bus.session.declare_publisher(t) for t in topics}
         deadline = time.monotonic() + 10

@@ -34,9 +34,11 @@ from runtime.agentmain import ArgParser, guard
 from runtime.net import free_port
 from common.errors import ConfigError
 from common.sitecache import cache_dir
+from vrc import roster
 
-AGENTS = {"roadside": "roadside_agent.main", "cloud": "cloud_agent.main", "vehicle": "vehicle_agent.main"}
-ROLES = {"roadside": "rsu", "cloud": "cloud", "vehicle": "veh"}  # the role in key expressions
+_MEASURED = [roster.get(name) for name in ("rsu", "cloud", "veh")]  # the agents measured, by their command
+AGENTS = {r.command: r.main for r in _MEASURED}
+ROLES = {r.command: r.name for r in _MEASURED}  # the role in key expressions
 PHASES = ("python", "imports", "scenario", "core", "start", "ready")
 
 # Run in a fresh interpreter: times the import of the agent's main module, then lets its main()
@@ -138,7 +140,7 @@ class _Watcher:
         self.seen: dict[str, int] = {}
         self.cv = threading.Condition()
         self.bus = ZenohBus(client_config([endpoint]))
-        self.handle = self.bus.watch_alive(f"vrc/{site}/alive/**", self._on)
+        self.handle = self.bus.watch_alive(keys.all_alive(site), self._on)
 
     def _on(self, key: str, alive: bool) -> None:
         if alive:

@@ -31,7 +31,7 @@ from common import keys
 from common.errors import ConfigError, DecodeError
 from runtime.iolog import split_topic
 from runtime.recording import read_attachments, read_messages, read_metadata
-from common.messages import Message, PlannedPath, RiskMap, decode
+from common.messages import Health, Message, PlannedPath, RiskMap, decode
 from common.scenario import Scenario, load_scenario
 
 HEADER_FIELDS = ("source", "seq", "sent_ns")
@@ -49,7 +49,8 @@ class Divergence:
     replayed: Any = None
 
     def describe(self) -> str:
-        where = "" if self.index is None else (" anchor " if self.key.endswith("/risk") else " point ") + str(self.index)
+        kind = " anchor " if keys.schema_for_key(self.key) is RiskMap else " point "
+        where = "" if self.index is None else kind + str(self.index)
         return (f"frame {self.frame} (t={self.t_s:.3f}s) {self.key} {self.field}{where}: {self.detail}"
                 f" (recorded {self.recorded}, replayed {self.replayed})")
 
@@ -196,7 +197,7 @@ def verify_cloud(path: str | os.PathLike, scenario: str | None = None, core: Clo
     for direction, key, payload, now in _events(path):
         res.counts[direction] = res.counts.get(direction, 0) + 1
         if direction == "out":
-            if "/health/" in key:
+            if keys.schema_for_key(key) is Health:
                 continue  # the runner's, not the core's
             if tick_ns is not None and now != tick_ns and not settle():
                 return res
