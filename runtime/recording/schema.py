@@ -121,9 +121,11 @@ def _spec_schema(spec: Spec) -> dict:
     if k == "list":
         return _with_limit({"type": "array", "items": _object_schema(spec.item)}, "maxItems", spec.max_len)
     if k == "list_str":
-        return _with_limit({"type": "array", "items": {"type": "string", "maxLength": MAX_STR}}, "maxItems", spec.max_len)
+        items = {"type": "string", "maxLength": MAX_STR}
+        return _with_limit({"type": "array", "items": items}, "maxItems", spec.max_len)
     if k in ("map_int", "map_float"):
-        value = {"type": "integer", "minimum": -INT64_MAX, "maximum": INT64_MAX} if k == "map_int" else {"type": "number"}
+        value = {"type": "integer", "minimum": -INT64_MAX, "maximum": INT64_MAX} if k == "map_int" \
+            else {"type": "number"}
         out = {"type": "object", "propertyNames": {"maxLength": MAX_STR}, "additionalProperties": value}
         return _with_limit(out, "maxProperties", spec.max_len)
     raise AssertionError(f"unknown spec kind {k}")  # a programming error, not input

@@ -29,7 +29,8 @@ from runtime.recording.schema import MESSAGE_ENCODING, PROFILE, SCHEMA_ENCODING,
 UINT64_MAX = 2**64 - 1
 DEFAULT_FLUSH_PERIOD_S = 1.0
 
-_COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE, "": CompressionType.NONE}
+_COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE,
+                "": CompressionType.NONE}
 
 
 class McapLog:
@@ -118,7 +119,8 @@ class McapLog:
                 self.late_writes += 1
                 return
             channel_id = self._channel_for(key, schema_key or key)
-            self._call("write to", self._writer.add_message, channel_id, log_time_ns, data, publish, int(sequence) & 0xFFFFFFFF)
+            self._call("write to", self._writer.add_message, channel_id, log_time_ns, data, publish,
+                       int(sequence) & 0xFFFFFFFF)
             self.counts[key] = self.counts.get(key, 0) + 1
             self.bytes_written += len(data)
             self._n += 1
@@ -214,14 +216,16 @@ class McapLog:
         if channel_id is None:
             cls = schema_for_key(schema_key)
             schema_id = 0 if cls is None else self._schema_for(cls)
-            channel_id = self._call("register a channel in", self._writer.register_channel, key, MESSAGE_ENCODING, schema_id, {})
+            channel_id = self._call("register a channel in", self._writer.register_channel, key, MESSAGE_ENCODING,
+                                    schema_id, {})
             self._channels[key] = channel_id
         return channel_id
 
     def _schema_for(self, cls: type) -> int:
         schema_id = self._schemas.get(cls)
         if schema_id is None:
-            schema_id = self._call("register a schema in", self._writer.register_schema, cls.SCHEMA, SCHEMA_ENCODING, schema_text(cls))
+            schema_id = self._call("register a schema in", self._writer.register_schema, cls.SCHEMA, SCHEMA_ENCODING,
+                                   schema_text(cls))
             self._schemas[cls] = schema_id
         return schema_id
 

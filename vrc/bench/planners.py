@@ -28,6 +28,7 @@ import math
 import os
 import platform
 import sys
+import tempfile
 import time
 from datetime import UTC, datetime
 from pathlib import Path
@@ -44,9 +45,10 @@ from runtime.agentmain import ArgParser, guard
 from common.errors import ConfigError
 from common.geo import LocalFrame
 from common.link import parse_latency, vehicle_cloud_links
-from common.messages import Intention, ObjectList, RiskMap, VehicleState, decode
+from common.messages import Intention, ObjectList, RiskMap, VehicleState
 from common.scenario import load_scenario
 from common.stats import percentile
+from runtime.recording import McapLog, read_decoded
 from vrc.sim import T0_NS, run_virtual
 
 # the paper's figures (docs/method.md, "The paper's figures we compare with"): path length [m] and FPS;
@@ -80,19 +82,29 @@ def machine() -> dict:
 
 # --------------------------------------------------------------------------- frames
 def record_frames(sc, n_frames: int, latency: str, seed: int | None) -> tuple[list[dict], list]:
-    """Run the scenario and cut it into the cloud's ticks: per tick the newest
-    ObjectList per roadside unit, the ICV's newest VehicleState and Intention (as
+    """Run the scenario, record it as ``vrc record`` would (everything published) and
+    read it back through the recording decoder, cut into the cloud's ticks: per tick the
+    newest ObjectList per roadside unit, the ICV's newest VehicleState and Intention (as
     received so far, without link delay) and the tick time."""
     duration = min(sc.duration_s, n_frames / 10.0 + 2.0)
     links = vehicle_cloud_links(None if latency in ("0", "none") else parse_latency(latency), 0.0)
     res = run_virtual(sc, links=links, seed=seed, duration_s=duration, record=True)
-    site = sc.site_id
+    with tempfile.TemporaryDirectory() as tmp:
+        path = os.path.join(tmp, "run.mcap")
+        with McapLog(path, flush_period_s=None) as log:
+            for now, key, payload in res.published:
+                log.write(key, payload, log_time_ns=now)
+        return _frames(read_decoded(path), sc.site_id, n_frames)
+
+
+def _frames(recording, site: str, n_frames: int) -> tuple[list[dict], list]:
+    """The frames and the feed of :func:`record_frames` from a recording's messages, in log-time order."""
     rsu: dict[str, ObjectList] = {}
     states: dict[str, VehicleState] = {}
     intents: dict[str, Intention] = {}
     frames, feed = [], []
-    for now, key, payload in sorted(res.published, key=lambda e: e[0]):
-        msg = decode(payload)
+    for m in recording:
+        now, key, msg = m.log_time_ns, m.topic, m.message
         if isinstance(msg, ObjectList | VehicleState | Intention):
             feed.append((now, key, msg))
         if isinstance(msg, ObjectList):

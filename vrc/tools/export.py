@@ -37,11 +37,12 @@ import numpy as np
 from mcap.writer import CompressionType, Writer
 
 from runtime.agentmain import ArgParser, guard
-from common.errors import ConfigError, DecodeError
+from common.errors import ConfigError
 from common.geo import LocalFrame, heading_to_yaw
-from common.keys import id_from_key, schema_for_key
-from runtime.recording import read_messages
-from common.messages import ObjectList, PlannedPath, RiskMap, SiteMap, VehicleState, decode
+from common.keys import id_from_key
+from runtime.recording import read_decoded
+from runtime.recording.errors import open_for_writing, writing
+from common.messages import ObjectList, PlannedPath, RiskMap, SiteMap, VehicleState
 
 FRAME = "site"
 CUBE_HEIGHT_M = {"pedestrian": 1.7, "cyclist": 1.6, "car": 1.5, "truck": 3.2, "bus": 3.0, "unknown": 1.5}
@@ -213,29 +214,25 @@ class Exporter:
 def export_foxglove(src: str | os.PathLike, dst: str | os.PathLike) -> dict[str, int]:
     """Write ``dst`` from the recording ``src``; returns messages per output topic."""
     src, dst = os.fspath(src), os.fspath(dst)
-    msgs = list(read_messages(src))
-    site = next((m for m in msgs if schema_for_key(m.topic) is SiteMap), None)
+    first_ns = site = None
+    for m in read_decoded(src):  # the first message's time and the SiteMap, which is recorded early
+        first_ns = m.log_time_ns if first_ns is None else first_ns
+        if m.schema_name == SiteMap.SCHEMA:
+            site = m
+            break
     if site is None:
         raise ConfigError(f"{src} holds no SiteMap (record with --query-map SITE): no geometry to export")
-    try:
-        sm = decode(site.payload, expect=SiteMap)
-    except DecodeError as exc:
-        raise ConfigError(f"{src}: its SiteMap does not decode: {exc}") from exc
-    try:
-        stream = open(dst, "wb")
-    except OSError as exc:
-        raise ConfigError(f"cannot create {dst}: {exc.strerror or exc}") from exc
-    with stream:
+    if site.error is not None:
+        raise ConfigError(f"{src}: its SiteMap does not decode: {site.error}")
+    sm = site.message
+    with open_for_writing(dst) as stream, writing(dst, "export to"):
         ex = Exporter(stream)
-        ex.site(msgs[0].log_time_ns, sm)  # the site first, so every panel has it from the start
-        for m in msgs:
-            cls = schema_for_key(m.topic)
+        ex.site(first_ns, sm)  # the site first, so every panel has it from the start
+        for m in read_decoded(src):
+            msg = m.message  # None where the agents would have rejected it: exported is what they accepted
+            cls = type(msg)
             if cls not in (RiskMap, ObjectList, VehicleState, PlannedPath):
                 continue
-            try:
-                msg = decode(m.payload, expect=cls)
-            except DecodeError:
-                continue  # exported is what the agents would have accepted
             if cls is RiskMap:
                 ex.risk(m.log_time_ns, msg, sm.resolution_m)
             elif cls is ObjectList:

@@ -25,7 +25,7 @@ import numpy as np
 from runtime.agentmain import ArgParser, guard
 from common.errors import ConfigError
 from common.keys import id_from_key, schema_for_key
-from runtime.recording import SeqTracker, file_summary, message_header, read_messages, read_metadata
+from runtime.recording import SeqTracker, file_summary, read_decoded, read_metadata
 from common.messages import VehicleState
 from common.stats import percentile
 
@@ -71,7 +71,7 @@ def file_info(path: str | os.PathLike | list) -> dict[str, Any]:
     last_mode: dict[str, str] = {}
     first_ns = last_ns = None
     n = 0
-    for m in (m for p in paths for m in read_messages(p)):
+    for m in (m for p in paths for m in read_decoded(p, headers_only=True)):  # every message, good or bad
         n += 1
         first_ns = m.log_time_ns if first_ns is None else first_ns
         last_ns = m.log_time_ns
@@ -83,7 +83,7 @@ def file_info(path: str | os.PathLike | list) -> dict[str, Any]:
         t["count"] += 1
         t["bytes"] += len(m.payload)
         t["last_ns"] = m.log_time_ns
-        h = message_header(m.payload)
+        h = m.message
         if "seq" in h:
             seqs.observe(m.topic, h.get("source", ""), h["seq"])
         if h.get("stamp_ns"):

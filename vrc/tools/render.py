@@ -16,18 +16,18 @@ from __future__ import annotations
 
 import argparse
 import bisect
-import math
 import sys
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from runtime.agentmain import ArgParser, guard
-from common.errors import ConfigError, DecodeError
+from common.errors import ConfigError
 from common.geo import LocalFrame, heading_to_yaw
-from common.keys import id_from_key, schema_for_key
-from runtime.recording import read_messages
-from common.messages import Message, ObjectList, PlannedPath, RiskMap, SiteMap, VehicleState, decode
+from common.geometry import box_corners
+from common.keys import id_from_key
+from runtime.recording import read_decoded
+from common.messages import Message, ObjectList, PlannedPath, RiskMap, SiteMap, VehicleState
 
 COLORMAP = "jet"  # dark blue (0) .. dark red (1)
 CLASS_COLORS = {"pedestrian": "#ff66cc", "cyclist": "#ff9900", "car": "#33ccff", "truck": "#99ff66",
@@ -58,13 +58,10 @@ class Timeline:
 def load(path: str) -> Timeline:
     tl = Timeline()
     n = 0
-    for m in read_messages(path):
-        cls = schema_for_key(m.topic)
+    for m in read_decoded(path):
+        msg = m.message  # None where an agent would have rejected the payload: not drawn
+        cls = type(msg)
         if cls not in (SiteMap, RiskMap, ObjectList, VehicleState, PlannedPath):
-            continue
-        try:
-            msg = decode(m.payload, expect=cls)
-        except DecodeError:
             continue
         if n == 0:
             tl.first_ns = m.log_time_ns
@@ -87,12 +84,8 @@ def load(path: str) -> Timeline:
 
 
 def _box(x: float, y: float, heading_deg: float, length: float, width: float) -> np.ndarray:
-    """(4, 2) corners of an oriented box [m], site frame."""
-    yaw = heading_to_yaw(heading_deg)
-    c, s = math.cos(yaw), math.sin(yaw)
-    hl, hw = max(length, 0.3) / 2, max(width, 0.3) / 2
-    local = np.array([[hl, hw], [hl, -hw], [-hl, -hw], [-hl, hw]])
-    return local @ np.array([[c, s], [-s, c]]) + np.array([x, y])
+    """(4, 2) corners of an oriented box [m], site frame, at least 0.3 m a side so it shows."""
+    return box_corners(x, y, heading_to_yaw(heading_deg), max(length, 0.3), max(width, 0.3))
 
 
 class Renderer:

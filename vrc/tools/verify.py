@@ -28,9 +28,9 @@ import numpy as np
 
 from cloud_agent.core import CloudConfig, CloudCore
 from common import keys
-from common.errors import ConfigError, DecodeError
+from common.errors import ConfigError
 from runtime.iolog import split_topic
-from runtime.recording import read_attachments, read_messages, read_metadata
+from runtime.recording import DecodedMessage, read_attachments, read_decoded, read_metadata
 from common.messages import Health, Message, PlannedPath, RiskMap, decode
 from common.scenario import Scenario, load_scenario
 
@@ -117,10 +117,12 @@ def compare(recorded: Message, replayed: Message) -> tuple[str, tuple[int | None
     return None
 
 
-def _events(path: str) -> Iterator[tuple[str, str, bytes, int]]:
-    for m in read_messages(path, log_time_order=False):  # the order the runner logged them
+def _events(path: str) -> Iterator[tuple[str, str, DecodedMessage, int]]:
+    """(direction, key, the logged message decoded as its key's type, the runner's now) in
+    the order the runner logged them."""
+    for m in read_decoded(path, log_time_order=False):
         direction, key = split_topic(m.topic)
-        yield direction, key, m.payload, m.log_time_ns
+        yield direction, key, m, m.log_time_ns
 
 
 def build_core(path: str, scenario: str | None = None) -> tuple[CloudCore, dict]:
@@ -166,7 +168,7 @@ def verify_cloud(path: str | os.PathLike, scenario: str | None = None, core: Clo
     core = core or built
     t0_ns = int(meta["t0_ns"])
     res = VerifyResult()
-    pending_out: list[tuple[str, bytes]] = []
+    pending_out: list[tuple[str, DecodedMessage]] = []
     tick_ns: int | None = None
 
     def settle() -> bool:
@@ -183,8 +185,10 @@ def verify_cloud(path: str | os.PathLike, scenario: str | None = None, core: Clo
             res.divergence = Divergence(frame, t_s, "(cycle)", "keys", "the cycle published other keys",
                                         recorded=[k for k, _ in recorded], replayed=[k for k, _ in produced])
             return False
-        for (key, msg), (_, payload) in zip(produced, recorded):
-            rec_msg = decode(payload, expect=keys.schema_for_key(key))
+        for (key, msg), (_, logged) in zip(produced, recorded):
+            if logged.error is not None:
+                raise logged.error  # the cloud published it, so it decodes: the log is damaged
+            rec_msg = logged.message
             res.risk_maps += isinstance(rec_msg, RiskMap)
             res.paths += isinstance(rec_msg, PlannedPath)
             d = compare(rec_msg, msg)
@@ -194,7 +198,7 @@ def verify_cloud(path: str | os.PathLike, scenario: str | None = None, core: Clo
                 return False
         return True
 
-    for direction, key, payload, now in _events(path):
+    for direction, key, logged, now in _events(path):
         res.counts[direction] = res.counts.get(direction, 0) + 1
         if direction == "out":
             if keys.schema_for_key(key) is Health:
@@ -202,7 +206,7 @@ def verify_cloud(path: str | os.PathLike, scenario: str | None = None, core: Clo
             if tick_ns is not None and now != tick_ns and not settle():
                 return res
             tick_ns = now
-            pending_out.append((key, payload))
+            pending_out.append((key, logged))
             continue
         if tick_ns is not None and not settle():  # an input after a cycle: that cycle is complete
             return res
@@ -211,12 +215,10 @@ def verify_cloud(path: str | os.PathLike, scenario: str | None = None, core: Clo
             core.on_alive(key, direction == "alive", now)
         elif direction == "in":
             res.inputs += 1
-            try:
-                msg = decode(payload, expect=keys.schema_for_key(key))
-            except DecodeError:
+            if logged.message is None:
                 res.rejected_inputs += 1
                 continue
-            core.on_message(key, msg, now)
+            core.on_message(key, logged.message, now)
     settle()
     return res
 
