@@ -19,6 +19,19 @@ Required:
     one cycle: returns ``(key, message)`` pairs; the runner fills their header
     (source, per-key seq from 0, sent_ns) and publishes them.
 
+Declared (class attributes, :class:`common.keys.Topic` values; ``vrc.roster`` reads
+them and the router's access rules are written from them, so declare what you use):
+
+``publishes = ()``
+    what :meth:`tick` returns keys of (its Health and liveliness token go without saying).
+``subscribes = ()``
+    what it receives, at the most; :meth:`subscriptions` spells these by default.
+``watches = ()``
+    liveliness it watches (set ``alive_watch`` from it).
+``serves = {}``
+    queryables it answers: Topic -> the name of the method that answers (``now_ns`` in,
+    a message out).
+
 Optional, with what the default means:
 
 ``limits = None``
@@ -36,7 +49,7 @@ Optional, with what the default means:
     a key expression of liveliness tokens whose appearing and going
     :meth:`on_alive` hears.
 :meth:`subscriptions`
-    key expressions to receive (none).
+    key expressions to receive (those of ``subscribes``).
 :meth:`on_message`
     one received, decoded and validated message; may return a reason string to
     refuse it (counted as ``rejected:<reason>``).
@@ -52,7 +65,12 @@ Optional, with what the default means:
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from types import MappingProxyType
 from typing import TYPE_CHECKING
+
+from common import keys
+from common.keys import Topic
 
 if TYPE_CHECKING:  # annotations only: a core needs neither at run time
     from common.limits import Limits
@@ -73,9 +91,14 @@ class Core:
     event_driven: bool = False
     alive_watch: str | None = None
 
+    publishes: tuple[Topic, ...] = ()
+    subscribes: tuple[Topic, ...] = ()
+    watches: tuple[Topic, ...] = ()
+    serves: Mapping[Topic, str] = MappingProxyType({})
+
     def subscriptions(self) -> list[str]:
-        """Key expressions the runner subscribes to for this core."""
-        return []
+        """Key expressions the runner subscribes to for this core (its ``subscribes``)."""
+        return keys.exprs(self.subscribes, self.site, self.agent_id, self.role)
 
     def on_message(self, key: str, msg: Message, now_ns: int) -> str | None:
         """Take one message received on ``key``; a reason string refuses it."""
