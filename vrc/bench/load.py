@@ -10,9 +10,10 @@ says about itself:
   path's ``sent_ns``) and the input age (``cycle_start_ns`` minus each input's stamp);
 * every queue drop and rejection from the cloud's Health (inbox overflow, link queue,
   rate limit, ...), and how many of the messages sent here the cloud received;
-* where the time goes: the same inputs through an in-process CloudCore, each stage of
-  its tick timed (fusion: to the site frame and predicted, association, ego removal;
-  risk; planning).
+* where the time goes: the same inputs through the agent's own runner and CloudCore in
+  virtual time on an in-process bus, each part of a cycle timed: receiving (decode and
+  checks), the core's stages as it times them itself (fusion: to the site frame and
+  predicted, association, ego removal; risk; planning) and publishing.
 
 Figures are printed and written as JSON (``--out``). The load generator shares the
 machine with the cloud: on 2 cores, say so when quoting the figures.
@@ -33,7 +34,6 @@ import time
 from pathlib import Path
 
 import msgpack
-import numpy as np
 
 from common import keys
 from runtime.agentmain import ArgParser, guard
@@ -43,10 +43,12 @@ from common.errors import BusError, VrcError
 from common.geo import LocalFrame
 from common.messages import DetectedObject, Health, Intention, VehicleState, decode
 from common.scenario import IcvSpec, load_scenario
+from common.stats import percentile
 
 
-def _pct(xs: list[float], q: float) -> float | None:
-    return round(float(np.percentile(xs, q)), 3) if xs else None
+def _ms(xs: list[float], q: float) -> float | None:
+    """A percentile for the JSON: rounded to the microsecond, None (null) for no values."""
+    return round(percentile(xs, q), 3) if xs else None
 
 
 class Load:
@@ -101,48 +103,59 @@ class Load:
                          seq=seq, stamp_ns=now_ns, sent_ns=now_ns)
 
 
+STAGES = ("to_site_frame", "associate", "remove_egos", "risk", "plan_all")  # CloudCore.tick's, in order
+
+
 def where_time_goes(load: Load, ticks: int = 5) -> dict:
-    """The same inputs through an in-process CloudCore; each stage of a tick timed [ms]."""
-    from cloud_agent import core as cc
-    from cloud_agent import fusion
-    from cloud_agent.planner import plan
-    from cloud_agent.risk import compute_risk
+    """The same inputs through a real runner and CloudCore in virtual time, on an in-process bus; each
+    part of a cycle timed [ms, p50 over ``ticks`` cycles]: ``receive`` (decode, limits and the core's
+    on_message for one cycle's inputs), the core's own stages (its StageTimes), ``publish`` (what the
+    runner's tick adds to the core's: encoding and publishing the RiskMap and the paths) and
+    ``tick_total`` (the runner's whole tick step)."""
+    from cloud_agent.core import CloudConfig, CloudCore
+    from common.clock import VirtualClock
+    from runtime.bus import VirtualBus
+    from runtime.runner import AgentRunner
 
     sc = load.sc
-    cfg = cc.CloudConfig.from_dict(sc.cloud)
-    core = cc.CloudCore(sc, cfg=cfg)
-    now = time.time_ns()
-    for rid in load.rsu_ids:
-        core.on_message(keys.rsu_objects(load.site, rid), decode(load.rsu_payload(rid, 0, now)), now)
-    for i in range(len(load.icvs)):
-        vid = load.icvs[i][0].id
-        core.on_message(keys.veh_state(load.site, vid), load.state(i, 0, now), now)
-        core.on_message(keys.veh_intent(load.site, vid), load.intent(i, 0, now), now)
-    stages: dict[str, list[float]] = {k: [] for k in ("to_site_frame", "associate", "remove_egos", "risk", "plan_all",
-                                                      "tick_total")}
+    period_ns = 100_000_000
+    core = CloudCore(sc, cfg=CloudConfig.from_dict(sc.cloud))  # no t0: it ticks from the first step on
+    core.stages.timer = time.perf_counter
+    clock = VirtualClock(1_000_000_000_000)
+    bus = VirtualBus()
+    runner = AgentRunner(core, bus, clock)
+    runner.start()
+    runner.step()  # the first tick, on no inputs: the next falls due one period later
+    t_first = clock.now_ns()
+    parts: dict[str, list[float]] = {k: [] for k in ("receive", *STAGES, "publish", "tick_total")}
     for k in range(ticks):
-        t_now = now + (k + 1) * 10_000_000
+        tick_ns = t_first + (k + 1) * period_ns
+        now = tick_ns - 20_000_000  # the inputs come in 20 ms before the tick that uses them
+        clock.advance_to(now)
+        for rid in load.rsu_ids:
+            bus.publish(keys.rsu_objects(load.site, rid), load.rsu_payload(rid, k, now))
+        for i, (spec, *_rest) in enumerate(load.icvs):
+            bus.publish(keys.veh_state(load.site, spec.id), load.state(i, k, now).encode())
+            if k == 0:
+                bus.publish(keys.veh_intent(load.site, spec.id), load.intent(i, 0, now).encode())
         t = time.perf_counter()
-        tracks = [tr for m in core.rsu.values() for tr in fusion.detections_at(core.frame, m, t_now)]
+        runner.step()  # delivers: no tick falls due yet
         t1 = time.perf_counter()
-        fused = fusion.associate(tracks, cfg.gate_m)
+        clock.advance_to(tick_ns)
+        runner.step()  # the tick, and its outputs published
         t2 = time.perf_counter()
-        egos = {vid: fusion.vehicle_at(core.frame, st, t_now) for vid, st in core.states.items()}
-        hazards, _ = fusion.remove_egos(fused, list(egos.values()), cfg.ego_gate_m)
-        t3 = time.perf_counter()
-        risk, _ = compute_risk(core.map.anchors, fusion.to_hazards(hazards), core.static, cfg.risk)
-        t4 = time.perf_counter()
-        for vid, ego in egos.items():
-            it = core.intents[vid]
-            plan(core.map.route(it.approach, it.maneuver), risk, np.array([ego.x, ego.y]), cfg.planner,
-                 it.cruise_speed_mps)
-        t5 = time.perf_counter()
-        core.tick(t_now)
-        t6 = time.perf_counter()
-        for name, dt in zip(stages, (t1 - t, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5)):
-            stages[name].append(dt * 1e3)
-    return {"detections": len(tracks), "fused": len(fused), "hazards": len(hazards), "vehicles": len(egos),
-            **{f"{k}_ms_p50": _pct(v, 50) for k, v in stages.items()}}
+        stage_ms = {name: ms[-1] for name, ms in core.stages.last_second_ms().items()}
+        parts["receive"].append((t1 - t) * 1e3)
+        for name in STAGES:
+            parts[name].append(stage_ms[name])
+        parts["publish"].append((t2 - t1) * 1e3 - sum(stage_ms.values()))
+        parts["tick_total"].append((t2 - t1) * 1e3)
+    runner.stop()
+    if runner.rejected or runner.inbox.overflow:
+        raise VrcError(f"the in-process cloud refused inputs: {dict(runner.rejected)}")
+    return {"detections": sum(len(m.objects) for m in core.rsu.values()), "vehicles": len(core.states),
+            "egos_removed_per_tick": core.counters["egos_removed"] / ticks, "paths": core.counters["plans"],
+            **{f"{k}_ms_p50": _ms(v, 50) for k, v in parts.items()}}
 
 
 def run(args, folder: Path) -> dict:
@@ -270,13 +283,13 @@ def run(args, folder: Path) -> dict:
         "load": {"rsus": args.rsus, "objects_per_rsu": args.objects, "icvs": args.icvs, "rate_hz": args.rate_hz,
                  "duration_s": args.duration, "cloud_cycle": args.cycle,
                  "note": "load generator in the same machine as the cloud; shared memory transport at zenoh's default"},
-        "generator_ms_p50": _pct(gen_ms, 50), "generator_ms_max": round(max(gen_ms), 3) if gen_ms else None,
+        "generator_ms_p50": _ms(gen_ms, 50), "generator_ms_max": round(max(gen_ms), 3) if gen_ms else None,
         "sent": sent, "cloud_received": recv,
         "riskmaps": len(during), "riskmap_rate_hz": round(len(during) / window_s, 2),
-        "riskmap_ms_p50": _pct(risk_ms, 50), "riskmap_ms_p90": _pct(risk_ms, 90),
-        "cycle_ms_p50": _pct(cycle_ms, 50), "cycle_ms_p90": _pct(cycle_ms, 90),
-        "input_age_rsu_ms_p50": _pct(age_rsu, 50), "input_age_rsu_ms_p90": _pct(age_rsu, 90),
-        "input_age_veh_ms_p50": _pct(age_veh, 50), "input_age_veh_ms_p90": _pct(age_veh, 90),
+        "riskmap_ms_p50": _ms(risk_ms, 50), "riskmap_ms_p90": _ms(risk_ms, 90),
+        "cycle_ms_p50": _ms(cycle_ms, 50), "cycle_ms_p90": _ms(cycle_ms, 90),
+        "input_age_rsu_ms_p50": _ms(age_rsu, 50), "input_age_rsu_ms_p90": _ms(age_rsu, 90),
+        "input_age_veh_ms_p50": _ms(age_veh, 50), "input_age_veh_ms_p90": _ms(age_veh, 90),
         "drops": drops, "stale_inputs": core.get("stale_inputs"), "plans": core.get("plans"),
         "in_process_stages": where_time_goes(load),
     }
