@@ -19,8 +19,7 @@ from cloud_agent.plausibility import Plausibility, PlausibilityConfig
 from cloud_agent.planner import ConflictZone, PlannerConfig, movers_array, plan
 from cloud_agent.risk import RiskConfig, compute_risk, eta_to_uint8, static_layer, to_uint8
 from common import keys
-from common.config import from_table, is_number
-from common.errors import ConfigError
+from common.config import Spec, check_fields, from_table
 from common.geo import LocalFrame
 from common.limits import Limits
 from common.messages import Intention, Message, ObjectList, PlannedPath, RiskMap, SiteMap, VehicleState, pack_f32
@@ -33,6 +32,16 @@ DEFAULT_PATH_VALIDITY_S = 1.0
 # the cloud's receive path: each publisher key at most 50 messages/s (bucket 20): roadside units and
 # vehicles send 10 Hz; more is a fault or a flood (see common/limits.py)
 DEFAULT_LIMITS = Limits(rate_hz=50.0, rate_burst=20)
+
+
+_POSITIVE_S = Spec("float", lo=0.0, lo_open=True, unit="s")
+_POSITIVE_M = Spec("float", lo=0.0, lo_open=True, unit="m")
+_CLOUD_SPECS = {  # CloudConfig's checks (common.config); the sub-tables check themselves
+    "rate_hz": Spec("float", lo=0.0, lo_open=True, unit="Hz"), "max_input_age_s": _POSITIVE_S, "gate_m": _POSITIVE_M,
+    "ego_gate_m": _POSITIVE_M, "path_validity_s": _POSITIVE_S, "clock_skew_s": _POSITIVE_S,
+    "cycle": Spec("str", choices=("periodic", "event")), "event_min_interval_s": _POSITIVE_S,
+    "cycle_offset_s": _POSITIVE_S,
+}
 
 
 @dataclass(frozen=True)
@@ -52,13 +61,7 @@ class CloudConfig:
     plausibility: PlausibilityConfig = field(default_factory=PlausibilityConfig)
 
     def __post_init__(self):
-        if self.cycle not in ("periodic", "event"):
-            raise ConfigError(f"cloud.cycle: {self.cycle!r} is not one of periodic, event")
-        for name in ("rate_hz", "max_input_age_s", "gate_m", "ego_gate_m", "path_validity_s", "clock_skew_s",
-                     "event_min_interval_s", "cycle_offset_s"):
-            v = getattr(self, name)
-            if not is_number(v) or v <= 0:
-                raise ConfigError(f"cloud.{name}: expected a positive number, got {v!r}")
+        check_fields(self, "cloud", _CLOUD_SPECS)
 
     @classmethod
     def from_dict(cls, d: dict) -> CloudConfig:

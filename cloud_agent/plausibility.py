@@ -27,14 +27,22 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from common.config import from_table, is_number
-from common.errors import ConfigError
+from common.config import Spec, check, check_fields, check_keys, from_table
 
 DEFAULT_MAX_SPEED_MPS = {"pedestrian": 12.0, "cyclist": 25.0, "car": 70.0, "truck": 70.0, "bus": 70.0,
                          "unknown": 70.0}
 DEFAULT_SITE_MARGIN_M = 100.0
 DEFAULT_JUMP_TOLERANCE_M = 10.0
 DEFAULT_JUMP_RESETS = 5
+
+
+_MAX_SPEED = Spec("float", lo=0.0, lo_open=True, unit="m/s")
+_PLAUSIBILITY_SPECS = {  # PlausibilityConfig's checks (common.config); max_speed_mps's entries are _MAX_SPEED
+    "site_margin_m": Spec("float", lo=0.0, unit="m"),
+    "jump_tolerance_m": Spec("float", lo=0.0, unit="m"),
+    "jump_resets": Spec("int", lo=1),
+    "max_speed_mps": Spec("table"),
+}
 
 
 @dataclass(frozen=True)
@@ -45,18 +53,10 @@ class PlausibilityConfig:
     max_speed_mps: dict = field(default_factory=lambda: dict(DEFAULT_MAX_SPEED_MPS))
 
     def __post_init__(self):
-        for name in ("site_margin_m", "jump_tolerance_m"):
-            v = getattr(self, name)
-            if not is_number(v) or v < 0:
-                raise ConfigError(f"cloud.plausibility.{name}: expected a number >= 0, got {v!r}")
-        if isinstance(self.jump_resets, bool) or not isinstance(self.jump_resets, int) or self.jump_resets < 1:
-            raise ConfigError(f"cloud.plausibility.jump_resets: expected a positive integer, got {self.jump_resets!r}")
-        if not isinstance(self.max_speed_mps, dict):
-            raise ConfigError("cloud.plausibility.max_speed_mps must be a table")
+        check_fields(self, "cloud.plausibility", _PLAUSIBILITY_SPECS)
+        check_keys("cloud.plausibility.max_speed_mps", self.max_speed_mps, DEFAULT_MAX_SPEED_MPS)
         for k, v in self.max_speed_mps.items():
-            if k not in DEFAULT_MAX_SPEED_MPS or not is_number(v) or v <= 0:
-                raise ConfigError(f"cloud.plausibility.max_speed_mps.{k}: expected a known class and a positive "
-                                  f"number, got {v!r}")
+            check(f"cloud.plausibility.max_speed_mps.{k}", _MAX_SPEED, v)
 
     @classmethod
     def from_dict(cls, d) -> PlausibilityConfig:

@@ -22,8 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from common.config import from_table, is_number
-from common.errors import ConfigError
+from common.config import Spec, check, check_fields, check_keys, fail, from_table, is_number
 from common.sitemap import StaticFactor
 
 DEFAULT_CLASS_WEIGHTS = {"pedestrian": 1.0, "cyclist": 1.0, "truck": 0.9, "bus": 0.9, "car": 0.8, "unknown": 0.9}
@@ -46,16 +45,21 @@ MONOTONE_STATIONARY_MPS = 0.5  # monotone profile: slower than this counts as st
 
 def _check_weights(name: str, given, defaults: Mapping[str, float]) -> dict[str, float]:
     """The defaults overridden by ``given``; every key known, every value in [0, 1]."""
-    if not isinstance(given, Mapping):
-        raise ConfigError(f"cloud.risk.{name} must be a table of weights, got {type(given).__name__}")
-    out = dict(defaults)
-    for key, w in given.items():
-        if key not in defaults:
-            raise ConfigError(f"cloud.risk.{name}: unknown type {key!r} (known: {', '.join(defaults)})")
-        if not is_number(w) or not 0.0 <= w <= 1.0:
-            raise ConfigError(f"cloud.risk.{name}.{key} must be a number in [0, 1], got {w!r}")
-        out[key] = float(w)
-    return out
+    where = f"cloud.risk.{name}"
+    check(where, _TABLE, given)
+    check_keys(where, given, defaults)
+    return {**defaults, **{key: float(check(f"{where}.{key}", _WEIGHT, w)) for key, w in given.items()}}
+
+
+_TABLE = Spec("table")
+_WEIGHT = Spec("float", lo=0.0, hi=1.0)
+_RISK_SPECS = {  # RiskConfig's checks (common.config); the weight tables are checked by _check_weights
+    "profile": Spec("str", choices=PROFILES),
+    "dyn_radius_m": Spec("float", lo=0.0, unit="m"),
+    "static_radius_m": Spec("float", lo=0.0, unit="m"),
+    "horizon_s": Spec("float", lo=0.0, unit="s"),
+    "point_spacing_m": Spec("float", lo=0.0, lo_open=True, unit="m"),
+}
 
 
 @dataclass(frozen=True)
@@ -75,14 +79,7 @@ class RiskConfig:
     static_weights: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_STATIC_WEIGHTS))
 
     def __post_init__(self):
-        if self.profile not in PROFILES:
-            raise ConfigError(f"cloud.risk.profile must be one of {', '.join(PROFILES)}, got {self.profile!r}")
-        for name in ("dyn_radius_m", "static_radius_m", "horizon_s"):
-            v = getattr(self, name)
-            if not is_number(v) or v < 0:
-                raise ConfigError(f"cloud.risk.{name} must be a number >= 0, got {v!r}")
-        if not is_number(self.point_spacing_m) or self.point_spacing_m <= 0:
-            raise ConfigError(f"cloud.risk.point_spacing_m must be a number > 0, got {self.point_spacing_m!r}")
+        check_fields(self, "cloud.risk", _RISK_SPECS)
         for name, defaults in (("class_weights", DEFAULT_CLASS_WEIGHTS), ("static_weights", DEFAULT_STATIC_WEIGHTS)):
             object.__setattr__(self, name, _check_weights(name, getattr(self, name), defaults))
 
@@ -106,14 +103,15 @@ class Hazard:
     cls: str = "unknown"
 
     def __post_init__(self):
-        if self.cls not in DEFAULT_CLASS_WEIGHTS:
-            raise ValueError(f"Hazard.cls must be one of {', '.join(DEFAULT_CLASS_WEIGHTS)}, got {self.cls!r}")
-        for name in ("x_m", "y_m", "yaw_rad", "speed_mps", "length_m", "width_m"):
-            v = getattr(self, name)
-            if not is_number(v):
-                raise ValueError(f"Hazard.{name} must be a finite number, got {v!r}")
-        if self.speed_mps < 0 or self.length_m < 0 or self.width_m < 0:
-            raise ValueError("Hazard.speed_mps, length_m and width_m must be >= 0")
+        check_fields(self, "Hazard", _HAZARD_SPECS, ValueError)  # a programming error, not input
+
+
+_HAZARD_SPECS = {  # Hazard's checks (common.config), raised as ValueError
+    "cls": Spec("str", choices=tuple(DEFAULT_CLASS_WEIGHTS)),
+    "x_m": Spec("float", unit="m"), "y_m": Spec("float", unit="m"), "yaw_rad": Spec("float", unit="rad"),
+    "speed_mps": Spec("float", lo=0.0, unit="m/s"), "length_m": Spec("float", lo=0.0, unit="m"),
+    "width_m": Spec("float", lo=0.0, unit="m"),
+}
 
 
 # --------------------------------------------------------------------------- dynamic
@@ -136,7 +134,7 @@ def dyn_risk(eta, speed, profile: str = "paper") -> np.ndarray:
     if profile == "monotone":
         moving = _paper_poly(np.minimum(eta, ETA_KNEE_S))
         return np.where(speed < MONOTONE_STATIONARY_MPS, STATIONARY_RISK, moving)
-    raise ConfigError(f"cloud.risk.profile must be one of {', '.join(PROFILES)}, got {profile!r}")
+    fail("cloud.risk.profile", _RISK_SPECS["profile"], profile)
 
 
 def _points_along(length: float, spacing: float) -> np.ndarray:
@@ -362,7 +360,7 @@ def static_layer(anchors, static_factors: Sequence[StaticFactor], cfg: RiskConfi
     x0, y0, x1, y1, fac = [], [], [], [], []
     for k, sf in enumerate(static_factors):
         if sf.type not in cfg.static_weights:
-            raise ConfigError(f"static factor {k}: unknown type {sf.type!r} (known: {', '.join(cfg.static_weights)})")
+            fail(f"static factor {k}.type", f"one of {', '.join(cfg.static_weights)}", sf.type)
         pts = np.asarray(sf.points, dtype=np.float64).reshape(-1, 2)
         if len(pts) == 0:
             continue

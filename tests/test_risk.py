@@ -328,7 +328,7 @@ def test_config_from_dict():
     assert RiskConfig().class_weights is not DEFAULT_CLASS_WEIGHTS
     with pytest.raises(ConfigError, match="radius_m_typo"):
         RiskConfig.from_dict({"radius_m_typo": 1.0})
-    with pytest.raises(ConfigError, match="must be a table"):
+    with pytest.raises(ConfigError, match="cloud.risk: expected a table"):
         RiskConfig.from_dict([("profile", "paper")])
 
 
