@@ -98,6 +98,13 @@ class VehicleConfig:
         return from_table(cls, d, "vehicle")
 
 
+_VEHICLE_SPECS = {  # VehicleConfig's checks (common.config): every value a number >= 0, these > 0
+    **{f.name: Spec("float", lo=0.0) for f in fields(VehicleConfig)},
+    "rate_hz": Spec("float", lo=0.0, lo_open=True, unit="Hz"),
+    "max_brake_mps2": Spec("float", lo=0.0, lo_open=True, unit="m/s^2"),
+}
+
+
 class VehicleCore(Core):
     role = "veh"
     # what it sends and, at the most (scheme 3), receives; vrc.roster reads these
