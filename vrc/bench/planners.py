@@ -41,13 +41,13 @@ from cloud_agent.core import CloudConfig, CloudCore
 from cloud_agent.planner import Lattice, PlannerConfig, finish, riskocc_search
 from cloud_agent.risk import AnchorIndex, compute_risk, static_layer
 from common import keys
-from runtime.agentmain import ArgParser, guard
 from common.errors import ConfigError
 from common.geo import LocalFrame
 from common.link import parse_latency, vehicle_cloud_links
 from common.messages import Intention, ObjectList, RiskMap, VehicleState
 from common.scenario import load_scenario
 from common.stats import percentile
+from runtime.agentmain import ArgParser, guard
 from runtime.recording import McapLog, read_decoded
 from vrc.sim import T0_NS, run_virtual
 
@@ -220,7 +220,7 @@ def run_bench(sc, frames: list[dict], feed: list, repeat: int) -> dict:
     summary = {}
     for name, rec in per.items():
         whole = [a + b + c + d + e for a, b, c, d, e in zip(stages["fusion_s"], stages["risk_s"], rec["lattice_s"],
-                                                              rec["search_s"], rec["finish_s"])]
+                                                              rec["search_s"], rec["finish_s"], strict=True)]
         summary[name] = {
             "label": NAMES.get(name, name),
             "path_length_m_mean": float(np.mean(rec["length_m"])),

@@ -36,13 +36,13 @@ from typing import Any
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
-from runtime.agentmain import ArgParser, guard
 from common.errors import ConfigError
 from common.geo import LocalFrame, heading_to_yaw
 from common.keys import id_from_key
+from common.messages import ObjectList, PlannedPath, RiskMap, SiteMap, VehicleState
+from runtime.agentmain import ArgParser, guard
 from runtime.recording import read_decoded
 from runtime.recording.errors import open_for_writing, writing
-from common.messages import ObjectList, PlannedPath, RiskMap, SiteMap, VehicleState
 
 FRAME = "site"
 CUBE_HEIGHT_M = {"pedestrian": 1.7, "cyclist": 1.6, "car": 1.5, "truck": 3.2, "bus": 3.0, "unknown": 1.5}
@@ -170,7 +170,8 @@ class Exporter:
             return  # another layout than the recorded SiteMap's
         side = resolution_m * 0.9
         cubes = [{"pose": _pose(x, y, RISK_Z_M), "size": {"x": side, "y": side, "z": 0.04},
-                  "color": _color((c[0], c[1], c[2], 0.8))} for (x, y), c in zip(self.anchors, risk_colors(risk))]
+                  "color": _color((c[0], c[1], c[2], 0.8))}
+                 for (x, y), c in zip(self.anchors, risk_colors(risk), strict=True)]
         self.emit("/risk", "foxglove.SceneUpdate", t_ns, {"deletions": [], "entities": [
             _entity("risk", rm.stamp_ns, cubes=cubes)]})
 

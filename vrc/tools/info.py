@@ -22,12 +22,12 @@ from typing import Any
 
 import numpy as np
 
-from runtime.agentmain import ArgParser, guard
 from common.errors import ConfigError
 from common.keys import id_from_key, schema_for_key
-from runtime.recording import SeqTracker, file_summary, read_decoded, read_metadata
 from common.messages import VehicleState
 from common.stats import percentile
+from runtime.agentmain import ArgParser, guard
+from runtime.recording import SeqTracker, file_summary, read_decoded, read_metadata
 
 
 def _pct(values: list[float]) -> dict[str, float]:

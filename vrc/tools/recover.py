@@ -30,8 +30,8 @@ from mcap.opcode import Opcode
 from mcap.records import Attachment, Channel, Chunk, Header, Message, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 
-from runtime.agentmain import ArgParser, guard
 from common.errors import ConfigError
+from runtime.agentmain import ArgParser, guard
 
 MAGIC = b"\x89MCAP0\r\n"
 _REC_HEAD = struct.Struct("<BQ")  # opcode, length
@@ -93,7 +93,8 @@ class _Out:
             key = (record.name, record.encoding, bytes(record.data))
             if record.id not in self.schemas:
                 if key not in self.schema_keys:
-                    self.schema_keys[key] = self.writer.register_schema(record.name, record.encoding, bytes(record.data))
+                    self.schema_keys[key] = self.writer.register_schema(record.name, record.encoding,
+                                                                        bytes(record.data))
                     self.rec.schemas += 1
                 self.schemas[record.id] = self.schema_keys[key]
         elif isinstance(record, Channel):
@@ -274,7 +275,8 @@ def _name(opcode: int) -> str:
 def render(rec: Recovery, src: str, dst: str) -> str:
     total = sum(rec.messages.values())
     lines = [f"{src}: {rec.input_bytes} bytes, {rec.stop_reason}"]
-    lines.append(f"rescued {total} messages on {len(rec.messages)} topics ({rec.from_partial_chunk} from the cut chunk),"
+    lines.append(f"rescued {total} messages on {len(rec.messages)} topics "
+                 f"({rec.from_partial_chunk} from the cut chunk),"
                  f" {rec.schemas} schemas, {rec.channels} channels, {rec.metadata} metadata records, "
                  f"{rec.attachments} attachments -> {dst}")
     if rec.complete:

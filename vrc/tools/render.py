@@ -21,13 +21,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from runtime.agentmain import ArgParser, guard
 from common.errors import ConfigError
 from common.geo import LocalFrame, heading_to_yaw
 from common.geometry import box_corners
 from common.keys import id_from_key
-from runtime.recording import read_decoded
 from common.messages import Message, ObjectList, PlannedPath, RiskMap, SiteMap, VehicleState
+from runtime.agentmain import ArgParser, guard
+from runtime.recording import read_decoded
 
 COLORMAP = "jet"  # dark blue (0) .. dark red (1)
 CLASS_COLORS = {"pedestrian": "#ff66cc", "cyclist": "#ff9900", "car": "#33ccff", "truck": "#99ff66",
@@ -124,7 +124,8 @@ class Renderer:
         ax.set_aspect("equal")
         ax.axis("off")
         hw, r = self.half_road, self.reach
-        for rect in ((-hw, -r, 2 * hw, 2 * r), (-r, -hw, 2 * r, 2 * hw), (-self.box, -self.box, 2 * self.box, 2 * self.box)):
+        b = self.box
+        for rect in ((-hw, -r, 2 * hw, 2 * r), (-r, -hw, 2 * r, 2 * hw), (-b, -b, 2 * b, 2 * b)):
             ax.add_patch(Rectangle(rect[:2], rect[2], rect[3], color=ROAD_COLOR, zorder=0))
         for st in tl.site_map.static:
             pts = np.frombuffer(st.points, dtype="<f4").reshape(-1, 2)
@@ -150,7 +151,7 @@ class Renderer:
                 x, y = self.frame.to_local(o.lat_deg, o.lon_deg)
                 ax.add_patch(Polygon(_box(float(x), float(y), o.heading_deg, o.length_m, o.width_m), closed=True,
                                      fill=False, edgecolor=CLASS_COLORS.get(o.cls, "#cccccc"), linewidth=1.5, zorder=4))
-        for vid, items in tl.paths.items():
+        for items in tl.paths.values():
             pp = Timeline.latest(items, t_ns)
             if pp is not None and len(pp.points):
                 pts = pp.points_array()

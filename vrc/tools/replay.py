@@ -33,11 +33,11 @@ import msgpack
 import numpy as np
 import zenoh
 
-from runtime.agentmain import DEFAULT_CONNECT, ArgParser, guard, setup_logging
 from common.errors import ConfigError
 from common.link import parse_duration_ns
-from runtime.recording import LoggedMessage, file_summary, read_messages
 from common.stats import percentile
+from runtime.agentmain import DEFAULT_CONNECT, ArgParser, guard, setup_logging
+from runtime.recording import LoggedMessage, file_summary, read_messages
 
 ABSOLUTE_NS = 10**15  # a --start/--end at least this large is a UTC time [ns], smaller an offset
 _MAP_TIMES = ("input_stamps", "input_recv_ns")

@@ -29,10 +29,10 @@ import numpy as np
 from cloud_agent.core import CloudConfig, CloudCore
 from common import keys
 from common.errors import ConfigError
+from common.messages import Health, Message, PlannedPath, RiskMap
+from common.scenario import Scenario, load_scenario
 from runtime.iolog import split_topic
 from runtime.recording import DecodedMessage, read_attachments, read_decoded, read_metadata
-from common.messages import Health, Message, PlannedPath, RiskMap, decode
-from common.scenario import Scenario, load_scenario
 
 HEADER_FIELDS = ("source", "seq", "sent_ns")
 
@@ -77,7 +77,8 @@ class VerifyResult:
         return d
 
 
-def _compare_bytes(name: str, rec: bytes, rep: bytes, dtype: str, width: int) -> tuple[int | None, Any, Any, str] | None:
+def _compare_bytes(name: str, rec: bytes, rep: bytes, dtype: str,
+                   width: int) -> tuple[int | None, Any, Any, str] | None:
     a = np.frombuffer(rec, dtype=dtype)
     b = np.frombuffer(rep, dtype=dtype)
     if width > 1:
@@ -185,7 +186,7 @@ def verify_cloud(path: str | os.PathLike, scenario: str | None = None, core: Clo
             res.divergence = Divergence(frame, t_s, "(cycle)", "keys", "the cycle published other keys",
                                         recorded=[k for k, _ in recorded], replayed=[k for k, _ in produced])
             return False
-        for (key, msg), (_, logged) in zip(produced, recorded):
+        for (key, msg), (_, logged) in zip(produced, recorded, strict=True):  # the same keys, checked above
             if logged.error is not None:
                 raise logged.error  # the cloud published it, so it decodes: the log is damaged
             rec_msg = logged.message
