@@ -205,7 +205,7 @@ def build_parser() -> ArgParser:
                    help="the cloud's cycle: its 10 Hz clock or event-driven (default: the scenario's)")
     p.add_argument("--no-record", action="store_true", help="do not run the MCAP recorder")
     p.add_argument("--log-io", action="store_true",
-                   help="every agent also logs what it received and sent to io/<agent>-<id>.mcap (for vrc replay --verify)")
+                   help="every agent also logs what it received and sent to io/<role>-<id>.mcap (for vrc replay --verify)")
     p.add_argument("--quiet", action="store_true", help="print only the run folder")
     p.add_argument("--secure", action="store_true",
                    help="the secure profile: TLS links, a credential per agent (see --auth) and router access "

@@ -37,26 +37,29 @@ from common.errors import ConfigError
 from common.keys import EVERYTHING, Topic
 
 
-def _load(ref: str):
-    """``"package.module:name"`` -> the object (imported now)."""
+def _load(ref):
+    """``"package.module:name"`` -> the object (imported now); an object stands for itself."""
+    if not isinstance(ref, str):
+        return ref
     module, _, name = ref.partition(":")
     return getattr(importlib.import_module(module), name)
 
 
 @dataclass(frozen=True)
 class Role:
-    """One role. ``core`` and ``make`` are ``"module:name"`` references: the core's class
-    (whose declarations are read) and its factory ``make(scenario, agent_id, t0_ns, seed,
-    **options) -> core`` (options a factory does not know are ignored, e.g. ``vehicle``:
-    overrides of the ``[vehicle]`` table, ``cycle``: the cloud's cycle)."""
+    """One role. ``core`` and ``make`` are ``"module:name"`` references (or the objects):
+    the core's class (whose declarations are read) and its factory ``make(scenario,
+    agent_id, t0_ns, seed, **options) -> core`` (options a factory does not know are
+    ignored, e.g. ``vehicle``: overrides of the ``[vehicle]`` table, ``cycle``: the
+    cloud's cycle)."""
 
     name: str
     ids: Callable  # scenario -> the ids of this role's agents, in start order
     command: str  # `vrc COMMAND` runs one of them
     main: str  # the module whose main(argv) is behind the command
     help: str  # one line for `vrc --help`
-    core: str | None = None
-    make: str | None = None
+    core: str | type | None = None
+    make: str | Callable | None = None
     impaired: bool = True  # its receive links are impaired (the referee judges: it sees every state as sent)
     agent: bool = True  # a core on the runner: sim and launch start it; it asks the launcher for t0
     reports: bool = True  # it publishes its Health and declares its liveliness token
