@@ -508,7 +508,7 @@ def write_csv(rows: list[Row], path: Path) -> None:
             w.writerow({k: ("" if v is None else v) for k, v in asdict(r).items()})
 
 
-def _pct(a: float, b: float) -> str:
+def _change_pct(a: float, b: float) -> str:
     return f"{100.0 * (a - b) / b:+.1f} %" if b else "n/a"
 
 
@@ -535,8 +535,8 @@ def render_table(rows: list[Row], meta: dict) -> str:
         lines.append(f"| {s} | {SCHEME_NAMES[s]} | {ours_v} | {PAPER[s][0]:g} m/s | {ours_a} | {PAPER[s][1]:g} m/s2 |")
     r2, r3 = base[2], base[3]
     if r2 and r3 and r3.max_safe_mps is not None:
-        red = _pct(r3.max_safe_mps, ACCEL_AT_MPS)
-        dec = _pct(abs(r3.mean_accel_at_8_mps2), abs(r2.mean_accel_at_8_mps2)) if r2.mean_accel_at_8_mps2 else "n/a"
+        red = _change_pct(r3.max_safe_mps, ACCEL_AT_MPS)
+        dec = _change_pct(abs(r3.mean_accel_at_8_mps2), abs(r2.mean_accel_at_8_mps2)) if r2.mean_accel_at_8_mps2 else "n/a"
         lines += ["", (f"Headline (scheme 3): max safe initial speed over 8 m/s {red} (paper {PAPER_REDUNDANCY_PCT:+.1f} %); "
                   f"mean deceleration at 8 m/s against scheme 2 {dec} (paper {PAPER_DECEL_CHANGE_PCT:+.2f} %).")]
     lats = sorted({r.latency_ms for r in rows})
