@@ -45,6 +45,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from common.config import Spec, check_fields, fail
 from common.errors import ConfigError
 from common.keys import sender_role  # a receiver's link is picked by the sender's role
 from common.stats import percentile
@@ -111,6 +112,14 @@ def _prob(v: float) -> bool:
     return isinstance(v, int | float) and not isinstance(v, bool) and 0.0 <= v <= 1.0
 
 
+_PROB = Spec("float", lo=0.0, hi=1.0)
+_LINK_SPECS = {  # LinkSpec's checks (common.config); corr 1 would repeat the first delay forever
+    "delay": Spec("str", choices=tuple(DELAY_MODELS)),
+    "lo_ns": Spec("int", lo=0, unit="ns"), "hi_ns": Spec("int", lo=0, unit="ns"),
+    "loss": _PROB, "fifo": Spec("bool"), "corr": Spec("float", lo=0.0, hi=1.0, hi_open=True), "dup": _PROB,
+}
+
+
 @dataclass(frozen=True)
 class LinkSpec:
     """One link's impairment (see the module docstring for the models)."""
@@ -126,23 +135,17 @@ class LinkSpec:
     dup: float = 0.0
 
     def __post_init__(self):
-        if self.delay not in DELAY_MODELS:
-            raise ConfigError(f"link delay model {self.delay!r} is not one of {', '.join(DELAY_MODELS)}")
-        if self.lo_ns < 0 or self.hi_ns < 0:
-            raise ConfigError("link delays must be >= 0")
-        what = DELAY_MODELS[self.delay].order
-        if what is not None and self.hi_ns < self.lo_ns:
-            raise ConfigError(f"link {self.delay} {what} {self.lo_ns / 1e6:g}..{self.hi_ns / 1e6:g} ms is not valid")
-        for name in ("loss", "corr", "dup"):
-            if not _prob(getattr(self, name)):
-                raise ConfigError(f"link {name} {getattr(self, name)} must be within [0, 1]")
-        if self.corr >= 1.0:
-            raise ConfigError("link corr must be below 1 (1 would repeat the first delay forever)")
+        check_fields(self, "link", _LINK_SPECS)
+        if self.delay in ("fixed", "uniform", "gamma") and self.hi_ns < self.lo_ns:
+            what = {"fixed": "the delay", "uniform": "an end at least its start", "gamma": "a mean at least its minimum"}
+            fail("link.hi_ns", f"{what[self.delay]} ({self.lo_ns / 1e6:g} ms) for the {self.delay} model",
+                 got=f"{self.hi_ns / 1e6:g} ms")
         if self.ge is not None and (len(self.ge) != 4 or not all(_prob(v) for v in self.ge)):
-            raise ConfigError(f"link ge{self.ge} needs probabilities p, r, loss_bad, loss_good in [0, 1]")
+            fail("link.ge", "probabilities (p, r, loss_bad, loss_good) in [0, 1]", self.ge)
         for a, b in self.outages:
             if not (0 <= a < b):
-                raise ConfigError(f"link outage {a:g}s-{b:g}s must start at or after 0 and end after it starts")
+                fail("link.outages", "windows that start at or after 0 s and end after they start",
+                     got=f"{a:g}s-{b:g}s")
 
     @property
     def is_ideal(self) -> bool:
