@@ -155,7 +155,9 @@ def node_scores(route: Route, risk: np.ndarray, start_xy: np.ndarray, cfg: Plann
 
 def _dest_distance(route: Route) -> np.ndarray:
     """(R, C) Euclidean distance [m] of every node to the route's destination."""
-    return np.linalg.norm(route.xy - route.dest_xy, axis=2)
+    v = route.xy - route.dest_xy
+    x, y = v[..., 0], v[..., 1]
+    return np.sqrt(x * x + y * y)  # np.linalg.norm(v, axis=2): the same sum of squares
 
 
 def _start_distance(route: Route, start_xy: np.ndarray) -> float:
@@ -164,7 +166,9 @@ def _start_distance(route: Route, start_xy: np.ndarray) -> float:
 
 def start_node(route: Route, start_xy: np.ndarray) -> Node:
     """The preset lattice node nearest to the vehicle."""
-    d = np.linalg.norm(route.xy - start_xy, axis=2)
+    v = route.xy - start_xy
+    x, y = v[..., 0], v[..., 1]
+    d = np.sqrt(x * x + y * y)  # np.linalg.norm(v, axis=2): the same sum of squares
     d[~route.preset] = np.inf
     r, c = np.unravel_index(int(np.argmin(d)), d.shape)
     return int(r), int(c)
@@ -214,8 +218,24 @@ def successors(feasible: np.ndarray, node: Node, cut_corners: bool = False) -> l
 def successor_table(feasible: np.ndarray, cut_corners: bool = False) -> list[list[tuple[int, ...]]]:
     """succ[r][c] = the columns of row r + 1 reachable from (r, c), as
     :func:`successors` gives them (an empty tuple in the last row). Plain lists: the
-    searches walk them faster than numpy."""
-    f = np.asarray(feasible, dtype=bool)
+    searches walk them faster than numpy. A mask seen a moment ago gets the table it
+    got then (the feasible set of a route changes only where a hazard comes or goes):
+    read it, never change it."""
+    f = np.ascontiguousarray(feasible, dtype=bool)
+    key = (f.tobytes(), f.shape, bool(cut_corners))
+    hit = _SUCC_MEMO.get(key)
+    if hit is None:
+        if len(_SUCC_MEMO) >= _SUCC_MEMO_SIZE:
+            del _SUCC_MEMO[next(iter(_SUCC_MEMO))]
+        hit = _SUCC_MEMO[key] = _successor_table(f, bool(cut_corners))
+    return hit
+
+
+_SUCC_MEMO: dict[tuple, list[list[tuple[int, ...]]]] = {}
+_SUCC_MEMO_SIZE = 16
+
+
+def _successor_table(f: np.ndarray, cut_corners: bool) -> list[list[tuple[int, ...]]]:
     n_cols = f.shape[1]
     here, ahead = f[:-1], f[1:]
     code = ahead.astype(np.intp) * 2  # bits of (r, c): 4 to c - 1, 2 to c, 1 to c + 1 in row r + 1
@@ -303,7 +323,14 @@ def search_local(feasible: np.ndarray, score: np.ndarray, start: Node, last_row:
         if not nxt:
             break
         row = sc[r + 1]
-        c = min(nxt, key=lambda cc, c=c: (row[cc], abs(cc - c)))
+        best = nxt[0]
+        if len(nxt) > 1:  # min(nxt, key=(row[cc], abs(cc - c))): the first of the lowest keys
+            low = (row[best], abs(best - c))
+            for cc in nxt[1:]:
+                k = (row[cc], abs(cc - c))
+                if k < low:
+                    best, low = cc, k
+        c = best
         r += 1
         path.append((r, c))
     return path
@@ -396,11 +423,11 @@ def smooth_path(way: np.ndarray, sigma_nodes: float, step_m: float) -> tuple[np.
     if len(way) < 2:
         return way.copy(), np.zeros(len(way))
     sm = _gaussian(way, sigma_nodes)
-    t = np.concatenate([[0.0], np.cumsum(_norms(np.diff(sm, axis=0)))])
+    t = np.concatenate([[0.0], _norms(sm[1:] - sm[:-1]).cumsum()])  # np.diff, np.cumsum
     k = min(3, len(sm) - 1)
     spline = make_interp_spline(t, sm, k=k, bc_type="natural" if k == 3 else None)
     s = np.arange(0.0, t[-1], step_m)
-    s = np.append(s[t[-1] - s > 1e-6 * step_m], t[-1])
+    s = np.concatenate([s[t[-1] - s > 1e-6 * step_m], t[-1:]])  # np.append
     if k == 3:
         pts, d1, d2 = spline.values_and_derivatives(s)
     else:
@@ -425,7 +452,7 @@ def speed_limits(points: np.ndarray, curvature: np.ndarray, point_risk: np.ndarr
     v = np.full(len(points), float(cruise_mps))
     with np.errstate(divide="ignore"):
         v = np.minimum(v, np.sqrt(cfg.a_lat_max_mps2 / np.abs(curvature)))
-    v = np.minimum(v, cruise_mps * (1.0 - cfg.risk_slowdown * np.clip(point_risk, 0.0, 1.0)))
+    v = np.minimum(v, cruise_mps * (1.0 - cfg.risk_slowdown * np.minimum(np.maximum(point_risk, 0.0), 1.0)))  # np.clip
     if stops and len(v):
         v[-1] = 0.0
     if len(v) > 1:
@@ -457,7 +484,7 @@ def finish(lat: Lattice, nodes: list[Node], cfg: PlannerConfig, cruise_speed_mps
     all_xy = route.xy[idx]
     dx = points[:, 0, None] - all_xy[None, :, 0]
     dy = points[:, 1, None] - all_xy[None, :, 1]
-    nearest = np.argmin(dx * dx + dy * dy, axis=1)
+    nearest = (dx * dx + dy * dy).argmin(axis=1)
     point_risk = lat.risk[idx][nearest]
     speed = speed_limits(points, curvature, point_risk, not reaches, cruise_speed_mps, cfg)
     return PlanResult(

@@ -87,12 +87,14 @@ class _PiecewiseCubic:
             return self(s), self(s, nu=1), self(s, nu=2)
         s = np.asarray(s, dtype=np.float64)
         t, y = self.t, self.y
-        j = np.minimum(np.maximum(np.searchsorted(t, s, side="right") - 1, 0), len(t) - 2)  # as np.clip
-        h = (t[j + 1] - t[j])[..., None]
-        A = (t[j + 1][..., None] - s[..., None]) / h
+        j = np.minimum(np.maximum(t.searchsorted(s, side="right") - 1, 0), len(t) - 2)  # as np.clip
+        j1 = j + 1
+        t1 = t[j1]
+        h = (t1 - t[j])[..., None]
+        A = (t1[..., None] - s[..., None]) / h
         B = 1.0 - A
-        y0, y1 = y[j], y[j + 1]
-        m0, m1 = self.m[j], self.m[j + 1]
+        y0, y1 = y[j], y[j1]
+        m0, m1 = self.m[j], self.m[j1]
         value = A * y0 + B * y1 + ((A**3 - A) * m0 + (B**3 - B) * m1) * h * h / 6.0
         d1 = (y1 - y0) / h - (3.0 * A * A - 1.0) * h * m0 / 6.0 + (3.0 * B * B - 1.0) * h * m1 / 6.0
         return value, d1, A * m0 + B * m1
@@ -106,7 +108,8 @@ def make_interp_spline(t, y, k: int = 3, bc_type: str | None = None) -> _Piecewi
     t = np.asarray(t, dtype=np.float64)
     y = np.asarray(y, dtype=np.float64)
     n = len(t)
-    if n != len(y) or n < 2 or np.any(np.diff(t) <= 0):
+    h = t[1:] - t[:-1]  # np.diff(t)
+    if n != len(y) or n < 2 or (h <= 0).any():
         raise ValueError("t must be strictly increasing, with one y per t")
     if k == 1 and n == 2 and bc_type is None:
         return _PiecewiseCubic(t, y, None)
@@ -114,13 +117,13 @@ def make_interp_spline(t, y, k: int = 3, bc_type: str | None = None) -> _Piecewi
         v = np.vander(t, 3)  # t^2, t, 1
         return _PiecewiseCubic(t, y, None, quad=np.linalg.solve(v, y))
     if k == 3 and bc_type == "natural" and n >= 4:
-        h = np.diff(t)
-        slope = np.diff(y, axis=0) / h[:, None]
-        a = np.zeros((n - 2, n - 2))
-        i = np.arange(n - 2)
-        a[i, i] = 2.0 * (h[:-1] + h[1:])
-        a[i[1:], i[:-1]] = h[1:-1]
-        a[i[:-1], i[1:]] = h[1:-1]
+        slope = (y[1:] - y[:-1]) / h[:, None]  # np.diff(y, axis=0)
+        w = n - 2
+        a = np.zeros((w, w))
+        flat = a.reshape(-1)  # a view: the diagonals as strided slices
+        flat[::w + 1] = 2.0 * (h[:-1] + h[1:])
+        flat[w::w + 1] = h[1:-1]  # below the diagonal
+        flat[1::w + 1] = h[1:-1]  # above it
         m = np.zeros_like(y)
         m[1:-1] = np.linalg.solve(a, 6.0 * (slope[1:] - slope[:-1]))
         return _PiecewiseCubic(t, y, m)
