@@ -155,15 +155,11 @@ def _expand(hazards: Sequence[Hazard], cfg: RiskConfig):
     if not hazards:
         z = np.zeros(0)
         return z, z, z, z, z, z, np.zeros(0, dtype=np.intp)
-    hx = np.array([h.x_m for h in hazards], dtype=np.float64)
-    hy = np.array([h.y_m for h in hazards], dtype=np.float64)
-    hv = np.array([h.speed_mps for h in hazards], dtype=np.float64)
-    hl = np.array([h.length_m for h in hazards], dtype=np.float64)
-    hw = np.array([h.width_m for h in hazards], dtype=np.float64)
-    fx = np.array([math.cos(h.yaw_rad) for h in hazards], dtype=np.float64)  # math.cos, as the reference
-    fy = np.array([math.sin(h.yaw_rad) for h in hazards], dtype=np.float64)
     weights = cfg.class_weights
-    hwt = np.array([weights[h.cls] for h in hazards], dtype=np.float64)
+    # math.cos and math.sin, as the reference; the columns as float64, each value as given
+    hx, hy, hv, hl, hw, fx, fy, hwt = np.array(
+        [(h.x_m, h.y_m, h.speed_mps, h.length_m, h.width_m, math.cos(h.yaw_rad), math.sin(h.yaw_rad), weights[h.cls])
+         for h in hazards], dtype=np.float64).T
     s = cfg.point_spacing_m
     ka = np.maximum(1, np.ceil(hl / s - 1e-9)).astype(np.intp)
     kw = np.maximum(1, np.ceil(hw / s - 1e-9)).astype(np.intp)
@@ -251,8 +247,8 @@ def anchor_index(anchors) -> AnchorIndex:
 
 def _ragged(counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """For groups of ``counts`` items: the group of every item and its number in it."""
-    group = np.repeat(np.arange(len(counts)), counts)
-    return group, np.arange(len(group)) - np.repeat(np.cumsum(counts) - counts, counts)
+    group = np.arange(len(counts)).repeat(counts)  # the methods of np.repeat and np.cumsum, without their wrappers
+    return group, np.arange(len(group)) - (counts.cumsum() - counts).repeat(counts)
 
 
 def _nearest_on_segment(rx, ry, dx, dy):
