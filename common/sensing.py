@@ -7,6 +7,7 @@ of sight to its centre or to one of its corners crosses no other object's footpr
 
 from __future__ import annotations
 
+import functools
 import math
 import random
 from dataclasses import dataclass
@@ -64,7 +65,7 @@ def occluded_all(sensor: SensorSpec, scene: list[ActorState], targets: list[int]
     ax, ay = lx * c - ly * s + x[:, None], lx * s + ly * c + y[:, None]  # (N, 4) footprints, as box_corners
     px = np.concatenate([x[idx, None], ax[idx]], axis=1).reshape(-1, 1)  # (T * 5, 1) sight-line ends:
     py = np.concatenate([y[idx, None], ay[idx]], axis=1).reshape(-1, 1)  # each target's centre and corners
-    nxt = (4 * np.arange(n)[:, None] + _NEXT).reshape(-1)  # each edge's end is the next edge's start
+    nxt = _next_corners(n)  # each edge's end is the next edge's start
     ax, ay = ax.reshape(-1), ay.reshape(-1)  # (N * 4,) edges, each running a -> b
     bx, by = ax[nxt], ay[nxt]
     ex, ey = sensor.x, sensor.y
@@ -75,9 +76,21 @@ def occluded_all(sensor: SensorSpec, scene: list[ActorState], targets: list[int]
     d3 = vx * (ay - ey) - vy * (ax - ex)  # each edge's ends against each sight line: a here,
     d4 = d3[:, nxt]  # and b, the same floats as vx * (by - ey) - vy * (bx - ex)
     hit = ((d1 * d2 < 0) & (d3 * d4 < 0)).reshape(len(idx), 5, n, 4)
-    ids = np.array([o.id for o in scene], dtype=object)
-    hit &= (ids[idx, None] != ids[None, :])[:, None, :, None]  # an object never blocks itself
+    ids = [o.id for o in scene]  # an object never blocks itself:
+    if len(set(ids)) == n:  # ids all different, the target's own edges
+        hit[np.arange(len(idx)), :, idx, :] = False
+    else:  # every object of the target's id
+        ida = np.array(ids, dtype=object)
+        hit &= (ida[idx, None] != ida[None, :])[:, None, :, None]
     return hit.reshape(len(idx), 5, -1).any(axis=2).all(axis=1)
+
+
+@functools.lru_cache(maxsize=64)
+def _next_corners(n: int) -> np.ndarray:
+    """(4 n,) for every edge of n boxes (corner k of box i at 4 i + k) the corner it runs to."""
+    nxt = (4 * np.arange(n)[:, None] + _NEXT).reshape(-1)
+    nxt.setflags(write=False)
+    return nxt
 
 
 def sense(sensor: SensorSpec, objects: list[ActorState], rng: random.Random | None = None,
