@@ -113,8 +113,7 @@ def _prob(v: float) -> bool:
 
 
 _PROB = Spec("float", lo=0.0, hi=1.0)
-_LINK_SPECS = {  # LinkSpec's checks (common.config); corr 1 would repeat the first delay forever
-    "delay": Spec("str", choices=tuple(DELAY_MODELS)),
+_LINK_SPECS = {  # LinkSpec's checks (common.config) besides its model's; corr 1 would repeat the first delay forever
     "lo_ns": Spec("int", lo=0, unit="ns"), "hi_ns": Spec("int", lo=0, unit="ns"),
     "loss": _PROB, "fifo": Spec("bool"), "corr": Spec("float", lo=0.0, hi=1.0, hi_open=True), "dup": _PROB,
 }
@@ -135,11 +134,13 @@ class LinkSpec:
     dup: float = 0.0
 
     def __post_init__(self):
+        model = DELAY_MODELS.get(self.delay) if isinstance(self.delay, str) else None
+        if model is None:  # the registry as it is now: a model added to it is known at once
+            fail("link.delay", f"one of {', '.join(DELAY_MODELS)}", self.delay)
         check_fields(self, "link", _LINK_SPECS)
-        if self.delay in ("fixed", "uniform", "gamma") and self.hi_ns < self.lo_ns:
-            what = {"fixed": "the delay", "uniform": "an end at least its start", "gamma": "a mean at least its minimum"}
-            fail("link.hi_ns", f"{what[self.delay]} ({self.lo_ns / 1e6:g} ms) for the {self.delay} model",
-                 got=f"{self.hi_ns / 1e6:g} ms")
+        if model.order is not None and self.hi_ns < self.lo_ns:
+            fail("link.hi_ns", f"hi_ns >= lo_ns for the {self.delay} model",
+                 got=f"the {model.order} {self.lo_ns / 1e6:g}..{self.hi_ns / 1e6:g} ms")
         if self.ge is not None and (len(self.ge) != 4 or not all(_prob(v) for v in self.ge)):
             fail("link.ge", "probabilities (p, r, loss_bad, loss_good) in [0, 1]", self.ge)
         for a, b in self.outages:
