@@ -21,8 +21,9 @@ import pytest
 from mcap.reader import make_reader
 
 from cloud_agent.core import CloudConfig, CloudCore
+from common.errors import ConfigError, RecordingError
+from common.messages import VehicleState, decode
 from runtime.bus import VirtualBus
-from common.errors import ConfigError
 from runtime.recording import (
     McapLog,
     RotatingMcapLog,
@@ -33,9 +34,10 @@ from runtime.recording import (
     read_metadata,
     topic_counts,
 )
-from common.messages import VehicleState, decode
+from vrc.tools import export as export_mod
 from vrc.tools import info as info_mod
 from vrc.tools import recover as recover_mod
+from vrc.tools import render as render_mod
 from vrc.tools import replay as replay_mod
 from vrc.tools import verify as verify_mod
 from vrc.tools.record import Recorder, versions
@@ -183,7 +185,7 @@ def test_info_counts_gaps_and_mode_changes(tmp_path):
     path = tmp_path / "g.mcap"
     with McapLog(path) as log:
         modes = ["cooperative"] * 3 + ["degraded"] * 2 + ["minimal_risk", "cooperative"]
-        for s, mode in zip((0, 1, 2, 4, 5, 9, 10), modes):
+        for s, mode in zip((0, 1, 2, 4, 5, 9, 10), modes, strict=False):
             log.write("vrc/x1/veh/icv-1/state", state(s, mode=mode, stamp_ns=T0 + s * 10**8),
                       log_time_ns=T0 + s * 10**8 + 5_000_000)
     code, out = run_main(info_mod.main, [str(path), "--json"])
@@ -205,6 +207,54 @@ def test_info_bad_file_is_one_line_exit_2(tmp_path, capsys):
     assert info_mod.main([str(bad)]) == 2
     err = capsys.readouterr().err
     assert err.startswith("Error: ") and err.count("\n") == 1
+
+
+def _damaged(tmp_path: Path) -> list[Path]:
+    """A file that is no MCAP, a recording cut before its end, and a path with no file."""
+    garbage = tmp_path / "garbage.mcap"
+    garbage.write_bytes(b"this is not an mcap file at all" * 10)
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(TRAFFIC.read_bytes()[:-100])
+    return [garbage, cut, tmp_path / "missing.mcap"]
+
+
+TOOLS = {  # tool -> (its main, its arguments around the recording)
+    "info": (info_mod.main, []),
+    "render": (render_mod.main, ["-o", "frame.png"]),
+    "export": (export_mod.main, ["--foxglove", "FILE", "out.mcap"]),
+    "replay": (replay_mod.main, []),
+    "verify": (replay_mod.main, ["--verify", "cloud"]),
+    "recover": (recover_mod.main, ["FILE", "out.mcap"]),
+}
+
+
+@pytest.mark.parametrize("tool", sorted(TOOLS))
+def test_a_damaged_recording_is_one_line_exit_2_for_every_tool(tmp_path, capsys, tool):
+    main, extra = TOOLS[tool]
+    files = _damaged(tmp_path)
+    if tool == "recover":  # it rescues a cut file: only what is no MCAP at all, or missing, fails
+        files = [files[0], files[2]]
+    for f in files:
+        args = [str(f) if a == "FILE" else str(tmp_path / a) if a.endswith((".png", ".mcap")) else a for a in extra]
+        argv = args if "FILE" in extra else [str(f), *args]
+        assert main(argv) == 2, f"{tool} {f.name}"
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == len(files) and all(e.startswith("Error: ") for e in err), err
+
+
+def test_a_damaged_recording_raises_recording_error_not_config_error(tmp_path):
+    garbage, cut, missing = _damaged(tmp_path)
+    calls = [lambda f: info_mod.file_info(f), lambda f: render_mod.load(str(f)),
+             lambda f: export_mod.export_foxglove(f, tmp_path / "o.mcap"), lambda f: verify_mod.verify_cloud(f),
+             lambda f: list(replay_mod.selected(str(f), replay_mod.TopicFilter(), replay_mod.Window()))]
+    for call in calls:
+        for f, reason in ((garbage, "corrupt"), (cut, "corrupt"), (missing, "unreadable")):
+            with pytest.raises(RecordingError) as info:
+                call(f)
+            assert info.value.reason == reason and not isinstance(info.value, ConfigError)
+            assert str(f) in str(info.value) and "\n" not in str(info.value)
+    with pytest.raises(RecordingError, match="no MCAP magic"):
+        recover_mod.recover(garbage, tmp_path / "o.mcap")
 
 
 # --------------------------------------------------------------------------- recover
@@ -322,8 +372,8 @@ def test_player_pause_and_step():
     p.paused.set()
     p.play(iter(msgs))
     assert len(sent) == 5
-    gaps = [b - a for a, b in zip(sent, sent[1:])]
-    recorded = [b.log_time_ns - a.log_time_ns for a, b in zip(msgs, msgs[1:])]
+    gaps = [b - a for a, b in zip(sent, sent[1:], strict=False)]
+    recorded = [b.log_time_ns - a.log_time_ns for a, b in zip(msgs, msgs[1:], strict=False)]
     assert sent[1] - sent[0] > recorded[0]  # the second waited for the resume
     assert gaps[1:] == recorded[1:]  # after the resume, the recorded spacing again
 
@@ -405,11 +455,11 @@ def test_verify_rejects_other_logs(tmp_path):
 def test_io_log_hook_records_what_the_core_saw(tmp_path):
     """A virtual-time cloud with the I/O hook verifies against itself (and shows the log's shape)."""
     from common.clock import VirtualClock
-    from runtime.iolog import IoLog
     from common.link import LinkTable
-    from runtime.runner import AgentRunner, Simulator
     from common.scenario import load_scenario
     from roadside_agent.core import RoadsideCore
+    from runtime.iolog import IoLog
+    from runtime.runner import AgentRunner, Simulator
 
     sc = load_scenario("occluded-pedestrian")
     t0 = T0

@@ -11,8 +11,8 @@ import pytest
 from mcap.reader import make_reader
 
 from common.geo import LocalFrame
-from runtime.recording import read_messages
 from common.messages import ObjectList, RiskMap, VehicleState, decode
+from runtime.recording import read_messages
 from vrc.tools import export as export_mod
 from vrc.tools import render as render_mod
 
@@ -44,7 +44,7 @@ def test_render_colours_anchors_by_their_risk(tmp_path):
     clear = np.all(np.abs(anchors) < 36.0, axis=1)
     for st in tl.site_map.static:
         pts = np.frombuffer(st.points, dtype="<f4").reshape(-1, 2).astype(float)
-        for a, b in zip(pts, pts[1:]):
+        for a, b in zip(pts, pts[1:], strict=False):
             clear &= _segment_distance(anchors, a, b) > 0.6
     frame = LocalFrame(tl.site_map.origin_lat_deg, tl.site_map.origin_lon_deg)
     drawn = []
@@ -59,7 +59,7 @@ def test_render_colours_anchors_by_their_risk(tmp_path):
         clear &= np.hypot(anchors[:, 0] - x, anchors[:, 1] - y) > 4.0
     for items in tl.paths.values():
         pts = render_mod.Timeline.latest(items, t_ns).points_array()
-        for a, b in zip(pts, pts[1:]):
+        for a, b in zip(pts, pts[1:], strict=False):
             clear &= _segment_distance(anchors, a, b) > 1.2
     idx = np.nonzero(clear)[0]
     levels = np.unique(np.round(risk[idx], 2))

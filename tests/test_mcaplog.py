@@ -5,6 +5,7 @@ from __future__ import annotations
 import base64
 import json
 import threading
+from pathlib import Path
 
 import msgpack
 import numpy as np
@@ -13,8 +14,7 @@ from mcap.reader import make_reader
 from mcap.writer import Writer
 
 from common import keys
-from common.errors import ConfigError, RecordingError, VrcError
-from runtime.recording import LoggedMessage, McapLog, json_schema, read_decoded, read_messages, read_metadata, topic_counts
+from common.errors import ConfigError, RecordingError, SchemaError, VrcError
 from common.messages import (
     SCHEMAS,
     DetectedObject,
@@ -32,6 +32,16 @@ from common.messages import (
     pack_i32,
     pack_u8,
 )
+from runtime.recording import (
+    LoggedMessage,
+    McapLog,
+    MessageDecoderFactory,
+    json_schema,
+    read_decoded,
+    read_messages,
+    read_metadata,
+    topic_counts,
+)
 
 SITE = "t1"
 T0 = 1_700_000_000_000_000_000
@@ -43,15 +53,20 @@ def sample_messages() -> list[tuple[str, bytes]]:
                          speed_mps=1.2, length_m=0.5, width_m=0.5)
     route = RouteInfo(route_id="N_left", rows=2, cols=3, nodes=pack_i32(np.arange(6) - 1), preset=pack_u8(np.ones(6)))
     msgs = [
-        (keys.rsu_objects(SITE, "rsu1"), ObjectList(objects=[obj], sensor_lat_deg=31.0, sensor_lon_deg=121.0, range_m=80.0, source="rsu1", seq=1)),
+        (keys.rsu_objects(SITE, "rsu1"), ObjectList(objects=[obj], sensor_lat_deg=31.0, sensor_lon_deg=121.0,
+                                                    range_m=80.0, source="rsu1", seq=1)),
         (keys.rsu_objects(SITE, "rsu2"), ObjectList(source="rsu2", seq=1)),
-        (keys.veh_state(SITE, "veh1"), VehicleState(lat_deg=31.0, lon_deg=121.0, heading_deg=180.0, speed_mps=8.0, source="veh1")),
+        (keys.veh_state(SITE, "veh1"), VehicleState(lat_deg=31.0, lon_deg=121.0, heading_deg=180.0, speed_mps=8.0,
+                                                    source="veh1")),
         (keys.veh_intent(SITE, "veh1"), Intention(approach="N", maneuver="left", source="veh1")),
-        (keys.cloud_risk(SITE), RiskMap(layout_id="L1", risk=pack_u8(np.arange(10)), eta=pack_u8(np.full(10, 255)), input_stamps={"rsu1": T0})),
-        (keys.veh_path(SITE, "veh1"), PlannedPath(vehicle_id="veh1", points=pack_f32(np.zeros((4, 2))), speed_limit_mps=pack_f32(np.ones(4)))),
-        (keys.site_map(SITE), SiteMap(site=SITE, origin_lat_deg=31.0, origin_lon_deg=121.0, resolution_m=0.5, layout_id="L1",
-                                      anchors=pack_f32(np.ones((5, 2))), routes=[route],
-                                      static=[StaticInfo(type="building", points=pack_f32(np.zeros((3, 2))))], params={"a": 1.5})),
+        (keys.cloud_risk(SITE), RiskMap(layout_id="L1", risk=pack_u8(np.arange(10)), eta=pack_u8(np.full(10, 255)),
+                                        input_stamps={"rsu1": T0})),
+        (keys.veh_path(SITE, "veh1"), PlannedPath(vehicle_id="veh1", points=pack_f32(np.zeros((4, 2))),
+                                                  speed_limit_mps=pack_f32(np.ones(4)))),
+        (keys.site_map(SITE), SiteMap(site=SITE, origin_lat_deg=31.0, origin_lon_deg=121.0, resolution_m=0.5,
+                                      layout_id="L1", anchors=pack_f32(np.ones((5, 2))), routes=[route],
+                                      static=[StaticInfo(type="building", points=pack_f32(np.zeros((3, 2))))],
+                                      params={"a": 1.5})),
         (keys.health(SITE, "cloud", "cloud1"), Health(role="cloud", counters={"rx": 3}, values={"age_s": 0.1})),
     ]
     out = [(key, msg.encode()) for key, msg in msgs]
@@ -110,7 +125,8 @@ def test_mcap_reader_sees_channels_schemas_and_payloads(logfile):
     for schema in summary.schemas.values():
         doc = json.loads(schema.data)
         assert doc["title"] == schema.name and "properties" in doc
-    assert [(a.name, a.media_type, a.data) for a in attachments] == [("scenario.toml", "application/toml", b"name = 'x'\n")]
+    assert [(a.name, a.media_type, a.data) for a in attachments] == [
+        ("scenario.toml", "application/toml", b"name = 'x'\n")]
 
 
 def test_read_messages_round_trip(logfile):
@@ -134,6 +150,64 @@ def test_read_messages_topic_filter(logfile):
     wanted = {keys.cloud_risk(SITE), keys.veh_state(SITE, "veh1")}
     msgs = list(read_messages(path, topics=wanted))
     assert {m.topic for m in msgs} == wanted and len(msgs) == 2 * REPEATS
+
+
+def test_our_decoder_factory_serves_mcaps_own_reader(logfile):
+    """Registered with mcap's reader, iter_decoded_messages gives each payload as the
+    message its channel's schema names; the unknown key's payload is refused, not raised."""
+    path, samples = logfile
+    with open(path, "rb") as fh:
+        reader = make_reader(fh, decoder_factories=[MessageDecoderFactory()])
+        got = [(ch.topic, value) for _, ch, _, value in reader.iter_decoded_messages(log_time_order=False)]
+    assert len(got) == REPEATS * len(samples)
+    for (topic, value), (key, payload) in zip(got[:len(samples)], samples, strict=True):
+        assert topic == key
+        if EXPECTED_SCHEMA[key.removeprefix(f"vrc/{SITE}/")]:
+            assert value == decode(payload)
+        else:
+            assert isinstance(value, SchemaError)
+
+
+def test_read_decoded_accepts_what_an_agent_would(tmp_path):
+    path = tmp_path / "mixed.mcap"
+    good = VehicleState(lat_deg=31.0, lon_deg=121.0, heading_deg=0.0, speed_mps=1.0, source="veh1", seq=4)
+    with McapLog(path) as log:
+        log.write(keys.veh_state(SITE, "veh1"), good.encode(), log_time_ns=T0)
+        log.write(keys.veh_state(SITE, "veh1"), b"\xc1 not msgpack", log_time_ns=T0 + 1)
+        log.write(keys.veh_state(SITE, "veh1"), Intention(approach="N", maneuver="left").encode(), log_time_ns=T0 + 2)
+        log.write("vrc/t1/not/ours", good.encode(), log_time_ns=T0 + 3)
+    msgs = list(read_decoded(path))
+    assert [m.payload for m in msgs] == [m.payload for m in read_messages(path)]
+    assert msgs[0].message == good and msgs[0].error is None
+    assert msgs[1].message is None and msgs[1].error.reason == "malformed"
+    assert msgs[2].message is None and isinstance(msgs[2].error, SchemaError)  # an Intention on a state key
+    assert msgs[3].message is None and isinstance(msgs[3].error, SchemaError)  # no schema: not decoded as a guess
+    headers = [m.message for m in read_decoded(path, headers_only=True)]
+    assert headers[0] == {"seq": 4, "stamp_ns": 0, "sent_ns": 0, "source": "veh1", "schema": "VehicleState",
+                          "mode": "cooperative"} and headers[1] == {}
+    assert headers[3]["source"] == "veh1" and all(m.error is None for m in read_decoded(path, headers_only=True))
+
+
+def test_read_decoded_skips_channels_in_another_encoding(tmp_path):
+    path = tmp_path / "json.mcap"
+    with open(path, "wb") as fh:
+        w = Writer(fh)
+        w.start()
+        ch = w.register_channel("/other", "json", 0)
+        w.add_message(ch, log_time=1, data=b"{}", publish_time=1)
+        w.finish()
+    (m,) = read_decoded(path)
+    assert m.message is None and m.error.reason == "malformed"
+    assert [m.message for m in read_decoded(path, headers_only=True)] == [{}]
+
+
+def test_no_private_mcap_api_in_the_project():
+    root = Path(__file__).resolve().parents[1]
+    for pkg in ("common", "runtime", "roadside_agent", "cloud_agent", "vehicle_agent", "vrc"):
+        for py in (root / pkg).rglob("*.py"):
+            text = py.read_text()
+            assert "_Writer__" not in text and "_Reader__" not in text, py
+            assert "from mcap._" not in text and "import mcap._" not in text, py
 
 
 def test_topic_counts_without_statistics(tmp_path):
@@ -179,7 +253,8 @@ def test_json_schema_field_details():
     assert cls["enum"] == ["car", "truck", "bus", "pedestrian", "cyclist", "unknown"]
     lat = objects["items"]["properties"]["lat_deg"]
     assert (lat["minimum"], lat["maximum"]) == (-90.0, 90.0)
-    assert json_schema(SiteMap)["properties"]["routes"]["items"]["properties"]["nodes"]["description"].startswith("packed")
+    route_fields = json_schema(SiteMap)["properties"]["routes"]["items"]["properties"]
+    assert route_fields["nodes"]["description"].startswith("packed")
     assert json_schema(Intention)["required"] == ["schema", "v", "approach", "maneuver"]
 
 

@@ -30,8 +30,9 @@ from mcap.opcode import Opcode
 from mcap.records import Attachment, Channel, Chunk, Header, Message, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 
-from common.errors import ConfigError
+from common.errors import ConfigError, RecordingError
 from runtime.agentmain import ArgParser, guard
+from runtime.recording.errors import open_for_reading, open_for_writing, reading, writing
 
 MAGIC = b"\x89MCAP0\r\n"
 _REC_HEAD = struct.Struct("<BQ")  # opcode, length
@@ -172,7 +173,7 @@ def _decompress(compression: str, data: bytes, size: int, partial: bool) -> byte
         if not partial:
             return lz4.frame.decompress(data)
         return lz4.frame.LZ4FrameDecompressor().decompress(data)
-    raise ConfigError(f"unsupported chunk compression {compression!r}")
+    raise RecordingError(f"unsupported chunk compression {compression!r}", reason="corrupt")
 
 
 def _partial_chunk(body: bytes, out: _Out, rec: Recovery) -> None:
@@ -204,21 +205,14 @@ def _partial_chunk(body: bytes, out: _Out, rec: Recovery) -> None:
 def recover(src: str | os.PathLike, dst: str | os.PathLike) -> Recovery:
     """Write every complete record of ``src`` (possibly truncated) into a valid MCAP ``dst``."""
     src, dst = os.fspath(src), os.fspath(dst)
-    try:
-        with open(src, "rb") as fh:
-            data = fh.read()
-    except OSError as exc:
-        raise ConfigError(f"cannot read {src}: {exc.strerror or exc}") from exc
+    with open_for_reading(src) as fh, reading(src):
+        data = fh.read()
     if not data.startswith(MAGIC[:min(len(data), len(MAGIC))]) or len(data) == 0:
-        raise ConfigError(f"{src} is not an MCAP file (no MCAP magic at its start)")
+        raise RecordingError(f"{src} is not an MCAP file (no MCAP magic at its start)", path=src, reason="corrupt")
     if os.path.abspath(src) == os.path.abspath(dst):
         raise ConfigError("BROKEN and OUT must be different files")
     rec = Recovery(input_bytes=len(data))
-    try:
-        stream = open(dst, "wb")
-    except OSError as exc:
-        raise ConfigError(f"cannot create {dst}: {exc.strerror or exc}") from exc
-    with stream:
+    with open_for_writing(dst) as stream, writing(dst, "write the rescued records to"):
         out = _Out(stream, rec)
         pos = len(MAGIC)
         rec.used_bytes = min(pos, len(data))
