@@ -120,3 +120,104 @@ def test_a_new_impairment_model(monkeypatch):
     # holds back only a message that would overtake the one 100 ms before it: rare here, and only upwards)
     assert 47.7 - 1.5 < st["delay_p50_ms"] < 47.7 + 2.5
     assert 112.1 - 4.0 < st["delay_p90_ms"] < 112.1 + 6.0
+
+
+# --------------------------------------------------------------------------- a new role
+def speedcam_role():
+    """docs/extending.md's example role, as its three steps write it: a speed camera that watches
+    every vehicle's state and counts the states above a speed limit (its core, its factory and its
+    main in one module; its line in the roster; its name in the Health message's roles)."""
+    from runtime.agentmain import agent_parser, guard, run_agent
+    from runtime.core import Core
+    from vrc import roster
+
+    class SpeedCamCore(Core):
+        role = "speedcam"
+        subscribes = (keys.Topic("state"),)  # every vehicle's VehicleState
+        publishes = ()  # what it finds goes out in its Health
+
+        def __init__(self, scenario, agent_id: str, t0_ns: int, limit_mps: float = 6.0):
+            self.agent_id, self.site, self.t0_ns = agent_id, scenario.site_id, t0_ns
+            self.tick_period_ns = 1_000_000_000  # it acts on states; the tick only keeps its Health going
+            self.limit_mps = limit_mps
+            self.states: dict[str, int] = {}
+            self.speeding: dict[str, int] = {}
+            self.top_mps: dict[str, float] = {}
+
+        def on_message(self, key, msg, now_ns):
+            vid = keys.parse(key).id
+            self.states[vid] = self.states.get(vid, 0) + 1
+            self.top_mps[vid] = max(self.top_mps.get(vid, 0.0), msg.speed_mps)
+            if msg.speed_mps > self.limit_mps:
+                self.speeding[vid] = self.speeding.get(vid, 0) + 1
+            return None
+
+        def tick(self, now_ns):
+            return []
+
+        def health_counters(self):
+            return {f"speeding:{vid}": n for vid, n in self.speeding.items()}
+
+        def summary(self):
+            return {"states": self.states, "speeding": self.speeding, "top_mps": self.top_mps}
+
+    def make_core(sc, agent_id, t0_ns, seed, **_options):
+        return SpeedCamCore(sc, agent_id, t0_ns)
+
+    def main(argv=None):
+        p = agent_parser("vrc speedcam", "Counts the vehicles' states above 6 m/s.", "camera id", default_id="speedcam")
+        args = p.parse_args(argv)
+        return guard(lambda: run_agent(args, lambda sc: make_core(sc, args.id, args.t0_ns, args.seed)))
+
+    role = roster.Role("speedcam", lambda sc: ["speedcam"], "speedcam", "vrc.speedcam",
+                       "count the vehicles' states above the speed limit", core=SpeedCamCore, make=make_core)
+    return role, main
+
+
+def test_a_new_role(monkeypatch, tmp_path):
+    import msgpack
+
+    from common import messages
+    from common.errors import FieldError
+    from common.scenario import load_scenario
+    from vrc import cli, roster, secure
+    from vrc.launch import Launch, build_parser
+    from vrc.sim import run_virtual
+
+    role, main = speedcam_role()
+    monkeypatch.setitem(roster.ROLES, role.name, role)  # step 2: its line in the roster
+    sc = load_scenario("occluded-pedestrian")
+    site, vid = sc.site_id, sc.icvs[0].id
+
+    # vrc sim starts it with the others and it receives every vehicle's state in virtual time
+    res = run_virtual(sc, duration_s=8.0, record=True)
+    cam = res.runners["speedcam/speedcam"].core
+    sent = res.runners[f"veh/{vid}"].counts()["sent"][keys.veh_state(site, vid)]
+    assert sent - 1 <= cam.states[vid] <= sent  # all of them (the last may still be on its way)
+    assert cam.top_mps[vid] > cam.limit_mps and cam.speeding[vid] > 0
+    healths = [p for _, k, p in res.published if k == keys.health(site, "speedcam", "speedcam")]
+    last = msgpack.unpackb(healths[-1])
+    assert last["role"] == "speedcam" and last["counters"][f"speeding:{vid}"] > 0
+    # step 3 is what lets a receiver decode that Health: without it (this tree) the role is refused
+    assert "speedcam" not in messages.ROLES
+    with pytest.raises(FieldError, match="role"):
+        messages.decode(healths[-1], expect=messages.Health)
+    assert res.vehicle(vid)["collided"] is False  # and the rest of the run is as before
+
+    # the router lets it do exactly that, and it has a credential of its own
+    rules = secure.rules_for(secure.Principal("speedcam", "speedcam"), site)
+    granted = {(m, r["flows"][0], k) for r in rules for m in r["messages"] for k in r["key_exprs"]}
+    assert ("declare_subscriber", "ingress", keys.all_veh_states(site)) in granted
+    assert ("put", "egress", keys.all_veh_states(site)) in granted
+    assert ("put", "ingress", keys.health(site, "speedcam", "speedcam")) in granted
+    assert not any(m == "put" and f == "ingress" and k != keys.health(site, "speedcam", "speedcam")
+                   for m, f, k in granted)  # it publishes nothing else
+    assert secure.Principal("speedcam", "speedcam") in secure.principals_of(sc)
+
+    # vrc launch would start it (`vrc speedcam ...`, logs/speedcam-speedcam.log) and can fault it
+    launch = Launch(build_parser().parse_args(["--out", str(tmp_path), "--fault", "kill:speedcam@5s"]))
+    assert launch._agent_argv(role, "speedcam")[:3] == ["speedcam", "--id", "speedcam"]
+    assert cli.commands()["speedcam"] == ("vrc.speedcam", role.help)
+    with pytest.raises(SystemExit) as done:  # its command line: the flags every agent has
+        main(["--help"])
+    assert done.value.code == 0

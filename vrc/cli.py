@@ -34,11 +34,15 @@ COMMANDS = {
     "bench": ("vrc.bench", "benchmarks: bus, e2e, planners, risk, load, replay (print figures, write JSON)"),
     "experiment": ("vrc.experiment", "experiments: max-safe-speed (the paper's three schemes over latency), scan, scenario"),
 }
-COMMANDS.update({role.command: (role.main, role.help) for role in roster.agents()})  # one agent of each role
+
+
+def commands() -> dict[str, tuple[str, str]]:
+    """The tools, then one command per agent role of the roster (``vrc roadside``, ...)."""
+    return {**COMMANDS, **{role.command: (role.main, role.help) for role in roster.agents()}}
 
 
 def usage() -> str:
-    rows = "\n".join(f"  {name:<12}{help_}" for name, (_, help_) in COMMANDS.items())
+    rows = "\n".join(f"  {name:<12}{help_}" for name, (_, help_) in commands().items())
     return f"usage: vrc COMMAND [ARGS]  (vrc COMMAND --help for its flags)\n\ncommands:\n{rows}\n"
 
 
@@ -48,12 +52,13 @@ def main(argv: list[str] | None = None) -> int:
         print(usage(), end="")
         return 0 if argv else 2
     cmd, rest = argv[0], argv[1:]
-    if cmd not in COMMANDS:
+    table = commands()
+    if cmd not in table:
         print(f"Error: unknown command {cmd!r}\n{usage()}", file=sys.stderr, end="")
         return 2
     import importlib
 
-    mod = importlib.import_module(COMMANDS[cmd][0])
+    mod = importlib.import_module(table[cmd][0])
     return mod.main(rest)
 
 
