@@ -119,9 +119,6 @@ class CloudCore(Core):
         # time per stage of the tick over the last second; timed only once given a timer (stages.timer)
         self.stages = StageTimes()
 
-    def subscriptions(self) -> list[str]:
-        return keys.exprs(self.subscribes, self.site, self.agent_id)
-
     def on_message(self, key: str, msg: Message, now_ns: int) -> str | None:
         """Take one input; a reason string when it is refused (the runner counts it)."""
         if msg.stamp_ns > now_ns + self.cfg.clock_skew_s * 1e9:

@@ -58,9 +58,6 @@ class RoadsideCore(Core):
         self.detections = 0
         self.rejected_future = 0
 
-    def subscriptions(self) -> list[str]:
-        return keys.exprs(self.subscribes, self.site, self.agent_id)
-
     def on_message(self, key: str, msg: Message, now_ns: int) -> None:
         if msg.stamp_ns > now_ns + CLOCK_SKEW_NS:
             self.rejected_future += 1

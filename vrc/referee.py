@@ -74,9 +74,6 @@ class RefereeCore(Core):
         self.tracks: dict[str, _Track] = {}
 
     # -- inputs -------------------------------------------------------------------
-    def subscriptions(self) -> list[str]:
-        return keys.exprs(self.subscribes, self.site, self.agent_id)
-
     def on_message(self, key: str, msg: Message, now_ns: int) -> str | None:
         if not isinstance(msg, VehicleState):
             return "not_a_state"
