@@ -110,9 +110,9 @@ def parse(key: str) -> Key | None:
     if kind is None:
         return None
     chunks = _LAYOUT[kind]
-    if any(c[0] != "<" and c != r for c, r in zip(chunks, rest)):
+    if any(c[0] != "<" and c != r for c, r in zip(chunks, rest, strict=True)):
         return None
-    got = {c: r for c, r in zip(chunks, rest) if c[0] == "<"}
+    got = {c: r for c, r in zip(chunks, rest, strict=True) if c[0] == "<"}
     role = got.get("<role>", chunks[0] if kind in ("objects", "state", "intent", "path", "risk") else "")
     return Key(parts[1], kind, role, got.get("<id>", ""))
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import sys
 
-from runtime.agentmain import agent_parser, guard, run_agent
 from roadside_agent.core import RoadsideCore
+from runtime.agentmain import agent_parser, guard, run_agent
 
 
 def make_core(sc, agent_id: str, t0_ns: int, seed: int, **_options) -> RoadsideCore:

@@ -51,7 +51,8 @@ def test_every_agent_is_allowed_what_its_core_does(sc):
         core = runner.core
         rules = rules_for(Principal(core.role, core.agent_id), sc.site_id)
         for ke in core.subscriptions():
-            assert allowed(rules, "declare_subscriber", "ingress", ke) and allowed(rules, "put", "egress", ke), (name, ke)
+            assert allowed(rules, "declare_subscriber", "ingress", ke), (name, ke)
+            assert allowed(rules, "put", "egress", ke), (name, ke)
         if core.alive_watch:
             assert allowed(rules, "declare_liveliness_subscriber", "ingress", core.alive_watch), name
         for ke in keys.queryables(core):
@@ -84,7 +85,8 @@ def test_a_core_that_subscribes_to_more_is_allowed_it(sc, monkeypatch):
 def test_the_recorder_and_the_launcher(sc):
     site = sc.site_id
     rec = rules_for(Principal("recorder", "recorder"), site)
-    assert allowed(rec, "put", "egress", keys.everything(site)) and allowed(rec, "query", "ingress", keys.site_map(site))
+    assert allowed(rec, "put", "egress", keys.everything(site))
+    assert allowed(rec, "query", "ingress", keys.site_map(site))
     assert not allowed(rec, "put", "ingress", keys.cloud_risk(site))
     lau = rules_for(Principal("launcher", "launcher"), site)
     watch = keys.exprs(roster.get("launcher").watches, site, "launcher")[0]

@@ -32,7 +32,8 @@ COMMANDS = {
     "render": ("vrc.tools.render", "draw a recording: a frame (--at T -o PNG) or a GIF (--video)"),
     "export": ("vrc.tools.export", "export a recording: --foxglove (Foxglove well-known schemas)"),
     "bench": ("vrc.bench", "benchmarks: bus, e2e, planners, risk, load, replay (print figures, write JSON)"),
-    "experiment": ("vrc.experiment", "experiments: max-safe-speed (the paper's three schemes over latency), scan, scenario"),
+    "experiment": ("vrc.experiment",
+                   "experiments: max-safe-speed (the paper's three schemes over latency), scan, scenario"),
 }
 
 

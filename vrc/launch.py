@@ -51,14 +51,14 @@ from pathlib import Path
 
 from cloud_agent.core import CloudConfig
 from common import keys
+from common.errors import ConfigError, VrcError
+from common.link import parse_duration_ns, resolve_links
+from common.messages import Health, decode
+from common.scenario import load_scenario
 from runtime.agentmain import ArgParser, encode_t0, guard
 from runtime.bus import CONFIG_ENV, ZenohBus, client_config
 from runtime.net import free_port
-from common.errors import ConfigError, VrcError
-from common.link import parse_duration_ns, resolve_links
 from runtime.recording import topic_counts
-from common.messages import Health, decode
-from common.scenario import load_scenario
 from vehicle_agent.core import VehicleConfig
 from vrc import roster
 
@@ -117,7 +117,8 @@ class Child:
 
     def startup_s(self) -> list[float | None]:
         """Per instance: seconds from process start to its liveliness token (None: never ready)."""
-        return [None if r is None else round((r - s) / 1e9, 3) for s, r in zip(self.started_ns, self.ready_ns)]
+        pairs = zip(self.started_ns, self.ready_ns, strict=False)
+        return [None if r is None else round((r - s) / 1e9, 3) for s, r in pairs]
 
     def signal(self, sig: int) -> None:
         if self.alive():
@@ -186,13 +187,15 @@ def build_parser() -> ArgParser:
     p.add_argument("--latency", default=None,
                    help="vehicle-cloud latency, both directions: '100ms' or '50-500ms' (default: the scenario's "
                         "[links], else none)")
-    p.add_argument("--drop", type=float, default=0.0, metavar="P", help="vehicle-cloud drop probability, both directions")
+    p.add_argument("--drop", type=float, default=0.0, metavar="P",
+                   help="vehicle-cloud drop probability, both directions")
     p.add_argument("--link", action="append", default=[], metavar="'SND->RCV: SPEC'",
                    help="one link's impairment, e.g. 'veh->cloud: delay=uniform(50ms,500ms) loss=ge(0.05,0.5)'")
     p.add_argument("--outage", action="append", default=[], metavar="'SND->RCV: T1-T2'",
                    help="a window of scenario time in which a link carries nothing, e.g. 'cloud->veh: 8s-11s'")
     p.add_argument("--seed", type=int, default=None, help="seed (default: the scenario's)")
-    p.add_argument("--duration", type=float, default=None, metavar="S", help="scenario seconds to run (default: the scenario's)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="scenario seconds to run (default: the scenario's)")
     p.add_argument("--out", default=None, metavar="DIR", help="run folder (default: runs/<scenario>-<time>)")
     p.add_argument("--port", type=int, default=None, help="router port on 127.0.0.1 (default: a free one)")
     p.add_argument("--lead", type=float, default=DEFAULT_LEAD_S, metavar="S",
@@ -205,7 +208,8 @@ def build_parser() -> ArgParser:
                    help="the cloud's cycle: its 10 Hz clock or event-driven (default: the scenario's)")
     p.add_argument("--no-record", action="store_true", help="do not run the MCAP recorder")
     p.add_argument("--log-io", action="store_true",
-                   help="every agent also logs what it received and sent to io/<role>-<id>.mcap (for vrc replay --verify)")
+                   help="every agent also logs what it received and sent to io/<role>-<id>.mcap "
+                        "(for vrc replay --verify)")
     p.add_argument("--quiet", action="store_true", help="print only the run folder")
     p.add_argument("--secure", action="store_true",
                    help="the secure profile: TLS links, a credential per agent (see --auth) and router access "
@@ -255,7 +259,8 @@ class Launch:
     # -- children --------------------------------------------------------------------
     def _child(self, role: str, agent_id: str, sub: list[str], summary: bool = True) -> Child:
         c = Child(roster.unit(role, agent_id), role, agent_id, [sys.executable, "-m", "vrc.cli", *sub],
-                  self.out / "logs" / f"{roster.file_stem(role, agent_id)}.log", self.out / "agents" if summary else None)
+                  self.out / "logs" / f"{roster.file_stem(role, agent_id)}.log",
+                  self.out / "agents" if summary else None)
         if role != "router" and agent_id in self.profile:
             c.env_extra[CONFIG_ENV] = str(self.profile[agent_id])
         self.children.append(c)
@@ -364,7 +369,8 @@ class Launch:
         shutil.copy(self.sc.source, self.out / "scenario.toml")
         config = {"scenario": self.sc.name, "seed": self.seed, "duration_s": self.duration,
                   "links": {k: v.describe() for k, v in self.links.items()}, "faults": [f.text for f in self.faults],
-                  "router": self.endpoint, "site": self.sc.site_id, "origin_lat_deg": self.sc.site_params.origin_lat_deg,
+                  "router": self.endpoint, "site": self.sc.site_id,
+                  "origin_lat_deg": self.sc.site_params.origin_lat_deg,
                   "origin_lon_deg": self.sc.site_params.origin_lon_deg}
         (self.out / "config.json").write_text(json.dumps({k: str(v) for k, v in config.items()}, indent=2))
         handlers = {s: signal.signal(s, lambda *_: self.stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -375,12 +381,14 @@ class Launch:
                 self._make_profile()
             router_conf = ["--config", str(self.profile["router"])] if self.secure else []
             router = self._child("router", "router", ["router", "--listen", self.endpoint, *router_conf,
-                                                      "--ready-file", str(self.out / "logs" / "router.ready")], summary=False)
+                                                      "--ready-file", str(self.out / "logs" / "router.ready")],
+                                 summary=False)
             router.start(self.env)
             if not self._wait_file(self.out / "logs" / "router.ready", router, 20.0):
                 self.failures.append("router did not start (see logs/router-router.log)")
                 return self._finish(t_start)
-            with ZenohBus(client_config([self.endpoint], config_file=str(self.profile.get("launcher", "")) or None)) as bus:
+            launcher_conf = str(self.profile.get("launcher", "")) or None
+            with ZenohBus(client_config([self.endpoint], config_file=launcher_conf)) as bus:
                 site = self.sc.site_id
                 watch = bus.watch_alive(keys.exprs(roster.get("launcher").watches, site, "launcher")[0], self._on_alive)
                 rec_health = bus.subscribe(keys.health(site, "recorder", "recorder"), self._on_rec_health)
@@ -410,7 +418,8 @@ class Launch:
         if not self.args.no_record:
             rec = self._child("recorder", "recorder", ["record", "-o", str(self.out / "traffic.mcap"), "--connect",
                                                        self.endpoint, "--site", site, "--key", keys.everything(site),
-                                                       "--query-map", site, "--metadata", f"run={self.out / 'config.json'}",
+                                                       "--query-map", site,
+                                                       "--metadata", f"run={self.out / 'config.json'}",
                                                        "--attach", str(self.out / "scenario.toml")])
             rec.start(self.env)
             missing = self._wait_alive(["recorder/recorder"], time.monotonic() + 30.0)
@@ -571,7 +580,10 @@ class Launch:
         """The start barrier in figures: each agent's first start-up (process start -> ready), when
         t0 was handed out and when each agent had it (seconds from starting the agents)."""
         base = self.agents_started_ns
-        rel = (lambda ns: None if ns is None or base is None else round((ns - base) / 1e9, 3))
+
+        def rel(ns: int | None) -> float | None:
+            return None if ns is None or base is None else round((ns - base) / 1e9, 3)
+
         per = {}
         for c in self.children:
             if c.role in ("router", "recorder") or not c.started_ns:

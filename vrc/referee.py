@@ -164,7 +164,7 @@ class RefereeCore(Core):
         """One vehicle's scores (empty, and no collision, for a vehicle never seen)."""
         track = self.tracks.get(vid)
         gaps = {} if track is None else \
-            {aid: round(float(g), 3) for aid, g in zip(self.ids, track.min_gap) if g < math.inf}
+            {aid: round(float(g), 3) for aid, g in zip(self.ids, track.min_gap, strict=False) if g < math.inf}
         collisions = {} if track is None else {k: round(v, 3) for k, v in track.collisions.items()}
         return {
             "min_gap_m": gaps,

@@ -133,7 +133,8 @@ register(Role("veh", _veh_ids, "vehicle", "vehicle_agent.main", "run one vehicle
 register(Role("referee", lambda sc: ["referee"], "referee", "vrc.referee",
               "score every vehicle against the scenario's truth: collisions, smallest gaps",
               core="vrc.referee:RefereeCore", make="vrc.referee:make_core", impaired=False))
-register(Role("recorder", lambda sc: ["recorder"], "record", "vrc.tools.record", "record key expressions to an MCAP file",
+register(Role("recorder", lambda sc: ["recorder"], "record", "vrc.tools.record",
+              "record key expressions to an MCAP file",
               agent=False, own={"subscribes": (EVERYTHING,), "queries": (Topic("map"),)}))
 register(Role("launcher", lambda sc: ["launcher"], "launch", "vrc.launch",
               "run a scenario as separate processes, recorded to MCAP", agent=False, reports=False,

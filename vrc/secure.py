@@ -33,9 +33,9 @@ from __future__ import annotations
 import argparse
 import json
 import secrets
-import sys
 import shutil
 import subprocess
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -179,8 +179,8 @@ def principals_of(scenario) -> list[Principal]:
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m vrc.secure OUT``: the secure profile of a scenario, for agents on several hosts."""
-    from runtime.agentmain import ArgParser, guard
     from common.scenario import load_scenario
+    from runtime.agentmain import ArgParser, guard
 
     p = ArgParser(prog="python -m vrc.secure", description="Make the secure profile of a scenario: a CA, the "
                   "router's certificate and one per agent (CN = agent id), the router's config with access "

@@ -12,11 +12,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from common import keys
-from runtime.bus import VirtualBus
 from common.clock import VirtualClock
 from common.link import LinkSpec, LinkTable
-from runtime.runner import AgentRunner, Simulator
 from common.scenario import Scenario
+from runtime.bus import VirtualBus
+from runtime.runner import AgentRunner, Simulator
 from vrc import roster
 
 T0_NS = 1_700_000_000 * 1_000_000_000  # an arbitrary fixed epoch: runs are repeatable
