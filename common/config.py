@@ -175,10 +175,11 @@ def check(where: str, spec: Spec, value: Any, error: type[Exception] = ConfigErr
     elif k == "float":
         if isinstance(value, bool) or not isinstance(value, int | float):
             fail(where, spec, value, reason="wrong_type", error=error)
-        value = float(value)
-        if not math.isfinite(value):
+        number = float(value)
+        if not math.isfinite(number):
             fail(where, spec, value, reason="not_finite", error=error)
-        _range(where, spec, value, error)
+        _range(where, spec, number, error, value)
+        value = number
     elif k == "bytes":
         if not isinstance(value, bytes):
             fail(where, spec, value, reason="wrong_type", error=error)
@@ -232,12 +233,11 @@ def _map(where: str, spec: Spec, value: Any, error: type[Exception]) -> dict:
     return out
 
 
-def _range(where: str, spec: Spec, value: float, error: type[Exception]) -> None:
+def _range(where: str, spec: Spec, value: float, error: type[Exception], given: Any = None) -> None:
     lo, hi = spec.lo, spec.hi
-    if lo is not None and (value <= lo if spec.lo_open else value < lo):
-        fail(where, spec, value, error=error)
-    if hi is not None and (value >= hi if spec.hi_open else value > hi):
-        fail(where, spec, value, error=error)
+    if (lo is not None and (value <= lo if spec.lo_open else value < lo)) or \
+            (hi is not None and (value >= hi if spec.hi_open else value > hi)):
+        fail(where, spec, value if given is None else given, error=error)
 
 
 def check_fields(obj: Any, where: str, specs: Mapping[str, Spec], error: type[Exception] = ConfigError) -> None:

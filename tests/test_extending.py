@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 import pytest
@@ -16,6 +18,7 @@ from cloud_agent.planner import Lattice, Node, PlannerConfig
 from common import keys, link
 from common.errors import ConfigError
 from common.link import DELAY_MODELS, DelayModel, LinkTable, parse_link_spec, resolve_links, sender_role
+from common.messages import _HEADER, MAX_OBJECTS, MAX_STR, Message, f
 from common.sitemap import SiteParams, build_site
 from tests.test_baselines import assert_valid, brute_force, random_lattice
 
@@ -221,3 +224,146 @@ def test_a_new_role(monkeypatch, tmp_path):
     with pytest.raises(SystemExit) as done:  # its command line: the flags every agent has
         main(["--help"])
     assert done.value.code == 0
+
+
+# --------------------------------------------------------------------------- a new message
+@dataclass(frozen=True, kw_only=True)
+class SensorStatus(Message):
+    """docs/extending.md's example message, as step 1 writes it in common/messages.py: a roadside
+    unit's view of its own sensor, once a second (its range and field of view, a mode, how many
+    objects it saw in the last second, the ids of the units it overlaps with, a note)."""
+
+    SCHEMA: ClassVar[str] = "SensorStatus"
+    range_m: float = f("float", lo=0.0, hi=1000.0)
+    fov_deg: float = f("float", lo=0.0, hi=360.0)
+    mode: str = f("enum", "ok", choices=("ok", "degraded", "blind"))
+    seen: int = f("int", 0, lo=0, hi=MAX_OBJECTS)
+    overlaps: list = f("list_str", [], max_len=16)
+    note: str = f("str", "", max_len=MAX_STR)
+    source: str = _HEADER["source"]()
+    seq: int = _HEADER["seq"]()
+    stamp_ns: int = _HEADER["stamp_ns"]()
+    sent_ns: int = _HEADER["sent_ns"]()
+
+
+@pytest.fixture
+def sensor_message(monkeypatch):
+    """SensorStatus added as docs/extending.md's steps 1 and 2 add it, undone afterwards: its entry
+    in common.messages.SCHEMAS and its key kind's line in common.keys' tables (the reverse lookup
+    _BY_SHAPE is derived from _LAYOUT when the module loads, so it is patched here too)."""
+    from common.messages import SCHEMAS
+
+    kind, chunks = "sensor", ("rsu", "<id>", "sensor")
+    monkeypatch.setitem(SCHEMAS, SensorStatus.SCHEMA, SensorStatus)
+    monkeypatch.setitem(keys._LAYOUT, kind, chunks)
+    monkeypatch.setitem(keys._SENDER, kind, "rsu")
+    monkeypatch.setitem(keys._SCHEMA, kind, SensorStatus)
+    monkeypatch.setitem(keys._BY_SHAPE, (len(chunks), chunks[0], chunks[-1]), kind)
+    keys.parse.cache_clear()
+    yield SensorStatus
+    keys.parse.cache_clear()  # forget the test's keys before the kind goes again
+
+
+def test_a_new_message(sensor_message, tmp_path):
+    import msgpack
+
+    from common.clock import VirtualClock
+    from common.config import check
+    from common.errors import FieldError, SchemaError
+    from common.messages import decode, encode
+    from runtime.bus import VirtualBus
+    from runtime.core import Core
+    from runtime.recording import McapLog, json_schema, read_decoded
+    from runtime.runner import AgentRunner, Simulator
+
+    site, rsu = "x1", "rsu-1"
+    key = keys.build("sensor", site, rsu)
+    assert key == "vrc/x1/rsu/rsu-1/sensor"
+    k = keys.parse(key)
+    assert (k.kind, k.id, k.sender, k.schema) == ("sensor", rsu, "rsu", SensorStatus)
+    assert keys.schema_for_key(key) is SensorStatus
+
+    # the codec: a round trip, on its own and as what its key carries
+    msg = SensorStatus(range_m=60.0, fov_deg=120.0, mode="degraded", seen=3, overlaps=["rsu-2"], source=rsu, seq=7,
+                       stamp_ns=1_700_000_000_000_000_000)
+    payload = encode(msg)
+    assert msgpack.unpackb(payload)["schema"] == "SensorStatus"
+    assert decode(payload) == msg and decode(payload, expect=keys.schema_for_key(key)) == msg
+
+    # malformed payloads are refused with the reason tag and the field's path, in the validator's wording
+    good = msgpack.unpackb(payload)
+
+    def refused(reason: str, field: str, **change):
+        body = {**good, **change}
+        for name in [n for n, v in change.items() if v is None]:
+            del body[name]
+        with pytest.raises(FieldError) as err:
+            decode(msgpack.packb(body), expect=SensorStatus)
+        assert (err.value.reason, err.value.field) == (reason, field), str(err.value)
+        assert str(err.value).startswith(f"{field}: expected ")
+        return str(err.value)
+
+    assert refused("out_of_range", "range_m", range_m=5000.0) == "range_m: expected a number in [0, 1000], got 5000.0"
+    assert refused("not_finite", "fov_deg", fov_deg=float("nan")).endswith("got nan")
+    assert refused("wrong_type", "seen", seen="3") == "seen: expected an integer in [0, 2000], got '3'"
+    assert refused("out_of_range", "mode", mode="asleep").endswith("got 'asleep'")
+    assert refused("missing_field", "range_m", range_m=None).endswith("got nothing (missing)")
+    assert refused("oversize", "overlaps", overlaps=[f"rsu-{i}" for i in range(17)]) == \
+        "overlaps: expected a list of strings of at most 16 items, got a list of 17 items"
+    assert refused("wrong_type", "overlaps[0]", overlaps=[5]) == \
+        "overlaps[0]: expected a string of at most 256 chars, got 5"
+    with pytest.raises(SchemaError):  # on another message's key it is the wrong schema
+        decode(payload, expect=keys.schema_for_key(keys.rsu_objects(site, rsu)))
+    # the same spec checks a value outside a message, as a config check does
+    with pytest.raises(ConfigError, match=r"^sensor\.range_m: expected a number in \[0, 1000\], got -1$"):
+        check("sensor.range_m", dict(SensorStatus.__dataclass_fields__)["range_m"].metadata["spec"], -1)
+
+    # step 3, the core that uses it: declares it and returns it from tick; the runner fills the header
+    class StatusRsu(Core):
+        role, site, agent_id, tick_period_ns = "rsu", "x1", "rsu-1", 1_000_000_000
+        publishes = (keys.Topic("sensor", keys.SELF),)
+
+        def tick(self, now_ns):
+            return [(keys.build("sensor", self.site, self.agent_id), SensorStatus(range_m=60.0, fov_deg=120.0,
+                                                                                  stamp_ns=now_ns))]
+
+    class Cloud(Core):  # a receiver: declares what it reads and is handed it decoded
+        role, site, agent_id, tick_period_ns = "cloud", "x1", "cloud", 100_000_000
+        subscribes = (keys.Topic("sensor"),)
+
+        def __init__(self):
+            self.got = []
+
+        def on_message(self, key, msg, now_ns):
+            self.got.append((key, msg))
+
+        def tick(self, now_ns):
+            return []
+
+    assert keys.exprs(StatusRsu.publishes, site, rsu) == [key]
+    assert keys.exprs(Cloud.subscribes, site, "cloud") == ["vrc/x1/rsu/*/sensor"]
+    start = 1_700_000_000 * 1_000_000_000
+    clock, bus, cloud = VirtualClock(start), VirtualBus(), Cloud()
+    runners = [AgentRunner(c, bus, clock, LinkTable(c.role, None, seed=1)) for c in (StatusRsu(), cloud)]
+    Simulator(clock, runners).run_until(start + 3_500_000_000)
+    assert [(k2, m.seq, m.source, m.range_m) for k2, m in cloud.got] == [(key, i, rsu, 60.0) for i in range(4)]
+    runners[1].start()
+    bus.publish(key, encode(SensorStatus(range_m=5000.0, fov_deg=120.0)))  # a faulty unit: counted, never handed on
+    runners[1].step()
+    runners[1].stop()
+    assert dict(runners[1].rejected) == {"out_of_range": 1} and len(cloud.got) == 4
+
+    # recorded as any message is: a channel per key, the JSON schema from the specs, read back decoded
+    schema = json_schema(SensorStatus)
+    assert schema["properties"]["range_m"] == {"type": "number", "minimum": 0.0, "maximum": 1000.0,
+                                               "description": "[m]"}
+    assert schema["properties"]["mode"]["enum"] == ["ok", "degraded", "blind"]
+    assert "range_m" in schema["required"] and "mode" not in schema["required"]
+    path = tmp_path / "sensor.mcap"
+    log = McapLog(path)
+    log.write(key, payload, log_time_ns=start)
+    log.write(key, msgpack.packb({**good, "seen": -1}), log_time_ns=start + 1)
+    log.close()
+    (a, b) = list(read_decoded(path))
+    assert (a.topic, a.schema_name, a.message, a.error) == (key, "SensorStatus", msg, None)
+    assert b.message is None and (b.error.reason, b.error.field) == ("out_of_range", "seen")
