@@ -28,7 +28,7 @@ import functools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
-from typing import Any, TypeVar
+from typing import Any, NoReturn, TypeVar
 
 import numpy as np
 
@@ -144,7 +144,7 @@ def show(value: Any) -> str:
 
 
 def fail(where: str, what: str | Spec, value: Any = None, *, reason: str = "out_of_range",
-         error: type[Exception] = ConfigError, got: str | None = None) -> None:
+         error: type[Exception] = ConfigError, got: str | None = None) -> NoReturn:
     """Raise ``<where>: expected <what>, got <value>`` as ``error`` (``got`` replaces the shown value)."""
     what = describe(what) if isinstance(what, Spec) else what
     text = f"{where}: expected {what}, got {show(value) if got is None else got}"
