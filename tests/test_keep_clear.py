@@ -12,12 +12,12 @@ import math
 import numpy as np
 import pytest
 
-import vrc.sim
 from cloud_agent.planner import ConflictZone, Lattice, PlannerConfig, keep_clear, time_to_clear, traffic_arrival
 from common.link import resolve_links
 from common.scenario import load_scenario
 from common.sitemap import arm_point, conflict_interval, lane_paths_in_box
-from vehicle_agent.core import VehicleCore
+from vehicle_agent.core import VehicleConfig, VehicleCore
+from vrc import roster
 from vrc.sim import T0_NS, run_virtual
 
 SC = load_scenario("occluded-pedestrian")
@@ -162,7 +162,12 @@ class LateVehicle(VehicleCore):
 def run(seed: int, links: list[str] = (), outages: list[str] = (), late_s: float = 0.0, monkeypatch=None) -> dict:
     if late_s:
         monkeypatch.setattr(LateVehicle, "LATE_S", late_s)
-        monkeypatch.setattr(vrc.sim, "VehicleCore", LateVehicle)
+        def make_late(sc, agent_id, t0_ns, seed, vehicle=None, **_options):  # the roster's vehicle, late
+            cfg = VehicleConfig.from_dict({**sc.vehicle, **(vehicle or {})})
+            return LateVehicle(sc, agent_id, t0_ns, cfg, seed=seed)
+
+        late = dataclasses.replace(roster.get("veh"), core=LateVehicle, make=make_late)
+        monkeypatch.setitem(roster.ROLES, "veh", late)
     res = run_virtual(SC, links=resolve_links(SC.links, "100ms", 0.0, list(links), list(outages)), seed=seed,
                       duration_s=DURATION_S)
     return res.vehicle("icv-1")
