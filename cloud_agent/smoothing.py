@@ -118,13 +118,35 @@ def make_interp_spline(t, y, k: int = 3, bc_type: str | None = None) -> _Piecewi
         return _PiecewiseCubic(t, y, None, quad=np.linalg.solve(v, y))
     if k == 3 and bc_type == "natural" and n >= 4:
         slope = (y[1:] - y[:-1]) / h[:, None]  # np.diff(y, axis=0)
-        w = n - 2
-        a = np.zeros((w, w))
-        flat = a.reshape(-1)  # a view: the diagonals as strided slices
-        flat[::w + 1] = 2.0 * (h[:-1] + h[1:])
-        flat[w::w + 1] = h[1:-1]  # below the diagonal
-        flat[1::w + 1] = h[1:-1]  # above it
         m = np.zeros_like(y)
-        m[1:-1] = np.linalg.solve(a, 6.0 * (slope[1:] - slope[:-1]))
+        m[1:-1] = _natural_system(h, 6.0 * (slope[1:] - slope[:-1]))
         return _PiecewiseCubic(t, y, m)
     raise ValueError(f"k={k}, bc_type={bc_type!r} with {n} points is not supported")
+
+
+def _natural_system(h: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """The second derivatives (n - 2, D) at the inner knots of a natural cubic spline
+    with knot spacings ``h`` (n - 1,): the tridiagonal system with 2 (h[i] + h[i + 1])
+    on the diagonal and h[i + 1] beside it, right-hand side ``rhs`` (n - 2, D), solved
+    by elimination down the rows and substitution back up (the Thomas algorithm; the
+    matrix is strictly diagonally dominant, so no pivoting is needed). That is O(n);
+    the dense solve it replaces was O(n^3) (a 300-point path took 1.4 ms) and, on a
+    multi-threaded BLAS, waited for its threads on a busy host (24 ms)."""
+    hl = h.tolist()
+    w = len(hl) - 1
+    off = hl[1:-1]  # beside the diagonal, either side
+    low = [0.0] * w  # the elimination's multipliers
+    piv = [0.0] * w  # the diagonal after elimination
+    p = piv[0] = 2.0 * (hl[0] + hl[1])
+    for i in range(1, w):
+        f = low[i] = off[i - 1] / p
+        p = piv[i] = 2.0 * (hl[i] + hl[i + 1]) - f * off[i - 1]
+    cols = [c.tolist() for c in np.asarray(rhs, dtype=np.float64).reshape(w, -1).T]
+    for b in cols:
+        v = b[0]
+        for i in range(1, w):
+            v = b[i] = b[i] - low[i] * v
+        v = b[-1] = v / piv[-1]
+        for i in range(w - 2, -1, -1):
+            v = b[i] = (b[i] - off[i] * v) / piv[i]
+    return np.array(cols, dtype=np.float64).T
