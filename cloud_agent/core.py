@@ -15,8 +15,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from cloud_agent import fusion
-from cloud_agent.plausibility import Plausibility, PlausibilityConfig
 from cloud_agent.planner import ConflictZone, PlannerConfig, movers_array, plan
+from cloud_agent.plausibility import Plausibility, PlausibilityConfig
 from cloud_agent.risk import RiskConfig, compute_risk, eta_to_uint8, static_layer, to_uint8
 from common import keys
 from common.config import Spec, check_fields, from_table

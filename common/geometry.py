@@ -227,7 +227,8 @@ def _vertex_edge(px: np.ndarray, py: np.ndarray, qx: np.ndarray, qy: np.ndarray)
     ax, ay = qx[:, None, :], qy[:, None, :]
     vx, vy = px[:, :, None], py[:, :, None]  # (N, K, 1) vertices
     flat = L2 < 1e-12  # a degenerate edge: its first point
-    t = np.where(flat, 0.0, np.minimum(np.maximum(((vx - ax) * dx + (vy - ay) * dy) / np.where(flat, 1.0, L2), 0.0), 1.0))
+    along = ((vx - ax) * dx + (vy - ay) * dy) / np.where(flat, 1.0, L2)
+    t = np.where(flat, 0.0, np.minimum(np.maximum(along, 0.0), 1.0))
     ex, ey = vx - (ax + t * dx), vy - (ay + t * dy)
     return np.sqrt(ex * ex + ey * ey).min(axis=(1, 2))
 

@@ -420,7 +420,8 @@ class LinkTable:
         return {link.name: link.stats() for link in self.links.values()}
 
 
-def vehicle_cloud_links(latency: LinkSpec | None, drop: float = 0.0, rsu_delay: LinkSpec | None = None) -> dict[str, LinkSpec]:
+def vehicle_cloud_links(latency: LinkSpec | None, drop: float = 0.0,
+                        rsu_delay: LinkSpec | None = None) -> dict[str, LinkSpec]:
     """The launcher's link set: the same latency/drop on both vehicle-cloud directions."""
     specs: dict[str, LinkSpec] = {}
     if latency is not None or drop:

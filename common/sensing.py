@@ -16,7 +16,6 @@ import numpy as np
 
 from common.scenario import ActorState
 
-
 _ALONG = np.array([1.0, -1.0, -1.0, 1.0])  # a box's corners, counter-clockwise as box_corners gives them
 _ACROSS = np.array([1.0, 1.0, -1.0, -1.0])
 _NEXT = [1, 2, 3, 0]

@@ -20,7 +20,6 @@ from common.scenario import ActorState, Scenario
 from common.sensing import SensorSpec, sense
 from runtime.core import Core
 
-
 CLOCK_SKEW_NS = 500_000_000  # VehicleStates stamped further in the future are ignored
 # the scripted actors' states of the last sample taken: (actors, t, states). Every unit
 # samples on the same grid, so in one process (virtual time) they share the scene
@@ -71,7 +70,8 @@ class RoadsideCore(Core):
         for vid, (st, x, y) in self.vehicles.items():
             dt = max(0.0, min((now_ns - st.stamp_ns) / 1e9, 1.0))
             yaw = heading_to_yaw(st.heading_deg)
-            out.append(ActorState(vid, "car", x + st.speed_mps * dt * math.cos(yaw), y + st.speed_mps * dt * math.sin(yaw),
+            ahead = st.speed_mps * dt
+            out.append(ActorState(vid, "car", x + ahead * math.cos(yaw), y + ahead * math.sin(yaw),
                                   yaw, st.speed_mps, st.length_m, st.width_m))
         return out
 

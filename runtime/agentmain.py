@@ -29,12 +29,12 @@ from collections.abc import Callable
 from pathlib import Path
 
 from common import keys
-from runtime.bus import DEFAULT_PORT, Bus, ZenohBus, client_config
 from common.clock import WallClock
 from common.errors import DecodeError, VrcError
 from common.link import LinkSpec, LinkTable, resolve_links
-from runtime.runner import AgentRunner
 from common.scenario import Scenario, load_scenario
+from runtime.bus import DEFAULT_PORT, Bus, ZenohBus, client_config
+from runtime.runner import AgentRunner
 
 log = logging.getLogger("vrc")
 
@@ -59,7 +59,8 @@ def agent_parser(prog: str, description: str, id_help: str, default_id: str | No
     p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
                    help=f"zenoh router to connect to, e.g. tcp/HOST:PORT (repeatable; default {DEFAULT_CONNECT})")
     p.add_argument("--zenoh-config", default=None, metavar="FILE",
-                   help="a zenoh json5 config file to start from (its connect endpoints stand unless --connect is given)")
+                   help="a zenoh json5 config file to start from "
+                        "(its connect endpoints stand unless --connect is given)")
     start = p.add_mutually_exclusive_group()
     start.add_argument("--t0-ns", type=int, default=None,
                        help="scenario start time t=0 in UTC ns, the same for every process; for agents started "

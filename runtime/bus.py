@@ -52,7 +52,8 @@ def check_endpoint(ep: str) -> str:
     """'tcp/HOST:PORT' (also tls/, udp/, quic/); raises ConfigError otherwise."""
     proto, sep, rest = ep.partition("/")
     host, colon, port = rest.rpartition(":")
-    if not sep or proto not in ("tcp", "udp", "tls", "quic") or not colon or not host or not port.isdigit() or not (0 < int(port) < 65536):
+    port_ok = port.isdigit() and 0 < int(port) < 65536
+    if not sep or proto not in ("tcp", "udp", "tls", "quic") or not colon or not host or not port_ok:
         raise ConfigError(f"endpoint {ep!r} is not of the form tcp/HOST:PORT")
     return ep
 
@@ -71,7 +72,8 @@ def client_config(connect: list[str], *, mode: str = "client", listen: list[str]
     if connect:
         conf.insert_json5("connect/endpoints", json.dumps([check_endpoint(e) for e in connect]))
         conf.insert_json5("connect/timeout_ms", "-1")
-        conf.insert_json5("connect/retry", json.dumps({"period_init_ms": retry_ms[0], "period_max_ms": retry_ms[1], "period_increase_factor": 2}))
+        retry = {"period_init_ms": retry_ms[0], "period_max_ms": retry_ms[1], "period_increase_factor": 2}
+        conf.insert_json5("connect/retry", json.dumps(retry))
     if listen:
         conf.insert_json5("listen/endpoints", json.dumps([check_endpoint(e) for e in listen]))
     conf.insert_json5("scouting/multicast/enabled", "false")

@@ -18,11 +18,11 @@ import pytest
 from mcap.reader import make_reader
 
 from common import keys
+from common.messages import Health, ObjectList, VehicleState, decode
 from runtime.agentmain import decode_t0
 from runtime.bus import ZenohBus
-from runtime.recording import read_metadata, topic_counts
-from common.messages import Health, ObjectList, VehicleState, decode
 from runtime.net import free_port
+from runtime.recording import read_metadata, topic_counts
 from tests.conftest import REPO, wait_for
 
 pytestmark = pytest.mark.live
@@ -60,7 +60,7 @@ def test_record_counts_every_sample_exactly(procs, router, tmp_path):
             st = VehicleState(lat_deg=31.0, lon_deg=121.0, heading_deg=0.0, speed_mps=1.0, source="icv-1", seq=i,
                               stamp_ns=i)
             bus.publish("vrc/x1/veh/icv-1/state", st.encode())
-        for i in range(7):
+        for _ in range(7):
             bus.publish("vrc/x1/rsu/evil/objects", b"\xff\x00garbage")  # recorded as received, not judged
         bus.publish("vrc/other/veh/icv-1/state", b"another site: not recorded")
         wait_for(lambda: health and sum(v for k, v in health[-1].counters.items() if k.startswith("recorded:")) >= 307,
@@ -85,7 +85,8 @@ def hostile_payloads() -> list[tuple[str, bytes]]:
         ("schema", msgpack.packb({**d, "schema": "Nope"})),
         ("schema", msgpack.packb({**d, "v": 99})),
         ("schema", VehicleState(lat_deg=0, lon_deg=0, heading_deg=0, speed_mps=0).encode()),  # wrong kind for key
-        ("missing_field", msgpack.packb({k: v for k, v in d.items() if k != "objects"} | {"objects": [{"cls": "car"}]})),
+        ("missing_field", msgpack.packb({k: v for k, v in d.items() if k != "objects"}
+                                        | {"objects": [{"cls": "car"}]})),
         ("wrong_type", msgpack.packb({**d, "range_m": "far"})),
         ("not_finite", msgpack.packb({**d, "range_m": math.nan})),
         ("out_of_range", msgpack.packb({**d, "sensor_lat_deg": 123.0})),

@@ -156,7 +156,7 @@ def test_lpastar_repairs_to_the_from_scratch_answer_after_random_cost_changes():
     risk = rng.uniform(0.0, 0.45, route.nodes.size)
     lpa = LPAStar()
     fresh_expansions = 0
-    for frame in range(40):
+    for _frame in range(40):
         k = int(rng.integers(1, 6))
         idx = rng.choice(route.nodes.size, k, replace=False)
         risk[idx] = rng.choice([0.0, 0.2, 0.45, 0.9], k)  # 0.9: the node becomes infeasible

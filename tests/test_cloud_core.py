@@ -17,8 +17,7 @@ from cloud_agent.core import CloudConfig, CloudCore
 from common import keys
 from common.errors import ConfigError
 from common.geo import LocalFrame
-from common.messages import (DetectedObject, Intention, ObjectList, PlannedPath, RiskMap, SiteMap, VehicleState,
-                             decode)
+from common.messages import DetectedObject, Intention, ObjectList, PlannedPath, RiskMap, SiteMap, VehicleState, decode
 from common.scenario import load_scenario
 
 S = 1_000_000_000

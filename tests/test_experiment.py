@@ -245,7 +245,8 @@ def test_table_and_csv_hold_ours_beside_the_papers(tmp_path):
     assert len(got) == len(rows)
     assert got[0]["scheme"] == "1" and got[0]["max_safe_mps"] == "8.7"
     assert next(r for r in got if r["censored"])["min_unsafe_mps"] == ""
-    key = lambda r: (r.scheme, r.loss, r.latency_ms)
+    def key(r):
+        return (r.scheme, r.loss, r.latency_ms)
     assert sorted(E.read_csv(tmp_path / "out.csv"), key=key) == sorted(rows, key=key)
 
 

@@ -135,13 +135,15 @@ def test_live_runs_agree_with_the_virtual_time_maximum(procs, tmp_path, base, sc
     virt_hi = E.run_point(base, scheme, hi_v, latency_ms, 0.0, SEED)
     where = f"scheme {scheme}, {latency_ms} ms, virtual-time max safe {v_max:.2f} m/s"
     # what the live runs are held to: virtual time itself says safe below and unsafe above
-    assert virt_lo.safe and not virt_hi.safe, f"{where}: virtual time at {lo_v:.2f} / {hi_v:.2f} m/s: {virt_lo}, {virt_hi}"
+    assert virt_lo.safe and not virt_hi.safe, \
+        f"{where}: virtual time at {lo_v:.2f} / {hi_v:.2f} m/s: {virt_lo}, {virt_hi}"
     below = _live_outcome(procs, tmp_path, base, scheme, latency_ms, lo_v, collides=False)
     above = _live_outcome(procs, tmp_path, base, scheme, latency_ms, hi_v, collides=True)
     assert below["collided"] is False, f"{where}: live run at {lo_v:.2f} m/s collided: {below['collisions']} " \
                                        f"(virtual time: min gap {virt_lo.min_gap_pedestrian_m:.3f} m)"
-    assert above["collided"] is True, f"{where}: live run at {hi_v:.2f} m/s ended safe, min gap " \
-                                      f"{above['min_gap_pedestrians_m']} (virtual time: collided at {virt_hi.collisions})"
+    assert above["collided"] is True, (f"{where}: live run at {hi_v:.2f} m/s ended safe, min gap "
+                                       f"{above['min_gap_pedestrians_m']} (virtual time: collided at "
+                                       f"{virt_hi.collisions})")
     assert E.PEDESTRIAN_ID in above["collisions"]
     if scheme == 1:
         assert below["mode_timeline"] == []  # no cloud data, no mode machine

@@ -8,8 +8,8 @@ import json
 
 import pytest
 
-from runtime.recording import read_messages
 from common.messages import decode
+from runtime.recording import read_messages
 from vehicle_agent.core import VehicleConfig
 
 pytestmark = pytest.mark.live

@@ -92,7 +92,8 @@ PAYLOADS = {name: encode(m) for name, m in SAMPLES.items()}
 # --------------------------------------------------------------------------- the mutator
 _NASTY_NUMBERS = [math.nan, math.inf, -math.inf, -0.0, 1e308, -1e308, 5e-324, 2**63, 2**64 - 1, -(2**63), -1,
                   10**6, 1e19, 361.0, -91.0, 181.0]
-_NASTY_OTHER = [None, True, False, "", "x" * 300, "\x00\udc80".encode("utf-8", "surrogatepass").decode("utf-8", "replace"),
+_NASTY_OTHER = [None, True, False, "", "x" * 300,
+                "\x00\udc80".encode("utf-8", "surrogatepass").decode("utf-8", "replace"),
                 b"", b"\xff" * 7, [], [None], {}, {"a": 1}, {1: 2}.get(1)]
 
 
@@ -213,7 +214,8 @@ def check_one(payload: bytes, cls: type) -> str:
 _plan = st.tuples(st.integers(0, 2**32 - 1), st.floats(0.0, 1.0))
 _scalars = (st.none() | st.booleans() | st.integers(-(2**63), 2**64 - 1) | st.floats(allow_nan=True)
             | st.text(max_size=8) | st.binary(max_size=16))
-_values = st.recursive(_scalars, lambda c: st.lists(c, max_size=4) | st.dictionaries(st.text(max_size=6), c, max_size=4),
+_values = st.recursive(_scalars,
+                       lambda c: st.lists(c, max_size=4) | st.dictionaries(st.text(max_size=6), c, max_size=4),
                        max_leaves=8)
 
 
@@ -254,12 +256,12 @@ def test_decoder_fuzz(name):
 # --------------------------------------------------------------------------- callback paths
 from cloud_agent.core import CloudCore  # noqa: E402
 from common import keys  # noqa: E402
-from runtime.bus import VirtualBus  # noqa: E402
 from common.clock import VirtualClock  # noqa: E402
 from common.messages import _fields  # noqa: E402
-from runtime.runner import AgentRunner  # noqa: E402
 from common.scenario import load_scenario  # noqa: E402
 from roadside_agent.core import RoadsideCore  # noqa: E402
+from runtime.bus import VirtualBus  # noqa: E402
+from runtime.runner import AgentRunner  # noqa: E402
 from vehicle_agent.core import VehicleCore  # noqa: E402
 
 SC = load_scenario("occluded-pedestrian")

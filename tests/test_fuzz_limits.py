@@ -10,15 +10,15 @@ import pytest
 from cloud_agent.core import DEFAULT_LIMITS, CloudConfig, CloudCore
 from cloud_agent.plausibility import PlausibilityConfig
 from common import keys
-from runtime.bus import VirtualBus
 from common.clock import VirtualClock
 from common.errors import ConfigError
 from common.geo import LocalFrame
 from common.limits import Limits, RateLimiter
 from common.link import LinkSpec, LinkTable
 from common.messages import DetectedObject, Health, ObjectList, VehicleState, decode
-from runtime.runner import AgentRunner
 from common.scenario import load_scenario
+from runtime.bus import VirtualBus
+from runtime.runner import AgentRunner
 
 SC = load_scenario("occluded-pedestrian")
 SITE = SC.site_id
@@ -160,9 +160,9 @@ def test_too_many_sources_are_refused():
 # --------------------------------------------------------------------------- association under load
 from hypothesis import given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
+from reference_fusion import associate_bruteforce  # noqa: E402
 
 from cloud_agent.fusion import Track, associate  # noqa: E402
-from reference_fusion import associate_bruteforce  # noqa: E402
 
 _track = st.builds(lambda x, y, cls, src: Track(x, y, 0.0, 1.0, 1.0, 1.0, cls, (src,)),
                    st.floats(-10, 10), st.floats(-10, 10), st.sampled_from(["car", "pedestrian", "truck"]),

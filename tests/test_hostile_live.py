@@ -17,10 +17,10 @@ import pytest
 import zenoh
 
 from common import keys
-from runtime.bus import ZenohBus, client_config
 from common.geo import LocalFrame
 from common.messages import DetectedObject, Health, ObjectList, VehicleState, decode
 from common.scenario import load_scenario
+from runtime.bus import ZenohBus, client_config
 from runtime.net import free_port
 from tests.conftest import wait_for
 

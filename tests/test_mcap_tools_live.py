@@ -14,9 +14,9 @@ from pathlib import Path
 
 import pytest
 
+from common.messages import Health, VehicleState, decode
 from runtime.bus import ZenohBus
 from runtime.recording import file_summary, read_messages, topic_counts
-from common.messages import Health, VehicleState, decode
 from tests.conftest import wait_for
 
 pytestmark = pytest.mark.live
@@ -144,7 +144,8 @@ def test_replay_puts_exactly_the_recording_back_on_the_wire(procs, router, tmp_p
     # a selection: only the cloud's output, from 1 s to 2 s
     first = file_summary(TRAFFIC)["start_ns"]
     want = collections.Counter(m.topic for m in read_messages(TRAFFIC)
-                               if m.topic.startswith("vrc/x1/cloud") and first + 10**9 <= m.log_time_ns <= first + 2 * 10**9)
+                               if m.topic.startswith("vrc/x1/cloud")
+                               and first + 10**9 <= m.log_time_ns <= first + 2 * 10**9)
     res = procs.run("replay", str(TRAFFIC), "--connect", router, "--topics", "vrc/*/cloud/**", "--start", "1s",
                     "--end", "2s", "--json", "--no-keys", "--wait-subscribers", "0")
     assert res.returncode == 0 and json.loads(res.stdout)["published"] == dict(want)

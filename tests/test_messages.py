@@ -62,7 +62,8 @@ def samples() -> dict[str, object]:
         "SiteMap": SiteMap(site="x1", origin_lat_deg=31.2304, origin_lon_deg=121.4737, resolution_m=1.9,
                            layout_id="bfbd38b9d793ca8c", anchors=pts,
                            routes=[RouteInfo(route_id="W-left", rows=2, cols=3,
-                                             nodes=struct.pack("<6i", 0, 1, 2, -1, 4, 5), preset=bytes([1, 0, 0, 1, 1, 1])),
+                                             nodes=struct.pack("<6i", 0, 1, 2, -1, 4, 5),
+                                           preset=bytes([1, 0, 0, 1, 1, 1])),
                                    RouteInfo(route_id="W-right", rows=0, cols=3, nodes=b"", preset=b"")],
                            static=[StaticInfo(type="curb", points=pts), StaticInfo(type="roadblock", points=pts[:8])],
                            params={"lanes_per_approach": 2.0, "lane_width_m": 3.5}, **HDR),
@@ -374,7 +375,8 @@ _PAYLOADS = [encode(m) for m in samples().values()]
 
 
 @settings(max_examples=300, deadline=None)
-@given(st.sampled_from(_PAYLOADS), st.lists(st.tuples(st.integers(0, 10**6), st.integers(0, 255)), min_size=1, max_size=6))
+@given(st.sampled_from(_PAYLOADS),
+       st.lists(st.tuples(st.integers(0, 10**6), st.integers(0, 255)), min_size=1, max_size=6))
 def test_corrupted_payloads_only_raise_decode_error(payload, flips):
     b = bytearray(payload)
     for pos, val in flips:
@@ -388,7 +390,8 @@ def test_corrupted_payloads_only_raise_decode_error(payload, flips):
 
 _scalars = (st.none() | st.booleans() | st.integers(-(2**63), 2**64 - 1) | st.floats(allow_nan=True)
             | st.text(max_size=8) | st.binary(max_size=16))
-_values = st.recursive(_scalars, lambda c: st.lists(c, max_size=4) | st.dictionaries(st.text(max_size=6), c, max_size=4),
+_values = st.recursive(_scalars,
+                       lambda c: st.lists(c, max_size=4) | st.dictionaries(st.text(max_size=6), c, max_size=4),
                        max_leaves=12)
 
 

@@ -11,10 +11,10 @@ import pytest
 
 from common import keys
 from common import messages as messages_mod
-from runtime.bus import VirtualBus
 from common.clock import VirtualClock
 from common.limits import Limits, LogLimiter
 from common.messages import DetectedObject, ObjectList
+from runtime.bus import VirtualBus
 from runtime.core import Core
 from runtime.runner import AgentRunner
 

@@ -11,10 +11,10 @@ from __future__ import annotations
 import msgpack
 
 from common import keys
-from runtime.bus import VirtualBus
 from common.clock import VirtualClock
 from common.link import LinkSpec, LinkTable
 from common.messages import Health, Intention, VehicleState, decode
+from runtime.bus import VirtualBus
 from runtime.core import Core
 from runtime.runner import HEALTH_PERIOD_NS, AgentRunner, Inbox, Simulator
 
@@ -50,7 +50,8 @@ class Talker(Core):
         self.ticks.append(now_ns)
         out = [(keys.veh_state(SITE, self.agent_id), state(now_ns))]
         if self.intents and len(self.ticks) % 2 == 1:
-            out.append((keys.veh_intent(SITE, self.agent_id), Intention(approach="W", maneuver="left", stamp_ns=now_ns)))
+            intent = Intention(approach="W", maneuver="left", stamp_ns=now_ns)
+            out.append((keys.veh_intent(SITE, self.agent_id), intent))
         return out
 
     def summary(self):
@@ -173,7 +174,7 @@ def test_fixed_100ms_link_delivers_exactly_100ms_later():
     clock, bus, runners, s = sim(talker, listener, links={"veh->cloud": LinkSpec("fixed", 100 * MS, 100 * MS)})
     s.run_until(START + 1000 * MS)
     assert listener.got
-    for key, msg, now in listener.got:
+    for _key, msg, now in listener.got:
         assert now - msg.sent_ns == 100 * MS
         assert msg.stamp_ns == msg.sent_ns
     # published at 0..1000 ms every 50 ms; the ones from 0 to 900 ms have arrived

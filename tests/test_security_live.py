@@ -17,9 +17,9 @@ import time
 import pytest
 
 from common import keys
-from runtime.bus import ZenohBus, client_config
 from common.errors import BusError
 from common.messages import Health, ObjectList, PlannedPath, RiskMap, VehicleState, decode
+from runtime.bus import ZenohBus, client_config
 from runtime.net import free_port
 from tests.conftest import REPO, wait_for
 from vrc import roster

@@ -218,7 +218,8 @@ def test_occlusion_of_every_object_at_once_is_the_one_by_one_test():
     def one(sensor, target, scene):
         eye = np.array([sensor.x, sensor.y])
         polys = [box_corners(o.x, o.y, o.yaw, o.length, o.width) for o in scene if o.id != target.id]
-        ends = [np.array([target.x, target.y]), *box_corners(target.x, target.y, target.yaw, target.length, target.width)]
+        corners = box_corners(target.x, target.y, target.yaw, target.length, target.width)
+        ends = [np.array([target.x, target.y]), *corners]
         return bool(polys) and all(any(segment_hits_polygon(eye, p, q) for q in polys) for p in ends)
 
     r = random.Random(3)

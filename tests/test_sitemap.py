@@ -101,7 +101,7 @@ def test_exit_arms(site, rid, exit_):
 
 def test_all_twelve_routes(site):
     assert sorted(site.routes) == sorted(ROUTE_IDS)
-    for rid, r in site.routes.items():
+    for _rid, r in site.routes.items():
         assert r.cols == 2 * N_LANES - 1
         np.testing.assert_allclose(r.q, [1.75, 3.5, 5.25])
 

@@ -10,9 +10,9 @@ import threading
 import pytest
 
 from common import keys
+from common.errors import DecodeError
 from runtime.agentmain import await_t0, decode_t0, encode_t0
 from runtime.bus import VirtualBus
-from common.errors import DecodeError
 from vrc.launch import Child, Launch, render_report
 
 T0 = 1_800_000_000_000_000_000

@@ -16,7 +16,6 @@ import numpy as np
 import pytest
 
 from common import keys
-from runtime.bus import VirtualBus
 from common.clock import VirtualClock
 from common.errors import ConfigError
 from common.geo import LocalFrame
@@ -28,8 +27,9 @@ from common.messages import (
     decode,
     pack_f32,
 )
-from runtime.runner import AgentRunner, Simulator
 from common.scenario import load_scenario
+from runtime.bus import VirtualBus
+from runtime.runner import AgentRunner, Simulator
 from vehicle_agent.core import VehicleConfig, VehicleCore
 from vrc.referee import RefereeCore
 

@@ -87,7 +87,8 @@ class VehicleConfig:
     def __post_init__(self):
         check_fields(self, "vehicle", _VEHICLE_SPECS)
         if self.tick_offset_s * self.rate_hz >= 1.0:
-            fail("vehicle.tick_offset_s", f"less than a tick (1 / rate_hz = {1 / self.rate_hz:g} s)", self.tick_offset_s)
+            fail("vehicle.tick_offset_s", f"less than a tick (1 / rate_hz = {1 / self.rate_hz:g} s)",
+                 self.tick_offset_s)
         if isinstance(self.scheme, bool) or self.scheme not in SCHEMES:
             fail("vehicle.scheme", "1 (onboard only), 2 (+ RiskMap) or 3 (+ RiskMap and path)", self.scheme)
         ModeConfig(self.degrade_after_s, self.minimal_risk_after_s, self.recover_after_s)
@@ -133,7 +134,8 @@ class VehicleCore(Core):
         self.route = scenario.site.route(self.spec.approach, self.spec.maneuver)
         self.anchors = scenario.site.anchors
         self.layout_id = scenario.site.layout_id
-        self.modes = ModeMachine(ModeConfig(self.cfg.degrade_after_s, self.cfg.minimal_risk_after_s, self.cfg.recover_after_s))
+        c = self.cfg
+        self.modes = ModeMachine(ModeConfig(c.degrade_after_s, c.minimal_risk_after_s, c.recover_after_s))
         self.rng = random.Random(f"{seed}:{veh_id}")
         self.path_msg: PlannedPath | None = None
         self.path_line: Polyline | None = None
@@ -294,7 +296,8 @@ class VehicleCore(Core):
         only where they are now, without ``predict_vehicles``)."""
         c = self.cfg
         me = self.state
-        sensor = SensorSpec(me.x + math.cos(me.yaw) * self.spec.length_m / 2, me.y + math.sin(me.yaw) * self.spec.length_m / 2,
+        half = self.spec.length_m / 2
+        sensor = SensorSpec(me.x + math.cos(me.yaw) * half, me.y + math.sin(me.yaw) * half,
                             me.yaw, c.sensor_range_m, c.sensor_fov_deg)
         ego = ActorState(self.agent_id, "car", me.x, me.y, me.yaw, me.v, self.spec.length_m, self.spec.width_m)
         seen = sense(sensor, self._truth(t) + [ego], self.rng, exclude=self.agent_id)

@@ -39,7 +39,8 @@ def step(s: BicycleState, accel_mps2: float, steer_rad: float, dt_s: float,
     return BicycleState(x, y, math.atan2(math.sin(yaw), math.cos(yaw)), v_new)
 
 
-def pure_pursuit(s: BicycleState, path: Polyline, lookahead_m: float, wheelbase_m: float = DEFAULT_WHEELBASE_M) -> float:
+def pure_pursuit(s: BicycleState, path: Polyline, lookahead_m: float,
+                 wheelbase_m: float = DEFAULT_WHEELBASE_M) -> float:
     """Steering angle [rad] towards the point ``lookahead_m`` ahead along ``path``."""
     s_here, _ = path.project((s.x, s.y))
     target = path.point_at(s_here + lookahead_m)

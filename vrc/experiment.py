@@ -52,12 +52,12 @@ from importlib import resources
 from pathlib import Path
 
 from common import keys
-from runtime.agentmain import ArgParser, guard
 from common.errors import ConfigError
 from common.geo import LocalFrame, heading_to_yaw
 from common.link import LinkSpec, parse_latency, vehicle_cloud_links
 from common.messages import VehicleState, decode
 from common.scenario import parse_scenario, resolve
+from runtime.agentmain import ArgParser, guard
 from vehicle_agent.core import SCHEMES
 
 DEFAULT_SCENARIO = "occluded-pedestrian-safe-speed"
@@ -279,7 +279,7 @@ def mean_acceleration(published, sc, icv, ped_xy, t0_ns: int) -> tuple[float, bo
     x0, y0, _ = sc.icv_start(icv)
     side0 = float(np.dot(np.array([x0, y0]) - a, normal))
     last = None
-    for now, k, payload in published:
+    for _now, k, payload in published:
         if k != key:
             continue
         m = decode(payload, expect=VehicleState)
@@ -456,14 +456,16 @@ def tasks_for(latencies: tuple, losses: tuple, lo: float, hi: float, tol: float,
     """Scheme 1 once (it uses no cloud data), schemes 2 and 3 at every latency x loss;
     the no-impairment points first."""
     out = [Task(1, 0.0, 0.0, lo, hi, tol, seed, scan)]
-    pts = sorted(((float(la), float(lo_)) for la in latencies for lo_ in losses), key=lambda p: (p != (0.0, 0.0), p[1], p[0]))
+    pts = sorted(((float(la), float(lo_)) for la in latencies for lo_ in losses),
+                 key=lambda p: (p != (0.0, 0.0), p[1], p[0]))
     for lat, loss in pts:
         for s in (2, 3):
             out.append(Task(s, lat, loss, lo, hi, tol, seed, scan))
     return out
 
 
-def sweep(base: dict, tasks: list[Task], jobs: int, progress: Callable[[Row, int, int], None] | None = None) -> list[Row]:
+def sweep(base: dict, tasks: list[Task], jobs: int,
+          progress: Callable[[Row, int, int], None] | None = None) -> list[Row]:
     rows: list[Row] = []
     if jobs <= 1:
         for task in tasks:
@@ -495,7 +497,8 @@ def read_csv(path: Path) -> list[Row]:
     rows = []
     with open(path, newline="") as fh:
         for rec in csv.DictReader(fh):
-            rows.append(Row(**{k: (None if v == "" and k != "censored" else conv.get(k, float)(v)) for k, v in rec.items()}))
+            fields = {k: (None if v == "" and k != "censored" else conv.get(k, float)(v)) for k, v in rec.items()}
+            rows.append(Row(**fields))
     return rows
 
 
@@ -536,8 +539,10 @@ def render_table(rows: list[Row], meta: dict) -> str:
     r2, r3 = base[2], base[3]
     if r2 and r3 and r3.max_safe_mps is not None:
         red = _change_pct(r3.max_safe_mps, ACCEL_AT_MPS)
-        dec = _change_pct(abs(r3.mean_accel_at_8_mps2), abs(r2.mean_accel_at_8_mps2)) if r2.mean_accel_at_8_mps2 else "n/a"
-        lines += ["", (f"Headline (scheme 3): max safe initial speed over 8 m/s {red} (paper {PAPER_REDUNDANCY_PCT:+.1f} %); "
+        dec = (_change_pct(abs(r3.mean_accel_at_8_mps2), abs(r2.mean_accel_at_8_mps2))
+               if r2.mean_accel_at_8_mps2 else "n/a")
+        lines += ["", (f"Headline (scheme 3): max safe initial speed over 8 m/s {red} "
+                       f"(paper {PAPER_REDUNDANCY_PCT:+.1f} %); "
                   f"mean deceleration at 8 m/s against scheme 2 {dec} (paper {PAPER_DECEL_CHANGE_PCT:+.2f} %).")]
     lats = sorted({r.latency_ms for r in rows})
     losses = sorted({r.loss for r in rows})
@@ -594,7 +599,8 @@ def plot(rows: list[Row], path: Path, meta: dict) -> None:
 # ----------------------------------------------------------------------------- CLI
 def build_parser() -> ArgParser:
     p = ArgParser(prog="vrc experiment", description="The RiskOcc paper's three-scheme safety experiment in "
-                  "virtual time: max safe initial speed per scheme (a scan up, then bisection), the mean acceleration at 8 m/s, "
+                  "virtual time: max safe initial speed per scheme (a scan up, then bisection), "
+                  "the mean acceleration at 8 m/s, "
                   "swept over vehicle-cloud latency and loss.", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     sub = p.add_subparsers(dest="experiment", required=True, metavar="EXPERIMENT")
     m = sub.add_parser("max-safe-speed", help="max safe initial speed per scheme, over latency and loss",
@@ -609,7 +615,8 @@ def build_parser() -> ArgParser:
     m.add_argument("--jobs", type=int, default=1, metavar="N", help="worker processes, one point each")
     m.add_argument("--lo", type=float, default=SPEED_LO_MPS, help="lowest initial speed searched [m/s]")
     m.add_argument("--hi", type=float, default=SPEED_HI_MPS, help="highest initial speed searched [m/s]")
-    m.add_argument("--tol", type=float, default=None, help=f"bisection tolerance [m/s] (default {TOL_MPS}, --quick {QUICK_TOL_MPS})")
+    m.add_argument("--tol", type=float, default=None,
+                   help=f"bisection tolerance [m/s] (default {TOL_MPS}, --quick {QUICK_TOL_MPS})")
     m.add_argument("--scan", type=float, default=None,
                    help=f"step [m/s] of the scan up from --lo before the bisection, where the vehicle passes the "
                         f"pedestrian {FINE_GAP_M:g} m or more away ({FINE_MPS:g} m/s where closer) "

@@ -14,12 +14,13 @@ import threading
 
 import zenoh
 
+from common.errors import BusError, ConfigError
 from runtime.agentmain import ArgParser, guard
 from runtime.bus import DEFAULT_PORT, check_endpoint
-from common.errors import BusError, ConfigError
 
 
-def router_config(listen: list[str] | None, connect: list[str] | None = None, config_file: str | None = None) -> zenoh.Config:
+def router_config(listen: list[str] | None, connect: list[str] | None = None,
+                  config_file: str | None = None) -> zenoh.Config:
     try:
         conf = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
     except Exception as exc:

@@ -7,9 +7,9 @@ import json
 import sys
 import time
 
-from runtime.agentmain import ArgParser, guard
 from common.link import resolve_links
 from common.scenario import load_scenario
+from runtime.agentmain import ArgParser, guard
 from vrc.sim import run_virtual
 
 

@@ -31,13 +31,13 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from runtime.agentmain import ArgParser, guard
-from runtime.bus import ZenohBus, client_config
-from runtime.net import free_port
 from common.keys import cloud_risk, rsu_objects, schema_for_key
 from common.link import LinkSpec, LinkTable
 from common.messages import DetectedObject, ObjectList, RiskMap, decode
 from common.stats import percentile
+from runtime.agentmain import ArgParser, guard
+from runtime.bus import ZenohBus, client_config
+from runtime.net import free_port
 from runtime.runner import Inbox
 
 KEYS = {  # (out key, echo key) per payload kind; the echo's keys carry the same schema
@@ -128,7 +128,7 @@ def measure(endpoint: str, shm: bool, n: int, warmup: int) -> list[dict]:
                 deadline = time.monotonic() + 2.0
                 while time.monotonic() < deadline:
                     inbox.wait(0.5)
-                    for key, p, recv_ns in inbox.drain():
+                    for _key, p, recv_ns in inbox.drain():
                         for _ in link.deliveries(recv_ns):
                             decode(p, expect=expect)
                             return True
@@ -217,7 +217,8 @@ def _bench(args) -> int:
                 echo.stdin.close()
                 echo.wait(10)
             for r in rows[-len(KEYS):]:
-                print(f"{r['payload']:<14} {r['bytes']:>6} B  shm {'on ' if shm else 'off'}  raw p50 {r['raw_p50_ms']:.3f} ms"
+                print(f"{r['payload']:<14} {r['bytes']:>6} B  shm {'on ' if shm else 'off'}  "
+                      f"raw p50 {r['raw_p50_ms']:.3f} ms"
                       f"  ours p50 {r['ours_p50_ms']:.3f} ms  ratio {r['ratio_p50']:.2f}", file=sys.stderr)
     finally:
         router.terminate()

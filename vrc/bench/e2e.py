@@ -18,10 +18,10 @@ import tempfile
 import time
 from pathlib import Path
 
-from runtime.agentmain import ArgParser, guard
 from common.errors import VrcError
 from common.keys import schema_for_key
 from common.messages import RiskMap
+from runtime.agentmain import ArgParser, guard
 from vehicle_agent.timing import PARTS
 
 GOAL_MS = 5.0  # everything but the wait, at p50

@@ -36,14 +36,14 @@ from pathlib import Path
 import msgpack
 
 from common import keys
-from runtime.agentmain import ArgParser, guard
-from runtime.bus import ZenohBus, client_config
-from runtime.net import free_port
 from common.errors import BusError, VrcError
 from common.geo import LocalFrame
 from common.messages import DetectedObject, Health, Intention, VehicleState, decode
 from common.scenario import IcvSpec, load_scenario
 from common.stats import percentile
+from runtime.agentmain import ArgParser, guard
+from runtime.bus import ZenohBus, client_config
+from runtime.net import free_port
 
 
 def _ms(xs: list[float], q: float) -> float | None:
@@ -238,7 +238,8 @@ def run(args, folder: Path) -> dict:
                     bus.publish(keys.veh_state(site, spec.id), load.state(i, k, now).encode())
                     sent["state"] += 1
                     if k % int(args.rate_hz) == 0:
-                        bus.publish(keys.veh_intent(site, spec.id), load.intent(i, k // int(args.rate_hz), now).encode())
+                        intent = load.intent(i, k // int(args.rate_hz), now)
+                        bus.publish(keys.veh_intent(site, spec.id), intent.encode())
                         sent["intent"] += 1
                 gen_ms.append((time.perf_counter() - g) * 1e3)
                 k += 1
@@ -268,8 +269,10 @@ def run(args, folder: Path) -> dict:
     window_s = (end_ns - start_ns) / 1e9
     risk_ms = [(f["sent_ns"] - f["cycle_start_ns"]) / 1e6 for f in during]
     cycle_ms = [(paths.get(f["cycle_start_ns"], f["sent_ns"]) - f["cycle_start_ns"]) / 1e6 for f in during]
-    age_rsu = [(f["cycle_start_ns"] - s) / 1e6 for f in during for src, s in f["stamps"].items() if src.startswith("rsu/")]
-    age_veh = [(f["cycle_start_ns"] - s) / 1e6 for f in during for src, s in f["stamps"].items() if src.startswith("veh/")]
+    def ages_ms(prefix: str) -> list[float]:
+        return [(f["cycle_start_ns"] - s) / 1e6 for f in during for src, s in f["stamps"].items()
+                if src.startswith(prefix)]
+    age_rsu, age_veh = ages_ms("rsu/"), ages_ms("veh/")
     received = cloud_summary.get("received", {})
     kinds = [(getattr(keys.parse(kk), "kind", ""), v) for kk, v in received.items()]
     recv = {kind: sum(v for k, v in kinds if k == kind) for kind in ("objects", "state", "intent")}

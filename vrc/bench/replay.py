@@ -27,13 +27,13 @@ from pathlib import Path
 
 import numpy as np
 
+from common import keys
+from common.errors import ConfigError
+from common.stats import percentile
 from runtime.agentmain import ArgParser, guard
 from runtime.bus import ZenohBus, client_config
 from runtime.net import free_port
-from common import keys
-from common.errors import ConfigError
 from runtime.recording import McapLog, read_messages
-from common.stats import percentile
 from vrc.tools.replay import Player
 
 GOLDEN = Path(__file__).resolve().parents[2] / "tests" / "data" / "golden-traffic.mcap"

@@ -31,9 +31,9 @@ from pathlib import Path
 import numpy as np
 
 from cloud_agent.risk import DEFAULT_CLASS_WEIGHTS, AnchorIndex, Hazard, RiskConfig, compute_risk, static_layer
-from runtime.agentmain import ArgParser, guard
 from common.errors import ConfigError
 from common.scenario import load_scenario
+from runtime.agentmain import ArgParser, guard
 
 SIZES = {"pedestrian": (0.6, 0.6), "cyclist": (1.8, 0.6), "car": (4.5, 1.8), "truck": (10.0, 2.5),
          "bus": (12.0, 2.5), "unknown": (1.0, 1.0)}
@@ -188,7 +188,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="run the literal reference only where its estimated time is below this")
     p.add_argument("--seed", type=int, default=0, help="seed of the synthetic scenes")
     p.add_argument("--no-pin", action="store_true", help="do not pin the process to one core")
-    p.add_argument("--out", default=None, metavar="FILE", help="JSON results (default: runs/bench-risk-<UTC time>.json)")
+    p.add_argument("--out", default=None, metavar="FILE",
+                   help="JSON results (default: runs/bench-risk-<UTC time>.json)")
     p.add_argument("--png", default=None, metavar="FILE", help="the log-log plot (default: beside --out)")
     args = p.parse_args(argv)
 

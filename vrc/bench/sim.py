@@ -34,9 +34,9 @@ from collections import defaultdict
 from datetime import UTC, datetime
 from pathlib import Path
 
-from runtime.agentmain import ArgParser, guard
 from common.errors import ConfigError
 from common.stats import percentile
+from runtime.agentmain import ArgParser, guard
 from vrc.bench.startup import loop_cpu_seconds
 
 REF_LOOP_S = 1.06  # the 3-million-addition loop on the machine class the budgets are for

@@ -30,10 +30,10 @@ import time
 from pathlib import Path
 
 from common import keys
-from runtime.agentmain import ArgParser, guard
-from runtime.net import free_port
 from common.errors import ConfigError
 from common.sitecache import cache_dir
+from runtime.agentmain import ArgParser, guard
+from runtime.net import free_port
 from vrc import roster
 
 _MEASURED = [roster.get(name) for name in ("rsu", "cloud", "veh")]  # the agents measured, by their command

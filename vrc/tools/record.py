@@ -33,11 +33,11 @@ import time
 from importlib import metadata as importlib_metadata
 
 from common import keys
+from common.errors import ConfigError
+from common.messages import Health
 from runtime.agentmain import DEFAULT_CONNECT, ArgParser, guard, setup_logging, write_summary
 from runtime.bus import ZenohBus, client_config
-from common.errors import ConfigError
 from runtime.recording import McapLog, RotatingMcapLog, SeqTracker, message_header
-from common.messages import Health
 
 _STOP = object()
 IDLE_WAKE_S = 0.2  # the writer wakes at least this often when idle
