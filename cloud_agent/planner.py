@@ -161,7 +161,8 @@ def _dest_distance(route: Route) -> np.ndarray:
 
 
 def _start_distance(route: Route, start_xy: np.ndarray) -> float:
-    return max(float(np.linalg.norm(start_xy - route.dest_xy)), 1e-6)
+    d = start_xy - route.dest_xy
+    return max(math.sqrt(float(d.dot(d))), 1e-6)  # np.linalg.norm of a vector: the root of its dot product
 
 
 def start_node(route: Route, start_xy: np.ndarray) -> Node:

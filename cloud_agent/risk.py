@@ -201,7 +201,7 @@ class AnchorIndex:
     shared by every frame. ``xy`` is a private read-only copy, so the index can
     never go stale. Anchor ids are the row numbers of ``xy``."""
 
-    __slots__ = ("xy", "cell_m", "origin", "nx", "ny", "order", "keys", "start", "count")
+    __slots__ = ("xy", "cell_m", "origin", "nx", "ny", "order", "keys", "start", "count", "raw")
 
     def __init__(self, anchors, cell_m: float = DEFAULT_CELL_M):
         xy = np.array(anchors, dtype=np.float64).reshape(-1, 2)
@@ -211,6 +211,7 @@ class AnchorIndex:
             raise ValueError(f"cell_m must be a number > 0, got {cell_m!r}")
         xy.setflags(write=False)
         self.xy, self.cell_m = xy, float(cell_m)
+        self.raw: bytes | None = None  # the values it was built from, as bytes (set by anchor_index)
         self.origin = xy.min(axis=0) if len(xy) else np.zeros(2)
         ij = np.floor((xy - self.origin) / self.cell_m).astype(np.int64)
         self.nx = int(ij[:, 0].max()) + 1 if len(xy) else 0
@@ -236,9 +237,11 @@ def anchor_index(anchors) -> AnchorIndex:
     arr = np.asarray(anchors, dtype=np.float64).reshape(-1, 2)
     key = (id(anchors), arr.shape)
     idx = _MEMO.get(key)
-    if idx is not None and np.array_equal(idx.xy, arr):
+    raw = arr.tobytes()  # compared as bytes: an index holds finite values only, so no NaN is ever equal
+    if idx is not None and idx.raw == raw:
         return idx
     idx = AnchorIndex(arr)
+    idx.raw = raw
     if len(_MEMO) >= _MEMO_SIZE:
         _MEMO.pop(next(iter(_MEMO)))
     _MEMO[key] = idx
@@ -280,10 +283,10 @@ def _segment_pairs(index: AnchorIndex, x0, y0, dx, dy, radius: float):
     x1, y1 = x0 + dx, y0 + dy
 
     def cells(lo, hi, o, n):
-        # np.clip's bounds, without its overhead (a -0.0 floor becomes cell 0 either way)
-        a = np.minimum(np.maximum(np.floor((lo - radius - o) / h), -1), n).astype(np.int64)
-        b = np.minimum(np.maximum(np.floor((hi + radius - o) / h), -1), n).astype(np.int64)
-        return np.maximum(a, 0), np.minimum(b, n - 1)
+        # the first and last cell, clamped to [0, n] and [-1, n - 1] (a -0.0 floor becomes cell 0 either way)
+        a = np.minimum(np.maximum(np.floor((lo - radius - o) / h), 0), n).astype(np.int64)
+        b = np.minimum(np.maximum(np.floor((hi + radius - o) / h), -1), n - 1).astype(np.int64)
+        return a, b
 
     ix0, ix1 = cells(np.minimum(x0, x1), np.maximum(x0, x1), ox, index.nx)
     iy0, iy1 = cells(np.minimum(y0, y1), np.maximum(y0, y1), oy, index.ny)
@@ -381,7 +384,7 @@ def static_layer(anchors, static_factors: Sequence[StaticFactor], cfg: RiskConfi
 # --------------------------------------------------------------------------- wire
 def to_uint8(risk) -> bytes:
     """(N,) risk in [0, 1] -> N bytes, round(risk * 255)."""
-    r = np.clip(np.asarray(risk, dtype=np.float64), 0.0, 1.0)
+    r = np.minimum(np.maximum(np.asarray(risk, dtype=np.float64), 0.0), 1.0)  # np.clip, without its wrapper
     return np.round(r * 255.0).astype(np.uint8).tobytes()
 
 
