@@ -9,6 +9,8 @@ import time
 
 import pytest
 
+from common import keys
+from runtime.agentmain import encode_t0
 from runtime.bus import ZenohBus
 from tests.conftest import wait_for
 
@@ -16,11 +18,18 @@ pytestmark = pytest.mark.live
 
 
 def test_referee_process_scores_a_vehicle_process(procs, router, tmp_path):
-    t0 = time.time_ns() + 8_000_000_000  # both are built and connected well before
-    common = ["--connect", router, "--t0-ns", str(t0), "--duration", "4"]
-    ref = procs.start("referee", *common, "--summary", str(tmp_path / "referee.json"), log="referee.log")
-    veh = procs.start("vehicle", "--id", "icv-1", *common, "--summary", str(tmp_path / "veh.json"), log="veh.log")
+    seen: dict = {}
     with ZenohBus.connect([router]) as bus:
+        # both wait at the start barrier, as under vrc launch; t0 is handed out once both are ready
+        bus.watch_alive("vrc/**", lambda k, a: seen.__setitem__(k, a))
+        common = ["--connect", router, "--await-t0", "--duration", "4"]
+        ref = procs.start("referee", *common, "--summary", str(tmp_path / "referee.json"), log="referee.log")
+        veh = procs.start("vehicle", "--id", "icv-1", *common, "--summary", str(tmp_path / "veh.json"),
+                          log="veh.log")
+        tokens = (keys.alive("x1", "referee", "referee"), keys.alive("x1", "veh", "icv-1"))
+        wait_for(lambda: all(seen.get(k) for k in tokens), 60, "both agents' liveliness tokens")
+        t0 = time.time_ns() + 1_000_000_000
+        bus.serve(keys.run("x1"), lambda _k: encode_t0(t0))
         wait_for(lambda: time.time_ns() > t0 + 1_000_000_000, 30, "the scene to start")
         bus.publish("vrc/x1/veh/icv-9/state", b"\x93not a state")
         assert veh.wait(timeout=60) == 0 and ref.wait(timeout=60) == 0
