@@ -145,12 +145,13 @@ def test_cloud_counts_hostile_input_and_keeps_running(procs, router, tmp_path):
 def running_launch(tmp_path):
     """A 60 s ``vrc launch`` in the background, yielded as (process, port, run folder)
     once every agent's liveliness token is seen and the run is half a second past the
-    t0 the launcher hands out; killed if still running afterwards."""
+    t0 the launcher hands out; killed if still running afterwards. Its start barrier's
+    margin is 1 s: what these tests judge is the stop, not how the scene begins."""
     port = free_port()
     out = tmp_path / "run"
-    launch = subprocess.Popen([sys.executable, "-m", "vrc.cli", "launch", "--duration", "60", "--port", str(port),
-                               "--out", str(out)], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                              stdin=subprocess.DEVNULL)
+    launch = subprocess.Popen([sys.executable, "-m", "vrc.cli", "launch", "--duration", "60", "--lead", "1",
+                               "--port", str(port), "--out", str(out)], cwd=REPO, stdout=subprocess.PIPE,
+                              stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
     try:
         wait_for(lambda: (out / "logs" / "router.ready").exists(), 60, "the launch's router")
         with ZenohBus.connect([f"tcp/127.0.0.1:{port}"]) as bus:

@@ -11,7 +11,6 @@
     vrc export --foxglove FILE OUT   the recording as Foxglove well-known schemas
     vrc bench WHAT           benchmarks (bus, e2e, planners, risk)
     vrc experiment WHAT      experiments (max-safe-speed, scan, scenario)
-    vrc import FORMAT DIR    a recorded dataset's scene as a scenario (v2x-seq-tfd)
     vrc roadside|cloud|vehicle   one agent (same as roadside-agent, cloud-agent, vehicle-agent)
     vrc referee              scores every vehicle against the scenario's truth (collisions, gaps)
 """
@@ -33,7 +32,6 @@ COMMANDS = {
     "render": ("vrc.tools.render", "draw a recording: a frame (--at T -o PNG) or a GIF (--video)"),
     "export": ("vrc.tools.export", "export a recording: --foxglove (Foxglove well-known schemas)"),
     "bench": ("vrc.bench", "benchmarks: bus, e2e, planners, risk, load, replay (print figures, write JSON)"),
-    "import": ("vrc.importers", "turn a recorded dataset's scene into a scenario: v2x-seq-tfd"),
     "experiment": ("vrc.experiment",
                    "experiments: max-safe-speed (the paper's three schemes over latency), scan, scenario"),
 }
