@@ -262,3 +262,66 @@ def test_launch_of_an_imported_scene_over_real_processes(tmp_path):
     assert summary["agents"]["rsu/rsu-1"]["summary"]["core"]["frames"] >= 95  # the recording's frames, live
     assert (out / "s1002.npz").is_file()  # the run folder's copy of the scenario loads
     load_scenario(str(out / "scenario.toml"))
+
+
+# --------------------------------------------------------------------------- an HD map
+def synthetic_hdmap(path: Path) -> dict:
+    """A small map in the dataset's format, in its UTM metres: a lane into the
+    intersection whose signal (lane 23182993_1_-1) is red in every frame of 1001, with
+    its stop line; a second stop line; a crosswalk; a lane where no car was seen."""
+    ego = next(r for r in view_rows("cooperative", "1001") if r["tag"] == "AV")
+    x0, y0 = float(ego["x"]), float(ego["y"])
+    far = [[x0 - 120.0, y0 + 60.0], [x0 - 120.0, y0 + 100.0]]
+    hd = {"LANE": {"23182993_1_-1": {"centerline": [f"({x0 + 40.0}, {y0 + 40.0})", f"({x0 + 40.0}, {y0 + 20.0})"],
+                                     "turn_direction": "NONE"},
+                   "empty-road": {"centerline": far}},
+          "STOPLINE": {"s1": {"centerline": [[x0 + 38.0, y0 + 20.5, 0.0], [x0 + 42.0, y0 + 20.5, 0.0]]},
+                       "s2": {"centerline": [[x0 + 5.0, y0 - 3.0], [x0 + 5.0, y0 + 3.0]]}},
+          "CROSSWALK": {"c1": {"polygon": [[x0, y0 + 10], [x0 + 4, y0 + 10], [x0 + 4, y0 + 14], [x0, y0 + 14]]}}}
+    path.write_text(json.dumps(hd))
+    return hd
+
+
+def test_an_hd_map_gives_stop_lines_crosswalks_and_lanes(tmp_path, capsys):
+    hd = synthetic_hdmap(tmp_path / "map.json")
+    out = tmp_path / "s.toml"
+    assert vrc_main(["import", "v2x-seq-tfd", str(SAMPLE), "--scene", "1001", "-o", str(out), "--hdmap",
+                     str(tmp_path / "map.json"), "--site-radius", "200"]) == 0
+    assert "static factors" in capsys.readouterr().out
+    sc = load_scenario(str(out))
+    site = sc.site
+    kinds = sorted(f.type for f in site.static)
+    assert kinds == ["roadblock", "solid_line"]  # the red lane's stop line blocks, the other is a line
+    to_wgs = Transformer.from_crs("EPSG:32650", "EPSG:4326", always_xy=True)
+    from common.geo import LocalFrame
+
+    frame = LocalFrame(sc.site_params.origin_lat_deg, sc.site_params.origin_lon_deg)
+
+    def local(p):
+        lon, lat = to_wgs.transform(p[0], p[1])
+        return np.array(frame.to_local(lat, lon))
+
+    block = next(f for f in site.static if f.type == "roadblock")
+    assert np.linalg.norm(block.points[0] - local(hd["STOPLINE"]["s1"]["centerline"][0])) < 0.01
+    assert len(site.crosswalks) == 1 and site.crosswalks[0].shape == (4, 2)
+    # the lane where no car was seen is road: anchors along it
+    a, b = (local(p) for p in hd["LANE"]["empty-road"]["centerline"])
+    for f in np.linspace(0.1, 0.9, 5):
+        assert np.min(np.linalg.norm(site.anchors - (a + f * (b - a)), axis=1)) < 1.9
+    # the cloud and the vehicle run on it
+    assert run_virtual(sc, duration_s=2.0).vehicle("icv-1")["rejected_layout"] == 0
+
+
+@pytest.mark.parametrize("text,needle", [
+    ("[1, 2]", "expected a JSON object"),
+    ('{"LANE": {"l1": {"centerline": [[1, 2]]}}}', "LANE 'l1'.centerline: expected at least 2 points"),
+    ('{"STOPLINE": {"s": {"polygon": []}}}', "STOPLINE 's': no 'centerline'"),
+    ('{"CROSSWALK": {"c": {"polygon": [["a", "b"], [1, 2]]}}}', "is not [x, y] numbers"),
+    ('{"LANE": ', "invalid JSON"),
+])
+def test_a_bad_hd_map_is_one_error_line(tmp_path, capsys, text, needle):
+    (tmp_path / "bad.json").write_text(text)
+    rc = vrc_main(["import", "v2x-seq-tfd", str(SAMPLE), "--scene", "1001", "-o", str(tmp_path / "s.toml"),
+                   "--hdmap", str(tmp_path / "bad.json")])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.startswith("Error: bad.json") and err.count("\n") == 1 and needle in err, err
