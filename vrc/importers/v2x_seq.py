@@ -28,10 +28,17 @@ lights' centre, or at the centre of the observed vehicles without lights).
 Python API (stable)::
 
     import_scene(root, scene_id, out_toml, *, loop="open", utm_zone="50N",
-                 max_site_scenes=50, site_radius_m=80.0) -> ImportReport
+                 max_site_scenes=50, site_radius_m=80.0, hdmap=None) -> ImportReport
     read_scene(root, scene_id) -> SceneFiles          # the parsed files (I/O)
     parse_table(text, name, kind) -> Table            # one CSV, no I/O
+    parse_hdmap(text, name) -> HdMap                  # an HD map JSON, no I/O
     build_scene(files, site_files, ...) -> Imported   # everything but writing, no I/O
+    to_toml(imported) -> str                          # the scenario's text
+
+The scenario it writes: roadside unit ``rsu-1``, ICV ``icv-1`` (route
+``<approach>-<maneuver>``), actors named after their tags (``target-agent``,
+``agent-2``, ...) or their first view's id (``veh-<id>``, ``inf-<id>``), site id from
+the intersection id; scenario time 0 is the scene's first frame, frame k at k / 10 s.
 
 A bad or partial file raises :class:`common.errors.ConfigError` with one line naming
 the file and line (``vrc import`` prints it as ``Error: ...`` and exits 2); what the
