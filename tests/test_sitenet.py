@@ -271,3 +271,28 @@ def test_vrc_sim_on_a_bad_net_prints_one_error_line_and_exits_2(tmp_path):
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("Error: ") and "site.net" in lines[0]
     assert "not a readable SUMO net" in lines[0]
+
+
+def test_the_demo_runs_on_its_net_as_on_the_parametric_site(tmp_path, monkeypatch):
+    """vrc sim's run of the built-in scenario with its [site] replaced by the net of the same
+    junction: the same outcome (no collision, the same gaps to within 5 cm)."""
+    from common.link import resolve_links
+    from vrc.sim import run_virtual
+
+    monkeypatch.setenv("VRC_CACHE_DIR", str(tmp_path / "cache"))
+    net_file(tmp_path)
+    text = Path(SC.source).read_text(encoding="utf-8")
+    for key in sitenet.GEOMETRY_KEYS:
+        text = "\n".join(ln for ln in text.splitlines() if not ln.startswith(f"{key} ="))
+    text = text.replace('[site]\nid = "x1"\n', '[site]\nid = "x1"\nnet = "junction.net.xml"\n')
+    (tmp_path / "demo.toml").write_text(text + "\n", encoding="utf-8")
+    on_net = load_scenario(str(tmp_path / "demo.toml"))
+    assert isinstance(on_net.site, sitenet.NetSite)
+    out = []
+    for sc in (SC, on_net):
+        res = run_virtual(sc, links=resolve_links(sc.links, "100ms", 0.0, [], []), duration_s=12.0)
+        out.append(res.vehicle("icv-1"))
+    param, net = out
+    assert not param["collided"] and not net["collided"]
+    for obj, gap in param["min_gap_m"].items():
+        assert net["min_gap_m"][obj] == pytest.approx(gap, abs=0.05), obj
