@@ -21,6 +21,7 @@ counter-clockwise from east, times in scenario seconds from the scene's first fr
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import zipfile
@@ -30,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from common.errors import ConfigError
+from common.sitemap import Route, Site, StaticFactor, _layout_id
 
 OFFSTAGE_XY = 1.0e6  # where a recorded actor is before its first and after its last pose [m]
 MAX_INTERP_GAP_S = 0.5  # a track is interpolated across gaps up to this long, held otherwise
@@ -209,7 +211,6 @@ def observed_site(params, data: dict, where: str):
     """The :class:`common.sitemap.Site` of an observed site: anchors, route lattices and
     static factors as the data file holds them (``site/...``); no lane markings, curbs
     or crosswalks unless the file has them."""
-    from common.sitemap import Route, Site, StaticFactor, _layout_id
 
     anchors = _need(data, "site/anchors", where).astype(np.float64).reshape(-1, 2)
     routes = {}
@@ -231,6 +232,14 @@ def observed_site(params, data: dict, where: str):
     for i, kind in enumerate(types):
         static.append(StaticFactor(kind, _need(data, f"site/static/{i}", where).astype(np.float64).reshape(-1, 2)))
     crosswalks = [data[k].astype(np.float64).reshape(-1, 2) for k in sorted(data) if k.startswith("site/crosswalk/")]
-    site = Site(params=params, anchors=anchors, routes=routes, static=static, crosswalks=crosswalks)
+    site = ObservedSite(params=params, anchors=anchors, routes=routes, static=static, crosswalks=crosswalks)
     site.layout_id = _layout_id(site)
     return site
+
+
+class ObservedSite(Site):
+    """A site whose anchors and routes come from data: its SiteMap carries no builder
+    parameters (there are no lanes, widths or arms to tell)."""
+
+    def to_message(self, *, source: str = "", stamp_ns: int = 0):
+        return dataclasses.replace(super().to_message(source=source, stamp_ns=stamp_ns), params={})

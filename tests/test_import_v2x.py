@@ -162,6 +162,8 @@ def test_observed_site_covers_the_recorded_vehicles_of_both_scenes(imported):
     assert set(site.routes) == {"W-straight"}
     route = site.routes["W-straight"]
     assert route.nodes.max() < site.n_anchors and site.static == []
+    msg = site.to_message()  # the same SiteMap message, without the parametric builder's numbers
+    assert msg.params == {} and len(msg.anchors_array()) == site.n_anchors and msg.layout_id == site.layout_id
     # the ego's recorded path is the route's centre column
     track = sc.icv("icv-1").track
     centre = route.xy[:, route.lane_centre_col(route.legal_lanes[0])]
