@@ -225,6 +225,16 @@ def test_a_bad_file_is_one_error_line_naming_file_and_line(tmp_path, capsys, cas
     assert not (tmp_path / "s.toml").exists()
 
 
+def test_fields_the_importer_does_not_need_may_be_empty(tmp_path, capsys):
+    """An empty sub-type is classed by its type; empty z and height are not used."""
+    def edit(lines):
+        for f in ("sub_type", "z", "height"):
+            _set(lines, 5, f, "")
+    root = broken_copy(tmp_path, edit=edit)
+    assert vrc_main(["import", "v2x-seq-tfd", str(root), "--scene", "1001", "-o", str(tmp_path / "s.toml")]) == 0
+    capsys.readouterr()
+
+
 def test_duplicate_rows_are_counted_and_skipped(tmp_path, capsys):
     root = broken_copy(tmp_path, edit=lambda ls: ls.insert(3, ls[2]))
     assert vrc_main(["import", "v2x-seq-tfd", str(root), "--scene", "1001", "-o", str(tmp_path / "s.toml")]) == 0

@@ -151,9 +151,13 @@ class ImportReport:
 
 
 # --------------------------------------------------------------------------- parsing (no I/O)
-_NUMERIC = {"timestamp", "x", "y", "z", "length", "width", "height", "theta", "v_x", "v_y", "id", "car_side_id",
-            "road_side_id", "remain_1", "remain_2", "remain_3", "from_side"}
-_AV_MAY_LACK = {"sub_type", "length", "width", "height", "vic_tag"}
+_NUMERIC = {"timestamp", "x", "y", "length", "width", "theta", "v_x", "v_y", "id", "car_side_id", "road_side_id",
+            "remain_1"}  # the numbers the importer uses (the other fields are kept as text)
+# fields that may be empty (the importer does not need them, or maps them): in every row, and in the ego's
+# rows, which carry no box; the others are required
+_MAY_BE_EMPTY = {"city", "z", "height", "sub_type", "vic_tag", "from_side", "car_side_id", "road_side_id",
+                 "remain_1", "color_2", "remain_2", "color_3", "remain_3"}
+_AV_MAY_LACK = _MAY_BE_EMPTY | {"length", "width"}
 
 
 def _bad(name: str, line: int | None, what: str) -> ConfigError:
@@ -188,7 +192,7 @@ def parse_table(text: str, name: str, kind: str) -> Table:
         if len(cells) != len(header):
             raise _bad(name, n, f"expected {len(header)} fields, got {len(cells)}")
         row = {c: cells[i].strip() for c, i in zip(columns, idx)}
-        may_be_empty = _AV_MAY_LACK if row.get("tag") == "AV" else {"vic_tag"}
+        may_be_empty = _AV_MAY_LACK if row.get("tag") == "AV" else _MAY_BE_EMPTY
         for c in columns:
             v = row[c]
             if v == "":
