@@ -127,9 +127,11 @@ class NetSite(Site):
         """(N,) bool: on a lane of an arm, or in the junction outside its walking areas."""
         pts = np.asarray(pts, dtype=np.float64).reshape(-1, 2)
         out = _in_quads(self.lane_quads, pts)
-        rest = ~out
-        if rest.any():
-            out[rest] = _area_mask(self.junction_shape, self.walking_areas, pts[rest])
+        if len(self.junction_shape) >= 3:
+            lo, hi = self.junction_shape.min(axis=0) - 1e-6, self.junction_shape.max(axis=0) + 1e-6
+            rest = ~out & (pts >= lo).all(axis=1) & (pts <= hi).all(axis=1)  # only those near the junction
+            if rest.any():
+                out[rest] = _area_mask(self.junction_shape, self.walking_areas, pts[rest])
         return out
 
 

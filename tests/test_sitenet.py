@@ -83,6 +83,14 @@ def test_no_two_anchors_closer_than_half_the_resolution(net_site):
     assert d[:, 1].min() >= P.resolution_m / 2 - 1e-9
 
 
+def test_every_drivable_point_is_within_reach_of_an_anchor(net_site):
+    g = np.arange(-75.0, 75.0, 0.5)
+    pts = np.stack(np.meshgrid(g, g), axis=-1).reshape(-1, 2)
+    pts = pts[net_site.drivable_points(pts)]
+    d = cKDTree(net_site.anchors).query(pts)[0]
+    assert len(pts) > 5_000 and d.max() < 2.0  # the 2 m reach of a moving object (docs/method.md)
+
+
 def test_routes_follow_the_connections_as_the_parametric_lattices(param_site, net_site):
     assert list(net_site.routes) == list(param_site.routes)
     for rid, ra in param_site.routes.items():
@@ -296,3 +304,35 @@ def test_the_demo_runs_on_its_net_as_on_the_parametric_site(tmp_path, monkeypatc
     assert not param["collided"] and not net["collided"]
     for obj, gap in param["min_gap_m"].items():
         assert net["min_gap_m"][obj] == pytest.approx(gap, abs=0.05), obj
+
+
+def test_a_rotated_junction_gives_the_rotated_arm_grids(tmp_path, param_site):
+    """The same junction turned 20 degrees anticlockwise (netconvert's own turn curves): the
+    arms keep their compass names, the arm grids are the parametric ones turned, every route is there."""
+    import re
+
+    th = np.radians(20.0)
+    rot = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+
+    def turn(m: re.Match) -> str:
+        x, y = rot @ np.array([float(m.group(1)), float(m.group(2))])
+        return f"{x:.4f},{y:.4f}"
+
+    def turn_node(m: re.Match) -> str:
+        x, y = rot @ np.array([float(m.group(1)), float(m.group(2))])
+        return f'x="{x:.4f}" y="{y:.4f}"'
+
+    files = sitenet.write_plain_xml(P, tmp_path, turn_shapes=False)
+    nod = files[0].read_text()
+    nod = re.sub(r'x="([-\d.]+)" y="([-\d.]+)"', turn_node, nod)
+    nod = re.sub(r"([-\d.]+),([-\d.]+)", turn, nod)
+    files[0].write_text(nod)
+    site = sitenet.build_net_site(sitenet.read_net(sitenet.run_netconvert(*files, tmp_path / "r.net.xml")), P)
+    assert sorted(site.routes) == sorted(param_site.routes)
+    for arm, ids in param_site.arm_ids.items():
+        np.testing.assert_allclose(site.anchors[site.arm_ids[arm]], param_site.anchors[ids] @ rot.T, atol=0.02)
+    # every drivable point of the junction and its arms is within the 2 m reach of an anchor
+    g = np.arange(-70.0, 70.0, 0.5)
+    pts = np.stack(np.meshgrid(g, g), axis=-1).reshape(-1, 2)
+    pts = pts[site.drivable_points(pts)]
+    assert len(pts) > 1000 and cKDTree(site.anchors).query(pts)[0].max() < 2.0
