@@ -192,12 +192,27 @@ def link_stats(counters: dict, values: dict) -> dict[str, dict[str, float]]:
 
 
 # --------------------------------------------------------------------------- the scene
+def topics_of(rsus: list[str], vehicles: list[str], agents: list[tuple[str, str]]) -> dict[str, str]:
+    """Topic -> schema name of everything :class:`Scene` answers for a site with these
+    roadside units, vehicles and (role, id) agents, before any message arrives (the live
+    server advertises them at once)."""
+    su, fix = "foxglove.SceneUpdate", "foxglove.LocationFix"
+    out = {"/site": su, "/site/fix": fix, "/risk": su, "/risk/grid": "foxglove.Grid", "/objects": su, "/icvs": su,
+           "/paths": su}
+    out |= {f"/rsu/{r}/fix": fix for r in rsus}
+    for v in vehicles:
+        out |= {f"/icv/{v}/fix": fix, f"/icv/{v}/mode": "vrc.VehicleMode"}
+    return out | {f"/health/{role}/{ident}": "vrc.Health" for role, ident in agents}
+
+
 class Scene:
     """Turns the site's messages into :class:`Out` items. It needs the SiteMap (for the
     frame's origin and the anchors) before anything with geometry: until then it answers
-    only Health."""
+    only Health. ``risk_cubes=False`` leaves out the risk map's cubes on ``/risk`` (a
+    quarter of a megabyte of JSON a frame) and keeps its Grid."""
 
-    def __init__(self) -> None:
+    def __init__(self, risk_cubes: bool = True) -> None:
+        self.risk_cubes = risk_cubes
         self.site_map: SiteMap | None = None
         self.frame: LocalFrame | None = None
         self.anchors: np.ndarray | None = None
@@ -247,14 +262,16 @@ class Scene:
             return []  # another layout than the SiteMap's
         side = self.site_map.resolution_m * 0.9
         cubes = [cube(x, y, RISK_Z_M, 0.0, (side, side, 0.04), (c[0], c[1], c[2], 0.8))
-                 for (x, y), c in zip(self.anchors, risk_colors(risk), strict=True)]
+                 for (x, y), c in zip(self.anchors, risk_colors(risk), strict=True)] if self.risk_cubes else []
         r = self.raster
         grid = {"timestamp": time_of(rm.stamp_ns), "frame_id": FRAME, "pose": pose(r.x0, r.y0, RISK_Z_M),
                 "column_count": r.cols, "cell_size": {"x": r.cell_m, "y": r.cell_m}, "row_stride": r.cols * 4,
                 "cell_stride": 4, "fields": [{"name": "risk", "offset": 0, "type": GRID_FLOAT32}],
                 "data": base64.b64encode(r.values(risk).astype("<f4").tobytes()).decode("ascii")}
-        return [Out("/risk", "foxglove.SceneUpdate", scene_update(entity("risk", rm.stamp_ns, cubes=cubes))),
-                Out("/risk/grid", "foxglove.Grid", grid)]
+        out = [Out("/risk/grid", "foxglove.Grid", grid)]
+        if self.risk_cubes:
+            out.insert(0, Out("/risk", "foxglove.SceneUpdate", scene_update(entity("risk", rm.stamp_ns, cubes=cubes))))
+        return out
 
     def objects(self, rsu: str, ol: ObjectList) -> list[Out]:
         cubes, texts = [], []
