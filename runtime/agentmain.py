@@ -41,6 +41,10 @@ log = logging.getLogger("vrc")
 DEFAULT_CONNECT = f"tcp/127.0.0.1:{DEFAULT_PORT}"
 T0_POLL_S = 0.1  # how often an agent at the start barrier asks for t0 (the launcher's margin covers it)
 T0_QUERY_TIMEOUT_S = 1.0
+# zenoh's thread pools for an agent's session (unless $ZENOH_RUNTIME says otherwise): one receive
+# worker instead of two. An agent's link to its router is read by one task; with two workers the
+# same traffic cost a roadside unit about a third more receive-thread CPU (the idle one is woken too)
+AGENT_ZENOH_RUNTIME = "(rx: (worker_threads: 1))"
 
 
 class ArgParser(argparse.ArgumentParser):
@@ -174,6 +178,7 @@ def run_agent(args: argparse.Namespace, make_core: Callable[[Scenario], object],
     link_specs = parse_links(args, sc)
     connect = args.connect or ([] if args.zenoh_config else [DEFAULT_CONNECT])
     conf = client_config(connect, config_file=args.zenoh_config)
+    os.environ.setdefault("ZENOH_RUNTIME", AGENT_ZENOH_RUNTIME)  # read when the first session opens
     started = time.time_ns()
     start: dict = {"t0_source": "launcher" if awaiting else "--t0-ns"}
     with ZenohBus(conf) as bus:

@@ -44,7 +44,11 @@ Optional, with what the default means:
     first step (a synchronised sensor samples on a shared clock grid).
 ``event_driven = False``
     True: :meth:`wants_tick` decides when to tick, the periodic tick is only a
-    fallback 1.5 periods after the last one.
+    fallback 1.5 periods after the last one, and a live runner steps at every
+    message. False: a live runner hands the messages over in batches at the core's
+    scheduled instants (ticks, Health), each with the instant it arrived or its link
+    let it through as ``now_ns``: the same calls in the same order as one step per
+    message, without waking the process for each (virtual time steps at each).
 ``alive_watch = None``
     a key expression of liveliness tokens whose appearing and going
     :meth:`on_alive` hears.
@@ -54,7 +58,8 @@ Optional, with what the default means:
     one received, decoded and validated message; may return a reason string to
     refuse it (counted as ``rejected:<reason>``).
 :meth:`wants_tick`
-    True to tick now, ahead of the schedule (never).
+    True to tick now, ahead of the schedule (never); asked at every step, so live
+    only at the scheduled instants unless ``event_driven``.
 :meth:`on_alive`
     a liveliness token of ``alive_watch`` appeared or went (ignored).
 :meth:`health_counters`

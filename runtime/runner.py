@@ -33,9 +33,9 @@ from common.errors import DecodeError
 from common.limits import Limits, LogLimiter, RateLimiter
 from common.link import LinkTable
 from common.messages import Health, Message, decode
+from common.stats import percentile
 from runtime.bus import Bus, Closeable
 from runtime.core import Core
-from common.stats import percentile
 
 log = logging.getLogger("vrc.runner")
 
@@ -43,36 +43,61 @@ DEFAULT_INBOX = 4096
 ALIVE, GONE = object(), object()  # liveliness events in the inbox
 OVERSIZE = object()  # a payload refused in the callback for its size (not kept)
 HEALTH_PERIOD_NS = 1_000_000_000
+BATCH_WAKE = 16  # batched (live, not event-driven): this many queued entries wake the loop before its next instant
 
 
 class Inbox:
     """Bounded, thread-safe hand-over from bus callbacks to the agent loop.
-    When full, the oldest entry is dropped and counted (``overflow``)."""
+    When full, the oldest entry is dropped and counted (``overflow``).
+
+    A put wakes a waiting loop through a plain lock held while nothing new came
+    (released by ``put``, taken back by ``wait``): one C-level lock operation on each
+    side per message, where a condition variable costs a new lock and a waiter list
+    on every wait."""
 
     def __init__(self, maxlen: int = DEFAULT_INBOX):
         self._q: collections.deque = collections.deque()
         self._maxlen = maxlen
-        self._cv = threading.Condition()
+        self._lock = threading.Lock()
+        self._wake = threading.Lock()
+        self._wake.acquire()  # held: nothing to wake for
+        self.wake_at = 1  # a put wakes the loop once this many entries wait (see AgentRunner.batched)
         self.overflow = 0
 
     def put(self, item: Any) -> None:
-        with self._cv:
+        with self._lock:
             if len(self._q) >= self._maxlen:
                 self._q.popleft()
                 self.overflow += 1
             self._q.append(item)
-            self._cv.notify()
+            n = len(self._q)
+        if n >= self.wake_at:
+            self.wake()
+
+    def wake(self) -> None:
+        """End a :meth:`wait` now (or the next one, if none is waiting)."""
+        try:
+            self._wake.release()
+        except RuntimeError:  # released already: a wake-up is pending
+            pass
 
     def drain(self) -> list:
-        with self._cv:
+        with self._lock:
             items = list(self._q)
             self._q.clear()
         return items
 
     def wait(self, timeout_s: float) -> None:
-        with self._cv:
-            if not self._q and timeout_s > 0:
-                self._cv.wait(timeout_s)
+        """Until enough is put (``wake_at``) or it is woken, or ``timeout_s`` passes; at once if
+        enough waits already."""
+        if self.pressing():
+            self._wake.acquire(blocking=False)  # what is queued now is drained next: its wake-up is spent
+        elif timeout_s > 0:
+            self._wake.acquire(timeout=timeout_s)
+
+    def pressing(self) -> bool:
+        """Whether the loop should take what waits now (``wake_at`` entries or more)."""
+        return len(self._q) >= self.wake_at
 
     def __len__(self) -> int:
         return len(self._q)
@@ -104,6 +129,12 @@ class AgentRunner:
         # virtual time only: the sender's processing and the transport before a message can be used
         # (a live message always arrives after the instant it was sent; in virtual time the bus is instant)
         self.transit_ns = int(transit_ns)
+        # live (run_live sets it for a core that is not event-driven): messages wait in the inbox, and
+        # a link's delayed ones in the link queue, for the loop's next instant (a tick, Health, or
+        # BATCH_WAKE entries queued) and are handed over then, in order, each at the instant it arrived
+        # or fell due (what a step at that instant would have handed over), instead of waking the loop
+        # for every one
+        self.batched = False
         self._pending: list[tuple[int, int, str, bytes, int]] = []  # (due_ns, n, key, payload, recv_ns)
         self._log_limit = LogLimiter()  # rejections are counted each, logged a few a second per reason
         self._n = 0
@@ -148,12 +179,12 @@ class AgentRunner:
     # -- one step ----------------------------------------------------------------
     def next_event_ns(self) -> int:
         now = self.clock.now_ns()
-        if len(self.inbox):
+        if self.inbox.pressing():
             return now
         t, h = self._next_tick_ns, self._next_health_ns  # the earliest of these that is set, else now
         if h is not None and (t is None or h < t):
             t = h
-        if self._pending:
+        if self._pending and not self.batched:  # batched: handed over at the next instant, at their due times
             p = self._pending[0][0]
             if t is None or p < t:
                 t = p
@@ -163,8 +194,11 @@ class AgentRunner:
         """One turn of the loop: take what the callbacks handed over, hand the core what
         its links let through by now, tick if a tick is due, publish Health if due."""
         now = self.clock.now_ns()
-        self._take_inbox(now)
-        now = self._deliver_due(now)
+        if self.batched:
+            self._take_inbox_in_time(now)
+        else:
+            self._take_inbox(now)
+            now = self._deliver_due(now)
         if self._next_tick_ns is None:  # the first step: the schedules start here
             self._next_tick_ns = self._first_tick(now)
             self._next_health_ns = now + HEALTH_PERIOD_NS
@@ -183,6 +217,28 @@ class AgentRunner:
                 self.rejected["oversize"] += 1
             else:
                 self._schedule(key, payload, recv_ns)
+
+    def _take_inbox_in_time(self, until: int) -> None:
+        """Batched: what the callbacks queued and what the links let through by ``until``, in
+        the order of their instants, each at its own (a presence event after the payloads due
+        before it)."""
+        for key, payload, recv_ns in self.inbox.drain():
+            if payload is ALIVE or payload is GONE:
+                at = min(recv_ns, until)  # later than until: queued while this step began
+                self._deliver_until(at)
+                self._presence(key, payload is ALIVE, at)
+            elif payload is OVERSIZE:
+                self.rejected["oversize"] += 1
+            else:
+                self._schedule(key, payload, recv_ns)
+        self._deliver_until(until)
+
+    def _deliver_until(self, t: int) -> None:
+        """Batched: hand over every payload due by ``t``, each at the instant it fell due."""
+        pending = self._pending
+        while pending and pending[0][0] <= t:
+            due, _, key, payload, recv_ns = heapq.heappop(pending)
+            self._deliver(key, payload, due, recv_ns)
 
     def _presence(self, key: str, alive: bool, now: int) -> None:
         """A liveliness token came or went: it bypasses the links and the codec."""
@@ -344,7 +400,12 @@ class AgentRunner:
 
     # -- live loop ---------------------------------------------------------------
     def run_live(self, stop: threading.Event, until_ns: int | None = None) -> None:
-        """Run on the wall clock until ``stop`` is set or ``until_ns`` passes."""
+        """Run on the wall clock until ``stop`` is set or ``until_ns`` passes. A core that is
+        not event-driven gets its messages batched (``batched``): the same messages at the same
+        instants, without a wake-up of the loop for each."""
+        self.batched = not self.core.event_driven
+        if self.batched:
+            self.inbox.wake_at = BATCH_WAKE
         self.start()
         try:
             while not stop.is_set():
@@ -357,6 +418,9 @@ class AgentRunner:
                     wait_ns = min(wait_ns, until_ns - self.clock.now_ns())
                 if wait_ns > 0:
                     self.inbox.wait(min(wait_ns / 1e9, 0.1))
+            if self.batched:  # what arrived before the end and still waits
+                end = self.clock.now_ns()
+                self._take_inbox_in_time(end if until_ns is None else min(end, until_ns))
         finally:
             self.stop()
 

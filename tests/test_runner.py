@@ -16,7 +16,7 @@ from common.link import LinkSpec, LinkTable
 from common.messages import Health, Intention, VehicleState, decode
 from runtime.bus import VirtualBus
 from runtime.core import Core
-from runtime.runner import HEALTH_PERIOD_NS, AgentRunner, Inbox, Simulator
+from runtime.runner import ALIVE, BATCH_WAKE, GONE, HEALTH_PERIOD_NS, AgentRunner, Inbox, Simulator
 
 SITE = "s1"
 MS = 1_000_000
@@ -317,3 +317,67 @@ def test_a_core_on_a_grid_stays_in_phase_after_a_stall_and_the_lateness_is_count
     assert [(t - START) // MS for t in core.ticks] == [20, 120, 400, 420, 520]
     c = r.counts()
     assert c["tick_late_ms_max"] == 180.0 and c["ticks_late"] == 1
+
+
+# --------------------------------------------------------------------------- batched hand-over
+class Recorder(Listener):
+    """A listener that hears presence events too: one log of every call, in order, with its now."""
+
+    alive_watch = keys.all_alive(SITE)
+
+    def __init__(self):
+        super().__init__()
+        self.log: list[tuple] = []
+
+    def on_message(self, key, msg, now_ns):
+        self.log.append(("msg", msg.stamp_ns, now_ns))
+
+    def on_alive(self, key, alive, now_ns):
+        self.log.append(("alive" if alive else "gone", now_ns))
+
+    def tick(self, now_ns):
+        self.log.append(("tick", now_ns))
+        return []
+
+
+def test_batched_hand_over_makes_the_calls_of_one_step_per_message():
+    """What a live runner does for a core that is not event-driven: messages wait for the next
+    tick and are handed over then, each at its arrival or due time, presence events in between,
+    as stepping at every arrival and due time (virtual time) hands them over."""
+    link = {"veh->cloud": LinkSpec("fixed", 30 * MS, 30 * MS)}
+    peer = keys.alive(SITE, "rsu", "r1")
+    arrivals = [(5, "s"), (20, "s"), (41, ALIVE), (60, "s"), (95, GONE), (130, "s"), (180, "s"), (199, "s"), (250, "s")]
+
+    def entry(t_ms, what):
+        t = START + t_ms * MS
+        if what == "s":
+            return (keys.veh_state(SITE, "a"), state(t).encode(), t)
+        return (peer, what, t)
+
+    def run(batched: bool):
+        core, clock = Recorder(), VirtualClock(START)
+        r = AgentRunner(core, VirtualBus(), clock, LinkTable("cloud", link, seed=1))
+        r.batched = batched
+        r.inbox.wake_at = BATCH_WAKE if batched else 1
+        steps = [0]
+
+        def step_until(t):  # every step the runner asks for before t
+            while r.next_event_ns() < t:
+                clock.advance_to(max(r.next_event_ns(), clock.now_ns()))
+                r.step()
+                steps[0] += 1
+
+        for t_ms, what in arrivals:
+            step_until(START + t_ms * MS)
+            clock.advance_to(START + t_ms * MS)
+            r.inbox.put(entry(t_ms, what))
+        step_until(START + 400 * MS)
+        return core.log, steps[0]
+
+    eager, eager_steps = run(False)
+    batched, batched_steps = run(True)
+    assert batched == eager
+    assert ("alive", START + 41 * MS) in eager and ("msg", START + 20 * MS, START + 50 * MS) in eager
+    assert eager.index(("msg", START + 5 * MS, START + 35 * MS)) < eager.index(("alive", START + 41 * MS)) \
+        < eager.index(("msg", START + 20 * MS, START + 50 * MS))  # in the order of their instants
+    assert batched_steps < eager_steps
