@@ -374,15 +374,19 @@ def _arm_grid(arm: NetArm, res: float, k: int, length: float) -> _ArmGrid:
 
 
 def _grid_points(g: _ArmGrid, t: np.ndarray, cols: np.ndarray) -> np.ndarray:
-    """(len(t), len(cols), 2) positions of arm columns at distances t from the stop line."""
+    """(len(t), len(cols), 2) positions of arm columns at distances t from the stop line: on
+    the centre line moved sideways as a lane is (mitred at its bends), at the same fraction of
+    the same segment as the centre line's point, so a column lies on its lane line or centre."""
     out = np.empty((len(t), len(cols), 2))
     for side, ref in ((1, g.ref_in), (-1, g.ref_out)):
-        p, u = _at(ref, t), _tangent_at(ref, t)
-        r_in = np.stack([-u[:, 1], u[:, 0]], axis=1)  # the inbound lanes' side
-        for j, c in enumerate(cols):
-            lat = g.lat[c]
+        c = _cum(ref)
+        i = np.clip(np.searchsorted(c, t, side="right") - 1, 0, len(ref) - 2)
+        f = np.clip((t - c[i]) / np.maximum(c[i + 1] - c[i], 1e-12), 0.0, 1.0)[:, None]
+        for j, col in enumerate(cols):
+            lat = g.lat[col]
             if (lat >= 0) == (side == 1):
-                out[:, j] = p + lat * r_in
+                off = _offset(ref, -lat)  # the inbound side is left of the outward direction
+                out[:, j] = off[i] + f * (off[i + 1] - off[i])
     return out
 
 

@@ -336,3 +336,25 @@ def test_a_rotated_junction_gives_the_rotated_arm_grids(tmp_path, param_site):
     pts = np.stack(np.meshgrid(g, g), axis=-1).reshape(-1, 2)
     pts = pts[site.drivable_points(pts)]
     assert len(pts) > 1000 and cKDTree(site.anchors).query(pts)[0].max() < 2.0
+
+
+def test_a_curved_arm_has_its_grid_on_the_lanes(tmp_path):
+    """The north arm bends on its way out: its lane-centre columns lie on the lanes' own shapes
+    (as netconvert drew them) and its centre column on the border between the two directions."""
+    files = sitenet.write_plain_xml(P, tmp_path, turn_shapes=False)
+    far = P.box_half_m + P.arm_length_m
+    bend = f"0.0000,{far:.4f} 9.0000,{far - 25:.4f} 0.0000,{P.box_half_m + 12:.4f} 0.0000,0.0000"
+    back = " ".join(reversed(bend.split()))
+    edg = files[1].read_text().replace('<edge id="N_in" ', f'<edge id="N_in" shape="{bend}" ')
+    files[1].write_text(edg.replace('<edge id="N_out" ', f'<edge id="N_out" shape="{back}" '))
+    net = sitenet.read_net(sitenet.run_netconvert(*files, tmp_path / "c.net.xml"))
+    site = sitenet.build_net_site(net, P)
+    ids, lat = site.arm_ids["N"], site.arm_lat_m
+    inbound = {ln.id: ln.shape for ln in net.arms["N"].inbound}
+    for lane, shape in enumerate(inbound.values()):
+        col = int(np.argmin(np.abs(lat - (lane + 0.5) * P.lane_width_m)))
+        pts = site.anchors[ids[:, col]]
+        assert max(to_polyline(pt, shape) for pt in pts) < 0.1, lane
+    bent = site.anchors[ids[:, int(np.argmin(np.abs(lat)))]]
+    assert bent[:, 0].max() > 5.0  # the grid follows the bend
+    assert sorted(site.routes) == sorted(sitenet.build_site_via_net(P).routes)
