@@ -235,6 +235,29 @@ def test_fields_the_importer_does_not_need_may_be_empty(tmp_path, capsys):
     capsys.readouterr()
 
 
+@pytest.mark.parametrize("seed", range(6))
+def test_a_damaged_cell_is_an_error_line_or_imports_never_a_crash(tmp_path, capsys, seed):
+    """A random cell of a random file of the scene set to garbage, an extreme number or
+    nothing: exit 0 (a field the importer does not need, or a row it leaves out) or one
+    Error line and exit 2."""
+    import random
+
+    rng = random.Random(seed)
+    view = rng.choice(["cooperative", "infrastructure", "vehicle"])
+
+    def edit(lines):
+        n = rng.randrange(2, len(lines) + 1)
+        field = rng.choice(lines[0].split(","))
+        _set(lines, n, field, rng.choice(["", "nan", "1e400", "-4e6", "x", "9" * 30]))
+
+    root = broken_copy(tmp_path, view=view, edit=edit)
+    rc = vrc_main(["import", "v2x-seq-tfd", str(root), "--scene", "1001", "-o", str(tmp_path / "s.toml")])
+    err = capsys.readouterr().err
+    assert (rc == 0 and err == "") or (rc == 2 and err.startswith("Error: ") and err.count("\n") == 1), err
+    if rc == 0:
+        load_scenario(str(tmp_path / "s.toml"))
+
+
 def test_duplicate_rows_are_counted_and_skipped(tmp_path, capsys):
     root = broken_copy(tmp_path, edit=lambda ls: ls.insert(3, ls[2]))
     assert vrc_main(["import", "v2x-seq-tfd", str(root), "--scene", "1001", "-o", str(tmp_path / "s.toml")]) == 0

@@ -84,6 +84,8 @@ LATTICE_COLS = 9  # route columns: every half lane (1.75 m) from -7 m to +7 m of
 HALF_LANE_M = 1.75
 ROUTE_EXTEND_M = 20.0  # the route runs on this far past the recorded path's end
 ROUTE_BEHIND_ROWS = 2
+MAX_SCENE_S = 600.0  # a scene's views span at most this long
+MAX_RANGE_M = 2000.0  # rows further than this from the intersection are broken
 
 
 @dataclass
@@ -638,14 +640,33 @@ def build_scene(files: SceneFiles, site_files: list[SceneFiles], *, loop: str = 
         raise _bad(coop_t.name, None, "no ego rows (tag AV) in the cooperative or the vehicle view")
     intersection = str(coop_t["intersect_id"][0])
     t0 = float(min(t["timestamp"].min() for t in (coop_t, inf_t, veh_t)))
+    for t in (inf_t, veh_t):  # one scene: every view within the same few minutes
+        lo_t, hi_t = float(t["timestamp"].min()), float(t["timestamp"].max())
+        if lo_t > coop_t["timestamp"].max() + 1.0 or hi_t < coop_t["timestamp"].min() - 1.0 or hi_t - t0 > MAX_SCENE_S:
+            raise _bad(t.name, None, f"its times ({lo_t:.1f}-{hi_t:.1f} s) are not those of {coop_t.name} "
+                                     f"({coop_t['timestamp'].min():.1f}-{coop_t['timestamp'].max():.1f} s)")
     geo = Geo(utm_zone)
     if files.lights is not None and len(files.lights):
-        cx, cy = float(np.mean(files.lights["x"])), float(np.mean(files.lights["y"]))
+        cx, cy = float(np.median(files.lights["x"])), float(np.median(files.lights["y"]))
     else:
-        cx = float(np.mean(np.concatenate([inf_t["x"], veh_t["x"]])))
-        cy = float(np.mean(np.concatenate([inf_t["y"], veh_t["y"]])))
+        cx = float(np.median(np.concatenate([inf_t["x"], veh_t["x"]])))
+        cy = float(np.median(np.concatenate([inf_t["y"], veh_t["y"]])))
     lat0, lon0 = (round(float(v), 7) for v in geo.wgs84(cx, cy))
     geo.set_origin(lat0, lon0)
+
+    def near(t: Table) -> Table:  # a row kilometres off the intersection is a broken row: counted, left out
+        ok = np.hypot(t["x"] - cx, t["y"] - cy) <= MAX_RANGE_M
+        skipped["rows_far_off"] += int((~ok).sum())
+        if ok.all():
+            return t
+        if not ok.any():
+            raise _bad(t.name, None, f"no row within {MAX_RANGE_M:g} m of the intersection")
+        return t.subset(ok)
+
+    coop_t, inf_t, veh_t = near(coop_t), near(inf_t), near(veh_t)
+    if not (coop_t["tag"] == "AV").any() and not (veh_t["tag"] == "AV").any():
+        raise _bad(coop_t.name, None, "no ego rows (tag AV) near the intersection")
+    av_table = coop_t if (coop_t["tag"] == "AV").any() else veh_t
 
     coop = _rowset(coop_t, geo, t0, Counter())
     inf = _rowset(inf_t, geo, t0, skipped)
@@ -740,6 +761,8 @@ def build_scene(files: SceneFiles, site_files: list[SceneFiles], *, loop: str = 
             lx, ly = geo.local(pts[:, 0], pts[:, 1])
             crosswalks.append(np.stack([lx, ly], axis=1))
     all_boxes = np.concatenate(boxes)
+    reach = max(site_radius_m, float(np.hypot(ego["x"], ego["y"]).max()) + ROUTE_EXTEND_M) + 20.0
+    all_boxes = all_boxes[np.isfinite(all_boxes).all(axis=1) & (np.hypot(all_boxes[:, 0], all_boxes[:, 1]) <= reach)]
     mask, lo = drivable_mask(all_boxes)
     ref, approach, maneuver = ego_route({**ego, "x": ego["x"], "y": ego["y"]}, resolution_m)
     lat = route_lattice(ref, mask, lo)
