@@ -323,6 +323,8 @@ def parse_scenario(data: dict, where: str = "scenario", base: Path | None = None
             fail(f"{where}.site.net", "absent for an observed site", net)
         site_cache.append(scenario_net_site(net, base, params, st.data, f"{where}.site"))
         params = site_cache[0].params
+        if not Path(net).is_absolute():
+            data_files.append(net)  # a copy of the scenario (vrc launch's run folder) takes it along
 
     rsus = []
     for i, raw in enumerate(top.get("rsus", list, [])):

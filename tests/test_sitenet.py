@@ -216,6 +216,7 @@ def test_a_scenario_names_a_net_relative_to_its_file(tmp_path, monkeypatch):
     sc = load_scenario(str(toml))
     assert isinstance(sc.site, sitenet.NetSite) and sc.site_params.lanes_per_approach == 3
     assert sc.site.route("W", "left").cols == 5
+    assert sc.data_files == ["junction.net.xml"]  # a copy of the scenario takes the net along
     again = load_scenario(str(toml))  # from the site cache this time
     assert again.site.layout_id == sc.site.layout_id
 
