@@ -20,6 +20,8 @@ SLACK = 0.02  # scheduling slack of a busy 2-core machine [s]
 
 
 def launch(procs, tmp_path, *args: str) -> dict:
+    """One ``vrc launch`` of the demo with ``args``; its summary. A test that does not read
+    the recording passes ``--no-record`` (no recorder, no waiting for it, no picture)."""
     out = tmp_path / "run"
     res = procs.run("launch", "occluded-pedestrian", "--latency", "100ms", "--out", str(out), *args, timeout=240)
     assert res.returncode == 0, res.stdout + res.stderr
@@ -41,7 +43,8 @@ def fault_time(s: dict, action: str, target: str) -> float:
 
 
 def test_cloud_restarted_vehicle_returns_to_cooperative(procs, tmp_path):
-    s = launch(procs, tmp_path, "--duration", "14", "--fault", "kill:cloud@4s", "--fault", "start:cloud@6s")
+    s = launch(procs, tmp_path, "--duration", "14", "--fault", "kill:cloud@4s", "--fault", "start:cloud@6s",
+               "--no-record")
     t_kill, t_start = fault_time(s, "kill", "cloud/cloud"), fault_time(s, "start", "cloud/cloud")
     tl = modes(s)
     left = first_after(tl, t_kill, lambda m: m != "cooperative")
@@ -57,7 +60,8 @@ def test_cloud_restarted_vehicle_returns_to_cooperative(procs, tmp_path):
 def test_frozen_cloud_is_detected_by_staleness(procs, tmp_path):
     """SIGSTOP keeps the cloud's sockets and liveliness token (lease 10 s) alive; the
     vehicle notices from the age of the data, long before any lease could expire."""
-    s = launch(procs, tmp_path, "--duration", "14", "--fault", "stop:cloud@5s", "--fault", "cont:cloud@9s")
+    s = launch(procs, tmp_path, "--duration", "14", "--fault", "stop:cloud@5s", "--fault", "cont:cloud@9s",
+               "--no-record")
     t_stop, t_cont = fault_time(s, "stop", "cloud/cloud"), fault_time(s, "cont", "cloud/cloud")
     tl = modes(s)
     left = first_after(tl, t_stop, lambda m: m != "cooperative")
@@ -106,7 +110,7 @@ def test_router_restart_every_agent_resumes_on_its_own(procs, tmp_path):
 
 
 def test_three_second_downlink_outage(procs, tmp_path):
-    s = launch(procs, tmp_path, "--duration", "12", "--outage", "cloud->veh: 5s-8s")
+    s = launch(procs, tmp_path, "--duration", "12", "--outage", "cloud->veh: 5s-8s", "--no-record")
     tl = modes(s)
     left = first_after(tl, 5.0, lambda m: m != "cooperative")
     assert left and left["t_s"] <= 5.0 + CFG.degrade_after_s + TICK + SLACK, tl
@@ -121,7 +125,7 @@ def test_three_second_downlink_outage(procs, tmp_path):
 
 def test_thirty_percent_gilbert_elliott_loss(procs, tmp_path):
     ge = "delay=100ms loss=ge(0.15,0.35)"  # stationary loss p/(p+r) = 0.3, bursts of 1/r = 2.9 on average
-    s = launch(procs, tmp_path, "--link", f"cloud->veh: {ge}", "--link", f"veh->cloud: {ge}")
+    s = launch(procs, tmp_path, "--link", f"cloud->veh: {ge}", "--link", f"veh->cloud: {ge}", "--no-record")
     for agent, link in (("veh/icv-1", "cloud->veh"), ("cloud/cloud", "veh->cloud")):
         st = s["agents"][agent]["summary"]["links"][link]
         assert 0.2 <= st["dropped_loss"] / st["offered"] <= 0.4, st

@@ -105,7 +105,7 @@ def test_cloud_output_rate_and_rsu_inputs(demo_run):
 def test_cloud_killed_vehicle_falls_back_and_stops(procs, tmp_path):
     out = tmp_path / "kill"
     res = procs.run("launch", "occluded-pedestrian", "--latency", "100ms", "--duration", "14",
-                    "--fault", "kill:cloud@6s", "--out", str(out), timeout=240)
+                    "--fault", "kill:cloud@6s", "--no-record", "--out", str(out), timeout=240)  # no recording read
     assert res.returncode == 0, res.stdout + res.stderr
     summary = json.loads((out / "summary.json").read_text())
     kill = [f for f in summary["faults"] if f["target"] == "cloud/cloud"]

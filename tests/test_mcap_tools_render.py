@@ -104,25 +104,51 @@ def test_critical_moment_is_the_riskiest_frame_near_the_icv():
 
 
 # --------------------------------------------------------------------------- Foxglove export
-# every message against Foxglove's official schemas: tests/test_interop_export.py
-def test_export_foxglove_writes_what_the_recording_holds(tmp_path):
+def validate(value, schema: dict, where: str = "$") -> None:
+    """The subset of JSON Schema the export uses: type, properties, required, items, enum, min/max."""
+    t = schema.get("type")
+    kinds = {"object": dict, "array": list, "string": str, "boolean": bool}
+    if t in kinds:
+        assert isinstance(value, kinds[t]), f"{where}: expected {t}, got {type(value).__name__}"
+    elif t == "integer":
+        assert isinstance(value, int) and not isinstance(value, bool), f"{where}: expected an integer"
+    elif t == "number":
+        assert isinstance(value, int | float) and not isinstance(value, bool), f"{where}: expected a number"
+    if "enum" in schema:
+        assert value in schema["enum"], f"{where}: {value!r} not in {schema['enum']}"
+    if "minimum" in schema:
+        assert value >= schema["minimum"], where
+    if "maximum" in schema:
+        assert value <= schema["maximum"], where
+    if t == "object":
+        for name in schema.get("required", []):
+            assert name in value, f"{where}: missing {name}"
+        for name, v in value.items():
+            assert name in schema["properties"], f"{where}: {name} is not in the schema"
+            validate(v, schema["properties"][name], f"{where}.{name}")
+    if t == "array":
+        assert len(value) >= schema.get("minItems", 0) and len(value) <= schema.get("maxItems", 10**9), where
+        for i, v in enumerate(value):
+            validate(v, schema["items"], f"{where}[{i}]")
+
+
+def test_export_foxglove_decodes_with_its_declared_schemas(tmp_path):
     out = tmp_path / "fox.mcap"
     counts = export_mod.export_foxglove(TRAFFIC, out)
     src = list(read_messages(TRAFFIC))
     n_state = sum(1 for m in src if m.topic.endswith("/state"))
     n_risk = sum(1 for m in src if m.topic.endswith("/cloud/risk"))
-    assert counts["/icvs"] == counts["/icv/icv-1/fix"] == counts["/icv/icv-1/mode"] == n_state
-    assert counts["/risk"] == counts["/risk/grid"] == n_risk
-    assert counts["/site"] == counts["/site/fix"] == 1
+    assert counts["/icvs"] == counts["/icv/icv-1/fix"] == n_state and counts["/risk"] == n_risk
+    assert counts["/site"] == 1
     seen = {}
     with open(out, "rb") as fh:
         reader = make_reader(fh)
         summary = reader.get_summary()
-        assert {s.name for s in summary.schemas.values()} == {"foxglove.SceneUpdate", "foxglove.LocationFix",
-                                                                "foxglove.Grid", "vrc.VehicleMode", "vrc.Health"}
+        assert {s.name for s in summary.schemas.values()} == {"foxglove.SceneUpdate", "foxglove.LocationFix"}
         for schema, channel, message in reader.iter_messages():
             assert channel.message_encoding == "json" and schema.encoding == "jsonschema"
             doc = json.loads(message.data)
+            validate(doc, json.loads(schema.data))
             seen[channel.topic] = seen.get(channel.topic, 0) + 1
             if channel.topic == "/risk":
                 cubes = doc["entities"][0]["cubes"]

@@ -103,7 +103,6 @@ class Renderer:
         self.frame = LocalFrame(sm.origin_lat_deg, sm.origin_lon_deg)
         self.anchors = sm.anchors_array()
         p = sm.params
-        self.parametric = "lanes_per_approach" in p
         self.half_road = p.get("lanes_per_approach", 2.0) * p.get("lane_width_m", 3.5)
         self.box = self.half_road + p.get("setback_m", 6.0)
         self.reach = self.box + p.get("arm_length_m", 60.0)
@@ -126,9 +125,7 @@ class Renderer:
         ax.axis("off")
         hw, r = self.half_road, self.reach
         b = self.box
-        # the parametric junction's carriageway; a site from data (no builder parameters) shows its anchors only
-        for rect in ((-hw, -r, 2 * hw, 2 * r), (-r, -hw, 2 * r, 2 * hw), (-b, -b, 2 * b, 2 * b)) if self.parametric \
-                else ():
+        for rect in ((-hw, -r, 2 * hw, 2 * r), (-r, -hw, 2 * r, 2 * hw), (-b, -b, 2 * b, 2 * b)):
             ax.add_patch(Rectangle(rect[:2], rect[2], rect[3], color=ROAD_COLOR, zorder=0))
         for st in tl.site_map.static:
             pts = np.frombuffer(st.points, dtype="<f4").reshape(-1, 2)

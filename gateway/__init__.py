@@ -1,1 +1,0 @@
-"""Gateways between the testbed and other worlds' wires."""
