@@ -1,5 +1,6 @@
-"""``vrc render`` draws the risk map in the paper's colours where the anchors are, and
-``vrc export --foxglove`` writes messages that decode with the schemas they declare."""
+"""``vrc render`` draws the risk map in the paper's colours where the anchors are, with a colour
+bar, a scale bar, a legend and a label per road user, and ``vrc export --foxglove`` writes what
+the recording holds."""
 
 from __future__ import annotations
 
@@ -104,51 +105,25 @@ def test_critical_moment_is_the_riskiest_frame_near_the_icv():
 
 
 # --------------------------------------------------------------------------- Foxglove export
-def validate(value, schema: dict, where: str = "$") -> None:
-    """The subset of JSON Schema the export uses: type, properties, required, items, enum, min/max."""
-    t = schema.get("type")
-    kinds = {"object": dict, "array": list, "string": str, "boolean": bool}
-    if t in kinds:
-        assert isinstance(value, kinds[t]), f"{where}: expected {t}, got {type(value).__name__}"
-    elif t == "integer":
-        assert isinstance(value, int) and not isinstance(value, bool), f"{where}: expected an integer"
-    elif t == "number":
-        assert isinstance(value, int | float) and not isinstance(value, bool), f"{where}: expected a number"
-    if "enum" in schema:
-        assert value in schema["enum"], f"{where}: {value!r} not in {schema['enum']}"
-    if "minimum" in schema:
-        assert value >= schema["minimum"], where
-    if "maximum" in schema:
-        assert value <= schema["maximum"], where
-    if t == "object":
-        for name in schema.get("required", []):
-            assert name in value, f"{where}: missing {name}"
-        for name, v in value.items():
-            assert name in schema["properties"], f"{where}: {name} is not in the schema"
-            validate(v, schema["properties"][name], f"{where}.{name}")
-    if t == "array":
-        assert len(value) >= schema.get("minItems", 0) and len(value) <= schema.get("maxItems", 10**9), where
-        for i, v in enumerate(value):
-            validate(v, schema["items"], f"{where}[{i}]")
-
-
-def test_export_foxglove_decodes_with_its_declared_schemas(tmp_path):
+# every message against Foxglove's official schemas: tests/test_interop_export.py
+def test_export_foxglove_writes_what_the_recording_holds(tmp_path):
     out = tmp_path / "fox.mcap"
     counts = export_mod.export_foxglove(TRAFFIC, out)
     src = list(read_messages(TRAFFIC))
     n_state = sum(1 for m in src if m.topic.endswith("/state"))
     n_risk = sum(1 for m in src if m.topic.endswith("/cloud/risk"))
-    assert counts["/icvs"] == counts["/icv/icv-1/fix"] == n_state and counts["/risk"] == n_risk
-    assert counts["/site"] == 1
+    assert counts["/icvs"] == counts["/icv/icv-1/fix"] == counts["/icv/icv-1/mode"] == n_state
+    assert counts["/risk"] == counts["/risk/grid"] == n_risk
+    assert counts["/site"] == counts["/site/fix"] == 1
     seen = {}
     with open(out, "rb") as fh:
         reader = make_reader(fh)
         summary = reader.get_summary()
-        assert {s.name for s in summary.schemas.values()} == {"foxglove.SceneUpdate", "foxglove.LocationFix"}
+        assert {s.name for s in summary.schemas.values()} == {"foxglove.SceneUpdate", "foxglove.LocationFix",
+                                                                "foxglove.Grid", "vrc.VehicleMode", "vrc.Health"}
         for schema, channel, message in reader.iter_messages():
             assert channel.message_encoding == "json" and schema.encoding == "jsonschema"
             doc = json.loads(message.data)
-            validate(doc, json.loads(schema.data))
             seen[channel.topic] = seen.get(channel.topic, 0) + 1
             if channel.topic == "/risk":
                 cubes = doc["entities"][0]["cubes"]
@@ -173,3 +148,43 @@ def test_export_rejects_a_file_without_a_site_map(tmp_path, capsys):
 @pytest.mark.parametrize("risk,rgb", [(0.0, (0.0, 0.0, 0.5)), (1.0, (0.5, 0.0, 0.0))])
 def test_risk_colour_map_ends(risk, rgb):
     assert np.allclose(export_mod.risk_colors(np.array([risk]))[0, :3], rgb, atol=0.01)
+
+
+def test_render_frame_carries_a_colour_bar_scale_bar_legend_and_a_label_per_road_user(tmp_path):
+    import matplotlib.image as mpimg
+
+    tl = render_mod.load(str(TRAFFIC))
+    t_ns = tl.first_ns + 4 * 10**9
+    r = render_mod.Renderer(tl, size_px=800, extent_m=40.0)
+    r.draw(t_ns)
+    png = tmp_path / "frame.png"
+    r.save(str(png))
+    texts = [t.get_text() for t in r.ax.texts]
+    legend = [t.get_text() for t in r.ax.get_legend().get_texts()]
+    bars = [ln for ln in r.ax.lines if ln.get_linewidth() == 3]
+    cax = r.cbar.ax.get_position()
+    r.close()
+    # the labels: every detection of the roadside lists drawn at t (class and id, once per object) and the ICV
+    want = set()
+    for items in tl.objects.values():
+        ol = render_mod.Timeline.latest(items, t_ns)
+        if ol is not None and t_ns - ol.stamp_ns <= render_mod.OBJECT_LABEL_AFTER_S * 1e9:
+            want |= {f"{o.cls} {o.obj_id}" for o in ol.objects}
+    assert want and want <= set(texts), want - set(texts)
+    assert any(t.startswith("ICV icv-1\n") for t in texts)
+    assert len([t for t in texts if t in want]) == len(want)  # an object two roadside units see: one label
+    # the legend names what is drawn: the ICV, its path, each class seen, the markings and the risk
+    assert legend[:2] == ["ICV (id, mode, speed)", "planned path"]
+    classes = {o.cls for items in tl.objects.values() for _, ol in items for o in ol.objects}
+    assert {lb.split()[0] for lb in legend[2:2 + len(classes)]} == classes
+    assert "risk of an anchor (colour bar)" in legend
+    # the scale bar: a round length in metres, drawn that long
+    assert "10 m" in texts and len(bars) == 1 and abs(np.ptp(bars[0].get_xdata()) - 10.0) < 1e-9
+    assert render_mod.scale_length_m(40.0) == 10 and render_mod.scale_length_m(300.0) == 100
+    # the colour bar: the risk map's colours, dark blue at 0 and dark red at 1
+    img = mpimg.imread(str(png))[:, :, :3]
+    h, w = img.shape[:2]
+    y = int(round(h * (1 - (cax.y0 + cax.height / 2))))
+    left, right = img[y, int(w * cax.x0) + 3], img[y, int(w * cax.x1) - 3]
+    assert np.allclose(left, export_mod.risk_colors(np.array([0.0]))[0, :3], atol=0.06)
+    assert np.allclose(right, export_mod.risk_colors(np.array([1.0]))[0, :3], atol=0.06)

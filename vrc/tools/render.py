@@ -4,8 +4,10 @@ What is drawn at time T (the newest message of each kind logged at or before T):
 the carriageway and its lane markings (from the recorded SiteMap: solid and dashed
 lines white, curbs dark grey), the RiskMap, one square per anchor coloured from
 dark blue (risk 0) to dark red (risk 1) as in the RiskOcc paper (the ``jet``
-colour map), every roadside detection as an oriented box, the ICVs in white with
-their planned path in yellow and their mode written beside them.
+colour map), every roadside detection as an oriented box in its class's colour with its
+class and id beside it, the ICVs in white with their planned path in yellow and their id,
+mode and speed beside them. Every frame carries a colour bar for the risk, a scale bar,
+a legend of what is drawn and the time.
 
 T is an offset from the file's first message (``4.5``, ``4.5s``, ``800ms``) or a UTC ns
 time. :func:`critical_moment` finds the RiskMap frame with the highest risk
@@ -16,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import bisect
+import math
 import sys
 from dataclasses import dataclass, field
 
@@ -35,6 +38,14 @@ CLASS_COLORS = {"pedestrian": "#ff66cc", "cyclist": "#ff9900", "car": "#33ccff",
 ROAD_COLOR, BACKGROUND = "#3a3a3a", "#1e2a1e"
 CRITICAL_RADIUS_M = 6.0
 DEFAULT_EXTENT_M = 45.0  # half the view [m]: the box and the first 25-30 m of every arm
+SCALE_STEPS_M = (1, 2, 5, 10, 20, 50, 100, 200, 500, 1000)
+OBJECT_LABEL_AFTER_S = 2.0  # a roadside list older than this is not drawn
+
+
+def scale_length_m(extent_m: float) -> float:
+    """The scale bar's length: the largest round step within a fifth of the view's width."""
+    fits = [s for s in SCALE_STEPS_M if s <= 0.4 * extent_m]
+    return float(fits[-1] if fits else SCALE_STEPS_M[0])
 
 
 @dataclass
@@ -103,6 +114,7 @@ class Renderer:
         self.frame = LocalFrame(sm.origin_lat_deg, sm.origin_lon_deg)
         self.anchors = sm.anchors_array()
         p = sm.params
+        self.parametric = "lanes_per_approach" in p
         self.half_road = p.get("lanes_per_approach", 2.0) * p.get("lane_width_m", 3.5)
         self.box = self.half_road + p.get("setback_m", 6.0)
         self.reach = self.box + p.get("arm_length_m", 60.0)
@@ -112,6 +124,46 @@ class Renderer:
         self.fig = plt.figure(figsize=(size_px / dpi, size_px / dpi), dpi=dpi, facecolor=BACKGROUND)
         self.ax = self.fig.add_axes([0, 0, 1, 1])
         self.res = sm.resolution_m
+        self.classes = sorted({o.cls for items in tl.objects.values() for _, ol in items for o in ol.objects})
+        self.cbar = self._colour_bar()
+
+    def _colour_bar(self):
+        """The risk's colour bar, bottom right (drawn once: it is the same in every frame)."""
+        from matplotlib.cm import ScalarMappable
+        from matplotlib.colors import Normalize
+
+        cax = self.fig.add_axes([0.66, 0.05, 0.3, 0.022])
+        bar = self.fig.colorbar(ScalarMappable(norm=Normalize(0.0, 1.0), cmap=self.cmap), cax=cax,
+                                orientation="horizontal", ticks=[0.0, 0.25, 0.5, 0.75, 1.0])
+        bar.set_label("risk", color="white", fontsize=9, labelpad=1)
+        cax.tick_params(colors="white", labelsize=8, length=2)
+        bar.outline.set_edgecolor("white")
+        return bar
+
+    def _scale_bar(self) -> None:
+        ax, e = self.ax, self.extent
+        length = scale_length_m(e)
+        x0, y0 = -e + 0.05 * e, -e + 0.06 * e
+        ax.plot([x0, x0 + length], [y0, y0], color="white", linewidth=3, solid_capstyle="butt", zorder=8)
+        for x in (x0, x0 + length):
+            ax.plot([x, x], [y0 - 0.01 * e, y0 + 0.01 * e], color="white", linewidth=1.5, zorder=8)
+        ax.text(x0 + length / 2, y0 + 0.025 * e, f"{length:g} m", color="white", fontsize=9, ha="center",
+                va="bottom", zorder=8)
+
+    def _legend(self) -> None:
+        from matplotlib.lines import Line2D
+        from matplotlib.patches import Patch
+
+        handles = [Patch(facecolor="white", edgecolor="black", label="ICV (id, mode, speed)"),
+                   Line2D([], [], color="yellow", linewidth=2, label="planned path")]
+        handles += [Patch(facecolor="none", edgecolor=CLASS_COLORS.get(c, "#cccccc"), linewidth=1.5,
+                          label=f"{c} seen by a roadside unit (class id)") for c in self.classes]
+        handles += [Line2D([], [], color="white", linewidth=1.2, label="lane line"),
+                    Line2D([], [], color="#777777", linewidth=1.5, label="curb"),
+                    Patch(facecolor=self.cmap(0.85), edgecolor="none", label="risk of an anchor (colour bar)")]
+        leg = self.ax.legend(handles=handles, loc="upper right", fontsize=8, framealpha=0.6, facecolor="black",
+                             edgecolor="#777777", labelcolor="white")
+        leg.set_zorder(9)
 
     def draw(self, t_ns: int, t0_ns: int | None = None) -> None:
         from matplotlib.patches import Polygon, Rectangle
@@ -125,7 +177,9 @@ class Renderer:
         ax.axis("off")
         hw, r = self.half_road, self.reach
         b = self.box
-        for rect in ((-hw, -r, 2 * hw, 2 * r), (-r, -hw, 2 * r, 2 * hw), (-b, -b, 2 * b, 2 * b)):
+        # the parametric junction's carriageway; a site from data (no builder parameters) shows its anchors only
+        for rect in ((-hw, -r, 2 * hw, 2 * r), (-r, -hw, 2 * r, 2 * hw), (-b, -b, 2 * b, 2 * b)) if self.parametric \
+                else ():
             ax.add_patch(Rectangle(rect[:2], rect[2], rect[3], color=ROAD_COLOR, zorder=0))
         for st in tl.site_map.static:
             pts = np.frombuffer(st.points, dtype="<f4").reshape(-1, 2)
@@ -143,14 +197,22 @@ class Renderer:
                 side_pt = self.res * pts_per_m * 72 / self.fig.dpi * 0.9
                 ax.scatter(self.anchors[:, 0], self.anchors[:, 1], c=risk, cmap=self.cmap, vmin=0.0, vmax=1.0,
                            marker="s", s=side_pt ** 2, linewidths=0, zorder=2)
+        labelled: dict[str, list[tuple[float, float]]] = {}  # one label for an object two roadside units see
         for items in tl.objects.values():
             ol = Timeline.latest(items, t_ns)
-            if ol is None or (t_ns - ol.stamp_ns) > 2e9:
+            if ol is None or (t_ns - ol.stamp_ns) > OBJECT_LABEL_AFTER_S * 1e9:
                 continue
             for o in ol.objects:
                 x, y = self.frame.to_local(o.lat_deg, o.lon_deg)
+                colour = CLASS_COLORS.get(o.cls, "#cccccc")
                 ax.add_patch(Polygon(_box(float(x), float(y), o.heading_deg, o.length_m, o.width_m), closed=True,
-                                     fill=False, edgecolor=CLASS_COLORS.get(o.cls, "#cccccc"), linewidth=1.5, zorder=4))
+                                     fill=False, edgecolor=colour, linewidth=1.5, zorder=4))
+                words = f"{o.cls} {o.obj_id}"
+                if any(math.hypot(x - px, y - py) < 3.0 for px, py in labelled.get(words, [])):
+                    continue
+                labelled.setdefault(words, []).append((float(x), float(y)))
+                ax.text(float(x) + 1.2, float(y) + 1.2, words, color=colour, fontsize=7, zorder=7, gid="label",
+                        bbox={"facecolor": "black", "alpha": 0.45, "pad": 1, "linewidth": 0})
         for items in tl.paths.values():
             pp = Timeline.latest(items, t_ns)
             if pp is not None and len(pp.points):
@@ -163,11 +225,14 @@ class Renderer:
             x, y = self.frame.to_local(st.lat_deg, st.lon_deg)
             ax.add_patch(Polygon(_box(float(x), float(y), st.heading_deg, st.length_m, st.width_m), closed=True,
                                  facecolor="white", edgecolor="black", linewidth=1.0, zorder=6))
-            ax.text(float(x) + 3.0, float(y) + 2.0, f"{vid}\n{st.mode}\n{st.speed_mps:.1f} m/s", color="white",
-                    fontsize=9, zorder=7, bbox={"facecolor": "black", "alpha": 0.5, "pad": 2, "linewidth": 0})
+            ax.text(float(x) + 3.0, float(y) + 2.0, f"ICV {vid}\n{st.mode}\n{st.speed_mps:.1f} m/s", color="white",
+                    fontsize=9, zorder=7, bbox={"facecolor": "black", "alpha": 0.5, "pad": 2, "linewidth": 0},
+                    gid="label")
         origin = tl.first_ns if t0_ns is None else t0_ns
         ax.text(-self.extent + 2, self.extent - 4, f"t = {(t_ns - origin) / 1e9:.2f} s", color="white", fontsize=11,
                 zorder=7)
+        self._scale_bar()
+        self._legend()
 
     def save(self, path: str) -> None:
         self.fig.savefig(path, dpi=self.fig.dpi, facecolor=BACKGROUND)
@@ -220,8 +285,9 @@ def _time(tl: Timeline, text: str) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     p = ArgParser(prog="vrc render", description="Bird's-eye view of a recording: roads and lane markings, the "
-                  "risk map (dark blue 0 .. dark red 1), detections as oriented boxes, ICVs in white with their "
-                  "planned path in yellow and their mode.", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                  "risk map (dark blue 0 .. dark red 1), detections as oriented boxes with their class and id, ICVs "
+                  "in white with their planned path in yellow, id, mode and speed; a colour bar, a scale bar and a "
+                  "legend.", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("file", help="the MCAP recording (with the SiteMap)")
     p.add_argument("--at", default=None, metavar="T",
                    help="time: offset from the first message (4.5s, 800ms) or UTC ns (default: the critical moment)")
