@@ -4,6 +4,7 @@ it receives is read here (:func:`parse`); no other module spells a key.
 | kind      | key                                   | message      | sent by   |
 | --------- | ------------------------------------- | ------------ | --------- |
 | `objects` | vrc/<site>/rsu/<rsu_id>/objects       | ObjectList   | rsu       |
+| `cpm`     | vrc/<site>/rsu/<rsu_id>/cpm           | EtsiPdu      | rsu       |
 | `state`   | vrc/<site>/veh/<veh_id>/state         | VehicleState | veh       |
 | `intent`  | vrc/<site>/veh/<veh_id>/intent        | Intention    | veh       |
 | `path`    | vrc/<site>/veh/<veh_id>/path          | PlannedPath  | cloud     |
@@ -27,7 +28,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from common.errors import ConfigError
-from common.messages import Health, Intention, ObjectList, PlannedPath, RiskMap, SiteMap, VehicleState
+from common.messages import EtsiPdu, Health, Intention, ObjectList, PlannedPath, RiskMap, SiteMap, VehicleState
 
 ROOT = "vrc"
 ANY = "*"  # any id (or role) in this chunk
@@ -37,6 +38,7 @@ _ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 # kind -> the chunks after the site; "<id>" and "<role>" are filled in
 _LAYOUT: dict[str, tuple[str, ...]] = {
     "objects": ("rsu", "<id>", "objects"),
+    "cpm": ("rsu", "<id>", "cpm"),  # a unit on --wire etsi: its detections as CPMs
     "state": ("veh", "<id>", "state"),
     "intent": ("veh", "<id>", "intent"),
     "path": ("veh", "<id>", "path"),
@@ -48,10 +50,10 @@ _LAYOUT: dict[str, tuple[str, ...]] = {
 }
 KINDS = tuple(_LAYOUT)
 # who sends on a kind (None: the key's own role chunk)
-_SENDER = {"objects": "rsu", "state": "veh", "intent": "veh", "path": "cloud", "risk": "cloud", "map": "cloud",
-           "health": None, "alive": None, "run": "launcher"}
-_SCHEMA: dict[str, type] = {"objects": ObjectList, "state": VehicleState, "intent": Intention, "path": PlannedPath,
-                            "risk": RiskMap, "map": SiteMap, "health": Health}
+_SENDER = {"objects": "rsu", "cpm": "rsu", "state": "veh", "intent": "veh", "path": "cloud", "risk": "cloud",
+           "map": "cloud", "health": None, "alive": None, "run": "launcher"}
+_SCHEMA: dict[str, type] = {"objects": ObjectList, "cpm": EtsiPdu, "state": VehicleState, "intent": Intention,
+                            "path": PlannedPath, "risk": RiskMap, "map": SiteMap, "health": Health}
 _BY_SHAPE = {(len(chunks), chunks[0], chunks[-1] if chunks[-1][0] != "<" else None): kind
              for kind, chunks in _LAYOUT.items()}
 
@@ -113,7 +115,7 @@ def parse(key: str) -> Key | None:
     if any(c[0] != "<" and c != r for c, r in zip(chunks, rest, strict=True)):
         return None
     got = {c: r for c, r in zip(chunks, rest, strict=True) if c[0] == "<"}
-    role = got.get("<role>", chunks[0] if kind in ("objects", "state", "intent", "path", "risk") else "")
+    role = got.get("<role>", chunks[0] if kind in ("objects", "cpm", "state", "intent", "path", "risk") else "")
     return Key(parts[1], kind, role, got.get("<id>", ""))
 
 
@@ -176,6 +178,14 @@ def queryables(core) -> dict[str, Callable]:
 # -- the builders by name (what the cores and tools call) --------------------------------
 def rsu_objects(site: str, rsu_id: str) -> str:
     return build("objects", site, rsu_id)
+
+
+def rsu_cpm(site: str, rsu_id: str) -> str:
+    return build("cpm", site, rsu_id)
+
+
+def all_rsu_cpms(site: str) -> str:
+    return build("cpm", site)
 
 
 def veh_state(site: str, veh_id: str) -> str:

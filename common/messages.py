@@ -35,7 +35,7 @@ OBJECT_CLASSES = ("car", "truck", "bus", "pedestrian", "cyclist", "unknown")
 MANEUVERS = ("left", "straight", "right")
 APPROACHES = ("N", "E", "S", "W")
 MODES = ("cooperative", "degraded", "minimal_risk", "onboard")  # onboard: a vehicle that uses no cloud data by design
-ROLES = ("rsu", "cloud", "veh", "recorder", "router", "launcher", "referee")
+ROLES = ("rsu", "cloud", "veh", "recorder", "router", "launcher", "referee", "gateway")
 
 
 # --------------------------------------------------------------------------- specs
@@ -251,8 +251,24 @@ class Health(Message):
     sent_ns: int = _HEADER["sent_ns"]()
 
 
+MAX_PDU_BYTES = 1398  # the GeoNetworking payload limit an ETSI ITS message must fit
+
+
+@dataclass(frozen=True, kw_only=True)
+class EtsiPdu(Message):
+    """One ETSI ITS message as it goes on the air: its UPER bytes (a roadside unit on
+    ``--wire etsi`` sends its detections as CPMs so, for a gateway to put on UDP)."""
+
+    SCHEMA: ClassVar[str] = "EtsiPdu"
+    pdu: bytes = f("bytes", max_len=MAX_PDU_BYTES)
+    source: str = _HEADER["source"]()
+    seq: int = _HEADER["seq"]()
+    stamp_ns: int = _HEADER["stamp_ns"]()
+    sent_ns: int = _HEADER["sent_ns"]()
+
+
 SCHEMAS: dict[str, type] = {
-    c.SCHEMA: c for c in (ObjectList, VehicleState, Intention, RiskMap, PlannedPath, SiteMap, Health)
+    c.SCHEMA: c for c in (ObjectList, VehicleState, Intention, RiskMap, PlannedPath, SiteMap, Health, EtsiPdu)
 }
 
 

@@ -13,7 +13,7 @@ from common.errors import ConfigError
 from common.messages import Health, Intention, ObjectList, PlannedPath, RiskMap, SiteMap, VehicleState
 
 REPO = Path(__file__).resolve().parents[1]
-PACKAGES = ("common", "runtime", "roadside_agent", "cloud_agent", "vehicle_agent", "vrc")
+PACKAGES = ("common", "runtime", "roadside_agent", "cloud_agent", "vehicle_agent", "vrc", "gateway")
 KEYS_MODULE = REPO / "common" / "keys.py"
 
 

@@ -19,6 +19,7 @@ from common.messages import (
     MAX_PAYLOAD_BYTES,
     SCHEMAS,
     DetectedObject,
+    EtsiPdu,
     Health,
     Intention,
     ObjectList,
@@ -69,6 +70,7 @@ def samples() -> dict[str, object]:
                            params={"lanes_per_approach": 2.0, "lane_width_m": 3.5}, **HDR),
         "Health": Health(role="cloud", counters={"rx": 10, "drop_schema": 0, "neg": -3},
                          values={"age_s": 0.25, "plan_ms": 12.5}, **HDR),
+        "EtsiPdu": EtsiPdu(pdu=bytes.fromhex("020e123456780266ac43"), **HDR),
     }
 
 

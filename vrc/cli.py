@@ -3,6 +3,7 @@
     vrc launch [SCENARIO]    the whole system as separate processes, recorded
     vrc sim [SCENARIO]       the same cores in virtual time, in one process
     vrc router               an embedded zenoh router
+    vrc gateway etsi         ETSI CPM/CAM over UDP <-> our ObjectList/VehicleState on zenoh
     vrc record -o FILE       record key expressions to MCAP
     vrc info FILE            what a recording holds: per topic count, rate, gaps, latency; modes
     vrc recover BROKEN OUT   rescue every complete record of a truncated MCAP file
@@ -25,6 +26,7 @@ COMMANDS = {
     "launch": ("vrc.launch", "run a scenario as separate processes, recorded to MCAP"),
     "sim": ("vrc.simcli", "run a scenario in virtual time in one process"),
     "router": ("vrc.router", "run an embedded zenoh router"),
+    "gateway": ("gateway.main", "gateway etsi: ETSI CPM/CAM datagrams (UDP) <-> ObjectList/VehicleState (zenoh)"),
     "record": ("vrc.tools.record", "record key expressions to an MCAP file"),
     "info": ("vrc.tools.info", "summarise an MCAP recording: topics, rates, seq gaps, latency, modes"),
     "recover": ("vrc.tools.recover", "rescue a truncated MCAP file into a valid, indexed one"),

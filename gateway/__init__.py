@@ -1,0 +1,1 @@
+"""Gateways between the testbed and other worlds' wires."""
