@@ -420,7 +420,9 @@ class Launch:
                                                        self.endpoint, "--site", site, "--key", keys.everything(site),
                                                        "--query-map", site,
                                                        "--metadata", f"run={self.out / 'config.json'}",
-                                                       "--attach", str(self.out / "scenario.toml")])
+                                                       "--attach", str(self.out / "scenario.toml"),
+                                                       *(a for name in self.sc.data_files
+                                                         for a in ("--attach", str(self.out / name)))])
             rec.start(self.env)
             missing = self._wait_alive(["recorder/recorder"], time.monotonic() + 30.0)
             if self.stop.is_set():
