@@ -363,3 +363,46 @@ def test_a_bad_hd_map_is_one_error_line(tmp_path, capsys, text, needle):
                    "--hdmap", str(tmp_path / "bad.json")])
     err = capsys.readouterr().err
     assert rc == 2 and err.startswith("Error: bad.json") and err.count("\n") == 1 and needle in err, err
+
+
+# --------------------------------------------------------------------------- the pure parts
+def test_recorded_track_interpolates_holds_and_leaves_the_stage():
+    from common.replay import OFFSTAGE_XY, Track, TrackActor
+
+    tr = Track(t=np.array([1.0, 1.1, 2.0]), x=np.array([0.0, 1.0, 5.0]), y=np.zeros(3),
+               yaw=np.array([math.pi - 0.1, -math.pi + 0.1, 0.0]), speed=np.array([10.0, 10.0, 0.0]))
+    x, _, yaw, v = tr.pose(1.05)
+    assert x == pytest.approx(0.5) and v == pytest.approx(10.0)
+    assert abs(abs(yaw) - math.pi) < 1e-9  # the shorter way round, not through 0
+    assert tr.pose(1.5)[0] == 1.0  # a 0.9 s gap is held, not interpolated
+    a = TrackActor("a", "car", 4.0, 2.0, tr)
+    assert a.state_at(0.9).x == OFFSTAGE_XY and a.state_at(0.96).x == 0.0  # half a frame before its first pose
+    assert a.state_at(2.04).x == 5.0 and a.state_at(2.06).x == OFFSTAGE_XY
+
+
+@pytest.mark.parametrize("turn,maneuver", [(0.0, "straight"), (math.pi / 2, "left"), (-math.pi / 2, "right")])
+def test_ego_route_names_its_approach_and_maneuver(turn, maneuver):
+    from vrc.importers.v2x_seq import ego_route
+
+    # northbound (from the south arm) for 20 m, then a quarter circle of 15 m radius
+    s = np.linspace(0.0, 20.0, 21)
+    th = np.linspace(0.0, turn, 30)
+    r = 15.0
+    xs = np.concatenate([np.zeros_like(s), (np.cos(th) - 1) * r * np.sign(turn) if turn else np.zeros(30)])
+    ys = np.concatenate([s, 20.0 + (np.sin(np.abs(th)) * r if turn else np.linspace(1.0, 30.0, 30))])
+    yaw = np.full(len(xs), math.pi / 2)
+    ref, approach, man = ego_route({"x": xs, "y": ys, "yaw": yaw}, 1.9)
+    assert (approach, man) == ("S", maneuver)
+    steps = np.linalg.norm(np.diff(ref, axis=0), axis=1)
+    assert steps.max() <= 1.9 + 1e-6
+
+
+def test_parse_table_reads_exponents_and_the_egos_empty_box():
+    from vrc.importers.v2x_seq import TRACK_COLUMNS, parse_table
+
+    head = ",".join(TRACK_COLUMNS)
+    rows = ["PEK,1.0,7,VEHICLE,,AV,1,2,0,,,,0.5,8.1e-05,0,i", "PEK,1.1,7,VEHICLE,,AV,1,2,0,,,,0.5,0,0,i"]
+    t = parse_table("\n".join([head, *rows]) + "\n", "f.csv", "vehicle")
+    assert len(t) == 2 and t["v_x"][0] == pytest.approx(8.1e-05) and math.isnan(t["length"][0])
+    with pytest.raises(ConfigError, match=r"f\.csv, line 2: empty field 'length'"):
+        parse_table("\n".join([head, rows[0].replace(",AV,", ",OTHERS,")]), "f.csv", "vehicle")
