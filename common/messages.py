@@ -35,7 +35,7 @@ OBJECT_CLASSES = ("car", "truck", "bus", "pedestrian", "cyclist", "unknown")
 MANEUVERS = ("left", "straight", "right")
 APPROACHES = ("N", "E", "S", "W")
 MODES = ("cooperative", "degraded", "minimal_risk", "onboard")  # onboard: a vehicle that uses no cloud data by design
-ROLES = ("rsu", "cloud", "veh", "recorder", "router", "launcher", "referee", "gateway")
+ROLES = ("rsu", "cloud", "veh", "recorder", "router", "launcher", "referee", "foxglove", "gateway")
 
 
 # --------------------------------------------------------------------------- specs

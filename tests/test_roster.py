@@ -29,7 +29,7 @@ def allowed(rules: list[dict], message: str, flow: str, keyexpr: str) -> bool:
 
 
 def test_one_name_per_role():
-    assert list(roster.ROLES) == ["rsu", "cloud", "veh", "referee", "recorder", "launcher"]
+    assert list(roster.ROLES) == ["rsu", "cloud", "veh", "referee", "recorder", "launcher", "foxglove"]
     assert [r.name for r in roster.agents()] == ["rsu", "cloud", "veh", "referee"]
     for role in roster.ROLES.values():
         assert role.name in messages.ROLES, f"{role.name}: its Health would not decode (common.messages.ROLES)"
@@ -96,7 +96,14 @@ def test_the_recorder_and_the_launcher(sc):
     assert not allowed(lau, "put", "ingress", keys.health(site, "launcher", "launcher"))  # it reports nothing
     assert [(p.role, p.name) for p in principals_of(sc)] == (
         [("rsu", r.id) for r in sc.rsus] + [("cloud", "cloud")] + [("veh", v.id) for v in sc.icvs]
-        + [("referee", "referee"), ("recorder", "recorder"), ("launcher", "launcher")])
+        + [("referee", "referee"), ("recorder", "recorder"), ("launcher", "launcher"), ("foxglove", "foxglove")])
+    fox = rules_for(Principal("foxglove", "foxglove"), site)  # the live server: the site's messages and the map
+    for key in (keys.cloud_risk(site), keys.veh_state(site, "icv-1"), keys.veh_path(site, "icv-1"),
+                keys.rsu_objects(site, "rsu-1"), keys.health(site, "cloud", "cloud")):
+        assert allowed(fox, "put", "egress", key)
+    assert allowed(fox, "query", "ingress", keys.site_map(site))
+    assert allowed(fox, "put", "ingress", keys.health(site, "foxglove", "foxglove"))
+    assert not allowed(fox, "put", "ingress", keys.cloud_risk(site))
     with pytest.raises(ConfigError, match="no access rules for role 'roadside'"):
         rules_for(Principal("roadside", "rsu-1"), site)
 

@@ -9,7 +9,8 @@
     vrc recover BROKEN OUT   rescue every complete record of a truncated MCAP file
     vrc replay FILE          publish a recording with its timing (--verify cloud: regression check)
     vrc render FILE          bird's-eye view of a recording: --at T -o frame.png, --video out.gif
-    vrc export --foxglove FILE OUT   the recording as Foxglove well-known schemas
+    vrc export --foxglove|--ros2 FILE OUT   the recording for Foxglove, or as a ROS 2 bag
+    vrc foxglove --site SITE  serve a live site to Foxglove over WebSocket (vrc launch --foxglove)
     vrc bench WHAT           benchmarks (bus, e2e, planners, risk)
     vrc experiment WHAT      experiments (max-safe-speed, scan, scenario)
     vrc roadside|cloud|vehicle   one agent (same as roadside-agent, cloud-agent, vehicle-agent)
@@ -32,7 +33,8 @@ COMMANDS = {
     "recover": ("vrc.tools.recover", "rescue a truncated MCAP file into a valid, indexed one"),
     "replay": ("vrc.tools.replay", "publish a recording with its timing; --verify cloud re-runs the cloud on it"),
     "render": ("vrc.tools.render", "draw a recording: a frame (--at T -o PNG) or a GIF (--video)"),
-    "export": ("vrc.tools.export", "export a recording: --foxglove (Foxglove well-known schemas)"),
+    "export": ("vrc.tools.export", "export a recording: --foxglove (Foxglove well-known schemas), --ros2 (a bag)"),
+    "foxglove": ("vrc.interop.live", "serve a live site to Foxglove over WebSocket (foxglove-sdk)"),
     "bench": ("vrc.bench", "benchmarks: bus, e2e, planners, risk, load, replay (print figures, write JSON)"),
     "experiment": ("vrc.experiment",
                    "experiments: max-safe-speed (the paper's three schemes over latency), scan, scenario"),

@@ -67,6 +67,7 @@ STARTUP_TIMEOUT_S = 120.0  # an agent not ready by then never will be (it is rep
 STOP_TIMEOUT_S = 15.0
 FAULT_ACTIONS = ("kill", "term", "stop", "cont", "start", "restart")
 REACTION_WINDOW_S = 10.0
+FOXGLOVE_PORT = 8765  # Foxglove's usual WebSocket port
 
 
 @dataclass
@@ -207,6 +208,9 @@ def build_parser() -> ArgParser:
     p.add_argument("--cloud-cycle", choices=["periodic", "event"], default=None,
                    help="the cloud's cycle: its 10 Hz clock or event-driven (default: the scenario's)")
     p.add_argument("--no-record", action="store_true", help="do not run the MCAP recorder")
+    p.add_argument("--foxglove", nargs="?", type=int, const=FOXGLOVE_PORT, default=None, metavar="PORT",
+                   help=f"also serve the run to Foxglove over WebSocket on 127.0.0.1:PORT (after the scenario; "
+                        f"PORT {FOXGLOVE_PORT} if left out, 0 a free one): a process of its own, vrc foxglove")
     p.add_argument("--log-io", action="store_true",
                    help="every agent also logs what it received and sent to io/<role>-<id>.mcap "
                         "(for vrc replay --verify)")
@@ -246,6 +250,9 @@ class Launch:
         self.alive: dict[str, bool] = {}
         self.alive_lock = threading.Lock()
         self.recorded: dict[str, int] = {}
+        self.foxglove_port: int | None = None  # the live server's, once it serves
+        if getattr(args, "foxglove", None) is not None and not 0 <= args.foxglove <= 65535:
+            raise ConfigError(f"--foxglove {args.foxglove} is not a TCP port")
         self.env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.ready_s: float | None = None  # from starting the agents until every one was ready
         self.t0_ns: int | None = None  # the start barrier's answer on vrc/<site>/run, once picked
@@ -432,6 +439,8 @@ class Launch:
             if missing:
                 self.failures.append("recorder did not come up (see logs/recorder-recorder.log)")
                 return self._finish(t_start)
+        if getattr(self.args, "foxglove", None) is not None and not self._start_foxglove():
+            return self._finish(t_start)
         agents = [self._child(role.name, agent_id, self._agent_argv(role, agent_id))
                   for role in roster.agents() for agent_id in role.ids(self.sc)]  # in the roster's order
         self.agents_started_ns = time.time_ns()
@@ -473,6 +482,22 @@ class Launch:
         if self.stop.is_set():
             self.failures.append("interrupted")
         return self._finish(t_start, t0_ns)
+
+    def _start_foxglove(self) -> bool:
+        """The live server, before the agents (a client sees the run from its start): up once its token is
+        seen and it names the port it serves."""
+        ready = self.out / "logs" / "foxglove.ready"
+        fox = self._child("foxglove", "foxglove", ["foxglove", "--connect", self.endpoint, "--site", self.sc.site_id,
+                                                    "--port", str(self.args.foxglove), "--ready-file", str(ready),
+                                                    "--scenario", self.sc.source])
+        fox.start(self.env)
+        missing = self._wait_alive([fox.name], time.monotonic() + 30.0)
+        if missing or not self._wait_file(ready, fox, 10.0):
+            fox.expected_exit = not fox.alive()  # reported here, not again as a stop failure
+            self.failures.append("the Foxglove server did not come up (see logs/foxglove-foxglove.log)")
+            return False
+        self.foxglove_port = int(ready.read_text().strip() or 0)
+        return True
 
     def _apply(self, f: Fault, t: float) -> None:
         targets = [c for c in self.children if f.target in (c.role, c.agent_id) and c.role != "recorder"]
@@ -521,6 +546,8 @@ class Launch:
             if role == "referee" and not self.args.no_record:
                 self._wait_recorded(5.0)  # and its own last Health
         summary = self._summary(t0_ns, time.monotonic() - t_start)
+        if self.foxglove_port:
+            summary["foxglove"] = {"url": f"ws://127.0.0.1:{self.foxglove_port}"}
         if not self.args.no_record and (self.out / "traffic.mcap").exists():
             summary["critical"] = self._critical_png()
         (self.out / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True))
@@ -681,6 +708,8 @@ def render_report(s: dict) -> str:
                      f"{crit['risk_near_icv']:.2f} near an ICV): {crit['png']}")
     elif crit.get("error"):
         lines.append(f"no critical.png: {crit['error']}")
+    if s.get("foxglove"):
+        lines.append(f"served to Foxglove at {s['foxglove']['url']} (Open connection, Foxglove WebSocket)")
     lines.append("result: " + ("ok" if s["ok"] else "FAILED: " + "; ".join(s["failures"])))
     return "\n".join(lines)
 

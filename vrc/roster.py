@@ -13,6 +13,7 @@ cloud      vrc cloud        the cloud agent of the site
 veh        vrc vehicle      an intelligent connected vehicle (one per ``[[icvs]]``)
 referee    vrc referee      scores every vehicle against the truth
 recorder   vrc record       records the site's traffic to MCAP (``vrc launch``)
+foxglove   vrc foxglove     serves the site to Foxglove over WebSocket (``vrc launch --foxglove``)
 launcher   vrc launch       starts and supervises the rest, hands out t0
 =========  ===============  ====================================================
 
@@ -139,6 +140,10 @@ register(Role("recorder", lambda sc: ["recorder"], "record", "vrc.tools.record",
 register(Role("launcher", lambda sc: ["launcher"], "launch", "vrc.launch",
               "run a scenario as separate processes, recorded to MCAP", agent=False, reports=False,
               own={"subscribes": (Topic("health"),), "watches": (Topic("alive"),), "serves": (Topic("run"),)}))
+register(Role("foxglove", lambda sc: ["foxglove"], "foxglove", "vrc.interop.live",
+              "serve a live site to Foxglove over WebSocket (vrc launch --foxglove starts it)", agent=False,
+              own={"subscribes": (Topic("objects"), Topic("state"), Topic("path"), Topic("risk"), Topic("health")),
+                   "queries": (Topic("map"),)}))
 
 
 def get(name: str) -> Role:
