@@ -586,3 +586,52 @@ def test_vendored_asn1_travels_with_its_licenses_and_notice():
     assert "BSD-3-Clause" in notice and "PATCHED" not in notice
     patched = (ASN1 / "cpm" / "ETSI-ITS-CDD.patched.asn").read_text()
     assert patched.count("-- PATCHED for asn1tools") == 2
+
+
+# --------------------------------------------------------------------------- the demo through CPMs
+def test_demo_stays_cooperative_with_its_roadside_units_on_wire_etsi(monkeypatch):
+    """The demo in virtual time with both roadside units on --wire etsi and two gateways back to
+    back between them and the cloud (the UDP hop is the datagram handed from one to the other):
+    the cloud sees the units only through CPMs, and the vehicle drives as it does without them."""
+    import dataclasses
+
+    from common.scenario import load_scenario
+    from gateway.etsi.core import EtsiGateway
+    from roadside_agent.main import make_core
+    from runtime.bus import VirtualBus
+    from vrc import roster
+    from vrc import sim as sim_mod
+
+    sc = load_scenario("occluded-pedestrian")
+    plain = sim_mod.run_virtual(sc).vehicle("icv-1")
+    gw_a = EtsiGateway.for_scenario(sc, send=("cpm",))
+    gw_b = EtsiGateway.for_scenario(sc, send=())
+    seq: Counter = Counter()
+    keys_seen: Counter = Counter()
+
+    class Bridged(VirtualBus):
+        def publish(self, key, payload):
+            keys_seen[key.rsplit("/", 1)[-1] if "/rsu/" in key else "other"] += 1
+            super().publish(key, payload)
+            if key.endswith("/cpm"):
+                for datagram in gw_a.from_bus(key, payload, 0):
+                    for k, m in gw_b.from_udp(datagram, 0):
+                        m = dataclasses.replace(m, seq=seq[k], sent_ns=m.stamp_ns)
+                        seq[k] += 1
+                        keys_seen["objects"] += 1
+                        super().publish(k, m.encode())
+
+    rsu = roster.get("rsu")
+    monkeypatch.setitem(roster.ROLES, "rsu", dataclasses.replace(
+        rsu, make=lambda sc_, aid, t0, seed, **o: make_core(sc_, aid, t0, seed, wire="etsi")))
+    monkeypatch.setattr(sim_mod, "VirtualBus", Bridged)
+    res = sim_mod.run_virtual(sc)
+    v = res.vehicle("icv-1")
+    assert keys_seen["cpm"] > 300 and keys_seen["objects"] == keys_seen["cpm"]  # every list came back from a CPM
+    assert gw_b.stats["udp:cpm"] == keys_seen["cpm"] and not any(k.startswith("udp_rejected") for k in gw_b.stats)
+    cloud = res.runners[roster.unit("cloud", "cloud")]
+    assert sum(n for k, n in cloud.received.items() if k.endswith("/objects")) >= keys_seen["objects"] - 2
+    assert v["final_mode"] == "cooperative" and [m["mode"] for m in v["mode_timeline"]] == ["cooperative"]
+    assert not v["collided"]
+    assert abs(v["min_gap_pedestrians_m"]["ped-1"] - plain["min_gap_pedestrians_m"]["ped-1"]) <= 0.2
+    assert abs(v["final_xy_m"][1] - plain["final_xy_m"][1]) <= 1.0
