@@ -43,6 +43,7 @@ class RsuSpec:
     noise_sd_m: float = 0.10
     miss_prob: float = 0.02
     rate_hz: float = 10.0
+    replay: Any = None  # common.replay.Detections: the unit sends these instead of sensing
 
 
 @dataclass(frozen=True)
@@ -133,6 +134,9 @@ class IcvSpec:
     cruise_speed_mps: float
     length_m: float = 4.5
     width_m: float = 1.8
+    track: Any = None  # common.replay.Track: the recorded trajectory (its start is the ICV's)
+    loop: str = "closed"  # "open": stays on ``track``; "closed": drives on its own and the cloud's paths
+    onboard: Any = None  # common.replay.Detections: its onboard sensor reports these instead of sensing
 
 
 @dataclass
@@ -148,6 +152,7 @@ class Scenario:
     vehicle: dict[str, Any] = field(default_factory=dict)
     links: dict[str, Any] = field(default_factory=dict)  # "snd->rcv" -> common.link.LinkSpec
     source: str = ""
+    data_files: list[str] = field(default_factory=list)  # sidecar files it reads (relative to the TOML)
     _site: Site | None = None
 
     @property
@@ -178,7 +183,11 @@ class Scenario:
                           f"(has: {', '.join(r.id for r in self.rsus)})")
 
     def icv_start(self, icv: IcvSpec) -> tuple[float, float, float]:
-        """(x, y, yaw) of an ICV's start: its lane centre, ``start_distance_m`` before the box."""
+        """(x, y, yaw) of an ICV's start: its lane centre, ``start_distance_m`` before the box
+        (or the first pose of its recorded ``track``)."""
+        if icv.track is not None:
+            x, y, yaw, _ = icv.track.pose(0.0)
+            return x, y, yaw
         d = self.site_params.box_half_m + icv.start_distance_m
         lat = (icv.lane + 0.5) * self.site_params.lane_width_m
         p = arm_point(icv.approach, d, lat)
@@ -209,7 +218,7 @@ def load_scenario(name_or_path: str) -> Scenario:
         raise ConfigError(f"scenario {path.name}: invalid TOML: {exc}") from exc
     except OSError as exc:
         raise ConfigError(f"scenario {path}: cannot read: {exc.strerror}") from exc
-    sc = parse_scenario(data, where=path.name)
+    sc = parse_scenario(data, where=path.name, base=path.parent)
     sc.source = str(path)
     return sc
 
@@ -256,9 +265,25 @@ def _points(v: Any, where: str) -> np.ndarray:
     return arr
 
 
-def parse_scenario(data: dict, where: str = "scenario") -> Scenario:
+def parse_scenario(data: dict, where: str = "scenario", base: Path | None = None) -> Scenario:
+    """The scenario of a parsed TOML table; ``base`` is the folder that data files the
+    scenario names (``replay``, ``track``, ``onboard``, ``site.data``) are relative to."""
     top = _Table(data, where)
+    from common import replay
     from common.keys import check_id
+
+    data_files: list[str] = []
+
+    def sidecar(t: _Table, key: str) -> dict:
+        name = t.get(key, str)
+        if base is None:
+            fail(f"{t.where}.{key}", "a scenario loaded from a file (data files are relative to it)", name)
+        if name not in data_files:
+            data_files.append(name)
+        try:
+            return replay.load_sidecar(base / name)
+        except ConfigError as exc:
+            raise ConfigError(f"{t.where}.{key}: {exc}", field=f"{t.where}.{key}", reason=exc.reason) from exc
 
     name = top.get("name", str)
     duration = top.get("duration_s", float, lo=0.1, hi=86400.0, unit="s")
@@ -278,6 +303,9 @@ def parse_scenario(data: dict, where: str = "scenario") -> Scenario:
         lane_divider=st.get("lane_divider", str, "dashed"),
         resolution_m=st.get("anchor_resolution_m", float, 1.9),
     )
+    net = st.get("net", str, None)  # a SUMO road network (common.sitenet), relative to the scenario file
+    site_kind = st.get("kind", str, "parametric", choices=("parametric", "observed"))
+    site_data = sidecar(st, "data") if site_kind == "observed" else None
     try:
         params = SiteParams(**site_kw)  # its own checks name site.<field>
     except ConfigError as exc:
@@ -285,6 +313,18 @@ def parse_scenario(data: dict, where: str = "scenario") -> Scenario:
         raise ConfigError(f"{where}.{exc}" if exc.field else f"{where}: {exc}", field=path, reason=exc.reason) from exc
     origin.done()
     st.done()
+    site_cache: list[Site] = []
+    if site_data is not None:
+        site_cache.append(replay.observed_site(params, site_data, f"{where}.site.data"))
+    if net is not None:
+        from common.sitenet import scenario_net_site
+
+        if site_cache:
+            fail(f"{where}.site.net", "absent for an observed site", net)
+        site_cache.append(scenario_net_site(net, base, params, st.data, f"{where}.site"))
+        params = site_cache[0].params
+        if not Path(net).is_absolute():
+            data_files.append(net)  # a copy of the scenario (vrc launch's run folder) takes it along
 
     rsus = []
     for i, raw in enumerate(top.get("rsus", list, [])):
@@ -298,10 +338,10 @@ def parse_scenario(data: dict, where: str = "scenario") -> Scenario:
             noise_sd_m=t.get("noise_sd_m", float, 0.1, lo=0.0, hi=10.0, unit="m"),
             miss_prob=t.get("miss_prob", float, 0.02, lo=0.0, hi=1.0),
             rate_hz=t.get("rate_hz", float, 10.0, lo=0.1, hi=100.0, unit="Hz"),
+            replay=replay.detections_from(sidecar(t, "replay"), t.data["id"], f"{t.where}.replay")
+            if "replay" in t.data else None,
         ))
         t.done()
-
-    site_cache: list[Site] = []
 
     def site() -> Site:
         if not site_cache:
@@ -314,10 +354,16 @@ def parse_scenario(data: dict, where: str = "scenario") -> Scenario:
         aid = check_id(t.get("id", str), f"{t.where}.id")
         cls = t.get("class", str, choices=OBJECT_CLASSES)
         fixed_yaw = None
-        given = [k for k in ("pose", "path", "route") if k in t.data]
+        given = [k for k in ("pose", "path", "route", "track") if k in t.data]
         if len(given) != 1:
-            fail(t.where, "one of pose, path or route", reason="missing_field" if not given else "out_of_range",
-                 got=" and ".join(given) or "none")
+            fail(t.where, "one of pose, path or route (or a recorded track)",
+                 reason="missing_field" if not given else "out_of_range", got=" and ".join(given) or "none")
+        if "track" in t.data:
+            trk = replay.track_from(sidecar(t, "track"), aid, f"{t.where}.track")
+            actors.append(replay.TrackActor(aid, cls, t.get("length_m", float, lo=0.1, hi=50.0, unit="m"),
+                                            t.get("width_m", float, lo=0.1, hi=10.0, unit="m"), trk))
+            t.done()
+            continue
         if "pose" in t.data:
             pose = t.get("pose", list)
             if len(pose) != 3 or not all(is_number(v) for v in pose):
@@ -352,8 +398,13 @@ def parse_scenario(data: dict, where: str = "scenario") -> Scenario:
     icvs = []
     for i, raw in enumerate(top.get("icvs", list, [])):
         t = _Table(raw, f"{where}.icvs[{i}]")
+        vid = check_id(t.get("id", str), f"{t.where}.id")
+        trk = replay.track_from(sidecar(t, "track"), vid, f"{t.where}.track") if "track" in t.data else None
+        loop = t.get("loop", str, "closed", choices=("open", "closed"))
+        if loop == "open" and trk is None:
+            fail(f"{t.where}.loop", '"closed" for an ICV without a recorded track', loop)
         icvs.append(IcvSpec(
-            id=check_id(t.get("id", str), f"{t.where}.id"),
+            id=vid,
             approach=t.get("approach", str, choices=APPROACHES),
             maneuver=t.get("maneuver", str, choices=MANEUVERS),
             lane=t.get("lane", int, 0, lo=0, hi=params.lanes_per_approach - 1),
@@ -362,6 +413,9 @@ def parse_scenario(data: dict, where: str = "scenario") -> Scenario:
             cruise_speed_mps=t.get("cruise_speed_mps", float, 8.0, lo=0.0, hi=40.0, unit="m/s"),
             length_m=t.get("length_m", float, 4.5, lo=1.0, hi=20.0, unit="m"),
             width_m=t.get("width_m", float, 1.8, lo=0.5, hi=4.0, unit="m"),
+            track=trk, loop=loop,
+            onboard=replay.detections_from(sidecar(t, "onboard"), vid, f"{t.where}.onboard")
+            if "onboard" in t.data else None,
         ))
         t.done()
     ids = [x.id for x in rsus] + [x.id for x in actors] + [x.id for x in icvs]
@@ -373,7 +427,7 @@ def parse_scenario(data: dict, where: str = "scenario") -> Scenario:
     links = _links(top.get("links", dict, {}), f"{where}.links")
     top.done()
     return Scenario(name=name, duration_s=duration, seed=seed, site_params=params, rsus=rsus, actors=actors,
-                    icvs=icvs, cloud=dict(cloud), vehicle=dict(vehicle), links=links,
+                    icvs=icvs, cloud=dict(cloud), vehicle=dict(vehicle), links=links, data_files=data_files,
                     _site=site_cache[0] if site_cache else None)  # built once, for the actors' routes or later
 
 
