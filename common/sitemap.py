@@ -540,6 +540,8 @@ def conflict_interval(site: Site, path_xy, approach: str | None = None,
     if not inside.any():
         return None
     lanes = lane_paths_in_box(site, approach)
+    if not lanes:  # no other traffic's lanes (an observed site has the ego's route alone)
+        return None
     a = np.concatenate([ln[:-1] for ln in lanes])  # (M, 2) segment starts
     d = np.concatenate([np.diff(ln, axis=0) for ln in lanes])  # (M, 2)
     q = pts[inside]

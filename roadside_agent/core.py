@@ -1,6 +1,10 @@
 """The roadside unit's core: senses the scenario truth at its rate with range, field
 of view, occlusion, noise and misses, and returns ObjectList messages in WGS84.
 
+A unit with recorded detections (``[[rsus]] replay``, :mod:`common.replay`) has no
+sensor model: the data is the sensor. At sample k it sends the recorded frame k as it
+is (a frame the recording lacks is a sample with no ObjectList).
+
 ICVs are part of the scene: their true poses come from their VehicleState messages
 (predicted to the measurement time), so the roadside sensor sees them and they
 occlude like any other object.
@@ -100,8 +104,13 @@ class RoadsideCore(Core):
             return []  # a tick late by a period or more: that sample is out already
         self.last_sample = k
         t = max(0.0, (stamp_ns - self.t0_ns) / 1e9)
-        scene = self._truth(t) + self._icv_truth(stamp_ns)
-        seen = sense(self.sensor, scene, noise_key=f"{self.seed}:{self.agent_id}:{k}")
+        if self.spec.replay is not None:
+            seen = self.spec.replay.states(k) if k >= 0 else []
+            if not seen:
+                return []  # a frame the recording does not have
+        else:
+            scene = self._truth(t) + self._icv_truth(stamp_ns)
+            seen = sense(self.sensor, scene, noise_key=f"{self.seed}:{self.agent_id}:{k}")
         objs = []
         if seen:
             lats, lons = self.frame.to_wgs84(np.array([o.x for o in seen], dtype=np.float64),

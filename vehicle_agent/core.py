@@ -26,6 +26,13 @@ the RiskOcc paper's quantitative experiment:
   ``cooperative`` has no speed cap, ``degraded`` and ``minimal_risk`` as above.
 * 3 - plus the cloud's path (the default): everything above.
 
+An ICV with a recorded track (an imported scene, :mod:`common.replay`) starts where
+the recording starts; with ``loop = "open"`` it stays on the recorded trajectory (its
+states are the recording's poses, for replay and planner comparison); with
+``loop = "closed"`` it drives as above. With recorded onboard detections
+(``onboard``) its sensor reports the recording's latest frame instead of sensing the
+truth.
+
 It knows only what it senses and is told: whether it touched anything, and how close
 it came to every actor, is measured against the scenario's truth by the referee
 (``vrc referee``), which watches every vehicle's state.
@@ -204,7 +211,9 @@ class VehicleCore(Core):
         # scheme 1 has no cloud data to judge: no mode machine, own route and sensor
         mode = "onboard" if self.cfg.scheme == 1 else self.modes.update(now_ns, self.data_age_s(now_ns))
         t = self.scenario_time(now_ns)
-        if t >= 0 and self.last_tick_ns is not None:
+        if self.spec.loop == "open":
+            self._replay_pose(t)
+        elif t >= 0 and self.last_tick_ns is not None:
             dt = min((now_ns - max(self.last_tick_ns, self.t0_ns)) / 1e9, 0.2)  # the scene starts at t0
             if dt > 0:
                 self._drive(mode, t, dt)
@@ -216,6 +225,14 @@ class VehicleCore(Core):
                 approach=self.spec.approach, maneuver=self.spec.maneuver,
                 cruise_speed_mps=self.spec.cruise_speed_mps, stamp_ns=now_ns)))
         return out
+
+    def _replay_pose(self, t: float) -> None:
+        """Open loop: the recorded pose at ``t`` (the start pose before the scene)."""
+        x, y, yaw, v = self.spec.track.pose(max(t, 0.0))
+        old = self.state
+        self.state = BicycleState(x, y, yaw, v)
+        if self.last_tick_ns is not None and t > 0:
+            self.accel = (v - old.v) * self.cfg.rate_hz
 
     def _drive(self, mode: str, t: float, dt: float) -> None:
         s = self.state
@@ -299,8 +316,12 @@ class VehicleCore(Core):
         half = self.spec.length_m / 2
         sensor = SensorSpec(me.x + math.cos(me.yaw) * half, me.y + math.sin(me.yaw) * half,
                             me.yaw, c.sensor_range_m, c.sensor_fov_deg)
-        ego = ActorState(self.agent_id, "car", me.x, me.y, me.yaw, me.v, self.spec.length_m, self.spec.width_m)
-        seen = sense(sensor, self._truth(t) + [ego], self.rng, exclude=self.agent_id)
+        if self.spec.onboard is not None:  # recorded detections: the data is the sensor
+            k = self.spec.onboard.latest_frame(t)
+            seen = [] if k is None else self.spec.onboard.states(k)
+        else:
+            ego = ActorState(self.agent_id, "car", me.x, me.y, me.yaw, me.v, self.spec.length_m, self.spec.width_m)
+            seen = sense(sensor, self._truth(t) + [ego], self.rng, exclude=self.agent_id)
         if not seen:
             return []
         half = self.spec.width_m / 2 + c.corridor_margin_m

@@ -13,6 +13,7 @@
     vrc foxglove --site SITE  serve a live site to Foxglove over WebSocket (vrc launch --foxglove)
     vrc bench WHAT           benchmarks (bus, e2e, planners, risk)
     vrc experiment WHAT      experiments (max-safe-speed, scan, scenario)
+    vrc import FORMAT DIR    a recorded dataset's scene as a scenario (v2x-seq-tfd)
     vrc roadside|cloud|vehicle   one agent (same as roadside-agent, cloud-agent, vehicle-agent)
     vrc referee              scores every vehicle against the scenario's truth (collisions, gaps)
 """
@@ -36,6 +37,7 @@ COMMANDS = {
     "export": ("vrc.tools.export", "export a recording: --foxglove (Foxglove well-known schemas), --ros2 (a bag)"),
     "foxglove": ("vrc.interop.live", "serve a live site to Foxglove over WebSocket (foxglove-sdk)"),
     "bench": ("vrc.bench", "benchmarks: bus, e2e, planners, risk, load, replay (print figures, write JSON)"),
+    "import": ("vrc.importers", "turn a recorded dataset's scene into a scenario: v2x-seq-tfd"),
     "experiment": ("vrc.experiment",
                    "experiments: max-safe-speed (the paper's three schemes over latency), scan, scenario"),
 }

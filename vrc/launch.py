@@ -374,6 +374,8 @@ class Launch:
         for sub in ("logs", "agents"):
             (self.out / sub).mkdir(parents=True, exist_ok=True)
         shutil.copy(self.sc.source, self.out / "scenario.toml")
+        for name in self.sc.data_files:  # an imported scenario's data files: the copy loads as well
+            shutil.copy(Path(self.sc.source).parent / name, self.out / name)
         config = {"scenario": self.sc.name, "seed": self.seed, "duration_s": self.duration,
                   "links": {k: v.describe() for k, v in self.links.items()}, "faults": [f.text for f in self.faults],
                   "router": self.endpoint, "site": self.sc.site_id,
