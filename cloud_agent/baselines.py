@@ -20,6 +20,11 @@ it never overestimates, and it is consistent (h(u) - h(v) <= cost of v).
 
 Each planner is a function ``(lattice, cfg) -> nodes`` (a :data:`planner.Search`);
 LPA* keeps its search between frames, so it is an object (:class:`LPAStar`).
+
+The second half of the module runs the same four on the **full anchor graph**, as the
+paper ran them: every anchor of the site, 8-connected, the same score, no traffic
+rules (:class:`AnchorGraph`, :class:`GraphFrame`, :data:`GRAPH_BASELINES` of
+functions ``(frame, cfg) -> anchor ids`` and :class:`GraphLPAStar`).
 """
 
 from __future__ import annotations
@@ -351,3 +356,424 @@ def plan_with(search, route: Route, anchor_risk, start_xy, cfg: PlannerConfig | 
     cfg = cfg or PlannerConfig()
     lat = Lattice.build(route, anchor_risk, start_xy, cfg)
     return finish(lat, search(lat, cfg), cfg, cruise_speed_mps)
+
+
+# =========================================================================== the full anchor graph
+# The paper ran its baselines on the anchors without RiskOcc's rules: every anchor of the site a
+# vertex, 8-connected, the same risk cost, anchors at or above the threshold infeasible. Here:
+#
+# * vertices: every anchor of the site; edges: between anchors at most ``GRAPH_REACH`` anchor
+#   resolutions apart (on a square grid of the resolution, exactly its 8 neighbours);
+# * cost of a path = the sum of the RiskOcc scores of its anchors, the start anchor included (the
+#   lattice planners' cost), a score being w_risk * risk + w_dis * |anchor - dest| / |ICV - dest|;
+# * start: the anchor of the lattice's start node (the preset node nearest the ICV, so both kinds
+#   of planner start at the same anchor); goal: any anchor of the route's destination row
+#   (the lattice's goal); no lanes, no direction of travel, no corner rule;
+# * when no goal anchor can be reached, the path ends at the reached anchor nearest to the
+#   destination (the cheapest among equals), as the lattice planners stop short.
+#
+# Heuristic (A*, ARA*, LPA*): from anchor n, D = |n - dest|, G = the distance to the nearest goal
+# anchor, e = the longest edge. A path on needs at least m = ceil(G / e) more anchors, and its k-th
+# is at least D - k e from dest, so h(n) = w_dis / |ICV - dest| * sum_{k=1..m} max(D - k e, 0)
+# never overestimates; it is consistent too (h(u) <= score(v) + h(v) for every edge u -> v).
+GRAPH_REACH = 1.5
+
+
+@dataclass(frozen=True)
+class AnchorGraph:
+    """The site's anchors as a graph: ``xy`` (N, 2) [m], ``nbrs[i]`` the neighbours of anchor
+    i (symmetric), ``max_edge_m`` the longest edge, ``resolution_m`` the spacing it assumed.
+    Built once per site (the paper's "anchor network construction")."""
+
+    xy: np.ndarray
+    nbrs: tuple[tuple[int, ...], ...]
+    max_edge_m: float
+    resolution_m: float
+
+    @property
+    def n(self) -> int:
+        return len(self.nbrs)
+
+    @property
+    def n_edges(self) -> int:
+        return sum(map(len, self.nbrs)) // 2
+
+    @classmethod
+    def build(cls, anchors, resolution_m: float | None = None, reach: float = GRAPH_REACH) -> AnchorGraph:
+        """Edges between anchors at most ``reach * resolution_m`` apart; without a resolution,
+        the median distance of an anchor to its nearest neighbour."""
+        xy = np.ascontiguousarray(anchors, dtype=np.float64).reshape(-1, 2)
+        if len(xy) == 0 or not np.isfinite(xy).all():
+            raise ValueError("anchors must be a non-empty (N, 2) array of finite numbers")
+        if resolution_m is None:
+            resolution_m = _median_spacing(xy)
+        radius = reach * float(resolution_m)
+        if not radius > 0:
+            raise ValueError(f"reach * resolution must be > 0, got {radius}")
+        nbrs: list[list[int]] = [[] for _ in range(len(xy))]
+        longest = 0.0
+        for i, j, d in _close_pairs(xy, radius):
+            nbrs[i].append(j)
+            nbrs[j].append(i)
+            longest = max(longest, d)
+        return cls(xy, tuple(tuple(sorted(a)) for a in nbrs), longest, float(resolution_m))
+
+    @classmethod
+    def of_site(cls, site, reach: float = GRAPH_REACH) -> AnchorGraph:
+        """The graph of a :class:`common.sitemap.Site` at its anchor resolution."""
+        res = getattr(getattr(site, "params", None), "resolution_m", None)
+        return cls.build(site.anchors, res, reach)
+
+
+def _cells(xy: np.ndarray, size: float) -> dict[tuple[int, int], np.ndarray]:
+    keys_ = np.floor(xy / size).astype(np.int64)
+    order = np.lexsort((keys_[:, 1], keys_[:, 0]))
+    cells: dict[tuple[int, int], np.ndarray] = {}
+    ks = keys_[order]
+    bounds = np.flatnonzero(np.any(np.diff(ks, axis=0) != 0, axis=1)) + 1
+    for grp in np.split(order, bounds):
+        cells[(int(keys_[grp[0], 0]), int(keys_[grp[0], 1]))] = grp
+    return cells
+
+
+def _close_pairs(xy: np.ndarray, radius: float):
+    """(i, j, distance) for i < j at most ``radius`` apart (a grid of cells of that size)."""
+    cells = _cells(xy, radius)
+    for (cx, cy), here in cells.items():
+        for dx, dy in ((0, 0), (1, -1), (1, 0), (1, 1), (0, 1)):  # each pair of cells once
+            other = cells.get((cx + dx, cy + dy))
+            if other is None:
+                continue
+            d = np.sqrt(((xy[here][:, None, :] - xy[other][None, :, :]) ** 2).sum(axis=2))
+            close = d <= radius
+            if dx == dy == 0:
+                close &= here[:, None] < other[None, :]
+            for a, b in zip(*np.nonzero(close), strict=True):
+                i, j = int(here[a]), int(other[b])
+                yield min(i, j), max(i, j), float(d[a, b])
+
+
+def _median_spacing(xy: np.ndarray) -> float:
+    """Median distance of an anchor to its nearest neighbour."""
+    if len(xy) < 2:
+        return 1.0
+    span = float(np.ptp(xy, axis=0).max()) or 1.0
+    size = max(span / math.sqrt(len(xy)), 1e-6)
+    best = np.full(len(xy), math.inf)
+    while not np.isfinite(best).all():
+        for i, j, d in _close_pairs(xy, size):
+            best[i] = min(best[i], d)
+            best[j] = min(best[j], d)
+        size *= 2.0
+    return float(np.median(best))
+
+
+@dataclass
+class GraphFrame:
+    """One frame's search problem on the full graph: the anchors' ``risk`` and ``score`` (N,),
+    ``feasible`` (a bytearray; the start always), ``start`` and ``goals`` (anchor ids), the
+    heuristic ``h`` (N,) and the route and positions it was made from."""
+
+    graph: AnchorGraph
+    route: Route
+    risk: np.ndarray
+    score: list[float]
+    feasible: bytearray
+    start: int
+    goals: frozenset[int]
+    h: list[float]
+    dest_dist: np.ndarray  # (N,) |anchor - dest| [m]
+    start_xy: np.ndarray
+    d0_m: float
+
+    @classmethod
+    def build(cls, graph: AnchorGraph, route: Route, anchor_risk, start_xy, cfg: PlannerConfig) -> GraphFrame:
+        from cloud_agent.planner import start_node
+
+        start_xy = np.asarray(start_xy, dtype=np.float64).reshape(2)
+        if not np.isfinite(start_xy).all():
+            raise ValueError(f"start_xy must be finite, got {start_xy}")
+        risk = np.asarray(anchor_risk, dtype=np.float64)
+        if risk.shape != (graph.n,):
+            raise ValueError(f"anchor_risk has shape {risk.shape}, the graph has {graph.n} anchors")
+        dest = route.dest_xy
+        d0 = max(float(np.linalg.norm(start_xy - dest)), 1e-6)
+        dd = np.sqrt(((graph.xy - dest) ** 2).sum(axis=1))
+        score = cfg.w_risk * risk + cfg.w_dis * dd / d0
+        start = int(route.nodes[start_node(route, start_xy)])
+        last = route.rows - 1 if cfg.horizon_rows is None else min(route.rows - 1,
+                                                                   start_node(route, start_xy)[0] + cfg.horizon_rows)
+        goals = frozenset(int(a) for a in route.nodes[last][route.preset[last]])
+        feasible = bytearray((risk < cfg.threshold).astype(np.uint8).tobytes())
+        feasible[start] = 1
+        h = graph_heuristic(graph, dd, goals, cfg.w_dis / d0)
+        return cls(graph, route, risk, score.tolist(), feasible, start, goals, h, dd, start_xy, d0)
+
+    def cost(self, path: Sequence[int]) -> float:
+        return float(sum(self.score[a] for a in path))
+
+
+def graph_heuristic(graph: AnchorGraph, dest_dist: np.ndarray, goals, scale: float) -> list[float]:
+    """h(n) = scale * sum_{k=1..m} max(D - k e, 0), m = ceil(G / e) (see the section's comment)."""
+    e = graph.max_edge_m
+    if not goals or e <= 0:
+        return [0.0] * graph.n
+    gx = graph.xy[sorted(goals)]
+    g = np.sqrt(((graph.xy[:, None, :] - gx[None, :, :]) ** 2).sum(axis=2)).min(axis=1)
+    m = np.ceil(g / e - 1e-9)
+    p = np.minimum(m, np.maximum(np.ceil(dest_dist / e - 1e-9) - 1.0, 0.0))
+    return (scale * np.maximum(p * dest_dist - e * p * (p + 1) / 2.0, 0.0)).tolist()
+
+
+def _graph_fallback(fr: GraphFrame, g: Sequence[float]) -> int:
+    """The reached anchor nearest to the destination, the cheapest among equals."""
+    dd = fr.dest_dist.tolist()
+    return min((i for i in range(fr.graph.n) if g[i] < INF), key=lambda i: (dd[i], g[i]))
+
+
+def _graph_path(parent: dict[int, int], end: int, start: int) -> list[int]:
+    out = [end]
+    while out[-1] != start:
+        out.append(parent[out[-1]])
+    return out[::-1]
+
+
+def _graph_best_first(fr: GraphFrame, eps: float, use_h: bool, stats: SearchStats) -> list[int]:
+    nbrs, sc, ok, goals = fr.graph.nbrs, fr.score, fr.feasible, fr.goals
+    h = fr.h if use_h else None
+    g = [INF] * fr.graph.n
+    parent: dict[int, int] = {}
+    closed = bytearray(fr.graph.n)
+    s = fr.start
+    g[s] = sc[s]
+    heap = [(g[s] + (eps * h[s] if h else 0.0), 0, s)]
+    tie = 1
+    while heap:
+        _, _, u = heapq.heappop(heap)
+        if closed[u]:
+            continue
+        closed[u] = 1
+        stats.expanded += 1
+        if u in goals:
+            return _graph_path(parent, u, s)
+        gu = g[u]
+        for v in nbrs[u]:
+            if not ok[v]:
+                continue
+            nv = gu + sc[v]
+            if nv < g[v]:
+                g[v] = nv
+                parent[v] = u
+                heapq.heappush(heap, (nv + (eps * h[v] if h else 0.0), tie, v))
+                tie += 1
+    return _graph_path(parent, _graph_fallback(fr, g), s)
+
+
+def graph_astar(fr: GraphFrame, cfg: PlannerConfig, stats: SearchStats | None = None) -> list[int]:
+    """A* on the full anchor graph: optimal (the heuristic is consistent)."""
+    return _graph_best_first(fr, 1.0, True, stats or SearchStats())
+
+
+def graph_dijkstra(fr: GraphFrame, cfg: PlannerConfig, stats: SearchStats | None = None) -> list[int]:
+    """Dijkstra on the full anchor graph, stopped at the first goal anchor."""
+    return _graph_best_first(fr, 1.0, False, stats or SearchStats())
+
+
+def graph_arastar(fr: GraphFrame, cfg: PlannerConfig, stats: SearchStats | None = None,
+                  epsilons: Sequence[float] = DEFAULT_EPSILONS) -> list[int]:
+    """ARA* on the full anchor graph (as :func:`arastar`): each published solution costs at
+    most epsilon times the optimum, the last (epsilon 1) is optimal."""
+    if not epsilons or any(b > a for a, b in itertools.pairwise(epsilons)) or min(epsilons) < 1.0:
+        raise ValueError(f"epsilons must decrease to >= 1.0, got {epsilons!r}")
+    stats = stats or SearchStats()
+    nbrs, sc, ok, goals, hh = fr.graph.nbrs, fr.score, fr.feasible, fr.goals, fr.h + [0.0]
+    n = fr.graph.n
+    goal = n  # a virtual node after every goal anchor, edges of cost 0
+    g = [INF] * (n + 1)
+    parent: dict[int, int] = {}
+    s = fr.start
+    g[s] = sc[s]
+    open_: dict[int, None] = {s: None}
+    incons: dict[int, None] = {}
+    best: list[int] | None = None
+    for eps in epsilons:
+        open_.update(incons)
+        incons = {}
+        heap = [(g[u] + eps * hh[u], u) for u in open_]
+        heapq.heapify(heap)
+        closed: set[int] = set()
+        while heap:
+            f, u = heap[0]
+            if u not in open_ or f != g[u] + eps * hh[u]:
+                heapq.heappop(heap)
+                continue
+            if f >= g[goal]:
+                break
+            heapq.heappop(heap)
+            del open_[u]
+            closed.add(u)
+            stats.expanded += 1
+            heads = [(v, sc[v]) for v in nbrs[u] if ok[v]]
+            if u in goals:
+                heads.append((goal, 0.0))
+            for v, cost in heads:
+                nv = g[u] + cost
+                if nv < g[v]:
+                    g[v] = nv
+                    parent[v] = u
+                    if v == goal:
+                        continue
+                    if v in closed:
+                        incons[v] = None
+                    else:
+                        open_[v] = None
+                        heapq.heappush(heap, (nv + eps * hh[v], v))
+        if g[goal] < INF:
+            best = _graph_path(parent, parent[goal], s)
+            stats.solutions.append((float(eps), g[goal]))
+    return best if best is not None else _graph_path(parent, _graph_fallback(fr, g[:n]), s)
+
+
+class GraphLPAStar:
+    """LPA* on the full anchor graph, kept between frames (as :class:`LPAStar`): while the
+    start anchor and the goal set stay the same, a new frame updates the anchors whose score
+    or feasibility changed and repairs the previous search; otherwise it starts afresh.
+    Every score's distance term is divided by |ICV - dest|, so on a moving vehicle most
+    frames change every anchor's score."""
+
+    def __init__(self):
+        self._key: tuple | None = None
+        self.stats = {"frames": 0, "fresh": 0, "repaired": 0, "updated_nodes": 0, "expanded": 0}
+
+    def _cost(self, v: int) -> float:
+        return self.sc[v] if self.ok[v] else INF
+
+    def _calc_key(self, s: int) -> tuple[float, float]:
+        m = min(self.g[s], self.rhs[s])
+        return (m + self.h[s], m)
+
+    def _push(self, s: int) -> None:
+        k = self._calc_key(s)
+        self.queued[s] = k
+        heapq.heappush(self.heap, (k, s))
+
+    def _preds(self, s: int):
+        if s == self.goal:
+            return [(a, 0.0) for a in self.goals]
+        c = self._cost(s)
+        return [(p, c) for p in self.nbrs[s]]
+
+    def _succs(self, s: int):
+        if s == self.goal:
+            return []
+        out = list(self.nbrs[s])
+        if s in self.goals:
+            out.append(self.goal)
+        return out
+
+    def _update_vertex(self, s: int) -> None:
+        if s != self.start:
+            self.rhs[s] = min((self.g[p] + c for p, c in self._preds(s)), default=INF)
+        if self.g[s] != self.rhs[s]:
+            self._push(s)
+        else:
+            self.queued.pop(s, None)
+
+    def _top(self):
+        while self.heap:
+            k, s = self.heap[0]
+            if self.queued.get(s) == k:
+                return k, s
+            heapq.heappop(self.heap)
+        return (INF, INF), None
+
+    def _compute(self) -> None:
+        goal = self.goal
+        while True:
+            k, u = self._top()
+            gk = self._calc_key(goal)  # the margin: see LPAStar._compute
+            if u is None or (k[0] > gk[0] + 1e-9 * (1.0 + abs(gk[0])) and self.rhs[goal] == self.g[goal]):
+                return
+            heapq.heappop(self.heap)
+            del self.queued[u]
+            self.stats["expanded"] += 1
+            if self.g[u] > self.rhs[u]:
+                self.g[u] = self.rhs[u]
+            else:
+                self.g[u] = INF
+                self._update_vertex(u)
+            for s in self._succs(u):
+                self._update_vertex(s)
+
+    def search(self, fr: GraphFrame, cfg: PlannerConfig) -> list[int]:
+        key = (id(fr.graph), fr.graph.n, fr.start, fr.goals)
+        self.stats["frames"] += 1
+        n = fr.graph.n
+        if key != self._key:
+            self._key = key
+            self.stats["fresh"] += 1
+            self.nbrs, self.goals, self.start, self.goal = fr.graph.nbrs, fr.goals, fr.start, n
+            self.sc, self.ok, self.h = list(fr.score), bytearray(fr.feasible), fr.h + [0.0]
+            self.g = [INF] * (n + 1)
+            self.rhs = [INF] * (n + 1)
+            self.heap, self.queued = [], {}
+            self.rhs[self.start] = self.sc[self.start]
+            self._push(self.start)
+        else:
+            self.stats["repaired"] += 1
+            old_sc, old_ok = self.sc, self.ok
+            self.sc, self.ok, self.h = list(fr.score), bytearray(fr.feasible), fr.h + [0.0]
+            changed = [v for v in range(n) if old_sc[v] != self.sc[v] or old_ok[v] != self.ok[v]]
+            if old_sc[self.start] != self.sc[self.start]:
+                self.rhs[self.start] = self.sc[self.start]
+            self.stats["updated_nodes"] += len(changed)
+            for s in changed:
+                self._update_vertex(s)
+            self.heap = [(self._calc_key(s), s) for s in self.queued]
+            self.queued = {s: k for k, s in self.heap}
+            heapq.heapify(self.heap)
+        self._compute()
+        if self.g[self.goal] < INF:
+            end = min(self.goals, key=lambda s: self.g[s])
+        else:
+            end = _graph_fallback(fr, self.g[:n])
+        path = [end]
+        while path[-1] != self.start:
+            s = path[-1]
+            c = self._cost(s)
+            path.append(min(self.nbrs[s], key=lambda p: self.g[p] + c))
+        return path[::-1]
+
+    __call__ = search
+
+
+GRAPH_BASELINES = {"astar-graph": graph_astar, "dijkstra-graph": graph_dijkstra, "arastar-graph": graph_arastar}
+
+
+@dataclass
+class GraphPlan:
+    """A full-graph path: ``anchors`` (ids, start first), ``points`` (P, 2) [m] smoothed as the
+    RiskOcc path is (the ICV's position first), ``reaches_destination``, ``cost``."""
+
+    anchors: list[int]
+    points: np.ndarray
+    reaches_destination: bool
+    cost: float
+
+
+def finish_graph(fr: GraphFrame, path: Sequence[int], cfg: PlannerConfig) -> GraphPlan:
+    """The RiskOcc smoothing of a full-graph path: leading anchors behind the ICV dropped, the
+    ICV's position first, the Gaussian filter and the spline (no speed limits: only the path's
+    geometry is compared)."""
+    from cloud_agent.planner import MIN_POINT_SEP_M, smooth_path
+
+    xy, start = fr.graph.xy, fr.start_xy
+    ahead = list(path)
+    while len(ahead) > 1 and float((xy[ahead[0]] - start) @ (xy[ahead[1]] - start)) <= 0.0:
+        ahead.pop(0)
+    way = [start]
+    for a in ahead:
+        if float(np.hypot(*(xy[a] - way[-1]))) >= MIN_POINT_SEP_M:
+            way.append(xy[a])
+    points, _ = smooth_path(np.array(way, dtype=np.float64), cfg.smooth_sigma_nodes, cfg.step_m)
+    return GraphPlan(list(path), points, path[-1] in fr.goals, fr.cost(path))

@@ -9,7 +9,8 @@ import json
 from vrc.bench import planners as bench_planners
 from vrc.bench import risk as bench_risk
 
-PLANNERS = ("riskocc", "riskocc-paper", "riskocc-global", "astar", "dijkstra", "arastar", "lpastar")
+PLANNERS = ("riskocc", "riskocc-paper", "riskocc-global", "astar", "dijkstra", "arastar", "lpastar",
+            "astar-graph", "dijkstra-graph", "arastar-graph", "lpastar-graph")
 PLANNER_FIELDS = ("path_length_m_mean", "risk_sum_mean", "risk_max_max", "clearance_m_min", "success_rate",
                   "search_ms_median", "search_ms_p90", "search_fps", "pipeline_ms_median", "pipeline_ms_p90",
                   "pipeline_fps")
@@ -28,7 +29,7 @@ def test_bench_planners_smoke(tmp_path, capsys):
     assert {"tick_ms_median", "hz", "goal_met"} <= set(d["cloud_cycle"])
     assert {"cloud_cycle_hz", "riskocc_faster_than_astar"} <= set(d["goals"])
     assert d["paper"]["riskocc"]["path_length_m"] == 38.51
-    assert "| A* |" in d["markdown"] and "| A* |" in capsys.readouterr().out
+    assert "| A* (full graph) |" in d["markdown"] and "| A* (full graph) |" in capsys.readouterr().out
 
 
 def test_bench_risk_smoke(tmp_path):

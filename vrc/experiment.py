@@ -32,6 +32,13 @@ run if it never does): the average over the approach to the pedestrian.
 
 Outputs in ``--out``: ``max_safe_speed.csv`` (one row per scheme x latency x loss),
 ``table.md`` (ours beside the paper's figures) and ``max_safe_speed.png``.
+
+``vrc experiment collision-probability`` asks the question with confidence instead: over
+``--variants`` (200) randomised variants of the scene (the ICV's initial speed, the
+pedestrian's timing against the collision course and their speed, the run's seed; the same
+variants at every point), the share that ends in a collision per scheme, latency and loss,
+with a Wilson score interval (95 %). Outputs ``collision_probability.csv``,
+``variants.csv`` (every run) and ``table.md``.
 """
 
 from __future__ import annotations
@@ -596,6 +603,290 @@ def plot(rows: list[Row], path: Path, meta: dict) -> None:
     plt.close(fig)
 
 
+# ----------------------------------------------------------------------------- collision probability
+# ``collision-probability``: the three schemes over latency and loss as the share of randomised
+# variants of the scene that end in a collision, with a Wilson score interval. A variant draws
+# the ICV's initial (and cruise) speed, the pedestrian's timing against the collision course and
+# their running speed, and the seed of the run (sensor noise, link loss); the same variants run at
+# every scheme and point, so the points differ by the scheme and the network only.
+CP_VARIANTS = 200
+CP_CONFIDENCE = 0.95
+CP_LATENCIES_MS = (0, 100, 300, 500)
+CP_LOSSES = (0.0, 0.3)
+CP_QUICK_VARIANTS = 12
+CP_QUICK_LATENCIES_MS = (0, 300)
+CP_QUICK_LOSSES = (0.0,)
+ICV_SPEED_RANGE_MPS = (6.0, 10.0)  # around the paper's 8 m/s initial braking speed
+PED_SHIFT_RANGE_S = (-0.75, 0.75)  # the pedestrian's arrival in the lane's middle against the ICV's front's
+PED_SPEED_RANGE = (0.75, 1.25)  # factor on the pedestrian's speeds (3 m/s in the shipped scene)
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One randomised variant: the ICV's initial speed; the pedestrian's arrival in the middle of
+    the ICV's lane ``ped_shift_s`` after the ICV's front would reach their path at that speed (0:
+    a collision course if the ICV does not react); their speeds times ``ped_speed_factor`` (the
+    arrival kept); the seed of the run."""
+
+    index: int
+    icv_speed_mps: float
+    ped_shift_s: float
+    ped_speed_factor: float
+    seed: int
+
+
+def draw_variants(n: int, seed: int, icv_speed=ICV_SPEED_RANGE_MPS, ped_shift=PED_SHIFT_RANGE_S,
+                  ped_speed=PED_SPEED_RANGE) -> list[Variant]:
+    """``n`` variants, uniform over the ranges, reproducible from ``seed``."""
+    import numpy as np
+
+    if n < 1:
+        raise ConfigError(f"--variants {n} must be >= 1")
+    for name, (a, b) in (("ICV speed", icv_speed), ("pedestrian shift", ped_shift), ("pedestrian speed", ped_speed)):
+        if not (math.isfinite(a) and math.isfinite(b) and a <= b):
+            raise ConfigError(f"{name} range [{a}, {b}] must be finite with lo <= hi")
+    if icv_speed[0] <= 0 or ped_speed[0] <= 0:
+        raise ConfigError("the ICV speed and the pedestrian speed factor must be > 0")
+    rng = np.random.default_rng(seed)
+    v = rng.uniform(*icv_speed, n)
+    dt = rng.uniform(*ped_shift, n)
+    k = rng.uniform(*ped_speed, n)
+    seeds = rng.integers(0, 2**31 - 1, n)
+    return [Variant(i, round(float(v[i]), 4), round(float(dt[i]), 4), round(float(k[i]), 4), int(seeds[i]))
+            for i in range(n)]
+
+
+def variant_table(base: dict, scheme: int, variant: Variant) -> dict:
+    """The scenario of one variant (:func:`point_table` at its speed, then the pedestrian's profile
+    sped up by the factor about their arrival and shifted): speeds times k and times t mapped to
+    t_a + (t - t_a) / k + shift, t_a = the ICV's nominal arrival, so every stretch of their path is
+    covered k times faster and the arrival moves by the shift alone."""
+    t = point_table(base, scheme, variant.icv_speed_mps)
+    d = arrival_distance_m(base)
+    t_a = d / variant.icv_speed_mps
+    ped = next(a for a in t["actors"] if a["id"] == PEDESTRIAN_ID)
+    prof = ped.get("speed", 0.0)
+    k, dt = variant.ped_speed_factor, variant.ped_shift_s
+    if isinstance(prof, list):
+        moved = [[t_a + (float(ts) - t_a) / k + dt, float(vv) * k] for ts, vv in prof]
+        ped["speed"] = _shift_profile(moved, 0.0, variant.icv_speed_mps, d)
+    else:
+        ped["speed"] = float(prof) * k
+    t["duration_s"] = round(t["duration_s"] + max(dt, 0.0) + max(0.0, 1.0 / k - 1.0) * TAIL_S, 3)
+    t["name"] = f"{base['name']}-s{scheme}-variant{variant.index}"
+    return t
+
+
+@dataclass(frozen=True)
+class VariantOutcome:
+    scheme: int
+    latency_ms: float
+    loss: float
+    variant: int
+    collided: bool
+    collided_pedestrian: bool
+    min_gap_pedestrian_m: float
+
+
+def run_variant(base: dict, scheme: int, variant: Variant, latency_ms: float = 0.0,
+                loss: float = 0.0) -> VariantOutcome:
+    """One variant at one point, in virtual time."""
+    from vrc.sim import run_virtual
+
+    sc = parse_scenario(variant_table(base, scheme, variant))
+    res = run_virtual(sc, links=links_for(latency_ms, loss), seed=variant.seed, lead_s=LEAD_S)
+    summ = res.vehicle(sc.icvs[0].id)
+    return VariantOutcome(scheme, float(latency_ms), float(loss), variant.index, bool(summ["collided"]),
+                          PEDESTRIAN_ID in summ["collisions"],
+                          float(summ["min_gap_m"].get(PEDESTRIAN_ID, math.inf)))
+
+
+def wilson_interval(k: int, n: int, confidence: float = CP_CONFIDENCE) -> tuple[float, float]:
+    """The Wilson score interval of a binomial proportion, ``k`` successes in ``n`` trials."""
+    from statistics import NormalDist
+
+    if n < 1 or not 0 <= k <= n:
+        raise ValueError(f"need 0 <= k <= n and n >= 1, got k={k} n={n}")
+    if not 0.0 < confidence < 1.0:
+        raise ValueError(f"confidence {confidence} must be in (0, 1)")
+    z = NormalDist().inv_cdf(0.5 + confidence / 2.0)
+    p, z2 = k / n, z * z
+    centre = (p + z2 / (2 * n)) / (1 + z2 / n)
+    half = z / (1 + z2 / n) * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n))
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+@dataclass(frozen=True)
+class ProbRow:
+    scheme: int
+    latency_ms: float
+    loss: float
+    variants: int
+    collisions: int
+    pedestrian_collisions: int
+    p_collision: float
+    ci_lo: float
+    ci_hi: float
+    min_gap_ped_median_m: float
+
+
+def summarise(outcomes: list[VariantOutcome], confidence: float = CP_CONFIDENCE) -> list[ProbRow]:
+    """One row per (scheme, latency, loss): the collision share and its Wilson interval."""
+    from statistics import median
+
+    groups: dict[tuple, list[VariantOutcome]] = {}
+    for o in outcomes:
+        groups.setdefault((o.scheme, o.latency_ms, o.loss), []).append(o)
+    rows = []
+    for (s, la, lo), os_ in sorted(groups.items()):
+        n, k = len(os_), sum(o.collided for o in os_)
+        ci = wilson_interval(k, n, confidence)
+        rows.append(ProbRow(s, la, lo, n, k, sum(o.collided_pedestrian for o in os_), round(k / n, 4),
+                            round(ci[0], 4), round(ci[1], 4), round(median(o.min_gap_pedestrian_m for o in os_), 3)))
+    return rows
+
+
+def cp_points(latencies, losses) -> list[tuple[int, float, float]]:
+    """(scheme, latency, loss): scheme 1 once (it uses no cloud data), 2 and 3 at every point."""
+    pts = [(1, 0.0, 0.0)]
+    for la, lo in sorted((float(a), float(b)) for a in latencies for b in losses):
+        pts += [(2, la, lo), (3, la, lo)]
+    return pts
+
+
+def _cp_job(job: tuple) -> VariantOutcome:
+    scheme, latency_ms, loss, variant = job
+    return run_variant(_BASE, scheme, variant, latency_ms, loss)
+
+
+def collision_probability(base: dict, variants: list[Variant], points, jobs: int = 1,
+                          progress: Callable[[int, int], None] | None = None) -> list[VariantOutcome]:
+    """Every variant at every point; ``jobs`` worker processes."""
+    work = [(s, la, lo, v) for s, la, lo in points for v in variants]
+    out: list[VariantOutcome] = []
+    if jobs <= 1:
+        _init_worker(base)
+        results = map(_cp_job, work)
+        pool = None
+    else:
+        pool = multiprocessing.get_context("spawn").Pool(jobs, initializer=_init_worker, initargs=(base,))
+        results = pool.imap_unordered(_cp_job, work, chunksize=4)
+    try:
+        for o in results:
+            out.append(o)
+            if progress:
+                progress(len(out), len(work))
+    finally:
+        if pool is not None:
+            pool.terminate()
+    return out
+
+
+def render_prob_table(rows: list[ProbRow], meta: dict) -> str:
+    """Markdown: collision probability [%] with its interval, per scheme and loss against latency."""
+    by = {(r.scheme, r.latency_ms, r.loss): r for r in rows}
+    lats = sorted({r.latency_ms for r in rows if r.scheme != 1})
+    losses = sorted({r.loss for r in rows if r.scheme != 1})
+
+    def cell(r: ProbRow | None) -> str:
+        if r is None:
+            return "-"
+        return f"{100 * r.p_collision:.1f} % [{100 * r.ci_lo:.1f}, {100 * r.ci_hi:.1f}]"
+
+    pct = round(100 * meta["confidence"])
+    lines = [(f"Scenario `{meta['scenario']}`, {meta['variants']} variants (seed {meta['seed']}): ICV initial "
+              f"speed uniform in [{meta['icv_speed'][0]:g}, {meta['icv_speed'][1]:g}] m/s, the pedestrian's arrival "
+              f"in the ICV's lane {meta['ped_shift'][0]:+g} to {meta['ped_shift'][1]:+g} s against the collision "
+              f"course, their speed x [{meta['ped_speed'][0]:g}, {meta['ped_speed'][1]:g}], a seed each; the same "
+              f"variants at every point. Collision = any contact; {pct} % Wilson score intervals."),
+             "", "| scheme | uses | loss | " + " | ".join(f"{la:g} ms" for la in lats) + " |",
+             "| --- | --- | --- | " + " | ".join("---:" for _ in lats) + " |"]
+    s1 = by.get((1, 0.0, 0.0))
+    if s1:
+        lines.append(f"| 1 | {SCHEME_NAMES[1]} | any | " + " | ".join(cell(s1) for _ in lats) + " |")
+    for s in (2, 3):
+        for lo in losses:
+            lines.append(f"| {s} | {SCHEME_NAMES[s]} | {lo * 100:g} % | "
+                         + " | ".join(cell(by.get((s, la, lo))) for la in lats) + " |")
+    lines += ["", f"{meta['runs']} virtual-time runs in {meta['wall_s']:.0f} s with {meta['jobs']} job(s)."]
+    return "\n".join(lines) + "\n"
+
+
+def _floats(text: str, what: str) -> tuple[float, ...]:
+    try:
+        vals = tuple(float(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise ConfigError(f"{what} {text!r}: expected numbers separated by commas") from None
+    if not vals or not all(math.isfinite(v) for v in vals):
+        raise ConfigError(f"{what} {text!r}: expected finite numbers separated by commas")
+    return vals
+
+
+def _range(text: str, what: str) -> tuple[float, float]:
+    vals = _floats(text, what)
+    if len(vals) != 2 or vals[0] > vals[1]:
+        raise ConfigError(f"{what} {text!r}: expected LO,HI with LO <= HI")
+    return vals[0], vals[1]
+
+
+def run_probability(args: argparse.Namespace) -> int:
+    """``collision-probability``: every variant at every point; the table, CSVs."""
+    if args.jobs < 1:
+        raise ConfigError(f"--jobs {args.jobs} must be >= 1")
+    if not 0.0 < args.confidence < 1.0:
+        raise ConfigError(f"--confidence {args.confidence} must be in (0, 1)")
+    lats = _floats(args.latencies, "--latencies") if args.latencies else (
+        CP_QUICK_LATENCIES_MS if args.quick else CP_LATENCIES_MS)
+    losses = _floats(args.losses, "--losses") if args.losses else (CP_QUICK_LOSSES if args.quick else CP_LOSSES)
+    if any(la < 0 for la in lats) or any(not 0.0 <= lo <= 1.0 for lo in losses):
+        raise ConfigError("--latencies must be >= 0 and --losses in [0, 1]")
+    n = args.variants if args.variants is not None else (CP_QUICK_VARIANTS if args.quick else CP_VARIANTS)
+    ranges = {"icv_speed": _range(args.icv_speed, "--icv-speed"), "ped_shift": _range(args.ped_shift, "--ped-shift"),
+              "ped_speed": _range(args.ped_speed, "--ped-speed")}
+    base = load_base(args.scenario)
+    seed = args.seed if args.seed is not None else int(base.get("seed", 0))
+    variants = draw_variants(n, seed, **ranges)
+    for v in (min(variants, key=lambda v: v.icv_speed_mps), max(variants, key=lambda v: v.icv_speed_mps)):
+        variant_table(base, 1, Variant(v.index, v.icv_speed_mps, ranges["ped_shift"][0], ranges["ped_speed"][0], 0))
+    points = cp_points(lats, losses)
+    out = Path(args.out or f"runs/collision-probability-{time.strftime('%Y%m%d-%H%M%S')}")
+    out.mkdir(parents=True, exist_ok=True)
+    print(f"{len(points)} points x {n} variants ({base['name']}, {args.jobs} job(s)) -> {out}", file=sys.stderr,
+          flush=True)
+    t0 = time.perf_counter()
+    step = max(1, len(points) * n // 20)
+
+    def progress(done: int, total: int) -> None:
+        if done % step == 0 or done == total:
+            print(f"[{done}/{total}] {time.perf_counter() - t0:6.0f}s", file=sys.stderr, flush=True)
+
+    outcomes = collision_probability(base, variants, points, args.jobs, progress)
+    wall = time.perf_counter() - t0
+    rows = summarise(outcomes, args.confidence)
+    meta = {"scenario": base["name"], "seed": seed, "variants": n, "confidence": args.confidence, **ranges,
+            "runs": len(outcomes), "wall_s": wall, "jobs": args.jobs}
+    with open(out / "collision_probability.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(ProbRow.__dataclass_fields__))
+        w.writeheader()
+        w.writerows(asdict(r) for r in rows)
+    by_index = {v.index: v for v in variants}
+    with open(out / "variants.csv", "w", newline="") as fh:
+        fields = list(VariantOutcome.__dataclass_fields__) + ["icv_speed_mps", "ped_shift_s", "ped_speed_factor",
+                                                              "seed"]
+        w = csv.DictWriter(fh, fieldnames=fields)
+        w.writeheader()
+        for o in sorted(outcomes, key=lambda o: (o.scheme, o.loss, o.latency_ms, o.variant)):
+            v = by_index[o.variant]
+            w.writerow({**asdict(o), "icv_speed_mps": v.icv_speed_mps, "ped_shift_s": v.ped_shift_s,
+                        "ped_speed_factor": v.ped_speed_factor, "seed": v.seed})
+    table = render_prob_table(rows, meta)
+    (out / "table.md").write_text(table)
+    print(table)
+    print(f"wrote {out / 'collision_probability.csv'}, {out / 'variants.csv'}, {out / 'table.md'} ({wall:.0f} s)",
+          file=sys.stderr)
+    return 0
+
+
 # ----------------------------------------------------------------------------- CLI
 def build_parser() -> ArgParser:
     p = ArgParser(prog="vrc experiment", description="The RiskOcc paper's three-scheme safety experiment in "
@@ -640,6 +931,31 @@ def build_parser() -> ArgParser:
     sc.add_argument("--seed", type=int, default=None, help="seed of every run (default: the scenario's)")
     sc.add_argument("--jobs", type=int, default=1, metavar="N", help="worker processes")
     sc.add_argument("--csv", default=None, metavar="FILE", help="also write the rows as CSV")
+    cp = sub.add_parser("collision-probability",
+                        help="collision probability per scheme, latency and loss over randomised variants, "
+                             "with confidence intervals", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    cp.error = p.error  # type: ignore[method-assign]
+    cp.add_argument("--scenario", default=DEFAULT_SCENARIO, help="base scenario file or shipped name")
+    cp.add_argument("--out", default=None, metavar="DIR",
+                    help="output folder (default: runs/collision-probability-<time>)")
+    cp.add_argument("--quick", action="store_true",
+                    help=f"a smoke run: {CP_QUICK_VARIANTS} variants, latency "
+                         f"{', '.join(map(str, CP_QUICK_LATENCIES_MS))} ms, no loss")
+    cp.add_argument("--variants", type=int, default=None,
+                    help=f"randomised variants per point (default {CP_VARIANTS}, --quick {CP_QUICK_VARIANTS})")
+    cp.add_argument("--latencies", default=None, metavar="MS,MS,...",
+                    help=f"vehicle-cloud latencies, each way [ms] (default {','.join(map(str, CP_LATENCIES_MS))})")
+    cp.add_argument("--losses", default=None, metavar="P,P,...",
+                    help=f"vehicle-cloud loss probabilities, each way (default {','.join(map(str, CP_LOSSES))})")
+    cp.add_argument("--icv-speed", default=",".join(map(str, ICV_SPEED_RANGE_MPS)), metavar="LO,HI",
+                    help="range of the ICV's initial speed [m/s]")
+    cp.add_argument("--ped-shift", default=",".join(map(str, PED_SHIFT_RANGE_S)), metavar="LO,HI",
+                    help="range of the pedestrian's arrival in the ICV's lane against the collision course [s]")
+    cp.add_argument("--ped-speed", default=",".join(map(str, PED_SPEED_RANGE)), metavar="LO,HI",
+                    help="range of the factor on the pedestrian's speeds")
+    cp.add_argument("--confidence", type=float, default=CP_CONFIDENCE, help="level of the Wilson score intervals")
+    cp.add_argument("--seed", type=int, default=None, help="seed of the variants' draw (default: the scenario's)")
+    cp.add_argument("--jobs", type=int, default=1, metavar="N", help="worker processes")
     pt = sub.add_parser("scenario", help="write one point's scenario as TOML, to run it live with vrc launch",
                         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     point_args(pt, speed=True)
@@ -657,7 +973,8 @@ def main(argv: list[str] | None = None) -> int:
     def body() -> int:
         previous = signal.signal(signal.SIGTERM, _interrupt)
         try:
-            return {"max-safe-speed": run, "scan": run_scan, "scenario": run_scenario}[args.experiment](args)
+            return {"max-safe-speed": run, "scan": run_scan, "scenario": run_scenario,
+                    "collision-probability": run_probability}[args.experiment](args)
         finally:
             signal.signal(signal.SIGTERM, previous)
 

@@ -6,13 +6,18 @@ The frames: the built-in scenario runs in virtual time (the vehicle follows the
 cloud's RiskOcc paths), everything published is kept, and the roadside detections
 and vehicle messages are replayed into the cloud pipeline at each of the cloud's
 10 Hz ticks. Per frame every planner plans from the ICV's position to the route's
-destination on the same route lattice with the same cost (open loop: the ICV's
-positions are those of the recorded run). Anchors and the static layer are built
-once per site; fusion, risk and planning run per frame.
+destination with the same cost (open loop: the ICV's positions are those of the
+recorded run): RiskOcc and the lattice baselines on the route lattice, and A*,
+Dijkstra, ARA* and LPA* once more on the full anchor graph (every anchor of the site,
+8-connected, no traffic rules: the baselines as the paper ran them). Anchors, the
+graph and the static layer are built once per site; fusion, risk and planning run
+per frame. Any scenario gives frames, an imported real scene included (``--scenario
+FILE --all-frames``).
 
 Printed: per planner the path length, the total and maximum risk of its nodes, the
 minimum clearance of the path to the true footprints of the other road users, the
-success rate (the destination reached), and the time per plan (median, p90, FPS)
+success rate (the destination reached), the mean length over the frames where every
+planner reached it, and the time per plan (median, p90, FPS)
 for the search alone (the paper's "anchor connection" phase) and for the whole
 pipeline; the paper's figures beside ours; the cloud cycle as deployed
 (``CloudCore.tick``); a markdown table. Written: JSON to ``--out``.
@@ -36,7 +41,15 @@ from pathlib import Path
 import numpy as np
 
 from cloud_agent import fusion
-from cloud_agent.baselines import BASELINES, LPAStar
+from cloud_agent.baselines import (
+    BASELINES,
+    GRAPH_BASELINES,
+    AnchorGraph,
+    GraphFrame,
+    GraphLPAStar,
+    LPAStar,
+    finish_graph,
+)
 from cloud_agent.core import CloudConfig, CloudCore
 from cloud_agent.planner import Lattice, PlannerConfig, finish, riskocc_search
 from cloud_agent.risk import AnchorIndex, compute_risk, static_layer
@@ -49,6 +62,7 @@ from common.scenario import load_scenario
 from common.stats import percentile
 from runtime.agentmain import ArgParser, guard
 from runtime.recording import McapLog, read_decoded
+from vrc.bench.startup import loop_cpu_seconds
 from vrc.sim import T0_NS, run_virtual
 
 # the paper's figures (docs/method.md, "The paper's figures we compare with"): path length [m] and FPS;
@@ -61,8 +75,12 @@ PAPER = {
     "riskocc": {"path_length_m": 38.51, "fps": 1.4, "fps_anchor_connection": 274.3},
 }
 NAMES = {"riskocc": "RiskOcc (local, ours)", "riskocc-paper": "RiskOcc (local, paper's plain rules)",
-         "riskocc-global": "RiskOcc (global)", "astar": "A*", "dijkstra": "Dijkstra", "arastar": "ARA*",
-         "lpastar": "LPA*"}
+         "riskocc-global": "RiskOcc (global)", "astar": "A* (route lattice)", "dijkstra": "Dijkstra (route lattice)",
+         "arastar": "ARA* (route lattice)", "lpastar": "LPA* (route lattice)", "astar-graph": "A* (full graph)",
+         "dijkstra-graph": "Dijkstra (full graph)", "arastar-graph": "ARA* (full graph)",
+         "lpastar-graph": "LPA* (full graph)"}
+PAPER_ROW = {"astar-graph": "astar", "dijkstra-graph": "dijkstra", "arastar-graph": "arastar",
+             "lpastar-graph": "lpastar"}  # the paper's baselines searched the anchors without RiskOcc's rules
 GOAL_CLOUD_HZ = 500.0
 
 
@@ -148,6 +166,12 @@ def make_planners(cfg: PlannerConfig) -> dict:
     }
 
 
+def make_graph_planners() -> dict:
+    """name -> search on the full anchor graph: every entry of ``cloud_agent.baselines.GRAPH_BASELINES``
+    and LPA* on that graph (a search kept between frames)."""
+    return {**GRAPH_BASELINES, "lpastar-graph": GraphLPAStar()}
+
+
 def timed(fn, repeat: int):
     """(result of the last call, median time [s] of ``repeat`` calls)."""
     ts = []
@@ -160,6 +184,13 @@ def timed(fn, repeat: int):
 
 
 def run_bench(sc, frames: list[dict], feed: list, repeat: int) -> dict:
+    """Every planner on every frame of one scenario, summarised."""
+    return summarise([measure(sc, frames, feed, repeat)])
+
+
+def measure(sc, frames: list[dict], feed: list, repeat: int) -> dict:
+    """Every planner on every frame of one scenario: per planner the per-frame figures, the shared
+    stages' times, the graph, the cloud cycle's tick times (:func:`summarise` pools them)."""
     cloud_cfg = CloudConfig.from_dict(sc.cloud)
     site = sc.site
     frame_geo = LocalFrame(sc.site_params.origin_lat_deg, sc.site_params.origin_lon_deg)
@@ -167,10 +198,14 @@ def run_bench(sc, frames: list[dict], feed: list, repeat: int) -> dict:
     index = AnchorIndex(site.anchors)
     static = static_layer(index, site.static, cloud_cfg.risk)
     build_s = time.perf_counter() - t
+    t = time.perf_counter()
+    graph = AnchorGraph.of_site(site)
+    graph_build_s = time.perf_counter() - t
     planners = make_planners(cloud_cfg.planner)
+    graph_planners = make_graph_planners()
     per: dict[str, dict[str, list]] = {n: {k: [] for k in ("search_s", "lattice_s", "finish_s", "length_m", "risk_sum",
                                                           "risk_max", "clearance_m", "reached", "cost", "expanded")}
-                                       for n in planners}
+                                       for n in [*planners, *graph_planners]}
     stages = {"fusion_s": [], "risk_s": []}
     for fr in frames:
         now = fr["now_ns"]
@@ -217,13 +252,59 @@ def run_bench(sc, frames: list[dict], feed: list, repeat: int) -> dict:
             rec["reached"].append(bool(res.reaches_destination))
             rec["cost"].append(res.cost)
             rec["expanded"].append(expanded)
+        pcfg = cloud_cfg.planner
+        for name, search in graph_planners.items():
+            gfr, t_lat = timed(lambda: GraphFrame.build(graph, route, risk, start, pcfg), repeat)
+            if isinstance(search, GraphLPAStar):
+                ts = []
+                for _ in range(repeat):
+                    trial = copy.deepcopy(search)
+                    t = time.perf_counter()
+                    path = trial(gfr, pcfg)
+                    ts.append(time.perf_counter() - t)
+                search(gfr, pcfg)
+                t_search = float(np.median(ts))
+            else:
+                path, t_search = timed(lambda s=search, gfr=gfr: s(gfr, pcfg), repeat)
+            res, t_fin = timed(lambda: finish_graph(gfr, path, pcfg), repeat)
+            node_risk = gfr.risk[path]
+            rec = per[name]
+            rec["search_s"].append(t_search)
+            rec["lattice_s"].append(t_lat)
+            rec["finish_s"].append(t_fin)
+            rec["length_m"].append(float(np.linalg.norm(np.diff(res.points, axis=0), axis=1).sum()))
+            rec["risk_sum"].append(float(node_risk.sum()))
+            rec["risk_max"].append(float(node_risk.max()))
+            rec["clearance_m"].append(box_clearance(res.points, truth))
+            rec["reached"].append(bool(res.reaches_destination))
+            rec["cost"].append(res.cost)
+            rec["expanded"].append(None)
+    lpa = {"lpastar-graph": dict(graph_planners["lpastar-graph"].stats)}
+    if isinstance(planners["lpastar"][0], LPAStar):
+        lpa["lpastar"] = dict(planners["lpastar"][0].stats)
+    return {"scenario": sc.name, "anchors": site.n_anchors, "anchor_build_s": build_s, "frames": len(frames),
+            "graph": {"anchors": graph.n, "edges": graph.n_edges, "longest_edge_m": graph.max_edge_m,
+                      "build_s": graph_build_s},
+            "per": per, "stages": stages, "lpa_stats": lpa, "cycle_s": cloud_cycle_times(sc, frames, feed, repeat)}
+
+
+def summarise(measured: list[dict]) -> dict:
+    """The figures of one or more scenarios' :func:`measure`, their frames pooled."""
+    names = list(measured[0]["per"])
+    per = {n: {k: [x for m in measured for x in m["per"][n][k]] for k in measured[0]["per"][n]} for n in names}
+    stages = {k: [x for m in measured for x in m["stages"][k]] for k in measured[0]["stages"]}
+    n_frames = sum(m["frames"] for m in measured)
     summary = {}
+    common = [all(rec["reached"][k] for rec in per.values()) for k in range(n_frames)]  # every planner reached
     for name, rec in per.items():
+        both = [x for x, c in zip(rec["length_m"], common, strict=True) if c]
         whole = [a + b + c + d + e for a, b, c, d, e in zip(stages["fusion_s"], stages["risk_s"], rec["lattice_s"],
                                                               rec["search_s"], rec["finish_s"], strict=True)]
         summary[name] = {
             "label": NAMES.get(name, name),
             "path_length_m_mean": float(np.mean(rec["length_m"])),
+            "path_length_m_mean_all_reached": float(np.mean(both)) if both else None,
+            "frames_all_reached": int(sum(common)),
             "risk_sum_mean": float(np.mean(rec["risk_sum"])),
             "risk_max_max": float(np.max(rec["risk_max"])),
             "clearance_m_min": float(np.min(rec["clearance_m"])),
@@ -239,17 +320,26 @@ def run_bench(sc, frames: list[dict], feed: list, repeat: int) -> dict:
             "lattice_ms_median": 1e3 * float(np.median(rec["lattice_s"])),
             "finish_ms_median": 1e3 * float(np.median(rec["finish_s"])),
         }
-    if isinstance(planners["lpastar"][0], LPAStar):
-        summary["lpastar"]["lpa_stats"] = dict(planners["lpastar"][0].stats)
-    cycle = cloud_cycle(sc, frames, feed, repeat)
-    return {"anchors": site.n_anchors, "anchor_build_s": build_s, "frames": len(frames),
+    for name in ("lpastar", "lpastar-graph"):
+        stats = [m["lpa_stats"][name] for m in measured if name in m["lpa_stats"]]
+        if stats:
+            summary[name]["lpa_stats"] = {k: sum(st[k] for st in stats) for k in stats[0]}
+    ts = [x for m in measured for x in m["cycle_s"]]
+    med = float(np.median(ts))
+    cycle = {"tick_ms_median": 1e3 * med, "tick_ms_p90": 1e3 * percentile(ts, 90), "hz": 1.0 / med,
+             "goal_hz": GOAL_CLOUD_HZ, "goal_met": 1.0 / med >= GOAL_CLOUD_HZ}
+    per_frame = {name: {k: rec[k] for k in ("length_m", "reached", "clearance_m", "cost")} for name, rec in per.items()}
+    first = measured[0]
+    return {"anchors": sum(m["anchors"] for m in measured), "anchor_build_s": first["anchor_build_s"],
+            "frames": n_frames, "per_frame": per_frame, "graph": first["graph"],
+            "scenarios": [{k: m[k] for k in ("scenario", "anchors", "frames", "graph")} for m in measured],
             "stages_ms_median": {k: 1e3 * float(np.median(v)) for k, v in stages.items()},
             "planners": summary, "cloud_cycle": cycle}
 
 
-def cloud_cycle(sc, frames: list[dict], feed: list, repeat: int) -> dict:
+def cloud_cycle_times(sc, frames: list[dict], feed: list, repeat: int) -> list[float]:
     """``CloudCore.tick`` as deployed (fusion, risk, a plan per ICV, the messages),
-    with the recorded inputs fed in up to each frame."""
+    with the recorded inputs fed in up to each frame: the median time [s] per frame."""
     kwargs = {"t0_ns": T0_NS} if "t0_ns" in inspect.signature(CloudCore).parameters else {}
     core = CloudCore(sc, **kwargs)
     fed = 0
@@ -260,23 +350,22 @@ def cloud_cycle(sc, frames: list[dict], feed: list, repeat: int) -> dict:
         fed = fr["feed_upto"]
         _, t = timed(lambda: core.tick(fr["now_ns"]), repeat)
         ts.append(t)
-    med = float(np.median(ts))
-    return {"tick_ms_median": 1e3 * med, "tick_ms_p90": 1e3 * percentile(ts, 90), "hz": 1.0 / med,
-            "goal_hz": GOAL_CLOUD_HZ, "goal_met": 1.0 / med >= GOAL_CLOUD_HZ}
+    return ts
 
 
 # --------------------------------------------------------------------------- output
 def markdown(out: dict) -> str:
-    rows = ["| planner | path length [m] | risk sum / max | min clearance [m] | success | "
+    rows = ["| planner | path length [m] | same frames [m] | risk sum / max | min clearance [m] | success | "
             "search median / p90 [ms] | search FPS | pipeline median / p90 [ms] | pipeline FPS | paper: length, FPS |",
-            "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |"]
+            "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |"]
     for name, s in out["planners"].items():
-        pp = PAPER.get(name)
+        pp = PAPER.get(PAPER_ROW[name]) if name in PAPER_ROW else PAPER.get(name) if name == "riskocc" else None
         if name == "riskocc":
             paper = f"{pp['path_length_m']}, {pp['fps']} / {pp['fps_anchor_connection']}"
         else:
             paper = f"{pp['path_length_m']}, {pp['fps']}" if pp else "-"
-        rows.append(f"| {s['label']} | {s['path_length_m_mean']:.2f} | {s['risk_sum_mean']:.2f} / "
+        same = "-" if s["path_length_m_mean_all_reached"] is None else f"{s['path_length_m_mean_all_reached']:.2f}"
+        rows.append(f"| {s['label']} | {s['path_length_m_mean']:.2f} | {same} | {s['risk_sum_mean']:.2f} / "
                     f"{s['risk_max_max']:.2f} | {s['clearance_m_min']:.2f} | {100 * s['success_rate']:.0f} % | "
                     f"{s['search_ms_median']:.3f} / {s['search_ms_p90']:.3f} | {s['search_fps']:.0f} | "
                     f"{s['pipeline_ms_median']:.3f} / {s['pipeline_ms_p90']:.3f} | {s['pipeline_fps']:.0f} | {paper} |")
@@ -286,8 +375,15 @@ def markdown(out: dict) -> str:
 def main(argv: list[str] | None = None) -> int:
     p = ArgParser(prog="vrc bench planners", description=__doc__.split("\n\n")[0],
                   formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--scenario", default="occluded-pedestrian", help="scenario file or built-in name")
+    p.add_argument("--scenario", action="append", default=None, metavar="FILE",
+                   help="scenario file or built-in name (default occluded-pedestrian); given several times, "
+                        "their frames are pooled (e.g. the scenes of one dataset)")
+    p.add_argument("--from-s", action="append", type=float, default=None, metavar="S",
+                   help="leave out the frames before this scenario time [s]; once for all scenarios or once "
+                        "per --scenario (scenes that overlap in time: each frame once)")
     p.add_argument("--frames", type=int, default=130, help="consecutive cloud frames to plan on")
+    p.add_argument("--all-frames", action="store_true",
+                   help="every frame the scenario gives instead (an imported real scene: its whole length)")
     p.add_argument("--repeat", type=int, default=5, help="timed runs per frame and stage (the median is kept)")
     p.add_argument("--latency", default="100ms", help="vehicle-cloud latency of the recorded run")
     p.add_argument("--seed", type=int, default=None, help="seed of the recorded run (default: the scenario's)")
@@ -299,16 +395,32 @@ def main(argv: list[str] | None = None) -> int:
     def body() -> int:
         if args.frames < 1 or args.repeat < 1:
             raise ConfigError("--frames and --repeat must be >= 1")
+        names = args.scenario or ["occluded-pedestrian"]
+        starts = args.from_s or [0.0]
+        if len(starts) == 1:
+            starts = starts * len(names)
+        if len(starts) != len(names) or any(not (math.isfinite(x) and x >= 0) for x in starts):
+            raise ConfigError(f"--from-s: one value >= 0, or one per --scenario ({len(names)}), got {args.from_s}")
         core = None if args.no_pin else pin_one_core()
-        sc = load_scenario(args.scenario)
-        frames, feed = record_frames(sc, args.frames, args.latency, args.seed)
-        if len(frames) < args.frames:
-            raise ConfigError(f"--frames {args.frames}: the scenario gives only {len(frames)} frames with an ICV")
-        res = run_bench(sc, frames, feed, args.repeat)
+        measured, scs = [], []
+        for name, from_s in zip(names, starts, strict=True):
+            sc = load_scenario(name)
+            want = 1_000_000 if args.all_frames else args.frames
+            frames, feed = record_frames(sc, want + int(from_s * 10) + 1, args.latency, args.seed)
+            frames = [f for f in frames if f["now_ns"] - T0_NS >= from_s * 1e9 - 1e6][:want]
+            if not frames or (len(frames) < args.frames and not args.all_frames):
+                raise ConfigError(f"--frames {args.frames}: scenario {sc.name} gives only {len(frames)} frames "
+                                  f"with an ICV{f' from {from_s:g} s' if from_s else ''}")
+            scs.append(sc)
+            measured.append(measure(sc, frames, feed, args.repeat))
+        loop_s, loop_cpu_s = loop_cpu_seconds()
+        res = summarise(measured)
         ours, astar_ = res["planners"]["riskocc"], res["planners"]["astar"]
         speedup = astar_["search_ms_median"] / ours["search_ms_median"]
-        out = {"bench": "planners", "scenario": sc.name, "created_utc": datetime.now(UTC).isoformat(),
-               "machine": {**machine(), "pinned_core": core}, "repeat": args.repeat, "paper": PAPER, **res,
+        label = " + ".join(sc.name for sc in scs)
+        out = {"bench": "planners", "scenario": label, "from_s": starts, "created_utc": datetime.now(UTC).isoformat(),
+               "machine": {**machine(), "pinned_core": core, "loop_s": loop_s, "loop_cpu_seconds": loop_cpu_s},
+               "repeat": args.repeat, "paper": PAPER, **res,
                "goals": {"cloud_cycle_hz": {"goal": GOAL_CLOUD_HZ, "measured": res["cloud_cycle"]["hz"],
                                             "met": res["cloud_cycle"]["goal_met"]},
                          "riskocc_faster_than_astar": {"astar_over_riskocc_search_time": speedup,
@@ -318,8 +430,15 @@ def main(argv: list[str] | None = None) -> int:
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(out, indent=2))
         cyc = res["cloud_cycle"]
-        print(f"{res['frames']} frames of {sc.name}, {res['anchors']} anchors (built once: "
-              f"{1e3 * res['anchor_build_s']:.1f} ms), {machine()['cpu_count']} cores, pinned to core {core}")
+        print(f"{res['frames']} frames of {label}, {machine()['cpu_count']} cores, pinned to core {core}; "
+              f"loop_cpu_seconds {loop_cpu_s:.3f} (wall {loop_s:.3f})")
+        for m in measured:
+            gr = m["graph"]
+            print(f"  {m['scenario']}: {m['frames']} frames, {m['anchors']} anchors (index built once: "
+                  f"{1e3 * m['anchor_build_s']:.1f} ms), full graph {gr['edges']} edges (longest "
+                  f"{gr['longest_edge_m']:.2f} m, built once in {1e3 * gr['build_s']:.1f} ms)")
+        both = next(iter(res["planners"].values()))["frames_all_reached"]
+        print(f"'same frames': the {both} frames on which every planner reaches the destination")
         print(f"per frame, median: fusion {res['stages_ms_median']['fusion_s']:.3f} ms, "
               f"risk {res['stages_ms_median']['risk_s']:.3f} ms")
         print(out["markdown"])
