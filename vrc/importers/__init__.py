@@ -32,8 +32,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="at most this many scenes of the same intersection make the observed drivable area")
     p.add_argument("--site-radius", type=float, default=80.0, metavar="M",
                    help="anchors within this many metres of the intersection centre")
-    p.add_argument("--hdmap", default=None, metavar="JSON", help="an HD map in the dataset's format (default: "
-                   "DIR/maps/hdmap<intersection>.json when it is there)")
+    p.add_argument("--hdmap", default=None, metavar="JSON", help="an HD map in the dataset's format; when not given, "
+                   "DIR/maps/hdmap<intersection>.json is read if it is there")
     args = p.parse_args(argv)
 
     def body() -> int:
