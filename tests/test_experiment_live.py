@@ -9,7 +9,7 @@ on t0 + k * period, a roadside unit's sample is the scene at its grid instant wi
 noise drawn for that sample, and in virtual time a message arrives 1 ms after it was
 sent, so it is used on the same tick as live (see vrc/sim.py). Two launches of about
 8 scenario seconds each per point; the module takes under 2 minutes on a 2-core machine (the
-virtual-time searches about 40 s of it; their splines once took a dense, multi-threaded solve that
+virtual-time searches about a sixth of it; their splines once took a dense, multi-threaded solve that
 a busy host made minutes long)."""
 
 from __future__ import annotations
