@@ -88,7 +88,7 @@ def test_render_cli_frame_and_gif(tmp_path, capsys):
     tl = render_mod.load(str(TRAFFIC))
     with Image.open(tmp_path / "v.gif") as im:
         assert im.n_frames == (tl.last_ns - tl.first_ns) // 10**9 + 1 >= 5  # one a second of recording
-    assert render_mod.main([str(TRAFFIC), "--video", str(tmp_path / "v.mp4")]) == 2
+    assert render_mod.main([str(TRAFFIC), "--video", str(tmp_path / "v.avi")]) == 2
     assert render_mod.main([str(TRAFFIC)]) == 2
     err = capsys.readouterr().err.splitlines()
     assert len(err) == 2 and all(e.startswith("Error: ") for e in err)
@@ -188,3 +188,19 @@ def test_render_frame_carries_a_colour_bar_scale_bar_legend_and_a_label_per_road
     left, right = img[y, int(w * cax.x0) + 3], img[y, int(w * cax.x1) - 3]
     assert np.allclose(left, export_mod.risk_colors(np.array([0.0]))[0, :3], atol=0.06)
     assert np.allclose(right, export_mod.risk_colors(np.array([1.0]))[0, :3], atol=0.06)
+
+
+def test_render_mp4_decodes_with_the_frames_it_says(tmp_path):
+    """An H.264 MP4 from the ffmpeg the imageio-ffmpeg wheel ships, read back by that ffmpeg."""
+    imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg")
+    out = tmp_path / "v.mp4"
+    assert render_mod.main([str(TRAFFIC), "--video", str(out), "--fps", "2", "--size", "201"]) == 0
+    tl = render_mod.load(str(TRAFFIC))
+    frames, _secs = imageio_ffmpeg.count_frames_and_secs(str(out))
+    assert frames == (tl.last_ns - tl.first_ns) // (10**9 // 2) + 1
+    reader = imageio_ffmpeg.read_frames(str(out))
+    meta = next(reader)
+    assert meta["codec"] == "h264" and tuple(meta["size"]) == (202, 202)  # padded to even sides
+    first = np.frombuffer(next(reader), dtype=np.uint8)
+    assert first.size == 202 * 202 * 3 and first.std() > 10  # a picture, not a blank frame
+    reader.close()

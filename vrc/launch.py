@@ -208,6 +208,8 @@ def build_parser() -> ArgParser:
     p.add_argument("--cloud-cycle", choices=["periodic", "event"], default=None,
                    help="the cloud's cycle: its 10 Hz clock or event-driven (default: the scenario's)")
     p.add_argument("--no-record", action="store_true", help="do not run the MCAP recorder")
+    p.add_argument("--video", action="store_true",
+                   help="also write run.mp4, a bird's-eye video of the whole recording (as vrc render --video)")
     p.add_argument("--foxglove", nargs="?", type=int, const=FOXGLOVE_PORT, default=None, metavar="PORT",
                    help=f"also serve the run to Foxglove over WebSocket on 127.0.0.1:PORT (after the scenario; "
                         f"PORT {FOXGLOVE_PORT} if left out, 0 a free one): a process of its own, vrc foxglove")
@@ -552,6 +554,8 @@ class Launch:
             summary["foxglove"] = {"url": f"ws://127.0.0.1:{self.foxglove_port}"}
         if not self.args.no_record and (self.out / "traffic.mcap").exists():
             summary["critical"] = self._critical_png()
+            if getattr(self.args, "video", False):
+                summary["video"] = self._video()
         (self.out / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True))
         if self.args.quiet:
             print(self.out)
@@ -568,6 +572,15 @@ class Launch:
 
             return render_critical(str(self.out / "traffic.mcap"), str(self.out / "critical.png"))
         except Exception as exc:  # matplotlib or a damaged file: the run's result stands, the reason is kept
+            return {"error": f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"}
+
+    def _video(self) -> dict:
+        """run.mp4: the whole recording, a frame every 0.2 s (never fails the run)."""
+        try:
+            from vrc.tools.render import render_video
+
+            return render_video(str(self.out / "traffic.mcap"), str(self.out / "run.mp4"))
+        except Exception as exc:  # as for critical.png: the run's result stands, the reason is kept
             return {"error": f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"}
 
     def _summary(self, t0_ns: int | None, wall_s: float) -> dict:
@@ -710,6 +723,11 @@ def render_report(s: dict) -> str:
                      f"{crit['risk_near_icv']:.2f} near an ICV): {crit['png']}")
     elif crit.get("error"):
         lines.append(f"no critical.png: {crit['error']}")
+    video = s.get("video") or {}
+    if video.get("path"):
+        lines.append(f"video of the whole run ({video['frames']} frames, {video['fps']:g} a second): {video['path']}")
+    elif video.get("error"):
+        lines.append(f"no run.mp4: {video['error']}")
     if s.get("foxglove"):
         lines.append(f"served to Foxglove at {s['foxglove']['url']} (Open connection, Foxglove WebSocket)")
     lines.append("result: " + ("ok" if s["ok"] else "FAILED: " + "; ".join(s["failures"])))

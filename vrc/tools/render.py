@@ -1,4 +1,4 @@
-"""``vrc render FILE --at T -o frame.png`` / ``--video out.gif``: a bird's-eye view of a recording.
+"""``vrc render FILE --at T -o frame.png`` / ``--video out.gif|out.mp4``: a bird's-eye view of a recording.
 
 What is drawn at time T (the newest message of each kind logged at or before T):
 the carriageway and its lane markings (from the recorded SiteMap: solid and dashed
@@ -8,6 +8,10 @@ colour map), every roadside detection as an oriented box in its class's colour w
 class and id beside it, the ICVs in white with their planned path in yellow and their id,
 mode and speed beside them. Every frame carries a colour bar for the risk, a scale bar,
 a legend of what is drawn and the time.
+
+A video is an animated GIF (Pillow) or an H.264 MP4, written by the ffmpeg binary that the
+``imageio-ffmpeg`` wheel ships (nothing installed on the system); ``--video`` may be given
+once per file.
 
 T is an offset from the file's first message (``4.5``, ``4.5s``, ``800ms``) or a UTC ns
 time. :func:`critical_moment` finds the RiskMap frame with the highest risk
@@ -276,6 +280,50 @@ def render_critical(path: str, out_png: str) -> dict:
     return {"png": out_png, "t_s": round((t - tl.first_ns) / 1e9, 3), "risk_near_icv": round(max(v, 0.0), 3)}
 
 
+VIDEO_KINDS = (".gif", ".mp4")
+
+
+def _video_writer(path: str, fps: float):
+    from matplotlib.animation import FFMpegWriter, PillowWriter
+
+    if path.lower().endswith(".gif"):
+        return PillowWriter(fps=fps)
+    try:
+        import imageio_ffmpeg
+    except ImportError:
+        raise ConfigError(f"--video {path}: an MP4 needs imageio-ffmpeg (pip install 'riskocc-vrc[interop]')") from None
+    import matplotlib
+
+    matplotlib.rcParams["animation.ffmpeg_path"] = imageio_ffmpeg.get_ffmpeg_exe()  # the wheel's own binary
+    # yuv420p: what every player decodes; the frame's sides are even (ffmpeg pads otherwise)
+    return FFMpegWriter(fps=fps, codec="libx264", extra_args=["-pix_fmt", "yuv420p", "-vf",
+                                                              "pad=ceil(iw/2)*2:ceil(ih/2)*2"])
+
+
+def write_video(r: Renderer, path: str, fps: float) -> int:
+    """A frame every 1/fps s of recording, from its first message to its last, to ``path``
+    (.gif or .mp4); returns how many frames."""
+    tl = r.tl
+    times = list(range(tl.first_ns, tl.last_ns + 1, int(1e9 / fps)))
+    writer = _video_writer(path, fps)
+    with writer.saving(r.fig, path, dpi=r.fig.dpi):
+        for t in times:
+            r.draw(t)
+            writer.grab_frame(facecolor=BACKGROUND)
+    return len(times)
+
+
+def render_video(path: str, out: str, fps: float = 5.0, size_px: int = 600) -> dict:
+    """A video of a whole recording to ``out`` (.gif or .mp4); returns what was written."""
+    tl = load(path)
+    r = Renderer(tl, size_px)
+    try:
+        n = write_video(r, out, fps)
+    finally:
+        r.close()
+    return {"path": out, "frames": n, "fps": fps}
+
+
 def _time(tl: Timeline, text: str) -> int:
     from vrc.tools.replay import parse_when
 
@@ -292,7 +340,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--at", default=None, metavar="T",
                    help="time: offset from the first message (4.5s, 800ms) or UTC ns (default: the critical moment)")
     p.add_argument("-o", "--out", default=None, metavar="PNG", help="write one frame here")
-    p.add_argument("--video", default=None, metavar="GIF", help="write an animated GIF of the whole file here")
+    p.add_argument("--video", action="append", default=[], metavar="GIF|MP4",
+                   help="write a video of the whole file here: .gif (animated GIF) or .mp4 (H.264); repeatable")
     p.add_argument("--fps", type=float, default=5.0, help="video frames per second of recording")
     p.add_argument("--size", type=int, default=900, metavar="PX", help="image width and height")
     p.add_argument("--extent", type=float, default=None, metavar="M",
@@ -302,9 +351,10 @@ def main(argv: list[str] | None = None) -> int:
 
     def body() -> int:
         if not args.out and not args.video:
-            raise ConfigError("give -o FRAME.png and/or --video OUT.gif")
-        if args.video and not args.video.lower().endswith(".gif"):
-            raise ConfigError(f"--video {args.video!r}: only .gif is supported (no ffmpeg needed)")
+            raise ConfigError("give -o FRAME.png and/or --video OUT.gif|OUT.mp4")
+        for v in args.video:
+            if not v.lower().endswith(VIDEO_KINDS):
+                raise ConfigError(f"--video {v!r}: a .gif or an .mp4 file")
         if args.fps <= 0 or args.size < 100:
             raise ConfigError("--fps must be > 0 and --size at least 100")
         tl = load(args.file)
@@ -315,17 +365,9 @@ def main(argv: list[str] | None = None) -> int:
                 r.draw(t)
                 r.save(args.out)
                 print(f"wrote {args.out} (t = {(t - tl.first_ns) / 1e9:.2f} s)")
-            if args.video:
-                from matplotlib.animation import PillowWriter
-
-                step = int(1e9 / args.fps)
-                times = list(range(tl.first_ns, tl.last_ns + 1, step))
-                writer = PillowWriter(fps=args.fps)
-                with writer.saving(r.fig, args.video, dpi=r.fig.dpi):
-                    for t in times:
-                        r.draw(t)
-                        writer.grab_frame(facecolor=BACKGROUND)
-                print(f"wrote {args.video} ({len(times)} frames)")
+            for v in args.video:
+                n = write_video(r, v, args.fps)
+                print(f"wrote {v} ({n} frames)")
         finally:
             r.close()
         return 0
