@@ -164,9 +164,12 @@ def run_agent(args: argparse.Namespace, make_core: Callable[[Scenario], object],
     With ``--await-t0``: declare liveliness first and wait for t0 (the module's docstring)."""
     setup_logging(args.log_level)
     stop = threading.Event()
+    wake: list[Callable[[], None]] = []  # the running loop's wake-up: a signal ends its wait at once
 
     def on_signal(signum, _frame):
         stop.set()
+        for w in wake:
+            w()
 
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, on_signal)
@@ -213,6 +216,7 @@ def run_agent(args: argparse.Namespace, make_core: Callable[[Scenario], object],
                                t0_ns=args.t0_ns, seed=args.seed, args=vars(args), scenario_path=sc.source)
             runner = AgentRunner(core, bus, WallClock(), links, queryables=queryables(core) if queryables else None,
                                  io_log=io_log, declare_alive=token is None)
+            wake.append(runner.inbox.wake)
             if not awaiting:
                 start.update(ready_ns=time.time_ns(), cpu_ready_s=round(time.process_time(), 3))
             try:

@@ -43,6 +43,7 @@ DEFAULT_INBOX = 4096
 ALIVE, GONE = object(), object()  # liveliness events in the inbox
 OVERSIZE = object()  # a payload refused in the callback for its size (not kept)
 HEALTH_PERIOD_NS = 1_000_000_000
+MAX_WAIT_S = 1.0  # the longest the live loop sleeps: how late it sees a stop that did not wake its inbox
 BATCH_WAKE = 16  # batched (live, not event-driven): this many queued entries wake the loop before its next instant
 
 
@@ -400,9 +401,10 @@ class AgentRunner:
 
     # -- live loop ---------------------------------------------------------------
     def run_live(self, stop: threading.Event, until_ns: int | None = None) -> None:
-        """Run on the wall clock until ``stop`` is set or ``until_ns`` passes. A core that is
-        not event-driven gets its messages batched (``batched``): the same messages at the same
-        instants, without a wake-up of the loop for each."""
+        """Run on the wall clock until ``stop`` is set or ``until_ns`` passes (whoever sets
+        ``stop`` calls ``inbox.wake()`` too, else the loop sees it within ``MAX_WAIT_S``). A core
+        that is not event-driven gets its messages batched (``batched``): the same messages at the
+        same instants, without a wake-up of the loop for each."""
         self.batched = not self.core.event_driven
         if self.batched:
             self.inbox.wake_at = BATCH_WAKE
@@ -417,7 +419,7 @@ class AgentRunner:
                 if until_ns is not None:
                     wait_ns = min(wait_ns, until_ns - self.clock.now_ns())
                 if wait_ns > 0:
-                    self.inbox.wait(min(wait_ns / 1e9, 0.1))
+                    self.inbox.wait(min(wait_ns / 1e9, MAX_WAIT_S))
             if self.batched:  # what arrived before the end and still waits
                 end = self.clock.now_ns()
                 self._take_inbox_in_time(end if until_ns is None else min(end, until_ns))
