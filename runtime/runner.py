@@ -14,7 +14,12 @@ their defaults mean). The runner:
 4. declares the agent's liveliness token and publishes Health about once a second.
 
 The same runner drives live runs (:meth:`AgentRunner.run_live`, wall clock, zenoh)
-and virtual-time runs (:class:`Simulator`, in-process bus).
+and virtual-time runs (:class:`Simulator`, in-process bus). Virtual time steps at every
+arrival and due time. Live, a core that is not event-driven is stepped at its own
+instants (ticks, Health) and handed what arrived meanwhile then, each message at the
+instant it arrived or its link let it through: the same calls, without a wake-up of
+the process per message (live, a wake-up and its pass through the loop cost about as
+much CPU as decoding the message it brought).
 """
 
 from __future__ import annotations
