@@ -102,7 +102,7 @@ def test_export_counts_follow_the_recording(foxglove_export):
     assert counts["/objects"] == n["objects"] == counts["/rsu/rsu-1/fix"] + counts["/rsu/rsu-2/fix"]
     for (kind, ident), v in rec.items():
         if kind == "health":
-            role = next(t for t in counts if t.startswith("/health/") and t.endswith("/" + ident))
+            role = next(t for t in counts if t.startswith("/agents/") and t.endswith("/" + ident))
             assert counts[role] == v
     labels = [t["text"] for *_, topic, _, d in msgs if topic == "/objects" for t in d["entities"][0]["texts"]]
     assert labels and all(lb.split()[0] in ("pedestrian", "car", "truck", "bus", "cyclist", "unknown")

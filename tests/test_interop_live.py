@@ -111,7 +111,7 @@ def test_the_server_advertises_every_topic_and_serves_the_golden_run():
 
         def until(out):
             seen_channels.update(out["channels"])
-            return done.is_set() and len(out["messages"].get("/health/cloud/cloud", [])) >= 6 and \
+            return done.is_set() and len(out["messages"].get("/agents/cloud/cloud", [])) >= 6 and \
                 len(out["messages"].get("/icv/icv-1/mode", [])) >= 100
 
         seen = watch(sink.port, until)
@@ -122,7 +122,7 @@ def test_the_server_advertises_every_topic_and_serves_the_golden_run():
     assert set(seen["channels"]) == set(expected)
     assert {t: c["schemaName"] for t, c in seen["channels"].items()} == expected
     for topic in ("/site", "/site/fix", "/risk/grid", "/objects", "/icvs", "/paths", "/icv/icv-1/fix",
-                  "/rsu/rsu-1/fix", "/health/veh/icv-1"):
+                  "/rsu/rsu-1/fix", "/agents/veh/icv-1"):
         assert seen["messages"].get(topic), f"nothing on {topic}"
     assert bridge.counters()["rejected"] == 1 and bridge.counters()["received"] > 400
     check_against_schemas(seen)
@@ -154,11 +154,11 @@ def test_launch_foxglove_serves_the_run(tmp_path):
                           "/risk/grid": "foxglove.Grid", "/objects": "foxglove.SceneUpdate",
                           "/icvs": "foxglove.SceneUpdate", "/paths": "foxglove.SceneUpdate",
                           "/icv/icv-1/fix": "foxglove.LocationFix", "/icv/icv-1/mode": "vrc.VehicleMode",
-                          "/health/cloud/cloud": "vrc.Health"}.items():
+                          "/agents/cloud/cloud": "vrc.Health"}.items():
         assert seen["channels"][topic]["schemaName"] == schema
         assert seen["messages"].get(topic), f"nothing arrived on {topic}"
     check_against_schemas(seen)
-    links = [m["links"] for m in seen["messages"]["/health/cloud/cloud"] if m["links"]]
+    links = [m["links"] for m in seen["messages"]["/agents/cloud/cloud"] if m["links"]]
     assert links and "offered" in next(iter(links[-1].values()))  # the cloud's receive link, with its counts
     summary = json.loads((out / "summary.json").read_text())
     assert summary["foxglove"]["url"] == f"ws://127.0.0.1:{port}" and summary["ok"]

@@ -10,7 +10,7 @@ Foxglove WebSocket): the 3D panel shows ``/site``, ``/risk/grid`` (the risk map 
 Grid; the export's per-anchor cubes on ``/risk`` are left out live), ``/objects``,
 ``/icvs`` and ``/paths`` in the frame ``site``; the Map panel the
 LocationFix topics; a Raw Messages or Plot panel ``/icv/<id>/mode`` and
-``/health/<role>/<id>`` (counters, and the receive links' statistics under ``links``).
+``/agents/<role>/<id>`` (counters, and the receive links' statistics under ``links``).
 
 The site is logged again every ``--site-every`` seconds, so a client that connects late
 gets it. A payload that does not decode as its key's message is counted and dropped,

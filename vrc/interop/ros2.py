@@ -53,9 +53,9 @@ TEXT_HEIGHT_M = 1.0
 _BAD_CHUNK = re.compile(r"[^A-Za-z0-9_]")
 
 
-def ros_name(topic: str) -> str:
-    """A topic made a valid ROS 2 name: every chunk letters, digits and ``_``, none starting with a digit."""
-    chunks = [_BAD_CHUNK.sub("_", c) for c in topic.split("/") if c]
+def ros_name(name: str) -> str:
+    """A Foxglove topic made a valid ROS 2 name: every chunk letters, digits and ``_``, none starting with a digit."""
+    chunks = [_BAD_CHUNK.sub("_", c) for c in name.split("/") if c]
     return "/" + "/".join(f"_{c}" if c[0].isdigit() else c for c in chunks)
 
 

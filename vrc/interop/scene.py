@@ -6,25 +6,25 @@ against that schema: Foxglove's own published JSON Schemas for the ``foxglove.*`
 (vendored in ``foxglove_schemas/``, MIT, see its NOTICE) and ours, in :data:`OWN_SCHEMAS`,
 for the two JSON views Foxglove has no type for:
 
-=====================  ======================  ==========================================
-topic                  schema                  from
-=====================  ======================  ==========================================
-``/site``              foxglove.SceneUpdate    SiteMap: lane lines and curbs (line strips)
-``/site/fix``          foxglove.LocationFix    SiteMap: the WGS84 origin of the frame
-``/risk``              foxglove.SceneUpdate    RiskMap: one flat cube per anchor, coloured
-                                               dark blue (0) .. dark red (1)
-``/risk/grid``         foxglove.Grid           RiskMap: the anchors binned into cells of the
-                                               map's resolution (float32 risk, NaN: no anchor)
-``/objects``           foxglove.SceneUpdate    ObjectList: an oriented cube and a label
-                                               (class and id) per detection, an entity per RSU
-``/icvs``              foxglove.SceneUpdate    VehicleState: a white cube and id, mode, speed
-``/paths``             foxglove.SceneUpdate    PlannedPath: a yellow line strip per vehicle
-``/icv/<id>/fix``      foxglove.LocationFix    VehicleState: WGS84 position
-``/rsu/<id>/fix``      foxglove.LocationFix    ObjectList: the sensor's WGS84 position
-``/icv/<id>/mode``     vrc.VehicleMode         VehicleState: mode, speed, acceleration
-``/health/<role>/<id>`` vrc.Health             Health: counters, values and the receive
-                                               links' statistics (``link:NAME:STAT``)
-=====================  ======================  ==========================================
+========================  ======================  ==============================================
+topic                     schema                  from
+========================  ======================  ==============================================
+``/site``                 foxglove.SceneUpdate    SiteMap: lane lines and curbs (line strips)
+``/site/fix``             foxglove.LocationFix    SiteMap: the WGS84 origin of the frame
+``/risk``                 foxglove.SceneUpdate    RiskMap: one flat cube per anchor, coloured
+                                                  dark blue (0) .. dark red (1)
+``/risk/grid``            foxglove.Grid           RiskMap: the anchors binned into cells of the
+                                                  map's resolution (float32 risk, NaN: no anchor)
+``/objects``              foxglove.SceneUpdate    ObjectList: an oriented cube and a label
+                                                  (class and id) per detection, an entity per RSU
+``/icvs``                 foxglove.SceneUpdate    VehicleState: a white cube and id, mode, speed
+``/paths``                foxglove.SceneUpdate    PlannedPath: a yellow line strip per vehicle
+``/icv/<id>/fix``         foxglove.LocationFix    VehicleState: WGS84 position
+``/rsu/<id>/fix``         foxglove.LocationFix    ObjectList: the sensor's WGS84 position
+``/icv/<id>/mode``        vrc.VehicleMode         VehicleState: mode, speed, acceleration
+``/agents/<role>/<id>``   vrc.Health              Health: counters, values and the receive
+                                                  links' statistics (``link:NAME:STAT``)
+========================  ======================  ==============================================
 
 The frame ``site`` is the site's local east-north-up frame: x east, y north [m], z up
 from the ground, in the transverse Mercator projection centred on the SiteMap's origin
@@ -202,7 +202,7 @@ def topics_of(rsus: list[str], vehicles: list[str], agents: list[tuple[str, str]
     out |= {f"/rsu/{r}/fix": fix for r in rsus}
     for v in vehicles:
         out |= {f"/icv/{v}/fix": fix, f"/icv/{v}/mode": "vrc.VehicleMode"}
-    return out | {f"/health/{role}/{ident}": "vrc.Health" for role, ident in agents}
+    return out | {f"/agents/{role}/{ident}": "vrc.Health" for role, ident in agents}
 
 
 class Scene:
@@ -311,6 +311,6 @@ class Scene:
     def health(self, role: str, ident: str, h: Health) -> Out:
         counters = {k: int(v) for k, v in h.counters.items()}
         values = {k: float(v) for k, v in h.values.items() if math.isfinite(v)}
-        return Out(f"/health/{role}/{ident}", "vrc.Health",
+        return Out(f"/agents/{role}/{ident}", "vrc.Health",
                    {"timestamp": time_of(h.stamp_ns), "role": role, "id": ident, "counters": counters,
                     "values": values, "links": link_stats(counters, values)})
