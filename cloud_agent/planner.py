@@ -483,9 +483,11 @@ def finish(lat: Lattice, nodes: list[Node], cfg: PlannerConfig, cruise_speed_mps
     points, curvature = smooth_path(_way_points(start_xy, node_xy), cfg.smooth_sigma_nodes, cfg.step_m)
     idx = tuple(np.array(nodes, dtype=np.intp).T)
     all_xy = route.xy[idx]
-    dx = points[:, 0, None] - all_xy[None, :, 0]
+    dx = points[:, 0, None] - all_xy[None, :, 0]  # (P, nodes)
     dy = points[:, 1, None] - all_xy[None, :, 1]
-    nearest = (dx * dx + dy * dy).argmin(axis=1)
+    np.multiply(dx, dx, out=dx)  # dx * dx + dy * dy in place: the same values without three more
+    np.multiply(dy, dy, out=dy)  # (P, nodes) arrays, whose allocation cost more than the arithmetic
+    nearest = np.add(dx, dy, out=dx).argmin(axis=1)
     point_risk = lat.risk[idx][nearest]
     speed = speed_limits(points, curvature, point_risk, not reaches, cruise_speed_mps, cfg)
     return PlanResult(
