@@ -33,7 +33,9 @@ def official(name: str) -> dict:
 
 
 def validator(schema: dict):
-    cls = jsonschema.validators.validator_for(schema)
+    """Foxglove's schemas name no draft; draft-07 is what ajv, the validator Foxglove's own tooling
+    uses, assumes then (and the quickest of jsonschema's drafts here: about 11 s for the whole export)."""
+    cls = jsonschema.validators.validator_for(schema, default=jsonschema.Draft7Validator)
     cls.check_schema(schema)
     return cls(schema)
 
@@ -73,9 +75,8 @@ def test_every_exported_message_validates_against_the_official_schema(foxglove_e
         assert encoding == "jsonschema" and msg_encoding == "json"
         if name.startswith("foxglove."):
             assert json.loads(data) == official(name), f"{topic}: the channel's schema is not Foxglove's file"
-        errors = list(checkers[name].iter_errors(doc))
-        if errors:
-            invalid.append(f"{topic}: {errors[0].message[:120]}")
+        if not checkers[name].is_valid(doc):
+            invalid.append(f"{topic}: {next(checkers[name].iter_errors(doc)).message[:120]}")
     assert not invalid, f"{len(invalid)} of {len(msgs)} invalid, first: {invalid[:3]}"
     assert len(msgs) == sum(counts.values()) > 900
     assert {n for n, *_ in msgs} == set(scene_mod.FOXGLOVE_TYPES) | set(scene_mod.OWN_SCHEMAS)
