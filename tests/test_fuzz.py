@@ -34,6 +34,7 @@ from common.errors import ConfigError, DecodeError
 from common.messages import (
     SCHEMAS,
     DetectedObject,
+    EtsiPdu,
     Health,
     Intention,
     ObjectList,
@@ -81,6 +82,7 @@ def samples() -> dict[str, object]:
                                              preset=bytes([1, 1, 1]))],
                            static=[StaticInfo(type="curb", points=pts)], params={"lane_width_m": 3.5}, **HDR),
         "Health": Health(role="cloud", counters={"sent:x": 1}, values={"tick_ms_p50": 1.5}, **HDR),
+        "EtsiPdu": EtsiPdu(pdu=bytes.fromhex("020e123456780266ac43"), **HDR),
     }
 
 
