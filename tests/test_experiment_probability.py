@@ -67,6 +67,22 @@ def test_summary_counts_collisions_per_point():
     assert (r3.collisions, r3.p_collision, r3.ci_lo) == (0, 0.0, 0.0) and r3.min_gap_ped_median_m == 2.0
 
 
+@pytest.mark.parametrize("b, c, p", [(0, 0, 1.0), (4, 0, 0.125), (0, 16, 2 / 2**16), (6, 18, 0.0226558),
+                                     (10, 10, 1.0), (1, 2, 1.0)])
+def test_mcnemar_exact_p_matches_known_values(b, c, p):
+    assert E.mcnemar_exact_p(b, c) == pytest.approx(p, rel=1e-5)
+    assert E.mcnemar_exact_p(c, b) == E.mcnemar_exact_p(b, c)
+
+
+def test_summary_pairs_each_point_with_scheme1_on_the_same_variants():
+    s1 = [E.VariantOutcome(1, 0.0, 0.0, i, i < 5, i < 5, 0.0) for i in range(10)]  # variants 0-4 collide
+    s3 = [E.VariantOutcome(3, 0.0, 0.0, i, i in (0, 7), False, 1.0) for i in range(10)]  # 0 and 7 collide
+    r1, r3 = E.summarise(s1 + s3)
+    assert (r1.saved_vs_scheme1, r1.lost_vs_scheme1, r1.mcnemar_p) == (0, 0, 1.0)
+    assert (r3.saved_vs_scheme1, r3.lost_vs_scheme1) == (4, 1)  # 1-4 saved, 7 lost
+    assert r3.mcnemar_p == 0.375  # binomial test of 1 in 5 at 1/2, two-sided
+
+
 # ----------------------------------------------------------------------------- the variants
 def test_variants_are_reproducible_and_within_their_ranges():
     a, b = E.draw_variants(50, 3), E.draw_variants(50, 3)
@@ -129,6 +145,16 @@ def test_tiny_run_writes_the_table_and_csvs(tmp_path, capsys):
     table = (out / "table.md").read_text()
     assert "| 1 | onboard sensing only | any |" in table and "Wilson" in table
     assert "100.0 % [43.9, 100.0]" in table and table in capsys.readouterr().out
+    # the table again from the run's folder, without running anything
+    (out / "table.md").unlink()
+    assert E.main(["collision-probability", "--table-from", str(out)]) == 0
+    assert (out / "table.md").read_text() == table
+
+
+def test_table_from_a_folder_that_is_not_a_run_is_one_line_error(tmp_path, capsys):
+    assert E.main(["collision-probability", "--table-from", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("Error: --table-from") and err.count("\n") == 1
 
 
 @pytest.mark.parametrize("argv, word", [

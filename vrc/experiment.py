@@ -728,6 +728,21 @@ class ProbRow:
     ci_lo: float
     ci_hi: float
     min_gap_ped_median_m: float
+    saved_vs_scheme1: int = 0  # variants scheme 1 collides in and this point does not (the same variants)
+    lost_vs_scheme1: int = 0  # and the other way round
+    mcnemar_p: float = 1.0  # exact two-sided McNemar test of the two counts
+
+
+def mcnemar_exact_p(b: int, c: int) -> float:
+    """Exact two-sided McNemar p-value of ``b`` and ``c`` discordant pairs (a binomial test of
+    min(b, c) in b + c trials at 1/2)."""
+    if b < 0 or c < 0:
+        raise ValueError(f"counts must be >= 0, got {b} and {c}")
+    n = b + c
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, i) for i in range(min(b, c) + 1)) / 2**n
+    return min(1.0, 2.0 * tail)
 
 
 def summarise(outcomes: list[VariantOutcome], confidence: float = CP_CONFIDENCE) -> list[ProbRow]:
@@ -737,13 +752,28 @@ def summarise(outcomes: list[VariantOutcome], confidence: float = CP_CONFIDENCE)
     groups: dict[tuple, list[VariantOutcome]] = {}
     for o in outcomes:
         groups.setdefault((o.scheme, o.latency_ms, o.loss), []).append(o)
+    ref = {o.variant: o.collided for o in groups.get((1, 0.0, 0.0), [])}
     rows = []
     for (s, la, lo), os_ in sorted(groups.items()):
         n, k = len(os_), sum(o.collided for o in os_)
         ci = wilson_interval(k, n, confidence)
+        saved = sum(ref[o.variant] and not o.collided for o in os_ if o.variant in ref)
+        lost = sum(o.collided and not ref[o.variant] for o in os_ if o.variant in ref)
         rows.append(ProbRow(s, la, lo, n, k, sum(o.collided_pedestrian for o in os_), round(k / n, 4),
-                            round(ci[0], 4), round(ci[1], 4), round(median(o.min_gap_pedestrian_m for o in os_), 3)))
+                            round(ci[0], 4), round(ci[1], 4), round(median(o.min_gap_pedestrian_m for o in os_), 3),
+                            saved, lost, float(f"{mcnemar_exact_p(saved, lost):.3g}")))
     return rows
+
+
+def read_variants(path: Path) -> list[VariantOutcome]:
+    """The runs of a ``variants.csv`` (to redraw the table)."""
+    out = []
+    with open(path, newline="") as fh:
+        for r in csv.DictReader(fh):
+            out.append(VariantOutcome(int(r["scheme"]), float(r["latency_ms"]), float(r["loss"]), int(r["variant"]),
+                                      r["collided"] == "True", r["collided_pedestrian"] == "True",
+                                      float(r["min_gap_pedestrian_m"])))
+    return out
 
 
 def cp_points(latencies, losses) -> list[tuple[int, float, float]]:
@@ -808,6 +838,20 @@ def render_prob_table(rows: list[ProbRow], meta: dict) -> str:
         for lo in losses:
             lines.append(f"| {s} | {SCHEME_NAMES[s]} | {lo * 100:g} % | "
                          + " | ".join(cell(by.get((s, la, lo))) for la in lats) + " |")
+    paired = [r for r in rows if r.scheme != 1]
+    if s1 and paired:
+        lines += ["", ("Against scheme 1 on the same variants: variants saved (scheme 1 collides, this one does "
+                       "not) / lost (the other way round), exact McNemar p:"), "",
+                  "| scheme | loss | " + " | ".join(f"{la:g} ms" for la in lats) + " |",
+                  "| --- | --- | " + " | ".join("---:" for _ in lats) + " |"]
+        for s in (2, 3):
+            for lo in losses:
+                cells = []
+                for la in lats:
+                    r = by.get((s, la, lo))
+                    cells.append("-" if r is None else
+                                 f"{r.saved_vs_scheme1} / {r.lost_vs_scheme1}, p {r.mcnemar_p:.2g}")
+                lines.append(f"| {s} | {lo * 100:g} % | " + " | ".join(cells) + " |")
     lines += ["", f"{meta['runs']} virtual-time runs in {meta['wall_s']:.0f} s with {meta['jobs']} job(s)."]
     return "\n".join(lines) + "\n"
 
@@ -829,8 +873,54 @@ def _range(text: str, what: str) -> tuple[float, float]:
     return vals[0], vals[1]
 
 
+def write_probability(out: Path, rows: list[ProbRow], outcomes: list[VariantOutcome], variants: list[Variant] | None,
+                      meta: dict) -> str:
+    """``collision_probability.csv``, ``variants.csv`` (when the variants are given), ``meta.json`` and
+    ``table.md`` in ``out``; returns the table."""
+    import json
+
+    with open(out / "collision_probability.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(ProbRow.__dataclass_fields__))
+        w.writeheader()
+        w.writerows(asdict(r) for r in rows)
+    if variants is not None:
+        by_index = {v.index: v for v in variants}
+        with open(out / "variants.csv", "w", newline="") as fh:
+            fields = list(VariantOutcome.__dataclass_fields__) + ["icv_speed_mps", "ped_shift_s", "ped_speed_factor",
+                                                                  "seed"]
+            w = csv.DictWriter(fh, fieldnames=fields)
+            w.writeheader()
+            for o in sorted(outcomes, key=lambda o: (o.scheme, o.loss, o.latency_ms, o.variant)):
+                v = by_index[o.variant]
+                w.writerow({**asdict(o), "icv_speed_mps": v.icv_speed_mps, "ped_shift_s": v.ped_shift_s,
+                            "ped_speed_factor": v.ped_speed_factor, "seed": v.seed})
+    (out / "meta.json").write_text(json.dumps(meta, indent=2))
+    table = render_prob_table(rows, meta)
+    (out / "table.md").write_text(table)
+    return table
+
+
+def redraw_probability(folder: Path) -> int:
+    """``collision-probability --table-from DIR``: the table and summary again from a run's
+    ``variants.csv`` and ``meta.json``."""
+    import json
+
+    try:
+        meta = json.loads((folder / "meta.json").read_text())
+        outcomes = read_variants(folder / "variants.csv")
+    except (OSError, ValueError, KeyError) as exc:
+        raise ConfigError(f"--table-from {folder}: not a collision-probability folder ({exc})") from None
+    if not outcomes:
+        raise ConfigError(f"--table-from {folder}: variants.csv holds no runs")
+    rows = summarise(outcomes, meta.get("confidence", CP_CONFIDENCE))
+    print(write_probability(folder, rows, outcomes, None, meta))
+    return 0
+
+
 def run_probability(args: argparse.Namespace) -> int:
     """``collision-probability``: every variant at every point; the table, CSVs."""
+    if args.table_from:
+        return redraw_probability(Path(args.table_from))
     if args.jobs < 1:
         raise ConfigError(f"--jobs {args.jobs} must be >= 1")
     if not 0.0 < args.confidence < 1.0:
@@ -865,22 +955,7 @@ def run_probability(args: argparse.Namespace) -> int:
     rows = summarise(outcomes, args.confidence)
     meta = {"scenario": base["name"], "seed": seed, "variants": n, "confidence": args.confidence, **ranges,
             "runs": len(outcomes), "wall_s": wall, "jobs": args.jobs}
-    with open(out / "collision_probability.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(ProbRow.__dataclass_fields__))
-        w.writeheader()
-        w.writerows(asdict(r) for r in rows)
-    by_index = {v.index: v for v in variants}
-    with open(out / "variants.csv", "w", newline="") as fh:
-        fields = list(VariantOutcome.__dataclass_fields__) + ["icv_speed_mps", "ped_shift_s", "ped_speed_factor",
-                                                              "seed"]
-        w = csv.DictWriter(fh, fieldnames=fields)
-        w.writeheader()
-        for o in sorted(outcomes, key=lambda o: (o.scheme, o.loss, o.latency_ms, o.variant)):
-            v = by_index[o.variant]
-            w.writerow({**asdict(o), "icv_speed_mps": v.icv_speed_mps, "ped_shift_s": v.ped_shift_s,
-                        "ped_speed_factor": v.ped_speed_factor, "seed": v.seed})
-    table = render_prob_table(rows, meta)
-    (out / "table.md").write_text(table)
+    table = write_probability(out, rows, outcomes, variants, meta)
     print(table)
     print(f"wrote {out / 'collision_probability.csv'}, {out / 'variants.csv'}, {out / 'table.md'} ({wall:.0f} s)",
           file=sys.stderr)
@@ -956,6 +1031,8 @@ def build_parser() -> ArgParser:
     cp.add_argument("--confidence", type=float, default=CP_CONFIDENCE, help="level of the Wilson score intervals")
     cp.add_argument("--seed", type=int, default=None, help="seed of the variants' draw (default: the scenario's)")
     cp.add_argument("--jobs", type=int, default=1, metavar="N", help="worker processes")
+    cp.add_argument("--table-from", default=None, metavar="DIR",
+                    help="run nothing: redraw the table and summary from a finished run's folder")
     pt = sub.add_parser("scenario", help="write one point's scenario as TOML, to run it live with vrc launch",
                         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     point_args(pt, speed=True)
