@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 
+from tests.test_bench_calibration import check_calibration
 from vrc.bench import planners as bench_planners
 from vrc.bench import risk as bench_risk
 
@@ -29,6 +30,7 @@ def test_bench_planners_smoke(tmp_path, capsys):
     assert {"tick_ms_median", "hz", "goal_met"} <= set(d["cloud_cycle"])
     assert {"cloud_cycle_hz", "riskocc_faster_than_astar"} <= set(d["goals"])
     assert d["paper"]["riskocc"]["path_length_m"] == 38.51
+    check_calibration(d)
     assert "| A* (full graph) |" in d["markdown"] and "| A* (full graph) |" in capsys.readouterr().out
 
 
@@ -43,6 +45,7 @@ def test_bench_risk_smoke(tmp_path):
     assert d["builtin_site"]["anchors"] > 1000 and d["builtin_site"]["speedup_min"] > 0
     assert {"1e6_anchors_1e3_objects_ms", "speedup_on_builtin_site"} <= set(d["goals"])
     assert "| 400 |" in d["markdown"]
+    check_calibration(d)
 
 
 def test_bench_bad_arguments_are_one_line_errors(capsys):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+from tests.test_bench_calibration import check_calibration
 from vrc.bench import main as bench_main
 
 
@@ -18,6 +19,7 @@ def test_bench_sim_prints_and_writes_its_figures(tmp_path, capsys):
     assert veh["n"] == 420 and 0 < veh["p50_ms"] <= veh["p90_ms"] <= veh["max_ms"] and veh["cpu_p50_ms"] > 0
     assert data["runs"][0]["collided"] is False and data["wall_s"] > 0
     assert set(data["goals"]) == {"vehicle_tick_cpu_p50_ms", "sim_wall_s"}
+    check_calibration(data)
     for phrase in ("3 million additions", "vehicle tick", "wall", "budget vehicle_tick_cpu_p50_ms", str(out)):
         assert phrase in text
 

@@ -6,6 +6,8 @@ import json
 
 import pytest
 
+from tests.test_bench_calibration import check_calibration
+
 pytestmark = pytest.mark.live
 
 
@@ -20,6 +22,7 @@ def test_bench_bus_smoke(procs, tmp_path):
         assert 0 < r["raw_p50_ms"] <= r["raw_p90_ms"] and 0 < r["ours_p50_ms"] <= r["ours_p90_ms"]
         assert r["ratio_p50"] == pytest.approx(r["ours_p50_ms"] / r["raw_p50_ms"], rel=0.01)
     assert "| riskmap_4kB |" in res.stdout
+    check_calibration(data)
 
 
 def test_bench_rejects_unknown(procs):
@@ -33,7 +36,9 @@ def test_event_driven_cloud_removes_the_wait(procs, tmp_path):
     out = tmp_path / "e2e.json"
     res = procs.run("bench", "e2e", "--duration", "4", "--out", str(out), timeout=240)
     assert res.returncode == 0, res.stdout + res.stderr
-    rows = {r["cycle"]: r for r in json.loads(out.read_text())["rows"]}
+    data = json.loads(out.read_text())
+    check_calibration(data)
+    rows = {r["cycle"]: r for r in data["rows"]}
     assert set(rows) == {"periodic", "event"}
     for r in rows.values():
         assert r["n"] > 20 and r["e2e_p50_ms"] > 0
@@ -47,6 +52,7 @@ def test_bench_startup_smoke(procs, tmp_path):
     assert res.returncode == 0, res.stdout + res.stderr
     data = json.loads(out.read_text())
     assert data["loop_3m_additions_s"]["mean"] > 0
+    check_calibration(data)
     assert set(data["agents"]) == {"roadside", "cloud"}
     for a in data["agents"].values():
         parts = sum(a[p]["median_s"] for p in ("python", "imports", "scenario", "core"))

@@ -23,6 +23,7 @@ from common.scenario import load_scenario
 from runtime.bus import ZenohBus, client_config
 from runtime.net import free_port
 from tests.conftest import wait_for
+from tests.test_bench_calibration import check_calibration
 
 pytestmark = pytest.mark.live
 
@@ -206,3 +207,4 @@ def test_bench_load_runs_and_counts_every_message(tmp_path):
     assert d["sent"]["objects"] > 0 and d["cloud_received"] == d["sent"]  # nothing lost on the way
     assert d["riskmaps"] > 0 and d["drops"]["summary_inbox_overflow"] == 0
     assert d["in_process_stages"]["detections"] == 40 and d["in_process_stages"]["vehicles"] == 3
+    check_calibration(d)

@@ -39,6 +39,7 @@ from runtime.agentmain import ArgParser, guard
 from runtime.bus import ZenohBus, client_config
 from runtime.net import free_port
 from runtime.runner import Inbox
+from vrc.bench import calibration
 
 KEYS = {  # (out key, echo key) per payload kind; the echo's keys carry the same schema
     "riskmap_4kB": (cloud_risk("benchping"), cloud_risk("benchpong")),
@@ -195,6 +196,8 @@ def main(argv: list[str] | None = None) -> int:
 def _bench(args) -> int:
     out = Path(args.out or f"runs/bench-bus-{time.strftime('%Y%m%d-%H%M%S')}.json")
     out.parent.mkdir(parents=True, exist_ok=True)
+    cal = calibration.measure()
+    print(calibration.line(cal), file=sys.stderr)
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
     tmp = out.with_suffix(".tmp")
@@ -229,9 +232,10 @@ def _bench(args) -> int:
     result = {"bench": "bus", "machine": {"cpus": os.cpu_count(), "python": sys.version.split()[0],
                                           "zenoh": zenoh.__version__ if hasattr(zenoh, "__version__") else "?"},
               "hop": "round trip / 2, client -> router -> client, separate processes", "rows": rows,
-              "goal": "ours at most 1.25 x raw at p50"}
+              "goal": "ours at most 1.25 x raw at p50", "calibration": cal}
     out.write_text(json.dumps(result, indent=2))
     print(table(rows))
+    print(calibration.line(cal))
     print(f"wrote {out}")
     return 0
 

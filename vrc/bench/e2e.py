@@ -23,6 +23,7 @@ from common.keys import schema_for_key
 from common.messages import RiskMap
 from runtime.agentmain import ArgParser, guard
 from vehicle_agent.timing import PARTS
+from vrc.bench import calibration
 
 GOAL_MS = 5.0  # everything but the wait, at p50
 
@@ -66,6 +67,7 @@ def main(argv: list[str] | None = None) -> int:
         out = Path(args.out or f"runs/bench-e2e-{time.strftime('%Y%m%d-%H%M%S')}.json")
         out.parent.mkdir(parents=True, exist_ok=True)
         rows = []
+        cal = calibration.measure()
         with tempfile.TemporaryDirectory() as tmp:
             for cycle in ("periodic", "event"):
                 rows.append(run_one(cycle, args.duration, args.scenario, Path(tmp) / cycle))
@@ -74,9 +76,11 @@ def main(argv: list[str] | None = None) -> int:
                       f"the wait {r['all_but_wait_p50_ms']:.2f} ms, cloud at {r['cloud_rate_hz']:.1f} Hz",
                       file=sys.stderr)
         result = {"bench": "e2e", "machine": {"cpus": os.cpu_count(), "python": sys.version.split()[0]},
-                  "injected_latency": "none", "goal_all_but_wait_p50_ms": GOAL_MS, "rows": rows}
+                  "injected_latency": "none", "goal_all_but_wait_p50_ms": GOAL_MS, "rows": rows,
+                  "calibration": cal}
         out.write_text(json.dumps(result, indent=2))
         print(table(rows))
+        print(calibration.line(cal))
         print(f"wrote {out}")
         return 0
 

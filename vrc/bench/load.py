@@ -44,6 +44,7 @@ from common.stats import percentile
 from runtime.agentmain import ArgParser, guard
 from runtime.bus import ZenohBus, client_config
 from runtime.net import free_port
+from vrc.bench import calibration
 
 
 def _ms(xs: list[float], q: float) -> float | None:
@@ -320,8 +321,10 @@ def main(argv: list[str] | None = None) -> int:
             raise VrcError("--rate-hz must be in [0.5, 100] and --duration > 0")
         out = Path(args.out or f"runs/bench-load-{time.strftime('%Y%m%d-%H%M%S')}.json")
         out.parent.mkdir(parents=True, exist_ok=True)
+        cal = calibration.measure()
         with tempfile.TemporaryDirectory() as tmp:
             res = run(args, Path(tmp))
+        res["calibration"] = cal
         out.write_text(json.dumps(res, indent=2))
         st = res["in_process_stages"]
         print(f"load: {args.rsus} RSUs x {args.objects} objects + {args.icvs} ICVs at {args.rate_hz:g} Hz, "
@@ -335,6 +338,7 @@ def main(argv: list[str] | None = None) -> int:
               f"stale inputs {res['stale_inputs']}")
         print("where a tick's time goes (in process, p50 ms): " + ", ".join(
             f"{k[:-7]} {v}" for k, v in st.items() if k.endswith("_ms_p50")))
+        print(calibration.line(cal))
         print(f"wrote {out}")
         return 0
 

@@ -62,7 +62,7 @@ from common.scenario import load_scenario
 from common.stats import percentile
 from runtime.agentmain import ArgParser, guard
 from runtime.recording import McapLog, read_decoded
-from vrc.bench.startup import loop_cpu_seconds
+from vrc.bench import calibration
 from vrc.sim import T0_NS, run_virtual
 
 # the paper's figures (docs/method.md, "The paper's figures we compare with"): path length [m] and FPS;
@@ -413,14 +413,15 @@ def main(argv: list[str] | None = None) -> int:
                                   f"with an ICV{f' from {from_s:g} s' if from_s else ''}")
             scs.append(sc)
             measured.append(measure(sc, frames, feed, args.repeat))
-        loop_s, loop_cpu_s = loop_cpu_seconds()
+        cal = calibration.measure()
+        loop_s, loop_cpu_s = cal["python_loop_s"], cal["python_loop_cpu_s"]
         res = summarise(measured)
         ours, astar_ = res["planners"]["riskocc"], res["planners"]["astar"]
         speedup = astar_["search_ms_median"] / ours["search_ms_median"]
         label = " + ".join(sc.name for sc in scs)
         out = {"bench": "planners", "scenario": label, "from_s": starts, "created_utc": datetime.now(UTC).isoformat(),
                "machine": {**machine(), "pinned_core": core, "loop_s": loop_s, "loop_cpu_seconds": loop_cpu_s},
-               "repeat": args.repeat, "paper": PAPER, **res,
+               "repeat": args.repeat, "paper": PAPER, "calibration": cal, **res,
                "goals": {"cloud_cycle_hz": {"goal": GOAL_CLOUD_HZ, "measured": res["cloud_cycle"]["hz"],
                                             "met": res["cloud_cycle"]["goal_met"]},
                          "riskocc_faster_than_astar": {"astar_over_riskocc_search_time": speedup,
@@ -446,6 +447,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{cyc['tick_ms_p90']:.3f} ms = {cyc['hz']:.0f} Hz (goal {GOAL_CLOUD_HZ:.0f} Hz: "
               f"{'met' if cyc['goal_met'] else 'missed'})")
         print(f"A* search time / RiskOcc search time: {speedup:.2f} ({'met' if speedup > 1 else 'missed'})")
+        print(calibration.line(cal))
         print(f"wrote {path}")
         return 0
 

@@ -34,6 +34,7 @@ from runtime.agentmain import ArgParser, guard
 from runtime.bus import ZenohBus, client_config
 from runtime.net import free_port
 from runtime.recording import McapLog, read_messages
+from vrc.bench import calibration
 from vrc.tools.replay import Player
 
 GOLDEN = Path(__file__).resolve().parents[2] / "tests" / "data" / "golden-traffic.mcap"
@@ -93,6 +94,7 @@ def main(argv: list[str] | None = None) -> int:
     def body() -> int:
         if args.duration <= 0 or args.rate <= 0:
             raise ConfigError("--duration and --rate must be > 0")
+        cal = calibration.measure()
         with tempfile.TemporaryDirectory() as tmp:
             rec = os.path.join(tmp, "tiled.mcap")
             n = tiled(args.file, rec, args.duration)
@@ -114,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
                 router.wait(10)
         result["sleep_baseline"] = sleep_baseline()
         result.update({"messages": n, "duration_s": args.duration, "rate": args.rate,
-                       "cpus": os.cpu_count(), "load_1min": round(os.getloadavg()[0], 2)})
+                       "cpus": os.cpu_count(), "load_1min": round(os.getloadavg()[0], 2), "calibration": cal})
         Path(args.out).write_text(json.dumps(result, indent=2))
         pub, sub = result["publish"], result["receive"]
         print(f"replay of {n} messages over {args.duration:g} s at rate {args.rate:g} "
@@ -127,6 +129,7 @@ def main(argv: list[str] | None = None) -> int:
         b = result["sleep_baseline"]
         print(f"machine floor: a 5 ms sleep wakes late by p50 {b['p50_ms']} ms, p99 {b['p99_ms']} ms, "
               f"max {b['max_ms']} ms")
+        print(calibration.line(cal))
         print(f"wrote {args.out}")
         return 0
 

@@ -34,6 +34,7 @@ from cloud_agent.risk import DEFAULT_CLASS_WEIGHTS, AnchorIndex, Hazard, RiskCon
 from common.errors import ConfigError
 from common.scenario import load_scenario
 from runtime.agentmain import ArgParser, guard
+from vrc.bench import calibration
 
 SIZES = {"pedestrian": (0.6, 0.6), "cyclist": (1.8, 0.6), "car": (4.5, 1.8), "truck": (10.0, 2.5),
          "bus": (12.0, 2.5), "unknown": (1.0, 1.0)}
@@ -202,6 +203,7 @@ def main(argv: list[str] | None = None) -> int:
         if not args.no_pin and hasattr(os, "sched_setaffinity"):
             core = min(os.sched_getaffinity(0))
             os.sched_setaffinity(0, {core})
+        cal = calibration.measure()
         cfg = RiskConfig()
         ref = load_reference()
         per_pair_s = None
@@ -239,7 +241,7 @@ def main(argv: list[str] | None = None) -> int:
                            "numpy": np.__version__, "cpu_count": os.cpu_count(), "pinned_core": core},
                "config": {"profile": cfg.profile, "dyn_radius_m": cfg.dyn_radius_m, "horizon_s": cfg.horizon_s,
                           "classes": sorted(DEFAULT_CLASS_WEIGHTS)},
-               "repeat": args.repeat, "scaling": rows, "builtin_site": site, "goals": goals}
+               "repeat": args.repeat, "scaling": rows, "builtin_site": site, "goals": goals, "calibration": cal}
         out["markdown"] = table(rows)
         path = Path(args.out) if args.out else Path("runs") / f"bench-risk-{datetime.now(UTC):%Y%m%dT%H%M%SZ}.json"
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -261,6 +263,7 @@ def main(argv: list[str] | None = None) -> int:
             meas = "n/a" if g["measured"] is None else f"{g['measured']:.3g}"
             print(f"goal {name}: {meas} against {g['goal']:g}: {'met' if g['met'] else 'missed'}")
         print(note or f"wrote {png}")
+        print(calibration.line(cal))
         print(f"wrote {path}")
         return 0
 

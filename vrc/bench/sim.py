@@ -37,6 +37,7 @@ from pathlib import Path
 from common.errors import ConfigError
 from common.stats import percentile
 from runtime.agentmain import ArgParser, guard
+from vrc.bench import calibration
 from vrc.bench.startup import loop_cpu_seconds
 
 REF_LOOP_S = 1.06  # the 3-million-addition loop on the machine class the budgets are for
@@ -108,7 +109,8 @@ def main(argv: list[str] | None = None) -> int:
             raise ConfigError("--runs must be >= 1")
         sc = load_scenario(args.scenario)
         links = resolve_links(sc.links, args.latency, 0.0, [], [])
-        before = loop_cpu_seconds()
+        cal = calibration.measure()
+        before = cal["python_loop_s"], cal["python_loop_cpu_s"]
         runs = [one_run(sc, links, args.seed) for _ in range(args.runs)]
         after = loop_cpu_seconds()
         loop_s, loop_cpu_s = (before[0] + after[0]) / 2, (before[1] + after[1]) / 2
@@ -143,10 +145,11 @@ def main(argv: list[str] | None = None) -> int:
                            "cpu_count": os.cpu_count(), "loop_s": loop_s, "loop_cpu_s": loop_cpu_s,
                            "loop_s_before_after": [before[0], after[0]]},
                "scenario": args.scenario, "latency": args.latency, "seed": args.seed, "runs": runs,
-               "wall_s": wall, "ticks": ticks, "reference_loop_s": REF_LOOP_S, "goals": goals}
+               "wall_s": wall, "ticks": ticks, "reference_loop_s": REF_LOOP_S, "goals": goals, "calibration": cal}
         path = Path(args.out) if args.out else Path("runs") / f"bench-sim-{datetime.now(UTC):%Y%m%dT%H%M%SZ}.json"
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(out, indent=2))
+        print(calibration.line(cal))
         print(f"wrote {path}")
         return 0
 

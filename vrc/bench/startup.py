@@ -35,6 +35,8 @@ from common.sitecache import cache_dir
 from runtime.agentmain import ArgParser, guard
 from runtime.net import free_port
 from vrc import roster
+from vrc.bench import calibration
+from vrc.bench.calibration import loop_cpu_seconds  # also imported from here by other benches
 
 _MEASURED = [roster.get(name) for name in ("rsu", "cloud", "veh")]  # the agents measured, by their command
 AGENTS = {r.command: r.main for r in _MEASURED}
@@ -69,26 +71,8 @@ print(json.dumps({"first_ns": first, "imports_ns": imported - first, "rc": rc, *
 """
 
 
-_LOOP = """import time
-t, c = time.perf_counter(), time.process_time()
-s = 0
-for i in range(3_000_000):
-    s += i
-print(time.perf_counter() - t, time.process_time() - c)
-"""
-
-
-def loop_cpu_seconds() -> tuple[float, float]:
-    """Wall and CPU seconds of a CPython loop of 3 million additions at a script's top
-    level, in a fresh interpreter: the machine's speed for Python (0.2 s on a fast
-    machine, 1 s on a slow one). Every benchmark that states the speed uses this."""
-    res = subprocess.run([sys.executable, "-c", _LOOP], capture_output=True, text=True, timeout=120, check=True)
-    wall, cpu = res.stdout.split()
-    return float(wall), float(cpu)
-
-
 def loop_seconds() -> float:
-    """Wall seconds of :func:`loop_cpu_seconds`'s loop."""
+    """Wall seconds of :func:`loop_cpu_seconds`'s loop (in :mod:`vrc.bench.calibration`)."""
     return loop_cpu_seconds()[0]
 
 
@@ -217,7 +201,8 @@ def run(roles: list[str], scenario: str, repeat: int, ready: bool, timeout_s: fl
     from common.scenario import load_scenario
 
     site = load_scenario(scenario).site_id
-    loop_before = loop_seconds()
+    cal = calibration.measure()
+    loop_before = cal["python_loop_s"]
     samples: dict[str, dict[str, list[float]]] = {r: {p: [] for p in PHASES} for r in roles}
     argv = {r: agent_args(r, scenario) for r in roles}
     with tempfile.TemporaryDirectory() as tmp:
@@ -252,7 +237,7 @@ def run(roles: list[str], scenario: str, repeat: int, ready: bool, timeout_s: fl
         "before": round(loop_before, 4), "after": round(loop_after, 4), "mean": round(loop_s, 4)},
         "cpus": os.cpu_count(), "load_1min": round(os.getloadavg()[0], 2), "python": sys.version.split()[0],
         "bytecode_written": not os.environ.get("PYTHONDONTWRITEBYTECODE"), "site_cache": str(cache_dir() or "off"),
-        "agents": agents}
+        "agents": agents, "calibration": cal}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -280,6 +265,7 @@ def main(argv: list[str] | None = None) -> int:
               f"(load {result['load_1min']} on {result['cpus']} CPUs)")
         print(f"machine: a CPython loop of 3 million additions takes {loop['mean']:.3f} s "
               f"(before {loop['before']:.3f} s, after {loop['after']:.3f} s)")
+        print(calibration.line(result["calibration"]))
         print(f"site cache: {result['site_cache']}; bytecode written: {'yes' if result['bytecode_written'] else 'no'}")
         phases = [ph for ph in PHASES if any(ph in a for a in result["agents"].values())]
         print("| agent | " + " | ".join(f"{ph} s" for ph in phases) + " | start /loop |")
