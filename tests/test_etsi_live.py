@@ -46,14 +46,17 @@ def test_roadside_unit_to_cloud_through_two_gateways_over_udp(procs, router, tmp
         with lock:
             lists.append(decode(payload))
 
+    gw_health: list[Health] = []
+
     def on_health(key, payload):
         with lock:
-            cloud_health.append(decode(payload))
+            (gw_health if "/gateway/" in key else cloud_health).append(decode(payload))
 
     with ZenohBus.connect([router]) as bus:
         bus.subscribe("vrc/x1/rsu/rsu-1/cpm", on_cpm)
         bus.subscribe("vrc/x1/rsu/rsu-1/objects", on_objects)
         bus.subscribe("vrc/x1/health/cloud/cloud", on_health)
+        bus.subscribe("vrc/x1/health/gateway/gw-b", on_health)
         bus.watch_alive("vrc/x1/alive/**", lambda k, up: alive.add(k) if up else alive.discard(k))
         gw_b = procs.start("gateway", "etsi", "--id", "gw-b", "--connect", router, "--listen", f"127.0.0.1:{port}",
                            "--summary", str(tmp_path / "gw-b.json"), log="gw-b.log")
@@ -111,3 +114,4 @@ def test_roadside_unit_to_cloud_through_two_gateways_over_udp(procs, router, tmp
     assert b["udp:cpm"] == a["datagrams_sent"]
     assert sum(v for k, v in b.items() if k.startswith("udp_rejected:")) == 300
     assert b["published"] >= len(got)
+    assert gw_health and gw_health[-1].role == "gateway" and gw_health[-1].counters.get("udp:cpm", 0) > 0
