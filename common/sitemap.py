@@ -305,6 +305,44 @@ def arm_columns(p: SiteParams) -> tuple[np.ndarray, int]:
     return (np.arange(-(2 * n * k - 1), 2 * n * k) * (w / (2 * k))).astype(np.float64), k
 
 
+
+class BoxAnchors:
+    """The anchors a site adds over its junction box, numbered after the arms' anchors ``arm_xy``:
+    route lattices through the box share an anchor where they pass within half the resolution,
+    and the Cartesian fill adds a point only where no anchor lies within 0.75 of it."""
+
+    def __init__(self, arm_xy: np.ndarray, res: float):
+        self.arm_xy, self.res = arm_xy, res
+        self.points: list[np.ndarray] = []
+
+    def id_at(self, pt: np.ndarray) -> int:
+        """Id of the anchor at pt: an existing one closer than half the resolution, else a new box anchor."""
+        if self.points:
+            d = np.linalg.norm(np.asarray(self.points) - pt, axis=1)
+            i = int(np.argmin(d))
+            if d[i] < self.res / 2:
+                return len(self.arm_xy) + i
+        d = np.linalg.norm(self.arm_xy - pt, axis=1)
+        i = int(np.argmin(d))
+        if d[i] < self.res / 2:
+            return i
+        self.points.append(pt)
+        return len(self.arm_xy) + len(self.points) - 1
+
+    def fill(self, pt: np.ndarray) -> None:
+        """Add pt as a box anchor unless an anchor lies within 0.75 of the resolution."""
+        near = 0.75 * self.res
+        if self.points and np.min(np.linalg.norm(np.asarray(self.points) - pt, axis=1)) < near:
+            return
+        if np.min(np.linalg.norm(self.arm_xy - pt, axis=1)) < near:
+            return
+        self.points.append(pt)
+
+    def all(self) -> np.ndarray:
+        """Every anchor: the arms' first, then the box's."""
+        return np.concatenate([self.arm_xy, np.asarray(self.points).reshape(-1, 2)])
+
+
 def build_site(p: SiteParams) -> Site:
     """Build anchors, route lattices and static factors from the parameters."""
     n, w, res, B = p.lanes_per_approach, p.lane_width_m, p.resolution_m, p.box_half_m
@@ -321,22 +359,8 @@ def build_site(p: SiteParams) -> Site:
         arm_index[arm] = base + np.arange(pts.shape[0] * pts.shape[1]).reshape(pts.shape[:2])
         anchors.append(pts.reshape(-1, 2))
     arm_xy = np.concatenate(anchors)
-    arm_anchor_count = len(arm_xy)
-    box_pts: list[np.ndarray] = []
-
-    def box_anchor(pt: np.ndarray) -> int:
-        """Id of the anchor at pt: an existing one closer than half the resolution, else a new box anchor."""
-        if box_pts:
-            d = np.linalg.norm(np.asarray(box_pts) - pt, axis=1)
-            i = int(np.argmin(d))
-            if d[i] < res / 2:
-                return arm_anchor_count + i
-        d = np.linalg.norm(arm_xy - pt, axis=1)
-        i = int(np.argmin(d))
-        if d[i] < res / 2:
-            return i
-        box_pts.append(pt)
-        return arm_anchor_count + len(box_pts) - 1
+    box = BoxAnchors(arm_xy, res)
+    box_anchor = box.id_at
 
     q = (np.arange(1, 2 * n) * (w / 2)).astype(np.float64)  # 2n-1 columns
     q_cols = centre + np.arange(1, 2 * n) * k_sub  # their arm columns (inbound side, lat = +q)
@@ -389,17 +413,11 @@ def build_site(p: SiteParams) -> Site:
     fill = np.arange(-B + res / 2, B, res)
     for x in fill:
         for y in fill:
-            pt = np.array([x, y])
-            if not _in_box_drivable(p, x, y):
-                continue
-            if box_pts and np.min(np.linalg.norm(np.asarray(box_pts) - pt, axis=1)) < 0.75 * res:
-                continue
-            if np.min(np.linalg.norm(arm_xy - pt, axis=1)) < 0.75 * res:
-                continue
-            box_pts.append(pt)
+            if _in_box_drivable(p, x, y):
+                box.fill(np.array([x, y]))
     if p.box_gap_fill:
-        box_pts += _gap_fill(p, np.concatenate([arm_xy, np.asarray(box_pts).reshape(-1, 2)]))
-    all_anchors = np.concatenate([arm_xy, np.asarray(box_pts).reshape(-1, 2)])
+        box.points += _gap_fill(p, box.all())
+    all_anchors = box.all()
     site = Site(params=p, anchors=all_anchors, routes=routes, static=_static_factors(p), crosswalks=_crosswalks(p),
                 arm_ids=arm_index, arm_lat_m=lat_cols)
     site.layout_id = _layout_id(site)

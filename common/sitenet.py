@@ -58,6 +58,7 @@ from common.sitemap import (
     ZONE_ENTRY,
     ZONE_EXIT,
     ZONE_SOLID,
+    BoxAnchors,
     Route,
     Site,
     SiteParams,
@@ -428,21 +429,8 @@ def build_net_site(net: RoadNet, base: SiteParams, source: str = "") -> NetSite:
         arm_index[a] = base_id + np.arange(pts.shape[0] * pts.shape[1]).reshape(pts.shape[:2])
         anchors.append(pts.reshape(-1, 2))
     arm_xy = np.concatenate(anchors)
-    n_arm = len(arm_xy)
-    box_pts: list[np.ndarray] = []
-
-    def box_anchor(pt: np.ndarray) -> int:
-        if box_pts:
-            d = np.linalg.norm(np.asarray(box_pts) - pt, axis=1)
-            i = int(np.argmin(d))
-            if d[i] < res / 2:
-                return n_arm + i
-        d = np.linalg.norm(arm_xy - pt, axis=1)
-        i = int(np.argmin(d))
-        if d[i] < res / 2:
-            return i
-        box_pts.append(pt)
-        return n_arm + len(box_pts) - 1
+    box = BoxAnchors(arm_xy, res)
+    box_anchor = box.id_at
 
     n = p.lanes_per_approach
     routes: dict[str, Route] = {}
@@ -515,15 +503,11 @@ def build_net_site(net: RoadNet, base: SiteParams, source: str = "") -> NetSite:
         cand = np.stack(np.meshgrid(fx, fy, indexing="ij"), axis=-1).reshape(-1, 2)
         cand = cand[_area_mask(shape, walking, cand)]
         for pt in cand:
-            if box_pts and np.min(np.linalg.norm(np.asarray(box_pts) - pt, axis=1)) < 0.75 * res:
-                continue
-            if np.min(np.linalg.norm(arm_xy - pt, axis=1)) < 0.75 * res:
-                continue
-            box_pts.append(pt)
+            box.fill(pt)
         if p.box_gap_fill:
-            box_pts += _gap_fill(shape, walking, res, np.concatenate([arm_xy, np.asarray(box_pts).reshape(-1, 2)]))
+            box.points += _gap_fill(shape, walking, res, box.all())
     quads = [qd for arm in net.arms.values() for ln in arm.inbound + arm.outbound for qd in _lane_quads(ln)]
-    site = NetSite(params=p, anchors=np.concatenate([arm_xy, np.asarray(box_pts).reshape(-1, 2)]), routes=routes,
+    site = NetSite(params=p, anchors=box.all(), routes=routes,
                    static=_static(net, grids, p), crosswalks=[_crosswalk(sh, w) for sh, w in net.crossings],
                    arm_ids=arm_index, arm_lat_m=grids["N"].lat, junction_shape=shape, walking_areas=walking,
                    lane_quads=np.asarray(quads).reshape(-1, 4, 2), net_source=source)
