@@ -239,12 +239,17 @@ class SiteMap(Message):
 
 @dataclass(frozen=True, kw_only=True)
 class Health(Message):
-    """An agent's counters, ages [s] and timings [ms], published about once a second."""
+    """An agent's counters, ages [s] and timings [ms], published about once a second.
+
+    ``stage_ms``: the time per stage of the core's tick over the last second [ms],
+    ``<stage>:p50`` and ``<stage>:p99`` per stage the core times (optional: empty from an
+    agent that times none, and from older agents, whose Health lacks the key)."""
 
     SCHEMA: ClassVar[str] = "Health"
     role: str = f("enum", choices=ROLES)
     counters: dict = f("map_int", {}, max_len=4096)
     values: dict = f("map_float", {}, max_len=4096)
+    stage_ms: dict = f("map_float", {}, max_len=256)
     source: str = _HEADER["source"]()
     seq: int = _HEADER["seq"]()
     stamp_ns: int = _HEADER["stamp_ns"]()

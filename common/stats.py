@@ -52,6 +52,20 @@ class StageTimes:
             q.popleft()
         self._t = t
 
-    def last_second_ms(self) -> dict[str, list[float]]:
-        """Each stage's durations [ms] over the window's ticks, oldest first (empty while off)."""
-        return {k: [ms for _, ms in q] for k, q in self._stages.items()}
+    def last_second_ms(self, now_ns: int | None = None) -> dict[str, list[float]]:
+        """Each stage's durations [ms] over the window's ticks, oldest first (empty while off);
+        with ``now_ns``, only those of the ticks in the window that ends there."""
+        if now_ns is None:
+            return {k: [ms for _, ms in q] for k, q in self._stages.items()}
+        since = now_ns - self.window_ns
+        return {k: [ms for t, ms in q if t > since] for k, q in self._stages.items()}
+
+    def summary_ms(self, now_ns: int | None = None) -> dict[str, float]:
+        """``<stage>:p50`` and ``<stage>:p99`` [ms] of each stage timed in the window (what
+        an agent's Health carries as ``stage_ms``); empty while off."""
+        out: dict[str, float] = {}
+        for name, ms in self.last_second_ms(now_ns).items():
+            if ms:
+                out[f"{name}:p50"] = round(percentile(ms, 50), 4)
+                out[f"{name}:p99"] = round(percentile(ms, 99), 4)
+        return out

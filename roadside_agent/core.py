@@ -103,6 +103,7 @@ class RoadsideCore(Core):
         if k == self.last_sample:
             return []  # a tick late by a period or more: that sample is out already
         self.last_sample = k
+        self.stages.start(now_ns)  # timed live only (the runner's timer)
         t = max(0.0, (stamp_ns - self.t0_ns) / 1e9)
         if self.spec.replay is not None:
             seen = self.spec.replay.states(k) if k >= 0 else []
@@ -111,6 +112,7 @@ class RoadsideCore(Core):
         else:
             scene = self._truth(t) + self._icv_truth(stamp_ns)
             seen = sense(self.sensor, scene, noise_key=f"{self.seed}:{self.agent_id}:{k}")
+        self.stages.lap("sense")
         objs = []
         if seen:
             lats, lons = self.frame.to_wgs84(np.array([o.x for o in seen], dtype=np.float64),
@@ -125,6 +127,7 @@ class RoadsideCore(Core):
         self.detections += len(objs)
         msg = ObjectList(objects=objs, sensor_lat_deg=lat0, sensor_lon_deg=lon0,
                          range_m=self.spec.range_m, stamp_ns=stamp_ns)
+        self.stages.lap("detections")
         return [(keys.rsu_objects(self.site, self.agent_id), msg)]
 
     def summary(self) -> dict:

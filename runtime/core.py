@@ -52,6 +52,11 @@ Optional, with what the default means:
 ``alive_watch = None``
     a key expression of liveliness tokens whose appearing and going
     :meth:`on_alive` hears.
+``stages``
+    a :class:`~common.stats.StageTimes` of its own (made at first use): a core marks
+    its tick's stages in it (``stages.start(now_ns)``, then ``stages.lap(name)`` after
+    each); they are timed only once the runner hands it a timer (a live runner does), and
+    the agent's Health carries each stage's p50/p99 over the last second.
 :meth:`subscriptions`
     key expressions to receive (those of ``subscribes``).
 :meth:`on_message`
@@ -70,12 +75,14 @@ Optional, with what the default means:
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping
 from types import MappingProxyType
 from typing import TYPE_CHECKING
 
 from common import keys
 from common.keys import Topic
+from common.stats import StageTimes
 
 if TYPE_CHECKING:  # annotations only: a core needs neither at run time
     from common.limits import Limits
@@ -100,6 +107,11 @@ class Core:
     subscribes: tuple[Topic, ...] = ()
     watches: tuple[Topic, ...] = ()
     serves: Mapping[Topic, str] = MappingProxyType({})
+
+    @functools.cached_property
+    def stages(self) -> StageTimes:
+        """The time per stage of this core's ticks (off until given a timer)."""
+        return StageTimes()
 
     def subscriptions(self) -> list[str]:
         """Key expressions the runner subscribes to for this core (its ``subscribes``)."""

@@ -29,6 +29,7 @@ import dataclasses
 import heapq
 import logging
 import threading
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -387,7 +388,9 @@ class AgentRunner:
             values["tick_ms_p50"] = percentile(self.tick_ms, 50)
             values["tick_ms_max"] = max(self.tick_ms)
         values["tick_late_ms_max"] = round(self.tick_late_ms_max, 3)
-        return Health(role=self.core.role, counters=counters, values=values, stamp_ns=now)
+        stages = getattr(self.core, "stages", None)
+        stage_ms = stages.summary_ms(now) if stages is not None else {}
+        return Health(role=self.core.role, counters=counters, values=values, stage_ms=stage_ms, stamp_ns=now)
 
     def counts(self) -> dict:
         return {
@@ -402,6 +405,8 @@ class AgentRunner:
             "links": self.links.stats(),
             "tick_late_ms_max": round(self.tick_late_ms_max, 3),
             "ticks_late": self.ticks_late,
+            # each stage of the core's tick over its last second of ticks (empty unless timed: live)
+            "stage_ms": stages.summary_ms() if (stages := getattr(self.core, "stages", None)) is not None else {},
         }
 
     # -- live loop ---------------------------------------------------------------
@@ -413,6 +418,9 @@ class AgentRunner:
         self.batched = not self.core.event_driven
         if self.batched:
             self.inbox.wake_at = BATCH_WAKE
+        stages = getattr(self.core, "stages", None)
+        if stages is not None and stages.timer is None:  # live: the core's stages are timed (Health shows them)
+            stages.timer = time.perf_counter
         self.start()
         try:
             while not stop.is_set():

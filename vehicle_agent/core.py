@@ -208,8 +208,10 @@ class VehicleCore(Core):
         return (now_ns - self.t0_ns) / 1e9
 
     def tick(self, now_ns: int) -> list[tuple[str, Message]]:
+        self.stages.start(now_ns)  # timed live only (the runner's timer)
         # scheme 1 has no cloud data to judge: no mode machine, own route and sensor
         mode = "onboard" if self.cfg.scheme == 1 else self.modes.update(now_ns, self.data_age_s(now_ns))
+        self.stages.lap("mode")
         t = self.scenario_time(now_ns)
         if self.spec.loop == "open":
             self._replay_pose(t)
@@ -217,6 +219,7 @@ class VehicleCore(Core):
             dt = min((now_ns - max(self.last_tick_ns, self.t0_ns)) / 1e9, 0.2)  # the scene starts at t0
             if dt > 0:
                 self._drive(mode, t, dt)
+        self.stages.lap("drive")
         self.last_tick_ns = now_ns
         out: list[tuple[str, Message]] = [(keys.veh_state(self.site, self.agent_id), self._state_msg(now_ns, mode))]
         if self.cfg.scheme >= 3 and now_ns - self.last_intent_ns >= self.cfg.intent_period_s * 1e9:
@@ -224,6 +227,7 @@ class VehicleCore(Core):
             out.append((keys.veh_intent(self.site, self.agent_id), Intention(
                 approach=self.spec.approach, maneuver=self.spec.maneuver,
                 cruise_speed_mps=self.spec.cruise_speed_mps, stamp_ns=now_ns)))
+        self.stages.lap("messages")
         return out
 
     def _replay_pose(self, t: float) -> None:

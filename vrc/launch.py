@@ -686,6 +686,16 @@ def render_report(s: dict) -> str:
         lines.append(f"start-up: every agent ready {st['all_ready_s']:.2f}s after they were started (slowest "
                      f"{slowest} {ready[slowest]:.2f}s); t0 handed out at {st['t0_handed_out_s']:.2f}s, "
                      f"{st['lead_s']:g}s ahead of t0")
+    stage_rows = []
+    for name, a in s["agents"].items():
+        stage_ms = ((a["summaries"] or [{}])[-1] or {}).get("stage_ms") or {}
+        names = dict.fromkeys(k.rpartition(":")[0] for k in stage_ms)
+        if names:
+            stage_rows.append(f"  {name}: " + ", ".join(
+                f"{n} {stage_ms.get(n + ':p50', 0.0):.2f} / {stage_ms.get(n + ':p99', 0.0):.2f}" for n in names))
+    if stage_rows:
+        lines.append("stages of the tick over each agent's last second, ms p50 / p99:")
+        lines += stage_rows
     for name, v in s["vehicles"].items():
         lines.append("")
         tl = ", ".join(f"{m['t_s']:.2f}s {m['mode']}" for m in v["mode_timeline"]) or "(no transition)"

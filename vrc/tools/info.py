@@ -4,6 +4,8 @@ Per topic: the schema, message count, rate [Hz], payload bytes, gaps in every
 publisher's ``seq`` (what the recorder never got), and the stamp-to-log latency
 (``log_time - stamp_ns``: how old a message was when the recorder stored it)
 p50/p90/max [ms]. Per vehicle: its mode timeline from its VehicleState messages.
+Per agent whose Health times its tick's stages: each stage's p50 (the median of its
+Health's per-second p50s) and p99 (the worst second's) [ms].
 The file's metadata records (the run's scenario, links, faults, seed, software
 versions, the recorder's own seq-gap report) are shown as they are.
 
@@ -22,9 +24,10 @@ from typing import Any
 
 import numpy as np
 
-from common.errors import ConfigError
+from common import keys
+from common.errors import ConfigError, DecodeError
 from common.keys import id_from_key, schema_for_key
-from common.messages import VehicleState
+from common.messages import Health, VehicleState, decode
 from common.stats import percentile
 from runtime.agentmain import ArgParser, guard
 from runtime.recording import SeqTracker, file_summary, read_decoded, read_metadata
@@ -36,6 +39,13 @@ def _pct(values: list[float]) -> dict[str, float]:
     a = np.asarray(values, dtype=np.float64)
     return {"p50": round(percentile(a, 50), 3), "p90": round(percentile(a, 90), 3),
             "max": round(float(a.max()), 3)}
+
+
+def _stage_summary(per_second: dict[str, dict[str, list[float]]]) -> dict[str, dict[str, float]]:
+    """Each stage's p50 over the run (the median of the per-second p50s) and p99 (the worst second's)."""
+    return {name: {"p50_ms": round(float(np.median(q["p50"])), 3) if q.get("p50") else None,
+                   "p99_ms": round(max(q["p99"]), 3) if q.get("p99") else None, "seconds": len(q.get("p50", []))}
+            for name, q in per_second.items()}
 
 
 def _t0_ns(meta: dict[str, dict[str, str]]) -> int | None:
@@ -69,6 +79,7 @@ def file_info(path: str | os.PathLike | list) -> dict[str, Any]:
     seqs = SeqTracker()
     modes: dict[str, list[dict[str, Any]]] = {}
     last_mode: dict[str, str] = {}
+    stages: dict[str, dict[str, dict[str, list[float]]]] = {}  # agent -> stage -> p50/p99 -> per Health
     first_ns = last_ns = None
     n = 0
     for m in (m for p in paths for m in read_decoded(p, headers_only=True)):  # every message, good or bad
@@ -94,6 +105,17 @@ def file_info(path: str | os.PathLike | list) -> dict[str, Any]:
             if last_mode.get(vid) != h["mode"]:
                 last_mode[vid] = h["mode"]
                 modes.setdefault(vid, []).append({"stamp_ns": h.get("stamp_ns", m.log_time_ns), "mode": h["mode"]})
+        elif cls is Health:
+            try:
+                stage_ms = decode(m.payload, expect=Health).stage_ms
+            except DecodeError:
+                stage_ms = {}
+            if stage_ms:
+                k = keys.parse(m.topic)
+                per = stages.setdefault(f"{k.role}/{k.id}", {})
+                for name, v in stage_ms.items():
+                    stage, _, q = name.rpartition(":")
+                    per.setdefault(stage, {}).setdefault(q, []).append(v)
     t0 = _t0_ns(meta)
     stamps = [e["stamp_ns"] for tl in modes.values() for e in tl]
     origin = t0 if t0 is not None else min([first_ns or 0, *stamps])
@@ -121,6 +143,7 @@ def file_info(path: str | os.PathLike | list) -> dict[str, Any]:
         "topics": dict(sorted(topics.items())),
         "seq_missing": seqs.missing_total(),
         "modes": modes,
+        "stages_ms": {agent: _stage_summary(per) for agent, per in sorted(stages.items())},
         "metadata": meta,
     }
 
@@ -152,11 +175,18 @@ def render_table(info: dict[str, Any]) -> str:
     for vid, timeline in info["modes"].items():
         tl = ", ".join(f"{e['t_s']:.2f}s {e['mode']}" for e in timeline)
         lines.append(f"{vid} modes (from {origin}): {tl}")
+    for agent, per in info.get("stages_ms", {}).items():
+        cells = ", ".join(f"{name} {_ms(st['p50_ms'])} / {_ms(st['p99_ms'])}" for name, st in per.items())
+        lines.append(f"{agent} stages, ms p50 / p99: {cells}")
     for name, rec in info["metadata"].items():
         if name == "seq_gaps":
             continue
         lines.append(f"metadata {name}: " + ", ".join(f"{k}={v}" for k, v in rec.items()))
     return "\n".join(lines)
+
+
+def _ms(v: float | None) -> str:
+    return "-" if v is None else f"{v:.2f}"
 
 
 def _print(text: str) -> None:
