@@ -635,3 +635,25 @@ def test_demo_stays_cooperative_with_its_roadside_units_on_wire_etsi(monkeypatch
     assert not v["collided"]
     assert abs(v["min_gap_pedestrians_m"]["ped-1"] - plain["min_gap_pedestrians_m"]["ped-1"]) <= 0.2
     assert abs(v["final_xy_m"][1] - plain["final_xy_m"][1]) <= 1.0
+
+
+def test_asn1c_variant_drops_the_extension_bit_of_cpm_containers():
+    """--asn1c: cpmContainers without its extension bit, as asn1c-based stacks encode it; read back
+    by the independent decoder compiled from the compat module, and by the gateway in that mode."""
+    from gateway.etsi import convert
+    from gateway.etsi.core import EtsiGateway
+
+    ol = golden_object_list()
+    (plain,) = convert.encode_cpm(ol, 9)
+    (compat,) = convert.encode_cpm(ol, 9, variant="cpm-asn1c")
+    assert compat != plain and abs(len(compat) - len(plain)) <= 1
+    names = ["cpm/ETSI-ITS-CDD.patched.asn", "cpm/CPM-PDU-Descriptions.asn1c-compat.patched.asn",
+             "cpm/CPM-OriginatingStationContainers.asn", "cpm/CPM-SensorInformationContainer.asn",
+             "cpm/CPM-PerceptionRegionContainer.asn", "cpm/CPM-PerceivedObjectContainer.asn"]
+    spec = _compiled("cpm-asn1c", tuple(str(ASN1 / n) for n in names))
+    msg = spec.decode("CollectivePerceptionMessage", compat, check_constraints=True)
+    assert [c["containerId"] for c in msg["payload"]["cpmContainers"]] == [2, 5]
+    poc = spec.decode("PerceivedObjectContainer", msg["payload"]["cpmContainers"][1]["containerData"])
+    assert poc["numberOfPerceivedObjects"] == 6
+    ((_, back),) = EtsiGateway("x1", {}, variant="cpm-asn1c").from_udp(compat, 0)
+    assert_faithful(ol, back)
