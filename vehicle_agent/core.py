@@ -6,6 +6,11 @@ Speed is limited so that the vehicle can stop before
 (b) cloud anchors along its path whose risk exceeds ``risk_stop_threshold``,
 (c) the end of a cloud path that stops short of the destination,
 never braking harder than ``max_brake_mps2`` (4.0 m/s2, the paper's limit).
+(d) It follows the cloud's path only while the path keeps its half width plus
+``corridor_margin_m`` from every standing object its own sensor has seen
+(:mod:`vehicle_agent.clearance`): a path planned from a stale state may swerve into
+a parked vehicle the cloud did not see; it then keeps its own lane, with (a) and (b)
+on it, until a newer path passes the check.
 
 Modes (see :mod:`vehicle_agent.modes`): ``cooperative`` follows the cloud path with
 (a)-(c); ``degraded`` follows its own lane route with (a) only and a speed cap;
@@ -54,6 +59,7 @@ from common.messages import Intention, Message, PlannedPath, RiskMap, VehicleSta
 from common.scenario import ActorState, Scenario
 from common.sensing import SensorSpec, sense
 from runtime.core import Core
+from vehicle_agent.clearance import StandingObjects, path_stretch
 from vehicle_agent.conflict import VRU_CLASSES, KeepClear
 from vehicle_agent.dynamics import BicycleState, pure_pursuit, step
 from vehicle_agent.modes import ModeConfig, ModeMachine
@@ -161,6 +167,9 @@ class VehicleCore(Core):
         self.last_tick_ns: int | None = None
         self.last_intent_ns = -(10**18)
         self.rejected_stale = 0
+        self.standing = StandingObjects(self.cfg.sensor_range_m)  # what it saw standing, for (d)
+        self.refused_path_ns: int | None = None  # the stamp of the last path refused for (d)
+        self.refused_paths = 0
         self.timing = PathTiming()
         self.rejected_layout = 0
         self.max_decel = 0.0
@@ -241,6 +250,8 @@ class VehicleCore(Core):
     def _drive(self, mode: str, t: float, dt: float) -> None:
         s = self.state
         follow_path = self.cfg.scheme >= 3 and mode == "cooperative" and self.path_line is not None
+        if follow_path and not self._path_clear():
+            follow_path = False  # (d): its own lane, with the RiskMap's stops on it, as scheme 2
         line = self.path_line if follow_path else self.own_line
         steer = pure_pursuit(s, line, max(4.0, 0.8 * s.v))
         v_target, hazard_stop, soft_stops = self._speed_plan(mode, line, t)
@@ -264,8 +275,9 @@ class VehicleCore(Core):
         risky: list[float] = []  # stops for the cloud's data: kept out of the conflict zone with soft
         if self.cfg.scheme == 1:
             pass  # onboard only, at its cruise speed
-        elif self.cfg.scheme == 2 and mode == "cooperative":
-            # its own route at its cruise speed, stopping before risky anchors on it
+        elif (self.cfg.scheme == 2 or line is not self.path_line) and mode == "cooperative":
+            # its own route at its cruise speed, stopping before risky anchors on it (scheme 3 too,
+            # while it refuses the cloud's path)
             risky = [d - front - self.cfg.stop_gap_m for d in self._risky_anchors(line, s_here)]
         elif mode == "cooperative":
             pm = self.path_msg
@@ -326,6 +338,8 @@ class VehicleCore(Core):
         else:
             ego = ActorState(self.agent_id, "car", me.x, me.y, me.yaw, me.v, self.spec.length_m, self.spec.width_m)
             seen = sense(sensor, self._truth(t) + [ego], self.rng, exclude=self.agent_id)
+        if self.cfg.scheme >= 3:
+            self.standing.update(seen, me.x, me.y)
         if not seen:
             return []
         half = self.spec.width_m / 2 + c.corridor_margin_m
@@ -357,6 +371,24 @@ class VehicleCore(Core):
         best = np.full(len(o), math.inf)
         np.minimum.at(best, which, d.reshape(-1, 5).min(axis=1))
         return [float(b) for b in best if b < math.inf]
+
+    def _path_clear(self) -> bool:
+        """(d): whether the cloud's path keeps the vehicle's half width plus ``corridor_margin_m``
+        from every standing object its own sensor has seen, over the stretch from its rear to
+        ``sensor_predict_s`` at its speed plus its stopping distance (at least 10 m) ahead. A
+        path refused once stays refused until a newer one arrives."""
+        pm, line, s = self.path_msg, self.path_line, self.state
+        if self.refused_path_ns == pm.stamp_ns:
+            return False
+        s_here, _ = line.project((s.x, s.y))
+        v = max(s.v, 0.0)
+        ahead = max(10.0, v * self.cfg.sensor_predict_s + v * v / (2 * self.cfg.max_brake_mps2))
+        pts = path_stretch(line, s_here - self.spec.length_m / 2, s_here + ahead)
+        if self.standing.clearance(pts) >= self.spec.width_m / 2 + self.cfg.corridor_margin_m:
+            return True
+        self.refused_path_ns = pm.stamp_ns
+        self.refused_paths += 1
+        return False
 
     def _risky_anchors(self, line: Polyline, s_here: float, aged: bool = False) -> list[float]:
         """Along-path distances to anchors on the path with risk above the threshold.
@@ -412,5 +444,6 @@ class VehicleCore(Core):
             "mean_decel_mps2": round(self.decel_sum / self.decel_n, 3) if self.decel_n else 0.0,
             "rejected_stale": self.rejected_stale,
             "rejected_layout": self.rejected_layout,
+            "refused_paths": self.refused_paths,
             "path_timing": self.timing.summary(),
         }
