@@ -9,6 +9,11 @@ library exception or a half-built message through.
 Units are in the field names: ``*_deg`` degrees, ``*_m`` metres, ``*_mps`` m/s,
 ``*_ns`` UTC nanoseconds. Positions on the wire are WGS84; headings are degrees
 clockwise from north. Packed arrays (``bytes``) are little-endian float32/uint8.
+
+Encoding and decoding go through the compiled codec (:mod:`common.fastwire`, msgspec)
+where it takes the message: the same bytes out, and only payloads this module's checked
+decoder accepts taken in; everything else (every defect, with its reason tag) is decided
+here.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ from typing import Any, ClassVar
 import msgpack
 import numpy as np
 
+from common import fastwire
 from common.config import MAX_KEY_LEN, build, fail, field_specs, spec_field
 from common.config import Spec as Spec  # the field spec, declared here with f()
 from common.errors import FieldError, MalformedError, SchemaError
@@ -295,7 +301,14 @@ def _np_scalar(value: Any) -> Any:
 
 
 def encode(msg: Message) -> bytes:
-    """Serialise a message (header included) to msgpack bytes."""
+    """Serialise a message (header included) to msgpack bytes: by the compiled codec
+    (:mod:`common.fastwire`), else here, to the same bytes."""
+    fast = fastwire.encode(msg)
+    return fast if fast is not None else _encode_plain(msg)
+
+
+def _encode_plain(msg: Message) -> bytes:
+    """The encoder without the compiled codec (what it must match byte for byte)."""
     body = {"schema": msg.SCHEMA, "v": msg.VERSION}
     body.update(_to_wire(msg))
     return msgpack.packb(body, use_bin_type=True, default=_np_scalar)
@@ -396,6 +409,14 @@ def _refuse_too_many_items(payload: bytes, cls: type, max_items: int) -> None:
 
 
 def _decode(payload: bytes, expect: type | None) -> Message:
+    fast = fastwire.decode(payload, expect, SCHEMAS)  # a valid payload, checked in C; else None
+    if fast is not None:
+        return fast
+    return _decode_checked(payload, expect)
+
+
+def _decode_checked(payload: bytes, expect: type | None) -> Message:
+    """The checked path: every defect raises the DecodeError that names it."""
     try:
         data = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True)
     except Exception as exc:  # msgpack raises several unrelated types on garbage

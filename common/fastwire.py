@@ -1,0 +1,201 @@
+"""The compiled codec: msgspec encodes and decodes our messages, the wire unchanged.
+
+Each message class (and list item class) is given, from its fields' specs, the msgspec
+types that say the same: bounds as ``Meta(ge=..., le=...)`` (a float with no bounds
+within the finite doubles, so NaN and inf fail as the checked path fails them), string,
+bytes, list and map lengths as ``max_length``, an enum as a ``Literal``, map keys as
+strings of at most 256 chars. msgspec then decodes a payload straight into the frozen
+dataclass and checks it in C, and encodes the dataclasses (list items included) in C.
+
+Decoding is a fast path only: :func:`decode` answers a message only when msgspec
+accepted the payload, the checks msgspec cannot say (a bytes length that must be a
+multiple, packed float32 that must be finite) hold, and the payload is canonical (the
+bytes our encoder writes for that message: no key the class lacks, none twice, every
+float a double), as every agent of ours sends; anything else answers ``None`` and
+:mod:`common.messages` decodes the payload on its checked path, which names the reason.
+So what is rejected, and with which reason tag, is the checked path's word alone: the
+fast path never rejects, and accepts only what the checked path accepts (the tests
+compare both on the fuzz corpus). Without msgspec installed, or with the environment
+variable ``VRC_CODEC=checked`` (to compare the two, e.g. in ``vrc bench bus``),
+:data:`AVAILABLE` is False and every call takes the checked path.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+from typing import Annotated, Any, Literal
+
+import numpy as np
+
+from common.config import MAX_KEY_LEN, Spec, field_specs
+
+try:
+    import msgspec
+    from msgspec import Meta
+except ImportError:  # pragma: no cover - the dependency is declared; the checked path still works
+    msgspec = None
+
+AVAILABLE = msgspec is not None and os.environ.get("VRC_CODEC", "compiled") != "checked"
+_MAX_DOUBLE = 1.7976931348623157e308
+_INT64_MAX = 2**63 - 1
+
+
+def _number(base: type, spec: Spec, lo: float | None, hi: float | None) -> Any:
+    meta: dict[str, Any] = {}
+    if lo is not None:
+        meta["gt" if spec.lo_open else "ge"] = base(lo)
+    if hi is not None:
+        meta["lt" if spec.hi_open else "le"] = base(hi)
+    return Annotated[base, Meta(**meta)] if meta else base
+
+
+def _sized(t: Any, max_len: int | None) -> Any:
+    return Annotated[t, Meta(max_length=max_len)] if max_len is not None else t
+
+
+def _type(spec: Spec) -> Any:
+    """The msgspec type that accepts what ``spec`` accepts (never more)."""
+    k = spec.kind
+    key = Annotated[str, Meta(max_length=MAX_KEY_LEN)]
+    if spec.choices:
+        t: Any = Literal[tuple(spec.choices)]
+    elif k == "float":  # unbounded: within the finite doubles, as the checked path wants it finite
+        t = _number(float, spec, -_MAX_DOUBLE if spec.lo is None else spec.lo,
+                    _MAX_DOUBLE if spec.hi is None else spec.hi)
+    elif k == "int":
+        t = _number(int, spec, spec.lo, spec.hi)
+    elif k == "str":
+        t = _sized(str, spec.max_len)
+    elif k == "bool":
+        t = bool
+    elif k == "bytes":
+        t = _sized(bytes, spec.max_len)
+    elif k == "list" and spec.item is not None and _typed(spec.item):
+        t = _sized(list[spec.item], spec.max_len)
+    elif k == "list_str":
+        t = _sized(list[key], spec.max_len)
+    elif k == "map_int":
+        t = _sized(dict[key, Annotated[int, Meta(ge=-_INT64_MAX, le=_INT64_MAX)]], spec.max_len)
+    elif k == "map_float":
+        t = _sized(dict[key, Annotated[float, Meta(ge=-_MAX_DOUBLE, le=_MAX_DOUBLE)]], spec.max_len)
+    else:
+        raise TypeError(f"no compiled type for a {k!r} field")  # that class keeps the checked path only
+    return t | None if spec.optional else t
+
+
+@functools.cache
+def _typed(cls: type) -> bool:
+    """Give ``cls`` the annotations its specs make (msgspec reads a dataclass's
+    annotations; the dataclass machinery is done with them): True if every field has one."""
+    try:
+        hints = {name: _type(spec) for name, spec, _, _ in field_specs(cls)}
+    except TypeError:
+        return False
+    cls.__annotations__ = hints
+    return True
+
+
+@functools.cache
+def _post_checks(cls: type) -> tuple[tuple[str, int, bool, type | None], ...]:
+    """(field, multiple_of, f32, None) of the bytes fields of ``cls`` whose checks msgspec
+    cannot say, and (field, 1, False, item class) of its lists whose items have some."""
+    out = []
+    for name, spec, _, _ in field_specs(cls):
+        if spec.kind == "bytes" and (spec.multiple_of > 1 or spec.f32):
+            out.append((name, spec.multiple_of, spec.f32, None))
+        elif spec.kind == "list" and spec.item is not None and _post_checks(spec.item):
+            out.append((name, 1, False, spec.item))
+    return tuple(out)
+
+
+def _holds(obj: Any, checks: tuple[tuple[str, int, bool, type | None], ...]) -> bool:
+    """Whether the checks msgspec cannot say hold for ``obj`` (its list items included)."""
+    for name, multiple, f32, item in checks:
+        value = getattr(obj, name)
+        if item is not None:
+            inner = _post_checks(item)
+            if not all(_holds(v, inner) for v in value):
+                return False
+        elif len(value) % multiple or (f32 and value and not np.isfinite(np.frombuffer(value, dtype="<f4")).all()):
+            return False
+    return True
+
+
+if AVAILABLE:
+    class _Head(msgspec.Struct):
+        schema: str
+        v: int
+
+    _head = msgspec.msgpack.Decoder(_Head)
+
+
+@functools.cache
+def _decoder(cls: type) -> tuple[Any, tuple[tuple[str, int, bool, type | None], ...]] | None:
+    if not AVAILABLE or not _typed(cls):
+        return None
+    return msgspec.msgpack.Decoder(cls), _post_checks(cls)
+
+
+def decode(payload: bytes | bytearray | memoryview, cls: type | None, schemas: dict[str, type]) -> Any:
+    """The message in ``payload`` if it is valid for the compiled path (of class ``cls``,
+    or the one its ``schema`` names when ``cls`` is None), else None: let the checked
+    path decide (and name the defect)."""
+    if not AVAILABLE:
+        return None
+    try:
+        head = _head.decode(payload)
+    except msgspec.MsgspecError:
+        return None
+    if cls is None:
+        cls = schemas.get(head.schema)
+        if cls is None:
+            return None
+    if head.schema != cls.SCHEMA or head.v != cls.VERSION:
+        return None
+    dec = _decoder(cls)
+    if dec is None:
+        return None
+    decoder, checks = dec
+    try:
+        msg = decoder.decode(payload)
+    except msgspec.MsgspecError:
+        return None
+    if not _holds(msg, checks):
+        return None
+    # canonical only: msgspec skips the keys a class does not have without reading them (a
+    # key of bad UTF-8, a map of int keys inside), which the checked path refuses; a payload
+    # that is what our encoder writes for the message has none, so both read it alike
+    return msg if encode(msg) == payload else None
+
+
+def _hook(value: Any) -> Any:
+    """Numpy scalars become Python numbers (as the checked path's encoder does)."""
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(f"cannot encode {type(value).__name__}")
+
+
+if AVAILABLE:
+    _encoder = msgspec.msgpack.Encoder(enc_hook=_hook)
+
+
+@functools.cache
+def _names(cls: type) -> tuple[str, ...] | None:
+    """The wire keys of ``cls`` in order, if its list items encode in C as well."""
+    if not AVAILABLE or not _typed(cls):
+        return None
+    return tuple(name for name, _, _, _ in field_specs(cls))
+
+
+def encode(msg: Any) -> bytes | None:
+    """``msg`` as msgpack, byte for byte what the checked path's encoder writes (header
+    first, then the fields in order, list items as maps of their fields); None if the
+    compiled path does not take its class."""
+    names = _names(type(msg))
+    if names is None:
+        return None
+    body = {"schema": msg.SCHEMA, "v": msg.VERSION}
+    for name in names:
+        body[name] = getattr(msg, name)
+    return _encoder.encode(body)

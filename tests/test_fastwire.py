@@ -1,0 +1,90 @@
+"""The compiled codec (common.fastwire) against the checked one it stands in for: on the
+fuzz corpus it accepts only what the checked decoder accepts, as the same message, so
+every rejection (and its reason tag) stays the checked path's, and it takes every
+canonical payload (what our encoder writes) the checked one accepts; it encodes every message
+to the same bytes; the golden recordings decode the same on both."""
+
+from __future__ import annotations
+
+import random
+from pathlib import Path
+
+import pytest
+
+from common import fastwire
+from common.errors import DecodeError
+from common.messages import SCHEMAS, _decode_checked, _encode_plain, decode, encode
+from runtime.recording import read_messages
+from tests.test_fuzz import PAYLOADS, SAMPLES, _raw, hostile
+
+DATA = Path(__file__).parent / "data"
+PER_SCHEMA = 1500
+
+pytestmark = pytest.mark.skipif(not fastwire.AVAILABLE, reason="msgspec is not installed")
+
+
+def checked(payload: bytes, cls: type | None):
+    """The checked decoder's word: the message, or (error class, reason, text)."""
+    try:
+        return _decode_checked(payload, cls)
+    except DecodeError as exc:
+        return type(exc), exc.reason, str(exc)
+
+
+def public(payload: bytes, cls: type | None):
+    try:
+        return decode(payload, expect=cls)
+    except DecodeError as exc:
+        return type(exc), exc.reason, str(exc)
+
+
+def same(a, b) -> bool:
+    """Equal messages with fields of equal types (a float stays a float, bytes stay bytes)."""
+    if a != b or type(a) is not type(b):
+        return False
+    return all(type(getattr(a, k)) is type(getattr(b, k)) for k in vars(a)) if hasattr(a, "__dict__") else True
+
+
+@pytest.mark.parametrize("name", sorted(SCHEMAS))
+def test_compiled_decoder_accepts_only_what_the_checked_one_accepts(name):
+    cls = SCHEMAS[name]
+    rng = random.Random(f"fastwire:{name}")
+    fast_ok = checked_ok = 0
+    for i in range(PER_SCHEMA):
+        payload = PAYLOADS[name] if i == 0 else (_raw(rng, PAYLOADS[name]) if i % 4 == 0 else hostile(rng, name))
+        for expect in (cls, None):
+            want = checked(payload, expect)
+            fast = fastwire.decode(payload, expect, SCHEMAS)
+            if fast is not None:
+                fast_ok += 1
+                assert same(fast, want), (payload, fast, want)
+            if not isinstance(want, tuple):
+                checked_ok += 1
+                if _encode_plain(want) == payload:  # what our agents send: it takes the compiled path
+                    assert fast is not None, payload
+            got = public(payload, expect)  # what a receiver sees: the checked path's exact error
+            assert got == want if isinstance(want, tuple) else same(got, want), (payload, got, want)
+    assert fast_ok > 0 and checked_ok > 0
+
+
+def test_compiled_encoder_writes_the_same_bytes():
+    for name, msg in SAMPLES.items():
+        assert fastwire.encode(msg) == _encode_plain(msg) == encode(msg), name
+
+
+def test_golden_recordings_decode_and_encode_the_same():
+    n = 0
+    for f in ("golden-traffic.mcap", "golden-cloud-io.mcap"):
+        for m in read_messages(DATA / f):
+            cls = SCHEMAS.get(m.schema_name)
+            if cls is None:
+                continue
+            want = checked(m.payload, cls)
+            assert not isinstance(want, tuple), (m.topic, want)
+            fast = fastwire.decode(m.payload, cls, SCHEMAS)
+            assert fast is None or same(fast, want), m.topic
+            assert fastwire.encode(want) == _encode_plain(want), m.topic
+            canonical = _encode_plain(want) == m.payload  # all but a Health of before its stage_ms
+            assert canonical == (fast is not None) and (canonical or cls.SCHEMA == "Health"), m.topic
+            n += 1
+    assert n > 100
