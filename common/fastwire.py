@@ -147,12 +147,10 @@ def decode(payload: bytes | bytearray | memoryview, cls: type | None, schemas: d
         head = _head.decode(payload)
     except msgspec.MsgspecError:
         return None
-    if cls is None:
-        cls = schemas.get(head.schema)
-        if cls is None:
-            return None
-    if head.schema != cls.SCHEMA or head.v != cls.VERSION:
+    known = schemas.get(head.schema)  # a schema the checked path knows, and the one expected
+    if known is None or (cls is not None and known is not cls) or head.v != known.VERSION:
         return None
+    cls = known
     dec = _decoder(cls)
     if dec is None:
         return None

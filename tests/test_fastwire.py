@@ -7,13 +7,15 @@ to the same bytes; the golden recordings decode the same on both."""
 from __future__ import annotations
 
 import random
+from dataclasses import dataclass
 from pathlib import Path
+from typing import ClassVar
 
 import pytest
 
 from common import fastwire
 from common.errors import DecodeError
-from common.messages import SCHEMAS, _decode_checked, _encode_plain, decode, encode
+from common.messages import SCHEMAS, Message, _decode_checked, _encode_plain, decode, encode, f
 from runtime.recording import read_messages
 from tests.test_fuzz import PAYLOADS, SAMPLES, _raw, hostile
 
@@ -74,8 +76,8 @@ def test_compiled_encoder_writes_the_same_bytes():
 
 def test_golden_recordings_decode_and_encode_the_same():
     n = 0
-    for f in ("golden-traffic.mcap", "golden-cloud-io.mcap"):
-        for m in read_messages(DATA / f):
+    for name in ("golden-traffic.mcap", "golden-cloud-io.mcap"):
+        for m in read_messages(DATA / name):
             cls = SCHEMAS.get(m.schema_name)
             if cls is None:
                 continue
@@ -88,3 +90,20 @@ def test_golden_recordings_decode_and_encode_the_same():
             assert canonical == (fast is not None) and (canonical or cls.SCHEMA == "Health"), m.topic
             n += 1
     assert n > 100
+
+
+@dataclass(frozen=True, kw_only=True)
+class Unlisted(Message):
+    SCHEMA: ClassVar[str] = "Unlisted"
+    x: int = f("int", 0, lo=0, hi=10)
+
+
+def test_a_class_the_checked_path_does_not_know_is_not_taken():
+    """A payload of a schema missing from SCHEMAS, even when a receiver expects that class,
+    and a payload of one schema where another is expected: the checked path's SchemaError."""
+    payload = _encode_plain(Unlisted(x=3))
+    assert fastwire.decode(payload, Unlisted, SCHEMAS) is None and fastwire.decode(payload, None, SCHEMAS) is None
+    assert public(payload, Unlisted)[1] == "schema"
+    state = PAYLOADS["VehicleState"]
+    assert fastwire.decode(state, SCHEMAS["Intention"], SCHEMAS) is None
+    assert public(state, SCHEMAS["Intention"]) == checked(state, SCHEMAS["Intention"])
