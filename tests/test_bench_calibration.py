@@ -34,7 +34,7 @@ def test_every_bench_measures_writes_and_prints_it():
         src = inspect.getsource(importlib.import_module(modname))
         assert "calibration.measure()" in src, name
         assert '"calibration"' in src, name
-        assert "calibration.line(" in src, name
+        assert "calibration.report(" in src or "calibration.line(" in src, name
 
 
 @pytest.mark.live

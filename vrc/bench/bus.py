@@ -235,8 +235,7 @@ def _bench(args) -> int:
               "goal": "ours at most 1.25 x raw at p50", "calibration": cal}
     out.write_text(json.dumps(result, indent=2))
     print(table(rows))
-    print(calibration.line(cal))
-    print(f"wrote {out}")
+    calibration.report(cal, out)
     return 0
 
 

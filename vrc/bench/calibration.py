@@ -20,6 +20,8 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+from datetime import UTC, datetime
+from pathlib import Path
 
 FIELDS = ("python_loop_s", "python_loop_cpu_s", "numpy_s", "numpy_cpu_s")
 
@@ -91,3 +93,16 @@ def line(cal: dict) -> str:
     return (f"machine speed: python loop {cal['python_loop_cpu_s']:.3f} s CPU ({cal['python_loop_s']:.3f} s wall), "
             f"numpy workload {cal['numpy_cpu_s']:.3f} s CPU ({cal['numpy_s']:.3f} s wall); "
             f"{cal['cpus']} CPUs, load {cal['load_1min']}")
+
+
+def out_path(out: str | None, bench: str) -> Path:
+    """Where a bench writes its JSON: ``--out``, or ``runs/bench-<bench>-<UTC time>.json``; its folder made."""
+    path = Path(out) if out else Path("runs") / f"bench-{bench}-{datetime.now(UTC):%Y%m%dT%H%M%SZ}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def report(cal: dict, path: Path | str) -> None:
+    """A bench's last two lines: the machine's speed, and where its JSON went."""
+    print(line(cal))
+    print(f"wrote {path}")

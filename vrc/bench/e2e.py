@@ -80,8 +80,7 @@ def main(argv: list[str] | None = None) -> int:
                   "calibration": cal}
         out.write_text(json.dumps(result, indent=2))
         print(table(rows))
-        print(calibration.line(cal))
-        print(f"wrote {out}")
+        calibration.report(cal, out)
         return 0
 
     return guard(body)

@@ -338,8 +338,7 @@ def main(argv: list[str] | None = None) -> int:
               f"stale inputs {res['stale_inputs']}")
         print("where a tick's time goes (in process, p50 ms): " + ", ".join(
             f"{k[:-7]} {v}" for k, v in st.items() if k.endswith("_ms_p50")))
-        print(calibration.line(cal))
-        print(f"wrote {out}")
+        calibration.report(cal, out)
         return 0
 
     return guard(body)

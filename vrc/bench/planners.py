@@ -36,7 +36,6 @@ import sys
 import tempfile
 import time
 from datetime import UTC, datetime
-from pathlib import Path
 
 import numpy as np
 
@@ -427,8 +426,7 @@ def main(argv: list[str] | None = None) -> int:
                          "riskocc_faster_than_astar": {"astar_over_riskocc_search_time": speedup,
                                                        "met": speedup > 1.0}}}
         out["markdown"] = markdown(out)
-        path = Path(args.out) if args.out else Path("runs") / f"bench-planners-{datetime.now(UTC):%Y%m%dT%H%M%SZ}.json"
-        path.parent.mkdir(parents=True, exist_ok=True)
+        path = calibration.out_path(args.out, "planners")
         path.write_text(json.dumps(out, indent=2))
         cyc = res["cloud_cycle"]
         print(f"{res['frames']} frames of {label}, {machine()['cpu_count']} cores, pinned to core {core}; "
@@ -447,8 +445,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{cyc['tick_ms_p90']:.3f} ms = {cyc['hz']:.0f} Hz (goal {GOAL_CLOUD_HZ:.0f} Hz: "
               f"{'met' if cyc['goal_met'] else 'missed'})")
         print(f"A* search time / RiskOcc search time: {speedup:.2f} ({'met' if speedup > 1 else 'missed'})")
-        print(calibration.line(cal))
-        print(f"wrote {path}")
+        calibration.report(cal, path)
         return 0
 
     return guard(body)

@@ -129,8 +129,7 @@ def main(argv: list[str] | None = None) -> int:
         b = result["sleep_baseline"]
         print(f"machine floor: a 5 ms sleep wakes late by p50 {b['p50_ms']} ms, p99 {b['p99_ms']} ms, "
               f"max {b['max_ms']} ms")
-        print(calibration.line(cal))
-        print(f"wrote {args.out}")
+        calibration.report(cal, args.out)
         return 0
 
     return guard(body)

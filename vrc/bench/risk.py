@@ -243,8 +243,7 @@ def main(argv: list[str] | None = None) -> int:
                           "classes": sorted(DEFAULT_CLASS_WEIGHTS)},
                "repeat": args.repeat, "scaling": rows, "builtin_site": site, "goals": goals, "calibration": cal}
         out["markdown"] = table(rows)
-        path = Path(args.out) if args.out else Path("runs") / f"bench-risk-{datetime.now(UTC):%Y%m%dT%H%M%SZ}.json"
-        path.parent.mkdir(parents=True, exist_ok=True)
+        path = calibration.out_path(args.out, "risk")
         png = Path(args.png) if args.png else path.with_suffix(".png")
         note = plot(rows, png)
         out["png"] = None if note else str(png)
@@ -263,8 +262,7 @@ def main(argv: list[str] | None = None) -> int:
             meas = "n/a" if g["measured"] is None else f"{g['measured']:.3g}"
             print(f"goal {name}: {meas} against {g['goal']:g}: {'met' if g['met'] else 'missed'}")
         print(note or f"wrote {png}")
-        print(calibration.line(cal))
-        print(f"wrote {path}")
+        calibration.report(cal, path)
         return 0
 
     return guard(body)

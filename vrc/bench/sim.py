@@ -32,7 +32,6 @@ import sys
 import time
 from collections import defaultdict
 from datetime import UTC, datetime
-from pathlib import Path
 
 from common.errors import ConfigError
 from common.stats import percentile
@@ -146,11 +145,9 @@ def main(argv: list[str] | None = None) -> int:
                            "loop_s_before_after": [before[0], after[0]]},
                "scenario": args.scenario, "latency": args.latency, "seed": args.seed, "runs": runs,
                "wall_s": wall, "ticks": ticks, "reference_loop_s": REF_LOOP_S, "goals": goals, "calibration": cal}
-        path = Path(args.out) if args.out else Path("runs") / f"bench-sim-{datetime.now(UTC):%Y%m%dT%H%M%SZ}.json"
-        path.parent.mkdir(parents=True, exist_ok=True)
+        path = calibration.out_path(args.out, "sim")
         path.write_text(json.dumps(out, indent=2))
-        print(calibration.line(cal))
-        print(f"wrote {path}")
+        calibration.report(cal, path)
         return 0
 
     return guard(body)
