@@ -239,18 +239,7 @@ def measure(sc, frames: list[dict], feed: list, repeat: int) -> dict:
                 nodes, t_search = timed(lambda s=search, lat=lat, pcfg=pcfg: s(lat, pcfg), repeat)
                 expanded = None
             res, t_fin = timed(lambda: finish(lat, nodes, pcfg, intent.cruise_speed_mps), repeat)
-            node_risk = np.array([lat.risk[n] for n in nodes])
-            rec = per[name]
-            rec["search_s"].append(t_search)
-            rec["lattice_s"].append(t_lat)
-            rec["finish_s"].append(t_fin)
-            rec["length_m"].append(float(np.linalg.norm(np.diff(res.points, axis=0), axis=1).sum()))
-            rec["risk_sum"].append(float(node_risk.sum()))
-            rec["risk_max"].append(float(node_risk.max()))
-            rec["clearance_m"].append(box_clearance(res.points, truth))
-            rec["reached"].append(bool(res.reaches_destination))
-            rec["cost"].append(res.cost)
-            rec["expanded"].append(expanded)
+            _record(per[name], res, np.array([lat.risk[n] for n in nodes]), truth, t_lat, t_search, t_fin, expanded)
         pcfg = cloud_cfg.planner
         for name, search in graph_planners.items():
             gfr, t_lat = timed(lambda: GraphFrame.build(graph, route, risk, start, pcfg), repeat)
@@ -266,18 +255,7 @@ def measure(sc, frames: list[dict], feed: list, repeat: int) -> dict:
             else:
                 path, t_search = timed(lambda s=search, gfr=gfr: s(gfr, pcfg), repeat)
             res, t_fin = timed(lambda: finish_graph(gfr, path, pcfg), repeat)
-            node_risk = gfr.risk[path]
-            rec = per[name]
-            rec["search_s"].append(t_search)
-            rec["lattice_s"].append(t_lat)
-            rec["finish_s"].append(t_fin)
-            rec["length_m"].append(float(np.linalg.norm(np.diff(res.points, axis=0), axis=1).sum()))
-            rec["risk_sum"].append(float(node_risk.sum()))
-            rec["risk_max"].append(float(node_risk.max()))
-            rec["clearance_m"].append(box_clearance(res.points, truth))
-            rec["reached"].append(bool(res.reaches_destination))
-            rec["cost"].append(res.cost)
-            rec["expanded"].append(None)
+            _record(per[name], res, gfr.risk[path], truth, t_lat, t_search, t_fin, None)
     lpa = {"lpastar-graph": dict(graph_planners["lpastar-graph"].stats)}
     if isinstance(planners["lpastar"][0], LPAStar):
         lpa["lpastar"] = dict(planners["lpastar"][0].stats)
@@ -285,6 +263,22 @@ def measure(sc, frames: list[dict], feed: list, repeat: int) -> dict:
             "graph": {"anchors": graph.n, "edges": graph.n_edges, "longest_edge_m": graph.max_edge_m,
                       "build_s": graph_build_s},
             "per": per, "stages": stages, "lpa_stats": lpa, "cycle_s": cloud_cycle_times(sc, frames, feed, repeat)}
+
+
+
+def _record(rec: dict, res, node_risk: np.ndarray, truth, t_lat: float, t_search: float, t_fin: float,
+            expanded) -> None:
+    """One planner's figures on one frame, appended to its record."""
+    rec["search_s"].append(t_search)
+    rec["lattice_s"].append(t_lat)
+    rec["finish_s"].append(t_fin)
+    rec["length_m"].append(float(np.linalg.norm(np.diff(res.points, axis=0), axis=1).sum()))
+    rec["risk_sum"].append(float(node_risk.sum()))
+    rec["risk_max"].append(float(node_risk.max()))
+    rec["clearance_m"].append(box_clearance(res.points, truth))
+    rec["reached"].append(bool(res.reaches_destination))
+    rec["cost"].append(res.cost)
+    rec["expanded"].append(expanded)
 
 
 def summarise(measured: list[dict]) -> dict:
