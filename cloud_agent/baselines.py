@@ -25,6 +25,10 @@ The second half of the module runs the same four on the **full anchor graph**, a
 paper ran them: every anchor of the site, 8-connected, the same score, no traffic
 rules (:class:`AnchorGraph`, :class:`GraphFrame`, :data:`GRAPH_BASELINES` of
 functions ``(frame, cfg) -> anchor ids`` and :class:`GraphLPAStar`).
+
+Each algorithm is written once (:func:`best_first`, :func:`arastar_search`,
+:class:`LPASearch`) over a :class:`SearchSpace`; :class:`LatticeSpace` and
+:class:`GraphSpace` say what the nodes, edges, start, goals and fallback of each graph are.
 """
 
 from __future__ import annotations
@@ -32,8 +36,9 @@ from __future__ import annotations
 import heapq
 import itertools
 import math
-from collections.abc import Sequence
+from collections.abc import Collection, Iterable, Sequence
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 
@@ -47,12 +52,14 @@ DEFAULT_EPSILONS = (3.0, 2.0, 1.5, 1.2, 1.0)  # ARA*: inflation of h, decreasing
 def row_heuristic(lat: Lattice, cfg: PlannerConfig) -> list[float]:
     """H[r] (absolute row numbers) = sum over rows r+1..last_row of the row's
     smallest distance term; 0 from the last row on."""
+    return _row_heuristic(lat, cfg).tolist()
+
+
+def _row_heuristic(lat: Lattice, cfg: PlannerConfig) -> np.ndarray:
     dist = np.linalg.norm(lat.route.xy - lat.route.dest_xy, axis=2).min(axis=1) * (cfg.w_dis / lat.d0_m)
-    h = [0.0] * lat.route.rows
-    acc = 0.0
-    for r in range(lat.last_row - 1, -1, -1):
-        acc += float(dist[r + 1])
-        h[r] = acc
+    h = np.zeros(lat.route.rows)
+    last = lat.last_row
+    h[:last] = np.cumsum(dist[last:0:-1])[::-1]  # summed from the last row back, one row at a time
     return h
 
 
@@ -65,99 +72,117 @@ class SearchStats:
     solutions: list[tuple[float, float]] = field(default_factory=list)
 
 
-def _fallback(g: Sequence[float], cols: int, r0: int, last_row: int) -> int:
-    """Flat id of the reached node (finite g) furthest along, cheapest among equals."""
-    for r in range(last_row, r0 - 1, -1):
-        row = g[r * cols:(r + 1) * cols]
-        best = min(range(cols), key=lambda c: row[c])
-        if row[best] < INF:
-            return r * cols + best
-    raise AssertionError("the start node is always reached")
+# =========================================================================== the searches, once
+# Each search runs on a :class:`SearchSpace`: nodes 0..n-1, the edge u -> v costing ``cost[v]``
+# (the score of its head, INF when v may not be entered), the start's own cost counted too, and
+# ``goals`` a set of nodes. The route lattice (:class:`LatticeSpace`) and the full anchor graph
+# (:class:`GraphSpace`, below) each say how their edges, start, goals and fallback are found.
 
 
-def _path(parent: dict[int, int] | Sequence[int], end: int, start: int, cols: int) -> list[Node]:
+class SearchSpace(Protocol):
+    """A search problem: ``n`` nodes, ``start``, ``goals`` (``in`` and iteration), ``cost`` (n,),
+    ``h`` (n,) an admissible, consistent heuristic (None: no heuristic, Dijkstra)."""
+
+    n: int
+    start: int
+    goals: Collection[int]
+    cost: Sequence[float]
+    h: Sequence[float] | None
+
+    def expand(self, u: int) -> tuple[bool, int, Iterable[int]]:
+        """(u is a goal, base, heads): u's edges go to base + k for k in heads (a lattice names
+        the columns of the next row, whose first node is base; a graph gives base 0 and the
+        node ids). One call per expansion, as the searches' inner loop wants it."""
+
+    def predecessors(self, v: int) -> Iterable[tuple[int, float]]:
+        """(tail, cost) of the edges into v."""
+
+    def fallback(self, g: Sequence[float]) -> int:
+        """Where the path ends when no goal is reached, given the g-values (INF: not reached)."""
+
+    def label(self, path: list[int]) -> list:
+        """A path of node ids as the caller names its nodes."""
+
+    def lpa_key(self) -> tuple:
+        """What must stay the same for LPA* to repair its last search instead of starting afresh."""
+
+    def changed(self, old: SearchSpace) -> Iterable[int]:
+        """The nodes whose cost or incoming edges differ from those of ``old`` (same lpa_key)."""
+
+
+def _trace(space: SearchSpace, parent: dict[int, int], end: int) -> list:
     out = [end]
-    while out[-1] != start:
-        out.append(parent[out[-1]])
-    return [divmod(n, cols) for n in reversed(out)]
+    add, start, u = out.append, space.start, end
+    while u != start:
+        u = parent[u]
+        add(u)
+    out.reverse()
+    return space.label(out)
 
 
-def _best_first(lat: Lattice, h: Sequence[float] | None, eps: float, stats: SearchStats) -> list[Node]:
-    """A* (h given, eps = 1), weighted A* (eps > 1) or Dijkstra (h None) to the first
-    goal node taken off the open list."""
-    cols = lat.score.shape[1]
-    sc = lat.score.ravel().tolist()
-    succ, last = lat.succ, lat.last_row
-    r0, c0 = lat.start
-    start = r0 * cols + c0
-    g = [INF] * len(sc)
+def _check_epsilons(epsilons: Sequence[float]) -> None:
+    if not epsilons or any(b > a for a, b in itertools.pairwise(epsilons)) or min(epsilons) < 1.0:
+        raise ValueError(f"epsilons must decrease to >= 1.0, got {epsilons!r}")
+
+
+def best_first(space: SearchSpace, eps: float, stats: SearchStats) -> list:
+    """A* (``space.h`` given, eps = 1), weighted A* (eps > 1) or Dijkstra (``space.h`` None) to the
+    first goal node taken off the open list; ``space.fallback`` when none is reached."""
+    expand, cost, h = space.expand, space.cost, space.h
+    g = [INF] * space.n
     parent: dict[int, int] = {}
-    closed = bytearray(len(sc))
-    g[start] = sc[start]
-    heap = [(g[start] + (eps * h[r0] if h else 0.0), 0, start)]
+    closed = bytearray(space.n)
+    s = space.start
+    g[s] = cost[s]
+    heap = [(g[s] + (eps * h[s] if h else 0.0), 0, s)]
     tie = 1
+    pop, push = heapq.heappop, heapq.heappush
+    expanded, end = 0, None
     while heap:
-        _, _, u = heapq.heappop(heap)
+        _, _, u = pop(heap)
         if closed[u]:
             continue
         closed[u] = 1
-        stats.expanded += 1
-        r, c = divmod(u, cols)
-        if r == last:
-            return _path(parent, u, start, cols)
+        expanded += 1
+        at_goal, base, heads = expand(u)
+        if at_goal:
+            end = u
+            break
         gu = g[u]
-        base = (r + 1) * cols
-        hv = eps * h[r + 1] if h else 0.0
-        for cc in succ[r][c]:
-            v = base + cc
-            nv = gu + sc[v]
+        for k in heads:
+            v = base + k
+            nv = gu + cost[v]
             if nv < g[v]:
                 g[v] = nv
                 parent[v] = u
-                heapq.heappush(heap, (nv + hv, tie, v))
+                push(heap, (nv + eps * h[v] if h else nv, tie, v))
                 tie += 1
-    return _path(parent, _fallback(g, cols, r0, last), start, cols)
+    stats.expanded += expanded
+    return _trace(space, parent, space.fallback(g) if end is None else end)
 
 
-def astar(lat: Lattice, cfg: PlannerConfig, stats: SearchStats | None = None) -> list[Node]:
-    """A* with the row heuristic: optimal (the heuristic is consistent)."""
-    return _best_first(lat, row_heuristic(lat, cfg), 1.0, stats or SearchStats())
-
-
-def dijkstra(lat: Lattice, cfg: PlannerConfig, stats: SearchStats | None = None) -> list[Node]:
-    """Dijkstra: uniform-cost search from the start node, stopped at the first goal."""
-    return _best_first(lat, None, 1.0, stats or SearchStats())
-
-
-def arastar(lat: Lattice, cfg: PlannerConfig, stats: SearchStats | None = None,
-            epsilons: Sequence[float] = DEFAULT_EPSILONS) -> list[Node]:
-    """ARA* (Likhachev, Gordon and Thrun 2003): a weighted A* with inflation
-    ``epsilons[0]`` first, then repeated searches with smaller inflations that reuse
-    the g-values and re-expand only the inconsistent nodes, down to 1.0 (optimal).
-    Every published solution costs at most epsilon times the optimum; the path of the
-    last one is returned (run to the end: no time budget here)."""
-    if not epsilons or any(b > a for a, b in itertools.pairwise(epsilons)) or min(epsilons) < 1.0:
-        raise ValueError(f"epsilons must decrease to >= 1.0, got {epsilons!r}")
-    stats = stats or SearchStats()
-    h = row_heuristic(lat, cfg)
-    cols = lat.score.shape[1]
-    sc = lat.score.ravel().tolist()
-    succ, last = lat.succ, lat.last_row
-    r0, c0 = lat.start
-    start = r0 * cols + c0
-    n = len(sc)
-    goal = n  # a virtual node after every node of the last row, edges of cost 0
+def arastar_search(space: SearchSpace, stats: SearchStats, epsilons: Sequence[float] = DEFAULT_EPSILONS) -> list:
+    """ARA* (Likhachev, Gordon and Thrun 2003) on ``space``: a weighted A* with inflation
+    ``epsilons[0]`` first, then repeated searches with smaller inflations that reuse the g-values
+    and re-expand only the inconsistent nodes, down to 1.0 (optimal). Every published solution
+    costs at most epsilon times the optimum; the path of the last one is returned (run to the
+    end: no time budget here)."""
+    _check_epsilons(epsilons)
+    expand, cost = space.expand, space.cost
+    n = space.n
+    goal = n  # a virtual node after every goal node, edges of cost 0
+    hh = [*space.h, 0.0]
     g = [INF] * (n + 1)
     parent: dict[int, int] = {}
-    g[start] = sc[start]
-    hh = [h[i // cols] for i in range(n)] + [0.0]
-    open_: dict[int, None] = {start: None}
+    s = space.start
+    g[s] = cost[s]
+    open_: dict[int, None] = {s: None}
     incons: dict[int, None] = {}
-    best: list[Node] | None = None
+    best: list | None = None
     for eps in epsilons:
         open_.update(incons)
         incons = {}
-        heap = [(g[s] + eps * hh[s], s) for s in open_]
+        heap = [(g[u] + eps * hh[u], u) for u in open_]
         heapq.heapify(heap)
         closed: set[int] = set()
         while heap:
@@ -171,49 +196,44 @@ def arastar(lat: Lattice, cfg: PlannerConfig, stats: SearchStats | None = None,
             del open_[u]
             closed.add(u)
             stats.expanded += 1
-            r, c = divmod(u, cols)
-            if r == last:
-                heads: Sequence[tuple[int, float]] = ((goal, 0.0),)
-            else:
-                base = (r + 1) * cols
-                heads = [(base + cc, sc[base + cc]) for cc in succ[r][c]]
-            for v, cost in heads:
-                nv = g[u] + cost
+            gu = g[u]
+            at_goal, base, heads = expand(u)
+            for k in heads:
+                v = base + k
+                nv = gu + cost[v]
                 if nv < g[v]:
                     g[v] = nv
                     parent[v] = u
-                    if v == goal:
-                        continue
                     if v in closed:
                         incons[v] = None
                     else:
                         open_[v] = None
                         heapq.heappush(heap, (nv + eps * hh[v], v))
+            if at_goal and gu < g[goal]:
+                g[goal] = gu
+                parent[goal] = u
         if g[goal] < INF:
-            best = _path(parent, parent[goal], start, cols)
+            best = _trace(space, parent, parent[goal])
             stats.solutions.append((float(eps), g[goal]))
-    if best is None:
-        best = _path(parent, _fallback(g[:n], cols, r0, last), start, cols)
-    return best
+    return best if best is not None else _trace(space, parent, space.fallback(g))
 
 
-class LPAStar:
-    """Lifelong Planning A* (Koenig, Likhachev and Furcy 2004), kept between frames.
-
-    While the start node, the planned rows and the lattice shape stay the same, a new
-    frame only updates the nodes whose cost or incoming edges changed and repairs
-    the previous search; otherwise (the ICV reached the next row) it starts afresh
-    (LPA* keeps its start fixed; D* Lite is the variant that moves it). Note that the
-    score's distance term is divided by |ICV - dest|, so every cost changes whenever
-    the ICV moves: on a moving vehicle most frames touch every node.
-    ``stats`` counts frames, fresh starts, updated nodes and expansions.
-    """
+class LPASearch:
+    """Lifelong Planning A* (Koenig, Likhachev and Furcy 2004) on a :class:`SearchSpace`, kept
+    between frames: while the space's ``lpa_key`` stays the same, a new frame only updates the
+    nodes the space reports ``changed`` and repairs the previous search; otherwise it starts
+    afresh (LPA* keeps its start fixed; D* Lite is the variant that moves it). ``stats``
+    counts frames, fresh starts, updated nodes and expansions. A subclass says how a frame
+    becomes a space (:meth:`space`)."""
 
     def __init__(self):
         self._key: tuple | None = None
         self.stats = {"frames": 0, "fresh": 0, "repaired": 0, "updated_nodes": 0, "expanded": 0}
 
-    # -- the search state: flat node ids, the goal a virtual node n
+    def space(self, frame, cfg: PlannerConfig) -> SearchSpace:
+        raise NotImplementedError
+
+    # -- the search state: node ids of the space, the goal a virtual node n
     def _calc_key(self, s: int) -> tuple[float, float]:
         m = min(self.g[s], self.rhs[s])
         return (m + self.h[s], m)
@@ -223,33 +243,32 @@ class LPAStar:
         self.queued[s] = k
         heapq.heappush(self.heap, (k, s))
 
+    def _bind(self, sp: SearchSpace) -> None:
+        self.sp, self.h = sp, [*sp.h, 0.0]
+        self._space_preds, self._space_succs, self._goals = sp.predecessors, sp.expand, sp.goals
+
+    def _preds(self, s: int):
+        if s == self.goal:
+            return [(a, 0.0) for a in self._goals]
+        return self._space_preds(s)
+
+    def _succs(self, s: int):
+        if s == self.goal:
+            return []
+        at_goal, base, heads = self._space_succs(s)
+        out = [base + k for k in heads]
+        if at_goal:
+            out.append(self.goal)
+        return out
+
     def _update_vertex(self, s: int) -> None:
         if s != self.start:
-            self.rhs[s] = min((self.g[p] + cost for p, cost in self._preds(s)), default=INF)
+            g = self.g
+            self.rhs[s] = min((g[p] + cost for p, cost in self._preds(s)), default=INF)
         if self.g[s] != self.rhs[s]:
             self._push(s)
         else:
             self.queued.pop(s, None)
-
-    def _preds(self, s: int):
-        if s == self.goal:
-            base = self.last * self.cols
-            return [(base + c, 0.0) for c in range(self.cols)]
-        r, c = divmod(s, self.cols)
-        if r == 0:
-            return []
-        base = (r - 1) * self.cols
-        return [(base + pc, self.sc[s]) for pc in range(max(c - 1, 0), min(c + 2, self.cols))
-                if c in self.succ[r - 1][pc]]
-
-    def _succs(self, s: int) -> list[int]:
-        if s == self.goal:
-            return []
-        r, c = divmod(s, self.cols)
-        if r == self.last:
-            return [self.goal]
-        base = (r + 1) * self.cols
-        return [base + cc for cc in self.succ[r][c]]
 
     def _top(self):
         while self.heap:
@@ -276,55 +295,34 @@ class LPAStar:
             self.stats["expanded"] += 1
             if self.g[u] > self.rhs[u]:
                 self.g[u] = self.rhs[u]
-                for s in self._succs(u):
-                    self._update_vertex(s)
             else:
                 self.g[u] = INF
                 self._update_vertex(u)
-                for s in self._succs(u):
-                    self._update_vertex(s)
+            for s in self._succs(u):
+                self._update_vertex(s)
 
-    def _load(self, lat: Lattice, cfg: PlannerConfig) -> None:
-        self.cols = lat.score.shape[1]
-        self.last = lat.last_row
-        self.sc = lat.score.ravel().tolist()
-        self.succ = lat.succ
-        n = len(self.sc)
-        hr = row_heuristic(lat, cfg)
-        self.h = [hr[i // self.cols] for i in range(n)] + [0.0]
-
-    def search(self, lat: Lattice, cfg: PlannerConfig) -> list[Node]:
-        cols = lat.score.shape[1]
-        key = (lat.route.route_id, lat.score.shape, lat.start, lat.last_row, lat.cut_corners)
+    def search(self, frame, cfg: PlannerConfig) -> list:
+        sp = self.space(frame, cfg)
+        key = sp.lpa_key()
         self.stats["frames"] += 1
-        r0, c0 = lat.start
         if key != self._key:
             self._key = key
             self.stats["fresh"] += 1
-            self._load(lat, cfg)
-            n = len(self.sc)
-            self.goal, self.start = n, r0 * cols + c0
+            self._bind(sp)
+            n = sp.n
+            self.goal, self.start = n, sp.start
             self.g = [INF] * (n + 1)
             self.rhs = [INF] * (n + 1)
             self.heap, self.queued = [], {}
-            self.rhs[self.start] = self.sc[self.start]
+            self.rhs[self.start] = sp.cost[self.start]
             self._push(self.start)
         else:
             self.stats["repaired"] += 1
-            old_sc, old_succ = self.sc, self.succ
-            self._load(lat, cfg)
-            changed = set()
-            for r in range(r0, self.last):
-                base = (r + 1) * cols
-                for c in range(cols):
-                    if old_succ[r][c] != self.succ[r][c]:  # an edge into row r + 1 came or went
-                        changed.update(base + cc for cc in set(old_succ[r][c]) ^ set(self.succ[r][c]))
-                for cc in range(cols):
-                    if old_sc[base + cc] != self.sc[base + cc]:
-                        changed.add(base + cc)
-            if old_sc[self.start] != self.sc[self.start]:
-                self.rhs[self.start] = self.sc[self.start]
-                changed.add(self.start)
+            old = self.sp
+            self._bind(sp)
+            changed = sp.changed(old)
+            if old.cost[self.start] != sp.cost[self.start]:
+                self.rhs[self.start] = sp.cost[self.start]
             self.stats["updated_nodes"] += len(changed)
             for s in changed:
                 self._update_vertex(s)
@@ -333,17 +331,113 @@ class LPAStar:
             self.queued = {s: k for k, s in self.heap}
             heapq.heapify(self.heap)
         self._compute()
-        if self.g[self.goal] < INF:
-            end = min(range(self.last * cols, (self.last + 1) * cols), key=lambda s: self.g[s])
-        else:
-            end = _fallback(self.g[:self.goal], cols, r0, self.last)
+        g = self.g
+        end = min(sp.goals, key=lambda s: g[s]) if g[self.goal] < INF else sp.fallback(g)
         path = [end]
         while path[-1] != self.start:
-            s = path[-1]
-            path.append(min(self._preds(s), key=lambda pc: self.g[pc[0]] + pc[1])[0])
-        return [divmod(s, cols) for s in reversed(path)]
+            path.append(min(sp.predecessors(path[-1]), key=lambda pc: g[pc[0]] + pc[1])[0])
+        path.reverse()
+        return sp.label(path)
 
     __call__ = search
+
+
+# =========================================================================== the route lattice
+
+
+class LatticeSpace:
+    """The route lattice as a :class:`SearchSpace`: node (r, c) is id r * cols + c, its
+    successors the columns ``lat.succ[r][c]`` of row r + 1 (none from the last planned row;
+    the nodes after it are never reached),
+    the goals the nodes of the last planned row; ``h`` the row heuristic (``heuristic=False``:
+    none)."""
+
+    def __init__(self, lat: Lattice, cfg: PlannerConfig, heuristic: bool = True):
+        self.lat = lat
+        cols = self.cols = lat.score.shape[1]
+        last = self.last = lat.last_row
+        succ = self.succ = lat.succ
+        self.cost = lat.score.ravel().tolist()
+        self.n = len(self.cost)
+        r0, c0 = lat.start
+        self.start = r0 * cols + c0
+        self.goals = range(last * cols, (last + 1) * cols)
+        self.h = np.repeat(_row_heuristic(lat, cfg), cols).tolist() if heuristic else None
+
+        def expand(u: int, cols=cols, last=last, succ=succ) -> tuple[bool, int, tuple[int, ...]]:
+            r, c = divmod(u, cols)  # a closure over locals: the searches' hottest call
+            return (False, (r + 1) * cols, succ[r][c]) if r < last else (True, 0, ())
+
+        self.expand = expand
+
+    def predecessors(self, v: int) -> list[tuple[int, float]]:
+        cols = self.cols
+        r, c = divmod(v, cols)
+        if r == 0:
+            return []
+        base = (r - 1) * cols
+        up = self.succ[r - 1]
+        return [(base + pc, self.cost[v]) for pc in range(max(c - 1, 0), min(c + 2, cols)) if c in up[pc]]
+
+    def fallback(self, g: Sequence[float]) -> int:
+        """The reached node (finite g) furthest along, cheapest among equals."""
+        cols = self.cols
+        for r in range(self.last, self.lat.start[0] - 1, -1):
+            row = g[r * cols:(r + 1) * cols]
+            best = min(range(cols), key=lambda c: row[c])
+            if row[best] < INF:
+                return r * cols + best
+        raise AssertionError("the start node is always reached")
+
+    def label(self, path: list[int]) -> list[Node]:
+        return list(map(divmod, path, itertools.repeat(self.cols, len(path))))
+
+    def lpa_key(self) -> tuple:
+        lat = self.lat
+        return (lat.route.route_id, lat.score.shape, lat.start, lat.last_row, lat.cut_corners)
+
+    def changed(self, old: LatticeSpace) -> set[int]:
+        cols, cost, old_cost, succ, old_succ = self.cols, self.cost, old.cost, self.succ, old.succ
+        out: set[int] = set()
+        for r in range(self.lat.start[0], self.last):
+            base = (r + 1) * cols
+            for c in range(cols):
+                if old_succ[r][c] != succ[r][c]:  # an edge into row r + 1 came or went
+                    out.update(base + cc for cc in set(old_succ[r][c]) ^ set(succ[r][c]))
+            for cc in range(cols):
+                if old_cost[base + cc] != cost[base + cc]:
+                    out.add(base + cc)
+        if old_cost[self.start] != cost[self.start]:
+            out.add(self.start)
+        return out
+
+
+def astar(lat: Lattice, cfg: PlannerConfig, stats: SearchStats | None = None) -> list[Node]:
+    """A* with the row heuristic: optimal (the heuristic is consistent)."""
+    return best_first(LatticeSpace(lat, cfg), 1.0, stats or SearchStats())
+
+
+def dijkstra(lat: Lattice, cfg: PlannerConfig, stats: SearchStats | None = None) -> list[Node]:
+    """Dijkstra: uniform-cost search from the start node, stopped at the first goal."""
+    return best_first(LatticeSpace(lat, cfg, heuristic=False), 1.0, stats or SearchStats())
+
+
+def arastar(lat: Lattice, cfg: PlannerConfig, stats: SearchStats | None = None,
+            epsilons: Sequence[float] = DEFAULT_EPSILONS) -> list[Node]:
+    """ARA* with the row heuristic (:func:`arastar_search`)."""
+    _check_epsilons(epsilons)
+    return arastar_search(LatticeSpace(lat, cfg), stats or SearchStats(), epsilons)
+
+
+class LPAStar(LPASearch):
+    """LPA* on the route lattice (:class:`LPASearch`): while the start node, the planned rows
+    and the lattice shape stay the same, a new frame only updates the nodes whose cost or
+    incoming edges changed; otherwise (the ICV reached the next row) it starts afresh. Note
+    that the score's distance term is divided by |ICV - dest|, so every cost changes whenever
+    the ICV moves: on a moving vehicle most frames touch every node."""
+
+    def space(self, lat: Lattice, cfg: PlannerConfig) -> LatticeSpace:
+        return LatticeSpace(lat, cfg)
 
 
 BASELINES = {"astar": astar, "dijkstra": dijkstra, "arastar": arastar}
@@ -485,6 +579,11 @@ class GraphFrame:
     dest_dist: np.ndarray  # (N,) |anchor - dest| [m]
     start_xy: np.ndarray
     d0_m: float
+    entry_cost: list[float] = field(default_factory=list)  # the score, INF where infeasible: an edge's cost
+
+    def __post_init__(self):
+        if not self.entry_cost:
+            self.entry_cost = [s if ok else INF for s, ok in zip(self.score, self.feasible, strict=True)]
 
     @classmethod
     def build(cls, graph: AnchorGraph, route: Route, anchor_risk, start_xy, cfg: PlannerConfig) -> GraphFrame:
@@ -507,7 +606,9 @@ class GraphFrame:
         feasible = bytearray((risk < cfg.threshold).astype(np.uint8).tobytes())
         feasible[start] = 1
         h = graph_heuristic(graph, dd, goals, cfg.w_dis / d0)
-        return cls(graph, route, risk, score.tolist(), feasible, start, goals, h, dd, start_xy, d0)
+        cost = np.where(risk < cfg.threshold, score, INF)
+        cost[start] = score[start]
+        return cls(graph, route, risk, score.tolist(), feasible, start, goals, h, dd, start_xy, d0, cost.tolist())
 
     def cost(self, path: Sequence[int]) -> float:
         return float(sum(self.score[a] for a in path))
@@ -525,226 +626,71 @@ def graph_heuristic(graph: AnchorGraph, dest_dist: np.ndarray, goals, scale: flo
     return (scale * np.maximum(p * dest_dist - e * p * (p + 1) / 2.0, 0.0)).tolist()
 
 
-def _graph_fallback(fr: GraphFrame, g: Sequence[float]) -> int:
-    """The reached anchor nearest to the destination, the cheapest among equals."""
-    dd = fr.dest_dist.tolist()
-    return min((i for i in range(fr.graph.n) if g[i] < INF), key=lambda i: (dd[i], g[i]))
+class GraphSpace:
+    """A :class:`GraphFrame` as a :class:`SearchSpace`: the anchors, their neighbours the
+    successors and predecessors, an infeasible anchor's cost INF, the goals the frame's goal
+    anchors (edges go on from them), ``h`` the frame's heuristic (``heuristic=False``: none)."""
 
+    def __init__(self, fr: GraphFrame, heuristic: bool = True):
+        self.fr = fr
+        self.n, self.start, self.goals = fr.graph.n, fr.start, fr.goals
+        nbrs = self.nbrs = fr.graph.nbrs
+        goals = self.goals
 
-def _graph_path(parent: dict[int, int], end: int, start: int) -> list[int]:
-    out = [end]
-    while out[-1] != start:
-        out.append(parent[out[-1]])
-    return out[::-1]
+        def expand(u: int) -> tuple[bool, int, tuple[int, ...]]:
+            return u in goals, 0, nbrs[u]
 
+        self.expand = expand
+        self.cost = fr.entry_cost
+        self.h = fr.h if heuristic else None
 
-def _graph_best_first(fr: GraphFrame, eps: float, use_h: bool, stats: SearchStats) -> list[int]:
-    nbrs, sc, ok, goals = fr.graph.nbrs, fr.score, fr.feasible, fr.goals
-    h = fr.h if use_h else None
-    g = [INF] * fr.graph.n
-    parent: dict[int, int] = {}
-    closed = bytearray(fr.graph.n)
-    s = fr.start
-    g[s] = sc[s]
-    heap = [(g[s] + (eps * h[s] if h else 0.0), 0, s)]
-    tie = 1
-    while heap:
-        _, _, u = heapq.heappop(heap)
-        if closed[u]:
-            continue
-        closed[u] = 1
-        stats.expanded += 1
-        if u in goals:
-            return _graph_path(parent, u, s)
-        gu = g[u]
-        for v in nbrs[u]:
-            if not ok[v]:
-                continue
-            nv = gu + sc[v]
-            if nv < g[v]:
-                g[v] = nv
-                parent[v] = u
-                heapq.heappush(heap, (nv + (eps * h[v] if h else 0.0), tie, v))
-                tie += 1
-    return _graph_path(parent, _graph_fallback(fr, g), s)
+    def predecessors(self, v: int) -> list[tuple[int, float]]:
+        c = self.cost[v]
+        return [(p, c) for p in self.nbrs[v]]
+
+    def fallback(self, g: Sequence[float]) -> int:
+        """The reached anchor nearest to the destination, the cheapest among equals."""
+        dd = self.fr.dest_dist.tolist()
+        return min((i for i in range(self.n) if g[i] < INF), key=lambda i: (dd[i], g[i]))
+
+    def label(self, path: list[int]) -> list[int]:
+        return path
+
+    def lpa_key(self) -> tuple:
+        fr = self.fr
+        return (id(fr.graph), fr.graph.n, fr.start, fr.goals)
+
+    def changed(self, old: GraphSpace) -> list[int]:
+        sc, ok, old_sc, old_ok = self.fr.score, self.fr.feasible, old.fr.score, old.fr.feasible
+        return [v for v in range(self.n) if old_sc[v] != sc[v] or old_ok[v] != ok[v]]
 
 
 def graph_astar(fr: GraphFrame, cfg: PlannerConfig, stats: SearchStats | None = None) -> list[int]:
     """A* on the full anchor graph: optimal (the heuristic is consistent)."""
-    return _graph_best_first(fr, 1.0, True, stats or SearchStats())
+    return best_first(GraphSpace(fr), 1.0, stats or SearchStats())
 
 
 def graph_dijkstra(fr: GraphFrame, cfg: PlannerConfig, stats: SearchStats | None = None) -> list[int]:
     """Dijkstra on the full anchor graph, stopped at the first goal anchor."""
-    return _graph_best_first(fr, 1.0, False, stats or SearchStats())
+    return best_first(GraphSpace(fr, heuristic=False), 1.0, stats or SearchStats())
 
 
 def graph_arastar(fr: GraphFrame, cfg: PlannerConfig, stats: SearchStats | None = None,
                   epsilons: Sequence[float] = DEFAULT_EPSILONS) -> list[int]:
-    """ARA* on the full anchor graph (as :func:`arastar`): each published solution costs at
+    """ARA* on the full anchor graph (:func:`arastar_search`): each published solution costs at
     most epsilon times the optimum, the last (epsilon 1) is optimal."""
-    if not epsilons or any(b > a for a, b in itertools.pairwise(epsilons)) or min(epsilons) < 1.0:
-        raise ValueError(f"epsilons must decrease to >= 1.0, got {epsilons!r}")
-    stats = stats or SearchStats()
-    nbrs, sc, ok, goals, hh = fr.graph.nbrs, fr.score, fr.feasible, fr.goals, fr.h + [0.0]
-    n = fr.graph.n
-    goal = n  # a virtual node after every goal anchor, edges of cost 0
-    g = [INF] * (n + 1)
-    parent: dict[int, int] = {}
-    s = fr.start
-    g[s] = sc[s]
-    open_: dict[int, None] = {s: None}
-    incons: dict[int, None] = {}
-    best: list[int] | None = None
-    for eps in epsilons:
-        open_.update(incons)
-        incons = {}
-        heap = [(g[u] + eps * hh[u], u) for u in open_]
-        heapq.heapify(heap)
-        closed: set[int] = set()
-        while heap:
-            f, u = heap[0]
-            if u not in open_ or f != g[u] + eps * hh[u]:
-                heapq.heappop(heap)
-                continue
-            if f >= g[goal]:
-                break
-            heapq.heappop(heap)
-            del open_[u]
-            closed.add(u)
-            stats.expanded += 1
-            heads = [(v, sc[v]) for v in nbrs[u] if ok[v]]
-            if u in goals:
-                heads.append((goal, 0.0))
-            for v, cost in heads:
-                nv = g[u] + cost
-                if nv < g[v]:
-                    g[v] = nv
-                    parent[v] = u
-                    if v == goal:
-                        continue
-                    if v in closed:
-                        incons[v] = None
-                    else:
-                        open_[v] = None
-                        heapq.heappush(heap, (nv + eps * hh[v], v))
-        if g[goal] < INF:
-            best = _graph_path(parent, parent[goal], s)
-            stats.solutions.append((float(eps), g[goal]))
-    return best if best is not None else _graph_path(parent, _graph_fallback(fr, g[:n]), s)
+    _check_epsilons(epsilons)
+    return arastar_search(GraphSpace(fr), stats or SearchStats(), epsilons)
 
 
-class GraphLPAStar:
-    """LPA* on the full anchor graph, kept between frames (as :class:`LPAStar`): while the
-    start anchor and the goal set stay the same, a new frame updates the anchors whose score
-    or feasibility changed and repairs the previous search; otherwise it starts afresh.
-    Every score's distance term is divided by |ICV - dest|, so on a moving vehicle most
-    frames change every anchor's score."""
+class GraphLPAStar(LPASearch):
+    """LPA* on the full anchor graph (:class:`LPASearch`): while the start anchor and the goal
+    set stay the same, a new frame updates the anchors whose score or feasibility changed and
+    repairs the previous search; otherwise it starts afresh. Every score's distance term is
+    divided by |ICV - dest|, so on a moving vehicle most frames change every anchor's score."""
 
-    def __init__(self):
-        self._key: tuple | None = None
-        self.stats = {"frames": 0, "fresh": 0, "repaired": 0, "updated_nodes": 0, "expanded": 0}
-
-    def _cost(self, v: int) -> float:
-        return self.sc[v] if self.ok[v] else INF
-
-    def _calc_key(self, s: int) -> tuple[float, float]:
-        m = min(self.g[s], self.rhs[s])
-        return (m + self.h[s], m)
-
-    def _push(self, s: int) -> None:
-        k = self._calc_key(s)
-        self.queued[s] = k
-        heapq.heappush(self.heap, (k, s))
-
-    def _preds(self, s: int):
-        if s == self.goal:
-            return [(a, 0.0) for a in self.goals]
-        c = self._cost(s)
-        return [(p, c) for p in self.nbrs[s]]
-
-    def _succs(self, s: int):
-        if s == self.goal:
-            return []
-        out = list(self.nbrs[s])
-        if s in self.goals:
-            out.append(self.goal)
-        return out
-
-    def _update_vertex(self, s: int) -> None:
-        if s != self.start:
-            self.rhs[s] = min((self.g[p] + c for p, c in self._preds(s)), default=INF)
-        if self.g[s] != self.rhs[s]:
-            self._push(s)
-        else:
-            self.queued.pop(s, None)
-
-    def _top(self):
-        while self.heap:
-            k, s = self.heap[0]
-            if self.queued.get(s) == k:
-                return k, s
-            heapq.heappop(self.heap)
-        return (INF, INF), None
-
-    def _compute(self) -> None:
-        goal = self.goal
-        while True:
-            k, u = self._top()
-            gk = self._calc_key(goal)  # the margin: see LPAStar._compute
-            if u is None or (k[0] > gk[0] + 1e-9 * (1.0 + abs(gk[0])) and self.rhs[goal] == self.g[goal]):
-                return
-            heapq.heappop(self.heap)
-            del self.queued[u]
-            self.stats["expanded"] += 1
-            if self.g[u] > self.rhs[u]:
-                self.g[u] = self.rhs[u]
-            else:
-                self.g[u] = INF
-                self._update_vertex(u)
-            for s in self._succs(u):
-                self._update_vertex(s)
-
-    def search(self, fr: GraphFrame, cfg: PlannerConfig) -> list[int]:
-        key = (id(fr.graph), fr.graph.n, fr.start, fr.goals)
-        self.stats["frames"] += 1
-        n = fr.graph.n
-        if key != self._key:
-            self._key = key
-            self.stats["fresh"] += 1
-            self.nbrs, self.goals, self.start, self.goal = fr.graph.nbrs, fr.goals, fr.start, n
-            self.sc, self.ok, self.h = list(fr.score), bytearray(fr.feasible), fr.h + [0.0]
-            self.g = [INF] * (n + 1)
-            self.rhs = [INF] * (n + 1)
-            self.heap, self.queued = [], {}
-            self.rhs[self.start] = self.sc[self.start]
-            self._push(self.start)
-        else:
-            self.stats["repaired"] += 1
-            old_sc, old_ok = self.sc, self.ok
-            self.sc, self.ok, self.h = list(fr.score), bytearray(fr.feasible), fr.h + [0.0]
-            changed = [v for v in range(n) if old_sc[v] != self.sc[v] or old_ok[v] != self.ok[v]]
-            if old_sc[self.start] != self.sc[self.start]:
-                self.rhs[self.start] = self.sc[self.start]
-            self.stats["updated_nodes"] += len(changed)
-            for s in changed:
-                self._update_vertex(s)
-            self.heap = [(self._calc_key(s), s) for s in self.queued]
-            self.queued = {s: k for k, s in self.heap}
-            heapq.heapify(self.heap)
-        self._compute()
-        if self.g[self.goal] < INF:
-            end = min(self.goals, key=lambda s: self.g[s])
-        else:
-            end = _graph_fallback(fr, self.g[:n])
-        path = [end]
-        while path[-1] != self.start:
-            s = path[-1]
-            c = self._cost(s)
-            path.append(min(self.nbrs[s], key=lambda p: self.g[p] + c))
-        return path[::-1]
-
-    __call__ = search
+    def space(self, fr: GraphFrame, cfg: PlannerConfig) -> GraphSpace:
+        return GraphSpace(fr)
 
 
 GRAPH_BASELINES = {"astar-graph": graph_astar, "dijkstra-graph": graph_dijkstra, "arastar-graph": graph_arastar}
