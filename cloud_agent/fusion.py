@@ -5,8 +5,8 @@
    heading (latency compensation).
 2. Detections of several units that lie within ``gate_m`` of each other (and are of
    compatible classes) are one object: positions are averaged, the larger size kept.
-3. Detections that match an ICV's own VehicleState (predicted the same way) are the
-   ICV itself and are removed from the hazards.
+3. Detections that match an ICV's own VehicleState (predicted the same way) in place,
+   class, size and speed are the ICV itself and are removed from the hazards.
 """
 
 from __future__ import annotations
@@ -23,6 +23,13 @@ from common.messages import ObjectList, VehicleState
 DEFAULT_GATE_M = 2.0
 DEFAULT_EGO_GATE_M = 2.5
 DEFAULT_MAX_INPUT_AGE_S = 1.0
+EGO_SIZE_TOL = (1.5, 0.8)  # m: how far a detection's length, width may be from the ICV's own
+EGO_SIZE_TOL_FRAC = 0.35  # or this share of the ICV's, whichever is larger
+EGO_SPEED_TOL_MPS = 2.0  # a detection's speed against the ICV's, at a fresh state
+EGO_MAX_ACCEL_MPS2 = 8.0  # how fast the ICV's speed may change after its state (hard braking)
+EGO_HEADING_TOL_RAD = math.pi / 4  # a moving detection's heading against the ICV's, at a fresh state
+EGO_MAX_YAW_RATE_RPS = 0.8  # how fast the ICV's heading may change after its state (a tight turn)
+EGO_MOVING_MPS = 1.0  # slower than this, a heading says nothing
 
 _GROUP = {"car": "veh", "truck": "veh", "bus": "veh", "unknown": "veh", "pedestrian": "vru", "cyclist": "vru"}
 
@@ -111,23 +118,55 @@ def _mean(group: list[Track]) -> Track:
                  tuple(s for t in group for s in t.sources))
 
 
+def could_be_ego(t: Track, ego: Track, age_s: float = 0.0) -> bool:
+    """Whether detection ``t`` may be the ICV ``ego`` by what it is, not where: a vehicle
+    class, a box that agrees with the ICV's reported length and width (within
+    ``EGO_SIZE_TOL`` m or ``EGO_SIZE_TOL_FRAC`` of them, whichever is larger; a size of 0 is
+    unknown and agrees), a speed within ``EGO_SPEED_TOL_MPS`` of the ICV's, plus what it
+    may have gained or lost since its state (``EGO_MAX_ACCEL_MPS2`` times ``age_s``), and,
+    both moving, a heading within ``EGO_HEADING_TOL_RAD`` plus ``EGO_MAX_YAW_RATE_RPS`` times
+    ``age_s``. So a parked truck beside the lane or an oncoming car is never taken for the
+    ICV, however stale its state."""
+    if _GROUP.get(t.cls) != "veh":
+        return False
+    for det, own, tol in ((t.length, ego.length, EGO_SIZE_TOL[0]), (t.width, ego.width, EGO_SIZE_TOL[1])):
+        if det > 0 and own > 0 and abs(det - own) > max(tol, EGO_SIZE_TOL_FRAC * own):
+            return False
+    age_s = max(age_s, 0.0)
+    if abs(t.speed - ego.speed) > EGO_SPEED_TOL_MPS + EGO_MAX_ACCEL_MPS2 * age_s:
+        return False
+    if t.speed < EGO_MOVING_MPS or ego.speed < EGO_MOVING_MPS:
+        return True
+    turn = abs(math.remainder(t.yaw - ego.yaw, math.tau))
+    return turn <= EGO_HEADING_TOL_RAD + EGO_MAX_YAW_RATE_RPS * age_s
+
+
 def remove_egos(tracks: list[Track], egos: list[Track], gate_m: float = DEFAULT_EGO_GATE_M,
                 ages_s: list[float] | None = None) -> tuple[list[Track], int]:
     """Drop tracks that are an ICV itself; returns (hazards, how many were removed).
 
-    Every vehicle-class track within ``gate_m`` of an ICV goes; beyond it, the one
-    nearest track within ``gate_m + 0.5 * speed * age`` goes too, where ``age`` is how
-    old the ICV's state was (over a slow link its speed may have changed since: without
-    this a late state leaves the ICV's own detection behind as a hazard in its path)."""
-    out, removed = [], 0
+    Only a track that :func:`could_be_ego` (class, size, speed) is ever a candidate. Every
+    candidate within ``gate_m`` of an ICV goes (its own detections, by more than one unit);
+    an ICV that matched none there takes the one nearest candidate within ``gate_m + 0.5 *
+    speed * age``, where ``age`` is how old its state was (over a slow link its speed may
+    have changed since: without this a late state leaves the ICV's own detection behind as
+    a hazard in its path). An ICV matched within ``gate_m`` takes nothing farther: that
+    wider gate once took the parked truck beside the lane as well."""
+    ages = [max(ages_s[i] if ages_s else 0.0, 0.0) for i in range(len(egos))]
+    out, removed, matched = [], 0, set()
     for t in tracks:
-        if _GROUP.get(t.cls) == "veh" and any(math.hypot(t.x - e.x, t.y - e.y) <= gate_m for e in egos):
+        hit = [i for i, e in enumerate(egos)
+               if math.hypot(t.x - e.x, t.y - e.y) <= gate_m and could_be_ego(t, e, ages[i])]
+        if hit:
             removed += 1
+            matched.update(hit)
         else:
             out.append(t)
     for i, e in enumerate(egos):
-        grown = gate_m + 0.5 * e.speed * max(ages_s[i] if ages_s else 0.0, 0.0)
-        near = [(math.hypot(t.x - e.x, t.y - e.y), j) for j, t in enumerate(out) if _GROUP.get(t.cls) == "veh"]
+        if i in matched:
+            continue
+        grown = gate_m + 0.5 * e.speed * ages[i]
+        near = [(math.hypot(t.x - e.x, t.y - e.y), j) for j, t in enumerate(out) if could_be_ego(t, e, ages[i])]
         near = [(d, j) for d, j in near if d <= grown]
         if near:
             out.pop(min(near)[1])

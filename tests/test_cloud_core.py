@@ -18,7 +18,7 @@ from common import keys
 from common.errors import ConfigError
 from common.geo import LocalFrame
 from common.messages import DetectedObject, Intention, ObjectList, PlannedPath, RiskMap, SiteMap, VehicleState, decode
-from common.scenario import load_scenario
+from common.scenario import load_scenario, parse_scenario
 
 S = 1_000_000_000
 NOW = 1_700_000_000 * S + 5 * S
@@ -304,3 +304,34 @@ def test_pedestrian_heading_west_risk_is_ahead_not_behind(baseline):
     assert math.isclose(ANCHORS[west][0], -3.5) and math.isclose(ANCHORS[east][0], 3.5)
     assert e[west] == round(3.5 / (PED_SPEED + 0.01) * 10)
     assert e[east] == 255
+
+
+# --------------------------------------------------------------------------- the ICV's own detection
+def test_the_parked_truck_stays_in_the_riskmap_while_a_late_icv_passes_it():
+    """Variant 5 of the collision-probability draw, scheme 3, 500 ms vehicle-cloud latency: the
+    ICV's state reaches the cloud 0.5 s late while it brakes past the truck parked beside its lane
+    (centre 3.5 m from the lane's middle). Ego removal's gate, grown for the stale state, once
+    reached the truck and removed it: every RiskMap from 2.6 s to 3.5 s had risk 0 on the truck's
+    anchors although rsu-1 reported it in every frame. Every RiskMap built on an rsu-1 frame that
+    holds the truck must show it."""
+    from vrc import experiment as E
+    from vrc.sim import T0_NS, run_virtual
+
+    base = E.load_base()
+    v = E.draw_variants(200, int(base.get("seed", 0)))[5]
+    sc = parse_scenario(E.variant_table(base, 3, v))
+    truck = next(a for a in sc.actors if a.cls == "truck").state_at(0.0)
+    res = run_virtual(sc, links=E.links_for(500.0, 0.0), seed=v.seed, lead_s=E.LEAD_S, duration_s=4.0,
+                      record=True)
+    seen = {m.stamp_ns for _, k, p in res.published if k == keys.rsu_objects(sc.site_id, "rsu-1")
+            for m in [decode(p)] if any(o.cls == "truck" for o in m.objects)}
+    rel = sc.site.anchors - (truck.x, truck.y)
+    c, s_ = math.cos(truck.yaw), math.sin(truck.yaw)
+    on_truck = ((np.abs(rel[:, 0] * c + rel[:, 1] * s_) <= truck.length / 2)
+                & (np.abs(-rel[:, 0] * s_ + rel[:, 1] * c) <= truck.width / 2))
+    assert on_truck.any()
+    maps = [decode(p) for _, k, p in res.published if k == keys.cloud_risk(sc.site_id)]
+    checked = [m for m in maps if m.input_stamps.get("rsu/rsu-1") in seen and m.stamp_ns >= T0_NS + 2 * S]
+    assert len(checked) >= 10  # the frames of the pass (2 s to 4 s), rsu-1 seeing the truck in them
+    lost = [round((m.stamp_ns - T0_NS) / S, 2) for m in checked if risk_u8(m)[on_truck].max() == 0]
+    assert lost == []

@@ -226,10 +226,46 @@ def test_ego_gate_grows_with_the_age_of_its_state():
     """A state 0.5 s old at 8 m/s may be 2 m off: its own detection 4 m away still goes,
     but only the nearest one; with a fresh state nothing beyond 2.5 m goes."""
     ego = _car(0.0, 0.0, speed=8.0, src="icv-1")
-    own, other = _car(4.0, 0.0), _car(-4.2, 0.0)
+    own, other = _car(4.0, 0.0, speed=8.0), _car(-4.2, 0.0, speed=8.0)  # cars in its lane, at its speed
     kept, removed = fusion.remove_egos([own, other], [ego], 2.5, [0.5])  # gate 2.5 + 0.5 * 8 * 0.5 = 4.5 m
     assert removed == 1 and kept == [other]
     kept, removed = fusion.remove_egos([own, other], [ego], 2.5, [0.0])
     assert removed == 0 and kept == [own, other]
-    kept, removed = fusion.remove_egos([_car(4.6, 0.0)], [ego], 2.5, [0.5])  # beyond 4.5 m: a hazard
+    kept, removed = fusion.remove_egos([_car(4.6, 0.0, speed=8.0)], [ego], 2.5, [0.5])  # beyond 4.5 m: a hazard
     assert removed == 0
+
+
+def _truck(x: float, y: float) -> fusion.Track:
+    return fusion.Track(x, y, 0.0, 0.0, 10.0, 2.5, "truck", ("rsu-1",))
+
+
+def test_a_stale_ego_state_never_takes_the_parked_truck_beside_its_lane():
+    """Two cloud frames of a run at 500 ms (the ICV's state 0.525 s old, the ICV braking past
+    a truck parked beside its lane, 3.5 m from the lane's middle). In the first roadside unit
+    rsu-1 did not report the ICV; in the second it did, and it went in the fixed gate. The
+    grown gate (2.5 + 0.5 * v * 0.525 m, 4.6 m) reached the truck's centre both times, and it
+    went too: the RiskMap lost the truck and the path was planned through it."""
+    truck = _truck(-90.93, -5.26)
+    ego = fusion.Track(-93.54, -1.75, 0.0, 7.89, 4.5, 1.8, "car", ("icv-1",))
+    assert math.hypot(truck.x - ego.x, truck.y - ego.y) < 2.5 + 0.5 * 7.89 * 0.525  # within the grown gate
+    assert fusion.remove_egos([truck], [ego], 2.5, [0.525]) == ([truck], 0)
+    truck = _truck(-91.00, -5.44)
+    ego = fusion.Track(-92.98, -1.75, 0.0, 7.49, 4.5, 1.8, "car", ("icv-1",))
+    own = fusion.Track(-93.38, -1.66, 0.0, 5.49, 4.5, 1.8, "car", ("rsu-1",))  # slower: it has braked since
+    assert fusion.remove_egos([truck, own], [ego], 2.5, [0.525]) == ([truck], 1)
+
+
+def test_a_detection_unlike_the_ego_in_size_or_speed_is_not_the_ego():
+    ego = fusion.Track(0.0, 0.0, 0.0, 8.0, 4.5, 1.8, "car", ("icv-1",))
+    assert fusion.could_be_ego(_car(1.0, 0.0, speed=7.0), ego)
+    assert not fusion.could_be_ego(fusion.Track(1.0, 0.0, 0.0, 8.0, 10.0, 2.5, "truck", ("rsu-1",)), ego)  # size
+    assert not fusion.could_be_ego(_car(1.0, 0.0, speed=0.0), ego)  # standing while the ICV drives at 8 m/s
+    assert fusion.could_be_ego(_car(1.0, 0.0, speed=0.0), ego, age_s=1.0)  # ... unless it may have stopped since
+    assert fusion.could_be_ego(fusion.Track(1.0, 0.0, 0.0, 8.0, 0.0, 0.0, "unknown", ("rsu-1",)), ego)  # no size
+    ped = fusion.Track(0.5, 0.0, 0.0, 8.0, 0.6, 0.6, "pedestrian", ("rsu-1",))
+    assert not fusion.could_be_ego(ped, ego)
+    assert fusion.remove_egos([_truck(1.0, 0.0)], [ego]) == ([_truck(1.0, 0.0)], 0)  # in the fixed gate too
+    oncoming = fusion.Track(1.0, 3.5, math.pi, 8.0, 4.5, 1.8, "car", ("rsu-1",))
+    assert not fusion.could_be_ego(oncoming, ego, age_s=0.5)  # its size and speed, the other way
+    assert fusion.could_be_ego(fusion.Track(1.0, 0.0, 0.6, 8.0, 4.5, 1.8, "car", ("rsu-1",)), ego)  # turning
+    assert fusion.remove_egos([oncoming], [ego], 2.5, [0.5]) == ([oncoming], 0)  # in the grown gate, 3.6 m

@@ -10,6 +10,7 @@ import math
 import numpy as np
 import pytest
 
+from cloud_agent import fusion
 from common.geometry import Polyline
 from common.scenario import ActorState, parse_scenario
 from vehicle_agent.clearance import StandingObjects, path_stretch
@@ -52,15 +53,32 @@ def test_path_stretch_samples_between_sparse_vertices():
     assert len(path_stretch(line, 12.0, 14.0)) == 0
 
 
-def test_a_variant_lost_at_500_ms_ends_without_a_collision_with_scheme_3():
+def test_a_variant_lost_at_500_ms_ends_without_a_collision_with_scheme_3(monkeypatch):
     """Variant 5 of the shipped draw (200 variants, the scenario's seed): onboard sensing alone
     passes the truck; scheme 3 at 500 ms received a path planned from where it was 0.5 s before,
     swerving through the truck into the outer lane, drifted 0.8 m towards it and clipped its
-    corner. Now it refuses that path, keeps its lane and ends without a collision."""
+    corner. The cloud had lost the truck: its ego removal, its gate grown for the stale state,
+    took the truck for the ICV (tests/test_cloud_core.py). It keeps the truck now and no path is
+    refused; against a cloud that loses it still, the vehicle refuses that path, keeps its lane
+    and ends without a collision."""
     v = E.draw_variants(200, int(BASE.get("seed", 0)))[5]
     assert (v.icv_speed_mps, v.ped_shift_s) == (9.4942, -0.6905)  # the draw this test is about
     assert not E.run_variant(BASE, 1, v).collided
     sc = parse_scenario(E.variant_table(BASE, 3, v))
+    res = run_virtual(sc, links=E.links_for(500.0, 0.0), seed=v.seed, lead_s=E.LEAD_S)
+    veh = res.vehicle(sc.icvs[0].id)
+    assert not veh["collided"], veh["collisions"]
+    assert veh["refused_paths"] == 0  # the cloud's paths keep clear of the truck
+    assert veh["min_gap_m"]["truck-1"] > 0.5
+
+    keep = fusion.remove_egos
+
+    def loses_the_truck(tracks, egos, *args):  # the cloud as it was: the truck gone while the ICV passes it
+        out, n = keep(tracks, egos, *args)
+        gone = [t for t in out if t.cls == "truck" and any(math.hypot(t.x - e.x, t.y - e.y) < 6.0 for e in egos)]
+        return [t for t in out if t not in gone], n + len(gone)
+
+    monkeypatch.setattr(fusion, "remove_egos", loses_the_truck)
     res = run_virtual(sc, links=E.links_for(500.0, 0.0), seed=v.seed, lead_s=E.LEAD_S)
     veh = res.vehicle(sc.icvs[0].id)
     assert not veh["collided"], veh["collisions"]
