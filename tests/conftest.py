@@ -16,6 +16,16 @@ from runtime.net import free_port
 REPO = Path(__file__).resolve().parents[1]
 
 
+def pytest_collection_modifyitems(config, items):
+    """Under pytest-xdist (``-n N --dist loadgroup``, as CI runs the suite) every live test goes to one
+    worker, one after another: two live runs at once would each be a busy host for the other. The
+    other workers take the unit tests meanwhile, so each live run shares the machine with one busy
+    core, which is the condition the live tests must pass under anyway."""
+    for item in items:
+        if item.get_closest_marker("live"):
+            item.add_marker(pytest.mark.xdist_group("live"))
+
+
 def wait_for(cond, timeout: float, what: str, period: float = 0.02):
     """Poll ``cond`` until it returns a truthy value or ``timeout`` passes."""
     deadline = time.monotonic() + timeout
