@@ -306,6 +306,19 @@ def arm_columns(p: SiteParams) -> tuple[np.ndarray, int]:
 
 
 
+
+def stack_arm_grids(grids: dict[str, np.ndarray]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """The arms' anchor grids (each ``(rows, cols, 2)``, in the dict's order) as one array of
+    anchors, arm after arm, and each arm's grid of the ids those anchors got."""
+    anchors: list[np.ndarray] = []
+    arm_index: dict[str, np.ndarray] = {}
+    for arm, pts in grids.items():
+        base = sum(len(a) for a in anchors)
+        arm_index[arm] = base + np.arange(pts.shape[0] * pts.shape[1]).reshape(pts.shape[:2])
+        anchors.append(pts.reshape(-1, 2))
+    return np.concatenate(anchors), arm_index
+
+
 class BoxAnchors:
     """The anchors a site adds over its junction box, numbered after the arms' anchors ``arm_xy``:
     route lattices through the box share an anchor where they pass within half the resolution,
@@ -351,14 +364,8 @@ def build_site(p: SiteParams) -> Site:
     lat_cols, k_sub = arm_columns(p)
     centre = 2 * n * k_sub - 1  # index of the arm column on the road centre line
 
-    anchors: list[np.ndarray] = []
-    arm_index: dict[str, np.ndarray] = {}
-    for arm in APPROACHES:
-        pts = arm_point(arm, d_rows[:, None], lat_cols[None, :])  # (K, cols, 2)
-        base = sum(len(a) for a in anchors)
-        arm_index[arm] = base + np.arange(pts.shape[0] * pts.shape[1]).reshape(pts.shape[:2])
-        anchors.append(pts.reshape(-1, 2))
-    arm_xy = np.concatenate(anchors)
+    arm_xy, arm_index = stack_arm_grids({arm: arm_point(arm, d_rows[:, None], lat_cols[None, :])
+                                         for arm in APPROACHES})  # each (K, cols, 2)
     box = BoxAnchors(arm_xy, res)
     box_anchor = box.id_at
 

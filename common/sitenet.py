@@ -66,6 +66,7 @@ from common.sitemap import (
     _layout_id,
     exit_arm,
     legal_lanes,
+    stack_arm_grids,
 )
 
 NETCONVERT_TIMEOUT_S = 60.0
@@ -421,14 +422,8 @@ def build_net_site(net: RoadNet, base: SiteParams, source: str = "") -> NetSite:
     k_sub = max(1, math.ceil(max(ln.width for a in net.arms.values() for ln in a.inbound + a.outbound)
                              / (2 * res) - 1e-9))
     grids = {a: _arm_grid(net.arms[a], res, k_sub, p.arm_length_m) for a in APPROACHES}
-    anchors, arm_index = [], {}
-    for a in APPROACHES:
-        g = grids[a]
-        pts = _grid_points(g, g.rows_t, np.arange(len(g.lat)))
-        base_id = sum(len(x) for x in anchors)
-        arm_index[a] = base_id + np.arange(pts.shape[0] * pts.shape[1]).reshape(pts.shape[:2])
-        anchors.append(pts.reshape(-1, 2))
-    arm_xy = np.concatenate(anchors)
+    arm_xy, arm_index = stack_arm_grids({a: _grid_points(grids[a], grids[a].rows_t, np.arange(len(grids[a].lat)))
+                                         for a in APPROACHES})
     box = BoxAnchors(arm_xy, res)
     box_anchor = box.id_at
 
