@@ -33,13 +33,39 @@ MAX_FILES = 32  # older entries are removed beyond this many
 _SOURCES = (sitemap, messages, errors)  # build_site's code: what a cached site depends on
 
 
-def cache_dir() -> Path | None:
-    """The directory of cached sites, or None when the cache is off."""
+def user_cache_dir(kind: str) -> Path | None:
+    """The project's cache directory for one kind of thing (``sites``, ``asn1``), or None when
+    the cache is off: ``$VRC_CACHE_DIR/<kind>``, else ``$XDG_CACHE_HOME`` or ``~/.cache``
+    under ``riskocc-vrc/<kind>``."""
     env = os.environ.get("VRC_CACHE_DIR")
     if env is not None:
-        return None if env.strip().lower() in ("", "0", "off", "no") else Path(env) / "sites"
+        return None if env.strip().lower() in ("", "0", "off", "no") else Path(env) / kind
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "riskocc-vrc" / "sites"
+    return Path(base) / "riskocc-vrc" / kind
+
+
+def cache_dir() -> Path | None:
+    """The directory of cached sites, or None when the cache is off."""
+    return user_cache_dir("sites")
+
+
+def load_or_build(d: Path | None, name: str, key: str, build, valid, max_files: int = MAX_FILES):
+    """``(value, from_cache)``: the value pickled as ``<d>/<name>.pickle`` when its stored key is
+    ``key`` and ``valid(value)`` holds, else ``build()``, stored there (atomically) for next time.
+    With ``d`` None (the cache off) it is always built."""
+    if d is None:
+        return build(), False
+    path = d / f"{name}.pickle"
+    try:
+        with open(path, "rb") as fh:
+            stored_key, value = pickle.load(fh)
+        if stored_key == key and valid(value):
+            return value, True
+    except Exception:  # missing, truncated, written by other code: build it again
+        pass
+    value = build()
+    _store(d, path, key, value, max_files)
+    return value, False
 
 
 def site_key(params: SiteParams) -> str:
@@ -59,30 +85,22 @@ def load_site(params: SiteParams) -> Site:
         key = site_key(params)
     except OSError:
         return build_site(params)
-    path = d / f"{key}.pickle"
-    try:
-        with open(path, "rb") as fh:
-            stored_key, site = pickle.load(fh)
-        if stored_key == key and isinstance(site, Site) and site.params == params:
-            return site
-    except Exception:  # missing, truncated, written by other code: build it again
-        pass
-    site = build_site(params)
-    _store(d, path, key, site)
+    site, _ = load_or_build(d, key, key, lambda: build_site(params),
+                            lambda s: isinstance(s, Site) and s.params == params)
     return site
 
 
-def _store(d: Path, path: Path, key: str, site: Site) -> None:
+def _store(d: Path, path: Path, key: str, value, max_files: int) -> None:
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
         d.mkdir(parents=True, exist_ok=True)
         with open(tmp, "wb") as fh:
-            pickle.dump((key, site), fh, protocol=pickle.HIGHEST_PROTOCOL)
+            pickle.dump((key, value), fh, protocol=pickle.HIGHEST_PROTOCOL)
         os.replace(tmp, path)
         entries = sorted(d.glob("*.pickle"), key=lambda p: p.stat().st_mtime)
-        for old in entries[:-MAX_FILES]:
+        for old in entries[:-max_files]:
             old.unlink(missing_ok=True)
-    except OSError:  # a read-only or full disk: the cache is only an optimisation
+    except Exception:  # a read-only or full disk, a value that does not pickle: the cache is only an optimisation
         try:
             tmp.unlink(missing_ok=True)
         except OSError:

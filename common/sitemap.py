@@ -446,8 +446,15 @@ def _gap_fill(p: SiteParams, anchors: np.ndarray) -> list[np.ndarray]:
     step, ax, ay = max(1, (1 << 20) // len(anchors)), anchors[:, 0], anchors[:, 1]  # nearest anchor, numpy
     d2 = np.concatenate([np.sqrt(((c[:, :1] - ax) ** 2 + (c[:, 1:] - ay) ** 2).min(axis=1)) ** 2  # in blocks
                          for c in (cand[i:i + step] for i in range(0, len(cand), step))])
+    return greedy_cover(cand, d2, GAP_FILL_COVER * res)
+
+
+def greedy_cover(cand: np.ndarray, d2: np.ndarray, cover_m: float) -> list[np.ndarray]:
+    """Farthest-point fill: of the candidate points ``cand``, whose squared distances to the
+    nearest anchor are ``d2``, take the farthest one as a new anchor, again and again, until
+    every candidate lies within ``cover_m`` of an anchor; the points taken, in order."""
     out = []
-    target2 = (GAP_FILL_COVER * res) ** 2
+    target2 = cover_m ** 2
     while True:
         i = int(np.argmax(d2))
         if d2[i] <= target2:

@@ -65,6 +65,7 @@ from common.sitemap import (
     StaticFactor,
     _layout_id,
     exit_arm,
+    greedy_cover,
     legal_lanes,
     stack_arm_grids,
 )
@@ -518,14 +519,7 @@ def _gap_fill(shape: np.ndarray, walking: list[np.ndarray], res: float, anchors:
     cand = cand[_area_mask(shape, walking, cand)]
     if len(cand) == 0:
         return []
-    d2 = cKDTree(anchors).query(cand)[0] ** 2
-    out, target2 = [], (GAP_FILL_COVER * res) ** 2
-    while True:
-        i = int(np.argmax(d2))
-        if d2[i] <= target2:
-            return out
-        out.append(cand[i].copy())
-        d2 = np.minimum(d2, ((cand - cand[i]) ** 2).sum(axis=1))
+    return greedy_cover(cand, cKDTree(anchors).query(cand)[0] ** 2, GAP_FILL_COVER * res)
 
 
 def _static(net: RoadNet, grids: dict[str, _ArmGrid], p: SiteParams) -> list[StaticFactor]:
@@ -746,23 +740,9 @@ def _key(*parts: bytes) -> str:
 
 
 def _cached(key: str, build) -> NetSite:
-    import pickle
-
     from common import sitecache
 
-    d = sitecache.cache_dir()
-    if d is None:
-        return build()
-    path = d / f"{key}.pickle"
-    try:
-        with open(path, "rb") as fh:
-            stored, site = pickle.load(fh)
-        if stored == key and isinstance(site, NetSite):
-            return site
-    except Exception:  # missing, truncated or foreign: build again
-        pass
-    site = build()
-    sitecache._store(d, path, key, site)
+    site, _ = sitecache.load_or_build(sitecache.cache_dir(), key, key, build, lambda s: isinstance(s, NetSite))
     return site
 
 

@@ -20,12 +20,12 @@ the same names, and one flat namespace would lose them):
 from __future__ import annotations
 
 import hashlib
-import os
-import pickle
 import sys
 import threading
 import time
 from pathlib import Path
+
+from common.sitecache import load_or_build, user_cache_dir
 
 ASN1_DIR = Path(__file__).resolve().parent / "asn1"
 _CPM_COMMON = ["cpm/CPM-OriginatingStationContainers.asn", "cpm/CPM-SensorInformationContainer.asn",
@@ -50,11 +50,7 @@ def files(name: str) -> list[Path]:
 
 def cache_dir() -> Path | None:
     """The directory of compiled specifications, or None when the cache is off."""
-    env = os.environ.get("VRC_CACHE_DIR")
-    if env is not None:
-        return None if env.strip().lower() in ("", "0", "off", "no") else Path(env) / "asn1"
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "riskocc-vrc" / "asn1"
+    return user_cache_dir("asn1")
 
 
 def spec_key(name: str) -> str:
@@ -96,31 +92,6 @@ def _load_or_compile(name: str):
     if d is None:
         return compile_set(name), "compiled"
     key = spec_key(name)
-    path = d / f"{name}-{key}.pickle"
-    try:
-        with open(path, "rb") as fh:
-            stored_key, compiled = pickle.load(fh)
-        if stored_key == key and hasattr(compiled, "encode") and hasattr(compiled, "decode"):
-            return compiled, "cache"
-    except Exception:  # missing, truncated, written by another version: compile again
-        pass
-    compiled = compile_set(name)
-    _store(d, path, key, compiled)
-    return compiled, "compiled"
-
-
-def _store(d: Path, path: Path, key: str, compiled) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        d.mkdir(parents=True, exist_ok=True)
-        with open(tmp, "wb") as fh:
-            pickle.dump((key, compiled), fh, protocol=pickle.HIGHEST_PROTOCOL)
-        os.replace(tmp, path)
-        entries = sorted(d.glob("*.pickle"), key=lambda p: p.stat().st_mtime)
-        for old in entries[:-MAX_FILES]:
-            old.unlink(missing_ok=True)
-    except Exception:  # a read-only or full disk, an unpicklable spec: the cache is only an optimisation
-        try:
-            tmp.unlink(missing_ok=True)
-        except OSError:
-            pass
+    compiled, hit = load_or_build(d, f"{name}-{key}", key, lambda: compile_set(name),
+                                  lambda c: hasattr(c, "encode") and hasattr(c, "decode"), MAX_FILES)
+    return compiled, "cache" if hit else "compiled"
