@@ -226,15 +226,9 @@ def measure(sc, frames: list[dict], feed: list, repeat: int) -> dict:
         truth = sc.truth((now - T0_NS) / 1e9)
         for name, (search, pcfg) in planners.items():
             lat, t_lat = timed(lambda pcfg=pcfg: Lattice.build(route, risk, start, pcfg), repeat)
-            if isinstance(search, LPAStar):  # time each repeat from the state the previous frame left
-                ts = []
-                for _ in range(repeat):
-                    trial = copy.deepcopy(search)
-                    t = time.perf_counter()
-                    nodes = trial(lat, pcfg)
-                    ts.append(time.perf_counter() - t)
-                search(lat, pcfg)  # advance the kept search by one frame
-                t_search, expanded = float(np.median(ts)), trial.stats["expanded"]
+            if isinstance(search, LPAStar):
+                nodes, t_search, trial = _timed_kept(search, lat, pcfg, repeat)
+                expanded = trial.stats["expanded"]
             else:
                 nodes, t_search = timed(lambda s=search, lat=lat, pcfg=pcfg: s(lat, pcfg), repeat)
                 expanded = None
@@ -244,14 +238,7 @@ def measure(sc, frames: list[dict], feed: list, repeat: int) -> dict:
         for name, search in graph_planners.items():
             gfr, t_lat = timed(lambda: GraphFrame.build(graph, route, risk, start, pcfg), repeat)
             if isinstance(search, GraphLPAStar):
-                ts = []
-                for _ in range(repeat):
-                    trial = copy.deepcopy(search)
-                    t = time.perf_counter()
-                    path = trial(gfr, pcfg)
-                    ts.append(time.perf_counter() - t)
-                search(gfr, pcfg)
-                t_search = float(np.median(ts))
+                path, t_search, _ = _timed_kept(search, gfr, pcfg, repeat)
             else:
                 path, t_search = timed(lambda s=search, gfr=gfr: s(gfr, pcfg), repeat)
             res, t_fin = timed(lambda: finish_graph(gfr, path, pcfg), repeat)
@@ -264,6 +251,21 @@ def measure(sc, frames: list[dict], feed: list, repeat: int) -> dict:
                       "build_s": graph_build_s},
             "per": per, "stages": stages, "lpa_stats": lpa, "cycle_s": cloud_cycle_times(sc, frames, feed, repeat)}
 
+
+
+
+def _timed_kept(search, frame, pcfg, repeat: int):
+    """A search kept between frames (LPA*) timed ``repeat`` times, each from the state the
+    previous frame left (on a copy), then advanced by this frame: its result, the median
+    time and the last timed copy (for its stats)."""
+    ts = []
+    for _ in range(repeat):
+        trial = copy.deepcopy(search)
+        t = time.perf_counter()
+        out = trial(frame, pcfg)
+        ts.append(time.perf_counter() - t)
+    search(frame, pcfg)  # advance the kept search by one frame
+    return out, float(np.median(ts)), trial
 
 
 def _record(rec: dict, res, node_risk: np.ndarray, truth, t_lat: float, t_search: float, t_fin: float,
