@@ -13,7 +13,7 @@ import functools
 import math
 
 import numpy as np
-from pyproj import CRS, Transformer
+from pyproj import Transformer
 
 from common.errors import ConfigError
 
@@ -56,14 +56,19 @@ _RECENT_SIZE = 64
 @functools.lru_cache(maxsize=16)
 def _transformers(lat0_deg: float, lon0_deg: float) -> tuple[Transformer, Transformer, dict]:
     """The forward and inverse transformers of the frame at an origin, made once per
-    process (each takes tens of ms to build; every agent of a virtual-time run shares
-    them), and the recent scalar conversions to the local frame. A pyproj Transformer
-    is safe to share between threads: it keeps a PROJ object per thread."""
-    local = CRS.from_proj4(
-        f"+proj=tmerc +lat_0={lat0_deg!r} +lon_0={lon0_deg!r} +k=1 +x_0=0 +y_0=0 +ellps=WGS84 +units=m +no_defs"
-    )
-    return (Transformer.from_crs(CRS.from_epsg(4326), local, always_xy=True),
-            Transformer.from_crs(local, CRS.from_epsg(4326), always_xy=True), {})
+    process (every agent of a virtual-time run shares them), and the recent scalar
+    conversions to the local frame. A pyproj Transformer is safe to share between
+    threads: it keeps a PROJ object per thread.
+
+    They are built from their PROJ pipelines, the very ones ``Transformer.from_crs``
+    chooses between EPSG:4326 and this tmerc (degrees to radians, then the projection;
+    and back), so the results are the same floats; ``from_crs`` would search PROJ's
+    database for them, about 20 ms per transformer on a fast machine, at every
+    agent's start."""
+    tmerc = f"proj=tmerc lat_0={lat0_deg!r} lon_0={lon0_deg!r} k=1 x_0=0 y_0=0 ellps=WGS84"
+    forward = f"proj=pipeline step proj=unitconvert xy_in=deg xy_out=rad step {tmerc}"
+    inverse = f"proj=pipeline step inv {tmerc} step proj=unitconvert xy_in=rad xy_out=deg"
+    return Transformer.from_pipeline(forward), Transformer.from_pipeline(inverse), {}
 
 
 def heading_to_yaw(heading_deg: float) -> float:

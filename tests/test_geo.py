@@ -104,6 +104,23 @@ def test_scalar_and_array_inputs_agree():
     assert float(lon[1]) == pytest.approx(lon1, abs=1e-12)
 
 
+@pytest.mark.parametrize("lat0, lon0", ORIGINS)
+def test_pipelines_give_what_from_crs_gives(lat0, lon0):
+    """The frame builds its transformers from explicit PROJ pipelines (fast to make);
+    they must give the same floats as the CRS-to-CRS transformers PROJ would choose."""
+    from pyproj import CRS, Transformer
+
+    local = CRS.from_proj4(f"+proj=tmerc +lat_0={lat0!r} +lon_0={lon0!r} +k=1 +x_0=0 +y_0=0 +ellps=WGS84 +units=m")
+    fwd = Transformer.from_crs(CRS.from_epsg(4326), local, always_xy=True)
+    inv = Transformer.from_crs(local, CRS.from_epsg(4326), always_xy=True)
+    rng = np.random.default_rng(3)
+    lat, lon = lat0 + rng.uniform(-0.02, 0.02, 500), lon0 + rng.uniform(-0.02, 0.02, 500)
+    x, y = rng.uniform(-2000.0, 2000.0, 500), rng.uniform(-2000.0, 2000.0, 500)
+    frame = LocalFrame(lat0, lon0)
+    assert np.array_equal(np.array(frame.to_local(lat, lon)), np.array(fwd.transform(lon, lat)))
+    assert np.array_equal(np.array(frame.to_wgs84(x, y)), np.array(inv.transform(x, y))[::-1])
+
+
 # --------------------------------------------------------------------------- headings
 @pytest.mark.parametrize("heading,yaw", [(0.0, math.pi / 2), (90.0, 0.0), (180.0, -math.pi / 2),
                                          (270.0, -math.pi), (45.0, math.pi / 4), (200.0, math.radians(-110.0))])
