@@ -32,6 +32,8 @@ EGO_MAX_YAW_RATE_RPS = 0.8  # how fast the ICV's heading may change after its st
 EGO_MOVING_MPS = 1.0  # slower than this, a heading says nothing
 
 _GROUP = {"car": "veh", "truck": "veh", "bus": "veh", "unknown": "veh", "pedestrian": "vru", "cyclist": "vru"}
+# the groups as numbers; classes not in _GROUP are one group (-1), as they are for _GROUP.get
+_GROUP_CODE = {cls: ("veh", "vru").index(g) for cls, g in _GROUP.items()}
 
 
 @dataclass(frozen=True)
@@ -78,43 +80,87 @@ def associate(tracks: list[Track], gate_m: float = DEFAULT_GATE_M) -> list[Track
 
     Tracks are taken in source order; each joins the nearest group (measured to the
     group's first track, ties to the later group) within ``gate_m`` of a compatible
-    class that holds none of its sources, else starts a group. Candidate groups come
-    from a grid of ``gate_m`` cells (O(n) instead of O(n^2); the same result as the
-    scan over every group, which tests/reference_fusion.py keeps as the test's oracle)."""
+    class that holds none of its sources, else starts a group. The pairs of tracks
+    near enough to matter are found at once (:func:`_near_pairs`), so the walk in
+    source order only looks at those (the same result as the scan over every group,
+    which tests/reference_fusion.py keeps as the test's oracle)."""
     if not tracks:
         return []
-    cell = max(gate_m, 1e-6) * 1.001  # a little wider than the gate: rounding never hides a neighbour two cells off
-    grid: dict[tuple[int, int], list[int]] = {}
+    order = sorted(tracks, key=lambda t: t.sources)
+    x = np.array([t.x for t in order], dtype=np.float64)
+    y = np.array([t.y for t in order], dtype=np.float64)
+    kind = np.array([_GROUP_CODE.get(t.cls, -1) for t in order])
+    a, b = _near_pairs(x, y, x, y, gate_m)
+    ok = (a < b) & (kind[a] == kind[b])  # a track may join the group of an earlier one of its class group
+    a, b = a[ok], b[ok]
+    first = np.lexsort((a, b))  # by the later track, then by the earlier: groups in the order they were made
+    a, b = a[first], b[first]
+    dist = list(map(math.hypot, (x[a] - x[b]).tolist(), (y[a] - y[b]).tolist()))
+    ends = np.searchsorted(b, np.arange(len(order) + 1)).tolist()
+    a = a.tolist()
+    group_of = [-1] * len(order)  # the group a track started, if it did
     merged: list[list[Track]] = []
-    for t in sorted(tracks, key=lambda t: t.sources):
-        cx, cy = math.floor(t.x / cell), math.floor(t.y / cell)
-        cands = sorted(i for dx in (-1, 0, 1) for dy in (-1, 0, 1) for i in grid.get((cx + dx, cy + dy), ()))
-        best, best_d = None, gate_m
-        for i in cands:
-            group = merged[i]
-            g = group[0]
-            if _GROUP.get(g.cls) != _GROUP.get(t.cls) or any(s in t.sources for m in group for s in m.sources):
-                continue
-            d = math.hypot(g.x - t.x, g.y - t.y)
-            if d <= best_d:
-                best, best_d = group, d
-        if best is None:
-            grid.setdefault((cx, cy), []).append(len(merged))
+    held: list[set[str]] = []  # the sources of each group
+    for i, t in enumerate(order):
+        best, best_d = -1, gate_m
+        for k in range(ends[i], ends[i + 1]):
+            g = group_of[a[k]]
+            if g >= 0 and dist[k] <= best_d and held[g].isdisjoint(t.sources):
+                best, best_d = g, dist[k]
+        if best < 0:
+            group_of[i] = len(merged)
             merged.append([t])
+            held.append(set(t.sources))
         else:
-            best.append(t)
+            merged[best].append(t)
+            held[best].update(t.sources)
     return [_mean(g) for g in merged]
+
+
+def _near_pairs(ax: np.ndarray, ay: np.ndarray, bx: np.ndarray, by: np.ndarray, reach) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs (i, j) of a point of a and a point of b at most ``reach`` (one for all,
+    or one per point of a) apart, and maybe a hair farther: callers decide on their own
+    exact distance. The points of b are bucketed in square cells at least a little wider
+    than the largest reach (wider where the points spread far: at most ``_MAX_CELLS``), so
+    a pair is looked for only in the 3 x 3 cells around each point of a."""
+    empty = np.zeros(0, dtype=np.intp)
+    if not len(ax) or not len(bx):
+        return empty, empty
+    reach = np.broadcast_to(np.asarray(reach, dtype=np.float64), ax.shape)
+    ox, oy = min(ax.min(), bx.min()), min(ay.min(), by.min())
+    span = max(ax.max(), bx.max()) - ox, max(ay.max(), by.max()) - oy
+    h = max(float(reach.max()) * 1.001, 1e-6, math.sqrt((span[0] + 1) * (span[1] + 1) / _MAX_CELLS))
+    nx, ny = int(span[0] / h) + 3, int(span[1] / h) + 3  # a free cell either side
+    akey = (np.floor((ax - ox) / h).astype(np.intp) + 1) * ny + np.floor((ay - oy) / h).astype(np.intp) + 1
+    bkey = (np.floor((bx - ox) / h).astype(np.intp) + 1) * ny + np.floor((by - oy) / h).astype(np.intp) + 1
+    border = np.argsort(bkey, kind="stable")  # b's points cell by cell
+    count = np.bincount(bkey, minlength=nx * ny)
+    start = count.cumsum() - count
+    around = np.array([dx * ny + dy for dx in (-1, 0, 1) for dy in (-1, 0, 1)], dtype=np.intp)
+    want = (akey[:, None] + around).ravel()  # the 9 cells around every point of a
+    n = count[want]
+    cell = np.arange(len(want)).repeat(n)
+    i = cell // len(around)
+    j = border[start[want][cell] + (np.arange(len(cell)) - (n.cumsum() - n).repeat(n))]
+    dx, dy = bx[j] - ax[i], by[j] - ay[i]
+    slack = reach[i] * (1 + 1e-9) + 1e-9
+    near = dx * dx + dy * dy <= slack * slack
+    return i[near], j[near]
+
+
+_MAX_CELLS = 1 << 16  # the cell table of _near_pairs: 0.5 MB at most
 
 
 def _mean(group: list[Track]) -> Track:
     if len(group) == 1:
         return group[0]
     n = len(group)
-    sx = sum(math.cos(t.yaw) for t in group)
-    sy = sum(math.sin(t.yaw) for t in group)
+    yaws = [t.yaw for t in group]
+    sx = sum(list(map(math.cos, yaws)))
+    sy = sum(list(map(math.sin, yaws)))
     big = max(group, key=lambda t: t.length * t.width)
-    return Track(sum(t.x for t in group) / n, sum(t.y for t in group) / n, math.atan2(sy, sx),
-                 sum(t.speed for t in group) / n, big.length, big.width, big.cls,
+    return Track(sum([t.x for t in group]) / n, sum([t.y for t in group]) / n, math.atan2(sy, sx),
+                 sum([t.speed for t in group]) / n, big.length, big.width, big.cls,
                  tuple(s for t in group for s in t.sources))
 
 
@@ -151,27 +197,37 @@ def remove_egos(tracks: list[Track], egos: list[Track], gate_m: float = DEFAULT_
     speed * age``, where ``age`` is how old its state was (over a slow link its speed may
     have changed since: without this a late state leaves the ICV's own detection behind as
     a hazard in its path). An ICV matched within ``gate_m`` takes nothing farther: that
-    wider gate once took the parked truck beside the lane as well."""
+    wider gate once took the parked truck beside the lane as well. Only the track-ICV
+    pairs within the wider gate are looked at (:func:`_near_pairs`)."""
     ages = [max(ages_s[i] if ages_s else 0.0, 0.0) for i in range(len(egos))]
-    out, removed, matched = [], 0, set()
-    for t in tracks:
-        hit = [i for i, e in enumerate(egos)
-               if math.hypot(t.x - e.x, t.y - e.y) <= gate_m and could_be_ego(t, e, ages[i])]
-        if hit:
-            removed += 1
-            matched.update(hit)
-        else:
-            out.append(t)
-    for i, e in enumerate(egos):
+    if not tracks or not egos:
+        return list(tracks), 0
+    grown = [gate_m + 0.5 * e.speed * ages[i] for i, e in enumerate(egos)]
+    ei, ti = _near_pairs(np.array([e.x for e in egos], dtype=np.float64),
+                         np.array([e.y for e in egos], dtype=np.float64),
+                         np.array([t.x for t in tracks], dtype=np.float64),
+                         np.array([t.y for t in tracks], dtype=np.float64), np.maximum(grown, gate_m))
+    first = np.lexsort((ei, ti))  # by track, then by ICV
+    pairs = []  # (track, ICV, distance) of the candidates within the wider gate, by track
+    for j, i in zip(ti[first].tolist(), ei[first].tolist()):
+        t, e = tracks[j], egos[i]
+        d = math.hypot(t.x - e.x, t.y - e.y)
+        if d <= max(gate_m, grown[i]) and could_be_ego(t, e, ages[i]):
+            pairs.append((j, i, d))
+    gone, matched = set(), set()
+    for j, i, d in pairs:
+        if d <= gate_m:
+            gone.add(j)
+            matched.add(i)
+    removed = len(gone)
+    for i in range(len(egos)):
         if i in matched:
             continue
-        grown = gate_m + 0.5 * e.speed * ages[i]
-        near = [(math.hypot(t.x - e.x, t.y - e.y), j) for j, t in enumerate(out) if could_be_ego(t, e, ages[i])]
-        near = [(d, j) for d, j in near if d <= grown]
-        if near:
-            out.pop(min(near)[1])
+        near = [(d, j) for j, k, d in pairs if k == i and j not in gone and d <= grown[i]]
+        if near:  # the nearest; ties to the earlier track, as the hazards keep their order
+            gone.add(min(near)[1])
             removed += 1
-    return out, removed
+    return [t for j, t in enumerate(tracks) if j not in gone], removed
 
 
 def to_hazards(tracks: list[Track]) -> list[Hazard]:

@@ -1,13 +1,14 @@
-"""The reference association: every group scanned for every track (O(n^2)).
+"""The reference association and ego removal: every group scanned for every track,
+every track for every ICV (O(n^2)).
 
-``cloud_agent.fusion.associate`` finds candidate groups through a grid index; a test
-checks that it gives exactly this scan's result."""
+``cloud_agent.fusion.associate`` and ``remove_egos`` look only at the pairs near
+enough to matter; tests check that they give exactly these scans' results."""
 
 from __future__ import annotations
 
 import math
 
-from cloud_agent.fusion import _GROUP, DEFAULT_GATE_M, Track, _mean
+from cloud_agent.fusion import _GROUP, DEFAULT_EGO_GATE_M, DEFAULT_GATE_M, Track, _mean, could_be_ego
 
 
 def associate_bruteforce(tracks: list[Track], gate_m: float = DEFAULT_GATE_M) -> list[Track]:
@@ -28,3 +29,29 @@ def associate_bruteforce(tracks: list[Track], gate_m: float = DEFAULT_GATE_M) ->
         else:
             best.append(t)
     return [_mean(g) for g in merged]
+
+
+def remove_egos_scan(tracks: list[Track], egos: list[Track], gate_m: float = DEFAULT_EGO_GATE_M,
+                     ages_s: list[float] | None = None) -> tuple[list[Track], int]:
+    """Every track that could be an ICV within ``gate_m`` of it goes; then each ICV that
+    matched none takes the nearest candidate left within ``gate_m + 0.5 * speed * age``."""
+    ages = [max(ages_s[i] if ages_s else 0.0, 0.0) for i in range(len(egos))]
+    out, removed, matched = [], 0, set()
+    for t in tracks:
+        hit = [i for i, e in enumerate(egos)
+               if math.hypot(t.x - e.x, t.y - e.y) <= gate_m and could_be_ego(t, e, ages[i])]
+        if hit:
+            removed += 1
+            matched.update(hit)
+        else:
+            out.append(t)
+    for i, e in enumerate(egos):
+        if i in matched:
+            continue
+        grown = gate_m + 0.5 * e.speed * ages[i]
+        near = [(math.hypot(t.x - e.x, t.y - e.y), j) for j, t in enumerate(out) if could_be_ego(t, e, ages[i])]
+        near = [(d, j) for d, j in near if d <= grown]
+        if near:
+            out.pop(min(near)[1])
+            removed += 1
+    return out, removed

@@ -269,3 +269,28 @@ def test_a_detection_unlike_the_ego_in_size_or_speed_is_not_the_ego():
     assert not fusion.could_be_ego(oncoming, ego, age_s=0.5)  # its size and speed, the other way
     assert fusion.could_be_ego(fusion.Track(1.0, 0.0, 0.6, 8.0, 4.5, 1.8, "car", ("rsu-1",)), ego)  # turning
     assert fusion.remove_egos([oncoming], [ego], 2.5, [0.5]) == ([oncoming], 0)  # in the grown gate, 3.6 m
+
+
+# --------------------------------------------------------------------------- against the full scans
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+from reference_fusion import remove_egos_scan  # noqa: E402
+
+_cls = st.sampled_from(["car", "truck", "bus", "unknown", "pedestrian", "cyclist"])
+_xy = st.floats(-8, 8).map(lambda v: round(v * 4) / 4)  # a 0.25 m lattice: gates and ties are hit exactly
+_near_track = st.builds(lambda x, y, yaw, v, size, cls, src: fusion.Track(x, y, yaw, v, *size, cls, (src,)),
+                        _xy, _xy, st.sampled_from([0.0, 0.5, math.pi, -2.0]), st.sampled_from([0.0, 0.5, 3.0, 8.0]),
+                        st.sampled_from([(4.5, 1.8), (10.0, 2.5), (0.0, 0.0), (0.6, 0.6)]), _cls,
+                        st.sampled_from(["rsu-1", "rsu-2"]))
+_ego = st.builds(lambda x, y, yaw, v: fusion.Track(x, y, yaw, v, 4.5, 1.8, "car", ("icv",)),
+                 _xy, _xy, st.sampled_from([0.0, 0.5, math.pi]), st.sampled_from([0.0, 3.0, 8.0]))
+
+
+@settings(max_examples=400, deadline=None, database=None)
+@given(st.lists(_near_track, max_size=30), st.lists(_ego, max_size=5), st.sampled_from([1.0, 2.5]),
+       st.lists(st.sampled_from([0.0, 0.1, 0.5, 2.0]), min_size=5, max_size=5) | st.none())
+def test_ego_removal_equals_the_full_scan(tracks, egos, gate, ages):
+    """Ego removal over the near pairs only takes exactly what the scan of every track for
+    every ICV takes, and in the same order: the fixed gate, the grown one, ties, several ICVs."""
+    ages = None if ages is None else ages[:len(egos)]
+    assert fusion.remove_egos(tracks, egos, gate, ages) == remove_egos_scan(tracks, egos, gate, ages)
