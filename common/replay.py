@@ -133,12 +133,17 @@ class TrackActor:
     ``ON_STAGE_MARGIN_S``, before its first or after its last pose) it stands at
     ``OFFSTAGE_XY``, far outside any site, so no sensor sees it and no gap to it counts.
     Its ``profile`` is a placeholder that says "moving": its state depends on the time,
-    so every user asks ``state_at`` at every instant."""
+    so every user asks ``state_at`` at every instant. ``rate`` and ``offset_s`` retime the
+    recording: at scenario time t it is where the track was at ``rate * t + offset_s``,
+    its speed times ``rate`` (the safety experiment moves and speeds up a recorded
+    pedestrian so)."""
 
-    def __init__(self, actor_id: str, cls: str, length_m: float, width_m: float, track: Track):
+    def __init__(self, actor_id: str, cls: str, length_m: float, width_m: float, track: Track,
+                 rate: float = 1.0, offset_s: float = 0.0):
         from common.scenario import SpeedProfile
 
         self.id, self.cls, self.length_m, self.width_m, self.track = actor_id, cls, length_m, width_m, track
+        self.rate, self.offset_s = float(rate), float(offset_s)
         self.profile = SpeedProfile((0.0,), (1.0,))
         self._last: tuple[float, object] | None = None
 
@@ -147,8 +152,10 @@ class TrackActor:
 
         if self._last is not None and self._last[0] == t:
             return self._last[1]
-        if self.track.on_stage(t):
-            x, y, yaw, v = self.track.pose(t)
+        tau = self.rate * t + self.offset_s if (self.rate != 1.0 or self.offset_s) else t
+        if self.track.on_stage(tau):
+            x, y, yaw, v = self.track.pose(tau)
+            v *= self.rate
         else:
             x, y, yaw, v = OFFSTAGE_XY, OFFSTAGE_XY, 0.0, 0.0
         s = ActorState(self.id, self.cls, x, y, yaw, v, self.length_m, self.width_m)

@@ -223,6 +223,34 @@ def load_scenario(name_or_path: str) -> Scenario:
     return sc
 
 
+def data_file_refs(data: dict) -> list[tuple[dict, str]]:
+    """Where a scenario table names a data file: (the table, its key) for each one given
+    (``site.data``, ``site.net``, ``rsus[].replay``, ``actors[].track``, ``icvs[].track``,
+    ``icvs[].onboard``)."""
+    out: list[tuple[dict, str]] = []
+    site = data.get("site")
+    if isinstance(site, dict):
+        out += [(site, k) for k in ("data", "net") if isinstance(site.get(k), str)]
+    for table, names in (("rsus", ("replay",)), ("actors", ("track",)), ("icvs", ("track", "onboard"))):
+        items = data.get(table)
+        if isinstance(items, list):
+            out += [(it, k) for it in items if isinstance(it, dict) for k in names if isinstance(it.get(k), str)]
+    return out
+
+
+def with_absolute_data_files(data: dict, base: Path) -> dict:
+    """A copy of a scenario table whose data file names are absolute, resolved against
+    ``base`` (the folder of its file): it then parses without one
+    (``parse_scenario(table)``), as the safety experiment parses its variants."""
+    import copy
+
+    out = copy.deepcopy(data)
+    for table, key in data_file_refs(out):
+        if not Path(table[key]).is_absolute():
+            table[key] = str((Path(base) / table[key]).resolve())
+    return out
+
+
 _KINDS = {str: "str", int: "int", float: "float", bool: "bool", dict: "table", list: "list"}
 
 
@@ -276,12 +304,12 @@ def parse_scenario(data: dict, where: str = "scenario", base: Path | None = None
 
     def sidecar(t: _Table, key: str) -> dict:
         name = t.get(key, str)
-        if base is None:
+        if base is None and not Path(name).is_absolute():
             fail(f"{t.where}.{key}", "a scenario loaded from a file (data files are relative to it)", name)
         if name not in data_files:
             data_files.append(name)
         try:
-            return replay.load_sidecar(base / name)
+            return replay.load_sidecar(Path(name) if base is None else base / name)
         except ConfigError as exc:
             raise ConfigError(f"{t.where}.{key}: {exc}", field=f"{t.where}.{key}", reason=exc.reason) from exc
 
@@ -361,7 +389,9 @@ def parse_scenario(data: dict, where: str = "scenario", base: Path | None = None
         if "track" in t.data:
             trk = replay.track_from(sidecar(t, "track"), aid, f"{t.where}.track")
             actors.append(replay.TrackActor(aid, cls, t.get("length_m", float, lo=0.1, hi=50.0, unit="m"),
-                                            t.get("width_m", float, lo=0.1, hi=10.0, unit="m"), trk))
+                                            t.get("width_m", float, lo=0.1, hi=10.0, unit="m"), trk,
+                                            rate=t.get("track_rate", float, 1.0, lo=0.01, hi=100.0),
+                                            offset_s=t.get("track_offset_s", float, 0.0, unit="s")))
             t.done()
             continue
         if "pose" in t.data:

@@ -63,7 +63,7 @@ from common.errors import ConfigError
 from common.geo import LocalFrame, heading_to_yaw
 from common.link import LinkSpec, parse_latency, vehicle_cloud_links
 from common.messages import VehicleState, decode
-from common.scenario import parse_scenario, resolve
+from common.scenario import parse_scenario, resolve, with_absolute_data_files
 from runtime.agentmain import ArgParser, guard
 from vehicle_agent.core import SCHEMES
 
@@ -100,55 +100,88 @@ def scenario_path(name_or_path: str) -> Path:
     return resolve(name_or_path)
 
 
-def load_base(name_or_path: str = DEFAULT_SCENARIO) -> dict:
-    """The base scenario as its TOML table (validated once here)."""
+class Base(dict):
+    """A base scenario's TOML table (it parses as one), with ``pedestrian``, the id of the
+    actor the experiment times against the ICV (``ped-1`` unless ``--pedestrian`` names
+    another, such as a recorded one of an imported scene)."""
+
+    pedestrian: str = PEDESTRIAN_ID
+
+
+def _ped(base: dict) -> str:
+    return getattr(base, "pedestrian", PEDESTRIAN_ID)
+
+
+def load_base(name_or_path: str = DEFAULT_SCENARIO, pedestrian: str | None = None) -> Base:
+    """The base scenario as its TOML table (validated once here), its data files' names
+    made absolute (the variants parse without the scenario's folder)."""
     path = scenario_path(name_or_path)
     try:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"scenario {path.name}: invalid TOML: {exc}") from exc
-    sc = parse_scenario(copy.deepcopy(data), where=path.name)
+    except OSError as exc:
+        raise ConfigError(f"scenario {path}: cannot read: {exc.strerror}") from exc
+    base = Base(with_absolute_data_files(data, path.parent))
+    base.pedestrian = pedestrian or PEDESTRIAN_ID
+    sc = parse_scenario(copy.deepcopy(base), where=path.name)
     if len(sc.icvs) != 1:
         raise ConfigError(f"scenario {path.name}: the experiment needs exactly one ICV, has {len(sc.icvs)}")
-    if not any(a.id == PEDESTRIAN_ID for a in sc.actors):
-        raise ConfigError(f"scenario {path.name}: no actor {PEDESTRIAN_ID!r}")
-    return data
+    if not any(a.id == base.pedestrian for a in sc.actors):
+        walkers = [a.id for a in sc.actors if a.cls in ("pedestrian", "cyclist")]
+        raise ConfigError(f"scenario {path.name}: no actor {base.pedestrian!r} (--pedestrian ID names the one to "
+                          f"time; its pedestrians and cyclists: {', '.join(walkers[:12]) or 'none'})")
+    arrival_distance_m(base)  # the pedestrian crosses the ICV's route ahead of it
+    return base
 
 
-def arrival_distance_m(base: dict) -> float:
-    """Distance [m] from the ICV's front at its start to the pedestrian's path, along
-    its own route (the ICV's lane centre line)."""
+def _crossing(base: dict) -> tuple[float, float | None]:
+    """(distance [m] from the ICV's front at its start to the pedestrian's path along its
+    own route, the recorded pedestrian's track time [s] at the crossing; None when the
+    pedestrian is scripted)."""
     sc = parse_scenario(copy.deepcopy(base))
     icv = sc.icvs[0]
-    ped = next(a for a in sc.actors if a.id == PEDESTRIAN_ID)
+    pid = _ped(base)
+    ped = next(a for a in sc.actors if a.id == pid)
     route = sc.site.route(icv.approach, icv.maneuver)
     from common.geometry import Polyline
 
     line = Polyline(route.centreline(route.lane_centre_col(icv.lane)))
     x, y, _ = sc.icv_start(icv)
     s_start, _ = line.project((x, y))
-    crossing = _crossing_s(line, ped.path.xy)
-    if crossing is None:
-        raise ConfigError(f"scenario: {PEDESTRIAN_ID}'s path does not cross the ICV's route")
-    d = crossing - s_start - icv.length_m / 2
+    track = getattr(ped, "track", None)
+    hit = _crossing_s(line, ped.path.xy if track is None else track.xy)
+    if hit is None:
+        raise ConfigError(f"scenario: {pid}'s path does not cross the ICV's route")
+    d = hit[0] - s_start - icv.length_m / 2
     if d <= 0:
-        raise ConfigError(f"scenario: the ICV starts past {PEDESTRIAN_ID}'s path")
-    return d
+        raise ConfigError(f"scenario: the ICV starts past {pid}'s path")
+    tau = None if track is None else float(track.t[hit[1]] + hit[2] * (track.t[hit[1] + 1] - track.t[hit[1]]))
+    return d, tau
 
 
-def _crossing_s(line, path_xy) -> float | None:
-    """Arc length along ``line`` where the polyline ``path_xy`` first crosses it."""
+def arrival_distance_m(base: dict) -> float:
+    """Distance [m] from the ICV's front at its start to the pedestrian's path, along
+    its own route (the ICV's lane centre line)."""
+    return _crossing(base)[0]
+
+
+def _crossing_s(line, path_xy) -> tuple[float, int, float] | None:
+    """Where the polyline ``path_xy`` first crosses ``line`` within its length: (the arc
+    length along ``line``, the index of the path's segment, the fraction along it)."""
     import numpy as np
 
     pts = np.asarray(path_xy, dtype=float)
-    for a, b in itertools.pairwise(pts):
+    for i, (a, b) in enumerate(itertools.pairwise(pts)):
         sa, la = line.project(a)
-        _sb, lb = line.project(b)
+        sb, lb = line.project(b)
+        if not (0.0 < sa < line.length or 0.0 < sb < line.length):
+            continue  # beside the line's ends: the sign of the offset says nothing there
         if la == 0.0:
-            return sa
+            return sa, i, 0.0
         if la * lb < 0:
             f = la / (la - lb)
-            return line.project(a + f * (b - a))[0]
+            return line.project(a + f * (b - a))[0], i, f
     return None
 
 
@@ -159,16 +192,20 @@ def point_table(base: dict, scheme: int, speed_mps: float) -> dict:
         raise ConfigError(f"scheme {scheme!r}: expected one of {', '.join(map(str, SCHEMES))}")
     if not (speed_mps > 0 and math.isfinite(speed_mps)):
         raise ConfigError(f"initial speed {speed_mps!r} must be > 0")
-    d = arrival_distance_m(base)
+    d, tau = _crossing(base)
     t = copy.deepcopy(base)
     icv = t["icvs"][0]
     v_file = float(icv.get("speed_mps", 8.0))
     shift = d / speed_mps - d / v_file
     icv["speed_mps"] = icv["cruise_speed_mps"] = round(float(speed_mps), 6)
+    if "track" in icv:
+        icv["loop"] = "closed"  # a recorded ego drives itself from its recorded start
     t.setdefault("vehicle", {})["scheme"] = int(scheme)
-    ped = next(a for a in t["actors"] if a["id"] == PEDESTRIAN_ID)
+    ped = next(a for a in t["actors"] if a["id"] == _ped(base))
     prof = ped.get("speed", 0.0)
-    if isinstance(prof, list):
+    if tau is not None:  # a recorded pedestrian: at its crossing when the ICV's front arrives
+        ped["track_rate"], ped["track_offset_s"] = 1.0, round(tau - d / speed_mps, 6)
+    elif isinstance(prof, list):
         ped["speed"] = _shift_profile(prof, shift, speed_mps, d)
     t["duration_s"] = round(d / speed_mps + TAIL_S, 3)
     t["name"] = f"{base['name']}-s{scheme}-v{speed_mps:g}"
@@ -184,7 +221,7 @@ def _shift_profile(prof: list, shift_s: float, speed_mps: float, d: float) -> li
     after = [p for p in shifted if p[0] >= 0]
     if before:
         if not after or any(v > 0 for _, v in before) or after[0][1] > 0 and after[0][0] > 0:
-            raise ConfigError(f"initial speed {speed_mps:g} m/s: {PEDESTRIAN_ID} would have to start before t=0 "
+            raise ConfigError(f"initial speed {speed_mps:g} m/s: the pedestrian would have to start before t=0 "
                               f"(the ICV starts {d:.1f} m before their path; lower the speed or start it further)")
         if after[0][0] > 0:
             after.insert(0, [0.0, 0.0])
@@ -269,10 +306,12 @@ def run_point(base: dict, scheme: int, speed_mps: float, latency_ms: float = 0.0
     res = run_virtual(sc, links=links_for(latency_ms, loss), seed=seed, lead_s=LEAD_S, record=True)
     icv = sc.icvs[0]
     summ = res.vehicle(icv.id)
-    ped = next(a for a in sc.actors if a.id == PEDESTRIAN_ID)
-    accel, passed = mean_acceleration(res.published, sc, icv, ped.path.xy, T0_NS)
+    pid = _ped(base)
+    ped = next(a for a in sc.actors if a.id == pid)
+    track = getattr(ped, "track", None)
+    accel, passed = mean_acceleration(res.published, sc, icv, ped.path.xy if track is None else track.xy, T0_NS)
     return Outcome(scheme, float(speed_mps), float(latency_ms), float(loss), not summ["collided"],
-                   summ["collisions"], float(summ["min_gap_m"].get(PEDESTRIAN_ID, math.inf)), accel, passed)
+                   summ["collisions"], float(summ["min_gap_m"].get(pid, math.inf)), accel, passed)
 
 
 def mean_acceleration(published, sc, icv, ped_xy, t0_ns: int) -> tuple[float, bool]:
@@ -662,15 +701,17 @@ def variant_table(base: dict, scheme: int, variant: Variant) -> dict:
     t_a + (t - t_a) / k + shift, t_a = the ICV's nominal arrival, so every stretch of their path is
     covered k times faster and the arrival moves by the shift alone."""
     t = point_table(base, scheme, variant.icv_speed_mps)
-    d = arrival_distance_m(base)
+    d, tau = _crossing(base)
     t_a = d / variant.icv_speed_mps
-    ped = next(a for a in t["actors"] if a["id"] == PEDESTRIAN_ID)
+    ped = next(a for a in t["actors"] if a["id"] == _ped(base))
     prof = ped.get("speed", 0.0)
     k, dt = variant.ped_speed_factor, variant.ped_shift_s
-    if isinstance(prof, list):
+    if tau is not None:  # recorded: at track time tau + k (t - t_a - dt), k times as fast
+        ped["track_rate"], ped["track_offset_s"] = round(k, 6), round(tau - k * (t_a + dt), 6)
+    elif isinstance(prof, list):
         moved = [[t_a + (float(ts) - t_a) / k + dt, float(vv) * k] for ts, vv in prof]
         ped["speed"] = _shift_profile(moved, 0.0, variant.icv_speed_mps, d)
-    else:
+    elif "track" not in ped:
         ped["speed"] = float(prof) * k
     t["duration_s"] = round(t["duration_s"] + max(dt, 0.0) + max(0.0, 1.0 / k - 1.0) * TAIL_S, 3)
     t["name"] = f"{base['name']}-s{scheme}-variant{variant.index}"
@@ -696,9 +737,9 @@ def run_variant(base: dict, scheme: int, variant: Variant, latency_ms: float = 0
     sc = parse_scenario(variant_table(base, scheme, variant))
     res = run_virtual(sc, links=links_for(latency_ms, loss), seed=variant.seed, lead_s=LEAD_S)
     summ = res.vehicle(sc.icvs[0].id)
+    pid = _ped(base)
     return VariantOutcome(scheme, float(latency_ms), float(loss), variant.index, bool(summ["collided"]),
-                          PEDESTRIAN_ID in summ["collisions"],
-                          float(summ["min_gap_m"].get(PEDESTRIAN_ID, math.inf)))
+                          pid in summ["collisions"], float(summ["min_gap_m"].get(pid, math.inf)))
 
 
 def wilson_interval(k: int, n: int, confidence: float = CP_CONFIDENCE) -> tuple[float, float]:
@@ -933,7 +974,7 @@ def run_probability(args: argparse.Namespace) -> int:
     n = args.variants if args.variants is not None else (CP_QUICK_VARIANTS if args.quick else CP_VARIANTS)
     ranges = {"icv_speed": _range(args.icv_speed, "--icv-speed"), "ped_shift": _range(args.ped_shift, "--ped-shift"),
               "ped_speed": _range(args.ped_speed, "--ped-speed")}
-    base = load_base(args.scenario)
+    base = load_base(args.scenario, args.pedestrian)
     seed = args.seed if args.seed is not None else int(base.get("seed", 0))
     variants = draw_variants(n, seed, **ranges)
     for v in (min(variants, key=lambda v: v.icv_speed_mps), max(variants, key=lambda v: v.icv_speed_mps)):
@@ -963,6 +1004,10 @@ def run_probability(args: argparse.Namespace) -> int:
 
 
 # ----------------------------------------------------------------------------- CLI
+PED_HELP = ("the actor timed against the ICV (default ped-1); in an imported scene a recorded pedestrian "
+            "or cyclist whose track crosses the ego's route")
+
+
 def build_parser() -> ArgParser:
     p = ArgParser(prog="vrc experiment", description="The RiskOcc paper's three-scheme safety experiment in "
                   "virtual time: max safe initial speed per scheme (a scan up, then bisection), "
@@ -973,6 +1018,7 @@ def build_parser() -> ArgParser:
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     m.error = p.error  # type: ignore[method-assign]  # one 'Error: ...' line and exit 2
     m.add_argument("--scenario", default=DEFAULT_SCENARIO, help="base scenario file or shipped name")
+    m.add_argument("--pedestrian", default=None, metavar="ID", help=PED_HELP)
     m.add_argument("--out", default=None, metavar="DIR", help="output folder (default: runs/experiment-<time>)")
     m.add_argument("--quick", action="store_true",
                    help=f"a coarse subset for a smoke run: latency {', '.join(map(str, QUICK_LATENCIES_MS))} ms, "
@@ -991,6 +1037,7 @@ def build_parser() -> ArgParser:
     def point_args(q: argparse.ArgumentParser, speed: bool) -> None:
         q.error = p.error  # type: ignore[method-assign]
         q.add_argument("--scenario", default=DEFAULT_SCENARIO, help="base scenario file or shipped name")
+        q.add_argument("--pedestrian", default=None, metavar="ID", help=PED_HELP)
         q.add_argument("--scheme", type=int, required=True, choices=SCHEMES, help="1, 2 or 3")
         if speed:
             q.add_argument("--speed", type=float, required=True, help="initial speed [m/s]")
@@ -1011,6 +1058,7 @@ def build_parser() -> ArgParser:
                              "with confidence intervals", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     cp.error = p.error  # type: ignore[method-assign]
     cp.add_argument("--scenario", default=DEFAULT_SCENARIO, help="base scenario file or shipped name")
+    cp.add_argument("--pedestrian", default=None, metavar="ID", help=PED_HELP)
     cp.add_argument("--out", default=None, metavar="DIR",
                     help="output folder (default: runs/collision-probability-<time>)")
     cp.add_argument("--quick", action="store_true",
@@ -1070,7 +1118,7 @@ def run(args: argparse.Namespace) -> int:
     scan = args.scan if args.scan is not None else (QUICK_SCAN_MPS if args.quick else SCAN_MPS)
     if not scan > 0:
         raise ConfigError(f"--scan {scan} must be > 0")
-    base = load_base(args.scenario)
+    base = load_base(args.scenario, args.pedestrian)
     point_table(base, 1, args.hi)  # the pedestrian can be timed over the whole range
     seed = args.seed if args.seed is not None else int(base.get("seed", 0))
     out = Path(args.out or f"runs/experiment-{time.strftime('%Y%m%d-%H%M%S')}")
@@ -1115,7 +1163,7 @@ def run_scan(args: argparse.Namespace) -> int:
         raise ConfigError(f"need --latency >= 0 and --loss in [0, 1], got {args.latency} and {args.loss}")
     if args.jobs < 1:
         raise ConfigError(f"--jobs {args.jobs} must be >= 1")
-    base = load_base(args.scenario)
+    base = load_base(args.scenario, args.pedestrian)
     seed = args.seed if args.seed is not None else int(base.get("seed", 0))
     n = math.floor((args.v_to - args.v_from) / args.step + 1e-9) + 1
     speeds = [round(args.v_from + k * args.step, 6) for k in range(n)]
@@ -1133,7 +1181,7 @@ def run_scan(args: argparse.Namespace) -> int:
         outcomes = pool.imap(_scan_one, jobs)
     try:
         for o in outcomes:
-            hit = o.collisions.get(PEDESTRIAN_ID, min(o.collisions.values(), default=None))
+            hit = o.collisions.get(_ped(base), min(o.collisions.values(), default=None))
             print(f"{o.speed_mps:9.2f}  {'yes' if o.safe else 'NO':<4}  {o.min_gap_pedestrian_m:9.3f}  "
                   f"{'' if hit is None else f'{hit:.3f}'}", flush=True)
             rows.append({"speed_mps": o.speed_mps, "safe": o.safe, "min_gap_ped_m": round(o.min_gap_pedestrian_m, 4),
@@ -1151,7 +1199,7 @@ def run_scan(args: argparse.Namespace) -> int:
 
 def run_scenario(args: argparse.Namespace) -> int:
     """``scenario``: one point's scenario as a TOML file for ``vrc launch``."""
-    base = load_base(args.scenario)
+    base = load_base(args.scenario, args.pedestrian)
     Path(args.out).write_text(scenario_toml(base, args.scheme, args.speed))
     print(f"wrote {args.out}: scheme {args.scheme} at {args.speed:g} m/s; run it with "
           f"vrc launch {args.out} --seed {int(base.get('seed', 0))} [--latency MS]", file=sys.stderr)
