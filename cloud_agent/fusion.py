@@ -81,23 +81,13 @@ def associate(tracks: list[Track], gate_m: float = DEFAULT_GATE_M) -> list[Track
     Tracks are taken in source order; each joins the nearest group (measured to the
     group's first track, ties to the later group) within ``gate_m`` of a compatible
     class that holds none of its sources, else starts a group. The pairs of tracks
-    near enough to matter are found at once (:func:`_near_pairs`), so the walk in
+    near enough to matter are found first (:func:`_earlier_neighbours`), so the walk in
     source order only looks at those (the same result as the scan over every group,
     which tests/reference_fusion.py keeps as the test's oracle)."""
     if not tracks:
         return []
     order = sorted(tracks, key=lambda t: t.sources)
-    x = np.array([t.x for t in order], dtype=np.float64)
-    y = np.array([t.y for t in order], dtype=np.float64)
-    kind = np.array([_GROUP_CODE.get(t.cls, -1) for t in order])
-    a, b = _near_pairs(x, y, x, y, gate_m)
-    ok = (a < b) & (kind[a] == kind[b])  # a track may join the group of an earlier one of its class group
-    a, b = a[ok], b[ok]
-    first = np.lexsort((a, b))  # by the later track, then by the earlier: groups in the order they were made
-    a, b = a[first], b[first]
-    dist = list(map(math.hypot, (x[a] - x[b]).tolist(), (y[a] - y[b]).tolist()))
-    ends = np.searchsorted(b, np.arange(len(order) + 1)).tolist()
-    a = a.tolist()
+    ends, a, dist = _earlier_neighbours(order, gate_m)
     group_of = [-1] * len(order)  # the group a track started, if it did
     merged: list[list[Track]] = []
     held: list[set[str]] = []  # the sources of each group
@@ -115,6 +105,40 @@ def associate(tracks: list[Track], gate_m: float = DEFAULT_GATE_M) -> list[Track
             merged[best].append(t)
             held[best].update(t.sources)
     return [_mean(g) for g in merged]
+
+
+_SMALL = 64  # pairs: up to this many, plain loops are faster than numpy's set-up
+
+
+def _earlier_neighbours(order: list[Track], gate_m: float) -> tuple[list[int], list[int], list[float]]:
+    """For each track of ``order`` the earlier tracks of its class group within ``gate_m``
+    of it, earliest first, with their distance: track k's are ``a[ends[k]:ends[k + 1]]``,
+    at ``dist[ends[k]:ends[k + 1]]``."""
+    n = len(order)
+    if n * (n - 1) // 2 <= _SMALL:
+        ends, a, dist = [0], [], []
+        for k, t in enumerate(order):
+            kind = _GROUP.get(t.cls)
+            for i in range(k):
+                g = order[i]
+                d = math.hypot(g.x - t.x, g.y - t.y)
+                if d <= gate_m and _GROUP.get(g.cls) == kind:
+                    a.append(i)
+                    dist.append(d)
+            ends.append(len(a))
+        return ends, a, dist
+    x = np.array([t.x for t in order], dtype=np.float64)
+    y = np.array([t.y for t in order], dtype=np.float64)
+    kind = np.array([_GROUP_CODE.get(t.cls, -1) for t in order])
+    i, k = _near_pairs(x, y, x, y, gate_m)
+    ok = (i < k) & (kind[i] == kind[k])
+    i, k = i[ok], k[ok]
+    first = np.lexsort((i, k))  # by the later track, then by the earlier
+    i, k = i[first], k[first]
+    dist = list(map(math.hypot, (x[i] - x[k]).tolist(), (y[i] - y[k]).tolist()))
+    near = [d <= gate_m for d in dist]
+    ends = np.searchsorted(k[near], np.arange(n + 1)).tolist()
+    return ends, i[near].tolist(), [d for d, ok in zip(dist, near) if ok]
 
 
 def _near_pairs(ax: np.ndarray, ay: np.ndarray, bx: np.ndarray, by: np.ndarray, reach) -> tuple[np.ndarray, np.ndarray]:
@@ -198,21 +222,17 @@ def remove_egos(tracks: list[Track], egos: list[Track], gate_m: float = DEFAULT_
     have changed since: without this a late state leaves the ICV's own detection behind as
     a hazard in its path). An ICV matched within ``gate_m`` takes nothing farther: that
     wider gate once took the parked truck beside the lane as well. Only the track-ICV
-    pairs within the wider gate are looked at (:func:`_near_pairs`)."""
+    pairs within the wider gate are looked at (:func:`_track_ego_pairs`)."""
     ages = [max(ages_s[i] if ages_s else 0.0, 0.0) for i in range(len(egos))]
     if not tracks or not egos:
         return list(tracks), 0
     grown = [gate_m + 0.5 * e.speed * ages[i] for i, e in enumerate(egos)]
-    ei, ti = _near_pairs(np.array([e.x for e in egos], dtype=np.float64),
-                         np.array([e.y for e in egos], dtype=np.float64),
-                         np.array([t.x for t in tracks], dtype=np.float64),
-                         np.array([t.y for t in tracks], dtype=np.float64), np.maximum(grown, gate_m))
-    first = np.lexsort((ei, ti))  # by track, then by ICV
-    pairs = []  # (track, ICV, distance) of the candidates within the wider gate, by track
-    for j, i in zip(ti[first].tolist(), ei[first].tolist()):
+    reach = [max(gate_m, g) for g in grown]
+    pairs = []  # (track, ICV, distance) of the candidates within the wider gate, by track, then by ICV
+    for j, i in _track_ego_pairs(tracks, egos, reach):
         t, e = tracks[j], egos[i]
         d = math.hypot(t.x - e.x, t.y - e.y)
-        if d <= max(gate_m, grown[i]) and could_be_ego(t, e, ages[i]):
+        if d <= reach[i] and could_be_ego(t, e, ages[i]):
             pairs.append((j, i, d))
     gone, matched = set(), set()
     for j, i, d in pairs:
@@ -228,6 +248,19 @@ def remove_egos(tracks: list[Track], egos: list[Track], gate_m: float = DEFAULT_
             gone.add(min(near)[1])
             removed += 1
     return [t for j, t in enumerate(tracks) if j not in gone], removed
+
+
+def _track_ego_pairs(tracks: list[Track], egos: list[Track], reach: list[float]) -> list[tuple[int, int]]:
+    """(track, ICV) index pairs, by track, then by ICV: every pair within the ICV's
+    ``reach``, and maybe some a hair farther (the caller measures)."""
+    if len(tracks) * len(egos) <= _SMALL:
+        return [(j, i) for j in range(len(tracks)) for i in range(len(egos))]
+    ei, ti = _near_pairs(np.array([e.x for e in egos], dtype=np.float64),
+                         np.array([e.y for e in egos], dtype=np.float64),
+                         np.array([t.x for t in tracks], dtype=np.float64),
+                         np.array([t.y for t in tracks], dtype=np.float64), np.array(reach))
+    first = np.lexsort((ei, ti))
+    return list(zip(ti[first].tolist(), ei[first].tolist()))
 
 
 def to_hazards(tracks: list[Track]) -> list[Hazard]:
