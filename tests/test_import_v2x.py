@@ -88,6 +88,29 @@ def test_a_position_round_trips_through_wgs84_within_a_centimetre(open_runs):
     assert obj.cls == {"CAR": "car", "PEDESTRIAN": "pedestrian"}[row["sub_type"]]
 
 
+def test_the_recorded_grid_is_offset_and_place_moves_it_to_yizhuang(imported, tmp_path, capsys):
+    from pyproj import Geod
+
+    # as recorded, UTM 50N puts the intersection in Inner Mongolia: the dataset's grid is offset
+    sc = load_scenario(str(imported["1001", "open"]))
+    assert sc.site_params.origin_lat_deg == pytest.approx(42.7235, abs=1e-3)
+    assert sc.site_params.origin_lon_deg == pytest.approx(115.9948, abs=1e-3)
+    assert "the dataset's grid is offset" in imported["1001", "open"].read_text()
+    # --place: the intersection's centre lands where it is put (Yizhuang, Beijing), within 1 m
+    out = tmp_path / "placed.toml"
+    assert vrc_main(["import", "v2x-seq-tfd", str(SAMPLE), "--scene", "1001", "-o", str(out), "--place",
+                     "39.79,116.51"]) == 0
+    assert "origin 39.79000, 116.51000 (lat, lon) where --place put it" in capsys.readouterr().out
+    placed = load_scenario(str(out))
+    geod = Geod(ellps="WGS84")
+    assert geod.inv(placed.site_params.origin_lon_deg, placed.site_params.origin_lat_deg, 116.51, 39.79)[2] < 1.0
+    # and the scene's geometry keeps: the ego's recorded start to end, as on the CSV's grid (to its scale, 0.1 %)
+    ego = [r for r in view_rows("cooperative", "1001") if r["tag"] == "AV"]
+    grid = math.hypot(float(ego[-1]["x"]) - float(ego[0]["x"]), float(ego[-1]["y"]) - float(ego[0]["y"]))
+    tr = placed.icvs[0].track
+    assert math.hypot(tr.x[-1] - tr.x[0], tr.y[-1] - tr.y[0]) == pytest.approx(grid, rel=1e-3)
+
+
 @pytest.mark.parametrize("scene", sorted(SCENES))
 def test_open_loop_gaps_are_the_csv_distances(open_runs, imported, scene):
     """The referee's smallest gap from the ego to each tagged agent equals the smallest

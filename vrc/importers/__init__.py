@@ -28,6 +28,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--loop", choices=("open", "closed"), default="open",
                    help="open: the ego stays on its recorded trajectory; closed: it drives on the cloud's paths")
     p.add_argument("--utm-zone", default="50N", help="the UTM zone of the dataset's x, y (Beijing: 50N)")
+    p.add_argument("--place", default=None, metavar="LAT,LON",
+                   help="put the intersection's centre at this WGS84 point (the dataset's grid is offset, so the "
+                        "recorded one is not the real place; e.g. 39.79,116.51 for Beijing's Yizhuang)")
     p.add_argument("--site-scenes", type=int, default=50, metavar="N",
                    help="at most this many scenes of the same intersection make the observed drivable area")
     p.add_argument("--site-radius", type=float, default=80.0, metavar="M",
@@ -44,8 +47,17 @@ def main(argv: list[str] | None = None) -> int:
             raise ConfigError(f"--site-scenes: expected at least 1, got {args.site_scenes}")
         if not 10.0 <= args.site_radius <= 500.0:
             raise ConfigError(f"--site-radius: expected 10 to 500 m, got {args.site_radius:g}")
+        place = None
+        if args.place is not None:
+            try:
+                place = tuple(float(v) for v in args.place.split(","))
+            except ValueError:
+                place = ()
+            if len(place) != 2 or not (-80.0 <= place[0] <= 84.0 and -180.0 <= place[1] <= 180.0):
+                raise ConfigError(f"--place: expected LAT,LON in degrees (UTM's -80 to 84 N), got {args.place!r}")
         rep = import_scene(args.dir, args.scene, args.out, loop=args.loop, utm_zone=args.utm_zone,
-                           max_site_scenes=args.site_scenes, site_radius_m=args.site_radius, hdmap=args.hdmap)
+                           max_site_scenes=args.site_scenes, site_radius_m=args.site_radius, hdmap=args.hdmap,
+                           place=place)
         print("\n".join(rep.lines()))
         return 0
 

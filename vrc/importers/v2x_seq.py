@@ -28,7 +28,7 @@ lights' centre, or at the centre of the observed vehicles without lights).
 Python API (stable)::
 
     import_scene(root, scene_id, out_toml, *, loop="open", utm_zone="50N",
-                 max_site_scenes=50, site_radius_m=80.0, hdmap=None) -> ImportReport
+                 max_site_scenes=50, site_radius_m=80.0, hdmap=None, place=None) -> ImportReport
     read_scene(root, scene_id) -> SceneFiles          # the parsed files (I/O)
     parse_table(text, name, kind) -> Table            # one CSV, no I/O
     parse_hdmap(text, name) -> HdMap                  # an HD map JSON, no I/O
@@ -140,6 +140,8 @@ class ImportReport:
     loop: str
     hdmap: str = ""
     static: dict[str, int] = field(default_factory=dict)
+    origin: tuple[float, float] = (math.nan, math.nan)  # the site's origin (lat, lon) [deg]
+    placed: bool = False  # moved there by place=
 
     def lines(self) -> list[str]:
         sk = ", ".join(f"{k} {v}" for k, v in sorted(self.skipped.items())) or "none"
@@ -149,6 +151,9 @@ class ImportReport:
                 f"{', '.join(self.site_scenes)}; ego path on it {100 * self.ego_path_on_site:.0f} %; "
                 + (f"HD map {Path(self.hdmap).name}: static factors {self.static or 'none'}" if self.hdmap
                    else "no HD map: no lane markings, curbs or stop lines"),
+                f"origin {self.origin[0]:.5f}, {self.origin[1]:.5f} (lat, lon) "
+                + ("where --place put it" if self.placed else "on the recorded grid, which the dataset offsets "
+                   "(not the real place; --place LAT,LON moves it)"),
                 f"skipped or mapped: {sk}",
                 f"wrote {self.scenario} and {self.data.name}"]
 
@@ -312,7 +317,8 @@ def parse_hdmap(text: str, name: str) -> HdMap:
 
 # --------------------------------------------------------------------------- geodesy
 class Geo:
-    """UTM (the dataset's x, y) -> WGS84 -> the site's local frame."""
+    """UTM (the dataset's x, y) -> WGS84 -> the site's local frame; :meth:`place_at`
+    moves the grid first (the dataset's grid is offset: see docs/real-data.md)."""
 
     def __init__(self, utm_zone: str):
         from pyproj import CRS, Transformer
@@ -323,10 +329,21 @@ class Geo:
         epsg = (32600 if m.group(2) == "N" else 32700) + int(m.group(1))
         self.utm_zone = utm_zone.upper()
         self.to_wgs = Transformer.from_crs(CRS.from_epsg(epsg), CRS.from_epsg(4326), always_xy=True)
+        self.to_utm = Transformer.from_crs(CRS.from_epsg(4326), CRS.from_epsg(epsg), always_xy=True)
         self.frame = None
+        self.shift = (0.0, 0.0)  # added to the dataset's x, y before the projection
+
+    def place_at(self, x: float, y: float, lat: float, lon: float) -> None:
+        """Move the grid so that the dataset's (x, y) lands on (lat, lon): a translation
+        on the zone's grid, which keeps distances and headings (to the grid's scale)."""
+        e, n = self.to_utm.transform(lon, lat)
+        if not (np.isfinite(e) and np.isfinite(n)):
+            raise ConfigError(f"--place: {lat}, {lon} is not a point on UTM zone {self.utm_zone}", field="place")
+        self.shift = (float(e) - x, float(n) - y)
 
     def wgs84(self, x, y) -> tuple[np.ndarray, np.ndarray]:
-        lon, lat = self.to_wgs.transform(np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64))
+        lon, lat = self.to_wgs.transform(np.asarray(x, dtype=np.float64) + self.shift[0],
+                                         np.asarray(y, dtype=np.float64) + self.shift[1])
         return np.asarray(lat), np.asarray(lon)
 
     def set_origin(self, lat0: float, lon0: float) -> None:
@@ -637,7 +654,7 @@ def site_id_of(intersection: str) -> str:
 
 def build_scene(files: SceneFiles, site_files: list[SceneFiles], *, loop: str = "open", utm_zone: str = "50N",
                 resolution_m: float = 1.9, site_radius_m: float = 80.0, data_name: str = "scene.npz",
-                hdmap: HdMap | None = None) -> Imported:
+                hdmap: HdMap | None = None, place: tuple[float, float] | None = None) -> Imported:
     """Everything of one imported scene but the writing (pure but for pyproj). With an
     ``hdmap`` its lanes (3.5 m wide along their centrelines) join the drivable area, its
     stop lines become static factors (``solid_line``; ``roadblock`` where the signal of
@@ -667,6 +684,8 @@ def build_scene(files: SceneFiles, site_files: list[SceneFiles], *, loop: str = 
     else:
         cx = float(np.median(np.concatenate([inf_t["x"], veh_t["x"]])))
         cy = float(np.median(np.concatenate([inf_t["y"], veh_t["y"]])))
+    if place is not None:  # (lat, lon) of the intersection's centre
+        geo.place_at(cx, cy, *place)
     lat0, lon0 = (round(float(v), 7) for v in geo.wgs84(cx, cy))
     geo.set_origin(lat0, lon0)
 
@@ -841,6 +860,7 @@ def build_scene(files: SceneFiles, site_files: list[SceneFiles], *, loop: str = 
             "frames": frames, "rsu_frames": len(rsu_frames), "missing_rsu_frames": missing, "anchors": len(anchors),
             "site_scenes": used, "drivable_area_m2": float(mask.sum() * SITE_CELL_M ** 2), "ego_path_on_site": ego_on,
             "skipped": dict(skipped), "lights": lights, "utm_zone": geo.utm_zone, "route": rid,
+            "origin": (lat0, lon0), "placed": place is not None,
             "hdmap": hdmap is not None, "static": Counter(k for k, _ in static)}
     return Imported(toml=toml, arrays=arrays, info=info)
 
@@ -860,7 +880,9 @@ def to_toml(imp: Imported) -> str:
     w = out.write
     w(f"# V2X-Seq-TFD scene {info['scene']} ({info['split']}), intersection {info['intersection']}, imported by "
       "`vrc import v2x-seq-tfd`.\n")
-    w(f"# Scenario time 0 = Unix {info['t0_unix_s']:.1f} s; positions from UTM {info['utm_zone']} through WGS84.\n")
+    w(f"# Scenario time 0 = Unix {info['t0_unix_s']:.1f} s; positions from UTM {info['utm_zone']} through WGS84"
+      + (" (the grid moved by --place).\n" if info["placed"] else
+         " as recorded: the dataset's grid is offset, the place on the globe is not the real one.\n"))
     w("# The referee's truth is the recorded perception (cooperative fused tracks and every other object\n"
       "# either view saw), not ground truth.\n"
       "# Data: DAIR-V2X-Seq (AIR, Tsinghua University), under the dataset's terms (research use).\n")
@@ -960,11 +982,13 @@ def read_hdmap(path: Path, name: str) -> HdMap:
 
 
 def import_scene(root, scene_id: str, out_toml, *, loop: str = "open", utm_zone: str = "50N",
-                 max_site_scenes: int = 50, site_radius_m: float = 80.0, hdmap=None) -> ImportReport:
+                 max_site_scenes: int = 50, site_radius_m: float = 80.0, hdmap=None,
+                 place: tuple[float, float] | None = None) -> ImportReport:
     """Import scene ``scene_id`` of the V2X-Seq-TFD folder ``root``: writes the
     scenario ``out_toml`` and its data file (same name, ``.npz``) beside it. ``hdmap``:
     an HD map JSON to read; None reads ``maps/hdmap<intersection>.json`` of the dataset
-    when it is there (and works without one when it is not)."""
+    when it is there (and works without one when it is not). ``place``: (lat, lon) to put
+    the intersection's centre at (the grid moved there); None keeps the recorded grid."""
     out_toml = Path(out_toml)
     if out_toml.suffix != ".toml":
         raise ConfigError(f"-o: expected a .toml file name, got {str(out_toml)!r}", field="-o")
@@ -985,7 +1009,7 @@ def import_scene(root, scene_id: str, out_toml, *, loop: str = "open", utm_zone:
     hd = read_hdmap(Path(hdmap), Path(hdmap).name) if hdmap is not None else None
     data_path = out_toml.with_suffix(".npz")
     imp = build_scene(files, site_files, loop=loop, utm_zone=utm_zone, site_radius_m=site_radius_m,
-                      data_name=data_path.name, hdmap=hd)
+                      data_name=data_path.name, hdmap=hd, place=place)
     try:
         out_toml.parent.mkdir(parents=True, exist_ok=True)
         with open(data_path, "wb") as fh:
@@ -999,4 +1023,4 @@ def import_scene(root, scene_id: str, out_toml, *, loop: str = "open", utm_zone:
                         actors=len(imp.toml["actors"]), anchors=i["anchors"], site_scenes=i["site_scenes"],
                         drivable_area_m2=i["drivable_area_m2"], ego_path_on_site=i["ego_path_on_site"],
                         skipped=i["skipped"], loop=loop, hdmap=str(hdmap) if hdmap is not None else "",
-                        static=dict(i["static"]))
+                        static=dict(i["static"]), origin=i["origin"], placed=i["placed"])
