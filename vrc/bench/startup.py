@@ -199,8 +199,10 @@ def _summary(xs: list[float]) -> dict[str, float]:
 
 def run(roles: list[str], scenario: str, repeat: int, ready: bool, timeout_s: float) -> dict:
     from common.scenario import load_scenario
+    from vrc.launch import warm_bytecode
 
     site = load_scenario(scenario).site_id
+    warm_bytecode()  # as vrc launch does before it starts the agents
     cal = calibration.measure()
     loop_before = cal["python_loop_s"]
     samples: dict[str, dict[str, list[float]]] = {r: {p: [] for p in PHASES} for r in roles}
