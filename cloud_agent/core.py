@@ -4,7 +4,7 @@ Inputs: ObjectList from every roadside unit, VehicleState and Intention from eve
 ICV of the site. Each tick it fuses the newest detections (predicted to the tick
 time), removes the ICVs themselves, evaluates the risk of every anchor
 (:mod:`cloud_agent.risk`) and plans each ICV's path on its route lattice
-(:mod:`cloud_agent.planner`). It also answers the SiteMap query.
+(:mod:`cloud_agent.planner`, all ICVs in one pass: ``plan_many``). It also answers the SiteMap query.
 """
 
 from __future__ import annotations
@@ -15,15 +15,26 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from cloud_agent import fusion
-from cloud_agent.planner import ConflictZone, PlannerConfig, movers_array, plan
+from cloud_agent.planner import ConflictZone, PlannerConfig, Vehicle, movers_array, plan_many
 from cloud_agent.plausibility import Plausibility, PlausibilityConfig
 from cloud_agent.risk import RiskConfig, compute_risk, eta_to_uint8, static_layer, to_uint8
 from common import keys
 from common.config import Spec, check_fields, from_table
 from common.geo import LocalFrame
 from common.limits import Limits
-from common.messages import Intention, Message, ObjectList, PlannedPath, RiskMap, SiteMap, VehicleState, pack_f32
+from common.messages import (
+    Intention,
+    Message,
+    ObjectList,
+    PlannedPath,
+    RiskMap,
+    SignalState,
+    SiteMap,
+    VehicleState,
+    pack_f32,
+)
 from common.scenario import Scenario
+from common.sitemap import StaticFactor
 from common.stats import StageTimes
 from runtime.core import Core
 
@@ -80,7 +91,7 @@ class CloudCore(Core):
     role = "cloud"
     # what it sends, receives, watches (roadside presence) and answers; vrc.roster reads these
     publishes = (keys.Topic("risk"), keys.Topic("path"))
-    subscribes = (keys.Topic("objects"), keys.Topic("state"), keys.Topic("intent"))
+    subscribes = (keys.Topic("objects"), keys.Topic("state"), keys.Topic("intent"), keys.Topic("signal"))
     watches = (keys.Topic("alive", role="rsu"),)
     serves = {keys.Topic("map"): "site_map"}  # topic -> the method that answers it
 
@@ -98,6 +109,8 @@ class CloudCore(Core):
         self.map = scenario.site
         self.frame = LocalFrame(scenario.site_params.origin_lat_deg, scenario.site_params.origin_lon_deg)
         self.static = static_layer(self.map.anchors, self.map.static, self.cfg.risk)
+        self.signals: dict[str, SignalState] = {}  # per roadside unit, the newest (held: a red stays red)
+        self._red: tuple = ()  # the red signals' (unit, id, stop line) the static layer has as roadblocks
         self.rsu: dict[str, ObjectList] = {}
         self.rsu_ids = [r.id for r in scenario.rsus]  # the units this site expects
         self.rsu_alive: dict[str, bool] = {}
@@ -110,7 +123,7 @@ class CloudCore(Core):
         self.last_risk: np.ndarray | None = None
         self._site_map: SiteMap | None = None
         self.counters = {"stale_inputs": 0, "future_inputs": 0, "egos_removed": 0, "plans": 0, "plans_stopped": 0,
-                         "rsu_lost": 0, "rsu_back": 0, "silent_rsu_inputs": 0}
+                         "rsu_lost": 0, "rsu_back": 0, "silent_rsu_inputs": 0, "signal_changes": 0}
         self.frames = 0
         self.coverage_missing: list[str] = []
         self.limits = self.cfg.limits  # read by the runner: sizes, queues, rate per publisher
@@ -125,7 +138,8 @@ class CloudCore(Core):
             self.counters["future_inputs"] += 1
             return None
         src = keys.id_from_key(key)
-        held = {ObjectList: self.rsu, VehicleState: self.states, Intention: self.intents}.get(type(msg))
+        held = {ObjectList: self.rsu, VehicleState: self.states, Intention: self.intents,
+                SignalState: self.signals}.get(type(msg))
         if held is not None:
             old = held.get(src)
             if old is not None and msg.stamp_ns <= old.stamp_ns:
@@ -148,7 +162,23 @@ class CloudCore(Core):
             self.states[src] = msg
         elif isinstance(msg, Intention):
             self.intents[src] = msg
+        elif isinstance(msg, SignalState):
+            self.signals[src] = msg
         return None
+
+    def _apply_signals(self) -> None:
+        """The stop lines of the red signals as roadblocks on the static layer, which is
+        computed again when that set changes (a signal turning red adds its factor, turning
+        green or yellow drops it)."""
+        red = tuple(sorted((src, s.id, s.stop_line) for src, m in self.signals.items() for s in m.signals
+                           if s.state == "red"))
+        if red == self._red:
+            return
+        self._red = red
+        lines = [StaticFactor("roadblock", np.frombuffer(line, dtype="<f4").reshape(-1, 2).astype(np.float64))
+                 for _, _, line in red]
+        self.static = static_layer(self.map.anchors, [*self.map.static, *lines], self.cfg.risk)
+        self.counters["signal_changes"] += 1
 
     def _plausible_objects(self, msg: ObjectList) -> ObjectList:
         """The list without detections outside the site or faster than their class (counted)."""
@@ -218,6 +248,7 @@ class CloudCore(Core):
         self.counters["egos_removed"] += removed
         self.stages.lap("remove_egos")
         fused_hazards = fusion.to_hazards(hazards)
+        self._apply_signals()
         risk, eta = compute_risk(self.map.anchors, fused_hazards, self.static, self.cfg.risk)
         movers = movers_array(fused_hazards)
         self.last_risk = risk
@@ -232,27 +263,30 @@ class CloudCore(Core):
             cycle_start_ns=now_ns, stamp_ns=now_ns))]
         self.coverage_missing = missing
         self.stages.lap("risk")
-        for vid, ego in egos.items():
-            intent = self.intents.get(vid)
-            if intent is None:
-                continue
-            route = self.map.route(intent.approach, intent.maneuver)
-            zone = self._zones.get(route.route_id)
-            if zone is None:
-                zone = self._zones[route.route_id] = ConflictZone.of(self.map, route)
-            st = states[vid]
-            res = plan(route, risk, np.array([ego.x, ego.y]), self.cfg.planner, intent.cruise_speed_mps, zone=zone,
-                       anchor_eta=eta, speed_mps=st.speed_mps, vehicle_length_m=st.length_m, movers=movers)
+        planned = [vid for vid in egos if vid in self.intents]
+        vehicles = [self._vehicle(egos[vid], states[vid], self.intents[vid]) for vid in planned]
+        results = plan_many(vehicles, risk, self.cfg.planner, anchor_eta=eta, movers=movers)
+        for vid, v, res in zip(planned, vehicles, results, strict=True):
             self.counters["plans"] += 1
             self.counters["plans_stopped"] += int(not res.reaches_destination)
             out.append((keys.veh_path(self.site, vid), PlannedPath(
-                vehicle_id=vid, route_id=route.route_id, layout_id=self.map.layout_id,
+                vehicle_id=vid, route_id=v.route.route_id, layout_id=self.map.layout_id,
                 points=pack_f32(res.points), speed_limit_mps=pack_f32(res.speed_limit),
                 valid_until_ns=now_ns + int(self.cfg.path_validity_s * 1e9),
                 reaches_destination=bool(res.reaches_destination), input_stamps=stamps, input_recv_ns=recv,
                 cycle_start_ns=now_ns, stamp_ns=now_ns)))
         self.stages.lap("plan_all")
         return out
+
+    def _vehicle(self, ego: fusion.Track, st: VehicleState, intent: Intention) -> Vehicle:
+        """What the planner needs of one ICV: its route (and the route's conflict zone, built
+        on first use), where it is at the tick time, its speeds and its length."""
+        route = self.map.route(intent.approach, intent.maneuver)
+        zone = self._zones.get(route.route_id)
+        if zone is None:
+            zone = self._zones[route.route_id] = ConflictZone.of(self.map, route)
+        return Vehicle(route, np.array([ego.x, ego.y]), intent.cruise_speed_mps, speed_mps=st.speed_mps,
+                       vehicle_length_m=st.length_m, zone=zone)
 
     def summary(self) -> dict:
         return {"frames": self.frames, "anchors": self.map.n_anchors, "layout_id": self.map.layout_id,

@@ -11,6 +11,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -55,16 +56,19 @@ def predict(x: float, y: float, yaw: float, speed: float, dt_s: float) -> tuple[
 
 
 def detections_at(frame: LocalFrame, msg: ObjectList, now_ns: int) -> list[Track]:
-    dt = (now_ns - msg.stamp_ns) / 1e9
-    out = []
+    """The detections of ``msg`` in the site frame, each predicted to ``now_ns`` (as :func:`predict`)."""
     if not msg.objects:
-        return out
-    xs, ys = frame.to_local(np.array([o.lat_deg for o in msg.objects], dtype=np.float64),
-                            np.array([o.lon_deg for o in msg.objects], dtype=np.float64))  # one call for all
-    for o, x, y in zip(msg.objects, xs.tolist(), ys.tolist()):
+        return []
+    dt = (now_ns - msg.stamp_ns) / 1e9
+    objs = msg.objects
+    xs, ys = frame.to_local(np.array([o.lat_deg for o in objs], dtype=np.float64),
+                            np.array([o.lon_deg for o in objs], dtype=np.float64))  # one call for all
+    src, cos, sin = (msg.source,), math.cos, math.sin
+    out = []
+    for o, x, y in zip(objs, xs.tolist(), ys.tolist()):
         yaw = heading_to_yaw(o.heading_deg)
-        px, py = predict(x, y, yaw, o.speed_mps, dt)
-        out.append(Track(px, py, yaw, o.speed_mps, o.length_m, o.width_m, o.cls, (msg.source,)))
+        step = o.speed_mps * dt  # predict(), inline: thousands a frame at load
+        out.append(Track(x + step * cos(yaw), y + step * sin(yaw), yaw, o.speed_mps, o.length_m, o.width_m, o.cls, src))
     return out
 
 
@@ -180,12 +184,15 @@ def _mean(group: list[Track]) -> Track:
         return group[0]
     n = len(group)
     yaws = [t.yaw for t in group]
-    sx = sum(list(map(math.cos, yaws)))
-    sy = sum(list(map(math.sin, yaws)))
-    big = max(group, key=lambda t: t.length * t.width)
-    return Track(sum([t.x for t in group]) / n, sum([t.y for t in group]) / n, math.atan2(sy, sx),
+    big = max(group, key=_area)
+    return Track(sum([t.x for t in group]) / n, sum([t.y for t in group]) / n,
+                 math.atan2(sum(list(map(math.sin, yaws))), sum(list(map(math.cos, yaws)))),
                  sum([t.speed for t in group]) / n, big.length, big.width, big.cls,
-                 tuple(s for t in group for s in t.sources))
+                 tuple(itertools.chain.from_iterable([t.sources for t in group])))
+
+
+def _area(t: Track) -> float:
+    return t.length * t.width
 
 
 def could_be_ego(t: Track, ego: Track, age_s: float = 0.0) -> bool:

@@ -577,10 +577,11 @@ def keep_clear(lat: Lattice, nodes: list[Node], zone: ConflictZone, cfg: Planner
     threshold from a hazard that is there now (ETA up to ``CLEAR_BLOCK_ETA_S``,
     ``node_eta`` (R, C) [s]) or stands still: a hazard in its own lane stops it,
     traffic still on its way to the zone does not."""
-    first = next((i for i, n in enumerate(nodes) if not math.isnan(zone.enter[n[1]]) and zone.s[n] > zone.enter[n[1]]),
-                 None)
-    if first is None:
+    rows, cols = np.array(nodes, dtype=np.intp).reshape(-1, 2).T
+    inside = zone.s[rows, cols] > zone.enter[cols]  # never where the column has no zone (NaN)
+    if not inside.any():
         return nodes  # the path does not run into a zone
+    first = int(inside.argmax())
     c = nodes[first][1]
     a, b, L = float(zone.enter[c]), float(zone.exit[c]), float(vehicle_length_m)
     s_col = zone.s[:, c]
@@ -636,8 +637,14 @@ def riskocc_search(lat: Lattice, cfg: PlannerConfig) -> list[Node]:
         return search_global(lat.feasible, lat.score, lat.start, lat.last_row, lat.cut_corners, lat.succ)
     rank = lat.score
     if cfg.preview_rows > 0:
-        rank = lat.score + cfg.w_risk * (preview_risk(lat.risk, lat.feasible, cfg.preview_rows) - lat.risk)
+        rank = lat.score + _preview_excess(lat.risk, lat.feasible, cfg)
     return search_local(lat.feasible, rank, lat.start, lat.last_row, lat.cut_corners, lat.succ)
+
+
+def _preview_excess(risk: np.ndarray, feasible: np.ndarray, cfg: PlannerConfig) -> np.ndarray:
+    """What the local strategy adds to a node's score to rank it: w_risk times the risk
+    still to come in its column (:func:`preview_risk`) beyond its own."""
+    return cfg.w_risk * (preview_risk(risk, feasible, cfg.preview_rows) - risk)
 
 
 def plan(route: Route, anchor_risk, start_xy, cfg: PlannerConfig | None = None,
@@ -668,3 +675,69 @@ def plan(route: Route, anchor_risk, start_xy, cfg: PlannerConfig | None = None,
         nodes = keep_clear(lat, nodes, zone, cfg, speed_mps=speed_mps, vehicle_length_m=vehicle_length_m,
                            node_eta=node_eta, movers=movers)
     return finish(lat, nodes, cfg, cruise_speed_mps)
+
+
+@dataclass(frozen=True)
+class Vehicle:
+    """One vehicle to plan for with :func:`plan_many`: the arguments :func:`plan` takes
+    for it (``zone`` the route's :class:`ConflictZone`, or None)."""
+
+    route: Route
+    start_xy: np.ndarray
+    cruise_speed_mps: float = 8.0
+    speed_mps: float = 0.0
+    vehicle_length_m: float = DEFAULT_VEHICLE_LENGTH_M
+    zone: ConflictZone | None = None
+
+
+def plan_many(vehicles: list[Vehicle], anchor_risk, cfg: PlannerConfig | None = None, *, anchor_eta=None,
+              movers: np.ndarray | None = None) -> list[PlanResult]:
+    """:func:`plan` for every vehicle on one frame's (N,) anchor risk: the same results,
+    with what depends only on the route (its nodes' risk and ETA, the feasible set, the
+    successor table, the distances to the destination, the local strategy's preview) done
+    once per route, and the start nodes and scores of the vehicles of a route in one
+    numpy pass."""
+    cfg = cfg or PlannerConfig()
+    out: list[PlanResult | None] = [None] * len(vehicles)
+    by_route: dict[str, list[int]] = {}
+    for k, v in enumerate(vehicles):
+        if not (is_number(v.cruise_speed_mps) and v.cruise_speed_mps >= 0):
+            raise ValueError(f"cruise_speed_mps must be a finite number >= 0, got {v.cruise_speed_mps!r}")
+        by_route.setdefault(v.route.route_id, []).append(k)
+    eta = None if anchor_eta is None else np.asarray(anchor_eta, dtype=np.float64)
+    for ks in by_route.values():
+        route = vehicles[ks[0]].route
+        starts = np.array([np.asarray(vehicles[k].start_xy, dtype=np.float64).reshape(2) for k in ks])
+        if not np.isfinite(starts).all():
+            raise ValueError(f"start_xy must be finite, got {starts[~np.isfinite(starts).all(axis=1)][0]}")
+        risk = node_risk(route, anchor_risk)
+        legal = completable(route, cfg.cut_corners) if cfg.prune_dead_ends else route.preset
+        feasible = legal & (risk < cfg.threshold)
+        succ = successor_table(feasible, cfg.cut_corners)
+        d0 = [_start_distance(route, xy) for xy in starts]
+        score = cfg.w_risk * risk + cfg.w_dis * _dest_distance(route) / np.array(d0)[:, None, None]  # (V, R, C)
+        excess = _preview_excess(risk, feasible, cfg) if cfg.strategy == "local" and cfg.preview_rows > 0 else None
+        node_eta = None if eta is None else eta[route.nodes]
+        for n, (k, (r, c)) in enumerate(zip(ks, _start_nodes(route, starts), strict=True)):
+            v = vehicles[k]
+            last_row = route.rows - 1 if cfg.horizon_rows is None else min(route.rows - 1, r + cfg.horizon_rows)
+            lat = Lattice(route, risk, feasible, score[n], (r, c), last_row, cfg.cut_corners, starts[n], d0[n], succ)
+            if excess is None:
+                nodes = riskocc_search(lat, cfg)
+            else:
+                nodes = search_local(feasible, score[n] + excess, lat.start, last_row, cfg.cut_corners, succ)
+            if v.zone is not None:
+                nodes = keep_clear(lat, nodes, v.zone, cfg, speed_mps=v.speed_mps,
+                                   vehicle_length_m=v.vehicle_length_m, node_eta=node_eta, movers=movers)
+            out[k] = finish(lat, nodes, cfg, v.cruise_speed_mps)
+    return out
+
+
+def _start_nodes(route: Route, starts: np.ndarray) -> list[Node]:
+    """:func:`start_node` of each of the (V, 2) positions, in one pass."""
+    v = route.xy[None] - starts[:, None, None, :]
+    x, y = v[..., 0], v[..., 1]
+    d = np.sqrt(x * x + y * y)
+    d[:, ~route.preset] = np.inf
+    flat = d.reshape(len(starts), -1).argmin(axis=1)
+    return [(int(r), int(c)) for r, c in zip(*np.unravel_index(flat, route.preset.shape), strict=True)]
