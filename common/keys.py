@@ -13,6 +13,10 @@ it receives is read here (:func:`parse`); no other module spells a key.
 | `health`  | vrc/<site>/health/<role>/<id>         | Health       | <role>    |
 | `alive`   | vrc/<site>/alive/<role>/<id> (token)  | presence     | <role>    |
 | `run`     | vrc/<site>/run (queryable)            | t0 (JSON)    | launcher  |
+| `truth`   | vrc/<site>/world/truth                | WorldTruth   | world     |
+
+``truth`` exists only in simulation: the world agent's ground truth (a SUMO world), which
+roadside units sense from and the referee measures against.
 
 A role declares what it sends and receives as :class:`Topic` values (a kind and whose
 keys: its own, ``SELF``, or anyone's, ``ANY``); :meth:`Topic.expr` turns one into the
@@ -28,7 +32,17 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from common.errors import ConfigError
-from common.messages import EtsiPdu, Health, Intention, ObjectList, PlannedPath, RiskMap, SiteMap, VehicleState
+from common.messages import (
+    EtsiPdu,
+    Health,
+    Intention,
+    ObjectList,
+    PlannedPath,
+    RiskMap,
+    SiteMap,
+    VehicleState,
+    WorldTruth,
+)
 
 ROOT = "vrc"
 ANY = "*"  # any id (or role) in this chunk
@@ -47,13 +61,17 @@ _LAYOUT: dict[str, tuple[str, ...]] = {
     "health": ("health", "<role>", "<id>"),
     "alive": ("alive", "<role>", "<id>"),
     "run": ("run",),
+    "truth": ("world", "truth"),  # simulation only: the world agent's ground truth
 }
 KINDS = tuple(_LAYOUT)
 # who sends on a kind (None: the key's own role chunk)
 _SENDER = {"objects": "rsu", "cpm": "rsu", "state": "veh", "intent": "veh", "path": "cloud", "risk": "cloud",
-           "map": "cloud", "health": None, "alive": None, "run": "launcher"}
+           "map": "cloud", "health": None, "alive": None, "run": "launcher", "truth": "world"}
 _SCHEMA: dict[str, type] = {"objects": ObjectList, "cpm": EtsiPdu, "state": VehicleState, "intent": Intention,
-                            "path": PlannedPath, "risk": RiskMap, "map": SiteMap, "health": Health}
+                            "path": PlannedPath, "risk": RiskMap, "map": SiteMap, "health": Health,
+                            "truth": WorldTruth}
+# kinds whose first chunk is the role
+_FIXED_ROLE = ("objects", "cpm", "state", "intent", "path", "risk", "truth")
 _BY_SHAPE = {(len(chunks), chunks[0], chunks[-1] if chunks[-1][0] != "<" else None): kind
              for kind, chunks in _LAYOUT.items()}
 
@@ -115,7 +133,7 @@ def parse(key: str) -> Key | None:
     if any(c[0] != "<" and c != r for c, r in zip(chunks, rest, strict=True)):
         return None
     got = {c: r for c, r in zip(chunks, rest, strict=True) if c[0] == "<"}
-    role = got.get("<role>", chunks[0] if kind in ("objects", "cpm", "state", "intent", "path", "risk") else "")
+    role = got.get("<role>", chunks[0] if kind in _FIXED_ROLE else "")
     return Key(parts[1], kind, role, got.get("<id>", ""))
 
 
@@ -235,6 +253,11 @@ def all_veh_intents(site: str) -> str:
 
 def all_veh_paths(site: str) -> str:
     return build("path", site)
+
+
+def world_truth(site: str) -> str:
+    """The world agent's ground truth (simulation only)."""
+    return build("truth", site)
 
 
 def all_alive(site: str) -> str:

@@ -41,7 +41,7 @@ OBJECT_CLASSES = ("car", "truck", "bus", "pedestrian", "cyclist", "unknown")
 MANEUVERS = ("left", "straight", "right")
 APPROACHES = ("N", "E", "S", "W")
 MODES = ("cooperative", "degraded", "minimal_risk", "onboard")  # onboard: a vehicle that uses no cloud data by design
-ROLES = ("rsu", "cloud", "veh", "recorder", "router", "launcher", "referee", "foxglove", "gateway")
+ROLES = ("rsu", "cloud", "veh", "recorder", "router", "launcher", "referee", "foxglove", "gateway", "world")
 
 
 # --------------------------------------------------------------------------- specs
@@ -278,8 +278,38 @@ class EtsiPdu(Message):
     sent_ns: int = _HEADER["sent_ns"]()
 
 
+@dataclass(frozen=True, kw_only=True)
+class TruthActor:
+    """One actor of the world's ground truth, in the site's local frame (a simulation's own
+    knowledge: no sensor reports this)."""
+
+    id: str = f("str", max_len=MAX_STR)
+    cls: str = f("enum", choices=OBJECT_CLASSES)
+    x_m: float = f("float", lo=-100_000.0, hi=100_000.0)
+    y_m: float = f("float", lo=-100_000.0, hi=100_000.0)
+    yaw_rad: float = f("float", lo=-7.0, hi=7.0)  # counter-clockwise from the site's x axis (east)
+    speed_mps: float = f("float", lo=0.0, hi=100.0)
+    length_m: float = f("float", lo=0.0, hi=50.0)
+    width_m: float = f("float", lo=0.0, hi=10.0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class WorldTruth(Message):
+    """The world agent's ground truth at ``stamp_ns``: every actor of its simulation but the
+    ICVs (whose truth is their own VehicleState). Simulation only: no field system has it."""
+
+    SCHEMA: ClassVar[str] = "WorldTruth"
+    ITEMS: ClassVar[str] = "actors"
+    actors: list = f("list", [], item=TruthActor, max_len=MAX_OBJECTS)
+    source: str = _HEADER["source"]()
+    seq: int = _HEADER["seq"]()
+    stamp_ns: int = _HEADER["stamp_ns"]()
+    sent_ns: int = _HEADER["sent_ns"]()
+
+
 SCHEMAS: dict[str, type] = {
-    c.SCHEMA: c for c in (ObjectList, VehicleState, Intention, RiskMap, PlannedPath, SiteMap, Health, EtsiPdu)
+    c.SCHEMA: c for c in (ObjectList, VehicleState, Intention, RiskMap, PlannedPath, SiteMap, Health, EtsiPdu,
+                          WorldTruth)
 }
 
 

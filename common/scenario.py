@@ -29,7 +29,7 @@ from common.messages import APPROACHES, MANEUVERS, OBJECT_CLASSES
 from common.sitecache import load_site
 from common.sitemap import Site, SiteParams, arm_point
 
-BUILTIN = ("occluded-pedestrian", "occluded-pedestrian-safe-speed")
+BUILTIN = ("occluded-pedestrian", "occluded-pedestrian-safe-speed", "sumo-crossing")
 
 
 @dataclass(frozen=True)
@@ -153,6 +153,7 @@ class Scenario:
     links: dict[str, Any] = field(default_factory=dict)  # "snd->rcv" -> common.link.LinkSpec
     source: str = ""
     data_files: list[str] = field(default_factory=list)  # sidecar files it reads (relative to the TOML)
+    world: Any = None  # common.world.SumoWorld for world = "sumo" (SUMO moves the actors); None: scripted
     _site: Site | None = None
 
     @property
@@ -332,6 +333,14 @@ def parse_scenario(data: dict, where: str = "scenario", base: Path | None = None
         resolution_m=st.get("anchor_resolution_m", float, 1.9),
     )
     net = st.get("net", str, None)  # a SUMO road network (common.sitenet), relative to the scenario file
+    plain = st.get("plain", str, None)  # or plain XML that netconvert makes one of (built into the site cache)
+    if plain is not None:
+        from common.sitenet import scenario_plain_net
+
+        if net is not None:
+            fail(f"{where}.site.plain", "absent when site.net is given", plain)
+        net, plain_files = scenario_plain_net(plain, base, f"{where}.site.plain")
+        data_files.extend(x for x in plain_files if x not in data_files)
     site_kind = st.get("kind", str, "parametric", choices=("parametric", "observed"))
     site_data = sidecar(st, "data") if site_kind == "observed" else None
     try:
@@ -455,10 +464,18 @@ def parse_scenario(data: dict, where: str = "scenario", base: Path | None = None
     cloud = top.get("cloud", dict, {})
     vehicle = top.get("vehicle", dict, {})
     links = _links(top.get("links", dict, {}), f"{where}.links")
+    world = None
+    if top.get("world", str, "script", choices=("script", "sumo")) == "sumo":
+        from common.world import parse_sumo
+
+        if net is None:
+            fail(f"{where}.site", 'a net or plain for world = "sumo"', got="neither net nor plain")
+        net_path = Path(net) if base is None or Path(net).is_absolute() else base / net
+        world = parse_sumo(top.get("sumo", dict, {}), f"{where}.sumo", net_path, seed, duration, base, data_files)
     top.done()
     return Scenario(name=name, duration_s=duration, seed=seed, site_params=params, rsus=rsus, actors=actors,
                     icvs=icvs, cloud=dict(cloud), vehicle=dict(vehicle), links=links, data_files=data_files,
-                    _site=site_cache[0] if site_cache else None)  # built once, for the actors' routes or later
+                    world=world, _site=site_cache[0] if site_cache else None)  # built once, for the actors' routes
 
 
 def _links(table: dict, where: str) -> dict:

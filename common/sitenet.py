@@ -112,6 +112,7 @@ class RoadNet:
     connections: tuple[NetConnection, ...]
     crossings: tuple[tuple[np.ndarray, float], ...] = ()  # (centre line (2+, 2), width)
     walking_areas: tuple[np.ndarray, ...] = ()  # polygons
+    centre: tuple[float, float] = (0.0, 0.0)  # the junction's centre in the net's own coordinates
 
 
 @dataclass
@@ -122,6 +123,7 @@ class NetSite(Site):
     walking_areas: list[np.ndarray] = field(default_factory=list)
     lane_quads: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 2)))  # carriageway pieces
     net_source: str = ""
+    net_centre: tuple[float, float] = (0.0, 0.0)  # the site's origin in the net's coordinates (site = net - this)
 
     def drivable(self, x: float, y: float) -> bool:
         return bool(self.drivable_points(np.array([[x, y]]))[0])
@@ -334,7 +336,8 @@ def _from_sumolib(net, name: str) -> RoadNet:
         elif e.getFunction() == "walkingarea":
             walking.append(shape(e.getLanes()[0]))
     jshape = shape(centre_node) if centre_node.getShape() else np.zeros((0, 2))
-    return RoadNet(centre_node.getID(), jshape, arms, tuple(conns), tuple(crossings), tuple(walking))
+    return RoadNet(centre_node.getID(), jshape, arms, tuple(conns), tuple(crossings), tuple(walking),
+                   (float(cx), float(cy)))
 
 
 # --------------------------------------------------------------------------- the site of a net
@@ -506,7 +509,7 @@ def build_net_site(net: RoadNet, base: SiteParams, source: str = "") -> NetSite:
     site = NetSite(params=p, anchors=box.all(), routes=routes,
                    static=_static(net, grids, p), crosswalks=[_crosswalk(sh, w) for sh, w in net.crossings],
                    arm_ids=arm_index, arm_lat_m=grids["N"].lat, junction_shape=shape, walking_areas=walking,
-                   lane_quads=np.asarray(quads).reshape(-1, 4, 2), net_source=source)
+                   lane_quads=np.asarray(quads).reshape(-1, 4, 2), net_source=source, net_centre=net.centre)
     site.layout_id = _layout_id(site)
     return site
 
@@ -769,6 +772,62 @@ def load_site_via_net(p: SiteParams, *, turn_shapes: bool = True) -> NetSite:
         sumo_version = "?"
     return _cached(_key(repr(p).encode(), f"shapes={turn_shapes} sumo={sumo_version}".encode()),
                    lambda: build_site_via_net(p, turn_shapes=turn_shapes))
+
+
+PLAIN_PARTS = ("nod", "edg", "con")  # a plain XML stem's files: <stem>.nod.xml, <stem>.edg.xml, <stem>.con.xml
+
+
+def plain_net(stem: Path) -> Path:
+    """The net netconvert makes of the plain XML ``<stem>.nod.xml``, ``.edg.xml``, ``.con.xml``:
+    made at first use into the cache (``nets``, keyed on the files' bytes and the SUMO
+    version), atomically, so agents that start at once share one; with the cache off, into a
+    temporary folder of this process."""
+    files = [Path(f"{stem}.{part}.xml") for part in PLAIN_PARTS]
+    data = []
+    for f in files:
+        try:
+            data.append(f.read_bytes())
+        except OSError as exc:
+            raise ConfigError(f"plain XML {f.name!r}: cannot read: {exc.strerror}", field="site.plain",
+                              reason="missing_field") from exc
+    try:
+        from importlib.metadata import version
+
+        sumo_version = version("eclipse-sumo")
+    except Exception:  # netconvert from SUMO_HOME or PATH
+        sumo_version = "?"
+    key = _key(*data, f"plain sumo={sumo_version}".encode())
+    from common import sitecache
+
+    d = sitecache.user_cache_dir("nets")
+    if d is None:
+        d = Path(tempfile.mkdtemp(prefix="vrc-net-"))
+        import atexit
+
+        atexit.register(shutil.rmtree, d, True)
+    out = d / f"{key}.net.xml"
+    if out.is_file():
+        return out
+    d.mkdir(parents=True, exist_ok=True)
+    tmp = d / f".{key}.{os.getpid()}.net.xml"
+    try:
+        run_netconvert(*files, tmp)
+        os.replace(tmp, out)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return out
+
+
+def scenario_plain_net(stem: str, base_dir: Path | None, where: str) -> tuple[str, list[str]]:
+    """A scenario's ``[site] plain = "STEM"`` (relative to the scenario file): the path of its
+    net (:func:`plain_net`) and the names of the plain files (the scenario's data files)."""
+    path = Path(stem) if base_dir is None or Path(stem).is_absolute() else Path(base_dir) / stem
+    try:
+        net = plain_net(path)
+    except ConfigError as exc:
+        raise ConfigError(f"{where}: {exc}", field=where, reason=exc.reason) from exc
+    names = [] if Path(stem).is_absolute() else [f"{stem}.{part}.xml" for part in PLAIN_PARTS]
+    return str(net), names
 
 
 # the [site] keys that describe the parametric junction: a net gives them itself

@@ -5,6 +5,10 @@ A unit with recorded detections (``[[rsus]] replay``, :mod:`common.replay`) has 
 sensor model: the data is the sensor. At sample k it sends the recorded frame k as it
 is (a frame the recording lacks is a sample with no ObjectList).
 
+In a scenario with a world (``world = "sumo"``) the scene is the world agent's ground
+truth (``vrc/<site>/world/truth``) instead of the scripted actors: the latest truth at or
+before the sample, its actors moved on at their speed to the sample's instant.
+
 ICVs are part of the scene: their true poses come from their VehicleState messages
 (predicted to the measurement time), so the roadside sensor sees them and they
 occlude like any other object.
@@ -19,7 +23,7 @@ import numpy as np
 
 from common import keys
 from common.geo import LocalFrame, heading_to_yaw, yaw_to_heading
-from common.messages import DetectedObject, Message, ObjectList, VehicleState
+from common.messages import DetectedObject, Message, ObjectList, VehicleState, WorldTruth
 from common.scenario import ActorState, Scenario
 from common.sensing import SensorSpec, sense
 from runtime.core import Core
@@ -39,7 +43,7 @@ class RoadsideCore(Core):
     role = "rsu"
     # what it sends and receives (vrc.roster reads these: the router's access rules come from them)
     publishes = (keys.Topic("objects", keys.SELF),)
-    subscribes = (keys.Topic("state"),)
+    subscribes = (keys.Topic("state"), keys.Topic("truth"))
 
     def __init__(self, scenario: Scenario, rsu_id: str, t0_ns: int, seed: int = 0):
         self.scenario = scenario
@@ -60,6 +64,8 @@ class RoadsideCore(Core):
         self.frames = 0
         self.detections = 0
         self.rejected_future = 0
+        self.use_world = getattr(scenario, "world", None) is not None  # sense the world's truth, not the script
+        self.world_truths: dict[int, WorldTruth] = {}  # the latest few, by stamp
 
     def on_message(self, key: str, msg: Message, now_ns: int) -> None:
         if msg.stamp_ns > now_ns + CLOCK_SKEW_NS:
@@ -68,6 +74,10 @@ class RoadsideCore(Core):
         if isinstance(msg, VehicleState):
             x, y = self.frame.to_local(msg.lat_deg, msg.lon_deg)
             self.vehicles[keys.id_from_key(key)] = (msg, float(x), float(y))  # the key, not the header, says who
+        elif isinstance(msg, WorldTruth) and self.use_world:
+            self.world_truths[msg.stamp_ns] = msg
+            while len(self.world_truths) > 4:
+                del self.world_truths[min(self.world_truths)]
 
     def _icv_truth(self, now_ns: int) -> list[ActorState]:
         out = []
@@ -78,6 +88,18 @@ class RoadsideCore(Core):
             out.append(ActorState(vid, "car", x + ahead * math.cos(yaw), y + ahead * math.sin(yaw),
                                   yaw, st.speed_mps, st.length_m, st.width_m))
         return out
+
+    def _world_truth(self, stamp_ns: int) -> list[ActorState]:
+        """The world's actors at ``stamp_ns``: the latest truth at or before it (else the
+        earliest after), each moved on along its heading at its speed (at most 1 s)."""
+        if not self.world_truths:
+            return []
+        before = [s for s in self.world_truths if s <= stamp_ns]
+        truth = self.world_truths[max(before) if before else min(self.world_truths)]
+        dt = max(-1.0, min((stamp_ns - truth.stamp_ns) / 1e9, 1.0))
+        return [ActorState(a.id, a.cls, a.x_m + a.speed_mps * dt * math.cos(a.yaw_rad),
+                           a.y_m + a.speed_mps * dt * math.sin(a.yaw_rad), a.yaw_rad, a.speed_mps, a.length_m,
+                           a.width_m) for a in truth.actors]
 
     def _truth(self, t: float) -> list[ActorState]:
         """The scripted actors at scenario time ``t``: the states another unit of this
@@ -110,7 +132,8 @@ class RoadsideCore(Core):
             if not seen:
                 return []  # a frame the recording does not have
         else:
-            scene = self._truth(t) + self._icv_truth(stamp_ns)
+            world = self._world_truth(stamp_ns) if self.use_world else self._truth(t)
+            scene = world + self._icv_truth(stamp_ns)
             seen = sense(self.sensor, scene, noise_key=f"{self.seed}:{self.agent_id}:{k}")
         self.stages.lap("sense")
         objs = []

@@ -43,7 +43,9 @@ from common.messages import (
     RouteInfo,
     SiteMap,
     StaticInfo,
+    TruthActor,
     VehicleState,
+    WorldTruth,
     decode,
     encode,
 )
@@ -83,6 +85,8 @@ def samples() -> dict[str, object]:
                            static=[StaticInfo(type="curb", points=pts)], params={"lane_width_m": 3.5}, **HDR),
         "Health": Health(role="cloud", counters={"sent:x": 1}, values={"tick_ms_p50": 1.5}, **HDR),
         "EtsiPdu": EtsiPdu(pdu=bytes.fromhex("020e123456780266ac43"), **HDR),
+        "WorldTruth": WorldTruth(actors=[TruthActor(id="N-S.0", cls="car", x_m=-1.75, y_m=40.5, yaw_rad=-1.5708,
+                                                    speed_mps=12.5, length_m=4.5, width_m=1.8)], **HDR),
     }
 
 
@@ -346,6 +350,7 @@ _KEYS = {
     keys.all_veh_intents(SITE): [keys.veh_intent(SITE, "icv-1"), keys.veh_intent(SITE, "ghost")],
     keys.cloud_risk(SITE): [keys.cloud_risk(SITE)],
     keys.veh_path(SITE, "icv-1"): [keys.veh_path(SITE, "icv-1")],
+    keys.world_truth(SITE): [keys.world_truth(SITE)],
 }
 CALLBACK_EXAMPLES = 40
 CALLBACK_BATCH = 60

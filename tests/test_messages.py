@@ -28,7 +28,9 @@ from common.messages import (
     RouteInfo,
     SiteMap,
     StaticInfo,
+    TruthActor,
     VehicleState,
+    WorldTruth,
     decode,
     encode,
 )
@@ -71,6 +73,10 @@ def samples() -> dict[str, object]:
         "Health": Health(role="cloud", counters={"rx": 10, "drop_schema": 0, "neg": -3},
                          values={"age_s": 0.25, "plan_ms": 12.5}, **HDR),
         "EtsiPdu": EtsiPdu(pdu=bytes.fromhex("020e123456780266ac43"), **HDR),
+        "WorldTruth": WorldTruth(actors=[TruthActor(id="N-S.0", cls="car", x_m=-1.75, y_m=40.5, yaw_rad=-1.5708,
+                                                    speed_mps=12.5, length_m=4.5, width_m=1.8),
+                                         TruthActor(id="walk-S.3", cls="pedestrian", x_m=8.6, y_m=-12.25, yaw_rad=3.0,
+                                                    speed_mps=1.25, length_m=0.5, width_m=0.5)], **HDR),
     }
 
 

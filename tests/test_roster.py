@@ -29,8 +29,8 @@ def allowed(rules: list[dict], message: str, flow: str, keyexpr: str) -> bool:
 
 
 def test_one_name_per_role():
-    assert list(roster.ROLES) == ["rsu", "cloud", "veh", "referee", "recorder", "launcher", "foxglove"]
-    assert [r.name for r in roster.agents()] == ["rsu", "cloud", "veh", "referee"]
+    assert list(roster.ROLES) == ["world", "rsu", "cloud", "veh", "referee", "recorder", "launcher", "foxglove"]
+    assert [r.name for r in roster.agents()] == ["world", "rsu", "cloud", "veh", "referee"]
     for role in roster.ROLES.values():
         assert role.name in messages.ROLES, f"{role.name}: its Health would not decode (common.messages.ROLES)"
         if role.core is not None:

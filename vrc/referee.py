@@ -17,6 +17,10 @@ states) are not interpolated: what the vehicle did in between is unknown.
 
 It runs as its own process in live runs (``vrc referee``, the usual agent flags) and
 in-process in ``vrc sim``; it publishes nothing but its liveliness and Health.
+In a scenario with a world (``world = "sumo"``) the actors are the world's: each actor
+of its truth (``vrc/<site>/world/truth``) joins when it first appears, and its pose at
+any instant is the truth's (:class:`common.truth.TruthHistory`).
+
 Its summary, per vehicle: ``min_gap_m`` and ``min_gap_pedestrians_m`` (actor id ->
 metres), ``collided`` and ``collisions`` (actor id -> scenario time of the first
 contact).
@@ -32,7 +36,7 @@ import numpy as np
 from common import keys
 from common.geo import LocalFrame, heading_to_yaw
 from common.geometry import boxes_corners, convex_distances
-from common.messages import Message, VehicleState
+from common.messages import Message, VehicleState, WorldTruth
 from common.scenario import Scenario
 from runtime.core import Core
 
@@ -55,7 +59,7 @@ class _Track:
 class RefereeCore(Core):
     role = "referee"
     publishes = ()  # nothing but its Health (vrc.roster reads these declarations)
-    subscribes = (keys.Topic("state"),)
+    subscribes = (keys.Topic("state"), keys.Topic("truth"))
 
     def __init__(self, scenario: Scenario, t0_ns: int, agent_id: str = "referee"):
         self.scenario = scenario
@@ -72,9 +76,18 @@ class RefereeCore(Core):
         self._standing = np.array([(s.x, s.y, s.yaw) for s in (a.state_at(0.0) for a in self.actors)],
                                   dtype=np.float64).reshape(-1, 3)
         self.tracks: dict[str, _Track] = {}
+        self.world = None  # the world's truth (a SUMO scenario): its actors join as they appear
+        if getattr(scenario, "world", None) is not None:
+            from common.truth import TruthHistory
+
+            self.world = TruthHistory(t0_ns)
 
     # -- inputs -------------------------------------------------------------------
     def on_message(self, key: str, msg: Message, now_ns: int) -> str | None:
+        if isinstance(msg, WorldTruth) and self.world is not None:
+            for actor in self.world.add(msg):
+                self.add_actor(actor)
+            return None
         if not isinstance(msg, VehicleState):
             return "not_a_state"
         vid = keys.id_from_key(key)
@@ -91,6 +104,23 @@ class RefereeCore(Core):
 
     def tick(self, now_ns: int) -> list:
         return []
+
+    def add_actor(self, actor) -> None:
+        """One more actor to measure against (``state_at(t)``, ``id``, ``cls``, ``length_m``,
+        ``width_m``): from now on, and in every vehicle's last state (as not touching it)."""
+        self.actors.append(actor)
+        self.ids.append(actor.id)
+        self.size = np.vstack([self.size, [(actor.length_m, actor.width_m)]])
+        if actor.cls == "pedestrian":
+            self.pedestrians.add(actor.id)
+        self._moving.append(len(self.actors) - 1)
+        self._standing = np.vstack([self._standing, [(0.0, 0.0, 0.0)]])
+        for track in self.tracks.values():
+            track.min_gap = np.append(track.min_gap, math.inf)
+            if track.last is not None:
+                t, me, poses, gaps = track.last
+                s = actor.state_at(t)
+                track.last = (t, me, np.vstack([poses, [(s.x, s.y, s.yaw)]]), np.append(gaps, math.inf))
 
     # -- the measurement ----------------------------------------------------------
     def _track(self, vid: str) -> _Track:

@@ -8,12 +8,14 @@ the run folder's files (``logs/<role>-<id>.log``, ``agents/<role>-<id>.json``,
 =========  ===============  ====================================================
 role       command          what it is
 =========  ===============  ====================================================
+world      vrc world        runs a SUMO scenario's world, publishes its ground truth
 rsu        vrc roadside     a roadside unit (one per ``[[rsus]]`` of the scenario)
 cloud      vrc cloud        the cloud agent of the site
 veh        vrc vehicle      an intelligent connected vehicle (one per ``[[icvs]]``)
 referee    vrc referee      scores every vehicle against the truth
 recorder   vrc record       records the site's traffic to MCAP (``vrc launch``)
 foxglove   vrc foxglove     serves the site to Foxglove over WebSocket (``vrc launch --foxglove``)
+gateway    vrc gateway      ETSI CPM/CAM over UDP <-> our messages (``vrc launch --wire etsi``)
 launcher   vrc launch       starts and supervises the rest, hands out t0
 =========  ===============  ====================================================
 
@@ -23,7 +25,8 @@ and ``serves``), or here for the recorder and the launcher, which have none. ``v
 and ``vrc launch`` start the agent roles from this list (in its order), the launcher's
 fault targets are its roles and their ids, and :mod:`vrc.secure` writes the router's
 access rules from the declarations, so a core that subscribes to something new is allowed
-to receive it without another edit.
+to receive it without another edit. An agent on another wire (``vrc roadside --wire etsi``)
+publishes what that wire's wrapper declares instead (:meth:`Role.on_wire`).
 
 This module imports no core until one is asked for (``vrc``'s start-up stays light).
 """
@@ -32,7 +35,7 @@ from __future__ import annotations
 
 import importlib
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from common.errors import ConfigError
 from common.keys import EVERYTHING, Topic
@@ -65,11 +68,21 @@ class Role:
     agent: bool = True  # a core on the runner: sim and launch start it; it asks the launcher for t0
     reports: bool = True  # it publishes its Health and declares its liveliness token
     own: dict = field(default_factory=dict)  # the declarations of a role without a core
+    wires: dict = field(default_factory=dict)  # wire -> the class wrapping the core on it ("module:name")
+    wire: str | None = None  # the wire of this view of the role (on_wire)
 
     def core_class(self) -> type | None:
         return None if self.core is None else _load(self.core)
 
+    def on_wire(self, wire: str | None) -> Role:
+        """The role as its agents run on ``wire``: what the wire's wrapper class declares itself
+        replaces the core's declaration (a unit on ``--wire etsi`` publishes CPMs, not ObjectLists),
+        the rest stays. A wire the role does not have changes nothing."""
+        return replace(self, wire=wire) if wire in self.wires else self
+
     def _declared(self, what: str) -> tuple:
+        if self.wire is not None and what in vars(wrapper := _load(self.wires[self.wire])):
+            return tuple(getattr(wrapper, what))
         cls = self.core_class()
         return tuple(getattr(cls, what, ()) if cls is not None else self.own.get(what, ()))
 
@@ -125,8 +138,12 @@ def unregister(name: str) -> None:
     ROLES.pop(name, None)
 
 
+register(Role("world", lambda sc: ["world"] if getattr(sc, "world", None) is not None else [], "world",
+              "world_agent.main", "run a SUMO scenario's world and publish its ground truth",
+              core="world_agent.core:WorldCore", make="world_agent.main:make_core", impaired=False))
 register(Role("rsu", _rsu_ids, "roadside", "roadside_agent.main", "run one roadside unit",
-              core="roadside_agent.core:RoadsideCore", make="roadside_agent.main:make_core"))
+              core="roadside_agent.core:RoadsideCore", make="roadside_agent.main:make_core",
+              wires={"etsi": "gateway.etsi.wire:EtsiWireCore"}))
 register(Role("cloud", lambda sc: ["cloud"], "cloud", "cloud_agent.main", "run the cloud agent",
               core="cloud_agent.core:CloudCore", make="cloud_agent.main:make_core"))
 register(Role("veh", _veh_ids, "vehicle", "vehicle_agent.main", "run one vehicle",
@@ -144,6 +161,13 @@ register(Role("foxglove", lambda sc: ["foxglove"], "foxglove", "vrc.interop.live
               "serve a live site to Foxglove over WebSocket (vrc launch --foxglove starts it)", agent=False,
               own={"subscribes": (Topic("objects"), Topic("state"), Topic("path"), Topic("risk"), Topic("health")),
                    "queries": (Topic("map"),)}))
+# the site's ETSI gateway (vrc launch --wire etsi starts it): the units' CPMs out to UDP and back in as their
+# ObjectLists; it may read what it bridges out (objects, CPMs, states) but speaks for no vehicle (a CAM from
+# outside cannot pose as one of the site's vehicles)
+register(Role("gateway", lambda sc: ["etsi"], "gateway", "gateway.main",
+              "bridge ETSI CPM/CAM datagrams (UDP) and the site's messages (vrc launch --wire etsi starts one)",
+              agent=False, own={"publishes": (Topic("objects"),),
+                                "subscribes": (Topic("cpm"), Topic("objects"), Topic("state"))}))
 
 
 def get(name: str) -> Role:

@@ -1,0 +1,245 @@
+"""The world agent (world_agent): SUMO stepped on the time grid, its truth, the ICVs in it,
+the built-in sumo-crossing in virtual time, and the errors of a SUMO scenario."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("sumolib")
+pytest.importorskip("sumo")
+
+from common import keys  # noqa: E402
+from common.errors import ConfigError  # noqa: E402
+from common.geo import LocalFrame, yaw_to_heading  # noqa: E402
+from common.messages import TruthActor, VehicleState, WorldTruth, decode, encode  # noqa: E402
+from common.scenario import load_scenario, resolve  # noqa: E402
+from common.truth import FAR, TruthHistory  # noqa: E402
+from world_agent.main import make_core  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+T0 = 1_700_000_000 * 1_000_000_000
+GRID = 100_000_000
+PLAIN = resolve("sumo-crossing").parent / "sumo-crossing"  # the built-in's plain XML stem
+
+
+def scenario_file(tmp_path: Path, body: str, name: str = "case.toml") -> Path:
+    """A SUMO scenario on the built-in junction's plain XML; ``body`` adds its [sumo] and the rest."""
+    p = tmp_path / name
+    p.write_text(textwrap.dedent(f"""\
+        name = "case"
+        duration_s = 20.0
+        seed = 3
+        world = "sumo"
+        [site]
+        id = "x2"
+        plain = "{PLAIN}"
+        [site.origin]
+        lat_deg = 31.2304
+        lon_deg = 121.4737
+        """) + textwrap.dedent(body), encoding="utf-8")
+    return p
+
+
+def run_world(core, seconds: float, states=None):
+    """Tick the world on the grid for ``seconds``; ``states(k)`` gives (vid, VehicleState)s to
+    hand it before tick k. The truths it publishes, decoded from the wire."""
+    out = []
+    for k in range(int(round(seconds * 10))):
+        now = T0 + k * GRID
+        for vid, st in (states(k) if states else []):
+            core.on_message(keys.veh_state(core.site, vid), st, now)
+        for key, msg in core.tick(now):
+            assert key == keys.world_truth(core.site)
+            out.append(decode(encode(msg)))
+    return out
+
+
+def test_truth_moves_sumo_vehicles_over_time():
+    sc = load_scenario("sumo-crossing")
+    core = make_core(sc, "world", T0, sc.seed)
+    try:
+        truths = run_world(core, 8.0)
+    finally:
+        core.engine.close()
+    assert len(truths) == 80 and all(isinstance(t, WorldTruth) for t in truths)
+    assert [t.stamp_ns for t in truths] == [T0 + (k + 1) * GRID for k in range(80)]  # the next instant's truth
+    first: dict[str, TruthActor] = {}
+    moved = 0
+    for t in truths:
+        for a in t.actors:
+            if a.id in first and a.speed_mps > 1.0:
+                b = first[a.id]
+                moved = max(moved, ((a.x_m - b.x_m) ** 2 + (a.y_m - b.y_m) ** 2) ** 0.5)
+            first.setdefault(a.id, a)
+    assert len(first) >= 5, sorted(first)
+    assert moved > 30.0  # some vehicle drove on at least 30 m
+    assert {a.cls for t in truths for a in t.actors} >= {"car", "pedestrian"}
+    # every vehicle is on the site's roads: within the arms' band around the junction's axes
+    for a in truths[-1].actors:
+        if a.cls != "pedestrian":
+            assert min(abs(a.x_m), abs(a.y_m)) < 14.0, a
+    assert core.summary()["steps"] == 80
+
+
+def _stopped_icv(frame: LocalFrame, x: float, y: float, stamp_ns: int) -> VehicleState:
+    lat, lon = frame.to_wgs84(x, y)
+    return VehicleState(lat_deg=float(lat), lon_deg=float(lon), heading_deg=yaw_to_heading(0.0), speed_mps=0.0,
+                        length_m=4.5, width_m=1.8, stamp_ns=stamp_ns)
+
+
+def test_icv_stopped_in_a_lane_makes_sumo_traffic_stop_behind_it(tmp_path):
+    """Two ICVs stand still side by side in both lanes of the west approach; dense SUMO
+    traffic from the west stops behind them, with a gap, and none gets past."""
+    sc = load_scenario(str(scenario_file(tmp_path, """\
+        [[sumo.flows]]
+        id = "W-E"
+        from = "W_in"
+        to = "E_out"
+        per_hour = 1800
+        """)))
+    core = make_core(sc, "world", T0, 3)
+    frame = LocalFrame(31.2304, 121.4737)
+    icv_x = -35.0
+    lanes = {"icv-a": -1.75, "icv-b": -5.25}  # W_in runs east on the south side of the axis
+    try:
+        truths = run_world(core, 16.0, lambda k: [(v, _stopped_icv(frame, icv_x, y, T0 + k * GRID))
+                                                  for v, y in lanes.items()])
+    finally:
+        core.engine.close()
+    assert core.icv_misses == 0 and core.icv_moves > 0
+    last = truths[-1].actors
+    assert not any(a.id in lanes for t in truths for a in t.actors)  # the ICVs are not in the truth
+    for t in truths:  # nobody ever passes them
+        for a in t.actors:
+            assert not (icv_x < a.x_m < 10.0 and -7.0 < a.y_m < 0.0), (t.stamp_ns, a)
+    for _vid, y in lanes.items():
+        behind = sorted((a for a in last if abs(a.y_m - y) < 1.0 and a.x_m < icv_x), key=lambda a: -a.x_m)
+        assert behind, f"no follower in the lane at y={y}"
+        lead = behind[0]
+        gap = (icv_x - 4.5 / 2) - (lead.x_m + lead.length_m / 2)
+        assert 0.5 < gap < 6.0, (lead, gap)  # stopped close behind, not touching
+        assert lead.speed_mps < 0.5, lead
+
+
+def test_truth_history_interpolates_and_hides_actors_not_in_the_world():
+    h = TruthHistory(T0)
+
+    def frame(k, *actors):
+        return WorldTruth(actors=[TruthActor(id=i, cls="car", x_m=x, y_m=0.0, yaw_rad=0.0, speed_mps=10.0,
+                                             length_m=4.5, width_m=1.8) for i, x in actors], stamp_ns=T0 + k * GRID)
+
+    new = h.add(frame(1, ("a", 0.0)))
+    assert [t.id for t in new] == ["a"]
+    assert h.add(frame(2, ("a", 1.0), ("b", 50.0)))[0].id == "b"
+    a, b = h.tracks["a"], h.tracks["b"]
+    assert a.state_at(0.15).x == pytest.approx(0.5)
+    assert b.state_at(0.05).x == FAR  # before it appeared
+    assert a.state_at(0.25).x == pytest.approx(1.5)  # on at its speed past the newest frame
+    h.add(frame(3, ("b", 51.0)))
+    assert a.state_at(0.3).x == FAR  # gone from a newer frame: left the world
+    assert h.add(frame(2, ("c", 0.0))) == [] and h.stale == 1
+
+
+def test_sim_sumo_crossing_runs_without_collision():
+    from vrc.sim import run_virtual
+
+    sc = load_scenario("sumo-crossing")
+    res = run_virtual(sc)
+    world = res.runners["world/world"].core.summary()
+    assert world["steps"] >= 200 and world["actors_seen"] >= 10 and world["icv_misses"] == 0
+    assert world["persons_seen"] >= 1
+    v = res.vehicle("icv-1")
+    assert v["collided"] is False, v["collisions"]
+    sumo_ids = set(res.runners["referee/referee"].core.ids)
+    assert len(sumo_ids) >= 10 and set(v["min_gap_m"]) <= sumo_ids  # measured against the world's actors
+    assert min(v["min_gap_m"].values()) > 0.5
+    assert v["final_xy_m"][0] > 20.0  # it turned left into the east arm and left the junction
+    rsu = res.runners["rsu/rsu-1"].core.summary()
+    assert rsu["detections"] > 100  # the units sense the world's traffic
+
+
+def test_scripted_scenarios_have_no_world():
+    from vrc import roster
+
+    sc = load_scenario("occluded-pedestrian")
+    assert sc.world is None and roster.get("world").ids(sc) == []
+    with pytest.raises(ConfigError, match="no world"):
+        make_core(sc, "world", T0, 7)
+
+
+# -- errors: one line, exit 2, nothing left running ---------------------------------------
+def vrc(*args: str, env: dict | None = None, timeout: float = 120.0) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "vrc.cli", *args], capture_output=True, text=True, timeout=timeout,
+                          cwd=REPO, stdin=subprocess.DEVNULL, env={**os.environ, **(env or {})})
+
+
+def one_error(res: subprocess.CompletedProcess) -> str:
+    assert res.returncode == 2, res.stderr
+    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("Error: "), res.stderr
+    return lines[0]
+
+
+def test_bad_net_is_one_error_line(tmp_path):
+    (tmp_path / "bad.net.xml").write_text("<net><edge", encoding="utf-8")
+    p = scenario_file(tmp_path, "")
+    p.write_text(p.read_text().replace(f'plain = "{PLAIN}"', 'net = "bad.net.xml"'), encoding="utf-8")
+    line = one_error(vrc("sim", str(p), "--duration", "1"))
+    assert "site.net" in line and "bad.net.xml" in line
+
+
+def test_flow_on_a_missing_edge_is_one_error_line(tmp_path):
+    p = scenario_file(tmp_path, """\
+        [[sumo.flows]]
+        id = "f"
+        from = "W_in"
+        to = "Q_out"
+        per_hour = 100
+        """)
+    line = one_error(vrc("sim", str(p), "--duration", "1"))
+    assert "sumo.flows[0].to" in line and "Q_out" in line
+
+
+def test_routes_file_on_a_missing_edge_is_one_error_line(tmp_path):
+    (tmp_path / "extra.rou.xml").write_text(
+        '<routes><vehicle id="v" depart="0"><route edges="W_in nowhere"/></vehicle></routes>\n', encoding="utf-8")
+    p = scenario_file(tmp_path, """\
+        [sumo]
+        routes = "extra.rou.xml"
+        """)
+    line = one_error(vrc("sim", str(p), "--duration", "1"))
+    assert "SUMO failed to start" in line and "nowhere" in line
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+@pytest.mark.parametrize("hang", [False, True])
+def test_sumo_that_fails_to_start_is_one_error_line_and_no_orphan(tmp_path, hang):
+    """Over TraCI (a sumo binary named by VRC_SUMO_BINARY): one that exits with an error, and
+    one that never answers; both are one error line, and the process is gone after."""
+    pid_file = tmp_path / "sumo.pid"
+    fake = tmp_path / "sumo"
+    fake.write_text("#!/bin/sh\n"
+                    f"echo $$ > {pid_file}\n"
+                    + ("exec sleep 60\n" if hang else "echo 'Error: cannot load the network' >&2\nexit 1\n"),
+                    encoding="utf-8")
+    fake.chmod(0o755)
+    env = {"VRC_SUMO_BINARY": str(fake), "VRC_SUMO_START_TIMEOUT_S": "1.5"}
+    line = one_error(vrc("sim", "sumo-crossing", "--duration", "1", env=env))
+    assert "SUMO failed to start" in line
+    if not hang:
+        assert "cannot load the network" in line
+    pid = int(pid_file.read_text())
+    assert not _alive(pid), f"sumo {pid} left running"

@@ -1,0 +1,105 @@
+"""The world agent's core: owns the scenario's world clock for the actors that are not
+ICVs, and publishes their ground truth on ``vrc/<site>/world/truth``.
+
+The world steps its engine (:class:`world_agent.sumo.SumoEngine`: Eclipse SUMO) in
+lockstep with the shared time grid (``t0 + k * 0.1 s``). At the tick of instant k it
+moves every ICV it has heard of into the engine at the pose its latest VehicleState gives,
+predicted to instant k+1 (so SUMO traffic follows, brakes for and yields to it), steps the
+engine to k+1 and publishes the truth of k+1, stamped so: it is out before a roadside unit
+samples at k+1, live and in virtual time alike. The ICVs are not in the truth (their truth
+is their own state, which every unit and the referee hear).
+
+The engine is handed in (the factory, :func:`world_agent.main.make_core`, starts SUMO); the
+core reads no clock, sleeps not and touches no bus.
+"""
+
+from __future__ import annotations
+
+import math
+
+from common import keys
+from common.geo import LocalFrame, heading_to_yaw
+from common.messages import Message, TruthActor, VehicleState, WorldTruth
+from common.scenario import Scenario
+from runtime.core import Core
+
+GRID_NS = 100_000_000  # the time grid every agent samples on
+MAX_PREDICT_S = 1.0  # an ICV state older than this is not predicted further
+CLOCK_SKEW_NS = 500_000_000  # states stamped further in the future are ignored
+
+
+class WorldCore(Core):
+    role = "world"
+    publishes = (keys.Topic("truth"),)
+    subscribes = (keys.Topic("state"),)
+
+    def __init__(self, scenario: Scenario, t0_ns: int, engine, agent_id: str = "world"):
+        self.scenario = scenario
+        self.engine = engine
+        self.agent_id = keys.check_id(agent_id, "world id")
+        self.site = scenario.site_id
+        self.t0_ns = t0_ns
+        self.tick_period_ns = GRID_NS
+        self.tick_align_ns = t0_ns
+        self.frame = LocalFrame(scenario.site_params.origin_lat_deg, scenario.site_params.origin_lon_deg)
+        self.icvs: dict[str, tuple[VehicleState, float, float]] = {}
+        self.last_k: int | None = None
+        self.steps = 0
+        self.truths = 0
+        self.max_actors = 0
+        self.actor_ids: set[str] = set()
+        self.icv_moves = 0
+        self.icv_misses = 0
+        self.rejected_future = 0
+
+    def on_message(self, key: str, msg: Message, now_ns: int) -> str | None:
+        if not isinstance(msg, VehicleState):
+            return "not_a_state"
+        if msg.stamp_ns > now_ns + CLOCK_SKEW_NS:
+            self.rejected_future += 1
+            return "future"
+        vid = keys.id_from_key(key)
+        old = self.icvs.get(vid)
+        if old is not None and msg.stamp_ns <= old[0].stamp_ns:
+            return "out_of_order"
+        x, y = self.frame.to_local(msg.lat_deg, msg.lon_deg)
+        self.icvs[vid] = (msg, float(x), float(y))
+        return None
+
+    def tick(self, now_ns: int) -> list[tuple[str, Message]]:
+        k = (now_ns - self.t0_ns) // GRID_NS
+        if k < 0 or (self.last_k is not None and k <= self.last_k):
+            return []  # before t0, or that instant is done
+        self.last_k = k
+        target_ns = self.t0_ns + (k + 1) * GRID_NS
+        self.stages.start(now_ns)
+        for vid, (st, x, y) in self.icvs.items():
+            dt = max(0.0, min((target_ns - st.stamp_ns) / 1e9, MAX_PREDICT_S))
+            yaw = heading_to_yaw(st.heading_deg)
+            ahead = st.speed_mps * dt
+            if self.engine.move_icv(vid, x + ahead * math.cos(yaw), y + ahead * math.sin(yaw), yaw, st.speed_mps,
+                                    st.length_m, st.width_m):
+                self.icv_moves += 1
+            else:
+                self.icv_misses += 1
+        self.stages.lap("icvs")
+        self.engine.step_to((k + 1) * GRID_NS / 1e9)
+        self.steps += 1
+        self.stages.lap("step")
+        actors = [TruthActor(id=a[0][:256], cls=a[1], x_m=float(a[2]), y_m=float(a[3]), yaw_rad=float(a[4]),
+                             speed_mps=min(float(a[5]), 100.0), length_m=min(float(a[6]), 50.0),
+                             width_m=min(float(a[7]), 10.0)) for a in self.engine.actors()]
+        self.max_actors = max(self.max_actors, len(actors))
+        self.actor_ids.update(a.id for a in actors)
+        self.truths += 1
+        self.stages.lap("truth")
+        return [(keys.world_truth(self.site), WorldTruth(actors=actors, stamp_ns=target_ns))]
+
+    def health_counters(self) -> dict[str, int]:
+        return {"world_steps": self.steps, "world_actors_max": self.max_actors, "icv_misses": self.icv_misses}
+
+    def summary(self) -> dict:
+        return {"backend": self.engine.backend, "steps": self.steps, "truths": self.truths,
+                "actors_seen": len(self.actor_ids), "max_actors": self.max_actors,
+                "persons_seen": len(getattr(self.engine, "persons_seen", ())),
+                "icv_moves": self.icv_moves, "icv_misses": self.icv_misses, "rejected_future": self.rejected_future}

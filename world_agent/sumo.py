@@ -1,0 +1,298 @@
+"""Eclipse SUMO, driven step by step: the world agent's engine.
+
+SUMO runs in this process through ``libsumo`` (the ``libsumo`` package: no server, no
+socket, no child process to leave behind). Without it, or with ``VRC_SUMO_BINARY`` naming
+a ``sumo`` binary, it runs as a child process over TraCI (``traci``, which
+``eclipse-sumo`` ships), closed with the engine and killed if it does not stop.
+
+Every SUMO vehicle and person is read each step through subscriptions (one call for all).
+Positions are the site frame's: the net's coordinates less the site's origin in them
+(``NetSite.net_centre``). A SUMO vehicle's position is its front bumper; the truth has the
+box centre.
+"""
+
+from __future__ import annotations
+
+import atexit
+import math
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+from common.errors import ConfigError
+from common.world import ICV_TYPE, SUMO_CLASS, SumoWorld
+
+START_TIMEOUT_S = 20.0  # a SUMO over TraCI that has not answered by then has failed to start (VRC_SUMO_START_TIMEOUT_S)
+_active: list = []  # the engines started in this process (libsumo runs one simulation at a time)
+
+
+def _libsumo():
+    """The libsumo module, or None when it is not installed (or not wanted)."""
+    if os.environ.get("VRC_SUMO_BINARY"):
+        return None
+    try:
+        import libsumo
+    except ImportError:
+        return None
+    return libsumo
+
+
+def sumo_binary() -> str:
+    """The ``sumo`` binary for TraCI: ``VRC_SUMO_BINARY``, the eclipse-sumo package's, SUMO_HOME's or PATH's."""
+    env = os.environ.get("VRC_SUMO_BINARY")
+    if env:
+        return env
+    try:
+        import sumo
+
+        cand = Path(sumo.SUMO_HOME) / "bin" / "sumo"
+        if cand.is_file():
+            return str(cand)
+    except ImportError:
+        pass
+    home = os.environ.get("SUMO_HOME")
+    if home and (Path(home) / "bin" / "sumo").is_file():
+        return str(Path(home) / "bin" / "sumo")
+    found = shutil.which("sumo")
+    if found:
+        return found
+    raise ConfigError("SUMO not found: install eclipse-sumo and libsumo (pip install 'libsumo>=1.28')",
+                      field="world", reason="missing_field")
+
+
+def _first_error(text: str) -> str:
+    lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
+    for ln in lines:
+        if ln.lower().startswith("error"):
+            return ln.split(":", 1)[1].strip() if ":" in ln else ln
+    return lines[-1] if lines else "no output"
+
+
+class SumoEngine:
+    """One SUMO simulation of a :class:`SumoWorld`; ``centre`` is the site's origin in the
+    net's coordinates."""
+
+    def __init__(self, world: SumoWorld, centre: tuple[float, float] = (0.0, 0.0), seed: int | None = None):
+        self.world = world
+        self.cx, self.cy = centre
+        self.backend = "libsumo"
+        self.proc: subprocess.Popen | None = None
+        self.sim = None
+        self.icvs: dict[str, bool] = {}  # ICV id -> in SUMO now
+        self.icv_failures = 0
+        self._seen_veh: set[str] = set()
+        self.persons_seen: set[str] = set()
+        self.time_s = 0.0
+        self._dir = tempfile.mkdtemp(prefix="vrc-world-")
+        routes = Path(self._dir) / "flows.rou.xml"
+        routes.write_text(world.routes_xml(), encoding="utf-8")
+        files = [str(routes)] + ([str(world.routes)] if world.routes is not None else [])
+        self.args = ["-n", str(world.net), "-r", ",".join(files), "--step-length", f"{world.step_s:g}",
+                     "--seed", str(world.seed if seed is None else seed), "--begin", "0",
+                     "--no-step-log", "true", "--no-warnings", "true", "--duration-log.disable", "true",
+                     "--time-to-teleport", "-1", "--collision.action", "warn", "--collision.check-junctions", "true",
+                     "--error-log", str(Path(self._dir) / "sumo.err")]
+        for other in list(_active):  # libsumo holds one simulation per process: the newest wins
+            other.close()
+        self._start()
+        _active.append(self)
+
+    # -- start and stop -----------------------------------------------------------
+    def _start(self) -> None:
+        lib = _libsumo()
+        if lib is not None:
+            try:
+                lib.start(["sumo", *self.args])
+            except Exception as exc:  # libsumo raises its own exception types, with SUMO's message
+                self._cleanup()
+                raise ConfigError(f"SUMO failed to start: {self._error(exc)}", field="world") from exc
+            self.sim = lib
+            return
+        self.backend = "traci"
+        self._start_traci()
+
+    def _start_traci(self) -> None:
+        import traci
+
+        exe = sumo_binary()
+        port = _free_port()
+        log = open(Path(self._dir) / "sumo.out", "wb")
+        try:
+            self.proc = subprocess.Popen([exe, *self.args, "--remote-port", str(port)], stdout=log,
+                                         stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+        except OSError as exc:
+            log.close()
+            self._cleanup()
+            raise ConfigError(f"SUMO failed to start: {exe}: {exc.strerror}", field="world") from exc
+        finally:
+            log.close()
+        label = f"vrc-world-{id(self)}"
+        timeout = float(os.environ.get("VRC_SUMO_START_TIMEOUT_S") or START_TIMEOUT_S)
+        try:
+            for _ in range(max(1, int(timeout / 0.1))):
+                if self.proc.poll() is not None:
+                    raise RuntimeError(f"exit {self.proc.returncode}")
+                try:
+                    traci.init(port, numRetries=0, label=label, proc=self.proc)
+                    break
+                except Exception:
+                    import time
+
+                    time.sleep(0.1)  # the shell of the engine: waits for SUMO to listen
+            else:
+                raise RuntimeError(f"no answer in {timeout:g} s")
+        except Exception as exc:
+            self._kill()
+            text = ""
+            for name in ("sumo.err", "sumo.out"):
+                try:
+                    text += (Path(self._dir) / name).read_text(errors="replace")
+                except OSError:
+                    pass
+            self._cleanup()
+            first = " ".join(_first_error(text).split())
+            raise ConfigError(f"SUMO failed to start ({exc}): {first}", field="world") from exc
+        self.sim = traci.getConnection(label)
+
+    def _error(self, exc: Exception) -> str:
+        try:
+            text = (Path(self._dir) / "sumo.err").read_text(errors="replace")
+        except OSError:
+            text = ""
+        msg = _first_error(text) if text.strip() else (str(exc) or type(exc).__name__)
+        return " ".join(msg.split())  # one line
+
+    def _kill(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.kill()
+        if self.proc is not None:
+            try:
+                self.proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                pass
+
+    def _cleanup(self) -> None:
+        shutil.rmtree(self._dir, ignore_errors=True)
+
+    def close(self) -> None:
+        """End the simulation (and its process, over TraCI); a second call does nothing."""
+        if self in _active:
+            _active.remove(self)
+        sim, self.sim = self.sim, None
+        if sim is not None:
+            try:
+                sim.close()
+            except Exception:  # already closed, or the process is gone
+                pass
+        if self.proc is not None:
+            try:
+                self.proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                self._kill()
+        self._cleanup()
+
+    # -- a step ---------------------------------------------------------------------
+    def step_to(self, t_s: float) -> None:
+        """Step SUMO until its time is ``t_s`` (one or more steps; none if it is there)."""
+        if self.sim is None:
+            raise ConfigError("SUMO is not running", field="world")
+        if t_s > self.time_s + 1e-9:
+            self.sim.simulationStep(t_s)
+            self.time_s = t_s
+            self._subscribe()
+
+    def _subscribe(self) -> None:
+        from traci import constants as tc
+
+        veh_vars = (tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_LENGTH, tc.VAR_WIDTH, tc.VAR_VEHICLECLASS)
+        for vid in self.sim.simulation.getDepartedIDList():
+            if vid not in self.icvs and vid not in self._seen_veh:
+                self._seen_veh.add(vid)
+                self.sim.vehicle.subscribe(vid, veh_vars)
+        per_vars = (tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_LENGTH, tc.VAR_WIDTH)
+        for pid in self.sim.simulation.getDepartedPersonIDList():
+            if pid not in self.persons_seen:
+                self.persons_seen.add(pid)
+                self.sim.person.subscribe(pid, per_vars)
+
+    def actors(self) -> list[tuple]:
+        """Every SUMO vehicle (but the ICVs) and person now: (id, cls, x, y, yaw, speed,
+        length, width) in the site frame, vehicles first, each sorted by id."""
+        from traci import constants as tc
+
+        out = []
+        for vid, r in sorted(self.sim.vehicle.getAllSubscriptionResults().items()):
+            if vid in self.icvs or tc.VAR_POSITION not in r:
+                continue
+            length = float(r[tc.VAR_LENGTH])
+            yaw = math.radians(90.0 - float(r[tc.VAR_ANGLE]))
+            fx, fy = r[tc.VAR_POSITION]
+            x = fx - self.cx - math.cos(yaw) * length / 2
+            y = fy - self.cy - math.sin(yaw) * length / 2
+            out.append((vid, SUMO_CLASS.get(r[tc.VAR_VEHICLECLASS], "unknown"), x, y, _wrap(yaw),
+                        max(0.0, float(r[tc.VAR_SPEED])), length, float(r[tc.VAR_WIDTH])))
+        for pid, r in sorted(self.sim.person.getAllSubscriptionResults().items()):
+            if tc.VAR_POSITION not in r:
+                continue
+            px, py = r[tc.VAR_POSITION]
+            yaw = _wrap(math.radians(90.0 - float(r[tc.VAR_ANGLE])))
+            out.append((pid, "pedestrian", px - self.cx, py - self.cy, yaw,
+                        max(0.0, float(r[tc.VAR_SPEED])), float(r.get(tc.VAR_LENGTH, 0.5)),
+                        float(r.get(tc.VAR_WIDTH, 0.5))))
+        return out
+
+    # -- the ICVs -------------------------------------------------------------------
+    def move_icv(self, vid: str, x: float, y: float, yaw: float, speed: float, length: float, width: float) -> bool:
+        """Put ICV ``vid`` at the site pose (x, y, yaw: its box centre) for the next step, as a
+        SUMO vehicle others follow and yield to; False if SUMO has no lane near it (it is
+        out of SUMO until it is near one again)."""
+        sim = self.sim
+        fx = x + self.cx + math.cos(yaw) * length / 2  # SUMO places the front bumper
+        fy = y + self.cy + math.sin(yaw) * length / 2
+        angle = (90.0 - math.degrees(yaw)) % 360.0
+        try:
+            if not self.icvs.get(vid):
+                edge, _pos, _lane = sim.simulation.convertRoad(fx, fy)
+                if vid in sim.vehicle.getIDList():
+                    sim.vehicle.remove(vid)
+                route = f"{vid}-route-{self.icv_failures}-{int(self.time_s * 1000)}"
+                sim.route.add(route, [edge])
+                sim.vehicle.add(vid, route, typeID=ICV_TYPE, depart="now", departSpeed=f"{speed:.2f}")
+                sim.vehicle.setLength(vid, length)
+                sim.vehicle.setWidth(vid, width)
+                sim.vehicle.setSpeedMode(vid, 0)
+                sim.vehicle.setLaneChangeMode(vid, 0)
+                self.icvs[vid] = True
+            sim.vehicle.moveToXY(vid, "", -1, fx, fy, angle=angle, keepRoute=2)
+            sim.vehicle.setPreviousSpeed(vid, speed)
+            return True
+        except Exception:  # no lane near it, or SUMO removed it (it left the net): out for now
+            self.icv_failures += 1
+            self.icvs[vid] = False
+            try:
+                if vid in sim.vehicle.getIDList():
+                    sim.vehicle.remove(vid)
+            except Exception:
+                pass
+            return False
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@atexit.register
+def _close_all() -> None:
+    for e in list(_active):
+        e.close()
+
