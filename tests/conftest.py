@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from runtime.lifeline import child_env
 from runtime.net import free_port
 
 REPO = Path(__file__).resolve().parents[1]
@@ -48,7 +49,7 @@ class Procs:
         out = open(self.tmp / (log or f"proc-{len(self.children)}.log"), "wb")
         p = subprocess.Popen([sys.executable, "-m", "vrc.cli", *args], stdout=out, stderr=subprocess.STDOUT,
                              stdin=subprocess.DEVNULL, cwd=REPO, start_new_session=True,
-                             env=dict(os.environ, PYTHONUNBUFFERED="1"))
+                             env=child_env(dict(os.environ, PYTHONUNBUFFERED="1")))
         self.children.append(p)
         return p
 

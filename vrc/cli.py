@@ -54,6 +54,9 @@ def usage() -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from runtime.lifeline import watch_parent
+
+    watch_parent()  # started by vrc launch or a benchmark: stop if it is gone
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help"):
         print(usage(), end="")

@@ -57,6 +57,7 @@ from common.messages import Health, decode
 from common.scenario import load_scenario
 from runtime.agentmain import ArgParser, encode_t0, guard
 from runtime.bus import CONFIG_ENV, ZenohBus, client_config
+from runtime.lifeline import child_env
 from runtime.net import free_port
 from runtime.recording import topic_counts
 from vehicle_agent.core import VehicleConfig
@@ -109,7 +110,7 @@ class Child:
         self.started_ns.append(time.time_ns())
         self.ready_ns.append(None)
         self.proc = subprocess.Popen(argv, stdout=self.log_fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                     env={**env, **self.env_extra}, start_new_session=True)
+                                     env=child_env({**env, **self.env_extra}), start_new_session=True)
         self.expected_exit = False
         self.exit_code = None
 

@@ -37,6 +37,7 @@ from common.messages import DetectedObject, ObjectList, RiskMap, decode
 from common.stats import percentile
 from runtime.agentmain import ArgParser, guard
 from runtime.bus import ZenohBus, client_config
+from runtime.lifeline import child_env, watch_parent
 from runtime.net import free_port
 from runtime.runner import Inbox
 from vrc.bench import calibration
@@ -67,6 +68,7 @@ def session_config(endpoint: str, shm: bool) -> zenoh.Config:
 # ------------------------------------------------------------------------- echo side
 def run_echo(endpoint: str, shm: bool, ready_file: str) -> int:
     """Echo raw and ours until stdin closes."""
+    watch_parent()  # the bench may be killed before it stops this echo
     zenoh.init_log_from_env_or("error")
     bus = ZenohBus(session_config(endpoint, shm))
     session = bus.session
@@ -202,7 +204,7 @@ def _bench(args) -> int:
     ep = f"tcp/127.0.0.1:{port}"
     tmp = out.with_suffix(".tmp")
     tmp.mkdir(exist_ok=True)
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    env = child_env(dict(os.environ, PYTHONUNBUFFERED="1"))
     router = subprocess.Popen([sys.executable, "-m", "vrc.cli", "router", "--listen", ep, "--ready-file",
                                str(tmp / "router")], stderr=subprocess.DEVNULL, env=env)
     rows: list[dict] = []

@@ -43,6 +43,7 @@ from common.scenario import IcvSpec, load_scenario
 from common.stats import percentile
 from runtime.agentmain import ArgParser, guard
 from runtime.bus import ZenohBus, client_config
+from runtime.lifeline import child_env
 from runtime.net import free_port
 from vrc.bench import calibration
 
@@ -165,7 +166,7 @@ def run(args, folder: Path) -> dict:
     site = sc.site_id
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    env = child_env(dict(os.environ, PYTHONUNBUFFERED="1"))
     procs: list[subprocess.Popen] = []
     logs = []
 

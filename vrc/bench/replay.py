@@ -32,6 +32,7 @@ from common.errors import ConfigError
 from common.stats import percentile
 from runtime.agentmain import ArgParser, guard
 from runtime.bus import ZenohBus, client_config
+from runtime.lifeline import child_env
 from runtime.net import free_port
 from runtime.recording import McapLog, read_messages
 from vrc.bench import calibration
@@ -103,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
             ready = os.path.join(tmp, "ready")
             router = subprocess.Popen([sys.executable, "-m", "vrc.cli", "router", "--listen", endpoint,
                                        "--ready-file", ready], stdout=subprocess.DEVNULL,
-                                      stderr=subprocess.DEVNULL, start_new_session=True)
+                                      stderr=subprocess.DEVNULL, start_new_session=True, env=child_env())
             try:
                 deadline = time.monotonic() + 30
                 while not os.path.exists(ready):

@@ -33,6 +33,7 @@ from common import keys
 from common.errors import ConfigError
 from common.sitecache import cache_dir
 from runtime.agentmain import ArgParser, guard
+from runtime.lifeline import child_env
 from runtime.net import free_port
 from vrc import roster
 from vrc.bench import calibration
@@ -95,7 +96,7 @@ def _env() -> dict[str, str]:
     env = dict(os.environ)
     root = str(Path(__file__).resolve().parents[2])
     env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
-    return env
+    return child_env(env)
 
 
 def measure_phases(role: str, args: list[str], t0_ns: int, timeout_s: float) -> dict[str, float]:
