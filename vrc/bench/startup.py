@@ -239,7 +239,7 @@ def run(roles: list[str], scenario: str, repeat: int, ready: bool, timeout_s: fl
     return {"scenario": scenario, "repeat": repeat, "loop_3m_additions_s": {
         "before": round(loop_before, 4), "after": round(loop_after, 4), "mean": round(loop_s, 4)},
         "cpus": os.cpu_count(), "load_1min": round(os.getloadavg()[0], 2), "python": sys.version.split()[0],
-        "bytecode_written": not os.environ.get("PYTHONDONTWRITEBYTECODE"), "site_cache": str(cache_dir() or "off"),
+        "bytecode": "warmed before the agents start, as vrc launch does", "site_cache": str(cache_dir() or "off"),
         "agents": agents, "calibration": cal}
 
 
@@ -251,7 +251,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--repeat", type=int, default=5, help="fresh processes per agent and phase")
     p.add_argument("--no-ready", action="store_true", help="skip the real agent run against a router")
     p.add_argument("--timeout", type=float, default=60.0, metavar="S", help="longest wait for one agent")
-    p.add_argument("--out", default="bench-startup.json", metavar="FILE", help="JSON results")
+    p.add_argument("--out", default=None, metavar="FILE", help="JSON results (default: runs/bench-startup-<time>.json)")
     args = p.parse_args(argv)
 
     def body() -> int:
@@ -262,14 +262,15 @@ def main(argv: list[str] | None = None) -> int:
         if args.repeat < 1 or args.timeout <= 0:
             raise ConfigError("--repeat must be >= 1 and --timeout > 0")
         result = run(roles, args.scenario, args.repeat, not args.no_ready, args.timeout)
-        Path(args.out).write_text(json.dumps(result, indent=2))
+        out = calibration.out_path(args.out, "startup")
+        out.write_text(json.dumps(result, indent=2))
         loop = result["loop_3m_additions_s"]
         print(f"agent start-up, scenario {args.scenario}, median of {args.repeat} fresh processes "
               f"(load {result['load_1min']} on {result['cpus']} CPUs)")
         print(f"machine: a CPython loop of 3 million additions takes {loop['mean']:.3f} s "
               f"(before {loop['before']:.3f} s, after {loop['after']:.3f} s)")
         print(calibration.line(result["calibration"]))
-        print(f"site cache: {result['site_cache']}; bytecode written: {'yes' if result['bytecode_written'] else 'no'}")
+        print(f"site cache: {result['site_cache']}; bytecode: {result['bytecode']}")
         phases = [ph for ph in PHASES if any(ph in a for a in result["agents"].values())]
         print("| agent | " + " | ".join(f"{ph} s" for ph in phases) + " | start /loop |")
         print("|---|" + "---|" * (len(phases) + 1))
@@ -278,7 +279,7 @@ def main(argv: list[str] | None = None) -> int:
                   + f" | {a['start']['median_per_loop']:.2f} |")
         print("start = python + imports + scenario + core (import and site build); ready = a real process until "
               "its liveliness token is seen")
-        print(f"wrote {args.out}")
+        print(f"wrote {out}")
         return 0
 
     return guard(body)
