@@ -14,6 +14,7 @@ it receives is read here (:func:`parse`); no other module spells a key.
 | `alive`   | vrc/<site>/alive/<role>/<id> (token)  | presence     | <role>    |
 | `run`     | vrc/<site>/run (queryable)            | t0 (JSON)    | launcher  |
 | `truth`   | vrc/<site>/world/truth                | WorldTruth   | world     |
+| `signal`  | vrc/<site>/rsu/<rsu_id>/signal        | SignalState  | rsu       |
 
 ``truth`` exists only in simulation: the world agent's ground truth (a SUMO world), which
 roadside units sense from and the referee measures against.
@@ -39,6 +40,7 @@ from common.messages import (
     ObjectList,
     PlannedPath,
     RiskMap,
+    SignalState,
     SiteMap,
     VehicleState,
     WorldTruth,
@@ -53,6 +55,7 @@ _ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 _LAYOUT: dict[str, tuple[str, ...]] = {
     "objects": ("rsu", "<id>", "objects"),
     "cpm": ("rsu", "<id>", "cpm"),  # a unit on --wire etsi: its detections as CPMs
+    "signal": ("rsu", "<id>", "signal"),  # the states of the traffic signals a unit serves
     "state": ("veh", "<id>", "state"),
     "intent": ("veh", "<id>", "intent"),
     "path": ("veh", "<id>", "path"),
@@ -66,12 +69,13 @@ _LAYOUT: dict[str, tuple[str, ...]] = {
 KINDS = tuple(_LAYOUT)
 # who sends on a kind (None: the key's own role chunk)
 _SENDER = {"objects": "rsu", "cpm": "rsu", "state": "veh", "intent": "veh", "path": "cloud", "risk": "cloud",
-           "map": "cloud", "health": None, "alive": None, "run": "launcher", "truth": "world"}
+           "map": "cloud", "health": None, "alive": None, "run": "launcher", "truth": "world",
+           "signal": "rsu"}
 _SCHEMA: dict[str, type] = {"objects": ObjectList, "cpm": EtsiPdu, "state": VehicleState, "intent": Intention,
                             "path": PlannedPath, "risk": RiskMap, "map": SiteMap, "health": Health,
-                            "truth": WorldTruth}
+                            "truth": WorldTruth, "signal": SignalState}
 # kinds whose first chunk is the role
-_FIXED_ROLE = ("objects", "cpm", "state", "intent", "path", "risk", "truth")
+_FIXED_ROLE = ("objects", "cpm", "state", "intent", "path", "risk", "truth", "signal")
 _BY_SHAPE = {(len(chunks), chunks[0], chunks[-1] if chunks[-1][0] != "<" else None): kind
              for kind, chunks in _LAYOUT.items()}
 
@@ -237,6 +241,10 @@ def alive(site: str, role: str, agent_id: str) -> str:
 def run(site: str) -> str:
     """The launcher's start barrier: it answers the run's t0 here once every agent is ready."""
     return build("run", site)
+
+
+def rsu_signal(site: str, rsu_id: str) -> str:
+    return build("signal", site, rsu_id)
 
 
 def all_rsu_objects(site: str) -> str:

@@ -307,9 +307,42 @@ class WorldTruth(Message):
     sent_ns: int = _HEADER["sent_ns"]()
 
 
+SIGNAL_STATES = ("red", "yellow", "green", "unknown")
+
+
+@dataclass(frozen=True, kw_only=True)
+class SignalInfo:
+    """One traffic signal: its ``state`` and the stop line of the lanes it controls
+    (``stop_line`` packed float32 (K, 2) in the site frame, K >= 2); ``remain_s`` how
+    long the state lasts on (-1: not known)."""
+
+    id: str = f("str", max_len=MAX_STR)
+    state: str = f("enum", choices=SIGNAL_STATES)
+    stop_line: bytes = f("bytes", max_len=1024 * 8, multiple_of=8, f32=True)
+    remain_s: float = f("float", -1.0, lo=-1.0, hi=86400.0)
+
+    def stop_line_array(self) -> np.ndarray:
+        return np.frombuffer(self.stop_line, dtype="<f4").reshape(-1, 2).astype(np.float64)
+
+
+@dataclass(frozen=True, kw_only=True)
+class SignalState(Message):
+    """The states of the signals a roadside unit serves at ``stamp_ns`` (sent with every
+    sample, so a lost one is made good by the next): the cloud makes a red one's stop line
+    a static factor and drops it again when it is not red."""
+
+    SCHEMA: ClassVar[str] = "SignalState"
+    ITEMS: ClassVar[str] = "signals"
+    signals: list = f("list", [], item=SignalInfo, max_len=256)
+    source: str = _HEADER["source"]()
+    seq: int = _HEADER["seq"]()
+    stamp_ns: int = _HEADER["stamp_ns"]()
+    sent_ns: int = _HEADER["sent_ns"]()
+
+
 SCHEMAS: dict[str, type] = {
     c.SCHEMA: c for c in (ObjectList, VehicleState, Intention, RiskMap, PlannedPath, SiteMap, Health, EtsiPdu,
-                          WorldTruth)
+                          WorldTruth, SignalState)
 }
 
 

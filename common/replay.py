@@ -205,6 +205,16 @@ def detections_from(data: dict, unit: str, where: str) -> Detections:
                                                       ("x", "y", "yaw", "speed", "length", "width")})
 
 
+def signal_states_from(data: dict, sid: str, where: str) -> tuple[list[float], list[str]]:
+    """A recorded signal's states: ``signal/<id>/t`` (K,) increasing scenario seconds and
+    ``signal/<id>/state`` (K,) each state from its time on."""
+    p = f"signal/{sid}/"
+    ts, st = _need(data, p + "t", where).astype(np.float64), _need(data, p + "state", where).astype(str)
+    if len(ts) < 1 or len(ts) != len(st):
+        raise ConfigError(f"{where}: the data file's signal {sid!r} is empty or uneven", field=where)
+    return ts.tolist(), st.tolist()
+
+
 def track_from(data: dict, tid: str, where: str) -> Track:
     p = f"track/{tid}/"
     cols = {k: _need(data, p + k, where).astype(np.float64) for k in ("t", "x", "y", "yaw", "speed")}

@@ -139,6 +139,24 @@ class IcvSpec:
     onboard: Any = None  # common.replay.Detections: its onboard sensor reports these instead of sensing
 
 
+@dataclass(frozen=True)
+class SignalSpec:
+    """A traffic signal: the stop line it guards (K, 2) [m], the roadside unit that sends
+    its state, and its states over time: state ``states[i]`` from ``t[i]`` scenario seconds
+    on (the first one before ``t[0]``)."""
+
+    id: str
+    rsu: str
+    stop_line: np.ndarray
+    t: tuple[float, ...]
+    states: tuple[str, ...]
+
+    def state_at(self, t: float) -> tuple[str, float]:
+        """(state, seconds it lasts on; -1 when it is the last one) at scenario time ``t``."""
+        i = max(0, bisect.bisect_right(self.t, t) - 1)
+        return self.states[i], (self.t[i + 1] - t if i + 1 < len(self.t) else -1.0)
+
+
 @dataclass
 class Scenario:
     name: str
@@ -151,6 +169,7 @@ class Scenario:
     cloud: dict[str, Any] = field(default_factory=dict)
     vehicle: dict[str, Any] = field(default_factory=dict)
     links: dict[str, Any] = field(default_factory=dict)  # "snd->rcv" -> common.link.LinkSpec
+    signals: list[SignalSpec] = field(default_factory=list)  # traffic signals, each sent by a roadside unit
     source: str = ""
     data_files: list[str] = field(default_factory=list)  # sidecar files it reads (relative to the TOML)
     world: Any = None  # common.world.SumoWorld for world = "sumo" (SUMO moves the actors); None: scripted
@@ -232,7 +251,8 @@ def data_file_refs(data: dict) -> list[tuple[dict, str]]:
     site = data.get("site")
     if isinstance(site, dict):
         out += [(site, k) for k in ("data", "net") if isinstance(site.get(k), str)]
-    for table, names in (("rsus", ("replay",)), ("actors", ("track",)), ("icvs", ("track", "onboard"))):
+    for table, names in (("rsus", ("replay",)), ("actors", ("track",)), ("icvs", ("track", "onboard")),
+                         ("signals", ("data",))):
         items = data.get(table)
         if isinstance(items, list):
             out += [(it, k) for it in items if isinstance(it, dict) for k in names if isinstance(it.get(k), str)]
@@ -457,6 +477,30 @@ def parse_scenario(data: dict, where: str = "scenario", base: Path | None = None
             if "onboard" in t.data else None,
         ))
         t.done()
+    signals = []
+    for i, raw in enumerate(top.get("signals", list, [])):
+        t = _Table(raw, f"{where}.signals[{i}]")
+        sid = check_id(t.get("id", str), f"{t.where}.id")
+        rsu_id = t.get("rsu", Spec("str", choices=tuple(r.id for r in rsus) or ("(a roadside unit)",)),
+                       rsus[0].id if rsus else ...)
+        line = _points(t.get("stop_line", list), f"{t.where}.stop_line")
+        if len(line) < 2:
+            fail(f"{t.where}.stop_line", "at least 2 points", t.data["stop_line"])
+        if "data" in t.data:  # recorded: signal/<id>/t and signal/<id>/state in the data file
+            d = sidecar(t, "data")
+            ts = replay.signal_states_from(d, sid, f"{t.where}.data")
+        else:
+            steps = t.get("states", list)
+            if not steps or not all(isinstance(x, list) and len(x) == 2 and is_number(x[0]) for x in steps):
+                fail(f"{t.where}.states", '[[t_s, "red" | "yellow" | "green" | "unknown"], ...]', steps)
+            ts = ([float(x[0]) for x in steps], [x[1] for x in steps])
+        from common.messages import SIGNAL_STATES
+
+        if any(b <= a for a, b in zip(ts[0], ts[0][1:])) or any(x not in SIGNAL_STATES for x in ts[1]):
+            fail(f"{t.where}.states", f"times that increase and states of {', '.join(SIGNAL_STATES)}",
+                 list(zip(*ts)))
+        signals.append(SignalSpec(sid, rsu_id, line, tuple(ts[0]), tuple(str(x) for x in ts[1])))
+        t.done()
     ids = [x.id for x in rsus] + [x.id for x in actors] + [x.id for x in icvs]
     dup = {x for x in ids if ids.count(x) > 1}
     if dup:
@@ -473,7 +517,8 @@ def parse_scenario(data: dict, where: str = "scenario", base: Path | None = None
         net_path = Path(net) if base is None or Path(net).is_absolute() else base / net
         world = parse_sumo(top.get("sumo", dict, {}), f"{where}.sumo", net_path, seed, duration, base, data_files)
     top.done()
-    return Scenario(name=name, duration_s=duration, seed=seed, site_params=params, rsus=rsus, actors=actors,
+    return Scenario(name=name, duration_s=duration, seed=seed, signals=signals, site_params=params, rsus=rsus,
+                    actors=actors,
                     icvs=icvs, cloud=dict(cloud), vehicle=dict(vehicle), links=links, data_files=data_files,
                     world=world, _site=site_cache[0] if site_cache else None)  # built once, for the actors' routes
 

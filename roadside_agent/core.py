@@ -12,6 +12,9 @@ before the sample, its actors moved on at their speed to the sample's instant.
 ICVs are part of the scene: their true poses come from their VehicleState messages
 (predicted to the measurement time), so the roadside sensor sees them and they
 occlude like any other object.
+
+A unit that serves traffic signals (``[[signals]] rsu``) also sends their states at every
+sample (SignalState on ``vrc/<site>/rsu/<id>/signal``), recorded frames missing or not.
 """
 
 from __future__ import annotations
@@ -23,7 +26,16 @@ import numpy as np
 
 from common import keys
 from common.geo import LocalFrame, heading_to_yaw, yaw_to_heading
-from common.messages import DetectedObject, Message, ObjectList, VehicleState, WorldTruth
+from common.messages import (
+    DetectedObject,
+    Message,
+    ObjectList,
+    SignalInfo,
+    SignalState,
+    VehicleState,
+    WorldTruth,
+    pack_f32,
+)
 from common.scenario import ActorState, Scenario
 from common.sensing import SensorSpec, sense
 from runtime.core import Core
@@ -42,7 +54,7 @@ def object_id(name: str) -> int:
 class RoadsideCore(Core):
     role = "rsu"
     # what it sends and receives (vrc.roster reads these: the router's access rules come from them)
-    publishes = (keys.Topic("objects", keys.SELF),)
+    publishes = (keys.Topic("objects", keys.SELF), keys.Topic("signal", keys.SELF))
     subscribes = (keys.Topic("state"), keys.Topic("truth"))
 
     def __init__(self, scenario: Scenario, rsu_id: str, t0_ns: int, seed: int = 0):
@@ -66,6 +78,7 @@ class RoadsideCore(Core):
         self.rejected_future = 0
         self.use_world = getattr(scenario, "world", None) is not None  # sense the world's truth, not the script
         self.world_truths: dict[int, WorldTruth] = {}  # the latest few, by stamp
+        self.signals = [s for s in getattr(scenario, "signals", []) if s.rsu == rsu_id]
 
     def on_message(self, key: str, msg: Message, now_ns: int) -> None:
         if msg.stamp_ns > now_ns + CLOCK_SKEW_NS:
@@ -127,10 +140,11 @@ class RoadsideCore(Core):
         self.last_sample = k
         self.stages.start(now_ns)  # timed live only (the runner's timer)
         t = max(0.0, (stamp_ns - self.t0_ns) / 1e9)
+        out = [self._signal_state(t, stamp_ns)] if self.signals else []
         if self.spec.replay is not None:
             seen = self.spec.replay.states(k) if k >= 0 else []
             if not seen:
-                return []  # a frame the recording does not have
+                return out  # a frame the recording does not have
         else:
             world = self._world_truth(stamp_ns) if self.use_world else self._truth(t)
             scene = world + self._icv_truth(stamp_ns)
@@ -151,7 +165,14 @@ class RoadsideCore(Core):
         msg = ObjectList(objects=objs, sensor_lat_deg=lat0, sensor_lon_deg=lon0,
                          range_m=self.spec.range_m, stamp_ns=stamp_ns)
         self.stages.lap("detections")
-        return [(keys.rsu_objects(self.site, self.agent_id), msg)]
+        return [*out, (keys.rsu_objects(self.site, self.agent_id), msg)]
+
+    def _signal_state(self, t: float, stamp_ns: int) -> tuple[str, SignalState]:
+        infos = []
+        for s in self.signals:
+            state, remain = s.state_at(t)
+            infos.append(SignalInfo(id=s.id, state=state, stop_line=pack_f32(s.stop_line), remain_s=round(remain, 3)))
+        return keys.rsu_signal(self.site, self.agent_id), SignalState(signals=infos, stamp_ns=stamp_ns)
 
     def summary(self) -> dict:
         return {"frames": self.frames, "detections": self.detections, "rejected_future": self.rejected_future}

@@ -284,9 +284,10 @@ def test_site_map_round_trips_through_the_codec():
     assert back == msg
 
 
-def test_subscriptions_cover_the_three_inputs():
+def test_subscriptions_cover_the_four_inputs():
     subs = CloudCore(SC).subscriptions()
-    assert sorted(subs) == sorted([f"vrc/{SITE}/rsu/*/objects", f"vrc/{SITE}/veh/*/state", f"vrc/{SITE}/veh/*/intent"])
+    assert sorted(subs) == sorted([f"vrc/{SITE}/rsu/*/objects", f"vrc/{SITE}/veh/*/state", f"vrc/{SITE}/veh/*/intent",
+                                   f"vrc/{SITE}/rsu/*/signal"])
 
 
 def test_rate_gives_the_tick_period():

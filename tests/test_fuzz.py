@@ -41,6 +41,8 @@ from common.messages import (
     PlannedPath,
     RiskMap,
     RouteInfo,
+    SignalInfo,
+    SignalState,
     SiteMap,
     StaticInfo,
     TruthActor,
@@ -87,6 +89,8 @@ def samples() -> dict[str, object]:
         "EtsiPdu": EtsiPdu(pdu=bytes.fromhex("020e123456780266ac43"), **HDR),
         "WorldTruth": WorldTruth(actors=[TruthActor(id="N-S.0", cls="car", x_m=-1.75, y_m=40.5, yaw_rad=-1.5708,
                                                     speed_mps=12.5, length_m=4.5, width_m=1.8)], **HDR),
+        "SignalState": SignalState(signals=[SignalInfo(id="s-south", state="red", stop_line=pts[:16], remain_s=4.5)],
+                                   **HDR),
     }
 
 
@@ -350,6 +354,7 @@ _KEYS = {
     keys.all_veh_intents(SITE): [keys.veh_intent(SITE, "icv-1"), keys.veh_intent(SITE, "ghost")],
     keys.cloud_risk(SITE): [keys.cloud_risk(SITE)],
     keys.veh_path(SITE, "icv-1"): [keys.veh_path(SITE, "icv-1")],
+    keys.build("signal", SITE): [keys.rsu_signal(SITE, "rsu-1"), keys.rsu_signal(SITE, "evil")],
     keys.world_truth(SITE): [keys.world_truth(SITE)],
 }
 CALLBACK_EXAMPLES = 40

@@ -348,11 +348,15 @@ def test_an_hd_map_gives_stop_lines_crosswalks_and_lanes(tmp_path, capsys):
     out = tmp_path / "s.toml"
     assert vrc_main(["import", "v2x-seq-tfd", str(SAMPLE), "--scene", "1001", "-o", str(out), "--hdmap",
                      str(tmp_path / "map.json"), "--site-radius", "200"]) == 0
-    assert "static factors" in capsys.readouterr().out
+    assert "static factors {'solid_line': 1}, signals 1" in capsys.readouterr().out
     sc = load_scenario(str(out))
     site = sc.site
     kinds = sorted(f.type for f in site.static)
-    assert kinds == ["roadblock", "solid_line"]  # the red lane's stop line blocks, the other is a line
+    assert kinds == ["solid_line"]  # the stop line without a light is a line; the lit one is a signal
+    red = [r["color_1"] for r in view_rows("traffic-light", "1001") if r["lane_id"] == "23182993_1_-1"]
+    assert set(red) == {"RED"} and len(red) == 100
+    (sig,) = sc.signals
+    assert sig.rsu == "rsu-1" and sig.states == ("red",) and sig.state_at(9.9) == ("red", -1.0)
     to_wgs = Transformer.from_crs("EPSG:32650", "EPSG:4326", always_xy=True)
     from common.geo import LocalFrame
 
@@ -362,8 +366,7 @@ def test_an_hd_map_gives_stop_lines_crosswalks_and_lanes(tmp_path, capsys):
         lon, lat = to_wgs.transform(p[0], p[1])
         return np.array(frame.to_local(lat, lon))
 
-    block = next(f for f in site.static if f.type == "roadblock")
-    assert np.linalg.norm(block.points[0] - local(hd["STOPLINE"]["s1"]["centerline"][0])) < 0.01
+    assert np.linalg.norm(sig.stop_line[0] - local(hd["STOPLINE"]["s1"]["centerline"][0])) < 0.01
     assert len(site.crosswalks) == 1 and site.crosswalks[0].shape == (4, 2)
     # the lane where no car was seen is road: anchors along it
     a, b = (local(p) for p in hd["LANE"]["empty-road"]["centerline"])
@@ -371,6 +374,31 @@ def test_an_hd_map_gives_stop_lines_crosswalks_and_lanes(tmp_path, capsys):
         assert np.min(np.linalg.norm(site.anchors - (a + f * (b - a)), axis=1)) < 1.9
     # the cloud and the vehicle run on it
     assert run_virtual(sc, duration_s=2.0).vehicle("icv-1")["rejected_layout"] == 0
+
+
+def test_a_light_that_turns_green_mid_scene_reaches_the_cloud_as_a_signal(tmp_path, capsys):
+    """Lane 23184589_1_-1's light is red for 62 frames of 1001, then green: with its stop line in
+    the HD map the scene's signal changes at the first green frame, and the cloud's static layer
+    has the stop line as a roadblock until then and not after."""
+    heads = [r for r in view_rows("traffic-light", "1001") if r["lane_id"] == "23184589_1_-1"]
+    t_green = round(float(next(r for r in heads if r["color_1"] == "GREEN")["timestamp"]) - scene_t0("1001"), 1)
+    hx, hy = float(heads[0]["x"]), float(heads[0]["y"])
+    hd = {"LANE": {"23184589_1_-1": {"centerline": [[hx - 20.0, hy], [hx, hy]]}},
+          "STOPLINE": {"s": {"centerline": [[hx, hy - 3.0], [hx, hy + 3.0]]}}}
+    (tmp_path / "map.json").write_text(json.dumps(hd))
+    out = tmp_path / "s.toml"
+    assert vrc_main(["import", "v2x-seq-tfd", str(SAMPLE), "--scene", "1001", "-o", str(out), "--hdmap",
+                     str(tmp_path / "map.json")]) == 0
+    assert "signals 1" in capsys.readouterr().out
+    sc = load_scenario(str(out))
+    (sig,) = sc.signals
+    assert sig.t == (0.0, t_green) and sig.states == ("red", "green")
+    from vrc import roster
+
+    res = run_virtual(sc, duration_s=t_green + 1.0)
+    cloud = res.runners[roster.unit("cloud", "cloud")].core
+    assert cloud.counters["signal_changes"] == 2  # red from the start, then green
+    assert not cloud._red  # the roadblock is gone
 
 
 @pytest.mark.parametrize("text,needle", [

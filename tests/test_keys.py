@@ -10,7 +10,7 @@ import pytest
 
 from common import keys
 from common.errors import ConfigError
-from common.messages import Health, Intention, ObjectList, PlannedPath, RiskMap, SiteMap, VehicleState
+from common.messages import Health, Intention, ObjectList, PlannedPath, RiskMap, SignalState, SiteMap, VehicleState
 
 REPO = Path(__file__).resolve().parents[1]
 PACKAGES = ("common", "runtime", "roadside_agent", "cloud_agent", "vehicle_agent", "vrc", "gateway")
@@ -19,6 +19,7 @@ KEYS_MODULE = REPO / "common" / "keys.py"
 
 @pytest.mark.parametrize("key,kind,role,ident,schema,sender", [
     (keys.rsu_objects("x1", "rsu-1"), "objects", "rsu", "rsu-1", ObjectList, "rsu"),
+    (keys.rsu_signal("x1", "rsu-1"), "signal", "rsu", "rsu-1", SignalState, "rsu"),
     (keys.veh_state("x1", "icv-1"), "state", "veh", "icv-1", VehicleState, "veh"),
     (keys.veh_intent("x1", "icv-1"), "intent", "veh", "icv-1", Intention, "veh"),
     (keys.veh_path("x1", "icv-1"), "path", "veh", "icv-1", PlannedPath, "cloud"),
@@ -39,6 +40,7 @@ def test_every_key_parses_back(key, kind, role, ident, schema, sender):
 def test_the_wire_layout_is_unchanged():
     """The keys are on the wire and in the golden recordings: their spelling must not move."""
     assert keys.rsu_objects("x1", "rsu-1") == "vrc/x1/rsu/rsu-1/objects"
+    assert keys.rsu_signal("x1", "rsu-1") == "vrc/x1/rsu/rsu-1/signal"
     assert keys.veh_state("x1", "a") == "vrc/x1/veh/a/state"
     assert keys.veh_intent("x1", "a") == "vrc/x1/veh/a/intent"
     assert keys.veh_path("x1", "a") == "vrc/x1/veh/a/path"

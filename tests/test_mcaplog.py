@@ -25,6 +25,8 @@ from common.messages import (
     PlannedPath,
     RiskMap,
     RouteInfo,
+    SignalInfo,
+    SignalState,
     SiteMap,
     StaticInfo,
     VehicleState,
@@ -70,6 +72,8 @@ def sample_messages() -> list[tuple[str, bytes]]:
                                       params={"a": 1.5})),
         (keys.health(SITE, "cloud", "cloud1"), Health(role="cloud", counters={"rx": 3}, values={"age_s": 0.1})),
         (keys.rsu_cpm(SITE, "rsu1"), EtsiPdu(pdu=bytes.fromhex("020e123456780266ac43"), source="rsu1")),
+        (keys.rsu_signal(SITE, "rsu1"), SignalState(signals=[SignalInfo(id="s1", state="red",
+                                                                        stop_line=pack_f32(np.zeros((2, 2))))])),
     ]
     out = [(key, msg.encode()) for key, msg in msgs]
     out.append(("vrc/t1/something/else", b"\x01\x02 not ours"))
@@ -79,7 +83,7 @@ def sample_messages() -> list[tuple[str, bytes]]:
 EXPECTED_SCHEMA = {
     "rsu/rsu1/objects": "ObjectList", "rsu/rsu2/objects": "ObjectList", "veh/veh1/state": "VehicleState",
     "veh/veh1/intent": "Intention", "cloud/risk": "RiskMap", "veh/veh1/path": "PlannedPath", "map": "SiteMap",
-    "health/cloud/cloud1": "Health", "rsu/rsu1/cpm": "EtsiPdu", "something/else": "",
+    "health/cloud/cloud1": "Health", "rsu/rsu1/cpm": "EtsiPdu", "rsu/rsu1/signal": "SignalState", "something/else": "",
 }
 REPEATS = 3  # each sample is written this many times
 

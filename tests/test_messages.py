@@ -26,6 +26,8 @@ from common.messages import (
     PlannedPath,
     RiskMap,
     RouteInfo,
+    SignalInfo,
+    SignalState,
     SiteMap,
     StaticInfo,
     TruthActor,
@@ -77,6 +79,8 @@ def samples() -> dict[str, object]:
                                                     speed_mps=12.5, length_m=4.5, width_m=1.8),
                                          TruthActor(id="walk-S.3", cls="pedestrian", x_m=8.6, y_m=-12.25, yaw_rad=3.0,
                                                     speed_mps=1.25, length_m=0.5, width_m=0.5)], **HDR),
+        "SignalState": SignalState(signals=[SignalInfo(id="s-south", state="red", stop_line=pts[:16], remain_s=4.5),
+                                            SignalInfo(id="s-west", state="green", stop_line=pts)], **HDR),
     }
 
 

@@ -19,7 +19,10 @@ like any other (docs/real-data.md):
   (at most ``max_site_scenes``), dilated and with its holes closed; anchors on it at
   the site's resolution and the ego's route lattice along its recorded path. No lane
   markings, curbs or crosswalks (the data has none);
-* the traffic lights -> their states per frame, kept in the data file (``signals/*``).
+* the traffic lights -> their states per frame, kept in the data file (``signals/*``);
+  with an HD map, a light whose lane's stop line the map has becomes a signal
+  (``[[signals]]``: that stop line and the recorded states) that the roadside unit sends
+  and the cloud makes a roadblock while it is red.
 
 Positions: the dataset's x, y are UTM metres (zone 50N for Beijing; ``utm_zone``),
 converted with pyproj to WGS84 and the site's local frame (origin at the traffic
@@ -141,6 +144,7 @@ class ImportReport:
     hdmap: str = ""
     static: dict[str, int] = field(default_factory=dict)
     origin: tuple[float, float] = (math.nan, math.nan)  # the site's origin (lat, lon) [deg]
+    signals: int = 0  # [[signals]] written (lights whose stop line the HD map has)
     placed: bool = False  # moved there by place=
 
     def lines(self) -> list[str]:
@@ -149,7 +153,8 @@ class ImportReport:
                 f" (missing: {self.missing_rsu_frames or 'none'}), truth actors {self.actors}, loop {self.loop}",
                 f"site: {self.anchors} anchors on {self.drivable_area_m2:.0f} m2 observed in scenes "
                 f"{', '.join(self.site_scenes)}; ego path on it {100 * self.ego_path_on_site:.0f} %; "
-                + (f"HD map {Path(self.hdmap).name}: static factors {self.static or 'none'}" if self.hdmap
+                + (f"HD map {Path(self.hdmap).name}: static factors {self.static or 'none'}, "
+                   f"signals {self.signals}" if self.hdmap
                    else "no HD map: no lane markings, curbs or stop lines"),
                 f"origin {self.origin[0]:.5f}, {self.origin[1]:.5f} (lat, lon) "
                 + ("where --place put it" if self.placed else "on the recorded grid, which the dataset offsets "
@@ -657,8 +662,9 @@ def build_scene(files: SceneFiles, site_files: list[SceneFiles], *, loop: str = 
                 hdmap: HdMap | None = None, place: tuple[float, float] | None = None) -> Imported:
     """Everything of one imported scene but the writing (pure but for pyproj). With an
     ``hdmap`` its lanes (3.5 m wide along their centrelines) join the drivable area, its
-    stop lines become static factors (``solid_line``; ``roadblock`` where the signal of
-    the lane it ends is red in every frame of the scene) and its crosswalks the site's."""
+    stop lines become signals (``[[signals]]`` with the recorded states of the light of
+    the lane it ends, sent by the roadside unit) or, without a light, static factors
+    (``solid_line``), and its crosswalks the site's."""
     if loop not in ("open", "closed"):
         raise ConfigError(f"loop: expected open or closed, got {loop!r}", field="loop")
     skipped: Counter = Counter()
@@ -772,6 +778,7 @@ def build_scene(files: SceneFiles, site_files: list[SceneFiles], *, loop: str = 
                                    np.full(len(ego["x"]), EGO_SIZE_M[1])], axis=1))
     static: list[tuple[str, np.ndarray]] = []
     crosswalks: list[np.ndarray] = []
+    signals: list[dict] = []  # [[signals]]: a recorded light whose lane's stop line the HD map has
     if hdmap is not None:
         for pts in hdmap.lanes.values():  # a lane's corridor as boxes along its centreline
             lx, ly = geo.local(pts[:, 0], pts[:, 1])
@@ -781,17 +788,22 @@ def build_scene(files: SceneFiles, site_files: list[SceneFiles], *, loop: str = 
             mid, d = (a + b)[ok] / 2, (b - a)[ok]
             boxes.append(np.stack([mid[:, 0], mid[:, 1], np.arctan2(d[:, 1], d[:, 0]), seg[ok] + 0.5,
                                    np.full(ok.sum(), 2 * HALF_LANE_M)], axis=1))
-        red_lanes = set()
-        if files.lights is not None:
-            lt = files.lights
-            for lane in set(lt["lane_id"].tolist()):
-                if np.all(lt["color_1"][lt["lane_id"] == lane] == "RED"):
-                    red_lanes.add(lane)
-        red_ends = [hdmap.lanes[ln][-1] for ln in red_lanes if ln in hdmap.lanes]
-        for pts in hdmap.stoplines:
-            blocked = any(np.min(np.linalg.norm(pts - e, axis=1)) < 2 * HALF_LANE_M for e in red_ends)
+        lit = sorted(set(files.lights["lane_id"].tolist()) & set(hdmap.lanes)) if files.lights is not None else []
+        for pts in hdmap.stoplines:  # a lane's stop line: the one its centreline ends at
             lx, ly = geo.local(pts[:, 0], pts[:, 1])
-            static.append(("roadblock" if blocked else "solid_line", np.stack([lx, ly], axis=1)))
+            line = np.stack([lx, ly], axis=1)
+            lanes = [ln for ln in lit if np.min(np.linalg.norm(pts - hdmap.lanes[ln][-1], axis=1)) < 2 * HALF_LANE_M]
+            if not lanes:
+                static.append(("solid_line", line))
+            for ln in lanes:  # its signal: the recorded states, each from the frame it first shows on
+                m = files.lights["lane_id"] == ln
+                fr = _frames(files.lights["timestamp"][m], t0)
+                col = files.lights["color_1"][m]
+                steps = [[round(max(0.0, float(f) / RATE_HZ), 3), str(c).lower()]
+                         for j, (f, c) in enumerate(zip(fr, col)) if j == 0 or col[j - 1] != c]
+                signals.append({"id": site_id_of(f"lane-{ln}"), "rsu": "rsu-1",
+                                "stop_line": [[round(float(x), 3), round(float(y), 3)] for x, y in line],
+                                "states": steps})
         for pts in hdmap.crosswalks:
             lx, ly = geo.local(pts[:, 0], pts[:, 1])
             crosswalks.append(np.stack([lx, ly], axis=1))
@@ -855,13 +867,14 @@ def build_scene(files: SceneFiles, site_files: list[SceneFiles], *, loop: str = 
                   "speed_mps": round(float(ego["speed"][0]), 3),
                   "cruise_speed_mps": round(min(cruise, 40.0), 3), "length_m": EGO_SIZE_M[0], "width_m": EGO_SIZE_M[1],
                   "track": data_name, "loop": loop, "onboard": data_name}],
+        "signals": signals,
     }
     info = {"scene": files.scene_id, "split": files.split, "intersection": intersection, "t0_unix_s": t0,
             "frames": frames, "rsu_frames": len(rsu_frames), "missing_rsu_frames": missing, "anchors": len(anchors),
             "site_scenes": used, "drivable_area_m2": float(mask.sum() * SITE_CELL_M ** 2), "ego_path_on_site": ego_on,
             "skipped": dict(skipped), "lights": lights, "utm_zone": geo.utm_zone, "route": rid,
             "origin": (lat0, lon0), "placed": place is not None,
-            "hdmap": hdmap is not None, "static": Counter(k for k, _ in static)}
+            "hdmap": hdmap is not None, "static": Counter(k for k, _ in static), "signals": len(signals)}
     return Imported(toml=toml, arrays=arrays, info=info)
 
 
@@ -871,6 +884,8 @@ def _value(v) -> str:
         return "true" if v else "false"
     if isinstance(v, (int, float)):
         return repr(float(v)) if isinstance(v, float) else str(v)
+    if isinstance(v, list):  # an array of numbers, strings and arrays of them
+        return "[" + ", ".join(_value(x) for x in v) + "]"
     return json.dumps(str(v))
 
 
@@ -897,7 +912,7 @@ def to_toml(imp: Imported) -> str:
     w("\n[site.origin]\n")
     for k, v in d["site"]["origin"].items():
         w(f"{k} = {_value(v)}\n")
-    for table in ("rsus", "actors", "icvs"):
+    for table in ("rsus", "actors", "icvs", "signals"):
         for item in d[table]:
             w(f"\n[[{table}]]\n")
             for k, v in item.items():
@@ -1023,4 +1038,4 @@ def import_scene(root, scene_id: str, out_toml, *, loop: str = "open", utm_zone:
                         actors=len(imp.toml["actors"]), anchors=i["anchors"], site_scenes=i["site_scenes"],
                         drivable_area_m2=i["drivable_area_m2"], ego_path_on_site=i["ego_path_on_site"],
                         skipped=i["skipped"], loop=loop, hdmap=str(hdmap) if hdmap is not None else "",
-                        static=dict(i["static"]), origin=i["origin"], placed=i["placed"])
+                        static=dict(i["static"]), origin=i["origin"], placed=i["placed"], signals=i["signals"])
