@@ -199,6 +199,12 @@ def convex_distances(pa, pb) -> np.ndarray:
     pb = np.asarray(pb, dtype=np.float64).reshape(-1, *np.shape(pb)[-2:])
     n = max(len(pa), len(pb))  # one polygon (1, K, 2) pairs with each of the other side's
     pa, pb = np.broadcast_to(pa, (n, *pa.shape[1:])), np.broadcast_to(pb, (n, *pb.shape[1:]))
+    if pa.shape == pb.shape:  # as many vertices on both sides (boxes): both directions in one batch,
+        p, q = np.concatenate([pa, pb]), np.concatenate([pb, pa])  # a against b, then b against a
+        px, py, qx, qy = p[..., 0], p[..., 1], q[..., 0], q[..., 1]
+        apart = _separated(px, py, qx, qy).reshape(2, n).any(axis=0)
+        dist = _vertex_edge(px, py, qx, qy).reshape(2, n).min(axis=0)
+        return np.where(apart, dist, 0.0)
     ax, ay, bx, by = pa[..., 0], pa[..., 1], pb[..., 0], pb[..., 1]
     apart = _separated(ax, ay, bx, by) | _separated(bx, by, ax, ay)
     dist = np.minimum(_vertex_edge(ax, ay, bx, by), _vertex_edge(bx, by, ax, ay))

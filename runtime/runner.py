@@ -136,6 +136,10 @@ class AgentRunner:
         # virtual time only: the sender's processing and the transport before a message can be used
         # (a live message always arrives after the instant it was sent; in virtual time the bus is instant)
         self.transit_ns = int(transit_ns)
+        # virtual time (the Simulator sets it): the bus calls back on the simulator's thread, inside the
+        # sender's step, so a payload goes to the receiver's link at once instead of waiting in the inbox
+        # for a step of the receiver's own: the same link decisions in the same order, one step fewer
+        self.direct = False
         # live (run_live sets it for a core that is not event-driven): messages wait in the inbox, and
         # a link's delayed ones in the link queue, for the loop's next instant (a tick, Health, or
         # BATCH_WAKE entries queued) and are handed over then, in order, each at the instant it arrived
@@ -181,12 +185,17 @@ class AgentRunner:
     def _on_sample(self, key: str, payload: bytes) -> None:
         if len(payload) > self.limits.max_payload_bytes:  # not even queued: counted in the loop
             payload = OVERSIZE
-        self.inbox.put((key, payload, self.clock.now_ns() + self.transit_ns))
+        if not self.direct:
+            self.inbox.put((key, payload, self.clock.now_ns() + self.transit_ns))
+        elif payload is OVERSIZE:
+            self.rejected["oversize"] += 1
+        else:
+            self._schedule(key, payload, self.clock.now_ns() + self.transit_ns)
 
     # -- one step ----------------------------------------------------------------
     def next_event_ns(self) -> int:
         now = self.clock.now_ns()
-        if self.inbox.pressing():
+        if self.inbox.pressing() or self._next_tick_ns is None:  # something queued, or never stepped yet
             return now
         t, h = self._next_tick_ns, self._next_health_ns  # the earliest of these that is set, else now
         if h is not None and (t is None or h < t):
@@ -449,6 +458,7 @@ class Simulator:
 
     def run_until(self, t_end_ns: int) -> None:
         for r in self.runners:
+            r.direct = True
             r.start()
         try:
             runners, clock = self.runners, self.clock
@@ -464,3 +474,4 @@ class Simulator:
         finally:
             for r in self.runners:
                 r.stop()
+                r.direct = False
