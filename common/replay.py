@@ -8,6 +8,8 @@ scenario names where it uses it:
   (``objects/<id>/...``) at their own frames instead of sensing the truth;
 * ``[[actors]] track = "FILE"``: the actor follows its recorded poses
   (``track/<id>/...``), and is off stage before its first and after its last one (half a frame either side);
+  ``track/<id>/seen_by/<unit>`` names its ids in a replayed unit's detections, which a
+  retimed actor (``track_rate``, ``track_offset_s``) takes along;
 * ``[[icvs]] track = "FILE"``: the ICV starts at its recorded start; with
   ``loop = "open"`` it stays on the recorded trajectory; ``onboard = "FILE"``: its
   onboard sensor reports the recorded detections of ``objects/<id>/...``;
@@ -77,6 +79,32 @@ class Detections:
         frames = self.frames
         i = int(np.searchsorted(frames, math.floor(t * self.rate_hz + 1e-6), side="right")) - 1
         return None if i < 0 else int(frames[i])
+
+    def retimed(self, ids, rate: float, offset_s: float, n_frames: int) -> Detections:
+        """These detections with the objects ``ids`` retimed as a retimed recorded actor
+        (:class:`TrackActor`): at frame k they are where they were at frame
+        round((rate * k / rate_hz + offset_s) * rate_hz) (nowhere when that frame is
+        outside their rows), their speeds times ``rate``; every other row as it was."""
+        mine = np.isin(self.obj, np.asarray(list(ids), dtype=np.int64))
+        if not mine.any():
+            return self
+        keep = ~mine
+        cols = {k: getattr(self, k) for k in ("frame", "obj", "cls", "x", "y", "yaw", "speed", "length", "width")}
+        src_rows = np.flatnonzero(mine)
+        src_frame = self.frame[src_rows]
+        ks = np.arange(int(n_frames))
+        j = np.rint((rate * ks / self.rate_hz + offset_s) * self.rate_hz).astype(np.int64)
+        new_rows, new_frames = [], []
+        for k, jk in zip(ks, j):
+            hit = src_rows[src_frame == jk]
+            new_rows.extend(hit.tolist())
+            new_frames.extend([k] * len(hit))
+        idx = np.asarray(new_rows, dtype=np.int64)
+        out = {k: np.concatenate([v[keep], v[idx]]) for k, v in cols.items()}
+        out["frame"] = np.concatenate([self.frame[keep], np.asarray(new_frames, dtype=np.int64)])
+        out["speed"] = np.concatenate([self.speed[keep], self.speed[idx] * rate])
+        order = np.argsort(out["frame"], kind="stable")
+        return Detections(rate_hz=self.rate_hz, **{k: v[order] for k, v in out.items()})
 
     def states(self, k: int, prefix: str = "obj"):
         """The detections of frame ``k`` as :class:`common.scenario.ActorState` objects."""

@@ -406,6 +406,7 @@ def parse_scenario(data: dict, where: str = "scenario", base: Path | None = None
         return site_cache[0]
 
     actors = []
+    retimed: list[tuple] = []  # recorded actors retimed: (id, their data file, rate, offset)
     for i, raw in enumerate(top.get("actors", list, [])):
         t = _Table(raw, f"{where}.actors[{i}]")
         aid = check_id(t.get("id", str), f"{t.where}.id")
@@ -416,11 +417,14 @@ def parse_scenario(data: dict, where: str = "scenario", base: Path | None = None
             fail(t.where, "one of pose, path or route (or a recorded track)",
                  reason="missing_field" if not given else "out_of_range", got=" and ".join(given) or "none")
         if "track" in t.data:
-            trk = replay.track_from(sidecar(t, "track"), aid, f"{t.where}.track")
+            recorded = sidecar(t, "track")
+            trk = replay.track_from(recorded, aid, f"{t.where}.track")
             actors.append(replay.TrackActor(aid, cls, t.get("length_m", float, lo=0.1, hi=50.0, unit="m"),
                                             t.get("width_m", float, lo=0.1, hi=10.0, unit="m"), trk,
                                             rate=t.get("track_rate", float, 1.0, lo=0.01, hi=100.0),
                                             offset_s=t.get("track_offset_s", float, 0.0, unit="s")))
+            if (actors[-1].rate, actors[-1].offset_s) != (1.0, 0.0):
+                retimed.append((aid, recorded, actors[-1].rate, actors[-1].offset_s))
             t.done()
             continue
         if "pose" in t.data:
@@ -477,6 +481,17 @@ def parse_scenario(data: dict, where: str = "scenario", base: Path | None = None
             if "onboard" in t.data else None,
         ))
         t.done()
+    import dataclasses
+
+    for aid, recorded, rate, offset in retimed:  # the replayed views that saw the actor show it retimed too
+        for units in (rsus, icvs):
+            for i, u in enumerate(units):
+                det = u.replay if units is rsus else u.onboard
+                ids = recorded.get(f"track/{aid}/seen_by/{u.id}")
+                if det is None or ids is None:
+                    continue
+                det = det.retimed(ids, rate, offset, int(duration * det.rate_hz) + 1)
+                units[i] = dataclasses.replace(u, **{"replay" if units is rsus else "onboard": det})
     signals = []
     for i, raw in enumerate(top.get("signals", list, [])):
         t = _Table(raw, f"{where}.signals[{i}]")

@@ -81,3 +81,35 @@ def test_an_imported_scene_loads_and_names_its_pedestrians(tmp_path, capsys):
                      "--quick"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("Error: scenario s1001.toml: no actor 'nobody'") and err.count("\n") == 1
+
+
+def test_a_retimed_recorded_actor_is_retimed_in_the_replayed_views_too(tmp_path, capsys):
+    """What the roadside unit replays of a recorded pedestrian moves with them: at every frame it
+    reports them where the retimed truth has them (else the cloud would see them at their
+    recorded times while the referee measures the retimed ones)."""
+    import tomllib
+
+    out = tmp_path / "s1001.toml"
+    assert vrc_main(["import", "v2x-seq-tfd", str(SAMPLE), "--scene", "1001", "-o", str(out)]) == 0
+    capsys.readouterr()
+    table = tomllib.loads(out.read_text())
+    ped = next(a for a in table["actors"] if a["id"] == "inf-200008")
+    ped["track_rate"], ped["track_offset_s"] = 1.5, 0.7
+    sc = parse_scenario(table, where="s.toml", base=tmp_path)
+    plain = parse_scenario(tomllib.loads(out.read_text()), where="s.toml", base=tmp_path)
+    actor = next(a for a in sc.actors if a.id == "inf-200008")
+    moved, before = sc.rsus[0].replay, plain.rsus[0].replay
+    seen = 0
+    for k in range(0, 100, 2):  # tau = 0.15 k + 0.7 s: a recorded frame (1.5 k + 7) at every even k
+        mine = [s for s in moved.states(k) if s.id == "obj-200008"]
+        was = [s for s in before.states(int(1.5 * k + 7)) if s.id == "obj-200008"]
+        assert len(mine) == len(was)
+        if mine:
+            seen += 1
+            truth = actor.state_at(k / 10)
+            assert (mine[0].x, mine[0].y) == pytest.approx((was[0].x, was[0].y))
+            assert (truth.x, truth.y) == pytest.approx((mine[0].x, mine[0].y), abs=1e-6)
+            assert mine[0].speed == pytest.approx(was[0].speed * 1.5)
+        others = sorted(s.id for s in moved.states(k) if s.id != "obj-200008")
+        assert others == sorted(s.id for s in before.states(k) if s.id != "obj-200008")
+    assert seen >= 5

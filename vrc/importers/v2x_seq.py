@@ -750,6 +750,9 @@ def build_scene(files: SceneFiles, site_files: list[SceneFiles], *, loop: str = 
             continue
         aid = obj["tag"].lower().replace("_", "-") if obj["tag"] not in ("OTHERS", "") else obj["key"]
         arrays.update(_track_arrays(f"track/{aid}/", tr["frames"], tr["x"], tr["y"], tr["yaw"], tr["speed"]))
+        for view, unit in (("infrastructure", "rsu-1"), ("vehicle", "icv-1")):  # its ids in the replayed views
+            if obj["sources"][view]:
+                arrays[f"track/{aid}/seen_by/{unit}"] = np.array(sorted(obj["sources"][view]), dtype=np.int64)
         actors.append({"id": aid, "class": tr["cls"], "length_m": round(tr["length"], 3),
                        "width_m": round(tr["width"], 3), "track": data_name,
                        "_views": "+".join(v for v in ("cooperative", "vehicle", "infrastructure")
