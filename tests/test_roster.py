@@ -29,7 +29,8 @@ def allowed(rules: list[dict], message: str, flow: str, keyexpr: str) -> bool:
 
 
 def test_one_name_per_role():
-    assert list(roster.ROLES) == ["world", "rsu", "cloud", "veh", "referee", "recorder", "launcher", "foxglove"]
+    assert list(roster.ROLES) == ["world", "rsu", "cloud", "veh", "referee", "recorder", "launcher", "foxglove",
+                                  "gateway"]
     assert [r.name for r in roster.agents()] == ["world", "rsu", "cloud", "veh", "referee"]
     for role in roster.ROLES.values():
         assert role.name in messages.ROLES, f"{role.name}: its Health would not decode (common.messages.ROLES)"
@@ -96,7 +97,8 @@ def test_the_recorder_and_the_launcher(sc):
     assert not allowed(lau, "put", "ingress", keys.health(site, "launcher", "launcher"))  # it reports nothing
     assert [(p.role, p.name) for p in principals_of(sc)] == (
         [("rsu", r.id) for r in sc.rsus] + [("cloud", "cloud")] + [("veh", v.id) for v in sc.icvs]
-        + [("referee", "referee"), ("recorder", "recorder"), ("launcher", "launcher"), ("foxglove", "foxglove")])
+        + [("referee", "referee"), ("recorder", "recorder"), ("launcher", "launcher"), ("foxglove", "foxglove"),
+           ("gateway", "etsi")])
     fox = rules_for(Principal("foxglove", "foxglove"), site)  # the live server: the site's messages and the map
     for key in (keys.cloud_risk(site), keys.veh_state(site, "icv-1"), keys.veh_path(site, "icv-1"),
                 keys.rsu_objects(site, "rsu-1"), keys.health(site, "cloud", "cloud")):
@@ -122,3 +124,40 @@ def test_launch_names_each_unit_once_and_takes_roles_as_fault_targets(sc, tmp_pa
     assert child.summary_path(1) == tmp_path / "agents" / "rsu-rsu-1.json"
     with pytest.raises(ConfigError, match=r"no target 'roadside' \(have: .*referee.*rsu-1.*veh"):
         Launch(build_parser().parse_args(["--out", str(tmp_path), "--fault", "kill:roadside@1s"]))
+
+
+def test_a_unit_on_the_etsi_wire_and_the_gateway(sc, tmp_path):
+    """--wire etsi: a unit may put its CPMs and no longer ObjectLists; the gateway may put the
+    units' ObjectLists and read their CPMs, but may speak for no vehicle; vrc launch starts the
+    units on that wire."""
+    from gateway.etsi.wire import EtsiWireCore
+
+    site = sc.site_id
+    assert [p.wire for p in principals_of(sc, "etsi") if p.role == "rsu"] == ["etsi"] * len(sc.rsus)
+    assert {p.wire for p in principals_of(sc, "etsi") if p.role != "rsu"} == {None}
+    unit = rules_for(Principal("rsu", "rsu-1", "etsi"), site)
+    assert allowed(unit, "put", "ingress", keys.rsu_cpm(site, "rsu-1"))
+    assert not allowed(unit, "put", "ingress", keys.rsu_objects(site, "rsu-1"))
+    assert not allowed(unit, "put", "ingress", keys.rsu_cpm(site, "rsu-2"))
+    core = roster.get("rsu").build(sc, "rsu-1", 0, 0, wire="etsi")
+    assert isinstance(core, EtsiWireCore)
+    for ke in core.subscriptions():  # what the wrapped core receives is still allowed
+        assert allowed(unit, "declare_subscriber", "ingress", ke) and allowed(unit, "put", "egress", ke)
+    assert roster.get("rsu").on_wire("msgpack") is roster.get("rsu")
+    assert roster.get("cloud").on_wire("etsi") is roster.get("cloud")
+    gw = rules_for(Principal("gateway", "etsi"), site)
+    for r in sc.rsus:
+        assert allowed(gw, "put", "ingress", keys.rsu_objects(site, r.id))
+        assert allowed(gw, "declare_subscriber", "ingress", keys.all_rsu_cpms(site))
+    assert allowed(gw, "put", "egress", keys.rsu_cpm(site, "rsu-1"))
+    assert allowed(gw, "put", "ingress", keys.health(site, "gateway", "etsi"))
+    assert allowed(gw, "liveliness_token", "ingress", keys.alive(site, "gateway", "etsi"))
+    assert not allowed(gw, "put", "ingress", keys.veh_state(site, "icv-1"))
+    assert not allowed(gw, "put", "ingress", keys.cloud_risk(site))
+    assert not allowed(gw, "query", "ingress", keys.run(site))  # no t0: it only bridges
+    launch = Launch(build_parser().parse_args(["--out", str(tmp_path), "--wire", "etsi"]))
+    argv = launch._agent_argv(roster.get("rsu"), "rsu-1")
+    assert argv[argv.index("--wire") + 1] == "etsi"
+    assert "--wire" not in launch._agent_argv(roster.get("cloud"), "cloud")
+    assert "--wire" not in Launch(build_parser().parse_args(["--out", str(tmp_path)]))._agent_argv(
+        roster.get("rsu"), "rsu-1")

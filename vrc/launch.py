@@ -16,6 +16,12 @@ events, stops everything cleanly at the scenario's end or on Ctrl-C/SIGTERM
 (agents first, then it waits until the recorder holds what they sent), collects the
 summaries into ``summary.json`` and prints a short report.
 
+``--wire etsi``: the roadside units send only CPMs (``vrc roadside --wire etsi``) and the
+site's gateway (``vrc gateway etsi``, id ``etsi``) starts with the agents, behind the same
+barrier: it sends every CPM over UDP to its own port and publishes what it reads back as
+the unit's ObjectList, so the cloud sees the units only through real datagrams. Its row in
+the report and its summary count what it had to split, drop and clip.
+
 Faults (``ACTION:TARGET@T``, T in scenario seconds; TARGET ``router``, a role of the
 roster (``vrc.roster``) such as ``cloud``, ``rsu``, ``veh`` or ``referee``, or an agent id
 such as ``rsu-2``):
@@ -69,6 +75,7 @@ STOP_TIMEOUT_S = 15.0
 FAULT_ACTIONS = ("kill", "term", "stop", "cont", "start", "restart")
 REACTION_WINDOW_S = 10.0
 FOXGLOVE_PORT = 8765  # Foxglove's usual WebSocket port
+WIRES = ("msgpack", "etsi")  # what the roadside units send: ObjectLists, or CPMs through the ETSI gateway
 
 
 @dataclass
@@ -217,6 +224,9 @@ def build_parser() -> ArgParser:
     p.add_argument("--log-io", action="store_true",
                    help="every agent also logs what it received and sent to io/<role>-<id>.mcap "
                         "(for vrc replay --verify)")
+    p.add_argument("--wire", choices=WIRES, default="msgpack",
+                   help="etsi: the roadside units send only CPMs (UPER) and an ETSI gateway (vrc gateway etsi) "
+                        "sends them through UDP and back, as the units' ObjectLists for the cloud")
     p.add_argument("--quiet", action="store_true", help="print only the run folder")
     p.add_argument("--secure", action="store_true",
                    help="the secure profile: TLS links, a credential per agent (see --auth) and router access "
@@ -280,7 +290,7 @@ class Launch:
         """Certificates, the router's access control and a client config per agent, in the run folder."""
         from vrc.secure import make_profile, principals_of
 
-        who = principals_of(self.sc)
+        who = principals_of(self.sc, getattr(self.args, "wire", None))
         self.profile = make_profile(self.out / "secure", self.sc.site_id, who, self.endpoint, self.secure)
 
     def _agent_argv(self, role: roster.Role, agent_id: str) -> list[str]:
@@ -288,6 +298,8 @@ class Launch:
                 "--await-t0", "--seed", str(self.seed)]
         if role.name == "cloud" and self.args.cloud_cycle:
             argv += ["--cycle", self.args.cloud_cycle]
+        if getattr(self.args, "wire", "msgpack") in role.wires:
+            argv += ["--wire", self.args.wire]
         if not role.impaired:  # the referee sees every state as sent: it judges, it is not judged
             return argv
         if self.args.latency:
@@ -448,6 +460,12 @@ class Launch:
             return self._finish(t_start)
         agents = [self._child(role.name, agent_id, self._agent_argv(role, agent_id))
                   for role in roster.agents() for agent_id in role.ids(self.sc)]  # in the roster's order
+        if getattr(self.args, "wire", "msgpack") == "etsi":  # the gateway: behind the same barrier as the agents
+            gw = roster.get("gateway")
+            agents += [self._child(gw.name, gw_id, ["gateway", "etsi", "--id", gw_id, "--scenario", self.sc.source,
+                                                    "--connect", self.endpoint, "--listen", "127.0.0.1:0",
+                                                    "--peer", "self", "--send", "cpm"])
+                       for gw_id in gw.ids(self.sc)]
         self.agents_started_ns = time.time_ns()
         for a in agents:
             a.start(self.env)
@@ -739,6 +757,14 @@ def render_report(s: dict) -> str:
         lines.append(f"video of the whole run ({video['frames']} frames, {video['fps']:g} a second): {video['path']}")
     elif video.get("error"):
         lines.append(f"no run.mp4: {video['error']}")
+    for name, a in s["agents"].items():
+        sm = a.get("summary") or {}
+        if name.startswith("gateway/") and "counters" in sm:
+            c = sm["counters"]
+            lines.append(f"{name}: {c.get('bus:cpm', 0)} CPMs of the units -> {c.get('datagrams_sent', 0)} datagrams "
+                         f"-> {c.get('udp:cpm', 0)} CPMs read back -> {c.get('published', 0)} ObjectLists; split "
+                         f"{sm.get('split', {}).get('segmented', 0)}, dropped {sum(sm.get('dropped', {}).values())}, "
+                         f"clipped {sum(sm.get('clipped', {}).values())}, rejected {sm.get('rejected_total', 0)}")
     if s.get("foxglove"):
         lines.append(f"served to Foxglove at {s['foxglove']['url']} (Open connection, Foxglove WebSocket)")
     lines.append("result: " + ("ok" if s["ok"] else "FAILED: " + "; ".join(s["failures"])))

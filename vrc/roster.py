@@ -75,20 +75,22 @@ class Role:
         return None if self.core is None else _load(self.core)
 
     def on_wire(self, wire: str | None) -> Role:
-        """The role as its agents run on ``wire``: what the wire's wrapper class declares itself
-        replaces the core's declaration (a unit on ``--wire etsi`` publishes CPMs, not ObjectLists),
-        the rest stays. A wire the role does not have changes nothing."""
+        """The role as its agents run on ``wire``: the wire's wrapper class (``wires``) publishes
+        some kinds in another form (its ``instead``: kind -> Topic; a unit on ``--wire etsi``
+        sends CPMs instead of ObjectLists), the rest of the declaration stays. A wire the role
+        does not have changes nothing."""
         return replace(self, wire=wire) if wire in self.wires else self
 
     def _declared(self, what: str) -> tuple:
-        if self.wire is not None and what in vars(wrapper := _load(self.wires[self.wire])):
-            return tuple(getattr(wrapper, what))
         cls = self.core_class()
         return tuple(getattr(cls, what, ()) if cls is not None else self.own.get(what, ()))
 
     @property
     def publishes(self) -> tuple[Topic, ...]:
-        return self._declared("publishes")
+        if self.wire is None:
+            return self._declared("publishes")
+        instead = getattr(_load(self.wires[self.wire]), "instead", {})
+        return tuple(instead.get(t.kind, t) for t in self._declared("publishes"))
 
     @property
     def subscribes(self) -> tuple[Topic, ...]:

@@ -16,11 +16,18 @@ cloud <id>      ``vrc/S/cloud/risk``, ``vrc/S/veh/*/path``,    detections, state
                 answers ``vrc/S/map``, its Health, its token   presence ``vrc/S/alive/rsu/*``
 recorder <id>   nothing but its own Health and token           everything under ``vrc/S/**``, the map
 referee <id>    nothing but its own Health and token           VehicleStates ``vrc/S/veh/*/state``
+gateway <id>    ObjectLists ``vrc/S/rsu/*/objects`` (the       the units' CPMs ``vrc/S/rsu/*/cpm``,
+                units' CPMs read back), Health, token          ObjectLists and VehicleStates (it bridges
+                                                               them out to UDP)
 launcher        answers ``vrc/S/run`` (t0, the start barrier)  Health ``vrc/S/health/*/*``, presence
                                                                ``vrc/S/alive/*/*`` (to supervise)
 ==============  =============================================  ==========================================
 
-Every agent on the runner (rsu, cloud, veh, referee) may also ask ``vrc/S/run`` for t0.
+Every agent on the runner (rsu, cloud, veh, referee) may also ask ``vrc/S/run`` for t0. A
+unit on ``--wire etsi`` (``Principal.wire``) publishes its CPMs ``vrc/S/rsu/<id>/cpm``
+instead of ObjectLists (what its wrapper declares, :meth:`vrc.roster.Role.on_wire`). The
+gateway may publish no VehicleState: a CAM that reaches it from outside cannot pose as one
+of the site's vehicles under this profile.
 
 Everything else is denied by the router, which drops a forbidden put without telling
 the sender (docs/security.md). :func:`make_profile` writes the certificates (with
@@ -52,8 +59,9 @@ _PUT = ["put", "delete"]
 
 @dataclass(frozen=True)
 class Principal:
-    role: str  # a role of the roster: rsu, cloud, veh, referee, recorder, launcher
+    role: str  # a role of the roster: rsu, cloud, veh, referee, recorder, launcher, gateway
     name: str  # certificate CN / user name = agent id
+    wire: str | None = None  # the wire it runs on, where its role has one (rsu: "etsi")
 
 
 def _rule(rid: str, messages: list[str], flows: list[str], key_exprs: list[str]) -> dict:
@@ -64,7 +72,7 @@ def rules_for(p: Principal, site: str) -> list[dict]:
     """The allow rules of one principal (ingress = what it sends, egress = what it gets),
     from its role's declaration in the roster."""
     try:
-        role = roster.get(p.role)
+        role = roster.get(p.role).on_wire(p.wire)
     except ConfigError:
         raise ConfigError(f"no access rules for role {p.role!r}") from None
 
@@ -171,10 +179,12 @@ def make_profile(folder: Path, site: str, principals: list[Principal], listen: s
     return out
 
 
-def principals_of(scenario) -> list[Principal]:
+def principals_of(scenario, wire: str | None = None) -> list[Principal]:
     """Every principal of a run: each role of the roster, once per id (the agents, the
-    referee, the recorder and the launcher)."""
-    return [Principal(role.name, agent_id) for role in roster.ROLES.values() for agent_id in role.ids(scenario)]
+    referee, the recorder, the launcher, the gateway); ``wire``: the wire of the agents
+    whose role has it (``vrc launch --wire etsi``: the roadside units')."""
+    return [Principal(role.name, agent_id, wire if wire in role.wires else None)
+            for role in roster.ROLES.values() for agent_id in role.ids(scenario)]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -191,11 +201,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--host", default="127.0.0.1", help="the router's address as agents dial it (certificate SAN)")
     p.add_argument("--listen", default="tls/0.0.0.0:7447", help="the router's listen endpoint")
     p.add_argument("--mode", choices=MODES, default="mtls", help="client certificates, or user/password over TLS")
+    p.add_argument("--wire", choices=("msgpack", "etsi"), default="msgpack",
+                   help="etsi: the roadside units publish CPMs (vrc roadside --wire etsi), not ObjectLists")
     args = p.parse_args(argv)
 
     def body() -> int:
         sc = load_scenario(args.scenario)
-        files = make_profile(Path(args.out), sc.site_id, principals_of(sc), args.listen, args.mode, args.host)
+        files = make_profile(Path(args.out), sc.site_id, principals_of(sc, args.wire), args.listen, args.mode,
+                             args.host)
         print(f"router: vrc router --config {files.pop('router')}")
         for name, path in files.items():
             print(f"{name}: --zenoh-config {path} --connect tls/{args.host}:{args.listen.rsplit(':', 1)[-1]}")

@@ -6,7 +6,8 @@ returns to every ``--peer``; a receiving thread hands each datagram that arrives
 to the core and publishes what it returns (each key numbered from 0, ``sent_ns`` stamped). The
 main thread publishes the gateway's Health once a second (its counters: every datagram and
 payload, what was split, dropped, clipped), declares its liveliness token, and on SIGTERM,
-Ctrl-C or ``--duration`` writes ``--summary`` and exits 0.
+Ctrl-C or ``--duration`` writes ``--summary`` and exits 0. A router that cannot be reached
+within ``--connect-timeout`` is one ``Error: ...`` line and exit 2.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import time
 from collections import Counter
 
 from common import keys
-from common.errors import ConfigError
+from common.errors import BusError, ConfigError
 from common.messages import Health
 from runtime.agentmain import DEFAULT_CONNECT, ArgParser, guard, setup_logging, write_summary
 from runtime.bus import ZenohBus, client_config
@@ -31,6 +32,8 @@ log = logging.getLogger("vrc.gateway")
 
 DEFAULT_LISTEN = "127.0.0.1:4790"
 HEALTH_PERIOD_S = 1.0
+CONNECT_TIMEOUT_S = 10.0  # no router by then: an error, not a wait for ever
+SELF_PEER = "self"  # --peer self: the address it listens on (one gateway through UDP and back)
 
 
 def udp_address(text: str, what: str) -> tuple[str, int]:
@@ -56,12 +59,15 @@ def parser() -> ArgParser:
     p.add_argument("--listen", default=DEFAULT_LISTEN, metavar="HOST:PORT",
                    help="UDP address to receive CPMs and CAMs on ('off': none)")
     p.add_argument("--peer", action="append", default=[], metavar="HOST:PORT",
-                   help="UDP address to send datagrams to (repeatable; none: nothing is sent)")
+                   help=f"UDP address to send datagrams to (repeatable; none: nothing is sent; '{SELF_PEER}': the "
+                        "--listen address, so one gateway sends its datagrams through UDP to itself)")
     p.add_argument("--send", default="objects,cpm,state", metavar="KINDS",
                    help="what goes from zenoh to the peers: objects (ObjectList -> CPM), cpm (a unit's CPMs on "
                         "--wire etsi, as they are), state (VehicleState -> CAM)")
     p.add_argument("--asn1c", action="store_true",
                    help="encode cpmContainers without its extension bit, as asn1c-based stacks do")
+    p.add_argument("--connect-timeout", type=float, default=CONNECT_TIMEOUT_S, metavar="S",
+                   help="give up (one Error line, exit 2) when no router answers within S seconds")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop by itself after S seconds")
     p.add_argument("--summary", default=None, metavar="FILE", help="write the gateway's counters here on exit")
     p.add_argument("--log-level", default="warning", choices=["debug", "info", "warning", "error"])
@@ -76,6 +82,7 @@ class GatewayShell:
         self.lock = threading.Lock()
         self.seq: Counter = Counter()
         self.io: Counter = Counter()
+        self.sent: Counter = Counter()  # zenoh key -> messages published on it (Health too)
         self.stop = threading.Event()
         self.out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM) if peers else None
 
@@ -97,7 +104,9 @@ class GatewayShell:
                 self.seq[key] += 1
             msg = dataclasses.replace(msg, seq=seq, sent_ns=time.time_ns())
             self.bus.publish(key, msg.encode())
-            self.io["published"] += 1
+            with self.lock:
+                self.io["published"] += 1
+                self.sent[key] += 1
 
     def receive_loop(self) -> None:
         while not self.stop.is_set():
@@ -125,6 +134,25 @@ class GatewayShell:
     def health(self) -> Health:
         return Health(role="gateway", counters=self.counters(), source=self.id, stamp_ns=time.time_ns())
 
+    def publish_health(self, key: str) -> None:
+        self.bus.publish(key, self.health().encode())
+        with self.lock:
+            self.sent[key] += 1
+
+    def totals(self) -> dict:
+        """What the launch report counts for every agent: messages sent on zenoh (per key),
+        inputs taken (bus payloads and datagrams, by kind) and rejected (by reason)."""
+        c = self.counters()
+        received = {k: v for k, v in c.items() if k.startswith(("bus:", "bus_skipped:", "udp:"))}
+        rejected = {k: v for k, v in c.items() if k.startswith(("bus_rejected:", "udp_rejected:"))}
+        with self.lock:
+            sent = dict(self.sent)
+        return {"sent": sent, "received": received, "rejected": rejected, "sent_total": sum(sent.values()),
+                "received_total": sum(received.values()), "rejected_total": sum(rejected.values()),
+                "split": {k: c.get(k, 0) for k in ("segmented", "segments")},
+                "dropped": {k: v for k, v in c.items() if k.startswith("dropped:")},
+                "clipped": {k: v for k, v in c.items() if k.startswith("clipped:")}}
+
 
 def run(args: argparse.Namespace) -> int:
     from common.scenario import load_scenario
@@ -141,7 +169,11 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise ConfigError(f"--send: {exc}") from None
     core.site = site
-    peers = [udp_address(p, "--peer") for p in args.peer]
+    if not args.connect_timeout > 0:
+        raise ConfigError(f"--connect-timeout {args.connect_timeout} must be > 0")
+    if SELF_PEER in args.peer and args.listen == "off":
+        raise ConfigError(f"--peer {SELF_PEER} needs a --listen address")
+    peers = [udp_address(p, "--peer") for p in args.peer if p != SELF_PEER]
     sock = None
     if args.listen != "off":
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -150,14 +182,23 @@ def run(args: argparse.Namespace) -> int:
         except OSError as exc:
             raise ConfigError(f"--listen {args.listen}: {exc.strerror}") from None
         sock.settimeout(0.2)
+        if SELF_PEER in args.peer:
+            peers.append(sock.getsockname()[:2])
     asn1spec.spec(core.variant)  # compiled (or loaded) before the first datagram, not on it
     asn1spec.spec("cam")
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     connect = args.connect or ([] if args.zenoh_config else [DEFAULT_CONNECT])
+    conf = client_config(connect, config_file=args.zenoh_config)
+    conf.insert_json5("connect/timeout_ms", str(int(args.connect_timeout * 1000)))
     started = time.time_ns()
-    with ZenohBus(client_config(connect, config_file=args.zenoh_config)) as bus:
+    try:
+        bus = ZenohBus(conf)
+    except BusError:
+        raise BusError(f"no zenoh router reachable at {', '.join(connect) or 'the --zenoh-config endpoints'} "
+                       f"within {args.connect_timeout:g} s") from None
+    with bus:
         shell = GatewayShell(core, bus, sock, peers, args.id)
         shell.stop = stop
         handles = [bus.subscribe(expr, shell.on_sample) for expr in core.subscriptions()]
@@ -174,7 +215,7 @@ def run(args: argparse.Namespace) -> int:
                     expired = core.expire(time.time_ns())
                 shell.publish(expired)
                 if time.monotonic() >= next_health:
-                    bus.publish(keys.health(site, "gateway", args.id), shell.health().encode())
+                    shell.publish_health(keys.health(site, "gateway", args.id))
                     next_health += HEALTH_PERIOD_S
                 stop.wait(0.1)
         finally:
@@ -189,7 +230,8 @@ def run(args: argparse.Namespace) -> int:
                 write_summary(args.summary, {"role": "gateway", "id": args.id, "site": site, "pid": os.getpid(),
                                              "started_ns": started, "stopped_ns": time.time_ns(),
                                              "listen": args.listen, "peers": args.peer, "send": list(send),
-                                             "asn1": asn1spec.timings, "counters": shell.counters()})
+                                             "asn1": asn1spec.timings, "counters": shell.counters(),
+                                             **shell.totals()})
     return 0
 
 

@@ -18,16 +18,19 @@ from runtime.core import Core
 
 
 class EtsiWireCore(Core):
-    publishes = (keys.Topic("cpm", keys.SELF),)
+    # what it publishes instead of its inner core's declaration (vrc.roster and the router's rules read it)
+    instead = {"objects": keys.Topic("cpm", keys.SELF)}
 
     def __init__(self, inner: Core, variant: str = "cpm"):
         self.inner = inner
+        self.publishes = tuple(self.instead.get(t.kind, t) for t in inner.publishes)
         self.role, self.agent_id, self.site = inner.role, inner.agent_id, inner.site
         self.tick_period_ns = inner.tick_period_ns
         self.tick_align_ns = inner.tick_align_ns
         self.t0_ns = inner.t0_ns
         self.limits = inner.limits
         self.subscribes = inner.subscribes
+        self.stages = inner.stages  # the inner core's stages are the tick's (the CPM encoding is outside them)
         self.variant = variant
         self.stats: Counter = Counter()
 
