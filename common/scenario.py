@@ -245,12 +245,13 @@ def load_scenario(name_or_path: str) -> Scenario:
 
 def data_file_refs(data: dict) -> list[tuple[dict, str]]:
     """Where a scenario table names a data file: (the table, its key) for each one given
-    (``site.data``, ``site.net``, ``rsus[].replay``, ``actors[].track``, ``icvs[].track``,
-    ``icvs[].onboard``)."""
+    (``site.data``, ``site.net``, ``site.plain``, ``sumo.routes``, ``rsus[].replay``,
+    ``actors[].track``, ``icvs[].track``, ``icvs[].onboard``, ``signals[].data``)."""
     out: list[tuple[dict, str]] = []
-    site = data.get("site")
-    if isinstance(site, dict):
-        out += [(site, k) for k in ("data", "net") if isinstance(site.get(k), str)]
+    for table, names in (("site", ("data", "net", "plain")), ("sumo", ("routes",))):
+        t = data.get(table)
+        if isinstance(t, dict):
+            out += [(t, k) for k in names if isinstance(t.get(k), str)]
     for table, names in (("rsus", ("replay",)), ("actors", ("track",)), ("icvs", ("track", "onboard")),
                          ("signals", ("data",))):
         items = data.get(table)

@@ -113,3 +113,17 @@ def test_a_retimed_recorded_actor_is_retimed_in_the_replayed_views_too(tmp_path,
         others = sorted(s.id for s in moved.states(k) if s.id != "obj-200008")
         assert others == sorted(s.id for s in before.states(k) if s.id != "obj-200008")
     assert seen >= 5
+
+
+def test_every_data_file_key_is_made_absolute(tmp_path):
+    from common.scenario import with_absolute_data_files
+
+    table = {"site": {"data": "a.npz", "net": "n.net.xml", "plain": "stem"}, "sumo": {"routes": "r.rou.xml"},
+             "rsus": [{"replay": "a.npz"}], "actors": [{"track": "a.npz"}, {"pose": [0, 0, 0]}],
+             "icvs": [{"track": "a.npz", "onboard": str(tmp_path / "b.npz")}], "signals": [{"data": "s.npz"}]}
+    out = with_absolute_data_files(table, tmp_path / "sub")
+    names = [out["site"]["data"], out["site"]["net"], out["site"]["plain"], out["sumo"]["routes"],
+             out["rsus"][0]["replay"], out["actors"][0]["track"], out["icvs"][0]["track"], out["signals"][0]["data"]]
+    assert all(Path(n).is_absolute() and Path(n).parent == (tmp_path / "sub").resolve() for n in names)
+    assert out["icvs"][0]["onboard"] == str(tmp_path / "b.npz") and out["actors"][1] == {"pose": [0, 0, 0]}
+    assert table["site"]["data"] == "a.npz"  # a copy: the table given is unchanged
