@@ -43,6 +43,7 @@ DEFAULT_PATH_VALIDITY_S = 1.0
 # the cloud's receive path: each publisher key at most 50 messages/s (bucket 20): roadside units and
 # vehicles send 10 Hz; more is a fault or a flood (see common/limits.py)
 DEFAULT_LIMITS = Limits(rate_hz=50.0, rate_burst=20)
+COLUMNS_FROM = 48  # detections a tick: from this many on, fusion and risk take them as columns (fusion.Tracks)
 
 
 _POSITIVE_S = Spec("float", lo=0.0, lo_open=True, unit="s")
@@ -238,7 +239,9 @@ class CloudCore(Core):
         self.stages.start(now_ns)
         rsu = self._fresh(self.rsu, now_ns)
         states = self._fresh(self.states, now_ns)
-        tracks = [t for m in rsu.values() for t in fusion.detections_at(self.frame, m, now_ns)]
+        tracks = fusion.detections(self.frame, list(rsu.values()), now_ns)  # columns from here to the risk ...
+        if len(tracks) < COLUMNS_FROM:
+            tracks = tracks.tracks()  # ... for a few, a list: numpy's set-up would cost more than it saves
         self.stages.lap("to_site_frame")
         fused = fusion.associate(tracks, self.cfg.gate_m)
         self.stages.lap("associate")

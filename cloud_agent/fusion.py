@@ -11,13 +11,13 @@
 
 from __future__ import annotations
 
-import itertools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
-from cloud_agent.risk import Hazard
+from cloud_agent.risk import Hazard, HazardColumns
 from common.geo import LocalFrame, heading_to_yaw
 from common.messages import ObjectList, VehicleState
 
@@ -51,25 +51,83 @@ class Track:
     sources: tuple[str, ...]
 
 
+@dataclass(frozen=True, eq=False)
+class Tracks(Sequence[Track]):
+    """Many tracks as columns: ``x``, ``y``, ``yaw``, ``speed``, ``length``, ``width`` (n,)
+    float64 and ``cls``, ``sources`` lists. What fusion hands on at load (thousands of
+    detections a frame); it is a sequence of :class:`Track` too, so it serves wherever a
+    list of tracks does (an item is made when asked for)."""
+
+    x: np.ndarray
+    y: np.ndarray
+    yaw: np.ndarray
+    speed: np.ndarray
+    length: np.ndarray
+    width: np.ndarray
+    cls: list[str]
+    sources: list[tuple[str, ...]]
+
+    @classmethod
+    def of(cls, tracks: Sequence[Track]) -> Tracks:
+        if isinstance(tracks, Tracks):
+            return tracks
+        cols = [np.array([getattr(t, k) for t in tracks], dtype=np.float64) for k in _FLOAT_FIELDS]
+        return cls(*cols, [t.cls for t in tracks], [t.sources for t in tracks])
+
+    def __len__(self) -> int:
+        return len(self.cls)
+
+    def __getitem__(self, k):
+        if isinstance(k, slice):
+            return self.take(range(len(self))[k])
+        return Track(float(self.x[k]), float(self.y[k]), float(self.yaw[k]), float(self.speed[k]),
+                     float(self.length[k]), float(self.width[k]), self.cls[k], self.sources[k])
+
+    def take(self, idx) -> Tracks:
+        """The tracks at the positions ``idx``, in that order."""
+        at = np.asarray(idx, dtype=np.intp)
+        pick = at.tolist()
+        cls, sources = self.cls, self.sources
+        return Tracks(self.x[at], self.y[at], self.yaw[at], self.speed[at], self.length[at], self.width[at],
+                      [cls[i] for i in pick], [sources[i] for i in pick])
+
+    def tracks(self) -> list[Track]:
+        return list(map(Track, *(getattr(self, f).tolist() for f in _FLOAT_FIELDS), self.cls, self.sources))
+
+
+_FLOAT_FIELDS = ("x", "y", "yaw", "speed", "length", "width")
+
+
 def predict(x: float, y: float, yaw: float, speed: float, dt_s: float) -> tuple[float, float]:
     return x + speed * dt_s * math.cos(yaw), y + speed * dt_s * math.sin(yaw)
 
 
 def detections_at(frame: LocalFrame, msg: ObjectList, now_ns: int) -> list[Track]:
-    """The detections of ``msg`` in the site frame, each predicted to ``now_ns`` (as :func:`predict`)."""
-    if not msg.objects:
-        return []
-    dt = (now_ns - msg.stamp_ns) / 1e9
-    objs = msg.objects
-    xs, ys = frame.to_local(np.array([o.lat_deg for o in objs], dtype=np.float64),
-                            np.array([o.lon_deg for o in objs], dtype=np.float64))  # one call for all
-    src, cos, sin = (msg.source,), math.cos, math.sin
-    out = []
-    for o, x, y in zip(objs, xs.tolist(), ys.tolist()):
-        yaw = heading_to_yaw(o.heading_deg)
-        step = o.speed_mps * dt  # predict(), inline: thousands a frame at load
-        out.append(Track(x + step * cos(yaw), y + step * sin(yaw), yaw, o.speed_mps, o.length_m, o.width_m, o.cls, src))
-    return out
+    """The detections of ``msg`` in the site frame, each predicted to ``now_ns`` (:func:`predict`)."""
+    return detections(frame, [msg], now_ns).tracks()
+
+
+def detections(frame: LocalFrame, msgs: Sequence[ObjectList], now_ns: int) -> Tracks:
+    """The detections of all ``msgs``, message by message, as :func:`detections_at` gives
+    each (the same values: math's cos and sin, :func:`predict`'s operations), in columns."""
+    objs = [o for m in msgs for o in m.objects]
+    if not objs:
+        return Tracks.of([])
+    dt = np.array([(now_ns - m.stamp_ns) / 1e9 for m in msgs], dtype=np.float64).repeat([len(m.objects) for m in msgs])
+    x, y = frame.to_local(np.array([o.lat_deg for o in objs], dtype=np.float64),
+                          np.array([o.lon_deg for o in objs], dtype=np.float64))  # one call for all
+    yaw = (90.0 - np.array([o.heading_deg for o in objs], dtype=np.float64)) * _DEG  # heading_to_yaw
+    speed = np.array([o.speed_mps for o in objs], dtype=np.float64)
+    step = speed * dt
+    y_list = yaw.tolist()
+    x = np.asarray(x, dtype=np.float64) + step * np.array(list(map(math.cos, y_list)), dtype=np.float64)
+    y = np.asarray(y, dtype=np.float64) + step * np.array(list(map(math.sin, y_list)), dtype=np.float64)
+    return Tracks(x, y, yaw, speed, np.array([o.length_m for o in objs], dtype=np.float64),
+                  np.array([o.width_m for o in objs], dtype=np.float64), [o.cls for o in objs],
+                  [(m.source,) for m in msgs for _ in m.objects])
+
+
+_DEG = math.pi / 180.0  # math.radians multiplies by this
 
 
 def vehicle_at(frame: LocalFrame, st: VehicleState, now_ns: int) -> Track:
@@ -79,61 +137,77 @@ def vehicle_at(frame: LocalFrame, st: VehicleState, now_ns: int) -> Track:
     return Track(px, py, yaw, st.speed_mps, st.length_m, st.width_m, "car", (st.source,))
 
 
-def associate(tracks: list[Track], gate_m: float = DEFAULT_GATE_M) -> list[Track]:
+def associate(tracks: Sequence[Track], gate_m: float = DEFAULT_GATE_M) -> Sequence[Track]:
     """Greedy nearest-neighbour merge of detections from different sources.
 
     Tracks are taken in source order; each joins the nearest group (measured to the
     group's first track, ties to the later group) within ``gate_m`` of a compatible
-    class that holds none of its sources, else starts a group. The pairs of tracks
-    near enough to matter are found first (:func:`_earlier_neighbours`), so the walk in
-    source order only looks at those (the same result as the scan over every group,
-    which tests/reference_fusion.py keeps as the test's oracle)."""
-    if not tracks:
-        return []
+    class that holds none of its sources, else starts a group; a group is one track,
+    its members' mean (:func:`_mean`). The pairs of tracks near enough to matter are
+    found first (:func:`_earlier_neighbours`), so the walk in source order only looks
+    at those (the same result as the scan over every group, which
+    tests/reference_fusion.py keeps as the test's oracle). Given :class:`Tracks`, it
+    gives Tracks (the means column by column, :func:`_means`); given a list, a list."""
+    if isinstance(tracks, Tracks):
+        cols = tracks.take(sorted(range(len(tracks)), key=tracks.sources.__getitem__))  # stable, as sorted()
+        ends, a, dist = _earlier_neighbours(cols.x, cols.y, cols.cls, gate_m)
+        group, first = _groups(cols.sources, ends, a, dist, gate_m)
+        return cols if len(first) == len(cols) else _means(cols, np.array(group, dtype=np.intp), first)
     order = sorted(tracks, key=lambda t: t.sources)
-    ends, a, dist = _earlier_neighbours(order, gate_m)
-    group_of = [-1] * len(order)  # the group a track started, if it did
-    merged: list[list[Track]] = []
+    ends, a, dist = _earlier_neighbours([t.x for t in order], [t.y for t in order], [t.cls for t in order], gate_m)
+    group, first = _groups([t.sources for t in order], ends, a, dist, gate_m)
+    merged: list[list[Track]] = [[] for _ in first]
+    for g, t in zip(group, order, strict=True):
+        merged[g].append(t)
+    return [_mean(g) for g in merged]
+
+
+def _groups(sources: list[tuple[str, ...]], ends: list[int], a: list[int], dist: list[float],
+            gate_m: float) -> tuple[list[int], list[int]]:
+    """The walk of :func:`associate` over tracks in source order with the candidates of
+    :func:`_earlier_neighbours`: the group of each track, and the track that started
+    each group."""
+    group = [-1] * len(sources)
+    first: list[int] = []
     held: list[set[str]] = []  # the sources of each group
-    for i, t in enumerate(order):
+    for i, src in enumerate(sources):
         best, best_d = -1, gate_m
         for k in range(ends[i], ends[i + 1]):
-            g = group_of[a[k]]
-            if g >= 0 and dist[k] <= best_d and held[g].isdisjoint(t.sources):
-                best, best_d = g, dist[k]
+            j = a[k]
+            if first[group[j]] == j and dist[k] <= best_d and held[group[j]].isdisjoint(src):
+                best, best_d = group[j], dist[k]
         if best < 0:
-            group_of[i] = len(merged)
-            merged.append([t])
-            held.append(set(t.sources))
+            group[i] = len(first)
+            first.append(i)
+            held.append(set(src))
         else:
-            merged[best].append(t)
-            held[best].update(t.sources)
-    return [_mean(g) for g in merged]
+            group[i] = best
+            held[best].update(src)
+    return group, first
 
 
 _SMALL = 64  # pairs: up to this many, plain loops are faster than numpy's set-up
 
 
-def _earlier_neighbours(order: list[Track], gate_m: float) -> tuple[list[int], list[int], list[float]]:
-    """For each track of ``order`` the earlier tracks of its class group within ``gate_m``
-    of it, earliest first, with their distance: track k's are ``a[ends[k]:ends[k + 1]]``,
-    at ``dist[ends[k]:ends[k + 1]]``."""
-    n = len(order)
+def _earlier_neighbours(x, y, cls: list[str], gate_m: float) -> tuple[list[int], list[int], list[float]]:
+    """For each track (at ``x``, ``y``, of class ``cls``) the earlier tracks of its class
+    group within ``gate_m`` of it, earliest first, with their distance: track k's are
+    ``a[ends[k]:ends[k + 1]]``, at ``dist[ends[k]:ends[k + 1]]``."""
+    n = len(cls)
     if n * (n - 1) // 2 <= _SMALL:
+        xs, ys = (np.asarray(v, dtype=np.float64).tolist() for v in (x, y))
+        kinds = [_GROUP.get(c) for c in cls]
         ends, a, dist = [0], [], []
-        for k, t in enumerate(order):
-            kind = _GROUP.get(t.cls)
+        for k in range(n):
             for i in range(k):
-                g = order[i]
-                d = math.hypot(g.x - t.x, g.y - t.y)
-                if d <= gate_m and _GROUP.get(g.cls) == kind:
+                d = math.hypot(xs[i] - xs[k], ys[i] - ys[k])
+                if d <= gate_m and kinds[i] == kinds[k]:
                     a.append(i)
                     dist.append(d)
             ends.append(len(a))
         return ends, a, dist
-    x = np.array([t.x for t in order], dtype=np.float64)
-    y = np.array([t.y for t in order], dtype=np.float64)
-    kind = np.array([_GROUP_CODE.get(t.cls, -1) for t in order])
+    x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+    kind = np.array([_GROUP_CODE.get(c, -1) for c in cls])
     i, k = _near_pairs(x, y, x, y, gate_m)
     ok = (i < k) & (kind[i] == kind[k])
     i, k = i[ok], k[ok]
@@ -179,20 +253,50 @@ def _near_pairs(ax: np.ndarray, ay: np.ndarray, bx: np.ndarray, by: np.ndarray, 
 _MAX_CELLS = 1 << 16  # the cell table of _near_pairs: 0.5 MB at most
 
 
+def _means(cols: Tracks, group: np.ndarray, first: list[int]) -> Tracks:
+    """One track per group of ``cols`` (``group`` (n,) each track's, ``first`` each group's
+    first track): a group of one is that track; of more, the mean of its members' position
+    and speed (summed in their order), their mean heading on the circle, the class and size
+    of the largest footprint (the first of equal ones) and all their sources in order."""
+    n_groups = len(first)
+    count = np.bincount(group, minlength=n_groups)
+    one = count == 1
+
+    def mean(v: np.ndarray) -> np.ndarray:
+        return np.where(one, v[first], np.bincount(group, weights=v, minlength=n_groups) / count)
+
+    yaws = cols.yaw.tolist()
+    sx = np.bincount(group, weights=list(map(math.cos, yaws)), minlength=n_groups)
+    sy = np.bincount(group, weights=list(map(math.sin, yaws)), minlength=n_groups)
+    yaw = np.where(one, cols.yaw[first], list(map(math.atan2, sy.tolist(), sx.tolist())))
+    pos = np.arange(len(group))
+    by_size = np.lexsort((pos, -(cols.length * cols.width), group))  # each group's largest first
+    big = by_size[count.cumsum() - count]
+    sources = [()] * n_groups
+    for g, src in zip(group.tolist(), cols.sources):
+        sources[g] += src
+    return Tracks(mean(cols.x), mean(cols.y), yaw, mean(cols.speed), cols.length[big], cols.width[big],
+                  [cols.cls[b] for b in big.tolist()], sources)
+
+
 def _mean(group: list[Track]) -> Track:
+    """One group's track, as :func:`_means` makes it, in plain Python: the same sums in
+    the same order (from 0.0, one member after another, as numpy's bincount adds)."""
     if len(group) == 1:
         return group[0]
+    x = y = speed = sx = sy = 0.0
+    big = group[0]
+    for t in group:
+        x += t.x
+        y += t.y
+        speed += t.speed
+        sx += math.cos(t.yaw)
+        sy += math.sin(t.yaw)
+        if t.length * t.width > big.length * big.width:
+            big = t
     n = len(group)
-    yaws = [t.yaw for t in group]
-    big = max(group, key=_area)
-    return Track(sum([t.x for t in group]) / n, sum([t.y for t in group]) / n,
-                 math.atan2(sum(list(map(math.sin, yaws))), sum(list(map(math.cos, yaws)))),
-                 sum([t.speed for t in group]) / n, big.length, big.width, big.cls,
-                 tuple(itertools.chain.from_iterable([t.sources for t in group])))
-
-
-def _area(t: Track) -> float:
-    return t.length * t.width
+    return Track(x / n, y / n, math.atan2(sy, sx), speed / n, big.length, big.width, big.cls,
+                 tuple(s for t in group for s in t.sources))
 
 
 def could_be_ego(t: Track, ego: Track, age_s: float = 0.0) -> bool:
@@ -218,9 +322,10 @@ def could_be_ego(t: Track, ego: Track, age_s: float = 0.0) -> bool:
     return turn <= EGO_HEADING_TOL_RAD + EGO_MAX_YAW_RATE_RPS * age_s
 
 
-def remove_egos(tracks: list[Track], egos: list[Track], gate_m: float = DEFAULT_EGO_GATE_M,
-                ages_s: list[float] | None = None) -> tuple[list[Track], int]:
-    """Drop tracks that are an ICV itself; returns (hazards, how many were removed).
+def remove_egos(tracks: Sequence[Track], egos: list[Track], gate_m: float = DEFAULT_EGO_GATE_M,
+                ages_s: list[float] | None = None) -> tuple[Sequence[Track], int]:
+    """Drop tracks that are an ICV itself; returns (hazards, how many were removed), the
+    hazards :class:`Tracks` if the tracks were, else a list.
 
     Only a track that :func:`could_be_ego` (class, size, speed) is ever a candidate. Every
     candidate within ``gate_m`` of an ICV goes (its own detections, by more than one unit);
@@ -231,15 +336,17 @@ def remove_egos(tracks: list[Track], egos: list[Track], gate_m: float = DEFAULT_
     wider gate once took the parked truck beside the lane as well. Only the track-ICV
     pairs within the wider gate are looked at (:func:`_track_ego_pairs`)."""
     ages = [max(ages_s[i] if ages_s else 0.0, 0.0) for i in range(len(egos))]
-    if not tracks or not egos:
-        return list(tracks), 0
+    if not len(tracks) or not egos:
+        return (tracks if isinstance(tracks, Tracks) else list(tracks)), 0
     grown = [gate_m + 0.5 * e.speed * ages[i] for i, e in enumerate(egos)]
     reach = [max(gate_m, g) for g in grown]
     pairs = []  # (track, ICV, distance) of the candidates within the wider gate, by track, then by ICV
-    for j, i in _track_ego_pairs(tracks, egos, reach):
-        t, e = tracks[j], egos[i]
-        d = math.hypot(t.x - e.x, t.y - e.y)
-        if d <= reach[i] and could_be_ego(t, e, ages[i]):
+    cols = isinstance(tracks, Tracks)
+    xs, ys = (tracks.x.tolist(), tracks.y.tolist()) if cols else ([t.x for t in tracks], [t.y for t in tracks])
+    for j, i in _track_ego_pairs(xs, ys, egos, reach):
+        e = egos[i]
+        d = math.hypot(xs[j] - e.x, ys[j] - e.y)
+        if d <= reach[i] and could_be_ego(tracks[j], e, ages[i]):
             pairs.append((j, i, d))
     gone, matched = set(), set()
     for j, i, d in pairs:
@@ -254,22 +361,27 @@ def remove_egos(tracks: list[Track], egos: list[Track], gate_m: float = DEFAULT_
         if near:  # the nearest; ties to the earlier track, as the hazards keep their order
             gone.add(min(near)[1])
             removed += 1
+    if isinstance(tracks, Tracks):
+        return tracks.take([j for j in range(len(tracks)) if j not in gone]), removed
     return [t for j, t in enumerate(tracks) if j not in gone], removed
 
 
-def _track_ego_pairs(tracks: list[Track], egos: list[Track], reach: list[float]) -> list[tuple[int, int]]:
-    """(track, ICV) index pairs, by track, then by ICV: every pair within the ICV's
-    ``reach``, and maybe some a hair farther (the caller measures)."""
-    if len(tracks) * len(egos) <= _SMALL:
-        return [(j, i) for j in range(len(tracks)) for i in range(len(egos))]
+def _track_ego_pairs(xs: list[float], ys: list[float], egos: list[Track], reach: list[float]) -> list[tuple[int, int]]:
+    """(track, ICV) index pairs of the tracks at ``xs``, ``ys``, by track, then by ICV:
+    every pair within the ICV's ``reach``, and maybe some a hair farther (the caller measures)."""
+    if len(xs) * len(egos) <= _SMALL:
+        return [(j, i) for j in range(len(xs)) for i in range(len(egos))]
     ei, ti = _near_pairs(np.array([e.x for e in egos], dtype=np.float64),
                          np.array([e.y for e in egos], dtype=np.float64),
-                         np.array([t.x for t in tracks], dtype=np.float64),
-                         np.array([t.y for t in tracks], dtype=np.float64), np.array(reach))
+                         np.array(xs, dtype=np.float64), np.array(ys, dtype=np.float64), np.array(reach))
     first = np.lexsort((ei, ti))
     return list(zip(ti[first].tolist(), ei[first].tolist()))
 
 
-def to_hazards(tracks: list[Track]) -> list[Hazard]:
+def to_hazards(tracks: Sequence[Track]) -> list[Hazard] | HazardColumns:
+    """The tracks as the risk model's hazards: :class:`HazardColumns` for :class:`Tracks`,
+    else a list of :class:`Hazard`."""
+    if isinstance(tracks, Tracks):
+        return HazardColumns(tracks.x, tracks.y, tracks.yaw, tracks.speed, tracks.length, tracks.width, tracks.cls)
     return [Hazard(x_m=t.x, y_m=t.y, yaw_rad=t.yaw, speed_mps=t.speed, length_m=t.length, width_m=t.width, cls=t.cls)
             for t in tracks]

@@ -43,6 +43,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from cloud_agent.risk import HazardColumns
 from cloud_agent.smoothing import gaussian_filter1d, make_interp_spline
 from common.config import Spec, check_fields, from_table, is_number
 from common.geometry import Polyline
@@ -621,6 +622,11 @@ def movers_array(hazards, ego_half_width_m: float = 0.9, margin_m: float = 0.35,
     """(M, 5) x, y, vx, vy, reach of the moving hazards (objects with ``x_m, y_m,
     yaw_rad, speed_mps, length_m, width_m``) for :func:`traffic_arrival`: reach = the
     ego's half width + margin + the hazard's half diagonal."""
+    if isinstance(hazards, HazardColumns):  # the same rows, from the columns
+        cols = (hazards.x_m, hazards.y_m, hazards.yaw_rad, hazards.speed_mps, hazards.length_m, hazards.width_m)
+        rows = [(x, y, v * math.cos(yaw), v * math.sin(yaw), ego_half_width_m + margin_m + math.hypot(ln / 2, w / 2))
+                for x, y, yaw, v, ln, w in zip(*(c.tolist() for c in cols)) if v >= min_speed_mps]
+        return np.array(rows, dtype=np.float64).reshape(-1, 5)
     rows = [(h.x_m, h.y_m, h.speed_mps * math.cos(h.yaw_rad), h.speed_mps * math.sin(h.yaw_rad),
              ego_half_width_m + margin_m + math.hypot(h.length_m / 2, h.width_m / 2))
             for h in hazards if h.speed_mps >= min_speed_mps]

@@ -111,6 +111,43 @@ class Hazard:
             check_fields(self, "Hazard", _HAZARD_SPECS, ValueError)
 
 
+@dataclass(frozen=True, eq=False)
+class HazardColumns(Sequence[Hazard]):
+    """Many hazards as columns (what fusion hands the risk model at load): the fields of
+    :class:`Hazard`, each (M,) float64, and ``cls`` a list; checked as each Hazard is. A
+    sequence of Hazard too (an item is made when asked for)."""
+
+    x_m: np.ndarray
+    y_m: np.ndarray
+    yaw_rad: np.ndarray
+    speed_mps: np.ndarray
+    length_m: np.ndarray
+    width_m: np.ndarray
+    cls: list[str]
+
+    def __post_init__(self):
+        for f in _COLUMNS:
+            object.__setattr__(self, f, np.asarray(getattr(self, f), dtype=np.float64))
+        cols = [getattr(self, f) for f in _COLUMNS]
+        if any(c.shape != (len(self.cls),) for c in cols):
+            raise ValueError(f"HazardColumns: every column needs {len(self.cls)} values, one per class")
+        if not (np.isfinite(np.concatenate(cols)).all() and min(c.min(initial=0.0) for c in cols[3:]) >= 0.0
+                and set(self.cls) <= DEFAULT_CLASS_WEIGHTS.keys()):
+            for k in range(len(self)):
+                self[k]  # the first bad one raises, saying what is wrong, as a Hazard does
+
+    def __len__(self) -> int:
+        return len(self.cls)
+
+    def __getitem__(self, k) -> Hazard:
+        if isinstance(k, slice):
+            return [self[i] for i in range(len(self))[k]]
+        return Hazard(*(float(getattr(self, f)[k]) for f in _COLUMNS), self.cls[k])
+
+
+_COLUMNS = ("x_m", "y_m", "yaw_rad", "speed_mps", "length_m", "width_m")
+
+
 _HAZARD_SPECS = {  # Hazard's checks (common.config), raised as ValueError
     "cls": Spec("str", choices=tuple(DEFAULT_CLASS_WEIGHTS)),
     "x_m": Spec("float", unit="m"), "y_m": Spec("float", unit="m"), "yaw_rad": Spec("float", unit="rad"),
@@ -157,14 +194,20 @@ def _expand(hazards: Sequence[Hazard], cfg: RiskConfig):
     and positions are computed with the same operations as :func:`_points_along`
     and the reference (centre + (a * forward + b * left)), so they are bit-identical.
     """
-    if not hazards:
+    if not len(hazards):
         z = np.zeros(0)
         return z, z, z, z, z, z, np.zeros(0, dtype=np.intp)
     weights = cfg.class_weights
     # math.cos and math.sin, as the reference; the columns as float64, each value as given
-    hx, hy, hv, hl, hw, fx, fy, hwt = np.array(
-        [(h.x_m, h.y_m, h.speed_mps, h.length_m, h.width_m, math.cos(h.yaw_rad), math.sin(h.yaw_rad), weights[h.cls])
-         for h in hazards], dtype=np.float64).T
+    if isinstance(hazards, HazardColumns):
+        hx, hy, hv, hl, hw = hazards.x_m, hazards.y_m, hazards.speed_mps, hazards.length_m, hazards.width_m
+        yaw = hazards.yaw_rad.tolist()
+        fx, fy = np.array(list(map(math.cos, yaw))), np.array(list(map(math.sin, yaw)))
+        hwt = np.array([weights[c] for c in hazards.cls], dtype=np.float64)
+    else:
+        hx, hy, hv, hl, hw, fx, fy, hwt = np.array(
+            [(h.x_m, h.y_m, h.speed_mps, h.length_m, h.width_m, math.cos(h.yaw_rad), math.sin(h.yaw_rad),
+              weights[h.cls]) for h in hazards], dtype=np.float64).T
     s = cfg.point_spacing_m
     ka = np.maximum(1, np.ceil(hl / s - 1e-9)).astype(np.intp)
     kw = np.maximum(1, np.ceil(hw / s - 1e-9)).astype(np.intp)
@@ -193,7 +236,7 @@ def object_points(hazards: Sequence[Hazard], cfg: RiskConfig | None = None):
     """
     cfg = cfg or RiskConfig()
     x, y, v, _, _, w, owner = _expand(hazards, cfg)
-    yaw = np.array([h.yaw_rad for h in hazards], dtype=np.float64)[owner] if hazards else np.zeros(0)
+    yaw = np.array([h.yaw_rad for h in hazards], dtype=np.float64)[owner] if len(hazards) else np.zeros(0)
     return np.stack([x, y], axis=1).reshape(-1, 2), v, yaw, w
 
 
@@ -320,7 +363,8 @@ def compute_risk(anchors, hazards: Sequence[Hazard], static=None, cfg: RiskConfi
 
     ``anchors`` (N, 2) float64 [m] in the site frame, or an :class:`AnchorIndex` of
     them (faster: built once per site); ``hazards`` the fused objects; ``static`` (N,)
-    the precomputed :func:`static_layer` (None = no static factors). Returns ``risk``
+    the precomputed :func:`static_layer` (None = no static factors); the hazards may be a
+    list of :class:`Hazard` or :class:`HazardColumns`. Returns ``risk``
     (N,) float64 in [0, 1] and ``eta`` (N,) float64 [s], the smallest ETA of any probe
     that reached each anchor (np.inf where none did).
     """
@@ -329,7 +373,7 @@ def compute_risk(anchors, hazards: Sequence[Hazard], static=None, cfg: RiskConfi
     n = len(index)
     risk = np.zeros(n)
     eta = np.full(n, np.inf)
-    if n and hazards:
+    if n and len(hazards):
         x, y, v, fx, fy, w, _ = _expand(hazards, cfg)
         hv = cfg.horizon_s * v
         dx = (x + hv * fx) - x  # p1 - p0, as the reference computes it

@@ -294,3 +294,25 @@ def test_ego_removal_equals_the_full_scan(tracks, egos, gate, ages):
     every ICV takes, and in the same order: the fixed gate, the grown one, ties, several ICVs."""
     ages = None if ages is None else ages[:len(egos)]
     assert fusion.remove_egos(tracks, egos, gate, ages) == remove_egos_scan(tracks, egos, gate, ages)
+
+
+@settings(max_examples=300, deadline=None, database=None)
+@given(st.lists(_near_track, max_size=80), st.lists(_ego, max_size=5), st.sampled_from([1.0, 2.0, 2.5]))
+def test_columns_give_what_lists_give(tracks, egos, gate):
+    """Association and ego removal on columns (fusion.Tracks, as the cloud runs them at load)
+    give the tracks the lists give, to the last bit, and so do the hazards made of them."""
+    cols = fusion.associate(fusion.Tracks.of(tracks), gate)
+    merged = fusion.associate(tracks, gate)
+    assert isinstance(cols, fusion.Tracks) and cols.tracks() == merged
+    kept, n = fusion.remove_egos(cols, egos, gate, [0.5] * len(egos))
+    kept_list, n_list = fusion.remove_egos(merged, egos, gate, [0.5] * len(egos))
+    assert isinstance(kept, fusion.Tracks) and (kept.tracks(), n) == (kept_list, n_list)
+    assert list(fusion.to_hazards(kept)) == fusion.to_hazards(kept_list)
+
+
+def test_detections_of_several_units_in_columns_are_each_units_tracks():
+    a = olist("rsu-1", obj(1.0, 2.0, speed=3.0, heading=30.0), obj(-5.0, 4.0, cls="pedestrian"), stamp_ns=NOW - S // 2)
+    b = olist("rsu-2", obj(7.0, -1.0, heading=200.0, speed=1.0))
+    cols = fusion.detections(FRAME, [a, olist("rsu-3"), b], NOW)
+    assert cols.tracks() == tracks_of(a, b) and len(cols) == 3
+    assert fusion.detections(FRAME, [], NOW).tracks() == []
