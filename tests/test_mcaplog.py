@@ -29,7 +29,9 @@ from common.messages import (
     SignalState,
     SiteMap,
     StaticInfo,
+    TruthActor,
     VehicleState,
+    WorldTruth,
     decode,
     pack_f32,
     pack_i32,
@@ -74,6 +76,8 @@ def sample_messages() -> list[tuple[str, bytes]]:
         (keys.rsu_cpm(SITE, "rsu1"), EtsiPdu(pdu=bytes.fromhex("020e123456780266ac43"), source="rsu1")),
         (keys.rsu_signal(SITE, "rsu1"), SignalState(signals=[SignalInfo(id="s1", state="red",
                                                                         stop_line=pack_f32(np.zeros((2, 2))))])),
+        (keys.world_truth(SITE), WorldTruth(actors=[TruthActor(id="N-S.0", cls="car", x_m=1.0, y_m=2.0, yaw_rad=0.5,
+                                                               speed_mps=3.0, length_m=4.5, width_m=1.8)])),
     ]
     out = [(key, msg.encode()) for key, msg in msgs]
     out.append(("vrc/t1/something/else", b"\x01\x02 not ours"))
@@ -83,7 +87,8 @@ def sample_messages() -> list[tuple[str, bytes]]:
 EXPECTED_SCHEMA = {
     "rsu/rsu1/objects": "ObjectList", "rsu/rsu2/objects": "ObjectList", "veh/veh1/state": "VehicleState",
     "veh/veh1/intent": "Intention", "cloud/risk": "RiskMap", "veh/veh1/path": "PlannedPath", "map": "SiteMap",
-    "health/cloud/cloud1": "Health", "rsu/rsu1/cpm": "EtsiPdu", "rsu/rsu1/signal": "SignalState", "something/else": "",
+    "health/cloud/cloud1": "Health", "rsu/rsu1/cpm": "EtsiPdu", "rsu/rsu1/signal": "SignalState",
+    "world/truth": "WorldTruth", "something/else": "",
 }
 REPEATS = 3  # each sample is written this many times
 
