@@ -15,6 +15,12 @@ interpolated linearly and the actors' states are the scenario's, in 5 ms sub-ste
 Two states further apart than ``MAX_BETWEEN_S`` (a killed or restarted vehicle, lost
 states) are not interpolated: what the vehicle did in between is unknown.
 
+A vehicle's states are scored in batches of ``BATCH_STATES`` (and whatever waits when
+a verdict or the summary is asked for): the gaps of a batch's states to every actor
+in one vectorised call, then each state in order as it came. With a handful of boxes
+the cost of a call is in numpy's per-call overhead, not in the boxes; the actors'
+poses are taken when a state comes, so the result is the same as scoring each at once.
+
 It runs as its own process in live runs (``vrc referee``, the usual agent flags) and
 in-process in ``vrc sim``; it publishes nothing but its liveliness and Health.
 In a scenario with a world (``world = "sumo"``) the actors are the world's: each actor
@@ -42,6 +48,7 @@ from runtime.core import Core
 
 SUBSTEP_S = 0.005  # contact check between two states: sub-step [s]
 MAX_BETWEEN_S = 0.25  # states further apart than this are not interpolated [s]
+BATCH_STATES = 20  # a vehicle's states scored together (1 s of them at 20 Hz)
 
 
 class _Track:
@@ -54,6 +61,7 @@ class _Track:
         self.collisions: dict[str, float] = {}  # actor -> first scenario time of contact
         self.states = 0  # states measured (at t >= 0)
         self.not_interpolated = 0  # consecutive states too far apart to interpolate
+        self.pending: list[tuple] = []  # (t, (x, y, yaw, length, width), actor poses (A, 3)) not yet scored
 
 
 class RefereeCore(Core):
@@ -99,7 +107,10 @@ class RefereeCore(Core):
         if t < 0:
             return None  # the scene starts at t0
         x, y = self.frame.to_local(msg.lat_deg, msg.lon_deg)
-        self.measure(vid, t, float(x), float(y), heading_to_yaw(msg.heading_deg), msg.length_m, msg.width_m)
+        me = (float(x), float(y), heading_to_yaw(msg.heading_deg), msg.length_m, msg.width_m)
+        track.pending.append((t, me, self._poses(t)))
+        if len(track.pending) >= BATCH_STATES:
+            self._score(track)
         return None
 
     def tick(self, now_ns: int) -> list:
@@ -108,6 +119,8 @@ class RefereeCore(Core):
     def add_actor(self, actor) -> None:
         """One more actor to measure against (``state_at(t)``, ``id``, ``cls``, ``length_m``,
         ``width_m``): from now on, and in every vehicle's last state (as not touching it)."""
+        for track in self.tracks.values():  # the states waiting were taken with the actors before it
+            self._score(track)
         self.actors.append(actor)
         self.ids.append(actor.id)
         self.size = np.vstack([self.size, [(actor.length_m, actor.width_m)]])
@@ -129,14 +142,34 @@ class RefereeCore(Core):
         return self.tracks[vid]
 
     def measure(self, vid: str, t: float, x: float, y: float, yaw: float, length: float, width: float) -> None:
-        """Vehicle ``vid`` at pose (x, y [m], yaw [rad]) at scenario time ``t``: its gap
-        to every actor then and, where contact since its previous state is possible, in
-        between."""
+        """Vehicle ``vid`` at pose (x, y [m], yaw [rad]) at scenario time ``t``, scored now
+        (after any of its states still waiting): its gap to every actor then and, where
+        contact since its previous state is possible, in between."""
         track = self._track(vid)
+        track.pending.append((t, (x, y, yaw, length, width), self._poses(t)))
+        self._score(track)
+
+    def _score(self, track: _Track) -> None:
+        """Score the track's waiting states, in order: the gaps of all of them to every actor
+        at once, then each against the state before it."""
+        states, track.pending = track.pending, []
+        if not states:
+            return
+        me = np.array([m for _, m, _ in states], dtype=np.float64)  # (B, 5)
+        poses = np.array([p for *_, p in states], dtype=np.float64)  # (B, A, 3)
+        mine = boxes_corners(me[:, 0], me[:, 1], me[:, 2], me[:, 3], me[:, 4])  # (B, 4, 2)
+        theirs = self._corners(poses)  # (B, A, 4, 2)
+        n_actors = poses.shape[1]
+        gaps = np.zeros((len(states), 0)) if n_actors == 0 else convex_distances(
+            np.repeat(mine, n_actors, axis=0), theirs.reshape(-1, 4, 2)).reshape(len(states), n_actors)
+        for (t, m, p), g in zip(states, gaps, strict=True):
+            self._score_one(track, t, m, p, g)
+
+    def _score_one(self, track: _Track, t: float, me: tuple, poses: np.ndarray, gaps: np.ndarray) -> None:
+        """One state (``me`` = x, y, yaw, length, width at ``t``; ``gaps`` to every actor at ``poses``)
+        against the one before it."""
         track.states += 1
-        me = (x, y, yaw, length, width)
-        poses = self._poses(t)
-        gaps = convex_distances(boxes_corners(x, y, yaw, length, width), self._corners(poses))
+        length, width = me[3], me[4]
         prev, track.last = track.last, (t, me, poses, gaps)
         hit_at: dict[int, float] = {}
         best = gaps.copy()
@@ -193,6 +226,8 @@ class RefereeCore(Core):
     def verdict(self, vid: str) -> dict:
         """One vehicle's scores (empty, and no collision, for a vehicle never seen)."""
         track = self.tracks.get(vid)
+        if track is not None:
+            self._score(track)
         gaps = {} if track is None else \
             {aid: round(float(g), 3) for aid, g in zip(self.ids, track.min_gap, strict=False) if g < math.inf}
         collisions = {} if track is None else {k: round(v, 3) for k, v in track.collisions.items()}
@@ -204,6 +239,8 @@ class RefereeCore(Core):
         }
 
     def summary(self) -> dict:
+        for track in self.tracks.values():
+            self._score(track)
         vids = [v.id for v in self.scenario.icvs] + sorted(set(self.tracks) - {v.id for v in self.scenario.icvs})
         return {
             "vehicles": {vid: self.verdict(vid) for vid in vids},
