@@ -5,7 +5,9 @@ Each run is ``run_virtual`` of the scenario (the demo's 100 ms vehicle-cloud lat
 by default), timed from the call to its return, as ``vrc sim`` prints ``wall_s``.
 Every core's tick is timed with a monotonic clock around the call, and the referee's
 work on each vehicle state around its ``on_message``. The figures are the median
-over ``--runs`` runs of each run's median (p50) and 90th percentile.
+over ``--runs`` runs of each run's median (p50), 90th percentile and mean. The referee
+scores a vehicle's states in batches (``vrc.referee.BATCH_STATES``): most states only
+wait for their batch, so its p50 is small and its mean is the figure to read.
 
 Next to them, the machine's speed: the seconds a CPython loop of 3 million additions
 takes (``loop_s``, before and after the runs, in a fresh interpreter), and the budgets
@@ -84,7 +86,7 @@ def one_run(sc, links, seed: int | None) -> dict:
         res = run_virtual(sc, links=links, seed=seed)
         wall = time.perf_counter() - t
     ticks = {k: {"n": len(v), "p50_ms": percentile(v, 50), "p90_ms": percentile(v, 90), "max_ms": max(v),
-                 "cpu_p50_ms": percentile(samples[k + " cpu"], 50)}
+                 "mean_ms": statistics.fmean(v), "cpu_p50_ms": percentile(samples[k + " cpu"], 50)}
              for k, v in samples.items() if v and not k.endswith(" cpu")}
     vehicles = {v.id: res.vehicle(v.id) for v in sc.icvs}
     return {"wall_s": wall, "ticks": ticks, "collided": any(v["collided"] for v in vehicles.values())}
@@ -118,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
         labels = [k for k in ("vehicle tick", "roadside tick", "cloud tick", "referee per state")
                   if all(k in r["ticks"] for r in runs)]
         ticks = {k: {f: statistics.median(r["ticks"][k][f] for r in runs)
-                     for f in ("p50_ms", "p90_ms", "max_ms", "cpu_p50_ms")} | {"n": runs[0]["ticks"][k]["n"]}
+                     for f in ("p50_ms", "p90_ms", "max_ms", "mean_ms", "cpu_p50_ms")} | {"n": runs[0]["ticks"][k]["n"]}
                  for k in labels}
         demo_budget = BUDGET_DEMO_S * sc.duration_s / 20.0 * scale
         veh = ticks.get("vehicle tick", {}).get("cpu_p50_ms")
@@ -133,8 +135,8 @@ def main(argv: list[str] | None = None) -> int:
               f"{wall / loop_s:.2f} loops")
         for k, v in ticks.items():
             print(f"  {k:<18} p50 {v['p50_ms']:7.3f} ms  p90 {v['p90_ms']:7.3f} ms  max {v['max_ms']:7.3f} ms  "
-                  f"CPU p50 {v['cpu_p50_ms']:7.3f} ms ({v['n']} per run; {v['cpu_p50_ms'] / loop_cpu_s:.2f} ms per "
-                  f"CPU loop-second)")
+                  f"mean {v['mean_ms']:7.3f} ms  CPU p50 {v['cpu_p50_ms']:7.3f} ms ({v['n']} per run; "
+                  f"{v['cpu_p50_ms'] / loop_cpu_s:.2f} ms per CPU loop-second)")
         for name, g in goals.items():
             meas = "n/a" if g["measured"] is None else f"{g['measured']:.3f}"
             print(f"budget {name}: {meas} against {g['budget_here']:.3f} on this machine: "
