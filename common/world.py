@@ -148,7 +148,7 @@ def parse_sumo(table: dict, where: str, net: Path, seed: int, end_s: float, base
             for key, edge in (("from", item.from_edge), ("to", item.to_edge)):
                 if edge not in edges:
                     shown = ", ".join(sorted(e for e in edges if not e.startswith(":"))[:12])
-                    fail(f"{w}.{key}", f"an edge of the net {net.name} (has: {shown})", edge, reason="out_of_range")
+                    fail(f"{w}.{key}", f"an edge of the net (has: {shown})", edge, reason="out_of_range")
             items[kind].append(item)
     ids = [x.id for x in items["flows"] + items["walks"]]
     dup = sorted({x for x in ids if ids.count(x) > 1})

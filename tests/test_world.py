@@ -243,3 +243,14 @@ def test_sumo_that_fails_to_start_is_one_error_line_and_no_orphan(tmp_path, hang
         assert "cannot load the network" in line
     pid = int(pid_file.read_text())
     assert not _alive(pid), f"sumo {pid} left running"
+
+
+def test_bench_world_writes_its_figures(tmp_path):
+    out = tmp_path / "bench.json"
+    res = vrc("bench", "world", "--seconds", "4", "--warmup", "1", "--out", str(out))
+    assert res.returncode == 0, res.stderr
+    import json
+
+    d = json.loads(out.read_text())
+    assert d["ticks_measured"] == 30 and d["backend"] == "libsumo" and d["max_actors"] >= 1
+    assert d["tick_wall_ms"]["p50"] > 0 and "calibration" in d and "wrote" in res.stdout

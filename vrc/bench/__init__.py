@@ -8,6 +8,7 @@
     vrc bench replay     replay schedule error and drift over a 60 s recording, through a router
     vrc bench startup    each agent's start-up: interpreter, imports, scenario and site, until ready
     vrc bench sim        vrc sim's wall time and each agent's tick in it (the vehicle's), beside the machine's speed
+    vrc bench world      the world agent's tick (one SUMO step and its truth) under SUMO traffic, against 100 ms
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ BENCHES = {
     "replay": "vrc.bench.replay",
     "startup": "vrc.bench.startup",
     "sim": "vrc.bench.sim",
+    "world": "vrc.bench.world",
 }
 
 
