@@ -115,3 +115,60 @@ def test_roadside_unit_to_cloud_through_two_gateways_over_udp(procs, router, tmp
     assert sum(v for k, v in b.items() if k.startswith("udp_rejected:")) == 300
     assert b["published"] >= len(got)
     assert gw_health and gw_health[-1].role == "gateway" and gw_health[-1].counters.get("udp:cpm", 0) > 0
+
+
+def test_launch_with_the_units_on_the_etsi_wire_under_the_secure_profile(procs, tmp_path):
+    """vrc launch --wire etsi --secure: the units send only CPMs, the site's gateway sends them
+    through UDP to itself and publishes them back as the units' ObjectLists, every link over
+    mutual TLS with the router's access rules; the cloud fuses only what came through the
+    gateway and the vehicle crosses cooperatively, without a collision."""
+    from mcap.reader import make_reader
+
+    from gateway.etsi import convert
+    from tests.test_launch_live import cooperative_fraction
+
+    out = tmp_path / "run"
+    res = procs.run("launch", "occluded-pedestrian", "--wire", "etsi", "--secure", "--duration", "12",
+                    "--out", str(out), timeout=300)
+    assert res.returncode == 0, res.stdout + res.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["ok"] and s["mcap"]["complete"], s["failures"]
+    veh = s["vehicles"]["veh/icv-1"]
+    assert veh["collided"] is False, veh["collisions"]
+    assert veh["min_gap_pedestrians_m"]["ped-1"] > 0.5
+    assert cooperative_fraction(veh["mode_timeline"], s["duration_s"]) > 0.8
+    gw = s["agents"]["gateway/etsi"]
+    sm, c = gw["summary"], gw["summary"]["counters"]
+    assert gw["exit_code"] == 0 and gw["startup_s"][0] is not None and sm["cpu_s"] > 0
+    assert c["bus:cpm"] == c["datagrams_sent"] == c["datagrams_received"] == c["udp:cpm"] == c["published"] > 0
+    assert sm["rejected_total"] == 0 and sm["dropped"] == {} and sm["split"] == {"segmented": 0, "segments": 0}
+    assert "clipped" in sm
+    units = {r: s["agents"][f"rsu/{r}"]["summary"] for r in ("rsu-1", "rsu-2")}
+    for r, u in units.items():  # each unit sent CPMs only, and every one of them came back for the cloud
+        assert f"vrc/x1/rsu/{r}/objects" not in u["sent"]
+        assert sm["sent"][f"vrc/x1/rsu/{r}/objects"] == u["sent"][f"vrc/x1/rsu/{r}/cpm"] > 50
+    cloud = s["agents"]["cloud/cloud"]["summary"]
+    assert cloud["rejected_total"] == 0
+    assert all(cloud["received"].get(f"vrc/x1/rsu/{r}/objects", 0) > 50 for r in units)
+    stations = {f"etsi:{convert.station_id('rsu', r)}" for r in units}
+    lists = cpms = 0
+    with open(out / "traffic.mcap", "rb") as fh:
+        for _schema, channel, message in make_reader(fh).iter_messages():
+            if channel.topic.endswith("/objects"):
+                assert decode(message.data).source in stations  # nothing reached the cloud but through UDP
+                lists += 1
+            cpms += channel.topic.endswith("/cpm")
+    assert lists == c["published"] and cpms == c["bus:cpm"]
+    assert "gateway/etsi" in res.stdout and "split 0, dropped 0" in res.stdout
+    rules = json.loads((out / "secure" / "router.json5").read_text())["access_control"]
+    assert {"id": "subject.gateway.etsi", "cert_common_names": ["etsi"]} in rules["subjects"]
+
+
+def test_the_gateway_without_a_router_fails_with_one_error_line(procs):
+    from runtime.net import free_port
+
+    res = procs.run("gateway", "etsi", "--connect", f"tcp/127.0.0.1:{free_port()}", "--listen", "127.0.0.1:0",
+                    "--connect-timeout", "1", timeout=60)
+    assert res.returncode == 2, res.stdout + res.stderr
+    assert res.stderr.startswith("Error: no zenoh router reachable at tcp/127.0.0.1:") and \
+        res.stderr.count("\n") == 1, res.stderr

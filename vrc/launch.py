@@ -545,8 +545,9 @@ class Launch:
                                    "applied_t_s": round(t, 3), "applied_ns": time.time_ns()})
 
     def _finish(self, t_start: float, t0_ns: int | None = None) -> int:
-        # the agents first; the referee, recorder and router once the agents' last messages are in
-        agents = [c for c in self.children if c.role not in ("router", "recorder", "referee")]
+        # the agents first; the gateway (it carries the units' last CPMs), referee, recorder and router once the
+        # agents' last messages are in
+        agents = [c for c in self.children if c.role not in ("router", "recorder", "referee", "gateway")]
         for c in agents:
             c.signal(signal.SIGCONT)
             c.signal(signal.SIGTERM)
@@ -558,7 +559,7 @@ class Launch:
                 self.failures.append(f"{c.name} exited with code {code}")
         if not self.args.no_record:
             self._wait_recorded(5.0)  # the last messages in flight reach the recorder (and the referee)
-        for role in ("referee", "recorder", "router"):
+        for role in ("gateway", "referee", "recorder", "router"):
             for c in self.children:
                 if c.role == role and c.proc is not None:
                     c.signal(signal.SIGCONT)

@@ -109,10 +109,14 @@ class GatewayShell:
                 self.sent[key] += 1
 
     def receive_loop(self) -> None:
-        while not self.stop.is_set():
+        """Until ``stop``, and then until the socket has been quiet for its timeout: the datagrams
+        already sent to it (the last CPMs a gateway sent itself) are still published."""
+        while True:
             try:
                 data, _ = self.sock.recvfrom(65535)
             except TimeoutError:
+                if self.stop.is_set():
+                    return
                 continue
             except OSError:
                 if self.stop.is_set():
@@ -219,9 +223,9 @@ def run(args: argparse.Namespace) -> int:
                     next_health += HEALTH_PERIOD_S
                 stop.wait(0.1)
         finally:
-            stop.set()
-            for h in handles:
+            for h in handles:  # nothing new from zenoh; what is on its way over UDP still comes through
                 h.close()
+            stop.set()
             if rx is not None:
                 rx.join(2)
                 sock.close()
