@@ -10,14 +10,15 @@ from __future__ import annotations
 import functools
 import math
 import random
+import threading
 from dataclasses import dataclass
 
 import numpy as np
 
 from common.scenario import ActorState
 
-_ALONG = np.array([1.0, -1.0, -1.0, 1.0])  # a box's corners, counter-clockwise as box_corners gives them
-_ACROSS = np.array([1.0, 1.0, -1.0, -1.0])
+_ALONG = np.array([0.0, 1.0, -1.0, -1.0, 1.0])  # a box's centre, then its corners counter-clockwise
+_ACROSS = np.array([0.0, 1.0, 1.0, -1.0, -1.0])  # as box_corners gives them: signs of half its length, width
 _NEXT = [1, 2, 3, 0]
 
 
@@ -61,20 +62,18 @@ def occluded_all(sensor: SensorSpec, scene: list[ActorState], targets: list[int]
     x, y, yaw, length, width = np.array([(o.x, o.y, o.yaw, o.length, o.width) for o in scene], dtype=np.float64).T
     c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
     lx, ly = (length / 2.0)[:, None] * _ALONG, (width / 2.0)[:, None] * _ACROSS
-    ax, ay = lx * c - ly * s + x[:, None], lx * s + ly * c + y[:, None]  # (N, 4) footprints, as box_corners
-    px = np.concatenate([x[idx, None], ax[idx]], axis=1).reshape(-1, 1)  # (T * 5, 1) sight-line ends:
-    py = np.concatenate([y[idx, None], ay[idx]], axis=1).reshape(-1, 1)  # each target's centre and corners
-    nxt = _next_corners(n)  # each edge's end is the next edge's start
-    ax, ay = ax.reshape(-1), ay.reshape(-1)  # (N * 4,) edges, each running a -> b
-    bx, by = ax[nxt], ay[nxt]
+    cx, cy = lx * c - ly * s + x[:, None], lx * s + ly * c + y[:, None]  # (N, 5) centres and corners
+    px, py = cx[idx].reshape(-1, 1), cy[idx].reshape(-1, 1)  # (T * 5, 1) sight-line ends
+    ax, ay = cx[:, 1:].reshape(-1), cy[:, 1:].reshape(-1)  # (N * 4,) footprint edges, each running a -> b,
+    nxt = _next_corners(n)  # where b is the next edge's a
     ex, ey = sensor.x, sensor.y
-    ux, uy = bx - ax, by - ay
-    d1 = ux * (ey - ay) - uy * (ex - ax)  # the eye against each edge
+    ux, uy = ax[nxt] - ax, ay[nxt] - ay
+    rx, ry = ax - ex, ay - ey  # from the eye to each a
+    d1 = uy * rx - ux * ry  # the eye against each edge (the same floats as ux * (ey - ay) - uy * (ex - ax))
     d2 = ux * (py - ay) - uy * (px - ax)  # each sight-line end against each edge
     vx, vy = px - ex, py - ey
-    d3 = vx * (ay - ey) - vy * (ax - ex)  # each edge's ends against each sight line: a here,
-    d4 = d3[:, nxt]  # and b, the same floats as vx * (by - ey) - vy * (bx - ex)
-    hit = ((d1 * d2 < 0) & (d3 * d4 < 0)).reshape(len(idx), 5, n, 4)
+    d3 = vx * ry - vy * rx  # each edge's ends against each sight line: a here, b in d3[:, nxt]
+    hit = ((d1 * d2 < 0) & (d3 * d3[:, nxt] < 0)).reshape(len(idx), 5, n, 4)
     ids = [o.id for o in scene]  # an object never blocks itself:
     if len(set(ids)) == n:  # ids all different, the target's own edges
         hit[np.arange(len(idx)), :, idx, :] = False
@@ -82,6 +81,18 @@ def occluded_all(sensor: SensorSpec, scene: list[ActorState], targets: list[int]
         ida = np.array(ids, dtype=object)
         hit &= (ida[idx, None] != ida[None, :])[:, None, :, None]
     return hit.reshape(len(idx), 5, -1).any(axis=2).all(axis=1)
+
+
+_keyed = threading.local()
+
+
+def _keyed_generator() -> random.Random:
+    """The calling thread's generator for keyed draws (made once: making one costs as much as
+    seeding it; sense re-seeds it before every use, so no state carries from one use to the next)."""
+    rng = getattr(_keyed, "rng", None)
+    if rng is None:
+        rng = _keyed.rng = random.Random(0)
+    return rng
 
 
 @functools.lru_cache(maxsize=64)
@@ -101,9 +112,10 @@ def sense(sensor: SensorSpec, objects: list[ActorState], rng: random.Random | No
     object from its own generator seeded with the key and the object's id: then an
     object's noise in a sample depends on nothing else in view and on no earlier sample
     (a unit that started late, or was restarted, reports the same sample alike)."""
-    rng = rng or random.Random(0)
-    # with noise_key: one generator re-seeded for each object, the same draws as a new one each
-    keyed = random.Random(0) if noise_key is not None else None
+    if noise_key is None:
+        rng = rng or random.Random(0)
+    else:  # one generator of this thread's, re-seeded for each object: the same draws as a new one each
+        keyed = _keyed_generator()
     scene = [o for o in objects if o.id != exclude]
     out = []
     in_view = [i for i, o in enumerate(scene) if in_fov(sensor, o.x, o.y)]
