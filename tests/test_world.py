@@ -127,6 +127,25 @@ def test_icv_stopped_in_a_lane_makes_sumo_traffic_stop_behind_it(tmp_path):
         assert lead.speed_mps < 0.5, lead
 
 
+def test_traci_runs_the_same_world_as_libsumo(monkeypatch):
+    """Over TraCI (a sumo child process) the world is SUMO's same simulation: the same truth."""
+    from world_agent.sumo import sumo_binary
+
+    sc = load_scenario("sumo-crossing")
+    runs = {}
+    for backend in ("libsumo", "traci"):
+        if backend == "traci":
+            monkeypatch.setenv("VRC_SUMO_BINARY", sumo_binary())
+        core = make_core(sc, "world", T0, sc.seed)
+        try:
+            runs[backend] = run_world(core, 5.0)
+        finally:
+            core.engine.close()
+        assert core.engine.backend == backend
+        assert core.engine.proc is None or core.engine.proc.poll() is not None  # the child is gone
+    assert runs["traci"] == runs["libsumo"] and any(t.actors for t in runs["libsumo"])
+
+
 def test_truth_history_interpolates_and_hides_actors_not_in_the_world():
     h = TruthHistory(T0)
 
