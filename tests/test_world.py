@@ -273,3 +273,51 @@ def test_bench_world_writes_its_figures(tmp_path):
     d = json.loads(out.read_text())
     assert d["ticks_measured"] == 30 and d["backend"] == "libsumo" and d["max_actors"] >= 1
     assert d["tick_wall_ms"]["p50"] > 0 and "calibration" in d and "wrote" in res.stdout
+
+
+@pytest.mark.parametrize("role", ["world", "rsu", "referee"])
+def test_sumo_scenario_cores_survive_hostile_input(role):
+    """The world, a roadside unit sensing the truth and the referee scoring against it, each on
+    the runner's whole receive path, with valid, hostile-in-content and broken states and truths:
+    nothing raises, every payload is received or rejected by reason, and the core goes on."""
+    import random
+
+    from common.clock import VirtualClock
+    from runtime.bus import VirtualBus
+    from runtime.runner import AgentRunner
+    from tests.test_fuzz import _stream
+    from vrc import roster
+
+    sc = load_scenario("sumo-crossing")
+    agent_id = {"world": "world", "rsu": "rsu-1", "referee": "referee"}[role]
+    core = roster.get(role).build(sc, agent_id, T0, 7)
+    clock = VirtualClock(T0 - 10**9)
+    bus = VirtualBus()
+    runner = AgentRunner(core, bus, clock)
+    runner.start()
+    subscribed = [keys.veh_state(sc.site_id, "icv-1"), keys.veh_state(sc.site_id, "ghost")]
+    if role != "world":  # the world publishes the truth; the others take it
+        subscribed.append(keys.world_truth(sc.site_id))
+    rng = random.Random(5)
+    offered = 0
+    try:
+        for i in range(600):
+            key = rng.choice(subscribed)
+            bus.publish(key, _stream(rng, key, keys.schema_for_key(key), clock.now_ns()))
+            offered += 1
+            if i % 10 == 9:
+                clock.advance_to(clock.now_ns() + 50_000_000)
+                runner.step()
+        runner.step()
+    finally:
+        runner.stop()
+        if role == "world":
+            core.engine.close()
+    counts = runner.counts()
+    assert counts["received_total"] + counts["rejected_total"] == offered
+    assert "handler_error" not in counts["rejected"], counts["rejected"]
+    assert counts["received_total"] > 0 and counts["rejected_total"] > 0
+    if role == "world":
+        assert core.steps > 10  # it kept stepping SUMO
+    if role == "rsu":
+        assert core.frames > 10
