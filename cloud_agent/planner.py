@@ -452,8 +452,10 @@ def speed_limits(points: np.ndarray, curvature: np.ndarray, point_risk: np.ndarr
     risky node, a bend or the stop point in time at ``stop_decel_mps2``.
     """
     v = np.full(len(points), float(cruise_mps))
-    with np.errstate(divide="ignore"):
-        v = np.minimum(v, np.sqrt(cfg.a_lat_max_mps2 / np.abs(curvature)))
+    k = np.abs(curvature)
+    bend = np.full(len(k), np.inf)  # sqrt(a_lat / |curvature|): inf on a straight, without numpy's warning
+    np.divide(cfg.a_lat_max_mps2, k, out=bend, where=k != 0.0)
+    v = np.minimum(v, np.sqrt(bend))
     v = np.minimum(v, cruise_mps * (1.0 - cfg.risk_slowdown * np.minimum(np.maximum(point_risk, 0.0), 1.0)))  # np.clip
     if stops and len(v):
         v[-1] = 0.0
@@ -741,6 +743,8 @@ def plan_many(vehicles: list[Vehicle], anchor_risk, cfg: PlannerConfig | None = 
 
 def _start_nodes(route: Route, starts: np.ndarray) -> list[Node]:
     """:func:`start_node` of each of the (V, 2) positions, in one pass."""
+    if len(starts) == 1:
+        return [start_node(route, starts[0])]
     v = route.xy[None] - starts[:, None, None, :]
     x, y = v[..., 0], v[..., 1]
     d = np.sqrt(x * x + y * y)

@@ -60,7 +60,7 @@ class _PiecewiseCubic:
             if nu == 1:
                 return 2.0 * c[0] * s[..., None] + c[1]
             return np.broadcast_to(2.0 * c[0], s.shape + c[0].shape).copy()
-        j = np.clip(np.searchsorted(t, s, side="right") - 1, 0, len(t) - 2)
+        j = np.minimum(np.maximum(t.searchsorted(s, side="right") - 1, 0), len(t) - 2)  # as np.clip
         h = (t[j + 1] - t[j])[..., None]
         A = (t[j + 1][..., None] - s[..., None]) / h
         B = 1.0 - A

@@ -28,7 +28,9 @@ def test_bench_planners_smoke(tmp_path, capsys):
             assert isinstance(d["planners"][name][f], float), (name, f)
         assert 0.0 <= d["planners"][name]["success_rate"] <= 1.0
     assert {"tick_ms_median", "hz", "goal_met"} <= set(d["cloud_cycle"])
-    assert {"cloud_cycle_hz", "riskocc_faster_than_astar"} <= set(d["goals"])
+    assert {"cloud_cycle_hz", "riskocc_faster_than_astar", "fast_risk_over_literal"} <= set(d["goals"])
+    lit = d["risk_vs_literal"]  # the literal Algorithm 1 timed on the first of the three frames
+    assert lit["frames"] == 1 and lit["literal_ms_median"] > 0 and lit["speedup_min"] == lit["speedup_median"] > 0
     assert d["paper"]["riskocc"]["path_length_m"] == 38.51
     check_calibration(d)
     assert "| A* (full graph) |" in d["markdown"] and "| A* (full graph) |" in capsys.readouterr().out

@@ -292,7 +292,7 @@ def run(args, folder: Path) -> dict:
         "sent": sent, "cloud_received": recv,
         "riskmaps": len(during), "riskmap_rate_hz": round(len(during) / window_s, 2),
         "riskmap_ms_p50": _ms(risk_ms, 50), "riskmap_ms_p90": _ms(risk_ms, 90),
-        "cycle_ms_p50": _ms(cycle_ms, 50), "cycle_ms_p90": _ms(cycle_ms, 90),
+        "cycle_ms_p50": _ms(cycle_ms, 50), "cycle_ms_p90": _ms(cycle_ms, 90), "cycle_ms_p99": _ms(cycle_ms, 99),
         "input_age_rsu_ms_p50": _ms(age_rsu, 50), "input_age_rsu_ms_p90": _ms(age_rsu, 90),
         "input_age_veh_ms_p50": _ms(age_veh, 50), "input_age_veh_ms_p90": _ms(age_veh, 90),
         "drops": drops, "stale_inputs": core.get("stale_inputs"), "plans": core.get("plans"),
@@ -330,9 +330,9 @@ def main(argv: list[str] | None = None) -> int:
         st = res["in_process_stages"]
         print(f"load: {args.rsus} RSUs x {args.objects} objects + {args.icvs} ICVs at {args.rate_hz:g} Hz, "
               f"{args.duration:g} s, cloud {args.cycle}")
-        print(f"cloud RiskMap rate {res['riskmap_rate_hz']} Hz ({res['riskmaps']} frames); cycle p50/p90 "
-              f"{res['cycle_ms_p50']} / {res['cycle_ms_p90']} ms (RiskMap out at {res['riskmap_ms_p50']} / "
-              f"{res['riskmap_ms_p90']} ms)")
+        print(f"cloud RiskMap rate {res['riskmap_rate_hz']} Hz ({res['riskmaps']} frames); cycle p50/p90/p99 "
+              f"{res['cycle_ms_p50']} / {res['cycle_ms_p90']} / {res['cycle_ms_p99']} ms (RiskMap out at "
+              f"{res['riskmap_ms_p50']} / {res['riskmap_ms_p90']} ms)")
         print(f"input age at the cycle start p50/p90: rsu {res['input_age_rsu_ms_p50']} / "
               f"{res['input_age_rsu_ms_p90']} ms, veh {res['input_age_veh_ms_p50']} / {res['input_age_veh_ms_p90']} ms")
         print(f"sent {res['sent']}, the cloud received {res['cloud_received']}; drops {res['drops']}; "

@@ -62,6 +62,7 @@ from common.stats import percentile
 from runtime.agentmain import ArgParser, guard
 from runtime.recording import McapLog, read_decoded
 from vrc.bench import calibration
+from vrc.bench.risk import load_reference, time_reference
 from vrc.sim import T0_NS, run_virtual
 
 # the paper's figures (docs/method.md, "The paper's figures we compare with"): path length [m] and FPS;
@@ -81,6 +82,8 @@ NAMES = {"riskocc": "RiskOcc (local, ours)", "riskocc-paper": "RiskOcc (local, p
 PAPER_ROW = {"astar-graph": "astar", "dijkstra-graph": "dijkstra", "arastar-graph": "arastar",
              "lpastar-graph": "lpastar"}  # the paper's baselines searched the anchors without RiskOcc's rules
 GOAL_CLOUD_HZ = 500.0
+GOAL_RISK_SPEEDUP = 100.0  # the fast risk against the literal Algorithm 1 (tests/reference_risk.py), same frames
+REFERENCE_EVERY = 13  # the literal one is slow (tens of ms a frame): timed on every 13th frame (10 of 130)
 
 
 def pin_one_core() -> int | None:
@@ -206,7 +209,9 @@ def measure(sc, frames: list[dict], feed: list, repeat: int) -> dict:
                                                           "risk_max", "clearance_m", "reached", "cost", "expanded")}
                                        for n in [*planners, *graph_planners]}
     stages = {"fusion_s": [], "risk_s": []}
-    for fr in frames:
+    literal = load_reference()
+    reference: list[tuple[float, float]] = []  # (literal Algorithm 1, fast risk) [s] on every REFERENCE_EVERY-th frame
+    for k, fr in enumerate(frames):
         now = fr["now_ns"]
 
         def fuse(fr=fr, now=now):
@@ -220,6 +225,8 @@ def measure(sc, frames: list[dict], feed: list, repeat: int) -> dict:
         (risk, _), t_risk = timed(lambda: compute_risk(index, hazards, static, cloud_cfg.risk), repeat)
         stages["fusion_s"].append(t_fuse)
         stages["risk_s"].append(t_risk)
+        if literal is not None and k % REFERENCE_EVERY == 0:  # without the static factors: the fast adds its layer
+            reference.append((time_reference(literal, site.anchors, list(hazards), [], cloud_cfg.risk), t_risk))
         intent = fr["intent"]
         route = site.route(intent.approach, intent.maneuver)
         start = np.array([ego.x, ego.y])
@@ -249,7 +256,8 @@ def measure(sc, frames: list[dict], feed: list, repeat: int) -> dict:
     return {"scenario": sc.name, "anchors": site.n_anchors, "anchor_build_s": build_s, "frames": len(frames),
             "graph": {"anchors": graph.n, "edges": graph.n_edges, "longest_edge_m": graph.max_edge_m,
                       "build_s": graph_build_s},
-            "per": per, "stages": stages, "lpa_stats": lpa, "cycle_s": cloud_cycle_times(sc, frames, feed, repeat)}
+            "per": per, "stages": stages, "lpa_stats": lpa, "cycle_s": cloud_cycle_times(sc, frames, feed, repeat),
+            "reference_s": reference}
 
 
 
@@ -323,13 +331,20 @@ def summarise(measured: list[dict]) -> dict:
     med = float(np.median(ts))
     cycle = {"tick_ms_median": 1e3 * med, "tick_ms_p90": 1e3 * percentile(ts, 90), "hz": 1.0 / med,
              "goal_hz": GOAL_CLOUD_HZ, "goal_met": 1.0 / med >= GOAL_CLOUD_HZ}
+    ref = [(a, b) for m in measured for a, b in m.get("reference_s", [])]
+    speedups = [a / b for a, b in ref]
+    risk_vs_literal = {"frames": len(ref), "goal": GOAL_RISK_SPEEDUP,
+                       "literal_ms_median": 1e3 * float(np.median([a for a, _ in ref])) if ref else None,
+                       "speedup_min": min(speedups) if ref else None,
+                       "speedup_median": float(np.median(speedups)) if ref else None,
+                       "goal_met": bool(ref) and min(speedups) >= GOAL_RISK_SPEEDUP}
     per_frame = {name: {k: rec[k] for k in ("length_m", "reached", "clearance_m", "cost")} for name, rec in per.items()}
     first = measured[0]
     return {"anchors": sum(m["anchors"] for m in measured), "anchor_build_s": first["anchor_build_s"],
             "frames": n_frames, "per_frame": per_frame, "graph": first["graph"],
             "scenarios": [{k: m[k] for k in ("scenario", "anchors", "frames", "graph")} for m in measured],
             "stages_ms_median": {k: 1e3 * float(np.median(v)) for k, v in stages.items()},
-            "planners": summary, "cloud_cycle": cycle}
+            "planners": summary, "cloud_cycle": cycle, "risk_vs_literal": risk_vs_literal}
 
 
 def cloud_cycle_times(sc, frames: list[dict], feed: list, repeat: int) -> list[float]:
@@ -420,7 +435,10 @@ def main(argv: list[str] | None = None) -> int:
                "goals": {"cloud_cycle_hz": {"goal": GOAL_CLOUD_HZ, "measured": res["cloud_cycle"]["hz"],
                                             "met": res["cloud_cycle"]["goal_met"]},
                          "riskocc_faster_than_astar": {"astar_over_riskocc_search_time": speedup,
-                                                       "met": speedup > 1.0}}}
+                                                       "met": speedup > 1.0},
+                         "fast_risk_over_literal": {"goal": GOAL_RISK_SPEEDUP,
+                                                    "measured": res["risk_vs_literal"]["speedup_min"],
+                                                    "met": res["risk_vs_literal"]["goal_met"]}}}
         out["markdown"] = markdown(out)
         path = calibration.out_path(args.out, "planners")
         path.write_text(json.dumps(out, indent=2))
@@ -441,6 +459,14 @@ def main(argv: list[str] | None = None) -> int:
               f"{cyc['tick_ms_p90']:.3f} ms = {cyc['hz']:.0f} Hz (goal {GOAL_CLOUD_HZ:.0f} Hz: "
               f"{'met' if cyc['goal_met'] else 'missed'})")
         print(f"A* search time / RiskOcc search time: {speedup:.2f} ({'met' if speedup > 1 else 'missed'})")
+        rl = res["risk_vs_literal"]
+        if rl["frames"]:
+            print(f"fast risk / literal Algorithm 1 (without the static factors, {rl['frames']} of the frames): "
+                  f"{rl['speedup_min']:.0f}x at worst, {rl['speedup_median']:.0f}x median (literal "
+                  f"{rl['literal_ms_median']:.1f} ms; goal {GOAL_RISK_SPEEDUP:.0f}x: "
+                  f"{'met' if rl['goal_met'] else 'missed'})")
+        else:
+            print("fast risk / literal Algorithm 1: not measured (the literal one lives in the source tree's tests)")
         calibration.report(cal, path)
         return 0
 
