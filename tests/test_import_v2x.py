@@ -165,6 +165,41 @@ def test_sim_of_an_imported_scene_runs_to_the_end(imported, loop, capsys):
         assert math.hypot(veh["final_xy_m"][0] - x, veh["final_xy_m"][1] - y) > 0.5
 
 
+def test_another_scene_of_another_intersection_imports_and_runs(imported, tmp_path, capsys):
+    """Not only the sample's layout: scene 1002 moved to another intersection (turned a quarter
+    turn, 3 km away, an hour later, another id, a split "test", no traffic-light file) imports,
+    its ego comes from the turned arm, and it runs closed loop to the end."""
+    dst = tmp_path / "ds" / "cooperative-vehicle-infrastructure"
+    cx, cy = 417700.0, 4730600.0
+    for view in ("cooperative", "infrastructure", "vehicle"):
+        rows = view_rows(view, "1002")
+        header = list(rows[0])
+        out = [",".join(header)]
+        for r in rows:
+            dx, dy = float(r["x"]) - cx, float(r["y"]) - cy
+            r["x"], r["y"] = f"{cx + 3000.0 - dy:.6f}", f"{cy + 500.0 + dx:.6f}"  # a quarter turn left
+            r["theta"] = f"{float(r['theta']) + math.pi / 2:.6f}"
+            r["v_x"], r["v_y"] = f"{-float(r['v_y']):.6f}", f"{float(r['v_x']):.6f}"
+            r["timestamp"] = f"{float(r['timestamp']) + 3600.0:.1f}"
+            r["intersect_id"] = "elsewhere#3-4_po"
+            out.append(",".join(r[h] for h in header))
+        path = dst / f"{view}-trajectories/test/data/2077.csv"
+        path.parent.mkdir(parents=True)
+        path.write_text("\n".join(out) + "\n")
+    scene = tmp_path / "s2077.toml"
+    assert vrc_main(["import", "v2x-seq-tfd", str(tmp_path / "ds"), "--scene", "2077", "-o", str(scene),
+                     "--loop", "closed"]) == 0
+    assert "scene 2077 at elsewhere#3-4_po: 100 frames" in capsys.readouterr().out
+    turned, orig = load_scenario(str(scene)), load_scenario(str(imported["1002", "open"]))
+    assert turned.site_id == "elsewhere-3-4-po" and not turned.signals
+    turn = {"N": "W", "W": "S", "S": "E", "E": "N"}  # a quarter turn left moves each arm so
+    assert turned.icvs[0].approach == turn[orig.icvs[0].approach]
+    assert turned.icvs[0].maneuver == orig.icvs[0].maneuver
+    assert vrc_main(["sim", str(scene)]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["agents"]["rsu/rsu-1"] >= 98 and out["vehicles"]["icv-1"]["path_timing"]["n"] > 50
+
+
 def test_the_truth_associates_the_views(imported):
     """The cooperative tracks are one actor each; the vehicle-side copies of them are not
     actors again; every infrastructure track is some actor's or its own; the ego is none."""
