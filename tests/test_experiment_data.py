@@ -71,7 +71,10 @@ def test_a_recorded_pedestrian_is_retimed_to_each_variants_crossing(tmp_path):
 
 def test_an_imported_scene_loads_and_names_its_pedestrians(tmp_path, capsys):
     out = tmp_path / "s1001.toml"
-    assert vrc_main(["import", "v2x-seq-tfd", str(SAMPLE), "--scene", "1001", "-o", str(out)]) == 0
+    assert vrc_main(["import", "v2x-seq-tfd", str(SAMPLE), "--scene", "1001", "-o", str(tmp_path / "open.toml")]) == 0
+    with pytest.raises(ConfigError, match="its ICV is open loop; the experiment drives it"):
+        E.load_base(str(tmp_path / "open.toml"))
+    assert vrc_main(["import", "v2x-seq-tfd", str(SAMPLE), "--scene", "1001", "-o", str(out), "--loop", "closed"]) == 0
     capsys.readouterr()
     with pytest.raises(ConfigError, match=r"no actor 'ped-1' \(--pedestrian ID .*inf-200008"):
         E.load_base(str(out))  # its data files load; the sample has no ped-1

@@ -127,6 +127,9 @@ def load_base(name_or_path: str = DEFAULT_SCENARIO, pedestrian: str | None = Non
     sc = parse_scenario(copy.deepcopy(base), where=path.name)
     if len(sc.icvs) != 1:
         raise ConfigError(f"scenario {path.name}: the experiment needs exactly one ICV, has {len(sc.icvs)}")
+    if sc.icvs[0].loop == "open":  # the experiment drives it; a replayed view would still show it where it was
+        raise ConfigError(f"scenario {path.name}: its ICV is open loop; the experiment drives it (import the scene "
+                          f"with --loop closed, which leaves the recorded ego out of the roadside unit's replay)")
     if not any(a.id == base.pedestrian for a in sc.actors):
         walkers = [a.id for a in sc.actors if a.cls in ("pedestrian", "cyclist")]
         raise ConfigError(f"scenario {path.name}: no actor {base.pedestrian!r} (--pedestrian ID names the one to "
@@ -198,8 +201,6 @@ def point_table(base: dict, scheme: int, speed_mps: float) -> dict:
     v_file = float(icv.get("speed_mps", 8.0))
     shift = d / speed_mps - d / v_file
     icv["speed_mps"] = icv["cruise_speed_mps"] = round(float(speed_mps), 6)
-    if "track" in icv:
-        icv["loop"] = "closed"  # a recorded ego drives itself from its recorded start
     t.setdefault("vehicle", {})["scheme"] = int(scheme)
     ped = next(a for a in t["actors"] if a["id"] == _ped(base))
     prof = ped.get("speed", 0.0)
