@@ -48,6 +48,12 @@ class StandingObjects:
         for k in far:
             del self.boxes[k]
 
+    def all_farther(self, x: float, y: float, dist: float) -> bool:
+        """True if every point of every kept box is farther than ``dist`` from ``(x, y)`` (by its
+        centre's distance less its half diagonal, with a micrometre to spare for rounding)."""
+        return all(math.hypot(b[0] - x, b[1] - y) - math.hypot(b[3], b[4]) / 2 > dist + 1e-6
+                   for b in self.boxes.values())
+
     def clearance(self, pts: np.ndarray) -> float:
         """The smallest distance [m] from any of ``pts`` (N, 2) to any kept box (0 inside one;
         inf with no box or no point)."""

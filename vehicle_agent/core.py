@@ -380,11 +380,17 @@ class VehicleCore(Core):
         pm, line, s = self.path_msg, self.path_line, self.state
         if self.refused_path_ns == pm.stamp_ns:
             return False
-        s_here, _ = line.project((s.x, s.y))
+        s_here, lateral = line.project((s.x, s.y))
         v = max(s.v, 0.0)
         ahead = max(10.0, v * self.cfg.sensor_predict_s + v * v / (2 * self.cfg.max_brake_mps2))
+        need = self.spec.width_m / 2 + self.cfg.corridor_margin_m
+        # every point of the stretch is no farther along the line from the vehicle's foot on it than
+        # the stretch reaches, and the foot is |lateral| from the vehicle: boxes farther from the
+        # vehicle than that plus ``need`` keep the path clear without sampling it
+        if self.standing.all_farther(s.x, s.y, abs(lateral) + max(ahead, self.spec.length_m / 2) + need):
+            return True
         pts = path_stretch(line, s_here - self.spec.length_m / 2, s_here + ahead)
-        if self.standing.clearance(pts) >= self.spec.width_m / 2 + self.cfg.corridor_margin_m:
+        if self.standing.clearance(pts) >= need:
             return True
         self.refused_path_ns = pm.stamp_ns
         self.refused_paths += 1
