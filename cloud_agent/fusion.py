@@ -208,8 +208,8 @@ def _earlier_neighbours(x, y, cls: list[str], gate_m: float) -> tuple[list[int],
         return ends, a, dist
     x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
     kind = np.array([_GROUP_CODE.get(c, -1) for c in cls])
-    i, k = _near_pairs(x, y, x, y, gate_m)
-    ok = (i < k) & (kind[i] == kind[k])
+    i, k = _near_pairs(x, y, x, y, gate_m, once=True)
+    ok = kind[i] == kind[k]
     i, k = i[ok], k[ok]
     first = np.lexsort((i, k))  # by the later track, then by the earlier
     i, k = i[first], k[first]
@@ -219,12 +219,15 @@ def _earlier_neighbours(x, y, cls: list[str], gate_m: float) -> tuple[list[int],
     return ends, i[near].tolist(), [d for d, ok in zip(dist, near) if ok]
 
 
-def _near_pairs(ax: np.ndarray, ay: np.ndarray, bx: np.ndarray, by: np.ndarray, reach) -> tuple[np.ndarray, np.ndarray]:
+def _near_pairs(ax: np.ndarray, ay: np.ndarray, bx: np.ndarray, by: np.ndarray, reach,
+                once: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Index pairs (i, j) of a point of a and a point of b at most ``reach`` (one for all,
     or one per point of a) apart, and maybe a hair farther: callers decide on their own
     exact distance. The points of b are bucketed in square cells at least a little wider
     than the largest reach (wider where the points spread far: at most ``_MAX_CELLS``), so
-    a pair is looked for only in the 3 x 3 cells around each point of a."""
+    a pair is looked for only in the 3 x 3 cells around each point of a. ``once`` (a and b
+    the same points): each pair of two points once, as (i, j) with i < j, looked for in a
+    point's own cell after it and in the 4 cells after that cell."""
     empty = np.zeros(0, dtype=np.intp)
     if not len(ax) or not len(bx):
         return empty, empty
@@ -238,12 +241,22 @@ def _near_pairs(ax: np.ndarray, ay: np.ndarray, bx: np.ndarray, by: np.ndarray, 
     border = np.argsort(bkey, kind="stable")  # b's points cell by cell
     count = np.bincount(bkey, minlength=nx * ny)
     start = count.cumsum() - count
-    around = np.array([dx * ny + dy for dx in (-1, 0, 1) for dy in (-1, 0, 1)], dtype=np.intp)
-    want = (akey[:, None] + around).ravel()  # the 9 cells around every point of a
-    n = count[want]
+    if once:
+        around = np.array([0, 1, ny - 1, ny, ny + 1], dtype=np.intp)  # its own cell first
+    else:
+        around = np.array([dx * ny + dy for dx in (-1, 0, 1) for dy in (-1, 0, 1)], dtype=np.intp)
+    want = (akey[:, None] + around).ravel()  # the cells around every point of a
+    lo, n = start[want], count[want]
+    if once:  # in its own cell, the points after it in b's cell order only
+        after = np.empty(len(border), dtype=np.intp)
+        after[border] = np.arange(1, len(border) + 1)
+        n[::len(around)] += lo[::len(around)] - after
+        lo[::len(around)] = after
     cell = np.arange(len(want)).repeat(n)
     i = cell // len(around)
-    j = border[start[want][cell] + (np.arange(len(cell)) - (n.cumsum() - n).repeat(n))]
+    j = border[lo[cell] + (np.arange(len(cell)) - (n.cumsum() - n).repeat(n))]
+    if once:
+        i, j = np.minimum(i, j), np.maximum(i, j)
     dx, dy = bx[j] - ax[i], by[j] - ay[i]
     slack = reach[i] * (1 + 1e-9) + 1e-9
     near = dx * dx + dy * dy <= slack * slack
