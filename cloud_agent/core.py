@@ -239,9 +239,10 @@ class CloudCore(Core):
         self.stages.start(now_ns)
         rsu = self._fresh(self.rsu, now_ns)
         states = self._fresh(self.states, now_ns)
-        tracks = fusion.detections(self.frame, list(rsu.values()), now_ns)  # columns from here to the risk ...
-        if len(tracks) < COLUMNS_FROM:
-            tracks = tracks.tracks()  # ... for a few, a list: numpy's set-up would cost more than it saves
+        if sum(len(m.objects) for m in rsu.values()) >= COLUMNS_FROM:
+            tracks = fusion.detections(self.frame, list(rsu.values()), now_ns)  # columns from here to the risk
+        else:  # a few: a list, numpy's set-up would cost more than it saves
+            tracks = [t for m in rsu.values() for t in fusion.detections_at(self.frame, m, now_ns)]
         self.stages.lap("to_site_frame")
         fused = fusion.associate(tracks, self.cfg.gate_m)
         self.stages.lap("associate")

@@ -104,12 +104,25 @@ def predict(x: float, y: float, yaw: float, speed: float, dt_s: float) -> tuple[
 
 def detections_at(frame: LocalFrame, msg: ObjectList, now_ns: int) -> list[Track]:
     """The detections of ``msg`` in the site frame, each predicted to ``now_ns`` (:func:`predict`)."""
-    return detections(frame, [msg], now_ns).tracks()
+    if not msg.objects:
+        return []
+    dt = (now_ns - msg.stamp_ns) / 1e9
+    objs = msg.objects
+    xs, ys = frame.to_local(np.array([o.lat_deg for o in objs], dtype=np.float64),
+                            np.array([o.lon_deg for o in objs], dtype=np.float64))  # one call for all
+    src, cos, sin = (msg.source,), math.cos, math.sin
+    out = []
+    for o, x, y in zip(objs, xs.tolist(), ys.tolist()):
+        yaw = heading_to_yaw(o.heading_deg)
+        step = o.speed_mps * dt  # predict(), inline
+        out.append(Track(x + step * cos(yaw), y + step * sin(yaw), yaw, o.speed_mps, o.length_m, o.width_m, o.cls, src))
+    return out
 
 
 def detections(frame: LocalFrame, msgs: Sequence[ObjectList], now_ns: int) -> Tracks:
     """The detections of all ``msgs``, message by message, as :func:`detections_at` gives
-    each (the same values: math's cos and sin, :func:`predict`'s operations), in columns."""
+    each (the same values: math's cos and sin, :func:`predict`'s operations), in columns
+    (for many: one conversion to the site frame for all, no Track per detection)."""
     objs = [o for m in msgs for o in m.objects]
     if not objs:
         return Tracks.of([])

@@ -704,7 +704,7 @@ def plan_many(vehicles: list[Vehicle], anchor_risk, cfg: PlannerConfig | None = 
     with what depends only on the route (its nodes' risk and ETA, the feasible set, the
     successor table, the distances to the destination, the local strategy's preview) done
     once per route, and the start nodes and scores of the vehicles of a route in one
-    numpy pass."""
+    numpy pass (a vehicle alone on its route: :func:`plan`)."""
     cfg = cfg or PlannerConfig()
     out: list[PlanResult | None] = [None] * len(vehicles)
     by_route: dict[str, list[int]] = {}
@@ -715,6 +715,11 @@ def plan_many(vehicles: list[Vehicle], anchor_risk, cfg: PlannerConfig | None = 
     eta = None if anchor_eta is None else np.asarray(anchor_eta, dtype=np.float64)
     for ks in by_route.values():
         route = vehicles[ks[0]].route
+        if len(ks) == 1:  # nothing to share: plan() itself
+            v = vehicles[ks[0]]
+            out[ks[0]] = plan(route, anchor_risk, v.start_xy, cfg, v.cruise_speed_mps, zone=v.zone, anchor_eta=eta,
+                              speed_mps=v.speed_mps, vehicle_length_m=v.vehicle_length_m, movers=movers)
+            continue
         starts = np.array([np.asarray(vehicles[k].start_xy, dtype=np.float64).reshape(2) for k in ks])
         if not np.isfinite(starts).all():
             raise ValueError(f"start_xy must be finite, got {starts[~np.isfinite(starts).all(axis=1)][0]}")
@@ -743,8 +748,6 @@ def plan_many(vehicles: list[Vehicle], anchor_risk, cfg: PlannerConfig | None = 
 
 def _start_nodes(route: Route, starts: np.ndarray) -> list[Node]:
     """:func:`start_node` of each of the (V, 2) positions, in one pass."""
-    if len(starts) == 1:
-        return [start_node(route, starts[0])]
     v = route.xy[None] - starts[:, None, None, :]
     x, y = v[..., 0], v[..., 1]
     d = np.sqrt(x * x + y * y)
