@@ -155,6 +155,7 @@ class VehicleCore(Core):
         self.risk_msg: RiskMap | None = None
         self.risk: np.ndarray | None = None
         self.eta: np.ndarray = np.zeros(0, dtype=np.uint8)
+        self._hot_on_line: tuple = (None, None, None)  # _risky_anchors: RiskMap, line, (s, lateral) of hot anchors
         self.own_line = self._own_lane_line()
         self._steps = np.arange(0.0, self.cfg.sensor_predict_s + 1e-9, 0.25)  # the onboard sensor's predictions
         self._first_step = self._steps == 0.0
@@ -405,18 +406,22 @@ class VehicleCore(Core):
         ``MATERIALISED_GRACE_S`` (stationary risks carry no ETA and stay)."""
         if self.risk is None:
             return []
-        hot_mask = self.risk > self.cfg.risk_stop_threshold
-        if aged:
-            age = (self.last_tick_ns - self.risk_msg.stamp_ns) / 1e9 if self.last_tick_ns else 0.0
-            if age > self.risk_msg.horizon_s:
-                return []
-            if len(self.eta) == len(self.risk):
-                hot_mask &= (self.eta == 255) | (self.eta / 10.0 + MATERIALISED_GRACE_S >= age)
-        hot = self.anchors[hot_mask]
-        hot = hot[line.near(hot, self.cfg.risk_lateral_m)]  # the others are farther from the line
-        if not len(hot):
-            return []
-        sp, lat = line.project_many(hot)
+        cached = self._hot_on_line
+        if not aged and cached[0] is self.risk_msg and cached[1] is line:
+            sp, lat = cached[2]  # the same RiskMap and line as the tick before: the same anchors on it
+        else:
+            hot_mask = self.risk > self.cfg.risk_stop_threshold
+            if aged:
+                age = (self.last_tick_ns - self.risk_msg.stamp_ns) / 1e9 if self.last_tick_ns else 0.0
+                if age > self.risk_msg.horizon_s:
+                    return []
+                if len(self.eta) == len(self.risk):
+                    hot_mask &= (self.eta == 255) | (self.eta / 10.0 + MATERIALISED_GRACE_S >= age)
+            hot = self.anchors[hot_mask]
+            hot = hot[line.near(hot, self.cfg.risk_lateral_m)]  # the others are farther from the line
+            sp, lat = line.project_many(hot) if len(hot) else (np.zeros(0), np.zeros(0))
+            if not aged:  # aged, the anchors depend on the age too
+                self._hot_on_line = (self.risk_msg, line, (sp, lat))
         on = (np.abs(lat) <= self.cfg.risk_lateral_m) & (sp > s_here + self.spec.length_m / 2)
         return [float(d) for d in sp[on] - s_here]
 
