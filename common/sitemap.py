@@ -107,6 +107,9 @@ class SiteParams:
 
     def __post_init__(self):
         check_fields(self, "site", _SITE_SPECS)
+        if self.arm_length_m < self.resolution_m / 2:  # the first row of an arm lies half a row past the stop line
+            fail("site.arm_length_m", "at least half of anchor_resolution_m (one row of anchors on each arm)",
+                 self.arm_length_m)
         cost = self.build_cost_estimate()
         if cost > MAX_BUILD_COST:  # longer arms or finer anchors build millions of anchors (minutes)
             fail("site", f"at most {MAX_BUILD_COST:,} anchors' worth of work to build (raise anchor_resolution_m "

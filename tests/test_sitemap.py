@@ -355,3 +355,11 @@ def test_a_site_too_costly_to_build_is_refused_with_a_clear_error():
     with pytest.raises(ConfigError, match="anchor_resolution_m"):
         SiteParams("x1", *ORIGIN, arm_length_m=500.0, resolution_m=0.3, lanes_per_approach=6)
     assert SiteParams("x1", *ORIGIN).build_cost_estimate() < 10_000  # the built-in site is far below the limit
+
+
+def test_an_arm_too_short_for_one_row_of_anchors_is_refused():
+    """Found by the scenario fuzz: an arm shorter than half a row had no anchors and the
+    build failed with an IndexError instead of naming the key."""
+    with pytest.raises(ConfigError, match="site.arm_length_m: expected at least half of anchor_resolution_m"):
+        SiteParams("x1", *ORIGIN, arm_length_m=0.5)
+    build_site(SiteParams("x1", *ORIGIN, arm_length_m=0.95))  # half a row and more: one row, and it builds
