@@ -33,7 +33,7 @@ from common.clock import WallClock
 from common.errors import DecodeError, VrcError
 from common.link import LinkSpec, LinkTable, resolve_links
 from common.scenario import Scenario, load_scenario
-from runtime.bus import DEFAULT_PORT, Bus, ZenohBus, client_config
+from runtime.bus import DEFAULT_PORT, Bus, Stopped, ZenohBus, client_config
 from runtime.runner import AgentRunner
 
 log = logging.getLogger("vrc")
@@ -184,7 +184,14 @@ def run_agent(args: argparse.Namespace, make_core: Callable[[Scenario], object],
     os.environ.setdefault("ZENOH_RUNTIME", AGENT_ZENOH_RUNTIME)  # read when the first session opens
     started = time.time_ns()
     start: dict = {"t0_source": "launcher" if awaiting else "--t0-ns"}
-    with ZenohBus(conf) as bus:
+    try:
+        bus = ZenohBus(conf, stop=stop)
+    except Stopped:  # stopped before any router was reached: nothing ran, the summary says so
+        log.info("stopped while waiting for a router at %s", ", ".join(connect) or "the --zenoh-config endpoints")
+        if args.summary:
+            write_summary(args.summary, _nothing_ran(core, start))
+        return 0
+    with bus:
         token = None
         if awaiting:
             token = bus.declare_alive(keys.alive(core.site, core.role, core.agent_id))
@@ -196,11 +203,7 @@ def run_agent(args: argparse.Namespace, make_core: Callable[[Scenario], object],
             if t0 is None:  # stopped at the barrier: nothing ran, the summary says so
                 token.close()
                 if args.summary:
-                    write_summary(args.summary, {
-                        "role": core.role, "id": core.agent_id, "site": core.site, "pid": os.getpid(),
-                        "started_ns": None, "stopped_ns": time.time_ns(), "t0_ns": None, **start,
-                        "sent": {}, "received": {}, "rejected": {}, "sent_total": 0, "received_total": 0,
-                        "rejected_total": 0, "core": None})
+                    write_summary(args.summary, _nothing_ran(core, start))
                 return 0
             args.t0_ns = t0
             core = make_core(sc)
@@ -234,6 +237,15 @@ def run_agent(args: argparse.Namespace, make_core: Callable[[Scenario], object],
             if token is not None:
                 token.close()
     return 0
+
+
+def _nothing_ran(core, start: dict) -> dict:
+    """The summary of an agent stopped before its scenario started (at the barrier, or
+    still waiting for a router)."""
+    return {"role": core.role, "id": core.agent_id, "site": core.site, "pid": os.getpid(),
+            "started_ns": None, "stopped_ns": time.time_ns(), "t0_ns": None, **start,
+            "sent": {}, "received": {}, "rejected": {}, "sent_total": 0, "received_total": 0,
+            "rejected_total": 0, "core": None}
 
 
 def write_summary(path: str, data: dict) -> None:

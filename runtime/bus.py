@@ -103,15 +103,44 @@ class _Handle:
                 pass
 
 
-class ZenohBus:
-    """A zenoh session behind the Bus protocol. Use as a context manager."""
+class Stopped(BusError):
+    """The session was still waiting for a router when ``stop`` was set (a signal)."""
 
-    def __init__(self, conf: zenoh.Config):
-        zenoh.init_log_from_env_or("error")
+
+def open_session(conf: zenoh.Config, stop: threading.Event | None = None) -> zenoh.Session:
+    """``zenoh.open(conf)``, from a helper thread while this one waits on it a tenth of a
+    second at a time: an agent waits for a router that is not up yet (``connect/timeout_ms``
+    -1), and a signal must still reach its handler then. Python runs handlers on the main
+    thread only between bytecodes, which a blocking ``open()`` on that thread never
+    reaches, so a waiting agent would not stop on SIGTERM. With ``stop`` set while it
+    waits: :class:`Stopped` (the helper thread is a daemon and goes with the process)."""
+    box: dict = {}
+
+    def target() -> None:
         try:
-            self.session = zenoh.open(conf)
-        except Exception as exc:
-            raise BusError(f"cannot open zenoh session: {exc}") from exc
+            box["session"] = zenoh.open(conf)
+        except Exception as exc:  # handed to the waiting thread
+            box["error"] = exc
+
+    opener = threading.Thread(target=target, name="zenoh-open", daemon=True)
+    opener.start()
+    while opener.is_alive():
+        opener.join(0.1)
+        if stop is not None and stop.is_set() and opener.is_alive():
+            raise Stopped("stopped while waiting for a zenoh router")
+    if "error" in box:
+        raise BusError(f"cannot open zenoh session: {box['error']}") from box["error"]
+    return box["session"]
+
+
+class ZenohBus:
+    """A zenoh session behind the Bus protocol. Use as a context manager. With ``stop``
+    (an event a signal handler sets), waiting for a router ends when it is set
+    (:func:`open_session`)."""
+
+    def __init__(self, conf: zenoh.Config, *, stop: threading.Event | None = None):
+        zenoh.init_log_from_env_or("error")
+        self.session = open_session(conf, stop)
         self._pubs: dict[str, zenoh.Publisher] = {}
         self._lock = threading.Lock()
         # an authenticated session (mutual TLS or user/password) puts without declared publishers:

@@ -227,3 +227,18 @@ def test_launch_reports_an_agent_that_dies_unexpectedly(procs, tmp_path):
     # everything else was still stopped cleanly and flushed its summary
     for name in ("rsu/rsu-1", "cloud/cloud", "veh/icv-1"):
         assert summary["agents"][name]["exit_code"] == 0 and summary["agents"][name]["summary"], name
+
+
+def test_an_agent_waiting_for_a_router_stops_on_sigterm(procs, tmp_path):
+    """An agent started before its router waits for it, and a SIGTERM still stops it then
+    (zenoh's open() would hold the main thread, where Python runs signal handlers), with
+    a summary saying that nothing ran."""
+    summ = tmp_path / "rsu.json"
+    rsu = procs.start("roadside", "--id", "rsu-1", "--connect", f"tcp/127.0.0.1:{free_port()}",
+                      "--summary", str(summ), log="rsu.log")
+    time.sleep(3.0)  # imported, built, and waiting at open()
+    assert rsu.poll() is None, "it waits for its router"
+    rsu.send_signal(signal.SIGTERM)
+    assert rsu.wait(10) == 0
+    data = json.loads(summ.read_text())
+    assert data["started_ns"] is None and data["sent_total"] == 0 and data["role"] == "rsu"

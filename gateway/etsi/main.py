@@ -26,7 +26,7 @@ from common import keys
 from common.errors import BusError, ConfigError
 from common.messages import Health
 from runtime.agentmain import DEFAULT_CONNECT, ArgParser, guard, setup_logging, write_summary
-from runtime.bus import ZenohBus, client_config
+from runtime.bus import Stopped, ZenohBus, client_config
 
 log = logging.getLogger("vrc.gateway")
 
@@ -198,7 +198,9 @@ def run(args: argparse.Namespace) -> int:
     conf.insert_json5("connect/timeout_ms", str(int(args.connect_timeout * 1000)))
     started = time.time_ns()
     try:
-        bus = ZenohBus(conf)
+        bus = ZenohBus(conf, stop=stop)
+    except Stopped:  # a signal while it waited for the router: nothing ran
+        return 0
     except BusError:
         raise BusError(f"no zenoh router reachable at {', '.join(connect) or 'the --zenoh-config endpoints'} "
                        f"within {args.connect_timeout:g} s") from None

@@ -36,7 +36,7 @@ from common import keys
 from common.errors import ConfigError
 from common.messages import Health
 from runtime.agentmain import DEFAULT_CONNECT, ArgParser, guard, setup_logging, write_summary
-from runtime.bus import ZenohBus, client_config
+from runtime.bus import Stopped, ZenohBus, client_config
 from runtime.recording import McapLog, RotatingMcapLog, SeqTracker, message_header
 
 _STOP = object()
@@ -194,7 +194,12 @@ def main(argv: list[str] | None = None) -> int:
                               max_duration_s=args.split_duration)
         for name, data in attachments:
             log.add_attachment(name, data, "application/toml" if name.endswith(".toml") else "application/octet-stream")
-        with ZenohBus(client_config(args.connect or [DEFAULT_CONNECT])) as bus:
+        try:
+            bus = ZenohBus(client_config(args.connect or [DEFAULT_CONNECT]), stop=stop)
+        except Stopped:  # a signal while it waited for the router: an empty, finished recording
+            log.close()
+            return 0
+        with bus:
             health_key = keys.health(args.site, "recorder", args.id)
             rec = Recorder(bus, log, args.key or [keys.everything()], own_health=health_key)
             rec.start()
