@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import sys
 import threading
@@ -34,6 +35,23 @@ def router_config(listen: list[str] | None, connect: list[str] | None = None,
     if not config_file:
         conf.insert_json5("scouting/multicast/enabled", "false")
     return conf
+
+
+CLOSE_TIMEOUT_S = 5.0
+
+
+def close_within(session, timeout_s: float) -> None:
+    """Close the router's session, but never wait on it longer than ``timeout_s``: a
+    router asked to stop must stop (once, on a loaded host, its close took more than
+    15 s and the launcher had to kill it). A close that takes longer is said on stderr
+    and the process leaves at once; a router has nothing of its own to flush."""
+    closer = threading.Thread(target=session.close, name="router-close", daemon=True)
+    closer.start()
+    closer.join(timeout_s)
+    if closer.is_alive():
+        print(f"router: closing the session took over {timeout_s:g} s; exiting without waiting for it",
+              file=sys.stderr, flush=True)
+        os._exit(0)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -66,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
             while not stop.wait(0.5):
                 pass
         finally:
-            session.close()
+            close_within(session, CLOSE_TIMEOUT_S)
         return 0
 
     return guard(body)
