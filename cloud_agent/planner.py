@@ -427,9 +427,14 @@ def smooth_path(way: np.ndarray, sigma_nodes: float, step_m: float) -> tuple[np.
     sm = _gaussian(way, sigma_nodes)
     t = np.concatenate([[0.0], _norms(sm[1:] - sm[:-1]).cumsum()])  # np.diff, np.cumsum
     k = min(3, len(sm) - 1)
-    spline = make_interp_spline(t, sm, k=k, bc_type="natural" if k == 3 else None)
     s = np.arange(0.0, t[-1], step_m)
     s = np.concatenate([s[t[-1] - s > 1e-6 * step_m], t[-1:]])  # np.append
+    if k == 1 and t[1] > 0.0:  # a line: the degree-1 spline's values, without its machinery; no curvature
+        a = ((t[1] - s) / t[1])[:, None]
+        pts = a * sm[0] + (1.0 - a) * sm[1]
+        pts[0], pts[-1] = way[0], way[-1]
+        return pts, np.zeros(len(s))
+    spline = make_interp_spline(t, sm, k=k, bc_type="natural" if k == 3 else None)
     if k == 3:
         pts, d1, d2 = spline.values_and_derivatives(s)
     else:

@@ -46,3 +46,19 @@ def test_spline_refuses_what_it_does_not_implement():
         smoothing.make_interp_spline(np.array([0.0, 1.0, 1.0, 2.0]), np.zeros((4, 2)), k=3, bc_type="natural")
     with pytest.raises(ValueError):
         smoothing.gaussian_filter1d(y, 1.0, mode="reflect")
+
+
+@pytest.mark.parametrize("way", [[[0.0, 0.0], [3.7, -1.2]], [[5.0, 5.0], [5.0, 5.3]], [[-2.0, 1.0], [-40.0, 9.5]]])
+def test_a_two_point_path_is_the_line_spline_itself(way):
+    """smooth_path takes a straight line without the spline: the same points, to the bit, as
+    the degree-1 spline evaluated at the same arc lengths, and no curvature."""
+    from cloud_agent.planner import smooth_path
+
+    way = np.array(way)
+    pts, curvature = smooth_path(way, 1.0, 0.5)
+    length = float(np.sqrt(((way[1] - way[0]) ** 2).sum()))
+    s = np.arange(0.0, length, 0.5)
+    s = np.concatenate([s[length - s > 1e-6 * 0.5], [length]])
+    want = smoothing.make_interp_spline(np.array([0.0, length]), way, k=1)(s)
+    want[0], want[-1] = way[0], way[-1]
+    assert np.array_equal(pts, want) and not curvature.any()
