@@ -59,6 +59,14 @@ def test_demo_ends_without_collision_cooperative_from_t0_on(demo):
     assert v["rejected_stale"] == 0 and v["rejected_layout"] == 0
 
 
+def test_after_the_cloud_is_killed_each_state_reaches_each_agent_once(killed):
+    # the others are started again without the cloud, each subscribed once (they were twice)
+    sent = killed.runners["veh/icv-1"].counts()["sent"][keys.veh_state(SC.site_id, "icv-1")]
+    for unit in ("rsu/rsu-1", "rsu/rsu-2", "referee/referee"):
+        counts = killed.runners[unit].counts()
+        assert counts["received"][keys.veh_state(SC.site_id, "icv-1")] == sent and counts["rejected"] == {}
+
+
 def test_cloud_killed_at_6s_vehicle_degrades_in_time_and_stops_in_minimal_risk(killed):
     cloud_keys = (keys.cloud_risk(SC.site_id), keys.veh_path(SC.site_id, "icv-1"))
     cloud_msgs = [decode(p) for _, k, p in killed.published if k in cloud_keys]

@@ -65,10 +65,8 @@ def run_virtual(sc: Scenario, *, links: dict[str, LinkSpec] | None = None, seed:
     if kill_cloud_at_s is None:
         sim.run_until(end_ns)
     else:
-        sim.run_until(T0_NS + int(kill_cloud_at_s * 1e9))
+        sim.run_until(T0_NS + int(kill_cloud_at_s * 1e9))  # it stops every runner at the end
         cloud.stop()
         rest = [r for r in result.runners.values() if r is not cloud]
-        for r in rest:  # the Simulator stopped them; re-subscribe without the cloud
-            r.start()
-        Simulator(clock, rest).run_until(end_ns)
+        Simulator(clock, rest).run_until(end_ns)  # it starts the rest again (each subscribed once)
     return result
