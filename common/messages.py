@@ -123,12 +123,17 @@ class VehicleState(Message):
 
 @dataclass(frozen=True, kw_only=True)
 class Intention(Message):
-    """What an ICV means to do: the approach it comes from and its maneuver."""
+    """What an ICV means to do: the approach it comes from and its maneuver (at the site
+    of the key it is sent on). On a corridor it also names the ``site`` it is in and the
+    ``next_site`` it is about to enter ("" for none: a single site, or the last one): it
+    sends it to both, and the next site's cloud plans for it before it arrives."""
 
     SCHEMA: ClassVar[str] = "Intention"
     approach: str = f("enum", choices=APPROACHES)
     maneuver: str = f("enum", choices=MANEUVERS)
     cruise_speed_mps: float = f("float", 8.0, lo=0.0, hi=60.0)
+    site: str = f("str", "", max_len=64)
+    next_site: str = f("str", "", max_len=64)
     source: str = _HEADER["source"]()
     seq: int = _HEADER["seq"]()
     stamp_ns: int = _HEADER["stamp_ns"]()

@@ -29,7 +29,7 @@ from common.messages import APPROACHES, MANEUVERS, OBJECT_CLASSES
 from common.sitecache import load_site
 from common.sitemap import Site, SiteParams, arm_point
 
-BUILTIN = ("occluded-pedestrian", "occluded-pedestrian-safe-speed", "sumo-crossing")
+BUILTIN = ("occluded-pedestrian", "occluded-pedestrian-safe-speed", "sumo-crossing", "corridor")
 
 
 @dataclass(frozen=True)
@@ -137,6 +137,7 @@ class IcvSpec:
     track: Any = None  # common.replay.Track: the recorded trajectory (its start is the ICV's)
     loop: str = "closed"  # "open": stays on ``track``; "closed": drives on its own and the cloud's paths
     onboard: Any = None  # common.replay.Detections: its onboard sensor reports these instead of sensing
+    sites: tuple = ()  # a corridor: the ids of the sites it drives through, in order
 
 
 @dataclass(frozen=True)
@@ -173,6 +174,7 @@ class Scenario:
     source: str = ""
     data_files: list[str] = field(default_factory=list)  # sidecar files it reads (relative to the TOML)
     world: Any = None  # common.world.SumoWorld for world = "sumo" (SUMO moves the actors); None: scripted
+    sites: list = field(default_factory=list)  # a corridor ([[sites]]): one single-site Scenario per site
     _site: Site | None = None
 
     @property
@@ -184,6 +186,14 @@ class Scenario:
     @property
     def site_id(self) -> str:
         return self.site_params.site_id
+
+    def part(self, agent_id: str) -> Scenario:
+        """The single-site scenario an agent of a corridor runs on: the site of that id (its
+        cloud) or the site whose roadside unit it is; the scenario itself when it has one site."""
+        for s in self.sites:
+            if s.site_id == agent_id or any(r.id == agent_id for r in s.rsus):
+                return s
+        return self
 
     def truth(self, t: float) -> list[ActorState]:
         """Every scripted actor's state at scenario time t [s]."""
@@ -318,6 +328,8 @@ def _points(v: Any, where: str) -> np.ndarray:
 def parse_scenario(data: dict, where: str = "scenario", base: Path | None = None) -> Scenario:
     """The scenario of a parsed TOML table; ``base`` is the folder that data files the
     scenario names (``replay``, ``track``, ``onboard``, ``site.data``) are relative to."""
+    if isinstance(data, dict) and "sites" in data:
+        return _parse_corridor(data, where, base)
     top = _Table(data, where)
     from common import replay
     from common.keys import check_id
@@ -537,6 +549,74 @@ def parse_scenario(data: dict, where: str = "scenario", base: Path | None = None
                     actors=actors,
                     icvs=icvs, cloud=dict(cloud), vehicle=dict(vehicle), links=links, data_files=data_files,
                     world=world, _site=site_cache[0] if site_cache else None)  # built once, for the actors' routes
+
+
+_SHARED = ("name", "duration_s", "seed", "cloud", "vehicle", "links")  # a corridor's keys every site takes
+
+
+def _parse_corridor(data: dict, where: str, base: Path | None) -> Scenario:
+    """A corridor: ``[[sites]]``, each a ``[site]`` table of its own (``id``, ``origin``, the
+    builder's keys) with its ``rsus``; its ``[[icvs]]`` drive through the sites their ``sites``
+    list (every site, in order, by default). Each site is parsed as a single-site scenario
+    of its own (the shared keys, its site and units, the ICVs that pass it: an ICV enters a
+    site after its first at the end of its approach arm); the corridor's own fields are
+    its first site's, with every unit and every ICV (as it starts, in its first site)."""
+    import dataclasses
+
+    from common.keys import check_id
+
+    top = _Table(data, where)
+    for k in _SHARED:
+        top.used.add(k)
+    raw_sites = top.get("sites", list)
+    if not raw_sites or len(raw_sites) > 64:
+        fail(f"{where}.sites", "a list of 1 to 64 site tables", raw_sites)
+    ids = []
+    for i, raw in enumerate(raw_sites):
+        if not isinstance(raw, dict):
+            fail(f"{where}.sites[{i}]", "a table", raw, reason="wrong_type")
+        ids.append(check_id(raw.get("id"), f"{where}.sites[{i}].id"))
+        if ids.count(ids[-1]) > 1:
+            fail(f"{where}.sites[{i}].id", "unique site ids", got=f"duplicate id {ids[-1]}")
+    raw_icvs = top.get("icvs", list, [])
+    routes = []
+    for i, raw in enumerate(raw_icvs):
+        if not isinstance(raw, dict):
+            fail(f"{where}.icvs[{i}]", "a table", raw, reason="wrong_type")
+        seq = raw.get("sites", ids)
+        if not isinstance(seq, list) or not seq or len(set(map(str, seq))) != len(seq) \
+                or any(s not in ids for s in seq):
+            fail(f"{where}.icvs[{i}].sites", f"a list of distinct site ids of {', '.join(ids)}", seq)
+        routes.append(tuple(seq))
+    shared = {k: data[k] for k in _SHARED if k in data}
+    parts = []
+    for i, (sid, raw) in enumerate(zip(ids, raw_sites)):
+        site_t = {k: v for k, v in raw.items() if k != "rsus"}
+        icvs = []
+        for icv, seq in zip(raw_icvs, routes):
+            if sid in seq:
+                x = {k: v for k, v in icv.items() if k != "sites"}
+                if seq[0] != sid:  # it enters at the end of its approach arm
+                    arm = site_t.get("arm_length_m", 60.0)
+                    x["start_distance_m"] = float(arm) if is_number(arm) else 0.0  # (a wrong arm fails below)
+                icvs.append(x)
+        parts.append(parse_scenario({**shared, "site": site_t, "rsus": raw.get("rsus", []), "icvs": icvs},
+                                    where=f"{where}.sites[{i}]", base=base))
+    top.done()
+    every = ids + [r.id for p in parts for r in p.rsus] + [v.get("id") for v in raw_icvs]
+    dup = {x for x in every if every.count(x) > 1}
+    if dup:
+        fail(where, "unique ids (sites, roadside units, ICVs)", got=f"duplicate id(s) {', '.join(sorted(dup))}")
+    by_id = dict(zip(ids, parts))
+    icvs = [dataclasses.replace(by_id[seq[0]].icv(v["id"]), sites=seq) for v, seq in zip(raw_icvs, routes)]
+    for p in parts:
+        p.icvs = [dataclasses.replace(v, sites=seq) for v in p.icvs
+                  for raw, seq in zip(raw_icvs, routes) if raw["id"] == v.id]
+    first = parts[0]
+    return Scenario(name=first.name, duration_s=first.duration_s, seed=first.seed, site_params=first.site_params,
+                    rsus=[r for p in parts for r in p.rsus], actors=[], icvs=icvs, cloud=first.cloud,
+                    vehicle=first.vehicle, links=first.links,
+                    data_files=sorted({f for p in parts for f in p.data_files}), sites=parts, _site=first._site)
 
 
 def _links(table: dict, where: str) -> dict:

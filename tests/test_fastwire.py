@@ -86,8 +86,9 @@ def test_golden_recordings_decode_and_encode_the_same():
             fast = fastwire.decode(m.payload, cls, SCHEMAS)
             assert fast is None or same(fast, want), m.topic
             assert fastwire.encode(want) == _encode_plain(want), m.topic
-            canonical = _encode_plain(want) == m.payload  # all but a Health of before its stage_ms
-            assert canonical == (fast is not None) and (canonical or cls.SCHEMA == "Health"), m.topic
+            # all but a Health of before its stage_ms and an Intention of before its site and next_site
+            canonical = _encode_plain(want) == m.payload
+            assert canonical == (fast is not None) and (canonical or cls.SCHEMA in ("Health", "Intention")), m.topic
             n += 1
     assert n > 100
 

@@ -10,7 +10,13 @@ from vehicle_agent.core import VehicleConfig, VehicleCore
 
 def make_core(sc, agent_id: str, t0_ns: int, seed: int, *, vehicle: dict | None = None, **_options) -> VehicleCore:
     """The core of one ICV (the roster's factory: ``vrc sim`` builds it so too); ``vehicle``
-    overrides keys of the scenario's ``[vehicle]`` table."""
+    overrides keys of the scenario's ``[vehicle]`` table. On a corridor (``[[sites]]``) it is one
+    leg per site it drives through (:mod:`vehicle_agent.corridor`)."""
+    if sc.sites:
+        from vehicle_agent.corridor import CorridorVehicleCore
+
+        return CorridorVehicleCore(sc, agent_id, t0_ns, VehicleConfig.from_dict({**sc.vehicle, **(vehicle or {})}),
+                                   seed=seed)
     return VehicleCore(sc, agent_id, t0_ns, VehicleConfig.from_dict({**sc.vehicle, **(vehicle or {})}), seed=seed)
 
 

@@ -113,6 +113,11 @@ class RefereeCore(Core):
             self._score(track)
         return None
 
+    def subscriptions(self) -> list[str]:
+        """Its topics at its site, or at every site of a corridor (its frame is the first's)."""
+        sites = [s.site_id for s in getattr(self.scenario, "sites", ())] or [self.site]
+        return [e for s in sites for e in keys.exprs(self.subscribes, s, self.agent_id, self.role)]
+
     def tick(self, now_ns: int) -> list:
         return []
 

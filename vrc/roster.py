@@ -124,6 +124,11 @@ def _veh_ids(sc) -> list[str]:
     return [v.id for v in sc.icvs]
 
 
+def _cloud_ids(sc) -> list[str]:
+    """One cloud, or on a corridor one per site, named as its site."""
+    return [s.site_id for s in getattr(sc, "sites", ())] or ["cloud"]
+
+
 ROLES: dict[str, Role] = {}
 
 
@@ -146,7 +151,7 @@ register(Role("world", lambda sc: ["world"] if getattr(sc, "world", None) is not
 register(Role("rsu", _rsu_ids, "roadside", "roadside_agent.main", "run one roadside unit",
               core="roadside_agent.core:RoadsideCore", make="roadside_agent.main:make_core",
               wires={"etsi": "gateway.etsi.wire:EtsiWireCore"}))
-register(Role("cloud", lambda sc: ["cloud"], "cloud", "cloud_agent.main", "run the cloud agent",
+register(Role("cloud", _cloud_ids, "cloud", "cloud_agent.main", "run the cloud agent",
               core="cloud_agent.core:CloudCore", make="cloud_agent.main:make_core"))
 register(Role("veh", _veh_ids, "vehicle", "vehicle_agent.main", "run one vehicle",
               core="vehicle_agent.core:VehicleCore", make="vehicle_agent.main:make_core"))

@@ -43,10 +43,11 @@ class SimResult:
 def run_virtual(sc: Scenario, *, links: dict[str, LinkSpec] | None = None, seed: int | None = None,
                 duration_s: float | None = None, kill_cloud_at_s: float | None = None,
                 lead_s: float = 1.0, record: bool = False, vehicle_overrides: dict | None = None,
-                transit_ms: float = TRANSIT_MS) -> SimResult:
+                transit_ms: float = TRANSIT_MS, kill_cloud: str | None = None) -> SimResult:
     """Run ``sc`` in virtual time. ``vehicle_overrides`` sets keys of the scenario's
     ``[vehicle]`` table for every vehicle (e.g. ``{"scheme": 1}``); ``transit_ms`` is
-    the time from sending to receiving, before any link impairment."""
+    the time from sending to receiving, before any link impairment; ``kill_cloud`` the id of
+    the cloud ``kill_cloud_at_s`` removes (a corridor's site id; default: the last one)."""
     seed = sc.seed if seed is None else seed
     clock = VirtualClock(T0_NS - int(lead_s * 1e9))
     bus = VirtualBus()
@@ -59,7 +60,7 @@ def run_virtual(sc: Scenario, *, links: dict[str, LinkSpec] | None = None, seed:
             r = AgentRunner(core, bus, clock, LinkTable(role.name, links if role.impaired else None, seed, T0_NS),
                             queryables=keys.queryables(core), on_publish=on_pub, transit_ns=int(transit_ms * 1e6))
             result.runners[roster.unit(role.name, agent_id)] = r
-            cloud = r if role.name == "cloud" else cloud
+            cloud = r if role.name == "cloud" and kill_cloud in (None, agent_id) else cloud
     end_ns = T0_NS + int((duration_s if duration_s is not None else sc.duration_s) * 1e9)
     sim = Simulator(clock, list(result.runners.values()))
     if kill_cloud_at_s is None:

@@ -1,0 +1,132 @@
+"""A corridor of sites in virtual time: the scenario format ([[sites]]), one cloud per site,
+the vehicle's handover from one site to the next, and a dead site's cloud."""
+
+from __future__ import annotations
+
+import copy
+import tomllib
+
+import pytest
+
+from common import keys
+from common.errors import ConfigError
+from common.messages import Intention, VehicleState, decode
+from common.scenario import load_scenario, parse_scenario, resolve
+from vrc import roster
+from vrc.sim import T0_NS, run_virtual
+
+
+def corridor_table() -> dict:
+    return tomllib.loads(resolve("corridor").read_text(encoding="utf-8"))
+
+
+def test_corridor_scenario_has_three_sites_each_with_its_units():
+    sc = load_scenario("corridor")
+    assert [s.site_id for s in sc.sites] == ["x1", "x2", "x3"]
+    assert [r.id for r in sc.sites[1].rsus] == ["x2-rsu-1", "x2-rsu-2"]
+    assert sc.part("x2-rsu-1").site_id == "x2" and sc.part("x3").site_id == "x3"
+    assert roster.get("cloud").ids(sc) == ["x1", "x2", "x3"]
+    # the junctions are 200 m apart along the road, their arms meet half-way
+    f1 = sc.sites[0]
+    for k, s in enumerate(sc.sites):
+        x, y = _local(f1, s)
+        assert x == pytest.approx(200.0 * k, abs=0.05) and y == pytest.approx(0.0, abs=0.05)
+        assert s.site_params.box_half_m + s.site_params.arm_length_m == pytest.approx(100.0)
+    assert sc.icv("icv-1").sites == ("x1", "x2", "x3") and sc.icv("icv-2").sites == ("x3", "x2", "x1")
+    # an ICV enters a site after its first at the end of its approach arm
+    assert sc.sites[1].icv("icv-1").start_distance_m == 87.0
+    # a single-site scenario has no sites and is its own part
+    single = load_scenario("occluded-pedestrian")
+    assert single.sites == [] and single.part("rsu-1") is single and roster.get("cloud").ids(single) == ["cloud"]
+
+
+def _local(a, b):
+    from common.geo import LocalFrame
+
+    return LocalFrame(a.site_params.origin_lat_deg, a.site_params.origin_lon_deg).to_local(
+        b.site_params.origin_lat_deg, b.site_params.origin_lon_deg)
+
+
+@pytest.mark.parametrize("change, field", [
+    (lambda d: d["icvs"][0].__setitem__("sites", ["x1", "x9"]), "icvs[0].sites"),
+    (lambda d: d["icvs"][0].__setitem__("sites", ["x1", "x1"]), "icvs[0].sites"),
+    (lambda d: d["sites"][1]["rsus"][0].__setitem__("id", "x1-rsu-1"), "duplicate"),
+    (lambda d: d["sites"][2].__setitem__("id", "x1"), "duplicate"),
+    (lambda d: d["sites"][1].__setitem__("arm_length_m", "long"), "sites[1].site.arm_length_m"),
+    (lambda d: d.__setitem__("sites", []), "sites"),
+    (lambda d: d.__setitem__("rsus", []), "rsus"),
+])
+def test_corridor_bad_input_names_the_field(change, field):
+    d = copy.deepcopy(corridor_table())
+    change(d)
+    with pytest.raises(ConfigError) as e:
+        parse_scenario(d, where="corridor")
+    assert field in str(e.value)
+
+
+def _states(res, vid):
+    """Its states as sent (a corridor vehicle sends each to one or two sites: the first copy)."""
+    seen, out = set(), []
+    for _now, key, payload in res.published:
+        k = keys.parse(key)
+        if k and k.kind == "state" and k.id == vid:
+            m = decode(payload)
+            assert isinstance(m, VehicleState)
+            if m.stamp_ns not in seen:
+                seen.add(m.stamp_ns)
+                out.append(m)
+    return out
+
+
+def test_icv_crosses_three_sites_cooperative_with_a_handover_per_boundary():
+    sc = load_scenario("corridor")
+    res = run_virtual(sc, record=True)
+    for vid, order in (("icv-1", ["x1", "x2", "x3"]), ("icv-2", ["x3", "x2", "x1"])):
+        v = res.vehicle(vid)
+        assert not v["collided"]
+        # cooperative once, before the scene starts, and never anything else after
+        assert [m["mode"] for m in v["mode_timeline"]] == ["cooperative"] and v["mode_timeline"][0]["t_s"] < 0
+        assert v["final_mode"] == "cooperative" and v["site"] == order[-1]
+        hs = v["handovers"]
+        assert [(h["from"], h["to"]) for h in hs] == list(zip(order, order[1:]))
+        # the next site's path and RiskMap were in before each boundary: no gap in data
+        assert all(h["mode"] == "cooperative" and h["had_path"] and h["had_risk"] for h in hs)
+        assert v["max_data_age_s"] <= 0.15  # the newest data never older than a cloud cycle and its transit
+        # no stop at a site's edge: it keeps its cruise speed through both boundaries
+        sts = [m for m in _states(res, vid) if (m.stamp_ns - T0_NS) / 1e9 >= 1.0]
+        assert min(m.speed_mps for m in sts) > 9.5
+        assert v["max_decel_mps2"] < 0.5
+    # intentions name the site it is in and the next one, sent to both before the boundary
+    intents = [(keys.parse(k).site, decode(p)) for _, k, p in res.published
+               if keys.parse(k) and keys.parse(k).kind == "intent" and keys.parse(k).id == "icv-1"]
+    assert all(isinstance(m, Intention) for _, m in intents)
+    ahead = [(s, m) for s, m in intents if m.next_site == "x2"]
+    assert {s for s, _ in ahead} == {"x1", "x2"} and all(m.site == "x1" for _, m in ahead)
+    # each site's cloud planned for it, x2's before it arrived (t 14.4 s)
+    x2 = [(now - T0_NS) / 1e9 for now, k, _ in res.published if k == keys.veh_path("x2", "icv-1")]
+    assert x2 and min(x2) < 14.0 and max(x2) > 30.0
+
+
+def test_a_dead_site_cloud_degrades_only_the_vehicles_in_that_site():
+    d = corridor_table()
+    # icv-3 stays in x3 (from its west edge, at 5 m/s, 20 m short of its east edge at the end)
+    d["icvs"].append({"id": "icv-3", "sites": ["x3"], "approach": "W", "maneuver": "straight", "lane": 1,
+                      "start_distance_m": 87.0, "speed_mps": 5.0, "cruise_speed_mps": 5.0})
+    sc = parse_scenario(d, where="corridor")
+    res = run_virtual(sc, kill_cloud_at_s=5.0, kill_cloud="x2", duration_s=36.0)
+    three = res.vehicle("icv-3")
+    assert [m["mode"] for m in three["mode_timeline"]] == ["cooperative"] and not three["collided"]
+    cfg_degrade = 1.0
+    for vid in ("icv-1", "icv-2"):
+        v = res.vehicle(vid)
+        [into] = v["handovers"]  # into x2, where it stops: it never reaches the third site
+        assert into["to"] == "x2" and v["site"] == "x2"
+        modes = v["mode_timeline"]
+        # cooperative until it is in x2 (x2's cloud died at 5 s, while it was in another site)
+        assert modes[0]["mode"] == "cooperative" and modes[0]["t_s"] < 0
+        assert modes[1]["t_s"] > into["t_s"], modes  # nothing changed before it entered x2
+        # then as a lost cloud: degraded once the last data (x1's or x3's) is older than degrade_after_s
+        assert modes[1]["mode"] == "degraded" and modes[1]["t_s"] <= into["t_s"] + cfg_degrade + 0.05
+        # and stopped safely, as without a cloud: minimal risk once the data is older than its horizon
+        assert [m["mode"] for m in modes[1:]] == ["degraded", "minimal_risk"]
+        assert v["final_speed_mps"] == 0.0 and not v["collided"]
