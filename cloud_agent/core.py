@@ -18,6 +18,7 @@ from cloud_agent import fusion
 from cloud_agent.planner import ConflictZone, PlannerConfig, Vehicle, movers_array, plan_many
 from cloud_agent.plausibility import Plausibility, PlausibilityConfig
 from cloud_agent.risk import RiskConfig, compute_risk, eta_to_uint8, static_layer, to_uint8
+from cloud_agent.signals import held_at_red
 from common import keys
 from common.config import Spec, check_fields, from_table
 from common.geo import LocalFrame
@@ -253,8 +254,12 @@ class CloudCore(Core):
         self.stages.lap("remove_egos")
         fused_hazards = fusion.to_hazards(hazards)
         self._apply_signals()
+        standing = fused_hazards
+        if self._red:  # a vehicle driving up to a red light is predicted to stop at its line
+            fused_hazards, standing = held_at_red(fused_hazards, [np.frombuffer(ln, dtype="<f4").reshape(-1, 2)
+                                                                  for *_, ln in self._red], self.cfg.risk.horizon_s)
         risk, eta = compute_risk(self.map.anchors, fused_hazards, self.static, self.cfg.risk)
-        movers = movers_array(fused_hazards)
+        movers = movers_array(standing)
         self.last_risk = risk
         self.frames += 1
         stamps = {f"rsu/{k}": m.stamp_ns for k, m in rsu.items()}

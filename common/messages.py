@@ -283,6 +283,24 @@ class EtsiPdu(Message):
     sent_ns: int = _HEADER["sent_ns"]()
 
 
+SIGNAL_STATES = ("red", "yellow", "green", "unknown")
+
+
+@dataclass(frozen=True, kw_only=True)
+class SignalInfo:
+    """One traffic signal: its ``state`` and the stop line of the lanes it controls
+    (``stop_line`` packed float32 (K, 2) in the site frame, K >= 2); ``remain_s`` how
+    long the state lasts on (-1: not known)."""
+
+    id: str = f("str", max_len=MAX_STR)
+    state: str = f("enum", choices=SIGNAL_STATES)
+    stop_line: bytes = f("bytes", max_len=1024 * 8, multiple_of=8, f32=True)
+    remain_s: float = f("float", -1.0, lo=-1.0, hi=86400.0)
+
+    def stop_line_array(self) -> np.ndarray:
+        return np.frombuffer(self.stop_line, dtype="<f4").reshape(-1, 2).astype(np.float64)
+
+
 @dataclass(frozen=True, kw_only=True)
 class TruthActor:
     """One actor of the world's ground truth, in the site's local frame (a simulation's own
@@ -301,33 +319,18 @@ class TruthActor:
 @dataclass(frozen=True, kw_only=True)
 class WorldTruth(Message):
     """The world agent's ground truth at ``stamp_ns``: every actor of its simulation but the
-    ICVs (whose truth is their own VehicleState). Simulation only: no field system has it."""
+    ICVs (whose truth is their own VehicleState), and the state of every traffic light of its
+    simulation (``signals``: the signal controller's own word, which a roadside unit relays to
+    the cloud as SignalState). Simulation only: no field system has it."""
 
     SCHEMA: ClassVar[str] = "WorldTruth"
     ITEMS: ClassVar[str] = "actors"
     actors: list = f("list", [], item=TruthActor, max_len=MAX_OBJECTS)
+    signals: list = f("list", [], item=SignalInfo, max_len=256)  # its traffic lights (a roadside unit relays them)
     source: str = _HEADER["source"]()
     seq: int = _HEADER["seq"]()
     stamp_ns: int = _HEADER["stamp_ns"]()
     sent_ns: int = _HEADER["sent_ns"]()
-
-
-SIGNAL_STATES = ("red", "yellow", "green", "unknown")
-
-
-@dataclass(frozen=True, kw_only=True)
-class SignalInfo:
-    """One traffic signal: its ``state`` and the stop line of the lanes it controls
-    (``stop_line`` packed float32 (K, 2) in the site frame, K >= 2); ``remain_s`` how
-    long the state lasts on (-1: not known)."""
-
-    id: str = f("str", max_len=MAX_STR)
-    state: str = f("enum", choices=SIGNAL_STATES)
-    stop_line: bytes = f("bytes", max_len=1024 * 8, multiple_of=8, f32=True)
-    remain_s: float = f("float", -1.0, lo=-1.0, hi=86400.0)
-
-    def stop_line_array(self) -> np.ndarray:
-        return np.frombuffer(self.stop_line, dtype="<f4").reshape(-1, 2).astype(np.float64)
 
 
 @dataclass(frozen=True, kw_only=True)

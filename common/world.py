@@ -12,6 +12,7 @@ world = "sumo"
 plain = "sumo-crossing"   # plain XML <stem>.nod.xml, .edg.xml, .con.xml: netconvert makes the net
 [sumo]
 step_s = 0.1              # SUMO's step; the world steps it on the time grid
+signal_time_s = 82.0      # optional: where the traffic lights' programs are at t0 (s into their cycle)
 routes = "extra.rou.xml"  # optional: a SUMO routes file of the user's (relative to the scenario)
 [[sumo.flows]]            # vehicles: from one edge to another, so many an hour (random arrivals)
 id = "W-E"
@@ -47,6 +48,22 @@ SUMO_CLASS = {"passenger": "car", "truck": "truck", "trailer": "truck", "deliver
               "coach": "bus", "bicycle": "cyclist", "pedestrian": "pedestrian", "motorcycle": "car",
               "moped": "cyclist", "evehicle": "car", "taxi": "car", "private": "car"}
 ICV_TYPE = "vrc_icv"  # the SUMO vehicle type of the ICVs the world moves
+FLOW_END_S = 86400.0  # the flows' and walks' end in SUMO (the run ends before)
+# a SUMO link's signal (one letter of a light's state) as a SignalInfo state: G g green (with
+# or without priority), y yellow, r red, s stop then go (red for a planner), u red-yellow
+# (red: not yet), o O off (not known)
+LINK_STATE = {"G": "green", "g": "green", "y": "yellow", "Y": "yellow", "r": "red", "s": "red", "u": "red"}
+
+
+def lane_signal_state(state: str, links: tuple[int, ...]) -> str:
+    """The state of a lane whose links are ``links`` of a light's ``state`` string: the
+    most restrictive of them (red over yellow over unknown over green), so a lane whose
+    straight link is red stops a left turn too (a stop line is the lane's)."""
+    got = {LINK_STATE.get(state[i], "unknown") if 0 <= i < len(state) else "unknown" for i in links}
+    for s in ("red", "yellow", "unknown"):
+        if s in got:
+            return s
+    return "green" if got else "unknown"
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -84,9 +101,13 @@ class SumoWorld:
     flows: tuple[Flow, ...] = ()
     walks: tuple[Walk, ...] = ()
     routes: Path | None = None  # a SUMO routes file of the user's
+    signal_time_s: float = 0.0  # the traffic lights' program time at t0 (seconds into their cycle)
 
     def routes_xml(self) -> str:
-        """The SUMO routes file of the flows and walks (vehicle types first)."""
+        """The SUMO routes file of the flows and walks (vehicle types first). The flows run
+        for a day whatever the run's length, so a shorter run is the start of a longer one
+        (SUMO's arrivals depend on a flow's end)."""
+        end = max(self.end_s, FLOW_END_S)
         out = ["<routes>"]
         for name, (vclass, length, width, vmax, _cls) in VEHICLE_TYPES.items():
             out.append(f'    <vType id="{name}" vClass="{vclass}" length="{length}" width="{width}" '
@@ -97,13 +118,13 @@ class SumoWorld:
             if fl.per_hour <= 0:
                 continue
             out.append(f'    <flow id={quoteattr(fl.id)} type="{fl.type}" from={quoteattr(fl.from_edge)} '
-                       f'to={quoteattr(fl.to_edge)} begin="{fl.begin_s:g}" end="{self.end_s:g}" '
+                       f'to={quoteattr(fl.to_edge)} begin="{fl.begin_s:g}" end="{end:g}" '
                        f'probability="{fl.per_hour / 3600.0:.6f}" departLane="best" departSpeed="max"/>')
         for w in self.walks:
             if w.per_hour <= 0:
                 continue
             out.append(f'    <personFlow id={quoteattr(w.id)} type="walker" begin="{w.begin_s:g}" '
-                       f'end="{self.end_s:g}" probability="{w.per_hour / 3600.0:.6f}" departPos="{w.depart_pos_m:g}">')
+                       f'end="{end:g}" probability="{w.per_hour / 3600.0:.6f}" departPos="{w.depart_pos_m:g}">')
             out.append(f'        <walk from={quoteattr(w.from_edge)} to={quoteattr(w.to_edge)}/>')
             out.append('    </personFlow>')
         out.append("</routes>")
@@ -124,10 +145,13 @@ def parse_sumo(table: dict, where: str, net: Path, seed: int, end_s: float, base
     net's edges: a flow or walk on an edge the net lacks is an error naming it."""
     if not isinstance(table, dict):
         fail(where, "a table", table, reason="wrong_type")
-    check_keys(where, table, {"step_s", "routes", "flows", "walks"})
+    check_keys(where, table, {"step_s", "routes", "flows", "walks", "signal_time_s"})
     step = check(f"{where}.step_s", Spec("float", lo=0.01, hi=1.0, unit="s"), table.get("step_s", 0.1))
     if abs(round(0.1 / step) * step - 0.1) > 1e-9:
         fail(f"{where}.step_s", "a step that divides the 0.1 s time grid (0.1, 0.05, 0.025, ...)", step)
+    signal_time = check(f"{where}.signal_time_s", Spec("float", lo=0.0, hi=86400.0, unit="s"),
+                        float(table["signal_time_s"]) if isinstance(table.get("signal_time_s"), int)
+                        else table.get("signal_time_s", 0.0))
     edges = net_edges(net)
     items: dict[str, list] = {"flows": [], "walks": []}
     for kind, cls in (("flows", Flow), ("walks", Walk)):
@@ -163,4 +187,4 @@ def parse_sumo(table: dict, where: str, net: Path, seed: int, end_s: float, base
         if not Path(name).is_absolute() and name not in data_files:
             data_files.append(name)
     return SumoWorld(net=net, step_s=float(step), seed=seed, end_s=end_s, flows=tuple(items["flows"]),
-                     walks=tuple(items["walks"]), routes=routes)
+                     walks=tuple(items["walks"]), routes=routes, signal_time_s=float(signal_time))

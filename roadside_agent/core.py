@@ -14,7 +14,10 @@ ICVs are part of the scene: their true poses come from their VehicleState messag
 occlude like any other object.
 
 A unit that serves traffic signals (``[[signals]] rsu``) also sends their states at every
-sample (SignalState on ``vrc/<site>/rsu/<id>/signal``), recorded frames missing or not.
+sample (SignalState on ``vrc/<site>/rsu/<id>/signal``), recorded frames missing or not. In a
+world scenario the world's truth carries its traffic lights (the signal controller's word);
+each is relayed by the unit nearest its stop line, as a roadside unit relays the SPaT of its
+junction's controller.
 """
 
 from __future__ import annotations
@@ -79,6 +82,7 @@ class RoadsideCore(Core):
         self.use_world = getattr(scenario, "world", None) is not None  # sense the world's truth, not the script
         self.world_truths: dict[int, WorldTruth] = {}  # the latest few, by stamp
         self.signals = [s for s in getattr(scenario, "signals", []) if s.rsu == rsu_id]
+        self._relays: dict[tuple[str, bytes], bool] = {}  # a world signal -> this unit is the nearest to it
 
     def on_message(self, key: str, msg: Message, now_ns: int) -> None:
         if msg.stamp_ns > now_ns + CLOCK_SKEW_NS:
@@ -140,7 +144,8 @@ class RoadsideCore(Core):
         self.last_sample = k
         self.stages.start(now_ns)  # timed live only (the runner's timer)
         t = max(0.0, (stamp_ns - self.t0_ns) / 1e9)
-        out = [self._signal_state(t, stamp_ns)] if self.signals else []
+        relayed = self._world_signals(stamp_ns) if self.use_world else []
+        out = [self._signal_state(t, stamp_ns, relayed)] if self.signals or relayed else []
         if self.spec.replay is not None:
             seen = self.spec.replay.states(k) if k >= 0 else []
             if not seen:
@@ -167,12 +172,32 @@ class RoadsideCore(Core):
         self.stages.lap("detections")
         return [*out, (keys.rsu_objects(self.site, self.agent_id), msg)]
 
-    def _signal_state(self, t: float, stamp_ns: int) -> tuple[str, SignalState]:
-        infos = []
+    def _world_signals(self, stamp_ns: int) -> list[SignalInfo]:
+        """The world's signals this unit relays, as the latest truth at or before ``stamp_ns``
+        has them: those whose stop line is nearer to it than to any other unit (the first
+        unit of the scenario on a tie)."""
+        before = [s for s in self.world_truths if s <= stamp_ns]
+        if not before:
+            return []
+        out = []
+        for info in self.world_truths[max(before)].signals:
+            mine = self._relays.get((info.id, info.stop_line))
+            if mine is None:
+                cx, cy = info.stop_line_array().mean(axis=0) if info.stop_line else (0.0, 0.0)
+                near = min(self.scenario.rsus, key=lambda r: math.hypot(r.x_m - cx, r.y_m - cy))
+                mine = self._relays[(info.id, info.stop_line)] = near.id == self.agent_id
+                while len(self._relays) > 1024:  # a hostile truth's signals do not pile up
+                    del self._relays[next(iter(self._relays))]
+            if mine:
+                out.append(info)
+        return out
+
+    def _signal_state(self, t: float, stamp_ns: int, relayed: list | None = None) -> tuple[str, SignalState]:
+        infos = list(relayed or ())
         for s in self.signals:
             state, remain = s.state_at(t)
             infos.append(SignalInfo(id=s.id, state=state, stop_line=pack_f32(s.stop_line), remain_s=round(remain, 3)))
-        return keys.rsu_signal(self.site, self.agent_id), SignalState(signals=infos, stamp_ns=stamp_ns)
+        return keys.rsu_signal(self.site, self.agent_id), SignalState(signals=infos[:256], stamp_ns=stamp_ns)
 
     def summary(self) -> dict:
         return {"frames": self.frames, "detections": self.detections, "rejected_future": self.rejected_future}

@@ -165,11 +165,35 @@ def test_truth_history_interpolates_and_hides_actors_not_in_the_world():
     assert h.add(frame(2, ("c", 0.0))) == [] and h.stale == 1
 
 
-def test_sim_sumo_crossing_runs_without_collision():
-    from vrc.sim import run_virtual
+def test_sim_sumo_crossing_runs_without_collision_and_the_icv_waits_for_the_green():
+    """The ICV arrives at the north stop line on SUMO's red (the light's program starts 84 s
+    into its cycle: red until 6 s): the roadside unit relays the world's signal, the cloud's
+    stop line holds the ICV before the line, and on the green it turns left."""
+    from vrc.sim import T0_NS, run_virtual
 
     sc = load_scenario("sumo-crossing")
-    res = run_virtual(sc)
+    res = run_virtual(sc, record=True)
+    frame = LocalFrame(sc.site_params.origin_lat_deg, sc.site_params.origin_lon_deg)
+    north, front = [], []  # (t, state) of the north approach's signals; (t, front y, speed) of the ICV
+    for _now, key, payload in res.published:
+        msg = decode(payload)
+        t = (msg.stamp_ns - T0_NS) / 1e9
+        if key == keys.rsu_signal("x2", "rsu-1"):
+            states = {s.id: s.state for s in msg.signals}
+            assert {"C:N_in_1", "C:N_in_2"} <= set(states)  # rsu-1 is the unit nearest the north stop line
+            north.append((t, states["C:N_in_2"]))
+        elif key == keys.rsu_signal("x2", "rsu-2"):
+            assert not any(s.id.startswith("C:N_in") for s in msg.signals)  # each signal relayed once
+        elif key == keys.veh_state("x2", "icv-1") and t >= 0:
+            _x, y = frame.to_local(msg.lat_deg, msg.lon_deg)
+            front.append((t, float(y) - 4.5 / 2, msg.speed_mps))
+    green_at = min(t for t, st in north if st == "green")
+    assert all(st == "red" for t, st in north if t < green_at) and 5.5 < green_at < 6.5  # SUMO's program
+    stop_y = 13.0  # the north stop line (the arm's start)
+    red = [(y, v) for t, y, v in front if t < green_at]
+    assert min(y for y, _ in red) > stop_y and min(v for _, v in red) < 0.3  # stood before the line on the red
+    assert min(y for t, y, _ in front if t > green_at) < 0.0  # and went on on the green
+    assert res.runners["cloud/cloud"].core.counters["signal_changes"] >= 2  # the red set changed with SUMO's
     world = res.runners["world/world"].core.summary()
     assert world["steps"] >= 200 and world["actors_seen"] >= 10 and world["icv_misses"] == 0
     assert world["persons_seen"] >= 1
@@ -321,3 +345,51 @@ def test_sumo_scenario_cores_survive_hostile_input(role):
         assert core.steps > 10  # it kept stepping SUMO
     if role == "rsu":
         assert core.frames > 10
+
+
+def test_a_lanes_signal_is_its_most_restrictive_link():
+    from common.world import lane_signal_state
+
+    assert lane_signal_state("GgrG", (0, 1)) == "green"
+    assert lane_signal_state("GgrG", (1, 2)) == "red"  # a red link stops the lane (its stop line is one)
+    assert lane_signal_state("yGu", (0, 1)) == "yellow" and lane_signal_state("yGu", (2,)) == "red"
+    assert lane_signal_state("Go", (0, 1)) == "unknown" and lane_signal_state("G", (3,)) == "unknown"
+
+
+def test_truth_carries_sumos_lights_per_lane_with_their_stop_lines_and_time_left():
+    import numpy as np
+
+    sc = load_scenario("sumo-crossing")
+    core = make_core(sc, "world", T0, sc.seed)
+    try:
+        truths = run_world(core, 7.0)
+    finally:
+        core.engine.close()
+    first = {s.id: s for s in truths[0].signals}
+    assert sorted(first) == sorted(f"C:{a}_in_{i}" for a in "NESW" for i in (1, 2))  # vehicle lanes, no sidewalk
+    line = first["C:N_in_2"].stop_line_array()  # across the left lane where it meets the junction
+    assert np.allclose(sorted(line[:, 0]), [-3.5, 0.0], atol=0.05) and np.allclose(line[:, 1], 13.0, atol=0.05)
+    # 84 s into the 90 s cycle: west green until 3 s, yellow to 6 s, then north green for 18 s
+    assert first["C:W_in_1"].state == "green" and first["C:W_in_1"].remain_s == pytest.approx(2.9, abs=0.11)
+    assert first["C:N_in_2"].state == "red" and first["C:N_in_2"].remain_s == pytest.approx(5.9, abs=0.11)
+    at = {round((t.stamp_ns - T0) / 1e9, 1): {s.id: s for s in t.signals} for t in truths}
+    assert at[6.1]["C:N_in_2"].state == "green" and at[6.1]["C:N_in_2"].remain_s == pytest.approx(17.9, abs=0.11)
+    assert at[4.0]["C:W_in_2"].state == "yellow" and at[4.0]["C:E_in_1"].state == "red"
+
+
+def test_cloud_predicts_a_car_driving_up_to_a_red_line_to_stop_there():
+    import numpy as np
+
+    from cloud_agent.risk import Hazard
+    from cloud_agent.signals import held_at_red
+
+    line = np.array([[0.0, -13.0], [7.0, -13.0]])
+    up = Hazard(x_m=3.5, y_m=-30.0, yaw_rad=np.pi / 2, speed_mps=10.0, length_m=4.5, width_m=1.8, cls="car")
+    past = Hazard(x_m=3.5, y_m=-10.0, yaw_rad=np.pi / 2, speed_mps=10.0, length_m=4.5, width_m=1.8, cls="car")
+    walker = Hazard(x_m=3.5, y_m=-16.0, yaw_rad=np.pi / 2, speed_mps=1.4, length_m=0.5, width_m=0.5,
+                    cls="pedestrian")
+    swept, standing = held_at_red([up, past, walker], [line], horizon_s=3.0)
+    # the front (y = -27.75) sweeps 3 s at 10 m/s: 30 m, of which 14.75 m to the line
+    assert swept[0].speed_mps == pytest.approx(10.0 * 14.75 / 30.0) and standing[0].speed_mps == 0.0
+    assert swept[1] is past and standing[1] is past and swept[2] is walker  # past the line; not held by it
+    assert held_at_red([up], [], 3.0) == ([up], [up])

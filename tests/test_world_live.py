@@ -1,5 +1,6 @@
 """The SUMO world over real processes: ``vrc launch sumo-crossing``, the world agent its own
-process started before t0 behind the start barrier like every other agent."""
+process started before t0 behind the start barrier like every other agent; its first 15 s:
+the ICV waits at SUMO's red (relayed by a roadside unit) and goes on the green."""
 
 from __future__ import annotations
 
@@ -11,38 +12,55 @@ from mcap.reader import make_reader
 pytest.importorskip("sumolib")
 pytest.importorskip("libsumo")
 
-from common.messages import WorldTruth, decode  # noqa: E402
+from common.geo import LocalFrame  # noqa: E402
+from common.messages import SignalState, VehicleState, WorldTruth, decode  # noqa: E402
+from common.scenario import load_scenario  # noqa: E402
 
 pytestmark = pytest.mark.live
 
 
 def test_launch_sumo_crossing(procs, tmp_path):
     out = tmp_path / "run"
-    res = procs.run("launch", "sumo-crossing", "--latency", "100ms", "--out", str(out), timeout=240)
+    res = procs.run("launch", "sumo-crossing", "--latency", "100ms", "--duration", "15", "--out", str(out),
+                    timeout=240)
     assert res.returncode == 0, res.stdout + res.stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["ok"], summary["failures"]
     world = summary["agents"]["world/world"]
     assert world["exit_code"] == 0
     core = world["summary"]["core"]
-    assert core["backend"] == "libsumo" and core["steps"] >= 195 and core["actors_seen"] >= 10
+    assert core["backend"] == "libsumo" and core["steps"] >= 145 and core["actors_seen"] >= 10
     assert world["summary"]["t0_source"] == "launcher" and world["summary"]["ready_ns"] < world["summary"]["t0_ns"]
     veh = summary["vehicles"]["veh/icv-1"]
     assert veh["collided"] is False, veh["collisions"]
     assert min(veh["min_gap_m"].values()) > 0.5 and len(veh["min_gap_m"]) >= 10  # against SUMO's actors
-    assert veh["final_xy_m"][0] > 20.0  # turned left into the east arm
     for rsu in ("rsu/rsu-1", "rsu/rsu-2"):
         got = summary["agents"][rsu]["summary"]["received"]
-        assert got.get("vrc/x2/world/truth", 0) >= 150, got
+        assert got.get("vrc/x2/world/truth", 0) >= 120, got
         assert summary["agents"][rsu]["summary"]["core"]["detections"] > 100
     # the truth is on the wire and in the recording, moving
     xs: dict[str, list[float]] = {}
+    north, front = [], []  # the north approach's relayed signal; the ICV's front (t, y, speed)
+    sc = load_scenario("sumo-crossing")
+    frame = LocalFrame(sc.site_params.origin_lat_deg, sc.site_params.origin_lon_deg)
+    t0 = world["summary"]["t0_ns"]
+    topics = ["vrc/x2/world/truth", "vrc/x2/rsu/rsu-1/signal", "vrc/x2/veh/icv-1/state"]
     with open(out / "traffic.mcap", "rb") as fh:
-        for _schema, _channel, message in make_reader(fh).iter_messages(topics=["vrc/x2/world/truth"]):
+        for _schema, _channel, message in make_reader(fh).iter_messages(topics=topics):
             msg = decode(message.data)
-            assert isinstance(msg, WorldTruth)
-            for a in msg.actors:
-                xs.setdefault(a.id, []).append(a.x_m)
+            t = (msg.stamp_ns - t0) / 1e9
+            if isinstance(msg, WorldTruth):
+                for a in msg.actors:
+                    xs.setdefault(a.id, []).append(a.x_m)
+            elif isinstance(msg, SignalState):
+                north.append((t, {s.id: s.state for s in msg.signals}["C:N_in_2"]))
+            elif isinstance(msg, VehicleState) and t >= 0:
+                front.append((t, float(frame.to_local(msg.lat_deg, msg.lon_deg)[1]) - 4.5 / 2, msg.speed_mps))
     assert len(xs) >= 10
     assert max(max(v) - min(v) for v in xs.values()) > 30.0
+    green_at = min(t for t, st in north if st == "green")  # SUMO's program: red until 6 s
+    assert 5.5 < green_at < 6.5 and all(st == "red" for t, st in north if t < green_at)
+    red = [(y, v) for t, y, v in front if t < green_at]
+    assert min(y for y, _ in red) > 13.0 and min(v for _, v in red) < 0.3  # stood before the stop line
+    assert min(y for t, y, _ in front if t > green_at) < 12.0  # and went on on the green
     assert "world/world" in res.stdout and "result: ok" in res.stdout

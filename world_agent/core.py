@@ -7,7 +7,9 @@ moves every ICV it has heard of into the engine at the pose its latest VehicleSt
 predicted to instant k+1 (so SUMO traffic follows, brakes for and yields to it), steps the
 engine to k+1 and publishes the truth of k+1, stamped so: it is out before a roadside unit
 samples at k+1, live and in virtual time alike. The ICVs are not in the truth (their truth
-is their own state, which every unit and the referee hear).
+is their own state, which every unit and the referee hear). The truth holds the engine's
+traffic lights too, one signal per lane into a light (its stop line and state): the world
+is the signal controller, and a roadside unit relays what it says to the cloud as SPaT.
 
 The engine is handed in (the factory, :func:`world_agent.main.make_core`, starts SUMO); the
 core reads no clock, sleeps not and touches no bus.
@@ -19,7 +21,7 @@ import math
 
 from common import keys
 from common.geo import LocalFrame, heading_to_yaw
-from common.messages import Message, TruthActor, VehicleState, WorldTruth
+from common.messages import Message, SignalInfo, TruthActor, VehicleState, WorldTruth, pack_f32
 from common.scenario import Scenario
 from runtime.core import Core
 
@@ -51,6 +53,9 @@ class WorldCore(Core):
         self.icv_moves = 0
         self.icv_misses = 0
         self.rejected_future = 0
+        self._lines: dict[str, bytes] = {}  # a signal's stop line, packed (it does not move)
+        self.signal_changes = 0
+        self._signal_states: dict[str, str] = {}
 
     def on_message(self, key: str, msg: Message, now_ns: int) -> str | None:
         if not isinstance(msg, VehicleState):
@@ -91,9 +96,19 @@ class WorldCore(Core):
                              width_m=min(float(a[7]), 10.0)) for a in self.engine.actors()]
         self.max_actors = max(self.max_actors, len(actors))
         self.actor_ids.update(a.id for a in actors)
+        signals = []
+        for sid, state, line, remain in getattr(self.engine, "signals", list)():
+            packed = self._lines.get(sid)
+            if packed is None:
+                packed = self._lines[sid] = pack_f32(line)
+            if self._signal_states.get(sid, state) != state:
+                self.signal_changes += 1
+            self._signal_states[sid] = state
+            signals.append(SignalInfo(id=sid[:256], state=state, stop_line=packed,
+                                      remain_s=-1.0 if remain < 0 else round(min(remain, 86400.0), 3)))
         self.truths += 1
         self.stages.lap("truth")
-        return [(keys.world_truth(self.site), WorldTruth(actors=actors, stamp_ns=target_ns))]
+        return [(keys.world_truth(self.site), WorldTruth(actors=actors, signals=signals, stamp_ns=target_ns))]
 
     def health_counters(self) -> dict[str, int]:
         return {"world_steps": self.steps, "world_actors_max": self.max_actors, "icv_misses": self.icv_misses}
@@ -102,4 +117,5 @@ class WorldCore(Core):
         return {"backend": self.engine.backend, "steps": self.steps, "truths": self.truths,
                 "actors_seen": len(self.actor_ids), "max_actors": self.max_actors,
                 "persons_seen": len(getattr(self.engine, "persons_seen", ())),
-                "icv_moves": self.icv_moves, "icv_misses": self.icv_misses, "rejected_future": self.rejected_future}
+                "icv_moves": self.icv_moves, "icv_misses": self.icv_misses, "rejected_future": self.rejected_future,
+                "signals": len(self._signal_states), "signal_changes": self.signal_changes}

@@ -5,7 +5,9 @@ socket, no child process to leave behind). Without it, or with ``VRC_SUMO_BINARY
 a ``sumo`` binary, it runs as a child process over TraCI (``traci``, which
 ``eclipse-sumo`` ships), closed with the engine and killed if it does not stop.
 
-Every SUMO vehicle and person is read each step through subscriptions (one call for all).
+Every SUMO vehicle and person, and every traffic light, is read each step through
+subscriptions (one call for all). A traffic light is given per incoming lane it controls
+(:meth:`SumoEngine.signals`): the lane's stop line and the state of its links.
 Positions are the site frame's: the net's coordinates less the site's origin in them
 (``NetSite.net_centre``). A SUMO vehicle's position is its front bumper; the truth has the
 box centre.
@@ -22,7 +24,7 @@ import tempfile
 from pathlib import Path
 
 from common.errors import ConfigError
-from common.world import ICV_TYPE, SUMO_CLASS, SumoWorld
+from common.world import ICV_TYPE, SUMO_CLASS, SumoWorld, lane_signal_state
 
 START_TIMEOUT_S = 20.0  # a SUMO over TraCI that has not answered by then has failed to start (VRC_SUMO_START_TIMEOUT_S)
 _active: list = []  # the engines started in this process (libsumo runs one simulation at a time)
@@ -98,6 +100,53 @@ class SumoEngine:
             other.close()
         self._start()
         _active.append(self)
+        self.heads = self._signal_heads()
+
+    def _signal_heads(self) -> list[tuple]:
+        """The signals: one per vehicle lane into a traffic light, (id ``<tls>:<lane>``, the
+        light, the lane's link indices, its stop line (2, 2) in the site frame: across the
+        lane where it ends, and the light's phases as (duration, state)). Subscribes to
+        every light's state, phase and next switch."""
+        from traci import constants as tc
+
+        sim, heads = self.sim, []
+        for tls in sim.trafficlight.getIDList():
+            lanes: dict[str, list[int]] = {}
+            for i, links in enumerate(sim.trafficlight.getControlledLinks(tls)):
+                for in_lane, _out, _via in links:
+                    if not in_lane.startswith(":") and i not in lanes.setdefault(in_lane, []):
+                        lanes[in_lane].append(i)  # a walking area's (a crossing's) links are not a lane's
+            program = sim.trafficlight.getProgram(tls)
+            phases = next(((tuple((float(ph.duration), ph.state) for ph in lg.phases))
+                           for lg in sim.trafficlight.getAllProgramLogics(tls)
+                           if lg.programID == program), ())
+            for lane, idx in sorted(lanes.items()):
+                if tuple(sim.lane.getAllowed(lane)) == ("pedestrian",):
+                    continue
+                (ax, ay), (bx, by) = sim.lane.getShape(lane)[-2:]
+                d = math.hypot(bx - ax, by - ay) or 1.0
+                nx, ny = -(by - ay) / d, (bx - ax) / d
+                half = sim.lane.getWidth(lane) / 2
+                line = ((bx - self.cx + nx * half, by - self.cy + ny * half),
+                        (bx - self.cx - nx * half, by - self.cy - ny * half))
+                heads.append((f"{tls}:{lane}", tls, tuple(idx), line, phases))
+            self._set_program_time(tls, phases)
+            sim.trafficlight.subscribe(tls, (tc.TL_RED_YELLOW_GREEN_STATE, tc.TL_CURRENT_PHASE, tc.TL_NEXT_SWITCH))
+        return heads
+
+    def _set_program_time(self, tls: str, phases: tuple) -> None:
+        """Light ``tls`` at ``signal_time_s`` seconds into its cycle: the phase there, for
+        what is left of it (the program goes on from there)."""
+        cycle = sum(d for d, _ in phases)
+        if not self.world.signal_time_s or cycle <= 0:
+            return
+        t, start = self.world.signal_time_s % cycle, 0.0
+        for i, (dur, _state) in enumerate(phases):
+            if t < start + dur:
+                self.sim.trafficlight.setPhase(tls, i)
+                self.sim.trafficlight.setPhaseDuration(tls, start + dur - t)
+                return
+            start += dur
 
     # -- start and stop -----------------------------------------------------------
     def _start(self) -> None:
@@ -241,6 +290,34 @@ class SumoEngine:
             out.append((pid, "pedestrian", px - self.cx, py - self.cy, yaw,
                         max(0.0, float(r[tc.VAR_SPEED])), float(r.get(tc.VAR_LENGTH, 0.5)),
                         float(r.get(tc.VAR_WIDTH, 0.5))))
+        return out
+
+    def signals(self) -> list[tuple]:
+        """Every signal now: (id, state, stop line (2, 2) in the site frame, seconds the
+        state lasts on by the light's program, -1 if not known or for ever)."""
+        from traci import constants as tc
+
+        res = self.sim.trafficlight.getAllSubscriptionResults()
+        out = []
+        for sid, tls, idx, line, phases in self.heads:
+            r = res.get(tls)
+            if not r:
+                out.append((sid, "unknown", line, -1.0))
+                continue
+            state = lane_signal_state(r[tc.TL_RED_YELLOW_GREEN_STATE], idx)
+            remain = max(0.0, float(r[tc.TL_NEXT_SWITCH]) - self.time_s)
+            phase = int(r[tc.TL_CURRENT_PHASE])
+            if phases and 0 <= phase < len(phases) and lane_signal_state(phases[phase][1], idx) == state:
+                for k in range(1, len(phases)):  # the phases after this one that keep the lane's state
+                    dur, st = phases[(phase + k) % len(phases)]
+                    if lane_signal_state(st, idx) != state:
+                        break
+                    remain += dur
+                else:
+                    remain = -1.0  # the same state all through the program
+            else:
+                remain = -1.0  # the light is not on its program (switched by hand): not known
+            out.append((sid, state, line, remain))
         return out
 
     # -- the ICVs -------------------------------------------------------------------
