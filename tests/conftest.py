@@ -18,12 +18,15 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def pytest_collection_modifyitems(config, items):
-    """Under pytest-xdist (``-n N --dist loadgroup``, as CI runs the suite) every live test goes to one
-    worker, one after another: two live runs at once would each be a busy host for the other. The
-    other workers take the unit tests meanwhile, so each live run shares the machine with one busy
-    core, which is the condition the live tests must pass under anyway."""
+    """Under pytest-xdist (``-n N --dist loadgroup``, as CI runs the suite) every live run of a whole
+    system goes to one worker, one after another: two at once would each be a busy host for the
+    other. The other workers take the unit tests meanwhile, so each live run shares the machine with
+    one busy core, which is the condition the live tests must pass under anyway. A live test marked
+    ``live(shares_host=True)`` (a router and one or two processes, a fraction of a core: lighter
+    than the unit test it replaces beside a system run) is scheduled like a unit test."""
     for item in items:
-        if item.get_closest_marker("live"):
+        mark = item.get_closest_marker("live")
+        if mark is not None and not mark.kwargs.get("shares_host"):
             item.add_marker(pytest.mark.xdist_group("live"))
 
 

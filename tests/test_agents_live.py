@@ -40,6 +40,7 @@ def alive_watcher(bus: ZenohBus):
     return seen
 
 
+@pytest.mark.live(shares_host=True)
 def test_record_counts_every_sample_exactly(procs, router, tmp_path):
     out = tmp_path / "rec.mcap"
     summ = tmp_path / "rec.json"
@@ -95,6 +96,7 @@ def hostile_payloads() -> list[tuple[str, bytes]]:
     return cases
 
 
+@pytest.mark.live(shares_host=True)
 def test_cloud_counts_hostile_input_and_keeps_running(procs, router, tmp_path):
     summ = tmp_path / "cloud.json"
     health: list[Health] = []
@@ -183,6 +185,7 @@ def test_ctrl_c_stops_everything_and_keeps_the_logs(procs, tmp_path):
     assert sum(topic_counts(out / "traffic.mcap").values()) == summary["mcap"]["messages"] > 0
 
 
+@pytest.mark.live(shares_host=True)
 def test_deploy_configs_run_a_router_and_an_agent(procs, tmp_path):
     """deploy/router.json5 starts a router (listen overridden to a free loopback port)
     and deploy/client.json5 connects an agent to it (endpoint overridden)."""
@@ -229,6 +232,7 @@ def test_launch_reports_an_agent_that_dies_unexpectedly(procs, tmp_path):
         assert summary["agents"][name]["exit_code"] == 0 and summary["agents"][name]["summary"], name
 
 
+@pytest.mark.live(shares_host=True)
 def test_an_agent_waiting_for_a_router_stops_on_sigterm(procs, tmp_path):
     """An agent started before its router waits for it, and a SIGTERM still stops it then
     (zenoh's open() would hold the main thread, where Python runs signal handlers), with

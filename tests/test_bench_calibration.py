@@ -37,7 +37,7 @@ def test_every_bench_measures_writes_and_prints_it():
         assert "calibration.report(" in src or "calibration.line(" in src, name
 
 
-@pytest.mark.live
+@pytest.mark.live(shares_host=True)
 def test_bench_replay_carries_the_calibration(procs, tmp_path):
     out = tmp_path / "replay.json"
     res = procs.run("bench", "replay", "--duration", "1", "--out", str(out), timeout=120)

@@ -26,6 +26,7 @@ def free_udp_port() -> int:
         return s.getsockname()[1]
 
 
+@pytest.mark.live(shares_host=True)
 def test_roadside_unit_to_cloud_through_two_gateways_over_udp(procs, router, tmp_path):
     from gateway.etsi import convert
 

@@ -157,6 +157,7 @@ def test_start_barrier_under_load_picks_t0_after_every_agent_is_ready(procs, tmp
     assert "start s" in res.stdout and "t0 handed out at" in res.stdout
 
 
+@pytest.mark.live(shares_host=True)
 def test_agent_waits_at_the_barrier_and_stops_cleanly_without_t0(procs, router, tmp_path):
     """An agent started with --await-t0 declares its token and waits; a SIGTERM then ends it
     with exit 0 and a summary that says it never ran. Answered, it runs on the t0 it got."""
@@ -188,6 +189,7 @@ def test_agent_waits_at_the_barrier_and_stops_cleanly_without_t0(procs, router, 
     assert sm["core"]["frames"] > 0
 
 
+@pytest.mark.live(shares_host=True)
 def test_await_t0_and_t0_ns_exclude_each_other(procs):
     res = procs.run("vehicle", "--id", "icv-1", "--await-t0", "--t0-ns", "1", timeout=60)
     assert res.returncode == 2

@@ -39,7 +39,7 @@ def _become_subreaper() -> None:
         pytest.skip("prctl(PR_SET_CHILD_SUBREAPER) is not available here")
 
 
-@pytest.mark.live
+@pytest.mark.live(shares_host=True)
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the subreaper is Linux's")
 def test_a_router_stops_when_its_starter_is_killed():
     _become_subreaper()

@@ -24,6 +24,7 @@ pytestmark = pytest.mark.live
 TRAFFIC = Path(__file__).parent / "data" / "golden-traffic.mcap"
 
 
+@pytest.mark.live(shares_host=True)
 def test_sigkilled_recorder_keeps_everything_flushed(procs, router, tmp_path):
     out = tmp_path / "rec.mcap"
     health: list[Health] = []
@@ -54,6 +55,7 @@ def test_sigkilled_recorder_keeps_everything_flushed(procs, router, tmp_path):
     assert json.loads(info.stdout)["topics"]["vrc/x1/veh/icv-1/state"]["seq"]["missing"] == 0
 
 
+@pytest.mark.live(shares_host=True)
 def test_a_recorder_sigkilled_mid_stream_loses_at_most_a_second(procs, router, tmp_path):
     """Killed while a 200 Hz stream runs, with no wait for a flush: what the recovered
     file lacks of the traffic sent before the kill spans at most 1 s (the recorder
@@ -101,6 +103,7 @@ def file_summary_ok(path: Path) -> bool:
         return False
 
 
+@pytest.mark.live(shares_host=True)
 def test_replay_puts_exactly_the_recording_back_on_the_wire(procs, router, tmp_path):
     """Round trip: the golden recording replayed (4x, restamped) into a new recorder gives the
     same messages per topic, in order, byte for byte apart from the shifted times."""
@@ -151,6 +154,7 @@ def test_replay_puts_exactly_the_recording_back_on_the_wire(procs, router, tmp_p
     assert res.returncode == 0 and json.loads(res.stdout)["published"] == dict(want)
 
 
+@pytest.mark.live(shares_host=True)
 def test_replay_pauses_steps_and_quits_from_the_keyboard(router, tmp_path):
     """On a terminal (a pty here): space pauses, s publishes one message, q quits with the counts."""
     import os

@@ -17,6 +17,7 @@ from tests.conftest import wait_for
 pytestmark = pytest.mark.live
 
 
+@pytest.mark.live(shares_host=True)
 def test_referee_process_scores_a_vehicle_process(procs, router, tmp_path):
     seen: dict = {}
     with ZenohBus.connect([router]) as bus:

@@ -56,6 +56,7 @@ def quick_fail_config(ep: str, tls: dict, auth: dict | None = None):
     return conf
 
 
+@pytest.mark.live(shares_host=True)
 def test_no_credential_cannot_connect(secure_router, tmp_path):
     ep, files, mode = secure_router
     ca = str(files["router"].parent / "ca.pem")
@@ -97,6 +98,7 @@ class Observer:
             return {k for k, _ in self.got}
 
 
+@pytest.mark.live(shares_host=True)
 def test_credentials_are_held_to_their_role(secure_router, procs, tmp_path):
     ep, files, mode = secure_router
     health: list[Health] = []
