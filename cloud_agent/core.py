@@ -186,11 +186,13 @@ class CloudCore(Core):
         """The list without detections outside the site or faster than their class (counted)."""
         if not msg.objects:
             return msg
-        xs, ys = self.frame.to_local(np.array([o.lat_deg for o in msg.objects]),
-                                     np.array([o.lon_deg for o in msg.objects]))
-        keep = [o for o, x, y in zip(msg.objects, xs, ys)
-                if self.plaus.detection(float(x), float(y), o.speed_mps, o.cls) is None]
-        return msg if len(keep) == len(msg.objects) else dataclasses.replace(msg, objects=keep)
+        objs = msg.objects
+        xs, ys = self.frame.to_local(np.array([o.lat_deg for o in objs]), np.array([o.lon_deg for o in objs]))
+        ok = self.plaus.detections_ok(np.asarray(xs, dtype=np.float64), np.asarray(ys, dtype=np.float64),
+                                      np.array([o.speed_mps for o in objs]), [o.cls for o in objs])
+        if ok.all():
+            return msg
+        return dataclasses.replace(msg, objects=[o for o, k in zip(objs, ok.tolist()) if k])
 
     def health_counters(self) -> dict[str, int]:
         """Detections dropped as implausible, by reason, and believed jumps (for Health)."""

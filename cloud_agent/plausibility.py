@@ -91,6 +91,24 @@ class Plausibility:
         self.marked[reason] = self.marked.get(reason, 0) + 1
         return reason
 
+    def detections_ok(self, x: np.ndarray, y: np.ndarray, speed_mps: np.ndarray, classes: list[str]) -> np.ndarray:
+        """:meth:`detection` for many at once: a bool (n,) array, True where plausible (the
+        refused counted in ``marked`` as there). The distances come from numpy; the few within
+        a hair of the radius are measured again with :func:`math.hypot`, as :meth:`inside` does,
+        so the same detections pass."""
+        with np.errstate(invalid="ignore", over="ignore"):
+            dist = np.hypot(x, y)
+        inside = np.isfinite(x) & np.isfinite(y) & (dist <= self.radius_m)
+        for i in np.flatnonzero(np.abs(dist - self.radius_m) <= 1e-9 * max(self.radius_m, 1.0)).tolist():
+            inside[i] = self.inside(float(x[i]), float(y[i]))
+        limits, vmax = self.cfg.max_speed_mps, self.vmax_vehicle
+        too_fast = inside & (speed_mps > np.array([limits.get(c, vmax) for c in classes], dtype=np.float64))
+        for reason, n in (("implausible_position", len(inside) - int(inside.sum())),
+                          ("implausible_speed", int(too_fast.sum()))):
+            if n:
+                self.marked[reason] = self.marked.get(reason, 0) + n
+        return inside & ~too_fast
+
     def vehicle(self, vid: str, x: float, y: float, speed_mps: float, stamp_ns: int) -> str | None:
         """None when this report of vehicle ``vid`` is plausible (and then it is remembered)."""
         if not self.inside(x, y):

@@ -11,7 +11,11 @@ Decoding is a fast path only: :func:`decode` answers a message only when msgspec
 accepted the payload, the checks msgspec cannot say (a bytes length that must be a
 multiple, packed float32 that must be finite) hold, and the payload is canonical (the
 bytes our encoder writes for that message: no key the class lacks, none twice, every
-float a double), as every agent of ours sends; anything else answers ``None`` and
+float a double), as every agent of ours sends. The receivers also let it take a payload
+of the same keys in another layout (``any_layout``: another order, defaults left out,
+float32, a key twice; what another sender, or a load generator, may write), once a
+decode into Structs that refuse keys the class lacks has read every key, so that
+nothing is skipped unread. Anything else answers ``None`` and
 :mod:`common.messages` decodes the payload on its checked path, which names the reason.
 So what is rejected, and with which reason tag, is the checked path's word alone: the
 fast path never rejects, and accepts only what the checked path accepts (the tests
@@ -54,8 +58,9 @@ def _sized(t: Any, max_len: int | None) -> Any:
     return Annotated[t, Meta(max_length=max_len)] if max_len is not None else t
 
 
-def _type(spec: Spec) -> Any:
-    """The msgspec type that accepts what ``spec`` accepts (never more)."""
+def _type(spec: Spec, item: Any = None) -> Any:
+    """The msgspec type that accepts what ``spec`` accepts (never more); a list's items as
+    ``item(spec.item)`` when given (the strict Structs of :func:`_strict`)."""
     k = spec.kind
     key = Annotated[str, Meta(max_length=MAX_KEY_LEN)]
     if spec.choices:
@@ -72,7 +77,7 @@ def _type(spec: Spec) -> Any:
     elif k == "bytes":
         t = _sized(bytes, spec.max_len)
     elif k == "list" and spec.item is not None and _typed(spec.item):
-        t = _sized(list[spec.item], spec.max_len)
+        t = _sized(list[spec.item if item is None else item(spec.item)], spec.max_len)
     elif k == "list_str":
         t = _sized(list[key], spec.max_len)
     elif k == "map_int":
@@ -122,6 +127,23 @@ def _holds(obj: Any, checks: tuple[tuple[str, int, bool, type | None], ...]) -> 
     return True
 
 
+@functools.cache
+def _struct(cls: type) -> type:
+    """A msgspec Struct with the fields of ``cls`` (and of its list items: Structs too) that
+    refuses any key it lacks, where decoding into the dataclass skips such a key unread."""
+    fields: list[tuple] = [("schema", str), ("v", int)] if hasattr(cls, "SCHEMA") else []
+    for name, spec, required, default in field_specs(cls):
+        t = _type(spec, _struct)
+        fields.append((name, t) if required else
+                      (name, t, msgspec.field(default_factory=default) if callable(default) else default))
+    return msgspec.defstruct(f"{cls.__name__}Keys", fields, kw_only=True, forbid_unknown_fields=True)
+
+
+@functools.cache
+def _strict(cls: type) -> Any:
+    return msgspec.msgpack.Decoder(_struct(cls))
+
+
 if AVAILABLE:
     class _Head(msgspec.Struct):
         schema: str
@@ -137,10 +159,14 @@ def _decoder(cls: type) -> tuple[Any, tuple[tuple[str, int, bool, type | None], 
     return msgspec.msgpack.Decoder(cls), _post_checks(cls)
 
 
-def decode(payload: bytes | bytearray | memoryview, cls: type | None, schemas: dict[str, type]) -> Any:
+def decode(payload: bytes | bytearray | memoryview, cls: type | None, schemas: dict[str, type],
+           any_layout: bool = False) -> Any:
     """The message in ``payload`` if it is valid for the compiled path (of class ``cls``,
     or the one its ``schema`` names when ``cls`` is None), else None: let the checked
-    path decide (and name the defect)."""
+    path decide (and name the defect). The payload must be canonical; with ``any_layout``
+    it may be laid out otherwise (keys in another order, fields at their defaults left out,
+    a float packed as float32 or an int), once a second decode into Structs that refuse
+    unknown keys (:func:`_struct`) shows that every key, its list items' too, is a field."""
     if not AVAILABLE:
         return None
     try:
@@ -164,7 +190,15 @@ def decode(payload: bytes | bytearray | memoryview, cls: type | None, schemas: d
     # canonical only: msgspec skips the keys a class does not have without reading them (a
     # key of bad UTF-8, a map of int keys inside), which the checked path refuses; a payload
     # that is what our encoder writes for the message has none, so both read it alike
-    return msg if encode(msg) == payload else None
+    if encode(msg) == payload:
+        return msg
+    if not any_layout:
+        return None
+    try:
+        _strict(cls).decode(payload)
+    except msgspec.MsgspecError:
+        return None
+    return msg
 
 
 def _hook(value: Any) -> Any:

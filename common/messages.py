@@ -480,7 +480,7 @@ def _refuse_too_many_items(payload: bytes, cls: type, max_items: int) -> None:
 
 
 def _decode(payload: bytes, expect: type | None) -> Message:
-    fast = fastwire.decode(payload, expect, SCHEMAS)  # a valid payload, checked in C; else None
+    fast = fastwire.decode(payload, expect, SCHEMAS, any_layout=True)  # a valid payload, checked in C; else None
     if fast is not None:
         return fast
     return _decode_checked(payload, expect)
