@@ -90,7 +90,8 @@ def test_icv_crosses_three_sites_cooperative_with_a_handover_per_boundary():
         hs = v["handovers"]
         assert [(h["from"], h["to"]) for h in hs] == list(zip(order, order[1:]))
         # the next site's path and RiskMap were in before each boundary: no gap in data
-        assert all(h["mode"] == "cooperative" and h["had_path"] and h["had_risk"] for h in hs)
+        assert all(h["mode"] == "cooperative" and h["had_path"] and h["had_risk"] and h["data_age_s"] <= 0.15
+                   for h in hs)
         assert v["max_data_age_s"] <= 0.15  # the newest data never older than a cloud cycle and its transit
         # no stop at a site's edge: it keeps its cruise speed through both boundaries
         sts = [m for m in _states(res, vid) if (m.stamp_ns - T0_NS) / 1e9 >= 1.0]

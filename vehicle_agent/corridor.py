@@ -113,10 +113,12 @@ class CorridorVehicleCore(Core):
         if stamps:
             self.last_data_ns = min(stamps)
         old.path_msg = old.path_line = old.risk_msg = old.risk = None  # the site it left stops counting
+        age = new.data_age_s(now_ns)  # what it holds of the site it enters
         self._joined = (None, None, None)
         self.handovers.append({"t_s": round((now_ns - self.t0_ns) / 1e9, 3), "from": self.route[self.k],
                                "to": self.route[self.k + 1], "mode": self.modes.mode,
-                               "had_path": new.path_msg is not None, "had_risk": new.risk_msg is not None})
+                               "had_path": new.path_msg is not None, "had_risk": new.risk_msg is not None,
+                               "data_age_s": None if age is None else round(age, 3)})
         self.k += 1
 
     # -- inputs -----------------------------------------------------------------------

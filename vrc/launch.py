@@ -253,6 +253,11 @@ class Launch:
         self.port = args.port or free_port()
         self.secure = args.auth if getattr(args, "secure", False) else None
         self.endpoint = f"{'tls' if self.secure else 'tcp'}/127.0.0.1:{self.port}"
+        # a corridor ([[sites]]): a router per site linked to this one, the backbone; a site's units and cloud
+        # connect to their site's router, the vehicles (they drive from site to site), referee and recorder here
+        self.site_endpoints = {s.site_id: f"tcp/127.0.0.1:{free_port()}" for s in self.sc.sites}
+        if self.site_endpoints and (self.secure or getattr(args, "wire", "msgpack") != "msgpack"):
+            raise ConfigError("a corridor runs without --secure and on --wire msgpack (not yet per site)")
         self.profile: dict[str, Path] = {}  # secure profile: name -> zenoh config file
         stamp = time.strftime("%Y%m%d-%H%M%S")
         self.out = Path(args.out or f"runs/{self.sc.name}-{stamp}")
@@ -272,6 +277,7 @@ class Launch:
         self.t0_handed_ns: int | None = None
         self.agents_started_ns: int | None = None
         targets = {"router"} | {r.name for r in roster.agents()} | {i for r in roster.agents() for i in r.ids(self.sc)}
+        targets |= {f"router-{s}" for s in self.site_endpoints}  # a corridor's site router
         for f in self.faults:
             if f.target not in targets:
                 raise ConfigError(f"--fault {f.text!r}: no target {f.target!r} (have: {', '.join(sorted(targets))})")
@@ -294,7 +300,10 @@ class Launch:
         self.profile = make_profile(self.out / "secure", self.sc.site_id, who, self.endpoint, self.secure)
 
     def _agent_argv(self, role: roster.Role, agent_id: str) -> list[str]:
-        argv = [role.command, "--id", agent_id, "--scenario", self.sc.source, "--connect", self.endpoint,
+        endpoint = self.endpoint
+        if self.site_endpoints and role.name in ("rsu", "cloud"):
+            endpoint = self.site_endpoints[self.sc.part(agent_id).site_id]
+        argv = [role.command, "--id", agent_id, "--scenario", self.sc.source, "--connect", endpoint,
                 "--await-t0", "--seed", str(self.seed)]
         if role.name == "cloud" and self.args.cloud_cycle:
             argv += ["--cycle", self.args.cloud_cycle]
@@ -411,18 +420,27 @@ class Launch:
             if not self._wait_file(self.out / "logs" / "router.ready", router, 20.0):
                 self.failures.append("router did not start (see logs/router-router.log)")
                 return self._finish(t_start)
+            for s, ep in self.site_endpoints.items():  # a corridor's site routers, linked to the backbone
+                ready = self.out / "logs" / f"router-{s}.ready"
+                r = self._child("router", f"router-{s}", ["router", "--listen", ep, "--connect", self.endpoint,
+                                                          "--ready-file", str(ready)], summary=False)
+                r.start(self.env)
+                if not self._wait_file(ready, r, 20.0):
+                    self.failures.append(f"the router of site {s} did not start (see logs/router-router-{s}.log)")
+                    return self._finish(t_start)
             launcher_conf = str(self.profile.get("launcher", "")) or None
             with ZenohBus(client_config([self.endpoint], config_file=launcher_conf)) as bus:
                 site = self.sc.site_id
-                watch = bus.watch_alive(keys.exprs(roster.get("launcher").watches, site, "launcher")[0], self._on_alive)
+                sites = list(self.site_endpoints) or [site]  # a corridor's agents ask for t0 at their sites
+                watch = [bus.watch_alive(keys.exprs(roster.get("launcher").watches, s, "launcher")[0], self._on_alive)
+                         for s in sites]
                 rec_health = bus.subscribe(keys.health(site, "recorder", "recorder"), self._on_rec_health)
-                barrier = bus.serve(keys.run(self.sc.site_id), self._on_run_query)
+                barrier = [bus.serve(keys.run(s), self._on_run_query) for s in sites]
                 try:
                     return self._run_agents(t_start)
                 finally:
-                    barrier.close()
-                    rec_health.close()
-                    watch.close()
+                    for h in (*barrier, rec_health, *watch):
+                        h.close()
         finally:
             for s, h in handlers.items():
                 signal.signal(s, h)
@@ -441,7 +459,8 @@ class Launch:
         site = self.sc.site_id
         if not self.args.no_record:
             rec = self._child("recorder", "recorder", ["record", "-o", str(self.out / "traffic.mcap"), "--connect",
-                                                       self.endpoint, "--site", site, "--key", keys.everything(site),
+                                                       self.endpoint, "--site", site,
+                                                       "--key", keys.everything(keys.ANY if self.sc.sites else site),
                                                        "--query-map", site,
                                                        "--metadata", f"run={self.out / 'config.json'}",
                                                        "--attach", str(self.out / "scenario.toml"),

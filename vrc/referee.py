@@ -101,6 +101,8 @@ class RefereeCore(Core):
         vid = keys.id_from_key(key)
         track = self._track(vid)
         if track.last_stamp_ns is not None and msg.stamp_ns <= track.last_stamp_ns:
+            if msg.stamp_ns == track.last_stamp_ns and self.scenario.sites:
+                return None  # a corridor's vehicle sends its state to two sites near a boundary: measured once
             return "out_of_order"  # a late duplicate or an older state: the newer one was measured
         track.last_stamp_ns = msg.stamp_ns
         t = (msg.stamp_ns - self.t0_ns) / 1e9

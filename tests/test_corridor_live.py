@@ -1,0 +1,47 @@
+"""``vrc launch corridor`` for real: a router per site linked to a backbone router, each
+site's units and cloud on its own router, the vehicles on the backbone. One run: icv-1 is
+handed from x1 to x2 cooperative throughout, while x3's router is killed early: icv-2,
+in x3, falls back as for a lost cloud and stops; icv-1, two sites away, never notices."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from common import keys
+from runtime.recording import topic_counts
+from vehicle_agent.core import VehicleConfig
+
+pytestmark = pytest.mark.live
+
+CFG = VehicleConfig()
+TICK = 1.0 / CFG.rate_hz
+SLACK = 0.02  # scheduling slack of a busy 2-core machine [s]
+
+
+def test_corridor_handover_and_a_dead_site_router(procs, tmp_path):
+    out = tmp_path / "run"
+    res = procs.run("launch", "corridor", "--duration", "17", "--fault", "kill:router-x3@3s", "--out", str(out),
+                    timeout=240)
+    assert res.returncode == 0, res.stdout + res.stderr
+    s = json.loads((out / "summary.json").read_text())
+    t_kill = next(f["applied_t_s"] for f in s["faults"] if f["target"] == "router/router-x3")
+    one, two = s["vehicles"]["veh/icv-1"], s["vehicles"]["veh/icv-2"]
+    # icv-1: x1 then x2, cooperative throughout (its data never older than degrade_after_s)
+    assert [m["mode"] for m in one["mode_timeline"]] == ["cooperative"], one["mode_timeline"]
+    [h] = one["handovers"]
+    assert (h["from"], h["to"], h["mode"], h["had_path"], h["had_risk"]) == ("x1", "x2", "cooperative", True, True)
+    assert 14.0 < h["t_s"] < 15.0 and one["site"] == "x2" and not one["collided"]
+    # x2's path and RiskMap were in before the boundary: at the handover no older than a cycle or two
+    assert h["data_age_s"] <= 0.3, h
+    # icv-2, in x3: out of cooperative within its staleness threshold plus a tick of the kill, then stopped
+    left = next(m for m in two["mode_timeline"] if m["mode"] != "cooperative")
+    assert left["t_s"] - t_kill <= CFG.degrade_after_s + TICK + SLACK, two["mode_timeline"]
+    assert two["final_mode"] == "minimal_risk" and two["final_speed_mps"] == 0.0 and not two["collided"]
+    # one recorder on the backbone has every site's traffic: each cloud's RiskMap, icv-1's paths from x1 and x2
+    topics = topic_counts(out / "traffic.mcap")
+    for site in ("x1", "x2", "x3"):
+        assert topics.get(keys.cloud_risk(site), 0) > 0, site
+    assert topics.get(keys.veh_path("x1", "icv-1"), 0) > 100 and topics.get(keys.veh_path("x2", "icv-1"), 0) > 20
+    assert topics[keys.cloud_risk("x3")] < topics[keys.cloud_risk("x1")] / 2  # x3 went silent at 3 s of 17
