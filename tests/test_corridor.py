@@ -131,3 +131,17 @@ def test_a_dead_site_cloud_degrades_only_the_vehicles_in_that_site():
         # and stopped safely, as without a cloud: minimal risk once the data is older than its horizon
         assert [m["mode"] for m in modes[1:]] == ["degraded", "minimal_risk"]
         assert v["final_speed_mps"] == 0.0 and not v["collided"]
+
+
+def test_bench_scale_writes_figures_per_site(tmp_path, capsys):
+    import json
+
+    from vrc.bench import scale
+
+    out = tmp_path / "scale.json"
+    assert scale.main(["--sites", "1,2", "--duration", "2", "--out", str(out)]) == 0
+    rows = json.loads(out.read_text())["rows"]
+    assert [r["sites"] for r in rows] == [1, 2] and rows[0]["site_cpu_ratio"] == 1.0
+    assert set(rows[1]["per_site"]) == {"x1", "x2"} and all(r["all_cooperative"] for r in rows)
+    assert all(v["cloud_rate_hz"] > 9.0 and v["bytes_per_s"] > 0 for r in rows for v in r["per_site"].values())
+    assert scale.main(["--sites", "0"]) == 2 and "Error: --sites" in capsys.readouterr().err

@@ -9,6 +9,7 @@
     vrc bench startup    each agent's start-up: interpreter, imports, scenario and site, until ready
     vrc bench sim        vrc sim's wall time and each agent's tick in it (the vehicle's), beside the machine's speed
     vrc bench world      the world agent's tick (one SUMO step and its truth) under SUMO traffic, against 100 ms
+    vrc bench scale      a corridor of 1, 2, 4, 8 sites in virtual time: each site's cloud cycle, CPU and bytes
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ BENCHES = {
     "startup": "vrc.bench.startup",
     "sim": "vrc.bench.sim",
     "world": "vrc.bench.world",
+    "scale": "vrc.bench.scale",
 }
 
 
