@@ -114,6 +114,7 @@ class CloudCore(Core):
         self.signals: dict[str, SignalState] = {}  # per roadside unit, the newest (held: a red stays red)
         self._red: tuple = ()  # the red signals' (unit, id, stop line) the static layer has as roadblocks
         self.rsu: dict[str, ObjectList] = {}
+        self._detected: dict[str, tuple[ObjectList, fusion.Detected]] = {}  # each held list and its columns
         self.rsu_ids = [r.id for r in scenario.rsus]  # the units this site expects
         self.rsu_alive: dict[str, bool] = {}
         self.rsu_recv_ns: dict[str, int] = {}
@@ -152,8 +153,9 @@ class CloudCore(Core):
             if self.rsu_alive.get(src) is False:  # gone: a late frame must not bring it back
                 self.counters["silent_rsu_inputs"] += 1
                 return None
-            msg = self._plausible_objects(msg)
+            msg, detected = self._plausible_objects(msg)
             self.rsu[src] = msg
+            self._detected[src] = (msg, detected)
             self.rsu_recv_ns[src] = now_ns
             self._new_frames.add(src)
         elif isinstance(msg, VehicleState):
@@ -182,17 +184,22 @@ class CloudCore(Core):
         self.static = static_layer(self.map.anchors, [*self.map.static, *lines], self.cfg.risk)
         self.counters["signal_changes"] += 1
 
-    def _plausible_objects(self, msg: ObjectList) -> ObjectList:
-        """The list without detections outside the site or faster than their class (counted)."""
+    def _plausible_objects(self, msg: ObjectList) -> tuple[ObjectList, fusion.Detected]:
+        """The list without detections outside the site or faster than their class (counted),
+        and its detections as columns in the site frame (for fusion, taken once here)."""
+        detected = fusion.Detected.of(self.frame, msg)
         if not msg.objects:
-            return msg
-        objs = msg.objects
-        xs, ys = self.frame.to_local(np.array([o.lat_deg for o in objs]), np.array([o.lon_deg for o in objs]))
-        ok = self.plaus.detections_ok(np.asarray(xs, dtype=np.float64), np.asarray(ys, dtype=np.float64),
-                                      np.array([o.speed_mps for o in objs]), [o.cls for o in objs])
+            return msg, detected
+        ok = self.plaus.detections_ok(detected.x, detected.y, detected.speed, detected.cls)
         if ok.all():
-            return msg
-        return dataclasses.replace(msg, objects=[o for o, k in zip(objs, ok.tolist()) if k])
+            return msg, detected
+        return (dataclasses.replace(msg, objects=[o for o, k in zip(msg.objects, ok.tolist()) if k]),
+                detected.take(ok))
+
+    def _columns(self, src: str, msg: ObjectList) -> fusion.Detected:
+        """The columns of the list held from ``src`` (taken as it came in; again if it was put in by hand)."""
+        held = self._detected.get(src)
+        return held[1] if held is not None and held[0] is msg else fusion.Detected.of(self.frame, msg)
 
     def health_counters(self) -> dict[str, int]:
         """Detections dropped as implausible, by reason, and believed jumps (for Health)."""
@@ -209,6 +216,7 @@ class CloudCore(Core):
         if not alive and was:
             self.counters["rsu_lost"] += 1
             self.rsu.pop(rsu_id, None)
+            self._detected.pop(rsu_id, None)
         elif alive and was is False:
             self.counters["rsu_back"] += 1
 
@@ -243,7 +251,8 @@ class CloudCore(Core):
         rsu = self._fresh(self.rsu, now_ns)
         states = self._fresh(self.states, now_ns)
         if sum(len(m.objects) for m in rsu.values()) >= COLUMNS_FROM:
-            tracks = fusion.detections(self.frame, list(rsu.values()), now_ns)  # columns from here to the risk
+            tracks = fusion.detections(self.frame, list(rsu.values()), now_ns,  # columns from here to the risk
+                                       [self._columns(k, m) for k, m in rsu.items()])
         else:  # a few: a list, numpy's set-up would cost more than it saves
             tracks = [t for m in rsu.values() for t in fusion.detections_at(self.frame, m, now_ns)]
         self.stages.lap("to_site_frame")

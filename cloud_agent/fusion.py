@@ -119,25 +119,63 @@ def detections_at(frame: LocalFrame, msg: ObjectList, now_ns: int) -> list[Track
     return out
 
 
-def detections(frame: LocalFrame, msgs: Sequence[ObjectList], now_ns: int) -> Tracks:
+@dataclass(frozen=True, eq=False)
+class Detected:
+    """One ObjectList's detections in the site frame at its measurement stamp (not yet
+    predicted), as columns: ``x``, ``y``, ``yaw``, ``speed``, ``length``, ``width`` (n,)
+    float64 and ``cls``. Taken from the message once (the cloud does it as the list comes
+    in, for its plausibility checks, and keeps them with the list for :func:`detections`)."""
+
+    x: np.ndarray
+    y: np.ndarray
+    yaw: np.ndarray
+    speed: np.ndarray
+    length: np.ndarray
+    width: np.ndarray
+    cls: list[str]
+
+    @classmethod
+    def of(cls, frame: LocalFrame, msg: ObjectList) -> Detected:
+        objs = msg.objects
+        if not objs:
+            empty = np.zeros(0)
+            return cls(empty, empty, empty, empty, empty, empty, [])
+        x, y = frame.to_local(np.array([o.lat_deg for o in objs], dtype=np.float64),
+                              np.array([o.lon_deg for o in objs], dtype=np.float64))  # one call for the list
+        yaw = (90.0 - np.array([o.heading_deg for o in objs], dtype=np.float64)) * _DEG  # heading_to_yaw
+        return cls(np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64), yaw,
+                   np.array([o.speed_mps for o in objs], dtype=np.float64),
+                   np.array([o.length_m for o in objs], dtype=np.float64),
+                   np.array([o.width_m for o in objs], dtype=np.float64), [o.cls for o in objs])
+
+    def __len__(self) -> int:
+        return len(self.cls)
+
+    def take(self, keep: np.ndarray) -> Detected:
+        """The detections where the bool (n,) ``keep`` is True, in order."""
+        cls = self.cls
+        return Detected(self.x[keep], self.y[keep], self.yaw[keep], self.speed[keep], self.length[keep],
+                        self.width[keep], [c for c, k in zip(cls, keep.tolist()) if k])
+
+
+def detections(frame: LocalFrame, msgs: Sequence[ObjectList], now_ns: int,
+               columns: Sequence[Detected] | None = None) -> Tracks:
     """The detections of all ``msgs``, message by message, as :func:`detections_at` gives
     each (the same values: math's cos and sin, :func:`predict`'s operations), in columns
-    (for many: one conversion to the site frame for all, no Track per detection)."""
-    objs = [o for m in msgs for o in m.objects]
-    if not objs:
+    (for many: no Track per detection). ``columns``: each message's :class:`Detected`,
+    when the caller has them already (else they are taken here)."""
+    cols = [Detected.of(frame, m) for m in msgs] if columns is None else columns
+    counts = [len(c) for c in cols]
+    if not sum(counts):
         return Tracks.of([])
-    dt = np.array([(now_ns - m.stamp_ns) / 1e9 for m in msgs], dtype=np.float64).repeat([len(m.objects) for m in msgs])
-    x, y = frame.to_local(np.array([o.lat_deg for o in objs], dtype=np.float64),
-                          np.array([o.lon_deg for o in objs], dtype=np.float64))  # one call for all
-    yaw = (90.0 - np.array([o.heading_deg for o in objs], dtype=np.float64)) * _DEG  # heading_to_yaw
-    speed = np.array([o.speed_mps for o in objs], dtype=np.float64)
+    dt = np.array([(now_ns - m.stamp_ns) / 1e9 for m in msgs], dtype=np.float64).repeat(counts)
+    x, y, yaw, speed, length, width = (np.concatenate([getattr(c, k) for c in cols]) for k in _FLOAT_FIELDS)
     step = speed * dt
     y_list = yaw.tolist()
-    x = np.asarray(x, dtype=np.float64) + step * np.array(list(map(math.cos, y_list)), dtype=np.float64)
-    y = np.asarray(y, dtype=np.float64) + step * np.array(list(map(math.sin, y_list)), dtype=np.float64)
-    return Tracks(x, y, yaw, speed, np.array([o.length_m for o in objs], dtype=np.float64),
-                  np.array([o.width_m for o in objs], dtype=np.float64), [o.cls for o in objs],
-                  [(m.source,) for m in msgs for _ in m.objects])
+    x = x + step * np.array(list(map(math.cos, y_list)), dtype=np.float64)
+    y = y + step * np.array(list(map(math.sin, y_list)), dtype=np.float64)
+    return Tracks(x, y, yaw, speed, length, width, [c for col in cols for c in col.cls],
+                  [(m.source,) for m, n in zip(msgs, counts) for _ in range(n)])
 
 
 _DEG = math.pi / 180.0  # math.radians multiplies by this
