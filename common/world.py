@@ -25,6 +25,12 @@ id = "p-S"
 from = "W_out"
 to = "S_in"
 per_hour = 60
+[[sumo.persons]]          # one pedestrian: leaves at depart_s (the safety experiment times one so)
+id = "ped-1"
+from = "E_out"
+to = "E_in"
+depart_s = 2.0
+depart_pos_m = 1.0
 ```
 """
 
@@ -90,6 +96,19 @@ class Walk:
     depart_pos_m: float = spec_field("float", 0.0, lo=0.0, unit="m")  # where on ``from_edge`` they start
 
 
+@dataclass(frozen=True, kw_only=True)
+class Person:
+    """One pedestrian walking from edge ``from_edge`` to ``to_edge``, leaving at ``depart_s``
+    from ``depart_pos_m`` along ``from_edge``, at up to ``speed_mps``."""
+
+    id: str = spec_field("str", max_len=64)
+    from_edge: str = spec_field("str", max_len=256)
+    to_edge: str = spec_field("str", max_len=256)
+    depart_s: float = spec_field("float", 0.0, lo=0.0, unit="s")
+    depart_pos_m: float = spec_field("float", 0.0, lo=0.0, unit="m")
+    speed_mps: float = spec_field("float", 1.39, lo=0.1, hi=10.0, unit="m/s")
+
+
 @dataclass(frozen=True)
 class SumoWorld:
     """What the world agent needs to run SUMO: the net, the traffic, its step and seed."""
@@ -101,6 +120,7 @@ class SumoWorld:
     flows: tuple[Flow, ...] = ()
     walks: tuple[Walk, ...] = ()
     routes: Path | None = None  # a SUMO routes file of the user's
+    persons: tuple[Person, ...] = ()
     signal_time_s: float = 0.0  # the traffic lights' program time at t0 (seconds into their cycle)
 
     def routes_xml(self) -> str:
@@ -127,6 +147,13 @@ class SumoWorld:
                        f'end="{end:g}" probability="{w.per_hour / 3600.0:.6f}" departPos="{w.depart_pos_m:g}">')
             out.append(f'        <walk from={quoteattr(w.from_edge)} to={quoteattr(w.to_edge)}/>')
             out.append('    </personFlow>')
+        for p in self.persons:  # each its own walker type, for its speed
+            out.append(f'    <vType id={quoteattr("walker-" + p.id)} vClass="pedestrian" length="0.5" width="0.5" '
+                       f'maxSpeed="{p.speed_mps:g}"/>')
+            out.append(f'    <person id={quoteattr(p.id)} type={quoteattr("walker-" + p.id)} depart="{p.depart_s:g}" '
+                       f'departPos="{p.depart_pos_m:g}">')
+            out.append(f'        <walk from={quoteattr(p.from_edge)} to={quoteattr(p.to_edge)}/>')
+            out.append('    </person>')
         out.append("</routes>")
         return "\n".join(out) + "\n"
 
@@ -145,7 +172,7 @@ def parse_sumo(table: dict, where: str, net: Path, seed: int, end_s: float, base
     net's edges: a flow or walk on an edge the net lacks is an error naming it."""
     if not isinstance(table, dict):
         fail(where, "a table", table, reason="wrong_type")
-    check_keys(where, table, {"step_s", "routes", "flows", "walks", "signal_time_s"})
+    check_keys(where, table, {"step_s", "routes", "flows", "walks", "persons", "signal_time_s"})
     step = check(f"{where}.step_s", Spec("float", lo=0.01, hi=1.0, unit="s"), table.get("step_s", 0.1))
     if abs(round(0.1 / step) * step - 0.1) > 1e-9:
         fail(f"{where}.step_s", "a step that divides the 0.1 s time grid (0.1, 0.05, 0.025, ...)", step)
@@ -153,19 +180,20 @@ def parse_sumo(table: dict, where: str, net: Path, seed: int, end_s: float, base
                         float(table["signal_time_s"]) if isinstance(table.get("signal_time_s"), int)
                         else table.get("signal_time_s", 0.0))
     edges = net_edges(net)
-    items: dict[str, list] = {"flows": [], "walks": []}
-    for kind, cls in (("flows", Flow), ("walks", Walk)):
+    items: dict[str, list] = {"flows": [], "walks": [], "persons": []}
+    for kind, cls in (("flows", Flow), ("walks", Walk), ("persons", Person)):
         raw = check(f"{where}.{kind}", Spec("list"), table.get(kind, []))
         for i, entry in enumerate(raw):
             w = f"{where}.{kind}[{i}]"
             if not isinstance(entry, dict):
                 fail(w, "a table", entry, reason="wrong_type")
-            known = {"id", "from", "to", "per_hour", "begin_s"} | ({"type"} if cls is Flow else {"depart_pos_m"})
+            known = ({"id", "from", "to", "depart_s", "depart_pos_m", "speed_mps"} if cls is Person else
+                     {"id", "from", "to", "per_hour", "begin_s"} | ({"type"} if cls is Flow else {"depart_pos_m"}))
             check_keys(w, entry, known)
             data = {("from_edge" if k == "from" else "to_edge" if k == "to" else k): v for k, v in entry.items()}
             if isinstance(data.get("per_hour"), int):
                 data["per_hour"] = float(data["per_hour"])
-            for k in ("begin_s", "depart_pos_m"):
+            for k in ("begin_s", "depart_pos_m", "depart_s", "speed_mps"):
                 if isinstance(data.get(k), int):
                     data[k] = float(data[k])
             item = build(cls, data, w)
@@ -174,7 +202,7 @@ def parse_sumo(table: dict, where: str, net: Path, seed: int, end_s: float, base
                     shown = ", ".join(sorted(e for e in edges if not e.startswith(":"))[:12])
                     fail(f"{w}.{key}", f"an edge of the net (has: {shown})", edge, reason="out_of_range")
             items[kind].append(item)
-    ids = [x.id for x in items["flows"] + items["walks"]]
+    ids = [x.id for x in items["flows"] + items["walks"] + items["persons"]]
     dup = sorted({x for x in ids if ids.count(x) > 1})
     if dup:
         fail(where, "unique flow and walk ids", got=f"duplicate id(s) {', '.join(dup)}")
@@ -187,4 +215,5 @@ def parse_sumo(table: dict, where: str, net: Path, seed: int, end_s: float, base
         if not Path(name).is_absolute() and name not in data_files:
             data_files.append(name)
     return SumoWorld(net=net, step_s=float(step), seed=seed, end_s=end_s, flows=tuple(items["flows"]),
-                     walks=tuple(items["walks"]), routes=routes, signal_time_s=float(signal_time))
+                     walks=tuple(items["walks"]), routes=routes, signal_time_s=float(signal_time),
+                     persons=tuple(items["persons"]))

@@ -55,7 +55,7 @@ from common import keys
 from common.config import Spec, check_fields, fail, from_table
 from common.geo import LocalFrame, yaw_to_heading
 from common.geometry import Polyline
-from common.messages import Intention, Message, PlannedPath, RiskMap, VehicleState
+from common.messages import Intention, Message, PlannedPath, RiskMap, VehicleState, WorldTruth
 from common.scenario import ActorState, Scenario
 from common.sensing import SensorSpec, sense
 from runtime.core import Core
@@ -123,7 +123,7 @@ class VehicleCore(Core):
     role = "veh"
     # what it sends and, at the most (scheme 3), receives; vrc.roster reads these
     publishes = (keys.Topic("state", keys.SELF), keys.Topic("intent", keys.SELF))
-    subscribes = (keys.Topic("risk"), keys.Topic("path", keys.SELF))
+    subscribes = (keys.Topic("risk"), keys.Topic("path", keys.SELF), keys.Topic("truth"))
 
     def __init__(self, scenario: Scenario, veh_id: str, t0_ns: int, cfg: VehicleConfig | None = None, seed: int = 0):
         self.scenario = scenario
@@ -177,13 +177,21 @@ class VehicleCore(Core):
         self.decel_sum = 0.0
         self.decel_n = 0
         self.limit_reason = ""
+        self.world_truth: WorldTruth | None = None  # the world's latest truth (world = "sumo")
 
     # -- inputs -------------------------------------------------------------------
     def subscriptions(self) -> list[str]:
-        uses = {"risk": self.cfg.scheme >= 2, "path": self.cfg.scheme >= 3}  # what this scheme uses
+        uses = {"risk": self.cfg.scheme >= 2, "path": self.cfg.scheme >= 3,  # what this scheme uses
+                "truth": getattr(self.scenario, "world", None) is not None}  # a world's actors, for its sensor
         return keys.exprs([t for t in self.subscribes if uses[t.kind]], self.site, self.agent_id)
 
     def on_message(self, key: str, msg: Message, now_ns: int) -> None:
+        if isinstance(msg, WorldTruth):  # the scene its onboard sensor senses (a world scenario)
+            fresh = self.world_truth is None or msg.stamp_ns > self.world_truth.stamp_ns
+            if fresh and getattr(self.scenario, "world", None) is not None and (
+                    msg.stamp_ns <= now_ns + self.cfg.clock_skew_s * 1e9):
+                self.world_truth = msg
+            return
         if self.cfg.scheme == 1 or (self.cfg.scheme == 2 and isinstance(msg, PlannedPath)):
             return  # data this scheme does not use
         if msg.stamp_ns > now_ns + self.cfg.clock_skew_s * 1e9:
@@ -427,7 +435,14 @@ class VehicleCore(Core):
 
     def _truth(self, t: float) -> list[ActorState]:
         """The scenario's truth at ``t`` (``Scenario.truth``), an actor that never moves
-        taken from a copy made once."""
+        taken from a copy made once; in a world scenario the world's latest truth, each actor
+        moved on at its speed to ``t`` (at most 1 s)."""
+        w = self.world_truth
+        if w is not None:
+            dt = max(-1.0, min(t - (w.stamp_ns - self.t0_ns) / 1e9, 1.0))
+            return [ActorState(a.id, a.cls, a.x_m + a.speed_mps * dt * math.cos(a.yaw_rad),
+                               a.y_m + a.speed_mps * dt * math.sin(a.yaw_rad), a.yaw_rad, a.speed_mps, a.length_m,
+                               a.width_m) for a in w.actors]
         return [self._standing.get(i) or a.state_at(t) for i, a in enumerate(self.scenario.actors)]
 
     def _own_lane_line(self) -> Polyline:

@@ -112,6 +112,40 @@ def _ped(base: dict) -> str:
     return getattr(base, "pedestrian", PEDESTRIAN_ID)
 
 
+def _sumo_person(base: dict) -> dict | None:
+    """The ``[[sumo.persons]]`` entry of the pedestrian the experiment times, in a SUMO base."""
+    if base.get("world") != "sumo":
+        return None
+    return next((p for p in base.get("sumo", {}).get("persons", []) if p.get("id") == _ped(base)), None)
+
+
+def _ped_path(sc, base: dict):
+    """(the pedestrian's path (K, 2) in the site frame, their recorded track or None). A
+    SUMO person's: from where they leave, on the first pedestrian lane of their first edge,
+    to the nearer end of that of their last edge (the crossing between, as a line)."""
+    if sc.world is None:
+        ped = next(a for a in sc.actors if a.id == _ped(base))
+        track = getattr(ped, "track", None)
+        return (ped.path.xy if track is None else track.xy), track
+    import numpy as np
+    import sumolib
+
+    person = next(p for p in sc.world.persons if p.id == _ped(base))
+    net = sumolib.net.readNet(str(sc.world.net), withInternal=False)
+    cx, cy = getattr(sc.site, "net_centre", (0.0, 0.0))
+
+    def walkway(edge: str):
+        lanes = [ln for ln in net.getEdge(edge).getLanes() if ln.allows("pedestrian")]
+        if not lanes:
+            raise ConfigError(f"scenario: {person.id}'s edge {edge!r} has no lane for pedestrians")
+        return lanes[0].getShape()
+
+    start = sumolib.geomhelper.positionAtShapeOffset(walkway(person.from_edge), person.depart_pos_m)
+    ends = walkway(person.to_edge)
+    end = min((ends[0], ends[-1]), key=lambda q: math.hypot(q[0] - start[0], q[1] - start[1]))
+    return np.array([[start[0] - cx, start[1] - cy], [end[0] - cx, end[1] - cy]]), None
+
+
 def load_base(name_or_path: str = DEFAULT_SCENARIO, pedestrian: str | None = None) -> Base:
     """The base scenario as its TOML table (validated once here), its data files' names
     made absolute (the variants parse without the scenario's folder)."""
@@ -130,7 +164,12 @@ def load_base(name_or_path: str = DEFAULT_SCENARIO, pedestrian: str | None = Non
     if sc.icvs[0].loop == "open":  # the experiment drives it; a replayed view would still show it where it was
         raise ConfigError(f"scenario {path.name}: its ICV is open loop; the experiment drives it (import the scene "
                           f"with --loop closed, which leaves the recorded ego out of the roadside unit's replay)")
-    if not any(a.id == base.pedestrian for a in sc.actors):
+    if sc.world is not None:  # SUMO's world: the pedestrian is one of its [[sumo.persons]]
+        if _sumo_person(base) is None:
+            have = [p.id for p in sc.world.persons]
+            raise ConfigError(f"scenario {path.name}: no [[sumo.persons]] {base.pedestrian!r} (--pedestrian ID names "
+                              f"the one to time; its persons: {', '.join(have[:12]) or 'none'})")
+    elif not any(a.id == base.pedestrian for a in sc.actors):
         walkers = [a.id for a in sc.actors if a.cls in ("pedestrian", "cyclist")]
         raise ConfigError(f"scenario {path.name}: no actor {base.pedestrian!r} (--pedestrian ID names the one to "
                           f"time; its pedestrians and cyclists: {', '.join(walkers[:12]) or 'none'})")
@@ -145,15 +184,14 @@ def _crossing(base: dict) -> tuple[float, float | None]:
     sc = parse_scenario(copy.deepcopy(base))
     icv = sc.icvs[0]
     pid = _ped(base)
-    ped = next(a for a in sc.actors if a.id == pid)
     route = sc.site.route(icv.approach, icv.maneuver)
     from common.geometry import Polyline
 
     line = Polyline(route.centreline(route.lane_centre_col(icv.lane)))
     x, y, _ = sc.icv_start(icv)
     s_start, _ = line.project((x, y))
-    track = getattr(ped, "track", None)
-    hit = _crossing_s(line, ped.path.xy if track is None else track.xy)
+    ped_xy, track = _ped_path(sc, base)
+    hit = _crossing_s(line, ped_xy)
     if hit is None:
         raise ConfigError(f"scenario: {pid}'s path does not cross the ICV's route")
     d = hit[0] - s_start - icv.length_m / 2
@@ -202,6 +240,16 @@ def point_table(base: dict, scheme: int, speed_mps: float) -> dict:
     shift = d / speed_mps - d / v_file
     icv["speed_mps"] = icv["cruise_speed_mps"] = round(float(speed_mps), 6)
     t.setdefault("vehicle", {})["scheme"] = int(scheme)
+    if t.get("world") == "sumo":  # a SUMO person: leaves so much later (earlier) as the ICV arrives
+        person = next(p for p in t["sumo"]["persons"] if p.get("id") == _ped(base))
+        depart = float(person.get("depart_s", 0.0)) + shift
+        if depart < 0:
+            raise ConfigError(f"initial speed {speed_mps:g} m/s: {_ped(base)} would have to leave before t=0 "
+                              f"(the ICV starts {d:.1f} m before their path; lower the speed or start it further)")
+        person["depart_s"] = round(depart, 6)
+        t["duration_s"] = round(d / speed_mps + TAIL_S, 3)
+        t["name"] = f"{base['name']}-s{scheme}-v{speed_mps:g}"
+        return t
     ped = next(a for a in t["actors"] if a["id"] == _ped(base))
     prof = ped.get("speed", 0.0)
     if tau is not None:  # a recorded pedestrian: at its crossing when the ICV's front arrives
@@ -308,9 +356,7 @@ def run_point(base: dict, scheme: int, speed_mps: float, latency_ms: float = 0.0
     icv = sc.icvs[0]
     summ = res.vehicle(icv.id)
     pid = _ped(base)
-    ped = next(a for a in sc.actors if a.id == pid)
-    track = getattr(ped, "track", None)
-    accel, passed = mean_acceleration(res.published, sc, icv, ped.path.xy if track is None else track.xy, T0_NS)
+    accel, passed = mean_acceleration(res.published, sc, icv, _ped_path(sc, base)[0], T0_NS)
     return Outcome(scheme, float(speed_mps), float(latency_ms), float(loss), not summ["collided"],
                    summ["collisions"], float(summ["min_gap_m"].get(pid, math.inf)), accel, passed)
 
@@ -976,6 +1022,9 @@ def run_probability(args: argparse.Namespace) -> int:
     ranges = {"icv_speed": _range(args.icv_speed, "--icv-speed"), "ped_shift": _range(args.ped_shift, "--ped-shift"),
               "ped_speed": _range(args.ped_speed, "--ped-speed")}
     base = load_base(args.scenario, args.pedestrian)
+    if _sumo_person(base) is not None:
+        raise ConfigError(f"scenario {base['name']}: collision-probability varies a scripted pedestrian's speed "
+                          f"profile; a SUMO person has none (max-safe-speed, scan and scenario take it)")
     seed = args.seed if args.seed is not None else int(base.get("seed", 0))
     variants = draw_variants(n, seed, **ranges)
     for v in (min(variants, key=lambda v: v.icv_speed_mps), max(variants, key=lambda v: v.icv_speed_mps)):
