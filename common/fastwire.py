@@ -136,7 +136,7 @@ def _struct(cls: type) -> type:
         t = _type(spec, _struct)
         fields.append((name, t) if required else
                       (name, t, msgspec.field(default_factory=default) if callable(default) else default))
-    return msgspec.defstruct(f"{cls.__name__}Keys", fields, kw_only=True, forbid_unknown_fields=True)
+    return msgspec.defstruct(f"{cls.__name__}Keys", fields, kw_only=True, forbid_unknown_fields=True, gc=False)
 
 
 @functools.cache
@@ -190,7 +190,7 @@ def decode(payload: bytes | bytearray | memoryview, cls: type | None, schemas: d
     # canonical only: msgspec skips the keys a class does not have without reading them (a
     # key of bad UTF-8, a map of int keys inside), which the checked path refuses; a payload
     # that is what our encoder writes for the message has none, so both read it alike
-    if encode(msg) == payload:
+    if _map_len(payload) == 2 + len(_names(cls)) and encode(msg) == payload:  # canonical: every key, in order
         return msg
     if not any_layout:
         return None
@@ -199,6 +199,16 @@ def decode(payload: bytes | bytearray | memoryview, cls: type | None, schemas: d
     except msgspec.MsgspecError:
         return None
     return msg
+
+
+def _map_len(payload: bytes | bytearray | memoryview) -> int:
+    """How many keys the map ``payload`` starts with says it holds (a map of our encoder: a
+    fixmap, map16 or map32 header)."""
+    b = payload[0]
+    if 0x80 <= b <= 0x8F:
+        return b & 0x0F
+    size = {0xDE: 2, 0xDF: 4}.get(b, 0)
+    return int.from_bytes(payload[1:1 + size], "big") if size else -1
 
 
 def _hook(value: Any) -> Any:
