@@ -102,7 +102,9 @@ class Plausibility:
         for i in np.flatnonzero(np.abs(dist - self.radius_m) <= 1e-9 * max(self.radius_m, 1.0)).tolist():
             inside[i] = self.inside(float(x[i]), float(y[i]))
         limits, vmax = self.cfg.max_speed_mps, self.vmax_vehicle
-        too_fast = inside & (speed_mps > np.array([limits.get(c, vmax) for c in classes], dtype=np.float64))
+        too_fast = np.zeros(len(inside), dtype=bool)
+        for i in np.flatnonzero(inside & (speed_mps > min(vmax, *limits.values()))).tolist():  # the few that may be
+            too_fast[i] = speed_mps[i] > limits.get(classes[i], vmax)
         for reason, n in (("implausible_position", len(inside) - int(inside.sum())),
                           ("implausible_speed", int(too_fast.sum()))):
             if n:
