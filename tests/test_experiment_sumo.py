@@ -20,7 +20,7 @@ BASE = "sumo-crossing-safe-speed"
 def test_the_sumo_base_times_its_person_to_the_icv():
     base = E.load_base(BASE)
     d = E.arrival_distance_m(base)
-    assert 60.0 < d < 70.0  # 50 m to the stop line, the left turn, to the east crossing
+    assert 65.0 < d < 71.0  # 50 m to the stop line, the left turn, to the east crossing
     depart = next(p for p in base["sumo"]["persons"] if p["id"] == "ped-1")["depart_s"]
     for v in (4.0, 8.0, 16.0):
         t = E.point_table(base, 3, v)
