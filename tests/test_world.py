@@ -299,9 +299,10 @@ def test_bench_world_writes_its_figures(tmp_path):
     assert d["tick_wall_ms"]["p50"] > 0 and "calibration" in d and "wrote" in res.stdout
 
 
-@pytest.mark.parametrize("role", ["world", "rsu", "referee"])
+@pytest.mark.parametrize("role", ["world", "rsu", "referee", "veh"])
 def test_sumo_scenario_cores_survive_hostile_input(role):
-    """The world, a roadside unit sensing the truth and the referee scoring against it, each on
+    """The world, a roadside unit sensing the truth, a vehicle whose sensor senses it and the referee scoring
+    against it, each on
     the runner's whole receive path, with valid, hostile-in-content and broken states and truths:
     nothing raises, every payload is received or rejected by reason, and the core goes on."""
     import random
@@ -313,13 +314,13 @@ def test_sumo_scenario_cores_survive_hostile_input(role):
     from vrc import roster
 
     sc = load_scenario("sumo-crossing")
-    agent_id = {"world": "world", "rsu": "rsu-1", "referee": "referee"}[role]
+    agent_id = {"world": "world", "rsu": "rsu-1", "referee": "referee", "veh": "icv-1"}[role]
     core = roster.get(role).build(sc, agent_id, T0, 7)
     clock = VirtualClock(T0 - 10**9)
     bus = VirtualBus()
     runner = AgentRunner(core, bus, clock)
     runner.start()
-    subscribed = [keys.veh_state(sc.site_id, "icv-1"), keys.veh_state(sc.site_id, "ghost")]
+    subscribed = [keys.veh_state(sc.site_id, "icv-1"), keys.veh_state(sc.site_id, "ghost")] if role != "veh" else []
     if role != "world":  # the world publishes the truth; the others take it
         subscribed.append(keys.world_truth(sc.site_id))
     rng = random.Random(5)
@@ -345,6 +346,8 @@ def test_sumo_scenario_cores_survive_hostile_input(role):
         assert core.steps > 10  # it kept stepping SUMO
     if role == "rsu":
         assert core.frames > 10
+    if role == "veh":  # its onboard sensor senses the truths it took
+        assert core.world_truth is not None and core.last_tick_ns is not None
 
 
 def test_a_lanes_signal_is_its_most_restrictive_link():
