@@ -301,10 +301,10 @@ def test_bench_world_writes_its_figures(tmp_path):
 
 @pytest.mark.parametrize("role", ["world", "rsu", "referee", "veh"])
 def test_sumo_scenario_cores_survive_hostile_input(role):
-    """The world, a roadside unit sensing the truth, a vehicle whose sensor senses it and the referee scoring
-    against it, each on
-    the runner's whole receive path, with valid, hostile-in-content and broken states and truths:
-    nothing raises, every payload is received or rejected by reason, and the core goes on."""
+    """The world, a roadside unit sensing the truth, a vehicle whose sensor senses it and the
+    referee scoring against it, each on the runner's whole receive path, with valid,
+    hostile-in-content and broken states and truths: nothing raises, every payload is received
+    or rejected by reason, and the core goes on."""
     import random
 
     from common.clock import VirtualClock
