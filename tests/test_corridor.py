@@ -145,3 +145,27 @@ def test_bench_scale_writes_figures_per_site(tmp_path, capsys):
     assert set(rows[1]["per_site"]) == {"x1", "x2"} and all(r["all_cooperative"] for r in rows)
     assert all(v["cloud_rate_hz"] > 9.0 and v["bytes_per_s"] > 0 for r in rows for v in r["per_site"].values())
     assert scale.main(["--sites", "0"]) == 2 and "Error: --sites" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["occluded-pedestrian", "--hosts", "netns"], "--hosts netns is for a corridor"),
+    (["corridor", "--hosts", "netns", "--site-latency", "fast"], "--site-latency 'fast'"),
+    (["corridor", "--secure"], "a corridor runs without --secure"),
+    (["corridor", "--fault", "kill:router-x9@3s"], "no target 'router-x9'"),
+])
+def test_launch_refuses_what_a_corridor_cannot_do(argv, says, tmp_path, capsys):
+    from vrc import launch
+
+    assert launch.main([*argv, "--out", str(tmp_path / "run")]) == 2
+    assert says in capsys.readouterr().err
+
+
+def test_site_hosts_addresses_are_a_link_per_site():
+    from vrc.netns import SiteHosts, parse_ms
+
+    h = SiteHosts(["x1", "x2", "x3"], tag="123")
+    nets = {(h.backbone_addr(s), h.site_addr(s)) for s in h.sites}
+    assert len(nets) == 3 and all(a.rsplit(".", 1)[0] == b.rsplit(".", 1)[0] for a, b in nets)
+    assert h.prefix("x2") == ["ip", "netns", "exec", h.ns("x2")] and h.site_endpoint("x1").endswith(":7447")
+    assert all(len(h._dev(s, side)) <= 15 for s in h.sites for side in "bs")
+    assert parse_ms("5ms") == 5.0 and parse_ms("0") == 0.0

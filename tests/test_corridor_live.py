@@ -6,6 +6,9 @@ in x3, falls back as for a lost cloud and stops; icv-1, two sites away, never no
 from __future__ import annotations
 
 import json
+import os
+import shutil
+import subprocess
 
 import pytest
 
@@ -21,9 +24,34 @@ SLACK = 0.02  # scheduling slack of a busy 2-core machine [s]
 
 
 def test_corridor_handover_and_a_dead_site_router(procs, tmp_path):
+    check_run(procs, tmp_path)
+
+
+def test_corridor_a_network_namespace_per_site(procs, tmp_path):
+    """The same with each site's router and agents in a network namespace of its own, reaching
+    the backbone only over its veth link."""
+    if os.geteuid() != 0 or shutil.which("ip") is None:
+        pytest.skip("needs root and iproute2 for network namespaces")
+    probe = f"vrcprobe{os.getpid()}"
+    made = subprocess.run(["ip", "netns", "add", probe], capture_output=True)
+    subprocess.run(["ip", "netns", "del", probe], capture_output=True)
+    if made.returncode != 0:
+        pytest.skip(f"cannot create network namespaces here: {made.stderr.decode().strip()}")
+    def ours() -> set[str]:
+        listed = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout.split()
+        return {n for n in listed if n.startswith("vrc") and "-" in n}
+
+    before = ours()
+    out = check_run(procs, tmp_path, "--hosts", "netns")
+    for site in ("x1", "x2", "x3"):  # each site's router listened on its own end of its link, not on loopback
+        assert "listening on tcp/10." in (out / "logs" / f"router-router-{site}.log").read_text()
+    assert ours() <= before  # the namespaces are gone with the run
+
+
+def check_run(procs, tmp_path, *extra: str):
     out = tmp_path / "run"
     res = procs.run("launch", "corridor", "--duration", "17", "--fault", "kill:router-x3@3s", "--out", str(out),
-                    timeout=240)
+                    *extra, timeout=240)
     assert res.returncode == 0, res.stdout + res.stderr
     s = json.loads((out / "summary.json").read_text())
     t_kill = next(f["applied_t_s"] for f in s["faults"] if f["target"] == "router/router-x3")
@@ -45,3 +73,4 @@ def test_corridor_handover_and_a_dead_site_router(procs, tmp_path):
         assert topics.get(keys.cloud_risk(site), 0) > 0, site
     assert topics.get(keys.veh_path("x1", "icv-1"), 0) > 100 and topics.get(keys.veh_path("x2", "icv-1"), 0) > 20
     assert topics[keys.cloud_risk("x3")] < topics[keys.cloud_risk("x1")] / 2  # x3 went silent at 3 s of 17
+    return out

@@ -228,6 +228,11 @@ def build_parser() -> ArgParser:
                    help="etsi: the roadside units send only CPMs (UPER) and an ETSI gateway (vrc gateway etsi) "
                         "sends them through UDP and back, as the units' ObjectLists for the cloud")
     p.add_argument("--quiet", action="store_true", help="print only the run folder")
+    p.add_argument("--hosts", choices=("local", "netns"), default="local",
+                   help="a corridor's sites: all on this host, or netns: each site's router and agents in a Linux "
+                        "network namespace of its own, joined to the backbone by a veth link (needs root)")
+    p.add_argument("--site-latency", default="0", metavar="MS",
+                   help="with --hosts netns: each site link's one-way latency, e.g. '5ms'")
     p.add_argument("--secure", action="store_true",
                    help="the secure profile: TLS links, a credential per agent (see --auth) and router access "
                         "control by role, default deny; everything is made into the run folder's secure/")
@@ -258,6 +263,14 @@ class Launch:
         self.site_endpoints = {s.site_id: f"tcp/127.0.0.1:{free_port()}" for s in self.sc.sites}
         if self.site_endpoints and (self.secure or getattr(args, "wire", "msgpack") != "msgpack"):
             raise ConfigError("a corridor runs without --secure and on --wire msgpack (not yet per site)")
+        self.hosts = None  # --hosts netns: a network namespace per site (vrc.netns)
+        if getattr(args, "hosts", "local") == "netns":
+            from vrc.netns import SiteHosts, parse_ms
+
+            if not self.site_endpoints:
+                raise ConfigError("--hosts netns is for a corridor (a scenario with [[sites]]): a host per site")
+            self.hosts = SiteHosts(list(self.site_endpoints), parse_ms(args.site_latency))
+            self.site_endpoints = {s: self.hosts.site_endpoint(s) for s in self.site_endpoints}
         self.profile: dict[str, Path] = {}  # secure profile: name -> zenoh config file
         stamp = time.strftime("%Y%m%d-%H%M%S")
         self.out = Path(args.out or f"runs/{self.sc.name}-{stamp}")
@@ -283,8 +296,10 @@ class Launch:
                 raise ConfigError(f"--fault {f.text!r}: no target {f.target!r} (have: {', '.join(sorted(targets))})")
 
     # -- children --------------------------------------------------------------------
-    def _child(self, role: str, agent_id: str, sub: list[str], summary: bool = True) -> Child:
-        c = Child(roster.unit(role, agent_id), role, agent_id, [sys.executable, "-m", "vrc.cli", *sub],
+    def _child(self, role: str, agent_id: str, sub: list[str], summary: bool = True,
+               site: str | None = None) -> Child:
+        wrap = self.hosts.prefix(site) if self.hosts is not None and site is not None else []  # in its namespace
+        c = Child(roster.unit(role, agent_id), role, agent_id, [*wrap, sys.executable, "-m", "vrc.cli", *sub],
                   self.out / "logs" / f"{roster.file_stem(role, agent_id)}.log",
                   self.out / "agents" if summary else None)
         if role != "router" and agent_id in self.profile:
@@ -413,6 +428,10 @@ class Launch:
             if self.secure:
                 self._make_profile()
             router_conf = ["--config", str(self.profile["router"])] if self.secure else []
+            if self.hosts is not None:  # the backbone listens on its end of every site's link as well
+                self.hosts.create()
+                router_conf += [a for s in self.site_endpoints
+                                for a in ("--listen", f"tcp/{self.hosts.backbone_addr(s)}:{self.port}")]
             router = self._child("router", "router", ["router", "--listen", self.endpoint, *router_conf,
                                                       "--ready-file", str(self.out / "logs" / "router.ready")],
                                  summary=False)
@@ -422,8 +441,9 @@ class Launch:
                 return self._finish(t_start)
             for s, ep in self.site_endpoints.items():  # a corridor's site routers, linked to the backbone
                 ready = self.out / "logs" / f"router-{s}.ready"
-                r = self._child("router", f"router-{s}", ["router", "--listen", ep, "--connect", self.endpoint,
-                                                          "--ready-file", str(ready)], summary=False)
+                up = self.endpoint if self.hosts is None else f"tcp/{self.hosts.backbone_addr(s)}:{self.port}"
+                r = self._child("router", f"router-{s}", ["router", "--listen", ep, "--connect", up,
+                                                          "--ready-file", str(ready)], summary=False, site=s)
                 r.start(self.env)
                 if not self._wait_file(ready, r, 20.0):
                     self.failures.append(f"the router of site {s} did not start (see logs/router-router-{s}.log)")
@@ -444,6 +464,8 @@ class Launch:
         finally:
             for s, h in handlers.items():
                 signal.signal(s, h)
+            if self.hosts is not None:
+                self.hosts.close()  # after every child has stopped (_finish)
 
     def _wait_file(self, path: Path, child: Child, timeout: float) -> bool:
         deadline = time.monotonic() + timeout
@@ -477,7 +499,8 @@ class Launch:
                 return self._finish(t_start)
         if getattr(self.args, "foxglove", None) is not None and not self._start_foxglove():
             return self._finish(t_start)
-        agents = [self._child(role.name, agent_id, self._agent_argv(role, agent_id))
+        agents = [self._child(role.name, agent_id, self._agent_argv(role, agent_id),
+                              site=self.sc.part(agent_id).site_id if role.name in ("rsu", "cloud") else None)
                   for role in roster.agents() for agent_id in role.ids(self.sc)]  # in the roster's order
         if getattr(self.args, "wire", "msgpack") == "etsi":  # the gateway: behind the same barrier as the agents
             gw = roster.get("gateway")
