@@ -114,7 +114,7 @@ class CloudCore(Core):
         self.signals: dict[str, SignalState] = {}  # per roadside unit, the newest (held: a red stays red)
         self._red: tuple = ()  # the red signals' (unit, id, stop line) the static layer has as roadblocks
         self.rsu: dict[str, ObjectList] = {}
-        self._detected: dict[str, tuple[ObjectList, fusion.Detected]] = {}  # each held list and its columns
+        self._detected: dict[str, tuple[ObjectList, fusion.Detected | None]] = {}  # each held list, its columns
         self.rsu_ids = [r.id for r in scenario.rsus]  # the units this site expects
         self.rsu_alive: dict[str, bool] = {}
         self.rsu_recv_ns: dict[str, int] = {}
@@ -184,22 +184,30 @@ class CloudCore(Core):
         self.static = static_layer(self.map.anchors, [*self.map.static, *lines], self.cfg.risk)
         self.counters["signal_changes"] += 1
 
-    def _plausible_objects(self, msg: ObjectList) -> tuple[ObjectList, fusion.Detected]:
+    def _plausible_objects(self, msg: ObjectList) -> tuple[ObjectList, fusion.Detected | None]:
         """The list without detections outside the site or faster than their class (counted),
-        and its detections as columns in the site frame (for fusion, taken once here)."""
+        and, for a long list, its detections as columns in the site frame (for fusion, taken
+        once here; a short one is checked one by one, where numpy's set-up costs more)."""
+        objs = msg.objects
+        if not objs:
+            return msg, None
+        if len(objs) < COLUMNS_FROM:
+            xs, ys = self.frame.to_local(np.array([o.lat_deg for o in objs]), np.array([o.lon_deg for o in objs]))
+            keep = [o for o, x, y in zip(objs, np.atleast_1d(xs).tolist(), np.atleast_1d(ys).tolist())
+                    if self.plaus.detection(x, y, o.speed_mps, o.cls) is None]
+            return (msg if len(keep) == len(objs) else dataclasses.replace(msg, objects=keep)), None
         detected = fusion.Detected.of(self.frame, msg)
-        if not msg.objects:
-            return msg, detected
         ok = self.plaus.detections_ok(detected.x, detected.y, detected.speed, detected.cls)
         if ok.all():
             return msg, detected
-        return (dataclasses.replace(msg, objects=[o for o, k in zip(msg.objects, ok.tolist()) if k]),
-                detected.take(ok))
+        return dataclasses.replace(msg, objects=[o for o, k in zip(objs, ok.tolist()) if k]), detected.take(ok)
 
     def _columns(self, src: str, msg: ObjectList) -> fusion.Detected:
-        """The columns of the list held from ``src`` (taken as it came in; again if it was put in by hand)."""
+        """The columns of the list held from ``src``: those taken as it came in, else taken now."""
         held = self._detected.get(src)
-        return held[1] if held is not None and held[0] is msg else fusion.Detected.of(self.frame, msg)
+        if held is not None and held[0] is msg and held[1] is not None:
+            return held[1]
+        return fusion.Detected.of(self.frame, msg)
 
     def health_counters(self) -> dict[str, int]:
         """Detections dropped as implausible, by reason, and believed jumps (for Health)."""

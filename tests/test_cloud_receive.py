@@ -1,6 +1,7 @@
-"""The cloud's receive path at load: each ObjectList's detections are taken as columns once,
-as the list comes in (for the plausibility checks), and fusion uses those at the tick; the
-tick gives what it gives from the held lists alone, to the bit."""
+"""The cloud's receive path at load: each long ObjectList's detections are taken as columns
+once, as the list comes in (for the plausibility checks), and fusion uses those at the tick
+(a short list's are taken at the tick); the tick gives what it gives from the held lists
+alone, to the bit."""
 
 from __future__ import annotations
 
@@ -27,6 +28,8 @@ def _inputs(load: Load, k: int, now: int) -> list[tuple[str, object]]:
             objs[3] = dataclasses.replace(objs[3], speed_mps=99.0)
             objs[5] = dataclasses.replace(objs[5], lat_deg=objs[5].lat_deg + 0.01)
             msg = dataclasses.replace(msg, objects=objs)
+        elif j == 1:  # a short list: checked one by one, its columns taken at the tick
+            msg = dataclasses.replace(msg, objects=msg.objects[:10])
         out.append((keys.rsu_objects(load.site, rid), msg))
     for i, (spec, *_rest) in enumerate(load.icvs):
         out.append((keys.veh_state(load.site, spec.id), load.state(i, k, now)))
@@ -44,7 +47,8 @@ def test_columns_taken_on_the_way_in_give_the_tick_it_gives_from_the_lists():
             for key, msg in _inputs(load, k, now):
                 assert core.on_message(key, msg, now) is None
         held = cores[1]._detected
-        assert sum(len(c) for _, c in held.values()) == sum(len(m.objects) for m in cores[1].rsu.values())
+        assert [len(m.objects) if c is None else len(c) for m, c in held.values()] == \
+            [len(m.objects) for m in cores[1].rsu.values()] and sum(c is None for _, c in held.values()) == 1
         held.clear()  # this one takes the columns again from the lists it holds, at the tick
         tick = now + 20_000_000
         a, b = cores[0].tick(tick), cores[1].tick(tick)
