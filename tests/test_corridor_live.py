@@ -15,6 +15,7 @@ import pytest
 from common import keys
 from runtime.recording import topic_counts
 from vehicle_agent.core import VehicleConfig
+from vrc.tools.info import file_info
 
 pytestmark = pytest.mark.live
 
@@ -73,4 +74,7 @@ def check_run(procs, tmp_path, *extra: str):
         assert topics.get(keys.cloud_risk(site), 0) > 0, site
     assert topics.get(keys.veh_path("x1", "icv-1"), 0) > 100 and topics.get(keys.veh_path("x2", "icv-1"), 0) > 20
     assert topics[keys.cloud_risk("x3")] < topics[keys.cloud_risk("x1")] / 2  # x3 went silent at 3 s of 17
+    sites = file_info(out / "traffic.mcap")["sites"]  # vrc info's traffic per site
+    assert set(sites) == {"x1", "x2", "x3"} and all(v["messages"] > 100 and v["bytes_per_s"] > 0
+                                                    for v in sites.values())
     return out

@@ -129,6 +129,17 @@ def file_info(path: str | os.PathLike | list) -> dict[str, Any]:
     for timeline in modes.values():
         for entry in timeline:
             entry["t_s"] = round((entry["stamp_ns"] - origin) / 1e9, 3)
+    sites: dict[str, dict[str, Any]] = {}  # a corridor's recording holds several: its traffic per site
+    span_s = (last_ns - first_ns) / 1e9 if n else 0.0
+    for topic, t in topics.items():
+        k = keys.parse(topic)
+        if k is not None:
+            s = sites.setdefault(k.site, {"topics": 0, "messages": 0, "bytes": 0})
+            s["topics"] += 1
+            s["messages"] += t["count"]
+            s["bytes"] += t["bytes"]
+    for s in sites.values():
+        s["bytes_per_s"] = round(s["bytes"] / span_s) if span_s > 0 else None
     return {
         "path": paths[0] if len(paths) == 1 else paths,
         "file_bytes": sum(os.path.getsize(p) for p in paths),
@@ -141,6 +152,7 @@ def file_info(path: str | os.PathLike | list) -> dict[str, Any]:
         "compression": fs["compression"],
         "attachments": fs["attachments"],
         "topics": dict(sorted(topics.items())),
+        "sites": dict(sorted(sites.items())),
         "seq_missing": seqs.missing_total(),
         "modes": modes,
         "stages_ms": {agent: _stage_summary(per) for agent, per in sorted(stages.items())},
@@ -166,6 +178,11 @@ def render_table(info: dict[str, Any]) -> str:
         lines.append(f"{topic:<34}{t['schema'] or '-':<13}{t['count']:>7}{rate:>9}{missing:>9}"
                      f"{ms[0]:>9}{ms[1]:>9}{ms[2]:>9}{t['bytes'] / 1e3:>9.1f}")
     gaps = [(topic, t["seq"]) for topic, t in info["topics"].items() if t["seq"] and t["seq"]["missing"]]
+    if len(info.get("sites", {})) > 1:
+        lines += ["", "per site: " + "; ".join(
+            f"{site} {s['topics']} topics, {s['messages']} messages, {s['bytes'] / 1e3:.1f} kB"
+            + (f" ({s['bytes_per_s'] / 1e3:.1f} kB/s)" if s["bytes_per_s"] is not None else "")
+            for site, s in info["sites"].items())]
     lines.append("")
     lines.append(f"seq gaps: {info['seq_missing']} messages never recorded" if gaps else "seq gaps: none")
     for topic, st in gaps:
