@@ -169,3 +169,30 @@ def test_site_hosts_addresses_are_a_link_per_site():
     assert h.prefix("x2") == ["ip", "netns", "exec", h.ns("x2")] and h.site_endpoint("x1").endswith(":7447")
     assert all(len(h._dev(s, side)) <= 15 for s in h.sites for side in "bs")
     assert parse_ms("5ms") == 5.0 and parse_ms("0") == 0.0
+
+
+def test_deploy_writes_a_host_per_site_and_the_backbone(tmp_path, capsys):
+    import subprocess
+
+    import zenoh
+
+    from vrc import deploy
+
+    hosts = {"x1": "10.0.1.1", "x2": "10.0.2.1", "x3": "10.0.3.1"}
+    argv = ["corridor", "-o", str(tmp_path), "--backbone", "10.0.0.1", *(f"--site={s}={h}" for s, h in hosts.items())]
+    assert deploy.main(argv) == 0
+    for s in hosts:  # each site's router links to the backbone, and zenoh takes the config as it is
+        conf = zenoh.Config.from_json5((tmp_path / s / "router.json5").read_text())
+        assert "tcp/10.0.0.1:7447" in conf.get_json("connect")
+    zenoh.Config.from_json5((tmp_path / "backbone" / "router.json5").read_text())
+    scripts = {h: (tmp_path / h / "run.sh").read_text() for h in [*hosts, "backbone"]}
+    for h in scripts:
+        assert subprocess.run(["sh", "-n", str(tmp_path / h / "run.sh")]).returncode == 0
+        assert (tmp_path / h / "scenario.toml").exists()
+    # every unit and cloud on its site's host, the vehicles, referee and recorder on the backbone
+    assert "vrc cloud --id x2 " in scripts["x2"] and "vrc roadside --id x2-rsu-1 " in scripts["x2"]
+    assert "x1-rsu" not in scripts["x2"] and "vrc vehicle" not in scripts["x2"]
+    assert all(f"vrc vehicle --id {v} " in scripts["backbone"] for v in ("icv-1", "icv-2"))
+    assert "vrc record" in scripts["backbone"] and "vrc cloud" not in scripts["backbone"]
+    assert deploy.main(["corridor", "-o", str(tmp_path), "--backbone", "b", "--site", "x1=h"]) == 2
+    assert "no host for x2, x3" in capsys.readouterr().err

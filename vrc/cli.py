@@ -38,6 +38,7 @@ COMMANDS = {
     "foxglove": ("vrc.interop.live", "serve a live site to Foxglove over WebSocket (foxglove-sdk)"),
     "bench": ("vrc.bench", "benchmarks: bus, e2e, planners, risk, load, replay (print figures, write JSON)"),
     "import": ("vrc.importers", "turn a recorded dataset's scene into a scenario: v2x-seq-tfd"),
+    "deploy": ("vrc.deploy", "a corridor on N hosts: a router config and start script per site and the backbone"),
     "experiment": ("vrc.experiment",
                    "experiments: max-safe-speed (the paper's three schemes over latency), scan, scenario"),
 }
