@@ -29,7 +29,8 @@ from common.messages import APPROACHES, MANEUVERS, OBJECT_CLASSES
 from common.sitecache import load_site
 from common.sitemap import Site, SiteParams, arm_point
 
-BUILTIN = ("occluded-pedestrian", "occluded-pedestrian-safe-speed", "sumo-crossing", "corridor")
+BUILTIN = ("occluded-pedestrian", "occluded-pedestrian-safe-speed", "sumo-crossing", "sumo-crossing-safe-speed",
+           "sumo-arterial", "corridor")
 
 
 @dataclass(frozen=True)

@@ -14,6 +14,7 @@ plain = "sumo-crossing"   # plain XML <stem>.nod.xml, .edg.xml, .con.xml: netcon
 step_s = 0.1              # SUMO's step; the world steps it on the time grid
 signal_time_s = 82.0      # optional: where the traffic lights' programs are at t0 (s into their cycle)
 routes = "extra.rou.xml"  # optional: a SUMO routes file of the user's (relative to the scenario)
+additional = "x.add.xml"  # optional: a SUMO additional file (bus stops, detectors, ...)
 [[sumo.flows]]            # vehicles: from one edge to another, so many an hour (random arrivals)
 id = "W-E"
 from = "W_in"
@@ -121,6 +122,7 @@ class SumoWorld:
     walks: tuple[Walk, ...] = ()
     routes: Path | None = None  # a SUMO routes file of the user's
     persons: tuple[Person, ...] = ()
+    additional: Path | None = None  # a SUMO additional file of the user's (bus stops, ...)
     signal_time_s: float = 0.0  # the traffic lights' program time at t0 (seconds into their cycle)
 
     def routes_xml(self) -> str:
@@ -172,7 +174,7 @@ def parse_sumo(table: dict, where: str, net: Path, seed: int, end_s: float, base
     net's edges: a flow or walk on an edge the net lacks is an error naming it."""
     if not isinstance(table, dict):
         fail(where, "a table", table, reason="wrong_type")
-    check_keys(where, table, {"step_s", "routes", "flows", "walks", "persons", "signal_time_s"})
+    check_keys(where, table, {"step_s", "routes", "additional", "flows", "walks", "persons", "signal_time_s"})
     step = check(f"{where}.step_s", Spec("float", lo=0.01, hi=1.0, unit="s"), table.get("step_s", 0.1))
     if abs(round(0.1 / step) * step - 0.1) > 1e-9:
         fail(f"{where}.step_s", "a step that divides the 0.1 s time grid (0.1, 0.05, 0.025, ...)", step)
@@ -206,14 +208,17 @@ def parse_sumo(table: dict, where: str, net: Path, seed: int, end_s: float, base
     dup = sorted({x for x in ids if ids.count(x) > 1})
     if dup:
         fail(where, "unique flow and walk ids", got=f"duplicate id(s) {', '.join(dup)}")
-    routes = None
-    if "routes" in table:
-        name = check(f"{where}.routes", Spec("str", max_len=1024), table["routes"])
-        routes = Path(name) if base is None or Path(name).is_absolute() else base / name
-        if not routes.is_file():
-            fail(f"{where}.routes", "a SUMO routes file that exists", name, reason="missing_field")
+    files: dict[str, Path | None] = {"routes": None, "additional": None}
+    for key in files:
+        if key not in table:
+            continue
+        name = check(f"{where}.{key}", Spec("str", max_len=1024), table[key])
+        files[key] = Path(name) if base is None or Path(name).is_absolute() else base / name
+        if not files[key].is_file():
+            fail(f"{where}.{key}", f"a SUMO {key} file that exists", name, reason="missing_field")
         if not Path(name).is_absolute() and name not in data_files:
             data_files.append(name)
+    routes = files["routes"]
     return SumoWorld(net=net, step_s=float(step), seed=seed, end_s=end_s, flows=tuple(items["flows"]),
                      walks=tuple(items["walks"]), routes=routes, signal_time_s=float(signal_time),
-                     persons=tuple(items["persons"]))
+                     persons=tuple(items["persons"]), additional=files["additional"])

@@ -396,3 +396,28 @@ def test_cloud_predicts_a_car_driving_up_to_a_red_line_to_stop_there():
     assert swept[0].speed_mps == pytest.approx(10.0 * 14.75 / 30.0) and standing[0].speed_mps == 0.0
     assert swept[1] is past and standing[1] is past and swept[2] is walker  # past the line; not held by it
     assert held_at_red([up], [], 3.0) == ([up], [up])
+
+
+def test_sim_sumo_arterial_two_junctions_a_bus_stop_and_three_icvs():
+    """sumo-arterial: SUMO runs both junctions; the site is J1's; J2's lights reach the cloud
+    through the nearest unit; the bus stands at its stop; three ICVs cross J1 without a collision."""
+    from vrc.sim import run_virtual
+
+    sc = load_scenario("sumo-arterial")
+    assert sc.world.additional is not None and sc.world.routes is not None
+    assert {"sumo-arterial.add.xml", "sumo-arterial.rou.xml"} <= set(sc.data_files)  # copied by vrc launch
+    res = run_virtual(sc, record=True)
+    bus_still, lights = 0, set()
+    for _now, key, payload in res.published:
+        msg = decode(payload)
+        if isinstance(msg, WorldTruth):
+            lights |= {s.id.split(":")[0] for s in msg.signals}
+            bus_still += sum(1 for a in msg.actors if a.cls == "bus" and a.speed_mps < 0.1 and 220 < a.x_m < 260)
+        elif key == keys.rsu_signal("x3", "rsu-2"):
+            assert any(s.id.startswith("J2:") for s in msg.signals)  # J2's lights: rsu-2 is nearer
+    assert lights == {"J1", "J2"} and bus_still >= 50  # at its stop for 5 s and more
+    for vid in ("icv-1", "icv-2", "icv-3"):
+        v = res.vehicle(vid)
+        assert v["collided"] is False, (vid, v["collisions"])
+        assert min(v["min_gap_m"].values()) > 0.5
+        assert abs(v["final_xy_m"][0]) > 20 or abs(v["final_xy_m"][1]) > 20  # through J1 and out of it

@@ -96,6 +96,8 @@ class SumoEngine:
                      "--no-step-log", "true", "--no-warnings", "true", "--duration-log.disable", "true",
                      "--time-to-teleport", "-1", "--collision.action", "warn", "--collision.check-junctions", "true",
                      "--error-log", str(Path(self._dir) / "sumo.err")]
+        if getattr(world, "additional", None) is not None:
+            self.args += ["-a", str(world.additional)]
         for other in list(_active):  # libsumo holds one simulation per process: the newest wins
             other.close()
         self._start()
