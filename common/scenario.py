@@ -557,13 +557,15 @@ _SHARED = ("name", "duration_s", "seed", "cloud", "vehicle", "links")  # a corri
 
 def _parse_corridor(data: dict, where: str, base: Path | None) -> Scenario:
     """A corridor: ``[[sites]]``, each a ``[site]`` table of its own (``id``, ``origin``, the
-    builder's keys) with its ``rsus``; its ``[[icvs]]`` drive through the sites their ``sites``
+    builder's keys) with its ``rsus`` and ``actors`` (in its frame; the corridor's actors are
+    all of them in the first site's frame); its ``[[icvs]]`` drive through the sites their ``sites``
     list (every site, in order, by default). Each site is parsed as a single-site scenario
     of its own (the shared keys, its site and units, the ICVs that pass it: an ICV enters a
     site after its first at the end of its approach arm); the corridor's own fields are
     its first site's, with every unit and every ICV (as it starts, in its first site)."""
     import dataclasses
 
+    from common.geo import LocalFrame
     from common.keys import check_id
 
     top = _Table(data, where)
@@ -592,7 +594,7 @@ def _parse_corridor(data: dict, where: str, base: Path | None) -> Scenario:
     shared = {k: data[k] for k in _SHARED if k in data}
     parts = []
     for i, (sid, raw) in enumerate(zip(ids, raw_sites)):
-        site_t = {k: v for k, v in raw.items() if k != "rsus"}
+        site_t = {k: v for k, v in raw.items() if k not in ("rsus", "actors")}
         icvs = []
         for icv, seq in zip(raw_icvs, routes):
             if sid in seq:
@@ -601,10 +603,10 @@ def _parse_corridor(data: dict, where: str, base: Path | None) -> Scenario:
                     arm = site_t.get("arm_length_m", 60.0)
                     x["start_distance_m"] = float(arm) if is_number(arm) else 0.0  # (a wrong arm fails below)
                 icvs.append(x)
-        parts.append(parse_scenario({**shared, "site": site_t, "rsus": raw.get("rsus", []), "icvs": icvs},
-                                    where=f"{where}.sites[{i}]", base=base))
+        parts.append(parse_scenario({**shared, "site": site_t, "rsus": raw.get("rsus", []), "icvs": icvs,
+                                     "actors": raw.get("actors", [])}, where=f"{where}.sites[{i}]", base=base))
     top.done()
-    every = ids + [r.id for p in parts for r in p.rsus] + [v.get("id") for v in raw_icvs]
+    every = ids + [x.id for p in parts for x in (*p.rsus, *p.actors)] + [v.get("id") for v in raw_icvs]
     dup = {x for x in every if every.count(x) > 1}
     if dup:
         fail(where, "unique ids (sites, roadside units, ICVs)", got=f"duplicate id(s) {', '.join(sorted(dup))}")
@@ -614,8 +616,18 @@ def _parse_corridor(data: dict, where: str, base: Path | None) -> Scenario:
         p.icvs = [dataclasses.replace(v, sites=seq) for v in p.icvs
                   for raw, seq in zip(raw_icvs, routes) if raw["id"] == v.id]
     first = parts[0]
+    actors = []  # each site's scripted actors, in the first site's frame (the referee's)
+    ref = LocalFrame(first.site_params.origin_lat_deg, first.site_params.origin_lon_deg)
+    for i, p in enumerate(parts):
+        frame = LocalFrame(p.site_params.origin_lat_deg, p.site_params.origin_lon_deg)
+        for a in p.actors:
+            if not isinstance(a, ActorSpec):
+                fail(f"{where}.sites[{i}].actors", "scripted actors (pose, path or route)", a.id)
+            xy = a.path.xy
+            x, y = ref.to_local(*frame.to_wgs84(xy[:, 0], xy[:, 1]))
+            actors.append(dataclasses.replace(a, path=Polyline(np.column_stack([x, y]))))
     return Scenario(name=first.name, duration_s=first.duration_s, seed=first.seed, site_params=first.site_params,
-                    rsus=[r for p in parts for r in p.rsus], actors=[], icvs=icvs, cloud=first.cloud,
+                    rsus=[r for p in parts for r in p.rsus], actors=actors, icvs=icvs, cloud=first.cloud,
                     vehicle=first.vehicle, links=first.links,
                     data_files=sorted({f for p in parts for f in p.data_files}), sites=parts, _site=first._site)
 

@@ -108,6 +108,29 @@ def test_icv_crosses_three_sites_cooperative_with_a_handover_per_boundary():
     assert x2 and min(x2) < 14.0 and max(x2) > 30.0
 
 
+def test_a_pedestrian_in_the_second_site_seen_in_its_frame_and_judged_in_the_corridors():
+    d = corridor_table()
+    # crossing x2's east arm (x2's own frame) from 20 s on, as icv-1 comes (it reaches x = 30 m there at 27 s)
+    d["sites"][1]["actors"] = [{"id": "ped-x2", "class": "pedestrian", "length_m": 0.6, "width_m": 0.6,
+                                "path": [[30.0, -9.0], [30.0, 9.0]], "speed": [[0.0, 0.0], [20.0, 0.0], [20.5, 1.4]]}]
+    sc = parse_scenario(d, where="corridor")
+    assert sc.sites[1].actors[0].path.xy[0] == pytest.approx([30.0, -9.0])
+    assert sc.actors[0].path.xy[0] == pytest.approx([230.0, -9.0], abs=0.01)  # the referee's: x1's frame
+    res = run_virtual(sc)
+    one = res.vehicle("icv-1")
+    assert not one["collided"] and [m["mode"] for m in one["mode_timeline"]] == ["cooperative"]
+    assert one["max_decel_mps2"] >= 1.0  # it slowed for the pedestrian (without it: below 0.5)
+    assert 0.5 < one["min_gap_pedestrians_m"]["ped-x2"] < 10.0  # measured where both were: one frame
+    # only x2's units see it: against the same run without it they detect more, x1's the same (x3's fewer:
+    # icv-1 comes later)
+    bare = run_virtual(parse_scenario(corridor_table(), where="corridor"))
+
+    def seen(r, site):
+        return sum(r.runners[f"rsu/{site}-rsu-{k}"].core.summary()["detections"] for k in (1, 2))
+
+    assert seen(res, "x2") > seen(bare, "x2") and seen(res, "x1") == seen(bare, "x1")
+
+
 def test_a_dead_site_cloud_degrades_only_the_vehicles_in_that_site():
     d = corridor_table()
     # icv-3 stays in x3 (from its west edge, at 5 m/s, 20 m short of its east edge at the end)
