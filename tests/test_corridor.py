@@ -168,6 +168,9 @@ def test_bench_scale_writes_figures_per_site(tmp_path, capsys):
     assert set(rows[1]["per_site"]) == {"x1", "x2"} and all(r["all_cooperative"] for r in rows)
     assert all(v["cloud_rate_hz"] > 9.0 and v["bytes_per_s"] > 0 for r in rows for v in r["per_site"].values())
     assert scale.main(["--sites", "0"]) == 2 and "Error: --sites" in capsys.readouterr().err
+    assert scale.main(["--sites", "1", "--duration", "1", "--live", "0", "--out", str(out)]) == 2
+    assert "Error: --live" in capsys.readouterr().err
+    assert tomllib.loads(scale.corridor_toml(3, 8.0)) == scale.corridor_table(3, 8.0)  # what --live launches
 
 
 @pytest.mark.parametrize("argv, says", [

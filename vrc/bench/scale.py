@@ -14,6 +14,12 @@ and the bytes sent on its keys per second. The ratio is a site's CPU at N sites 
 CPU at the smallest count: flat (about 1) means the cost per site does not grow as sites
 are added. The machine's speed (a CPython loop of 3 million additions) is beside the
 figures; JSON goes to ``runs/bench-scale-<time>.json``.
+
+``--live 1,2,3`` also runs ``vrc launch`` of corridors of those counts (real routers, a router
+per site and the backbone, real processes) for ``--live-duration`` seconds: per site the share
+of a core its units and cloud used while they ran (start-up left out), its cloud's rate as
+recorded and CPU per cycle (receive path included), and the bytes per second its keys carried
+to the backbone's recorder (what crossed the backbone router).
 """
 
 from __future__ import annotations
@@ -124,12 +130,84 @@ def one(n: int, duration_s: float) -> dict:
             "all_cooperative": coop}
 
 
+def _toml(v) -> str:
+    """A value of a corridor table in TOML (inline tables and arrays)."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int | float):
+        return repr(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml(x) for x in v) + "]"
+    return "{ " + ", ".join(f"{k} = {_toml(x)}" for k, x in v.items()) + " }"
+
+
+def corridor_toml(n: int, duration_s: float) -> str:
+    t = corridor_table(n, duration_s)
+    lines = [f"{k} = {_toml(t[k])}" for k in ("name", "duration_s", "seed")]
+    lines += ["", "[cloud.plausibility]", f"site_margin_m = {t['cloud']['plausibility']['site_margin_m']!r}"]
+    for table in ("sites", "icvs"):
+        for item in t[table]:
+            lines += ["", f"[[{table}]]"] + [f"{k} = {_toml(v)}" for k, v in item.items()]
+    return "\n".join(lines) + "\n"
+
+
+def one_live(n: int, duration_s: float, folder) -> dict:
+    """``vrc launch`` of a corridor of ``n`` sites: per site its agents' CPU while they ran (start-up
+    left out), its cloud's rate and CPU per cycle, and the bytes its keys carried to the backbone's
+    recorder per second."""
+    import json
+    import subprocess
+
+    from vrc.tools.info import file_info
+
+    toml = folder / f"corridor-{n}.toml"
+    toml.write_text(corridor_toml(n, duration_s))
+    out = folder / f"run-{n}"
+    res = subprocess.run([sys.executable, "-m", "vrc.cli", "launch", str(toml), "--out", str(out), "--quiet"],
+                         capture_output=True, text=True, timeout=120 + 10 * duration_s * n)
+    if res.returncode != 0:
+        raise RuntimeError(f"vrc launch of {n} sites failed ({res.returncode}): {res.stderr.strip()[-300:]}")
+    summary = json.loads((out / "summary.json").read_text())
+    info = file_info(out / "traffic.mcap")
+    per_site = {}
+    for k in range(n):
+        site = f"x{k + 1}"
+        busy, frames, cloud_cpu = 0.0, 0, 0.0
+        for a in summary["agents"].values():
+            for sm in a["summaries"]:
+                if sm.get("site") != site or sm.get("role") not in ("rsu", "cloud"):
+                    continue
+                ran = sm["cpu_s"] - sm.get("cpu_ready_s", 0.0)
+                busy += ran / max((sm["stopped_ns"] - sm["ready_ns"]) / 1e9, 1e-9)
+                if sm["role"] == "cloud":
+                    frames, cloud_cpu = sm["core"]["frames"], ran
+        risk = info["topics"].get(keys.cloud_risk(site), {})
+        flowing = 0.0  # each of its topics' bytes over the time it flowed (not the recorder's start-up)
+        for topic, t in info["topics"].items():
+            parsed = keys.parse(topic)
+            span = (t["last_ns"] - t["first_ns"]) / 1e9
+            if parsed is not None and parsed.site == site and span > 0:
+                flowing += t["bytes"] / span
+        per_site[site] = {"cpu_share": round(busy, 4), "cloud_rate_hz": risk.get("rate_hz"),
+                          "cloud_cpu_per_cycle_ms": round(cloud_cpu / frames * 1e3, 3) if frames else None,
+                          "bytes_per_s": round(flowing)}
+    return {"sites": n, "wall_s": summary["wall_s"], "ok": summary["ok"], "per_site": per_site,
+            "cpu_share_per_site_mean": round(statistics.fmean(v["cpu_share"] for v in per_site.values()), 4),
+            "bytes_per_site_per_s_mean": round(statistics.fmean(v["bytes_per_s"] or 0 for v in per_site.values()))}
+
+
 def main(argv: list[str] | None = None) -> int:
     p = ArgParser(prog="vrc bench scale", description=__doc__.split("\n\n")[0],
                   formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--sites", default="1,2,4,8", help="the counts of sites, comma-separated")
     p.add_argument("--duration", type=float, default=10.0, help="scenario seconds per run")
     p.add_argument("--out", default=None, metavar="FILE", help="JSON results (default: runs/bench-scale-<time>.json)")
+    p.add_argument("--live", default=None, metavar="COUNTS",
+                   help="also run vrc launch of corridors of these counts of sites (e.g. 1,2,3), each for "
+                        "--live-duration scenario seconds: real routers and processes")
+    p.add_argument("--live-duration", type=float, default=8.0, help="scenario seconds of each live run")
     args = p.parse_args(argv)
 
     def body() -> int:
@@ -144,6 +222,14 @@ def main(argv: list[str] | None = None) -> int:
             raise ConfigError(f"--sites {args.sites!r}: each count from 1 to 64")
         if not 1.0 <= args.duration <= 600.0:
             raise ConfigError(f"--duration {args.duration}: from 1 to 600 scenario seconds")
+        live_counts = []
+        if args.live:
+            try:
+                live_counts = [int(x) for x in args.live.split(",")]
+            except ValueError:
+                raise ConfigError(f"--live {args.live!r}: expected counts like 1,2,3") from None
+            if not live_counts or any(not 1 <= n <= 8 for n in live_counts):
+                raise ConfigError(f"--live {args.live!r}: each count from 1 to 8")
         loop_s, loop_cpu_s = loop_cpu_seconds()
         rows = [one(n, args.duration) for n in counts]
         base = rows[0]["site_cpu_ms_per_s_mean"]
@@ -159,10 +245,32 @@ def main(argv: list[str] | None = None) -> int:
                   f"{r['cloud_cycle_p99_ms_max']:>6.2f}ms {r['site_cpu_ms_per_s_mean']:>6.1f}ms/s "
                   f"{r['site_cpu_ratio']:>6.2f} {r['bytes_per_site_per_s_mean'] / 1e3:>9.1f} "
                   f"{r['vehicle_cpu_ms_per_s_each']:>5.1f}ms/s {'yes' if r['all_cooperative'] else 'no':>5}")
+        live = []
+        if live_counts:
+            import tempfile
+
+            with tempfile.TemporaryDirectory() as tmp:
+                try:
+                    live = [one_live(n, args.live_duration, Path(tmp)) for n in live_counts]
+                except RuntimeError as exc:
+                    print(f"Error: {exc}", file=sys.stderr)
+                    return 1
+            base_live = live[0]["cpu_share_per_site_mean"]
+            print(f"live (vrc launch, {args.live_duration:g} s of scenario; a router per site and the backbone):")
+            print(f"{'sites':>5} {'wall s':>7} {'cloud Hz':>8} {'CPU/cycle':>9} {'CPU/site':>9} {'ratio':>6} "
+                  f"{'kB/s/site':>9} {'ok':>4}")
+            for r in live:
+                r["cpu_share_ratio"] = round(r["cpu_share_per_site_mean"] / base_live, 3) if base_live else None
+                rates = [v["cloud_rate_hz"] for v in r["per_site"].values() if v["cloud_rate_hz"]]
+                cyc = [v["cloud_cpu_per_cycle_ms"] for v in r["per_site"].values() if v["cloud_cpu_per_cycle_ms"]]
+                print(f"{r['sites']:>5} {r['wall_s']:>7.1f} {statistics.fmean(rates) if rates else 0:>8.2f} "
+                      f"{statistics.fmean(cyc) if cyc else 0:>7.2f}ms {100 * r['cpu_share_per_site_mean']:>7.1f}% "
+                      f"{r['cpu_share_ratio']:>6.2f} {r['bytes_per_site_per_s_mean'] / 1e3:>9.1f} "
+                      f"{'yes' if r['ok'] else 'no':>4}")
         out = Path(args.out or f"runs/bench-scale-{time.strftime('%Y%m%d-%H%M%S')}.json")
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps({"machine": {"loop_s": loop_s, "loop_cpu_seconds": loop_cpu_s},
-                                   "duration_s": args.duration, "rows": rows}, indent=2))
+                                   "duration_s": args.duration, "rows": rows, "live": live}, indent=2))
         print(f"JSON: {out}")
         return 0
 
