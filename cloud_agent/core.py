@@ -291,7 +291,9 @@ class CloudCore(Core):
             cycle_start_ns=now_ns, stamp_ns=now_ns))]
         self.coverage_missing = missing
         self.stages.lap("risk")
-        planned = [vid for vid in egos if vid in self.intents]
+        # a corridor's vehicle names the site it is in and the next: once it names neither, it has left
+        planned = [vid for vid in egos if vid in self.intents
+                   and self.site in (self.intents[vid].site or self.site, self.intents[vid].next_site)]
         vehicles = [self._vehicle(egos[vid], states[vid], self.intents[vid]) for vid in planned]
         results = plan_many(vehicles, risk, self.cfg.planner, anchor_eta=eta, movers=movers)
         for vid, v, res in zip(planned, vehicles, results, strict=True):

@@ -106,6 +106,10 @@ def test_icv_crosses_three_sites_cooperative_with_a_handover_per_boundary():
     # each site's cloud planned for it, x2's before it arrived (t 14.4 s)
     x2 = [(now - T0_NS) / 1e9 for now, k, _ in res.published if k == keys.veh_path("x2", "icv-1")]
     assert x2 and min(x2) < 14.0 and max(x2) > 30.0
+    # and x1's cloud stopped planning for it as it left (its last Intention there names x2 and x3)
+    x1 = [(now - T0_NS) / 1e9 for now, k, _ in res.published if k == keys.veh_path("x1", "icv-1")]
+    out_of_x1 = res.vehicle("icv-1")["handovers"][0]["t_s"]
+    assert max(x1) <= out_of_x1 + 0.15 and len(x1) > 100
 
 
 def test_a_pedestrian_in_the_second_site_seen_in_its_frame_and_judged_in_the_corridors():
@@ -222,3 +226,26 @@ def test_deploy_writes_a_host_per_site_and_the_backbone(tmp_path, capsys):
     assert "vrc record" in scripts["backbone"] and "vrc cloud" not in scripts["backbone"]
     assert deploy.main(["corridor", "-o", str(tmp_path), "--backbone", "b", "--site", "x1=h"]) == 2
     assert "no host for x2, x3" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("site, next_site, planned", [
+    ("", "", True),  # a single site's vehicle: as before
+    ("x2", "", True), ("x1", "x2", True),  # in it, or about to enter it
+    ("x3", "", False), ("x3", "x1", False),  # it has left (its last word to x2 names another site)
+])
+def test_a_sites_cloud_plans_for_the_vehicles_that_name_it(site, next_site, planned):
+    from cloud_agent.main import make_core
+    from common.geo import LocalFrame
+    from common.messages import PlannedPath
+
+    sc = load_scenario("corridor")
+    core = make_core(sc, "x2", T0_NS, 0)
+    p = sc.sites[1].site_params
+    lat, lon = LocalFrame(p.origin_lat_deg, p.origin_lon_deg).to_wgs84(-60.0, -1.75)
+    now = T0_NS + 10**9
+    core.on_message(keys.veh_state("x2", "icv-1"), VehicleState(
+        lat_deg=float(lat), lon_deg=float(lon), heading_deg=90.0, speed_mps=10.0, source="icv-1", stamp_ns=now), now)
+    core.on_message(keys.veh_intent("x2", "icv-1"), Intention(
+        approach="W", maneuver="straight", site=site, next_site=next_site, source="icv-1", stamp_ns=now), now)
+    paths = [m for _, m in core.tick(now + 10**7) if isinstance(m, PlannedPath)]
+    assert bool(paths) == planned

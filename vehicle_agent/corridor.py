@@ -11,7 +11,8 @@ that site's RiskMap and path as well (it subscribes to every site of its route, 
 what a site it is neither in nor approaching sends). While it holds both paths it follows
 them joined at the boundary: the current site's path up to it, the next site's beyond it,
 so that the end of a site's lattice is never a stop. At the boundary the next leg takes
-over, already holding its site's data; the old site's path and RiskMap stop counting.
+over, already holding its site's data; the old site's path and RiskMap stop counting, and the
+old site is sent one more Intention, naming the site it is in now: its cloud stops planning for it.
 Its state still goes to the site behind it while it is within ``handover_ahead_m`` of it
 (that site's units and cloud see it leave).
 
@@ -68,6 +69,7 @@ class CorridorVehicleCore(Core):
         self.other_site = 0  # messages from a site it is neither in nor approaching
         self.max_data_age_s = 0.0  # the largest age of its data on a cooperative tick
         self._joined: tuple = (None, None, None)  # (the current path, the next site's, the two joined)
+        self._left = ""  # the site it has just left, until its cloud is told
 
     # -- where it is ------------------------------------------------------------------
     @property
@@ -120,6 +122,7 @@ class CorridorVehicleCore(Core):
                                "had_path": new.path_msg is not None, "had_risk": new.risk_msg is not None,
                                "data_age_s": None if age is None else round(age, 3)})
         self.k += 1
+        self._left = self.route[self.k - 1]  # told at the next intention that the vehicle has left it
 
     # -- inputs -----------------------------------------------------------------------
     def subscriptions(self) -> list[str]:
@@ -186,9 +189,10 @@ class CorridorVehicleCore(Core):
         if self.k > 0 and self._past(p, self.route[self.k - 1], here) <= self.ahead_m:
             sites.insert(0, self.route[self.k - 1])  # just out of it: its units and cloud see it leave
         out: list[tuple[str, Message]] = [(keys.veh_state(s, self.agent_id), state) for s in sites]
-        if self.cfg.scheme >= 3 and now_ns - self.last_intent_ns >= self.cfg.intent_period_s * 1e9:
+        left, self._left = self._left, ""
+        if self.cfg.scheme >= 3 and (left or now_ns - self.last_intent_ns >= self.cfg.intent_period_s * 1e9):
             self.last_intent_ns = now_ns
-            for s in [here] + ([nxt] if nxt else []):
+            for s in ([left] if left else []) + [here] + ([nxt] if nxt else []):  # the one left: it is out
                 spec = self.legs[s].spec
                 out.append((keys.veh_intent(s, self.agent_id), Intention(
                     approach=spec.approach, maneuver=spec.maneuver, cruise_speed_mps=spec.cruise_speed_mps,
