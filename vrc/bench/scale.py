@@ -35,7 +35,7 @@ from common.errors import ConfigError
 from common.geo import LocalFrame
 from common.stats import percentile
 from runtime.agentmain import ArgParser, guard
-from vrc.bench.startup import loop_cpu_seconds
+from vrc.bench import calibration
 
 LAT0, LON0 = 31.2304, 121.4737
 SPACING_M = 200.0
@@ -230,7 +230,8 @@ def main(argv: list[str] | None = None) -> int:
                 raise ConfigError(f"--live {args.live!r}: expected counts like 1,2,3") from None
             if not live_counts or any(not 1 <= n <= 8 for n in live_counts):
                 raise ConfigError(f"--live {args.live!r}: each count from 1 to 8")
-        loop_s, loop_cpu_s = loop_cpu_seconds()
+        cal = calibration.measure()
+        loop_s, loop_cpu_s = cal["python_loop_s"], cal["python_loop_cpu_s"]
         rows = [one(n, args.duration) for n in counts]
         base = rows[0]["site_cpu_ms_per_s_mean"]
         for r in rows:
@@ -267,11 +268,10 @@ def main(argv: list[str] | None = None) -> int:
                       f"{statistics.fmean(cyc) if cyc else 0:>7.2f}ms {100 * r['cpu_share_per_site_mean']:>7.1f}% "
                       f"{r['cpu_share_ratio']:>6.2f} {r['bytes_per_site_per_s_mean'] / 1e3:>9.1f} "
                       f"{'yes' if r['ok'] else 'no':>4}")
-        out = Path(args.out or f"runs/bench-scale-{time.strftime('%Y%m%d-%H%M%S')}.json")
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps({"machine": {"loop_s": loop_s, "loop_cpu_seconds": loop_cpu_s},
+        out = calibration.out_path(args.out, "scale")
+        out.write_text(json.dumps({"machine": {"loop_s": loop_s, "loop_cpu_seconds": loop_cpu_s}, "calibration": cal,
                                    "duration_s": args.duration, "rows": rows, "live": live}, indent=2))
-        print(f"JSON: {out}")
+        calibration.report(cal, out)
         return 0
 
     return guard(body)
