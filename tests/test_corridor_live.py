@@ -24,20 +24,25 @@ TICK = 1.0 / CFG.rate_hz
 SLACK = 0.02  # scheduling slack of a busy 2-core machine [s]
 
 
-def test_corridor_handover_and_a_dead_site_router(procs, tmp_path):
-    check_run(procs, tmp_path)
-
-
-def test_corridor_a_network_namespace_per_site(procs, tmp_path):
-    """The same with each site's router and agents in a network namespace of its own, reaching
-    the backbone only over its veth link."""
+def netns_unavailable() -> str | None:
+    """Why network namespaces cannot be made here (None: they can)."""
     if os.geteuid() != 0 or shutil.which("ip") is None:
-        pytest.skip("needs root and iproute2 for network namespaces")
+        return "needs root and iproute2"
     probe = f"vrcprobe{os.getpid()}"
     made = subprocess.run(["ip", "netns", "add", probe], capture_output=True)
     subprocess.run(["ip", "netns", "del", probe], capture_output=True)
-    if made.returncode != 0:
-        pytest.skip(f"cannot create network namespaces here: {made.stderr.decode().strip()}")
+    return None if made.returncode == 0 else made.stderr.decode().strip()
+
+
+def test_corridor_handover_and_a_dead_site_router(procs, tmp_path):
+    """Where network namespaces can be made (root, iproute2), each site's router and agents
+    run in a namespace of its own and reach the backbone only over its veth link
+    (``--hosts netns``); elsewhere everything is on loopback. The same run and checks either
+    way: one run of about 40 s, not one of each, for the suite's time."""
+    if netns_unavailable() is not None:
+        check_run(procs, tmp_path)
+        return
+
     def ours() -> set[str]:
         listed = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout.split()
         return {n for n in listed if n.startswith("vrc") and "-" in n}

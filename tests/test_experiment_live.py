@@ -1,4 +1,4 @@
-"""Live and virtual time agree on the safety experiment: for three points of the sweep,
+"""Live and virtual time agree on the safety experiment: for two points of the sweep,
 the maximum safe initial speed is found in virtual time (a scan to 0.1 m/s,
 seeded), then real launches (router, roadside unit, cloud and vehicle as
 separate processes over zenoh) 0.5 m/s below and above it must end safe and unsafe
@@ -37,11 +37,13 @@ ATTEMPTS = 3
 # a run this far off virtual time's timing was not stalled for a moment (whole-host stalls of
 # 80-160 ms were measured) but ran on a saturated host: running it again would end the same way
 SATURATED_MS = 300.0
-# (scheme, vehicle-cloud latency [ms]): onboard only, and each cloud scheme 50 ms late each way.
+# (scheme, vehicle-cloud latency [ms]): onboard only, and the full cloud scheme 50 ms late each way
+# (scheme 2, the RiskMap alone, ran here too; it is left to virtual time for the suite's time: the
+# live runs test the timing model, which the two schemes share).
 # Safety is not monotone in speed near the maximum (docs/network.md, "The safety experiment"): at several
 # other points (scheme 2 at 0 and 100 ms, scheme 3 at 0, 100, 200 and 300 ms) virtual time itself
 # is safe 0.5 m/s above its maximum, so a live run there cannot be held to "unsafe".
-POINTS = [(1, 0), (2, 50), (3, 50)]
+POINTS = [(1, 0), (3, 50)]
 
 
 class LiveRerun(UserWarning):
