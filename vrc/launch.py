@@ -169,7 +169,8 @@ def parse_fault(text: str) -> Fault:
     return Fault(m.group(1), m.group(2), at, text)
 
 
-AGENT_PACKAGES = ("common", "runtime", "roadside_agent", "cloud_agent", "vehicle_agent", "world_agent", "gateway", "vrc")
+AGENT_PACKAGES = ("common", "runtime", "roadside_agent", "cloud_agent", "vehicle_agent", "world_agent", "gateway",
+                  "vrc")
 
 
 def warm_bytecode() -> None:
