@@ -234,12 +234,16 @@ class AgentRunner:
             else:
                 self._schedule(key, payload, recv_ns)
 
-    def _take_inbox_in_time(self, until: int) -> None:
+    def _take_inbox_in_time(self, until: int, last: bool = False) -> None:
         """Batched: what the callbacks queued and what the links let through by ``until``, in
         the order of their instants, each at its own (a presence event after the payloads due
-        before it)."""
+        before it). ``last``: the run ends at ``until``, and a presence event that came after it
+        is not the core's (a unit that stopped at the same end as this agent, a moment before it,
+        is not a lost unit)."""
         for key, payload, recv_ns in self.inbox.drain():
             if payload is ALIVE or payload is GONE:
+                if last and recv_ns > until:
+                    continue
                 at = min(recv_ns, until)  # later than until: queued while this step began
                 self._deliver_until(at)
                 self._presence(key, payload is ALIVE, at)
@@ -444,7 +448,7 @@ class AgentRunner:
                     self.inbox.wait(min(wait_ns / 1e9, MAX_WAIT_S))
             if self.batched:  # what arrived before the end and still waits
                 end = self.clock.now_ns()
-                self._take_inbox_in_time(end if until_ns is None else min(end, until_ns))
+                self._take_inbox_in_time(end if until_ns is None else min(end, until_ns), last=True)
         finally:
             self.stop()
 

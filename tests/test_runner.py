@@ -381,3 +381,19 @@ def test_batched_hand_over_makes_the_calls_of_one_step_per_message():
     assert eager.index(("msg", START + 5 * MS, START + 35 * MS)) < eager.index(("alive", START + 41 * MS)) \
         < eager.index(("msg", START + 20 * MS, START + 50 * MS))  # in the order of their instants
     assert batched_steps < eager_steps
+
+
+def test_a_live_run_ends_without_the_presence_events_after_its_end():
+    """Agents of a run stop at the same end, each a moment apart: a unit whose token goes
+    just after the end must not reach the cloud as a lost unit (it did, under load, and the
+    cloud counted two lost units for one killed). What came before the end is handed over."""
+    import threading
+
+    core, clock = Recorder(), VirtualClock(START)
+    r = AgentRunner(core, VirtualBus(), clock, LinkTable("cloud", {}, seed=1))
+    end = START + 100 * MS
+    r.inbox.put((keys.alive(SITE, "rsu", "r1"), GONE, START + 50 * MS))  # before the end: the core's
+    r.inbox.put((keys.alive(SITE, "rsu", "r2"), GONE, START + 120 * MS))  # after it: not the core's
+    clock.advance_to(START + 130 * MS)  # the loop sees the end at once
+    r.run_live(threading.Event(), until_ns=end)
+    assert [e for e in core.log if e[0] == "gone"] == [("gone", START + 50 * MS)]
