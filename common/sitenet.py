@@ -676,20 +676,26 @@ def _turn_path(p: SiteParams, approach: str, maneuver: str, q: float, m: int = 3
     return corner + float(np.linalg.norm(v0)) * np.stack([np.cos(th), np.sin(th)], axis=1)
 
 
-def netconvert_binary() -> str:
-    """The netconvert of the installed ``eclipse-sumo`` package (else ``$SUMO_HOME/bin`` or PATH)."""
+def sumo_tool(name: str) -> str | None:
+    """A SUMO program (``netconvert``, ``sumo``): the installed ``eclipse-sumo`` package's,
+    else ``$SUMO_HOME/bin``'s, else PATH's; None if none has it."""
     try:
         import sumo  # eclipse-sumo: the binaries under its SUMO_HOME
 
-        cand = Path(sumo.SUMO_HOME) / "bin" / "netconvert"
+        cand = Path(sumo.SUMO_HOME) / "bin" / name
         if cand.is_file():
             return str(cand)
     except ImportError:
         pass
     home = os.environ.get("SUMO_HOME")
-    if home and (Path(home) / "bin" / "netconvert").is_file():
-        return str(Path(home) / "bin" / "netconvert")
-    found = shutil.which("netconvert")
+    if home and (Path(home) / "bin" / name).is_file():
+        return str(Path(home) / "bin" / name)
+    return shutil.which(name)
+
+
+def netconvert_binary() -> str:
+    """The netconvert of the installed ``eclipse-sumo`` package (else ``$SUMO_HOME/bin`` or PATH)."""
+    found = sumo_tool("netconvert")
     if found:
         return found
     raise ConfigError("netconvert not found: install eclipse-sumo (pip install 'eclipse-sumo>=1.28')",

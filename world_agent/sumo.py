@@ -43,21 +43,9 @@ def _libsumo():
 
 def sumo_binary() -> str:
     """The ``sumo`` binary for TraCI: ``VRC_SUMO_BINARY``, the eclipse-sumo package's, SUMO_HOME's or PATH's."""
-    env = os.environ.get("VRC_SUMO_BINARY")
-    if env:
-        return env
-    try:
-        import sumo
+    from common.sitenet import sumo_tool  # only for TraCI: the module reads nets (sumolib)
 
-        cand = Path(sumo.SUMO_HOME) / "bin" / "sumo"
-        if cand.is_file():
-            return str(cand)
-    except ImportError:
-        pass
-    home = os.environ.get("SUMO_HOME")
-    if home and (Path(home) / "bin" / "sumo").is_file():
-        return str(Path(home) / "bin" / "sumo")
-    found = shutil.which("sumo")
+    found = os.environ.get("VRC_SUMO_BINARY") or sumo_tool("sumo")
     if found:
         return found
     raise ConfigError("SUMO not found: install eclipse-sumo and libsumo (pip install 'libsumo>=1.28')",
