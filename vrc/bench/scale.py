@@ -198,6 +198,17 @@ def one_live(n: int, duration_s: float, folder) -> dict:
             "bytes_per_site_per_s_mean": round(statistics.fmean(v["bytes_per_s"] or 0 for v in per_site.values()))}
 
 
+def _site_counts(flag: str, text: str, most: int, example: str) -> list[int]:
+    """``text`` as a list of site counts, each from 1 to ``most``, or a ConfigError naming ``flag``."""
+    try:
+        counts = [int(x) for x in text.split(",")]
+    except ValueError:
+        raise ConfigError(f"{flag} {text!r}: expected counts like {example}") from None
+    if not counts or any(not 1 <= n <= most for n in counts):
+        raise ConfigError(f"{flag} {text!r}: each count from 1 to {most}")
+    return counts
+
+
 def main(argv: list[str] | None = None) -> int:
     p = ArgParser(prog="vrc bench scale", description=__doc__.split("\n\n")[0],
                   formatter_class=argparse.ArgumentDefaultsHelpFormatter)
@@ -214,22 +225,10 @@ def main(argv: list[str] | None = None) -> int:
         import json
         from pathlib import Path
 
-        try:
-            counts = [int(x) for x in args.sites.split(",")]
-        except ValueError:
-            raise ConfigError(f"--sites {args.sites!r}: expected counts like 1,2,4,8") from None
-        if not counts or any(not 1 <= n <= 64 for n in counts):
-            raise ConfigError(f"--sites {args.sites!r}: each count from 1 to 64")
+        counts = _site_counts("--sites", args.sites, 64, "1,2,4,8")
         if not 1.0 <= args.duration <= 600.0:
             raise ConfigError(f"--duration {args.duration}: from 1 to 600 scenario seconds")
-        live_counts = []
-        if args.live:
-            try:
-                live_counts = [int(x) for x in args.live.split(",")]
-            except ValueError:
-                raise ConfigError(f"--live {args.live!r}: expected counts like 1,2,3") from None
-            if not live_counts or any(not 1 <= n <= 8 for n in live_counts):
-                raise ConfigError(f"--live {args.live!r}: each count from 1 to 8")
+        live_counts = _site_counts("--live", args.live, 8, "1,2,3") if args.live else []
         cal = calibration.measure()
         loop_s, loop_cpu_s = cal["python_loop_s"], cal["python_loop_cpu_s"]
         rows = [one(n, args.duration) for n in counts]
