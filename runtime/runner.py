@@ -146,6 +146,7 @@ class AgentRunner:
         # or fell due (what a step at that instant would have handed over), instead of waking the loop
         # for every one
         self.batched = False
+        self._end_ns: int | None = None  # live: the run's end (run_live's until_ns); no step runs past it
         self._pending: list[tuple[int, int, str, bytes, int]] = []  # (due_ns, n, key, payload, recv_ns)
         self._log_limit = LogLimiter()  # rejections are counted each, logged a few a second per reason
         self._n = 0
@@ -210,6 +211,8 @@ class AgentRunner:
         """One turn of the loop: take what the callbacks handed over, hand the core what
         its links let through by now, tick if a tick is due, publish Health if due."""
         now = self.clock.now_ns()
+        if self._end_ns is not None and now >= self._end_ns:
+            return  # the run ended while the loop turned (a busy host): nothing runs past the end
         if self.batched:
             self._take_inbox_in_time(now)
         else:
@@ -228,21 +231,27 @@ class AgentRunner:
         """What the callbacks queued: presence events go to the core now, payloads to the links."""
         for key, payload, recv_ns in self.inbox.drain():
             if payload is ALIVE or payload is GONE:
+                if self._after_end(recv_ns):
+                    continue
                 self._presence(key, payload is ALIVE, now)
             elif payload is OVERSIZE:
                 self.rejected["oversize"] += 1
             else:
                 self._schedule(key, payload, recv_ns)
 
-    def _take_inbox_in_time(self, until: int, last: bool = False) -> None:
+    def _after_end(self, recv_ns: int) -> bool:
+        """A presence event that came after the live run's end is not the core's: the agents of
+        a run stop at the same end, each a moment apart, and a unit that stopped a moment before
+        this agent is not a lost unit."""
+        return self._end_ns is not None and recv_ns > self._end_ns
+
+    def _take_inbox_in_time(self, until: int) -> None:
         """Batched: what the callbacks queued and what the links let through by ``until``, in
         the order of their instants, each at its own (a presence event after the payloads due
-        before it). ``last``: the run ends at ``until``, and a presence event that came after it
-        is not the core's (a unit that stopped at the same end as this agent, a moment before it,
-        is not a lost unit)."""
+        before it)."""
         for key, payload, recv_ns in self.inbox.drain():
             if payload is ALIVE or payload is GONE:
-                if last and recv_ns > until:
+                if self._after_end(recv_ns):
                     continue
                 at = min(recv_ns, until)  # later than until: queued while this step began
                 self._deliver_until(at)
@@ -429,6 +438,7 @@ class AgentRunner:
         that is not event-driven gets its messages batched (``batched``): the same messages at the
         same instants, without a wake-up of the loop for each."""
         self.batched = not self.core.event_driven
+        self._end_ns = until_ns
         if self.batched:
             self.inbox.wake_at = BATCH_WAKE
         stages = getattr(self.core, "stages", None)
@@ -448,7 +458,7 @@ class AgentRunner:
                     self.inbox.wait(min(wait_ns / 1e9, MAX_WAIT_S))
             if self.batched:  # what arrived before the end and still waits
                 end = self.clock.now_ns()
-                self._take_inbox_in_time(end if until_ns is None else min(end, until_ns), last=True)
+                self._take_inbox_in_time(end if until_ns is None else min(end, until_ns))
         finally:
             self.stop()
 

@@ -397,3 +397,31 @@ def test_a_live_run_ends_without_the_presence_events_after_its_end():
     clock.advance_to(START + 130 * MS)  # the loop sees the end at once
     r.run_live(threading.Event(), until_ns=end)
     assert [e for e in core.log if e[0] == "gone"] == [("gone", START + 50 * MS)]
+
+
+class _SteppingClock(VirtualClock):
+    """A clock that moves on at every reading, as a busy host's does while a loop turns."""
+
+    def __init__(self, t0: int, step_ns: int):
+        super().__init__(t0)
+        self.step_ns = step_ns
+
+    def now_ns(self) -> int:
+        t = super().now_ns()
+        self.advance_to(t + self.step_ns)
+        return t
+
+
+def test_no_step_of_a_live_run_runs_past_its_end():
+    """The loop sees the clock before the end, the step it then starts reads it after: that
+    step must not hand the core a presence event from after the end (under load a unit that
+    stopped at the same end a moment earlier was counted lost from such a step)."""
+    import threading
+
+    core = Recorder()
+    clock = _SteppingClock(START + 98 * MS, MS)  # start 98 ms, the loop 99 ms, the step 100 ms
+    r = AgentRunner(core, VirtualBus(), clock, LinkTable("cloud", {}, seed=1))
+    r.inbox.put((keys.alive(SITE, "rsu", "r1"), GONE, START + 90 * MS))  # before the end: the core's
+    r.inbox.put((keys.alive(SITE, "rsu", "r2"), GONE, START + 100 * MS + 1))  # after it: not the core's
+    r.run_live(threading.Event(), until_ns=START + 100 * MS)
+    assert [e for e in core.log if e[0] == "gone"] == [("gone", START + 90 * MS)]
