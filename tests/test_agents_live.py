@@ -151,8 +151,8 @@ def running_launch(tmp_path):
     margin is 1 s: what these tests judge is the stop, not how the scene begins."""
     port = free_port()
     out = tmp_path / "run"
-    launch = subprocess.Popen([sys.executable, "-m", "vrc.cli", "launch", "--duration", "60", "--lead", "1",
-                               "--port", str(port), "--out", str(out)], cwd=REPO, stdout=subprocess.PIPE,
+    launch = subprocess.Popen([sys.executable, "-m", "vrc.cli", "launch", "--no-picture", "--duration", "60",
+                               "--lead", "1", "--port", str(port), "--out", str(out)], cwd=REPO, stdout=subprocess.PIPE,
                               stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
     try:
         wait_for(lambda: (out / "logs" / "router.ready").exists(), 60, "the launch's router")

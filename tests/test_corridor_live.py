@@ -56,8 +56,8 @@ def test_corridor_handover_and_a_dead_site_router(procs, tmp_path):
 
 def check_run(procs, tmp_path, *extra: str):
     out = tmp_path / "run"
-    res = procs.run("launch", "corridor", "--duration", "17", "--fault", "kill:router-x3@3s", "--out", str(out),
-                    *extra, timeout=240)
+    res = procs.run("launch", "corridor", "--no-picture", "--duration", "17", "--fault", "kill:router-x3@3s",
+                    "--out", str(out), *extra, timeout=240)
     assert res.returncode == 0, res.stdout + res.stderr
     s = json.loads((out / "summary.json").read_text())
     t_kill = next(f["applied_t_s"] for f in s["faults"] if f["target"] == "router/router-x3")

@@ -129,7 +129,7 @@ def test_launch_with_the_units_on_the_etsi_wire_under_the_secure_profile(procs, 
     from tests.test_launch_live import cooperative_fraction
 
     out = tmp_path / "run"
-    res = procs.run("launch", "occluded-pedestrian", "--wire", "etsi", "--secure", "--duration", "12",
+    res = procs.run("launch", "occluded-pedestrian", "--no-picture", "--wire", "etsi", "--secure", "--duration", "12",
                     "--out", str(out), timeout=300)
     assert res.returncode == 0, res.stdout + res.stderr
     s = json.loads((out / "summary.json").read_text())

@@ -23,7 +23,8 @@ def launch(procs, tmp_path, *args: str) -> dict:
     """One ``vrc launch`` of the demo with ``args``; its summary. A test that does not read
     the recording passes ``--no-record`` (no recorder, no waiting for it, no picture)."""
     out = tmp_path / "run"
-    res = procs.run("launch", "occluded-pedestrian", "--latency", "100ms", "--out", str(out), *args, timeout=240)
+    res = procs.run("launch", "occluded-pedestrian", "--latency", "100ms", "--no-picture", "--out", str(out), *args,
+                    timeout=240)
     assert res.returncode == 0, res.stdout + res.stderr
     s = json.loads((out / "summary.json").read_text())
     s["_out"] = out

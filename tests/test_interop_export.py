@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import base64
 import copy
+import functools
 import json
 from collections import Counter
 from pathlib import Path
@@ -28,6 +29,7 @@ TRAFFIC = Path(__file__).parent / "data" / "golden-traffic.mcap"
 VENDORED = Path(scene_mod.__file__).parent / "foxglove_schemas"
 
 
+@functools.cache
 def official(name: str) -> dict:
     return json.loads((VENDORED / f"{name}.json").read_text(encoding="utf-8"))
 
@@ -66,18 +68,37 @@ def test_vendored_schemas_are_foxglove_s_and_carry_their_license():
     assert {"arrows", "cubes", "lines", "texts", "models"} <= set(entity["required"])
 
 
+# messages validated per topic: every one of a short topic; of a long one, this many spread over
+# the recording, its first and last among them (jsonschema takes ~10-40 ms a message: the whole
+# export was the suite's dearest unit test, and its messages of one topic share their shape)
+PER_TOPIC = 8
+
+
+def spread(items: list, n: int) -> list:
+    """``n`` of ``items`` evenly spread, the first and the last among them (all if fewer)."""
+    if len(items) <= n:
+        return items
+    return [items[round(i * (len(items) - 1) / (n - 1))] for i in range(n)]
+
+
 def test_every_exported_message_validates_against_the_official_schema(foxglove_export):
     counts, msgs = foxglove_export
     checkers = {name: validator(official(name)) for name in scene_mod.FOXGLOVE_TYPES}
     checkers |= {name: validator(doc) for name, doc in scene_mod.OWN_SCHEMAS.items()}
-    invalid = []
-    for name, encoding, data, topic, msg_encoding, doc in msgs:
-        assert encoding == "jsonschema" and msg_encoding == "json"
-        if name.startswith("foxglove."):
-            assert json.loads(data) == official(name), f"{topic}: the channel's schema is not Foxglove's file"
-        if not checkers[name].is_valid(doc):
-            invalid.append(f"{topic}: {next(checkers[name].iter_errors(doc)).message[:120]}")
-    assert not invalid, f"{len(invalid)} of {len(msgs)} invalid, first: {invalid[:3]}"
+    by_topic: dict[str, list] = {}
+    for m in msgs:
+        by_topic.setdefault(m[3], []).append(m)
+    invalid, checked = [], 0
+    for topic_msgs in by_topic.values():
+        for name, encoding, data, topic, msg_encoding, _ in topic_msgs:
+            assert encoding == "jsonschema" and msg_encoding == "json"
+            if name.startswith("foxglove."):
+                assert json.loads(data) == official(name), f"{topic}: the channel's schema is not Foxglove's file"
+        for name, _, _, topic, _, doc in spread(topic_msgs, PER_TOPIC):
+            checked += 1
+            if not checkers[name].is_valid(doc):
+                invalid.append(f"{topic}: {next(checkers[name].iter_errors(doc)).message[:120]}")
+    assert not invalid, f"{len(invalid)} of {checked} checked invalid, first: {invalid[:3]}"
     assert len(msgs) == sum(counts.values()) > 900
     assert {n for n, *_ in msgs} == set(scene_mod.FOXGLOVE_TYPES) | set(scene_mod.OWN_SCHEMAS)
 

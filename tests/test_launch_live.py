@@ -62,6 +62,8 @@ def test_demo_ends_without_collision_and_mostly_cooperative(demo_run):
     for name in ("rsu/rsu-1", "rsu/rsu-2", "cloud/cloud", "veh/icv-1", "referee/referee", "collided: no",
                  "result: ok"):
         assert name in res.stdout
+    # the picture of the most critical moment is drawn (the other live tests ask for --no-picture)
+    assert (out / "critical.png").stat().st_size > 0 and "error" not in summary["critical"]
 
 
 def test_mcap_holds_every_kind_and_exactly_what_was_sent(demo_run):
@@ -104,7 +106,7 @@ def test_cloud_output_rate_and_rsu_inputs(demo_run):
 
 def test_cloud_killed_vehicle_falls_back_and_stops(procs, tmp_path):
     out = tmp_path / "kill"
-    res = procs.run("launch", "occluded-pedestrian", "--latency", "100ms", "--duration", "14",
+    res = procs.run("launch", "occluded-pedestrian", "--latency", "100ms", "--no-picture", "--duration", "14",
                     "--fault", "kill:cloud@6s", "--no-record", "--out", str(out), timeout=240)  # no recording read
     assert res.returncode == 0, res.stdout + res.stderr
     summary = json.loads((out / "summary.json").read_text())
@@ -125,10 +127,12 @@ def test_cloud_killed_vehicle_falls_back_and_stops(procs, tmp_path):
 
 
 def test_start_barrier_under_load_picks_t0_after_every_agent_is_ready(procs, tmp_path):
-    """Two busy loops take the host's two cores while the agents start, and the margin is
+    """Two busy loops take the host's two cores while the agents start (for the first 3 s,
+    longer than any start-up here: the suite's CPU is not spent on them), and the margin is
     half a second, less than any agent's start-up under that load: the run still ends ok,
     with t0 picked after the last agent was ready and every agent on that t0."""
-    busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+    spin = "import time\nend = time.monotonic() + 3\nwhile time.monotonic() < end: pass"
+    busy = [subprocess.Popen([sys.executable, "-c", spin]) for _ in range(2)]
     try:
         out = tmp_path / "loaded"
         res = procs.run("launch", "--duration", "4", "--lead", "0.5", "--no-record", "--out", str(out), timeout=240)

@@ -177,7 +177,7 @@ def test_credentials_are_held_to_their_role(secure_router, procs, tmp_path):
 
 def test_secure_demo_ends_without_a_collision(procs, tmp_path):
     out = tmp_path / "run"
-    res = procs.run("launch", "--secure", "--out", str(out), "--quiet", timeout=240)
+    res = procs.run("launch", "--secure", "--no-picture", "--out", str(out), "--quiet", timeout=240)
     assert res.returncode == 0, res.stdout + res.stderr
     s = json.loads((out / "summary.json").read_text())
     v = s["vehicles"]["veh/icv-1"]

@@ -21,8 +21,8 @@ pytestmark = pytest.mark.live
 
 def test_launch_sumo_crossing(procs, tmp_path):
     out = tmp_path / "run"
-    res = procs.run("launch", "sumo-crossing", "--latency", "100ms", "--duration", "15", "--out", str(out),
-                    timeout=240)
+    res = procs.run("launch", "sumo-crossing", "--no-picture", "--latency", "100ms", "--duration", "15",
+                    "--out", str(out), timeout=240)
     assert res.returncode == 0, res.stdout + res.stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["ok"], summary["failures"]

@@ -217,6 +217,8 @@ def build_parser() -> ArgParser:
     p.add_argument("--cloud-cycle", choices=["periodic", "event"], default=None,
                    help="the cloud's cycle: its 10 Hz clock or event-driven (default: the scenario's)")
     p.add_argument("--no-record", action="store_true", help="do not run the MCAP recorder")
+    p.add_argument("--no-picture", action="store_true",
+                   help="do not draw critical.png (the recording's most critical moment) after the run")
     p.add_argument("--video", action="store_true",
                    help="also write run.mp4, a bird's-eye video of the whole recording (as vrc render --video)")
     p.add_argument("--foxglove", nargs="?", type=int, const=FOXGLOVE_PORT, default=None, metavar="PORT",
@@ -616,7 +618,8 @@ class Launch:
         if self.foxglove_port:
             summary["foxglove"] = {"url": f"ws://127.0.0.1:{self.foxglove_port}"}
         if not self.args.no_record and (self.out / "traffic.mcap").exists():
-            summary["critical"] = self._critical_png()
+            if not getattr(self.args, "no_picture", False):
+                summary["critical"] = self._critical_png()
             if getattr(self.args, "video", False):
                 summary["video"] = self._video()
         (self.out / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True))
