@@ -289,14 +289,24 @@ def test_sumo_that_fails_to_start_is_one_error_line_and_no_orphan(tmp_path, hang
 
 
 def test_bench_world_writes_its_figures(tmp_path):
+    """The bench on its own grid (its net made from the plain XML, its persons from its routes
+    file), 2 s of it with the flows scaled: the figures, the stages and the most vehicles and
+    persons at once, each counted by kind."""
     out = tmp_path / "bench.json"
-    res = vrc("bench", "world", "--seconds", "4", "--warmup", "1", "--out", str(out))
+    res = vrc("bench", "world", "--scenario", "sumo-bench-grid", "--seconds", "2", "--warmup", "1",
+              "--per-hour", "1300", "--out", str(out))
     assert res.returncode == 0, res.stderr
     import json
 
     d = json.loads(out.read_text())
-    assert d["ticks_measured"] == 30 and d["backend"] == "libsumo" and d["max_actors"] >= 1
-    assert d["tick_wall_ms"]["p50"] > 0 and "calibration" in d and "wrote" in res.stdout
+    assert d["scenario"] == "sumo-bench-grid" and d["ticks_measured"] == 10 and d["backend"] == "libsumo"
+    veh, per = d["vehicles_at_once"], d["persons_at_once"]
+    assert veh["max"] >= veh["min_measured"] >= 1 and per["max"] >= 1
+    assert d["max_actors"] <= veh["max"] + per["max"] and d["persons_seen"] >= per["max"]
+    assert d["tick_wall_ms"]["p50"] > 0 and d["tick_cpu_ms"]["max"] >= d["tick_cpu_ms"]["p50"] > 0
+    assert set(d["stage_cpu_ms"]) == {"icvs", "sumo_step", "sumo_read", "truth_build"}
+    assert d["stage_cpu_ms"]["sumo_read"]["mean"] > 0 and d["over_budget_ticks"] >= 0
+    assert "python_loop_cpu_s" in d["calibration"] and "wrote" in res.stdout
 
 
 @pytest.mark.parametrize("role", ["world", "rsu", "referee", "veh"])

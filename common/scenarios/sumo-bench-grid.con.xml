@@ -1,0 +1,39 @@
+<!-- sumo-bench-grid: netconvert's own connections; a crossing over every arm of every junction -->
+<connections>
+    <crossing node="NW" edges="N-NW NW-N" width="4.0"/>
+    <crossing node="NW" edges="W-NW NW-W" width="4.0"/>
+    <crossing node="NW" edges="NWn-NW NW-NWn" width="4.0"/>
+    <crossing node="NW" edges="NWw-NW NW-NWw" width="4.0"/>
+    <crossing node="N" edges="NW-N N-NW" width="4.0"/>
+    <crossing node="N" edges="NE-N N-NE" width="4.0"/>
+    <crossing node="N" edges="C-N N-C" width="4.0"/>
+    <crossing node="N" edges="Nn-N N-Nn" width="4.0"/>
+    <crossing node="NE" edges="N-NE NE-N" width="4.0"/>
+    <crossing node="NE" edges="E-NE NE-E" width="4.0"/>
+    <crossing node="NE" edges="NEn-NE NE-NEn" width="4.0"/>
+    <crossing node="NE" edges="NEe-NE NE-NEe" width="4.0"/>
+    <crossing node="W" edges="NW-W W-NW" width="4.0"/>
+    <crossing node="W" edges="C-W W-C" width="4.0"/>
+    <crossing node="W" edges="SW-W W-SW" width="4.0"/>
+    <crossing node="W" edges="Ww-W W-Ww" width="4.0"/>
+    <crossing node="C" edges="N-C C-N" width="4.0"/>
+    <crossing node="C" edges="W-C C-W" width="4.0"/>
+    <crossing node="C" edges="E-C C-E" width="4.0"/>
+    <crossing node="C" edges="S-C C-S" width="4.0"/>
+    <crossing node="E" edges="NE-E E-NE" width="4.0"/>
+    <crossing node="E" edges="C-E E-C" width="4.0"/>
+    <crossing node="E" edges="SE-E E-SE" width="4.0"/>
+    <crossing node="E" edges="Ee-E E-Ee" width="4.0"/>
+    <crossing node="SW" edges="W-SW SW-W" width="4.0"/>
+    <crossing node="SW" edges="S-SW SW-S" width="4.0"/>
+    <crossing node="SW" edges="SWs-SW SW-SWs" width="4.0"/>
+    <crossing node="SW" edges="SWw-SW SW-SWw" width="4.0"/>
+    <crossing node="S" edges="C-S S-C" width="4.0"/>
+    <crossing node="S" edges="SW-S S-SW" width="4.0"/>
+    <crossing node="S" edges="SE-S S-SE" width="4.0"/>
+    <crossing node="S" edges="Ss-S S-Ss" width="4.0"/>
+    <crossing node="SE" edges="E-SE SE-E" width="4.0"/>
+    <crossing node="SE" edges="S-SE SE-S" width="4.0"/>
+    <crossing node="SE" edges="SEe-SE SE-SEe" width="4.0"/>
+    <crossing node="SE" edges="SEs-SE SE-SEs" width="4.0"/>
+</connections>
