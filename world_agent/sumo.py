@@ -6,8 +6,10 @@ a ``sumo`` binary, it runs as a child process over TraCI (``traci``, which
 ``eclipse-sumo`` ships), closed with the engine and killed if it does not stop.
 
 Every SUMO vehicle and person, and every traffic light, is read each step through
-subscriptions (one call for all). A traffic light is given per incoming lane it controls
-(:meth:`SumoEngine.signals`): the lane's stop line and the state of its links.
+subscriptions (one call for all): a vehicle's or person's position, angle and speed (its
+class, length and width, which do not change, are read once, when it departs). A traffic
+light is given per incoming lane it controls (:meth:`SumoEngine.signals`): the lane's stop
+line and the state of its links (worked out once per state of the light).
 Positions are the site frame's: the net's coordinates less the site's origin in them
 (``NetSite.net_centre``). A SUMO vehicle's position is its front bumper; the truth has the
 box centre.
@@ -74,6 +76,9 @@ class SumoEngine:
         self.icv_failures = 0
         self._seen_veh: set[str] = set()
         self.persons_seen: set[str] = set()
+        self._static: dict[str, tuple[str, float, float]] = {}  # vehicle or person id -> (class, length, width)
+        self._lane_states: dict[tuple[str, tuple[int, ...]], str] = {}  # (light's state, links) -> the lane's
+        self._keeps: dict[tuple[int, int], float] = {}  # (signal, phase) -> seconds the next phases keep its state
         self.time_s = 0.0
         self._dir = tempfile.mkdtemp(prefix="vrc-world-")
         routes = Path(self._dir) / "flows.rou.xml"
@@ -245,41 +250,55 @@ class SumoEngine:
     def _subscribe(self) -> None:
         from traci import constants as tc
 
-        veh_vars = (tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_LENGTH, tc.VAR_WIDTH, tc.VAR_VEHICLECLASS)
-        for vid in self.sim.simulation.getDepartedIDList():
+        sim, static = self.sim, self._static
+        moving = (tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED)
+        for vid in sim.simulation.getArrivedIDList():
+            static.pop(vid, None)
+        for vid in sim.simulation.getDepartedIDList():
             if vid not in self.icvs and vid not in self._seen_veh:
                 self._seen_veh.add(vid)
-                self.sim.vehicle.subscribe(vid, veh_vars)
-        per_vars = (tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_LENGTH, tc.VAR_WIDTH)
-        for pid in self.sim.simulation.getDepartedPersonIDList():
+                sim.vehicle.subscribe(vid, moving)
+                static[vid] = (SUMO_CLASS.get(sim.vehicle.getVehicleClass(vid), "unknown"),
+                               float(sim.vehicle.getLength(vid)), float(sim.vehicle.getWidth(vid)))
+        for pid in sim.simulation.getArrivedPersonIDList():
+            static.pop(pid, None)
+        for pid in sim.simulation.getDepartedPersonIDList():
             if pid not in self.persons_seen:
                 self.persons_seen.add(pid)
-                self.sim.person.subscribe(pid, per_vars)
+                sim.person.subscribe(pid, moving)
+                static[pid] = ("pedestrian", float(sim.person.getLength(pid)), float(sim.person.getWidth(pid)))
 
     def actors(self) -> list[tuple]:
         """Every SUMO vehicle (but the ICVs) and person now: (id, cls, x, y, yaw, speed,
         length, width) in the site frame, vehicles first, each sorted by id."""
         from traci import constants as tc
 
+        pos, ang, spd = tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED
+        cx, cy, icvs, static, sim = self.cx, self.cy, self.icvs, self._static, self.sim
+        cos, sin, radians, pi, tau = math.cos, math.sin, math.radians, math.pi, 2 * math.pi
         out = []
-        for vid, r in sorted(self.sim.vehicle.getAllSubscriptionResults().items()):
-            if vid in self.icvs or tc.VAR_POSITION not in r:
+        for vid, r in sorted(sim.vehicle.getAllSubscriptionResults().items()):
+            if vid in icvs or pos not in r:
                 continue
-            length = float(r[tc.VAR_LENGTH])
-            yaw = math.radians(90.0 - float(r[tc.VAR_ANGLE]))
-            fx, fy = r[tc.VAR_POSITION]
-            x = fx - self.cx - math.cos(yaw) * length / 2
-            y = fy - self.cy - math.sin(yaw) * length / 2
-            out.append((vid, SUMO_CLASS.get(r[tc.VAR_VEHICLECLASS], "unknown"), x, y, _wrap(yaw),
-                        max(0.0, float(r[tc.VAR_SPEED])), length, float(r[tc.VAR_WIDTH])))
-        for pid, r in sorted(self.sim.person.getAllSubscriptionResults().items()):
-            if tc.VAR_POSITION not in r:
+            known = static.get(vid)
+            if known is None:  # subscribed elsewhere: read now
+                known = static[vid] = (SUMO_CLASS.get(sim.vehicle.getVehicleClass(vid), "unknown"),
+                                       float(sim.vehicle.getLength(vid)), float(sim.vehicle.getWidth(vid)))
+            cls, length, width = known
+            yaw = radians(90.0 - float(r[ang]))
+            fx, fy = r[pos]
+            half = length / 2
+            out.append((vid, cls, fx - cx - cos(yaw) * half, fy - cy - sin(yaw) * half, (yaw + pi) % tau - pi,
+                        max(0.0, float(r[spd])), length, width))
+        for pid, r in sorted(sim.person.getAllSubscriptionResults().items()):
+            if pos not in r:
                 continue
-            px, py = r[tc.VAR_POSITION]
-            yaw = _wrap(math.radians(90.0 - float(r[tc.VAR_ANGLE])))
-            out.append((pid, "pedestrian", px - self.cx, py - self.cy, yaw,
-                        max(0.0, float(r[tc.VAR_SPEED])), float(r.get(tc.VAR_LENGTH, 0.5)),
-                        float(r.get(tc.VAR_WIDTH, 0.5))))
+            known = static.get(pid)
+            if known is None:
+                known = static[pid] = ("pedestrian", float(sim.person.getLength(pid)), float(sim.person.getWidth(pid)))
+            px, py = r[pos]
+            out.append((pid, "pedestrian", px - cx, py - cy, (radians(90.0 - float(r[ang])) + pi) % tau - pi,
+                        max(0.0, float(r[spd])), known[1], known[2]))
         return out
 
     def signals(self) -> list[tuple]:
@@ -288,27 +307,34 @@ class SumoEngine:
         from traci import constants as tc
 
         res = self.sim.trafficlight.getAllSubscriptionResults()
+        keeps = self._keeps
         out = []
-        for sid, tls, idx, line, phases in self.heads:
+        for n, (sid, tls, idx, line, phases) in enumerate(self.heads):
             r = res.get(tls)
             if not r:
                 out.append((sid, "unknown", line, -1.0))
                 continue
-            state = lane_signal_state(r[tc.TL_RED_YELLOW_GREEN_STATE], idx)
-            remain = max(0.0, float(r[tc.TL_NEXT_SWITCH]) - self.time_s)
+            state = self._lane_state(r[tc.TL_RED_YELLOW_GREEN_STATE], idx)
             phase = int(r[tc.TL_CURRENT_PHASE])
-            if phases and 0 <= phase < len(phases) and lane_signal_state(phases[phase][1], idx) == state:
-                for k in range(1, len(phases)):  # the phases after this one that keep the lane's state
-                    dur, st = phases[(phase + k) % len(phases)]
-                    if lane_signal_state(st, idx) != state:
-                        break
-                    remain += dur
-                else:
-                    remain = -1.0  # the same state all through the program
+            if phases and 0 <= phase < len(phases) and self._lane_state(phases[phase][1], idx) == state:
+                keep = keeps.get((n, phase))
+                if keep is None:
+                    keep = keeps[(n, phase)] = _keeps(phases, phase, idx)
+                # -1: the same state all through the program
+                remain = -1.0 if keep < 0 else max(0.0, float(r[tc.TL_NEXT_SWITCH]) - self.time_s) + keep
             else:
                 remain = -1.0  # the light is not on its program (switched by hand): not known
             out.append((sid, state, line, remain))
         return out
+
+    def _lane_state(self, light: str, idx: tuple[int, ...]) -> str:
+        """:func:`lane_signal_state`, kept per (light's state, links)."""
+        state = self._lane_states.get((light, idx))
+        if state is None:
+            if len(self._lane_states) > 4096:  # a light switched by hand through many states
+                self._lane_states.clear()
+            state = self._lane_states[(light, idx)] = lane_signal_state(light, idx)
+        return state
 
     # -- the ICVs -------------------------------------------------------------------
     def move_icv(self, vid: str, x: float, y: float, yaw: float, speed: float, length: float, width: float) -> bool:
@@ -344,6 +370,18 @@ class SumoEngine:
             except Exception:
                 pass
             return False
+
+
+def _keeps(phases: tuple, phase: int, idx: tuple[int, ...]) -> float:
+    """Seconds the phases after ``phase`` keep the state ``phase`` gives links ``idx``; -1
+    if every phase of the program keeps it (it never changes)."""
+    state, keep = lane_signal_state(phases[phase][1], idx), 0.0
+    for k in range(1, len(phases)):
+        dur, st = phases[(phase + k) % len(phases)]
+        if lane_signal_state(st, idx) != state:
+            return keep
+        keep += dur
+    return -1.0
 
 
 def _wrap(a: float) -> float:
