@@ -123,6 +123,7 @@ class CloudCore(Core):
         self.alive_watch = self.watches[0].expr(self.site, cloud_id)
         self.states: dict[str, VehicleState] = {}
         self.intents: dict[str, Intention] = {}
+        self._first_site = {v.id: v.sites[0] for v in scenario.icvs if v.sites}  # a corridor's: where each starts
         self.last_risk: np.ndarray | None = None
         self._site_map: SiteMap | None = None
         self.counters = {"stale_inputs": 0, "future_inputs": 0, "egos_removed": 0, "plans": 0, "plans_stopped": 0,
@@ -169,6 +170,16 @@ class CloudCore(Core):
         elif isinstance(msg, SignalState):
             self.signals[src] = msg
         return None
+
+    def crossed(self, key: str) -> bool:
+        """A vehicle's message came over the backbone while the vehicle is in another site: the
+        one its newest Intention names (before any, the first site of its route)."""
+        k = keys.parse(key)
+        if k is None or k.sender != "veh":
+            return False
+        intent = self.intents.get(k.id)
+        here = intent.site if intent is not None else self._first_site.get(k.id, "")
+        return here not in ("", self.site)
 
     def _apply_signals(self) -> None:
         """The stop lines of the red signals as roadblocks on the static layer, which is

@@ -31,6 +31,15 @@ lets later messages overtake earlier ones; by default a link is FIFO.
 Spec syntax, one token per setting::
 
     delay=uniform(50ms,500ms) corr=0.25 loss=ge(0.05,0.5) outage=8s-11s dup=0.01 fifo=true
+
+Between sites
+-------------
+On a corridor of sites a message may also cross the backbone, from one site to another: the
+link ``site->ROLE`` (sender :data:`SITE`) applies, after the sender role's own link, to every
+message the receiver's core says came from another site than the one it is in
+(``Core.crossed``): a vehicle's from a site it is not in, a cloud's from a vehicle in
+another site. ``vrc launch --site-latency 50ms`` is ``site->veh`` and ``site->cloud`` with
+that fixed delay.
 """
 
 from __future__ import annotations
@@ -50,6 +59,7 @@ from common.errors import ConfigError
 from common.keys import sender_role  # a receiver's link is picked by the sender's role
 from common.stats import percentile
 
+SITE = "site"  # the sender of a site link: whatever crossed the backbone from another site
 _DUR = re.compile(r"^\s*(\d+(?:\.\d+)?)\s*(ns|us|ms|s)?\s*$")
 _UNIT_NS = {"ns": 1, "us": 1_000, "ms": 1_000_000, "s": 1_000_000_000}
 _STD_NORMAL = statistics.NormalDist()
@@ -398,8 +408,10 @@ class LinkTable:
     """The links of one receiver, by sender role. Unlisted senders get an ideal link."""
 
     def __init__(self, receiver_role: str, specs: dict[str, LinkSpec] | None = None, seed: int = 0, t0_ns: int = 0,
-                 keep_ideal: bool = False):
-        """``keep_ideal`` keeps links that change nothing (a benchmark measures their cost)."""
+                 keep_ideal: bool = False, crossed: Callable[[str], bool] | None = None):
+        """``keep_ideal`` keeps links that change nothing (a benchmark measures their cost).
+        ``crossed(key)``: whether a message on ``key`` came from another site (the receiver's
+        core knows, ``Core.crossed``); the ``site->ROLE`` link delays those, after their own."""
         self.receiver = receiver_role
         self.seed = seed
         self.links: dict[str, Link] = {}
@@ -407,10 +419,15 @@ class LinkTable:
             snd, _, rcv = name.partition("->")
             if rcv == receiver_role and (keep_ideal or not spec.is_ideal):
                 self.links[snd] = Link(name, spec, seed, t0_ns)
+        self.site_link = self.links.get(SITE) if crossed is not None else None
+        self.crossed = crossed
 
     def deliveries(self, key: str, recv_ns: int) -> list[int]:
         link = self.links.get(sender_role(key))
-        return [recv_ns] if link is None else link.deliveries(recv_ns)
+        times = [recv_ns] if link is None else link.deliveries(recv_ns)
+        if self.site_link is not None and times and self.crossed(key):  # then over the backbone
+            times = [t for first in times for t in self.site_link.deliveries(first)]
+        return times
 
     def admit(self, key: str, recv_ns: int) -> int | None:
         d = self.deliveries(key, recv_ns)

@@ -209,7 +209,8 @@ def run_agent(args: argparse.Namespace, make_core: Callable[[Scenario], object],
             core = make_core(sc)
             started = time.time_ns()
         try:
-            links = LinkTable(core.role, link_specs, seed=args.seed, t0_ns=args.t0_ns)
+            links = LinkTable(core.role, link_specs, seed=args.seed, t0_ns=args.t0_ns,
+                              crossed=getattr(core, "crossed", None))
             until = None if args.duration is None else args.t0_ns + int(args.duration * 1e9)
             io_log = None
             if getattr(args, "log_io", None):

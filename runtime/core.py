@@ -67,6 +67,10 @@ Optional, with what the default means:
     only at the scheduled instants unless ``event_driven``.
 :meth:`on_alive`
     a liveliness token of ``alive_watch`` appeared or went (ignored).
+:meth:`crossed`
+    whether a message on a key came over the backbone from another site than the one the
+    agent is in, asked as it arrives (never): the ``site->ROLE`` link delays those
+    (:mod:`common.link`).
 :meth:`health_counters`
     more counters for Health (none).
 :meth:`summary`
@@ -131,6 +135,10 @@ class Core:
 
     def on_alive(self, key: str, alive: bool, now_ns: int) -> None:
         """The liveliness token ``key`` (matching ``alive_watch``) appeared or went."""
+
+    def crossed(self, key: str) -> bool:
+        """True if a message on ``key`` came from another site than the one this agent is in."""
+        return False
 
     def health_counters(self) -> dict[str, int]:
         """Counters of the core's own to add to Health."""

@@ -249,3 +249,190 @@ def test_a_sites_cloud_plans_for_the_vehicles_that_name_it(site, next_site, plan
         approach="W", maneuver="straight", site=site, next_site=next_site, source="icv-1", stamp_ns=now), now)
     paths = [m for _, m in core.tick(now + 10**7) if isinstance(m, PlannedPath)]
     assert bool(paths) == planned
+
+
+# -- --site-latency: what crosses the backbone from one site to another -----------------
+SITE_MS = 50
+
+
+def _hand_over(core, links: dict, sends: list) -> dict[str, list[int]]:
+    """``core`` behind its runner and its link table; each (at_ns, key, message) of ``sends``
+    published at that instant. Returns, per key, the instants the core was handed it."""
+    from common.clock import VirtualClock
+    from common.link import LinkTable
+    from runtime.bus import VirtualBus
+    from runtime.runner import AgentRunner
+
+    clock, bus = VirtualClock(sends[0][0]), VirtualBus()
+    seen: dict[str, list[int]] = {}
+    runner = AgentRunner(core, bus, clock, LinkTable(core.role, links, 0, T0_NS, crossed=core.crossed),
+                         io_log=lambda d, key, _p, now: seen.setdefault(key, []).append(now) if d == "in" else None)
+    runner.direct = True  # as the Simulator has it: a payload goes to the link as it is published
+    runner.start()
+    end = sends[-1][0] + 10**9
+    queue = list(sends)
+    while clock.now_ns() < end:
+        while queue and queue[0][0] <= clock.now_ns():
+            _, key, msg = queue.pop(0)
+            bus.publish(key, msg.encode())
+        runner.step()  # hands over what is due now
+        nxt = min([runner.next_event_ns(), *(q[0] for q in queue[:1])])
+        clock.advance_to(max(nxt, clock.now_ns() + 1))
+    runner.stop()
+    return seen
+
+
+def _site_links(extra: str = "") -> dict:
+    from common.link import merge_links
+
+    return merge_links({}, [f"site->veh: delay={SITE_MS}ms", f"site->cloud: delay={SITE_MS}ms",
+                            *([extra] if extra else [])], [])
+
+
+def test_site_latency_delays_at_a_vehicle_only_what_another_site_sent():
+    from common.messages import PlannedPath, pack_f32
+
+    sc = load_scenario("corridor")
+    veh = roster.get("veh").build(sc, "icv-1", T0_NS, 0)  # icv-1 starts in x1, x2 is its next site
+    t = T0_NS + 10**9
+
+    def path(site):
+        return PlannedPath(vehicle_id="icv-1", points=pack_f32([[0.0, 0.0], [1.0, 0.0]]),
+                           speed_limit_mps=pack_f32([5.0, 5.0]), source=site, stamp_ns=t)
+
+    sends = [(t, keys.veh_path("x1", "icv-1"), path("x1")), (t, keys.veh_path("x2", "icv-1"), path("x2"))]
+    seen = _hand_over(veh, _site_links(), sends)
+    assert seen[keys.veh_path("x1", "icv-1")] == [t]  # its own site's: at once
+    assert seen[keys.veh_path("x2", "icv-1")] == [t + SITE_MS * 10**6]  # over the backbone: 50 ms later
+    # after the role's own link: cloud->veh 20 ms for both, the site link's 50 ms on top for x2's
+    seen = _hand_over(roster.get("veh").build(sc, "icv-1", T0_NS, 0), _site_links("cloud->veh: delay=20ms"), sends)
+    assert seen[keys.veh_path("x1", "icv-1")] == [t + 20 * 10**6]
+    assert seen[keys.veh_path("x2", "icv-1")] == [t + (20 + SITE_MS) * 10**6]
+    # without a site link nothing is delayed
+    assert _hand_over(roster.get("veh").build(sc, "icv-1", T0_NS, 0), {}, sends) == {k: [t] for _, k, _ in sends}
+
+
+def test_site_latency_delays_at_a_cloud_a_vehicle_in_another_site():
+    from common.geo import LocalFrame
+
+    sc = load_scenario("corridor")
+    cloud = roster.get("cloud").build(sc, "x2", T0_NS, 0)
+    p = sc.sites[1].site_params
+    lat, lon = LocalFrame(p.origin_lat_deg, p.origin_lon_deg).to_wgs84(-60.0, -1.75)
+    t = T0_NS + 10**9
+    ms = 10**6
+
+    def state(at):
+        return VehicleState(lat_deg=float(lat), lon_deg=float(lon), heading_deg=90.0, speed_mps=10.0,
+                            source="icv-1", stamp_ns=at)
+
+    def intent(at, site, next_site):
+        return Intention(approach="W", maneuver="straight", site=site, next_site=next_site, source="icv-1",
+                         stamp_ns=at)
+
+    st, it = keys.veh_state("x2", "icv-1"), keys.veh_intent("x2", "icv-1")
+    seen = _hand_over(cloud, _site_links(), [
+        (t, st, state(t)),  # before any Intention: in the first site of its route, x1
+        (t + 10 * ms, it, intent(t + 10 * ms, "x1", "x2")),  # approaching from x1
+        (t + 100 * ms, st, state(t + 100 * ms)),
+        (t + 200 * ms, it, intent(t + 200 * ms, "x2", "x3")),  # handed over to x2 (still as from x1: the last word)
+        (t + 400 * ms, st, state(t + 400 * ms)),  # in x2 now: no backbone
+    ])
+    d = SITE_MS * ms
+    assert seen[st] == [t + d, t + 100 * ms + d, t + 400 * ms]
+    assert seen[it] == [t + 10 * ms + d, t + 200 * ms + d]
+
+
+def test_a_corridor_with_site_latency_hands_over_cooperative_and_counts_the_site_links():
+    sc = load_scenario("corridor")
+    res = run_virtual(sc, links=_site_links(), duration_s=16.0)
+    for vid, sites in (("icv-1", ("x1", "x2")), ("icv-2", ("x3", "x2"))):
+        v = res.vehicle(vid)
+        assert [m["mode"] for m in v["mode_timeline"]] == ["cooperative"] and not v["collided"]
+        [h] = v["handovers"]
+        assert (h["from"], h["to"], h["had_path"], h["had_risk"]) == (*sites, True, True)
+        link = res.runners[f"veh/{vid}"].counts()["links"]["site->veh"]
+        assert link["offered"] > 100 and link["delay_p50_ms"] == link["delay_max_ms"] == SITE_MS
+    # x2's cloud heard both vehicles over the backbone as they came; x1's heard icv-1 as it left
+    clouds = {s: res.runners[f"cloud/{s}"].counts()["links"]["site->cloud"] for s in ("x1", "x2", "x3")}
+    assert clouds["x2"]["offered"] > clouds["x1"]["offered"] > 0 and clouds["x3"]["offered"] > 0
+    assert all(c["delay_p50_ms"] == SITE_MS for c in clouds.values())
+    # the units: no site link (what they hear of an ICV stands for what they sense of it)
+    assert "site->rsu" not in res.runners["rsu/x2-rsu-1"].counts()["links"]
+
+
+def test_launch_site_latency_is_a_site_link_of_the_vehicles_and_clouds(tmp_path):
+    from vrc import launch
+
+    run = launch.Launch(launch.build_parser().parse_args(["corridor", "--site-latency", "50ms",
+                                                          "--out", str(tmp_path / "run")]))
+    assert {k: v.describe() for k, v in run.links.items()} == {
+        "site->veh": "delay=fixed(50ms) loss=0", "site->cloud": "delay=fixed(50ms) loss=0"}
+    for role, agent in (("veh", "icv-1"), ("cloud", "x2"), ("rsu", "x2-rsu-1")):  # every impaired agent is told
+        argv = run._agent_argv(roster.get(role), agent)
+        assert "site->veh: delay=50ms" in argv and "site->cloud: delay=50ms" in argv
+    # a --link of its own replaces it; the report's header shows the site links like the others
+    run = launch.Launch(launch.build_parser().parse_args(["corridor", "--site-latency", "50ms", "--link",
+                                                          "site->veh: delay=80ms", "--out", str(tmp_path / "r")]))
+    assert run.links["site->veh"].lo_ns == 80 * 10**6 and run.links["site->cloud"].lo_ns == 50 * 10**6
+    s = {"run_folder": "r", "scenario": "corridor", "seed": 1, "duration_s": 1.0, "agents": {}, "vehicles": {},
+         "links": {k: v.describe() for k, v in run.links.items()}, "faults": [], "ok": True, "failures": [],
+         "mcap": {"path": None, "topics": {}, "messages": 0, "complete": False, "lost": {}}}
+    assert "links: site->veh delay=fixed(80ms) loss=0; site->cloud delay=fixed(50ms)" in launch.render_report(s)
+
+
+@pytest.mark.parametrize("text, fault", [
+    ("kill:router@x2@8s", ("kill", "router", "x2", 8.0)),
+    ("kill:cloud@x2@8s", ("kill", "cloud", "x2", 8.0)),
+    ("stop:rsu@x1@4.5s", ("stop", "rsu", "x1", 4.5)),
+    ("restart:router-x3@3s", ("restart", "router-x3", None, 3.0)),  # the older spelling stands
+    ("kill:x2-rsu-1@x2@2", ("kill", "x2-rsu-1", "x2", 2.0)),
+])
+def test_fault_targets_of_a_site_parse(text, fault):
+    from vrc.launch import parse_fault
+
+    f = parse_fault(text)
+    assert (f.action, f.target, f.site, f.at_s) == fault
+
+
+def test_a_site_fault_hits_only_that_sites_processes(tmp_path):
+    from vrc import launch
+
+    run = launch.Launch(launch.build_parser().parse_args(
+        ["corridor", "--fault", "stop:router@x2@8s", "--fault", "stop:rsu@x3@9s", "--out", str(tmp_path / "run")]))
+    hit = []
+
+    class Proc:  # a stand-in for the running process: what it was sent
+        def __init__(self, name):
+            self.name = name
+
+        def poll(self):
+            return None
+
+        def send_signal(self, _sig):
+            hit.append(self.name)
+
+    for role, agent, site in (("router", "router", None), *(("router", f"router-{s}", s) for s in ("x1", "x2", "x3")),
+                              ("cloud", "x2", "x2"), ("rsu", "x2-rsu-1", "x2"), ("rsu", "x3-rsu-1", "x3"),
+                              ("rsu", "x3-rsu-2", "x3")):
+        c = run._child(role, agent, [], site=site)
+        c.proc = Proc(c.name)
+    for f in run.faults:
+        run._apply(f, f.at_s)
+    assert hit == ["router/router-x2", "rsu/x3-rsu-1", "rsu/x3-rsu-2"]
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["corridor", "--fault", "kill:router@x9@8s"], "--fault 'kill:router@x9@8s': no site 'x9' (have: x1, x2, x3)"),
+    (["corridor", "--fault", "kill:veh@x2@8s"], "no target 'veh' in site x2"),
+    (["corridor", "--fault", "kill:x1-rsu-1@x2@8s"], "no target 'x1-rsu-1' in site x2"),
+    (["occluded-pedestrian", "--fault", "kill:cloud@site1@8s"], "no site 'site1' (have: none: not a corridor)"),
+    (["corridor", "--fault", "kill:router@x2@@8s"], "expected ACTION:TARGET@TIME or ACTION:TARGET@SITE@TIME"),
+    (["occluded-pedestrian", "--site-latency", "50ms"], "--site-latency is for a corridor"),
+])
+def test_launch_refuses_a_bad_site_fault_or_latency_in_one_line(argv, says, tmp_path, capsys):
+    from vrc import launch
+
+    assert launch.main([*argv, "--out", str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err
+    assert says in err and err.startswith("Error: ") and err.count("\n") == 1

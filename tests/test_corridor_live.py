@@ -1,7 +1,8 @@
 """``vrc launch corridor`` for real: a router per site linked to a backbone router, each
 site's units and cloud on its own router, the vehicles on the backbone. One run: icv-1 is
 handed from x1 to x2 cooperative throughout, while x3's router is killed early: icv-2,
-in x3, falls back as for a lost cloud and stops; icv-1, two sites away, never notices."""
+in x3, falls back as for a lost cloud and stops; icv-1, two sites away, never notices.
+What crosses from one site to another gets 50 ms (``--site-latency``, our link layer)."""
 
 from __future__ import annotations
 
@@ -22,6 +23,7 @@ pytestmark = pytest.mark.live
 CFG = VehicleConfig()
 TICK = 1.0 / CFG.rate_hz
 SLACK = 0.02  # scheduling slack of a busy 2-core machine [s]
+SITE_MS = 50  # the one-way delay from site to site
 
 
 def netns_unavailable() -> str | None:
@@ -54,10 +56,16 @@ def test_corridor_handover_and_a_dead_site_router(procs, tmp_path):
     assert ours() <= before  # the namespaces are gone with the run
 
 
+def one_agent(s: dict, name: str) -> dict:
+    """The summary of an agent's one instance."""
+    [sm] = s["agents"][name]["summaries"]
+    return sm
+
+
 def check_run(procs, tmp_path, *extra: str):
     out = tmp_path / "run"
-    res = procs.run("launch", "corridor", "--no-picture", "--duration", "17", "--fault", "kill:router-x3@3s",
-                    "--out", str(out), *extra, timeout=240)
+    res = procs.run("launch", "corridor", "--no-picture", "--duration", "17", "--fault", "kill:router@x3@3s",
+                    "--site-latency", f"{SITE_MS}ms", "--out", str(out), *extra, timeout=240)
     assert res.returncode == 0, res.stdout + res.stderr
     s = json.loads((out / "summary.json").read_text())
     t_kill = next(f["applied_t_s"] for f in s["faults"] if f["target"] == "router/router-x3")
@@ -69,6 +77,12 @@ def check_run(procs, tmp_path, *extra: str):
     assert 14.0 < h["t_s"] < 15.0 and one["site"] == "x2" and not one["collided"]
     # x2's path and RiskMap were in before the boundary: at the handover no older than a cycle or two
     assert h["data_age_s"] <= 0.3, h
+    # x2's and x3's data crossed the backbone while icv-1 was in x1: 50 ms late at the receiver (the link layer's
+    # delay on top of the host's, which is not in the figure), and so did icv-1's messages to x2's cloud
+    site = one_agent(s, "veh/icv-1")["links"]["site->veh"]
+    assert site["offered"] > 20 and site["delay_p50_ms"] == pytest.approx(SITE_MS, abs=1.0), site
+    assert one_agent(s, "cloud/x2")["links"]["site->cloud"]["offered"] > 10
+    assert "site->veh delay=fixed(50ms)" in res.stdout  # the report's links
     # icv-2, in x3: out of cooperative within its staleness threshold plus a tick of the kill, then stopped
     left = next(m for m in two["mode_timeline"] if m["mode"] != "cooperative")
     assert left["t_s"] - t_kill <= CFG.degrade_after_s + TICK + SLACK, two["mode_timeline"]

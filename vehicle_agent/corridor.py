@@ -16,6 +16,9 @@ old site is sent one more Intention, naming the site it is in now: its cloud sto
 Its state still goes to the site behind it while it is within ``handover_ahead_m`` of it
 (that site's units and cloud see it leave).
 
+A message of a site it is not in came over the backbone (:meth:`CorridorVehicleCore.crossed`):
+the link ``site->veh`` delays it (``vrc launch --site-latency``).
+
 One mode machine spans the legs: it runs on the age of the current site's data; a site
 that sends nothing (no cloud there, or a dead one) ages as a lost cloud does, from the
 newest data the vehicle had of the site before.
@@ -135,6 +138,11 @@ class CorridorVehicleCore(Core):
             self.other_site += 1
             return None
         return self.legs[site].on_message(key, msg, now_ns)
+
+    def crossed(self, key: str) -> bool:
+        """A site's message (its cloud's, its units') came over the backbone: from a site it is not in."""
+        k = keys.parse(key)
+        return k is not None and k.sender in ("cloud", "rsu") and k.site != self.route[self.k]
 
     def _data_age(self, now_ns: int) -> float | None:
         age = self.leg.data_age_s(now_ns)

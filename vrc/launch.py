@@ -22,9 +22,11 @@ barrier: it sends every CPM over UDP to its own port and publishes what it reads
 the unit's ObjectList, so the cloud sees the units only through real datagrams. Its row in
 the report and its summary count what it had to split, drop and clip.
 
-Faults (``ACTION:TARGET@T``, T in scenario seconds; TARGET ``router``, a role of the
-roster (``vrc.roster``) such as ``cloud``, ``rsu``, ``veh`` or ``referee``, or an agent id
-such as ``rsu-2``):
+Faults (``ACTION:TARGET@T``, T in scenario seconds; TARGET ``router`` (on a corridor: every
+router, the backbone's and each site's), a role of the roster (``vrc.roster``) such as
+``cloud``, ``rsu``, ``veh`` or ``referee``, or an agent id such as ``rsu-2``; on a corridor
+also a site's router ``router-x2``, or a target of one site, ``ACTION:TARGET@SITE@T``:
+``kill:router@x2@8s`` its router, ``kill:cloud@x2@8s`` its cloud, ``stop:rsu@x2@4s`` its units):
 
 ==========  ==========================================================
 ``kill``    SIGKILL (a crash: no summary, no goodbye)
@@ -58,7 +60,7 @@ from pathlib import Path
 from cloud_agent.core import CloudConfig
 from common import keys
 from common.errors import ConfigError, VrcError
-from common.link import parse_duration_ns, resolve_links
+from common.link import SITE, parse_duration_ns, resolve_links
 from common.messages import Health, decode
 from common.scenario import load_scenario
 from runtime.agentmain import ArgParser, encode_t0, guard
@@ -68,6 +70,7 @@ from runtime.net import free_port
 from runtime.recording import topic_counts
 from vehicle_agent.core import VehicleConfig
 from vrc import roster
+from vrc.netns import parse_ms
 
 DEFAULT_LEAD_S = 3.0  # from "every agent is ready" to t0: they get t0, build, subscribe and settle (cooperative)
 STARTUP_TIMEOUT_S = 120.0  # an agent not ready by then never will be (it is reported as not connected)
@@ -75,6 +78,7 @@ STOP_TIMEOUT_S = 15.0
 FAULT_ACTIONS = ("kill", "term", "stop", "cont", "start", "restart")
 REACTION_WINDOW_S = 10.0
 FOXGLOVE_PORT = 8765  # Foxglove's usual WebSocket port
+SITE_ROLES = ("rsu", "cloud")  # a corridor's agents that belong to a site (on its router); the rest to the backbone
 WIRES = ("msgpack", "etsi")  # what the roadside units send: ObjectLists, or CPMs through the ETSI gateway
 
 
@@ -95,6 +99,7 @@ class Child:
     events: list[str] = field(default_factory=list)
     exit_codes: list[int] = field(default_factory=list)
     env_extra: dict = field(default_factory=dict)  # e.g. the secure profile's credentials
+    site: str | None = None  # a corridor's site the process belongs to (its router, units, cloud)
     started_ns: list[int] = field(default_factory=list)  # per instance: when the process was started
     ready_ns: list[int | None] = field(default_factory=list)  # per instance: when its token was first seen
 
@@ -158,15 +163,16 @@ class Fault:
     target: str  # router, a role or an agent id, e.g. cloud, rsu-2, icv-1
     at_s: float
     text: str
+    site: str | None = None  # ACTION:TARGET@SITE@T: the target within that site of a corridor
 
 
 def parse_fault(text: str) -> Fault:
-    m = re.match(r"^([a-z]+):([A-Za-z0-9_.-]+)@(.+)$", text.strip())
+    m = re.match(r"^([a-z]+):([A-Za-z0-9_.-]+)(?:@([A-Za-z0-9_.-]+))?@([^@]+)$", text.strip())
     if not m or m.group(1) not in FAULT_ACTIONS:
-        raise ConfigError(f"--fault {text!r}: expected ACTION:TARGET@TIME, e.g. kill:cloud@6s "
-                          f"(actions: {', '.join(FAULT_ACTIONS)})")
-    at = parse_duration_ns(m.group(3), default_unit="s", what=f"--fault {text!r}") / 1e9
-    return Fault(m.group(1), m.group(2), at, text)
+        raise ConfigError(f"--fault {text!r}: expected ACTION:TARGET@TIME or ACTION:TARGET@SITE@TIME, e.g. "
+                          f"kill:cloud@6s or kill:router@x2@8s (actions: {', '.join(FAULT_ACTIONS)})")
+    at = parse_duration_ns(m.group(4), default_unit="s", what=f"--fault {text!r}") / 1e9
+    return Fault(m.group(1), m.group(2), at, text, m.group(3))
 
 
 AGENT_PACKAGES = ("common", "runtime", "roadside_agent", "cloud_agent", "vehicle_agent", "world_agent", "gateway",
@@ -213,7 +219,8 @@ def build_parser() -> ArgParser:
                         "their start-up took), for them to get t0, subscribe and publish")
     p.add_argument("--fault", action="append", default=[], metavar="ACTION:TARGET@T",
                    help=f"inject a fault at scenario time T ({', '.join(FAULT_ACTIONS)}), e.g. kill:cloud@6s, "
-                        "start:cloud@9s, stop:rsu-2@4s, restart:router@12s")
+                        "start:cloud@9s, stop:rsu-2@4s, restart:router@12s; on a corridor ACTION:TARGET@SITE@T "
+                        "targets one site's router or agents, e.g. kill:router@x2@8s, kill:cloud@x2@8s")
     p.add_argument("--cloud-cycle", choices=["periodic", "event"], default=None,
                    help="the cloud's cycle: its 10 Hz clock or event-driven (default: the scenario's)")
     p.add_argument("--no-record", action="store_true", help="do not run the MCAP recorder")
@@ -235,7 +242,8 @@ def build_parser() -> ArgParser:
                    help="a corridor's sites: all on this host, or netns: each site's router and agents in a Linux "
                         "network namespace of its own, joined to the backbone by a veth link (needs root)")
     p.add_argument("--site-latency", default="0", metavar="MS",
-                   help="with --hosts netns: each site link's one-way latency, e.g. '5ms'")
+                   help="a corridor's one-way delay from one site to another over the backbone, e.g. '50ms' "
+                        "(either --hosts; our link layer's site->veh and site->cloud links)")
     p.add_argument("--secure", action="store_true",
                    help="the secure profile: TLS links, a credential per agent (see --auth) and router access "
                         "control by role, default deny; everything is made into the run folder's secure/")
@@ -254,7 +262,14 @@ class Launch:
             raise ConfigError(f"--duration {self.duration} must be > 0")
         if not args.lead > 0:
             raise ConfigError(f"--lead {args.lead} must be > 0")
-        self.links = resolve_links(self.sc.links, args.latency, args.drop, args.link, args.outage)
+        # --site-latency: what crosses the backbone from one site to another, delayed at its receiver
+        # (common.link's site links); as a --link ahead of the others, so a --link of its own replaces it
+        site_ms = parse_ms(getattr(args, "site_latency", "0"))
+        if site_ms and not self.sc.sites:
+            raise ConfigError("--site-latency is for a corridor (a scenario with [[sites]]): the delay between sites")
+        self.site_links = [f"{SITE}->{r}: delay={site_ms:g}ms" for r in ("veh", "cloud")] if site_ms else []
+        self.links = resolve_links(self.sc.links, args.latency, args.drop, [*self.site_links, *args.link],
+                                   args.outage)
         CloudConfig.from_dict(self.sc.cloud)  # a bad [cloud] or [vehicle] table fails here, not in a child
         VehicleConfig.from_dict(self.sc.vehicle)
         self.faults = sorted((parse_fault(f) for f in args.fault), key=lambda f: f.at_s)
@@ -268,11 +283,11 @@ class Launch:
             raise ConfigError("a corridor runs without --secure and on --wire msgpack (not yet per site)")
         self.hosts = None  # --hosts netns: a network namespace per site (vrc.netns)
         if getattr(args, "hosts", "local") == "netns":
-            from vrc.netns import SiteHosts, parse_ms
+            from vrc.netns import SiteHosts
 
             if not self.site_endpoints:
                 raise ConfigError("--hosts netns is for a corridor (a scenario with [[sites]]): a host per site")
-            self.hosts = SiteHosts(list(self.site_endpoints), parse_ms(args.site_latency))
+            self.hosts = SiteHosts(list(self.site_endpoints))
             self.site_endpoints = {s: self.hosts.site_endpoint(s) for s in self.site_endpoints}
         self.profile: dict[str, Path] = {}  # secure profile: name -> zenoh config file
         stamp = time.strftime("%Y%m%d-%H%M%S")
@@ -294,9 +309,19 @@ class Launch:
         self.agents_started_ns: int | None = None
         targets = {"router"} | {r.name for r in roster.agents()} | {i for r in roster.agents() for i in r.ids(self.sc)}
         targets |= {f"router-{s}" for s in self.site_endpoints}  # a corridor's site router
+        in_site = {s: {"router", f"router-{s}"} for s in self.site_endpoints}  # ACTION:TARGET@SITE@T
+        for r in roster.agents():
+            for i in r.ids(self.sc) if r.name in SITE_ROLES and self.site_endpoints else ():
+                in_site[self.sc.part(i).site_id] |= {r.name, i}
         for f in self.faults:
-            if f.target not in targets:
-                raise ConfigError(f"--fault {f.text!r}: no target {f.target!r} (have: {', '.join(sorted(targets))})")
+            if f.site is not None and f.site not in in_site:
+                have = ", ".join(in_site) or "none: not a corridor"
+                raise ConfigError(f"--fault {f.text!r}: no site {f.site!r} (have: {have})")
+            have_t = targets if f.site is None else in_site[f.site]
+            if f.target not in have_t:
+                where = "" if f.site is None else f" in site {f.site}"
+                raise ConfigError(f"--fault {f.text!r}: no target {f.target!r}{where} "
+                                  f"(have: {', '.join(sorted(have_t))})")
 
     # -- children --------------------------------------------------------------------
     def _child(self, role: str, agent_id: str, sub: list[str], summary: bool = True,
@@ -304,7 +329,7 @@ class Launch:
         wrap = self.hosts.prefix(site) if self.hosts is not None and site is not None else []  # in its namespace
         c = Child(roster.unit(role, agent_id), role, agent_id, [*wrap, sys.executable, "-m", "vrc.cli", *sub],
                   self.out / "logs" / f"{roster.file_stem(role, agent_id)}.log",
-                  self.out / "agents" if summary else None)
+                  self.out / "agents" if summary else None, site=site)
         if role != "router" and agent_id in self.profile:
             c.env_extra[CONFIG_ENV] = str(self.profile[agent_id])
         self.children.append(c)
@@ -333,7 +358,7 @@ class Launch:
             argv += ["--latency", self.args.latency]
         if self.args.drop:
             argv += ["--drop", str(self.args.drop)]
-        for text in self.args.link:
+        for text in [*self.site_links, *self.args.link]:
             argv += ["--link", text]
         for text in self.args.outage:
             argv += ["--outage", text]
@@ -568,7 +593,8 @@ class Launch:
         return True
 
     def _apply(self, f: Fault, t: float) -> None:
-        targets = [c for c in self.children if f.target in (c.role, c.agent_id) and c.role != "recorder"]
+        targets = [c for c in self.children if f.target in (c.role, c.agent_id) and c.role != "recorder"
+                   and f.site in (None, c.site)]
         for c in targets:
             if f.action in ("kill", "term", "restart"):
                 c.expected_exit = True

@@ -1,9 +1,10 @@
 """``vrc launch --hosts netns``: each site of a corridor on a host of its own, a Linux network
-namespace joined to the launcher's (the backbone's) by a veth pair, with a given one-way
-latency on the link (netem, on both ends). The site's router and its agents run inside
-its namespace (``ip netns exec``) and reach the backbone only over that link; what else
-runs (the backbone router, the vehicles, the referee, the recorder) stays in the
-launcher's namespace. Needs root and iproute2 (``ip``, ``tc``); a one-line error without.
+namespace joined to the launcher's (the backbone's) by a veth pair. The site's router and
+its agents run inside its namespace (``ip netns exec``) and reach the backbone only over
+that link; what else runs (the backbone router, the vehicles, the referee, the recorder)
+stays in the launcher's namespace. Needs root and iproute2 (``ip``); a one-line error
+without. The links add no delay of their own: ``--site-latency`` is our link layer's, at
+the receiving agents (``common.link``, the site links), the same with either ``--hosts``.
 """
 
 from __future__ import annotations
@@ -20,10 +21,9 @@ SITE_PORT = 7447  # a namespace has its own ports: every site router listens on 
 
 @dataclass
 class SiteHosts:
-    """The namespaces of some sites. ``latency_ms`` is each link's one-way delay."""
+    """The namespaces of some sites."""
 
     sites: list[str]
-    latency_ms: float = 0.0
     tag: str = field(default_factory=lambda: str(os.getpid() % 100000))
     made: list[str] = field(default_factory=list)
 
@@ -54,8 +54,8 @@ class SiteHosts:
         return ["ip", "netns", "exec", self.ns(site)]
 
     def create(self) -> None:
-        if os.geteuid() != 0 or shutil.which("ip") is None or (self.latency_ms and shutil.which("tc") is None):
-            raise ConfigError("--hosts netns needs root and iproute2 (ip, and tc for --site-latency)")
+        if os.geteuid() != 0 or shutil.which("ip") is None:
+            raise ConfigError("--hosts netns needs root and iproute2 (ip)")
         try:
             for s in self.sites:
                 ns, here, there = self.ns(s), self._dev(s, "b"), self._dev(s, "s")
@@ -68,16 +68,9 @@ class SiteHosts:
                 _ip("-n", ns, "addr", "add", f"{self.site_addr(s)}/30", "dev", there)
                 _ip("-n", ns, "link", "set", there, "up")
                 _ip("-n", ns, "link", "set", "lo", "up")
-                if self.latency_ms:
-                    delay = f"{self.latency_ms:g}ms"
-                    _run(["tc", "qdisc", "add", "dev", here, "root", "netem", "delay", delay])
-                    _run(["ip", "netns", "exec", ns, "tc", "qdisc", "add", "dev", there, "root", "netem",
-                          "delay", delay])
         except subprocess.CalledProcessError as exc:
             self.close()
             why = exc.stderr.decode().strip().replace("\n", " ")
-            if "qdisc kind is unknown" in why:
-                why += " (this kernel has no netem, sch_netem: --site-latency needs it)"
             raise ConfigError(f"--hosts netns: {' '.join(exc.cmd)}: {why}") from None
 
     def close(self) -> None:
@@ -96,7 +89,7 @@ def _run(cmd: list[str]) -> None:
 
 
 def parse_ms(text: str) -> float:
-    """``--site-latency``: "5ms" or "0" -> milliseconds."""
+    """``vrc launch --site-latency``: "5ms" or "0" -> milliseconds."""
     t = str(text).strip()
     try:
         v = float(t[:-2]) if t.endswith("ms") else float(t) if float(t) == 0 else None

@@ -57,7 +57,9 @@ def run_virtual(sc: Scenario, *, links: dict[str, LinkSpec] | None = None, seed:
     for role in roster.agents():  # every agent of every role, in the roster's order
         for agent_id in role.ids(sc):
             core = role.build(sc, agent_id, T0_NS, seed, vehicle=vehicle_overrides or {})
-            r = AgentRunner(core, bus, clock, LinkTable(role.name, links if role.impaired else None, seed, T0_NS),
+            table = LinkTable(role.name, links if role.impaired else None, seed, T0_NS,
+                              crossed=getattr(core, "crossed", None))
+            r = AgentRunner(core, bus, clock, table,
                             queryables=keys.queryables(core), on_publish=on_pub, transit_ns=int(transit_ms * 1e6))
             result.runners[roster.unit(role.name, agent_id)] = r
             cloud = r if role.name == "cloud" and kill_cloud in (None, agent_id) else cloud
