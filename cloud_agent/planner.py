@@ -44,7 +44,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from cloud_agent.risk import HazardColumns
-from cloud_agent.smoothing import gaussian_filter1d, make_interp_spline
+from cloud_agent.smoothing import _kernel, gaussian_filter1d, make_interp_spline
 from common.config import Spec, check_fields, from_table, is_number
 from common.geometry import Polyline
 from common.sitemap import Route, Site, conflict_interval
@@ -465,17 +465,142 @@ def speed_limits(points: np.ndarray, curvature: np.ndarray, point_risk: np.ndarr
     if stops and len(v):
         v[-1] = 0.0
     if len(v) > 1:
-        seg = _norms(np.diff(points, axis=0)).tolist()
+        seg = _norms(points[1:] - points[:-1]).tolist()  # np.diff
         out = v.tolist()
         a2 = 2.0 * cfg.stop_decel_mps2
-        sqrt, nxt = math.sqrt, out[-1]  # nxt: out[i + 1]
-        for i in range(len(out) - 2, -1, -1):
-            reach = sqrt(nxt * nxt + a2 * seg[i])
-            nxt = out[i]
-            if reach < nxt:
-                out[i] = nxt = reach
-        v = np.array(out)
+        sqrt, nxt = math.sqrt, out[-1]  # nxt: the limit of the point after
+        back = [nxt]  # the limits from the last point back
+        for own, d in zip(out[-2::-1], seg[::-1]):
+            reach = sqrt(nxt * nxt + a2 * d)
+            nxt = reach if reach < own else own
+            back.append(nxt)
+        v = np.array(back[::-1])
     return np.maximum(v, 0.0)
+
+
+_XY_ROWS: dict[int, tuple[np.ndarray, list]] = {}
+
+
+def _xy_rows(route: Route) -> tuple[list, list]:
+    """The x and the y of the route lattice's nodes as lists of rows, made once per lattice
+    (read them, never change them)."""
+    hit = _XY_ROWS.get(id(route.xy))
+    if hit is None or hit[0] is not route.xy:
+        if len(_XY_ROWS) >= 64:
+            del _XY_ROWS[next(iter(_XY_ROWS))]
+        hit = _XY_ROWS[id(route.xy)] = (route.xy, (route.xy[..., 0].tolist(), route.xy[..., 1].tolist()))
+    return hit[1]
+
+
+def _way_list(sx: float, sy: float, xs: list[float], ys: list[float]) -> tuple[list[float], list[float]]:
+    """:func:`_way_points` on plain lists (the start, the node positions' x and y): the
+    x and the y of the way points."""
+    kx, ky = [sx], [sy]
+    px, py = sx, sy  # the last point kept
+    for x, y in zip(xs[:-1], ys[:-1]):
+        if math.hypot(x - px, y - py) >= MIN_POINT_SEP_M:
+            kx.append(x)
+            ky.append(y)
+            px, py = x, y
+    lx, ly = xs[-1], ys[-1]
+    while len(kx) > 1 and math.hypot(lx - kx[-1], ly - ky[-1]) < MIN_POINT_SEP_M:
+        kx.pop()
+        ky.pop()
+    if math.hypot(lx - sx, ly - sy) > 1e-9:
+        kx.append(lx)
+        ky.append(ly)
+    return kx, ky
+
+
+def _smooth_common(wx: list[float], wy: list[float], sigma_nodes: float, step_m: float):
+    """:func:`smooth_path` of the way points (their x and y) in the common case, a Gaussian
+    that drops no point and a natural cubic spline through at least 4, with fewer numpy
+    calls: the same operations on every value, so the same results. None in any other
+    case (the caller takes :func:`smooth_path`)."""
+    n = len(wx)
+    if sigma_nodes <= 0 or n < 4:
+        return None
+    radius, w = _kernel(float(sigma_nodes), 4.0)
+    pad = np.empty((n + 2 * radius, 2))  # the ends repeated, as mode "nearest"
+    pad[:, 0] = [wx[0]] * radius + wx + [wx[-1]] * radius
+    pad[:, 1] = [wy[0]] * radius + wy + [wy[-1]] * radius
+    ends = (wx[0], wy[0]), (wx[-1], wy[-1])
+    sm = pad[radius:radius + n] * w[radius]  # gaussian_filter1d, the same sums in the same order
+    tmp = np.empty_like(sm)
+    for j in range(radius, 0, -1):
+        np.add(pad[radius + j:radius + j + n], pad[radius - j:radius - j + n], out=tmp)
+        tmp *= w[radius + j]
+        sm += tmp
+    sm[0], sm[-1] = ends
+    d = sm[1:] - sm[:-1]
+    nd = _norms(d)
+    if not (nd[:-1].min() > 1e-9 and _norms(sm[1:-1] - sm[-1]).min() > 1e-9):
+        return None  # _gaussian drops a point
+    t = np.empty(n)
+    t[0] = 0.0
+    np.cumsum(nd, out=t[1:])
+    hh = t[1:] - t[:-1]
+    if not hh.min() > 0.0:
+        return None
+    end = float(t[-1])
+    s = np.arange(0.0, end, step_m)
+    k = len(s)
+    lim = 1e-6 * step_m
+    while k and not end - float(s[k - 1]) > lim:  # the points too near the end: a tail, s rises
+        k -= 1
+    s = np.concatenate([s[:k], t[-1:]])
+    slope = d / hh[:, None]  # make_interp_spline: (y[1:] - y[:-1]) / h
+    m = np.zeros_like(sm)
+    m[1:-1, 0], m[1:-1, 1] = _natural_system2(hh.tolist(), 6.0 * (slope[1:] - slope[:-1]))
+    j = np.minimum(np.maximum(t.searchsorted(s, side="right") - 1, 0), n - 2)  # values_and_derivatives
+    j1 = j + 1
+    t1 = t[j1]
+    h = hh[j][:, None]  # t[j + 1] - t[j]
+    A = (t1[:, None] - s[:, None]) / h
+    B = 1.0 - A
+    m0, m1 = m[j], m[j1]
+    q = (A**3 - A) * m0
+    q += (B**3 - B) * m1
+    q *= h
+    q *= h
+    q /= 6.0
+    pts = A * sm[j]
+    pts += B * sm[j1]
+    pts += q
+    d1 = slope[j]  # (y1 - y0) / h
+    d1 -= (3.0 * A * A - 1.0) * h * m0 / 6.0
+    d1 += (3.0 * B * B - 1.0) * h * m1 / 6.0
+    d2 = A * m0
+    d2 += B * m1
+    pts[0], pts[-1] = ends
+    speed = np.maximum(_norms(d1), 1e-9)
+    curvature = (d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]) / speed**3
+    return pts, curvature
+
+
+def _natural_system2(hl: list[float], rhs: np.ndarray) -> tuple[list[float], list[float]]:
+    """:func:`cloud_agent.smoothing._natural_system` for a right-hand side of two columns
+    (x and y), both in one pass: the same operations on each, so the same values; the two
+    columns."""
+    w = len(hl) - 1
+    off = hl[1:-1]
+    bx, by = rhs[:, 0].tolist(), rhs[:, 1].tolist()
+    piv = [0.0] * w
+    p = piv[0] = 2.0 * (hl[0] + hl[1])
+    vx, vy = bx[0], by[0]
+    for i in range(1, w):
+        o = off[i - 1]
+        f = o / p
+        p = piv[i] = 2.0 * (hl[i] + hl[i + 1]) - f * o
+        vx = bx[i] = bx[i] - f * vx
+        vy = by[i] = by[i] - f * vy
+    vx = bx[-1] = vx / p
+    vy = by[-1] = vy / p
+    for i in range(w - 2, -1, -1):
+        o, p = off[i], piv[i]
+        vx = bx[i] = (bx[i] - o * vx) / p
+        vy = by[i] = (by[i] - o * vy) / p
+    return bx, by
 
 
 # --------------------------------------------------------------------------- plan
@@ -484,11 +609,20 @@ def finish(lat: Lattice, nodes: list[Node], cfg: PlannerConfig, cruise_speed_mps
     the vehicle dropped, smoothing and spline, speed limits, the stop point."""
     route, start_xy = lat.route, lat.start_xy
     reaches = nodes[-1][0] == lat.last_row
-    ahead = list(nodes)
-    while ahead and _is_behind(route, ahead[0], start_xy):
-        ahead.pop(0)
-    node_xy = route.xy[tuple(np.array(ahead, dtype=np.intp).reshape(-1, 2).T)].reshape(-1, 2)
-    points, curvature = smooth_path(_way_points(start_xy, node_xy), cfg.smooth_sigma_nodes, cfg.step_m)
+    first = 0
+    while first < len(nodes) and _is_behind(route, nodes[first], start_xy):
+        first += 1
+    ahead = nodes[first:]
+    smoothed = None
+    if ahead:  # the common case on plain lists and fewer numpy calls (the same values)
+        xs, ys = _xy_rows(route)
+        sx, sy = start_xy.tolist()
+        way = _way_list(sx, sy, [xs[r][c] for r, c in ahead], [ys[r][c] for r, c in ahead])
+        smoothed = _smooth_common(*way, cfg.smooth_sigma_nodes, cfg.step_m)
+    if smoothed is None:
+        node_xy = route.xy[tuple(np.array(ahead, dtype=np.intp).reshape(-1, 2).T)].reshape(-1, 2)
+        smoothed = smooth_path(_way_points(start_xy, node_xy), cfg.smooth_sigma_nodes, cfg.step_m)
+    points, curvature = smoothed
     idx = tuple(np.array(nodes, dtype=np.intp).T)
     all_xy = route.xy[idx]
     dx = points[:, 0, None] - all_xy[None, :, 0]  # (P, nodes)
