@@ -6,17 +6,17 @@ The scenario is a SUMO scenario, or ``sumo-bench-grid``, the bench's own: a 3 x 
 signalised junctions that holds some 250 vehicles and 80 pedestrians at once (the
 sumo-crossing junction's 60 m arms hold about 50 actors). With ``--per-hour`` its flows are
 scaled so that every approach carries so many vehicles an hour (their shares kept), with
-``--walks-per-hour`` its walks to so many pedestrians each; the world core then ticks on
-the grid for ``--seconds`` of scenario time, without ICVs, every tick's wall and CPU time
-(the thread's) measured around the call, and the CPU time of its stages (the ICVs, SUMO's
-step, reading SUMO, building the truth) inside it. Printed: p50, p99 and max over the ticks
+``--walks-per-hour`` its walks to so many pedestrians each (the grid's pedestrians come from
+its routes file, which stays as it is); the world core then ticks on the grid for
+``--seconds`` of scenario time, without ICVs, every tick's wall and CPU time (the thread's)
+measured around the call, and the CPU time of its stages (the ICVs, SUMO's step, reading
+SUMO, building the truth) inside it. Printed: p50, p99 and max over the ticks
 after ``--warmup`` seconds, the most vehicles and persons at once, and the ticks over the
 100 ms budget; written: JSON to ``--out``.
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import statistics
@@ -92,13 +92,14 @@ def _figures(xs: list[float]) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = ArgParser(prog="vrc bench world", description=__doc__.split("\n\n")[0],
-                  formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = ArgParser(prog="vrc bench world", description=__doc__.split("\n\n")[0])
     p.add_argument("--scenario", default="sumo-crossing",
-                   help=f"a SUMO scenario (world = \"sumo\"), or the bench's own: {', '.join(BENCH_SCENARIOS)}")
+                   help=f"a SUMO scenario (world = \"sumo\"), or the bench's own: {', '.join(BENCH_SCENARIOS)} "
+                        "(default: sumo-crossing)")
     p.add_argument("--per-hour", type=float, default=None,
                    help="vehicles an hour on every approach (default: the scenario's flows as they are)")
-    p.add_argument("--walks-per-hour", type=float, default=None, help="pedestrians an hour per walk (default: as is)")
+    p.add_argument("--walks-per-hour", type=float, default=None,
+                   help="pedestrians an hour per walk (default: as they are)")
     p.add_argument("--seconds", type=float, default=None,
                    help=f"scenario seconds to run (default: {DEFAULT_RUN[0]:g}; sumo-bench-grid: "
                         f"{BENCH_SCENARIOS['sumo-bench-grid'][0]:g})")
