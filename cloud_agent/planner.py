@@ -520,25 +520,26 @@ def _smooth_common(wx: list[float], wy: list[float], sigma_nodes: float, step_m:
     n = len(wx)
     if sigma_nodes <= 0 or n < 4:
         return None
+    # rows x and y, (2, n): numpy runs along a row at once (an (n, 2) array would go by pairs)
     radius, w = _kernel(float(sigma_nodes), 4.0)
-    pad = np.empty((n + 2 * radius, 2))  # the ends repeated, as mode "nearest"
-    pad[:, 0] = [wx[0]] * radius + wx + [wx[-1]] * radius
-    pad[:, 1] = [wy[0]] * radius + wy + [wy[-1]] * radius
-    ends = (wx[0], wy[0]), (wx[-1], wy[-1])
-    sm = pad[radius:radius + n] * w[radius]  # gaussian_filter1d, the same sums in the same order
+    pad = np.array([[wx[0]] * radius + wx + [wx[-1]] * radius,
+                    [wy[0]] * radius + wy + [wy[-1]] * radius])  # the ends repeated, as mode "nearest"
+    first, last = (wx[0], wy[0]), (wx[-1], wy[-1])
+    sm = pad[:, radius:radius + n] * w[radius]  # gaussian_filter1d, the same sums in the same order
     tmp = np.empty_like(sm)
     for j in range(radius, 0, -1):
-        np.add(pad[radius + j:radius + j + n], pad[radius - j:radius - j + n], out=tmp)
+        np.add(pad[:, radius + j:radius + j + n], pad[:, radius - j:radius - j + n], out=tmp)
         tmp *= w[radius + j]
         sm += tmp
-    sm[0], sm[-1] = ends
-    d = sm[1:] - sm[:-1]
-    nd = _norms(d)
-    if not (nd[:-1].min() > 1e-9 and _norms(sm[1:-1] - sm[-1]).min() > 1e-9):
+    sm[:, 0], sm[:, -1] = first, last
+    d = sm[:, 1:] - sm[:, :-1]
+    nd = np.sqrt(d[0] * d[0] + d[1] * d[1])  # _norms
+    ex, ey = sm[:, 1:-1] - sm[:, -1:]
+    if not (nd[:-1].min() > 1e-9 and np.sqrt(ex * ex + ey * ey).min() > 1e-9):
         return None  # _gaussian drops a point
     t = np.empty(n)
     t[0] = 0.0
-    np.cumsum(nd, out=t[1:])
+    nd.cumsum(out=t[1:])
     hh = t[1:] - t[:-1]
     if not hh.min() > 0.0:
         return None
@@ -549,42 +550,43 @@ def _smooth_common(wx: list[float], wy: list[float], sigma_nodes: float, step_m:
     while k and not end - float(s[k - 1]) > lim:  # the points too near the end: a tail, s rises
         k -= 1
     s = np.concatenate([s[:k], t[-1:]])
-    slope = d / hh[:, None]  # make_interp_spline: (y[1:] - y[:-1]) / h
-    m = np.zeros_like(sm)
-    m[1:-1, 0], m[1:-1, 1] = _natural_system2(hh.tolist(), 6.0 * (slope[1:] - slope[:-1]))
+    slope = d / hh  # make_interp_spline: (y[1:] - y[:-1]) / h
+    m = np.zeros((2, n))
+    m[0, 1:-1], m[1, 1:-1] = _natural_system2(hh.tolist(), 6.0 * (slope[:, 1:] - slope[:, :-1]))
     j = np.minimum(np.maximum(t.searchsorted(s, side="right") - 1, 0), n - 2)  # values_and_derivatives
     j1 = j + 1
     t1 = t[j1]
-    h = hh[j][:, None]  # t[j + 1] - t[j]
-    A = (t1[:, None] - s[:, None]) / h
+    h = hh[j]  # t[j + 1] - t[j]
+    A = (t1 - s) / h
     B = 1.0 - A
-    m0, m1 = m[j], m[j1]
+    m0, m1 = m[:, j], m[:, j1]
     q = (A**3 - A) * m0
     q += (B**3 - B) * m1
     q *= h
     q *= h
     q /= 6.0
-    pts = A * sm[j]
-    pts += B * sm[j1]
+    pts = A * sm[:, j]
+    pts += B * sm[:, j1]
     pts += q
-    d1 = slope[j]  # (y1 - y0) / h
+    d1 = slope[:, j]  # (y1 - y0) / h
     d1 -= (3.0 * A * A - 1.0) * h * m0 / 6.0
     d1 += (3.0 * B * B - 1.0) * h * m1 / 6.0
     d2 = A * m0
     d2 += B * m1
-    pts[0], pts[-1] = ends
-    speed = np.maximum(_norms(d1), 1e-9)
-    curvature = (d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]) / speed**3
-    return pts, curvature
+    pts[:, 0], pts[:, -1] = first, last
+    (d1x, d1y), (d2x, d2y) = d1, d2
+    speed = np.maximum(np.sqrt(d1x * d1x + d1y * d1y), 1e-9)
+    curvature = (d1x * d2y - d1y * d2x) / speed**3
+    return np.ascontiguousarray(pts.T), curvature
 
 
 def _natural_system2(hl: list[float], rhs: np.ndarray) -> tuple[list[float], list[float]]:
     """:func:`cloud_agent.smoothing._natural_system` for a right-hand side of two columns
-    (x and y), both in one pass: the same operations on each, so the same values; the two
+    (x and y; given as two rows), both in one pass: the same operations on each, so the same values; the two
     columns."""
     w = len(hl) - 1
     off = hl[1:-1]
-    bx, by = rhs[:, 0].tolist(), rhs[:, 1].tolist()
+    bx, by = rhs.tolist()
     piv = [0.0] * w
     p = piv[0] = 2.0 * (hl[0] + hl[1])
     vx, vy = bx[0], by[0]
