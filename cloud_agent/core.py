@@ -115,6 +115,7 @@ class CloudCore(Core):
         self._red: tuple = ()  # the red signals' (unit, id, stop line) the static layer has as roadblocks
         self.rsu: dict[str, ObjectList] = {}
         self._detected: dict[str, tuple[ObjectList, fusion.Detected | None]] = {}  # each held list, its columns
+        self._site_xys: dict[str, tuple[ObjectList, tuple]] = {}  # a short one, its x and y lists
         self.rsu_ids = [r.id for r in scenario.rsus]  # the units this site expects
         self.rsu_alive: dict[str, bool] = {}
         self.rsu_recv_ns: dict[str, int] = {}
@@ -156,6 +157,9 @@ class CloudCore(Core):
                 return None
             msg, detected = self._plausible_objects(msg)
             self.rsu[src] = msg
+            if isinstance(detected, tuple):  # a short list: the x and y lists
+                self._site_xys[src] = (msg, detected)
+                detected = None
             self._detected[src] = (msg, detected)
             self.rsu_recv_ns[src] = now_ns
             self._new_frames.add(src)
@@ -195,18 +199,22 @@ class CloudCore(Core):
         self.static = static_layer(self.map.anchors, [*self.map.static, *lines], self.cfg.risk)
         self.counters["signal_changes"] += 1
 
-    def _plausible_objects(self, msg: ObjectList) -> tuple[ObjectList, fusion.Detected | None]:
+    def _plausible_objects(self, msg: ObjectList) -> tuple[ObjectList, fusion.Detected | tuple | None]:
         """The list without detections outside the site or faster than their class (counted),
-        and, for a long list, its detections as columns in the site frame (for fusion, taken
-        once here; a short one is checked one by one, where numpy's set-up costs more)."""
+        and its detections' positions in the site frame (for fusion, taken once here): for a
+        long list as columns, for a short one, checked one by one where numpy's set-up costs
+        more, the x and the y as lists."""
         objs = msg.objects
         if not objs:
             return msg, None
         if len(objs) < COLUMNS_FROM:
             xs, ys = self.frame.to_local(np.array([o.lat_deg for o in objs]), np.array([o.lon_deg for o in objs]))
-            keep = [o for o, x, y in zip(objs, np.atleast_1d(xs).tolist(), np.atleast_1d(ys).tolist())
-                    if self.plaus.detection(x, y, o.speed_mps, o.cls) is None]
-            return (msg if len(keep) == len(objs) else dataclasses.replace(msg, objects=keep)), None
+            xs, ys = np.atleast_1d(xs).tolist(), np.atleast_1d(ys).tolist()
+            ok = [self.plaus.detection(x, y, o.speed_mps, o.cls) is None for o, x, y in zip(objs, xs, ys)]
+            if all(ok):
+                return msg, (xs, ys)
+            return dataclasses.replace(msg, objects=[o for o, k in zip(objs, ok) if k]), (
+                [x for x, k in zip(xs, ok) if k], [y for y, k in zip(ys, ok) if k])
         detected = fusion.Detected.of(self.frame, msg)
         ok = self.plaus.detections_ok(detected.x, detected.y, detected.speed, detected.cls)
         if ok.all():
@@ -219,6 +227,11 @@ class CloudCore(Core):
         if held is not None and held[0] is msg and held[1] is not None:
             return held[1]
         return fusion.Detected.of(self.frame, msg)
+
+    def _site_xy(self, src: str, msg: ObjectList) -> tuple | None:
+        """The site-frame x and y of a short list held from ``src`` as taken when it came in (None: not taken)."""
+        held = self._site_xys.get(src)
+        return held[1] if held is not None and held[0] is msg else None
 
     def health_counters(self) -> dict[str, int]:
         """Detections dropped as implausible, by reason, and believed jumps (for Health)."""
@@ -236,6 +249,7 @@ class CloudCore(Core):
             self.counters["rsu_lost"] += 1
             self.rsu.pop(rsu_id, None)
             self._detected.pop(rsu_id, None)
+            self._site_xys.pop(rsu_id, None)
         elif alive and was is False:
             self.counters["rsu_back"] += 1
 
@@ -273,7 +287,8 @@ class CloudCore(Core):
             tracks = fusion.detections(self.frame, list(rsu.values()), now_ns,  # columns from here to the risk
                                        [self._columns(k, m) for k, m in rsu.items()])
         else:  # a few: a list, numpy's set-up would cost more than it saves
-            tracks = [t for m in rsu.values() for t in fusion.detections_at(self.frame, m, now_ns)]
+            tracks = [t for k, m in rsu.items()
+                      for t in fusion.detections_at(self.frame, m, now_ns, self._site_xy(k, m))]
         self.stages.lap("to_site_frame")
         fused = fusion.associate(tracks, self.cfg.gate_m)
         self.stages.lap("associate")

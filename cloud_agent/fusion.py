@@ -102,17 +102,20 @@ def predict(x: float, y: float, yaw: float, speed: float, dt_s: float) -> tuple[
     return x + speed * dt_s * math.cos(yaw), y + speed * dt_s * math.sin(yaw)
 
 
-def detections_at(frame: LocalFrame, msg: ObjectList, now_ns: int) -> list[Track]:
-    """The detections of ``msg`` in the site frame, each predicted to ``now_ns`` (:func:`predict`)."""
+def detections_at(frame: LocalFrame, msg: ObjectList, now_ns: int, site_xy: tuple | None = None) -> list[Track]:
+    """The detections of ``msg`` in the site frame, each predicted to ``now_ns`` (:func:`predict`);
+    ``site_xy`` their x and y lists in the site frame if already taken (``frame.to_local``)."""
     if not msg.objects:
         return []
     dt = (now_ns - msg.stamp_ns) / 1e9
     objs = msg.objects
-    xs, ys = frame.to_local(np.array([o.lat_deg for o in objs], dtype=np.float64),
-                            np.array([o.lon_deg for o in objs], dtype=np.float64))  # one call for all
+    if site_xy is None:
+        xs, ys = frame.to_local(np.array([o.lat_deg for o in objs], dtype=np.float64),
+                                np.array([o.lon_deg for o in objs], dtype=np.float64))  # one call for all
+        site_xy = xs.tolist(), ys.tolist()
     src, cos, sin = (msg.source,), math.cos, math.sin
     out = []
-    for o, x, y in zip(objs, xs.tolist(), ys.tolist()):
+    for o, x, y in zip(objs, *site_xy):
         yaw = heading_to_yaw(o.heading_deg)
         step = o.speed_mps * dt  # predict(), inline
         out.append(Track(x + step * cos(yaw), y + step * sin(yaw), yaw, o.speed_mps, o.length_m, o.width_m, o.cls, src))
