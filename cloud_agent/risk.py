@@ -249,7 +249,7 @@ class AnchorIndex:
     shared by every frame. ``xy`` is a private read-only copy, so the index can
     never go stale. Anchor ids are the row numbers of ``xy``."""
 
-    __slots__ = ("xy", "cell_m", "origin", "nx", "ny", "order", "keys", "start", "count", "raw")
+    __slots__ = ("xy", "cell_m", "origin", "nx", "ny", "order", "keys", "start", "count", "raw", "table")
 
     def __init__(self, anchors, cell_m: float = DEFAULT_CELL_M):
         xy = np.array(anchors, dtype=np.float64).reshape(-1, 2)
@@ -267,6 +267,10 @@ class AnchorIndex:
         key = ij[:, 0] * self.ny + ij[:, 1]
         self.order = np.argsort(key, kind="stable")  # anchor ids, cell by cell
         self.keys, self.start, self.count = np.unique(key[self.order], return_index=True, return_counts=True)
+        self.table = None  # every cell's (start, count), where the grid is not much larger than the anchors
+        if self.nx * self.ny <= 4 * len(xy) + 4096:
+            self.table = np.zeros((2, self.nx * self.ny), dtype=np.intp)
+            self.table[:, self.keys] = self.start, self.count
 
     def __len__(self) -> int:
         return len(self.xy)
@@ -341,16 +345,21 @@ def _segment_pairs(index: AnchorIndex, x0, y0, dx, dy, radius: float):
     nys = np.maximum(iy1 - iy0 + 1, 0)
     seg, loc = _ragged(np.maximum(ix1 - ix0 + 1, 0) * nys)
     cx, cy = ix0[seg] + loc // nys[seg], iy0[seg] + loc % nys[seg]
-    ex, ey = _nearest_on_segment(ox + (cx + 0.5) * h - x0[seg], oy + (cy + 0.5) * h - y0[seg], dx[seg], dy[seg])
-    reach = radius + h * math.sqrt(0.5) + 1e-6
-    ok = ex * ex + ey * ey <= reach * reach
-    seg, key = seg[ok], cx[ok] * index.ny + cy[ok]
-    pos = np.minimum(np.searchsorted(index.keys, key), len(index.keys) - 1)
-    hit = index.keys[pos] == key
-    seg, pos = seg[hit], pos[hit]
-    cnt = index.count[pos]
+    if len(seg) > 16 * len(x0):  # long segments: only the cells along them (short ones keep nearly all of theirs)
+        ex, ey = _nearest_on_segment(ox + (cx + 0.5) * h - x0[seg], oy + (cy + 0.5) * h - y0[seg], dx[seg], dy[seg])
+        reach = radius + h * math.sqrt(0.5) + 1e-6
+        ok = ex * ex + ey * ey <= reach * reach
+        seg, cx, cy = seg[ok], cx[ok], cy[ok]
+    key = cx * index.ny + cy
+    if index.table is not None:
+        first, cnt = index.table[:, key]
+    else:
+        pos = np.minimum(np.searchsorted(index.keys, key), len(index.keys) - 1)
+        hit = index.keys[pos] == key
+        seg, pos = seg[hit], pos[hit]
+        first, cnt = index.start[pos], index.count[pos]
     grp, j = _ragged(cnt)
-    ai = index.order[index.start[pos][grp] + j]
+    ai = index.order[first[grp] + j]
     si = seg[grp]
     rx = index.xy[ai, 0] - x0[si]
     ry = index.xy[ai, 1] - y0[si]
