@@ -140,10 +140,33 @@ class PlanResult:
 
 
 # --------------------------------------------------------------------------- lattice
+def _node_index(nodes) -> tuple[np.ndarray, np.ndarray]:
+    """The rows and the columns of ``nodes`` as index arrays, ``tuple(np.array(nodes).T)``
+    (numpy takes two flat lists much faster than a list of pairs)."""
+    return np.array([n[0] for n in nodes], dtype=np.intp), np.array([n[1] for n in nodes], dtype=np.intp)
+
+
+_ROUTE_CONST: dict[int, tuple] = {}
+
+
+def _route_const(route: Route) -> tuple[int, np.ndarray]:
+    """What a route lattice's every frame shares: its largest anchor id and (R, C) the
+    distance of every node to the destination (:func:`_dest_distance`), made once per
+    lattice (read them, never change them)."""
+    hit = _ROUTE_CONST.get(id(route))
+    if hit is None or hit[0] is not route or hit[1] is not route.xy or hit[2] is not route.nodes:
+        if len(_ROUTE_CONST) >= 64:
+            del _ROUTE_CONST[next(iter(_ROUTE_CONST))]
+        dest = _dest_distance(route)
+        dest.setflags(write=False)
+        hit = _ROUTE_CONST[id(route)] = (route, route.xy, route.nodes, (int(route.nodes.max()), dest))
+    return hit[3]
+
+
 def node_risk(route: Route, anchor_risk) -> np.ndarray:
     """(R, C) risk of every lattice node, read from the (N,) anchor risk."""
     anchor_risk = np.asarray(anchor_risk, dtype=np.float64)
-    if anchor_risk.ndim != 1 or anchor_risk.size <= route.nodes.max():
+    if anchor_risk.ndim != 1 or anchor_risk.size <= _route_const(route)[0]:
         raise ValueError(f"anchor_risk has shape {anchor_risk.shape}; route {route.route_id} needs "
                          f"at least {route.nodes.max() + 1} anchors")
     return anchor_risk[route.nodes]
@@ -294,13 +317,13 @@ class Lattice:
     @classmethod
     def build(cls, route: Route, anchor_risk, start_xy, cfg: PlannerConfig) -> Lattice:
         start_xy = np.asarray(start_xy, dtype=np.float64).reshape(2)
-        if not np.isfinite(start_xy).all():
+        if not all(map(math.isfinite, start_xy.tolist())):  # np.isfinite(start_xy).all()
             raise ValueError(f"start_xy must be finite, got {start_xy}")
         risk = node_risk(route, anchor_risk)
         legal = completable(route, cfg.cut_corners) if cfg.prune_dead_ends else route.preset
         feasible = legal & (risk < cfg.threshold)
         d0 = _start_distance(route, start_xy)
-        score = cfg.w_risk * risk + cfg.w_dis * _dest_distance(route) / d0
+        score = cfg.w_risk * risk + cfg.w_dis * _route_const(route)[1] / d0
         start = start_node(route, start_xy)
         last_row = route.rows - 1 if cfg.horizon_rows is None else min(route.rows - 1, start[0] + cfg.horizon_rows)
         return cls(route, risk, feasible, score, start, last_row, cfg.cut_corners, start_xy, d0,
@@ -625,7 +648,7 @@ def finish(lat: Lattice, nodes: list[Node], cfg: PlannerConfig, cruise_speed_mps
         node_xy = route.xy[tuple(np.array(ahead, dtype=np.intp).reshape(-1, 2).T)].reshape(-1, 2)
         smoothed = smooth_path(_way_points(start_xy, node_xy), cfg.smooth_sigma_nodes, cfg.step_m)
     points, curvature = smoothed
-    idx = tuple(np.array(nodes, dtype=np.intp).T)
+    idx = _node_index(nodes)
     all_xy = route.xy[idx]
     dx = points[:, 0, None] - all_xy[None, :, 0]  # (P, nodes)
     dy = points[:, 1, None] - all_xy[None, :, 1]
@@ -721,7 +744,7 @@ def keep_clear(lat: Lattice, nodes: list[Node], zone: ConflictZone, cfg: Planner
     threshold from a hazard that is there now (ETA up to ``CLEAR_BLOCK_ETA_S``,
     ``node_eta`` (R, C) [s]) or stands still: a hazard in its own lane stops it,
     traffic still on its way to the zone does not."""
-    rows, cols = np.array(nodes, dtype=np.intp).reshape(-1, 2).T
+    rows, cols = _node_index(nodes)
     inside = zone.s[rows, cols] > zone.enter[cols]  # never where the column has no zone (NaN)
     if not inside.any():
         return nodes  # the path does not run into a zone
