@@ -55,7 +55,7 @@ SUMO_CLASS = {"passenger": "car", "truck": "truck", "trailer": "truck", "deliver
               "coach": "bus", "bicycle": "cyclist", "pedestrian": "pedestrian", "motorcycle": "car",
               "moped": "cyclist", "evehicle": "car", "taxi": "car", "private": "car"}
 ICV_TYPE = "vrc_icv"  # the SUMO vehicle type of the ICVs the world moves
-FLOW_END_S = 86400.0  # the flows' and walks' end in SUMO (the run ends before)
+FLOW_END_S = 3600.0  # the flows' and walks' end in SUMO (the run ends before)
 # a SUMO link's signal (one letter of a light's state) as a SignalInfo state: G g green (with
 # or without priority), y yellow, r red, s stop then go (red for a planner), u red-yellow
 # (red: not yet), o O off (not known)
@@ -127,8 +127,10 @@ class SumoWorld:
 
     def routes_xml(self) -> str:
         """The SUMO routes file of the flows and walks (vehicle types first). The flows run
-        for a day whatever the run's length, so a shorter run is the start of a longer one
-        (SUMO's arrivals depend on a flow's end)."""
+        for an hour (or the run's length, if longer) whatever the run's length, so a shorter
+        run is the start of a longer one (SUMO's arrivals depend on a flow's end). Not a day:
+        SUMO builds every walker of a person flow when it loads, and a day of them took 0.4 s
+        of CPU at every start of sumo-crossing (an hour: 0.02 s)."""
         end = max(self.end_s, FLOW_END_S)
         out = ["<routes>"]
         for name, (vclass, length, width, vmax, _cls) in VEHICLE_TYPES.items():
