@@ -249,13 +249,17 @@ def _earlier_neighbours(x, y, cls: list[str], gate_m: float) -> tuple[list[int],
     ``a[ends[k]:ends[k + 1]]``, at ``dist[ends[k]:ends[k + 1]]``."""
     n = len(cls)
     if n * (n - 1) // 2 <= _SMALL:
-        xs, ys = (np.asarray(v, dtype=np.float64).tolist() for v in (x, y))
+        xs, ys = (v if type(v) is list and all(type(e) is float for e in v)  # as floats already
+                  else np.asarray(v, dtype=np.float64).tolist() for v in (x, y))
         kinds = [_GROUP.get(c) for c in cls]
         ends, a, dist = [0], [], []
         for k in range(n):
+            xk, yk, kind = xs[k], ys[k], kinds[k]
             for i in range(k):
-                d = math.hypot(xs[i] - xs[k], ys[i] - ys[k])
-                if d <= gate_m and kinds[i] == kinds[k]:
+                if kinds[i] != kind or abs(xs[i] - xk) > gate_m:  # hypot is never below |dx|
+                    continue
+                d = math.hypot(xs[i] - xk, ys[i] - yk)
+                if d <= gate_m:
                     a.append(i)
                     dist.append(d)
             ends.append(len(a))
@@ -450,5 +454,4 @@ def to_hazards(tracks: Sequence[Track]) -> list[Hazard] | HazardColumns:
     else a list of :class:`Hazard`."""
     if isinstance(tracks, Tracks):
         return HazardColumns(tracks.x, tracks.y, tracks.yaw, tracks.speed, tracks.length, tracks.width, tracks.cls)
-    return [Hazard(x_m=t.x, y_m=t.y, yaw_rad=t.yaw, speed_mps=t.speed, length_m=t.length, width_m=t.width, cls=t.cls)
-            for t in tracks]
+    return [Hazard(t.x, t.y, t.yaw, t.speed, t.length, t.width, t.cls) for t in tracks]

@@ -347,14 +347,14 @@ def search_local(feasible: np.ndarray, score: np.ndarray, start: Node, last_row:
         nxt = succ[r][c]
         if not nxt:
             break
-        row = sc[r + 1]
         best = nxt[0]
         if len(nxt) > 1:  # min(nxt, key=(row[cc], abs(cc - c))): the first of the lowest keys
-            low = (row[best], abs(best - c))
+            row = sc[r + 1]
+            low, low_d = row[best], abs(best - c)
             for cc in nxt[1:]:
-                k = (row[cc], abs(cc - c))
-                if k < low:
-                    best, low = cc, k
+                v = row[cc]
+                if v < low or (v == low and abs(cc - c) < low_d):  # the key tuples' order
+                    best, low, low_d = cc, v, abs(cc - c)
         c = best
         r += 1
         path.append((r, c))
