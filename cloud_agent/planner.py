@@ -262,6 +262,31 @@ _SUCC_MEMO_SIZE = 16
 
 def _successor_table(f: np.ndarray, cut_corners: bool) -> list[list[tuple[int, ...]]]:
     n_cols = f.shape[1]
+    if 0 < n_cols <= _ROW_COLS_MAX:  # a row of the table depends on that row's and the next row's masks alone
+        bits = f.astype(np.intp) @ (1 << np.arange(n_cols, dtype=np.intp))
+        rows = _ROWS.setdefault((n_cols, cut_corners), {})
+        if len(rows) > 4096:
+            rows.clear()
+        out = []
+        for p in ((bits[:-1] << n_cols) | bits[1:]).tolist():
+            row = rows.get(p)
+            if row is None:
+                row = rows[p] = _successor_table_rows(np.array([[(p >> (n_cols + c)) & 1 for c in range(n_cols)],
+                                                                [(p >> c) & 1 for c in range(n_cols)]], dtype=bool),
+                                                      cut_corners)[0]
+            out.append(row)
+        out.append([()] * n_cols)
+        return out
+    return _successor_table_rows(f, cut_corners)
+
+
+_ROWS: dict[tuple[int, bool], dict[int, list[tuple[int, ...]]]] = {}  # (columns, cut_corners) -> row masks -> row
+_ROW_COLS_MAX = 16
+
+
+def _successor_table_rows(f: np.ndarray, cut_corners: bool) -> list[list[tuple[int, ...]]]:
+    """:func:`successor_table` of the mask ``f``, every row computed."""
+    n_cols = f.shape[1]
     here, ahead = f[:-1], f[1:]
     code = ahead.astype(np.intp) * 2  # bits of (r, c): 4 to c - 1, 2 to c, 1 to c + 1 in row r + 1
     if cut_corners:
