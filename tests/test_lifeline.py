@@ -15,6 +15,7 @@ import pytest
 
 from runtime.lifeline import ENV, child_env, watch_parent
 from runtime.net import free_port
+from tests.conftest import wait_for
 
 PR_SET_CHILD_SUBREAPER = 36
 
@@ -23,7 +24,7 @@ PR_SET_CHILD_SUBREAPER = 36
 STARTER = """
 import subprocess, sys, time
 from runtime.lifeline import child_env
-p = subprocess.Popen([sys.executable, "-m", "vrc.cli", "router", "--listen", sys.argv[1]],
+p = subprocess.Popen([sys.executable, "-m", "vrc.cli", "router", "--listen", sys.argv[1], "--ready-file", sys.argv[2]],
                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL,
                      env=child_env(), start_new_session=True)
 print(p.pid, flush=True)
@@ -41,12 +42,15 @@ def _become_subreaper() -> None:
 
 @pytest.mark.live(shares_host=True)
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the subreaper is Linux's")
-def test_a_router_stops_when_its_starter_is_killed():
+def test_a_router_stops_when_its_starter_is_killed(tmp_path):
     _become_subreaper()
-    starter = subprocess.Popen([sys.executable, "-c", STARTER, f"tcp/127.0.0.1:{free_port()}"],
+    ready = tmp_path / "router.ready"
+    starter = subprocess.Popen([sys.executable, "-c", STARTER, f"tcp/127.0.0.1:{free_port()}", str(ready)],
                                stdout=subprocess.PIPE, text=True)
     router_pid = int(starter.stdout.readline())
-    time.sleep(1.0)  # the router is up and watching (it has imported and started)
+    # the router is up and watching (it has imported, set its handlers and listens): on a slow
+    # host that took over the second this test once slept, and the starter's death then came first
+    wait_for(ready.exists, 60, "the router's ready file")
     os.kill(router_pid, 0)  # alive (raises if not)
     starter.kill()
     starter.wait(5)

@@ -106,5 +106,6 @@ def test_agents_on_two_hosts(hosts, tmp_path):
     assert cloud["received"].get("vrc/x1/rsu/rsu-1/objects", 0) > 50  # detections crossed from B to A
     counts = topic_counts(tmp_path / "a.mcap")
     # the recorder is stopped as soon as the agents exit, without waiting for its own
-    # count (that exactness is tested in test_agents_live); the last few may be in flight
-    assert counts["vrc/x1/veh/icv-1/state"] >= veh["sent"]["vrc/x1/veh/icv-1/state"] - 5
+    # count (that exactness is tested in test_agents_live); the last may be in flight, on a
+    # slow host up to a second of them (a third of a core lost 16 of 330)
+    assert counts["vrc/x1/veh/icv-1/state"] >= veh["sent"]["vrc/x1/veh/icv-1/state"] - 25

@@ -40,7 +40,10 @@ def test_referee_process_scores_a_vehicle_process(procs, router, tmp_path):
     core = summ["core"]
     sent = vehicle["sent"]["vrc/x1/veh/icv-1/state"]
     assert summ["received"]["vrc/x1/veh/icv-1/state"] >= sent - 2  # the last may be in flight at the stop
-    assert 70 <= core["states"]["icv-1"] <= 80  # 4 s of scene at 20 Hz
+    # 4 s of scene at 20 Hz, less what the vehicle missed if a slow host handed it t0 after t0 had
+    # passed (it joins the scene where it finds it, and that is not the referee's to judge)
+    late_s = max(0.0, (vehicle["started_ns"] - t0) / 1e9)
+    assert 70 - 20 * late_s <= core["states"]["icv-1"] <= 80, (late_s, core["states"])
     v = core["vehicles"]["icv-1"]
     assert set(v["min_gap_m"]) == {"truck-1", "crash-1", "crash-2", "ped-1", "car-1"}
     assert v["collided"] is False and set(v["min_gap_pedestrians_m"]) == {"ped-1"}
