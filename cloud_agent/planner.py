@@ -504,11 +504,10 @@ def speed_limits(points: np.ndarray, curvature: np.ndarray, point_risk: np.ndarr
     point q ahead at distance d along the path, so the vehicle can slow down for a
     risky node, a bend or the stop point in time at ``stop_decel_mps2``.
     """
-    v = np.full(len(points), float(cruise_mps))
     k = np.abs(curvature)
     bend = np.full(len(k), np.inf)  # sqrt(a_lat / |curvature|): inf on a straight, without numpy's warning
     np.divide(cfg.a_lat_max_mps2, k, out=bend, where=k != 0.0)
-    v = np.minimum(v, np.sqrt(bend))
+    v = np.minimum(np.sqrt(bend), float(cruise_mps))
     v = np.minimum(v, cruise_mps * (1.0 - cfg.risk_slowdown * np.minimum(np.maximum(point_risk, 0.0), 1.0)))  # np.clip
     if stops and len(v):
         v[-1] = 0.0
@@ -674,13 +673,17 @@ def finish(lat: Lattice, nodes: list[Node], cfg: PlannerConfig, cruise_speed_mps
         smoothed = smooth_path(_way_points(start_xy, node_xy), cfg.smooth_sigma_nodes, cfg.step_m)
     points, curvature = smoothed
     idx = _node_index(nodes)
-    all_xy = route.xy[idx]
-    dx = points[:, 0, None] - all_xy[None, :, 0]  # (P, nodes)
-    dy = points[:, 1, None] - all_xy[None, :, 1]
-    np.multiply(dx, dx, out=dx)  # dx * dx + dy * dy in place: the same values without three more
-    np.multiply(dy, dy, out=dy)  # (P, nodes) arrays, whose allocation cost more than the arithmetic
-    nearest = np.add(dx, dy, out=dx).argmin(axis=1)
-    point_risk = lat.risk[idx][nearest]
+    path_risk = lat.risk[idx]
+    if (path_risk == path_risk[0]).all():  # one risk on the whole path (a clear road): every point's
+        point_risk = np.full(len(points), path_risk[0])
+    else:  # the risk of each point's nearest node
+        all_xy = route.xy[idx]
+        dx = points[:, 0, None] - all_xy[None, :, 0]  # (P, nodes)
+        dy = points[:, 1, None] - all_xy[None, :, 1]
+        np.multiply(dx, dx, out=dx)  # dx * dx + dy * dy in place: the same values without three more
+        np.multiply(dy, dy, out=dy)  # (P, nodes) arrays, whose allocation cost more than the arithmetic
+        nearest = np.add(dx, dy, out=dx).argmin(axis=1)
+        point_risk = path_risk[nearest]
     speed = speed_limits(points, curvature, point_risk, not reaches, cruise_speed_mps, cfg)
     return PlanResult(
         points=points,
