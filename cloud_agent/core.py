@@ -17,7 +17,7 @@ import numpy as np
 from cloud_agent import fusion
 from cloud_agent.planner import ConflictZone, PlannerConfig, Vehicle, movers_array, plan_many
 from cloud_agent.plausibility import Plausibility, PlausibilityConfig
-from cloud_agent.risk import RiskConfig, compute_risk, eta_to_uint8, static_layer, to_uint8
+from cloud_agent.risk import RiskConfig, anchor_index, compute_risk, eta_to_uint8, static_layer, to_uint8
 from cloud_agent.signals import held_at_red
 from common import keys
 from common.config import Spec, check_fields, from_table
@@ -110,7 +110,8 @@ class CloudCore(Core):
         self.tick_align_ns = None if t0_ns is None or self.event_driven else t0_ns + int(self.cfg.cycle_offset_s * 1e9)
         self.map = scenario.site
         self.frame = LocalFrame(scenario.site_params.origin_lat_deg, scenario.site_params.origin_lon_deg)
-        self.static = static_layer(self.map.anchors, self.map.static, self.cfg.risk)
+        self.anchors = anchor_index(self.map.anchors)  # the site's, bucketed once (a private copy)
+        self.static = static_layer(self.anchors, self.map.static, self.cfg.risk)
         self.signals: dict[str, SignalState] = {}  # per roadside unit, the newest (held: a red stays red)
         self._red: tuple = ()  # the red signals' (unit, id, stop line) the static layer has as roadblocks
         self.rsu: dict[str, ObjectList] = {}
@@ -196,7 +197,7 @@ class CloudCore(Core):
         self._red = red
         lines = [StaticFactor("roadblock", np.frombuffer(line, dtype="<f4").reshape(-1, 2).astype(np.float64))
                  for _, _, line in red]
-        self.static = static_layer(self.map.anchors, [*self.map.static, *lines], self.cfg.risk)
+        self.static = static_layer(self.anchors, [*self.map.static, *lines], self.cfg.risk)
         self.counters["signal_changes"] += 1
 
     def _plausible_objects(self, msg: ObjectList) -> tuple[ObjectList, fusion.Detected | tuple | None]:
@@ -303,7 +304,7 @@ class CloudCore(Core):
         if self._red:  # a vehicle driving up to a red light is predicted to stop at its line
             fused_hazards, standing = held_at_red(fused_hazards, [np.frombuffer(ln, dtype="<f4").reshape(-1, 2)
                                                                   for *_, ln in self._red], self.cfg.risk.horizon_s)
-        risk, eta = compute_risk(self.map.anchors, fused_hazards, self.static, self.cfg.risk)
+        risk, eta = compute_risk(self.anchors, fused_hazards, self.static, self.cfg.risk)
         movers = movers_array(standing)
         self.last_risk = risk
         self.frames += 1

@@ -390,8 +390,9 @@ def compute_risk(anchors, hazards: Sequence[Hazard], static=None, cfg: RiskConfi
         ai, pi, dist, rx, ry = _segment_pairs(index, x, y, dx, dy, cfg.dyn_radius_m)
         near = dist <= cfg.dyn_radius_m
         ai, pi, rx, ry = ai[near], pi[near], rx[near], ry[near]
-        pair_eta = np.sqrt(rx * rx + ry * ry) / (v[pi] + SPEED_EPS_MPS)
-        contrib = w[pi] * dyn_risk(pair_eta, v[pi], cfg.profile)
+        vp = v[pi]
+        pair_eta = np.sqrt(rx * rx + ry * ry) / (vp + SPEED_EPS_MPS)
+        contrib = w[pi] * dyn_risk(pair_eta, vp, cfg.profile)
         risk += np.bincount(ai, weights=contrib, minlength=n)
         np.minimum.at(eta, ai, pair_eta)
     if static is not None:
@@ -442,8 +443,10 @@ def static_layer(anchors, static_factors: Sequence[StaticFactor], cfg: RiskConfi
 # --------------------------------------------------------------------------- wire
 def to_uint8(risk) -> bytes:
     """(N,) risk in [0, 1] -> N bytes, round(risk * 255)."""
-    r = np.minimum(np.maximum(np.asarray(risk, dtype=np.float64), 0.0), 1.0)  # np.clip, without its wrapper
-    return np.round(r * 255.0).astype(np.uint8).tobytes()
+    r = np.maximum(np.asarray(risk, dtype=np.float64), 0.0)  # np.clip, without its wrapper; then in place
+    np.minimum(r, 1.0, out=r)
+    r *= 255.0
+    return np.round(r, out=r).astype(np.uint8).tobytes()
 
 
 def eta_to_uint8(eta) -> bytes:
