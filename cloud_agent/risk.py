@@ -209,18 +209,48 @@ def _expand(hazards: Sequence[Hazard], cfg: RiskConfig):
             [(h.x_m, h.y_m, h.speed_mps, h.length_m, h.width_m, math.cos(h.yaw_rad), math.sin(h.yaw_rad),
               weights[h.cls]) for h in hazards], dtype=np.float64).T
     s = cfg.point_spacing_m
-    ka = np.maximum(1, np.ceil(hl / s - 1e-9)).astype(np.intp)
-    kw = np.maximum(1, np.ceil(hw / s - 1e-9)).astype(np.intp)
-    n = ka * kw
-    owner = np.repeat(np.arange(len(hazards)), n)
-    j = np.arange(len(owner)) - np.repeat(np.cumsum(n) - n, n)  # point number within its hazard
-    ia, ib = j // kw[owner], j % kw[owner]  # along-major order, as object_points documents
-    a = (ia + 0.5) * (hl[owner] / ka[owner]) - hl[owner] / 2
-    b = (ib + 0.5) * (hw[owner] / kw[owner]) - hw[owner] / 2
+    if len(hx) <= _FEW_HAZARDS:  # each footprint's points from the shapes seen before: fewer numpy calls
+        pa, pb, owner = [], [], []
+        for k, key in enumerate(zip(hl.tolist(), hw.tolist())):
+            shape = _SHAPES.get((*key, s))
+            if shape is None:
+                if len(_SHAPES) >= 1024:
+                    _SHAPES.clear()
+                shape = _SHAPES[(*key, s)] = _shape_points(hl[k:k + 1], hw[k:k + 1], s)
+            pa += shape[0]
+            pb += shape[1]
+            owner += [k] * len(shape[0])
+        a, b, owner = np.array(pa), np.array(pb), np.array(owner, dtype=np.intp)
+        ofx, ofy = fx[owner], fy[owner]
+        x = hx[owner] + (a * ofx + b * -ofy)
+        y = hy[owner] + (a * ofy + b * ofx)
+        return x, y, hv[owner], ofx, ofy, hwt[owner], owner
+    a, b, owner = _shape_points(hl, hw, s)
     ofx, ofy = fx[owner], fy[owner]
     x = hx[owner] + (a * ofx + b * -ofy)
     y = hy[owner] + (a * ofy + b * ofx)
     return x, y, hv[owner], ofx, ofy, hwt[owner], owner
+
+
+_FEW_HAZARDS = 64  # up to this many, _expand takes each footprint's points from _SHAPES
+_SHAPES: dict[tuple[float, float, float], tuple[list[float], list[float]]] = {}  # (length, width, spacing) -> a, b
+
+
+def _shape_points(hl: np.ndarray, hw: np.ndarray, s: float):
+    """The offsets along (a) and across (b) of every probe point of footprints ``hl`` x
+    ``hw`` at spacing ``s``, along-major, and the footprint of each (:func:`_expand`); of
+    one footprint, a and b as lists."""
+    ka = np.maximum(1, np.ceil(hl / s - 1e-9)).astype(np.intp)
+    kw = np.maximum(1, np.ceil(hw / s - 1e-9)).astype(np.intp)
+    n = ka * kw
+    owner = np.repeat(np.arange(len(hl)), n)
+    j = np.arange(len(owner)) - np.repeat(np.cumsum(n) - n, n)  # point number within its hazard
+    ia, ib = j // kw[owner], j % kw[owner]  # along-major order, as object_points documents
+    a = (ia + 0.5) * (hl[owner] / ka[owner]) - hl[owner] / 2
+    b = (ib + 0.5) * (hw[owner] / kw[owner]) - hw[owner] / 2
+    if len(hl) == 1:
+        return a.tolist(), b.tolist()
+    return a, b, owner
 
 
 def object_points(hazards: Sequence[Hazard], cfg: RiskConfig | None = None):
