@@ -106,7 +106,8 @@ class Hazard:
         # plain finite floats in range and a known class pass at once (fusion makes hundreds a frame);
         # anything else goes through the checks, which name what is wrong (a programming error, not input)
         v = (self.x_m, self.y_m, self.yaw_rad, self.speed_mps, self.length_m, self.width_m)
-        if not (type(self.cls) is str and self.cls in DEFAULT_CLASS_WEIGHTS and all(type(x) is float for x in v)
+        if not (type(self.cls) is str and self.cls in DEFAULT_CLASS_WEIGHTS
+                and type(v[0]) is type(v[1]) is type(v[2]) is type(v[3]) is type(v[4]) is type(v[5]) is float
                 and math.isfinite(v[0] + v[1] + v[2] + v[3] + v[4] + v[5]) and min(v[3:]) >= 0.0):
             check_fields(self, "Hazard", _HAZARD_SPECS, ValueError)
 
