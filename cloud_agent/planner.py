@@ -599,23 +599,23 @@ def _smooth_common(wx: list[float], wy: list[float], sigma_nodes: float, step_m:
     s = np.concatenate([s[:k], t[-1:]])
     slope = d / hh  # make_interp_spline: (y[1:] - y[:-1]) / h
     m = np.zeros((2, n))
-    m[0, 1:-1], m[1, 1:-1] = _natural_system2(hh.tolist(), 6.0 * (slope[:, 1:] - slope[:, :-1]))
+    m[0, 1:-1], m[1, 1:-1] = _natural_system2(hh, 6.0 * (slope[:, 1:] - slope[:, :-1]))
     j = np.minimum(np.maximum(t.searchsorted(s, side="right") - 1, 0), n - 2)  # values_and_derivatives
     j1 = j + 1
     t1 = t[j1]
     h = hh[j]  # t[j + 1] - t[j]
     A = (t1 - s) / h
     B = 1.0 - A
-    m0, m1 = m[:, j], m[:, j1]
+    m0, m1 = m.take(j, axis=1), m.take(j1, axis=1)  # m[:, j], m[:, j1]: take is much faster
     q = (A**3 - A) * m0
     q += (B**3 - B) * m1
     q *= h
     q *= h
     q /= 6.0
-    pts = A * sm[:, j]
-    pts += B * sm[:, j1]
+    pts = A * sm.take(j, axis=1)
+    pts += B * sm.take(j1, axis=1)
     pts += q
-    d1 = slope[:, j]  # (y1 - y0) / h
+    d1 = slope.take(j, axis=1)  # (y1 - y0) / h
     d1 -= (3.0 * A * A - 1.0) * h * m0 / 6.0
     d1 += (3.0 * B * B - 1.0) * h * m1 / 6.0
     d2 = A * m0
@@ -627,29 +627,33 @@ def _smooth_common(wx: list[float], wy: list[float], sigma_nodes: float, step_m:
     return np.ascontiguousarray(pts.T), curvature
 
 
-def _natural_system2(hl: list[float], rhs: np.ndarray) -> tuple[list[float], list[float]]:
-    """:func:`cloud_agent.smoothing._natural_system` for a right-hand side of two columns
-    (x and y; given as two rows), both in one pass: the same operations on each, so the same values; the two
-    columns."""
-    w = len(hl) - 1
-    off = hl[1:-1]
+def _natural_system2(hh: np.ndarray, rhs: np.ndarray) -> tuple[list[float], list[float]]:
+    """:func:`cloud_agent.smoothing._natural_system` with knot spacings ``hh`` for a
+    right-hand side of two columns (x and y, given as two rows), both in one pass: the
+    same operations on each, so the same values; the two columns."""
+    off = hh[1:-1].tolist()  # beside the diagonal
+    diag = (2.0 * (hh[:-1] + hh[1:])).tolist()  # 2 (h[i] + h[i + 1]), each as the loop would add it
     bx, by = rhs.tolist()
-    piv = [0.0] * w
-    p = piv[0] = 2.0 * (hl[0] + hl[1])
+    p = diag[0]
+    piv = [p]  # the diagonal after elimination
     vx, vy = bx[0], by[0]
-    for i in range(1, w):
-        o = off[i - 1]
+    ex, ey = [vx], [vy]  # the right-hand side after elimination
+    for o, dg, b1, b2 in zip(off, diag[1:], bx[1:], by[1:]):
         f = o / p
-        p = piv[i] = 2.0 * (hl[i] + hl[i + 1]) - f * o
-        vx = bx[i] = bx[i] - f * vx
-        vy = by[i] = by[i] - f * vy
-    vx = bx[-1] = vx / p
-    vy = by[-1] = vy / p
-    for i in range(w - 2, -1, -1):
-        o, p = off[i], piv[i]
-        vx = bx[i] = (bx[i] - o * vx) / p
-        vy = by[i] = (by[i] - o * vy) / p
-    return bx, by
+        p = dg - f * o
+        piv.append(p)
+        vx = b1 - f * vx
+        vy = b2 - f * vy
+        ex.append(vx)
+        ey.append(vy)
+    vx, vy = vx / p, vy / p
+    rx, ry = [vx], [vy]  # substitution back up, from the last row
+    for o, pv, b1, b2 in zip(off[::-1], piv[-2::-1], ex[-2::-1], ey[-2::-1]):
+        vx = (b1 - o * vx) / pv
+        vy = (b2 - o * vy) / pv
+        rx.append(vx)
+        ry.append(vy)
+    return rx[::-1], ry[::-1]
 
 
 # --------------------------------------------------------------------------- plan

@@ -383,7 +383,7 @@ def _segment_pairs(index: AnchorIndex, x0, y0, dx, dy, radius: float):
         seg, cx, cy = seg[ok], cx[ok], cy[ok]
     key = cx * index.ny + cy
     if index.table is not None:
-        first, cnt = index.table[:, key]
+        first, cnt = index.table.take(key, axis=1)  # table[:, key]
     else:
         pos = np.minimum(np.searchsorted(index.keys, key), len(index.keys) - 1)
         hit = index.keys[pos] == key
