@@ -280,7 +280,7 @@ class AnchorIndex:
     shared by every frame. ``xy`` is a private read-only copy, so the index can
     never go stale. Anchor ids are the row numbers of ``xy``."""
 
-    __slots__ = ("xy", "cell_m", "origin", "nx", "ny", "order", "keys", "start", "count", "raw", "table")
+    __slots__ = ("xy", "cell_m", "origin", "nx", "ny", "order", "keys", "start", "count", "raw", "table", "ax", "ay")
 
     def __init__(self, anchors, cell_m: float = DEFAULT_CELL_M):
         xy = np.array(anchors, dtype=np.float64).reshape(-1, 2)
@@ -290,6 +290,9 @@ class AnchorIndex:
             raise ValueError(f"cell_m must be a number > 0, got {cell_m!r}")
         xy.setflags(write=False)
         self.xy, self.cell_m = xy, float(cell_m)
+        self.ax, self.ay = np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1])  # gathered faster
+        self.ax.setflags(write=False)
+        self.ay.setflags(write=False)
         self.raw: bytes | None = None  # the values it was built from, as bytes (set by anchor_index)
         self.origin = xy.min(axis=0) if len(xy) else np.zeros(2)
         ij = np.floor((xy - self.origin) / self.cell_m).astype(np.int64)
@@ -392,8 +395,8 @@ def _segment_pairs(index: AnchorIndex, x0, y0, dx, dy, radius: float):
     grp, j = _ragged(cnt)
     ai = index.order[first[grp] + j]
     si = seg[grp]
-    rx = index.xy[ai, 0] - x0[si]
-    ry = index.xy[ai, 1] - y0[si]
+    rx = index.ax[ai] - x0[si]  # index.xy[ai, 0]
+    ry = index.ay[ai] - y0[si]
     ex, ey = _nearest_on_segment(rx, ry, dx[si], dy[si])
     return ai, si, np.sqrt(ex * ex + ey * ey), rx, ry
 
