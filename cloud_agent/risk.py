@@ -477,16 +477,21 @@ def static_layer(anchors, static_factors: Sequence[StaticFactor], cfg: RiskConfi
 # --------------------------------------------------------------------------- wire
 def to_uint8(risk) -> bytes:
     """(N,) risk in [0, 1] -> N bytes, round(risk * 255)."""
-    r = np.maximum(np.asarray(risk, dtype=np.float64), 0.0)  # np.clip, without its wrapper; then in place
+    r = np.maximum(np.asarray(risk, dtype=np.float64).reshape(-1), 0.0)  # np.clip, without its wrapper; in place
     np.minimum(r, 1.0, out=r)
     r *= 255.0
-    return np.round(r, out=r).astype(np.uint8).tobytes()
+    return np.rint(r, out=r).astype(np.uint8).tobytes()  # np.round with no decimals, without its wrapper
 
 
 def eta_to_uint8(eta) -> bytes:
     """(N,) ETA [s] -> N bytes in 0.1 s units; 255 where none (inf/NaN) or >= 25.5 s.
     A finite ETA below 25.5 s is capped at 254 so it never reads as "none"."""
-    e = np.asarray(eta, dtype=np.float64)
-    ok = np.isfinite(e) & (e < 25.5)
-    q = np.minimum(np.round(np.where(ok, np.maximum(e, 0.0), 0.0) * 10.0), 254.0)
-    return np.where(ok, q, 255.0).astype(np.uint8).tobytes()
+    e = np.asarray(eta, dtype=np.float64).reshape(-1)
+    ok = np.isfinite(e)
+    ok &= e < 25.5
+    q = np.maximum(e, 0.0)  # then in place: round(max(e, 0) * 10) capped at 254 where ok, 255 elsewhere
+    q *= 10.0
+    np.rint(q, out=q)
+    np.minimum(q, 254.0, out=q)
+    q[~ok] = 255.0
+    return q.astype(np.uint8).tobytes()
