@@ -318,7 +318,7 @@ def preview_risk(risk: np.ndarray, feasible: np.ndarray, rows: int) -> np.ndarra
     worst = np.where(feasible, risk, 1.0)
     out = worst.copy()
     for k in range(1, rows + 1):
-        out[:-k] = np.maximum(out[:-k], worst[k:])
+        np.maximum(out[:-k], worst[k:], out=out[:-k])  # in place: each value from its own and the one k rows on
     return out
 
 

@@ -366,16 +366,12 @@ def _segment_pairs(index: AnchorIndex, x0, y0, dx, dy, radius: float):
     if len(index) == 0 or len(x0) == 0:
         return empty
     h, (ox, oy) = index.cell_m, index.origin
-    x1, y1 = x0 + dx, y0 + dy
-
-    def cells(lo, hi, o, n):
-        # the first and last cell, clamped to [0, n] and [-1, n - 1] (a -0.0 floor becomes cell 0 either way)
-        a = np.minimum(np.maximum(np.floor((lo - radius - o) / h), 0), n).astype(np.int64)
-        b = np.minimum(np.maximum(np.floor((hi + radius - o) / h), -1), n - 1).astype(np.int64)
-        return a, b
-
-    ix0, ix1 = cells(np.minimum(x0, x1), np.maximum(x0, x1), ox, index.nx)
-    iy0, iy1 = cells(np.minimum(y0, y1), np.maximum(y0, y1), oy, index.ny)
+    p0 = np.stack([x0, y0])  # rows x and y, both in one pass
+    p1 = p0 + np.stack([dx, dy])
+    o, n = index.origin[:, None], np.array([[index.nx], [index.ny]])
+    # the first and last cell, clamped to [0, n] and [-1, n - 1] (a -0.0 floor becomes cell 0 either way)
+    ix0, iy0 = np.minimum(np.maximum(np.floor((np.minimum(p0, p1) - radius - o) / h), 0), n).astype(np.int64)
+    ix1, iy1 = np.minimum(np.maximum(np.floor((np.maximum(p0, p1) + radius - o) / h), -1), n - 1).astype(np.int64)
     nys = np.maximum(iy1 - iy0 + 1, 0)
     seg, loc = _ragged(np.maximum(ix1 - ix0 + 1, 0) * nys)
     cx, cy = ix0[seg] + loc // nys[seg], iy0[seg] + loc % nys[seg]
