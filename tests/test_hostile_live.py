@@ -1,5 +1,6 @@
 """A running cloud agent under a 1 kHz mixed stream of valid and hostile messages for
-10 s, over a real router: it keeps publishing its RiskMap at 10 Hz, its memory (RSS
+10 s, over a real router (on a host slower than our fast kind, a stream as much slower:
+see ``flood_rate_hz``): it keeps publishing its RiskMap at 10 Hz, its memory (RSS
 from /proc) stays bounded, and its Health counts every message exactly: each valid
 one received, each hostile one rejected under its reason, each implausible detection
 marked."""
@@ -27,7 +28,8 @@ from tests.test_bench_calibration import check_calibration
 
 pytestmark = pytest.mark.live
 
-RATE_HZ = 1000
+RATE_HZ = 1000  # on a host of our fast kind (see flood_rate_hz)
+FAST_LOOP_S = 0.3  # the slowest "fast" host: the 3-million-addition loop in 0.3 s of wall time
 FLOOD_S = 10.0
 N_KEYS = 40  # 25 Hz per publisher key: under the cloud's per-publisher limit (50/s, bucket 20)
 SC = load_scenario("occluded-pedestrian")
@@ -75,7 +77,20 @@ def hostile_cases() -> list[tuple[str, bytes]]:
     ]
 
 
+def flood_rate_hz() -> int:
+    """RATE_HZ on a fast host; on a slower or busier one (the loop's wall time over FAST_LOOP_S)
+    as much less. The stream is sent from this process, through a router, to the cloud, all on
+    one host, and zenoh-python alone costs a receiver some 75 us of CPU a sample on a fast host
+    (measured: a callback subscriber at 1 kHz): on a host 5x slower with a core busy, 1 kHz is
+    more than the sender, the router and the cloud together get, whatever the cloud does."""
+    from vrc.bench.calibration import loop_cpu_seconds
+
+    wall_s, _ = loop_cpu_seconds()
+    return max(100, round(RATE_HZ * min(1.0, FAST_LOOP_S / wall_s)))
+
+
 def test_cloud_under_a_1khz_hostile_stream(procs, tmp_path):
+    rate_hz = flood_rate_hz()
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
     ready = tmp_path / "router.ready"
@@ -122,9 +137,9 @@ def test_cloud_under_a_1khz_hostile_stream(procs, tmp_path):
                 t = time.monotonic() - t_start
                 if t >= FLOOD_S:
                     break
-                now_slot = int(t * RATE_HZ)
+                now_slot = int(t * rate_hz)
                 if now_slot < i:  # ahead of schedule
-                    time.sleep((i - now_slot) / RATE_HZ)
+                    time.sleep((i - now_slot) / rate_hz)
                     continue
                 i = max(i, now_slot - 200)  # behind: catch up, at most 5 extra per key (the bucket holds 20)
                 for slot in range(i, now_slot + 1):
@@ -176,12 +191,13 @@ def test_cloud_under_a_1khz_hostile_stream(procs, tmp_path):
     with lock:
         during = [s for s in risk_stamps if start_ns <= s <= end_ns]
     window_s = (end_ns - start_ns) / 1e9
-    report = {"sent": n_sent, "rate_hz": round(n_sent / flood_s), "valid": n_valid, "rejected": expected,
+    report = {"sent": n_sent, "rate_hz": round(n_sent / flood_s), "planned_rate_hz": rate_hz, "valid": n_valid,
+              "rejected": expected,
               "riskmaps_in_window": len(during), "window_s": round(window_s, 2), "rss_kb": rss}
     (tmp_path / "hostile.json").write_text(json.dumps(report, indent=1))
     print(json.dumps({k: v for k, v in report.items() if k != "rss_kb"}),
           f"rss {rss[0][1]} -> {max(r for _, r in rss)} kB (max)")
-    assert n_sent >= 0.5 * RATE_HZ * FLOOD_S, report  # ~1 kHz (a loaded 2-core machine gets 700-1000 Hz)
+    assert n_sent >= 0.5 * rate_hz * FLOOD_S, report  # ~1 kHz on a fast host (loaded: 700-1000 Hz)
     assert len(during) >= 0.9 * 10 * window_s, report  # 10 Hz output held through the flood
     # bounded memory: after the first 2 s (imports, first allocations) RSS grows by less than 40 MB
     settled = [r for t, r in rss if t >= 2.0]
