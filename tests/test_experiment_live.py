@@ -131,7 +131,9 @@ def _live_outcome(procs, tmp_path, base, scheme: int, latency_ms: int, speed: fl
 
 @pytest.mark.parametrize("scheme, latency_ms", POINTS)
 def test_live_runs_agree_with_the_virtual_time_maximum(procs, tmp_path, base, scheme, latency_ms):
-    b = E.max_safe_speed(base, scheme, latency_ms, 0.0, lo=4.0, hi=16.0, tol=0.1, seed=SEED)
+    # the scan from 7 m/s (both points are safe there, their maxima 8.8 and 10.8 m/s): the same
+    # maximum as from the experiment's 4 m/s, in 20 runs instead of 26
+    b = E.max_safe_speed(base, scheme, latency_ms, 0.0, lo=7.0, hi=16.0, tol=0.1, seed=SEED)
     assert b.censored == "", b  # a maximum inside the range, or there is nothing to compare
     v_max = b.max_safe
     lo_v, hi_v = v_max - MARGIN_MPS, v_max + MARGIN_MPS
