@@ -75,8 +75,10 @@ def check_run(procs, tmp_path, *extra: str):
     [h] = one["handovers"]
     assert (h["from"], h["to"], h["mode"], h["had_path"], h["had_risk"]) == ("x1", "x2", "cooperative", True, True)
     assert 14.0 < h["t_s"] < 15.0 and one["site"] == "x2" and not one["collided"]
-    # x2's path and RiskMap were in before the boundary: at the handover no older than a cycle or two
-    assert h["data_age_s"] <= 0.3, h
+    # x2's path and RiskMap were in before the boundary: at the handover younger than the vehicle's
+    # staleness threshold (a cycle or two on a quiet host; 0.49 s at a third of a core; the virtual
+    # run in test_corridor.py holds it to one cycle)
+    assert h["data_age_s"] < 1.0, h  # VehicleConfig.degrade_after_s
     # x2's and x3's data crossed the backbone while icv-1 was in x1: 50 ms late at the receiver (the link layer's
     # delay on top of the host's, which is not in the figure), and so did icv-1's messages to x2's cloud
     site = one_agent(s, "veh/icv-1")["links"]["site->veh"]

@@ -182,14 +182,21 @@ def test_agent_waits_at_the_barrier_and_stops_cleanly_without_t0(procs, router, 
         assert sm["t0_ns"] is None and sm["core"] is None and sm["sent_total"] == 0 and sm["t0_queries"] >= 1
         assert sm["cpu_s"] > 0
 
-        t0 = time.time_ns() + 1_000_000_000
-        bus.serve(keys.run("x1"), lambda _k: encode_t0(t0))
+        handed: list[int] = []  # t0 is picked when first asked, 1 s ahead (a slow host's agent, ready late,
+        # would otherwise find a t0 picked before it started already over)
+
+        def answer(_k):
+            if not handed:
+                handed.append(time.time_ns() + 1_000_000_000)
+            return encode_t0(handed[0])
+
+        bus.serve(keys.run("x1"), answer)
         summ2 = tmp_path / "rsu2.json"
         p2 = procs.start("roadside", "--id", "rsu-1", "--connect", router, "--await-t0", "--duration", "1.5",
                          "--summary", str(summ2))
         assert p2.wait(60) == 0
     sm = json.loads(summ2.read_text())
-    assert sm["t0_ns"] == t0 and sm["t0_source"] == "launcher" and sm["sent_total"] > 0
+    assert sm["t0_ns"] == handed[0] and sm["t0_source"] == "launcher" and sm["sent_total"] > 0
     assert sm["core"]["frames"] > 0
 
 
