@@ -1,8 +1,10 @@
 """``vrc launch corridor`` for real: a router per site linked to a backbone router, each
-site's units and cloud on its own router, the vehicles on the backbone. One run: icv-1 is
-handed from x1 to x2 cooperative throughout, while x3's router is killed early: icv-2,
-in x3, falls back as for a lost cloud and stops; icv-1, two sites away, never notices.
-What crosses from one site to another gets 50 ms (``--site-latency``, our link layer)."""
+site's units and cloud on its own router, the vehicles on the backbone. Two runs. In the
+first, icv-1 is handed from x1 to x2 cooperative throughout, while x3's router is killed
+early: icv-2, in x3, falls back as for a lost cloud and stops; icv-1, two sites away, never
+notices. What crosses from one site to another gets 50 ms (``--site-latency``, our link
+layer). In the second, every router stays up and both vehicles drive through all three
+sites, cooperative in each."""
 
 from __future__ import annotations
 
@@ -99,3 +101,28 @@ def check_run(procs, tmp_path, *extra: str):
     assert set(sites) == {"x1", "x2", "x3"} and all(v["messages"] > 100 and v["bytes_per_s"] > 0
                                                     for v in sites.values())
     return out
+
+
+def test_two_vehicles_drive_through_all_three_sites_cooperative(procs, tmp_path):
+    """Every router alive, 36 s of scene: icv-1 drives x1, x2, x3 and icv-2 the other way, each
+    cooperative in every site, with one handover per boundary and the next site's path and
+    RiskMap in before it (in network namespaces where they can be made, else on loopback). No
+    recorder: the other run checks the recording."""
+    hosts = [] if netns_unavailable() is not None else ["--hosts", "netns"]
+    out = tmp_path / "run"
+    res = procs.run("launch", "corridor", "--no-picture", "--no-record", "--duration", "36", "--out", str(out),
+                    *hosts, timeout=300)
+    assert res.returncode == 0, res.stdout + res.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["ok"], s["failures"]
+    for vid, order in (("icv-1", ["x1", "x2", "x3"]), ("icv-2", ["x3", "x2", "x1"])):
+        v = s["vehicles"][f"veh/{vid}"]
+        assert [m["mode"] for m in v["mode_timeline"]] == ["cooperative"], (vid, v["mode_timeline"])
+        assert v["site"] == order[-1] and not v["collided"], vid
+        hs = v["handovers"]
+        assert [(h["from"], h["to"]) for h in hs] == list(zip(order, order[1:])), (vid, hs)
+        # the next site's data was in before each boundary; live it is judged against the vehicle's
+        # staleness threshold (a cycle or two on a quiet host), the virtual run holds it to one cycle
+        assert all(h["mode"] == "cooperative" and h["had_path"] and h["had_risk"] and h["data_age_s"] < 1.0
+                   for h in hs), (vid, hs)
+        assert v["max_data_age_s"] < CFG.degrade_after_s, vid  # never a stretch that left it without data
