@@ -258,15 +258,23 @@ class SumoEngine:
             if vid not in self.icvs and vid not in self._seen_veh:
                 self._seen_veh.add(vid)
                 sim.vehicle.subscribe(vid, moving)
-                static[vid] = (SUMO_CLASS.get(sim.vehicle.getVehicleClass(vid), "unknown"),
-                               float(sim.vehicle.getLength(vid)), float(sim.vehicle.getWidth(vid)))
+                static[vid] = self._vehicle_static(vid)
         for pid in sim.simulation.getArrivedPersonIDList():
             static.pop(pid, None)
         for pid in sim.simulation.getDepartedPersonIDList():
             if pid not in self.persons_seen:
                 self.persons_seen.add(pid)
                 sim.person.subscribe(pid, moving)
-                static[pid] = ("pedestrian", float(sim.person.getLength(pid)), float(sim.person.getWidth(pid)))
+                static[pid] = self._person_static(pid)
+
+    def _vehicle_static(self, vid: str) -> tuple[str, float, float]:
+        """A SUMO vehicle's class (ours), length and width: read once, they do not change."""
+        v = self.sim.vehicle
+        return SUMO_CLASS.get(v.getVehicleClass(vid), "unknown"), float(v.getLength(vid)), float(v.getWidth(vid))
+
+    def _person_static(self, pid: str) -> tuple[str, float, float]:
+        """A SUMO person's class, length and width: read once."""
+        return "pedestrian", float(self.sim.person.getLength(pid)), float(self.sim.person.getWidth(pid))
 
     def actors(self) -> list[tuple]:
         """Every SUMO vehicle (but the ICVs) and person now: (id, cls, x, y, yaw, speed,
@@ -282,8 +290,7 @@ class SumoEngine:
                 continue
             known = static.get(vid)
             if known is None:  # subscribed elsewhere: read now
-                known = static[vid] = (SUMO_CLASS.get(sim.vehicle.getVehicleClass(vid), "unknown"),
-                                       float(sim.vehicle.getLength(vid)), float(sim.vehicle.getWidth(vid)))
+                known = static[vid] = self._vehicle_static(vid)
             cls, length, width = known
             yaw = radians(90.0 - float(r[ang]))
             fx, fy = r[pos]
@@ -295,7 +302,7 @@ class SumoEngine:
                 continue
             known = static.get(pid)
             if known is None:
-                known = static[pid] = ("pedestrian", float(sim.person.getLength(pid)), float(sim.person.getWidth(pid)))
+                known = static[pid] = self._person_static(pid)
             px, py = r[pos]
             out.append((pid, "pedestrian", px - cx, py - cy, (radians(90.0 - float(r[ang])) + pi) % tau - pi,
                         max(0.0, float(r[spd])), known[1], known[2]))
@@ -382,10 +389,6 @@ def _keeps(phases: tuple, phase: int, idx: tuple[int, ...]) -> float:
             return keep
         keep += dur
     return -1.0
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 def _free_port() -> int:

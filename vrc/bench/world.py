@@ -55,19 +55,18 @@ class _Timed:
     def __getattr__(self, name):
         return getattr(self._engine, name)
 
-    def actors(self):
+    def _read(self, what):
         c = time.thread_time()
         try:
-            return self._engine.actors()
+            return what()
         finally:
             self.read_s += time.thread_time() - c
 
+    def actors(self):
+        return self._read(self._engine.actors)
+
     def signals(self):
-        c = time.thread_time()
-        try:
-            return self._engine.signals()
-        finally:
-            self.read_s += time.thread_time() - c
+        return self._read(self._engine.signals)
 
 
 def scaled(world, per_hour: float | None, walks_per_hour: float | None, end_s: float):
