@@ -146,6 +146,17 @@ def _node_index(nodes) -> tuple[np.ndarray, np.ndarray]:
     return np.array([n[0] for n in nodes], dtype=np.intp), np.array([n[1] for n in nodes], dtype=np.intp)
 
 
+def _made_once(cache: dict, of: tuple, make):
+    """``make()``, made once per ``of`` (the objects it is made from, told apart by identity;
+    the cache holds them, so their ids stay theirs), the 64 newest kept."""
+    hit = cache.get(id(of[0]))
+    if hit is None or any(a is not b for a, b in zip(hit[0], of)):
+        if len(cache) >= 64:
+            del cache[next(iter(cache))]
+        hit = cache[id(of[0])] = (of, make())
+    return hit[1]
+
+
 _ROUTE_CONST: dict[int, tuple] = {}
 
 
@@ -153,14 +164,12 @@ def _route_const(route: Route) -> tuple[int, np.ndarray]:
     """What a route lattice's every frame shares: its largest anchor id and (R, C) the
     distance of every node to the destination (:func:`_dest_distance`), made once per
     lattice (read them, never change them)."""
-    hit = _ROUTE_CONST.get(id(route))
-    if hit is None or hit[0] is not route or hit[1] is not route.xy or hit[2] is not route.nodes:
-        if len(_ROUTE_CONST) >= 64:
-            del _ROUTE_CONST[next(iter(_ROUTE_CONST))]
+    def make():
         dest = _dest_distance(route)
         dest.setflags(write=False)
-        hit = _ROUTE_CONST[id(route)] = (route, route.xy, route.nodes, (int(route.nodes.max()), dest))
-    return hit[3]
+        return int(route.nodes.max()), dest
+
+    return _made_once(_ROUTE_CONST, (route, route.xy, route.nodes), make)
 
 
 def node_risk(route: Route, anchor_risk) -> np.ndarray:
@@ -525,18 +534,14 @@ def speed_limits(points: np.ndarray, curvature: np.ndarray, point_risk: np.ndarr
     return np.maximum(v, 0.0)
 
 
-_XY_ROWS: dict[int, tuple[np.ndarray, list]] = {}
+_XY_ROWS: dict[int, tuple] = {}
 
 
 def _xy_rows(route: Route) -> tuple[list, list]:
     """The x and the y of the route lattice's nodes as lists of rows, made once per lattice
     (read them, never change them)."""
-    hit = _XY_ROWS.get(id(route.xy))
-    if hit is None or hit[0] is not route.xy:
-        if len(_XY_ROWS) >= 64:
-            del _XY_ROWS[next(iter(_XY_ROWS))]
-        hit = _XY_ROWS[id(route.xy)] = (route.xy, (route.xy[..., 0].tolist(), route.xy[..., 1].tolist()))
-    return hit[1]
+    xy = route.xy
+    return _made_once(_XY_ROWS, (xy,), lambda: (xy[..., 0].tolist(), xy[..., 1].tolist()))
 
 
 def _way_list(sx: float, sy: float, xs: list[float], ys: list[float]) -> tuple[list[float], list[float]]:

@@ -222,11 +222,8 @@ def _expand(hazards: Sequence[Hazard], cfg: RiskConfig):
             pb += shape[1]
             owner += [k] * len(shape[0])
         a, b, owner = np.array(pa), np.array(pb), np.array(owner, dtype=np.intp)
-        ofx, ofy = fx[owner], fy[owner]
-        x = hx[owner] + (a * ofx + b * -ofy)
-        y = hy[owner] + (a * ofy + b * ofx)
-        return x, y, hv[owner], ofx, ofy, hwt[owner], owner
-    a, b, owner = _shape_points(hl, hw, s)
+    else:
+        a, b, owner = _shape_points(hl, hw, s)
     ofx, ofy = fx[owner], fy[owner]
     x = hx[owner] + (a * ofx + b * -ofy)
     y = hy[owner] + (a * ofy + b * ofx)
