@@ -347,6 +347,31 @@ def _nearest_on_segment(rx, ry, dx, dy):
     return rx - t * dx, ry - t * dy
 
 
+_PAIRS_PER_SEGMENT_FROM = 2048  # pairs: from here on, what a segment alone decides is computed once per segment
+
+
+def _nearest_on_segments(rx, ry, dx, dy, si):
+    """:func:`_nearest_on_segment` of the offsets (rx, ry) from segments ``si`` of (dx, dy):
+    what depends on the segment alone computed once per segment, then gathered (the same
+    operations on every value)."""
+    if len(si) < _PAIRS_PER_SEGMENT_FROM:  # a few pairs: fewer numpy calls matter more
+        return _nearest_on_segment(rx, ry, dx.take(si), dy.take(si))
+    l2 = dx * dx + dy * dy
+    long_ = l2 > 1e-12
+    sdx, sdy = dx.take(si), dy.take(si)
+    if long_.all():  # moving probes only: np.where would keep every value
+        t = rx * sdx
+        t += ry * sdy
+        t /= l2.take(si)
+    else:
+        t = np.where(long_.take(si), (rx * sdx + ry * sdy) / np.where(long_, l2, 1.0).take(si), 0.0)
+    np.maximum(t, 0.0, out=t)
+    np.minimum(t, 1.0, out=t)
+    sdx *= t
+    sdy *= t
+    return np.subtract(rx, sdx, out=sdx), np.subtract(ry, sdy, out=sdy)
+
+
 def _segment_pairs(index: AnchorIndex, x0, y0, dx, dy, radius: float):
     """Anchor-segment pairs that may lie within ``radius`` of each other, with their
     exact distance.
@@ -385,12 +410,16 @@ def _segment_pairs(index: AnchorIndex, x0, y0, dx, dy, radius: float):
         hit = index.keys[pos] == key
         seg, pos = seg[hit], pos[hit]
         first, cnt = index.start[pos], index.count[pos]
-    grp, j = _ragged(cnt)
-    ai = index.order[first[grp] + j]
-    si = seg[grp]
-    rx = index.ax[ai] - x0[si]  # index.xy[ai, 0]
-    ry = index.ay[ai] - y0[si]
-    ex, ey = _nearest_on_segment(rx, ry, dx[si], dy[si])
+    # every anchor of every cell, cell by cell: index.order[first + j] for j < cnt, with one repeat
+    place = cnt.cumsum()  # the first place of each cell's anchors in the pairs, after cumsum - cnt
+    total = int(place[-1]) if len(place) else 0
+    place -= cnt
+    first -= place
+    ai = index.order.take(np.arange(total) + first.repeat(cnt))
+    si = seg.repeat(cnt)
+    rx = index.ax.take(ai) - x0.take(si)  # index.xy[ai, 0]
+    ry = index.ay.take(ai) - y0.take(si)
+    ex, ey = _nearest_on_segments(rx, ry, dx, dy, si)
     return ai, si, np.sqrt(ex * ex + ey * ey), rx, ry
 
 
@@ -415,9 +444,9 @@ def compute_risk(anchors, hazards: Sequence[Hazard], static=None, cfg: RiskConfi
         dx = (x + hv * fx) - x  # p1 - p0, as the reference computes it
         dy = (y + hv * fy) - y
         ai, pi, dist, rx, ry = _segment_pairs(index, x, y, dx, dy, cfg.dyn_radius_m)
-        near = dist <= cfg.dyn_radius_m
-        ai, pi, rx, ry = ai[near], pi[near], rx[near], ry[near]
-        vp = v[pi]
+        near = np.flatnonzero(dist <= cfg.dyn_radius_m)  # once, for the four takes
+        ai, pi, rx, ry = ai.take(near), pi.take(near), rx.take(near), ry.take(near)
+        vp = v.take(pi)
         pair_eta = np.sqrt(rx * rx + ry * ry) / (vp + SPEED_EPS_MPS)
         contrib = w[pi] * dyn_risk(pair_eta, vp, cfg.profile)
         risk += np.bincount(ai, weights=contrib, minlength=n)
