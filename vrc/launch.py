@@ -65,6 +65,7 @@ from common.messages import Health, decode
 from common.scenario import load_scenario
 from runtime.agentmain import ArgParser, encode_t0, guard
 from runtime.bus import CONFIG_ENV, ZenohBus, client_config
+from runtime.forkserver import ForkServer
 from runtime.lifeline import child_env
 from runtime.net import free_port
 from runtime.recording import topic_counts
@@ -80,6 +81,7 @@ REACTION_WINDOW_S = 10.0
 FOXGLOVE_PORT = 8765  # Foxglove's usual WebSocket port
 SITE_ROLES = ("rsu", "cloud")  # a corridor's agents that belong to a site (on its router); the rest to the backbone
 WIRES = ("msgpack", "etsi")  # what the roadside units send: ObjectLists, or CPMs through the ETSI gateway
+NO_FORK_ENV = "VRC_NO_FORK_SERVER"  # set to 1: as --no-fork-server
 
 
 @dataclass
@@ -102,6 +104,8 @@ class Child:
     site: str | None = None  # a corridor's site the process belongs to (its router, units, cloud)
     started_ns: list[int] = field(default_factory=list)  # per instance: when the process was started
     ready_ns: list[int | None] = field(default_factory=list)  # per instance: when its token was first seen
+    forks: ForkServer | None = None  # started as a fork of this server where it can be (runtime.forkserver)
+    forked: list[bool] = field(default_factory=list)  # per instance: a fork (True) or a fresh interpreter
 
     def summary_path(self, instance: int) -> Path | None:
         if self.summary_dir is None:
@@ -118,11 +122,18 @@ class Child:
         summ = self.summary_path(self.instance)
         if summ is not None:
             argv += ["--summary", str(summ)]
-        self.log_fh = open(self.log_path, "ab")
         self.started_ns.append(time.time_ns())
         self.ready_ns.append(None)
-        self.proc = subprocess.Popen(argv, stdout=self.log_fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                     env=child_env({**env, **self.env_extra}), start_new_session=True)
+        env = child_env({**env, **self.env_extra})
+        self.log_fh = None
+        self.proc = None
+        if self.forks is not None and argv[:2] == [sys.executable, "-m"] and len(argv) > 2:
+            self.proc = self.forks.spawn(argv[2], argv[3:], env, self.log_path)
+        self.forked.append(self.proc is not None)
+        if self.proc is None:  # wrapped (a namespace's prefix), not served, or no fork server: a fresh interpreter
+            self.log_fh = open(self.log_path, "ab")
+            self.proc = subprocess.Popen(argv, stdout=self.log_fh, stderr=subprocess.STDOUT,
+                                         stdin=subprocess.DEVNULL, env=env, start_new_session=True)
         self.expected_exit = False
         self.exit_code = None
 
@@ -152,7 +163,8 @@ class Child:
             self.exit_code = self.proc.wait(5)
             self.events.append(f"did not stop within {timeout:.0f}s: killed")
         self.exit_codes.append(self.exit_code)
-        self.log_fh.close()
+        if self.log_fh is not None:
+            self.log_fh.close()
         self.proc = None
         return self.exit_code
 
@@ -238,6 +250,10 @@ def build_parser() -> ArgParser:
                    help="etsi: the roadside units send only CPMs (UPER) and an ETSI gateway (vrc gateway etsi) "
                         "sends them through UDP and back, as the units' ObjectLists for the cloud")
     p.add_argument("--quiet", action="store_true", help="print only the run folder")
+    p.add_argument("--no-fork-server", action="store_true",
+                   help=f"start every process as a fresh interpreter (as ${NO_FORK_ENV}=1 does), not as a fork of "
+                        "the fork server, which imports the agents' modules once and forks each agent from it "
+                        "(saves each agent's import CPU; a namespace-wrapped process always starts afresh)")
     p.add_argument("--hosts", choices=("local", "netns"), default="local",
                    help="a corridor's sites: all on this host, or netns: each site's router and agents in a Linux "
                         "network namespace of its own, joined to the backbone by a veth link (needs root)")
@@ -307,6 +323,7 @@ class Launch:
         self.t0_ns: int | None = None  # the start barrier's answer on vrc/<site>/run, once picked
         self.t0_handed_ns: int | None = None
         self.agents_started_ns: int | None = None
+        self.forks: ForkServer | None = None  # started by run() unless --no-fork-server
         targets = {"router"} | {r.name for r in roster.agents()} | {i for r in roster.agents() for i in r.ids(self.sc)}
         targets |= {f"router-{s}" for s in self.site_endpoints}  # a corridor's site router
         in_site = {s: {"router", f"router-{s}"} for s in self.site_endpoints}  # ACTION:TARGET@SITE@T
@@ -329,7 +346,7 @@ class Launch:
         wrap = self.hosts.prefix(site) if self.hosts is not None and site is not None else []  # in its namespace
         c = Child(roster.unit(role, agent_id), role, agent_id, [*wrap, sys.executable, "-m", "vrc.cli", *sub],
                   self.out / "logs" / f"{roster.file_stem(role, agent_id)}.log",
-                  self.out / "agents" if summary else None, site=site)
+                  self.out / "agents" if summary else None, site=site, forks=None if wrap else self.forks)
         if role != "router" and agent_id in self.profile:
             c.env_extra[CONFIG_ENV] = str(self.profile[agent_id])
         self.children.append(c)
@@ -453,6 +470,7 @@ class Launch:
         t_start = time.monotonic()
         warm_bytecode()
         try:
+            self._start_fork_server()
             if self.secure:
                 self._make_profile()
             router_conf = ["--config", str(self.profile["router"])] if self.secure else []
@@ -494,6 +512,21 @@ class Launch:
                 signal.signal(s, h)
             if self.hosts is not None:
                 self.hosts.close()  # after every child has stopped (_finish)
+            if self.forks is not None:
+                self.forks.close()  # after every child has stopped; a child still running is stopped by its lifeline
+
+    def _start_fork_server(self) -> None:
+        """The fork server (runtime.forkserver), unless turned off; its imports run while the router starts.
+        If it cannot serve, every process starts as a fresh interpreter and the launcher says so."""
+        if getattr(self.args, "no_fork_server", False) or os.environ.get(NO_FORK_ENV, "") not in ("", "0"):
+            return
+        self.forks = ForkServer(self.out / "logs" / "forkserver.log", self.env, on_error=self._no_fork_server)
+
+    def _no_fork_server(self, why: str) -> None:
+        msg = f"vrc launch: the fork server does not serve ({why}): processes start as fresh interpreters"
+        with open(self.out / "logs" / "forkserver.log", "a") as fh:
+            fh.write(msg + "\n")
+        print(msg, file=sys.stderr)
 
     def _wait_file(self, path: Path, child: Child, timeout: float) -> bool:
         deadline = time.monotonic() + timeout
@@ -682,7 +715,7 @@ class Launch:
             agents[c.name] = {"exit_code": c.exit_code, "exit_codes": c.exit_codes, "events": c.events,
                               "instances": c.instance, "summary": instances[-1] if instances else None,
                               "summaries": instances, "started_ns": c.started_ns, "ready_ns": c.ready_ns,
-                              "startup_s": c.startup_s()}
+                              "startup_s": c.startup_s(), "forked": c.forked}
             if t0_ns is not None and c.role not in ("router", "recorder") and any(
                     sm.get("t0_source") == "launcher" and sm.get("t0_ns") is None for sm in instances):
                 self.failures.append(f"{c.name} never got t0 from the launcher (see logs/{c.role}-{c.agent_id}.log)")
@@ -705,6 +738,7 @@ class Launch:
             "scenario": self.sc.name, "seed": self.seed, "duration_s": self.duration,
             "links": {k: v.describe() for k, v in self.links.items()}, "t0_ns": t0_ns, "wall_s": round(wall_s, 2),
             "run_folder": str(self.out), "ready_after_s": self.ready_s, "startup": self._startup(t0_ns, agents),
+            "fork_server": self.forks.describe() if self.forks is not None else None,
             "faults": self._reactions(vehicles), "failures": self.failures, "ok": not self.failures,
             "agents": agents, "vehicles": vehicles,
             "mcap": {"path": str(mcap_path) if mcap_path.exists() else None, "topics": recorded,

@@ -1,0 +1,399 @@
+"""A fork server: the heavy imports of an agent done once, each agent a fork of them.
+
+Every agent ``vrc launch`` starts is ``python -m vrc.cli ROLE ...``: a fresh interpreter
+that imports numpy, pyproj, zenoh, msgspec, msgpack and our packages before it does
+anything (about 0.2 s of CPU each on a fast host, several times that on a slow one, and
+a launch starts six or seven of them). The fork server is one helper process that does
+those imports once (:data:`WARM`) and then, on request, forks a child per agent that runs
+exactly what ``python -m MODULE ARGV`` would run, as the way Android's zygote or
+multiprocessing's forkserver start their workers. Each agent is still a process of its
+own, with its own pid, session, zenoh session, log file and environment.
+
+The server opens no zenoh session, starts no thread of its own and configures no
+logging: a fork copies only the thread that forks, so nothing the child needs may live
+in another thread (numpy's BLAS pool, started by its import, is rebuilt after a fork).
+
+What a child gets, as a fresh interpreter started by ``subprocess.Popen`` would:
+
+* its own session (``setsid``), stdin ``/dev/null``, stdout and stderr its log file;
+* the request's environment, working directory and ``sys.argv``; ``VRC_PARENT_PID``
+  (runtime/lifeline.py) names the fork server, its parent, which exits as soon as its
+  starter is gone (the request pipe's end of file), so the child's lifeline fires then;
+* every signal handler back to the interpreter's start (SIGINT raises
+  KeyboardInterrupt, SIGPIPE and SIGXFSZ ignored, the rest default), no signal blocked;
+* fresh entropy: ``random`` reseeds itself after a fork, numpy's global generator is
+  reseeded here (else every agent would draw the same numbers);
+* none of the server's descriptors but the ones every process has (the request and
+  answer pipes and the other children's are closed);
+* the module run by ``runpy`` as ``__main__``; the child then leaves through the
+  interpreter's own exit (non-daemon threads joined, atexit handlers, buffers flushed),
+  so its exit status is what the same command would have returned.
+
+Variables read when an interpreter or a library starts (``PYTHON*``, ``LD_*``, the BLAS
+thread counts, PROJ's) must be the server's own: a request that differs in one of them
+is refused, and the starter runs that command as a fresh interpreter instead.
+
+The protocol, one JSON object per line. Requests: ``{"module", "argv", "env", "cwd",
+"log"}``. Answers: ``{"ready": pid}`` once the imports are done, then per request
+``{"pid": pid}`` or ``{"error": text}``, and whenever a child ends ``{"exit": pid,
+"code": code}`` (``code`` as ``Popen.returncode``: negative for a signal).
+
+:class:`ForkServer` is the starter's side: :meth:`ForkServer.spawn` returns a
+:class:`ForkedProc` with ``Popen``'s interface (pid, poll, wait, send_signal, terminate,
+kill, returncode), or None when the server cannot serve (the caller then uses Popen).
+"""
+
+from __future__ import annotations
+
+import gc
+import importlib
+import json
+import os
+import queue
+import select
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+# what every agent, the router and the recorder import before they do anything (their
+# own lazy imports are made by each child, as today)
+WARM = ("numpy", "pyproj", "zenoh", "msgspec", "msgpack", "mcap.writer",
+        "vrc.roster", "vrc.router", "vrc.tools.record", "vrc.referee",
+        "runtime.agentmain", "runtime.bus", "runtime.runner", "runtime.lifeline", "runtime.recording",
+        "roadside_agent.main", "cloud_agent.main", "vehicle_agent.main")
+# environment read when the interpreter or a library is loaded: a child with other values needs a fresh interpreter
+STARTUP_ENV_PREFIXES = ("PYTHON", "LD_", "OPENBLAS", "OMP_", "MKL_", "GOTO", "PROJ", "PYPROJ", "MALLOC")
+READY_TIMEOUT_S = 120.0  # imports on a slow, busy host; past this the starter gives up on the server
+ANSWER_TIMEOUT_S = 30.0
+UNKNOWN_EXIT = 255  # a child's exit status once the server that would have reported it is gone
+PARENT_ENV = "VRC_PARENT_PID"  # runtime.lifeline.ENV, spelled out: this module imports nothing of ours at the top
+
+
+def startup_env(env: dict[str, str]) -> dict[str, str]:
+    return {k: v for k, v in env.items() if k.startswith(STARTUP_ENV_PREFIXES)}
+
+
+# -- the server ------------------------------------------------------------------------
+def _send(fd: int, obj: dict) -> None:
+    data = (json.dumps(obj) + "\n").encode()
+    while data:
+        data = data[os.write(fd, data):]
+
+
+def serve(req_fd: int, ans_fd: int, warm: tuple[str, ...] = WARM) -> dict | None:
+    """The server's loop. Returns None in the server once its starter is gone (end of
+    file on ``req_fd``); returns a request in each forked child, which runs it."""
+    for name in warm:
+        try:
+            importlib.import_module(name)
+        except Exception as exc:  # the child imports it again and fails where it would have
+            print(f"fork server: import {name} failed: {type(exc).__name__}: {exc}", file=sys.stderr)
+    own_startup = startup_env(dict(os.environ))
+    gc.collect()
+    gc.freeze()  # what is imported now stays: the collector of a child never writes to (and so copies) its pages
+    sys.stdout.flush()
+    sys.stderr.flush()
+    _send(ans_fd, {"ready": os.getpid()})
+    children: dict[int, int | None] = {}  # pid -> its pidfd (None: polled)
+    buf = b""
+    while True:
+        fds = [req_fd, *(fd for fd in children.values() if fd is not None)]
+        polled = any(fd is None for fd in children.values())
+        readable, _, _ = select.select(fds, [], [], 0.05 if polled else None)
+        for pid in list(children):
+            fd = children[pid]
+            if fd is not None and fd not in readable and not polled:
+                continue
+            done, status = os.waitpid(pid, os.WNOHANG)
+            if done:
+                if fd is not None:
+                    os.close(fd)
+                del children[pid]
+                _send(ans_fd, {"exit": pid, "code": os.waitstatus_to_exitcode(status)})
+        if req_fd not in readable:
+            continue
+        chunk = os.read(req_fd, 1 << 16)
+        if not chunk:
+            return None  # the starter is gone (or done): so is the server, and the children's lifeline fires
+        buf += chunk
+        while b"\n" in buf:
+            line, buf = buf.split(b"\n", 1)
+            try:
+                req = json.loads(line)
+                module, argv, env, cwd, log = req["module"], list(req["argv"]), dict(req["env"]), req["cwd"], req["log"]
+            except (ValueError, KeyError, TypeError) as exc:
+                _send(ans_fd, {"error": f"malformed request: {exc}"})
+                continue
+            if startup_env(env) != own_startup:
+                differ = sorted(set(startup_env(env).items()) ^ set(own_startup.items()))
+                _send(ans_fd, {"error": "the environment differs in what an interpreter reads at start: "
+                                        + ", ".join(sorted({k for k, _ in differ}))})
+                continue
+            sys.stdout.flush()
+            sys.stderr.flush()
+            try:
+                pid = os.fork()
+            except OSError as exc:
+                _send(ans_fd, {"error": f"fork failed: {exc}"})
+                continue
+            if pid == 0:  # the child: drop the server's descriptors, then run the request
+                for fd in (req_fd, ans_fd, *(fd for fd in children.values() if fd is not None)):
+                    os.close(fd)
+                return {"module": module, "argv": argv, "env": env, "cwd": cwd, "log": log}
+            try:
+                children[pid] = os.pidfd_open(pid)
+            except (AttributeError, OSError):
+                children[pid] = None  # no pidfd here: the loop polls every 50 ms
+            _send(ans_fd, {"pid": pid})
+
+
+def _reset_signals() -> None:
+    """Handlers and mask as a fresh interpreter has them."""
+    signal.pthread_sigmask(signal.SIG_SETMASK, set())
+    for sig in signal.valid_signals():
+        if sig in (signal.SIGKILL, signal.SIGSTOP):
+            continue
+        try:
+            signal.signal(sig, signal.SIG_DFL)
+        except (OSError, ValueError, RuntimeError):
+            pass
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    for name in ("SIGPIPE", "SIGXFSZ"):
+        if hasattr(signal, name):
+            signal.signal(getattr(signal, name), signal.SIG_IGN)
+
+
+def become(req: dict) -> None:
+    """In a forked child: turn into ``python -m MODULE ARGV`` (its exit ends the process)."""
+    os.setsid()
+    _reset_signals()
+    null = os.open(os.devnull, os.O_RDONLY)
+    os.dup2(null, 0)
+    os.close(null)
+    out = os.open(req["log"], os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o666)
+    os.dup2(out, 1)
+    os.dup2(out, 2)
+    os.close(out)
+    os.chdir(req["cwd"])
+    env = dict(req["env"])
+    if PARENT_ENV in env:  # the lifeline watches the parent this process really has: the server
+        env[PARENT_ENV] = str(os.getppid())
+    os.environ.clear()
+    os.environ.update(env)
+    np = sys.modules.get("numpy")
+    if np is not None:
+        np.random.seed()  # the legacy global generator: fresh entropy, not the server's copy
+    import runpy
+
+    sys.argv = [req["module"], *req["argv"]]  # [0] becomes the module's file, as with -m
+    sys.modules.pop(req["module"], None)  # run afresh as __main__, as -m does (not the copy someone imported)
+    runpy.run_module(req["module"], run_name="__main__", alter_sys=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m runtime.forkserver REQ_FD ANS_FD [MODULE,...]`` (the modules to warm; default :data:`WARM`)."""
+    args = sys.argv[1:] if argv is None else argv
+    req_fd, ans_fd = int(args[0]), int(args[1])
+    warm = tuple(m for m in args[2].split(",") if m) if len(args) > 2 else WARM
+    req = serve(req_fd, ans_fd, warm)
+    if req is None:
+        return 0
+    become(req)  # the child's module exits through SystemExit, up to the interpreter's top
+    return 0
+
+
+# -- the starter's side -----------------------------------------------------------------
+class ForkedProc:
+    """A child of the fork server, as ``subprocess.Popen`` shows a child."""
+
+    def __init__(self, pid: int, args: list[str], server: ForkServer):
+        self.pid = pid
+        self.args = args
+        self.returncode: int | None = None
+        self._server = server
+        self._done = threading.Event()
+
+    def _exited(self, code: int) -> None:
+        self.returncode = code
+        self._done.set()
+
+    def poll(self) -> int | None:
+        if self.returncode is None and self._server.lost:
+            self._check_lost()
+        return self.returncode
+
+    def _check_lost(self) -> None:
+        """The server is gone: the child, no longer reported on, is judged by whether it still runs."""
+        try:
+            with open(f"/proc/{self.pid}/stat", "rb") as fh:
+                state = fh.read().rpartition(b")")[2].split()[0]
+            if state not in (b"Z", b"X"):
+                return
+        except (OSError, IndexError):
+            pass
+        self._exited(UNKNOWN_EXIT)
+
+    def wait(self, timeout: float | None = None) -> int:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while self.poll() is None:
+            left = None if deadline is None else deadline - time.monotonic()
+            if left is not None and left <= 0:
+                raise subprocess.TimeoutExpired(self.args, timeout)
+            self._done.wait(0.05 if left is None else min(left, 0.05))
+        return self.returncode
+
+    def send_signal(self, sig: int) -> None:
+        if self.poll() is None:
+            try:
+                os.kill(self.pid, sig)
+            except ProcessLookupError:
+                pass
+
+    def terminate(self) -> None:
+        self.send_signal(signal.SIGTERM)
+
+    def kill(self) -> None:
+        self.send_signal(signal.SIGKILL)
+
+
+class ForkServer:
+    """Starts the server (its output to ``log_path``) and forks children through it.
+    ``env`` is the server's environment (the children's startup variables must match it)."""
+
+    def __init__(self, log_path: Path, env: dict[str, str], warm: tuple[str, ...] | None = None,
+                 on_error: Callable[[str], None] | None = None):
+        self.log_path = Path(log_path)
+        self._on_error = on_error  # told once, when it first cannot serve
+        self.env = {k: v for k, v in env.items() if k != PARENT_ENV}
+        self.error: str | None = None  # why it does not serve, once it does not
+        self.lost = False
+        self.forked = 0
+        self.refused: list[str] = []
+        self._ready = threading.Event()
+        self._answers: queue.Queue = queue.Queue()
+        self._procs: dict[int, ForkedProc] = {}
+        self._lock = threading.Lock()
+        self._spawn_lock = threading.Lock()
+        self._closing = False
+        self._pending_args: list[str] = []
+        req_r, self._req_w = os.pipe()
+        ans_r, ans_w = os.pipe()
+        argv = [sys.executable, "-m", "runtime.forkserver", str(req_r), str(ans_w)]
+        if warm is not None:
+            argv.append(",".join(warm))
+        try:
+            with open(self.log_path, "ab") as log:
+                self.proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
+                                             pass_fds=(req_r, ans_w), env=self.env, start_new_session=True)
+        except OSError as exc:
+            self.proc = None
+            self._fail(f"could not start: {exc}")
+            os.close(self._req_w)
+            os.close(ans_r)
+            self._req_w = -1
+        finally:
+            os.close(req_r)
+            os.close(ans_w)
+        self._ans = None if self.proc is None else os.fdopen(ans_r, "rb")
+        if self._ans is not None:
+            self._reader = threading.Thread(target=self._read, name="forkserver", daemon=True)
+            self._reader.start()
+
+    @property
+    def pid(self) -> int | None:
+        return None if self.proc is None else self.proc.pid
+
+    def _read(self) -> None:
+        for line in self._ans:
+            try:
+                msg = json.loads(line)
+            except ValueError:
+                continue
+            if "ready" in msg:
+                self._ready.set()
+            elif "exit" in msg:
+                with self._lock:
+                    p = self._procs.pop(msg["exit"], None)
+                if p is not None:
+                    p._exited(int(msg["code"]))
+            elif "pid" in msg:  # registered here, before its exit can be read
+                p = ForkedProc(int(msg["pid"]), self._pending_args, self)
+                with self._lock:
+                    self._procs[p.pid] = p
+                self._answers.put(p)
+            else:
+                self._answers.put(msg.get("error", "no answer"))
+        self.lost = True  # end of file: the server is gone
+        if not self._closing:
+            try:
+                code = self.proc.wait(1) if self.proc is not None else None
+            except subprocess.TimeoutExpired:
+                code = None
+            self._fail(f"the fork server exited with code {code} (see {self.log_path.name})")
+        self._ready.set()
+        self._answers.put(self.error)
+
+    def ready(self, timeout: float = READY_TIMEOUT_S) -> bool:
+        """Wait until it serves; False (and :attr:`error` says why) if it never will."""
+        if self.proc is None:
+            return False
+        if not self._ready.wait(timeout):
+            self._fail(f"not ready within {timeout:.0f}s")
+            return False
+        return not self.lost
+
+    def spawn(self, module: str, argv: list[str], env: dict[str, str], log: Path,
+              cwd: str | None = None) -> ForkedProc | None:
+        """``python -m MODULE ARGV`` as a fork, writing to ``log``; None if the server cannot serve
+        this one (:attr:`refused` and :attr:`error` say why)."""
+        if not self.ready():
+            return None
+        req = {"module": module, "argv": list(argv), "env": dict(env), "cwd": cwd or os.getcwd(),
+               "log": str(Path(log).resolve())}
+        try:
+            with self._spawn_lock:  # one request at a time: the next answer is this one's
+                self._pending_args = [sys.executable, "-m", module, *argv]
+                _send(self._req_w, req)
+                ans = self._answers.get(timeout=ANSWER_TIMEOUT_S)
+        except (OSError, queue.Empty) as exc:
+            self._fail(f"no answer to a request: {exc or 'timed out'}")
+            return None
+        if isinstance(ans, ForkedProc):
+            self.forked += 1
+            return ans
+        self.refused.append(f"{module} {' '.join(argv[:1])}: {ans}")
+        return None
+
+    def _fail(self, why: str) -> None:
+        if self.error is not None:
+            return
+        self.error = why
+        if self._on_error is not None:
+            self._on_error(why)
+
+    def close(self, timeout: float = 10.0) -> int | None:
+        """End the server (its request pipe closed) and wait for it; its exit code."""
+        self._closing = True
+        if self._req_w >= 0:
+            os.close(self._req_w)
+            self._req_w = -1
+        if self.proc is None:
+            return None
+        try:
+            code = self.proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            code = self.proc.wait(5)
+        self._reader.join(5)
+        return code
+
+    def describe(self) -> dict:
+        return {"pid": self.pid, "forked": self.forked, "error": self.error, "refused": self.refused}
+
+
+if __name__ == "__main__":
+    sys.exit(main())
