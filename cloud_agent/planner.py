@@ -430,13 +430,6 @@ def search_global(feasible: np.ndarray, score: np.ndarray, start: Node, last_row
 
 
 # --------------------------------------------------------------------------- geometry
-def _is_behind(route: Route, node: Node, start_xy: np.ndarray) -> bool:
-    """True if the node projects behind the vehicle on the route direction there."""
-    r, c = node
-    tangent = route.xy[min(r + 1, route.rows - 1), c] - route.xy[max(r - 1, 0), c]
-    return float((route.xy[r, c] - start_xy) @ tangent) < 0.0
-
-
 def _way_points(start_xy: np.ndarray, node_xy: np.ndarray) -> np.ndarray:
     """start_xy followed by the node positions, dropping points closer than
     MIN_POINT_SEP_M to their predecessor; the last node is always kept (unless it
@@ -667,14 +660,18 @@ def finish(lat: Lattice, nodes: list[Node], cfg: PlannerConfig, cruise_speed_mps
     the vehicle dropped, smoothing and spline, speed limits, the stop point."""
     route, start_xy = lat.route, lat.start_xy
     reaches = nodes[-1][0] == lat.last_row
-    first = 0
-    while first < len(nodes) and _is_behind(route, nodes[first], start_xy):
+    xs, ys = _xy_rows(route)
+    sx, sy = start_xy.tolist()
+    first, last_row = 0, route.rows - 1
+    while first < len(nodes):  # leading nodes behind the vehicle: projected on the route direction there
+        r, c = nodes[first]
+        ra, rb = min(r + 1, last_row), max(r - 1, 0)
+        if not (xs[r][c] - sx) * (xs[ra][c] - xs[rb][c]) + (ys[r][c] - sy) * (ys[ra][c] - ys[rb][c]) < 0.0:
+            break
         first += 1
     ahead = nodes[first:]
     smoothed = None
     if ahead:  # the common case on plain lists and fewer numpy calls (the same values)
-        xs, ys = _xy_rows(route)
-        sx, sy = start_xy.tolist()
         way = _way_list(sx, sy, [xs[r][c] for r, c in ahead], [ys[r][c] for r, c in ahead])
         smoothed = _smooth_common(*way, cfg.smooth_sigma_nodes, cfg.step_m)
     if smoothed is None:
