@@ -674,11 +674,16 @@ def finish(lat: Lattice, nodes: list[Node], cfg: PlannerConfig, cruise_speed_mps
     if ahead:  # the common case on plain lists and fewer numpy calls (the same values)
         way = _way_list(sx, sy, [xs[r][c] for r, c in ahead], [ys[r][c] for r, c in ahead])
         smoothed = _smooth_common(*way, cfg.smooth_sigma_nodes, cfg.step_m)
+    if smoothed is None and not ahead:  # at or past the stop point: smooth_path of the start alone
+        smoothed = start_xy[None, :].copy(), np.zeros(1)
     if smoothed is None:
         node_xy = route.xy[tuple(np.array(ahead, dtype=np.intp).reshape(-1, 2).T)].reshape(-1, 2)
         smoothed = smooth_path(_way_points(start_xy, node_xy), cfg.smooth_sigma_nodes, cfg.step_m)
     points, curvature = smoothed
     idx = _node_index(nodes)
+    if len(points) == 1 and not reaches:  # one point, the stop: its limit is 0 whatever the risk and the bend
+        return PlanResult(points=points, speed_limit=np.zeros(1), reaches_destination=False, nodes=list(nodes),
+                          cost=float(lat.score[idx].sum()), stop_xy=route.xy[nodes[-1]].copy())
     path_risk = lat.risk[idx]
     if (path_risk == path_risk[0]).all():  # one risk on the whole path (a clear road): every point's
         point_risk = np.full(len(points), path_risk[0])
