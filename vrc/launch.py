@@ -106,6 +106,7 @@ class Child:
     ready_ns: list[int | None] = field(default_factory=list)  # per instance: when its token was first seen
     forks: ForkServer | None = None  # started as a fork of this server where it can be (runtime.forkserver)
     forked: list[bool] = field(default_factory=list)  # per instance: a fork (True) or a fresh interpreter
+    pids: list[int] = field(default_factory=list)  # per instance
 
     def summary_path(self, instance: int) -> Path | None:
         if self.summary_dir is None:
@@ -134,6 +135,7 @@ class Child:
             self.log_fh = open(self.log_path, "ab")
             self.proc = subprocess.Popen(argv, stdout=self.log_fh, stderr=subprocess.STDOUT,
                                          stdin=subprocess.DEVNULL, env=env, start_new_session=True)
+        self.pids.append(self.proc.pid)
         self.expected_exit = False
         self.exit_code = None
 
@@ -715,7 +717,7 @@ class Launch:
             agents[c.name] = {"exit_code": c.exit_code, "exit_codes": c.exit_codes, "events": c.events,
                               "instances": c.instance, "summary": instances[-1] if instances else None,
                               "summaries": instances, "started_ns": c.started_ns, "ready_ns": c.ready_ns,
-                              "startup_s": c.startup_s(), "forked": c.forked}
+                              "startup_s": c.startup_s(), "forked": c.forked, "pids": c.pids}
             if t0_ns is not None and c.role not in ("router", "recorder") and any(
                     sm.get("t0_source") == "launcher" and sm.get("t0_ns") is None for sm in instances):
                 self.failures.append(f"{c.name} never got t0 from the launcher (see logs/{c.role}-{c.agent_id}.log)")
