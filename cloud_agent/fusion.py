@@ -269,7 +269,7 @@ def _earlier_neighbours(x, y, cls: list[str], gate_m: float) -> tuple[list[int],
     i, k = _near_pairs(x, y, x, y, gate_m, once=True)
     ok = kind[i] == kind[k]
     i, k = i[ok], k[ok]
-    first = np.lexsort((i, k))  # by the later track, then by the earlier
+    first = np.argsort(k * n + i, kind="stable")  # by the later track, then by the earlier (np.lexsort((i, k)))
     i, k = i[first], k[first]
     dist = list(map(math.hypot, (x[i] - x[k]).tolist(), (y[i] - y[k]).tolist()))
     near = [d <= gate_m for d in dist]
@@ -340,8 +340,8 @@ def _means(cols: Tracks, group: np.ndarray, first: list[int]) -> Tracks:
     sx = np.bincount(group, weights=list(map(math.cos, yaws)), minlength=n_groups)
     sy = np.bincount(group, weights=list(map(math.sin, yaws)), minlength=n_groups)
     yaw = np.where(one, cols.yaw[first], list(map(math.atan2, sy.tolist(), sx.tolist())))
-    pos = np.arange(len(group))
-    by_size = np.lexsort((pos, -(cols.length * cols.width), group))  # each group's largest first
+    by_size = np.argsort(-(cols.length * cols.width), kind="stable")  # each group's largest first, in order:
+    by_size = by_size[np.argsort(group[by_size], kind="stable")]  # np.lexsort((pos, -area, group))
     big = by_size[count.cumsum() - count]
     sources = [()] * n_groups
     for g, src in zip(group.tolist(), cols.sources):
@@ -445,7 +445,7 @@ def _track_ego_pairs(xs: list[float], ys: list[float], egos: list[Track], reach:
     ei, ti = _near_pairs(np.array([e.x for e in egos], dtype=np.float64),
                          np.array([e.y for e in egos], dtype=np.float64),
                          np.array(xs, dtype=np.float64), np.array(ys, dtype=np.float64), np.array(reach))
-    first = np.lexsort((ei, ti))
+    first = np.argsort(ti * len(egos) + ei, kind="stable")  # by track, then by ICV (np.lexsort((ei, ti)))
     return list(zip(ti[first].tolist(), ei[first].tolist()))
 
 
