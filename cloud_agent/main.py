@@ -13,7 +13,7 @@ from runtime.agentmain import agent_parser, guard, run_agent
 def make_core(sc, agent_id: str, t0_ns: int, seed: int, *, cycle: str | None = None, **_options) -> CloudCore:
     """The cloud's core (the roster's factory: ``vrc sim`` builds it so too); ``cycle``
     replaces the scenario's ``[cloud] cycle``. On a corridor the id is the site's."""
-    sc = sc.part(agent_id)
+    sc = sc.part(agent_id).without_truth("cloud")  # it knows its site, and what the units report
     cfg = CloudConfig.from_dict(sc.cloud)
     if cycle:
         cfg = dataclasses.replace(cfg, cycle=cycle)

@@ -159,6 +159,27 @@ class SignalSpec:
         return self.states[i], (self.t[i + 1] - t if i + 1 < len(self.t) else -1.0)
 
 
+class TruthNotYours(RuntimeError):
+    """An agent that does not own the truth read the scenario's actors."""
+
+
+class HiddenActors:
+    """The actors of a scenario handed to an agent that does not own the truth: any use
+    (iterating, indexing, its length, its truth) raises :class:`TruthNotYours`."""
+
+    def __init__(self, role: str):
+        self.role = role
+
+    def _refuse(self, *_args):
+        raise TruthNotYours(f"the scenario's actors are the world's: a {self.role} senses the world's truth "
+                            f"(vrc/<site>/world/truth) and does not read them")
+
+    __iter__ = __len__ = __getitem__ = __bool__ = __contains__ = _refuse
+
+    def __repr__(self) -> str:
+        return f"HiddenActors({self.role!r})"
+
+
 @dataclass
 class Scenario:
     name: str
@@ -199,6 +220,17 @@ class Scenario:
     def truth(self, t: float) -> list[ActorState]:
         """Every scripted actor's state at scenario time t [s]."""
         return [a.state_at(t) for a in self.actors]
+
+    def without_truth(self, role: str) -> Scenario:
+        """The scenario as an agent of ``role`` that does not own the truth gets it (a roadside
+        unit, the cloud, a vehicle): its actors, and every site's, are not in it (reading them
+        raises :class:`TruthNotYours`). The truth has one owner: the world plays it (the
+        referee, which judges against it, reads it too); the others sense what the world
+        publishes."""
+        import dataclasses
+
+        return dataclasses.replace(self, actors=HiddenActors(role),
+                                   sites=[p.without_truth(role) for p in self.sites])
 
     def icv(self, icv_id: str) -> IcvSpec:
         for v in self.icvs:

@@ -1,13 +1,14 @@
-"""The roadside unit's core: senses the scenario truth at its rate with range, field
+"""The roadside unit's core: senses the world's ground truth at its rate with range, field
 of view, occlusion, noise and misses, and returns ObjectList messages in WGS84.
 
 A unit with recorded detections (``[[rsus]] replay``, :mod:`common.replay`) has no
 sensor model: the data is the sensor. At sample k it sends the recorded frame k as it
 is (a frame the recording lacks is a sample with no ObjectList).
 
-In a scenario with a world (``world = "sumo"``) the scene is the world agent's ground
-truth (``vrc/<site>/world/truth``) instead of the scripted actors: the latest truth at or
-before the sample, its actors moved on at their speed to the sample's instant.
+The scene is the world agent's ground truth (``vrc/<site>/world/truth``; the unit never
+reads the scenario's actors): the latest truth at or before the sample, its actors moved on
+at their speed to the sample's instant. A scripted scenario's world publishes a truth for
+every sampling instant (the scripted state there, exactly); SUMO's world one each 0.1 s.
 
 ICVs are part of the scene: their true poses come from their VehicleState messages
 (predicted to the measurement time), so the roadside sensor sees them and they
@@ -44,9 +45,6 @@ from common.sensing import SensorSpec, sense
 from runtime.core import Core
 
 CLOCK_SKEW_NS = 500_000_000  # VehicleStates stamped further in the future are ignored
-# the scripted actors' states of the last sample taken: (actors, t, states). Every unit
-# samples on the same grid, so in one process (virtual time) they share the scene
-_last_truth: tuple = (None, None, ())
 
 
 def object_id(name: str) -> int:
@@ -79,7 +77,6 @@ class RoadsideCore(Core):
         self.frames = 0
         self.detections = 0
         self.rejected_future = 0
-        self.use_world = getattr(scenario, "world", None) is not None  # sense the world's truth, not the script
         self.world_truths: dict[int, WorldTruth] = {}  # the latest few, by stamp
         self.signals = [s for s in getattr(scenario, "signals", []) if s.rsu == rsu_id]
         self._relays: dict[tuple[str, bytes], bool] = {}  # a world signal -> this unit is the nearest to it
@@ -91,7 +88,7 @@ class RoadsideCore(Core):
         if isinstance(msg, VehicleState):
             x, y = self.frame.to_local(msg.lat_deg, msg.lon_deg)
             self.vehicles[keys.id_from_key(key)] = (msg, float(x), float(y))  # the key, not the header, says who
-        elif isinstance(msg, WorldTruth) and self.use_world:
+        elif isinstance(msg, WorldTruth):
             self.world_truths[msg.stamp_ns] = msg
             while len(self.world_truths) > 4:
                 del self.world_truths[min(self.world_truths)]
@@ -118,18 +115,6 @@ class RoadsideCore(Core):
                            a.y_m + a.speed_mps * dt * math.sin(a.yaw_rad), a.yaw_rad, a.speed_mps, a.length_m,
                            a.width_m) for a in truth.actors]
 
-    def _truth(self, t: float) -> list[ActorState]:
-        """The scripted actors at scenario time ``t``: the states another unit of this
-        process took at the same instant, if it did (they are immutable)."""
-        global _last_truth
-        actors, t_last, states = _last_truth
-        current = self.scenario.actors
-        if t_last != t or actors is None or len(actors) != len(current) or any(
-                a is not b for a, b in zip(actors, current)):
-            states = tuple(self.scenario.truth(t))
-            _last_truth = (tuple(current), t, states)
-        return list(states)
-
     def sample_ns(self, now_ns: int) -> tuple[int, int]:
         """(index, instant) of the sample a tick at ``now_ns`` takes: the latest instant of
         the shared grid t0 + k * period. The sensor is triggered on the grid; the process
@@ -144,15 +129,14 @@ class RoadsideCore(Core):
         self.last_sample = k
         self.stages.start(now_ns)  # timed live only (the runner's timer)
         t = max(0.0, (stamp_ns - self.t0_ns) / 1e9)
-        relayed = self._world_signals(stamp_ns) if self.use_world else []
+        relayed = self._world_signals(stamp_ns)
         out = [self._signal_state(t, stamp_ns, relayed)] if self.signals or relayed else []
         if self.spec.replay is not None:
             seen = self.spec.replay.states(k) if k >= 0 else []
             if not seen:
                 return out  # a frame the recording does not have
         else:
-            world = self._world_truth(stamp_ns) if self.use_world else self._truth(t)
-            scene = world + self._icv_truth(stamp_ns)
+            scene = self._world_truth(stamp_ns) + self._icv_truth(stamp_ns)
             seen = sense(self.sensor, scene, noise_key=f"{self.seed}:{self.agent_id}:{k}")
         self.stages.lap("sense")
         objs = []

@@ -12,7 +12,7 @@ def make_core(sc, agent_id: str, t0_ns: int, seed: int, wire: str = "msgpack", *
     """The core of one roadside unit (the roster's factory: ``vrc sim`` builds it so too).
     ``wire="etsi"``: its ObjectLists leave as CPMs on ``vrc/<site>/rsu/<id>/cpm`` instead.
     On a corridor it runs on the site it stands in."""
-    sc = sc.part(agent_id)
+    sc = sc.part(agent_id).without_truth("roadside unit")  # it senses the world's truth
     core = RoadsideCore(sc, agent_id, t0_ns, seed)
     if wire == "etsi":
         from gateway.etsi.wire import EtsiWireCore

@@ -153,7 +153,7 @@ def _states(res) -> list:
 def test_scheme1_uses_no_cloud_data_and_keeps_its_speed_until_it_sees_the_pedestrian():
     _sc, res = _run(1, 12.0)
     core: VehicleCore = res.runners["veh/icv-1"].core
-    assert core.subscriptions() == []
+    assert core.subscriptions() == [keys.world_truth("x1")]  # no cloud data: only the world, for its own sensor
     assert core.risk_msg is None and core.path_msg is None and core.modes.transitions == []
     assert not any(k.endswith("/intent") for _, k, _ in res.published)  # asks for no path
     assert res.runners["cloud/cloud"].core.counters["plans"] == 0
@@ -178,7 +178,7 @@ def test_scheme2_stops_for_the_riskmap_on_its_own_route_where_scheme1_collides()
     s2 = r2.vehicle("icv-1")
     assert s2["collided"] is False
     core: VehicleCore = r2.runners["veh/icv-1"].core
-    assert core.subscriptions() == [keys.cloud_risk("x1")]
+    assert core.subscriptions() == [keys.cloud_risk("x1"), keys.world_truth("x1")]  # the RiskMap, and what it senses
     assert core.path_msg is None and core.risk_msg is not None
     assert core.modes.mode == "cooperative"
     assert not any(isinstance(decode(p), (PlannedPath, Intention)) for _, _, p in r2.published)

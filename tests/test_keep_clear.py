@@ -13,12 +13,14 @@ import numpy as np
 import pytest
 
 from cloud_agent.planner import ConflictZone, Lattice, PlannerConfig, keep_clear, time_to_clear, traffic_arrival
+from common import keys
 from common.link import resolve_links
 from common.scenario import load_scenario
 from common.sitemap import arm_point, conflict_interval, lane_paths_in_box
 from vehicle_agent.core import VehicleConfig, VehicleCore
 from vrc import roster
 from vrc.sim import T0_NS, run_virtual
+from world_agent.core import script_truth
 
 SC = load_scenario("occluded-pedestrian")
 SITE = SC.site
@@ -262,6 +264,8 @@ def test_committed_vehicle_sees_crossing_traffic_where_it_is_now():
     line = core.own_line
     s_here, _ = line.project((core.state.x, core.state.y))
     t = 9.0  # car-1 is about 15 m up the north arm, heading for the ICV's path
+    now = T0_NS + int(t * 1e9)
+    core.on_message(keys.world_truth(SC.site_id), script_truth(SC.actors, T0_NS, now), now)  # what it senses
     # predicted, car-1 would stop the ICV in its lane; where it is now, only the roadblock far ahead counts
     assert min(core._sensed_obstacles(line, s_here, t, True)) < 15.0
     assert min(core._sensed_obstacles(line, s_here, t, False)) > 30.0

@@ -8,9 +8,11 @@ from __future__ import annotations
 
 import dataclasses
 
+from common import keys
 from common.messages import ObjectList
 from common.scenario import load_scenario
 from roadside_agent.core import RoadsideCore
+from world_agent.core import script_truth
 
 S = 1_000_000_000
 MS = 1_000_000
@@ -20,7 +22,11 @@ SC = load_scenario("occluded-pedestrian")
 RSU = SC.rsus[0].id
 
 
-def frame(core: RoadsideCore, now_ns: int) -> ObjectList | None:
+def frame(core: RoadsideCore, now_ns: int, sc=SC) -> ObjectList | None:
+    """The unit's frame of a tick at ``now_ns``, the world's truth of its sample (``sc``'s
+    actors played back) handed to it first, as a scripted world does."""
+    stamp = core.sample_ns(now_ns)[1]
+    core.on_message(keys.world_truth(sc.site_id), script_truth(sc.actors, T0, stamp), now_ns)
     out = core.tick(now_ns)
     return out[0][1] if out else None
 
@@ -52,7 +58,7 @@ def test_an_objects_noise_does_not_depend_on_the_other_objects_in_view():
     alone = dataclasses.replace(SC, actors=[a for a in SC.actors if a.id == "truck-1"])
     full, single = RoadsideCore(SC, RSU, T0, seed=5), RoadsideCore(alone, RSU, T0, seed=5)
     now = T0 + 20 * PERIOD
-    seen_full, seen_single = objects(frame(full, now)), objects(frame(single, now))
+    seen_full, seen_single = objects(frame(full, now)), objects(frame(single, now, alone))
     assert len(seen_full) > len(seen_single) == 1
     assert seen_single[0] in seen_full  # the truck, at the very same noisy position
 

@@ -68,7 +68,7 @@ def test_every_agent_is_allowed_what_its_core_does(sc):
         for t in roster.get(core.role).publishes:
             if t.of == keys.SELF:
                 assert not allowed(rules, "put", "ingress", t.expr(sc.site_id, other)), (name, t)
-    assert seen == {"objects", "state", "intent", "risk", "path", "health"}
+    assert seen == {"truth", "objects", "state", "intent", "risk", "path", "health"}  # the world's truth too
 
 
 def test_a_core_that_subscribes_to_more_is_allowed_it(sc, monkeypatch):
@@ -96,9 +96,9 @@ def test_the_recorder_and_the_launcher(sc):
     assert allowed(lau, "declare_queryable", "ingress", keys.run(site))
     assert not allowed(lau, "put", "ingress", keys.health(site, "launcher", "launcher"))  # it reports nothing
     assert [(p.role, p.name) for p in principals_of(sc)] == (
-        [("rsu", r.id) for r in sc.rsus] + [("cloud", "cloud")] + [("veh", v.id) for v in sc.icvs]
-        + [("referee", "referee"), ("recorder", "recorder"), ("launcher", "launcher"), ("foxglove", "foxglove"),
-           ("gateway", "etsi")])
+        [("world", "world")] + [("rsu", r.id) for r in sc.rsus] + [("cloud", "cloud")]
+        + [("veh", v.id) for v in sc.icvs] + [("referee", "referee"), ("recorder", "recorder"),
+                                               ("launcher", "launcher"), ("foxglove", "foxglove"), ("gateway", "etsi")])
     fox = rules_for(Principal("foxglove", "foxglove"), site)  # the live server: the site's messages and the map
     for key in (keys.cloud_risk(site), keys.veh_state(site, "icv-1"), keys.veh_path(site, "icv-1"),
                 keys.rsu_objects(site, "rsu-1"), keys.health(site, "cloud", "cloud")):

@@ -38,7 +38,7 @@ def test_same_seed_gives_identical_vehicle_summaries(demo):
 
 
 def test_demo_runs_every_agent(demo):
-    assert set(demo.runners) == {"rsu/rsu-1", "rsu/rsu-2", "cloud/cloud", "veh/icv-1", "referee/referee"}
+    assert set(demo.runners) == {"world/world", "rsu/rsu-1", "rsu/rsu-2", "cloud/cloud", "veh/icv-1", "referee/referee"}
     cloud = demo.runners["cloud/cloud"].counts()
     # 10 Hz RiskMap from 1 s before t0 to 20 s, and a path each tick once the intention is in
     assert 205 <= cloud["sent"][keys.cloud_risk(SC.site_id)] <= 212

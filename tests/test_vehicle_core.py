@@ -32,6 +32,7 @@ from runtime.bus import VirtualBus
 from runtime.runner import AgentRunner, Simulator
 from vehicle_agent.core import VehicleConfig, VehicleCore
 from vrc.referee import RefereeCore
+from world_agent.core import script_truth
 
 S = 1_000_000_000
 T0 = 1_700_000_000 * S
@@ -69,10 +70,13 @@ class Rec:
 
 def drive(core: VehicleCore, t_from: float, t_to: float, cloud=None) -> list[Rec]:
     """Tick at 20 Hz from t_from to t_to (scenario seconds, inclusive); before each tick
-    ``cloud(t, now_ns)`` may return (key, msg) pairs to hand to on_message."""
+    ``cloud(t, now_ns)`` may return (key, msg) pairs to hand to on_message. The world's truth
+    of each tick's instant (the scenario's actors played back) is handed to it first, as a
+    scripted world does."""
     recs = []
     for k in range(round(t_from / DT), round(t_to / DT) + 1):
         now = T0 + k * TICK_NS
+        core.on_message(keys.world_truth(SITE), script_truth(core.scenario.actors, T0, now), now)
         for key, msg in (cloud(k * DT, now) if cloud else []):
             core.on_message(key, msg, now)
         out = core.tick(now)

@@ -15,7 +15,6 @@ pytest.importorskip("sumolib")
 pytest.importorskip("sumo")
 
 from common import keys  # noqa: E402
-from common.errors import ConfigError  # noqa: E402
 from common.geo import LocalFrame, yaw_to_heading  # noqa: E402
 from common.messages import TruthActor, VehicleState, WorldTruth, decode, encode  # noqa: E402
 from common.scenario import load_scenario, resolve  # noqa: E402
@@ -207,13 +206,13 @@ def test_sim_sumo_crossing_runs_without_collision_and_the_icv_waits_for_the_gree
     assert rsu["detections"] > 100  # the units sense the world's traffic
 
 
-def test_scripted_scenarios_have_no_world():
+def test_scripted_scenarios_have_a_playback_world():
     from vrc import roster
 
     sc = load_scenario("occluded-pedestrian")
-    assert sc.world is None and roster.get("world").ids(sc) == []
-    with pytest.raises(ConfigError, match="no world"):
-        make_core(sc, "world", T0, 7)
+    assert sc.world is None and roster.get("world").ids(sc) == ["world"]
+    core = make_core(sc, "world", T0, 7)
+    assert core.engine.backend == "script" and core.subscriptions() == []  # it hears no states
 
 
 # -- errors: one line, exit 2, nothing left running ---------------------------------------

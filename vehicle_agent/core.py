@@ -24,8 +24,9 @@ committed the vehicle drives out, stopping there only for what its own sensor se
 the RiskOcc paper's quantitative experiment:
 
 * 1 - onboard sensing only: its own lane route and (a), no cloud data at all (it
-  subscribes to nothing and asks for no path), no speed cap: it drives at its cruise
-  speed. No mode machine; it reports mode ``onboard``.
+  subscribes to none, only to the world's truth its sensor senses, and asks for no
+  path), no speed cap: it drives at its cruise speed. No mode machine; it reports mode
+  ``onboard``.
 * 2 - plus the cloud's RiskMap: its own lane route, (a) and (b) on that route; its
   cloud data is the RiskMap alone. The mode machine runs on the RiskMap's age;
   ``cooperative`` has no speed cap, ``degraded`` and ``minimal_risk`` as above.
@@ -38,9 +39,11 @@ states are the recording's poses, for replay and planner comparison); with
 (``onboard``) its sensor reports the recording's latest frame instead of sensing the
 truth.
 
-It knows only what it senses and is told: whether it touched anything, and how close
-it came to every actor, is measured against the scenario's truth by the referee
-(``vrc referee``), which watches every vehicle's state.
+It knows only what it senses and is told: its onboard sensor senses the world's truth
+(``vrc/<site>/world/truth``: the world agent owns it; the vehicle's factory hands it the
+scenario without its actors), and whether it touched anything, and how close it came to
+every actor, is measured against the truth by the referee (``vrc referee``), which watches
+every vehicle's state.
 """
 
 from __future__ import annotations
@@ -159,7 +162,6 @@ class VehicleCore(Core):
         self.own_line = self._own_lane_line()
         self._steps = np.arange(0.0, self.cfg.sensor_predict_s + 1e-9, 0.25)  # the onboard sensor's predictions
         self._first_step = self._steps == 0.0
-        self._standing = {i: a.state_at(0.0) for i, a in enumerate(scenario.actors) if not any(a.profile.v)}
         # the stretch of the box where it would stand in other lanes' traffic: no stop of its choosing there
         self.keep_clear = KeepClear(scenario.site, self.own_line.xy, self.spec.approach, self.spec.length_m,
                                     min(self.cfg.degraded_speed_cap_mps, self.spec.cruise_speed_mps),
@@ -177,20 +179,23 @@ class VehicleCore(Core):
         self.decel_sum = 0.0
         self.decel_n = 0
         self.limit_reason = ""
-        self.world_truth: WorldTruth | None = None  # the world's latest truth (world = "sumo")
+        self.world_truth: WorldTruth | None = None  # the world's latest truth: what its onboard sensor senses
+        self.world_truths: dict[int, WorldTruth] = {}  # the latest few, by stamp
 
     # -- inputs -------------------------------------------------------------------
     def subscriptions(self) -> list[str]:
         uses = {"risk": self.cfg.scheme >= 2, "path": self.cfg.scheme >= 3,  # what this scheme uses
-                "truth": getattr(self.scenario, "world", None) is not None}  # a world's actors, for its sensor
+                "truth": self.spec.onboard is None and self.spec.loop != "open"}  # the world's actors, for its sensor
         return keys.exprs([t for t in self.subscribes if uses[t.kind]], self.site, self.agent_id)
 
     def on_message(self, key: str, msg: Message, now_ns: int) -> None:
-        if isinstance(msg, WorldTruth):  # the scene its onboard sensor senses (a world scenario)
-            fresh = self.world_truth is None or msg.stamp_ns > self.world_truth.stamp_ns
-            if fresh and getattr(self.scenario, "world", None) is not None and (
-                    msg.stamp_ns <= now_ns + self.cfg.clock_skew_s * 1e9):
-                self.world_truth = msg
+        if isinstance(msg, WorldTruth):  # the scene its onboard sensor senses
+            if msg.stamp_ns <= now_ns + self.cfg.clock_skew_s * 1e9 and msg.stamp_ns not in self.world_truths:
+                self.world_truths[msg.stamp_ns] = msg
+                while len(self.world_truths) > 4:
+                    del self.world_truths[min(self.world_truths)]
+                if self.world_truth is None or msg.stamp_ns > self.world_truth.stamp_ns:
+                    self.world_truth = msg
             return
         if self.cfg.scheme == 1 or (self.cfg.scheme == 2 and isinstance(msg, PlannedPath)):
             return  # data this scheme does not use
@@ -434,16 +439,16 @@ class VehicleCore(Core):
         return [float(d) for d in sp[on] - s_here]
 
     def _truth(self, t: float) -> list[ActorState]:
-        """The scenario's truth at ``t`` (``Scenario.truth``), an actor that never moves
-        taken from a copy made once; in a world scenario the world's latest truth, each actor
-        moved on at its speed to ``t`` (at most 1 s)."""
-        w = self.world_truth
-        if w is not None:
-            dt = max(-1.0, min(t - (w.stamp_ns - self.t0_ns) / 1e9, 1.0))
-            return [ActorState(a.id, a.cls, a.x_m + a.speed_mps * dt * math.cos(a.yaw_rad),
-                               a.y_m + a.speed_mps * dt * math.sin(a.yaw_rad), a.yaw_rad, a.speed_mps, a.length_m,
-                               a.width_m) for a in w.actors]
-        return [self._standing.get(i) or a.state_at(t) for i, a in enumerate(self.scenario.actors)]
+        """The world's truth at scenario time ``t``: the truth of that instant if the world sent
+        one (a scripted world sends one for every tick of the vehicle: the exact scripted state),
+        else the latest, each actor moved on at its speed to ``t`` (at most 1 s)."""
+        w = self.world_truths.get(self.t0_ns + round(t * 1e9), self.world_truth)
+        if w is None:
+            return []
+        dt = max(-1.0, min(t - (w.stamp_ns - self.t0_ns) / 1e9, 1.0))
+        return [ActorState(a.id, a.cls, a.x_m + a.speed_mps * dt * math.cos(a.yaw_rad),
+                           a.y_m + a.speed_mps * dt * math.sin(a.yaw_rad), a.yaw_rad, a.speed_mps, a.length_m,
+                           a.width_m) for a in w.actors]
 
     def _own_lane_line(self) -> Polyline:
         """The lane route the vehicle follows on its own: the nearest lane-centre column."""

@@ -33,7 +33,7 @@ import numpy as np
 
 from common import keys
 from common.geometry import Polyline
-from common.messages import Intention, Message, pack_f32
+from common.messages import Intention, Message, WorldTruth, pack_f32
 from common.scenario import Scenario
 from runtime.core import Core
 from vehicle_agent.core import VehicleConfig, VehicleCore
@@ -134,6 +134,8 @@ class CorridorVehicleCore(Core):
     def on_message(self, key: str, msg: Message, now_ns: int) -> str | None:
         k = keys.parse(key)
         site = k.site if k is not None else ""
+        if isinstance(msg, WorldTruth):  # every leg's sensor has its site's truth at hand
+            return self.legs[site].on_message(key, msg, now_ns) if site in self.legs else None
         if site != self.route[self.k] and site != self.next_site:
             self.other_site += 1
             return None

@@ -12,6 +12,7 @@ def make_core(sc, agent_id: str, t0_ns: int, seed: int, *, vehicle: dict | None 
     """The core of one ICV (the roster's factory: ``vrc sim`` builds it so too); ``vehicle``
     overrides keys of the scenario's ``[vehicle]`` table. On a corridor (``[[sites]]``) it is one
     leg per site it drives through (:mod:`vehicle_agent.corridor`)."""
+    sc = sc.without_truth("vehicle")  # its own configuration; its sensor senses the world's truth
     if sc.sites:
         from vehicle_agent.corridor import CorridorVehicleCore
 

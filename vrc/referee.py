@@ -118,7 +118,9 @@ class RefereeCore(Core):
     def subscriptions(self) -> list[str]:
         """Its topics at its site, or at every site of a corridor (its frame is the first's)."""
         sites = [s.site_id for s in getattr(self.scenario, "sites", ())] or [self.site]
-        return [e for s in sites for e in keys.exprs(self.subscribes, s, self.agent_id, self.role)]
+        # a scripted world's truth is the scenario's own actors, which the referee plays itself at every state
+        topics = [t for t in self.subscribes if t.kind != "truth" or self.world is not None]
+        return [e for s in sites for e in keys.exprs(topics, s, self.agent_id, self.role)]
 
     def tick(self, now_ns: int) -> list:
         return []

@@ -8,7 +8,7 @@ the run folder's files (``logs/<role>-<id>.log``, ``agents/<role>-<id>.json``,
 =========  ===============  ====================================================
 role       command          what it is
 =========  ===============  ====================================================
-world      vrc world        runs a SUMO scenario's world, publishes its ground truth
+world      vrc world        runs the world (SUMO or a playback), publishes its truth
 rsu        vrc roadside     a roadside unit (one per ``[[rsus]]`` of the scenario)
 cloud      vrc cloud        the cloud agent of the site
 veh        vrc vehicle      an intelligent connected vehicle (one per ``[[icvs]]``)
@@ -145,8 +145,18 @@ def unregister(name: str) -> None:
     ROLES.pop(name, None)
 
 
-register(Role("world", lambda sc: ["world"] if getattr(sc, "world", None) is not None else [], "world",
-              "world_agent.main", "run a SUMO scenario's world and publish its ground truth",
+def _world_ids(sc) -> list[str]:
+    """The world: a SUMO scenario's always; a scripted one's when it has actors and something
+    senses them (a unit or a vehicle that does not replay recorded detections)."""
+    if getattr(sc, "world", None) is not None:
+        return ["world"]
+    actors = bool(sc.actors) or any(p.actors for p in getattr(sc, "sites", ()))
+    senses = any(r.replay is None for r in sc.rsus) or any(v.onboard is None and v.loop != "open" for v in sc.icvs)
+    return ["world"] if actors and senses else []
+
+
+register(Role("world", _world_ids, "world",
+              "world_agent.main", "run the world (a SUMO simulation or a scripted playback), publish its ground truth",
               core="world_agent.core:WorldCore", make="world_agent.main:make_core", impaired=False))
 register(Role("rsu", _rsu_ids, "roadside", "roadside_agent.main", "run one roadside unit",
               core="roadside_agent.core:RoadsideCore", make="roadside_agent.main:make_core",

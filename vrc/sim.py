@@ -18,6 +18,7 @@ from common.scenario import Scenario
 from runtime.bus import VirtualBus
 from runtime.runner import AgentRunner, Simulator
 from vrc import roster
+from world_agent.core import PLAY_LEAD_NS
 
 T0_NS = 1_700_000_000 * 1_000_000_000  # an arbitrary fixed epoch: runs are repeatable
 # every message reaches its receiver this long after it was sent: the sender's processing
@@ -49,7 +50,12 @@ def run_virtual(sc: Scenario, *, links: dict[str, LinkSpec] | None = None, seed:
     the time from sending to receiving, before any link impairment; ``kill_cloud`` the id of
     the cloud ``kill_cloud_at_s`` removes (a corridor's site id; default: the last one)."""
     seed = sc.seed if seed is None else seed
-    clock = VirtualClock(T0_NS - int(lead_s * 1e9))
+    # a scripted world (its playback) ticks PLAY_LEAD_NS (2 ms) before the grid; the clock starts
+    # that much earlier, so that its first truth is out before the units' first sample (every other
+    # periodic core ticks on its grid, none of which has an instant in those 2 ms: nothing else moves)
+    world = roster.ROLES.get("world")
+    early = PLAY_LEAD_NS if sc.world is None and world is not None and world.ids(sc) else 0
+    clock = VirtualClock(T0_NS - int(lead_s * 1e9) - early)
     bus = VirtualBus()
     result = SimResult(runners={})
     on_pub = (lambda key, payload, now: result.published.append((now, key, payload))) if record else None

@@ -11,8 +11,21 @@ is their own state, which every unit and the referee hear). The truth holds the 
 traffic lights too, one signal per lane into a light (its stop line and state): the world
 is the signal controller, and a roadside unit relays what it says to the cloud as SPaT.
 
-The engine is handed in (the factory, :func:`world_agent.main.make_core`, starts SUMO); the
-core reads no clock, sleeps not and touches no bus.
+A scripted scenario's world is its playback (:class:`world_agent.script.ScriptEngine`): the
+actors do not react, so the world hears no states, and it plays every site of a corridor (one
+engine per site, each truth on its site's key). A scripted actor's state is exact at any
+instant, so the playback publishes the truth of every instant at which a consumer samples
+(``grids``: every roadside unit's and vehicle's sampling grid): a unit or a vehicle senses the
+exact scripted state at its instant, as if it played the script itself. It ticks
+``PLAY_LEAD_NS`` (2 ms) before each instant of the grid and publishes the sampling instants of
+the grid period ahead (from the last it published): each truth is out before it is used, a
+unit's by 2 ms, the vehicle's (45 and 95 ms after the grid) by more. ``vrc sim`` starts its
+clock that much earlier, so that the units' very first sample has its truth too; live, a
+truth that comes a little late leaves a unit the one before it (5 ms older, moved on at its
+speed). Before t0 as well: the units sample the scene (as it is at t0) to warm the cloud up.
+
+The engine is handed in (the factory, :func:`world_agent.main.make_core`, starts SUMO or the
+playback); the core reads no clock, sleeps not and touches no bus.
 """
 
 from __future__ import annotations
@@ -26,8 +39,26 @@ from common.scenario import Scenario
 from runtime.core import Core
 
 GRID_NS = 100_000_000  # the time grid every agent samples on
+PLAY_LEAD_NS = 2_000_000  # a playback ticks this long before the grid: a unit's truth is out before its sample
 MAX_PREDICT_S = 1.0  # an ICV state older than this is not predicted further
 CLOCK_SKEW_NS = 500_000_000  # states stamped further in the future are ignored
+
+
+def truth_actors(rows: list[tuple]) -> list[TruthActor]:
+    """An engine's actors (id, cls, x, y, yaw, speed, length, width) as the truth has them."""
+    return [TruthActor(id=a[0][:256], cls=a[1], x_m=float(a[2]), y_m=float(a[3]), yaw_rad=float(a[4]),
+                       speed_mps=min(float(a[5]), 100.0), length_m=min(float(a[6]), 50.0),
+                       width_m=min(float(a[7]), 10.0)) for a in rows]
+
+
+def script_truth(actors, t0_ns: int, stamp_ns: int) -> WorldTruth:
+    """The truth a scripted world publishes for ``stamp_ns``: ``actors`` (a scenario's) played
+    back to that instant (for a consumer's core driven directly, without a world)."""
+    from world_agent.script import ScriptEngine
+
+    engine = ScriptEngine(actors)
+    engine.step_to((stamp_ns - t0_ns) / 1e9)
+    return WorldTruth(actors=truth_actors(engine.actors()), stamp_ns=stamp_ns)
 
 
 class WorldCore(Core):
@@ -35,14 +66,19 @@ class WorldCore(Core):
     publishes = (keys.Topic("truth"),)
     subscribes = (keys.Topic("state"),)
 
-    def __init__(self, scenario: Scenario, t0_ns: int, engine, agent_id: str = "world"):
+    def __init__(self, scenario: Scenario, t0_ns: int, engine, agent_id: str = "world", *,
+                 grids: tuple = (), parts: list | None = None):
         self.scenario = scenario
         self.engine = engine
+        self.parts = parts or [(scenario.site_id, engine)]  # (site, engine): a scripted corridor plays each site
+        self.reacts = getattr(engine, "reacts", True)  # False: a playback (ICVs change nothing in it)
+        self.grids = tuple(grids)  # (align_ns, period_ns) of the consumers' sampling: a truth at each instant
         self.agent_id = keys.check_id(agent_id, "world id")
         self.site = scenario.site_id
         self.t0_ns = t0_ns
         self.tick_period_ns = GRID_NS
-        self.tick_align_ns = t0_ns
+        self.tick_align_ns = t0_ns if self.reacts else t0_ns - PLAY_LEAD_NS
+        self.played_ns: int | None = None  # a playback: the last instant it has published the truth of
         self.frame = LocalFrame(scenario.site_params.origin_lat_deg, scenario.site_params.origin_lon_deg)
         self.icvs: dict[str, tuple[VehicleState, float, float]] = {}
         self.last_k: int | None = None
@@ -71,10 +107,25 @@ class WorldCore(Core):
         self.icvs[vid] = (msg, float(x), float(y))
         return None
 
+    def subscriptions(self) -> list[str]:
+        return super().subscriptions() if self.reacts else []  # a playback needs no ICV states
+
+    def instants(self, lo_ns: int, hi_ns: int) -> list[int]:
+        """The instants in (lo_ns, hi_ns] at which a consumer samples (``grids``), in order."""
+        out = set()
+        for align, period in self.grids:
+            t = align + -(-(lo_ns + 1 - align) // period) * period  # the grid's first instant after lo
+            while t <= hi_ns:
+                out.add(t)
+                t += period
+        return sorted(out)
+
     def tick(self, now_ns: int) -> list[tuple[str, Message]]:
+        if not self.reacts:
+            return self._play(now_ns)
         k = (now_ns - self.t0_ns) // GRID_NS
         if k < 0 or (self.last_k is not None and k <= self.last_k):
-            return []  # before t0, or that instant is done
+            return []  # before t0 (the simulator starts at t0), or that instant is done
         self.last_k = k
         target_ns = self.t0_ns + (k + 1) * GRID_NS
         self.stages.start(now_ns)
@@ -91,11 +142,7 @@ class WorldCore(Core):
         self.engine.step_to((k + 1) * GRID_NS / 1e9)
         self.steps += 1
         self.stages.lap("step")
-        actors = [TruthActor(id=a[0][:256], cls=a[1], x_m=float(a[2]), y_m=float(a[3]), yaw_rad=float(a[4]),
-                             speed_mps=min(float(a[5]), 100.0), length_m=min(float(a[6]), 50.0),
-                             width_m=min(float(a[7]), 10.0)) for a in self.engine.actors()]
-        self.max_actors = max(self.max_actors, len(actors))
-        self.actor_ids.update(a.id for a in actors)
+        actors = self._truth_actors(self.engine.actors())
         signals = []
         for sid, state, line, remain in getattr(self.engine, "signals", list)():
             packed = self._lines.get(sid)
@@ -109,6 +156,33 @@ class WorldCore(Core):
         self.truths += 1
         self.stages.lap("truth")
         return [(keys.world_truth(self.site), WorldTruth(actors=actors, signals=signals, stamp_ns=target_ns))]
+
+    def _truth_actors(self, rows: list[tuple]) -> list[TruthActor]:
+        actors = truth_actors(rows)
+        self.max_actors = max(self.max_actors, len(actors))
+        self.actor_ids.update(a.id for a in actors)
+        return actors
+
+    def _play(self, now_ns: int) -> list[tuple[str, Message]]:
+        """A playback's tick: the truth of every site at every sampling instant from now (the
+        first tick) or from the last one published to a grid period ahead."""
+        hi = now_ns + GRID_NS
+        lo = now_ns - 1 if self.played_ns is None else self.played_ns
+        if hi <= lo:
+            return []
+        self.played_ns = hi
+        self.stages.start(now_ns)
+        out: list[tuple[str, Message]] = []
+        instants = self.instants(lo, hi)
+        for site, engine in self.parts:
+            key = keys.world_truth(site)
+            for at_ns in instants:
+                engine.step_to((at_ns - self.t0_ns) / 1e9)
+                out.append((key, WorldTruth(actors=self._truth_actors(engine.actors()), stamp_ns=at_ns)))
+        self.steps += 1
+        self.truths += len(out)
+        self.stages.lap("truth")
+        return out
 
     def health_counters(self) -> dict[str, int]:
         return {"world_steps": self.steps, "world_actors_max": self.max_actors, "icv_misses": self.icv_misses}
