@@ -198,8 +198,31 @@ def _start_distance(route: Route, start_xy: np.ndarray) -> float:
     return max(math.sqrt(float(d.dot(d))), 1e-6)  # np.linalg.norm of a vector: the root of its dot product
 
 
+_PRESET_XY: dict[int, tuple] = {}
+
+
+def _preset_xy(route: Route) -> tuple[np.ndarray, np.ndarray, list[Node]]:
+    """The x and the y (K,) of a route lattice's preset nodes and the nodes, in row-major
+    order, made once per lattice (read them, never change them)."""
+    def make():
+        flat = np.flatnonzero(np.asarray(route.preset, dtype=bool).ravel())
+        xy = route.xy.reshape(-1, 2)[flat]
+        rows, cols = np.unravel_index(flat, route.preset.shape)
+        return np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1]), list(zip(rows.tolist(), cols.tolist()))
+
+    return _made_once(_PRESET_XY, (route, route.xy, route.preset), make)
+
+
 def start_node(route: Route, start_xy: np.ndarray) -> Node:
     """The preset lattice node nearest to the vehicle."""
+    px, py, preset_nodes = _preset_xy(route)
+    if preset_nodes:  # over the preset nodes alone, in the same order: the first nearest is the same node
+        x = px - start_xy[0]
+        y = py - start_xy[1]
+        x *= x
+        y *= y
+        x += y
+        return preset_nodes[int(np.sqrt(x, out=x).argmin())]
     v = route.xy - start_xy
     x, y = v[..., 0], v[..., 1]
     d = np.sqrt(x * x + y * y)  # np.linalg.norm(v, axis=2): the same sum of squares
@@ -951,6 +974,14 @@ def plan_many(vehicles: list[Vehicle], anchor_risk, cfg: PlannerConfig | None = 
 
 def _start_nodes(route: Route, starts: np.ndarray) -> list[Node]:
     """:func:`start_node` of each of the (V, 2) positions, in one pass."""
+    px, py, preset_nodes = _preset_xy(route)
+    if preset_nodes:  # (V, K) over the preset nodes alone, as start_node
+        x = px - starts[:, 0:1]
+        y = py - starts[:, 1:2]
+        x *= x
+        y *= y
+        x += y
+        return [preset_nodes[k] for k in np.sqrt(x, out=x).argmin(axis=1).tolist()]
     v = route.xy[None] - starts[:, None, None, :]
     x, y = v[..., 0], v[..., 1]
     d = np.sqrt(x * x + y * y)
