@@ -71,6 +71,7 @@ READY_TIMEOUT_S = 120.0  # imports on a slow, busy host; past this the starter g
 ANSWER_TIMEOUT_S = 30.0
 UNKNOWN_EXIT = 255  # a child's exit status once the server that would have reported it is gone
 PARENT_ENV = "VRC_PARENT_PID"  # runtime.lifeline.ENV, spelled out: this module imports nothing of ours at the top
+CMDLINE_ROOM = 4096  # bytes of the server's own command line, blank, that a child writes its command line into
 
 
 def startup_env(env: dict[str, str]) -> dict[str, str]:
@@ -167,6 +168,27 @@ def _reset_signals() -> None:
             signal.signal(getattr(signal, name), signal.SIG_IGN)
 
 
+def set_cmdline(argv: list[str]) -> bool:
+    """What ``ps``, ``pgrep -f`` and ``/proc/PID/cmdline`` show for this process: ``argv``,
+    written over the memory of this process's own command line (the server's, which ends in
+    :data:`CMDLINE_ROOM` blanks for it), cut to fit. Only that memory is written: the
+    environment after it stays. Linux only; False where it cannot be done."""
+    import ctypes
+
+    try:
+        with open("/proc/self/stat", "rb") as fh:
+            fields = fh.read().rpartition(b")")[2].split()
+        start, end = int(fields[45]), int(fields[46])  # arg_start, arg_end: fields 48 and 49 of stat(5)
+    except (OSError, ValueError, IndexError):
+        return False
+    room = end - start
+    if room < 2:
+        return False
+    data = b"\0".join(a.encode(errors="replace") for a in argv)[:room - 1]
+    ctypes.memmove(start, data.ljust(room, b"\0"), room)  # ends in NUL: the kernel shows [start, end)
+    return True
+
+
 def become(req: dict) -> None:
     """In a forked child: turn into ``python -m MODULE ARGV`` (its exit ends the process)."""
     os.setsid()
@@ -179,6 +201,7 @@ def become(req: dict) -> None:
     os.dup2(out, 2)
     os.close(out)
     os.chdir(req["cwd"])
+    set_cmdline([sys.executable, "-m", req["module"], *req["argv"]])
     env = dict(req["env"])
     if PARENT_ENV in env:  # the lifeline watches the parent this process really has: the server
         env[PARENT_ENV] = str(os.getppid())
@@ -198,7 +221,7 @@ def main(argv: list[str] | None = None) -> int:
     """``python -m runtime.forkserver REQ_FD ANS_FD [MODULE,...]`` (the modules to warm; default :data:`WARM`)."""
     args = sys.argv[1:] if argv is None else argv
     req_fd, ans_fd = int(args[0]), int(args[1])
-    warm = tuple(m for m in args[2].split(",") if m) if len(args) > 2 else WARM
+    warm = tuple(m for m in args[2].split(",") if m) if len(args) > 2 and args[2].strip() != "-" else WARM
     req = serve(req_fd, ans_fd, warm)
     if req is None:
         return 0
@@ -282,9 +305,8 @@ class ForkServer:
         self._pending_args: list[str] = []
         req_r, self._req_w = os.pipe()
         ans_r, ans_w = os.pipe()
-        argv = [sys.executable, "-m", "runtime.forkserver", str(req_r), str(ans_w)]
-        if warm is not None:
-            argv.append(",".join(warm))
+        argv = [sys.executable, "-m", "runtime.forkserver", str(req_r), str(ans_w),
+                "-" if warm is None else ",".join(warm), " " * CMDLINE_ROOM]  # the room for set_cmdline
         try:
             with open(self.log_path, "ab") as log:
                 self.proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,

@@ -49,6 +49,7 @@ def probe() -> None:
         "sigterm": int(signal.getsignal(signal.SIGTERM)), "sigpipe": int(signal.getsignal(signal.SIGPIPE)),
         "blocked": sorted(int(s) for s in signal.pthread_sigmask(signal.SIG_BLOCK, [])),
         "log_handlers": len(logging.getLogger().handlers),
+        "cmdline": open("/proc/self/cmdline", "rb").read().rstrip(b"\0").decode().split("\0"),  # what ps shows
     }), flush=True)
     if "sleep" in sys.argv[2:]:
         while True:
@@ -88,6 +89,7 @@ def test_each_fork_is_a_process_of_its_own_as_a_fresh_interpreter_would_be(serve
         assert s["sid"] == s["pid"] and s["pgid"] == s["pid"]  # a session of its own, as start_new_session
         assert s["cwd"] == str(tmp_path / "work") and s["env"] == f"v{code}"
         assert s["name"] == "__main__" and s["argv"][1:] == [code] and s["argv"][0].endswith("test_forkserver.py")
+        assert s["cmdline"] == [sys.executable, "-m", PROBE, code]
         assert s["fds"]["0"] == os.devnull
         assert s["fds"]["1"] == s["fds"]["2"] == str(logs[int(code) // 3])  # its own log, nobody else's
         assert not [t for t in s["fds"].values() if t.startswith("pipe:")]  # not the server's request pipe
