@@ -4,6 +4,7 @@ the vehicle's handover from one site to the next, and a dead site's cloud."""
 from __future__ import annotations
 
 import copy
+import functools
 import tomllib
 
 import pytest
@@ -18,6 +19,13 @@ from vrc.sim import T0_NS, run_virtual
 
 def corridor_table() -> dict:
     return tomllib.loads(resolve("corridor").read_text(encoding="utf-8"))
+
+
+@functools.cache
+def built_in_run():
+    """The built-in corridor in virtual time, recorded: run once, read by every test that needs it
+    unchanged (a run is deterministic: the same scenario and seed give the same messages)."""
+    return run_virtual(load_scenario("corridor"), record=True)
 
 
 def test_corridor_scenario_has_three_sites_each_with_its_units():
@@ -79,8 +87,7 @@ def _states(res, vid):
 
 
 def test_icv_crosses_three_sites_cooperative_with_a_handover_per_boundary():
-    sc = load_scenario("corridor")
-    res = run_virtual(sc, record=True)
+    res = built_in_run()
     for vid, order in (("icv-1", ["x1", "x2", "x3"]), ("icv-2", ["x3", "x2", "x1"])):
         v = res.vehicle(vid)
         assert not v["collided"]
@@ -127,7 +134,7 @@ def test_a_pedestrian_in_the_second_site_seen_in_its_frame_and_judged_in_the_cor
     assert 0.5 < one["min_gap_pedestrians_m"]["ped-x2"] < 10.0  # measured where both were: one frame
     # only x2's units see it: against the same run without it they detect more, x1's the same (x3's fewer:
     # icv-1 comes later)
-    bare = run_virtual(parse_scenario(corridor_table(), where="corridor"))
+    bare = built_in_run()
 
     def seen(r, site):
         return sum(r.runners[f"rsu/{site}-rsu-{k}"].core.summary()["detections"] for k in (1, 2))
