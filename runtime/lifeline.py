@@ -12,6 +12,10 @@ itself SIGTERM, so it stops as on any other SIGTERM (logs flushed, summary writt
 The kernel's parent-death signal (``PR_SET_PDEATHSIG``) is not used: it fires when the
 *thread* that started the child ends, and the launcher restarts agents from worker
 threads. A process started by hand (no ``VRC_PARENT_PID``) is not watched.
+
+A process forked by the fork server (``runtime.forkserver``) watches the server, its real
+parent (the server rewrites the variable): the server exits as soon as its own starter is
+gone, so the chain launcher -> server -> agent holds the same way.
 """
 
 from __future__ import annotations

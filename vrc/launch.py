@@ -22,6 +22,11 @@ barrier: it sends every CPM over UDP to its own port and publishes what it reads
 the unit's ObjectList, so the cloud sees the units only through real datagrams. Its row in
 the report and its summary count what it had to split, drop and clip.
 
+Every process is a fork of the fork server (``runtime.forkserver``), which imported what they all
+import once, instead of a fresh interpreter; a process wrapped in a command (``--hosts netns``), or
+every one with ``--no-fork-server`` (``VRC_NO_FORK_SERVER=1``) or when the server cannot start, is
+started as ``python -m vrc.cli ...`` as before. Either way it is a ``Child`` with the same interface.
+
 Faults (``ACTION:TARGET@T``, T in scenario seconds; TARGET ``router`` (on a corridor: every
 router, the backbone's and each site's), a role of the roster (``vrc.roster``) such as
 ``cloud``, ``rsu``, ``veh`` or ``referee``, or an agent id such as ``rsu-2``; on a corridor
