@@ -35,6 +35,8 @@ def probe() -> None:
 
     import numpy as np
 
+    from runtime.lifeline import watch_parent
+
     fds = {}
     for fd in sorted(os.listdir("/proc/self/fd"), key=int):
         try:
@@ -51,6 +53,7 @@ def probe() -> None:
         "log_handlers": len(logging.getLogger().handlers),
         "cmdline": open("/proc/self/cmdline", "rb").read().rstrip(b"\0").decode().split("\0"),  # what ps shows
     }), flush=True)
+    watch_parent()  # as vrc's entry point: a probe left sleeping ends with its server
     if "sleep" in sys.argv[2:]:
         while True:
             time.sleep(1)
@@ -105,13 +108,15 @@ def test_a_fork_is_signalled_and_waited_as_popen_is(server, tmp_path):
     p = server.spawn(PROBE, ["0", "sleep"], _env(), tmp_path / "s.log")
     assert p is not None, server.error
     log = tmp_path / "s.log"
-    wait_for(lambda: log.exists() and log.read_text().strip(), 60, "the probe's line")
-    assert p.poll() is None
-    with pytest.raises(subprocess.TimeoutExpired):
-        p.wait(0.2)
-    p.terminate()
-    assert p.wait(30) == -signal.SIGTERM and p.returncode == -signal.SIGTERM
-    p.kill()  # gone: nothing to signal, as Popen
+    try:
+        wait_for(lambda: log.exists() and log.read_text().strip(), 60, "the probe's line")
+        assert p.poll() is None
+        with pytest.raises(subprocess.TimeoutExpired):
+            p.wait(0.2)
+        p.terminate()
+        assert p.wait(30) == -signal.SIGTERM and p.returncode == -signal.SIGTERM
+    finally:
+        p.kill()  # gone by now: nothing to signal, as Popen
     bad = server.spawn("vrc.cli", ["nosuch"], _env(), tmp_path / "bad.log")
     assert bad.wait(60) == 2
     assert (tmp_path / "bad.log").read_text().startswith("Error: unknown command 'nosuch'")
