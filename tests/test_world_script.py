@@ -108,3 +108,14 @@ def test_a_run_is_the_same_as_one_whose_units_and_vehicle_play_the_script_themse
     assert a[0][0] == T0_NS - 1_000_000_000  # the units' very first sample (1 s before t0) has its truth too
     assert [x[:2] for x, y in zip(a, b) if x != y] == []  # byte for byte
     assert world_run.vehicle("icv-1") == alone.vehicle("icv-1")  # its drive, its modes, the referee's verdict
+
+
+def test_live_the_world_publishes_the_units_instants_50_ms_ahead():
+    from world_agent.main import make_core
+
+    core = make_core(SC, "world", T0_NS, 7, live=True)
+    assert core.tick_align_ns == T0_NS - 50_000_000 and core.subscriptions() == []
+    first = core.tick(T0_NS + 10 * 100_000_000 - 50_000_000)  # on its grid
+    assert [m.stamp_ns for _, m in first] == [T0_NS + 10 * 100_000_000]  # the units' next sample, nothing else
+    late = core.tick(T0_NS + 11 * 100_000_000 - 20_000_000)  # a tick 30 ms late: still ahead, nothing missed
+    assert [m.stamp_ns for _, m in late] == [T0_NS + 11 * 100_000_000]

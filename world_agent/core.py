@@ -20,9 +20,11 @@ exact scripted state at its instant, as if it played the script itself. It ticks
 ``PLAY_LEAD_NS`` (2 ms) before each instant of the grid and publishes the sampling instants of
 the grid period ahead (from the last it published): each truth is out before it is used, a
 unit's by 2 ms, the vehicle's (45 and 95 ms after the grid) by more. ``vrc sim`` starts its
-clock that much earlier, so that the units' very first sample has its truth too; live, a
-truth that comes a little late leaves a unit the one before it (5 ms older, moved on at its
-speed). Before t0 as well: the units sample the scene (as it is at t0) to warm the cloud up.
+clock that much earlier, so that the units' very first sample has its truth too. Live
+(``vrc world``) it ticks ``LIVE_LEAD_NS`` (50 ms) ahead and publishes the units' instants
+only: a live vehicle ticks when its process wakes, never exactly on its grid, and takes the
+newest truth moved on at each actor's speed to its instant, as it does in a SUMO world.
+Before t0 as well: the units sample the scene (as it is at t0) to warm the cloud up.
 
 The engine is handed in (the factory, :func:`world_agent.main.make_core`, starts SUMO or the
 playback); the core reads no clock, sleeps not and touches no bus.
@@ -40,6 +42,7 @@ from runtime.core import Core
 
 GRID_NS = 100_000_000  # the time grid every agent samples on
 PLAY_LEAD_NS = 2_000_000  # a playback ticks this long before the grid: a unit's truth is out before its sample
+LIVE_LEAD_NS = 50_000_000  # live, that long (a process wakes up late by a few ms)
 MAX_PREDICT_S = 1.0  # an ICV state older than this is not predicted further
 CLOCK_SKEW_NS = 500_000_000  # states stamped further in the future are ignored
 
@@ -67,7 +70,7 @@ class WorldCore(Core):
     subscribes = (keys.Topic("state"),)
 
     def __init__(self, scenario: Scenario, t0_ns: int, engine, agent_id: str = "world", *,
-                 grids: tuple = (), parts: list | None = None):
+                 grids: tuple = (), parts: list | None = None, lead_ns: int = PLAY_LEAD_NS):
         self.scenario = scenario
         self.engine = engine
         self.parts = parts or [(scenario.site_id, engine)]  # (site, engine): a scripted corridor plays each site
@@ -77,7 +80,7 @@ class WorldCore(Core):
         self.site = scenario.site_id
         self.t0_ns = t0_ns
         self.tick_period_ns = GRID_NS
-        self.tick_align_ns = t0_ns if self.reacts else t0_ns - PLAY_LEAD_NS
+        self.tick_align_ns = t0_ns if self.reacts else t0_ns - lead_ns
         self.played_ns: int | None = None  # a playback: the last instant it has published the truth of
         self.frame = LocalFrame(scenario.site_params.origin_lat_deg, scenario.site_params.origin_lon_deg)
         self.icvs: dict[str, tuple[VehicleState, float, float]] = {}
