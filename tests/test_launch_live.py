@@ -79,7 +79,8 @@ def test_mcap_holds_every_kind_and_exactly_what_was_sent(demo_run):
             assert schema.name == msg.SCHEMA
             kinds[msg.SCHEMA] += 1
             per_topic[channel.topic] += 1
-    assert set(kinds) == {"ObjectList", "VehicleState", "Intention", "RiskMap", "PlannedPath", "SiteMap", "Health"}
+    assert set(kinds) == {"ObjectList", "VehicleState", "Intention", "RiskMap", "PlannedPath", "SiteMap", "Health",
+                          "WorldTruth"}
     sent: Counter = Counter()
     for f in (out / "agents").glob("*.json"):
         data = json.loads(f.read_text())
@@ -105,11 +106,15 @@ def test_cloud_output_rate_and_rsu_inputs(demo_run):
 
 
 def test_cloud_killed_vehicle_falls_back_and_stops(procs, tmp_path):
+    """Run with --no-fork-server: every process a fresh interpreter, the way the other live runs
+    (forks of the fork server, tests/test_forkserver.py) are compared with."""
     out = tmp_path / "kill"
     res = procs.run("launch", "occluded-pedestrian", "--latency", "100ms", "--no-picture", "--duration", "14",
-                    "--fault", "kill:cloud@6s", "--no-record", "--out", str(out), timeout=240)  # no recording read
+                    "--fault", "kill:cloud@6s", "--no-record", "--no-fork-server", "--out", str(out),
+                    timeout=240)  # no recording read
     assert res.returncode == 0, res.stdout + res.stderr
     summary = json.loads((out / "summary.json").read_text())
+    assert summary["fork_server"] is None and not any(f for a in summary["agents"].values() for f in a["forked"])
     kill = [f for f in summary["faults"] if f["target"] == "cloud/cloud"]
     assert len(kill) == 1
     t_kill = kill[0]["applied_t_s"]
@@ -146,7 +151,7 @@ def test_start_barrier_under_load_picks_t0_after_every_agent_is_ready(procs, tmp
     st = s["startup"]
     handed, t0 = st["t0_handed_out_ns"], s["t0_ns"]
     assert t0 == handed + 500_000_000
-    names = ["rsu/rsu-1", "rsu/rsu-2", "cloud/cloud", "veh/icv-1", "referee/referee"]
+    names = ["world/world", "rsu/rsu-1", "rsu/rsu-2", "cloud/cloud", "veh/icv-1", "referee/referee"]
     assert set(st["agents"]) == set(names)
     for name in names:
         a = s["agents"][name]
