@@ -144,6 +144,24 @@ def test_a_request_it_cannot_serve_is_refused_and_a_dead_server_serves_none(serv
     dead.close()
 
 
+@pytest.mark.live(shares_host=True)
+def test_a_lost_server_takes_its_children_and_serves_no_more(tmp_path):
+    told = []
+    fs = ForkServer(tmp_path / "forkserver.log", dict(os.environ, PYTHONUNBUFFERED="1"), on_error=told.append)
+    log = tmp_path / "s.log"
+    p = fs.spawn(PROBE, ["0", "sleep"], _env(), log)
+    assert p is not None, fs.error
+    try:
+        wait_for(lambda: log.exists() and log.read_text().strip(), 60, "the probe's line")
+        os.kill(fs.pid, signal.SIGKILL)  # nobody reports the probe's end now: its lifeline ends it
+        assert p.wait(30) == 255  # gone, with an exit status nobody could read
+        assert fs.spawn(PROBE, ["0"], _env(), tmp_path / "t.log") is None
+        assert told == [fs.error] and "exited with code -9" in fs.error
+    finally:
+        p.kill()
+        fs.close()
+
+
 # -- vrc launch through the fork server ---------------------------------------------------
 def _wait_t0(endpoint: str, launcher: subprocess.Popen, timeout: float = 120.0) -> int:
     """t0 once the launcher hands it out, i.e. once every agent is ready."""
