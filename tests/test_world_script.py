@@ -119,3 +119,23 @@ def test_live_the_world_publishes_the_units_instants_50_ms_ahead():
     assert [m.stamp_ns for _, m in first] == [T0_NS + 10 * 100_000_000]  # the units' next sample, nothing else
     late = core.tick(T0_NS + 11 * 100_000_000 - 20_000_000)  # a tick 30 ms late: still ahead, nothing missed
     assert [m.stamp_ns for _, m in late] == [T0_NS + 11 * 100_000_000]
+
+
+def test_a_corridor_world_plays_every_sites_actors_in_that_sites_frame(tmp_path):
+    from common.scenario import resolve
+
+    text = resolve("corridor").read_text(encoding="utf-8").replace(
+        'id = "x2"\n', 'id = "x2"\nactors = [{ id = "parked-1", class = "car", length_m = 4.5, width_m = 1.8, '
+        'pose = [5.25, 25.0, 0.0] }]\n', 1)
+    (tmp_path / "corridor.toml").write_text(text, encoding="utf-8")
+    sc = load_scenario(str(tmp_path / "corridor.toml"))
+    assert roster.get("world").ids(sc) == ["world"]
+    res = run_virtual(sc, record=True, duration_s=2.0)
+    by_site = {}
+    for _, k, p in res.published:
+        if k.endswith("/world/truth"):
+            by_site.setdefault(keys.parse(k).site, []).append(decode(p))
+    assert set(by_site) == {"x1", "x2", "x3"} and not any(t.actors for s in ("x1", "x3") for t in by_site[s])
+    assert all([(a.id, a.x_m, a.y_m) for a in t.actors] == [("parked-1", 5.25, 25.0)] for t in by_site["x2"])
+    seen = {u: res.runners[f"rsu/{u}"].core.detections for u in ("x1-rsu-1", "x2-rsu-1", "x2-rsu-2")}
+    assert seen["x2-rsu-1"] + seen["x2-rsu-2"] > 0  # a unit of x2 sees it
