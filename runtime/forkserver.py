@@ -87,7 +87,15 @@ def _send(fd: int, obj: dict) -> None:
 
 def serve(req_fd: int, ans_fd: int, warm: tuple[str, ...] = WARM) -> dict | None:
     """The server's loop. Returns None in the server once its starter is gone (end of
-    file on ``req_fd``); returns a request in each forked child, which runs it."""
+    file on ``req_fd``, or its end of ``ans_fd`` closed); returns a request in each forked
+    child, which runs it."""
+    try:
+        return _serve(req_fd, ans_fd, warm)
+    except BrokenPipeError:
+        return None
+
+
+def _serve(req_fd: int, ans_fd: int, warm: tuple[str, ...]) -> dict | None:
     for name in warm:
         try:
             importlib.import_module(name)
