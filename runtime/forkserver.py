@@ -5,7 +5,7 @@ that imports numpy, pyproj, zenoh, msgspec, msgpack and our packages before it d
 anything (about 0.2 s of CPU each on a fast host, several times that on a slow one, and
 a launch starts six or seven of them). The fork server is one helper process that does
 those imports once (:data:`WARM`) and then, on request, forks a child per agent that runs
-exactly what ``python -m MODULE ARGV`` would run, as the way Android's zygote or
+exactly what ``python -m MODULE ARGV`` would run, the way Android's zygote or
 multiprocessing's forkserver start their workers. Each agent is still a process of its
 own, with its own pid, session, zenoh session, log file and environment.
 
@@ -59,12 +59,12 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-# what every agent, the router and the recorder import before they do anything (their
-# own lazy imports are made by each child, as today)
+# what every agent, the router and the recorder import before they do anything (what one
+# imports later, lazily, each child imports for itself)
 WARM = ("numpy", "pyproj", "zenoh", "msgspec", "msgpack", "mcap.writer",
         "vrc.roster", "vrc.router", "vrc.tools.record", "vrc.referee",
         "runtime.agentmain", "runtime.bus", "runtime.runner", "runtime.lifeline", "runtime.recording",
-        "roadside_agent.main", "cloud_agent.main", "vehicle_agent.main")
+        "roadside_agent.main", "cloud_agent.main", "vehicle_agent.main", "world_agent.main")
 # environment read when the interpreter or a library is loaded: a child with other values needs a fresh interpreter
 STARTUP_ENV_PREFIXES = ("PYTHON", "LD_", "OPENBLAS", "OMP_", "MKL_", "GOTO", "PROJ", "PYPROJ", "MALLOC")
 READY_TIMEOUT_S = 120.0  # imports on a slow, busy host; past this the starter gives up on the server
