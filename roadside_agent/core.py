@@ -81,6 +81,12 @@ class RoadsideCore(Core):
         self.signals = [s for s in getattr(scenario, "signals", []) if s.rsu == rsu_id]
         self._relays: dict[tuple[str, bytes], bool] = {}  # a world signal -> this unit is the nearest to it
 
+    def subscriptions(self) -> list[str]:
+        # a unit replaying recorded detections needs no truth, but for a SUMO world's signals it relays
+        needs_truth = self.spec.replay is None or getattr(self.scenario, "world", None) is not None
+        return keys.exprs([t for t in self.subscribes if t.kind != "truth" or needs_truth], self.site, self.agent_id,
+                          self.role)
+
     def on_message(self, key: str, msg: Message, now_ns: int) -> None:
         if msg.stamp_ns > now_ns + CLOCK_SKEW_NS:
             self.rejected_future += 1
