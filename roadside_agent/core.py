@@ -45,6 +45,7 @@ from common.sensing import SensorSpec, sense
 from runtime.core import Core
 
 CLOCK_SKEW_NS = 500_000_000  # VehicleStates stamped further in the future are ignored
+TRUTHS_KEPT = 8  # the world's latest truths kept, by stamp (a scripted world sends those of the period ahead)
 
 
 def object_id(name: str) -> int:
@@ -77,7 +78,7 @@ class RoadsideCore(Core):
         self.frames = 0
         self.detections = 0
         self.rejected_future = 0
-        self.world_truths: dict[int, WorldTruth] = {}  # the latest few, by stamp
+        self.world_truths: dict[int, WorldTruth] = {}  # the latest TRUTHS_KEPT, by stamp
         self.signals = [s for s in getattr(scenario, "signals", []) if s.rsu == rsu_id]
         self._relays: dict[tuple[str, bytes], bool] = {}  # a world signal -> this unit is the nearest to it
 
@@ -96,7 +97,7 @@ class RoadsideCore(Core):
             self.vehicles[keys.id_from_key(key)] = (msg, float(x), float(y))  # the key, not the header, says who
         elif isinstance(msg, WorldTruth):
             self.world_truths[msg.stamp_ns] = msg
-            while len(self.world_truths) > 4:
+            while len(self.world_truths) > TRUTHS_KEPT:
                 del self.world_truths[min(self.world_truths)]
 
     def _icv_truth(self, now_ns: int) -> list[ActorState]:

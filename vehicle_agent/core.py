@@ -73,6 +73,7 @@ _ACROSS = np.array([0.0, 1.0, 1.0, -1.0, -1.0])  # signs of half its length and 
 MATERIALISED_GRACE_S = 1.0  # a moving object's risk stays this long past its ETA
 SCHEMES = (1, 2, 3)  # onboard only; + RiskMap; + RiskMap and path (the paper's three)
 DEFAULT_SCHEME = 3
+TRUTHS_KEPT = 8  # the world's latest truths kept, by stamp (a scripted world sends those of the period ahead)
 
 
 @dataclass(frozen=True)
@@ -180,7 +181,7 @@ class VehicleCore(Core):
         self.decel_n = 0
         self.limit_reason = ""
         self.world_truth: WorldTruth | None = None  # the world's latest truth: what its onboard sensor senses
-        self.world_truths: dict[int, WorldTruth] = {}  # the latest few, by stamp
+        self.world_truths: dict[int, WorldTruth] = {}  # the latest TRUTHS_KEPT, by stamp
 
     # -- inputs -------------------------------------------------------------------
     def subscriptions(self) -> list[str]:
@@ -192,7 +193,7 @@ class VehicleCore(Core):
         if isinstance(msg, WorldTruth):  # the scene its onboard sensor senses
             if msg.stamp_ns <= now_ns + self.cfg.clock_skew_s * 1e9 and msg.stamp_ns not in self.world_truths:
                 self.world_truths[msg.stamp_ns] = msg
-                while len(self.world_truths) > 4:
+                while len(self.world_truths) > TRUTHS_KEPT:
                     del self.world_truths[min(self.world_truths)]
                 if self.world_truth is None or msg.stamp_ns > self.world_truth.stamp_ns:
                     self.world_truth = msg
