@@ -453,25 +453,6 @@ def search_global(feasible: np.ndarray, score: np.ndarray, start: Node, last_row
 
 
 # --------------------------------------------------------------------------- geometry
-def _way_points(start_xy: np.ndarray, node_xy: np.ndarray) -> np.ndarray:
-    """start_xy followed by the node positions, dropping points closer than
-    MIN_POINT_SEP_M to their predecessor; the last node is always kept (unless it
-    coincides with start_xy)."""
-    if len(node_xy) == 0:
-        return start_xy[None, :].copy()
-    pts = node_xy.tolist()
-    kept = [start_xy.tolist()]
-    for x, y in pts[:-1]:
-        if math.hypot(x - kept[-1][0], y - kept[-1][1]) >= MIN_POINT_SEP_M:
-            kept.append([x, y])
-    lx, ly = pts[-1]
-    while len(kept) > 1 and math.hypot(lx - kept[-1][0], ly - kept[-1][1]) < MIN_POINT_SEP_M:
-        kept.pop()
-    if math.hypot(lx - start_xy[0], ly - start_xy[1]) > 1e-9:
-        kept.append([lx, ly])
-    return np.array(kept, dtype=np.float64)
-
-
 def _norms(d: np.ndarray) -> np.ndarray:
     """(K,) lengths of (K, 2) vectors: ``np.linalg.norm(d, axis=1)`` (the same sum of
     squares, so the same values), without its overhead."""
@@ -561,8 +542,9 @@ def _xy_rows(route: Route) -> tuple[list, list]:
 
 
 def _way_list(sx: float, sy: float, xs: list[float], ys: list[float]) -> tuple[list[float], list[float]]:
-    """:func:`_way_points` on plain lists (the start, the node positions' x and y): the
-    x and the y of the way points."""
+    """The way points from the start (``sx``, ``sy``) through the node positions (their x
+    and y), dropping points closer than MIN_POINT_SEP_M to their predecessor; the last
+    node is always kept (unless it coincides with the start): their x and their y."""
     kx, ky = [sx], [sy]
     px, py = sx, sy  # the last point kept
     for x, y in zip(xs[:-1], ys[:-1]):
@@ -699,9 +681,8 @@ def finish(lat: Lattice, nodes: list[Node], cfg: PlannerConfig, cruise_speed_mps
         smoothed = _smooth_common(*way, cfg.smooth_sigma_nodes, cfg.step_m)
     if smoothed is None and not ahead:  # at or past the stop point: smooth_path of the start alone
         smoothed = start_xy[None, :].copy(), np.zeros(1)
-    if smoothed is None:
-        node_xy = route.xy[tuple(np.array(ahead, dtype=np.intp).reshape(-1, 2).T)].reshape(-1, 2)
-        smoothed = smooth_path(_way_points(start_xy, node_xy), cfg.smooth_sigma_nodes, cfg.step_m)
+    if smoothed is None:  # the general case, from the same way points
+        smoothed = smooth_path(np.array(list(zip(*way)), dtype=np.float64), cfg.smooth_sigma_nodes, cfg.step_m)
     points, curvature = smoothed
     idx = _node_index(nodes)
     if len(points) == 1 and not reaches:  # one point, the stop: its limit is 0 whatever the risk and the bend
