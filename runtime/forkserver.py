@@ -34,9 +34,10 @@ thread counts, PROJ's) must be the server's own: a request that differs in one o
 is refused, and the starter runs that command as a fresh interpreter instead.
 
 The protocol, one JSON object per line. Requests: ``{"module", "argv", "env", "cwd",
-"log"}``. Answers: ``{"ready": pid}`` once the imports are done, then per request
-``{"pid": pid}`` or ``{"error": text}``, and whenever a child ends ``{"exit": pid,
-"code": code}`` (``code`` as ``Popen.returncode``: negative for a signal).
+"log"}`` (and ``"err"``, a file for stderr alone, where a caller reads the two apart).
+Answers: ``{"ready": pid}`` once the imports are done, then per request ``{"pid": pid}``
+or ``{"error": text}``, and whenever a child ends ``{"exit": pid, "code": code}`` (``code``
+as ``Popen.returncode``: negative for a signal).
 
 :class:`ForkServer` is the starter's side: :meth:`ForkServer.spawn` returns a
 :class:`ForkedProc` with ``Popen``'s interface (pid, poll, wait, send_signal, terminate,
@@ -152,7 +153,9 @@ def _serve(req_fd: int, ans_fd: int, warm: tuple[str, ...]) -> dict | None:
             if pid == 0:  # the child: drop the server's descriptors, then run the request
                 for fd in (req_fd, ans_fd, *(fd for fd in children.values() if fd is not None)):
                     os.close(fd)
-                return {"module": module, "argv": argv, "env": env, "cwd": cwd, "log": log}
+                err = req.get("err")  # stderr to a file of its own (default: the log, with stdout)
+                return {"module": module, "argv": argv, "env": env, "cwd": cwd, "log": log,
+                        "err": err if isinstance(err, str) else None}
             try:
                 children[pid] = os.pidfd_open(pid)
             except (AttributeError, OSError):
@@ -206,7 +209,12 @@ def become(req: dict) -> None:
     os.close(null)
     out = os.open(req["log"], os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o666)
     os.dup2(out, 1)
-    os.dup2(out, 2)
+    if req.get("err"):
+        err = os.open(req["err"], os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o666)
+        os.dup2(err, 2)
+        os.close(err)
+    else:
+        os.dup2(out, 2)
     os.close(out)
     os.chdir(req["cwd"])
     set_cmdline([sys.executable, "-m", req["module"], *req["argv"]])
@@ -377,13 +385,15 @@ class ForkServer:
         return not self.lost
 
     def spawn(self, module: str, argv: list[str], env: dict[str, str], log: Path,
-              cwd: str | None = None) -> ForkedProc | None:
-        """``python -m MODULE ARGV`` as a fork, writing to ``log``; None if the server cannot serve
-        this one (:attr:`refused` and :attr:`error` say why)."""
+              cwd: str | None = None, err: Path | None = None) -> ForkedProc | None:
+        """``python -m MODULE ARGV`` as a fork, writing to ``log`` (its stderr to ``err`` if given);
+        None if the server cannot serve this one (:attr:`refused` and :attr:`error` say why)."""
         if not self.ready():
             return None
         req = {"module": module, "argv": list(argv), "env": dict(env), "cwd": cwd or os.getcwd(),
                "log": str(Path(log).resolve())}
+        if err is not None:
+            req["err"] = str(Path(err).resolve())
         try:
             with self._spawn_lock:  # one request at a time: the next answer is this one's
                 self._pending_args = [sys.executable, "-m", module, *argv]

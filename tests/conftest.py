@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from runtime.forkserver import WARM, ForkServer
 from runtime.lifeline import child_env
 from runtime.net import free_port
 
@@ -42,23 +43,50 @@ def wait_for(cond, timeout: float, what: str, period: float = 0.02):
 
 
 class Procs:
-    """Starts `python -m vrc.cli ...` children and makes sure they are gone afterwards."""
+    """Starts `python -m vrc.cli ...` children and makes sure they are gone afterwards. Each is a
+    fork of the test worker's fork server (runtime/forkserver.py, as ``vrc launch`` starts its
+    agents: the imports made once, not once a child) where it serves, else a fresh interpreter."""
 
-    def __init__(self, tmp: Path):
+    def __init__(self, tmp: Path, server: ForkServer | None = None):
         self.tmp = tmp
-        self.children: list[subprocess.Popen] = []
+        self.server = server
+        self.children: list = []
+        self._runs = 0
 
-    def start(self, *args: str, log: str | None = None) -> subprocess.Popen:
-        out = open(self.tmp / (log or f"proc-{len(self.children)}.log"), "wb")
-        p = subprocess.Popen([sys.executable, "-m", "vrc.cli", *args], stdout=out, stderr=subprocess.STDOUT,
-                             stdin=subprocess.DEVNULL, cwd=REPO, start_new_session=True,
-                             env=child_env(dict(os.environ, PYTHONUNBUFFERED="1")))
+    def _fork(self, args: tuple[str, ...], env: dict[str, str], log: Path, err: Path | None = None):
+        if self.server is None:
+            return None
+        for path in (log, err):  # a fresh file, as Popen's stdout opened for writing gives
+            if path is not None:
+                path.write_bytes(b"")
+        return self.server.spawn("vrc.cli", list(args), env, log, cwd=str(REPO), err=err)
+
+    def start(self, *args: str, log: str | None = None):
+        path = self.tmp / (log or f"proc-{len(self.children)}.log")
+        env = child_env(dict(os.environ, PYTHONUNBUFFERED="1"))
+        p = self._fork(args, env, path)
+        if p is None:
+            with open(path, "wb") as out:
+                p = subprocess.Popen([sys.executable, "-m", "vrc.cli", *args], stdout=out, stderr=subprocess.STDOUT,
+                                     stdin=subprocess.DEVNULL, cwd=REPO, start_new_session=True, env=env)
         self.children.append(p)
         return p
 
     def run(self, *args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
-        return subprocess.run([sys.executable, "-m", "vrc.cli", *args], capture_output=True, text=True,
-                              timeout=timeout, cwd=REPO, stdin=subprocess.DEVNULL)
+        self._runs += 1
+        out, err = self.tmp / f"run-{self._runs}.out", self.tmp / f"run-{self._runs}.err"
+        p = self._fork(args, dict(os.environ, PYTHONUNBUFFERED="1"), out, err)
+        if p is None:
+            return subprocess.run([sys.executable, "-m", "vrc.cli", *args], capture_output=True, text=True,
+                                  timeout=timeout, cwd=REPO, stdin=subprocess.DEVNULL)
+        try:
+            p.wait(timeout)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait(10)
+            raise
+        text = lambda path: path.read_text(errors="replace") if path.exists() else ""  # noqa: E731
+        return subprocess.CompletedProcess(p.args, p.returncode, text(out), text(err))
 
     def stop_all(self) -> None:
         for p in self.children:
@@ -72,9 +100,21 @@ class Procs:
                 p.wait(5)
 
 
+@pytest.fixture(scope="session")
+def fork_server(tmp_path_factory):
+    """One fork server per test worker, for :class:`Procs` (None with VRC_NO_FORK_SERVER=1)."""
+    if os.environ.get("VRC_NO_FORK_SERVER"):
+        yield None
+        return
+    server = ForkServer(tmp_path_factory.mktemp("forkserver") / "server.log",
+                        dict(os.environ, PYTHONUNBUFFERED="1"), warm=(*WARM, "vrc.cli", "vrc.launch"))
+    yield server if server.ready() else None
+    server.close()
+
+
 @pytest.fixture
-def procs(tmp_path):
-    pr = Procs(tmp_path)
+def procs(tmp_path, fork_server):
+    pr = Procs(tmp_path, fork_server)
     yield pr
     pr.stop_all()
 
