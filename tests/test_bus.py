@@ -4,10 +4,11 @@
 from __future__ import annotations
 
 import threading
+import time
 
 import pytest
 
-from runtime.bus import VirtualBus, ZenohBus
+from runtime.bus import EVENTFD, EventInbox, VirtualBus, ZenohBus
 from runtime.net import free_port
 from tests.conftest import wait_for
 
@@ -83,3 +84,60 @@ def test_liveliness_appears_and_disappears(two_buses):
     tok.close()
     wait_for(lambda: seen.get("vrc/x1/alive/rsu/rsu-1") is False, 10, "token to disappear")
     w.close()
+
+
+# --------------------------------------------------------------------------- the eventfd hand-over
+needs_eventfd = pytest.mark.skipif(not EVENTFD, reason="os.eventfd is Linux only")
+
+
+@needs_eventfd
+def test_event_inbox_drops_the_oldest_when_full_and_counts_it():
+    box = EventInbox(3)
+    for i in range(5):
+        box.put(i)
+    assert len(box) == 3 and box.overflow == 2
+    assert box.drain() == [2, 3, 4]
+    assert box.drain() == [] and box.overflow == 2
+    box.close()
+
+
+@needs_eventfd
+def test_event_inbox_wait_returns_at_once_on_what_waits_or_a_pending_wake_and_times_out_else():
+    box = EventInbox()
+    box.put("a")
+    t = time.monotonic()
+    box.wait(5.0)  # something waits: at once
+    assert box.drain() == ["a"]
+    box.wake()  # a wake-up with nothing queued: the next wait ends at once, the one after waits
+    box.wait(5.0)
+    assert time.monotonic() - t < 1.0
+    t = time.monotonic()
+    box.wait(0.05)
+    assert time.monotonic() - t >= 0.04
+    box.wake_at = 3  # batched: fewer entries than that do not end a wait
+    box.put(1)
+    box.put(2)
+    assert not box.pressing()
+    box.put(3)
+    assert box.pressing()
+    box.close()
+
+
+@needs_eventfd
+def test_event_inbox_a_put_from_another_thread_wakes_a_waiting_loop():
+    box = EventInbox()
+    got = []
+
+    def loop():
+        while not got:
+            box.wait(5.0)
+            got.extend(box.drain())
+
+    th = threading.Thread(target=loop)
+    th.start()
+    time.sleep(0.05)
+    t = time.monotonic()
+    box.put("x")
+    th.join(5.0)
+    assert got == ["x"] and time.monotonic() - t < 1.0
+    box.close()

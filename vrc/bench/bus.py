@@ -36,7 +36,7 @@ from common.link import LinkSpec, LinkTable
 from common.messages import DetectedObject, ObjectList, RiskMap, decode
 from common.stats import percentile
 from runtime.agentmain import ArgParser, guard
-from runtime.bus import ZenohBus, client_config
+from runtime.bus import EVENTFD, EventInbox, ZenohBus, client_config
 from runtime.lifeline import child_env, watch_parent
 from runtime.net import free_port
 from runtime.runner import Inbox
@@ -66,7 +66,10 @@ def session_config(endpoint: str, shm: bool) -> zenoh.Config:
 
 
 # ------------------------------------------------------------------------- echo side
-def run_echo(endpoint: str, shm: bool, ready_file: str) -> int:
+INBOXES = {"lock": Inbox, "eventfd": EventInbox}  # the runner's hand-over, and the eventfd one to compare
+
+
+def run_echo(endpoint: str, shm: bool, ready_file: str, inbox_kind: str = "lock") -> int:
     """Echo raw and ours until stdin closes."""
     watch_parent()  # the bench may be killed before it stops this echo
     zenoh.init_log_from_env_or("error")
@@ -77,7 +80,7 @@ def run_echo(endpoint: str, shm: bool, ready_file: str) -> int:
         pub = session.declare_publisher(f"{pong}/raw")
         pubs[kind] = pub
         session.declare_subscriber(f"{ping}/raw", lambda s, pub=pub: pub.put(s.payload.to_bytes()))
-    inbox = Inbox()
+    inbox = INBOXES[inbox_kind]()
     link = next(iter(LinkTable("echo", {"bench->echo": LinkSpec()}, keep_ideal=True).links.values()))
     stop = threading.Event()
 
@@ -103,7 +106,7 @@ def run_echo(endpoint: str, shm: bool, ready_file: str) -> int:
 
 
 # ------------------------------------------------------------------------- sender side
-def measure(endpoint: str, shm: bool, n: int, warmup: int) -> list[dict]:
+def measure(endpoint: str, shm: bool, n: int, warmup: int, inbox_kind: str = "lock") -> list[dict]:
     bus = ZenohBus(session_config(endpoint, shm))
     session = bus.session
     msgs = sample_messages()
@@ -117,7 +120,7 @@ def measure(endpoint: str, shm: bool, n: int, warmup: int) -> list[dict]:
             pub = session.declare_publisher(f"{ping}/raw")
             raw = _loop(lambda: pub.put(payload), lambda: (got.wait(2.0), got.clear())[0], n, warmup)
             # ours
-            inbox = Inbox()
+            inbox = INBOXES[inbox_kind]()
             link = LinkTable("echo", {"bench->echo": LinkSpec()}, keep_ideal=True)
             link = next(iter(link.links.values()))
             msg = decode(payload)
@@ -183,15 +186,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--warmup", type=int, default=200, help="round trips discarded first")
     p.add_argument("--shm", choices=["on", "off", "both"], default="both", help="zenoh shared memory setting")
     p.add_argument("--out", default=None, help="JSON file (default runs/bench-bus-<time>.json)")
+    p.add_argument("--inbox", choices=sorted(INBOXES), default="lock",
+                   help="the hand-over from zenoh's callback to the loop on both sides: the runner's (lock) "
+                        "or runtime.bus.EventInbox (eventfd, Linux)")
     p.add_argument("--echo", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--connect", default=None, help=argparse.SUPPRESS)
     p.add_argument("--ready-file", default=None, help=argparse.SUPPRESS)
     p.add_argument("--shm-on", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.echo:
-        return run_echo(args.connect, args.shm_on, args.ready_file)
+        return run_echo(args.connect, args.shm_on, args.ready_file, args.inbox)
     if args.n < 10 or args.warmup < 0:
         p.error("-n must be >= 10 and --warmup >= 0")
+    if args.inbox == "eventfd" and not EVENTFD:
+        p.error("--inbox eventfd needs Linux (os.eventfd)")
     return guard(lambda: _bench(args))
 
 
@@ -213,11 +221,12 @@ def _bench(args) -> int:
         for shm in ([True, False] if args.shm == "both" else [args.shm == "on"]):
             ready = tmp / f"echo-{shm}"
             echo = subprocess.Popen([sys.executable, "-m", "vrc.bench.bus", "--echo", "--connect", ep, "--ready-file",
-                                     str(ready)] + (["--shm-on"] if shm else []), stdin=subprocess.PIPE, env=env)
+                                     str(ready), "--inbox", args.inbox] + (["--shm-on"] if shm else []),
+                                    stdin=subprocess.PIPE, env=env)
             try:
                 _wait(ready)
                 time.sleep(0.5)  # let the echo's subscriptions propagate through the router
-                rows += measure(ep, shm, args.n, args.warmup)
+                rows += measure(ep, shm, args.n, args.warmup, args.inbox)
             finally:
                 echo.stdin.close()
                 echo.wait(10)
@@ -234,6 +243,7 @@ def _bench(args) -> int:
     result = {"bench": "bus", "machine": {"cpus": os.cpu_count(), "python": sys.version.split()[0],
                                           "zenoh": zenoh.__version__ if hasattr(zenoh, "__version__") else "?"},
               "hop": "round trip / 2, client -> router -> client, separate processes", "rows": rows,
+              "inbox": args.inbox,
               "goal": "ours at most 1.25 x raw at p50", "calibration": cal}
     out.write_text(json.dumps(result, indent=2))
     print(table(rows))
