@@ -271,10 +271,10 @@ def _earlier_neighbours(x, y, cls: list[str], gate_m: float) -> tuple[list[int],
     i, k = i[ok], k[ok]
     first = np.argsort(k * n + i, kind="stable")  # by the later track, then by the earlier (np.lexsort((i, k)))
     i, k = i[first], k[first]
-    dist = list(map(math.hypot, (x[i] - x[k]).tolist(), (y[i] - y[k]).tolist()))
-    near = [d <= gate_m for d in dist]
-    ends = np.searchsorted(k[near], np.arange(n + 1)).tolist()
-    return ends, i[near].tolist(), [d for d, ok in zip(dist, near) if ok]
+    dist = np.array(list(map(math.hypot, (x[i] - x[k]).tolist(), (y[i] - y[k]).tolist())), dtype=np.float64)
+    near = np.flatnonzero(dist <= gate_m)  # math.hypot's values, compared and kept in numpy
+    ends = np.searchsorted(k.take(near), np.arange(n + 1)).tolist()
+    return ends, i.take(near).tolist(), dist.take(near).tolist()
 
 
 def _near_pairs(ax: np.ndarray, ay: np.ndarray, bx: np.ndarray, by: np.ndarray, reach,
