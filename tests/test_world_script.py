@@ -110,15 +110,17 @@ def test_a_run_is_the_same_as_one_whose_units_and_vehicle_play_the_script_themse
     assert world_run.vehicle("icv-1") == alone.vehicle("icv-1")  # its drive, its modes, the referee's verdict
 
 
-def test_live_the_world_publishes_the_units_instants_50_ms_ahead():
+def test_live_the_world_publishes_the_units_instants_50_ms_ahead_every_200_ms():
     from world_agent.main import make_core
 
     core = make_core(SC, "world", T0_NS, 7, live=True)
-    assert core.tick_align_ns == T0_NS - 50_000_000 and core.subscriptions() == []
-    first = core.tick(T0_NS + 10 * 100_000_000 - 50_000_000)  # on its grid
-    assert [m.stamp_ns for _, m in first] == [T0_NS + 10 * 100_000_000]  # the units' next sample, nothing else
-    late = core.tick(T0_NS + 11 * 100_000_000 - 20_000_000)  # a tick 30 ms late: still ahead, nothing missed
-    assert [m.stamp_ns for _, m in late] == [T0_NS + 11 * 100_000_000]
+    assert core.tick_align_ns == T0_NS - 50_000_000 and core.tick_period_ns == 200_000_000
+    assert core.subscriptions() == []
+    grid = [T0_NS + k * 100_000_000 for k in range(10, 16)]
+    first = core.tick(grid[0] - 50_000_000)  # on its grid
+    assert [m.stamp_ns for _, m in first] == grid[:2]  # the units' next two samples, nothing else
+    late = core.tick(grid[2] - 20_000_000)  # a tick 30 ms late: still ahead, nothing missed
+    assert [m.stamp_ns for _, m in late] == grid[2:4]
 
 
 def test_a_corridor_world_plays_every_sites_actors_in_that_sites_frame(tmp_path):

@@ -73,6 +73,7 @@ _ACROSS = np.array([0.0, 1.0, 1.0, -1.0, -1.0])  # signs of half its length and 
 MATERIALISED_GRACE_S = 1.0  # a moving object's risk stays this long past its ETA
 SCHEMES = (1, 2, 3)  # onboard only; + RiskMap; + RiskMap and path (the paper's three)
 DEFAULT_SCHEME = 3
+TRUTH_AHEAD_NS = 100_000_000  # a truth further ahead of the instant sensed is used only if there is no other
 TRUTHS_KEPT = 8  # the world's latest truths kept, by stamp (a scripted world sends those of the period ahead)
 
 
@@ -441,9 +442,14 @@ class VehicleCore(Core):
 
     def _truth(self, t: float) -> list[ActorState]:
         """The world's truth at scenario time ``t``: the truth of that instant if the world sent
-        one (a scripted world sends one for every tick of the vehicle: the exact scripted state),
-        else the latest, each actor moved on at its speed to ``t`` (at most 1 s)."""
-        w = self.world_truths.get(self.t0_ns + round(t * 1e9), self.world_truth)
+        one (a scripted world sends one for every tick of the vehicle in virtual time: the exact
+        scripted state), else the newest at most ``TRUTH_AHEAD_NS`` ahead of ``t`` (or the newest
+        of all), each actor moved on at its speed to ``t`` (at most 1 s)."""
+        at_ns = self.t0_ns + round(t * 1e9)
+        w = self.world_truths.get(at_ns)
+        if w is None:
+            near = [s for s in self.world_truths if s <= at_ns + TRUTH_AHEAD_NS]
+            w = self.world_truths[max(near)] if near else self.world_truth
         if w is None:
             return []
         dt = max(-1.0, min(t - (w.stamp_ns - self.t0_ns) / 1e9, 1.0))

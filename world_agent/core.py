@@ -21,9 +21,11 @@ exact scripted state at its instant, as if it played the script itself. It ticks
 the grid period ahead (from the last it published): each truth is out before it is used, a
 unit's by 2 ms, the vehicle's (45 and 95 ms after the grid) by more. ``vrc sim`` starts its
 clock that much earlier, so that the units' very first sample has its truth too. Live
-(``vrc world``) it ticks ``LIVE_LEAD_NS`` (50 ms) ahead and publishes the units' instants
-only: a live vehicle ticks when its process wakes, never exactly on its grid, and takes the
-newest truth moved on at each actor's speed to its instant, as it does in a SUMO world.
+(``vrc world``) it ticks every ``LIVE_PERIOD_NS`` (200 ms: a wake-up costs more than the
+playback), ``LIVE_LEAD_NS`` (50 ms) ahead of the grid, and publishes the units' instants only: a
+live vehicle ticks when its process wakes, never exactly on its grid, and takes the newest
+truth up to 100 ms ahead of its instant, moved there at each actor's speed, as it does in a
+SUMO world.
 Before t0 as well: the units sample the scene (as it is at t0) to warm the cloud up.
 
 The engine is handed in (the factory, :func:`world_agent.main.make_core`, starts SUMO or the
@@ -43,6 +45,7 @@ from runtime.core import Core
 GRID_NS = 100_000_000  # the time grid every agent samples on
 PLAY_LEAD_NS = 2_000_000  # a playback ticks this long before the grid: a unit's truth is out before its sample
 LIVE_LEAD_NS = 50_000_000  # live, that long (a process wakes up late by a few ms)
+LIVE_PERIOD_NS = 200_000_000  # live, a playback ticks this often (each wake-up of a process costs)
 MAX_PREDICT_S = 1.0  # an ICV state older than this is not predicted further
 CLOCK_SKEW_NS = 500_000_000  # states stamped further in the future are ignored
 
@@ -70,7 +73,8 @@ class WorldCore(Core):
     subscribes = (keys.Topic("state"),)
 
     def __init__(self, scenario: Scenario, t0_ns: int, engine, agent_id: str = "world", *,
-                 grids: tuple = (), parts: list | None = None, lead_ns: int = PLAY_LEAD_NS):
+                 grids: tuple = (), parts: list | None = None, lead_ns: int = PLAY_LEAD_NS,
+                 period_ns: int = GRID_NS):
         self.scenario = scenario
         self.engine = engine
         self.parts = parts or [(scenario.site_id, engine)]  # (site, engine): a scripted corridor plays each site
@@ -79,7 +83,7 @@ class WorldCore(Core):
         self.agent_id = keys.check_id(agent_id, "world id")
         self.site = scenario.site_id
         self.t0_ns = t0_ns
-        self.tick_period_ns = GRID_NS
+        self.tick_period_ns = GRID_NS if self.reacts else period_ns  # a playback's: the truths of a period a tick
         self.tick_align_ns = t0_ns if self.reacts else t0_ns - lead_ns
         self.played_ns: int | None = None  # a playback: the last instant it has published the truth of
         self.frame = LocalFrame(scenario.site_params.origin_lat_deg, scenario.site_params.origin_lon_deg)
@@ -169,7 +173,7 @@ class WorldCore(Core):
     def _play(self, now_ns: int) -> list[tuple[str, Message]]:
         """A playback's tick: the truth of every site at every sampling instant from now (the
         first tick) or from the last one published to a grid period ahead."""
-        hi = now_ns + GRID_NS
+        hi = now_ns + self.tick_period_ns
         lo = now_ns - 1 if self.played_ns is None else self.played_ns
         if hi <= lo:
             return []

@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 
 from runtime.agentmain import agent_parser, guard, run_agent
-from world_agent.core import LIVE_LEAD_NS, PLAY_LEAD_NS, WorldCore
+from world_agent.core import GRID_NS, LIVE_LEAD_NS, LIVE_PERIOD_NS, PLAY_LEAD_NS, WorldCore
 
 
 def sample_grids(sc, t0_ns: int, vehicle: dict | None = None, vehicles: bool = True) -> tuple:
@@ -35,7 +35,7 @@ def make_core(sc, agent_id: str, t0_ns: int, seed: int, *, vehicle: dict | None 
         parts = [(p.site_id, ScriptEngine(p.actors)) for p in sc.sites] or [(sc.site_id, ScriptEngine(sc.actors))]
         return WorldCore(sc, t0_ns, parts[0][1], agent_id=agent_id, parts=parts,
                          grids=sample_grids(sc, t0_ns, vehicle, vehicles=not live),
-                         lead_ns=LIVE_LEAD_NS if live else PLAY_LEAD_NS)
+                         lead_ns=LIVE_LEAD_NS if live else PLAY_LEAD_NS, period_ns=LIVE_PERIOD_NS if live else GRID_NS)
     from world_agent.sumo import SumoEngine
 
     engine = SumoEngine(sc.world, getattr(sc.site, "net_centre", (0.0, 0.0)), seed=seed)
