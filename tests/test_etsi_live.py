@@ -66,6 +66,7 @@ def test_roadside_unit_to_cloud_through_two_gateways_over_udp(procs, router, tmp
                            log="gw-a.log")
         wait_for(lambda: {"vrc/x1/alive/gateway/gw-a", "vrc/x1/alive/gateway/gw-b"} <= alive, 60, "both gateways")
         t0 = time.time_ns() + 2_000_000_000
+        procs.start("world", "--connect", router, "--t0-ns", str(t0), log="world.log")  # the scene's truth
         procs.start("cloud", "--connect", router, "--t0-ns", str(t0), log="cloud.log")
         rsu = procs.start("roadside", "--id", "rsu-1", "--wire", "etsi", "--connect", router, "--t0-ns", str(t0),
                           log="rsu.log")

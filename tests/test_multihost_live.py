@@ -1,6 +1,6 @@
 """Two hosts for real: Linux network namespaces joined by a veth pair. Host A runs
-the router, the recorder and the cloud; host B the roadside units and the vehicle.
-B's agents reach A only over the veth link (A's loopback is not B's).
+the router, the recorder, the world (the scene's truth), the cloud and the referee; host B
+the roadside units and the vehicle. B's agents reach A only over the veth link (A's loopback is not B's).
 
 Needs root and iproute2 (`ip netns`); skipped where either is missing."""
 
@@ -77,6 +77,7 @@ def test_agents_on_two_hosts(hosts, tmp_path):
         rec = start(a, "recorder", "record", "-o", str(tmp_path / "a.mcap"), "--connect", ep, "--site", "x1",
                     "--key", "vrc/x1/**")
         agents = [
+            start(a, "world", "world", *common, "--summary", str(tmp_path / "world.json")),  # the scene's truth
             start(a, "cloud", "cloud", *common, "--summary", str(tmp_path / "cloud.json")),
             start(a, "referee", "referee", *common, "--summary", str(tmp_path / "referee.json")),
             start(b, "rsu-1", "roadside", "--id", "rsu-1", *common, "--summary", str(tmp_path / "rsu-1.json")),
