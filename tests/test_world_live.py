@@ -1,10 +1,12 @@
 """The SUMO world over real processes: ``vrc launch sumo-crossing``, the world agent its own
 process started before t0 behind the start barrier like every other agent; its first 15 s:
-the ICV waits at SUMO's red (relayed by a roadside unit) and goes on the green."""
+the ICV waits at SUMO's red (relayed by a roadside unit) and goes on the green. Virtual time
+(``vrc sim``) on the same seed gives the same traffic: SUMO's actors at every grid instant."""
 
 from __future__ import annotations
 
 import json
+import math
 
 import pytest
 from mcap.reader import make_reader
@@ -13,8 +15,10 @@ pytest.importorskip("sumolib")
 pytest.importorskip("libsumo")
 
 from common.geo import LocalFrame  # noqa: E402
+from common.link import resolve_links  # noqa: E402
 from common.messages import SignalState, VehicleState, WorldTruth, decode  # noqa: E402
 from common.scenario import load_scenario  # noqa: E402
+from vrc.sim import T0_NS, run_virtual  # noqa: E402
 
 pytestmark = pytest.mark.live
 
@@ -42,6 +46,7 @@ def test_launch_sumo_crossing(procs, tmp_path):
         assert summary["agents"][rsu]["summary"]["core"]["detections"] > 100
     # the truth is on the wire and in the recording, moving
     xs: dict[str, list[float]] = {}
+    live: dict[int, dict[str, tuple[float, float]]] = {}  # grid instant -> SUMO's actors there
     north, front = [], []  # the north approach's relayed signal; the ICV's front (t, y, speed)
     sc = load_scenario("sumo-crossing")
     frame = LocalFrame(sc.site_params.origin_lat_deg, sc.site_params.origin_lon_deg)
@@ -52,6 +57,7 @@ def test_launch_sumo_crossing(procs, tmp_path):
             msg = decode(message.data)
             t = (msg.stamp_ns - t0) / 1e9
             if isinstance(msg, WorldTruth):
+                live[round(t * 10)] = {a.id: (a.x_m, a.y_m) for a in msg.actors}
                 for a in msg.actors:
                     xs.setdefault(a.id, []).append(a.x_m)
             elif isinstance(msg, SignalState):
@@ -66,3 +72,15 @@ def test_launch_sumo_crossing(procs, tmp_path):
     assert min(y for y, _ in red) > 13.0 and min(v for _, v in red) < 0.3  # stood before the stop line
     assert min(y for t, y, _ in front if t > green_at) < 12.0  # and went on on the green
     assert "world/world" in res.stdout and "result: ok" in res.stdout
+    # virtual time on the same seed: the same actors at every grid instant both have, each where it
+    # was live (measured: within 3 mm; the ICV's live timing moves only what follows it, and little)
+    virt = run_virtual(sc, links=resolve_links(sc.links, "100ms", 0.0, [], []), duration_s=15.0, record=True)
+    assert virt.vehicle("icv-1")["collided"] is False
+    truths = [decode(p) for _, key, p in virt.published if key == "vrc/x2/world/truth"]
+    virtual = {round((m.stamp_ns - T0_NS) / 1e8): {a.id: (a.x_m, a.y_m) for a in m.actors} for m in truths}
+    both = sorted(set(live) & set(virtual))
+    assert len(both) >= 100  # a stalled host skips grid instants live
+    for k in both:
+        assert set(live[k]) == set(virtual[k]), k
+        worst = max((math.dist(p, virtual[k][i]) for i, p in live[k].items()), default=0.0)
+        assert worst < 0.5, (k, worst)
