@@ -13,12 +13,9 @@ Callbacks get ``(key: str, payload: bytes)``; liveliness watchers get
 
 from __future__ import annotations
 
-import collections
 import functools
 import json
-import math
 import os
-import select
 import threading
 from collections.abc import Callable
 from typing import Protocol
@@ -227,76 +224,6 @@ class ZenohBus:
 
     def __exit__(self, *exc) -> None:
         self.close()
-
-
-EVENTFD = hasattr(os, "eventfd") and hasattr(select, "poll")  # Linux
-
-
-class EventInbox:
-    """The runner's ``Inbox`` (the same methods: ``put``, ``wake``, ``drain``, ``wait``,
-    ``pressing``, ``wake_at``, ``overflow``) with its wake-up an eventfd (Linux) instead of
-    a lock: the writing thread leaves the interpreter for the write, so the woken loop runs
-    at once rather than when the callback's thread next lets go (thread to thread, about
-    half the lock's latency at p50; ``vrc bench bus --inbox eventfd`` compares the two
-    through a router). The bus callbacks still only queue."""
-
-    def __init__(self, maxlen: int = 10_000):
-        self._q: collections.deque = collections.deque()
-        self._maxlen = maxlen
-        self._lock = threading.Lock()
-        self._fd = os.eventfd(0, os.EFD_NONBLOCK | os.EFD_CLOEXEC)
-        self._poll = select.poll()
-        self._poll.register(self._fd, select.POLLIN)
-        self.wake_at = 1
-        self.overflow = 0
-
-    def put(self, item) -> None:
-        with self._lock:
-            if len(self._q) >= self._maxlen:
-                self._q.popleft()
-                self.overflow += 1
-            self._q.append(item)
-            n = len(self._q)
-        if n >= self.wake_at:
-            self.wake()
-
-    def wake(self) -> None:
-        """End a :meth:`wait` now (or the next one, if none is waiting)."""
-        os.eventfd_write(self._fd, 1)
-
-    def drain(self) -> list:
-        with self._lock:
-            items = list(self._q)
-            self._q.clear()
-        return items
-
-    def wait(self, timeout_s: float) -> None:
-        """Until enough is put (``wake_at``) or it is woken, or ``timeout_s`` passes; at once if
-        enough waits already."""
-        if self.pressing():
-            self._spend()  # what is queued now is drained next: its wake-up is spent
-        elif timeout_s > 0 and self._poll.poll(math.ceil(timeout_s * 1000)):
-            self._spend()
-
-    def _spend(self) -> None:
-        try:
-            os.eventfd_read(self._fd)
-        except BlockingIOError:  # no wake-up pending
-            pass
-
-    def pressing(self) -> bool:
-        return len(self._q) >= self.wake_at
-
-    def close(self) -> None:
-        if self._fd >= 0:
-            os.close(self._fd)
-            self._fd = -1
-
-    def __del__(self) -> None:
-        self.close()
-
-    def __len__(self) -> int:
-        return len(self._q)
 
 
 @functools.lru_cache(maxsize=4096)  # a run uses a handful of keys, each published thousands of times

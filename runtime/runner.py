@@ -28,6 +28,9 @@ import collections
 import dataclasses
 import heapq
 import logging
+import math
+import os
+import select
 import threading
 import time
 from collections.abc import Callable
@@ -108,6 +111,46 @@ class Inbox:
 
     def __len__(self) -> int:
         return len(self._q)
+
+
+EVENTFD = hasattr(os, "eventfd") and hasattr(select, "poll")  # Linux
+
+
+class EventInbox(Inbox):
+    """:class:`Inbox` with its wake-up an eventfd (Linux) instead of a lock: the writing
+    thread leaves the interpreter for the write, so the woken loop runs at once rather than
+    when the callback's thread next lets go (thread to thread, about half the lock's latency
+    at p50; ``vrc bench bus --inbox eventfd`` compares the two through a router). The runner
+    uses :class:`Inbox`; the bus callbacks only queue, either way."""
+
+    def __init__(self, maxlen: int = DEFAULT_INBOX):
+        super().__init__(maxlen)
+        self._fd = os.eventfd(0, os.EFD_NONBLOCK | os.EFD_CLOEXEC)
+        self._poll = select.poll()
+        self._poll.register(self._fd, select.POLLIN)
+
+    def wake(self) -> None:
+        os.eventfd_write(self._fd, 1)
+
+    def wait(self, timeout_s: float) -> None:
+        if self.pressing():
+            self._spend()  # what is queued now is drained next: its wake-up is spent
+        elif timeout_s > 0 and self._poll.poll(math.ceil(timeout_s * 1000)):
+            self._spend()
+
+    def _spend(self) -> None:
+        try:
+            os.eventfd_read(self._fd)
+        except BlockingIOError:  # no wake-up pending
+            pass
+
+    def close(self) -> None:
+        if self._fd >= 0:
+            os.close(self._fd)
+            self._fd = -1
+
+    def __del__(self) -> None:
+        self.close()
 
 
 class AgentRunner:

@@ -8,8 +8,9 @@ import time
 
 import pytest
 
-from runtime.bus import EVENTFD, EventInbox, VirtualBus, ZenohBus
+from runtime.bus import VirtualBus, ZenohBus
 from runtime.net import free_port
+from runtime.runner import EVENTFD, EventInbox
 from tests.conftest import wait_for
 
 

@@ -36,10 +36,10 @@ from common.link import LinkSpec, LinkTable
 from common.messages import DetectedObject, ObjectList, RiskMap, decode
 from common.stats import percentile
 from runtime.agentmain import ArgParser, guard
-from runtime.bus import EVENTFD, EventInbox, ZenohBus, client_config
+from runtime.bus import ZenohBus, client_config
 from runtime.lifeline import child_env, watch_parent
 from runtime.net import free_port
-from runtime.runner import Inbox
+from runtime.runner import EVENTFD, EventInbox, Inbox
 from vrc.bench import calibration
 
 KEYS = {  # (out key, echo key) per payload kind; the echo's keys carry the same schema
@@ -188,7 +188,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default=None, help="JSON file (default runs/bench-bus-<time>.json)")
     p.add_argument("--inbox", choices=sorted(INBOXES), default="lock",
                    help="the hand-over from zenoh's callback to the loop on both sides: the runner's (lock) "
-                        "or runtime.bus.EventInbox (eventfd, Linux)")
+                        "or runtime.runner.EventInbox (eventfd, Linux)")
     p.add_argument("--echo", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--connect", default=None, help=argparse.SUPPRESS)
     p.add_argument("--ready-file", default=None, help=argparse.SUPPRESS)
