@@ -18,6 +18,12 @@ from runtime.net import free_port
 REPO = Path(__file__).resolve().parents[1]
 
 
+def pytest_addoption(parser):
+    parser.addoption("--long", action="store_true",
+                     help="also run the tests marked long (live runs that need more of a host than a slow "
+                          "2-core machine has beside the rest of the suite)")
+
+
 def pytest_collection_modifyitems(config, items):
     """Under pytest-xdist (``-n N --dist loadgroup``, as CI runs the suite) every live run of a whole
     system goes to one worker, one after another: two at once would each be a busy host for the
@@ -25,7 +31,10 @@ def pytest_collection_modifyitems(config, items):
     one busy core, which is the condition the live tests must pass under anyway. A live test marked
     ``live(shares_host=True)`` (a router and one or two processes, a fraction of a core: lighter
     than the unit test it replaces beside a system run) is scheduled like a unit test."""
+    skip_long = pytest.mark.skip(reason="a long live run: --long runs it")
     for item in items:
+        if item.get_closest_marker("long") is not None and not config.getoption("--long"):
+            item.add_marker(skip_long)
         mark = item.get_closest_marker("live")
         if mark is not None and not mark.kwargs.get("shares_host"):
             item.add_marker(pytest.mark.xdist_group("live"))

@@ -103,11 +103,15 @@ def check_run(procs, tmp_path, *extra: str):
     return out
 
 
+@pytest.mark.long
 def test_two_vehicles_drive_through_all_three_sites_cooperative(procs, tmp_path):
     """Every router alive, 36 s of scene: icv-1 drives x1, x2, x3 and icv-2 the other way, each
     cooperative in every site, with one handover per boundary and the next site's path and
     RiskMap in before it (in network namespaces where they can be made, else on loopback). No
-    recorder: the other run checks the recording."""
+    recorder: the other run checks the recording. Marked long (``--long`` runs it): its 17
+    processes take about 0.4 of a fast core for 36 s, nearly the two cores of a slow host, where
+    the vehicle's data then ran late beside the rest of the suite (1.07 s at a third of a core);
+    the virtual run of the same corridor (tests/test_corridor.py) is in every run."""
     hosts = [] if netns_unavailable() is not None else ["--hosts", "netns"]
     out = tmp_path / "run"
     res = procs.run("launch", "corridor", "--no-picture", "--no-record", "--duration", "36", "--out", str(out),
