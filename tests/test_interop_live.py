@@ -133,7 +133,7 @@ def test_the_server_advertises_every_topic_and_serves_the_golden_run():
 def test_launch_foxglove_serves_the_run(tmp_path):
     out = tmp_path / "run"
     proc = subprocess.Popen([sys.executable, "-m", "vrc.cli", "launch", "occluded-pedestrian", "--duration", "4",
-                             "--latency", "50ms", "--out", str(out), "--video", "--foxglove", "0"],
+                             "--latency", "50ms", "--out", str(out), "--video", "--no-picture", "--foxglove", "0"],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         ready = out / "logs" / "foxglove.ready"
@@ -162,9 +162,9 @@ def test_launch_foxglove_serves_the_run(tmp_path):
     assert links and "offered" in next(iter(links[-1].values()))  # the cloud's receive link, with its counts
     summary = json.loads((out / "summary.json").read_text())
     assert summary["foxglove"]["url"] == f"ws://127.0.0.1:{port}" and summary["ok"]
-    # the report names where it served, and links the picture and the video of the run
+    # the report names where it served, and links the video of the run (the demo's test checks the picture)
     assert f"served to Foxglove at ws://127.0.0.1:{port}" in stdout
-    assert str(out / "critical.png") in stdout and str(out / "run.mp4") in stdout
+    assert str(out / "run.mp4") in stdout and not (out / "critical.png").exists()
     assert summary["video"]["frames"] > 10 and (out / "run.mp4").stat().st_size > 10_000
     fox = summary["agents"]["foxglove/foxglove"]["summary"]
     assert fox["received_total"] > 100 and fox["rejected_total"] == 0
