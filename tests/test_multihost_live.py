@@ -102,7 +102,10 @@ def test_agents_on_two_hosts(hosts, tmp_path):
     referee = json.loads((tmp_path / "referee.json").read_text())
     assert referee["core"]["vehicles"]["icv-1"]["collided"] is False  # the vehicle's states judged on host A
     assert referee["core"]["states"]["icv-1"] > 200
-    assert [m["mode"] for m in veh["core"]["mode_timeline"]][:1] == ["cooperative"]
+    # cooperative when the scene started: before it, while host A's agents start as fresh interpreters
+    # (a third of a core took seconds), the vehicle may have been without the cloud's data
+    modes = veh["core"]["mode_timeline"]
+    assert [m["mode"] for m in modes if m["t_s"] <= 0.0][-1:] == ["cooperative"], modes
     assert veh["received"].get("vrc/x1/veh/icv-1/path", 0) > 50  # paths crossed from host A to host B
     assert cloud["received"].get("vrc/x1/rsu/rsu-1/objects", 0) > 50  # detections crossed from B to A
     counts = topic_counts(tmp_path / "a.mcap")
