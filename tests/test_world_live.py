@@ -73,8 +73,9 @@ def test_launch_sumo_crossing(procs, tmp_path):
     assert min(y for t, y, _ in front if t > green_at) < 12.0  # and went on on the green
     assert "world/world" in res.stdout and "result: ok" in res.stdout
     # virtual time on the same seed: the same actors at the grid instants both have, where they were
-    # live. SUMO's own traffic is the same to the millimetre; what follows the ICV moves with the ICV's
-    # live timing (within 3 mm on a quiet host, 0.53 m once at a third of a core): so nearly all, not all
+    # live. SUMO's own traffic is the same to the millimetre; what reacts to the ICV moves with the
+    # ICV's live timing: within 3 mm on a quiet host, at a third of a core up to 0.64 m with a tenth of
+    # the actor-instants more than 0.15 m off. Another seed: other actors, the rest metres off
     virt = run_virtual(sc, links=resolve_links(sc.links, "100ms", 0.0, [], []), duration_s=15.0, record=True)
     assert virt.vehicle("icv-1")["collided"] is False
     truths = [decode(p) for _, key, p in virt.published if key == "vrc/x2/world/truth"]
@@ -84,4 +85,4 @@ def test_launch_sumo_crossing(procs, tmp_path):
     same_set = [k for k in both if set(live[k]) == set(virtual[k])]
     assert len(same_set) >= 0.9 * len(both), sorted(set(both) - set(same_set))
     off = sorted(math.dist(p, virtual[k][i]) for k in same_set for i, p in live[k].items())
-    assert len(off) > 1000 and off[int(0.9 * len(off))] < 0.1, off[-10:]  # another seed: metres off
+    assert len(off) > 1000 and off[len(off) // 2] < 0.01 and off[int(0.9 * len(off))] < 1.0, off[-10:]
