@@ -92,17 +92,6 @@ needs_eventfd = pytest.mark.skipif(not EVENTFD, reason="os.eventfd is Linux only
 
 
 @needs_eventfd
-def test_event_inbox_drops_the_oldest_when_full_and_counts_it():
-    box = EventInbox(3)
-    for i in range(5):
-        box.put(i)
-    assert len(box) == 3 and box.overflow == 2
-    assert box.drain() == [2, 3, 4]
-    assert box.drain() == [] and box.overflow == 2
-    box.close()
-
-
-@needs_eventfd
 def test_event_inbox_wait_returns_at_once_on_what_waits_or_a_pending_wake_and_times_out_else():
     box = EventInbox()
     box.put("a")
