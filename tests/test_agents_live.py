@@ -57,10 +57,11 @@ def test_record_counts_every_sample_exactly(procs, router, tmp_path):
         rec = procs.start("record", "-o", str(out), "--connect", router, "--site", "x1", "--key", "vrc/x1/**",
                           "--metadata", f"run={meta}", "--summary", str(summ), log="rec.log")
         wait_for(lambda: seen.get("vrc/x1/alive/recorder/recorder"), 30, "the recorder's token")
-        for i in range(300):
+        for i in range(300):  # 1 kHz, not one burst: zenoh drops what overflows a congested queue (its default)
             st = VehicleState(lat_deg=31.0, lon_deg=121.0, heading_deg=0.0, speed_mps=1.0, source="icv-1", seq=i,
                               stamp_ns=i)
             bus.publish("vrc/x1/veh/icv-1/state", st.encode())
+            time.sleep(0.001)
         for _ in range(7):
             bus.publish("vrc/x1/rsu/evil/objects", b"\xff\x00garbage")  # recorded as received, not judged
         bus.publish("vrc/other/veh/icv-1/state", b"another site: not recorded")
