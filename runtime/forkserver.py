@@ -75,6 +75,14 @@ PARENT_ENV = "VRC_PARENT_PID"  # runtime.lifeline.ENV, spelled out: this module 
 CMDLINE_ROOM = 4096  # bytes of the server's own command line, blank, that a child writes its command line into
 
 
+OFF_ENV = "VRC_NO_FORK_SERVER"  # set (to anything but 0): every process a fresh interpreter
+
+
+def turned_off(env) -> bool:
+    """Whether ``env`` (os.environ or a copy) turns the fork server off."""
+    return env.get(OFF_ENV, "") not in ("", "0")
+
+
 def startup_env(env: dict[str, str]) -> dict[str, str]:
     return {k: v for k, v in env.items() if k.startswith(STARTUP_ENV_PREFIXES)}
 

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from runtime.forkserver import WARM, ForkServer
+from runtime.forkserver import WARM, ForkServer, turned_off
 from runtime.lifeline import child_env
 from runtime.net import free_port
 
@@ -112,7 +112,7 @@ class Procs:
 @pytest.fixture(scope="session")
 def fork_server(tmp_path_factory):
     """One fork server per test worker, for :class:`Procs` (None with VRC_NO_FORK_SERVER=1)."""
-    if os.environ.get("VRC_NO_FORK_SERVER"):
+    if turned_off(os.environ):
         yield None
         return
     server = ForkServer(tmp_path_factory.mktemp("forkserver") / "server.log",

@@ -70,7 +70,7 @@ from common.messages import Health, decode
 from common.scenario import load_scenario
 from runtime.agentmain import ArgParser, encode_t0, guard
 from runtime.bus import CONFIG_ENV, ZenohBus, client_config
-from runtime.forkserver import ForkServer
+from runtime.forkserver import OFF_ENV, ForkServer, turned_off
 from runtime.lifeline import child_env
 from runtime.net import free_port
 from runtime.recording import topic_counts
@@ -86,7 +86,7 @@ REACTION_WINDOW_S = 10.0
 FOXGLOVE_PORT = 8765  # Foxglove's usual WebSocket port
 SITE_ROLES = ("rsu", "cloud")  # a corridor's agents that belong to a site (on its router); the rest to the backbone
 WIRES = ("msgpack", "etsi")  # what the roadside units send: ObjectLists, or CPMs through the ETSI gateway
-NO_FORK_ENV = "VRC_NO_FORK_SERVER"  # set to 1: as --no-fork-server
+NO_FORK_ENV = OFF_ENV  # set to 1: as --no-fork-server
 
 
 @dataclass
@@ -525,7 +525,7 @@ class Launch:
     def _start_fork_server(self) -> None:
         """The fork server (runtime.forkserver), unless turned off; its imports run while the router starts.
         If it cannot serve, every process starts as a fresh interpreter and the launcher says so."""
-        if getattr(self.args, "no_fork_server", False) or os.environ.get(NO_FORK_ENV, "") not in ("", "0"):
+        if getattr(self.args, "no_fork_server", False) or turned_off(os.environ):
             return
         self.forks = ForkServer(self.out / "logs" / "forkserver.log", self.env, on_error=self._no_fork_server)
 
