@@ -1,7 +1,7 @@
 """The SUMO world over real processes: ``vrc launch sumo-crossing``, the world agent its own
 process started before t0 behind the start barrier like every other agent; its first 15 s:
 the ICV waits at SUMO's red (relayed by a roadside unit) and goes on the green. Virtual time
-(``vrc sim``) on the same seed gives the same traffic: SUMO's actors at every grid instant."""
+(``vrc sim``) on the same seed gives the same traffic: SUMO's actors, nearly all where they were live."""
 
 from __future__ import annotations
 
