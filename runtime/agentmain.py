@@ -225,6 +225,8 @@ def run_agent(args: argparse.Namespace, make_core: Callable[[Scenario], object],
                 start.update(ready_ns=time.time_ns(), cpu_ready_s=round(time.process_time(), 3))
             try:
                 runner.run_live(stop, until_ns=until)
+                # "end": it ran to the run's end (a stop signal after it changes nothing); "signal": stopped before
+                start["stopped_by"] = "end" if until is not None and time.time_ns() >= until else "signal"
             finally:
                 if io_log is not None:
                     io_log.close()
@@ -237,7 +239,17 @@ def run_agent(args: argparse.Namespace, make_core: Callable[[Scenario], object],
         finally:
             if token is not None:
                 token.close()
+    done_with_signals()
     return 0
+
+
+def done_with_signals() -> None:
+    """Everything is written and the session closed: a stop signal now (the launcher's at the
+    run's end, when this agent stopped by itself a moment before) has nothing left to stop.
+    Ignored, not left to the interpreter: while it shuts down it puts the default handlers back,
+    and a SIGTERM then would end the process with -15 instead of its own exit code 0."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_IGN)
 
 
 def _nothing_ran(core, start: dict) -> dict:

@@ -79,10 +79,11 @@ def test_lost_roadside_unit_is_dropped_and_reported_missing(procs, tmp_path):
     cloud = s["agents"]["cloud/cloud"]["summary"]
     assert cloud["core"]["rsu_lost"] == 1 and cloud["core"]["coverage_missing"] == ["rsu-2"]
     t0 = s["t0_ns"]
-    before, after = [], []
+    before, after, latest = [], [], None
     for m in read_messages(s["_out"] / "traffic.mcap", topics=["vrc/x1/cloud/risk"]):
         rm = decode(m.payload)
         t = (rm.stamp_ns - t0) / 1e9
+        latest = t if latest is None else max(latest, t)
         if 0.0 <= t < t_kill:
             before.append(rm.coverage_missing)
         elif t > t_kill + 0.5:  # liveliness of a killed process is gone within milliseconds
@@ -90,6 +91,12 @@ def test_lost_roadside_unit_is_dropped_and_reported_missing(procs, tmp_path):
     assert before and all(x == [] for x in before)
     assert after and all(x == ["rsu-2"] for x in after)
     assert s["vehicles"]["veh/icv-1"]["collided"] is False
+    # every agent stops by itself at the common end, so none sees another's stop as a loss (the
+    # launcher's SIGTERM came first to rsu-1, and a busy cloud then counted it lost and ticked on)
+    end_s = s["duration_s"]
+    for name in ("rsu/rsu-1", "cloud/cloud", "veh/icv-1", "world/world"):
+        assert s["agents"][name]["summary"]["stopped_by"] == "end", name
+    assert latest <= end_s, latest  # no tick past the end
 
 
 def test_router_restart_every_agent_resumes_on_its_own(procs, tmp_path):

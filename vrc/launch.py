@@ -371,7 +371,9 @@ class Launch:
         if self.site_endpoints and role.name in ("rsu", "cloud"):
             endpoint = self.site_endpoints[self.sc.part(agent_id).site_id]
         argv = [role.command, "--id", agent_id, "--scenario", self.sc.source, "--connect", endpoint,
-                "--await-t0", "--seed", str(self.seed)]
+                "--await-t0", "--seed", str(self.seed), "--duration", repr(self.duration)]
+        # each agent stops by itself at the common end (t0 + duration), so none sees another's stop as
+        # a loss in the run; the SIGTERM at the end is only the backstop
         if role.name == "cloud" and self.args.cloud_cycle:
             argv += ["--cycle", self.args.cloud_cycle]
         if getattr(self.args, "wire", "msgpack") in role.wires:
@@ -607,6 +609,8 @@ class Launch:
                 self._apply(pending.pop(0), t)
             for c in self.children:
                 if c.proc is not None and not c.alive() and not c.expected_exit:
+                    if c in agents and time.time_ns() >= end_ns:
+                        continue  # it stopped by itself at the end (this check began a moment before it)
                     code = c.reap(1.0)
                     self.failures.append(f"{c.name} exited unexpectedly with code {code} at t={t:.2f}s")
             if any("unexpectedly" in f for f in self.failures):
