@@ -10,11 +10,12 @@ time), removes the ICVs themselves, evaluates the risk of every anchor
 from __future__ import annotations
 
 import dataclasses
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from cloud_agent import fusion
+from cloud_agent import fusion, kernels
 from cloud_agent.planner import ConflictZone, PlannerConfig, Vehicle, movers_array, plan_many
 from cloud_agent.plausibility import Plausibility, PlausibilityConfig
 from cloud_agent.risk import RiskConfig, anchor_index, compute_risk, eta_to_uint8, static_layer, to_uint8
@@ -44,6 +45,10 @@ DEFAULT_PATH_VALIDITY_S = 1.0
 # the cloud's receive path: each publisher key at most 50 messages/s (bucket 20): roadside units and
 # vehicles send 10 Hz; more is a fault or a flood (see common/limits.py)
 DEFAULT_LIMITS = Limits(rate_hz=50.0, rate_burst=20)
+# seconds of ticks after which a cloud agent brings in its compiled kernels (about what that costs
+# here, numba's import and the kernels from its cache): at load within a second or two, on a light
+# site after minutes, in a short run never
+WARM_AFTER_S = 0.25
 COLUMNS_FROM = 48  # detections a tick: from this many on, fusion and risk take them as columns (fusion.Tracks)
 
 
@@ -137,6 +142,11 @@ class CloudCore(Core):
         self._zones: dict[str, ConflictZone] = {}  # route id -> its conflict zone (built on first use)
         # time per stage of the tick over the last second; timed only once given a timer (stages.timer)
         self.stages = StageTimes()
+        # set by the cloud agent's process (not vrc sim's short runs): once its ticks have taken
+        # WARM_AFTER_S in all, it brings in the compiled kernels in a thread of their own
+        # (cloud_agent.kernels; numpy, the same values, until they are in)
+        self.warm_kernels = False
+        self._ticks_s = 0.0
 
     def on_message(self, key: str, msg: Message, now_ns: int) -> str | None:
         """Take one input; a reason string when it is refused (the runner counts it)."""
@@ -279,6 +289,17 @@ class CloudCore(Core):
         return live <= self._new_frames
 
     def tick(self, now_ns: int) -> list[tuple[str, Message]]:
+        if not self.warm_kernels:
+            return self._tick(now_ns)
+        t = time.perf_counter()
+        out = self._tick(now_ns)
+        self._ticks_s += time.perf_counter() - t
+        if self._ticks_s >= WARM_AFTER_S:  # what bringing them in costs, about: a light, short run never pays it
+            self.warm_kernels = False
+            kernels.warm_up()
+        return out
+
+    def _tick(self, now_ns: int) -> list[tuple[str, Message]]:
         self._last_tick_ns = now_ns
         self._new_frames = set()
         self.stages.start(now_ns)

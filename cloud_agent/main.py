@@ -28,8 +28,13 @@ def main(argv: list[str] | None = None) -> int:
                    help="when the cloud computes: on its 10 Hz clock, or as soon as every live roadside unit's new "
                         "frame is in (rate-capped; the clock stays as the fallback). Default: the scenario's [cloud]")
     args = p.parse_args(argv)
-    return guard(lambda: run_agent(args, lambda sc: make_core(sc, args.id, args.t0_ns, args.seed, cycle=args.cycle),
-                                   queryables=keys.queryables))
+
+    def core(sc) -> CloudCore:
+        c = make_core(sc, args.id, args.t0_ns, args.seed, cycle=args.cycle)
+        c.warm_kernels = True  # a process that runs on: its compiled kernels, brought in from its first tick on
+        return c
+
+    return guard(lambda: run_agent(args, core, queryables=keys.queryables))
 
 
 if __name__ == "__main__":

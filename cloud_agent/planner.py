@@ -43,6 +43,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from cloud_agent import kernels
 from cloud_agent.risk import HazardColumns
 from cloud_agent.smoothing import _kernel, gaussian_filter1d, make_interp_spline
 from common.config import Spec, check_fields, from_table, is_number
@@ -678,6 +679,11 @@ def finish(lat: Lattice, nodes: list[Node], cfg: PlannerConfig, cruise_speed_mps
     smoothed = None
     if ahead:  # the common case on plain lists and fewer numpy calls (the same values)
         way = _way_list(sx, sy, [xs[r][c] for r, c in ahead], [ys[r][c] for r, c in ahead])
+        jit = kernels.get()
+        if jit is not None and cfg.smooth_sigma_nodes > 0 and len(way[0]) >= 4:  # compiled: the same values
+            done = _finish_compiled(jit, lat, nodes, way, reaches, cfg, cruise_speed_mps)
+            if done is not None:
+                return done
         smoothed = _smooth_common(*way, cfg.smooth_sigma_nodes, cfg.step_m)
     if smoothed is None and not ahead:  # at or past the stop point: smooth_path of the start alone
         smoothed = start_xy[None, :].copy(), np.zeros(1)
@@ -708,6 +714,30 @@ def finish(lat: Lattice, nodes: list[Node], cfg: PlannerConfig, cruise_speed_mps
         cost=float(lat.score[idx].sum()),
         stop_xy=None if reaches else route.xy[nodes[-1]].copy(),
     )
+
+
+def _finish_compiled(jit, lat: Lattice, nodes: list[Node], way, reaches: bool, cfg: PlannerConfig,
+                     cruise_speed_mps: float) -> PlanResult | None:
+    """:func:`finish` from the way points on in the compiled kernels (:mod:`cloud_agent.kernels`),
+    in the common case of :func:`_smooth_common`: the same values. None where it is not (the
+    caller goes on in numpy)."""
+    radius, w = _kernel_array(float(cfg.smooth_sigma_nodes))
+    ok, sm, _, hh, _, slope, m, _, j, buf = jit.spline_a(np.array(way[0]), np.array(way[1]), w, radius, cfg.step_m)
+    if not ok:
+        return None
+    rows, cols = _node_index(nodes)
+    points, speed = jit.spline_b(sm, hh, slope, m, j, buf, buf**3, lat.route.xy, lat.risk, rows, cols, not reaches,
+                                 float(cruise_speed_mps), cfg.a_lat_max_mps2, cfg.risk_slowdown, cfg.stop_decel_mps2)
+    return PlanResult(points=points, speed_limit=speed, reaches_destination=bool(reaches), nodes=list(nodes),
+                      cost=float(lat.score[rows, cols].sum()),
+                      stop_xy=None if reaches else lat.route.xy[nodes[-1]].copy())
+
+
+@functools.lru_cache(maxsize=16)
+def _kernel_array(sigma: float) -> tuple[int, np.ndarray]:
+    """The Gaussian kernel of :func:`cloud_agent.smoothing._kernel` (truncated at 4 sigma) as an array."""
+    radius, w = _kernel(sigma, 4.0)
+    return radius, np.array(w, dtype=np.float64)
 
 
 @dataclass(frozen=True)

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from cloud_agent import kernels
 from common.config import Spec, check, check_fields, check_keys, fail, from_table, is_number
 from common.sitemap import StaticFactor
 
@@ -436,6 +437,18 @@ def compute_risk(anchors, hazards: Sequence[Hazard], static=None, cfg: RiskConfi
     cfg = cfg or RiskConfig()
     index = anchor_index(anchors)
     n = len(index)
+    if static is not None:
+        static = np.asarray(static, dtype=np.float64)
+        if static.shape != (n,):
+            raise ValueError(f"static layer has shape {static.shape}, expected ({n},)")
+    jit = kernels.get()
+    if n and len(hazards) and jit is not None and index.table is not None:  # compiled: the same values
+        x, y, v, fx, fy, w, _ = _expand(hazards, cfg)
+        hv = cfg.horizon_s * v
+        ox, oy = index.origin.tolist()
+        return jit.dynamic_risk(index.ax, index.ay, index.order, index.table, ox, oy, index.cell_m, index.nx, index.ny,
+                                x, y, (x + hv * fx) - x, (y + hv * fy) - y, v, w, float(cfg.dyn_radius_m),
+                                cfg.profile == "monotone", _writable(_NO_STATIC if static is None else static))
     risk = np.zeros(n)
     eta = np.full(n, np.inf)
     if n and len(hazards):
@@ -452,11 +465,16 @@ def compute_risk(anchors, hazards: Sequence[Hazard], static=None, cfg: RiskConfi
         risk += np.bincount(ai, weights=contrib, minlength=n)
         np.minimum.at(eta, ai, pair_eta)
     if static is not None:
-        static = np.asarray(static, dtype=np.float64)
-        if static.shape != (n,):
-            raise ValueError(f"static layer has shape {static.shape}, expected ({n},)")
         risk += static
     return np.minimum(risk, 1.0), eta
+
+
+_NO_STATIC = np.zeros(0)
+
+
+def _writable(a: np.ndarray) -> np.ndarray:
+    """``a``, or a copy where it is read-only (the kernels are compiled for writable arrays)."""
+    return a if a.flags.writeable else a.copy()
 
 
 # --------------------------------------------------------------------------- static

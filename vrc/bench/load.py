@@ -114,6 +114,7 @@ def where_time_goes(load: Load, ticks: int = 5) -> dict:
     on_message for one cycle's inputs), the core's own stages (its StageTimes), ``publish`` (what the
     runner's tick adds to the core's: encoding and publishing the RiskMap and the paths) and
     ``tick_total`` (the runner's whole tick step)."""
+    from cloud_agent import kernels
     from cloud_agent.core import CloudConfig, CloudCore
     from common.clock import VirtualClock
     from runtime.bus import VirtualBus
@@ -121,6 +122,7 @@ def where_time_goes(load: Load, ticks: int = 5) -> dict:
 
     sc = load.sc
     period_ns = 100_000_000
+    kernels.load()  # as the cloud agent runs once its compiled kernels are in (VRC_JIT=0: numpy)
     core = CloudCore(sc, cfg=CloudConfig.from_dict(sc.cloud))  # no t0: it ticks from the first step on
     core.stages.timer = time.perf_counter
     clock = VirtualClock(1_000_000_000_000)

@@ -39,7 +39,7 @@ from datetime import UTC, datetime
 
 import numpy as np
 
-from cloud_agent import fusion
+from cloud_agent import fusion, kernels
 from cloud_agent.baselines import (
     BASELINES,
     GRAPH_BASELINES,
@@ -412,6 +412,8 @@ def main(argv: list[str] | None = None) -> int:
         if len(starts) != len(names) or any(not (math.isfinite(x) and x >= 0) for x in starts):
             raise ConfigError(f"--from-s: one value >= 0, or one per --scenario ({len(names)}), got {args.from_s}")
         core = None if args.no_pin else pin_one_core()
+        kernels.load()  # the compiled kernels, as the cloud agent runs once they are in (VRC_JIT=0: numpy)
+        jit = dict(kernels.status)
         measured, scs = [], []
         for name, from_s in zip(names, starts, strict=True):
             sc = load_scenario(name)
@@ -431,7 +433,7 @@ def main(argv: list[str] | None = None) -> int:
         label = " + ".join(sc.name for sc in scs)
         out = {"bench": "planners", "scenario": label, "from_s": starts, "created_utc": datetime.now(UTC).isoformat(),
                "machine": {**machine(), "pinned_core": core, "loop_s": loop_s, "loop_cpu_seconds": loop_cpu_s},
-               "repeat": args.repeat, "paper": PAPER, "calibration": cal, **res,
+               "repeat": args.repeat, "paper": PAPER, "calibration": cal, "kernels": jit, **res,
                "goals": {"cloud_cycle_hz": {"goal": GOAL_CLOUD_HZ, "measured": res["cloud_cycle"]["hz"],
                                             "met": res["cloud_cycle"]["goal_met"]},
                          "riskocc_faster_than_astar": {"astar_over_riskocc_search_time": speedup,
@@ -450,6 +452,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  {m['scenario']}: {m['frames']} frames, {m['anchors']} anchors (index built once: "
                   f"{1e3 * m['anchor_build_s']:.1f} ms), full graph {gr['edges']} edges (longest "
                   f"{gr['longest_edge_m']:.2f} m, built once in {1e3 * gr['build_s']:.1f} ms)")
+        print(f"compiled kernels: {jit['state']}" + (f" (brought in in {jit['load_s']:.2f} s)" if jit["load_s"] else "")
+              + (f": {jit['error']}" if jit["error"] else ""))
         both = next(iter(res["planners"].values()))["frames_all_reached"]
         print(f"'same frames': the {both} frames on which every planner reaches the destination")
         print(f"per frame, median: fusion {res['stages_ms_median']['fusion_s']:.3f} ms, "

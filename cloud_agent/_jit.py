@@ -1,0 +1,346 @@
+"""The cloud's per-element loops compiled with numba (imported by :mod:`cloud_agent.kernels`
+only, off the agent's start path; never import it directly).
+
+Each kernel does, value by value, the operations of the numpy code it stands in for, in
+the same order (no fast-math: no reassociation, no fused multiply-add), so it gives the
+same float64 values to the last bit. Where numpy's result depends on the machine's
+vector library (``x ** 3`` is SVML's pow on an AVX-512 host, the C library's elsewhere),
+numpy computes it between two kernels. The caching of compiled code (``cache=True``)
+goes beside this file (``__pycache__``) or, where that is not writable, to numba's
+per-user cache directory.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+_OPTS = {"cache": True, "nogil": True, "error_model": "numpy"}
+
+
+@njit(**_OPTS)
+def _nmin(a, b):
+    """np.minimum of two floats: NaN if either is NaN."""
+    if a != a or b != b:
+        return a + b
+    return a if a < b else b
+
+
+@njit(**_OPTS)
+def _nmax(a, b):
+    """np.maximum of two floats: NaN if either is NaN."""
+    if a != a or b != b:
+        return a + b
+    return a if a > b else b
+
+
+# ---------------------------------------------------------------------------- smoothing
+@njit(**_OPTS)
+def spline_a(wx, wy, w, radius, step_m):
+    """planner._smooth_common up to the cubes: the Gaussian over the way points (the ends
+    repeated), the checks that it drops no point, the chord lengths ``t``, the sample
+    positions ``s``, the natural spline's second derivatives ``m`` (the elimination of
+    planner._natural_system2), each sample's interval ``j`` and ``buf`` (3, P): A, B and
+    the speed |d1| (at least 1e-9), whose cubes numpy takes. ``ok`` False: a point is
+    dropped or two coincide (the caller takes the general path)."""
+    n = wx.shape[0]
+    sm = np.empty((2, n))
+    for c in range(2):
+        src = wx if c == 0 else wy
+        first, last = src[0], src[n - 1]
+        for i in range(n):
+            # pad[k] = src[min(max(k - radius, 0), n - 1)]
+            k = i + radius
+            acc = src[min(max(k - radius, 0), n - 1)] * w[radius]
+            for jj in range(radius, 0, -1):
+                a = src[min(max(k + jj - radius, 0), n - 1)]
+                b = src[min(max(k - jj - radius, 0), n - 1)]
+                acc += (a + b) * w[radius + jj]
+            sm[c, i] = acc
+        sm[c, 0] = first
+        sm[c, n - 1] = last
+    d = np.empty((2, n - 1))
+    nd = np.empty(n - 1)
+    for i in range(n - 1):
+        dx = sm[0, i + 1] - sm[0, i]
+        dy = sm[1, i + 1] - sm[1, i]
+        d[0, i] = dx
+        d[1, i] = dy
+        nd[i] = math.sqrt(dx * dx + dy * dy)
+    empty_i = np.zeros(0, dtype=np.intp)
+    empty = np.zeros(0)
+    fail = (False, sm, empty, empty, d, np.zeros((2, 0)), np.zeros((2, 0)), empty, empty_i, np.zeros((3, 0)))
+    for i in range(n - 2):
+        if not nd[i] > 1e-9:
+            return fail
+        ex = sm[0, i + 1] - sm[0, n - 1]
+        ey = sm[1, i + 1] - sm[1, n - 1]
+        if not math.sqrt(ex * ex + ey * ey) > 1e-9:
+            return fail
+    t = np.empty(n)
+    t[0] = 0.0
+    acc = 0.0
+    for i in range(n - 1):  # cumsum, in order
+        acc += nd[i]
+        t[i + 1] = acc
+    hh = np.empty(n - 1)
+    for i in range(n - 1):
+        hh[i] = t[i + 1] - t[i]
+        if not hh[i] > 0.0:
+            return fail
+    end = t[n - 1]
+    cnt = int(math.ceil(end / step_m)) if end > 0.0 else 0  # np.arange(0.0, end, step_m): i * step_m
+    if cnt < 0:
+        cnt = 0
+    k = cnt
+    lim = 1e-6 * step_m
+    while k > 0 and not end - (k - 1) * step_m > lim:
+        k -= 1
+    p = k + 1
+    s = np.empty(p)
+    for i in range(k):
+        s[i] = i * step_m
+    s[k] = end
+    slope = np.empty((2, n - 1))
+    for c in range(2):
+        for i in range(n - 1):
+            slope[c, i] = d[c, i] / hh[i]
+    # the natural system (planner._natural_system2): elimination down, substitution up
+    w2 = n - 2
+    m = np.zeros((2, n))
+    piv = np.empty(w2)
+    e = np.empty((2, w2))
+    pv = 2.0 * (hh[0] + hh[1])
+    piv[0] = pv
+    vx = 6.0 * (slope[0, 1] - slope[0, 0])
+    vy = 6.0 * (slope[1, 1] - slope[1, 0])
+    e[0, 0] = vx
+    e[1, 0] = vy
+    for i in range(1, w2):
+        o = hh[i]
+        dg = 2.0 * (hh[i] + hh[i + 1])
+        f = o / pv
+        pv = dg - f * o
+        piv[i] = pv
+        vx = 6.0 * (slope[0, i + 1] - slope[0, i]) - f * vx
+        vy = 6.0 * (slope[1, i + 1] - slope[1, i]) - f * vy
+        e[0, i] = vx
+        e[1, i] = vy
+    vx = vx / pv
+    vy = vy / pv
+    m[0, w2] = vx
+    m[1, w2] = vy
+    for i in range(w2 - 2, -1, -1):
+        o = hh[i + 1]
+        vx = (e[0, i] - o * vx) / piv[i]
+        vy = (e[1, i] - o * vy) / piv[i]
+        m[0, i + 1] = vx
+        m[1, i + 1] = vy
+    j = np.empty(p, dtype=np.intp)
+    buf = np.empty((3, p))
+    for q in range(p):
+        sq = s[q]
+        lo, hi = 0, n  # searchsorted(t, sq, side="right"): the first t > sq
+        while lo < hi:
+            mid = (lo + hi) >> 1
+            if t[mid] <= sq:
+                lo = mid + 1
+            else:
+                hi = mid
+        jq = min(max(lo - 1, 0), n - 2)
+        j[q] = jq
+        h = hh[jq]
+        a = (t[jq + 1] - sq) / h
+        b = 1.0 - a
+        buf[0, q] = a
+        buf[1, q] = b
+        d1x = slope[0, jq] - (3.0 * a * a - 1.0) * h * m[0, jq] / 6.0 + (3.0 * b * b - 1.0) * h * m[0, jq + 1] / 6.0
+        d1y = slope[1, jq] - (3.0 * a * a - 1.0) * h * m[1, jq] / 6.0 + (3.0 * b * b - 1.0) * h * m[1, jq + 1] / 6.0
+        buf[2, q] = _nmax(math.sqrt(d1x * d1x + d1y * d1y), 1e-9)
+    return True, sm, t, hh, d, slope, m, s, j, buf
+
+
+@njit(**_OPTS)
+def spline_b(sm, hh, slope, m, j, buf, cubes, xy, node_risk, rows, cols, stops, cruise, a_lat, slowdown, decel):
+    """planner._smooth_common from the cubes on, then the risk of each point's nearest node
+    of the path (``rows``, ``cols`` into the lattice's (R, C, 2) ``xy`` and (R, C)
+    ``node_risk``) and planner.speed_limits: the points (P, 2) and their speed limits (P,)."""
+    p = j.shape[0]
+    n = sm.shape[1]
+    pts = np.empty((p, 2))
+    curv = np.empty(p)
+    for q in range(p):
+        jq = j[q]
+        h = hh[jq]
+        a, b = buf[0, q], buf[1, q]
+        a3, b3, sp3 = cubes[0, q], cubes[1, q], cubes[2, q]
+        d1 = np.empty(2)
+        d2 = np.empty(2)
+        for c in range(2):
+            m0, m1 = m[c, jq], m[c, jq + 1]
+            qq = (a3 - a) * m0
+            qq += (b3 - b) * m1
+            qq *= h
+            qq *= h
+            qq /= 6.0
+            v = a * sm[c, jq]
+            v += b * sm[c, jq + 1]
+            v += qq
+            pts[q, c] = v
+            g = slope[c, jq]
+            g -= (3.0 * a * a - 1.0) * h * m0 / 6.0
+            g += (3.0 * b * b - 1.0) * h * m1 / 6.0
+            d1[c] = g
+            dd = a * m0
+            dd += b * m1
+            d2[c] = dd
+        curv[q] = (d1[0] * d2[1] - d1[1] * d2[0]) / sp3
+    pts[0, 0], pts[0, 1] = sm[0, 0], sm[1, 0]
+    pts[p - 1, 0], pts[p - 1, 1] = sm[0, n - 1], sm[1, n - 1]
+    # each point's risk: one risk on the whole path, or that of its nearest node (the first nearest)
+    k = rows.shape[0]
+    path_risk = np.empty(k)
+    for i in range(k):
+        path_risk[i] = node_risk[rows[i], cols[i]]
+    same = True
+    for i in range(k):
+        if not path_risk[i] == path_risk[0]:
+            same = False
+            break
+    point_risk = np.empty(p)
+    for q in range(p):
+        if same:
+            point_risk[q] = path_risk[0]
+            continue
+        best, best_d = 0, np.inf
+        for i in range(k):
+            dx = pts[q, 0] - xy[rows[i], cols[i], 0]
+            dy = pts[q, 1] - xy[rows[i], cols[i], 1]
+            dd = dx * dx + dy * dy
+            if dd < best_d or (i == 0):
+                best, best_d = i, dd
+        point_risk[q] = path_risk[best]
+    # speed_limits
+    v = np.empty(p)
+    for q in range(p):
+        kk = abs(curv[q])
+        bend = a_lat / kk if kk != 0.0 else np.inf
+        lim = _nmin(math.sqrt(bend), cruise)
+        r = _nmin(_nmax(point_risk[q], 0.0), 1.0)
+        v[q] = _nmin(lim, cruise * (1.0 - slowdown * r))
+    if stops and p:
+        v[p - 1] = 0.0
+    if p > 1:
+        a2 = 2.0 * decel
+        nxt = v[p - 1]
+        for q in range(p - 2, -1, -1):
+            dx = pts[q + 1, 0] - pts[q, 0]
+            dy = pts[q + 1, 1] - pts[q, 1]
+            reach = math.sqrt(nxt * nxt + a2 * math.sqrt(dx * dx + dy * dy))
+            own = v[q]
+            nxt = reach if reach < own else own
+            v[q] = nxt
+    for q in range(p):
+        v[q] = _nmax(v[q], 0.0)
+    return pts, v
+
+
+# ---------------------------------------------------------------------------- risk
+@njit(**_OPTS)
+def _poly(e):
+    return 0.0667 * e * e * e - 0.3 * e * e + 0.0333 * e + 1.0
+
+
+@njit(**_OPTS)
+def dynamic_risk(ax, ay, order, table, ox, oy, h, nx, ny, x0, y0, dx, dy, v, w, radius, monotone, static):
+    """risk.compute_risk's dynamic part and the sum: every anchor-probe pair of
+    risk._segment_pairs, in its order (probe by probe, its cells column by column, each
+    cell's anchors), the near ones' ETA and weighted risk summed per anchor in that order
+    (np.bincount's), the smallest ETA per anchor; then the static layer (none: empty)
+    added and the sum clipped at 1. ``table`` (2, nx * ny): each cell's first place in ``order``
+    and its count."""
+    n = ax.shape[0]
+    m = x0.shape[0]
+    acc = np.zeros(n)
+    eta = np.full(n, np.inf)
+    ix0 = np.empty(m, dtype=np.int64)
+    ix1 = np.empty(m, dtype=np.int64)
+    iy0 = np.empty(m, dtype=np.int64)
+    iy1 = np.empty(m, dtype=np.int64)
+    cells = 0
+    for i in range(m):
+        xa, ya = x0[i], y0[i]
+        xb, yb = xa + dx[i], ya + dy[i]
+        lx = _nmin(_nmax(np.floor((_nmin(xa, xb) - radius - ox) / h), 0.0), float(nx))
+        ly = _nmin(_nmax(np.floor((_nmin(ya, yb) - radius - oy) / h), 0.0), float(ny))
+        ux = _nmin(_nmax(np.floor((_nmax(xa, xb) + radius - ox) / h), -1.0), float(nx - 1))
+        uy = _nmin(_nmax(np.floor((_nmax(ya, yb) + radius - oy) / h), -1.0), float(ny - 1))
+        ix0[i], iy0[i], ix1[i], iy1[i] = int(lx), int(ly), int(ux), int(uy)
+        cells += max(ix1[i] - ix0[i] + 1, 0) * max(iy1[i] - iy0[i] + 1, 0)
+    along = cells > 16 * m  # long segments: only the cells along them
+    reach = radius + h * math.sqrt(0.5) + 1e-6
+    reach2 = reach * reach
+    for i in range(m):
+        xa, ya, sx, sy = x0[i], y0[i], dx[i], dy[i]
+        l2 = sx * sx + sy * sy
+        long_ = l2 > 1e-12
+        vp = v[i]
+        for cx in range(ix0[i], ix1[i] + 1):
+            for cy in range(iy0[i], iy1[i] + 1):
+                if along:
+                    rx = ox + (cx + 0.5) * h - xa
+                    ry = oy + (cy + 0.5) * h - ya
+                    t = (rx * sx + ry * sy) / l2 if long_ else 0.0
+                    t = _nmin(_nmax(t, 0.0), 1.0)
+                    ex = rx - t * sx
+                    ey = ry - t * sy
+                    if not ex * ex + ey * ey <= reach2:
+                        continue
+                key = cx * ny + cy
+                first, cnt = table[0, key], table[1, key]
+                for kk in range(first, first + cnt):
+                    a = order[kk]
+                    rx = ax[a] - xa
+                    ry = ay[a] - ya
+                    t = (rx * sx + ry * sy) / l2 if long_ else 0.0
+                    t = _nmin(_nmax(t, 0.0), 1.0)
+                    ex = rx - t * sx
+                    ey = ry - t * sy
+                    if not math.sqrt(ex * ex + ey * ey) <= radius:
+                        continue
+                    pe = math.sqrt(rx * rx + ry * ry) / (vp + 0.01)
+                    if monotone:
+                        r = 0.5 if vp < 0.5 else _poly(_nmin(pe, 3.0))
+                    else:
+                        r = _poly(_nmin(pe, 3.0)) if pe <= 3.0 else 0.5
+                    acc[a] += w[i] * r
+                    if pe < eta[a]:
+                        eta[a] = pe
+    risk = np.empty(n)
+    for a in range(n):
+        r = 0.0 + acc[a]
+        if static.shape[0]:
+            r += static[a]
+        risk[a] = _nmin(r, 1.0)
+    return risk, eta
+
+
+def warm() -> None:
+    """Compile (or load from the cache) every kernel for the types the callers pass."""
+    wx = np.array([0.0, 1.0, 2.0, 3.0, 4.0])
+    wy = np.array([0.0, 0.1, 0.3, 0.2, 0.0])
+    w = np.array([0.25, 0.5, 0.25])
+    ok, sm, t, hh, d, slope, m, s, j, buf = spline_a(wx, wy, w, 1, 0.5)
+    cubes = buf**3
+    xy = np.stack([wx, wy], axis=1).reshape(5, 1, 2)
+    rows = np.arange(5, dtype=np.intp)
+    cols = np.zeros(5, dtype=np.intp)
+    spline_b(sm, hh, slope, m, j, buf, cubes, xy, wy.reshape(5, 1), rows, cols, True, 8.0, 3.0, 0.5, 2.5)
+    ax = np.array([0.0, 1.0])
+    ax.setflags(write=False)  # as an AnchorIndex holds them
+    order = np.array([0, 1], dtype=np.intp)
+    table = np.array([[0], [2]], dtype=np.intp)
+    one = np.array([0.5])
+    dynamic_risk(ax, ax, order, table, 0.0, 0.0, 4.0, 1, 1, one, one, one, one, one, one, 2.0, False, np.zeros(2))

@@ -1,0 +1,84 @@
+"""The cloud's compiled kernels (numba), loaded off the start path, numpy until then.
+
+The planner's path finish (smoothing, spline, each point's nearest node, speed limits)
+and the risk's anchor-probe pairs are hundreds of numpy calls on arrays of tens to
+hundreds of values; :mod:`cloud_agent._jit` does the same operations value by value,
+compiled, and gives the same values to the last bit. Nothing here is imported or
+compiled when the cloud's modules are: :func:`get` is None (callers take their numpy
+code) until :func:`load` (at once, for a benchmark) or :func:`warm_up` (in a thread of
+its own, for a running agent) has brought the kernels in. Numba compiles them the
+first time on a machine (a few seconds of CPU) and keeps them in its cache; later
+processes load them from there (numba's import and the load, about 0.3-0.4 s here).
+
+``VRC_JIT=0`` in the environment: never loaded, numpy throughout (the same results).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import threading
+import time
+from contextlib import contextmanager
+
+ENV = "VRC_JIT"
+
+_compiled = None  # cloud_agent._jit once loaded
+_lock = threading.Lock()
+_thread: threading.Thread | None = None
+status: dict = {"state": "not loaded", "load_s": None, "error": None}
+
+
+def get():
+    """The compiled kernels (the module :mod:`cloud_agent._jit`), or None: use numpy."""
+    return _compiled
+
+
+def available() -> bool:
+    """Whether the kernels may be loaded here: numba installed and ``VRC_JIT`` not 0."""
+    return os.environ.get(ENV, "1").strip() != "0" and importlib.util.find_spec("numba") is not None
+
+
+def load():
+    """Bring the kernels in now (compiled, or from numba's cache) and return them; None
+    when they are not available or fail to compile (said in :data:`status`)."""
+    global _compiled
+    with _lock:
+        if _compiled is not None or status["state"] in ("off", "failed"):
+            return _compiled
+        if not available():
+            status["state"] = "off"
+            return None
+        t = time.perf_counter()
+        try:
+            from cloud_agent import _jit
+            _jit.warm()
+        except Exception as exc:  # numba missing a feature, a compiler error: numpy stays
+            status.update(state="failed", error=f"{type(exc).__name__}: {exc}")
+            return None
+        status.update(state="ready", load_s=time.perf_counter() - t)
+        _compiled = _jit
+        return _compiled
+
+
+def warm_up() -> None:
+    """:func:`load` in a thread of its own (once per process): the caller goes on with
+    numpy until the kernels are in. Not a daemon: an interpreter that exits meanwhile
+    waits for the load to end rather than stop it half way."""
+    global _thread
+    if _thread is not None or _compiled is not None or not available():
+        return
+    _thread = threading.Thread(target=load, name="vrc-jit-load")
+    _thread.start()
+
+
+@contextmanager
+def using(kernels):
+    """Within the block, :func:`get` gives ``kernels`` (None: numpy), for tests that compare the two."""
+    global _compiled
+    held = _compiled
+    _compiled = kernels
+    try:
+        yield
+    finally:
+        _compiled = held

@@ -1,0 +1,167 @@
+"""The compiled kernels (cloud_agent.kernels) against the numpy code they stand in for:
+the same RiskMaps and paths to the bit, on the frames ``vrc bench planners`` times and on
+random lattices and scenes; and when a cloud agent brings them in."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import cloud_agent.core as core_mod
+from cloud_agent import kernels
+from cloud_agent.core import CloudCore
+from cloud_agent.planner import ConflictZone, PlannerConfig, plan
+from cloud_agent.risk import Hazard, HazardColumns, RiskConfig, anchor_index, compute_risk, static_layer
+from common.scenario import load_scenario
+
+pytest.importorskip("numba")
+
+
+@pytest.fixture(scope="module")
+def jit():
+    k = kernels.load()
+    if k is None:
+        pytest.skip(f"the kernels are not loaded here: {kernels.status}")
+    return k
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return load_scenario("occluded-pedestrian")
+
+
+def _plan_key(r) -> tuple:
+    return (r.points.tobytes(), r.speed_limit.tobytes(), r.reaches_destination, r.nodes, r.cost,
+            None if r.stop_xy is None else r.stop_xy.tobytes())
+
+
+def _cloud_run(scenario, frames, feed, monkeypatch, use) -> list[tuple]:
+    """Every float64 RiskMap (risk, ETA) and path of CloudCore.tick over the frames, with ``use`` as the kernels."""
+    got = []
+    risk_of, plans_of = core_mod.compute_risk, core_mod.plan_many
+
+    def risk(*a, **k):
+        r, e = risk_of(*a, **k)
+        got.append(("risk", r.tobytes(), e.tobytes()))
+        return r, e
+
+    def plans(*a, **k):
+        res = plans_of(*a, **k)
+        got.extend(("plan", *_plan_key(p)) for p in res)
+        return res
+
+    monkeypatch.setattr(core_mod, "compute_risk", risk)
+    monkeypatch.setattr(core_mod, "plan_many", plans)
+    from vrc.sim import T0_NS
+    core = CloudCore(scenario, t0_ns=T0_NS)
+    fed = 0
+    with kernels.using(use):
+        for fr in frames:
+            for now, key, msg in feed[fed:fr["feed_upto"]]:
+                core.on_message(key, msg, now)
+            fed = fr["feed_upto"]
+            core.tick(fr["now_ns"])
+    monkeypatch.undo()
+    return got
+
+
+def test_bench_frames_give_the_same_riskmaps_and_paths_to_the_bit(jit, scenario, monkeypatch):
+    from vrc.bench.planners import record_frames
+    frames, feed = record_frames(scenario, 131, "100ms", None)
+    frames = frames[:130]
+    plain = _cloud_run(scenario, frames, feed, monkeypatch, None)
+    compiled = _cloud_run(scenario, frames, feed, monkeypatch, jit)
+    assert len(plain) == len(compiled) >= 2 * len(frames)
+    assert sum(1 for g in plain if g[0] == "plan" and not g[3]) > 0  # some paths stop: the stop's speed limits too
+    for k, (a, b) in enumerate(zip(plain, compiled)):
+        assert a == b, f"{a[0]} {k} differs"
+
+
+def _random_risk(rng, n: int, blocks: int) -> np.ndarray:
+    risk = rng.random(n) * rng.choice([0.0, 0.2, 0.45], size=n)
+    risk[rng.integers(0, n, size=blocks)] = 0.9  # some nodes blocked: stops, lane changes
+    return risk
+
+
+@pytest.mark.parametrize("cfg", [PlannerConfig(), PlannerConfig(strategy="global"), PlannerConfig.paper(),
+                                 PlannerConfig(smooth_sigma_nodes=2.5, step_m=0.3),
+                                 PlannerConfig(smooth_sigma_nodes=0.4, step_m=1.3, risk_slowdown=0.9)],
+                         ids=["default", "global", "paper", "wide", "narrow"])
+def test_random_plans_are_the_same_to_the_bit(jit, scenario, cfg):
+    rng = np.random.default_rng(7)
+    site = scenario.site
+    routes = list(site.routes.values())
+    compiled_used = 0
+    for k in range(60):
+        route = routes[k % len(routes)]
+        risk = _random_risk(rng, site.n_anchors, int(rng.integers(0, 12)))
+        r, c = int(rng.integers(0, route.rows // 2)), int(rng.integers(0, route.cols))
+        start = route.xy[r, c] + rng.normal(0.0, 0.8, 2)
+        zone = ConflictZone.of(site, route) if k % 2 else None
+        kw = {"zone": zone, "speed_mps": float(rng.uniform(0, 9)), "cruise_speed_mps": float(rng.uniform(3, 12))}
+        with kernels.using(None):
+            want = plan(route, risk, start, cfg, **kw)
+        with kernels.using(jit):
+            got = plan(route, risk, start, cfg, **kw)
+        assert _plan_key(got) == _plan_key(want), f"plan {k} on {route.route_id} differs"
+        compiled_used += len(want.points) > 1
+    assert compiled_used > 30
+
+
+def _hazards(rng, m: int, columns: bool):
+    cls = rng.choice(["pedestrian", "car", "truck", "cyclist", "bus", "unknown"], size=m).tolist()
+    cols = dict(x_m=rng.uniform(-40, 40, m), y_m=rng.uniform(-40, 40, m), yaw_rad=rng.uniform(-np.pi, np.pi, m),
+                speed_mps=np.where(rng.random(m) < 0.3, 0.0, rng.uniform(0.0, 25.0, m)),
+                length_m=rng.uniform(0.3, 12.0, m), width_m=rng.uniform(0.3, 3.0, m))
+    if columns:
+        return HazardColumns(**cols, cls=cls)
+    return [Hazard(*(float(cols[f][i]) for f in cols), cls[i]) for i in range(m)]
+
+
+@pytest.mark.parametrize("profile", ["paper", "monotone"])
+def test_random_risk_is_the_same_to_the_bit(jit, scenario, profile):
+    rng = np.random.default_rng(3)
+    cfg = RiskConfig(profile=profile)
+    grid = np.stack(np.meshgrid(np.arange(-45.0, 45.0, 1.7), np.arange(-45.0, 45.0, 1.9)), axis=-1).reshape(-1, 2)
+    for anchors in (scenario.site.anchors, grid + rng.normal(0, 0.3, grid.shape)):
+        index = anchor_index(anchors)
+        assert index.table is not None
+        static = static_layer(index, scenario.site.static, cfg)
+        for k, m in enumerate((1, 3, 20, 90, 400)):  # few (each footprint's shape looked up) and many
+            hazards = _hazards(rng, m, columns=k % 2 == 0)
+            for st in (None, static):
+                with kernels.using(None):
+                    want = compute_risk(index, hazards, st, cfg)
+                with kernels.using(jit):
+                    got = compute_risk(index, hazards, st, cfg)
+                assert want[0].tobytes() == got[0].tobytes() and want[1].tobytes() == got[1].tobytes(), (m, st is None)
+
+
+def test_nothing_is_compiled_on_the_way(jit):
+    """Every kernel was compiled once, by kernels.load, for the types its callers pass (none
+    compiled again in a tick: run after the tests above)."""
+    for name in ("spline_a", "spline_b", "dynamic_risk"):
+        assert len(getattr(jit, name).signatures) == 1, name
+
+
+def test_the_switch_turns_them_off(monkeypatch):
+    monkeypatch.setenv(kernels.ENV, "0")
+    assert not kernels.available()
+    monkeypatch.setenv(kernels.ENV, "1")
+    assert kernels.available()
+
+
+def test_a_cloud_agent_brings_them_in_after_its_ticks_took_long_enough(scenario, monkeypatch):
+    calls = []
+    monkeypatch.setattr(kernels, "warm_up", lambda: calls.append(1))
+    core = CloudCore(scenario)
+    core.tick(1_000_000_000)
+    assert calls == []  # vrc sim's cores never do
+    core.warm_kernels = True
+    monkeypatch.setattr(core_mod, "WARM_AFTER_S", 1e9)
+    core.tick(1_100_000_000)
+    assert calls == [] and core._ticks_s > 0
+    monkeypatch.setattr(core_mod, "WARM_AFTER_S", 0.0)
+    core.tick(1_200_000_000)
+    core.tick(1_300_000_000)
+    assert calls == [1] and not core.warm_kernels
