@@ -38,6 +38,14 @@ def _nmax(a, b):
 
 # ---------------------------------------------------------------------------- smoothing
 @njit(**_OPTS)
+def _fail(sm, d):
+    """What spline_a returns where the general path must take over (its arrays unused)."""
+    empty = np.zeros(0)
+    return False, sm, empty, empty, d, np.zeros((2, 0)), np.zeros((2, 0)), empty, np.zeros(0, dtype=np.intp), \
+        np.zeros((3, 0))
+
+
+@njit(**_OPTS)
 def spline_a(wx, wy, w, radius, step_m):
     """planner._smooth_common up to the cubes: the Gaussian over the way points (the ends
     repeated), the checks that it drops no point, the chord lengths ``t``, the sample
@@ -69,16 +77,13 @@ def spline_a(wx, wy, w, radius, step_m):
         d[0, i] = dx
         d[1, i] = dy
         nd[i] = math.sqrt(dx * dx + dy * dy)
-    empty_i = np.zeros(0, dtype=np.intp)
-    empty = np.zeros(0)
-    fail = (False, sm, empty, empty, d, np.zeros((2, 0)), np.zeros((2, 0)), empty, empty_i, np.zeros((3, 0)))
     for i in range(n - 2):
         if not nd[i] > 1e-9:
-            return fail
+            return _fail(sm, d)
         ex = sm[0, i + 1] - sm[0, n - 1]
         ey = sm[1, i + 1] - sm[1, n - 1]
         if not math.sqrt(ex * ex + ey * ey) > 1e-9:
-            return fail
+            return _fail(sm, d)
     t = np.empty(n)
     t[0] = 0.0
     acc = 0.0
@@ -89,7 +94,7 @@ def spline_a(wx, wy, w, radius, step_m):
     for i in range(n - 1):
         hh[i] = t[i + 1] - t[i]
         if not hh[i] > 0.0:
-            return fail
+            return _fail(sm, d)
     end = t[n - 1]
     cnt = int(math.ceil(end / step_m)) if end > 0.0 else 0  # np.arange(0.0, end, step_m): i * step_m
     if cnt < 0:
@@ -176,8 +181,7 @@ def spline_b(sm, hh, slope, m, j, buf, cubes, xy, node_risk, rows, cols, stops, 
         h = hh[jq]
         a, b = buf[0, q], buf[1, q]
         a3, b3, sp3 = cubes[0, q], cubes[1, q], cubes[2, q]
-        d1 = np.empty(2)
-        d2 = np.empty(2)
+        d1x = d1y = d2x = d2y = 0.0
         for c in range(2):
             m0, m1 = m[c, jq], m[c, jq + 1]
             qq = (a3 - a) * m0
@@ -192,18 +196,24 @@ def spline_b(sm, hh, slope, m, j, buf, cubes, xy, node_risk, rows, cols, stops, 
             g = slope[c, jq]
             g -= (3.0 * a * a - 1.0) * h * m0 / 6.0
             g += (3.0 * b * b - 1.0) * h * m1 / 6.0
-            d1[c] = g
             dd = a * m0
             dd += b * m1
-            d2[c] = dd
-        curv[q] = (d1[0] * d2[1] - d1[1] * d2[0]) / sp3
+            if c == 0:
+                d1x, d2x = g, dd
+            else:
+                d1y, d2y = g, dd
+        curv[q] = (d1x * d2y - d1y * d2x) / sp3
     pts[0, 0], pts[0, 1] = sm[0, 0], sm[1, 0]
     pts[p - 1, 0], pts[p - 1, 1] = sm[0, n - 1], sm[1, n - 1]
     # each point's risk: one risk on the whole path, or that of its nearest node (the first nearest)
     k = rows.shape[0]
     path_risk = np.empty(k)
+    node_x = np.empty(k)
+    node_y = np.empty(k)
     for i in range(k):
         path_risk[i] = node_risk[rows[i], cols[i]]
+        node_x[i] = xy[rows[i], cols[i], 0]
+        node_y[i] = xy[rows[i], cols[i], 1]
     same = True
     for i in range(k):
         if not path_risk[i] == path_risk[0]:
@@ -216,8 +226,8 @@ def spline_b(sm, hh, slope, m, j, buf, cubes, xy, node_risk, rows, cols, stops, 
             continue
         best, best_d = 0, np.inf
         for i in range(k):
-            dx = pts[q, 0] - xy[rows[i], cols[i], 0]
-            dy = pts[q, 1] - xy[rows[i], cols[i], 1]
+            dx = pts[q, 0] - node_x[i]
+            dy = pts[q, 1] - node_y[i]
             dd = dx * dx + dy * dy
             if dd < best_d or (i == 0):
                 best, best_d = i, dd

@@ -15,6 +15,7 @@ processes load them from there (numba's import and the load, about 0.3-0.4 s her
 
 from __future__ import annotations
 
+import gc
 import importlib.util
 import os
 import threading
@@ -39,9 +40,14 @@ def available() -> bool:
     return os.environ.get(ENV, "1").strip() != "0" and importlib.util.find_spec("numba") is not None
 
 
-def load():
+def load(freeze: bool = False):
     """Bring the kernels in now (compiled, or from numba's cache) and return them; None
-    when they are not available or fail to compile (said in :data:`status`)."""
+    when they are not available or fail to compile (said in :data:`status`).
+
+    Numba brings some 80,000 objects that Python's collector would walk in every full
+    collection from then on (tens of ms each): the collector waits while they come in, and
+    with ``freeze`` (a process that runs on, as an agent) everything held by then is left
+    out of its collections (``gc.freeze``: the site, the imports, the kernels)."""
     global _compiled
     with _lock:
         if _compiled is not None or status["state"] in ("off", "failed"):
@@ -50,25 +56,32 @@ def load():
             status["state"] = "off"
             return None
         t = time.perf_counter()
+        collecting = gc.isenabled()
+        gc.disable()
         try:
             from cloud_agent import _jit
             _jit.warm()
         except Exception as exc:  # numba missing a feature, a compiler error: numpy stays
             status.update(state="failed", error=f"{type(exc).__name__}: {exc}")
             return None
+        finally:
+            if freeze:
+                gc.freeze()
+            if collecting:
+                gc.enable()
         status.update(state="ready", load_s=time.perf_counter() - t)
         _compiled = _jit
         return _compiled
 
 
 def warm_up() -> None:
-    """:func:`load` in a thread of its own (once per process): the caller goes on with
-    numpy until the kernels are in. Not a daemon: an interpreter that exits meanwhile
+    """:func:`load` in a thread of its own (once per process), frozen after: the caller goes
+    on with numpy until the kernels are in. Not a daemon: an interpreter that exits meanwhile
     waits for the load to end rather than stop it half way."""
     global _thread
     if _thread is not None or _compiled is not None or not available():
         return
-    _thread = threading.Thread(target=load, name="vrc-jit-load")
+    _thread = threading.Thread(target=load, kwargs={"freeze": True}, name="vrc-jit-load")
     _thread.start()
 
 

@@ -3,7 +3,7 @@
 A router and a cloud agent run as their own processes; this process plays ``--rsus``
 roadside units (``--objects`` detections each) and ``--icvs`` vehicles (a
 VehicleState each tick, an Intention every second, so the cloud plans a path for
-every one), all at ``--rate-hz``, for ``--duration`` seconds. It reads what the cloud
+every one), all at ``--rate-hz``, for ``--warmup`` and then ``--duration`` seconds. It reads what the cloud
 says about itself:
 
 * the RiskMap rate and, per frame, the cycle time (``cycle_start_ns`` to the last
@@ -226,9 +226,9 @@ def run(args, folder: Path) -> dict:
             sent = {"objects": 0, "state": 0, "intent": 0}
             gen_ms: list[float] = []
             t0 = time.monotonic()
-            start_ns = time.time_ns()
+            start_ns = time.time_ns() + int(args.warmup * 1e9)  # the window: after the warm-up
             k = 0
-            while time.monotonic() - t0 < args.duration:
+            while time.monotonic() - t0 < args.warmup + args.duration:
                 t_tick = t0 + k * period
                 delay = t_tick - time.monotonic()
                 if delay > 0:
@@ -288,7 +288,7 @@ def run(args, folder: Path) -> dict:
     return {
         "bench": "load", "machine": {"cpus": os.cpu_count(), "python": sys.version.split()[0]},
         "load": {"rsus": args.rsus, "objects_per_rsu": args.objects, "icvs": args.icvs, "rate_hz": args.rate_hz,
-                 "duration_s": args.duration, "cloud_cycle": args.cycle,
+                 "duration_s": args.duration, "warmup_s": args.warmup, "cloud_cycle": args.cycle,
                  "note": "load generator in the same machine as the cloud; shared memory transport at zenoh's default"},
         "generator_ms_p50": _ms(gen_ms, 50), "generator_ms_max": round(max(gen_ms), 3) if gen_ms else None,
         "sent": sent, "cloud_received": recv,
@@ -310,7 +310,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--objects", type=int, default=200, help="detections per roadside frame")
     p.add_argument("--icvs", type=int, default=50, help="vehicles (a state each tick, an intent each second)")
     p.add_argument("--rate-hz", type=float, default=10.0, help="roadside and vehicle rate")
-    p.add_argument("--duration", type=float, default=10.0, help="seconds of load")
+    p.add_argument("--duration", type=float, default=10.0, help="seconds of load measured")
+    p.add_argument("--warmup", type=float, default=3.0,
+                   help="seconds of the same load before them, not measured (the cloud brings in its compiled "
+                        "kernels once its ticks took a quarter of a second, cloud_agent.kernels)")
     p.add_argument("--cycle", choices=["periodic", "event"], default="periodic", help="the cloud's cycle")
     p.add_argument("--scenario", default="occluded-pedestrian", help="the site")
     p.add_argument("--out", default=None, help="JSON file (default runs/bench-load-<time>.json)")
@@ -320,8 +323,8 @@ def main(argv: list[str] | None = None) -> int:
         for name in ("rsus", "objects", "icvs"):
             if getattr(args, name) < 0 or (name == "objects" and args.objects > 1000):
                 raise VrcError(f"--{name} {getattr(args, name)} is out of range")
-        if not (0.5 <= args.rate_hz <= 100) or args.duration <= 0:
-            raise VrcError("--rate-hz must be in [0.5, 100] and --duration > 0")
+        if not (0.5 <= args.rate_hz <= 100) or args.duration <= 0 or not args.warmup >= 0:
+            raise VrcError("--rate-hz must be in [0.5, 100], --duration > 0 and --warmup >= 0")
         out = Path(args.out or f"runs/bench-load-{time.strftime('%Y%m%d-%H%M%S')}.json")
         out.parent.mkdir(parents=True, exist_ok=True)
         cal = calibration.measure()
