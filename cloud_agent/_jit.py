@@ -46,14 +46,74 @@ def _fail(sm, d):
 
 
 @njit(**_OPTS)
-def spline_a(wx, wy, w, radius, step_m):
-    """planner._smooth_common up to the cubes: the Gaussian over the way points (the ends
-    repeated), the checks that it drops no point, the chord lengths ``t``, the sample
-    positions ``s``, the natural spline's second derivatives ``m`` (the elimination of
-    planner._natural_system2), each sample's interval ``j`` and ``buf`` (3, P): A, B and
-    the speed |d1| (at least 1e-9), whose cubes numpy takes. ``ok`` False: a point is
-    dropped or two coincide (the caller takes the general path)."""
+def _near(h, threshold):
+    """A distance too near a threshold for numba's hypot (the C library's) to decide as
+    CPython's would: both are faithful to within an ulp, so beyond this they agree."""
+    return abs(h - threshold) <= 1e-12 * threshold
+
+
+@njit(**_OPTS)
+def way_points(xy, rows, cols, sx, sy, last_row, sep):
+    """planner.finish's way points: the leading nodes behind the vehicle (projected on the
+    route direction there) left out, then planner._way_list from the start (``sx``,
+    ``sy``) through the nodes ``rows``, ``cols`` of the lattice's (R, C, 2) ``xy``. ``ok``
+    False where no node is ahead or a distance is too near a threshold to decide (the
+    caller takes the numpy path)."""
+    k = rows.shape[0]
+    first = 0
+    while first < k:
+        r, c = rows[first], cols[first]
+        ra, rb = min(r + 1, last_row), max(r - 1, 0)
+        along = (xy[r, c, 0] - sx) * (xy[ra, c, 0] - xy[rb, c, 0]) + (xy[r, c, 1] - sy) * (xy[ra, c, 1] - xy[rb, c, 1])
+        if not along < 0.0:
+            break
+        first += 1
+    kx = np.empty(k + 2)
+    ky = np.empty(k + 2)
+    if first >= k:
+        return False, kx[:0], ky[:0]
+    kx[0], ky[0] = sx, sy
+    n = 1
+    px, py = sx, sy
+    for i in range(first, k - 1):
+        x, y = xy[rows[i], cols[i], 0], xy[rows[i], cols[i], 1]
+        h = math.hypot(x - px, y - py)
+        if _near(h, sep):
+            return False, kx[:0], ky[:0]
+        if h >= sep:
+            kx[n], ky[n] = x, y
+            n += 1
+            px, py = x, y
+    lx, ly = xy[rows[k - 1], cols[k - 1], 0], xy[rows[k - 1], cols[k - 1], 1]
+    while n > 1:
+        h = math.hypot(lx - kx[n - 1], ly - ky[n - 1])
+        if _near(h, sep):
+            return False, kx[:0], ky[:0]
+        if not h < sep:
+            break
+        n -= 1
+    h = math.hypot(lx - sx, ly - sy)
+    if _near(h, 1e-9):
+        return False, kx[:0], ky[:0]
+    if h > 1e-9:
+        kx[n], ky[n] = lx, ly
+        n += 1
+    return True, kx[:n], ky[:n]
+
+
+@njit(**_OPTS)
+def spline_a(xy, rows, cols, sx, sy, last_row, sep, w, radius, step_m):
+    """:func:`way_points`, then planner._smooth_common up to the cubes: the Gaussian over
+    the way points (the ends repeated), the checks that it drops no point, the chord
+    lengths ``t``, the sample positions ``s``, the natural spline's second derivatives
+    ``m`` (the elimination of planner._natural_system2), each sample's interval ``j`` and
+    ``buf`` (3, P): A, B and the speed |d1| (at least 1e-9), whose cubes numpy takes.
+    ``ok`` False: fewer than 4 way points, or a point dropped or two coincide, or
+    way_points' False (the caller takes the numpy path)."""
+    ok, wx, wy = way_points(xy, rows, cols, sx, sy, last_row, sep)
     n = wx.shape[0]
+    if not ok or n < 4:
+        return _fail(np.zeros((2, 0)), np.zeros((2, 0)))
     sm = np.empty((2, n))
     for c in range(2):
         src = wx if c == 0 else wy
@@ -264,6 +324,45 @@ def _poly(e):
 
 
 @njit(**_OPTS)
+def hazard_risk(ax, ay, order, table, ox, oy, h, nx, ny, hx, hy, hv, hl, hw, fx, fy, hwt, spacing, horizon, radius,
+                monotone, static):
+    """risk._expand's probe points of the hazards (columns: centre, speed, footprint, cos and
+    sin of the yaw, class weight; each footprint's grid of points at ``spacing``, along-major),
+    their probes over ``horizon`` and :func:`dynamic_risk` of them: the risk and the ETA."""
+    m = hx.shape[0]
+    ka = np.empty(m, dtype=np.intp)
+    kw = np.empty(m, dtype=np.intp)
+    total = 0
+    for i in range(m):
+        ka[i] = int(_nmax(np.ceil(hl[i] / spacing - 1e-9), 1.0))
+        kw[i] = int(_nmax(np.ceil(hw[i] / spacing - 1e-9), 1.0))
+        total += ka[i] * kw[i]
+    x = np.empty(total)
+    y = np.empty(total)
+    dx = np.empty(total)
+    dy = np.empty(total)
+    v = np.empty(total)
+    w = np.empty(total)
+    p = 0
+    for i in range(m):
+        la, lw = hl[i] / ka[i], hw[i] / kw[i]
+        fxi, fyi = fx[i], fy[i]
+        reach = horizon * hv[i]
+        for ia in range(ka[i]):
+            a = (ia + 0.5) * la - hl[i] / 2
+            for ib in range(kw[i]):
+                b = (ib + 0.5) * lw - hw[i] / 2
+                px = hx[i] + (a * fxi + b * -fyi)
+                py = hy[i] + (a * fyi + b * fxi)
+                x[p], y[p] = px, py
+                dx[p] = (px + reach * fxi) - px
+                dy[p] = (py + reach * fyi) - py
+                v[p], w[p] = hv[i], hwt[i]
+                p += 1
+    return dynamic_risk(ax, ay, order, table, ox, oy, h, nx, ny, x, y, dx, dy, v, w, radius, monotone, static)
+
+
+@njit(**_OPTS)
 def dynamic_risk(ax, ay, order, table, ox, oy, h, nx, ny, x0, y0, dx, dy, v, w, radius, monotone, static):
     """risk.compute_risk's dynamic part and the sum: every anchor-probe pair of
     risk._segment_pairs, in its order (probe by probe, its cells column by column, each
@@ -337,20 +436,39 @@ def dynamic_risk(ax, ay, order, table, ox, oy, h, nx, ny, x0, y0, dx, dy, v, w, 
     return risk, eta
 
 
+@njit(**_OPTS)
+def risk_bytes(risk, eta):
+    """risk.to_uint8 and risk.eta_to_uint8 of (N,) risk and ETA, as uint8 arrays."""
+    n = risk.shape[0]
+    r8 = np.empty(n, dtype=np.uint8)
+    e8 = np.empty(n, dtype=np.uint8)
+    for i in range(n):
+        r = _nmin(_nmax(risk[i], 0.0), 1.0) * 255.0
+        r8[i] = np.uint8(np.rint(r))
+        e = eta[i]
+        if np.isfinite(e) and e < 25.5:
+            e8[i] = np.uint8(_nmin(np.rint(_nmax(e, 0.0) * 10.0), 254.0))
+        else:
+            e8[i] = 255
+    return r8, e8
+
+
 def warm() -> None:
     """Compile (or load from the cache) every kernel for the types the callers pass."""
     wx = np.array([0.0, 1.0, 2.0, 3.0, 4.0])
     wy = np.array([0.0, 0.1, 0.3, 0.2, 0.0])
     w = np.array([0.25, 0.5, 0.25])
-    ok, sm, t, hh, d, slope, m, s, j, buf = spline_a(wx, wy, w, 1, 0.5)
-    cubes = buf**3
     xy = np.stack([wx, wy], axis=1).reshape(5, 1, 2)
     rows = np.arange(5, dtype=np.intp)
     cols = np.zeros(5, dtype=np.intp)
+    ok, sm, t, hh, d, slope, m, s, j, buf = spline_a(xy, rows, cols, -1.0, 0.0, 4, 0.2, w, 1, 0.5)
+    cubes = buf**3
     spline_b(sm, hh, slope, m, j, buf, cubes, xy, wy.reshape(5, 1), rows, cols, True, 8.0, 3.0, 0.5, 2.5)
     ax = np.array([0.0, 1.0])
     ax.setflags(write=False)  # as an AnchorIndex holds them
     order = np.array([0, 1], dtype=np.intp)
     table = np.array([[0], [2]], dtype=np.intp)
     one = np.array([0.5])
-    dynamic_risk(ax, ax, order, table, 0.0, 0.0, 4.0, 1, 1, one, one, one, one, one, one, 2.0, False, np.zeros(2))
+    risk, eta = hazard_risk(ax, ax, order, table, 0.0, 0.0, 4.0, 1, 1, one, one, one, one, one, one, one, one, 1.9,
+                            3.0, 2.0, False, np.zeros(2))
+    risk_bytes(risk, eta)

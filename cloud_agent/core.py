@@ -18,7 +18,7 @@ import numpy as np
 from cloud_agent import fusion, kernels
 from cloud_agent.planner import ConflictZone, PlannerConfig, Vehicle, movers_array, plan_many
 from cloud_agent.plausibility import Plausibility, PlausibilityConfig
-from cloud_agent.risk import RiskConfig, anchor_index, compute_risk, eta_to_uint8, static_layer, to_uint8
+from cloud_agent.risk import RiskConfig, anchor_index, compute_risk, risk_bytes, static_layer
 from cloud_agent.signals import held_at_red
 from common import keys
 from common.config import Spec, check_fields, from_table
@@ -333,9 +333,10 @@ class CloudCore(Core):
         stamps.update({f"veh/{k}": m.stamp_ns for k, m in states.items()})
         recv = {f"rsu/{k}": self.rsu_recv_ns[k] for k in rsu if k in self.rsu_recv_ns}
         missing = sorted((set(self.rsu_ids) | set(self.rsu)) - set(rsu))
+        risk8, eta8 = risk_bytes(risk, eta)
         out: list[tuple[str, Message]] = [(keys.cloud_risk(self.site), RiskMap(
             layout_id=self.map.layout_id, horizon_s=self.cfg.risk.horizon_s, input_stamps=stamps,
-            risk=to_uint8(risk), eta=eta_to_uint8(eta), coverage_missing=missing, input_recv_ns=recv,
+            risk=risk8, eta=eta8, coverage_missing=missing, input_recv_ns=recv,
             cycle_start_ns=now_ns, stamp_ns=now_ns))]
         self.coverage_missing = missing
         self.stages.lap("risk")

@@ -666,6 +666,11 @@ def finish(lat: Lattice, nodes: list[Node], cfg: PlannerConfig, cruise_speed_mps
     the vehicle dropped, smoothing and spline, speed limits, the stop point."""
     route, start_xy = lat.route, lat.start_xy
     reaches = nodes[-1][0] == lat.last_row
+    jit = kernels.get()
+    if jit is not None and cfg.smooth_sigma_nodes > 0:  # compiled, in the common case: the same values
+        done = _finish_compiled(jit, lat, nodes, reaches, cfg, cruise_speed_mps)
+        if done is not None:
+            return done
     xs, ys = _xy_rows(route)
     sx, sy = start_xy.tolist()
     first, last_row = 0, route.rows - 1
@@ -679,11 +684,6 @@ def finish(lat: Lattice, nodes: list[Node], cfg: PlannerConfig, cruise_speed_mps
     smoothed = None
     if ahead:  # the common case on plain lists and fewer numpy calls (the same values)
         way = _way_list(sx, sy, [xs[r][c] for r, c in ahead], [ys[r][c] for r, c in ahead])
-        jit = kernels.get()
-        if jit is not None and cfg.smooth_sigma_nodes > 0 and len(way[0]) >= 4:  # compiled: the same values
-            done = _finish_compiled(jit, lat, nodes, way, reaches, cfg, cruise_speed_mps)
-            if done is not None:
-                return done
         smoothed = _smooth_common(*way, cfg.smooth_sigma_nodes, cfg.step_m)
     if smoothed is None and not ahead:  # at or past the stop point: smooth_path of the start alone
         smoothed = start_xy[None, :].copy(), np.zeros(1)
@@ -716,16 +716,18 @@ def finish(lat: Lattice, nodes: list[Node], cfg: PlannerConfig, cruise_speed_mps
     )
 
 
-def _finish_compiled(jit, lat: Lattice, nodes: list[Node], way, reaches: bool, cfg: PlannerConfig,
+def _finish_compiled(jit, lat: Lattice, nodes: list[Node], reaches: bool, cfg: PlannerConfig,
                      cruise_speed_mps: float) -> PlanResult | None:
-    """:func:`finish` from the way points on in the compiled kernels (:mod:`cloud_agent.kernels`),
-    in the common case of :func:`_smooth_common`: the same values. None where it is not (the
-    caller goes on in numpy)."""
+    """:func:`finish` in the compiled kernels (:mod:`cloud_agent.kernels`), in the common case
+    of :func:`_smooth_common` (a node ahead, at least 4 way points, a Gaussian that drops none):
+    the same values. None where it is not (the caller goes on in numpy)."""
     radius, w = _kernel_array(float(cfg.smooth_sigma_nodes))
-    ok, sm, _, hh, _, slope, m, _, j, buf = jit.spline_a(np.array(way[0]), np.array(way[1]), w, radius, cfg.step_m)
+    rows, cols = _node_index(nodes)
+    sx, sy = lat.start_xy.tolist()
+    ok, sm, _, hh, _, slope, m, _, j, buf = jit.spline_a(lat.route.xy, rows, cols, sx, sy, lat.route.rows - 1,
+                                                         MIN_POINT_SEP_M, w, radius, cfg.step_m)
     if not ok:
         return None
-    rows, cols = _node_index(nodes)
     points, speed = jit.spline_b(sm, hh, slope, m, j, buf, buf**3, lat.route.xy, lat.risk, rows, cols, not reaches,
                                  float(cruise_speed_mps), cfg.a_lat_max_mps2, cfg.risk_slowdown, cfg.stop_decel_mps2)
     return PlanResult(points=points, speed_limit=speed, reaches_destination=bool(reaches), nodes=list(nodes),

@@ -231,6 +231,20 @@ def _expand(hazards: Sequence[Hazard], cfg: RiskConfig):
     return x, y, hv[owner], ofx, ofy, hwt[owner], owner
 
 
+def _hazard_columns(hazards: Sequence[Hazard], cfg: RiskConfig) -> tuple[np.ndarray, ...]:
+    """What :func:`_expand` takes of every hazard, as columns: x, y, speed, length, width,
+    cos and sin of the yaw (math's, as the reference), class weight."""
+    weights = cfg.class_weights
+    if isinstance(hazards, HazardColumns):
+        yaw = hazards.yaw_rad.tolist()
+        return (hazards.x_m, hazards.y_m, hazards.speed_mps, hazards.length_m, hazards.width_m,
+                np.array(list(map(math.cos, yaw))), np.array(list(map(math.sin, yaw))),
+                np.array([weights[c] for c in hazards.cls], dtype=np.float64))
+    cols = np.array([(h.x_m, h.y_m, h.speed_mps, h.length_m, h.width_m, math.cos(h.yaw_rad), math.sin(h.yaw_rad),
+                      weights[h.cls]) for h in hazards], dtype=np.float64).T
+    return tuple(np.ascontiguousarray(c) for c in cols)
+
+
 _FEW_HAZARDS = 64  # up to this many, _expand takes each footprint's points from _SHAPES
 _SHAPES: dict[tuple[float, float, float], tuple[list[float], list[float]]] = {}  # (length, width, spacing) -> a, b
 
@@ -443,12 +457,11 @@ def compute_risk(anchors, hazards: Sequence[Hazard], static=None, cfg: RiskConfi
             raise ValueError(f"static layer has shape {static.shape}, expected ({n},)")
     jit = kernels.get()
     if n and len(hazards) and jit is not None and index.table is not None:  # compiled: the same values
-        x, y, v, fx, fy, w, _ = _expand(hazards, cfg)
-        hv = cfg.horizon_s * v
         ox, oy = index.origin.tolist()
-        return jit.dynamic_risk(index.ax, index.ay, index.order, index.table, ox, oy, index.cell_m, index.nx, index.ny,
-                                x, y, (x + hv * fx) - x, (y + hv * fy) - y, v, w, float(cfg.dyn_radius_m),
-                                cfg.profile == "monotone", _writable(_NO_STATIC if static is None else static))
+        return jit.hazard_risk(index.ax, index.ay, index.order, index.table, ox, oy, index.cell_m, index.nx, index.ny,
+                               *_hazard_columns(hazards, cfg), float(cfg.point_spacing_m), float(cfg.horizon_s),
+                               float(cfg.dyn_radius_m), cfg.profile == "monotone",
+                               _writable(_NO_STATIC if static is None else static))
     risk = np.zeros(n)
     eta = np.full(n, np.inf)
     if n and len(hazards):
@@ -515,6 +528,16 @@ def static_layer(anchors, static_factors: Sequence[StaticFactor], cfg: RiskConfi
 
 
 # --------------------------------------------------------------------------- wire
+def risk_bytes(risk: np.ndarray, eta: np.ndarray) -> tuple[bytes, bytes]:
+    """``(to_uint8(risk), eta_to_uint8(eta))`` of one frame's (N,) float64 risk and ETA (compiled
+    where the kernels are in: the same bytes)."""
+    jit = kernels.get()
+    if jit is not None and risk.dtype == eta.dtype == np.float64 and risk.ndim == eta.ndim == 1:
+        r8, e8 = jit.risk_bytes(risk, eta)
+        return r8.tobytes(), e8.tobytes()
+    return to_uint8(risk), eta_to_uint8(eta)
+
+
 def to_uint8(risk) -> bytes:
     """(N,) risk in [0, 1] -> N bytes, round(risk * 255)."""
     r = np.maximum(np.asarray(risk, dtype=np.float64).reshape(-1), 0.0)  # np.clip, without its wrapper; in place

@@ -11,7 +11,17 @@ import cloud_agent.core as core_mod
 from cloud_agent import kernels
 from cloud_agent.core import CloudCore
 from cloud_agent.planner import ConflictZone, PlannerConfig, plan
-from cloud_agent.risk import Hazard, HazardColumns, RiskConfig, anchor_index, compute_risk, static_layer
+from cloud_agent.risk import (
+    Hazard,
+    HazardColumns,
+    RiskConfig,
+    anchor_index,
+    compute_risk,
+    eta_to_uint8,
+    risk_bytes,
+    static_layer,
+    to_uint8,
+)
 from common.scenario import load_scenario
 
 pytest.importorskip("numba")
@@ -137,10 +147,21 @@ def test_random_risk_is_the_same_to_the_bit(jit, scenario, profile):
                 assert want[0].tobytes() == got[0].tobytes() and want[1].tobytes() == got[1].tobytes(), (m, st is None)
 
 
+def test_riskmap_bytes_are_the_same(jit):
+    rng = np.random.default_rng(5)
+    risk = np.concatenate([rng.random(500), np.arange(256) / 255.0, (np.arange(510) + 0.5) / 510.0,
+                           [0.0, 1.0, -0.2, 1.7, 1.0 - 1e-17]])
+    eta = np.concatenate([rng.uniform(-1.0, 30.0, 500), np.arange(256) / 10.0, (np.arange(510) + 0.5) / 20.0,
+                          [np.inf, np.nan, 25.5, 25.49999, -0.0]])
+    with kernels.using(jit):
+        got = risk_bytes(risk, eta)
+    assert got == (to_uint8(risk), eta_to_uint8(eta))
+
+
 def test_nothing_is_compiled_on_the_way(jit):
     """Every kernel was compiled once, by kernels.load, for the types its callers pass (none
     compiled again in a tick: run after the tests above)."""
-    for name in ("spline_a", "spline_b", "dynamic_risk"):
+    for name in ("spline_a", "spline_b", "hazard_risk", "risk_bytes"):
         assert len(getattr(jit, name).signatures) == 1, name
 
 
