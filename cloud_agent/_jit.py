@@ -37,11 +37,14 @@ def _nmax(a, b):
 
 
 # ---------------------------------------------------------------------------- smoothing
+SPLINE, GENERAL, LINE = 0, 1, 2  # what spline_a found: go on with spline_b, take numpy, take line_path
+
+
 @njit(**_OPTS)
-def _fail(sm, d):
-    """What spline_a returns where the general path must take over (its arrays unused)."""
+def _fail(sm, d, status):
+    """What spline_a returns where it does not go on (its arrays unused)."""
     empty = np.zeros(0)
-    return False, sm, empty, empty, d, np.zeros((2, 0)), np.zeros((2, 0)), empty, np.zeros(0, dtype=np.intp), \
+    return status, sm, empty, empty, d, np.zeros((2, 0)), np.zeros((2, 0)), empty, np.zeros(0, dtype=np.intp), \
         np.zeros((3, 0))
 
 
@@ -108,12 +111,12 @@ def spline_a(xy, rows, cols, sx, sy, last_row, sep, w, radius, step_m):
     lengths ``t``, the sample positions ``s``, the natural spline's second derivatives
     ``m`` (the elimination of planner._natural_system2), each sample's interval ``j`` and
     ``buf`` (3, P): A, B and the speed |d1| (at least 1e-9), whose cubes numpy takes.
-    ``ok`` False: fewer than 4 way points, or a point dropped or two coincide, or
-    way_points' False (the caller takes the numpy path)."""
+    The status first: SPLINE (go on with spline_b), LINE (two way points: line_path) or
+    GENERAL (three, a point dropped, two coincide, or way_points' False: numpy's path)."""
     ok, wx, wy = way_points(xy, rows, cols, sx, sy, last_row, sep)
     n = wx.shape[0]
     if not ok or n < 4:
-        return _fail(np.zeros((2, 0)), np.zeros((2, 0)))
+        return _fail(np.zeros((2, 0)), np.zeros((2, 0)), LINE if ok and n == 2 else GENERAL)
     sm = np.empty((2, n))
     for c in range(2):
         src = wx if c == 0 else wy
@@ -139,11 +142,11 @@ def spline_a(xy, rows, cols, sx, sy, last_row, sep, w, radius, step_m):
         nd[i] = math.sqrt(dx * dx + dy * dy)
     for i in range(n - 2):
         if not nd[i] > 1e-9:
-            return _fail(sm, d)
+            return _fail(sm, d, GENERAL)
         ex = sm[0, i + 1] - sm[0, n - 1]
         ey = sm[1, i + 1] - sm[1, n - 1]
         if not math.sqrt(ex * ex + ey * ey) > 1e-9:
-            return _fail(sm, d)
+            return _fail(sm, d, GENERAL)
     t = np.empty(n)
     t[0] = 0.0
     acc = 0.0
@@ -154,7 +157,7 @@ def spline_a(xy, rows, cols, sx, sy, last_row, sep, w, radius, step_m):
     for i in range(n - 1):
         hh[i] = t[i + 1] - t[i]
         if not hh[i] > 0.0:
-            return _fail(sm, d)
+            return _fail(sm, d, GENERAL)
     end = t[n - 1]
     cnt = int(math.ceil(end / step_m)) if end > 0.0 else 0  # np.arange(0.0, end, step_m): i * step_m
     if cnt < 0:
@@ -224,7 +227,7 @@ def spline_a(xy, rows, cols, sx, sy, last_row, sep, w, radius, step_m):
         d1x = slope[0, jq] - (3.0 * a * a - 1.0) * h * m[0, jq] / 6.0 + (3.0 * b * b - 1.0) * h * m[0, jq + 1] / 6.0
         d1y = slope[1, jq] - (3.0 * a * a - 1.0) * h * m[1, jq] / 6.0 + (3.0 * b * b - 1.0) * h * m[1, jq + 1] / 6.0
         buf[2, q] = _nmax(math.sqrt(d1x * d1x + d1y * d1y), 1e-9)
-    return True, sm, t, hh, d, slope, m, s, j, buf
+    return SPLINE, sm, t, hh, d, slope, m, s, j, buf
 
 
 @njit(**_OPTS)
@@ -265,6 +268,44 @@ def spline_b(sm, hh, slope, m, j, buf, cubes, xy, node_risk, rows, cols, stops, 
         curv[q] = (d1x * d2y - d1y * d2x) / sp3
     pts[0, 0], pts[0, 1] = sm[0, 0], sm[1, 0]
     pts[p - 1, 0], pts[p - 1, 1] = sm[0, n - 1], sm[1, n - 1]
+    return pts, _limits(pts, curv, xy, node_risk, rows, cols, stops, cruise, a_lat, slowdown, decel)
+
+
+@njit(**_OPTS)
+def line_path(xy, rows, cols, sx, sy, last_row, sep, step_m, node_risk, stops, cruise, a_lat, slowdown, decel):
+    """planner.smooth_path of two way points (a line, no curvature: its degree-1 spline's
+    values) and :func:`_limits`: ``ok``, the points (P, 2) and their speed limits (P,).
+    ``ok`` False where way_points does not give two points (the caller takes numpy's path)."""
+    ok, wx, wy = way_points(xy, rows, cols, sx, sy, last_row, sep)
+    if not ok or wx.shape[0] != 2:
+        return False, np.zeros((0, 2)), np.zeros(0)
+    dx, dy = wx[1] - wx[0], wy[1] - wy[0]
+    end = math.sqrt(dx * dx + dy * dy)
+    if not end > 0.0:
+        return False, np.zeros((0, 2)), np.zeros(0)
+    cnt = int(math.ceil(end / step_m))  # np.arange(0.0, end, step_m), without the samples too near the end
+    lim = 1e-6 * step_m
+    k = 0
+    for i in range(cnt):
+        if end - i * step_m > lim:
+            k = i + 1
+    p = k + 1
+    pts = np.empty((p, 2))
+    for q in range(p):
+        sq = q * step_m if q < k else end
+        a = (end - sq) / end
+        pts[q, 0] = a * wx[0] + (1.0 - a) * wx[1]
+        pts[q, 1] = a * wy[0] + (1.0 - a) * wy[1]
+    pts[0, 0], pts[0, 1] = wx[0], wy[0]
+    pts[p - 1, 0], pts[p - 1, 1] = wx[1], wy[1]
+    return True, pts, _limits(pts, np.zeros(p), xy, node_risk, rows, cols, stops, cruise, a_lat, slowdown, decel)
+
+
+@njit(**_OPTS)
+def _limits(pts, curv, xy, node_risk, rows, cols, stops, cruise, a_lat, slowdown, decel):
+    """The risk of each point's nearest node of the path (``rows``, ``cols`` into the
+    lattice's (R, C, 2) ``xy`` and (R, C) ``node_risk``), then planner.speed_limits."""
+    p = pts.shape[0]
     # each point's risk: one risk on the whole path, or that of its nearest node (the first nearest)
     k = rows.shape[0]
     path_risk = np.empty(k)
@@ -314,7 +355,7 @@ def spline_b(sm, hh, slope, m, j, buf, cubes, xy, node_risk, rows, cols, stops, 
             v[q] = nxt
     for q in range(p):
         v[q] = _nmax(v[q], 0.0)
-    return pts, v
+    return v
 
 
 # ---------------------------------------------------------------------------- risk
@@ -464,6 +505,7 @@ def warm() -> None:
     ok, sm, t, hh, d, slope, m, s, j, buf = spline_a(xy, rows, cols, -1.0, 0.0, 4, 0.2, w, 1, 0.5)
     cubes = buf**3
     spline_b(sm, hh, slope, m, j, buf, cubes, xy, wy.reshape(5, 1), rows, cols, True, 8.0, 3.0, 0.5, 2.5)
+    line_path(xy, rows, cols, -1.0, 0.0, 4, 0.2, 0.5, wy.reshape(5, 1), True, 8.0, 3.0, 0.5, 2.5)
     ax = np.array([0.0, 1.0])
     ax.setflags(write=False)  # as an AnchorIndex holds them
     order = np.array([0, 1], dtype=np.intp)

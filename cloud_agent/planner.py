@@ -718,18 +718,24 @@ def finish(lat: Lattice, nodes: list[Node], cfg: PlannerConfig, cruise_speed_mps
 
 def _finish_compiled(jit, lat: Lattice, nodes: list[Node], reaches: bool, cfg: PlannerConfig,
                      cruise_speed_mps: float) -> PlanResult | None:
-    """:func:`finish` in the compiled kernels (:mod:`cloud_agent.kernels`), in the common case
-    of :func:`_smooth_common` (a node ahead, at least 4 way points, a Gaussian that drops none):
-    the same values. None where it is not (the caller goes on in numpy)."""
+    """:func:`finish` in the compiled kernels (:mod:`cloud_agent.kernels`) in the common cases: a
+    node ahead, and at least 4 way points and a Gaussian that drops none (:func:`_smooth_common`'s
+    spline) or two (a line); the same values. None in the others (the caller goes on in numpy)."""
     radius, w = _kernel_array(float(cfg.smooth_sigma_nodes))
     rows, cols = _node_index(nodes)
     sx, sy = lat.start_xy.tolist()
-    ok, sm, _, hh, _, slope, m, _, j, buf = jit.spline_a(lat.route.xy, rows, cols, sx, sy, lat.route.rows - 1,
-                                                         MIN_POINT_SEP_M, w, radius, cfg.step_m)
-    if not ok:
+    limits = (not reaches, float(cruise_speed_mps), cfg.a_lat_max_mps2, cfg.risk_slowdown, cfg.stop_decel_mps2)
+    found, sm, _, hh, _, slope, m, _, j, buf = jit.spline_a(lat.route.xy, rows, cols, sx, sy, lat.route.rows - 1,
+                                                            MIN_POINT_SEP_M, w, radius, cfg.step_m)
+    if found == jit.SPLINE:
+        points, speed = jit.spline_b(sm, hh, slope, m, j, buf, buf**3, lat.route.xy, lat.risk, rows, cols, *limits)
+    elif found == jit.LINE:  # the start and one node (a stop just ahead): a line
+        ok, points, speed = jit.line_path(lat.route.xy, rows, cols, sx, sy, lat.route.rows - 1, MIN_POINT_SEP_M,
+                                          cfg.step_m, lat.risk, *limits)
+        if not ok:
+            return None
+    else:
         return None
-    points, speed = jit.spline_b(sm, hh, slope, m, j, buf, buf**3, lat.route.xy, lat.risk, rows, cols, not reaches,
-                                 float(cruise_speed_mps), cfg.a_lat_max_mps2, cfg.risk_slowdown, cfg.stop_decel_mps2)
     return PlanResult(points=points, speed_limit=speed, reaches_destination=bool(reaches), nodes=list(nodes),
                       cost=float(lat.score[rows, cols].sum()),
                       stop_xy=None if reaches else lat.route.xy[nodes[-1]].copy())

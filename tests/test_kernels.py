@@ -45,8 +45,8 @@ def _plan_key(r) -> tuple:
             None if r.stop_xy is None else r.stop_xy.tobytes())
 
 
-def _cloud_run(scenario, frames, feed, monkeypatch, use) -> list[tuple]:
-    """Every float64 RiskMap (risk, ETA) and path of CloudCore.tick over the frames, with ``use`` as the kernels."""
+def _capture(monkeypatch) -> list[tuple]:
+    """What CloudCore.tick computes from here on: every float64 RiskMap (risk, ETA) and path."""
     got = []
     risk_of, plans_of = core_mod.compute_risk, core_mod.plan_many
 
@@ -62,6 +62,12 @@ def _cloud_run(scenario, frames, feed, monkeypatch, use) -> list[tuple]:
 
     monkeypatch.setattr(core_mod, "compute_risk", risk)
     monkeypatch.setattr(core_mod, "plan_many", plans)
+    return got
+
+
+def _cloud_run(scenario, frames, feed, monkeypatch, use) -> list[tuple]:
+    """Every float64 RiskMap (risk, ETA) and path of CloudCore.tick over the frames, with ``use`` as the kernels."""
+    got = _capture(monkeypatch)
     from vrc.sim import T0_NS
     core = CloudCore(scenario, t0_ns=T0_NS)
     fed = 0
@@ -83,6 +89,38 @@ def test_bench_frames_give_the_same_riskmaps_and_paths_to_the_bit(jit, scenario,
     compiled = _cloud_run(scenario, frames, feed, monkeypatch, jit)
     assert len(plain) == len(compiled) >= 2 * len(frames)
     assert sum(1 for g in plain if g[0] == "plan" and not g[3]) > 0  # some paths stop: the stop's speed limits too
+    for k, (a, b) in enumerate(zip(plain, compiled)):
+        assert a == b, f"{a[0]} {k} differs"
+
+
+@pytest.mark.parametrize("size", [(8, 200), (2, 30)], ids=["8x200", "2x30"])
+def test_load_frames_give_the_same_riskmaps_and_paths_to_the_bit(jit, scenario, monkeypatch, size):
+    """The load bench's traffic (50 ICVs, many of them a stop just ahead: a line, not a spline)."""
+    import dataclasses
+
+    from common import keys
+    from common.messages import decode
+    from vrc.bench.load import Load
+
+    load = Load(scenario, *size, 50, seed=size[0])
+    runs = []
+    for use in (None, jit):
+        got = _capture(monkeypatch)
+        core = CloudCore(scenario)
+        with kernels.using(use):
+            for k in range(3):
+                now = 1_000_000_000_000 + k * 100_000_000
+                for rid in load.rsu_ids:
+                    core.on_message(keys.rsu_objects(load.site, rid), decode(load.rsu_payload(rid, k, now)), now)
+                for i, (spec, *_rest) in enumerate(load.icvs):
+                    st = dataclasses.replace(load.state(i, k, now), speed_mps=float(i % 5) * 2.0)
+                    core.on_message(keys.veh_state(load.site, spec.id), st, now)
+                    core.on_message(keys.veh_intent(load.site, spec.id), load.intent(i, k, now), now)
+                core.tick(now + 20_000_000)
+        monkeypatch.undo()
+        runs.append(got)
+    plain, compiled = runs
+    assert len(plain) == len(compiled) == 3 * 51
     for k, (a, b) in enumerate(zip(plain, compiled)):
         assert a == b, f"{a[0]} {k} differs"
 
@@ -161,7 +199,7 @@ def test_riskmap_bytes_are_the_same(jit):
 def test_nothing_is_compiled_on_the_way(jit):
     """Every kernel was compiled once, by kernels.load, for the types its callers pass (none
     compiled again in a tick: run after the tests above)."""
-    for name in ("spline_a", "spline_b", "hazard_risk", "risk_bytes"):
+    for name in ("spline_a", "spline_b", "line_path", "hazard_risk", "risk_bytes"):
         assert len(getattr(jit, name).signatures) == 1, name
 
 
