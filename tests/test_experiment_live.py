@@ -43,7 +43,10 @@ SATURATED_MS = 300.0
 # Safety is not monotone in speed near the maximum (docs/network.md, "The safety experiment"): at several
 # other points (scheme 2 at 0 and 100 ms, scheme 3 at 0, 100, 200 and 300 ms) virtual time itself
 # is safe 0.5 m/s above its maximum, so a live run there cannot be held to "unsafe".
-POINTS = [(1, 0), (3, 50)]
+# The third number is where each scan starts: 0.8 m/s under the maximum the experiment finds there
+# (8.8 and 10.8 m/s, from 4 m/s), the same maximum in 10 virtual runs instead of 20 or more; a model
+# whose maximum moved under it fails as "below range", never silently.
+POINTS = [(1, 0, 8.0), (3, 50, 10.0)]
 
 
 class LiveRerun(UserWarning):
@@ -129,11 +132,9 @@ def _live_outcome(procs, tmp_path, base, scheme: int, latency_ms: int, speed: fl
                 "run the real-time system")
 
 
-@pytest.mark.parametrize("scheme, latency_ms", POINTS)
-def test_live_runs_agree_with_the_virtual_time_maximum(procs, tmp_path, base, scheme, latency_ms):
-    # the scan from 7 m/s (both points are safe there, their maxima 8.8 and 10.8 m/s): the same
-    # maximum as from the experiment's 4 m/s, in 20 runs instead of 26
-    b = E.max_safe_speed(base, scheme, latency_ms, 0.0, lo=7.0, hi=16.0, tol=0.1, seed=SEED)
+@pytest.mark.parametrize("scheme, latency_ms, scan_from", POINTS)
+def test_live_runs_agree_with_the_virtual_time_maximum(procs, tmp_path, base, scheme, latency_ms, scan_from):
+    b = E.max_safe_speed(base, scheme, latency_ms, 0.0, lo=scan_from, hi=16.0, tol=0.1, seed=SEED)
     assert b.censored == "", b  # a maximum inside the range, or there is nothing to compare
     v_max = b.max_safe
     lo_v, hi_v = v_max - MARGIN_MPS, v_max + MARGIN_MPS
