@@ -494,6 +494,34 @@ def risk_bytes(risk, eta):
     return r8, e8
 
 
+# ---------------------------------------------------------------------------- fusion
+@njit(**_OPTS)
+def groups(masks, ends, a, dist, gate_m):
+    """fusion._groups with each track's sources as the bits of ``masks``: the group of every
+    track and the first track of every group."""
+    n = masks.shape[0]
+    group = np.full(n, -1, dtype=np.intp)
+    first = np.empty(n, dtype=np.intp)
+    held = np.empty(n, dtype=np.int64)
+    ng = 0
+    for i in range(n):
+        best, best_d = -1, gate_m
+        for k in range(ends[i], ends[i + 1]):
+            j = a[k]
+            g = group[j]
+            if first[g] == j and dist[k] <= best_d and (held[g] & masks[i]) == 0:
+                best, best_d = g, dist[k]
+        if best < 0:
+            group[i] = ng
+            first[ng] = i
+            held[ng] = masks[i]
+            ng += 1
+        else:
+            group[i] = best
+            held[best] |= masks[i]
+    return group, first[:ng]
+
+
 def warm() -> None:
     """Compile (or load from the cache) every kernel for the types the callers pass."""
     wx = np.array([0.0, 1.0, 2.0, 3.0, 4.0])
@@ -514,3 +542,5 @@ def warm() -> None:
     risk, eta = hazard_risk(ax, ax, order, table, 0.0, 0.0, 4.0, 1, 1, one, one, one, one, one, one, one, one, 1.9,
                             3.0, 2.0, False, np.zeros(2))
     risk_bytes(risk, eta)
+    groups(np.array([1, 2], dtype=np.int64), np.array([0, 0, 1], dtype=np.intp), np.array([0], dtype=np.intp),
+           np.array([0.5]), 2.0)

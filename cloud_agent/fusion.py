@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cloud_agent import kernels
 from cloud_agent.risk import Hazard, HazardColumns
 from common.geo import LocalFrame, heading_to_yaw
 from common.messages import ObjectList, VehicleState
@@ -204,9 +205,19 @@ def associate(tracks: Sequence[Track], gate_m: float = DEFAULT_GATE_M) -> Sequen
     gives Tracks (the means column by column, :func:`_means`); given a list, a list."""
     if isinstance(tracks, Tracks):
         cols = tracks.take(sorted(range(len(tracks)), key=tracks.sources.__getitem__))  # stable, as sorted()
-        ends, a, dist = _earlier_neighbours(cols.x, cols.y, cols.cls, gate_m)
-        group, first = _groups(cols.sources, ends, a, dist, gate_m)
-        return cols if len(first) == len(cols) else _means(cols, np.array(group, dtype=np.intp), first)
+        jit = kernels.get()
+        ends, a, dist = _earlier_neighbours(cols.x, cols.y, cols.cls, gate_m, arrays=jit is not None)
+        masks = _source_masks(cols.sources) if jit is not None else None
+        if masks is not None:  # compiled: the same groups
+            group, first = jit.groups(masks, np.asarray(ends, dtype=np.intp), np.asarray(a, dtype=np.intp),
+                                      np.asarray(dist, dtype=np.float64), float(gate_m))
+            first = first.tolist()
+        else:
+            if jit is not None:  # arrays, for the kernel it could not take (past 63 sources)
+                ends, a, dist = (np.asarray(v).tolist() for v in (ends, a, dist))
+            group, first = _groups(cols.sources, ends, a, dist, gate_m)
+            group = np.array(group, dtype=np.intp)
+        return cols if len(first) == len(cols) else _means(cols, group, first)
     order = sorted(tracks, key=lambda t: t.sources)
     ends, a, dist = _earlier_neighbours([t.x for t in order], [t.y for t in order], [t.cls for t in order], gate_m)
     group, first = _groups([t.sources for t in order], ends, a, dist, gate_m)
@@ -214,6 +225,28 @@ def associate(tracks: Sequence[Track], gate_m: float = DEFAULT_GATE_M) -> Sequen
     for g, t in zip(group, order, strict=True):
         merged[g].append(t)
     return [_mean(g) for g in merged]
+
+
+def _source_masks(sources: list[tuple[str, ...]]) -> np.ndarray | None:
+    """Each track's sources as the bits of one int64 (a bit a source, in the order first seen), for the
+    compiled :func:`_groups`; None past 63 sources."""
+    bit: dict[str, int] = {}
+    of: dict[tuple[str, ...], int] = {}
+    out = []
+    for src in sources:
+        m = of.get(src)
+        if m is None:
+            m = 0
+            for name in src:
+                b = bit.get(name)
+                if b is None:
+                    b = bit[name] = len(bit)
+                    if b > 62:
+                        return None
+                m |= 1 << b
+            of[src] = m
+        out.append(m)
+    return np.array(out, dtype=np.int64)
 
 
 def _groups(sources: list[tuple[str, ...]], ends: list[int], a: list[int], dist: list[float],
@@ -243,10 +276,11 @@ def _groups(sources: list[tuple[str, ...]], ends: list[int], a: list[int], dist:
 _SMALL = 64  # pairs: up to this many, plain loops are faster than numpy's set-up
 
 
-def _earlier_neighbours(x, y, cls: list[str], gate_m: float) -> tuple[list[int], list[int], list[float]]:
+def _earlier_neighbours(x, y, cls: list[str], gate_m: float, arrays: bool = False) -> tuple:
     """For each track (at ``x``, ``y``, of class ``cls``) the earlier tracks of its class
     group within ``gate_m`` of it, earliest first, with their distance: track k's are
-    ``a[ends[k]:ends[k + 1]]``, at ``dist[ends[k]:ends[k + 1]]``."""
+    ``a[ends[k]:ends[k + 1]]``, at ``dist[ends[k]:ends[k + 1]]``; lists, or with ``arrays``
+    numpy arrays where numpy found them (for the compiled walk)."""
     n = len(cls)
     if n * (n - 1) // 2 <= _SMALL:
         xs, ys = (v if type(v) is list and all(type(e) is float for e in v)  # as floats already
@@ -273,8 +307,10 @@ def _earlier_neighbours(x, y, cls: list[str], gate_m: float) -> tuple[list[int],
     i, k = i[first], k[first]
     dist = np.array(list(map(math.hypot, (x[i] - x[k]).tolist(), (y[i] - y[k]).tolist())), dtype=np.float64)
     near = np.flatnonzero(dist <= gate_m)  # math.hypot's values, compared and kept in numpy
-    ends = np.searchsorted(k.take(near), np.arange(n + 1)).tolist()
-    return ends, i.take(near).tolist(), dist.take(near).tolist()
+    ends = np.searchsorted(k.take(near), np.arange(n + 1))
+    if arrays:
+        return ends, i.take(near), dist.take(near)
+    return ends.tolist(), i.take(near).tolist(), dist.take(near).tolist()
 
 
 def _near_pairs(ax: np.ndarray, ay: np.ndarray, bx: np.ndarray, by: np.ndarray, reach,

@@ -18,6 +18,8 @@ from __future__ import annotations
 import gc
 import importlib.util
 import os
+import subprocess
+import sys
 import threading
 import time
 from contextlib import contextmanager
@@ -38,6 +40,23 @@ def get():
 def available() -> bool:
     """Whether the kernels may be loaded here: numba installed and ``VRC_JIT`` not 0."""
     return os.environ.get(ENV, "1").strip() != "0" and importlib.util.find_spec("numba") is not None
+
+
+def _compile_aside() -> None:
+    """Compile the kernels into numba's cache in a process of its own, at the lowest
+    priority, and wait for it: a machine's first run compiles for seconds, and in this
+    process that would hold the interpreter's lock from the agent's ticks; after it, or
+    with the cache already there (the process then only loads it), :func:`load` here only
+    reads the cache."""
+    code = "from cloud_agent import _jit; _jit.warm()"
+    try:
+        subprocess.run([sys.executable, "-c", code], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                       stderr=subprocess.DEVNULL, timeout=COMPILE_TIMEOUT_S, preexec_fn=lambda: os.nice(19))
+    except (OSError, subprocess.SubprocessError):
+        pass  # load() compiles here then, as it would have
+
+
+COMPILE_TIMEOUT_S = 600.0
 
 
 def load(freeze: bool = False):
@@ -75,13 +94,18 @@ def load(freeze: bool = False):
 
 
 def warm_up() -> None:
-    """:func:`load` in a thread of its own (once per process), frozen after: the caller goes
-    on with numpy until the kernels are in. Not a daemon: an interpreter that exits meanwhile
+    """:func:`load` in a thread of its own (once per process), compiled aside first
+    (:func:`_compile_aside`), frozen after: the caller goes on with numpy until the kernels
+    are in. Not a daemon: an interpreter that exits meanwhile
     waits for the load to end rather than stop it half way."""
     global _thread
     if _thread is not None or _compiled is not None or not available():
         return
-    _thread = threading.Thread(target=load, kwargs={"freeze": True}, name="vrc-jit-load")
+    def run():
+        _compile_aside()
+        load(freeze=True)
+
+    _thread = threading.Thread(target=run, name="vrc-jit-load")
     _thread.start()
 
 
