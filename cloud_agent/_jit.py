@@ -17,7 +17,9 @@ import math
 import numpy as np
 from numba import njit
 
-_OPTS = {"cache": True, "nogil": True, "error_model": "numpy"}
+# the lock held throughout: a kernel that let it go for its few microseconds would wait for it back behind the
+# agent's receiving threads (up to the 5 ms switch interval, every call: hundreds a tick at load)
+_OPTS = {"cache": True, "nogil": False, "error_model": "numpy"}
 
 
 @njit(**_OPTS)

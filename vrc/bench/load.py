@@ -298,6 +298,8 @@ def run(args, folder: Path) -> dict:
         "input_age_rsu_ms_p50": _ms(age_rsu, 50), "input_age_rsu_ms_p90": _ms(age_rsu, 90),
         "input_age_veh_ms_p50": _ms(age_veh, 50), "input_age_veh_ms_p90": _ms(age_veh, 90),
         "drops": drops, "stale_inputs": core.get("stale_inputs"), "plans": core.get("plans"),
+        "cloud_kernels": core.get("kernels"), "cloud_kernels_load_s": core.get("kernels_load_s"),
+        "cloud_ticks_late": cloud_summary.get("ticks_late"), "cloud_tick_late_ms_max": cloud_summary.get("tick_late_ms_max"),
         "in_process_stages": where_time_goes(load),
     }
 
@@ -311,9 +313,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--icvs", type=int, default=50, help="vehicles (a state each tick, an intent each second)")
     p.add_argument("--rate-hz", type=float, default=10.0, help="roadside and vehicle rate")
     p.add_argument("--duration", type=float, default=10.0, help="seconds of load measured")
-    p.add_argument("--warmup", type=float, default=3.0,
-                   help="seconds of the same load before them, not measured (the cloud brings in its compiled "
-                        "kernels once its ticks took a quarter of a second, cloud_agent.kernels)")
+    p.add_argument("--warmup", type=float, default=8.0,
+                   help="seconds of the same load before them, not measured: the cloud brings in its compiled "
+                        "kernels once its ticks took a quarter of a second (cloud_agent.kernels), which at a third "
+                        "of a slow core holds its ticks back for some 5 s")
     p.add_argument("--cycle", choices=["periodic", "event"], default="periodic", help="the cloud's cycle")
     p.add_argument("--scenario", default="occluded-pedestrian", help="the site")
     p.add_argument("--out", default=None, help="JSON file (default runs/bench-load-<time>.json)")
@@ -334,7 +337,9 @@ def main(argv: list[str] | None = None) -> int:
         out.write_text(json.dumps(res, indent=2))
         st = res["in_process_stages"]
         print(f"load: {args.rsus} RSUs x {args.objects} objects + {args.icvs} ICVs at {args.rate_hz:g} Hz, "
-              f"{args.duration:g} s, cloud {args.cycle}")
+              f"{args.duration:g} s after {args.warmup:g} s of warm-up, cloud {args.cycle}; its compiled kernels "
+              f"{res['cloud_kernels']}" + (f" (loaded in {res['cloud_kernels_load_s']:.2f} s)"
+                                           if res["cloud_kernels_load_s"] else ""))
         print(f"cloud RiskMap rate {res['riskmap_rate_hz']} Hz ({res['riskmaps']} frames); cycle p50/p90/p99 "
               f"{res['cycle_ms_p50']} / {res['cycle_ms_p90']} / {res['cycle_ms_p99']} ms (RiskMap out at "
               f"{res['riskmap_ms_p50']} / {res['riskmap_ms_p90']} ms)")
