@@ -299,7 +299,8 @@ def run(args, folder: Path) -> dict:
         "input_age_veh_ms_p50": _ms(age_veh, 50), "input_age_veh_ms_p90": _ms(age_veh, 90),
         "drops": drops, "stale_inputs": core.get("stale_inputs"), "plans": core.get("plans"),
         "cloud_kernels": core.get("kernels"), "cloud_kernels_load_s": core.get("kernels_load_s"),
-        "cloud_ticks_late": cloud_summary.get("ticks_late"), "cloud_tick_late_ms_max": cloud_summary.get("tick_late_ms_max"),
+        "cloud_ticks_late": cloud_summary.get("ticks_late"),
+        "cloud_tick_late_ms_max": cloud_summary.get("tick_late_ms_max"),
         "in_process_stages": where_time_goes(load),
     }
 
