@@ -253,6 +253,90 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def cmdline_room() -> int:
+    """Bytes of this process's command line memory (what :func:`set_cmdline` can write); 0 if unknown."""
+    try:
+        with open("/proc/self/stat", "rb") as fh:
+            fields = fh.read().rpartition(b")")[2].split()
+        return int(fields[46]) - int(fields[45])
+    except (OSError, ValueError, IndexError):
+        return 0
+
+
+def can_serve_here() -> bool:
+    """Whether this process may fork the server from itself (``ForkServer(here=True)``): its command
+    line has the server's room for the children's (it is itself a fork server's child, so it is
+    warm too) and it runs one Python thread only (a fork copies only the thread that forks)."""
+    return cmdline_room() >= CMDLINE_ROOM and threading.active_count() == 1
+
+
+def _exit_as_interpreter(run: Callable[[], None]) -> None:
+    """Run ``run`` in a forked process, then leave as the interpreter would at its top:
+    non-daemon threads joined, atexit handlers run, buffers flushed, the same exit status.
+    Never returns, so nothing of the process it was forked from unwinds here."""
+    code = 0
+    try:
+        run()
+    except SystemExit as exc:
+        if exc.code is None or isinstance(exc.code, int):
+            code = exc.code or 0
+        else:
+            print(exc.code, file=sys.stderr)
+            code = 1
+    except KeyboardInterrupt:
+        import traceback
+
+        traceback.print_exc()
+        code = -signal.SIGINT
+    except BaseException:  # noqa: BLE001 (what the interpreter prints for an uncaught exception)
+        import traceback
+
+        traceback.print_exc()
+        code = 1
+    try:
+        threading._shutdown()
+        import atexit
+
+        atexit._run_exitfuncs()
+        sys.stdout.flush()
+        sys.stderr.flush()
+    finally:
+        if code < 0:  # ended by a signal, as the interpreter ends on an uncaught KeyboardInterrupt
+            signal.signal(-code, signal.SIG_DFL)
+            os.kill(os.getpid(), -code)
+        os._exit(code & 0xFF)
+
+
+class _ServerProc:
+    """The server forked from the starter itself: the part of ``Popen`` that :class:`ForkServer` uses."""
+
+    def __init__(self, pid: int):
+        self.pid = pid
+        self.returncode: int | None = None
+
+    def poll(self) -> int | None:
+        if self.returncode is None:
+            done, status = os.waitpid(self.pid, os.WNOHANG)
+            if done:
+                self.returncode = os.waitstatus_to_exitcode(status)
+        return self.returncode
+
+    def wait(self, timeout: float | None = None) -> int:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while self.poll() is None:
+            if deadline is not None and time.monotonic() >= deadline:
+                raise subprocess.TimeoutExpired(["fork server"], timeout)
+            time.sleep(0.01)
+        return self.returncode
+
+    def kill(self) -> None:
+        if self.poll() is None:
+            try:
+                os.kill(self.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+
+
 # -- the starter's side -----------------------------------------------------------------
 class ForkedProc:
     """A child of the fork server, as ``subprocess.Popen`` shows a child."""
@@ -312,7 +396,10 @@ class ForkServer:
     ``env`` is the server's environment (the children's startup variables must match it)."""
 
     def __init__(self, log_path: Path, env: dict[str, str], warm: tuple[str, ...] | None = None,
-                 on_error: Callable[[str], None] | None = None):
+                 on_error: Callable[[str], None] | None = None, here: bool = False):
+        """``here``: fork the server from this process rather than start an interpreter for it,
+        where :func:`can_serve_here` allows (the caller vouches that nothing it set up must not
+        be copied: no zenoh session, no open file it still writes); else as without it."""
         self.log_path = Path(log_path)
         self._on_error = on_error  # told once, when it first cannot serve
         self.env = {k: v for k, v in env.items() if k != PARENT_ENV}
@@ -331,10 +418,14 @@ class ForkServer:
         ans_r, ans_w = os.pipe()
         argv = [sys.executable, "-m", "runtime.forkserver", str(req_r), str(ans_w),
                 "-" if warm is None else ",".join(warm), " " * CMDLINE_ROOM]  # the room for set_cmdline
+        self.here = here and can_serve_here()
         try:
-            with open(self.log_path, "ab") as log:
-                self.proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
-                                             pass_fds=(req_r, ans_w), env=self.env, start_new_session=True)
+            if self.here:
+                self.proc = self._fork_here(req_r, ans_w, warm or WARM, argv)
+            else:
+                with open(self.log_path, "ab") as log:
+                    self.proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
+                                                 pass_fds=(req_r, ans_w), env=self.env, start_new_session=True)
         except OSError as exc:
             self.proc = None
             self._fail(f"could not start: {exc}")
@@ -348,6 +439,49 @@ class ForkServer:
         if self._ans is not None:
             self._reader = threading.Thread(target=self._read, name="forkserver", daemon=True)
             self._reader.start()
+
+    def _fork_here(self, req_r: int, ans_w: int, warm: tuple[str, ...], argv: list[str]) -> _ServerProc:
+        """The server as a fork of this (warm) process, set up as the interpreter ``argv`` would
+        start: its own session, stdin /dev/null, stdout and stderr the log, only its two pipes
+        besides, the server's environment, signals as at an interpreter's start, no exit handler
+        of this process (a child's exit must not run what this process registered)."""
+        sys.stdout.flush()
+        sys.stderr.flush()
+        pid = os.fork()
+        if pid:
+            return _ServerProc(pid)
+
+        def serve_here() -> None:
+            os.setsid()
+            _reset_signals()
+            import atexit
+            import logging
+
+            atexit._clear()
+            atexit.register(logging.shutdown)  # what a fresh interpreter has registered once logging is imported
+            null = os.open(os.devnull, os.O_RDONLY)
+            os.dup2(null, 0)
+            os.close(null)
+            out = os.open(str(self.log_path), os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o666)
+            os.dup2(out, 1)
+            os.dup2(out, 2)
+            os.close(out)
+            for name in os.listdir("/proc/self/fd"):
+                fd = int(name)
+                if fd > 2 and fd not in (req_r, ans_w):
+                    try:
+                        os.close(fd)
+                    except OSError:
+                        pass  # the directory's own descriptor, already closed
+            os.environ.clear()
+            os.environ.update(self.env)
+            set_cmdline(argv)
+            req = serve(req_r, ans_w, warm)
+            if req is not None:
+                become(req)
+
+        _exit_as_interpreter(serve_here)
+        raise AssertionError("unreachable")  # _exit_as_interpreter never returns
 
     @property
     def pid(self) -> int | None:
@@ -440,7 +574,8 @@ class ForkServer:
         return code
 
     def describe(self) -> dict:
-        return {"pid": self.pid, "forked": self.forked, "error": self.error, "refused": self.refused}
+        return {"pid": self.pid, "forked": self.forked, "error": self.error, "refused": self.refused,
+                "started": "forked from the starter" if self.here else "a fresh interpreter"}
 
 
 if __name__ == "__main__":

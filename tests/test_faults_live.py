@@ -97,6 +97,8 @@ def test_lost_roadside_unit_is_dropped_and_reported_missing(procs, tmp_path):
     for name in ("rsu/rsu-1", "cloud/cloud", "veh/icv-1", "world/world"):
         assert s["agents"][name]["summary"]["stopped_by"] == "end", name
     assert latest <= end_s, latest  # no tick past the end
+    if procs.server is not None:  # the launcher is a fork of the worker's warm server: its own is forked from it
+        assert s["fork_server"]["started"] == "forked from the starter" and s["fork_server"]["forked"] >= 8
 
 
 def test_router_restart_every_agent_resumes_on_its_own(procs, tmp_path):

@@ -215,6 +215,7 @@ def test_sigterm_of_a_launch_flushes_every_forked_agents_summary_and_the_recordi
     agents = [n for n in s["agents"] if not n.startswith("router/")]
     assert set(AGENTS) <= set(agents)
     assert fs["error"] is None and fs["refused"] == [] and fs["forked"] == 1 + len(agents) + 2  # router, +2 restarts
+    assert fs["started"] == "a fresh interpreter"  # a launcher started from a shell (the tests' own: forked from it)
     pids = set()
     for name in agents:
         a = s["agents"][name]

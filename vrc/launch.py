@@ -529,7 +529,10 @@ class Launch:
         If it cannot serve, every process starts as a fresh interpreter and the launcher says so."""
         if getattr(self.args, "no_fork_server", False) or turned_off(os.environ):
             return
-        self.forks = ForkServer(self.out / "logs" / "forkserver.log", self.env, on_error=self._no_fork_server)
+        # here=True: where this launcher is itself a fork of a warm server (a test's), the server is
+        # forked from it, not a fresh interpreter (0.35 s of CPU less per launch); no zenoh session yet
+        self.forks = ForkServer(self.out / "logs" / "forkserver.log", self.env, on_error=self._no_fork_server,
+                                here=True)
 
     def _no_fork_server(self, why: str) -> None:
         msg = f"vrc launch: the fork server does not serve ({why}): processes start as fresh interpreters"
