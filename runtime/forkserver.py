@@ -162,8 +162,10 @@ def _serve(req_fd: int, ans_fd: int, warm: tuple[str, ...]) -> dict | None:
                 for fd in (req_fd, ans_fd, *(fd for fd in children.values() if fd is not None)):
                     os.close(fd)
                 err = req.get("err")  # stderr to a file of its own (default: the log, with stdout)
+                netns = req.get("netns")  # a network namespace to run in (``ip netns``'s file of it)
                 return {"module": module, "argv": argv, "env": env, "cwd": cwd, "log": log,
-                        "err": err if isinstance(err, str) else None}
+                        "err": err if isinstance(err, str) else None,
+                        "netns": netns if isinstance(netns, str) else None}
             try:
                 children[pid] = os.pidfd_open(pid)
             except (AttributeError, OSError):
@@ -208,8 +210,30 @@ def set_cmdline(argv: list[str]) -> bool:
     return True
 
 
+CLONE_NEWNET = 0x40000000
+
+
+def enter_netns(path: str) -> None:
+    """Move this process into the network namespace at ``path`` (``/run/netns/NAME``), as
+    ``ip netns exec NAME`` puts the command it runs (setns(2); root only). SystemExit if it cannot."""
+    import ctypes
+
+    libc = ctypes.CDLL(None, use_errno=True)
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError as exc:
+        raise SystemExit(f"fork server: no network namespace {path}: {exc.strerror}") from None
+    try:
+        if libc.setns(fd, CLONE_NEWNET) != 0:
+            raise SystemExit(f"fork server: cannot enter the network namespace {path}: "
+                             f"{os.strerror(ctypes.get_errno())}")
+    finally:
+        os.close(fd)
+
+
 def become(req: dict) -> None:
-    """In a forked child: turn into ``python -m MODULE ARGV`` (its exit ends the process)."""
+    """In a forked child: turn into ``python -m MODULE ARGV`` (its exit ends the process), in the
+    request's network namespace if it names one."""
     os.setsid()
     _reset_signals()
     null = os.open(os.devnull, os.O_RDONLY)
@@ -225,6 +249,8 @@ def become(req: dict) -> None:
         os.dup2(out, 2)
     os.close(out)
     os.chdir(req["cwd"])
+    if req.get("netns"):
+        enter_netns(req["netns"])  # before the module opens any socket
     set_cmdline([sys.executable, "-m", req["module"], *req["argv"]])
     env = dict(req["env"])
     if PARENT_ENV in env:  # the lifeline watches the parent this process really has: the server
@@ -527,15 +553,18 @@ class ForkServer:
         return not self.lost
 
     def spawn(self, module: str, argv: list[str], env: dict[str, str], log: Path,
-              cwd: str | None = None, err: Path | None = None) -> ForkedProc | None:
-        """``python -m MODULE ARGV`` as a fork, writing to ``log`` (its stderr to ``err`` if given);
-        None if the server cannot serve this one (:attr:`refused` and :attr:`error` say why)."""
+              cwd: str | None = None, err: Path | None = None, netns: str | None = None) -> ForkedProc | None:
+        """``python -m MODULE ARGV`` as a fork, writing to ``log`` (its stderr to ``err`` if given),
+        in the network namespace ``netns`` (its file, ``/run/netns/NAME``) if given; None if the
+        server cannot serve this one (:attr:`refused` and :attr:`error` say why)."""
         if not self.ready():
             return None
         req = {"module": module, "argv": list(argv), "env": dict(env), "cwd": cwd or os.getcwd(),
                "log": str(Path(log).resolve())}
         if err is not None:
             req["err"] = str(Path(err).resolve())
+        if netns is not None:
+            req["netns"] = netns
         try:
             with self._spawn_lock:  # one request at a time: the next answer is this one's
                 self._pending_args = [sys.executable, "-m", module, *argv]

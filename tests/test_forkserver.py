@@ -11,6 +11,7 @@ from __future__ import annotations
 import ctypes
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -52,6 +53,7 @@ def probe() -> None:
         "blocked": sorted(int(s) for s in signal.pthread_sigmask(signal.SIG_BLOCK, [])),
         "log_handlers": len(logging.getLogger().handlers),
         "cmdline": open("/proc/self/cmdline", "rb").read().rstrip(b"\0").decode().split("\0"),  # what ps shows
+        "netns": os.readlink("/proc/self/ns/net"),
     }), flush=True)
     watch_parent()  # as vrc's entry point: a probe left sleeping ends with its server
     if "sleep" in sys.argv[2:]:
@@ -177,6 +179,40 @@ def _wait_t0(endpoint: str, launcher: subprocess.Popen, timeout: float = 120.0) 
                 return decode_t0(payload)
             time.sleep(0.1)
     raise AssertionError("no t0 handed out")
+
+
+@pytest.mark.skipif(os.geteuid() != 0 or shutil.which("ip") is None, reason="needs root and iproute2 (ip netns)")
+def test_a_fork_runs_in_the_network_namespace_it_is_given_and_a_missing_one_is_its_error(server, tmp_path):
+    name = f"vrcfs{os.getpid() % 100000}"
+    if subprocess.run(["ip", "netns", "add", name], capture_output=True).returncode != 0:
+        pytest.skip("ip netns add failed here")
+    try:
+        path = f"/run/netns/{name}"
+        log = tmp_path / "in.log"
+        p = server.spawn(PROBE, ["0"], _env(), log, cwd=str(REPO), netns=path)
+        assert p is not None and p.wait(30) == 0, log.read_text()
+        seen = _seen(log)
+        assert seen["netns"] == f"net:[{os.stat(path).st_ino}]"  # the namespace's own inode, not ours
+        assert seen["netns"] != os.readlink("/proc/self/ns/net")
+        bad = tmp_path / "bad.log"
+        q = server.spawn(PROBE, ["0"], _env(), bad, cwd=str(REPO), netns=f"/run/netns/{name}-none")
+        assert q is not None and q.wait(30) == 1
+        assert "no network namespace" in bad.read_text()
+    finally:
+        subprocess.run(["ip", "netns", "del", name], capture_output=True)
+
+
+def test_a_starter_without_the_room_of_a_fork_starts_a_fresh_server(tmp_path):
+    # a test worker is an interpreter started from a command line (no fork server's blank room): here=True
+    # must fall back to a fresh interpreter, which serves as ever
+    fs = ForkServer(tmp_path / "forkserver.log", dict(os.environ, PYTHONUNBUFFERED="1"), here=True)
+    try:
+        assert fs.here is False and fs.describe()["started"] == "a fresh interpreter"
+        log = tmp_path / "p.log"
+        p = fs.spawn(PROBE, ["3"], _env(), log, cwd=str(REPO))
+        assert p is not None and p.wait(30) == 3
+    finally:
+        assert fs.close() == 0
 
 
 def _start_launch(tmp_path: Path, *args: str) -> tuple[subprocess.Popen, Path, str]:

@@ -23,9 +23,10 @@ the unit's ObjectList, so the cloud sees the units only through real datagrams. 
 the report and its summary count what it had to split, drop and clip.
 
 Every process is a fork of the fork server (``runtime.forkserver``), which imported what they all
-import once, instead of a fresh interpreter; a process wrapped in a command (``--hosts netns``), or
-every one with ``--no-fork-server`` (``VRC_NO_FORK_SERVER=1``) or when the server cannot start, is
-started as ``python -m vrc.cli ...`` as before. Either way it is a ``Child`` with the same interface.
+import once, instead of a fresh interpreter (with ``--hosts netns`` the fork enters its site's
+namespace itself, as ``ip netns exec`` would put it there); every one with ``--no-fork-server``
+(``VRC_NO_FORK_SERVER=1``) or when the server cannot start is started as ``python -m vrc.cli ...``
+as before (in its namespace's ``ip netns exec``). Either way it is a ``Child`` with the same interface.
 
 Faults (``ACTION:TARGET@T``, T in scenario seconds; TARGET ``router`` (on a corridor: every
 router, the backbone's and each site's), a role of the roster (``vrc.roster``) such as
@@ -112,6 +113,8 @@ class Child:
     forks: ForkServer | None = None  # started as a fork of this server where it can be (runtime.forkserver)
     forked: list[bool] = field(default_factory=list)  # per instance: a fork (True) or a fresh interpreter
     pids: list[int] = field(default_factory=list)  # per instance
+    wrap: list[str] = field(default_factory=list)  # a fresh interpreter runs in it (a namespace's prefix)
+    netns: str | None = None  # a fork enters this network namespace instead (the same host as the prefix's)
 
     def summary_path(self, instance: int) -> Path | None:
         if self.summary_dir is None:
@@ -134,11 +137,11 @@ class Child:
         self.log_fh = None
         self.proc = None
         if self.forks is not None and argv[:2] == [sys.executable, "-m"] and len(argv) > 2:
-            self.proc = self.forks.spawn(argv[2], argv[3:], env, self.log_path)
+            self.proc = self.forks.spawn(argv[2], argv[3:], env, self.log_path, netns=self.netns)
         self.forked.append(self.proc is not None)
-        if self.proc is None:  # wrapped (a namespace's prefix), not served, or no fork server: a fresh interpreter
+        if self.proc is None:  # not served, or no fork server: a fresh interpreter (in its namespace's prefix)
             self.log_fh = open(self.log_path, "ab")
-            self.proc = subprocess.Popen(argv, stdout=self.log_fh, stderr=subprocess.STDOUT,
+            self.proc = subprocess.Popen([*self.wrap, *argv], stdout=self.log_fh, stderr=subprocess.STDOUT,
                                          stdin=subprocess.DEVNULL, env=env, start_new_session=True)
         self.pids.append(self.proc.pid)
         self.expected_exit = False
@@ -260,7 +263,7 @@ def build_parser() -> ArgParser:
     p.add_argument("--no-fork-server", action="store_true",
                    help=f"start every process as a fresh interpreter (as ${NO_FORK_ENV}=1 does), not as a fork of "
                         "the fork server, which imports the agents' modules once and forks each agent from it "
-                        "(saves each agent's import CPU; a namespace-wrapped process always starts afresh)")
+                        "(saves each agent's import CPU)")
     p.add_argument("--hosts", choices=("local", "netns"), default="local",
                    help="a corridor's sites: all on this host, or netns: each site's router and agents in a Linux "
                         "network namespace of its own, joined to the backbone by a veth link (needs root)")
@@ -350,10 +353,12 @@ class Launch:
     # -- children --------------------------------------------------------------------
     def _child(self, role: str, agent_id: str, sub: list[str], summary: bool = True,
                site: str | None = None) -> Child:
-        wrap = self.hosts.prefix(site) if self.hosts is not None and site is not None else []  # in its namespace
-        c = Child(roster.unit(role, agent_id), role, agent_id, [*wrap, sys.executable, "-m", "vrc.cli", *sub],
+        on_host = self.hosts is not None and site is not None  # in the site's namespace
+        c = Child(roster.unit(role, agent_id), role, agent_id, [sys.executable, "-m", "vrc.cli", *sub],
                   self.out / "logs" / f"{roster.file_stem(role, agent_id)}.log",
-                  self.out / "agents" if summary else None, site=site, forks=None if wrap else self.forks)
+                  self.out / "agents" if summary else None, site=site, forks=self.forks,
+                  wrap=self.hosts.prefix(site) if on_host else [],
+                  netns=self.hosts.netns_path(site) if on_host else None)
         if role != "router" and agent_id in self.profile:
             c.env_extra[CONFIG_ENV] = str(self.profile[agent_id])
         self.children.append(c)

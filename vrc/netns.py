@@ -49,6 +49,10 @@ class SiteHosts:
     def site_endpoint(self, site: str) -> str:
         return f"tcp/{self.site_addr(site)}:{SITE_PORT}"
 
+    def netns_path(self, site: str) -> str:
+        """The file of the site's namespace (what a fork enters with setns, as ``ip netns exec`` does)."""
+        return f"/run/netns/{self.ns(site)}"
+
     def prefix(self, site: str) -> list[str]:
         """What runs a command inside the site's namespace."""
         return ["ip", "netns", "exec", self.ns(site)]
