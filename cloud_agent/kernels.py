@@ -23,6 +23,7 @@ import sys
 import threading
 import time
 from contextlib import contextmanager
+from pathlib import Path
 
 ENV = "VRC_JIT"
 
@@ -57,6 +58,19 @@ def _compile_aside() -> None:
 
 
 COMPILE_TIMEOUT_S = 600.0
+KERNELS = ("spline_a", "spline_b", "line_path", "hazard_risk", "risk_bytes", "groups")  # what the callers call
+
+
+def _cached() -> bool:
+    """Whether numba's cache beside :mod:`cloud_agent._jit` has every kernel, written after the
+    source last changed (a guess from the files' times: numba itself checks the source's stamp)."""
+    src = Path(__file__).with_name("_jit.py")
+    try:
+        stamp = src.stat().st_mtime
+        return all(any(p.stat().st_mtime >= stamp for p in (src.parent / "__pycache__").glob(f"_jit.{name}-*.nbi"))
+                   for name in KERNELS)
+    except OSError:
+        return False
 
 
 def load(freeze: bool = False):
@@ -94,15 +108,16 @@ def load(freeze: bool = False):
 
 
 def warm_up() -> None:
-    """:func:`load` in a thread of its own (once per process), compiled aside first
-    (:func:`_compile_aside`), frozen after: the caller goes on with numpy until the kernels
+    """:func:`load` in a thread of its own (once per process), compiled aside first where
+    the cache looks stale (:func:`_compile_aside`), frozen after: the caller goes on with numpy until the kernels
     are in. Not a daemon: an interpreter that exits meanwhile
     waits for the load to end rather than stop it half way."""
     global _thread
     if _thread is not None or _compiled is not None or not available():
         return
     def run():
-        _compile_aside()
+        if not _cached():
+            _compile_aside()
         load(freeze=True)
 
     _thread = threading.Thread(target=run, name="vrc-jit-load")

@@ -203,6 +203,14 @@ def test_nothing_is_compiled_on_the_way(jit):
         assert len(getattr(jit, name).signatures) == 1, name
 
 
+def test_every_kernel_called_is_one_warm_compiles_and_the_cache_has_it(jit):
+    for name in kernels.KERNELS:
+        assert getattr(jit, name).signatures, name
+    import os
+    if not os.environ.get("NUMBA_CACHE_DIR"):  # else numba keeps them there
+        assert kernels._cached()  # kernels.load wrote (or found) them beside the source
+
+
 def test_the_switch_turns_them_off(monkeypatch):
     monkeypatch.setenv(kernels.ENV, "0")
     assert not kernels.available()
