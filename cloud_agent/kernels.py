@@ -49,7 +49,7 @@ def _compile_aside() -> None:
     process that would hold the interpreter's lock from the agent's ticks; after it, or
     with the cache already there (the process then only loads it), :func:`load` here only
     reads the cache."""
-    code = "from cloud_agent import _jit; _jit.warm()"
+    code = "from cloud_agent import kernels; kernels.load()"
     try:
         subprocess.run([sys.executable, "-c", code], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                        stderr=subprocess.DEVNULL, timeout=COMPILE_TIMEOUT_S, preexec_fn=lambda: os.nice(19))
@@ -59,6 +59,27 @@ def _compile_aside() -> None:
 
 COMPILE_TIMEOUT_S = 600.0
 KERNELS = ("spline_a", "spline_b", "line_path", "hazard_risk", "risk_bytes", "groups")  # what the callers call
+
+
+@contextmanager
+def _one_compiler():
+    """Hold a lock beside the cache while the kernels come in: processes that start at once
+    on a fresh machine (test workers, a launch's agents) compile them once, the others wait
+    and read the cache. Without the lock (no such folder, not writable) each goes on alone."""
+    try:
+        import fcntl
+
+        folder = Path(__file__).with_name("__pycache__")
+        folder.mkdir(exist_ok=True)
+        fh = open(folder / "_jit.lock", "a+b")  # held across the yield
+    except (ImportError, OSError):
+        yield
+        return
+    try:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        yield
+    finally:
+        fh.close()  # the lock goes with it
 
 
 def _cached() -> bool:
@@ -92,8 +113,9 @@ def load(freeze: bool = False):
         collecting = gc.isenabled()
         gc.disable()
         try:
-            from cloud_agent import _jit
-            _jit.warm()
+            with _one_compiler():
+                from cloud_agent import _jit
+                _jit.warm()
         except Exception as exc:  # numba missing a feature, a compiler error: numpy stays
             status.update(state="failed", error=f"{type(exc).__name__}: {exc}")
             return None
