@@ -360,6 +360,22 @@ def _limits(pts, curv, xy, node_risk, rows, cols, stops, cruise, a_lat, slowdown
     return v
 
 
+@njit(**_OPTS)
+def preview_risk(risk, feasible, rows):
+    """planner.preview_risk: the worst risk of each column over the node and the ``rows``
+    rows after it, an infeasible node counting as 1 (a maximum: exact in any order)."""
+    n_rows, n_cols = risk.shape
+    out = np.empty((n_rows, n_cols))
+    for r in range(n_rows):
+        for c in range(n_cols):
+            v = risk[r, c] if feasible[r, c] else 1.0
+            for k in range(1, min(rows, n_rows - 1 - r) + 1):
+                w = risk[r + k, c] if feasible[r + k, c] else 1.0
+                v = _nmax(v, w)
+            out[r, c] = v
+    return out
+
+
 # ---------------------------------------------------------------------------- risk
 @njit(**_OPTS)
 def _poly(e):
@@ -536,6 +552,7 @@ def warm() -> None:
     cubes = buf**3
     spline_b(sm, hh, slope, m, j, buf, cubes, xy, wy.reshape(5, 1), rows, cols, True, 8.0, 3.0, 0.5, 2.5)
     line_path(xy, rows, cols, -1.0, 0.0, 4, 0.2, 0.5, wy.reshape(5, 1), True, 8.0, 3.0, 0.5, 2.5)
+    preview_risk(wy.reshape(5, 1), np.ones((5, 1), dtype=np.bool_), 4)
     ax = np.array([0.0, 1.0])
     ax.setflags(write=False)  # as an AnchorIndex holds them
     order = np.array([0, 1], dtype=np.intp)

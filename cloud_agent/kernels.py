@@ -58,7 +58,8 @@ def _compile_aside() -> None:
 
 
 COMPILE_TIMEOUT_S = 600.0
-KERNELS = ("spline_a", "spline_b", "line_path", "hazard_risk", "risk_bytes", "groups")  # what the callers call
+# what the callers call
+KERNELS = ("spline_a", "spline_b", "line_path", "preview_risk", "hazard_risk", "risk_bytes", "groups")
 
 
 @contextmanager

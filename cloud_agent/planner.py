@@ -348,6 +348,9 @@ def preview_risk(risk: np.ndarray, feasible: np.ndarray, rows: int) -> np.ndarra
     an infeasible node counting as 1. **[ours]** The local strategy ranks successors
     with it, so that it leaves a lane a few rows before a block instead of at the
     block itself."""
+    jit = kernels.get()
+    if jit is not None and risk.dtype == np.float64 and feasible.dtype == np.bool_ and risk.ndim == 2:
+        return jit.preview_risk(risk, feasible, int(rows))  # compiled: the same values
     worst = np.where(feasible, risk, 1.0)
     out = worst.copy()
     for k in range(1, rows + 1):

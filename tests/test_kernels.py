@@ -199,7 +199,7 @@ def test_riskmap_bytes_are_the_same(jit):
 def test_nothing_is_compiled_on_the_way(jit):
     """Every kernel was compiled once, by kernels.load, for the types its callers pass (none
     compiled again in a tick: run after the tests above)."""
-    for name in ("spline_a", "spline_b", "line_path", "hazard_risk", "risk_bytes"):
+    for name in kernels.KERNELS:
         assert len(getattr(jit, name).signatures) == 1, name
 
 
