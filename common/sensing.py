@@ -62,25 +62,37 @@ def occluded_all(sensor: SensorSpec, scene: list[ActorState], targets: list[int]
     x, y, yaw, length, width = np.array([(o.x, o.y, o.yaw, o.length, o.width) for o in scene], dtype=np.float64).T
     c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
     lx, ly = (length / 2.0)[:, None] * _ALONG, (width / 2.0)[:, None] * _ACROSS
-    cx, cy = lx * c - ly * s + x[:, None], lx * s + ly * c + y[:, None]  # (N, 5) centres and corners
-    px, py = cx[idx].reshape(-1, 1), cy[idx].reshape(-1, 1)  # (T * 5, 1) sight-line ends
-    ax, ay = cx[:, 1:].reshape(-1), cy[:, 1:].reshape(-1)  # (N * 4,) footprint edges, each running a -> b,
-    nxt = _next_corners(n)  # where b is the next edge's a
-    ex, ey = sensor.x, sensor.y
-    ux, uy = ax[nxt] - ax, ay[nxt] - ay
-    rx, ry = ax - ex, ay - ey  # from the eye to each a
+    pts = np.empty((n, 5, 2))  # centres and corners (x, y)
+    pts[:, :, 0] = lx * c - ly * s + x[:, None]
+    pts[:, :, 1] = lx * s + ly * c + y[:, None]
+    p = pts[idx].reshape(-1, 1, 2)  # (T * 5, 1, 2) sight-line ends
+    a = pts[:, 1:].reshape(-1, 2)  # (N * 4, 2) footprint edges, each running a -> b, where b is the next edge's a
+    u = a[_next_corners(n)] - a  # each edge's vector
+    r = a - (sensor.x, sensor.y)  # from the eye to each a
+    ux, uy, rx, ry = u[:, 0], u[:, 1], r[:, 0], r[:, 1]
     d1 = uy * rx - ux * ry  # the eye against each edge (the same floats as ux * (ey - ay) - uy * (ex - ax))
-    d2 = ux * (py - ay) - uy * (px - ax)  # each sight-line end against each edge
-    vx, vy = px - ex, py - ey
-    d3 = vx * ry - vy * rx  # each edge's ends against each sight line: a here, b in d3[:, nxt]
-    hit = ((d1 * d2 < 0) & (d3 * d3[:, nxt] < 0)).reshape(len(idx), 5, n, 4)
+    w = p - a  # (T * 5, N * 4, 2) from each a to each sight-line end
+    d2 = ux * w[:, :, 1] - uy * w[:, :, 0]  # each sight-line end against each edge
+    v = p[:, 0] - (sensor.x, sensor.y)  # (T * 5, 2) each sight line
+    d3 = v[:, 0:1] * ry - v[:, 1:2] * rx  # each edge's ends against each sight line: a here, b in d3[:, nxt]
+    hit = (d1 * d2 < 0) & (d3 * d3[:, _next_corners(n)] < 0)
     ids = [o.id for o in scene]  # an object never blocks itself:
     if len(set(ids)) == n:  # ids all different, the target's own edges
-        hit[np.arange(len(idx)), :, idx, :] = False
+        hit &= _not_own(n, tuple(idx))
     else:  # every object of the target's id
         ida = np.array(ids, dtype=object)
-        hit &= (ida[idx, None] != ida[None, :])[:, None, :, None]
+        hit &= np.repeat(np.repeat(ida[idx, None] != ida[None, :], 5, axis=0), 4, axis=1)
     return hit.reshape(len(idx), 5, -1).any(axis=2).all(axis=1)
+
+
+@functools.lru_cache(maxsize=256)
+def _not_own(n: int, idx: tuple[int, ...]) -> np.ndarray:
+    """(T * 5, N * 4) False where a sight line to target ``idx[t]`` meets an edge of that same object."""
+    mask = np.ones((len(idx), 5, n, 4), dtype=bool)
+    mask[np.arange(len(idx)), :, list(idx), :] = False
+    mask = mask.reshape(len(idx) * 5, n * 4)
+    mask.setflags(write=False)
+    return mask
 
 
 _keyed = threading.local()

@@ -21,6 +21,35 @@ FAR = 1.0e6  # where an actor is while it is not in the world [m]
 KEEP_S = 5.0  # frames older than this (before the newest) are forgotten
 MAX_AHEAD_S = 1.0  # past its newest frame an actor is moved on at its speed this long at most
 MAX_GAP_S = 0.25  # two frames of an actor further apart than this are not interpolated
+RECENT_INSTANTS = 16  # scripted_state: instants remembered per actor
+RECENT_ACTORS = 256  # scripted_state: actors remembered (the oldest first forgotten)
+
+_recent: dict[int, tuple[object, dict[float, ActorState]]] = {}  # id(actor) -> (actor, t -> state)
+
+
+def scripted_state(actor, t: float) -> ActorState:
+    """``actor.state_at(t)`` of a scripted actor (:class:`common.scenario.ActorSpec`,
+    :class:`common.replay.TrackActor`: a pure function of ``t``), remembered for the last
+    ``RECENT_INSTANTS`` instants asked of that actor in this process. In virtual time the
+    world's playback and the referee ask for the same instants (the vehicles' sampling
+    grid) of the same actors, one after the other: the second gets the state the first
+    computed. Never for an actor whose state depends on anything but ``t`` (a
+    :class:`TruthTrack`)."""
+    if not t or t != t:  # 0.0 and -0.0 are one key, NaN none: asked as they are
+        return actor.state_at(t)
+    entry = _recent.get(id(actor))
+    if entry is None or entry[0] is not actor:  # (the id of an actor gone may be reused)
+        if len(_recent) >= RECENT_ACTORS:
+            del _recent[next(iter(_recent))]
+        entry = _recent[id(actor)] = (actor, {})
+    memo = entry[1]
+    state = memo.get(t)
+    if state is None:
+        state = actor.state_at(t)
+        if len(memo) >= RECENT_INSTANTS:
+            del memo[next(iter(memo))]
+        memo[t] = state
+    return state
 
 
 @dataclass

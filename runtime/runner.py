@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import functools
 import heapq
 import logging
 import math
@@ -41,7 +42,7 @@ from common.clock import Clock, VirtualClock
 from common.errors import DecodeError
 from common.limits import Limits, LogLimiter, RateLimiter
 from common.link import LinkTable
-from common.messages import Health, Message, decode
+from common.messages import Health, Message, PlannedPath, RiskMap, WorldTruth, decode
 from common.stats import percentile
 from runtime.bus import Bus, Closeable
 from runtime.core import Core
@@ -54,6 +55,45 @@ OVERSIZE = object()  # a payload refused in the callback for its size (not kept)
 HEALTH_PERIOD_NS = 1_000_000_000
 MAX_WAIT_S = 1.0  # the longest the live loop sleeps: how late it sees a stop that did not wake its inbox
 BATCH_WAKE = 16  # batched (live, not event-driven): this many queued entries wake the loop before its next instant
+
+
+# messages a virtual-time run decodes once for all its receivers (AgentRunner._decode): those that
+# several cores receive and only read; and how many recent payloads it keeps
+SHARED_DECODES = (WorldTruth, RiskMap, PlannedPath)
+SHARED_DECODES_KEPT = 64
+MAX_SCHEMAS_KEPT = 1024  # keys whose message class a runner remembers
+_UNKNOWN = object()
+
+
+@functools.cache
+def _plain_fields(cls: type) -> bool:
+    """Whether ``dataclasses.replace`` of a ``cls`` is its fields copied with some changed: a
+    dataclass without ``__post_init__``, slots or fields left out of ``__init__``."""
+    return (dataclasses.is_dataclass(cls) and not hasattr(cls, "__post_init__") and not hasattr(cls, "__slots__")
+            and all(f.init for f in dataclasses.fields(cls)))
+
+
+def _with_header(msg: Message, source: str, seq: int, sent_ns: int) -> Message:
+    """``dataclasses.replace(msg, source=..., seq=..., sent_ns=...)`` (the same message), made
+    without running the frozen class's ``__init__`` where that only copies fields."""
+    cls = type(msg)
+    if not _plain_fields(cls):
+        return dataclasses.replace(msg, source=source, seq=seq, sent_ns=sent_ns)
+    new = object.__new__(cls)
+    d = new.__dict__
+    d.update(msg.__dict__)
+    d["source"], d["seq"], d["sent_ns"] = source, seq, sent_ns
+    return new
+
+
+def _tick_p50(tick_ms) -> float:
+    """:func:`common.stats.percentile` (tick_ms, 50) of a runner's tick durations (integer
+    nanoseconds / 1e6: never NaN, never -0.0); at once where they are all the same (in virtual
+    time every tick takes no time): numpy's interpolation between equal values gives that value."""
+    lo = min(tick_ms)
+    if lo == max(tick_ms) and (lo != 0.0 or math.copysign(1.0, lo) > 0):
+        return float(lo)
+    return percentile(tick_ms, 50)
 
 
 class Inbox:
@@ -183,6 +223,10 @@ class AgentRunner:
         # sender's step, so a payload goes to the receiver's link at once instead of waiting in the inbox
         # for a step of the receiver's own: the same link decisions in the same order, one step fewer
         self.direct = False
+        # virtual time (the Simulator sets it): payload -> its message, shared by the runners of one
+        # simulation, for the classes in SHARED_DECODES (see _decode)
+        self.shared_decodes: dict[bytes, Message] | None = None
+        self._schemas: dict[str, type | None] = {}  # key -> the message class it carries (_decode)
         # live (run_live sets it for a core that is not event-driven): messages wait in the inbox, and
         # a link's delayed ones in the link queue, for the loop's next instant (a tick, Health, or
         # BATCH_WAKE entries queued) and are handed over then, in order, each at the instant it arrived
@@ -250,6 +294,17 @@ class AgentRunner:
                 t = p
         return now if t is None else t
 
+    def due_by(self, now: int) -> bool:
+        """``next_event_ns() <= now`` on a clock that reads ``now`` (the Simulator's test, without
+        reading the clock)."""
+        if self._next_tick_ns is None or self._next_tick_ns <= now or len(self.inbox) >= self.inbox.wake_at:
+            return True
+        h = self._next_health_ns
+        if h is not None and h <= now:
+            return True
+        pending = self._pending
+        return bool(pending) and not self.batched and pending[0][0] <= now
+
     def step(self) -> None:
         """One turn of the loop: take what the callbacks handed over, hand the core what
         its links let through by now, tick if a tick is due, publish Health if due."""
@@ -259,8 +314,10 @@ class AgentRunner:
         if self.batched:
             self._take_inbox_in_time(now)
         else:
-            self._take_inbox(now)
-            now = self._deliver_due(now)
+            if self.inbox._q:  # (nothing queued: nothing to take; a put meanwhile is taken next step)
+                self._take_inbox(now)
+            if self._pending and self._pending[0][0] <= now:
+                now = self._deliver_due(now)
         if self._next_tick_ns is None:  # the first step: the schedules start here
             self._next_tick_ns = self._first_tick(now)
             self._next_health_ns = now + HEALTH_PERIOD_NS
@@ -391,7 +448,7 @@ class AgentRunner:
             self.rejected["rate_limited"] += 1
             return
         try:
-            msg = decode(payload, expect=keys.schema_for_key(key), max_items=self.limits.max_objects)
+            msg = self._decode(key, payload)
         except DecodeError as exc:
             self._rejected(key, exc, now)
             return
@@ -411,6 +468,33 @@ class AgentRunner:
         else:
             self.received[key] += 1
 
+    def _decode(self, key: str, payload: bytes) -> Message:
+        """:func:`common.messages.decode` of a payload for ``key``. In virtual time a payload
+        every subscriber of a simulation receives (a world truth goes to each roadside unit, the
+        vehicle and the referee) is decoded once: the others get the same message object (a
+        frozen dataclass; cores never change a message in place) if it passes their own checks
+        (the key's class, their limit on its items), else it is decoded again, so that a refusal
+        is the codec's own."""
+        expect = self._schemas.get(key, _UNKNOWN)
+        if expect is _UNKNOWN:
+            expect = self._schemas[key] = keys.schema_for_key(key)
+            if len(self._schemas) > MAX_SCHEMAS_KEPT:  # a hostile publisher's many keys do not pile up
+                del self._schemas[next(iter(self._schemas))]
+        max_items = self.limits.max_objects
+        shared = self.shared_decodes
+        if shared is None or type(payload) is not bytes:
+            return decode(payload, expect=expect, max_items=max_items)
+        msg = shared.get(payload)
+        if msg is not None and type(msg) is expect and (
+                max_items is None or msg.ITEMS is None or len(getattr(msg, msg.ITEMS)) <= max_items):
+            return msg
+        msg = decode(payload, expect=expect, max_items=max_items)
+        if type(msg) in SHARED_DECODES:
+            if len(shared) >= SHARED_DECODES_KEPT:
+                del shared[next(iter(shared))]
+            shared[payload] = msg
+        return msg
+
     def _rejected(self, key: str, exc: DecodeError, now: int) -> None:
         """Count a payload the codec or the limits refused; log a few a second per reason."""
         self.rejected[exc.reason] += 1
@@ -421,7 +505,7 @@ class AgentRunner:
 
     # -- output ---------------------------------------------------------------------
     def publish(self, key: str, msg: Message, now: int) -> None:
-        msg = dataclasses.replace(msg, source=self.core.agent_id, seq=self._seq[key], sent_ns=self.clock.now_ns())
+        msg = _with_header(msg, self.core.agent_id, self._seq[key], self.clock.now_ns())
         self._seq[key] += 1
         payload = msg.encode()
         self.bus.publish(key, payload)
@@ -450,7 +534,7 @@ class AgentRunner:
                 if k in st:
                     values[f"link:{name}:{k}"] = st[k]
         if self.tick_ms:
-            values["tick_ms_p50"] = percentile(self.tick_ms, 50)
+            values["tick_ms_p50"] = _tick_p50(self.tick_ms)
             values["tick_ms_max"] = max(self.tick_ms)
         values["tick_late_ms_max"] = round(self.tick_late_ms_max, 3)
         stages = getattr(self.core, "stages", None)
@@ -514,8 +598,10 @@ class Simulator:
         self.runners = runners
 
     def run_until(self, t_end_ns: int) -> None:
+        shared: dict = {}
         for r in self.runners:
             r.direct = True
+            r.shared_decodes = shared
             r.start()
         try:
             runners, clock = self.runners, self.clock
@@ -526,9 +612,10 @@ class Simulator:
                 now = max(t, clock.now_ns())
                 clock.advance_to(now)  # and only here: the clock stands still while the runners step
                 for r in runners:
-                    if r.next_event_ns() <= now:
+                    if r.due_by(now):  # (after those before it stepped: they may have handed it messages)
                         r.step()
         finally:
             for r in self.runners:
                 r.stop()
                 r.direct = False
+                r.shared_decodes = None

@@ -44,6 +44,7 @@ from common.geo import LocalFrame, heading_to_yaw
 from common.geometry import boxes_corners, convex_distances
 from common.messages import Message, VehicleState, WorldTruth
 from common.scenario import Scenario
+from common.truth import scripted_state
 from runtime.core import Core
 
 SUBSTEP_S = 0.005  # contact check between two states: sub-step [s]
@@ -81,6 +82,7 @@ class RefereeCore(Core):
         self.size = np.array([(a.length_m, a.width_m) for a in self.actors], dtype=np.float64).reshape(-1, 2)
         self.pedestrians = {a.id for a in self.actors if a.cls == "pedestrian"}
         self._moving = [i for i, a in enumerate(self.actors) if any(a.profile.v)]  # the others stand: once
+        self._scripted = len(self.actors)  # these are the scenario's (a pure function of time); a world's join after
         self._standing = np.array([(s.x, s.y, s.yaw) for s in (a.state_at(0.0) for a in self.actors)],
                                   dtype=np.float64).reshape(-1, 3)
         self.tracks: dict[str, _Track] = {}
@@ -160,7 +162,9 @@ class RefereeCore(Core):
 
     def _score(self, track: _Track) -> None:
         """Score the track's waiting states, in order: the gaps of all of them to every actor
-        at once, then each against the state before it."""
+        at once, then each against the state before it (how far the boxes can have moved
+        between the two for all of them at once, the sub-steps only where contact is not
+        ruled out)."""
         states, track.pending = track.pending, []
         if not states:
             return
@@ -171,41 +175,51 @@ class RefereeCore(Core):
         n_actors = poses.shape[1]
         gaps = np.zeros((len(states), 0)) if n_actors == 0 else convex_distances(
             np.repeat(mine, n_actors, axis=0), theirs.reshape(-1, 4, 2)).reshape(len(states), n_actors)
-        for (t, m, p), g in zip(states, gaps, strict=True):
-            self._score_one(track, t, m, p, g)
-
-    def _score_one(self, track: _Track, t: float, me: tuple, poses: np.ndarray, gaps: np.ndarray) -> None:
-        """One state (``me`` = x, y, yaw, length, width at ``t``; ``gaps`` to every actor at ``poses``)
-        against the one before it."""
-        track.states += 1
-        length, width = me[3], me[4]
-        prev, track.last = track.last, (t, me, poses, gaps)
-        hit_at: dict[int, float] = {}
-        best = gaps.copy()
-        if prev is not None and t - prev[0] > MAX_BETWEEN_S:
-            track.not_interpolated += 1
-        elif prev is not None and t > prev[0]:
-            t_p, me_p, poses_p, gaps_p = prev
-            reach = _displacement(np.array(me_p[:3]), np.array(me[:3]), length, width) + \
-                _displacement(poses_p, poses, self.size[:, 0], self.size[:, 1])
-            maybe = np.flatnonzero((gaps > 0.0) & (gaps_p + gaps <= reach + 1e-6))  # contact not ruled out
-            if len(maybe):
-                low, first = self._between(t_p, me_p, t, me, maybe)
-                for j, i in enumerate(maybe):
-                    best[i] = min(best[i], low[j])
+        best = gaps.copy()  # each state's gaps, less where it may have touched an actor since the state before
+        hit_at: dict[tuple[int, int], float] = {}  # (state, actor) -> the first contact between it and the one before
+        before = [track.last] + [(t, m, p, g) for (t, m, p), g in zip(states[:-1], gaps[:-1], strict=True)]
+        follow = []  # the states measured against the one before them
+        for b, ((t, _, _), prev) in enumerate(zip(states, before, strict=True)):
+            if prev is not None and t - prev[0] > MAX_BETWEEN_S:
+                track.not_interpolated += 1
+            elif prev is not None and t > prev[0]:
+                follow.append(b)
+        if follow:
+            now = [states[b] for b in follow]
+            prev = [before[b] for b in follow]
+            # how far any point of the vehicle's box and of each actor's can have moved from one to the other
+            reach = _displacement(np.array([p[1][:3] for p in prev]), np.array([m[:3] for _, m, _ in now]),
+                                  np.array([m[3] for _, m, _ in now]), np.array([m[4] for _, m, _ in now]))[:, None] \
+                + _displacement(np.array([p[2] for p in prev]), np.array([q for *_, q in now]),
+                                self.size[:, 0], self.size[:, 1])
+            g_now = gaps[follow]
+            maybe = (g_now > 0.0) & (np.array([p[3] for p in prev]) + g_now <= reach + 1e-6)  # contact not ruled out
+            for k in np.flatnonzero(maybe.any(axis=1)):
+                b, (t_p, me_p, _, _) = follow[k], prev[k]
+                which = np.flatnonzero(maybe[k])
+                low, first = self._between(t_p, me_p, states[b][0], states[b][1], which)
+                for j, i in enumerate(which):
+                    best[b, i] = min(best[b, i], low[j])
                     if first[j] is not None:
-                        best[i] = 0.0
-                        hit_at[i] = first[j]
-        track.min_gap = np.minimum(track.min_gap, best)
-        for i, aid in enumerate(self.ids):
-            if best[i] <= 0.0 and aid not in track.collisions:
-                track.collisions[aid] = hit_at.get(i, t)
+                        best[b, i] = 0.0
+                        hit_at[b, i] = first[j]
+        track.states += len(states)
+        track.last = (*states[-1], gaps[-1])
+        track.min_gap = np.minimum(track.min_gap, best.min(axis=0)) if n_actors else track.min_gap
+        contact = best <= 0.0
+        for b in np.flatnonzero(contact.any(axis=1)):  # in order: each actor's first contact
+            for i in np.flatnonzero(contact[b]):
+                if self.ids[i] not in track.collisions:
+                    track.collisions[self.ids[i]] = hit_at.get((b, i), states[b][0])
 
     def _poses(self, t: float) -> np.ndarray:
         """(A, 3) every actor's x, y, yaw at scenario time ``t``."""
         poses = self._standing.copy()
         for i in self._moving:
-            s = self.actors[i].state_at(t)
+            a = self.actors[i]
+            # a scripted actor's state at an instant the world's playback (in this process) has played
+            # already is the one it computed
+            s = scripted_state(a, t) if i < self._scripted else a.state_at(t)
             poses[i] = (s.x, s.y, s.yaw)
         return poses
 

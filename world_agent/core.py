@@ -48,6 +48,7 @@ LIVE_LEAD_NS = 50_000_000  # live, that long (a process wakes up late by a few m
 LIVE_PERIOD_NS = 200_000_000  # live, a playback ticks this often (each wake-up of a process costs)
 MAX_PREDICT_S = 1.0  # an ICV state older than this is not predicted further
 CLOCK_SKEW_NS = 500_000_000  # states stamped further in the future are ignored
+MADE_KEPT = 256  # a playback's rows whose TruthActor it keeps
 
 
 def truth_actors(rows: list[tuple]) -> list[TruthActor]:
@@ -99,6 +100,7 @@ class WorldCore(Core):
         self._lines: dict[str, bytes] = {}  # a signal's stop line, packed (it does not move)
         self.signal_changes = 0
         self._signal_states: dict[str, str] = {}
+        self._made: dict[int, tuple[tuple, TruthActor]] = {}  # a playback: id(row) -> (row, its TruthActor)
 
     def on_message(self, key: str, msg: Message, now_ns: int) -> str | None:
         if not isinstance(msg, VehicleState):
@@ -165,7 +167,18 @@ class WorldCore(Core):
         return [(keys.world_truth(self.site), WorldTruth(actors=actors, signals=signals, stamp_ns=target_ns))]
 
     def _truth_actors(self, rows: list[tuple]) -> list[TruthActor]:
-        actors = truth_actors(rows)
+        if self.reacts:
+            actors = truth_actors(rows)
+        else:  # a playback gives a standing actor's row as the same tuple every time: its TruthActor is made once
+            made = self._made
+            actors = []
+            for row in rows:
+                hit = made.get(id(row))
+                if hit is None or hit[0] is not row:
+                    if len(made) >= MADE_KEPT:  # the moving actors' rows, new each time, do not pile up
+                        made.clear()
+                    hit = made[id(row)] = (row, truth_actors([row])[0])
+                actors.append(hit[1])
         self.max_actors = max(self.max_actors, len(actors))
         self.actor_ids.update(a.id for a in actors)
         return actors

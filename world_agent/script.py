@@ -14,6 +14,8 @@ An actor that never moves is evaluated once.
 
 from __future__ import annotations
 
+from common.truth import scripted_state
+
 IN_WORLD_M = 100_000.0  # an actor farther than this from the site's origin is not in the world (the truth's range)
 
 
@@ -42,7 +44,7 @@ class ScriptEngine:
         """Every actor now but those off stage (a recorded actor before its first or after its
         last pose stands far outside every site: it is not in the world then)."""
         t = max(0.0, self.time_s)
-        rows = [row or _row(a.state_at(t)) for a, row in zip(self._actors, self._rows)]
+        rows = [row or _row(scripted_state(a, t)) for a, row in zip(self._actors, self._rows)]
         return [r for r in rows if abs(r[2]) < IN_WORLD_M and abs(r[3]) < IN_WORLD_M]
 
     def move_icv(self, vid: str, x: float, y: float, yaw: float, speed: float, length: float, width: float) -> bool:
