@@ -540,6 +540,46 @@ def groups(masks, ends, a, dist, gate_m):
     return group, first[:ng]
 
 
+@njit(**_OPTS)
+def near_pairs(ax, ay, bx, by, reach, h, ox, oy, nx, ny, once):
+    """fusion._near_pairs' pairs (i, j), point i of a and j of b with dx * dx + dy * dy <= the
+    slack of i's reach squared (``once``: a and b the same points, each pair once as i < j),
+    looked for in the 3 x 3 cells of ``h`` around each point of a: the same set, in its own
+    order (its callers sort them)."""
+    nb = bx.shape[0]
+    key = np.empty(nb, dtype=np.intp)
+    count = np.zeros(nx * ny + 1, dtype=np.intp)
+    for j in range(nb):
+        k = (int(np.floor((bx[j] - ox) / h)) + 1) * ny + int(np.floor((by[j] - oy) / h)) + 1
+        key[j] = k
+        count[k + 1] += 1
+    for k in range(nx * ny):
+        count[k + 1] += count[k]  # each cell's first place
+    order = np.empty(nb, dtype=np.intp)
+    fill = count[:-1].copy()
+    for j in range(nb):
+        order[fill[key[j]]] = j
+        fill[key[j]] += 1
+    out_i = []
+    out_j = []
+    for i in range(ax.shape[0]):
+        slack = reach[i] * (1 + 1e-9) + 1e-9
+        s2 = slack * slack
+        ka = (int(np.floor((ax[i] - ox) / h)) + 1) * ny + int(np.floor((ay[i] - oy) / h)) + 1
+        for dxc in (-1, 0, 1):
+            for dyc in (-1, 0, 1):
+                c = ka + dxc * ny + dyc
+                for q in range(count[c], count[c + 1]):
+                    j = order[q]
+                    if once and j <= i:
+                        continue
+                    dx, dy = bx[j] - ax[i], by[j] - ay[i]
+                    if dx * dx + dy * dy <= s2:
+                        out_i.append(i)
+                        out_j.append(j)
+    return np.array(out_i, dtype=np.intp), np.array(out_j, dtype=np.intp)
+
+
 def warm() -> None:
     """Compile (or load from the cache) every kernel for the types the callers pass."""
     wx = np.array([0.0, 1.0, 2.0, 3.0, 4.0])
@@ -561,5 +601,8 @@ def warm() -> None:
     risk, eta = hazard_risk(ax, ax, order, table, 0.0, 0.0, 4.0, 1, 1, one, one, one, one, one, one, one, one, 1.9,
                             3.0, 2.0, False, np.zeros(2))
     risk_bytes(risk, eta)
+    pts = np.array([0.0, 0.5, 3.0])
+    near_pairs(pts, pts, pts, pts, np.full(3, 1.0), 1.001, 0.0, 0.0, 6, 6, True)
+    near_pairs(pts, pts, pts, pts, np.full(3, 1.0), 1.001, 0.0, 0.0, 6, 6, False)
     groups(np.array([1, 2], dtype=np.int64), np.array([0, 0, 1], dtype=np.intp), np.array([0], dtype=np.intp),
            np.array([0.5]), 2.0)

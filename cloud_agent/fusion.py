@@ -330,6 +330,11 @@ def _near_pairs(ax: np.ndarray, ay: np.ndarray, bx: np.ndarray, by: np.ndarray, 
     span = max(ax.max(), bx.max()) - ox, max(ay.max(), by.max()) - oy
     h = max(float(reach.max()) * 1.001, 1e-6, math.sqrt((span[0] + 1) * (span[1] + 1) / _MAX_CELLS))
     nx, ny = int(span[0] / h) + 3, int(span[1] / h) + 3  # a free cell either side
+    jit = kernels.get()
+    if jit is not None:  # compiled: the same pairs (in another order; every caller sorts them)
+        return jit.near_pairs(np.ascontiguousarray(ax, dtype=np.float64), np.ascontiguousarray(ay, dtype=np.float64),
+                              np.ascontiguousarray(bx, dtype=np.float64), np.ascontiguousarray(by, dtype=np.float64),
+                              np.array(reach, dtype=np.float64), float(h), float(ox), float(oy), nx, ny, bool(once))
     akey = (np.floor((ax - ox) / h).astype(np.intp) + 1) * ny + np.floor((ay - oy) / h).astype(np.intp) + 1
     bkey = (np.floor((bx - ox) / h).astype(np.intp) + 1) * ny + np.floor((by - oy) / h).astype(np.intp) + 1
     border = np.argsort(bkey, kind="stable")  # b's points cell by cell

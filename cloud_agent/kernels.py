@@ -59,7 +59,8 @@ def _compile_aside() -> None:
 
 COMPILE_TIMEOUT_S = 600.0
 # what the callers call
-KERNELS = ("spline_a", "spline_b", "line_path", "preview_risk", "hazard_risk", "risk_bytes", "groups")
+KERNELS = ("spline_a", "spline_b", "line_path", "preview_risk", "hazard_risk", "risk_bytes", "groups",
+           "near_pairs")
 
 
 @contextmanager

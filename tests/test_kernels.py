@@ -185,6 +185,28 @@ def test_random_risk_is_the_same_to_the_bit(jit, scenario, profile):
                 assert want[0].tobytes() == got[0].tobytes() and want[1].tobytes() == got[1].tobytes(), (m, st is None)
 
 
+@pytest.mark.parametrize("once", [True, False])
+def test_near_pairs_are_the_same_set(jit, once):
+    from cloud_agent.fusion import _near_pairs
+    rng = np.random.default_rng(11)
+    for n, m in ((5, 7), (60, 300), (400, 1600)):
+        ax, ay = rng.uniform(-60, 60, n), rng.uniform(-60, 60, n)
+        if once:
+            ax[1:3], ay[1:3] = ax[0] + np.array([2.5, 1e-12]), ay[0]  # on the reach, a hair from the first
+            bx, by, reach = ax, ay, 2.5
+        else:
+            bx, by, reach = rng.uniform(-60, 60, m), rng.uniform(-60, 60, m), rng.uniform(0.5, 6.0, n)
+            ax[:3] = bx[:3] + np.array([0.0, 2.5, 1e-12])  # the same point, on the reach, a hair from it
+            ay[:3] = by[:3]
+            reach[1] = 2.5
+        with kernels.using(None):
+            want = _near_pairs(ax, ay, bx, by, reach, once=once)
+        with kernels.using(jit):
+            got = _near_pairs(ax, ay, bx, by, reach, once=once)
+        assert sorted(zip(*(v.tolist() for v in want))) == sorted(zip(*(v.tolist() for v in got)))
+        assert len(want[0]) > 0
+
+
 def test_riskmap_bytes_are_the_same(jit):
     rng = np.random.default_rng(5)
     risk = np.concatenate([rng.random(500), np.arange(256) / 255.0, (np.arange(510) + 0.5) / 510.0,
