@@ -250,6 +250,18 @@ class VirtualBus:
         for cb in cbs:  # a list of its own: a subscription made or closed meanwhile counts from the next one
             cb(key, payload)
 
+    def heard(self, key: str) -> bool:
+        """Whether a publish on ``key`` now would reach a subscriber."""
+        cbs = self._route.get(key)
+        if cbs is None:
+            cbs = self._route[key] = [cb for ke, cb in self._subs if _matches(ke, key)]
+        return bool(cbs)
+
+    def unheard(self, key: str) -> None:
+        """Count a publish on ``key`` that no subscriber would receive (:meth:`heard` False),
+        without its payload: the sender did not build it."""
+        self.published += 1
+
     def subscribe(self, keyexpr: str, callback: Callback) -> Closeable:
         entry = (keyexpr, callback)
         self._subs.append(entry)

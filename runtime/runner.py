@@ -516,7 +516,14 @@ class AgentRunner:
             self.io_log("out", key, payload, now)
 
     def _publish_health(self, now: int) -> None:
-        self.publish(keys.health(self.core.site, self.core.role, self.core.agent_id), self.health(now), now)
+        key = keys.health(self.core.site, self.core.role, self.core.agent_id)
+        if self.direct and self.on_publish is None and self.io_log is None and not self.bus.heard(key):
+            # virtual time, and nothing would receive or record it: counted as sent (its seq taken), not built
+            self._seq[key] += 1
+            self.sent[key] += 1
+            self.bus.unheard(key)
+        else:
+            self.publish(key, self.health(now), now)
         self._next_health_ns += HEALTH_PERIOD_NS
 
     def health(self, now: int) -> Health:

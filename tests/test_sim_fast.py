@@ -290,3 +290,45 @@ def test_corridor_precheck_never_hides_a_point_near_the_line(seed):
             pts += [(ox[i, k], oy[i, k]), *c]
     near = line.near(np.array(pts), half).any()
     assert not (far and near)
+
+
+class HealthWatcher(Core):
+    """role cloud: keeps every Health it is handed."""
+
+    role = "cloud"
+    site = SITE
+    agent_id = "watcher"
+    tick_period_ns = 1_000 * MS
+
+    def __init__(self):
+        self.got: list[Health] = []
+
+    def subscriptions(self):
+        return [keys.health(SITE, "rsu", "a")]
+
+    def on_message(self, key, msg, now_ns):
+        self.got.append(msg)
+
+    def tick(self, now_ns):
+        return []
+
+    def summary(self):
+        return {}
+
+
+def test_unheard_health_is_counted_not_built_and_heard_health_goes_on_in_sequence():
+    clock, bus = VirtualClock(START), VirtualBus()
+    sensor = AgentRunner(Sensor("a"), bus, clock)
+    built = []
+    original = sensor.health
+    sensor.health = lambda now: built.append(now) or original(now)
+    Simulator(clock, [sensor]).run_until(START + 3_500 * MS)  # Health at 1, 2, 3 s: nobody listens
+    key = keys.health(SITE, "rsu", "a")
+    assert sensor.sent[key] == 3 and built == [] and bus.published == 3
+    watcher = HealthWatcher()
+    Simulator(clock, [sensor, AgentRunner(watcher, bus, clock)]).run_until(START + 5_500 * MS)
+    assert [m.seq for m in watcher.got] == [3, 4] and sensor.sent[key] == 5 and len(built) == 2
+    recorded = []
+    again = AgentRunner(Sensor("a"), VirtualBus(), clock, on_publish=lambda k, p, now: recorded.append(k))
+    Simulator(clock, [again]).run_until(START + 6_500 * MS)
+    assert recorded == [key]  # a recorded run builds every Health
