@@ -7,6 +7,7 @@ of sight to its centre or to one of its corners crosses no other object's footpr
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import random
@@ -16,6 +17,30 @@ from dataclasses import dataclass
 import numpy as np
 
 from common.scenario import ActorState
+
+
+def _quick_actor_state():
+    """A maker of :class:`ActorState` (id, cls, x, y, yaw, speed, length, width), the same object as
+    its constructor makes, in a quarter of the time: the frozen dataclass's ``__init__`` sets each
+    field through ``object.__setattr__``, this fills its ``__dict__`` in field order. The
+    constructor itself wherever the class is not such a plain dataclass of these fields."""
+    fields = dataclasses.fields(ActorState)
+    if ([f.name for f in fields] != ["id", "cls", "x", "y", "yaw", "speed", "length", "width"]
+            or not all(f.init for f in fields) or hasattr(ActorState, "__post_init__")
+            or hasattr(ActorState, "__slots__")):
+        return ActorState
+
+    def actor_state(aid, cls, x, y, yaw, speed, length, width, _new=object.__new__, _cls=ActorState):
+        o = _new(_cls)
+        d = o.__dict__
+        d["id"], d["cls"], d["x"], d["y"], d["yaw"], d["speed"], d["length"], d["width"] = \
+            aid, cls, x, y, yaw, speed, length, width
+        return o
+
+    return actor_state
+
+
+actor_state = _quick_actor_state()
 
 _ALONG = np.array([0.0, 1.0, -1.0, -1.0, 1.0])  # a box's centre, then its corners counter-clockwise
 _ACROSS = np.array([0.0, 1.0, 1.0, -1.0, -1.0])  # as box_corners gives them: signs of half its length, width
@@ -130,7 +155,15 @@ def sense(sensor: SensorSpec, objects: list[ActorState], rng: random.Random | No
         keyed = _keyed_generator()
     scene = [o for o in objects if o.id != exclude]
     out = []
-    in_view = [i for i, o in enumerate(scene) if in_fov(sensor, o.x, o.y)]
+    in_view = []  # in_fov of each, its sensor's constants taken once
+    ex, ey, reach, yaw = sensor.x, sensor.y, sensor.range_m, sensor.yaw
+    everywhere, half_fov = sensor.fov_deg >= 360.0, math.radians(sensor.fov_deg) / 2
+    for i, o in enumerate(scene):
+        dx, dy = o.x - ex, o.y - ey
+        if math.hypot(dx, dy) > reach:
+            continue
+        if everywhere or abs((math.atan2(dy, dx) - yaw + math.pi) % (2 * math.pi) - math.pi) <= half_fov:
+            in_view.append(i)
     for i, h in zip(in_view, occluded_all(sensor, scene, in_view)):
         if h:
             continue
@@ -142,6 +175,6 @@ def sense(sensor: SensorSpec, objects: list[ActorState], rng: random.Random | No
             continue
         if sensor.noise_sd_m > 0:
             x = o.x + rng.gauss(0.0, sensor.noise_sd_m)
-            o = ActorState(o.id, o.cls, x, o.y + rng.gauss(0.0, sensor.noise_sd_m), o.yaw, o.speed, o.length, o.width)
+            o = actor_state(o.id, o.cls, x, o.y + rng.gauss(0.0, sensor.noise_sd_m), o.yaw, o.speed, o.length, o.width)
         out.append(o)
     return out

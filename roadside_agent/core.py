@@ -41,7 +41,7 @@ from common.messages import (
     pack_f32,
 )
 from common.scenario import ActorState, Scenario
-from common.sensing import SensorSpec, sense
+from common.sensing import SensorSpec, actor_state, sense
 from runtime.core import Core
 
 CLOCK_SKEW_NS = 500_000_000  # VehicleStates stamped further in the future are ignored
@@ -106,7 +106,7 @@ class RoadsideCore(Core):
             dt = max(0.0, min((now_ns - st.stamp_ns) / 1e9, 1.0))
             yaw = heading_to_yaw(st.heading_deg)
             ahead = st.speed_mps * dt
-            out.append(ActorState(vid, "car", x + ahead * math.cos(yaw), y + ahead * math.sin(yaw),
+            out.append(actor_state(vid, "car", x + ahead * math.cos(yaw), y + ahead * math.sin(yaw),
                                   yaw, st.speed_mps, st.length_m, st.width_m))
         return out
 
@@ -118,7 +118,7 @@ class RoadsideCore(Core):
         before = [s for s in self.world_truths if s <= stamp_ns]
         truth = self.world_truths[max(before) if before else min(self.world_truths)]
         dt = max(-1.0, min((stamp_ns - truth.stamp_ns) / 1e9, 1.0))
-        return [ActorState(a.id, a.cls, a.x_m + a.speed_mps * dt * math.cos(a.yaw_rad),
+        return [actor_state(a.id, a.cls, a.x_m + a.speed_mps * dt * math.cos(a.yaw_rad),
                            a.y_m + a.speed_mps * dt * math.sin(a.yaw_rad), a.yaw_rad, a.speed_mps, a.length_m,
                            a.width_m) for a in truth.actors]
 

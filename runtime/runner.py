@@ -283,7 +283,8 @@ class AgentRunner:
     # -- one step ----------------------------------------------------------------
     def next_event_ns(self) -> int:
         now = self.clock.now_ns()
-        if self.inbox.pressing() or self._next_tick_ns is None:  # something queued, or never stepped yet
+        inbox = self.inbox
+        if self._next_tick_ns is None or len(inbox._q) >= inbox.wake_at:  # never stepped yet, or something queued
             return now
         t, h = self._next_tick_ns, self._next_health_ns  # the earliest of these that is set, else now
         if h is not None and (t is None or h < t):
@@ -297,7 +298,8 @@ class AgentRunner:
     def due_by(self, now: int) -> bool:
         """``next_event_ns() <= now`` on a clock that reads ``now`` (the Simulator's test, without
         reading the clock)."""
-        if self._next_tick_ns is None or self._next_tick_ns <= now or len(self.inbox) >= self.inbox.wake_at:
+        inbox = self.inbox
+        if self._next_tick_ns is None or self._next_tick_ns <= now or len(inbox._q) >= inbox.wake_at:
             return True
         h = self._next_health_ns
         if h is not None and h <= now:

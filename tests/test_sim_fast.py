@@ -332,3 +332,15 @@ def test_unheard_health_is_counted_not_built_and_heard_health_goes_on_in_sequenc
     again = AgentRunner(Sensor("a"), VirtualBus(), clock, on_publish=lambda k, p, now: recorded.append(k))
     Simulator(clock, [again]).run_until(START + 6_500 * MS)
     assert recorded == [key]  # a recorded run builds every Health
+
+
+def test_quick_actor_state_is_the_constructors():
+    from common.scenario import ActorState
+    from common.sensing import actor_state
+
+    args = ("ped-1", "pedestrian", 1.5, -2.25, 0.3, 1.4, 0.6, 0.6)
+    got, want = actor_state(*args), ActorState(*args)
+    assert type(got) is ActorState and got == want and hash(got) == hash(want) and repr(got) == repr(want)
+    assert list(vars(got).items()) == list(vars(want).items())
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        got.x = 0.0

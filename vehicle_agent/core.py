@@ -60,7 +60,7 @@ from common.geo import LocalFrame, yaw_to_heading
 from common.geometry import Polyline
 from common.messages import Intention, Message, PlannedPath, RiskMap, VehicleState, WorldTruth
 from common.scenario import ActorState, Scenario
-from common.sensing import SensorSpec, sense
+from common.sensing import SensorSpec, actor_state, sense
 from runtime.core import Core
 from vehicle_agent.clearance import StandingObjects, path_stretch
 from vehicle_agent.conflict import VRU_CLASSES, KeepClear
@@ -352,7 +352,7 @@ class VehicleCore(Core):
             k = self.spec.onboard.latest_frame(t)
             seen = [] if k is None else self.spec.onboard.states(k)
         else:
-            ego = ActorState(self.agent_id, "car", me.x, me.y, me.yaw, me.v, self.spec.length_m, self.spec.width_m)
+            ego = actor_state(self.agent_id, "car", me.x, me.y, me.yaw, me.v, self.spec.length_m, self.spec.width_m)
             seen = sense(sensor, self._truth(t) + [ego], self.rng, exclude=self.agent_id)
         if self.cfg.scheme >= 3:
             self.standing.update(seen, me.x, me.y)
@@ -475,7 +475,7 @@ class VehicleCore(Core):
         if w is None:
             return []
         dt = max(-1.0, min(t - (w.stamp_ns - self.t0_ns) / 1e9, 1.0))
-        return [ActorState(a.id, a.cls, a.x_m + a.speed_mps * dt * math.cos(a.yaw_rad),
+        return [actor_state(a.id, a.cls, a.x_m + a.speed_mps * dt * math.cos(a.yaw_rad),
                            a.y_m + a.speed_mps * dt * math.sin(a.yaw_rad), a.yaw_rad, a.speed_mps, a.length_m,
                            a.width_m) for a in w.actors]
 
