@@ -1,17 +1,17 @@
 """The cloud's compiled kernels (numba), loaded off the start path, numpy until then.
 
-The planner's path finish (smoothing, spline, each point's nearest node, speed limits)
-and the risk's anchor-probe pairs are hundreds of numpy calls on arrays of tens to
-hundreds of values; :mod:`cloud_agent._jit` does the same operations value by value,
-compiled, and gives the same values to the last bit. Nothing here is imported or
-compiled when the cloud's modules are: :func:`get` is None (callers take their numpy
-code) until :func:`load` (at once, for a benchmark) or :func:`warm_up` (in a thread of
-its own, for a running agent) has brought the kernels in. Numba compiles them the
-first time on a machine (a few seconds of CPU) and keeps them in its cache; later
-processes load them from there (numba's import and the load, about 0.3-0.4 s here).
+The planner's path finish (way points, smoothing, spline, each point's nearest node, speed
+limits) and preview, the risk's probe points and anchor-probe pairs, the RiskMap's bytes
+and fusion's near pairs and walk over the tracks are hundreds of numpy calls (or Python
+loops) on tens to thousands of values; :mod:`cloud_agent._jit` does the same operations
+value by value, compiled, and gives the same values to the last bit. Nothing here is
+imported or compiled when the cloud's modules are: :func:`get` is None (callers take their
+numpy code) until :func:`load` (at once, for a benchmark) or :func:`warm_up` (in a thread
+of its own, for a running agent) has brought the kernels in. Numba compiles them the
+first time on a machine (about 7 s of CPU on a fast one) and keeps them in its cache;
+later processes load them from there (numba's import and the load, about 0.3-0.5 s).
 
-``VRC_JIT=0`` in the environment: never loaded, numpy throughout (the same results).
-"""
+``VRC_JIT=0`` in the environment: never loaded, numpy throughout (the same results)."""
 
 from __future__ import annotations
 
@@ -133,18 +133,20 @@ def load(freeze: bool = False):
 
 def warm_up() -> None:
     """:func:`load` in a thread of its own (once per process), compiled aside first where
-    the cache looks stale (:func:`_compile_aside`), frozen after: the caller goes on with numpy until the kernels
-    are in. Not a daemon: an interpreter that exits meanwhile
-    waits for the load to end rather than stop it half way."""
+    the cache looks stale (:func:`_compile_aside`), frozen after: the caller goes on with
+    numpy until the kernels are in. A daemon: an agent told to stop meanwhile does not wait
+    for a compile (on a slow machine's first run tens of seconds); the process aside goes
+    on and fills the cache for the next."""
     global _thread
     if _thread is not None or _compiled is not None or not available():
         return
+
     def run():
         if not _cached():
             _compile_aside()
         load(freeze=True)
 
-    _thread = threading.Thread(target=run, name="vrc-jit-load")
+    _thread = threading.Thread(target=run, name="vrc-jit-load", daemon=True)
     _thread.start()
 
 
