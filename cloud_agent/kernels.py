@@ -50,11 +50,20 @@ def _compile_aside() -> None:
     with the cache already there (the process then only loads it), :func:`load` here only
     reads the cache."""
     code = "from cloud_agent import kernels; kernels.load()"
+    try:  # no preexec_fn: this process has threads (zenoh's), and a fork of it must only exec
+        proc = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL)
+    except OSError:
+        return  # load() compiles here then, as it would have
     try:
-        subprocess.run([sys.executable, "-c", code], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                       stderr=subprocess.DEVNULL, timeout=COMPILE_TIMEOUT_S, preexec_fn=lambda: os.nice(19))
-    except (OSError, subprocess.SubprocessError):
-        pass  # load() compiles here then, as it would have
+        os.setpriority(os.PRIO_PROCESS, proc.pid, 19)
+    except (OSError, AttributeError):
+        pass
+    try:
+        proc.wait(COMPILE_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
 
 
 COMPILE_TIMEOUT_S = 600.0

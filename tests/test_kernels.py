@@ -257,13 +257,15 @@ def test_a_cloud_agent_brings_them_in_after_its_ticks_took_long_enough(scenario,
 
 
 def test_warm_up_brings_them_in_aside_and_freezes(jit):
-    """The agent's path in a process of its own: compiled (here: from the cache the fixture
-    filled) in a process aside, loaded in a thread, what is held then frozen."""
+    """The agent's path in a process of its own, the cache taken as stale: compiled (here: read
+    from the cache the fixture filled) in a process aside, loaded in a thread, what is held
+    then frozen."""
     import subprocess
     import sys
     from pathlib import Path
 
-    code = ("import gc; from cloud_agent import kernels; assert kernels.get() is None; kernels.warm_up(); "
+    code = ("import gc; from cloud_agent import kernels; assert kernels.get() is None; "
+            "kernels._cached = lambda: False; kernels.warm_up(); "
             "kernels._thread.join(); "
             "print(kernels.status['state'], kernels.get() is not None, gc.get_freeze_count() > 0)")
     res = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[1], capture_output=True,
