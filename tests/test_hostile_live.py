@@ -206,18 +206,13 @@ def test_cloud_under_a_1khz_hostile_stream(procs, tmp_path):
     assert data["rejected"] == expected
 
 
-def test_bench_load_runs_and_counts_every_message(tmp_path):
+def test_bench_load_runs_and_counts_every_message(procs, tmp_path):
     """``vrc bench load`` end to end at a small size: real router, real cloud, the JSON it writes.
-    (No figure is judged here; the bench prints them.)"""
-    import subprocess
-    import sys
-
-    from tests.conftest import REPO
-
+    (No figure is judged here; the bench prints them. No warm-up: the kernels' loading is not what
+    this checks.)"""
     out = tmp_path / "load.json"
-    res = subprocess.run([sys.executable, "-m", "vrc.cli", "bench", "load", "--rsus", "2", "--objects", "20",
-                          "--icvs", "3", "--duration", "2", "--out", str(out)], cwd=REPO, capture_output=True,
-                         text=True, timeout=180, stdin=subprocess.DEVNULL)
+    res = procs.run("bench", "load", "--rsus", "2", "--objects", "20", "--icvs", "3", "--duration", "2",
+                    "--warmup", "0", "--out", str(out), timeout=180)
     assert res.returncode == 0, res.stdout + res.stderr
     d = json.loads(out.read_text())
     assert d["sent"]["objects"] > 0 and d["cloud_received"] == d["sent"]  # nothing lost on the way
