@@ -1,6 +1,6 @@
 """The shortcuts that keep ``vrc sim`` fast give what the plain computation gives: the
-runner's header stamping, Health median, shared decodes and event test; the memory of
-scripted states; the referee's batched scoring; the vehicle's corridor pre-check."""
+runner's header stamping, Health median, shared decodes, event test and unheard Health;
+the memory of scripted states; the referee's batched scoring; sensing's ActorStates."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 from common import keys
 from common.clock import VirtualClock
 from common.geo import heading_to_yaw, yaw_to_heading
-from common.geometry import Polyline, boxes_corners, convex_distances
+from common.geometry import boxes_corners, convex_distances
 from common.limits import Limits
 from common.messages import (
     Health,
@@ -36,7 +36,6 @@ from common.truth import RECENT_INSTANTS, scripted_state
 from runtime.bus import VirtualBus
 from runtime.core import Core
 from runtime.runner import AgentRunner, Simulator, _tick_p50, _with_header
-from vehicle_agent.core import VehicleCore
 from vrc.referee import MAX_BETWEEN_S, SUBSTEP_S, RefereeCore, _displacement
 
 SITE = "s1"
@@ -262,34 +261,6 @@ def test_referee_states_through_messages_match_measure():
         ref_b.measure("v", (stamp - START) / 1e9, float(x), float(y), heading_to_yaw(msg.heading_deg), 4.5, 1.8)
     assert ref_a.verdict("v") == ref_b.verdict("v")
     assert ref_a.summary() == ref_b.summary()
-
-
-# -- the vehicle's corridor pre-check ---------------------------------------------------------
-@given(st.integers(0, 10_000))
-@settings(max_examples=150, deadline=None)
-def test_corridor_precheck_never_hides_a_point_near_the_line(seed):
-    """Where the pre-check says every object is far, no point of any (at any prediction step,
-    centre or corner) is near the line."""
-    rng = np.random.default_rng(seed)
-    line = Polyline(np.cumsum(rng.normal(0.0, 3.0, size=(int(rng.integers(2, 40)), 2)), axis=0))
-    n = int(rng.integers(1, 6))
-    xy = line.xy[rng.integers(0, len(line.xy), n)] + rng.normal(0.0, 4.0, size=(n, 2))
-    yaw, speed = rng.uniform(-math.pi, math.pi, n), np.where(rng.random(n) < 0.5, 0.0, rng.uniform(0.0, 8.0, n))
-    length, width = rng.uniform(0.3, 12.0, n), rng.uniform(0.3, 3.0, n)
-    o = np.column_stack([xy[:, 0], xy[:, 1], yaw, speed, length, width, np.cos(yaw), np.sin(yaw)])
-    half = float(rng.uniform(0.5, 2.0))
-    veh = VehicleCore.__new__(VehicleCore)
-    veh._steps = np.arange(0.0, 2.0 + 1e-9, 0.25)
-    far = veh._all_far(line, o, half)
-    run = o[:, 3:4] * veh._steps
-    ox, oy = o[:, 0:1] + run * o[:, 6:7], o[:, 1:2] + run * o[:, 7:8]
-    pts = []
-    for i in range(n):
-        for k in range(len(veh._steps)):
-            c = boxes_corners(ox[i, k], oy[i, k], yaw[i], length[i], width[i])
-            pts += [(ox[i, k], oy[i, k]), *c]
-    near = line.near(np.array(pts), half).any()
-    assert not (far and near)
 
 
 class HealthWatcher(Core):

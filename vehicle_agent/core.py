@@ -365,8 +365,6 @@ class VehicleCore(Core):
         o = np.array([(o.x, o.y, o.yaw, o.speed if predict_vehicles or o.cls in VRU_CLASSES else 0.0, o.length, o.width,
                        math.cos(o.yaw), math.sin(o.yaw)) for o in seen])  # (N, 8)
         steps = self._steps
-        if self._all_far(line, o, half):
-            return []  # no point of any of them comes within half of the line: none is in the corridor
         run = o[:, 3:4] * steps  # (N, steps) [m]
         ox, oy = o[:, 0:1] + run * o[:, 6:7], o[:, 1:2] + run * o[:, 7:8]
         keep = ((o[:, 3:4] != 0.0) | self._first_step).ravel()
@@ -389,26 +387,6 @@ class VehicleCore(Core):
         best = np.full(len(o), math.inf)
         np.minimum.at(best, which, d.reshape(-1, 5).min(axis=1))
         return [float(b) for b in best if b < math.inf]
-
-    def _all_far(self, line: Polyline, o: np.ndarray, half: float) -> bool:
-        """True if :meth:`Polyline.near` would find none of the points ``_sensed_obstacles`` makes of
-        the objects ``o`` (rows as there) within ``half`` of ``line``: every object's box, at every
-        prediction step, lies in the axis-aligned box of its centre's run widened by its half
-        diagonal (and a micrometre for rounding), and those boxes are all farther than ``half``
-        (and a micrometre) from the bounding box of every chunk of the line. False where that
-        does not settle it."""
-        if len(line.xy) == 1:
-            return False
-        xmin, ymin, xmax, ymax = line._segments()[6]
-        run = o[:, 3] * self._steps[-1]
-        ex, ey = o[:, 0] + run * o[:, 6], o[:, 1] + run * o[:, 7]  # where the centre's run ends
-        spread = np.hypot(o[:, 4], o[:, 5]) / 2.0 + 1e-6
-        lo_x, hi_x = np.minimum(o[:, 0], ex) - spread, np.maximum(o[:, 0], ex) + spread
-        lo_y, hi_y = np.minimum(o[:, 1], ey) - spread, np.maximum(o[:, 1], ey) + spread
-        gx = np.maximum(np.maximum(xmin - hi_x[:, None], lo_x[:, None] - xmax), 0.0)  # (N, chunks)
-        gy = np.maximum(np.maximum(ymin - hi_y[:, None], lo_y[:, None] - ymax), 0.0)
-        reach = half * (1.0 + 1e-9) + 1e-9 + 1e-6
-        return bool((gx * gx + gy * gy).min() > reach * reach)
 
     def _path_clear(self) -> bool:
         """(d): whether the cloud's path keeps the vehicle's half width plus ``corridor_margin_m``
