@@ -20,7 +20,7 @@ import numpy as np
 from cloud_agent import kernels
 from cloud_agent.risk import Hazard, HazardColumns
 from common.geo import LocalFrame, heading_to_yaw
-from common.messages import ObjectList, VehicleState
+from common.messages import ObjectList, VehicleState, item_values
 
 DEFAULT_GATE_M = 2.0
 DEFAULT_EGO_GATE_M = 2.5
@@ -140,17 +140,15 @@ class Detected:
 
     @classmethod
     def of(cls, frame: LocalFrame, msg: ObjectList) -> Detected:
-        objs = msg.objects
-        if not objs:
+        if not msg.objects:
             empty = np.zeros(0)
             return cls(empty, empty, empty, empty, empty, empty, [])
-        x, y = frame.to_local(np.array([o.lat_deg for o in objs], dtype=np.float64),
-                              np.array([o.lon_deg for o in objs], dtype=np.float64))  # one call for the list
-        yaw = (90.0 - np.array([o.heading_deg for o in objs], dtype=np.float64)) * _DEG  # heading_to_yaw
+        lat, lon, heading, speed, length, width, classes = item_values(msg, _COLUMNS)  # as decoded, if just now
+        x, y = frame.to_local(np.array(lat, dtype=np.float64), np.array(lon, dtype=np.float64))  # one call for the list
+        yaw = (90.0 - np.array(heading, dtype=np.float64)) * _DEG  # heading_to_yaw
         return cls(np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64), yaw,
-                   np.array([o.speed_mps for o in objs], dtype=np.float64),
-                   np.array([o.length_m for o in objs], dtype=np.float64),
-                   np.array([o.width_m for o in objs], dtype=np.float64), [o.cls for o in objs])
+                   np.array(speed, dtype=np.float64), np.array(length, dtype=np.float64),
+                   np.array(width, dtype=np.float64), classes)
 
     def __len__(self) -> int:
         return len(self.cls)
@@ -183,6 +181,7 @@ def detections(frame: LocalFrame, msgs: Sequence[ObjectList], now_ns: int,
 
 
 _DEG = math.pi / 180.0  # math.radians multiplies by this
+_COLUMNS = ("lat_deg", "lon_deg", "heading_deg", "speed_mps", "length_m", "width_m", "cls")  # Detected.of's
 
 
 def vehicle_at(frame: LocalFrame, st: VehicleState, now_ns: int) -> Track:

@@ -27,7 +27,9 @@ variable ``VRC_CODEC=checked`` (to compare the two, e.g. in ``vrc bench bus``),
 from __future__ import annotations
 
 import functools
+import operator
 import os
+import weakref
 from typing import Annotated, Any, Literal
 
 import numpy as np
@@ -169,6 +171,8 @@ def decode(payload: bytes | bytearray | memoryview, cls: type | None, schemas: d
     unknown keys (:func:`_struct`) shows that every key, its list items' too, is a field."""
     if not AVAILABLE:
         return None
+    if any_layout and cls is not None and _via_structs(cls):
+        return _decode_via_structs(payload, cls, schemas)
     try:
         head = _head.decode(payload)
     except msgspec.MsgspecError:
@@ -199,6 +203,70 @@ def decode(payload: bytes | bytearray | memoryview, cls: type | None, schemas: d
     except msgspec.MsgspecError:
         return None
     return msg
+
+
+@functools.cache
+def _via_structs(cls: type) -> bool:
+    """Whether a receiver's payload of ``cls`` (any layout) is taken by one decode into the
+    strict Structs and converted from them (:func:`_decode_via_structs`): a message class
+    with a list of items (``ITEMS``: an ObjectList's detections), where the two decodes of
+    the other way (into the dataclass, then into the Structs to see every key) cost most."""
+    return getattr(cls, "ITEMS", None) is not None and _decoder(cls) is not None
+
+
+_RECENT_ITEMS = 16  # messages whose items' Structs are kept (the cloud asks at once, for its columns)
+_recent_items: dict[int, tuple[Any, list]] = {}  # id(message) -> (a weak reference to it, its items' Structs)
+
+
+def _decode_via_structs(payload: bytes | bytearray | memoryview, cls: type, schemas: dict[str, type]) -> Any:
+    """:func:`decode` with ``any_layout`` for a class of :func:`_via_structs`, in one decode:
+    into the Structs that refuse unknown keys (:func:`_struct`, the types of the dataclass's
+    fields, so a payload they take is one the dataclass decode takes, every key read), the
+    header checked as :func:`decode` checks it, and the message converted from them (the
+    same values: the same types and bounds). The payloads it answers are those :func:`decode`
+    answers the other way; their items' Structs are kept a moment for :func:`item_values`."""
+    try:
+        s = _strict(cls).decode(payload)
+    except msgspec.MsgspecError:
+        return None
+    if schemas.get(s.schema) is not cls or s.v != cls.VERSION or not _holds(s, _post_checks(cls)):
+        return None
+    try:
+        msg = msgspec.convert(s, cls, from_attributes=True)
+    except msgspec.MsgspecError:  # pragma: no cover - the same types and bounds as the decode's
+        return None
+    items = getattr(s, cls.ITEMS)
+    if items:
+        key = id(msg)
+        try:
+            if len(_recent_items) >= _RECENT_ITEMS:
+                _recent_items.pop(next(iter(_recent_items)), None)
+            _recent_items[key] = (weakref.ref(msg, lambda _ref, k=key: _drop_items(k, _ref)), items)
+        except (RuntimeError, StopIteration):  # pragma: no cover - another thread's decode at that instant
+            pass
+    return msg
+
+
+def _drop_items(key: int, ref: Any) -> None:
+    """A message gone: its items' Structs with it (unless the id is another message's now)."""
+    hit = _recent_items.get(key)
+    if hit is not None and hit[0] is ref:
+        _recent_items.pop(key, None)
+
+
+def item_values(msg: Any, names: tuple[str, ...]) -> list[list] | None:
+    """For a message this process decoded a moment ago on the compiled path (by
+    :func:`decode` with ``any_layout``, a class of :func:`_via_structs`), the values of the
+    fields ``names`` of its items, a list per name in the items' order, read from the
+    Structs it was converted from (the same values, read faster than from the dataclasses);
+    else None (read them from the message)."""
+    hit = _recent_items.get(id(msg))
+    if hit is None or hit[0]() is not msg:
+        return None
+    items = hit[1]
+    if len(items) != len(getattr(msg, type(msg).ITEMS)):  # pragma: no cover - a message is frozen
+        return None
+    return [list(map(operator.attrgetter(name), items)) for name in names]
 
 
 def _map_len(payload: bytes | bytearray | memoryview) -> int:

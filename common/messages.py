@@ -486,6 +486,19 @@ def _decode(payload: bytes, expect: type | None) -> Message:
     return _decode_checked(payload, expect)
 
 
+def item_values(msg: Message, names: tuple[str, ...]) -> list[list]:
+    """The values of the fields ``names`` of the items of ``msg``'s list field (its
+    ``ITEMS``: an ObjectList's detections), a list per name in the items' order. For a
+    message decoded a moment ago on the compiled path they are read from what msgspec
+    decoded (:func:`common.fastwire.item_values`: the same values, faster), else from the
+    items themselves."""
+    fast = fastwire.item_values(msg, names)
+    if fast is not None:
+        return fast
+    items = getattr(msg, msg.ITEMS)
+    return [[getattr(o, name) for o in items] for name in names]
+
+
 def _decode_checked(payload: bytes, expect: type | None) -> Message:
     """The checked path: every defect raises the DecodeError that names it."""
     try:
