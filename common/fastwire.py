@@ -208,10 +208,11 @@ def decode(payload: bytes | bytearray | memoryview, cls: type | None, schemas: d
 @functools.cache
 def _via_structs(cls: type) -> bool:
     """Whether a receiver's payload of ``cls`` (any layout) is taken by one decode into the
-    strict Structs and converted from them (:func:`_decode_via_structs`): a message class
-    with a list of items (``ITEMS``: an ObjectList's detections), where the two decodes of
-    the other way (into the dataclass, then into the Structs to see every key) cost most."""
-    return getattr(cls, "ITEMS", None) is not None and _decoder(cls) is not None
+    strict Structs and converted from them (:func:`_decode_via_structs`), rather than by a
+    decode into the dataclass and then a second into the Structs to see every key (or, for a
+    canonical payload, the message encoded again to compare): every class the compiled path
+    takes (an ObjectList of 200 detections 0.19 -> 0.15 ms, a VehicleState 3.3 -> 1.7 us)."""
+    return _decoder(cls) is not None
 
 
 _RECENT_ITEMS = 16  # messages whose items' Structs are kept (the cloud asks at once, for its columns)
@@ -235,7 +236,7 @@ def _decode_via_structs(payload: bytes | bytearray | memoryview, cls: type, sche
         msg = msgspec.convert(s, cls, from_attributes=True)
     except msgspec.MsgspecError:  # pragma: no cover - the same types and bounds as the decode's
         return None
-    items = getattr(s, cls.ITEMS)
+    items = getattr(s, cls.ITEMS) if cls.ITEMS is not None else None
     if items:
         key = id(msg)
         try:
