@@ -48,6 +48,16 @@ from runtime.net import free_port
 from vrc.bench import calibration
 
 
+def _cpu_s(pid: int) -> float | None:
+    """CPU seconds (user and system, all threads) a process has taken so far, from /proc; None
+    where there is none (not Linux, or the process gone)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def _ms(xs: list[float], q: float) -> float | None:
     """A percentile for the JSON: rounded to the microsecond, None (null) for no values."""
     return round(percentile(xs, q), 3) if xs else None
@@ -228,7 +238,11 @@ def run(args, folder: Path) -> dict:
             t0 = time.monotonic()
             start_ns = time.time_ns() + int(args.warmup * 1e9)  # the window: after the warm-up
             k = 0
+            cpu0: dict[str, float | None] | None = None  # CPU seconds of each process as the window opens
+            pids = {"cloud": cloud.pid, "router": procs[0].pid, "generator": os.getpid()}
             while time.monotonic() - t0 < args.warmup + args.duration:
+                if cpu0 is None and time.time_ns() >= start_ns:
+                    cpu0 = {name: _cpu_s(pid) for name, pid in pids.items()}
                 t_tick = t0 + k * period
                 delay = t_tick - time.monotonic()
                 if delay > 0:
@@ -248,6 +262,7 @@ def run(args, folder: Path) -> dict:
                 gen_ms.append((time.perf_counter() - g) * 1e3)
                 k += 1
             end_ns = time.time_ns()
+            cpu1 = {name: _cpu_s(pid) for name, pid in pids.items()}
             time.sleep(1.5)  # the last frames and one more Health
             cloud.terminate()
             try:
@@ -285,6 +300,10 @@ def run(args, folder: Path) -> dict:
     drops.update({f"summary_{kk}": v for kk, v in cloud_summary.get("rejected", {}).items()})
     drops["summary_inbox_overflow"] = cloud_summary.get("inbox_overflow")
     core = cloud_summary.get("core", {})
+    cpu_ms = {}  # CPU per RiskMap in the window [ms]: what each process needs, whatever else the host runs
+    for name in pids:
+        a, b = (cpu0 or {}).get(name), cpu1.get(name)
+        cpu_ms[name] = round((b - a) * 1e3 / len(during), 2) if a is not None and b is not None and during else None
     return {
         "bench": "load", "machine": {"cpus": os.cpu_count(), "python": sys.version.split()[0]},
         "load": {"rsus": args.rsus, "objects_per_rsu": args.objects, "icvs": args.icvs, "rate_hz": args.rate_hz,
@@ -298,6 +317,7 @@ def run(args, folder: Path) -> dict:
         "input_age_rsu_ms_p50": _ms(age_rsu, 50), "input_age_rsu_ms_p90": _ms(age_rsu, 90),
         "input_age_veh_ms_p50": _ms(age_veh, 50), "input_age_veh_ms_p90": _ms(age_veh, 90),
         "drops": drops, "stale_inputs": core.get("stale_inputs"), "plans": core.get("plans"),
+        "cpu_ms_per_riskmap": cpu_ms,
         "cloud_kernels": core.get("kernels"), "cloud_kernels_load_s": core.get("kernels_load_s"),
         "cloud_ticks_late": cloud_summary.get("ticks_late"),
         "cloud_tick_late_ms_max": cloud_summary.get("tick_late_ms_max"),
@@ -346,6 +366,8 @@ def main(argv: list[str] | None = None) -> int:
               f"{res['riskmap_ms_p50']} / {res['riskmap_ms_p90']} ms)")
         print(f"input age at the cycle start p50/p90: rsu {res['input_age_rsu_ms_p50']} / "
               f"{res['input_age_rsu_ms_p90']} ms, veh {res['input_age_veh_ms_p50']} / {res['input_age_veh_ms_p90']} ms")
+        print("CPU per RiskMap in the window (ms, all threads): " + ", ".join(
+            f"{k} {v}" for k, v in res["cpu_ms_per_riskmap"].items()))
         print(f"sent {res['sent']}, the cloud received {res['cloud_received']}; drops {res['drops']}; "
               f"stale inputs {res['stale_inputs']}")
         print("where a tick's time goes (in process, p50 ms): " + ", ".join(
