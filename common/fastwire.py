@@ -27,7 +27,6 @@ variable ``VRC_CODEC=checked`` (to compare the two, e.g. in ``vrc bench bus``),
 from __future__ import annotations
 
 import functools
-import operator
 import os
 import weakref
 from typing import Annotated, Any, Literal
@@ -267,7 +266,9 @@ def item_values(msg: Any, names: tuple[str, ...]) -> list[list] | None:
     items = hit[1]
     if len(items) != len(getattr(msg, type(msg).ITEMS)):  # pragma: no cover - a message is frozen
         return None
-    return [list(map(operator.attrgetter(name), items)) for name in names]
+    fields = type(items[0]).__struct_fields__
+    columns = list(zip(*map(msgspec.structs.astuple, items)))  # a pass in C per item: 26 us for 200, not 48
+    return [list(columns[fields.index(name)]) for name in names]
 
 
 def _map_len(payload: bytes | bytearray | memoryview) -> int:
