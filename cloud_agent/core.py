@@ -45,10 +45,13 @@ DEFAULT_PATH_VALIDITY_S = 1.0
 # the cloud's receive path: each publisher key at most 50 messages/s (bucket 20): roadside units and
 # vehicles send 10 Hz; more is a fault or a flood (see common/limits.py)
 DEFAULT_LIMITS = Limits(rate_hz=50.0, rate_burst=20)
-# seconds of ticks after which a cloud agent brings in its compiled kernels (about what that costs
-# here, numba's import and the kernels from its cache): at load within a second or two, on a light
-# site after minutes, in a short run never
+# CPU seconds of ticks after which a cloud agent brings in its compiled kernels (about what that costs
+# here, numba's import and the kernels from its cache), once its ticks also take WARM_SHARE of the
+# time lately: at load within a second or two; a light site never (a slow host's demo cloud, 2-3 ms
+# a tick at 10 Hz, would pay seconds of loading, with its ticks held back meanwhile, to save little)
 WARM_AFTER_S = 0.25
+WARM_SHARE = 0.1  # of the time in the current window of WARM_WINDOW_S (at least 1 s of it)
+WARM_WINDOW_S = 5.0
 COLUMNS_FROM = 48  # detections a tick: from this many on, fusion and risk take them as columns (fusion.Tracks)
 
 
@@ -143,10 +146,12 @@ class CloudCore(Core):
         # time per stage of the tick over the last second; timed only once given a timer (stages.timer)
         self.stages = StageTimes()
         # set by the cloud agent's process (not vrc sim's short runs): once its ticks have taken
-        # WARM_AFTER_S in all, it brings in the compiled kernels in a thread of their own
-        # (cloud_agent.kernels; numpy, the same values, until they are in)
+        # WARM_AFTER_S of CPU in all and WARM_SHARE of the time lately, it brings in the
+        # compiled kernels in a thread of their own (cloud_agent.kernels; numpy, the same values,
+        # until they are in). CPU, not wall time: a busy host's preemptions are not the ticks' cost.
         self.warm_kernels = False
         self._ticks_s = 0.0
+        self._window = [0.0, 0.0]  # time.monotonic() the window began at, CPU seconds of ticks in it
 
     def on_message(self, key: str, msg: Message, now_ns: int) -> str | None:
         """Take one input; a reason string when it is refused (the runner counts it)."""
@@ -291,11 +296,16 @@ class CloudCore(Core):
     def tick(self, now_ns: int) -> list[tuple[str, Message]]:
         if not self.warm_kernels:
             return self._tick(now_ns)
-        t = time.perf_counter()
+        t = time.thread_time()
         out = self._tick(now_ns)
-        self._ticks_s += time.perf_counter() - t
-        if self._ticks_s >= WARM_AFTER_S:  # what bringing them in costs, about: a light, short run never pays it
-            self.warm_kernels = False
+        used = time.thread_time() - t
+        self._ticks_s += used
+        w, wall = self._window, time.monotonic()
+        if not w[0] or wall - w[0] > WARM_WINDOW_S:
+            w[0], w[1] = wall, 0.0
+        w[1] += used
+        if self._ticks_s >= WARM_AFTER_S and w[1] >= WARM_SHARE * max(wall - w[0], 1.0):
+            self.warm_kernels = False  # what bringing them in costs, about, and the ticks weigh: load
             kernels.warm_up()
         return out
 

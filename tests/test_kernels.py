@@ -251,9 +251,35 @@ def test_a_cloud_agent_brings_them_in_after_its_ticks_took_long_enough(scenario,
     core.tick(1_100_000_000)
     assert calls == [] and core._ticks_s > 0
     monkeypatch.setattr(core_mod, "WARM_AFTER_S", 0.0)
+    monkeypatch.setattr(core_mod, "WARM_SHARE", 1e9)  # enough CPU, but a light share of the time: not yet
     core.tick(1_200_000_000)
+    assert calls == []
+    monkeypatch.setattr(core_mod, "WARM_SHARE", 0.0)
     core.tick(1_300_000_000)
+    core.tick(1_400_000_000)
     assert calls == [1] and not core.warm_kernels
+
+
+def test_a_light_cloud_on_a_slow_host_never_brings_them_in(scenario, monkeypatch):
+    """A tick of 3 ms of CPU at 10 Hz (the demo's cloud on a slow host) reaches WARM_AFTER_S in
+    time, but takes 3 % of the time: loading would cost more than it saves."""
+    calls = []
+    monkeypatch.setattr(kernels, "warm_up", lambda: calls.append(1))
+    clock = {"cpu": 0.0, "wall": 100.0}
+    monkeypatch.setattr(core_mod.time, "thread_time", lambda: clock["cpu"])
+    monkeypatch.setattr(core_mod.time, "monotonic", lambda: clock["wall"])
+    core = CloudCore(scenario)
+    core.warm_kernels = True
+    core._tick = lambda now_ns: (clock.__setitem__("cpu", clock["cpu"] + 0.003), [])[1]
+    for k in range(200):  # 20 s at 10 Hz: 0.6 s of ticks
+        core.tick(1_000_000_000 + k * 100_000_000)
+        clock["wall"] += 0.1
+    assert calls == [] and core._ticks_s > core_mod.WARM_AFTER_S
+    core._tick = lambda now_ns: (clock.__setitem__("cpu", clock["cpu"] + 0.05), [])[1]  # now at load: 50 ms a tick
+    for k in range(100):
+        core.tick(21_000_000_000 + k * 100_000_000)
+        clock["wall"] += 0.1
+    assert calls == [1]
 
 
 def test_warm_up_brings_them_in_aside_and_freezes(jit):
