@@ -58,6 +58,26 @@ def _cpu_s(pid: int) -> float | None:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
+def _thread_cpu_s(pid: int) -> dict[str, float]:
+    """CPU seconds each kind of thread of a process has taken so far (by thread name, its
+    digits dropped: zenoh's runtime threads, the interpreter's main thread, ...), from /proc."""
+    out: dict[str, float] = {}
+    tick = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+    try:
+        tasks = list(Path(f"/proc/{pid}/task").iterdir())
+    except OSError:
+        return out
+    for task in tasks:
+        try:
+            raw = (task / "stat").read_text()
+        except OSError:
+            continue
+        name = "".join(c for c in raw[raw.index("(") + 1:raw.rindex(")")] if not c.isdigit()).strip("-_ ") or "?"
+        fields = raw.rsplit(")", 1)[1].split()
+        out[name] = out.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / tick
+    return out
+
+
 def _ms(xs: list[float], q: float) -> float | None:
     """A percentile for the JSON: rounded to the microsecond, None (null) for no values."""
     return round(percentile(xs, q), 3) if xs else None
@@ -239,10 +259,12 @@ def run(args, folder: Path) -> dict:
             start_ns = time.time_ns() + int(args.warmup * 1e9)  # the window: after the warm-up
             k = 0
             cpu0: dict[str, float | None] | None = None  # CPU seconds of each process as the window opens
+            threads0: dict[str, float] = {}  # and of each kind of the cloud's threads
             pids = {"cloud": cloud.pid, "router": procs[0].pid, "generator": os.getpid()}
             while time.monotonic() - t0 < args.warmup + args.duration:
                 if cpu0 is None and time.time_ns() >= start_ns:
                     cpu0 = {name: _cpu_s(pid) for name, pid in pids.items()}
+                    threads0 = _thread_cpu_s(cloud.pid)
                 t_tick = t0 + k * period
                 delay = t_tick - time.monotonic()
                 if delay > 0:
@@ -263,6 +285,7 @@ def run(args, folder: Path) -> dict:
                 k += 1
             end_ns = time.time_ns()
             cpu1 = {name: _cpu_s(pid) for name, pid in pids.items()}
+            threads1 = _thread_cpu_s(cloud.pid) if cpu0 is not None else {}
             time.sleep(1.5)  # the last frames and one more Health
             cloud.terminate()
             try:
@@ -304,6 +327,8 @@ def run(args, folder: Path) -> dict:
     for name in pids:
         a, b = (cpu0 or {}).get(name), cpu1.get(name)
         cpu_ms[name] = round((b - a) * 1e3 / len(during), 2) if a is not None and b is not None and during else None
+    cloud_threads = {name: round((v - threads0.get(name, 0.0)) * 1e3 / len(during), 2)
+                     for name, v in sorted(threads1.items()) if during and v > threads0.get(name, 0.0)}
     return {
         "bench": "load", "machine": {"cpus": os.cpu_count(), "python": sys.version.split()[0]},
         "load": {"rsus": args.rsus, "objects_per_rsu": args.objects, "icvs": args.icvs, "rate_hz": args.rate_hz,
@@ -317,7 +342,7 @@ def run(args, folder: Path) -> dict:
         "input_age_rsu_ms_p50": _ms(age_rsu, 50), "input_age_rsu_ms_p90": _ms(age_rsu, 90),
         "input_age_veh_ms_p50": _ms(age_veh, 50), "input_age_veh_ms_p90": _ms(age_veh, 90),
         "drops": drops, "stale_inputs": core.get("stale_inputs"), "plans": core.get("plans"),
-        "cpu_ms_per_riskmap": cpu_ms,
+        "cpu_ms_per_riskmap": cpu_ms, "cloud_threads_cpu_ms_per_riskmap": cloud_threads,
         "cloud_kernels": core.get("kernels"), "cloud_kernels_load_s": core.get("kernels_load_s"),
         "cloud_ticks_late": cloud_summary.get("ticks_late"),
         "cloud_tick_late_ms_max": cloud_summary.get("tick_late_ms_max"),
@@ -367,7 +392,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"input age at the cycle start p50/p90: rsu {res['input_age_rsu_ms_p50']} / "
               f"{res['input_age_rsu_ms_p90']} ms, veh {res['input_age_veh_ms_p50']} / {res['input_age_veh_ms_p90']} ms")
         print("CPU per RiskMap in the window (ms, all threads): " + ", ".join(
-            f"{k} {v}" for k, v in res["cpu_ms_per_riskmap"].items()))
+            f"{k} {v}" for k, v in res["cpu_ms_per_riskmap"].items()) + "; the cloud's threads: " + ", ".join(
+            f"{k} {v}" for k, v in res["cloud_threads_cpu_ms_per_riskmap"].items()))
         print(f"sent {res['sent']}, the cloud received {res['cloud_received']}; drops {res['drops']}; "
               f"stale inputs {res['stale_inputs']}")
         print("where a tick's time goes (in process, p50 ms): " + ", ".join(
