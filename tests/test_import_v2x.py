@@ -352,7 +352,9 @@ def test_launch_of_an_imported_scene_over_real_processes(tmp_path):
     assert summary["duration_s"] == 10.0
     veh = summary["vehicles"]["veh/icv-1"]
     assert veh["collided"] is False
-    assert summary["agents"]["rsu/rsu-1"]["summary"]["core"]["frames"] >= 95  # the recording's frames, live
+    # the recording's 100 frames, live: a starved host may skip a grid instant now and then (a periodic
+    # tick more than half a period late skips to the next one; at a third of a core 94 were sent)
+    assert summary["agents"]["rsu/rsu-1"]["summary"]["core"]["frames"] >= 90
     assert (out / "s1002.npz").is_file()  # the run folder's copy of the scenario loads
     load_scenario(str(out / "scenario.toml"))
     from runtime.recording import read_attachments

@@ -58,7 +58,6 @@ def hosts():
 def test_agents_on_two_hosts(hosts, tmp_path):
     a, b = hosts
     ep = f"tcp/{ADDR_A}:{PORT}"
-    t0 = time.time_ns() + 12_000_000_000
     duration = 12.0
     children: list[subprocess.Popen] = []
 
@@ -70,10 +69,13 @@ def test_agents_on_two_hosts(hosts, tmp_path):
         children.append(p)
         return p
 
-    common = ["--connect", ep, "--t0-ns", str(t0), "--duration", str(duration), "--latency", "100ms"]
     try:
         start(a, "router", "router", "--listen", ep, "--ready-file", str(tmp_path / "ready"))
         wait_for((tmp_path / "ready").exists, 30, "the router on host A")
+        # by hand, t0 is a bet on how long the agents take to start: seven fresh interpreters on two
+        # cores took up to 12 s at a third of a core beside another test, so the lead is 15 s
+        t0 = time.time_ns() + 15_000_000_000
+        common = ["--connect", ep, "--t0-ns", str(t0), "--duration", str(duration), "--latency", "100ms"]
         rec = start(a, "recorder", "record", "-o", str(tmp_path / "a.mcap"), "--connect", ep, "--site", "x1",
                     "--key", "vrc/x1/**")
         agents = [
