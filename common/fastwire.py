@@ -15,7 +15,9 @@ float a double), as every agent of ours sends. The receivers also let it take a 
 of the same keys in another layout (``any_layout``: another order, defaults left out,
 float32, a key twice; what another sender, or a load generator, may write), once a
 decode into Structs that refuse keys the class lacks has read every key, so that
-nothing is skipped unread. Anything else answers ``None`` and
+nothing is skipped unread: for a receiver (a class to expect) that one decode is the
+only one, the message converted from its Structs, and the items' Structs are kept a
+moment for the cloud's columns (:func:`item_values`). Anything else answers ``None`` and
 :mod:`common.messages` decodes the payload on its checked path, which names the reason.
 So what is rejected, and with which reason tag, is the checked path's word alone: the
 fast path never rejects, and accepts only what the checked path accepts (the tests
@@ -210,7 +212,7 @@ def _via_structs(cls: type) -> bool:
     strict Structs and converted from them (:func:`_decode_via_structs`), rather than by a
     decode into the dataclass and then a second into the Structs to see every key (or, for a
     canonical payload, the message encoded again to compare): every class the compiled path
-    takes (an ObjectList of 200 detections 0.19 -> 0.15 ms, a VehicleState 3.3 -> 1.7 us)."""
+    takes (an ObjectList of 200 detections 0.19 -> 0.15 ms, a VehicleState 3.3 -> 2.1 us)."""
     return _decoder(cls) is not None
 
 
@@ -259,7 +261,8 @@ def item_values(msg: Any, names: tuple[str, ...]) -> list[list] | None:
     :func:`decode` with ``any_layout``, a class of :func:`_via_structs`), the values of the
     fields ``names`` of its items, a list per name in the items' order, read from the
     Structs it was converted from (the same values, read faster than from the dataclasses);
-    else None (read them from the message)."""
+    else None (read them from the message). A message is frozen and no receiver changes its
+    list in place (the runner hands one message to its cores on that understanding)."""
     hit = _recent_items.get(id(msg))
     if hit is None or hit[0]() is not msg:
         return None
