@@ -26,6 +26,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 ENV = "VRC_JIT"
+ASIDE_ENV = "VRC_JIT_ASIDE"  # set in the process aside: it compiles in itself
 
 _compiled = None  # cloud_agent._jit once loaded
 _lock = threading.Lock()
@@ -52,7 +53,7 @@ def _compile_aside() -> None:
     code = "from cloud_agent import kernels; kernels.load()"
     try:  # no preexec_fn: this process has threads (zenoh's), and a fork of it must only exec
         proc = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                                stderr=subprocess.DEVNULL)
+                                stderr=subprocess.DEVNULL, env=dict(os.environ, **{ASIDE_ENV: "1"}))
     except OSError:
         return  # load() compiles here then, as it would have
     try:
@@ -121,6 +122,11 @@ def load(freeze: bool = False):
             status["state"] = "off"
             return None
         t = time.perf_counter()
+        if os.environ.get(ASIDE_ENV) != "1" and not _cached():
+            # a machine's first run: compiled at the lowest priority, whoever asks (a bench, a test
+            # worker), so the compile takes only what the host's other work leaves (7 s of CPU here,
+            # tens of seconds on a slow host, where at normal priority it starved the live runs)
+            _compile_aside()
         collecting = gc.isenabled()
         gc.disable()
         try:

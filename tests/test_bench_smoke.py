@@ -42,7 +42,9 @@ def test_event_driven_cloud_removes_the_wait(procs, tmp_path):
     assert set(rows) == {"periodic", "event"}
     for r in rows.values():
         assert r["n"] > 20 and r["e2e_p50_ms"] > 0
-        assert 8.0 <= r["cloud_rate_hz"] <= 11.0
+        # about 10 Hz; a starved host's cloud skips a late periodic tick, and an event-driven one whose
+        # frames come late falls back to its clock 1.5 periods on (6.7 Hz): 7.1 Hz at a third of a core
+        assert 6.0 <= r["cloud_rate_hz"] <= 11.0
     assert rows["event"]["wait_p50_ms"] < rows["periodic"]["wait_p50_ms"]
 
 
