@@ -12,6 +12,7 @@ import json
 import os
 import shutil
 import subprocess
+import warnings
 
 import pytest
 
@@ -25,6 +26,11 @@ pytestmark = pytest.mark.live
 CFG = VehicleConfig()
 TICK = 1.0 / CFG.rate_hz
 SLACK = 0.02  # scheduling slack of a busy 2-core machine [s]
+STARVED_S = 0.25  # ticks this late: the host, not the system, decides whether data ages past degrade_after_s
+
+
+class StarvedHost(UserWarning):
+    """The host ran the agents' ticks so late that the run is judged by what it allowed."""
 SITE_MS = 50  # the one-way delay from site to site
 
 
@@ -72,11 +78,28 @@ def check_run(procs, tmp_path, *extra: str):
     s = json.loads((out / "summary.json").read_text())
     t_kill = next(f["applied_t_s"] for f in s["faults"] if f["target"] == "router/router-x3")
     one, two = s["vehicles"]["veh/icv-1"], s["vehicles"]["veh/icv-2"]
-    # icv-1: x1 then x2, cooperative throughout (its data never older than degrade_after_s)
-    assert [m["mode"] for m in one["mode_timeline"]] == ["cooperative"], one["mode_timeline"]
+    # icv-1: x1 then x2, cooperative throughout (its data never older than degrade_after_s) on a host
+    # that kept the schedule. Seventeen processes at a third of a core beside another test ran ticks
+    # up to 0.56 s late: icv-1's data then aged past the threshold for a moment, it drove slower
+    # meanwhile and crossed later. There it must come back within that lateness, never stop, and
+    # still hand over cooperative; said in the report, never silently.
+    late_s = max((one_agent(s, n).get("tick_late_ms_max") or 0.0) / 1e3
+                 for n in ("veh/icv-1", "cloud/x1", "cloud/x2", "rsu/x1-rsu-1", "rsu/x1-rsu-2"))
+    tl = one["mode_timeline"]
     [h] = one["handovers"]
     assert (h["from"], h["to"], h["mode"], h["had_path"], h["had_risk"]) == ("x1", "x2", "cooperative", True, True)
-    assert 14.0 < h["t_s"] < 15.0 and one["site"] == "x2" and not one["collided"]
+    if late_s < STARVED_S:
+        assert [m["mode"] for m in tl] == ["cooperative"], tl
+        assert 14.0 < h["t_s"] < 15.0, h
+    else:
+        warnings.warn(f"ticks ran up to {late_s:.2f} s late (a starved host): icv-1's modes {tl}", StarvedHost,
+                      stacklevel=2)
+        assert "minimal_risk" not in [m["mode"] for m in tl] and tl[-1]["mode"] == "cooperative", tl
+        for off, back in zip(tl, tl[1:]):
+            if off["mode"] != "cooperative":
+                assert back["t_s"] - off["t_s"] <= late_s + CFG.recover_after_s + TICK + SLACK, tl
+        assert 14.0 < h["t_s"] < 17.0, h
+    assert one["site"] == "x2" and not one["collided"]
     # x2's path and RiskMap were in before the boundary: at the handover younger than the vehicle's
     # staleness threshold (a cycle or two on a quiet host; 0.49 s at a third of a core; the virtual
     # run in test_corridor.py holds it to one cycle)
