@@ -94,20 +94,14 @@ class World(Core):
         return {}
 
 
-class Sensor(Core):
-    """role rsu: keeps every truth it is handed; ``max_objects`` its limit on a message's items."""
+class Keeper(Core):
+    """Keeps every message it is handed, on the keys ``subscribes``; ticks to no output."""
 
-    role = "rsu"
     site = SITE
-    tick_period_ns = 100 * MS
-
-    def __init__(self, agent_id: str, max_objects: int | None = None):
-        self.agent_id = agent_id
-        self.limits = None if max_objects is None else Limits(max_objects=max_objects)
-        self.got: list[WorldTruth] = []
+    subscribes: tuple[str, ...] = ()
 
     def subscriptions(self):
-        return [keys.world_truth(SITE)]
+        return list(self.subscribes)
 
     def on_message(self, key, msg, now_ns):
         self.got.append(msg)
@@ -117,6 +111,19 @@ class Sensor(Core):
 
     def summary(self):
         return {}
+
+
+class Sensor(Keeper):
+    """role rsu: keeps every truth it is handed; ``max_objects`` its limit on a message's items."""
+
+    role = "rsu"
+    tick_period_ns = 100 * MS
+    subscribes = (keys.world_truth(SITE),)
+
+    def __init__(self, agent_id: str, max_objects: int | None = None):
+        self.agent_id = agent_id
+        self.limits = None if max_objects is None else Limits(max_objects=max_objects)
+        self.got: list[WorldTruth] = []
 
 
 def test_virtual_time_decodes_a_truth_once_for_its_receivers_within_their_limits():
@@ -263,28 +270,16 @@ def test_referee_states_through_messages_match_measure():
     assert ref_a.summary() == ref_b.summary()
 
 
-class HealthWatcher(Core):
+class HealthWatcher(Keeper):
     """role cloud: keeps every Health it is handed."""
 
     role = "cloud"
-    site = SITE
     agent_id = "watcher"
     tick_period_ns = 1_000 * MS
+    subscribes = (keys.health(SITE, "rsu", "a"),)
 
     def __init__(self):
         self.got: list[Health] = []
-
-    def subscriptions(self):
-        return [keys.health(SITE, "rsu", "a")]
-
-    def on_message(self, key, msg, now_ns):
-        self.got.append(msg)
-
-    def tick(self, now_ns):
-        return []
-
-    def summary(self):
-        return {}
 
 
 def test_unheard_health_is_counted_not_built_and_heard_health_goes_on_in_sequence():
