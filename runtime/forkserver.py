@@ -189,6 +189,17 @@ def _reset_signals() -> None:
             signal.signal(getattr(signal, name), signal.SIG_IGN)
 
 
+def _cmdline_span() -> tuple[int, int]:
+    """Where this process's command line memory starts and how many bytes it has; (0, 0) if unknown."""
+    try:
+        with open("/proc/self/stat", "rb") as fh:
+            fields = fh.read().rpartition(b")")[2].split()
+        start, end = int(fields[45]), int(fields[46])  # arg_start, arg_end: fields 48 and 49 of stat(5)
+    except (OSError, ValueError, IndexError):
+        return 0, 0
+    return start, end - start
+
+
 def set_cmdline(argv: list[str]) -> bool:
     """What ``ps``, ``pgrep -f`` and ``/proc/PID/cmdline`` show for this process: ``argv``,
     written over the memory of this process's own command line (the server's, which ends in
@@ -196,13 +207,7 @@ def set_cmdline(argv: list[str]) -> bool:
     environment after it stays. Linux only; False where it cannot be done."""
     import ctypes
 
-    try:
-        with open("/proc/self/stat", "rb") as fh:
-            fields = fh.read().rpartition(b")")[2].split()
-        start, end = int(fields[45]), int(fields[46])  # arg_start, arg_end: fields 48 and 49 of stat(5)
-    except (OSError, ValueError, IndexError):
-        return False
-    room = end - start
+    start, room = _cmdline_span()
     if room < 2:
         return False
     data = b"\0".join(a.encode(errors="replace") for a in argv)[:room - 1]
@@ -281,12 +286,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def cmdline_room() -> int:
     """Bytes of this process's command line memory (what :func:`set_cmdline` can write); 0 if unknown."""
-    try:
-        with open("/proc/self/stat", "rb") as fh:
-            fields = fh.read().rpartition(b")")[2].split()
-        return int(fields[46]) - int(fields[45])
-    except (OSError, ValueError, IndexError):
-        return 0
+    return _cmdline_span()[1]
 
 
 def can_serve_here() -> bool:
