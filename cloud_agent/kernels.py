@@ -147,8 +147,8 @@ def load(freeze: bool = False):
 
 
 def warm_up() -> None:
-    """:func:`load` in a thread of its own (once per process), compiled aside first where
-    the cache looks stale (:func:`_compile_aside`), frozen after: the caller goes on with
+    """:func:`load` in a thread of its own (once per process; it compiles aside first where
+    the cache looks stale), frozen after: the caller goes on with
     numpy until the kernels are in. A daemon: an agent told to stop meanwhile does not wait
     for a compile (on a slow machine's first run tens of seconds); the process aside goes
     on and fills the cache for the next."""
@@ -156,12 +156,7 @@ def warm_up() -> None:
     if _thread is not None or _compiled is not None or not available():
         return
 
-    def run():
-        if not _cached():
-            _compile_aside()
-        load(freeze=True)
-
-    _thread = threading.Thread(target=run, name="vrc-jit-load", daemon=True)
+    _thread = threading.Thread(target=load, kwargs={"freeze": True}, name="vrc-jit-load", daemon=True)
     _thread.start()
 
 
