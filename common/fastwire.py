@@ -5,7 +5,10 @@ types that say the same: bounds as ``Meta(ge=..., le=...)`` (a float with no bou
 within the finite doubles, so NaN and inf fail as the checked path fails them), string,
 bytes, list and map lengths as ``max_length``, an enum as a ``Literal``, map keys as
 strings of at most 256 chars. msgspec then decodes a payload straight into the frozen
-dataclass and checks it in C, and encodes the dataclasses (list items included) in C.
+dataclass and checks it in C, and encodes the dataclasses (list items included) in C. A
+list item that a receiver gets by the hundred (an ObjectList's detections) is a frozen
+Struct made from its dataclass's specs (:func:`item_struct`), so that it comes out of the
+strict decode as it is.
 
 Decoding is a fast path only: :func:`decode` answers a message only when msgspec
 accepted the payload, the checks msgspec cannot say (a bytes length that must be a
@@ -28,6 +31,7 @@ variable ``VRC_CODEC=checked`` (to compare the two, e.g. in ``vrc bench bus``),
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import os
 import weakref
@@ -92,10 +96,49 @@ def _type(spec: Spec, item: Any = None) -> Any:
     return t | None if spec.optional else t
 
 
+_SCALARS = frozenset({"str", "int", "float", "bool", "enum", "bytes"})
+
+
+def item_struct(dc: type) -> type:
+    """A list item class (a frozen dataclass of spec'd fields) as a frozen msgspec Struct
+    of the same name, fields, defaults and methods, typed from the same specs (:func:`_type`)
+    and refusing keys it lacks: a receiver's items come straight out of the one strict
+    decode (:func:`_struct` takes the class as its own Struct), and the encoder writes them
+    in C, where building frozen dataclasses from Structs costs twice the decode. The
+    dataclass's fields stay the class's ``__dataclass_fields__``, so its specs are read
+    where they always were (:func:`common.config.field_specs`) and ``dataclasses.fields``,
+    ``replace`` and ``asdict`` take an item as they took the dataclass. Equal, hashable and
+    immutable as the dataclass was (by its fields; an assignment raises AttributeError).
+    Without msgspec: the dataclass itself."""
+    if msgspec is None:  # pragma: no cover - the dependency is declared
+        return dc
+    specs = field_specs(dc)
+    fields: list[tuple] = []
+    for name, spec, required, default in specs:
+        t = _type(spec, _struct)
+        fields.append((name, t) if required else
+                      (name, t, msgspec.field(default_factory=default) if callable(default) else default))
+    namespace = {k: v for k, v in vars(dc).items()
+                 if not (k.startswith("__") and k.endswith("__")) and k not in dc.__dataclass_fields__}
+    namespace["__doc__"] = dc.__doc__
+    st = msgspec.defstruct(dc.__name__, fields, module=dc.__module__, namespace=namespace, frozen=True, kw_only=True,
+                           forbid_unknown_fields=True,
+                           gc=not all(spec.kind in _SCALARS for _, spec, _, _ in specs))  # scalars: no cycles
+    st.__qualname__ = dc.__qualname__
+    st.__dataclass_fields__ = dc.__dataclass_fields__
+    return st
+
+
+def _is_struct(cls: type) -> bool:
+    return msgspec is not None and isinstance(cls, msgspec.StructMeta)
+
+
 @functools.cache
 def _typed(cls: type) -> bool:
     """Give ``cls`` the annotations its specs make (msgspec reads a dataclass's
     annotations; the dataclass machinery is done with them): True if every field has one."""
+    if _is_struct(cls):  # typed from its specs when it was made (item_struct)
+        return True
     try:
         hints = {name: _type(spec) for name, spec, _, _ in field_specs(cls)}
     except TypeError:
@@ -133,7 +176,11 @@ def _holds(obj: Any, checks: tuple[tuple[str, int, bool, type | None], ...]) -> 
 @functools.cache
 def _struct(cls: type) -> type:
     """A msgspec Struct with the fields of ``cls`` (and of its list items: Structs too) that
-    refuses any key it lacks, where decoding into the dataclass skips such a key unread."""
+    refuses any key it lacks, where decoding into the dataclass skips such a key unread. An
+    item class that is a Struct already (:func:`item_struct`: the same types, refusing keys
+    it lacks) is its own."""
+    if _is_struct(cls):
+        return cls
     fields: list[tuple] = [("schema", str), ("v", int)] if hasattr(cls, "SCHEMA") else []
     for name, spec, required, default in field_specs(cls):
         t = _type(spec, _struct)
@@ -233,10 +280,15 @@ def _decode_via_structs(payload: bytes | bytearray | memoryview, cls: type, sche
         return None
     if schemas.get(s.schema) is not cls or s.v != cls.VERSION or not _holds(s, _post_checks(cls)):
         return None
-    try:
-        msg = msgspec.convert(s, cls, from_attributes=True)
-    except msgspec.MsgspecError:  # pragma: no cover - the same types and bounds as the decode's
-        return None
+    names = _direct(cls)
+    if names is not None:  # the Structs' values are the message's: built from them as they are
+        msg = cls.__new__(cls)
+        msg.__dict__.update(zip(names, msgspec.structs.astuple(s)[2:]))
+    else:
+        try:
+            msg = msgspec.convert(s, cls, from_attributes=True)
+        except msgspec.MsgspecError:  # pragma: no cover - the same types and bounds as the decode's
+            return None
     items = getattr(s, cls.ITEMS) if cls.ITEMS is not None else None
     if items:
         key = id(msg)
@@ -247,6 +299,24 @@ def _decode_via_structs(payload: bytes | bytearray | memoryview, cls: type, sche
         except (RuntimeError, StopIteration):  # pragma: no cover - another thread's decode at that instant
             pass
     return msg
+
+
+@functools.cache
+def _direct(cls: type) -> tuple[str, ...] | None:
+    """The field names of ``cls`` if a message of it is its strict Struct's values as they
+    are (:func:`_decode_via_structs`): a dataclass without ``__post_init__`` whose list items
+    are Structs themselves (:func:`item_struct`), so that nothing is left to convert (the
+    values are of the field's types and bounds already, the Struct is let go). Filled in
+    field order, as the dataclass's ``__init__`` fills it (without its cost: 12 assignments
+    through ``object.__setattr__`` for a frozen one). Else None: ``msgspec.convert``."""
+    if hasattr(cls, "__post_init__") or hasattr(cls, "__slots__") or not all(
+            f.init for f in dataclasses.fields(cls)):
+        return None
+    for _, spec, _, _ in field_specs(cls):
+        if spec.kind == "list" and (spec.item is None or not _is_struct(spec.item)):
+            return None
+    names = tuple(name for name, _, _, _ in field_specs(cls))
+    return names if _struct(cls).__struct_fields__ == ("schema", "v") + names else None
 
 
 def _drop_items(key: int, ref: Any) -> None:

@@ -63,6 +63,7 @@ class Message:
 
 
 # --------------------------------------------------------------------------- schemas
+@fastwire.item_struct  # a frozen msgspec Struct of these fields (a receiver gets 200 a message)
 @dataclass(frozen=True, kw_only=True)
 class DetectedObject:
     """One object as a sensor reports it."""

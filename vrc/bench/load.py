@@ -22,6 +22,7 @@ machine with the cloud: on 2 cores, say so when quoting the figures.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -101,11 +102,11 @@ class Load:
             objs = []
             for j in range(n_objects):
                 cls = rng.choice(["car", "car", "pedestrian", "cyclist", "truck"])
-                objs.append(msgpack.unpackb(msgpack.packb(DetectedObject(
+                objs.append(msgpack.unpackb(msgpack.packb(dataclasses.asdict(DetectedObject(
                     obj_id=j, cls=cls, lat_deg=float(lat[j]), lon_deg=float(lon[j]),
                     heading_deg=rng.uniform(0, 359), speed_mps=rng.uniform(0, 1.5 if cls == "pedestrian" else 8.0),
                     length_m=4.5 if cls in ("car", "truck") else 0.6, width_m=1.8 if cls in ("car", "truck") else 0.6,
-                ).__dict__)))
+                )))))
             self.objects[rid] = objs
         self.icvs = []
         approaches, n = ("N", "E", "S", "W"), sc.site_params.lanes_per_approach
