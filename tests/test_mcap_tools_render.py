@@ -88,6 +88,13 @@ def test_render_cli_frame_and_gif(tmp_path, capsys):
     tl = render_mod.load(str(TRAFFIC))
     with Image.open(tmp_path / "v.gif") as im:
         assert im.n_frames == (tl.last_ns - tl.first_ns) // 10**9 + 1 >= 5  # one a second of recording
+        im.seek(4)
+        frame = np.asarray(im.convert("RGB")).astype(int)
+    alone = render_mod.Renderer(tl, size_px=200)
+    alone.draw(tl.first_ns + 4 * 10**9)
+    want = _png_rgb(alone)
+    alone.close()
+    assert np.abs(frame - want).mean() < 2.0  # the frame at 4 s, to within the GIF's palette of 256 colours
     assert render_mod.main([str(TRAFFIC), "--video", str(tmp_path / "v.avi")]) == 2
     assert render_mod.main([str(TRAFFIC)]) == 2
     err = capsys.readouterr().err.splitlines()
@@ -203,4 +210,45 @@ def test_render_mp4_decodes_with_the_frames_it_says(tmp_path):
     assert meta["codec"] == "h264" and tuple(meta["size"]) == (202, 202)  # padded to even sides
     first = np.frombuffer(next(reader), dtype=np.uint8)
     assert first.size == 202 * 202 * 3 and first.std() > 10  # a picture, not a blank frame
+    frames = [first] + [np.frombuffer(f, dtype=np.uint8) for f in reader]
     reader.close()
+    k = len(frames) // 2
+    got = frames[k].reshape(202, 202, 3)[:201, :201].astype(int)
+    alone = render_mod.Renderer(tl, size_px=201)
+    alone.draw(tl.first_ns + k * 10**9 // 2)
+    want = _png_rgb(alone)
+    alone.close()
+    assert np.abs(got - want).mean() < 6.0  # the frame of that time, as far as H.264 in yuv420p keeps it
+
+
+def _png_rgb(r: render_mod.Renderer) -> np.ndarray:
+    import io
+
+    from PIL import Image
+
+    buf = io.BytesIO()
+    r.save(buf)
+    buf.seek(0)
+    return np.asarray(Image.open(buf).convert("RGB")).astype(int)
+
+
+def test_a_video_frame_is_the_frame_drawn_on_its_own():
+    """A video's frames are composed from still layers rasterised once and what moves drawn anew; each must be
+    the picture a fresh renderer saves for that time, whatever the frames before it showed (to within the
+    rounding of a layer laid over rather than drawn: 2 of 255 a channel)."""
+    tl = render_mod.load(str(TRAFFIC))
+    times = list(range(tl.first_ns, tl.last_ns + 1, 10**9 // 2))
+    video = render_mod.Renderer(tl, size_px=300)
+    frames = {t: video.frame_rgba(t) for t in times}
+    video.close()
+    alone = render_mod.Renderer(tl, size_px=300)
+    try:
+        for t in (times[1], times[len(times) // 2], times[-1]):
+            alone.draw(t)
+            want = _png_rgb(alone)
+            got = frames[t]
+            assert got.shape == (300, 300, 4) and (got[:, :, 3] == 255).all()
+            diff = np.abs(got[:, :, :3].astype(int) - want)
+            assert diff.max() <= 2, f"t = {(t - tl.first_ns) / 1e9} s: {np.sum(diff.max(axis=2) > 2)} pixels differ"
+    finally:
+        alone.close()

@@ -103,8 +103,32 @@ def _box(x: float, y: float, heading_deg: float, length: float, width: float) ->
     return box_corners(x, y, heading_to_yaw(heading_deg), max(length, 0.3), max(width, 0.3))
 
 
+# layers of a frame, bottom to top (matplotlib zorder)
+Z_ROAD, Z_RISK, Z_LANES, Z_BOXES, Z_PATHS, Z_ICVS, Z_LABELS, Z_SCALE, Z_LEGEND = 0, 2, 3, 4, 5, 6, 7, 8, 9
+
+
+class _Layer:
+    """A still RGBA layer (straight alpha, as the Agg canvas holds it) kept as the pixels it covers only."""
+
+    def __init__(self, rgba: np.ndarray):
+        flat = rgba.reshape(-1, 4)
+        self.where = np.flatnonzero(flat[:, 3])
+        px = flat[self.where].astype(np.float32)
+        self.rgb, self.alpha = px[:, :3], px[:, 3:] / 255.0
+
+    def lay_over(self, img: np.ndarray) -> None:
+        """Composite onto an opaque (h, w, 4) frame in place."""
+        flat = img.reshape(-1, 4)
+        under = flat[self.where, :3].astype(np.float32)
+        flat[self.where, :3] = np.rint(under + (self.rgb - under) * self.alpha).astype(np.uint8)
+
+
 class Renderer:
-    """Draws frames of one Timeline onto a matplotlib figure (Agg, no display)."""
+    """Draws frames of one Timeline onto a matplotlib figure (Agg, no display).
+
+    What every frame shows alike (the road, the lane lines, the scale bar, the legend, the colour bar)
+    is put on the figure once; :meth:`draw` replaces only what moves. :meth:`save` writes the whole
+    figure; :meth:`frame_rgba` gives the same picture for a video at a fraction of the cost."""
 
     def __init__(self, tl: Timeline, size_px: int = 900, extent_m: float | None = None):
         import matplotlib
@@ -126,10 +150,21 @@ class Renderer:
         self.cmap = matplotlib.colormaps[COLORMAP]
         dpi = 100
         self.fig = plt.figure(figsize=(size_px / dpi, size_px / dpi), dpi=dpi, facecolor=BACKGROUND)
-        self.ax = self.fig.add_axes([0, 0, 1, 1])
+        self.ax = ax = self.fig.add_axes([0, 0, 1, 1])
         self.res = sm.resolution_m
         self.classes = sorted({o.cls for items in tl.objects.values() for _, ol in items for o in ol.objects})
+        ax.set_facecolor(BACKGROUND)
+        ax.set_xlim(-self.extent, self.extent)
+        ax.set_ylim(-self.extent, self.extent)
+        ax.set_aspect("equal")
+        ax.axis("off")
+        self.road = self._road()
+        self.risk = self._risk_squares()  # its colours change per frame, the squares stay
+        self.lanes = self._lane_lines()
+        self.overlay = self._scale_bar() + [self._legend()]  # over everything in the view
         self.cbar = self._colour_bar()
+        self.moving: list = []  # the detections, paths, ICVs, labels and time of the frame drawn last
+        self._layers: tuple[np.ndarray, _Layer, _Layer] | None = None  # for frame_rgba, made on its first call
 
     def _colour_bar(self):
         """The risk's colour bar, bottom right (drawn once: it is the same in every frame)."""
@@ -144,17 +179,47 @@ class Renderer:
         bar.outline.set_edgecolor("white")
         return bar
 
-    def _scale_bar(self) -> None:
+    def _road(self) -> list:
+        """The parametric junction's carriageway; a site from data (no builder parameters) shows its anchors only."""
+        from matplotlib.patches import Rectangle
+
+        hw, r, b = self.half_road, self.reach, self.box
+        rects = ((-hw, -r, 2 * hw, 2 * r), (-r, -hw, 2 * r, 2 * hw), (-b, -b, 2 * b, 2 * b)) if self.parametric else ()
+        return [self.ax.add_patch(Rectangle(rc[:2], rc[2], rc[3], color=ROAD_COLOR, zorder=Z_ROAD)) for rc in rects]
+
+    def _risk_squares(self):
+        """One square per anchor, a little smaller than the grid's pitch, coloured by draw()."""
+        pts_per_m = self.fig.get_size_inches()[0] * self.fig.dpi / (2 * self.extent)
+        side_pt = self.res * pts_per_m * 72 / self.fig.dpi * 0.9
+        sc = self.ax.scatter(self.anchors[:, 0], self.anchors[:, 1], c=np.zeros(len(self.anchors)), cmap=self.cmap,
+                             vmin=0.0, vmax=1.0, marker="s", s=side_pt ** 2, linewidths=0, zorder=Z_RISK)
+        sc.set_visible(False)
+        return sc
+
+    def _lane_lines(self) -> list:
+        out = []
+        for st in self.tl.site_map.static:
+            pts = np.frombuffer(st.points, dtype="<f4").reshape(-1, 2)
+            if len(pts) < 2:
+                continue
+            style = {"solid_line": ("white", "-", 1.2), "dashed_line": ("white", (0, (4, 4)), 1.0),
+                     "curb": ("#777777", "-", 1.5)}.get(st.type, ("#aaaaaa", "-", 1.0))
+            out += self.ax.plot(pts[:, 0], pts[:, 1], color=style[0], linestyle=style[1], linewidth=style[2],
+                                zorder=Z_LANES, alpha=0.8)
+        return out
+
+    def _scale_bar(self) -> list:
         ax, e = self.ax, self.extent
         length = scale_length_m(e)
         x0, y0 = -e + 0.05 * e, -e + 0.06 * e
-        ax.plot([x0, x0 + length], [y0, y0], color="white", linewidth=3, solid_capstyle="butt", zorder=8)
+        out = ax.plot([x0, x0 + length], [y0, y0], color="white", linewidth=3, solid_capstyle="butt", zorder=Z_SCALE)
         for x in (x0, x0 + length):
-            ax.plot([x, x], [y0 - 0.01 * e, y0 + 0.01 * e], color="white", linewidth=1.5, zorder=8)
-        ax.text(x0 + length / 2, y0 + 0.025 * e, f"{length:g} m", color="white", fontsize=9, ha="center",
-                va="bottom", zorder=8)
+            out += ax.plot([x, x], [y0 - 0.01 * e, y0 + 0.01 * e], color="white", linewidth=1.5, zorder=Z_SCALE)
+        out.append(ax.text(x0 + length / 2, y0 + 0.025 * e, f"{length:g} m", color="white", fontsize=9,
+                           ha="center", va="bottom", zorder=Z_SCALE))
+        return out
 
-    def _legend(self) -> None:
+    def _legend(self):
         from matplotlib.lines import Line2D
         from matplotlib.patches import Patch
 
@@ -167,40 +232,27 @@ class Renderer:
                     Patch(facecolor=self.cmap(0.85), edgecolor="none", label="risk of an anchor (colour bar)")]
         leg = self.ax.legend(handles=handles, loc="upper right", fontsize=8, framealpha=0.6, facecolor="black",
                              edgecolor="#777777", labelcolor="white")
-        leg.set_zorder(9)
+        leg.set_zorder(Z_LEGEND)
+        return leg
 
     def draw(self, t_ns: int, t0_ns: int | None = None) -> None:
-        from matplotlib.patches import Polygon, Rectangle
+        """Put the frame at ``t_ns`` on the figure: the risk's colours, and what moves in place of the last frame's."""
+        from matplotlib.patches import Polygon
 
         ax, tl = self.ax, self.tl
-        ax.clear()
-        ax.set_facecolor(BACKGROUND)
-        ax.set_xlim(-self.extent, self.extent)
-        ax.set_ylim(-self.extent, self.extent)
-        ax.set_aspect("equal")
-        ax.axis("off")
-        hw, r = self.half_road, self.reach
-        b = self.box
-        # the parametric junction's carriageway; a site from data (no builder parameters) shows its anchors only
-        for rect in ((-hw, -r, 2 * hw, 2 * r), (-r, -hw, 2 * r, 2 * hw), (-b, -b, 2 * b, 2 * b)) if self.parametric \
-                else ():
-            ax.add_patch(Rectangle(rect[:2], rect[2], rect[3], color=ROAD_COLOR, zorder=0))
-        for st in tl.site_map.static:
-            pts = np.frombuffer(st.points, dtype="<f4").reshape(-1, 2)
-            if len(pts) < 2:
-                continue
-            style = {"solid_line": ("white", "-", 1.2), "dashed_line": ("white", (0, (4, 4)), 1.0),
-                     "curb": ("#777777", "-", 1.5)}.get(st.type, ("#aaaaaa", "-", 1.0))
-            ax.plot(pts[:, 0], pts[:, 1], color=style[0], linestyle=style[1], linewidth=style[2], zorder=3,
-                    alpha=0.8)
+        for a in self.moving:
+            a.remove()
+        out = self.moving = []
         risk_msg = Timeline.latest(tl.risk, t_ns)
-        if risk_msg is not None:
-            risk = risk_msg.risk_array()
-            if len(risk) == len(self.anchors):
-                pts_per_m = self.fig.get_size_inches()[0] * self.fig.dpi / (2 * self.extent)
-                side_pt = self.res * pts_per_m * 72 / self.fig.dpi * 0.9
-                ax.scatter(self.anchors[:, 0], self.anchors[:, 1], c=risk, cmap=self.cmap, vmin=0.0, vmax=1.0,
-                           marker="s", s=side_pt ** 2, linewidths=0, zorder=2)
+        risk = risk_msg.risk_array() if risk_msg is not None else None
+        shown = risk is not None and len(risk) == len(self.anchors)
+        if shown:
+            self.risk.set_array(risk)
+        self.risk.set_visible(shown)
+
+        def add(artist):  # not add_patch: the view's limits are set, so the data's are not tracked
+            out.append(ax.add_artist(artist))
+
         labelled: dict[str, list[tuple[float, float]]] = {}  # one label for an object two roadside units see
         for items in tl.objects.values():
             ol = Timeline.latest(items, t_ns)
@@ -209,37 +261,76 @@ class Renderer:
             for o in ol.objects:
                 x, y = self.frame.to_local(o.lat_deg, o.lon_deg)
                 colour = CLASS_COLORS.get(o.cls, "#cccccc")
-                ax.add_patch(Polygon(_box(float(x), float(y), o.heading_deg, o.length_m, o.width_m), closed=True,
-                                     fill=False, edgecolor=colour, linewidth=1.5, zorder=4))
+                add(Polygon(_box(float(x), float(y), o.heading_deg, o.length_m, o.width_m), closed=True, fill=False,
+                            edgecolor=colour, linewidth=1.5, zorder=Z_BOXES))
                 words = f"{o.cls} {o.obj_id}"
                 if any(math.hypot(x - px, y - py) < 3.0 for px, py in labelled.get(words, [])):
                     continue
                 labelled.setdefault(words, []).append((float(x), float(y)))
-                ax.text(float(x) + 1.2, float(y) + 1.2, words, color=colour, fontsize=7, zorder=7, gid="label",
-                        bbox={"facecolor": "black", "alpha": 0.45, "pad": 1, "linewidth": 0})
+                out.append(ax.text(float(x) + 1.2, float(y) + 1.2, words, color=colour, fontsize=7, zorder=Z_LABELS,
+                                   gid="label", bbox={"facecolor": "black", "alpha": 0.45, "pad": 1, "linewidth": 0}))
         for items in tl.paths.values():
             pp = Timeline.latest(items, t_ns)
             if pp is not None and len(pp.points):
                 pts = pp.points_array()
-                ax.plot(pts[:, 0], pts[:, 1], color="yellow", linewidth=2.0, zorder=5)
+                out += ax.plot(pts[:, 0], pts[:, 1], color="yellow", linewidth=2.0, zorder=Z_PATHS)
         for vid, items in tl.states.items():
             st = Timeline.latest(items, t_ns)
             if st is None:
                 continue
             x, y = self.frame.to_local(st.lat_deg, st.lon_deg)
-            ax.add_patch(Polygon(_box(float(x), float(y), st.heading_deg, st.length_m, st.width_m), closed=True,
-                                 facecolor="white", edgecolor="black", linewidth=1.0, zorder=6))
-            ax.text(float(x) + 3.0, float(y) + 2.0, f"ICV {vid}\n{st.mode}\n{st.speed_mps:.1f} m/s", color="white",
-                    fontsize=9, zorder=7, bbox={"facecolor": "black", "alpha": 0.5, "pad": 2, "linewidth": 0},
-                    gid="label")
+            add(Polygon(_box(float(x), float(y), st.heading_deg, st.length_m, st.width_m), closed=True,
+                        facecolor="white", edgecolor="black", linewidth=1.0, zorder=Z_ICVS))
+            out.append(ax.text(float(x) + 3.0, float(y) + 2.0, f"ICV {vid}\n{st.mode}\n{st.speed_mps:.1f} m/s",
+                               color="white", fontsize=9, zorder=Z_LABELS, gid="label",
+                               bbox={"facecolor": "black", "alpha": 0.5, "pad": 2, "linewidth": 0}))
         origin = tl.first_ns if t0_ns is None else t0_ns
-        ax.text(-self.extent + 2, self.extent - 4, f"t = {(t_ns - origin) / 1e9:.2f} s", color="white", fontsize=11,
-                zorder=7)
-        self._scale_bar()
-        self._legend()
+        out.append(ax.text(-self.extent + 2, self.extent - 4, f"t = {(t_ns - origin) / 1e9:.2f} s", color="white",
+                           fontsize=11, zorder=Z_LABELS))
 
     def save(self, path: str) -> None:
         self.fig.savefig(path, dpi=self.fig.dpi, facecolor=BACKGROUND)
+
+    def frame_rgba(self, t_ns: int, t0_ns: int | None = None) -> np.ndarray:
+        """The frame at ``t_ns`` as (height, width, 4) bytes, opaque: the picture :meth:`save` writes after
+        :meth:`draw` (to within 2 of 255 a channel, where a layer's antialiased edge or the legend's translucent
+        box is rounded once rather than twice). The still parts are rasterised once: the background with
+        the road, the lane lines, and the scale bar, legend and colour bar (whose text is most of a whole
+        frame's cost); a frame draws only the risk and what moves and lays the still layers in between."""
+        self.draw(t_ns, t0_ns)
+        if self._layers is None:
+            self._layers = self._still_layers()
+        under, lanes, over = self._layers
+        canvas = self.fig.canvas
+        buf = np.asarray(canvas.buffer_rgba())  # the canvas's own pixels, drawn on in place
+        buf[...] = under
+        self.ax.draw_artist(self.risk)
+        lanes.lay_over(buf)
+        for a in sorted(self.moving, key=lambda a: a.get_zorder()):  # as a whole draw: by zorder, then as added
+            self.ax.draw_artist(a)
+        img = buf.copy()
+        over.lay_over(img)
+        return img
+
+    def _still_layers(self) -> tuple[np.ndarray, _Layer, _Layer]:
+        """The background with the road (opaque); the lane lines, and the scale bar, legend and colour bar
+        (each on a transparent background)."""
+        fig, canvas = self.fig, self.fig.canvas
+        above = self.overlay + [self.cbar.ax]
+        everything = [fig.patch, self.ax.patch, *self.road, self.risk, *self.lanes, *above, *self.moving]
+        was = [a.get_visible() for a in everything]
+
+        def only(*shown) -> np.ndarray:
+            for a in everything:
+                a.set_visible(any(a is b for b in shown))
+            canvas.draw()
+            return np.asarray(canvas.buffer_rgba()).copy()
+
+        try:
+            return (only(fig.patch, self.ax.patch, *self.road), _Layer(only(*self.lanes)), _Layer(only(*above)))
+        finally:
+            for a, v in zip(everything, was, strict=True):
+                a.set_visible(v)
 
     def close(self) -> None:
         self.plt.close(self.fig)
@@ -283,21 +374,43 @@ def render_critical(path: str, out_png: str) -> dict:
 VIDEO_KINDS = (".gif", ".mp4")
 
 
-def _video_writer(path: str, fps: float):
-    from matplotlib.animation import FFMpegWriter, PillowWriter
+class _VideoFile:
+    """Opaque (height, width, 4) RGBA frames, one at a time, to an animated GIF (Pillow) or an H.264 MP4
+    (the ffmpeg binary that the imageio-ffmpeg wheel ships)."""
 
-    if path.lower().endswith(".gif"):
-        return PillowWriter(fps=fps)
-    try:
-        import imageio_ffmpeg
-    except ImportError:
-        raise ConfigError(f"--video {path}: an MP4 needs imageio-ffmpeg (pip install 'riskocc-vrc[interop]')") from None
-    import matplotlib
+    def __init__(self, path: str, fps: float, size: tuple[int, int]):
+        self.path, self.fps = path, fps
+        self.gif: list | None = None
+        self.mp4 = None
+        if path.lower().endswith(".gif"):
+            self.gif = []
+            return
+        try:
+            import imageio_ffmpeg
+        except ImportError:
+            raise ConfigError(f"--video {path}: an MP4 needs imageio-ffmpeg (pip install 'riskocc-vrc[interop]')") \
+                from None
+        # yuv420p: what every player decodes; its sides must be even, so a frame is padded by a pixel if need be
+        self.mp4 = imageio_ffmpeg.write_frames(path, size, fps=fps, codec="libx264", pix_fmt_in="rgba",
+                                               pix_fmt_out="yuv420p", quality=None, macro_block_size=1,
+                                               ffmpeg_log_level="error",
+                                               output_params=["-vf", "pad=ceil(iw/2)*2:ceil(ih/2)*2"])
+        self.mp4.send(None)  # starts ffmpeg
 
-    matplotlib.rcParams["animation.ffmpeg_path"] = imageio_ffmpeg.get_ffmpeg_exe()  # the wheel's own binary
-    # yuv420p: what every player decodes; the frame's sides are even (ffmpeg pads otherwise)
-    return FFMpegWriter(fps=fps, codec="libx264", extra_args=["-pix_fmt", "yuv420p", "-vf",
-                                                              "pad=ceil(iw/2)*2:ceil(ih/2)*2"])
+    def add(self, img: np.ndarray) -> None:
+        if self.gif is not None:
+            from PIL import Image
+
+            self.gif.append(Image.fromarray(img, "RGBA").convert("RGB"))
+        else:
+            self.mp4.send(img.tobytes())
+
+    def close(self) -> None:
+        if self.gif:
+            self.gif[0].save(self.path, save_all=True, append_images=self.gif[1:], duration=int(1000 / self.fps),
+                             loop=0)
+        elif self.mp4 is not None:
+            self.mp4.close()  # ffmpeg finishes the file
 
 
 def write_video(r: Renderer, path: str, fps: float) -> int:
@@ -305,11 +418,12 @@ def write_video(r: Renderer, path: str, fps: float) -> int:
     (.gif or .mp4); returns how many frames."""
     tl = r.tl
     times = list(range(tl.first_ns, tl.last_ns + 1, int(1e9 / fps)))
-    writer = _video_writer(path, fps)
-    with writer.saving(r.fig, path, dpi=r.fig.dpi):
+    video = _VideoFile(path, fps, r.fig.canvas.get_width_height())
+    try:
         for t in times:
-            r.draw(t)
-            writer.grab_frame(facecolor=BACKGROUND)
+            video.add(r.frame_rgba(t))
+    finally:
+        video.close()
     return len(times)
 
 
