@@ -219,8 +219,12 @@ def decode(payload: bytes | bytearray | memoryview, cls: type | None, schemas: d
     unknown keys (:func:`_struct`) shows that every key, its list items' too, is a field."""
     if not AVAILABLE:
         return None
-    if any_layout and cls is not None and _via_structs(cls):
-        return _decode_via_structs(payload, cls, schemas)
+    if any_layout and cls is not None:
+        receive = _receivers.get(cls)
+        if receive is None:
+            receive = _receivers[cls] = _receiver(cls) if _via_structs(cls) else False
+        if receive:
+            return receive(payload, schemas)
     try:
         head = _head.decode(payload)
     except msgspec.MsgspecError:
@@ -274,31 +278,57 @@ def _decode_via_structs(payload: bytes | bytearray | memoryview, cls: type, sche
     header checked as :func:`decode` checks it, and the message converted from them (the
     same values: the same types and bounds). The payloads it answers are those :func:`decode`
     answers the other way; their items' Structs are kept a moment for :func:`item_values`."""
-    try:
-        s = _strict(cls).decode(payload)
-    except msgspec.MsgspecError:
-        return None
-    if schemas.get(s.schema) is not cls or s.v != cls.VERSION or not _holds(s, _post_checks(cls)):
-        return None
+    receive = _receivers.get(cls)
+    if receive is None:
+        receive = _receivers[cls] = _receiver(cls) if _via_structs(cls) else False
+    return receive(payload, schemas) if receive else None
+
+
+_receivers: dict[type, Any] = {}  # class -> its receive function (_receiver), made at its first payload
+
+
+def _receiver(cls: type) -> Any:
+    """:func:`_decode_via_structs` for ``cls``, with what it looks up bound once (a receiver
+    runs it per message: every call and lookup on the way costs, and more so on a thread
+    that has just woken)."""
+    strict = _strict(cls).decode
+    checks = _post_checks(cls)
     names = _direct(cls)
-    if names is not None:  # the Structs' values are the message's: built from them as they are
-        msg = cls.__new__(cls)
-        msg.__dict__.update(zip(names, msgspec.structs.astuple(s)[2:]))
-    else:
+    version = cls.VERSION
+    list_name = cls.ITEMS
+    astuple = msgspec.structs.astuple
+    error = msgspec.MsgspecError
+    new = cls.__new__
+    recent = _recent_items
+    ref = weakref.ref
+
+    def receive(payload: bytes | bytearray | memoryview, schemas: dict[str, type]) -> Any:
         try:
-            msg = msgspec.convert(s, cls, from_attributes=True)
-        except msgspec.MsgspecError:  # pragma: no cover - the same types and bounds as the decode's
+            s = strict(payload)
+        except error:
             return None
-    items = getattr(s, cls.ITEMS) if cls.ITEMS is not None else None
-    if items:
-        key = id(msg)
-        try:
-            if len(_recent_items) >= _RECENT_ITEMS:
-                _recent_items.pop(next(iter(_recent_items)), None)
-            _recent_items[key] = (weakref.ref(msg, lambda _ref, k=key: _drop_items(k, _ref)), items)
-        except (RuntimeError, StopIteration):  # pragma: no cover - another thread's decode at that instant
-            pass
-    return msg
+        if schemas.get(s.schema) is not cls or s.v != version or (checks and not _holds(s, checks)):
+            return None
+        if names is not None:  # the Structs' values are the message's: filled in as they are
+            msg = new(cls)
+            msg.__dict__.update(zip(names, astuple(s)[2:]))
+        else:
+            try:
+                msg = msgspec.convert(s, cls, from_attributes=True)
+            except error:  # pragma: no cover - the same types and bounds as the decode's
+                return None
+        items = getattr(s, list_name) if list_name is not None else None
+        if items:
+            key = id(msg)
+            try:
+                if len(recent) >= _RECENT_ITEMS:
+                    recent.pop(next(iter(recent)), None)
+                recent[key] = (ref(msg, lambda _ref, k=key: _drop_items(k, _ref)), items)
+            except (RuntimeError, StopIteration):  # pragma: no cover - another thread's decode at that instant
+                pass
+        return msg
+
+    return receive
 
 
 @functools.cache
@@ -377,10 +407,46 @@ def encode(msg: Any) -> bytes | None:
     """``msg`` as msgpack, byte for byte what the checked path's encoder writes (header
     first, then the fields in order, list items as maps of their fields); None if the
     compiled path does not take its class."""
-    names = _names(type(msg))
-    if names is None:
-        return None
-    body = {"schema": msg.SCHEMA, "v": msg.VERSION}
-    for name in names:
-        body[name] = getattr(msg, name)
-    return _encoder.encode(body)
+    enc = _encoders.get(type(msg))
+    if enc is None:
+        enc = _encoders[type(msg)] = _encoder_of(type(msg))
+    return enc(msg) if enc else None
+
+
+_encoders: dict[type, Any] = {}  # class -> its encode function (_encoder_of), made at its first message
+
+
+def _map_header(n: int) -> bytes:
+    """The msgpack header of a map of ``n`` entries, in its shortest form (as msgspec writes it)."""
+    if n < 16:
+        return bytes([0x80 | n])
+    return b"\xde" + n.to_bytes(2, "big") if n < 65536 else b"\xdf" + n.to_bytes(4, "big")
+
+
+def _encoder_of(cls: type) -> Any:
+    """The encode function of ``cls`` (False if the compiled path does not take it): msgspec
+    writes a dataclass as the map of its fields in order, so the message is the header's
+    two entries, written once, and then that map's entries (its own map header cut off and
+    one of two entries more put first): the same bytes as the map of header and fields in
+    one, without building that map per message (RiskMap 2.2 -> 1.3 us). msgspec leaves out
+    a field the instance's ``__dict__`` lacks (one a decode into the dataclass left at its
+    class default): a map of fewer entries than fields is written from the map of them all."""
+    names = _names(cls)
+    if names is None or any(name.startswith("_") for name in names):
+        return False
+    schema, version = cls.SCHEMA, cls.VERSION
+    prefix = _map_header(len(names) + 2) + _encoder.encode({"schema": schema, "v": version})[1:]
+    own = _map_header(len(names))
+    skip = len(own)
+    pack = _encoder.encode
+
+    def encode(msg: Any) -> bytes:
+        packed = pack(msg)
+        if packed[:skip] == own:  # every field written, in order
+            return prefix + memoryview(packed)[skip:]
+        body = {"schema": schema, "v": version}
+        for name in names:
+            body[name] = getattr(msg, name)
+        return pack(body)
+
+    return encode

@@ -59,7 +59,8 @@ class Message:
     ITEMS: ClassVar[str | None] = None  # its list field that decode's ``max_items`` (a receiver's limit) bounds
 
     def encode(self) -> bytes:
-        return encode(self)
+        fast = fastwire.encode(self)  # encode(self), a call fewer
+        return fast if fast is not None else _encode_plain(self)
 
 
 # --------------------------------------------------------------------------- schemas

@@ -3,7 +3,8 @@ behaves as the frozen dataclass it was made from: its specs are read where they 
 were, it is equal, hashable and immutable by its fields, ``dataclasses`` takes it, and a
 receiver's strict decode hands the items out as they are, with the same values and checks
 as the checked path; a message built from its strict Struct is the one ``msgspec.convert``
-builds (in field order, as its ``__init__`` fills it)."""
+builds (in field order, as its ``__init__`` fills it); the encoder that writes the header
+before msgspec's map of a message's fields writes the checked encoder's bytes."""
 
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ import pytest
 
 from common import fastwire
 from common.config import field_specs
-from common.messages import SCHEMAS, DetectedObject, ObjectList, _decode_checked, f
+from common.messages import SCHEMAS, DetectedObject, ObjectList, _decode_checked, _encode_plain, decode, f
 from tests.test_fuzz import SAMPLES
 
 pytestmark = pytest.mark.skipif(not fastwire.AVAILABLE, reason="msgspec is not installed")
@@ -122,3 +123,16 @@ def test_a_message_built_from_its_structs_is_the_converted_one(name):
     assert {k: type(v) for k, v in vars(got).items()} == {k: type(v) for k, v in vars(want).items()}
     if cls is ObjectList:
         assert fastwire._direct(cls) is not None  # its items are Structs: nothing to convert
+
+
+@pytest.mark.parametrize("name", sorted(SCHEMAS))
+def test_the_encoder_writes_the_plain_bytes_also_for_an_instance_lacking_a_field(name):
+    msg = SAMPLES[name]
+    assert fastwire.encode(msg) == _encode_plain(msg)
+    cls = type(msg)
+    # as a decode into the dataclass leaves a field at its class default: not in the instance's __dict__
+    part = cls.__new__(cls)
+    part.__dict__.update({k: v for k, v in vars(msg).items() if k != "seq"})
+    assert "seq" not in vars(part) and part.seq == 0
+    assert fastwire.encode(part) == _encode_plain(part)
+    assert decode(fastwire.encode(part)) == dataclasses.replace(msg, seq=0)
