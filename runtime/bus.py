@@ -154,13 +154,15 @@ class ZenohBus:
         return cls(client_config(endpoints, **kw))
 
     def publish(self, key: str, payload: bytes) -> None:
-        if not self.declare_publishers:
-            self.session.put(key, payload)
-            return
-        with self._lock:
-            pub = self._pubs.get(key)
-            if pub is None:
-                pub = self._pubs[key] = self.session.declare_publisher(key)
+        pub = self._pubs.get(key)  # a key published before: its publisher, without the lock
+        if pub is None:
+            if not self.declare_publishers:
+                self.session.put(key, payload)
+                return
+            with self._lock:
+                pub = self._pubs.get(key)
+                if pub is None:
+                    pub = self._pubs[key] = self.session.declare_publisher(key)
         pub.put(payload)
 
     def subscribe(self, keyexpr: str, callback: Callback) -> Closeable:
