@@ -12,9 +12,11 @@ round trip / 2. In the same run, for each payload:
   and validates it, encodes it again and publishes; the sender does the same on the
   way back.
 
-Payloads: a RiskMap of the demo site's size class (4 KB) and an ObjectList of 20
-detections. zenoh's shared memory (on by default for large payloads on one host)
-is measured both on and off; every figure says which. Writes JSON to ``--out``.
+The two take turns in blocks of 50 round trips, so that a load coming and going on a
+shared host meets both alike. Payloads: a RiskMap of the demo site's size class (4 KB)
+and an ObjectList of 20 detections. zenoh's shared memory (on by default for large
+payloads on one host) is measured both on and off; every figure says which. Writes JSON
+to ``--out``.
 """
 
 from __future__ import annotations
@@ -118,7 +120,7 @@ def measure(endpoint: str, shm: bool, n: int, warmup: int, inbox_kind: str = "lo
             got = threading.Event()
             session.declare_subscriber(f"{pong}/raw", lambda s: got.set())
             pub = session.declare_publisher(f"{ping}/raw")
-            raw = _loop(lambda: pub.put(payload), lambda: (got.wait(2.0), got.clear())[0], n, warmup)
+            raw_case = (lambda: pub.put(payload), lambda: (got.wait(2.0), got.clear())[0])
             # ours
             inbox = INBOXES[inbox_kind]()
             link = LinkTable("echo", {"bench->echo": LinkSpec()}, keep_ideal=True)
@@ -140,23 +142,31 @@ def measure(endpoint: str, shm: bool, n: int, warmup: int, inbox_kind: str = "lo
                             return True
                 return False
 
-            ours = _loop(send, recv, n, warmup)
+            raw, ours = _loops([raw_case, (send, recv)], n, warmup)
             results.append(_row(kind, len(payload), shm, raw, ours))
     finally:
         bus.close()
     return results
 
 
-def _loop(send, recv, n: int, warmup: int) -> np.ndarray:
-    out = []
-    for i in range(n + warmup):
-        t = time.perf_counter_ns()
-        send()
-        if not recv():
-            raise RuntimeError("an echo did not come back within 2 s")
-        if i >= warmup:
-            out.append((time.perf_counter_ns() - t) / 2 / 1e6)  # one hop = round trip / 2 [ms]
-    return np.asarray(out)
+BLOCK = 50  # round trips of one case before the other's: both cases meet the same load on a shared host
+
+
+def _loops(cases: list[tuple], n: int, warmup: int) -> list[np.ndarray]:
+    """One hop [ms] of each ``(send, recv)`` case, ``n`` round trips each after ``warmup``, the
+    cases taking turns in blocks of :data:`BLOCK` (raw, ours, raw, ...): a load that comes
+    and goes on the host meets both alike, where one case run after the other met it in one."""
+    out: list[list[float]] = [[] for _ in cases]
+    for start in range(0, n + warmup, BLOCK):
+        for (send, recv), times in zip(cases, out):
+            for i in range(start, min(start + BLOCK, n + warmup)):
+                t = time.perf_counter_ns()
+                send()
+                if not recv():
+                    raise RuntimeError("an echo did not come back within 2 s")
+                if i >= warmup:
+                    times.append((time.perf_counter_ns() - t) / 2 / 1e6)  # one hop = round trip / 2 [ms]
+    return [np.asarray(times) for times in out]
 
 
 def _row(kind: str, size: int, shm: bool, raw: np.ndarray, ours: np.ndarray) -> dict:
@@ -243,6 +253,7 @@ def _bench(args) -> int:
     result = {"bench": "bus", "machine": {"cpus": os.cpu_count(), "python": sys.version.split()[0],
                                           "zenoh": zenoh.__version__ if hasattr(zenoh, "__version__") else "?"},
               "hop": "round trip / 2, client -> router -> client, separate processes", "rows": rows,
+              "interleaved": f"raw and ours in turns of {BLOCK} round trips",
               "inbox": args.inbox,
               "goal": "ours at most 1.25 x raw at p50", "calibration": cal}
     out.write_text(json.dumps(result, indent=2))
