@@ -24,19 +24,63 @@ def pytest_addoption(parser):
                           "2-core machine has beside the rest of the suite)")
 
 
+# ------------------------------------------------------------------ how the suite shares the host
+UNIT_NICE = 10  # the niceness of a worker's unit tests: a live run's processes come first
+PROJECT_PACKAGES = ("cloud_agent", "common", "gateway", "roadside_agent", "runtime", "vehicle_agent", "vrc",
+                    "world_agent")
+
+
+def pytest_xdist_auto_num_workers(config):
+    """``-n auto``: a worker per core for the unit tests, and one more, which the whole-system
+    live runs (one group, below) take: those mostly wait on the scenario's clock, so with a
+    worker per core the unit tests would have one core only while they run."""
+    return len(os.sched_getaffinity(0)) + 1
+
+
+def pytest_configure(config):
+    """Compile the project's bytecode once (a no-op where it is up to date). Where the environment
+    says PYTHONDONTWRITEBYTECODE no interpreter writes it, and each fresh one the suite starts (the
+    agents' fork servers, the launchers, the workers) would compile the project from source again."""
+    if os.environ.get("PYTEST_XDIST_WORKER") is None:
+        import compileall
+
+        for name in PROJECT_PACKAGES:
+            compileall.compile_dir(str(REPO / name), quiet=1)
+
+
+def _whole_system(item) -> bool:
+    mark = item.get_closest_marker("live")
+    return mark is not None and not mark.kwargs.get("shares_host")
+
+
+def pytest_runtest_setup(item):
+    """A test worker lowers its priority (once) before its first test that is not a whole-system
+    live run. The live runs go to one worker as one group, first in its queue, so they run at the
+    normal priority and their agents get the CPU before the unit tests of the other workers, which
+    take what is left: the live runs see a host as busy as the one a user has, not one that this
+    suite's own unit tests fill."""
+    global _niced
+    if not _niced and os.environ.get("PYTEST_XDIST_WORKER") and not _whole_system(item):
+        os.nice(UNIT_NICE)
+        _niced = True
+
+
+_niced = False
+
+
 def pytest_collection_modifyitems(config, items):
     """Under pytest-xdist (``-n N --dist loadgroup``, as CI runs the suite) every live run of a whole
     system goes to one worker, one after another: two at once would each be a busy host for the
-    other. The other workers take the unit tests meanwhile, so each live run shares the machine with
-    one busy core, which is the condition the live tests must pass under anyway. A live test marked
+    other. The other workers (a worker per core) take the unit tests meanwhile at a lower priority
+    (:func:`pytest_runtest_setup`): they fill the cores where a live run waits on its clock, and
+    give way where it needs them. A live test marked
     ``live(shares_host=True)`` (a router and one or two processes, a fraction of a core: lighter
     than the unit test it replaces beside a system run) is scheduled like a unit test."""
     skip_long = pytest.mark.skip(reason="a long live run: --long runs it")
     for item in items:
         if item.get_closest_marker("long") is not None and not config.getoption("--long"):
             item.add_marker(skip_long)
-        mark = item.get_closest_marker("live")
-        if mark is not None and not mark.kwargs.get("shares_host"):
+        if _whole_system(item):
             item.add_marker(pytest.mark.xdist_group("live"))
 
 
