@@ -104,7 +104,8 @@ def _box(x: float, y: float, heading_deg: float, length: float, width: float) ->
 
 
 # layers of a frame, bottom to top (matplotlib zorder)
-Z_ROAD, Z_RISK, Z_LANES, Z_BOXES, Z_PATHS, Z_ICVS, Z_LABELS, Z_SCALE, Z_LEGEND = 0, 2, 3, 4, 5, 6, 7, 8, 9
+Z_ROAD, Z_RISK, Z_LANES, Z_BOXES, Z_PATHS, Z_ICVS, Z_SCALE, Z_LEGEND = 0, 2, 3, 4, 5, 6, 8, 9
+Z_LABELS, Z_ICV_LABELS, Z_TIME = 7.0, 7.1, 7.2  # the detections' labels under the ICVs', the time over both
 
 
 class _Layer:
@@ -121,6 +122,31 @@ class _Layer:
         flat = img.reshape(-1, 4)
         under = flat[self.where, :3].astype(np.float32)
         flat[self.where, :3] = np.rint(under + (self.rgb - under) * self.alpha).astype(np.uint8)
+
+
+class _Pool:
+    """Artists of one kind kept from frame to frame (moving one costs far less than making one); a frame
+    takes them in order, and those it did not need come off the axes until a frame needs them again."""
+
+    def __init__(self, ax, make):
+        self.ax, self.make, self.items, self.used = ax, make, [], 0
+
+    def take(self):
+        if self.used == len(self.items):
+            self.items.append(self.make())
+        a = self.items[self.used]
+        if a.axes is None:
+            self.ax.add_artist(a)  # back at the end of the axes' list, after those of lower index: same order
+        self.used += 1
+        return a
+
+    def finish(self) -> list:
+        """The artists this frame took; the rest come off the axes; the next frame starts from the first."""
+        for a in self.items[self.used:]:
+            if a.axes is not None:
+                a.remove()
+        taken, self.used = self.items[:self.used], 0
+        return taken
 
 
 class Renderer:
@@ -163,7 +189,9 @@ class Renderer:
         self.lanes = self._lane_lines()
         self.overlay = self._scale_bar() + [self._legend()]  # over everything in the view
         self.cbar = self._colour_bar()
-        self.moving: list = []  # the detections, paths, ICVs, labels and time of the frame drawn last
+        self.time = ax.text(-self.extent + 2, self.extent - 4, "", color="white", fontsize=11, zorder=Z_TIME)
+        self.pools = self._pools()
+        self.moving: list = [self.time]  # the detections, paths, ICVs and their labels of the frame drawn last
         self._layers: tuple[np.ndarray, _Layer, _Layer] | None = None  # for frame_rgba, made on its first call
 
     def _colour_bar(self):
@@ -235,24 +263,33 @@ class Renderer:
         leg.set_zorder(Z_LEGEND)
         return leg
 
-    def draw(self, t_ns: int, t0_ns: int | None = None) -> None:
-        """Put the frame at ``t_ns`` on the figure: the risk's colours, and what moves in place of the last frame's."""
+    def _pools(self) -> dict[str, _Pool]:
         from matplotlib.patches import Polygon
 
-        ax, tl = self.ax, self.tl
-        for a in self.moving:
-            a.remove()
-        out = self.moving = []
+        ax, nowhere = self.ax, np.zeros((4, 2))
+        return {
+            "boxes": _Pool(ax, lambda: ax.add_artist(Polygon(nowhere, closed=True, fill=False, linewidth=1.5,
+                                                             zorder=Z_BOXES))),
+            "labels": _Pool(ax, lambda: ax.text(0, 0, "", fontsize=7, zorder=Z_LABELS, gid="label",
+                                                bbox={"facecolor": "black", "alpha": 0.45, "pad": 1,
+                                                      "linewidth": 0})),
+            "paths": _Pool(ax, lambda: ax.plot([], [], color="yellow", linewidth=2.0, zorder=Z_PATHS)[0]),
+            "icvs": _Pool(ax, lambda: ax.add_artist(Polygon(nowhere, closed=True, facecolor="white",
+                                                            edgecolor="black", linewidth=1.0, zorder=Z_ICVS))),
+            "icv_labels": _Pool(ax, lambda: ax.text(0, 0, "", color="white", fontsize=9, zorder=Z_ICV_LABELS,
+                                                    gid="label", bbox={"facecolor": "black", "alpha": 0.5, "pad": 2,
+                                                                       "linewidth": 0})),
+        }
+
+    def draw(self, t_ns: int, t0_ns: int | None = None) -> None:
+        """Put the frame at ``t_ns`` on the figure: the risk's colours, and what moves in place of the last frame's."""
+        tl, pools = self.tl, self.pools
         risk_msg = Timeline.latest(tl.risk, t_ns)
         risk = risk_msg.risk_array() if risk_msg is not None else None
         shown = risk is not None and len(risk) == len(self.anchors)
         if shown:
             self.risk.set_array(risk)
         self.risk.set_visible(shown)
-
-        def add(artist):  # not add_patch: the view's limits are set, so the data's are not tracked
-            out.append(ax.add_artist(artist))
-
         labelled: dict[str, list[tuple[float, float]]] = {}  # one label for an object two roadside units see
         for items in tl.objects.values():
             ol = Timeline.latest(items, t_ns)
@@ -261,32 +298,34 @@ class Renderer:
             for o in ol.objects:
                 x, y = self.frame.to_local(o.lat_deg, o.lon_deg)
                 colour = CLASS_COLORS.get(o.cls, "#cccccc")
-                add(Polygon(_box(float(x), float(y), o.heading_deg, o.length_m, o.width_m), closed=True, fill=False,
-                            edgecolor=colour, linewidth=1.5, zorder=Z_BOXES))
+                box = pools["boxes"].take()
+                box.set_xy(_box(float(x), float(y), o.heading_deg, o.length_m, o.width_m))
+                box.set_edgecolor(colour)
                 words = f"{o.cls} {o.obj_id}"
                 if any(math.hypot(x - px, y - py) < 3.0 for px, py in labelled.get(words, [])):
                     continue
                 labelled.setdefault(words, []).append((float(x), float(y)))
-                out.append(ax.text(float(x) + 1.2, float(y) + 1.2, words, color=colour, fontsize=7, zorder=Z_LABELS,
-                                   gid="label", bbox={"facecolor": "black", "alpha": 0.45, "pad": 1, "linewidth": 0}))
+                label = pools["labels"].take()
+                label.set_position((float(x) + 1.2, float(y) + 1.2))
+                label.set_text(words)
+                label.set_color(colour)
         for items in tl.paths.values():
             pp = Timeline.latest(items, t_ns)
             if pp is not None and len(pp.points):
                 pts = pp.points_array()
-                out += ax.plot(pts[:, 0], pts[:, 1], color="yellow", linewidth=2.0, zorder=Z_PATHS)
+                pools["paths"].take().set_data(pts[:, 0], pts[:, 1])
         for vid, items in tl.states.items():
             st = Timeline.latest(items, t_ns)
             if st is None:
                 continue
             x, y = self.frame.to_local(st.lat_deg, st.lon_deg)
-            add(Polygon(_box(float(x), float(y), st.heading_deg, st.length_m, st.width_m), closed=True,
-                        facecolor="white", edgecolor="black", linewidth=1.0, zorder=Z_ICVS))
-            out.append(ax.text(float(x) + 3.0, float(y) + 2.0, f"ICV {vid}\n{st.mode}\n{st.speed_mps:.1f} m/s",
-                               color="white", fontsize=9, zorder=Z_LABELS, gid="label",
-                               bbox={"facecolor": "black", "alpha": 0.5, "pad": 2, "linewidth": 0}))
+            pools["icvs"].take().set_xy(_box(float(x), float(y), st.heading_deg, st.length_m, st.width_m))
+            label = pools["icv_labels"].take()
+            label.set_position((float(x) + 3.0, float(y) + 2.0))
+            label.set_text(f"ICV {vid}\n{st.mode}\n{st.speed_mps:.1f} m/s")
         origin = tl.first_ns if t0_ns is None else t0_ns
-        out.append(ax.text(-self.extent + 2, self.extent - 4, f"t = {(t_ns - origin) / 1e9:.2f} s", color="white",
-                           fontsize=11, zorder=Z_LABELS))
+        self.time.set_text(f"t = {(t_ns - origin) / 1e9:.2f} s")
+        self.moving = [a for pool in pools.values() for a in pool.finish()] + [self.time]
 
     def save(self, path: str) -> None:
         self.fig.savefig(path, dpi=self.fig.dpi, facecolor=BACKGROUND)
