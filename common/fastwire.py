@@ -296,7 +296,8 @@ def _receiver(cls: type) -> Any:
     names = _direct(cls)
     version = cls.VERSION
     list_name = cls.ITEMS
-    astuple = msgspec.structs.astuple
+    asdict = msgspec.structs.asdict
+    set_dict = object.__setattr__  # past a frozen dataclass's __setattr__, as its __init__ goes
     error = msgspec.MsgspecError
     new = cls.__new__
     recent = _recent_items
@@ -309,9 +310,11 @@ def _receiver(cls: type) -> Any:
             return None
         if schemas.get(s.schema) is not cls or s.v != version or (checks and not _holds(s, checks)):
             return None
-        if names is not None:  # the Structs' values are the message's: filled in as they are
+        if names is not None:  # the Structs' values are the message's: its __dict__ as they are
             msg = new(cls)
-            msg.__dict__.update(zip(names, astuple(s)[2:]))
+            d = asdict(s)  # the Struct's fields in order: the header's two, then the message's
+            del d["schema"], d["v"]
+            set_dict(msg, "__dict__", d)
         else:
             try:
                 msg = msgspec.convert(s, cls, from_attributes=True)
