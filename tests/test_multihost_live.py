@@ -55,26 +55,33 @@ def hosts():
             subprocess.run(["ip", "netns", "del", ns], capture_output=True)
 
 
-def test_agents_on_two_hosts(hosts, tmp_path):
+def test_agents_on_two_hosts(hosts, tmp_path, fork_server):
     a, b = hosts
     ep = f"tcp/{ADDR_A}:{PORT}"
     duration = 12.0
-    children: list[subprocess.Popen] = []
+    children: list = []
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
 
-    def start(ns: str, name: str, *args: str) -> subprocess.Popen:
-        log = open(tmp_path / f"{name}.log", "wb")
-        p = subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, "-m", "vrc.cli", *args], cwd=REPO,
-                             stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                             env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    def start(ns: str, name: str, *args: str):
+        """``vrc ARGS`` on host ``ns``: a fork of the test worker's server that enters the namespace
+        itself (as ``ip netns exec`` does, without a fresh interpreter), or ``ip netns exec``."""
+        log = tmp_path / f"{name}.log"
+        p = None if fork_server is None else fork_server.spawn("vrc.cli", list(args), env, log, cwd=str(REPO),
+                                                               netns=f"/run/netns/{ns}")
+        if p is None:
+            with open(log, "wb") as out:
+                p = subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, "-m", "vrc.cli", *args], cwd=REPO,
+                                     stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env)
         children.append(p)
         return p
 
     try:
         start(a, "router", "router", "--listen", ep, "--ready-file", str(tmp_path / "ready"))
         wait_for((tmp_path / "ready").exists, 30, "the router on host A")
-        # by hand, t0 is a bet on how long the agents take to start: seven fresh interpreters on two
-        # cores took up to 12 s at a third of a core beside another test, so the lead is 15 s
-        t0 = time.time_ns() + 15_000_000_000
+        # by hand, t0 is a bet on how long the agents take to start and to settle cooperative: seven
+        # fresh interpreters took up to 12 s at a third of a core beside another test; forks take
+        # a fraction of that, and 10 s leaves the rest as margin
+        t0 = time.time_ns() + 10_000_000_000
         common = ["--connect", ep, "--t0-ns", str(t0), "--duration", str(duration), "--latency", "100ms"]
         rec = start(a, "recorder", "record", "-o", str(tmp_path / "a.mcap"), "--connect", ep, "--site", "x1",
                     "--key", "vrc/x1/**")
