@@ -44,7 +44,7 @@ actor_state = _quick_actor_state()
 
 _ALONG = np.array([0.0, 1.0, -1.0, -1.0, 1.0])  # a box's centre, then its corners counter-clockwise
 _ACROSS = np.array([0.0, 1.0, 1.0, -1.0, -1.0])  # as box_corners gives them: signs of half its length, width
-_NEXT = [1, 2, 3, 0]
+_TO = np.array([2, 3, 4, 1])  # the column of the corner each edge runs to (corner k to k + 1)
 
 
 @dataclass(frozen=True)
@@ -84,30 +84,36 @@ def occluded_all(sensor: SensorSpec, scene: list[ActorState], targets: list[int]
     idx = list(range(n)) if targets is None else list(targets)
     if n < 2 or not idx:
         return np.zeros(len(idx), dtype=bool)
-    x, y, yaw, length, width = np.array([(o.x, o.y, o.yaw, o.length, o.width) for o in scene], dtype=np.float64).T
-    c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
-    lx, ly = (length / 2.0)[:, None] * _ALONG, (width / 2.0)[:, None] * _ACROSS
-    pts = np.empty((n, 5, 2))  # centres and corners (x, y)
-    pts[:, :, 0] = lx * c - ly * s + x[:, None]
-    pts[:, :, 1] = lx * s + ly * c + y[:, None]
-    p = pts[idx].reshape(-1, 1, 2)  # (T * 5, 1, 2) sight-line ends
-    a = pts[:, 1:].reshape(-1, 2)  # (N * 4, 2) footprint edges, each running a -> b, where b is the next edge's a
-    u = a[_next_corners(n)] - a  # each edge's vector
-    r = a - (sensor.x, sensor.y)  # from the eye to each a
-    ux, uy, rx, ry = u[:, 0], u[:, 1], r[:, 0], r[:, 1]
-    d1 = uy * rx - ux * ry  # the eye against each edge (the same floats as ux * (ey - ay) - uy * (ex - ax))
-    w = p - a  # (T * 5, N * 4, 2) from each a to each sight-line end
-    d2 = ux * w[:, :, 1] - uy * w[:, :, 0]  # each sight-line end against each edge
-    v = p[:, 0] - (sensor.x, sensor.y)  # (T * 5, 2) each sight line
-    d3 = v[:, 0:1] * ry - v[:, 1:2] * rx  # each edge's ends against each sight line: a here, b in d3[:, nxt]
-    hit = (d1 * d2 < 0) & (d3 * d3[:, _next_corners(n)] < 0)
+    # each object's centre and corners (n, 5) in x and y, the same floats as box_corners' ways of
+    # making them; plain 2-D arrays, the few numpy calls on a small scene being what costs
+    box = np.array([(o.x, o.y, o.yaw, o.length, o.width) for o in scene], dtype=np.float64)
+    yaw = box[:, 2:3]
+    c, s = np.cos(yaw), np.sin(yaw)
+    lx, ly = box[:, 3:4] / 2.0 * _ALONG, box[:, 4:5] / 2.0 * _ACROSS
+    cx = lx * c - ly * s + box[:, 0:1]
+    cy = lx * s + ly * c + box[:, 1:2]
+    ex, ey = sensor.x, sensor.y
+    ax, ay = cx[:, 1:].ravel(), cy[:, 1:].ravel()  # (n * 4,) footprint edges, each running a -> b
+    bx, by = cx.take(_TO, axis=1).ravel(), cy.take(_TO, axis=1).ravel()
+    ux, uy = bx - ax, by - ay  # each edge's vector
+    rx, ry = ax - ex, ay - ey  # from the eye to each a
+    d1 = uy * rx - ux * ry  # the eye against each edge
+    if targets is None:
+        px, py = cx.reshape(-1, 1), cy.reshape(-1, 1)  # (T * 5, 1) sight-line ends
+    else:
+        px, py = cx.take(idx, axis=0).reshape(-1, 1), cy.take(idx, axis=0).reshape(-1, 1)
+    d2 = ux * (py - ay) - uy * (px - ax)  # each sight-line end against each edge (T * 5, n * 4)
+    vx, vy = px - ex, py - ey  # each sight line
+    d3 = vx * ry - vy * rx  # each edge's ends against each sight line: a here, b in d3b
+    d3b = vx * (by - ey) - vy * (bx - ex)
+    hit = (d1 * d2 < 0) & (d3 * d3b < 0)
     ids = [o.id for o in scene]  # an object never blocks itself:
     if len(set(ids)) == n:  # ids all different, the target's own edges
         hit &= _not_own(n, tuple(idx))
     else:  # every object of the target's id
         ida = np.array(ids, dtype=object)
         hit &= np.repeat(np.repeat(ida[idx, None] != ida[None, :], 5, axis=0), 4, axis=1)
-    return hit.reshape(len(idx), 5, -1).any(axis=2).all(axis=1)
+    return hit.any(axis=1).reshape(len(idx), 5).all(axis=1)
 
 
 @functools.lru_cache(maxsize=256)
@@ -130,14 +136,6 @@ def _keyed_generator() -> random.Random:
     if rng is None:
         rng = _keyed.rng = random.Random(0)
     return rng
-
-
-@functools.lru_cache(maxsize=64)
-def _next_corners(n: int) -> np.ndarray:
-    """(4 n,) for every edge of n boxes (corner k of box i at 4 i + k) the corner it runs to."""
-    nxt = (4 * np.arange(n)[:, None] + _NEXT).reshape(-1)
-    nxt.setflags(write=False)
-    return nxt
 
 
 def sense(sensor: SensorSpec, objects: list[ActorState], rng: random.Random | None = None,

@@ -233,3 +233,63 @@ def test_occlusion_of_every_object_at_once_is_the_one_by_one_test():
         assert [occluded(s, o, scene) for o in scene] == want
         hidden, total = hidden + sum(want), total + len(want)
     assert 0.05 * total < hidden < 0.5 * total  # both outcomes well represented
+
+
+def _occluded_all_3d(sensor, scene, targets=None):
+    """occluded_all as it was written before its plain 2-D arrays: (T * 5, N * 4, 2) sight-line
+    ends against edges, the edges' far ends gathered by index. The same floats, by another way."""
+    import numpy as np
+
+    n = len(scene)
+    idx = list(range(n)) if targets is None else list(targets)
+    if n < 2 or not idx:
+        return np.zeros(len(idx), dtype=bool)
+    x, y, yaw, length, width = np.array([(o.x, o.y, o.yaw, o.length, o.width) for o in scene], dtype=np.float64).T
+    c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+    lx = (length / 2.0)[:, None] * np.array([0.0, 1.0, -1.0, -1.0, 1.0])
+    ly = (width / 2.0)[:, None] * np.array([0.0, 1.0, 1.0, -1.0, -1.0])
+    pts = np.empty((n, 5, 2))
+    pts[:, :, 0] = lx * c - ly * s + x[:, None]
+    pts[:, :, 1] = lx * s + ly * c + y[:, None]
+    p = pts[idx].reshape(-1, 1, 2)
+    a = pts[:, 1:].reshape(-1, 2)
+    nxt = (4 * np.arange(n)[:, None] + [1, 2, 3, 0]).reshape(-1)
+    u = a[nxt] - a
+    r = a - (sensor.x, sensor.y)
+    d1 = u[:, 1] * r[:, 0] - u[:, 0] * r[:, 1]
+    w = p - a
+    d2 = u[:, 0] * w[:, :, 1] - u[:, 1] * w[:, :, 0]
+    v = p[:, 0] - (sensor.x, sensor.y)
+    d3 = v[:, 0:1] * r[:, 1] - v[:, 1:2] * r[:, 0]
+    hit = (d1 * d2 < 0) & (d3 * d3[:, nxt] < 0)
+    ids = np.array([o.id for o in scene], dtype=object)
+    hit &= np.repeat(np.repeat(ids[idx, None] != ids[None, :], 5, axis=0), 4, axis=1)
+    return hit.reshape(len(idx), 5, -1).any(axis=2).all(axis=1)
+
+
+def test_occlusion_matches_the_three_dimensional_formulation_on_edge_cases():
+    """occluded_all gives what the former formulation gives, over random scenes and over
+    degenerate ones: boxes on a grid with the sensor on it (sight lines through corners and along
+    edges), touching and overlapping boxes, a shared id, a subset of targets."""
+    from common.sensing import occluded_all
+
+    r = random.Random(11)
+    hidden = 0
+    for k in range(600):
+        n = r.randint(0, 9)
+        if k % 3 == 0:  # on a grid: exact alignments and shared corners
+            scene = [ActorState(f"o{i}", "car", float(r.randint(-6, 6)), float(r.randint(-6, 6)),
+                                r.choice([0.0, math.pi / 2, math.pi, -math.pi / 2]), 0.0,
+                                float(r.choice([1, 2, 4])), float(r.choice([1, 2]))) for i in range(n)]
+            s = SensorSpec(float(r.randint(-8, 8)), float(r.randint(-8, 8)), 0.0, 50.0, 360.0)
+        else:
+            scene = [ActorState(f"o{r.randint(0, 12) if k % 5 == 1 else i}", "car", r.uniform(-15, 15),
+                                r.uniform(-15, 15), r.uniform(-4, 4), 0.0, r.uniform(0.3, 9), r.uniform(0.3, 3))
+                     for i in range(n)]
+            s = SensorSpec(r.uniform(-3, 3), r.uniform(-3, 3), r.uniform(-3, 3), 50.0, 360.0)
+        targets = None if k % 2 else sorted(r.sample(range(n), r.randint(0, n)))
+        want = _occluded_all_3d(s, scene, targets)
+        got = occluded_all(s, scene, targets)
+        assert got.dtype == bool and list(got) == list(want), (k, scene, targets)
+        hidden += int(want.sum())
+    assert hidden > 100  # hidden objects well represented
