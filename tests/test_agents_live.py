@@ -8,8 +8,6 @@ import json
 import math
 import os
 import signal
-import subprocess
-import sys
 import threading
 import time
 
@@ -145,16 +143,16 @@ def test_cloud_counts_hostile_input_and_keeps_running(procs, router, tmp_path):
 
 
 @contextlib.contextmanager
-def running_launch(tmp_path):
-    """A 60 s ``vrc launch`` in the background, yielded as (process, port, run folder)
-    once every agent's liveliness token is seen and the run is half a second past the
-    t0 the launcher hands out; killed if still running afterwards. Its start barrier's
-    margin is 1 s: what these tests judge is the stop, not how the scene begins."""
+def running_launch(procs, tmp_path):
+    """A 60 s ``vrc launch`` in the background (its output in ``launch.log``), yielded as
+    (process, port, run folder) once every agent's liveliness token is seen and the run is
+    half a second past the t0 the launcher hands out; killed if still running afterwards.
+    Its start barrier's margin is 1 s: what these tests judge is the stop, not how the scene
+    begins."""
     port = free_port()
     out = tmp_path / "run"
-    launch = subprocess.Popen([sys.executable, "-m", "vrc.cli", "launch", "--no-picture", "--duration", "60",
-                               "--lead", "1", "--port", str(port), "--out", str(out)], cwd=REPO, stdout=subprocess.PIPE,
-                              stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+    launch = procs.start("launch", "--no-picture", "--duration", "60", "--lead", "1", "--port", str(port),
+                         "--out", str(out), log="launch.log")
     try:
         wait_for(lambda: (out / "logs" / "router.ready").exists(), 60, "the launch's router")
         with ZenohBus.connect([f"tcp/127.0.0.1:{port}"]) as bus:
@@ -171,10 +169,11 @@ def running_launch(tmp_path):
 
 
 def test_ctrl_c_stops_everything_and_keeps_the_logs(procs, tmp_path):
-    with running_launch(tmp_path) as (launch, _, out):
+    with running_launch(procs, tmp_path) as (launch, _, out):
         launch.send_signal(signal.SIGINT)
-        stdout, _ = launch.communicate(timeout=60)
-    assert launch.returncode == 130, stdout
+        code = launch.wait(60)
+    stdout = (tmp_path / "launch.log").read_text()
+    assert code == 130, stdout
     summary = json.loads((out / "summary.json").read_text())
     assert summary["failures"] == ["interrupted"]
     for name in ("rsu/rsu-1", "rsu/rsu-2", "cloud/cloud", "veh/icv-1"):
@@ -217,17 +216,18 @@ def _pids_with(*needles: str) -> list[int]:
 
 
 def test_launch_reports_an_agent_that_dies_unexpectedly(procs, tmp_path):
-    with running_launch(tmp_path) as (launch, port, out):
+    with running_launch(procs, tmp_path) as (launch, port, out):
         pids = _pids_with("vrc.cli roadside", "--id rsu-2", f":{port}")
         assert len(pids) == 1, pids
         # after t0 (running_launch): the launcher has seen every agent come up and is running (killed
         # earlier, the agent may be reported as one that died during start-up, which is another test)
         os.kill(pids[0], signal.SIGKILL)  # not announced to the launcher as a fault
-        stdout, _ = launch.communicate(timeout=60)
-    assert launch.returncode == 1, stdout
+        code = launch.wait(60)
+    stdout = (tmp_path / "launch.log").read_text()
+    assert code == 1, stdout
     summary = json.loads((out / "summary.json").read_text())
     assert any("rsu/rsu-2 exited unexpectedly with code -9" in f for f in summary["failures"]), summary["failures"]
-    assert b"rsu/rsu-2 exited unexpectedly" in stdout
+    assert "rsu/rsu-2 exited unexpectedly" in stdout
     # everything else was still stopped cleanly and flushed its summary
     for name in ("rsu/rsu-1", "cloud/cloud", "veh/icv-1"):
         assert summary["agents"][name]["exit_code"] == 0 and summary["agents"][name]["summary"], name

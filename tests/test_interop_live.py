@@ -9,8 +9,6 @@ from __future__ import annotations
 import asyncio
 import json
 import struct
-import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -72,14 +70,19 @@ def watch(port: int, until, **kw) -> dict:
     return asyncio.run(_watch(port, until, **kw))
 
 
-def check_against_schemas(seen: dict) -> None:
-    """Every advertised schema is the vendored one of its name; every message validates against it."""
+def check_against_schemas(seen: dict, per_topic: int | None = None) -> None:
+    """Every advertised schema is the vendored one of its name; every message validates against
+    it, or with ``per_topic`` that many of each topic's, spread evenly from its first to its last
+    (jsonschema takes milliseconds a message: the nine hundred of a 4 s live run were seconds of CPU)."""
     for topic, ch in seen["channels"].items():
         assert ch["encoding"] == "json" and ch["schemaEncoding"] == "jsonschema", topic
         schema = json.loads(ch["schema"])
         assert schema == scene_mod.schemas()[ch["schemaName"]], topic
         check = jsonschema.validators.validator_for(schema)(schema)
-        for msg in seen["messages"].get(topic, []):
+        msgs = seen["messages"].get(topic, [])
+        if per_topic is not None and len(msgs) > per_topic:
+            msgs = [msgs[round(i * (len(msgs) - 1) / (per_topic - 1))] for i in range(per_topic)]
+        for msg in msgs:
             errors = list(check.iter_errors(msg))
             assert not errors, f"{topic}: {errors[0].message[:200]}"
 
@@ -130,25 +133,26 @@ def test_the_server_advertises_every_topic_and_serves_the_golden_run():
 
 
 @pytest.mark.live
-def test_launch_foxglove_serves_the_run(tmp_path):
+def test_launch_foxglove_serves_the_run(procs, tmp_path):
     out = tmp_path / "run"
-    proc = subprocess.Popen([sys.executable, "-m", "vrc.cli", "launch", "occluded-pedestrian", "--duration", "4",
-                             "--latency", "50ms", "--out", str(out), "--video", "--no-picture", "--foxglove", "0"],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    log = tmp_path / "launch.log"
+    proc = procs.start("launch", "occluded-pedestrian", "--duration", "4", "--latency", "50ms", "--out", str(out),
+                       "--video", "--no-picture", "--foxglove", "0", log=log.name)
     try:
         ready = out / "logs" / "foxglove.ready"
         deadline = time.monotonic() + 90
         while not ready.exists():
-            assert proc.poll() is None, proc.communicate()[0]
+            assert proc.poll() is None, log.read_text()
             assert time.monotonic() < deadline, "the Foxglove server never named its port"
             time.sleep(0.05)
         port = int(ready.read_text())
         seen = watch(port, lambda o: False)  # until the run ends and the server closes
-        stdout, _ = proc.communicate(timeout=120)
+        code = proc.wait(120)
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode == 0, stdout
+    stdout = log.read_text()
+    assert code == 0, stdout
     assert seen["subprotocol"] in SUBPROTOCOLS and seen["ops"][0] == "serverInfo"
     for topic, schema in {"/site": "foxglove.SceneUpdate", "/site/fix": "foxglove.LocationFix",
                           "/risk/grid": "foxglove.Grid", "/objects": "foxglove.SceneUpdate",
@@ -157,7 +161,7 @@ def test_launch_foxglove_serves_the_run(tmp_path):
                           "/agents/cloud/cloud": "vrc.Health"}.items():
         assert seen["channels"][topic]["schemaName"] == schema
         assert seen["messages"].get(topic), f"nothing arrived on {topic}"
-    check_against_schemas(seen)
+    check_against_schemas(seen, per_topic=20)
     links = [m["links"] for m in seen["messages"]["/agents/cloud/cloud"] if m["links"]]
     assert links and "offered" in next(iter(links[-1].values()))  # the cloud's receive link, with its counts
     summary = json.loads((out / "summary.json").read_text())
