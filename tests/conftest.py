@@ -43,9 +43,25 @@ def pytest_configure(config):
     agents' fork servers, the launchers, the workers) would compile the project from source again."""
     if os.environ.get("PYTEST_XDIST_WORKER") is None:
         import compileall
+        import tempfile
 
         for name in PROJECT_PACKAGES:
             compileall.compile_dir(str(REPO / name), quiet=1)
+        # the benchmarks the suite runs (twenty-odd) measure the machine's speed once between them
+        # (vrc/bench/calibration.py), not most of a second of CPU each
+        global _calibration_dir
+        _calibration_dir = tempfile.mkdtemp(prefix="vrc-calibration-")
+        os.environ.setdefault("VRC_CALIBRATION_FILE", os.path.join(_calibration_dir, "calibration.json"))
+
+
+_calibration_dir = None
+
+
+def pytest_unconfigure(config):
+    if _calibration_dir is not None:
+        import shutil
+
+        shutil.rmtree(_calibration_dir, ignore_errors=True)
 
 
 def _whole_system(item) -> bool:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import importlib
 import inspect
 import json
+import os
 
 import pytest
 
@@ -20,11 +21,49 @@ def check_calibration(data: dict) -> None:
     assert cal["numpy"] and cal["cpus"] >= 1 and "3 million" in cal["python_workload"]
 
 
-def test_measure_gives_both_workloads_and_a_line():
+def test_measure_gives_both_workloads_and_a_line(monkeypatch):
+    monkeypatch.delenv(calibration.SHARED_FILE_ENV, raising=False)  # measured here, not shared
     cal = calibration.measure()
     check_calibration({"calibration": cal})
+    assert "reused_from" not in cal and cal["measured_utc"]
     text = calibration.line(cal)
     assert "python loop" in text and "numpy workload" in text
+
+
+def test_a_shared_measurement_is_reused_while_fresh_and_whole(tmp_path, monkeypatch):
+    """With VRC_CALIBRATION_FILE the first measure() writes it and the next ones take it; a stale,
+    damaged or partial file is measured anew. (The workloads are counted, not run: what is
+    tested is who measures.)"""
+    runs = []
+
+    def loop():
+        runs.append("loop")
+        return 0.2 + len(runs), 0.2
+
+    monkeypatch.setattr(calibration, "loop_cpu_seconds", loop)
+    monkeypatch.setattr(calibration, "numpy_cpu_seconds", lambda: (0.5, 0.5, "2.0"))
+    shared = tmp_path / "cal.json"
+    monkeypatch.setenv(calibration.SHARED_FILE_ENV, str(shared))
+    first = calibration.measure()
+    assert len(runs) == 1 and "reused_from" not in first and shared.exists()
+    again = calibration.measure()
+    assert len(runs) == 1 and again["reused_from"] == str(shared)
+    assert {k: v for k, v in again.items() if k != "reused_from"} == first
+    check_calibration({"calibration": again})
+    old = shared.stat().st_mtime - calibration.REUSE_S - 1
+    os.utime(shared, (old, old))
+    assert "reused_from" not in calibration.measure() and len(runs) == 2  # stale
+    shared.write_text('{"python_loop_s": 0.2')  # cut short
+    assert "reused_from" not in calibration.measure() and len(runs) == 3
+    shared.write_text(json.dumps({"python_loop_s": 0.2}))  # not every figure
+    assert "reused_from" not in calibration.measure() and len(runs) == 4
+    assert calibration.measure()["reused_from"] == str(shared) and len(runs) == 4
+
+
+def test_the_suite_shares_one_measurement():
+    """The suite sets VRC_CALIBRATION_FILE for every worker and child (tests/conftest.py): its
+    twenty-odd benchmark runs measure the machine once a run, not once each."""
+    assert os.environ.get(calibration.SHARED_FILE_ENV)
 
 
 def test_every_bench_measures_writes_and_prints_it():

@@ -13,13 +13,20 @@ can be compared (divide each by its machine's figure):
 Each is given as wall and CPU seconds; on a machine others share, the CPU seconds are
 the steadier figure. Every ``vrc bench`` writes :func:`measure`'s dict under
 ``"calibration"`` in its JSON and prints :func:`line`.
+
+A batch of benchmarks run together (a script, the test suite) can share one measurement:
+with ``VRC_CALIBRATION_FILE`` set, the first :func:`measure` writes its dict there and the
+others within :data:`REUSE_S` take it from there (their dict says ``"reused_from"``),
+instead of each spending most of a second of CPU on the same two workloads.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
+import time
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -77,15 +84,47 @@ def numpy_cpu_seconds() -> tuple[float, float, str]:
     return float(wall), float(cpu), version
 
 
+SHARED_FILE_ENV = "VRC_CALIBRATION_FILE"
+REUSE_S = 900.0  # a shared measurement is taken for this long after it was made
+
+
 def measure() -> dict:
-    """Both workloads, once: the dict every benchmark writes under ``"calibration"``."""
+    """Both workloads, once: the dict every benchmark writes under ``"calibration"``; or the
+    one a benchmark of the same batch measured a moment ago (``VRC_CALIBRATION_FILE``)."""
+    shared = os.environ.get(SHARED_FILE_ENV)
+    if shared:
+        hit = _shared(Path(shared))
+        if hit is not None:
+            return hit
     loop_s, loop_cpu_s = loop_cpu_seconds()
     np_s, np_cpu_s, np_version = numpy_cpu_seconds()
-    return {"python_loop_s": round(loop_s, 4), "python_loop_cpu_s": round(loop_cpu_s, 4),
-            "numpy_s": round(np_s, 4), "numpy_cpu_s": round(np_cpu_s, 4),
-            "python_workload": "a CPython loop of 3 million additions at top level",
-            "numpy_workload": NUMPY_WORKLOAD, "python": sys.version.split()[0], "numpy": np_version,
-            "cpus": os.cpu_count(), "load_1min": round(os.getloadavg()[0], 2) if hasattr(os, "getloadavg") else None}
+    cal = {"python_loop_s": round(loop_s, 4), "python_loop_cpu_s": round(loop_cpu_s, 4),
+           "numpy_s": round(np_s, 4), "numpy_cpu_s": round(np_cpu_s, 4),
+           "python_workload": "a CPython loop of 3 million additions at top level",
+           "numpy_workload": NUMPY_WORKLOAD, "python": sys.version.split()[0], "numpy": np_version,
+           "cpus": os.cpu_count(), "load_1min": round(os.getloadavg()[0], 2) if hasattr(os, "getloadavg") else None,
+           "measured_utc": datetime.now(UTC).isoformat(timespec="seconds")}
+    if shared:
+        tmp = Path(f"{shared}.{os.getpid()}.tmp")
+        try:
+            tmp.write_text(json.dumps(cal))
+            os.replace(tmp, shared)  # whole or not at all, for a reader in another process
+        except OSError:
+            tmp.unlink(missing_ok=True)
+    return cal
+
+
+def _shared(path: Path) -> dict | None:
+    """The measurement in ``path`` if one is there, whole, and made within REUSE_S."""
+    try:
+        if time.time() - path.stat().st_mtime > REUSE_S:
+            return None
+        cal = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(cal, dict) or not all(isinstance(cal.get(f), float) for f in FIELDS):
+        return None
+    return {**cal, "reused_from": str(path)}
 
 
 def line(cal: dict) -> str:
