@@ -235,7 +235,7 @@ def _png_rgb(r: render_mod.Renderer) -> np.ndarray:
 def test_a_video_frame_is_the_frame_drawn_on_its_own():
     """A video's frames are composed from still layers rasterised once and what moves drawn anew; each must be
     the picture a fresh renderer saves for that time, whatever the frames before it showed (to within the
-    rounding of a layer laid over rather than drawn: 2 of 255 a channel)."""
+    rounding of two things in one layer laid over at once rather than drawn one by one: 2 of 255 a channel)."""
     tl = render_mod.load(str(TRAFFIC))
     times = list(range(tl.first_ns, tl.last_ns + 1, 10**9 // 2))
     video = render_mod.Renderer(tl, size_px=300)
@@ -250,5 +250,6 @@ def test_a_video_frame_is_the_frame_drawn_on_its_own():
             assert got.shape == (300, 300, 4) and (got[:, :, 3] == 255).all()
             diff = np.abs(got[:, :, :3].astype(int) - want)
             assert diff.max() <= 2, f"t = {(t - tl.first_ns) / 1e9} s: {np.sum(diff.max(axis=2) > 2)} pixels differ"
+            assert np.mean(diff.max(axis=2) == 0) > 0.9  # blended as Agg blends: most pixels are the very same
     finally:
         alone.close()

@@ -109,19 +109,25 @@ Z_LABELS, Z_ICV_LABELS, Z_TIME = 7.0, 7.1, 7.2  # the detections' labels under t
 
 
 class _Layer:
-    """A still RGBA layer (straight alpha, as the Agg canvas holds it) kept as the pixels it covers only."""
+    """A still RGBA layer (straight alpha, as the Agg canvas holds it), kept as the pixels it covers only."""
 
     def __init__(self, rgba: np.ndarray):
         flat = rgba.reshape(-1, 4)
         self.where = np.flatnonzero(flat[:, 3])
-        px = flat[self.where].astype(np.float32)
-        self.rgb, self.alpha = px[:, :3], px[:, 3:] / 255.0
+        px = flat[self.where].astype(np.int32)
+        alpha = px[:, 3:]
+        # Agg's blend of a colour c with alpha a onto an opaque pixel d, in its integer arithmetic:
+        # (256 c a - 255 d a + 65280 d) // (65280 + a), and c itself where a is 255; here the parts without d
+        opaque = alpha == 255
+        self.num = np.where(opaque, 65280 * px[:, :3], 256 * px[:, :3] * alpha)
+        self.k = np.where(opaque, 0, 65280 - 255 * alpha)
+        self.den = np.where(opaque, 65280, 65280 + alpha)
 
     def lay_over(self, img: np.ndarray) -> None:
         """Composite onto an opaque (h, w, 4) frame in place."""
         flat = img.reshape(-1, 4)
-        under = flat[self.where, :3].astype(np.float32)
-        flat[self.where, :3] = np.rint(under + (self.rgb - under) * self.alpha).astype(np.uint8)
+        under = flat[self.where, :3].astype(np.int32)
+        flat[self.where, :3] = (self.num + self.k * under) // self.den
 
 
 class _Pool:
@@ -332,10 +338,11 @@ class Renderer:
 
     def frame_rgba(self, t_ns: int, t0_ns: int | None = None) -> np.ndarray:
         """The frame at ``t_ns`` as (height, width, 4) bytes, opaque: the picture :meth:`save` writes after
-        :meth:`draw` (to within 2 of 255 a channel, where a layer's antialiased edge or the legend's translucent
-        box is rounded once rather than twice). The still parts are rasterised once: the background with
-        the road, the lane lines, and the scale bar, legend and colour bar (whose text is most of a whole
-        frame's cost); a frame draws only the risk and what moves and lays the still layers in between."""
+        :meth:`draw`. The still parts are rasterised once: the background with the road, the lane lines, and
+        the scale bar, legend and colour bar (whose text is most of a whole frame's cost); a frame draws
+        only the risk and what moves and lays the still layers in between, blending as Agg does. So a pixel
+        is the same but where a layer holds two things drawn one over the other (the legend's text on its
+        translucent box, crossing lines), there it is within 2 of 255 a channel (rounded once, not twice)."""
         self.draw(t_ns, t0_ns)
         if self._layers is None:
             self._layers = self._still_layers()
