@@ -71,17 +71,36 @@ def session_config(endpoint: str, shm: bool) -> zenoh.Config:
 INBOXES = {"lock": Inbox, "eventfd": EventInbox}  # the runner's hand-over, and the eventfd one to compare
 
 
-def run_echo(endpoint: str, shm: bool, ready_file: str, inbox_kind: str = "lock") -> int:
-    """Echo raw and ours until stdin closes."""
+STEPS = ("handover", "link", "decode", "encode", "publish")  # what --steps times at the echo, in turn
+
+
+def run_echo(endpoint: str, shm: bool, ready_file: str, inbox_kind: str = "lock", steps_skip: int | None = None) -> int:
+    """Echo raw and ours until stdin closes. With ``steps_skip`` (``--steps``), time each
+    step of ours at the echo (:data:`STEPS`: zenoh's callback handing the sample to the
+    loop's waking, the link and the inbox, the decode, the encode, the publish) and raw's
+    put from its callback, past the first ``steps_skip`` round trips of each payload, and
+    write the medians [us] beside ``ready_file`` (``<ready_file>.steps.json``) when stopped."""
     watch_parent()  # the bench may be killed before it stops this echo
     zenoh.init_log_from_env_or("error")
     bus = ZenohBus(session_config(endpoint, shm))
     session = bus.session
     pubs = {}
+    raw_puts: dict[str, list[int]] = {kind: [] for kind in KEYS}
+    clock = time.perf_counter_ns
+
+    def timed_put(sample, pub, puts):
+        payload = sample.payload.to_bytes()
+        t0 = clock()
+        pub.put(payload)
+        puts.append(clock() - t0)
+
     for kind, (ping, pong) in KEYS.items():
         pub = session.declare_publisher(f"{pong}/raw")
         pubs[kind] = pub
-        session.declare_subscriber(f"{ping}/raw", lambda s, pub=pub: pub.put(s.payload.to_bytes()))
+        if steps_skip is None:
+            session.declare_subscriber(f"{ping}/raw", lambda s, pub=pub: pub.put(s.payload.to_bytes()))
+        else:
+            session.declare_subscriber(f"{ping}/raw", lambda s, pub=pub, puts=raw_puts[kind]: timed_put(s, pub, puts))
     inbox = INBOXES[inbox_kind]()
     link = next(iter(LinkTable("echo", {"bench->echo": LinkSpec()}, keep_ideal=True).links.values()))
     stop = threading.Event()
@@ -95,15 +114,44 @@ def run_echo(endpoint: str, shm: bool, ready_file: str, inbox_kind: str = "lock"
                     pong = key.replace("benchping", "benchpong")
                     bus.publish(pong, msg.encode())
 
+    timed: dict[str, list[tuple[int, ...]]] = {ping: [] for ping, _ in KEYS.values()}
+
+    def loop_timed():  # loop(), its steps timed
+        while not stop.is_set():
+            inbox.wait(0.1)
+            awake = clock()
+            for key, payload, recv_ns, called in inbox.drain():
+                for _ in link.deliveries(recv_ns):
+                    t0 = clock()
+                    msg = decode(payload, expect=schema_for_key(key))
+                    t1 = clock()
+                    data = msg.encode()
+                    t2 = clock()
+                    bus.publish(key.replace("benchping", "benchpong"), data)
+                    t3 = clock()
+                    timed[key].append((awake - called, t0 - awake, t1 - t0, t2 - t1, t3 - t2))
+
     for ping, _ in KEYS.values():
-        bus.subscribe(ping, lambda k, p: inbox.put((k, p, time.time_ns())))
-    t = threading.Thread(target=loop, daemon=True)
+        if steps_skip is None:
+            bus.subscribe(ping, lambda k, p: inbox.put((k, p, time.time_ns())))
+        else:
+            bus.subscribe(ping, lambda k, p: inbox.put((k, p, time.time_ns(), clock())))
+    t = threading.Thread(target=loop if steps_skip is None else loop_timed, daemon=True)
     t.start()
     Path(ready_file).write_text("ready")
     sys.stdin.read()  # until the parent closes our stdin
     stop.set()
     t.join(2)
     bus.close()
+    if steps_skip is not None:
+        out = {}
+        for kind, (ping, _) in KEYS.items():
+            rows = np.asarray(timed[ping][steps_skip:], dtype=np.float64).reshape(-1, len(STEPS)) / 1e3
+            out[kind] = {f"{name}_us": round(percentile(rows[:, i], 50), 1) if len(rows) else None
+                         for i, name in enumerate(STEPS)}
+            puts = np.asarray(raw_puts[kind][steps_skip:], dtype=np.float64) / 1e3
+            out[kind]["raw_put_us"] = round(percentile(puts, 50), 1) if len(puts) else None  # raw's one step
+        Path(f"{ready_file}.steps.json").write_text(json.dumps(out))
     return 0
 
 
@@ -199,13 +247,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--inbox", choices=sorted(INBOXES), default="lock",
                    help="the hand-over from zenoh's callback to the loop on both sides: the runner's (lock) "
                         "or runtime.runner.EventInbox (eventfd, Linux)")
+    p.add_argument("--steps", action="store_true",
+                   help="also time each step of ours at the echo (the hand-over from zenoh's callback to the loop, "
+                        "the link and inbox, decode, encode, publish): medians per payload, in the JSON and printed")
     p.add_argument("--echo", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--steps-skip", type=int, default=None, help=argparse.SUPPRESS)
     p.add_argument("--connect", default=None, help=argparse.SUPPRESS)
     p.add_argument("--ready-file", default=None, help=argparse.SUPPRESS)
     p.add_argument("--shm-on", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.echo:
-        return run_echo(args.connect, args.shm_on, args.ready_file, args.inbox)
+        return run_echo(args.connect, args.shm_on, args.ready_file, args.inbox, args.steps_skip)
     if args.n < 10 or args.warmup < 0:
         p.error("-n must be >= 10 and --warmup >= 0")
     if args.inbox == "eventfd" and not EVENTFD:
@@ -231,7 +283,8 @@ def _bench(args) -> int:
         for shm in ([True, False] if args.shm == "both" else [args.shm == "on"]):
             ready = tmp / f"echo-{shm}"
             echo = subprocess.Popen([sys.executable, "-m", "vrc.bench.bus", "--echo", "--connect", ep, "--ready-file",
-                                     str(ready), "--inbox", args.inbox] + (["--shm-on"] if shm else []),
+                                     str(ready), "--inbox", args.inbox] + (["--shm-on"] if shm else [])
+                                    + (["--steps-skip", str(args.warmup)] if args.steps else []),
                                     stdin=subprocess.PIPE, env=env)
             try:
                 _wait(ready)
@@ -240,10 +293,16 @@ def _bench(args) -> int:
             finally:
                 echo.stdin.close()
                 echo.wait(10)
+            steps_file = Path(f"{ready}.steps.json")
+            steps = json.loads(steps_file.read_text()) if args.steps and steps_file.exists() else {}
             for r in rows[-len(KEYS):]:
                 print(f"{r['payload']:<14} {r['bytes']:>6} B  shm {'on ' if shm else 'off'}  "
                       f"raw p50 {r['raw_p50_ms']:.3f} ms"
                       f"  ours p50 {r['ours_p50_ms']:.3f} ms  ratio {r['ratio_p50']:.2f}", file=sys.stderr)
+                if r["payload"] in steps:
+                    r["echo_steps_p50_us"] = steps[r["payload"]]
+                    print("    at the echo, p50 [us]: " + "  ".join(
+                        f"{k[:-3]} {v}" for k, v in steps[r["payload"]].items()), file=sys.stderr)
     finally:
         router.terminate()
         router.wait(10)
