@@ -417,7 +417,7 @@ def decode(payload: bytes, expect: type | None = None, max_items: int | None = N
     ``oversize``. For an ``expect`` class, a payload long enough to hold more is counted
     by walking the msgpack structure before any item is built (a few hundred
     microseconds for a thousand items, where building them takes milliseconds)."""
-    if not isinstance(payload, bytes | bytearray | memoryview):
+    if type(payload) is not bytes and not isinstance(payload, (bytearray, memoryview)):  # no union built per call
         raise MalformedError("payload is not bytes")
     if len(payload) > MAX_PAYLOAD_BYTES:
         raise MalformedError(f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD_BYTES}", reason="oversize")
