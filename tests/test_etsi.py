@@ -4,13 +4,18 @@ datagrams at a gateway's UDP port."""
 
 from __future__ import annotations
 
+import fcntl
+import hashlib
 import math
 import os
+import pickle
 import random
 import socket
+import sys
 import threading
 import time
 from collections import Counter
+from pathlib import Path
 
 import asn1tools
 import pytest
@@ -48,12 +53,42 @@ def independent(which: str):
 
 
 _SPECS: dict = {}
+_SHARED: list[Path] = []  # the folder the workers of one run share their compiled specs in (set below)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _shared_spec_folder(tmp_path_factory):
+    """Under pytest-xdist each worker is a process of its own: they share the run's temporary root
+    (a worker's base folder is a child of it), alone, the base folder is the run's."""
+    base = tmp_path_factory.getbasetemp()
+    _SHARED[:] = [base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base]
 
 
 def _compiled(which, paths):
+    """asn1tools' own compile of the files, once a run: the first worker compiles and pickles it
+    (whole or not at all: a rename), the others wait on the lock and load the pickle (10 ms
+    against 0.5-1 s). The key is the files' bytes and the versions, so a stale pickle is never read."""
     if which not in _SPECS:
-        _SPECS[which] = asn1tools.compile_files(list(paths), "uper")
+        _SPECS[which] = _load_or_compile(which, paths) if _SHARED else asn1tools.compile_files(list(paths), "uper")
     return _SPECS[which]
+
+
+def _load_or_compile(which, paths):
+    h = hashlib.sha256(f"{which}\n{sys.version}\n{asn1tools.__version__}\n".encode())
+    for p in paths:
+        h.update(Path(p).read_bytes())
+    folder = _SHARED[0] / "etsi-independent-specs"
+    folder.mkdir(parents=True, exist_ok=True)
+    entry = folder / f"{which}-{h.hexdigest()[:24]}.pickle"
+    with open(folder / f"{which}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if entry.exists():
+            return pickle.loads(entry.read_bytes())
+        spec = asn1tools.compile_files(list(paths), "uper")
+        tmp = entry.with_suffix(f".{os.getpid()}.tmp")
+        tmp.write_bytes(pickle.dumps(spec))
+        os.replace(tmp, entry)
+        return spec
 
 
 INNER = {1: "OriginatingVehicleContainer", 2: "OriginatingRsuContainer", 3: "SensorInformationContainer",
