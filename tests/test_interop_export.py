@@ -72,6 +72,15 @@ def test_vendored_schemas_are_foxglove_s_and_carry_their_license():
 # the recording, its first and last among them (jsonschema takes ~10-40 ms a message: the whole
 # export was the suite's dearest unit test, and its messages of one topic share their shape)
 PER_TOPIC = 8
+# of a topic whose messages are large (/risk: a cube per anchor, 1,100 of them, 0.3 s a message)
+# fewer: still its first and last, and thousands of primitives in all
+LARGE_PRIMITIVES, PER_LARGE_TOPIC = 500, 3
+
+
+def primitives(doc: dict) -> int:
+    """The primitives of a SceneUpdate's entities (0 for another type)."""
+    return sum(len(e[k]) for e in doc.get("entities", ()) for k in ("arrows", "cubes", "spheres", "cylinders", "lines",
+                                                                    "triangles", "texts", "models"))
 
 
 def spread(items: list, n: int) -> list:
@@ -88,13 +97,15 @@ def test_every_exported_message_validates_against_the_official_schema(foxglove_e
     by_topic: dict[str, list] = {}
     for m in msgs:
         by_topic.setdefault(m[3], []).append(m)
-    invalid, checked = [], 0
+    invalid, checked, same_as_file = [], 0, set()
     for topic_msgs in by_topic.values():
         for name, encoding, data, topic, msg_encoding, _ in topic_msgs:
             assert encoding == "jsonschema" and msg_encoding == "json"
-            if name.startswith("foxglove."):
+            if name.startswith("foxglove.") and (name, data) not in same_as_file:  # each distinct schema text once
                 assert json.loads(data) == official(name), f"{topic}: the channel's schema is not Foxglove's file"
-        for name, _, _, topic, _, doc in spread(topic_msgs, PER_TOPIC):
+                same_as_file.add((name, data))
+        large = max(primitives(m[5]) for m in topic_msgs) > LARGE_PRIMITIVES
+        for name, _, _, topic, _, doc in spread(topic_msgs, PER_LARGE_TOPIC if large else PER_TOPIC):
             checked += 1
             if not checkers[name].is_valid(doc):
                 invalid.append(f"{topic}: {next(checkers[name].iter_errors(doc)).message[:120]}")
@@ -113,6 +124,16 @@ def test_the_validator_refuses_what_the_export_used_to_write(foxglove_export):
         del doc["entities"][0][name]
     assert not check.is_valid(doc)
     assert "'arrows' is a required property" in next(check.iter_errors(doc)).message
+
+
+def test_the_risk_colours_are_matplotlib_s_jet():
+    """The export draws its risk cubes in ``jet`` without importing matplotlib: the same colours, bit for bit,
+    over [0, 1] and beyond, at every bin's edge, in float32 and float64, and NaN."""
+    matplotlib = pytest.importorskip("matplotlib")
+    x = np.concatenate([np.linspace(-0.5, 1.5, 4001), np.arange(256) / 255.0, np.arange(257) / 256.0, [np.nan]])
+    for values in (x, x.astype(np.float32), np.arange(256, dtype=np.uint8) / 255.0):
+        assert np.array_equal(scene_mod.risk_colors(values), matplotlib.colormaps["jet"](np.clip(values, 0.0, 1.0)),
+                              equal_nan=True)
 
 
 def test_export_counts_follow_the_recording(foxglove_export):

@@ -145,11 +145,42 @@ def location_fix(stamp_ns: int, frame_id: str, lat: float, lon: float) -> dict:
             "altitude": 0.0, "position_covariance": [0.0] * 9, "position_covariance_type": 0}
 
 
-def risk_colors(risk: np.ndarray) -> np.ndarray:
-    """(N, 4) RGBA in [0, 1]: the ``jet`` colour map, dark blue (0) .. dark red (1)."""
-    import matplotlib
+# the ``jet`` colour map's piecewise-linear channels, (x, value) knots (the values are continuous)
+_JET = {"r": ((0.0, 0.0), (0.35, 0.0), (0.66, 1.0), (0.89, 1.0), (1.0, 0.5)),
+        "g": ((0.0, 0.0), (0.125, 0.0), (0.375, 1.0), (0.64, 1.0), (0.91, 0.0), (1.0, 0.0)),
+        "b": ((0.0, 0.5), (0.11, 1.0), (0.34, 1.0), (0.65, 0.0), (1.0, 0.0))}
+_JET_N = 256
+_jet_table: list[np.ndarray] = []
 
-    return matplotlib.colormaps["jet"](np.clip(risk, 0.0, 1.0))
+
+def _jet() -> np.ndarray:
+    """(256, 4) RGBA: ``jet`` sampled at 256 even steps of [0, 1], as matplotlib's table of it is
+    (the channels interpolated between their knots, alpha 1)."""
+    if not _jet_table:
+        inner = ((_JET_N - 1) * np.linspace(0.0, 1.0, _JET_N))[1:-1]  # in steps of the table
+        rgb = []
+        for knots in _JET.values():
+            x, y = np.array(knots).T
+            x = x * (_JET_N - 1)
+            i = np.searchsorted(x, inner)  # the knot at or after each inner step
+            frac = (inner - x[i - 1]) / (x[i] - x[i - 1])
+            rgb.append(np.concatenate([[y[0]], frac * (y[i] - y[i - 1]) + y[i - 1], [y[-1]]]))
+        _jet_table.append(np.clip(np.stack([*rgb, np.ones(_JET_N)], axis=1), 0.0, 1.0))
+    return _jet_table[0]
+
+
+def risk_colors(risk: np.ndarray) -> np.ndarray:
+    """(N, 4) RGBA in [0, 1]: the ``jet`` colour map, dark blue (0) .. dark red (1); a value
+    falls in one of 256 equal bins of [0, 1] (1 in the last), NaN is transparent black. The
+    colours of matplotlib's ``jet``, without importing matplotlib (most of a second)."""
+    x = np.clip(np.asarray(risk), 0.0, 1.0)
+    if x.dtype.kind != "f":
+        x = x.astype(np.float64)
+    bad = np.isnan(x)
+    idx = np.minimum(np.where(bad, 0.0, x) * _JET_N, _JET_N - 1).astype(np.intp)
+    out = _jet()[idx]
+    out[bad] = 0.0
+    return out
 
 
 @dataclass(frozen=True)
@@ -260,9 +291,15 @@ class Scene:
         risk = rm.risk_array()
         if len(risk) != len(self.anchors):
             return []  # another layout than the SiteMap's
-        side = self.site_map.resolution_m * 0.9
-        cubes = [cube(x, y, RISK_Z_M, 0.0, (side, side, 0.04), (c[0], c[1], c[2], 0.8))
-                 for (x, y), c in zip(self.anchors, risk_colors(risk), strict=True)] if self.risk_cubes else []
+        side = float(self.site_map.resolution_m * 0.9)
+        cubes = []
+        if self.risk_cubes:  # what cube(x, y, RISK_Z_M, 0.0, (side, side, 0.04), (r, g, b, 0.8)) gives, per anchor
+            z, h = float(RISK_Z_M), 0.04
+            rgb = risk_colors(risk)[:, :3].tolist()
+            cubes = [{"pose": {"position": {"x": x, "y": y, "z": z}, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0,
+                                                                                      "w": 1.0}},
+                      "size": {"x": side, "y": side, "z": h}, "color": {"r": r, "g": g, "b": b, "a": 0.8}}
+                     for (x, y), (r, g, b) in zip(self.anchors.tolist(), rgb, strict=True)]
         r = self.raster
         grid = {"timestamp": time_of(rm.stamp_ns), "frame_id": FRAME, "pose": pose(r.x0, r.y0, RISK_Z_M),
                 "column_count": r.cols, "cell_size": {"x": r.cell_m, "y": r.cell_m}, "row_stride": r.cols * 4,
