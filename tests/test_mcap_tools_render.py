@@ -97,8 +97,10 @@ def test_render_cli_frame_and_gif(tmp_path, capsys):
     assert np.abs(frame - want).mean() < 2.0  # the frame at 4 s, to within the GIF's palette of 256 colours
     assert render_mod.main([str(TRAFFIC), "--video", str(tmp_path / "v.avi")]) == 2
     assert render_mod.main([str(TRAFFIC)]) == 2
+    assert render_mod.main([str(TRAFFIC), "--video", str(tmp_path / "no" / "v.gif")]) == 2
     err = capsys.readouterr().err.splitlines()
-    assert len(err) == 2 and all(e.startswith("Error: ") for e in err)
+    assert len(err) == 3 and all(e.startswith("Error: ") for e in err)
+    assert "no such directory" in err[2]
 
 
 def test_critical_moment_is_the_riskiest_frame_near_the_icv():
@@ -219,6 +221,14 @@ def test_render_mp4_decodes_with_the_frames_it_says(tmp_path):
     want = _png_rgb(alone)
     alone.close()
     assert np.abs(got - want).mean() < 6.0  # the frame of that time, as far as H.264 in yuv420p keeps it
+
+
+def test_render_mp4_says_in_a_line_why_ffmpeg_failed(tmp_path, capsys):
+    pytest.importorskip("imageio_ffmpeg")
+    (tmp_path / "d.mp4").mkdir()  # ffmpeg cannot open a directory to write
+    assert render_mod.main([str(TRAFFIC), "--video", str(tmp_path / "d.mp4"), "--fps", "1", "--size", "100"]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and err[0].startswith("Error: --video ") and "ffmpeg failed" in err[0]
 
 
 def _png_rgb(r: render_mod.Renderer) -> np.ndarray:

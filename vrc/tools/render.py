@@ -11,7 +11,8 @@ a legend of what is drawn and the time.
 
 A video is an animated GIF (Pillow) or an H.264 MP4, written by the ffmpeg binary that the
 ``imageio-ffmpeg`` wheel ships (nothing installed on the system); ``--video`` may be given
-once per file.
+once per file. Its frames are not drawn whole: what is the same in every frame is rasterised
+once, and a frame draws only what moves between those layers (:meth:`Renderer.frame_rgba`).
 
 T is an offset from the file's first message (``4.5``, ``4.5s``, ``800ms``) or a UTC ns
 time. :func:`critical_moment` finds the RiskMap frame with the highest risk
@@ -23,12 +24,13 @@ from __future__ import annotations
 import argparse
 import bisect
 import math
+import os
 import sys
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from common.errors import ConfigError
+from common.errors import ConfigError, VrcError
 from common.geo import LocalFrame, heading_to_yaw
 from common.geometry import box_corners
 from common.keys import id_from_key
@@ -422,12 +424,12 @@ VIDEO_KINDS = (".gif", ".mp4")
 
 class _VideoFile:
     """Opaque (height, width, 4) RGBA frames, one at a time, to an animated GIF (Pillow) or an H.264 MP4
-    (the ffmpeg binary that the imageio-ffmpeg wheel ships)."""
+    (piped to the ffmpeg binary that the imageio-ffmpeg wheel ships)."""
 
     def __init__(self, path: str, fps: float, size: tuple[int, int]):
         self.path, self.fps = path, fps
         self.gif: list | None = None
-        self.mp4 = None
+        self.ffmpeg = None
         if path.lower().endswith(".gif"):
             self.gif = []
             return
@@ -436,27 +438,47 @@ class _VideoFile:
         except ImportError:
             raise ConfigError(f"--video {path}: an MP4 needs imageio-ffmpeg (pip install 'riskocc-vrc[interop]')") \
                 from None
+        import subprocess
+        import tempfile
+
         # yuv420p: what every player decodes; its sides must be even, so a frame is padded by a pixel if need be
-        self.mp4 = imageio_ffmpeg.write_frames(path, size, fps=fps, codec="libx264", pix_fmt_in="rgba",
-                                               pix_fmt_out="yuv420p", quality=None, macro_block_size=1,
-                                               ffmpeg_log_level="error",
-                                               output_params=["-vf", "pad=ceil(iw/2)*2:ceil(ih/2)*2"])
-        self.mp4.send(None)  # starts ffmpeg
+        cmd = [imageio_ffmpeg.get_ffmpeg_exe(), "-loglevel", "error", "-f", "rawvideo", "-pix_fmt", "rgba",
+               "-s", f"{size[0]}x{size[1]}", "-framerate", f"{fps:g}", "-i", "pipe:", "-vcodec", "libx264",
+               "-pix_fmt", "yuv420p", "-vf", "pad=ceil(iw/2)*2:ceil(ih/2)*2", "-y", path]
+        self.stderr = tempfile.TemporaryFile()  # a file, not a pipe: ffmpeg never waits on us to read it
+        self.ffmpeg = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=self.stderr)
 
     def add(self, img: np.ndarray) -> None:
         if self.gif is not None:
             from PIL import Image
 
             self.gif.append(Image.fromarray(img, "RGBA").convert("RGB"))
-        else:
-            self.mp4.send(img.tobytes())
+            return
+        try:
+            self.ffmpeg.stdin.write(img.data)
+        except BrokenPipeError:
+            self._failed()
 
     def close(self) -> None:
         if self.gif:
             self.gif[0].save(self.path, save_all=True, append_images=self.gif[1:], duration=int(1000 / self.fps),
                              loop=0)
-        elif self.mp4 is not None:
-            self.mp4.close()  # ffmpeg finishes the file
+        elif self.ffmpeg is not None:
+            try:
+                self.ffmpeg.stdin.close()
+            except BrokenPipeError:
+                pass
+            if self.ffmpeg.wait() != 0:
+                self._failed()
+            self.stderr.close()
+
+    def _failed(self):
+        self.ffmpeg.kill()
+        self.ffmpeg.wait()
+        self.stderr.seek(0)
+        said = [ln.strip() for ln in self.stderr.read().decode(errors="replace").splitlines() if ln.strip()]
+        self.stderr.close()
+        raise VrcError(f"--video {self.path}: ffmpeg failed ({said[-1] if said else f'exit {self.ffmpeg.returncode}'})")
 
 
 def write_video(r: Renderer, path: str, fps: float) -> int:
@@ -515,6 +537,9 @@ def main(argv: list[str] | None = None) -> int:
         for v in args.video:
             if not v.lower().endswith(VIDEO_KINDS):
                 raise ConfigError(f"--video {v!r}: a .gif or an .mp4 file")
+        for flag, out in [("-o", args.out)] * bool(args.out) + [("--video", v) for v in args.video]:
+            if not os.path.isdir(os.path.dirname(out) or "."):
+                raise ConfigError(f"{flag} {out}: no such directory {os.path.dirname(out)!r}")
         if args.fps <= 0 or args.size < 100:
             raise ConfigError("--fps must be > 0 and --size at least 100")
         tl = load(args.file)
