@@ -45,6 +45,9 @@ actor_state = _quick_actor_state()
 _ALONG = np.array([0.0, 1.0, -1.0, -1.0, 1.0])  # a box's centre, then its corners counter-clockwise
 _ACROSS = np.array([0.0, 1.0, 1.0, -1.0, -1.0])  # as box_corners gives them: signs of half its length, width
 _TO = np.array([2, 3, 4, 1])  # the column of the corner each edge runs to (corner k to k + 1)
+_SIGNS = tuple(zip(_ALONG.tolist(), _ACROSS.tolist()))  # _occluded_loop: the centre's and corners' signs
+_EDGES = ((1, 2), (2, 3), (3, 4), (4, 1))  # _occluded_loop: each edge's corners (indices of _SIGNS)
+LOOP_MAX_PAIRS = 30  # occluded_all: targets x other objects up to which the plain loop is the faster
 
 
 @dataclass(frozen=True)
@@ -79,14 +82,65 @@ def occluded_all(sensor: SensorSpec, scene: list[ActorState], targets: list[int]
     """:func:`occluded` of every object of ``scene`` (or of those at indices
     ``targets``) by the others, all at once: each sight line from the sensor to an
     object's centre and corners is tested against every edge of every other object's
-    footprint (a proper crossing, as :func:`common.geometry.segments_intersect`)."""
+    footprint (a proper crossing, as :func:`common.geometry.segments_intersect`).
+
+    A small scene (a vehicle's few objects in view, a unit's handful) is tested in a plain
+    loop that stops at a sight line's first blocking edge and at a target's first clear
+    sight line; a larger one in numpy, every pair at once. Both make every float the same
+    way (one IEEE operation after another, in the same order), so they tell the same."""
     n = len(scene)
     idx = list(range(n)) if targets is None else list(targets)
     if n < 2 or not idx:
         return np.zeros(len(idx), dtype=bool)
+    box = np.array([(o.x, o.y, o.yaw, o.length, o.width) for o in scene], dtype=np.float64)
+    if len(idx) * (n - 1) <= LOOP_MAX_PAIRS:
+        return _occluded_loop(sensor, scene, idx, box)
+    return _occluded_arrays(sensor, scene, idx, targets is None, box)
+
+
+def _occluded_loop(sensor: SensorSpec, scene: list[ActorState], idx: list[int], box: np.ndarray) -> np.ndarray:
+    """:func:`occluded_all` target by target, in Python floats: the values numpy's way makes
+    (the yaws' cosines and sines from numpy, as there; the rest the same operations on the
+    same doubles), with the loops cut short where the answer is known."""
+    yaw = box[:, 2:3]
+    cos, sin = np.cos(yaw).ravel().tolist(), np.sin(yaw).ravel().tolist()
+    ex, ey = float(sensor.x), float(sensor.y)
+    ends = []  # each object's centre and corners
+    edges = []  # each footprint edge a -> b: its object's id, a, a -> b, eye -> a, eye -> b, the eye against it
+    for (x, y, _, length, width), c, s, o in zip(box.tolist(), cos, sin, scene):
+        hl, hw = length / 2.0, width / 2.0
+        p = []
+        for sa, sc in _SIGNS:
+            lx, ly = hl * sa, hw * sc
+            p.append((lx * c - ly * s + x, lx * s + ly * c + y))
+        ends.append(p)
+        for k, j in _EDGES:
+            (ax, ay), (bx, by) = p[k], p[j]
+            ux, uy, rx, ry = bx - ax, by - ay, ax - ex, ay - ey
+            edges.append((o.id, ax, ay, ux, uy, rx, ry, bx - ex, by - ey, uy * rx - ux * ry))
+    out = np.zeros(len(idx), dtype=bool)
+    for t, i in enumerate(idx):
+        tid = scene[i].id  # an object never blocks itself (nor another of its id)
+        others = [e for e in edges if e[0] != tid]
+        for px, py in ends[i]:
+            vx, vy = px - ex, py - ey
+            for _, ax, ay, ux, uy, rx, ry, rbx, rby, d1 in others:
+                if d1 * (ux * (py - ay) - uy * (px - ax)) < 0 and (vx * ry - vy * rx) * (vx * rby - vy * rbx) < 0:
+                    break  # this sight line is blocked
+            else:
+                break  # a clear sight line: visible
+        else:
+            out[t] = True  # every sight line blocked
+    return out
+
+
+def _occluded_arrays(sensor: SensorSpec, scene: list[ActorState], idx: list[int], whole: bool,
+                     box: np.ndarray) -> np.ndarray:
+    """:func:`occluded_all` in numpy: every sight line against every edge at once. ``box`` is
+    the scene's (n, 5) x, y, yaw, length, width; ``whole``: the targets are the whole scene."""
+    n = len(scene)
     # each object's centre and corners (n, 5) in x and y, the same floats as box_corners' ways of
     # making them; plain 2-D arrays, the few numpy calls on a small scene being what costs
-    box = np.array([(o.x, o.y, o.yaw, o.length, o.width) for o in scene], dtype=np.float64)
     yaw = box[:, 2:3]
     c, s = np.cos(yaw), np.sin(yaw)
     lx, ly = box[:, 3:4] / 2.0 * _ALONG, box[:, 4:5] / 2.0 * _ACROSS
@@ -98,7 +152,7 @@ def occluded_all(sensor: SensorSpec, scene: list[ActorState], targets: list[int]
     ux, uy = bx - ax, by - ay  # each edge's vector
     rx, ry = ax - ex, ay - ey  # from the eye to each a
     d1 = uy * rx - ux * ry  # the eye against each edge
-    if targets is None:
+    if whole:
         px, py = cx.reshape(-1, 1), cy.reshape(-1, 1)  # (T * 5, 1) sight-line ends
     else:
         px, py = cx.take(idx, axis=0).reshape(-1, 1), cy.take(idx, axis=0).reshape(-1, 1)

@@ -268,10 +268,13 @@ def _occluded_all_3d(sensor, scene, targets=None):
 
 
 def test_occlusion_matches_the_three_dimensional_formulation_on_edge_cases():
-    """occluded_all gives what the former formulation gives, over random scenes and over
-    degenerate ones: boxes on a grid with the sensor on it (sight lines through corners and along
-    edges), touching and overlapping boxes, a shared id, a subset of targets."""
-    from common.sensing import occluded_all
+    """occluded_all, and each of its two ways (the plain loop of small scenes, numpy's of larger
+    ones), gives what the former formulation gives, over random scenes and over degenerate ones:
+    boxes on a grid with the sensor on it (sight lines through corners and along edges), touching
+    and overlapping boxes, a shared id, a subset of targets."""
+    import numpy as np
+
+    from common.sensing import _occluded_arrays, _occluded_loop, occluded_all
 
     r = random.Random(11)
     hidden = 0
@@ -291,5 +294,10 @@ def test_occlusion_matches_the_three_dimensional_formulation_on_edge_cases():
         want = _occluded_all_3d(s, scene, targets)
         got = occluded_all(s, scene, targets)
         assert got.dtype == bool and list(got) == list(want), (k, scene, targets)
+        idx = list(range(n)) if targets is None else targets
+        if n >= 2 and idx:
+            box = np.array([(o.x, o.y, o.yaw, o.length, o.width) for o in scene], dtype=np.float64)
+            assert list(_occluded_loop(s, scene, idx, box)) == list(want), (k, scene, targets)
+            assert list(_occluded_arrays(s, scene, idx, targets is None, box)) == list(want), (k, scene, targets)
         hidden += int(want.sum())
     assert hidden > 100  # hidden objects well represented
