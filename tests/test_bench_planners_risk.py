@@ -38,13 +38,16 @@ def test_bench_planners_smoke(tmp_path, capsys):
 
 def test_bench_risk_smoke(tmp_path):
     out = tmp_path / "risk.json"
+    # the built-in site at one time of its scenario (the default takes three: the literal reference twice each)
     assert bench_risk.main(["--anchors", "400", "--objects", "5", "--repeat", "1", "--no-pin", "--ref-budget-s", "5",
-                            "--out", str(out), "--png", str(tmp_path / "risk.png")]) == 0
+                            "--site-times", "6.3", "--out", str(out), "--png", str(tmp_path / "risk.png")]) == 0
     d = json.loads(out.read_text())
     (row,) = d["scaling"]
     assert row["anchors"] == 400 and row["objects"] == 5 and row["fast_ms"] > 0
     assert row["reference_ms"] > 0  # the source tree has the reference
     assert d["builtin_site"]["anchors"] > 1000 and d["builtin_site"]["speedup_min"] > 0
+    (frame,) = d["builtin_site"]["frames"]
+    assert frame["t_s"] == 6.3 and frame["objects"] >= 1 and frame["reference_with_static_ms"] > 0
     assert {"1e6_anchors_1e3_objects_ms", "speedup_on_builtin_site"} <= set(d["goals"])
     assert "| 400 |" in d["markdown"]
     check_calibration(d)
@@ -53,5 +56,7 @@ def test_bench_risk_smoke(tmp_path):
 def test_bench_bad_arguments_are_one_line_errors(capsys):
     assert bench_risk.main(["--anchors", "ten"]) == 2
     assert "Error: --anchors" in capsys.readouterr().err
+    assert bench_risk.main(["--site-times", "2,soon"]) == 2
+    assert "Error: --site-times" in capsys.readouterr().err
     assert bench_planners.main(["--frames", "0"]) == 2
     assert "Error: --frames" in capsys.readouterr().err

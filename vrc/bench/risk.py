@@ -179,6 +179,16 @@ def parse_list(text: str, what: str) -> list[int]:
     return vals
 
 
+def parse_times(text: str, what: str) -> tuple[float, ...]:
+    try:
+        vals = tuple(float(x) for x in text.split(",") if x.strip())
+    except ValueError as exc:
+        raise ConfigError(f"{what}: expected comma-separated seconds, got {text!r}") from exc
+    if not vals or not all(math.isfinite(v) and v >= 0 for v in vals):
+        raise ConfigError(f"{what}: expected seconds >= 0, got {text!r}")
+    return vals
+
+
 def main(argv: list[str] | None = None) -> int:
     p = ArgParser(prog="vrc bench risk", description=__doc__.split("\n\n")[0],
                   formatter_class=argparse.ArgumentDefaultsHelpFormatter)
@@ -187,6 +197,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--repeat", type=int, default=5, help="timed frames per scene (the median is kept)")
     p.add_argument("--ref-budget-s", type=float, default=20.0,
                    help="run the literal reference only where its estimated time is below this")
+    p.add_argument("--site-times", default="2,6.3,9", metavar="S,S,...",
+                   help="times of the built-in scenario (seconds) whose actors are the built-in site's hazards")
     p.add_argument("--seed", type=int, default=0, help="seed of the synthetic scenes")
     p.add_argument("--no-pin", action="store_true", help="do not pin the process to one core")
     p.add_argument("--out", default=None, metavar="FILE",
@@ -199,6 +211,7 @@ def main(argv: list[str] | None = None) -> int:
         objects_list = parse_list(args.objects, "--objects")
         if args.repeat < 1:
             raise ConfigError("--repeat must be >= 1")
+        site_times = parse_times(args.site_times, "--site-times")
         core = None
         if not args.no_pin and hasattr(os, "sched_setaffinity"):
             core = min(os.sched_getaffinity(0))
@@ -230,7 +243,7 @@ def main(argv: list[str] | None = None) -> int:
                 ref_txt = f", reference {row['reference_ms']:.1f} ms" if row["reference_ms"] is not None else ""
                 print(f"{len(anchors):>8} anchors {m:>6} objects ({row['points']} points): fast "
                       f"{row['fast_ms']:.3f} ms{ref_txt}", flush=True)
-        site = builtin(ref, cfg, args.repeat)
+        site = builtin(ref, cfg, args.repeat, site_times)
         big = [r for r in rows if r["anchors"] >= 10**6 * 0.99 and r["objects"] == 1000]
         goals = {"1e6_anchors_1e3_objects_ms": {"goal": GOAL_1E6_MS, "measured": big[0]["fast_ms"] if big else None,
                                                 "met": bool(big) and big[0]["fast_ms"] < GOAL_1E6_MS},
