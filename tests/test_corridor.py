@@ -24,8 +24,13 @@ def corridor_table() -> dict:
 @functools.cache
 def built_in_run():
     """The built-in corridor in virtual time, recorded: run once, read by every test that needs it
-    unchanged (a run is deterministic: the same scenario and seed give the same messages)."""
+    unchanged (a run is deterministic: the same scenario and seed give the same messages). Those
+    tests are one xdist group (:data:`READS_BUILT_IN_RUN`): a worker of their own each would run it
+    again (7 s of CPU here)."""
     return run_virtual(load_scenario("corridor"), record=True)
+
+
+READS_BUILT_IN_RUN = pytest.mark.xdist_group("corridor-built-in-run")
 
 
 def test_corridor_scenario_has_three_sites_each_with_its_units():
@@ -86,6 +91,7 @@ def _states(res, vid):
     return out
 
 
+@READS_BUILT_IN_RUN
 def test_icv_crosses_three_sites_cooperative_with_a_handover_per_boundary():
     res = built_in_run()
     for vid, order in (("icv-1", ["x1", "x2", "x3"]), ("icv-2", ["x3", "x2", "x1"])):
@@ -119,6 +125,7 @@ def test_icv_crosses_three_sites_cooperative_with_a_handover_per_boundary():
     assert max(x1) <= out_of_x1 + 0.15 and len(x1) > 100
 
 
+@READS_BUILT_IN_RUN
 def test_a_pedestrian_in_the_second_site_seen_in_its_frame_and_judged_in_the_corridors():
     d = corridor_table()
     # crossing x2's east arm (x2's own frame) from 20 s on, as icv-1 comes (it reaches x = 30 m there at 27 s)
