@@ -23,10 +23,12 @@ class Polyline:
         pts = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
         if len(pts) == 0:
             raise ValueError("a polyline needs at least one point")
+        seg = _lengths(pts)
         keep = np.ones(len(pts), dtype=bool)
-        keep[1:] = np.linalg.norm(np.diff(pts, axis=0), axis=1) > 1e-9
-        self.xy = pts[keep]
-        seg = np.linalg.norm(np.diff(self.xy, axis=0), axis=1)
+        keep[1:] = seg > 1e-9
+        self.xy = pts[keep]  # a copy, whatever is kept
+        if len(self.xy) < len(pts):  # (else the segments are those measured)
+            seg = _lengths(self.xy)
         self.s = np.concatenate([[0.0], np.cumsum(seg)])
         self.length = float(self.s[-1])
         self.xy.setflags(write=False)  # what is derived from them is cached
@@ -164,6 +166,14 @@ class Polyline:
     def resample(self, step: float) -> np.ndarray:
         n = max(2, int(math.ceil(self.length / step)) + 1)
         return np.array([self.point_at(s) for s in np.linspace(0.0, self.length, n)])
+
+
+def _lengths(pts: np.ndarray) -> np.ndarray:
+    """(M - 1,) lengths of the segments of points (M, 2): the floats of
+    ``np.linalg.norm(np.diff(pts, axis=0), axis=1)`` (the root of the two squares' sum), without
+    its generality."""
+    dx, dy = pts[1:, 0] - pts[:-1, 0], pts[1:, 1] - pts[:-1, 1]
+    return np.sqrt(dx * dx + dy * dy)
 
 
 def box_corners(x: float, y: float, yaw: float, length: float, width: float) -> np.ndarray:

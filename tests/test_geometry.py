@@ -83,3 +83,25 @@ def test_point_and_yaw_along_a_line():
                        (9.0, (4, 3), np.pi / 2)):
         assert np.allclose(line.point_at(s), xy) and line.yaw_at(s) == pytest.approx(yaw)
     assert not line.xy.flags.writeable  # what is derived from it is cached
+
+
+def test_polyline_arc_lengths_are_numpys_norms():
+    """Polyline keeps the points numpy's norm keeps and sums its norms' floats, over random lines
+    with repeated points (dropped), near-repeats either side of the threshold, float32 paths (a
+    PlannedPath's) and lines of every scale."""
+    rng = np.random.default_rng(5)
+    for k in range(400):
+        m = int(rng.integers(1, 60))
+        pts = rng.standard_normal((m, 2)) * 10.0 ** rng.integers(-4, 5)
+        if k % 2:
+            pts = pts.astype(np.float32).astype(np.float64)
+        if m > 2 and k % 3 == 0:  # repeats and near-repeats
+            i = rng.integers(1, m, size=m // 3)
+            pts[i] = pts[i - 1] + rng.choice([0.0, 5e-10, 2e-9], size=(len(i), 1))
+        keep = np.ones(m, dtype=bool)
+        keep[1:] = np.linalg.norm(np.diff(pts, axis=0), axis=1) > 1e-9
+        xy = pts[keep]
+        want = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
+        line = Polyline(pts)
+        assert np.array_equal(line.xy, xy) and np.array_equal(line.s, want) and line.length == float(want[-1])
+        assert not np.shares_memory(line.xy, pts)  # its own copy: the caller's array stays writable

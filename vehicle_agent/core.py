@@ -160,6 +160,7 @@ class VehicleCore(Core):
         self.risk_msg: RiskMap | None = None
         self.risk: np.ndarray | None = None
         self.eta: np.ndarray = np.zeros(0, dtype=np.uint8)
+        self._limits: tuple = (None, None)  # _path_limits: the path and its speed limits
         self._hot_on_line: tuple = (None, None, None)  # _risky_anchors: RiskMap, line, (s, lateral) of hot anchors
         self.own_line = self._own_lane_line()
         self._steps = np.arange(0.0, self.cfg.sensor_predict_s + 1e-9, 0.25)  # the onboard sensor's predictions
@@ -297,7 +298,7 @@ class VehicleCore(Core):
             risky = [d - front - self.cfg.stop_gap_m for d in self._risky_anchors(line, s_here)]
         elif mode == "cooperative":
             pm = self.path_msg
-            lim = pm.speed_array()
+            lim = self._path_limits(pm)
             if len(lim) == len(line.xy):
                 dx, dy = line.xy[:, 0] - self.state.x, line.xy[:, 1] - self.state.y
                 i = int(np.sqrt(dx * dx + dy * dy).argmin())  # the nearest point's limit
@@ -386,7 +387,13 @@ class VehicleCore(Core):
         d[near] = np.where(inside, np.maximum(sp - s_here, 0.0), math.inf)
         best = np.full(len(o), math.inf)
         np.minimum.at(best, which, d.reshape(-1, 5).min(axis=1))
-        return [float(b) for b in best if b < math.inf]
+        return best[best < math.inf].tolist()
+
+    def _path_limits(self, pm: PlannedPath) -> np.ndarray:
+        """The path's speed limits (``speed_array``), decoded once per path."""
+        if self._limits[0] is not pm:
+            self._limits = (pm, pm.speed_array())
+        return self._limits[1]
 
     def _path_clear(self) -> bool:
         """(d): whether the cloud's path keeps the vehicle's half width plus ``corridor_margin_m``
@@ -438,7 +445,7 @@ class VehicleCore(Core):
             if not aged:  # aged, the anchors depend on the age too
                 self._hot_on_line = (self.risk_msg, line, (sp, lat))
         on = (np.abs(lat) <= self.cfg.risk_lateral_m) & (sp > s_here + self.spec.length_m / 2)
-        return [float(d) for d in sp[on] - s_here]
+        return (sp[on] - s_here).tolist()  # the same floats as float() of each
 
     def _truth(self, t: float) -> list[ActorState]:
         """The world's truth at scenario time ``t``: the truth of that instant if the world sent
