@@ -163,9 +163,11 @@ def _serve(req_fd: int, ans_fd: int, warm: tuple[str, ...]) -> dict | None:
                     os.close(fd)
                 err = req.get("err")  # stderr to a file of its own (default: the log, with stdout)
                 netns = req.get("netns")  # a network namespace to run in (``ip netns``'s file of it)
+                nice = req.get("nice")  # the requester's niceness
                 return {"module": module, "argv": argv, "env": env, "cwd": cwd, "log": log,
                         "err": err if isinstance(err, str) else None,
-                        "netns": netns if isinstance(netns, str) else None}
+                        "netns": netns if isinstance(netns, str) else None,
+                        "nice": nice if isinstance(nice, int) and not isinstance(nice, bool) else None}
             try:
                 children[pid] = os.pidfd_open(pid)
             except (AttributeError, OSError):
@@ -218,6 +220,19 @@ def set_cmdline(argv: list[str]) -> bool:
 CLONE_NEWNET = 0x40000000
 
 
+def take_niceness(nice: int | None) -> None:
+    """Run at the niceness ``nice`` (the requester's): a fork has the priority a fresh interpreter
+    its requester started would have, not the server's. Raising the priority back needs the
+    privilege to; without it the fork keeps the server's."""
+    if nice is None:
+        return
+    try:
+        if os.getpriority(os.PRIO_PROCESS, 0) != nice:
+            os.setpriority(os.PRIO_PROCESS, 0, nice)
+    except OSError:
+        pass
+
+
 def enter_netns(path: str) -> None:
     """Move this process into the network namespace at ``path`` (``/run/netns/NAME``), as
     ``ip netns exec NAME`` puts the command it runs (setns(2); root only). SystemExit if it cannot."""
@@ -238,9 +253,10 @@ def enter_netns(path: str) -> None:
 
 def become(req: dict) -> None:
     """In a forked child: turn into ``python -m MODULE ARGV`` (its exit ends the process), in the
-    request's network namespace if it names one."""
+    request's network namespace if it names one, at the requester's niceness."""
     os.setsid()
     _reset_signals()
+    take_niceness(req.get("nice"))
     null = os.open(os.devnull, os.O_RDONLY)
     os.dup2(null, 0)
     os.close(null)
@@ -560,7 +576,7 @@ class ForkServer:
         if not self.ready():
             return None
         req = {"module": module, "argv": list(argv), "env": dict(env), "cwd": cwd or os.getcwd(),
-               "log": str(Path(log).resolve())}
+               "log": str(Path(log).resolve()), "nice": os.getpriority(os.PRIO_PROCESS, 0)}
         if err is not None:
             req["err"] = str(Path(err).resolve())
         if netns is not None:

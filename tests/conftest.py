@@ -70,18 +70,22 @@ def _whole_system(item) -> bool:
 
 
 def pytest_runtest_setup(item):
-    """A test worker lowers its priority (once) before its first test that is not a whole-system
-    live run. The live runs go to one worker as one group, first in its queue, so they run at the
-    normal priority and their agents get the CPU before the unit tests of the other workers, which
-    take what is left: the live runs see a host as busy as the one a user has, not one that this
-    suite's own unit tests fill."""
-    global _niced
-    if not _niced and os.environ.get("PYTEST_XDIST_WORKER") and not _whole_system(item):
-        os.nice(UNIT_NICE)
-        _niced = True
-
-
-_niced = False
+    """Under xdist a unit test runs at a lower priority (UNIT_NICE) and a live test at the normal
+    one, so a live run's agents get the CPU before the unit tests of the other workers, which take
+    what is left: the live runs see a host as busy as the one a user has, not one this suite's own
+    unit tests fill. The whole-system live runs go to one worker as one group, first in its queue;
+    a light live test (``shares_host``) runs on any worker. Going back to the normal priority needs
+    the privilege to (root, as CI runs): without it a worker stays at the lower one once it has
+    run a unit test, and its light live tests with it. A fork of the fork server takes the
+    priority of whoever asked for it (runtime/forkserver.py), as a fresh interpreter would."""
+    if not os.environ.get("PYTEST_XDIST_WORKER"):
+        return
+    want = 0 if item.get_closest_marker("live") is not None else UNIT_NICE
+    try:
+        if os.getpriority(os.PRIO_PROCESS, 0) != want:
+            os.setpriority(os.PRIO_PROCESS, 0, want)
+    except OSError:  # not allowed to raise it again
+        pass
 
 
 def pytest_collection_modifyitems(config, items):

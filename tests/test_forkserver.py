@@ -53,7 +53,7 @@ def probe() -> None:
         "blocked": sorted(int(s) for s in signal.pthread_sigmask(signal.SIG_BLOCK, [])),
         "log_handlers": len(logging.getLogger().handlers),
         "cmdline": open("/proc/self/cmdline", "rb").read().rstrip(b"\0").decode().split("\0"),  # what ps shows
-        "netns": os.readlink("/proc/self/ns/net"),
+        "netns": os.readlink("/proc/self/ns/net"), "nice": os.getpriority(os.PRIO_PROCESS, 0),
     }), flush=True)
     watch_parent()  # as vrc's entry point: a probe left sleeping ends with its server
     if "sleep" in sys.argv[2:]:
@@ -200,6 +200,28 @@ def test_a_fork_runs_in_the_network_namespace_it_is_given_and_a_missing_one_is_i
         assert "no network namespace" in bad.read_text()
     finally:
         subprocess.run(["ip", "netns", "del", name], capture_output=True)
+
+
+@pytest.mark.live(shares_host=True)
+def test_a_fork_runs_at_its_requesters_niceness_not_the_servers(server, tmp_path):
+    """As a fresh interpreter started by the requester would: the suite's unit tests ask at a
+    lower priority than its live runs, through the same server."""
+    assert server.ready(), server.error
+    mine = os.getpriority(os.PRIO_PROCESS, 0)
+    servers = os.getpriority(os.PRIO_PROCESS, server.pid)
+    try:
+        for nice in (mine, min(mine + 3, 19)):
+            os.setpriority(os.PRIO_PROCESS, 0, nice)
+            log = tmp_path / f"n{nice}.log"
+            p = server.spawn(PROBE, ["0"], _env(), log, cwd=str(REPO))
+            assert p is not None and p.wait(30) == 0, log.read_text()
+            assert _seen(log)["nice"] == nice
+        assert os.getpriority(os.PRIO_PROCESS, server.pid) == servers  # the server's own is unchanged
+    finally:
+        try:
+            os.setpriority(os.PRIO_PROCESS, 0, mine)
+        except OSError:  # not allowed to raise it again: the next test's setup says what it can
+            pass
 
 
 def test_a_starter_without_the_room_of_a_fork_starts_a_fresh_server(tmp_path):

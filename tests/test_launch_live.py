@@ -123,8 +123,10 @@ def test_cloud_killed_vehicle_falls_back_and_stops(procs, tmp_path):
     assert left, veh["mode_timeline"]
     cfg = VehicleConfig()
     tick = 1.0 / cfg.rate_hz
-    # the newest cloud data is stamped before the kill, so the threshold runs from then
-    assert left[0]["t_s"] - t_kill <= cfg.degrade_after_s + tick + 0.02, veh["mode_timeline"]
+    # the newest cloud data is stamped before the kill, so the threshold runs from then; a tick the
+    # host let run late decides that much later (24 ms once, at a share of a core the host starved)
+    late_s = summary["agents"]["veh/icv-1"]["summary"]["tick_late_ms_max"] / 1e3
+    assert left[0]["t_s"] - t_kill <= cfg.degrade_after_s + tick + 0.02 + late_s, (late_s, veh["mode_timeline"])
     assert veh["final_mode"] == "minimal_risk"
     assert veh["final_speed_mps"] < 0.01
     assert veh["collided"] is False, veh["collisions"]
