@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import collections
 import dataclasses
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -270,12 +268,11 @@ def test_netconvert_failing_or_missing_is_one_line(tmp_path):
         sitenet.run_netconvert(*files, tmp_path / "y.net.xml", binary=str(tmp_path / "no-netconvert"))
 
 
-def test_vrc_sim_on_a_bad_net_prints_one_error_line_and_exits_2(tmp_path):
+def test_vrc_sim_on_a_bad_net_prints_one_error_line_and_exits_2(procs, tmp_path):
     (tmp_path / "bad.net.xml").write_text("garbage", encoding="utf-8")
     toml = tmp_path / "case.toml"
     toml.write_text(SCENARIO.format(net="bad.net.xml"), encoding="utf-8")
-    r = subprocess.run([sys.executable, "-m", "vrc.cli", "sim", str(toml)], capture_output=True, text=True,
-                       timeout=120)
+    r = procs.run("sim", str(toml), timeout=120)
     assert r.returncode == 2, r.stderr
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("Error: ") and "site.net" in lines[0]
