@@ -511,6 +511,41 @@ def _truth_track(obj: dict, views: dict, sizes: dict) -> dict | None:
             "cls": classes.most_common(1)[0][0], "length": float(np.median(lens)), "width": float(np.median(wids))}
 
 
+def _steps(start: np.ndarray, stop: np.ndarray, step: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per box, what ``np.arange(start, stop, step)`` gives: its length and its increment (numpy
+    fills ``start + i * ((start + step) - start)``), so that ``start + i * inc`` are its values."""
+    n = np.maximum(np.ceil((stop - start) / step), 0).astype(np.intp)
+    return n, (start + step) - start
+
+
+def _raster_boxes(mask: np.ndarray, boxes: np.ndarray, lo: np.ndarray, cell_m: float) -> None:
+    """Set the cells of ``mask`` under every box (M, 5) x, y, yaw, length, width: each box
+    sampled every half cell along its length and width (an ``np.arange`` from one edge), the
+    points turned by its yaw. The boxes of one sample grid's shape go through numpy together;
+    each value comes of the same operations as a box at a time would take."""
+    if not len(boxes):
+        return
+    step = cell_m / 2
+    x, y, yaw, ln, w = (boxes[:, k] for k in range(5))
+    nu, du = _steps(-ln / 2, ln / 2 + 1e-9, step)
+    nv, dv = _steps(-w / 2, w / 2 + 1e-9, step)
+    c = np.array([math.cos(a) for a in yaw.tolist()])  # math's, as the box at a time took
+    s = np.array([math.sin(a) for a in yaw.tolist()])
+    shapes = nu * (int(nv.max()) + 1) + nv
+    for key in np.unique(shapes):
+        g = np.flatnonzero(shapes == key)
+        n_u, n_v = int(nu[g[0]]), int(nv[g[0]])
+        if n_u == 0 or n_v == 0:
+            continue
+        u = (-ln[g] / 2)[:, None] + np.arange(n_u) * du[g][:, None]  # (G, n_u)
+        v = (-w[g] / 2)[:, None] + np.arange(n_v) * dv[g][:, None]  # (G, n_v)
+        uu, vv = u[:, None, :], v[:, :, None]  # meshgrid(u, v) of each box: (G, n_v, n_u)
+        cg, sg = c[g][:, None, None], s[g][:, None, None]
+        px = x[g][:, None, None] + uu * cg - vv * sg
+        py = y[g][:, None, None] + uu * sg + vv * cg
+        mask[((py - lo[1]) / cell_m).astype(int).ravel(), ((px - lo[0]) / cell_m).astype(int).ravel()] = True
+
+
 def drivable_mask(boxes: np.ndarray, cell_m: float = SITE_CELL_M, dilate_m: float = DILATE_M,
                   close_m: float = CLOSE_M) -> tuple[np.ndarray, np.ndarray]:
     """The observed drivable area: every box (M, 5) x, y, yaw, length, width rasterised
@@ -522,16 +557,7 @@ def drivable_mask(boxes: np.ndarray, cell_m: float = SITE_CELL_M, dilate_m: floa
     hi = boxes[:, :2].max(axis=0) + (dilate_m + close_m + 5.0)
     shape = tuple(np.ceil((hi - lo) / cell_m).astype(int)[::-1])  # rows y, cols x
     mask = np.zeros(shape, dtype=bool)
-    step = cell_m / 2
-    for x, y, yaw, ln, w in boxes:
-        u = np.arange(-ln / 2, ln / 2 + 1e-9, step)
-        v = np.arange(-w / 2, w / 2 + 1e-9, step)
-        uu, vv = np.meshgrid(u, v)
-        c, s = math.cos(yaw), math.sin(yaw)
-        px, py = x + uu * c - vv * s, y + uu * s + vv * c
-        ix = ((px - lo[0]) / cell_m).astype(int).ravel()
-        iy = ((py - lo[1]) / cell_m).astype(int).ravel()
-        mask[iy, ix] = True
+    _raster_boxes(mask, boxes, lo, cell_m)
 
     def disk(r_m):
         r = max(1, int(round(r_m / cell_m)))
