@@ -30,6 +30,10 @@ def scenes(tmp_path_factory) -> list[Path]:
     return paths
 
 
+# both benches of the imported scenes on one xdist worker: another would import them again
+SHARES_SCENES = pytest.mark.xdist_group("bench-planners-real-scenes")
+
+
 def lattice_edges_in_graph(site) -> bool:
     """Every preset edge of every route lattice is an edge of the full graph (or stays on one anchor)."""
     g = AnchorGraph.of_site(site)
@@ -43,6 +47,7 @@ def lattice_edges_in_graph(site) -> bool:
     return True
 
 
+@SHARES_SCENES
 def test_bench_on_real_frames(scenes, tmp_path, capsys):
     out = tmp_path / "real.json"
     argv = ["--scenario", str(scenes[0]), "--frames", "3", "--repeat", "1", "--no-pin", "--out", str(out)]
@@ -68,6 +73,7 @@ def test_bench_on_real_frames(scenes, tmp_path, capsys):
     assert "| A* (full graph) |" in printed and "65.55" in printed
 
 
+@SHARES_SCENES
 def test_bench_pools_overlapping_scenes_frame_by_frame(scenes, tmp_path):
     """Two scenes, the second from 5 s on (where the sample's scenes stop overlapping): each frame once."""
     out = tmp_path / "both.json"

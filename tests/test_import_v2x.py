@@ -57,11 +57,17 @@ def open_runs(imported):
     return {s: run_virtual(load_scenario(str(imported[s, "open"])), record=True) for s in SCENES}
 
 
+# the tests that read the module's imports and runs go to one xdist worker: each worker that runs
+# one of them would import the three scenes and run two of them again (3-4 s of CPU)
+SHARES_IMPORTS = pytest.mark.xdist_group("import-v2x-imported")
+
+
 def rsu_lists(res) -> list[ObjectList]:
     return [decode(p) for _, k, p in res.published if "/rsu/" in k and k.endswith("/objects")]
 
 
 @pytest.mark.parametrize("scene", sorted(SCENES))
+@SHARES_IMPORTS
 def test_every_roadside_frame_carries_the_infrastructure_rows_of_its_timestamp(open_runs, scene):
     t0 = scene_t0(scene)
     want = Counter(round((float(r["timestamp"]) - t0) * 10) for r in view_rows("infrastructure", scene))
@@ -75,6 +81,7 @@ def test_every_roadside_frame_carries_the_infrastructure_rows_of_its_timestamp(o
     assert len(want) == 99  # the sample's infrastructure view lacks one frame: no ObjectList then
 
 
+@SHARES_IMPORTS
 def test_a_position_round_trips_through_wgs84_within_a_centimetre(open_runs):
     rows = view_rows("infrastructure", "1001")
     t0 = scene_t0("1001")
@@ -88,6 +95,7 @@ def test_a_position_round_trips_through_wgs84_within_a_centimetre(open_runs):
     assert obj.cls == {"CAR": "car", "PEDESTRIAN": "pedestrian"}[row["sub_type"]]
 
 
+@SHARES_IMPORTS
 def test_the_recorded_grid_is_offset_and_place_moves_it_to_yizhuang(imported, tmp_path, capsys):
     from pyproj import Geod
 
@@ -112,6 +120,7 @@ def test_the_recorded_grid_is_offset_and_place_moves_it_to_yizhuang(imported, tm
 
 
 @pytest.mark.parametrize("scene", sorted(SCENES))
+@SHARES_IMPORTS
 def test_open_loop_gaps_are_the_csv_distances(open_runs, imported, scene):
     """The referee's smallest gap from the ego to each tagged agent equals the smallest
     footprint distance over the recorded frames of the cooperative file. Tolerance: the
@@ -137,6 +146,7 @@ def test_open_loop_gaps_are_the_csv_distances(open_runs, imported, scene):
     assert open_runs[scene].vehicle("icv-1")["collided"] is False  # the recorded drive touched nobody
 
 
+@SHARES_IMPORTS
 def test_open_loop_ego_stays_on_its_recorded_trajectory(open_runs):
     """Its last state is where the recording's last AV row is (UTM -> WGS84 -> local)."""
     res = open_runs["1002"]
@@ -151,6 +161,7 @@ def test_open_loop_ego_stays_on_its_recorded_trajectory(open_runs):
 
 
 @pytest.mark.parametrize("loop", ["open", "closed"])
+@SHARES_IMPORTS
 def test_sim_of_an_imported_scene_runs_to_the_end(imported, loop, capsys):
     assert vrc_main(["sim", str(imported["1001", loop]), "--latency", "100ms"]) == 0
     out = json.loads(capsys.readouterr().out)
@@ -165,6 +176,7 @@ def test_sim_of_an_imported_scene_runs_to_the_end(imported, loop, capsys):
         assert math.hypot(veh["final_xy_m"][0] - x, veh["final_xy_m"][1] - y) > 0.5
 
 
+@SHARES_IMPORTS
 def test_another_scene_of_another_intersection_imports_and_runs(imported, tmp_path, capsys):
     """Not only the sample's layout: scene 1002 moved to another intersection (turned a quarter
     turn, 3 km away, an hour later, another id, a split "test", no traffic-light file) imports,
@@ -200,6 +212,7 @@ def test_another_scene_of_another_intersection_imports_and_runs(imported, tmp_pa
     assert out["agents"]["rsu/rsu-1"] >= 98 and out["vehicles"]["icv-1"]["path_timing"]["n"] > 50
 
 
+@SHARES_IMPORTS
 def test_the_truth_associates_the_views(imported):
     """The cooperative tracks are one actor each; the vehicle-side copies of them are not
     actors again; every infrastructure track is some actor's or its own; the ego is none."""
@@ -214,6 +227,7 @@ def test_the_truth_associates_the_views(imported):
     assert all(not i.startswith("av") for i in ids)
 
 
+@SHARES_IMPORTS
 def test_observed_site_covers_the_recorded_vehicles_of_both_scenes(imported):
     sc = load_scenario(str(imported["1001", "open"]))
     site = sc.site
@@ -322,6 +336,7 @@ def test_duplicate_rows_are_counted_and_skipped(tmp_path, capsys):
     assert "duplicate_rows 1" in capsys.readouterr().out
 
 
+@SHARES_IMPORTS
 def test_bad_arguments_and_a_missing_data_file(tmp_path, capsys, imported):
     for argv, needle in ((["--scene", "9999"], "scene '9999'"), (["--scene", "1001", "--utm-zone", "99X"], "UTM zone"),
                          (["--scene", "../x"], "not a scene id")):

@@ -58,6 +58,11 @@ def foxglove_export(tmp_path_factory):
     return counts, msgs
 
 
+# the tests that read the module's export go to one xdist worker: each worker that runs one of them
+# would export the golden recording again (2-3 s of CPU)
+SHARES_EXPORT = pytest.mark.xdist_group("interop-foxglove-export")
+
+
 def test_vendored_schemas_are_foxglove_s_and_carry_their_license():
     for name in scene_mod.FOXGLOVE_TYPES:
         doc = official(name)
@@ -90,6 +95,7 @@ def spread(items: list, n: int) -> list:
     return [items[round(i * (len(items) - 1) / (n - 1))] for i in range(n)]
 
 
+@SHARES_EXPORT
 def test_every_exported_message_validates_against_the_official_schema(foxglove_export):
     counts, msgs = foxglove_export
     checkers = {name: validator(official(name)) for name in scene_mod.FOXGLOVE_TYPES}
@@ -114,6 +120,7 @@ def test_every_exported_message_validates_against_the_official_schema(foxglove_e
     assert {n for n, *_ in msgs} == set(scene_mod.FOXGLOVE_TYPES) | set(scene_mod.OWN_SCHEMAS)
 
 
+@SHARES_EXPORT
 def test_the_validator_refuses_what_the_export_used_to_write(foxglove_export):
     """An entity without the primitive arrays it does not use (the export's old shape) fails."""
     _, msgs = foxglove_export
@@ -136,6 +143,7 @@ def test_the_risk_colours_are_matplotlib_s_jet():
                               equal_nan=True)
 
 
+@SHARES_EXPORT
 def test_export_counts_follow_the_recording(foxglove_export):
     counts, msgs = foxglove_export
     rec = recorded_kinds()
@@ -152,6 +160,7 @@ def test_export_counts_follow_the_recording(foxglove_export):
                           for lb in labels)
 
 
+@SHARES_EXPORT
 def test_the_risk_grid_holds_each_cell_s_largest_anchor_risk(foxglove_export):
     _, msgs = foxglove_export
     site = next(m.message for m in read_decoded(TRAFFIC) if m.schema_name == "SiteMap")
