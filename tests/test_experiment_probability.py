@@ -129,22 +129,24 @@ def test_a_variant_on_a_collision_course_without_the_cloud_collides():
 # ----------------------------------------------------------------------------- the command
 def test_tiny_run_writes_the_table_and_csvs(tmp_path, capsys):
     out = tmp_path / "cp"
-    assert E.main(["collision-probability", "--variants", "3", "--latencies", "0", "--losses", "0",
+    # two variants a scheme (six runs): the table, the CSVs and their counts are what is checked, not a rate
+    assert E.main(["collision-probability", "--variants", "2", "--latencies", "0", "--losses", "0",
                    "--icv-speed", "9.5,10", "--ped-shift", "0,0", "--ped-speed", "1,1", "--out", str(out)]) == 0
     with open(out / "collision_probability.csv", newline="") as fh:
         rows = {int(r["scheme"]): r for r in csv.DictReader(fh)}
-    assert set(rows) == {1, 2, 3} and all(r["variants"] == "3" for r in rows.values())
+    assert set(rows) == {1, 2, 3} and all(r["variants"] == "2" for r in rows.values())
     with open(out / "variants.csv", newline="") as fh:
         runs = list(csv.DictReader(fh))
-    assert len(runs) == 9
+    assert len(runs) == 6
     for s, r in rows.items():  # the summary counts the runs
         k = sum(x["collided"] == "True" for x in runs if int(x["scheme"]) == s)
         assert int(r["collisions"]) == k
-        assert (float(r["ci_lo"]), float(r["ci_hi"])) == pytest.approx(E.wilson_interval(k, 3), abs=1e-4)
-    assert rows[1]["collisions"] == "3"  # 9.5-10 m/s on the collision course: scheme 1 hits every time
+        assert (float(r["ci_lo"]), float(r["ci_hi"])) == pytest.approx(E.wilson_interval(k, 2), abs=1e-4)
+    assert rows[1]["collisions"] == "2"  # 9.5-10 m/s on the collision course: scheme 1 hits every time
     table = (out / "table.md").read_text()
     assert "| 1 | onboard sensing only | any |" in table and "Wilson" in table
-    assert "100.0 % [43.9, 100.0]" in table and table in capsys.readouterr().out
+    # Wilson's 95 % interval of 2 of 2 is [2 / (2 + 1.96^2), 1]
+    assert "100.0 % [34.2, 100.0]" in table and table in capsys.readouterr().out
     # the table again from the run's folder, without running anything
     (out / "table.md").unlink()
     assert E.main(["collision-probability", "--table-from", str(out)]) == 0
