@@ -101,6 +101,11 @@ def pytest_collection_modifyitems(config, items):
         if item.get_closest_marker("long") is not None and not config.getoption("--long"):
             item.add_marker(skip_long)
         if _whole_system(item):
+            other = sorted({str(m.args[0] if m.args else m.kwargs.get("name"))
+                            for m in item.iter_markers("xdist_group")})
+            if other:  # xdist would join the names into a group of its own, run beside the live runs
+                raise pytest.UsageError(f"{item.nodeid}: a whole-system live run goes in the live group only, "
+                                        f"not also in {', '.join(other)}")
             item.add_marker(pytest.mark.xdist_group("live"))
 
 
