@@ -380,4 +380,5 @@ class CloudCore(Core):
     def summary(self) -> dict:
         return {"frames": self.frames, "anchors": self.map.n_anchors, "layout_id": self.map.layout_id,
                 "coverage_missing": self.coverage_missing, **self.counters, **self.health_counters(),
-                "kernels": kernels.status["state"], "kernels_load_s": kernels.status["load_s"]}
+                "kernels": kernels.status["state"], "kernels_load_s": kernels.status["load_s"],
+                "kernels_rss_kb": kernels.status["rss_kb"]}

@@ -31,7 +31,16 @@ ASIDE_ENV = "VRC_JIT_ASIDE"  # set in the process aside: it compiles in itself
 _compiled = None  # cloud_agent._jit once loaded
 _lock = threading.Lock()
 _thread: threading.Thread | None = None
-status: dict = {"state": "not loaded", "load_s": None, "error": None}
+status: dict = {"state": "not loaded", "load_s": None, "error": None, "rss_kb": None}
+
+
+def _rss_kb() -> int | None:
+    """This process's resident memory [kB] (Linux), else None."""
+    try:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") // 1024
+    except (OSError, ValueError, IndexError):
+        return None
 
 
 def get():
@@ -122,6 +131,7 @@ def load(freeze: bool = False):
             status["state"] = "off"
             return None
         t = time.perf_counter()
+        rss0 = _rss_kb()
         if os.environ.get(ASIDE_ENV) != "1" and not _cached():
             # a machine's first run: compiled at the lowest priority, whoever asks (a bench, a test
             # worker), so the compile takes only what the host's other work leaves (7 s of CPU here,
@@ -141,7 +151,9 @@ def load(freeze: bool = False):
                 gc.freeze()
             if collecting:
                 gc.enable()
-        status.update(state="ready", load_s=time.perf_counter() - t)
+        rss1 = _rss_kb()  # what numba, LLVM and the kernels hold (about 40-70 MB)
+        status.update(state="ready", load_s=time.perf_counter() - t,
+                      rss_kb=rss1 - rss0 if rss0 is not None and rss1 is not None else None)
         _compiled = _jit
         return _compiled
 

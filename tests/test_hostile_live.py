@@ -199,10 +199,13 @@ def test_cloud_under_a_1khz_hostile_stream(procs, tmp_path):
           f"rss {rss[0][1]} -> {max(r for _, r in rss)} kB (max)")
     assert n_sent >= 0.5 * rate_hz * FLOOD_S, report  # ~1 kHz on a fast host (loaded: 700-1000 Hz)
     assert len(during) >= 0.9 * 10 * window_s, report  # 10 Hz output held through the flood
-    # bounded memory: after the first 2 s (imports, first allocations) RSS grows by less than 40 MB
-    settled = [r for t, r in rss if t >= 2.0]
-    assert max(settled) - settled[0] < 40_000, rss
+    # bounded memory: after the first 2 s (imports, first allocations) RSS grows by less than 40 MB,
+    # besides what the compiled kernels hold where a starved cloud's ticks brought them in mid-run
+    # (once: +40 MB at 0.4 of a core, a step, then flat)
     data = json.loads(summ.read_text())
+    kernels_kb = (data.get("core") or {}).get("kernels_rss_kb") or 0
+    settled = [r for t, r in rss if t >= 2.0]
+    assert max(settled) - settled[0] < 40_000 + kernels_kb, (kernels_kb, rss)
     assert data["rejected"] == expected
 
 

@@ -293,8 +293,9 @@ def test_warm_up_brings_them_in_aside_and_freezes(jit):
     code = ("import gc; from cloud_agent import kernels; assert kernels.get() is None; "
             "kernels._cached = lambda: False; kernels.warm_up(); "
             "kernels._thread.join(); "
-            "print(kernels.status['state'], kernels.get() is not None, gc.get_freeze_count() > 0)")
+            "print(kernels.status['state'], kernels.get() is not None, gc.get_freeze_count() > 0, "
+            "kernels.status['rss_kb'] > 1000)")  # what numba and the kernels hold, said for the summary
     res = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[1], capture_output=True,
                          text=True, timeout=300, stdin=subprocess.DEVNULL)
     assert res.returncode == 0, res.stderr
-    assert res.stdout.split() == ["ready", "True", "True"]
+    assert res.stdout.split() == ["ready", "True", "True", "True"]
