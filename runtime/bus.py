@@ -16,6 +16,7 @@ from __future__ import annotations
 import functools
 import json
 import os
+import sys
 import threading
 from collections.abc import Callable
 from typing import Protocol
@@ -131,6 +132,18 @@ def open_session(conf: zenoh.Config, stop: threading.Event | None = None) -> zen
     if "error" in box:
         raise BusError(f"cannot open zenoh session: {box['error']}") from box["error"]
     return box["session"]
+
+
+def stdout_for_data_only() -> None:
+    """For a command whose standard output is data (``--json``): zenoh writes its own log lines
+    (Rust's logger, ``RUST_LOG``; a starved host's shared-memory watchdog errors among them) to
+    file descriptor 1, which would mix them into the data. Descriptor 1 becomes standard error, and
+    ``sys.stdout`` writes to the original output through a copy of it. Call it before the first
+    session; once per process."""
+    sys.stdout.flush()
+    data = os.dup(1)
+    os.dup2(2, 1)
+    sys.stdout = os.fdopen(data, "w", buffering=1, encoding=sys.stdout.encoding, errors=sys.stdout.errors)
 
 
 class ZenohBus:

@@ -104,6 +104,18 @@ def file_summary_ok(path: Path) -> bool:
 
 
 @pytest.mark.live(shares_host=True)
+def test_replay_json_is_the_counts_alone_whatever_zenoh_logs(procs, router, tmp_path, monkeypatch):
+    """zenoh's own log lines go to file descriptor 1; with --json they go to stderr and stdout holds
+    the JSON only (a starved host's shared-memory watchdog errors once broke the counts' parse)."""
+    monkeypatch.setenv("RUST_LOG", "info")  # zenoh logs a session's id and close at info
+    res = procs.run("replay", str(TRAFFIC), "--connect", router, "--rate", "50", "--json", "--no-keys",
+                    "--wait-subscribers", "0", timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert json.loads(res.stdout)["published"] == topic_counts(TRAFFIC)
+    assert "zenoh" in res.stderr  # the log lines were written, to stderr
+
+
+@pytest.mark.live(shares_host=True)
 def test_replay_puts_exactly_the_recording_back_on_the_wire(procs, router, tmp_path):
     """Round trip: the golden recording replayed (4x, restamped) into a new recorder gives the
     same messages per topic, in order, byte for byte apart from the shifted times."""

@@ -381,8 +381,10 @@ def main(argv: list[str] | None = None) -> int:
             from vrc.tools.verify import main_verify
 
             return main_verify(args)
-        from runtime.bus import ZenohBus, client_config
+        from runtime.bus import ZenohBus, client_config, stdout_for_data_only
 
+        if args.json:
+            stdout_for_data_only()  # the counts alone on stdout, zenoh's log lines on stderr
         if args.loop < 0:
             raise ConfigError(f"--loop {args.loop} must be >= 0")
         if not (args.rate > 0 and np.isfinite(args.rate)):
