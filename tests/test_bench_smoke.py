@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import json
+import warnings
 
 import pytest
 
 from tests.test_bench_calibration import check_calibration
+from tests.test_corridor_live import StarvedHost
 
 pytestmark = pytest.mark.live
 
@@ -45,7 +47,14 @@ def test_event_driven_cloud_removes_the_wait(procs, tmp_path):
         # about 10 Hz; a starved host's cloud skips a late periodic tick, and an event-driven one whose
         # frames come late falls back to its clock 1.5 periods on (6.7 Hz): 7.1 Hz at a third of a core
         assert 6.0 <= r["cloud_rate_hz"] <= 11.0
-    assert rows["event"]["wait_p50_ms"] < rows["periodic"]["wait_p50_ms"]
+    late = rows["event"]["units_ticks_late_share"]
+    assert late is not None and 0.0 <= late <= 1.0
+    if late < 0.1:
+        assert rows["event"]["wait_p50_ms"] < rows["periodic"]["wait_p50_ms"]
+    else:  # the units' frames came late (a starved host): the event-driven cloud's wait is theirs
+        warnings.warn(f"the roadside units ran {late:.0%} of their ticks a quarter period late or more: the "
+                      f"event-driven wait ({rows['event']['wait_p50_ms']} ms at p50) is not compared",
+                      StarvedHost, stacklevel=1)
 
 
 def test_bench_startup_smoke(procs, tmp_path):

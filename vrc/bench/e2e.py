@@ -42,7 +42,13 @@ def run_one(cycle: str, duration: float, scenario: str, folder: Path) -> dict:
     wall = (cloud["stopped_ns"] - cloud["started_ns"]) / 1e9
     rate = sum(v for k, v in cloud["sent"].items() if schema_for_key(k) is RiskMap) / wall
     but_wait = timing["hop_rsu_cloud_p50_ms"] + timing["cycle_p50_ms"] + timing["hop_cloud_veh_p50_ms"]
-    return {"cycle": cycle, **timing, "all_but_wait_p50_ms": round(but_wait, 3), "cloud_rate_hz": round(rate, 2)}
+    # how often the host let a roadside unit's tick run a quarter period late or more: an event-driven
+    # cloud waits for the last unit's frame of an instant, so on a starved host its wait is theirs
+    units = [a["summary"] for name, a in s["agents"].items() if name.startswith("rsu/") and a.get("summary")]
+    lists = sum(v for u in units for k, v in u["sent"].items() if k.endswith("/objects"))
+    late = sum(u.get("ticks_late", 0) for u in units)
+    return {"cycle": cycle, **timing, "all_but_wait_p50_ms": round(but_wait, 3), "cloud_rate_hz": round(rate, 2),
+            "units_ticks_late_share": round(late / lists, 3) if lists else None}
 
 
 def table(rows: list[dict]) -> str:
