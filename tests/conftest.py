@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from runtime.forkserver import WARM, ForkServer, turned_off
+from runtime.forkserver import WARM, ForkServer, take_niceness, turned_off
 from runtime.lifeline import child_env
 from runtime.net import free_port
 
@@ -78,14 +78,8 @@ def pytest_runtest_setup(item):
     the privilege to (root, as CI runs): without it a worker stays at the lower one once it has
     run a unit test, and its light live tests with it. A fork of the fork server takes the
     priority of whoever asked for it (runtime/forkserver.py), as a fresh interpreter would."""
-    if not os.environ.get("PYTEST_XDIST_WORKER"):
-        return
-    want = 0 if item.get_closest_marker("live") is not None else UNIT_NICE
-    try:
-        if os.getpriority(os.PRIO_PROCESS, 0) != want:
-            os.setpriority(os.PRIO_PROCESS, 0, want)
-    except OSError:  # not allowed to raise it again
-        pass
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        take_niceness(0 if item.get_closest_marker("live") is not None else UNIT_NICE)
 
 
 def pytest_collection_modifyitems(config, items):
@@ -131,22 +125,28 @@ class Procs:
         self.children: list = []
         self._runs = 0
 
-    def _fork(self, args: tuple[str, ...], env: dict[str, str], log: Path, err: Path | None = None):
+    def _fork(self, args: tuple[str, ...], env: dict[str, str], log: Path, err: Path | None = None,
+              netns: str | None = None):
         if self.server is None:
             return None
         for path in (log, err):  # a fresh file, as Popen's stdout opened for writing gives
             if path is not None:
                 path.write_bytes(b"")
-        return self.server.spawn("vrc.cli", list(args), env, log, cwd=str(REPO), err=err)
+        return self.server.spawn("vrc.cli", list(args), env, log, cwd=str(REPO), err=err,
+                                 netns=None if netns is None else f"/run/netns/{netns}")
 
-    def start(self, *args: str, log: str | None = None):
+    def start(self, *args: str, log: str | None = None, netns: str | None = None):
+        """``vrc ARGS`` in the background, its output in ``log``; with ``netns``, in that network
+        namespace (``ip netns``'s name), which a fork enters itself, as ``ip netns exec`` would."""
         path = self.tmp / (log or f"proc-{len(self.children)}.log")
         env = child_env(dict(os.environ, PYTHONUNBUFFERED="1"))
-        p = self._fork(args, env, path)
+        p = self._fork(args, env, path, netns=netns)
         if p is None:
+            where = [] if netns is None else ["ip", "netns", "exec", netns]
             with open(path, "wb") as out:
-                p = subprocess.Popen([sys.executable, "-m", "vrc.cli", *args], stdout=out, stderr=subprocess.STDOUT,
-                                     stdin=subprocess.DEVNULL, cwd=REPO, start_new_session=True, env=env)
+                p = subprocess.Popen([*where, sys.executable, "-m", "vrc.cli", *args], stdout=out,
+                                     stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=REPO,
+                                     start_new_session=True, env=env)
         self.children.append(p)
         return p
 

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import pytest
 
-from runtime.forkserver import ForkServer
+from runtime.forkserver import ForkServer, take_niceness
 from runtime.lifeline import ENV, child_env
 from runtime.net import free_port
 from tests.conftest import REPO, wait_for
@@ -218,10 +218,7 @@ def test_a_fork_runs_at_its_requesters_niceness_not_the_servers(server, tmp_path
             assert _seen(log)["nice"] == nice
         assert os.getpriority(os.PRIO_PROCESS, server.pid) == servers  # the server's own is unchanged
     finally:
-        try:
-            os.setpriority(os.PRIO_PROCESS, 0, mine)
-        except OSError:  # not allowed to raise it again: the next test's setup says what it can
-            pass
+        take_niceness(mine)  # back where it was, where this process may raise it again
 
 
 def test_a_starter_without_the_room_of_a_fork_starts_a_fresh_server(tmp_path):

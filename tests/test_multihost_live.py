@@ -11,13 +11,12 @@ import os
 import shutil
 import signal
 import subprocess
-import sys
 import time
 
 import pytest
 
 from runtime.recording import topic_counts
-from tests.conftest import REPO, wait_for
+from tests.conftest import wait_for
 
 pytestmark = pytest.mark.live
 
@@ -55,57 +54,37 @@ def hosts():
             subprocess.run(["ip", "netns", "del", ns], capture_output=True)
 
 
-def test_agents_on_two_hosts(hosts, tmp_path, fork_server):
+def test_agents_on_two_hosts(hosts, procs, tmp_path):
     a, b = hosts
     ep = f"tcp/{ADDR_A}:{PORT}"
     duration = 12.0
-    children: list = []
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
 
     def start(ns: str, name: str, *args: str):
         """``vrc ARGS`` on host ``ns``: a fork of the test worker's server that enters the namespace
-        itself (as ``ip netns exec`` does, without a fresh interpreter), or ``ip netns exec``."""
-        log = tmp_path / f"{name}.log"
-        p = None if fork_server is None else fork_server.spawn("vrc.cli", list(args), env, log, cwd=str(REPO),
-                                                               netns=f"/run/netns/{ns}")
-        if p is None:
-            with open(log, "wb") as out:
-                p = subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, "-m", "vrc.cli", *args], cwd=REPO,
-                                     stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env)
-        children.append(p)
-        return p
+        itself (without a fresh interpreter), or ``ip netns exec``."""
+        return procs.start(*args, log=f"{name}.log", netns=ns)
 
-    try:
-        start(a, "router", "router", "--listen", ep, "--ready-file", str(tmp_path / "ready"))
-        wait_for((tmp_path / "ready").exists, 30, "the router on host A")
-        # by hand, t0 is a bet on how long the agents take to start and to settle cooperative: seven
-        # fresh interpreters took up to 12 s at a third of a core beside another test; forks take
-        # a fraction of that, and 10 s leaves the rest as margin
-        t0 = time.time_ns() + 10_000_000_000
-        common = ["--connect", ep, "--t0-ns", str(t0), "--duration", str(duration), "--latency", "100ms"]
-        rec = start(a, "recorder", "record", "-o", str(tmp_path / "a.mcap"), "--connect", ep, "--site", "x1",
-                    "--key", "vrc/x1/**")
-        agents = [
-            start(a, "world", "world", *common, "--summary", str(tmp_path / "world.json")),  # the scene's truth
-            start(a, "cloud", "cloud", *common, "--summary", str(tmp_path / "cloud.json")),
-            start(a, "referee", "referee", *common, "--summary", str(tmp_path / "referee.json")),
-            start(b, "rsu-1", "roadside", "--id", "rsu-1", *common, "--summary", str(tmp_path / "rsu-1.json")),
-            start(b, "rsu-2", "roadside", "--id", "rsu-2", *common, "--summary", str(tmp_path / "rsu-2.json")),
-            start(b, "icv-1", "vehicle", "--id", "icv-1", *common, "--summary", str(tmp_path / "icv-1.json")),
-        ]
-        for p in agents:  # each stops by itself after --duration
-            assert p.wait(timeout=duration + 60) == 0
-        rec.send_signal(signal.SIGTERM)
-        assert rec.wait(30) == 0
-    finally:
-        for p in children:
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for p in children:
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                p.kill()
+    start(a, "router", "router", "--listen", ep, "--ready-file", str(tmp_path / "ready"))
+    wait_for((tmp_path / "ready").exists, 30, "the router on host A")
+    # by hand, t0 is a bet on how long the agents take to start and to settle cooperative: seven
+    # fresh interpreters took up to 12 s at a third of a core beside another test; forks take
+    # a fraction of that, and 10 s leaves the rest as margin
+    t0 = time.time_ns() + 10_000_000_000
+    common = ["--connect", ep, "--t0-ns", str(t0), "--duration", str(duration), "--latency", "100ms"]
+    rec = start(a, "recorder", "record", "-o", str(tmp_path / "a.mcap"), "--connect", ep, "--site", "x1",
+                "--key", "vrc/x1/**")
+    agents = [
+        start(a, "world", "world", *common, "--summary", str(tmp_path / "world.json")),  # the scene's truth
+        start(a, "cloud", "cloud", *common, "--summary", str(tmp_path / "cloud.json")),
+        start(a, "referee", "referee", *common, "--summary", str(tmp_path / "referee.json")),
+        start(b, "rsu-1", "roadside", "--id", "rsu-1", *common, "--summary", str(tmp_path / "rsu-1.json")),
+        start(b, "rsu-2", "roadside", "--id", "rsu-2", *common, "--summary", str(tmp_path / "rsu-2.json")),
+        start(b, "icv-1", "vehicle", "--id", "icv-1", *common, "--summary", str(tmp_path / "icv-1.json")),
+    ]
+    for p in agents:  # each stops by itself after --duration (procs stops what is left, whatever happens)
+        assert p.wait(timeout=duration + 60) == 0
+    rec.send_signal(signal.SIGTERM)
+    assert rec.wait(30) == 0
     veh = json.loads((tmp_path / "icv-1.json").read_text())
     cloud = json.loads((tmp_path / "cloud.json").read_text())
     referee = json.loads((tmp_path / "referee.json").read_text())
