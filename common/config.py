@@ -248,6 +248,9 @@ def check_fields(obj: Any, where: str, specs: Mapping[str, Spec], error: type[Ex
 
 
 # --------------------------------------------------------------------------- mappings
+SCALAR_KINDS = frozenset({"str", "int", "float", "bool", "enum", "bytes"})  # a field kind holding no container
+
+
 @functools.cache
 def field_specs(cls: type) -> tuple[tuple[str, Spec, bool, Any], ...]:
     """(name, spec, required, default) of every field of a spec'd dataclass, built once."""

@@ -39,7 +39,7 @@ from typing import Annotated, Any, Literal
 
 import numpy as np
 
-from common.config import MAX_KEY_LEN, Spec, field_specs
+from common.config import MAX_KEY_LEN, SCALAR_KINDS, Spec, field_specs
 
 try:
     import msgspec
@@ -96,9 +96,6 @@ def _type(spec: Spec, item: Any = None) -> Any:
     return t | None if spec.optional else t
 
 
-_SCALARS = frozenset({"str", "int", "float", "bool", "enum", "bytes"})
-
-
 def item_struct(dc: type) -> type:
     """A list item class (a frozen dataclass of spec'd fields) as a frozen msgspec Struct
     of the same name, fields, defaults and methods, typed from the same specs (:func:`_type`)
@@ -123,7 +120,7 @@ def item_struct(dc: type) -> type:
     namespace["__doc__"] = dc.__doc__
     st = msgspec.defstruct(dc.__name__, fields, module=dc.__module__, namespace=namespace, frozen=True, kw_only=True,
                            forbid_unknown_fields=True,
-                           gc=not all(spec.kind in _SCALARS for _, spec, _, _ in specs))  # scalars: no cycles
+                           gc=not all(spec.kind in SCALAR_KINDS for _, spec, _, _ in specs))  # scalars: no cycles
     st.__qualname__ = dc.__qualname__
     st.__dataclass_fields__ = dc.__dataclass_fields__
     return st
@@ -222,7 +219,7 @@ def decode(payload: bytes | bytearray | memoryview, cls: type | None, schemas: d
     if any_layout and cls is not None:
         receive = _receivers.get(cls)
         if receive is None:
-            receive = _receivers[cls] = _receiver(cls) if _via_structs(cls) else False
+            receive = _receiver_of(cls)
         if receive:
             return receive(payload, schemas)
     try:
@@ -280,11 +277,17 @@ def _decode_via_structs(payload: bytes | bytearray | memoryview, cls: type, sche
     answers the other way; their items' Structs are kept a moment for :func:`item_values`."""
     receive = _receivers.get(cls)
     if receive is None:
-        receive = _receivers[cls] = _receiver(cls) if _via_structs(cls) else False
+        receive = _receiver_of(cls)
     return receive(payload, schemas) if receive else None
 
 
 _receivers: dict[type, Any] = {}  # class -> its receive function (_receiver), made at its first payload
+
+
+def _receiver_of(cls: type) -> Any:
+    """Make and keep the receive function of ``cls`` (False for a class the structs do not take)."""
+    receive = _receivers[cls] = _receiver(cls) if _via_structs(cls) else False
+    return receive
 
 
 def _receiver(cls: type) -> Any:

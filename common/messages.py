@@ -26,7 +26,7 @@ import msgpack
 import numpy as np
 
 from common import fastwire
-from common.config import MAX_KEY_LEN, build, fail, field_specs, spec_field
+from common.config import MAX_KEY_LEN, SCALAR_KINDS, build, fail, field_specs, spec_field
 from common.config import Spec as Spec  # the field spec, declared here with f()
 from common.errors import FieldError, MalformedError, SchemaError
 
@@ -393,7 +393,6 @@ def _build(cls: type, data: Any, where: str) -> Any:
     return build(cls, data, where, FieldError)
 
 
-_SCALAR_KINDS = frozenset({"str", "int", "float", "bool", "enum", "bytes"})
 SHARED_MAX_BYTES = 512  # payloads up to this size may be answered from the recent decodes
 _SHARED_SIZE = 64
 _shared: dict[bytes, Message] = {}  # payload -> its message, for messages of scalar fields only
@@ -402,7 +401,7 @@ _shared: dict[bytes, Message] = {}  # payload -> its message, for messages of sc
 @functools.cache
 def _immutable(cls: type) -> bool:
     """True if a message of ``cls`` holds nothing mutable (a frozen dataclass of scalars)."""
-    return all(spec.kind in _SCALAR_KINDS for _, spec, _, _ in _fields(cls))
+    return all(spec.kind in SCALAR_KINDS for _, spec, _, _ in _fields(cls))
 
 
 def decode(payload: bytes, expect: type | None = None, max_items: int | None = None) -> Message:
