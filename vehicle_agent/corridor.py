@@ -91,6 +91,14 @@ class CorridorVehicleCore(Core):
         oa, ob = self.origins[a], self.origins[b]
         return float((p - oa) @ (p - oa) - (p - ob) @ (p - ob)) / (2.0 * float(np.linalg.norm(ob - oa)))
 
+    def _past_each(self, pts: np.ndarray, a: str, b: str) -> np.ndarray:
+        """:meth:`_past` of each row of ``pts`` (n x 2), at once: the same values to the bit (a
+        two-value dot product is the sum of the two squares)."""
+        oa, ob = self.origins[a], self.origins[b]
+        da, db = pts - oa, pts - ob
+        return ((da[:, 0] * da[:, 0] + da[:, 1] * da[:, 1]) - (db[:, 0] * db[:, 0] + db[:, 1] * db[:, 1])) / (
+            2.0 * float(np.linalg.norm(ob - oa)))
+
     def _to_leg(self, src: VehicleCore, dst: VehicleCore, xy: np.ndarray) -> np.ndarray:
         lat, lon = src.frame.to_wgs84(xy[:, 0], xy[:, 1])
         x, y = dst.frame.to_local(lat, lon)
@@ -167,8 +175,8 @@ class CorridorVehicleCore(Core):
         first = self.legs[self.route[0]]
         pa, pb = cur.points_array(), self._to_leg(self.legs[b], leg, nxt.points_array())
         la, lb = cur.speed_array(), nxt.speed_array()
-        in_a = np.array([self._past(q, a, b) < 0.0 for q in self._to_leg(leg, first, pa)])
-        in_b = np.array([self._past(q, a, b) >= 0.0 for q in self._to_leg(leg, first, pb)])
+        in_a = self._past_each(self._to_leg(leg, first, pa), a, b) < 0.0
+        in_b = self._past_each(self._to_leg(leg, first, pb), a, b) >= 0.0
         pts = np.vstack([pa[in_a], pb[in_b]])
         if len(pts) < 2 or len(la) != len(pa) or len(lb) != len(pb):
             return
