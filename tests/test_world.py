@@ -216,9 +216,32 @@ def test_scripted_scenarios_have_a_playback_world():
 
 
 # -- errors: one line, exit 2, nothing left running ---------------------------------------
-def vrc(*args: str, env: dict | None = None, timeout: float = 120.0) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "vrc.cli", *args], capture_output=True, text=True, timeout=timeout,
-                          cwd=REPO, stdin=subprocess.DEVNULL, env={**os.environ, **(env or {})})
+@pytest.fixture
+def vrc(fork_server, tmp_path):
+    """``vrc ARGS`` to its end, with ``env`` added to the environment: a fork of the worker's fork
+    server (tests/conftest.py: the imports made once, not a second of CPU in each fresh
+    interpreter), else a fresh interpreter; its exit code and output."""
+    runs = []
+
+    def run(*args: str, env: dict | None = None, timeout: float = 120.0) -> subprocess.CompletedProcess:
+        full = {**os.environ, **(env or {})}
+        runs.append(args)
+        out, err = tmp_path / f"vrc-{len(runs)}.out", tmp_path / f"vrc-{len(runs)}.err"
+        p = None if fork_server is None else fork_server.spawn("vrc.cli", list(args), full, out, cwd=str(REPO),
+                                                                err=err)
+        if p is None:
+            return subprocess.run([sys.executable, "-m", "vrc.cli", *args], capture_output=True, text=True,
+                                  timeout=timeout, cwd=REPO, stdin=subprocess.DEVNULL, env=full)
+        try:
+            p.wait(timeout)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait(10)
+            raise
+        return subprocess.CompletedProcess(p.args, p.returncode, out.read_text(errors="replace"),
+                                           err.read_text(errors="replace"))
+
+    return run
 
 
 def one_error(res: subprocess.CompletedProcess) -> str:
@@ -228,7 +251,7 @@ def one_error(res: subprocess.CompletedProcess) -> str:
     return lines[0]
 
 
-def test_bad_net_is_one_error_line(tmp_path):
+def test_bad_net_is_one_error_line(tmp_path, vrc):
     (tmp_path / "bad.net.xml").write_text("<net><edge", encoding="utf-8")
     p = scenario_file(tmp_path, "")
     p.write_text(p.read_text().replace(f'plain = "{PLAIN}"', 'net = "bad.net.xml"'), encoding="utf-8")
@@ -236,7 +259,7 @@ def test_bad_net_is_one_error_line(tmp_path):
     assert "site.net" in line and "bad.net.xml" in line
 
 
-def test_flow_on_a_missing_edge_is_one_error_line(tmp_path):
+def test_flow_on_a_missing_edge_is_one_error_line(tmp_path, vrc):
     p = scenario_file(tmp_path, """\
         [[sumo.flows]]
         id = "f"
@@ -248,7 +271,7 @@ def test_flow_on_a_missing_edge_is_one_error_line(tmp_path):
     assert "sumo.flows[0].to" in line and "Q_out" in line
 
 
-def test_routes_file_on_a_missing_edge_is_one_error_line(tmp_path):
+def test_routes_file_on_a_missing_edge_is_one_error_line(tmp_path, vrc):
     (tmp_path / "extra.rou.xml").write_text(
         '<routes><vehicle id="v" depart="0"><route edges="W_in nowhere"/></vehicle></routes>\n', encoding="utf-8")
     p = scenario_file(tmp_path, """\
@@ -268,7 +291,7 @@ def _alive(pid: int) -> bool:
 
 
 @pytest.mark.parametrize("hang", [False, True])
-def test_sumo_that_fails_to_start_is_one_error_line_and_no_orphan(tmp_path, hang):
+def test_sumo_that_fails_to_start_is_one_error_line_and_no_orphan(tmp_path, vrc, hang):
     """Over TraCI (a sumo binary named by VRC_SUMO_BINARY): one that exits with an error, and
     one that never answers; both are one error line, and the process is gone after."""
     pid_file = tmp_path / "sumo.pid"
@@ -287,7 +310,7 @@ def test_sumo_that_fails_to_start_is_one_error_line_and_no_orphan(tmp_path, hang
     assert not _alive(pid), f"sumo {pid} left running"
 
 
-def test_bench_world_writes_its_figures(tmp_path):
+def test_bench_world_writes_its_figures(tmp_path, vrc):
     """The bench on its own grid (its net made from the plain XML, its persons from its routes
     file), 2 s of it with the flows scaled: the figures, the stages and the most vehicles and
     persons at once, each counted by kind."""
