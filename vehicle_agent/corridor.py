@@ -63,6 +63,7 @@ class CorridorVehicleCore(Core):
         ref = first.frame  # every site's origin in the first site's frame: the cells
         self.origins = {s: np.array(ref.to_local(leg.frame.lat0_deg, leg.frame.lon0_deg), dtype=np.float64)
                         for s, leg in self.legs.items()}
+        self._gaps: dict[tuple[str, str], float] = {}
         self.k = 0  # the index in route of the site it is in
         self.next_site = ""  # announced: within ahead_m of its boundary
         self.last_tick_ns: int | None = None
@@ -89,7 +90,14 @@ class CorridorVehicleCore(Core):
         """How far ``p`` is past the boundary between the cells of sites ``a`` and ``b`` [m]
         (negative: still in ``a``'s)."""
         oa, ob = self.origins[a], self.origins[b]
-        return float((p - oa) @ (p - oa) - (p - ob) @ (p - ob)) / (2.0 * float(np.linalg.norm(ob - oa)))
+        return float((p - oa) @ (p - oa) - (p - ob) @ (p - ob)) / self._twice_gap(a, b)
+
+    def _twice_gap(self, a: str, b: str) -> float:
+        """Twice the distance between the origins of sites ``a`` and ``b`` [m], worked out once a pair."""
+        g = self._gaps.get((a, b))
+        if g is None:
+            g = self._gaps[(a, b)] = 2.0 * float(np.linalg.norm(self.origins[b] - self.origins[a]))
+        return g
 
     def _past_each(self, pts: np.ndarray, a: str, b: str) -> np.ndarray:
         """:meth:`_past` of each row of ``pts`` (n x 2), at once: the same values to the bit (a
@@ -97,7 +105,7 @@ class CorridorVehicleCore(Core):
         oa, ob = self.origins[a], self.origins[b]
         da, db = pts - oa, pts - ob
         return ((da[:, 0] * da[:, 0] + da[:, 1] * da[:, 1]) - (db[:, 0] * db[:, 0] + db[:, 1] * db[:, 1])) / (
-            2.0 * float(np.linalg.norm(ob - oa)))
+            self._twice_gap(a, b))
 
     def _to_leg(self, src: VehicleCore, dst: VehicleCore, xy: np.ndarray) -> np.ndarray:
         lat, lon = src.frame.to_wgs84(xy[:, 0], xy[:, 1])
