@@ -496,24 +496,37 @@ def test_wire_etsi_roadside_unit_sends_cpms_only():
 def test_compile_once_then_load_from_the_cache(tmp_path, monkeypatch):
     from gateway.etsi import asn1spec
 
+    # the first compile is asn1tools' own; the later ones the cache asks for (a damaged entry, the cache
+    # off) are counted and hand back that same specification: what they test is which way the cache
+    # went, not asn1tools again (most of a second of CPU each)
+    compiled, real = [], asn1spec.compile_set
+
+    def compile_set(name):
+        compiled.append(name)
+        return real(name) if len(compiled) == 1 else first
+
+    monkeypatch.setattr(asn1spec, "compile_set", compile_set)
     monkeypatch.setenv("VRC_CACHE_DIR", str(tmp_path))
     monkeypatch.setattr(asn1spec, "_compiled", {})
     monkeypatch.setattr(asn1spec, "timings", {})
     first = asn1spec.spec("cam")
-    assert asn1spec.timings["cam"]["source"] == "compiled"
+    assert asn1spec.timings["cam"]["source"] == "compiled" and compiled == ["cam"]
     (entry,) = (tmp_path / "asn1").glob("cam-*.pickle")
     monkeypatch.setattr(asn1spec, "_compiled", {})
     again = asn1spec.spec("cam")
-    assert asn1spec.timings["cam"]["source"] == "cache"
-    assert again.encode("CAM", {**_cam_value()}) == first.encode("CAM", _cam_value())
-    entry.write_bytes(b"not a pickle")  # a damaged entry is compiled anew
+    assert asn1spec.timings["cam"]["source"] == "cache" and len(compiled) == 1
+    assert again is not first and again.encode("CAM", {**_cam_value()}) == first.encode("CAM", _cam_value())
+    entry.write_bytes(b"not a pickle")  # a damaged entry is compiled anew, and written anew
     monkeypatch.setattr(asn1spec, "_compiled", {})
     asn1spec.spec("cam")
-    assert asn1spec.timings["cam"]["source"] == "compiled"
+    assert asn1spec.timings["cam"]["source"] == "compiled" and len(compiled) == 2
+    monkeypatch.setattr(asn1spec, "_compiled", {})
+    assert asn1spec.spec("cam").encode("CAM", _cam_value()) == first.encode("CAM", _cam_value())
+    assert asn1spec.timings["cam"]["source"] == "cache" and len(compiled) == 2
     monkeypatch.setenv("VRC_CACHE_DIR", "off")
     monkeypatch.setattr(asn1spec, "_compiled", {})
     asn1spec.spec("cam")
-    assert asn1spec.timings["cam"]["source"] == "compiled"
+    assert asn1spec.timings["cam"]["source"] == "compiled" and len(compiled) == 3
 
 
 def _cam_value():
