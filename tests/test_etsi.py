@@ -4,7 +4,9 @@ datagrams at a gateway's UDP port."""
 
 from __future__ import annotations
 
+import copy
 import fcntl
+import functools
 import hashlib
 import math
 import os
@@ -69,8 +71,25 @@ def _compiled(which, paths):
     (whole or not at all: a rename), the others wait on the lock and load the pickle (10 ms
     against 0.5-1 s). The key is the files' bytes and the versions, so a stale pickle is never read."""
     if which not in _SPECS:
-        _SPECS[which] = _load_or_compile(which, paths) if _SHARED else asn1tools.compile_files(list(paths), "uper")
+        _SPECS[which] = _load_or_compile(which, paths) if _SHARED else _compile_files(paths)
     return _SPECS[which]
+
+
+@functools.cache
+def _parsed(path: str) -> dict:
+    return asn1tools.parse_files([path])
+
+
+def _compile_files(paths) -> object:
+    """``asn1tools.compile_files(paths, "uper")``, with each file parsed once a process: the
+    dictionary of a set of files is the union of its files' modules (what parse_files makes of
+    their text joined), and the two CPM sets share all but one file, the 282 kB CDD among them."""
+    modules: dict = {}
+    for p in paths:
+        for name, module in _parsed(p).items():
+            assert name not in modules, f"{p}: module {name} twice in one set"
+            modules[name] = copy.deepcopy(module)  # compile_dict's, not the next set's
+    return asn1tools.compile_dict(modules, "uper")
 
 
 def _load_or_compile(which, paths):
@@ -84,7 +103,7 @@ def _load_or_compile(which, paths):
         fcntl.flock(lock, fcntl.LOCK_EX)
         if entry.exists():
             return pickle.loads(entry.read_bytes())
-        spec = asn1tools.compile_files(list(paths), "uper")
+        spec = _compile_files(paths)
         tmp = entry.with_suffix(f".{os.getpid()}.tmp")
         tmp.write_bytes(pickle.dumps(spec))
         os.replace(tmp, entry)
