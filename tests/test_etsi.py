@@ -610,10 +610,11 @@ def test_ten_thousand_random_datagrams_at_the_gateways_udp_port_each_counted():
     window = 64  # datagrams in flight: loopback drops what overflows the receive buffer
     try:
         for i, d in enumerate(datagrams):
-            deadline = time.monotonic() + 30
-            while shell.io["datagrams_received"] <= i - window:
-                assert time.monotonic() < deadline, "the gateway stopped taking datagrams"
-                time.sleep(0.0002)
+            if i - shell.io["datagrams_received"] >= window:  # a full window: on once half of it is taken
+                deadline = time.monotonic() + 30  # (a wait per half window, not a poll per datagram)
+                while i - shell.io["datagrams_received"] > window // 2:
+                    assert time.monotonic() < deadline, "the gateway stopped taking datagrams"
+                    time.sleep(0.001)
             tx.sendto(d, sock.getsockname())
         wait_for(lambda: shell.io["datagrams_received"] == len(datagrams), 30, "every datagram to arrive")
         assert rx.is_alive()
