@@ -1,5 +1,5 @@
-"""``vrc export --foxglove`` against Foxglove's own published JSON Schemas, and ``vrc export
---ros2`` read back with rosbags' own reader.
+"""``vrc export --foxglove`` writes what the recording holds, against Foxglove's own published
+JSON Schemas, and ``vrc export --ros2`` read back with rosbags' own reader.
 
 The ``foxglove.*`` schemas are the files of the npm package ``@foxglove/schemas`` vendored
 unchanged in ``vrc/interop/foxglove_schemas/`` (see its NOTICE); ``jsonschema`` validates
@@ -20,7 +20,8 @@ import pytest
 from mcap.reader import make_reader
 
 from common.keys import parse
-from runtime.recording import read_decoded
+from common.messages import RiskMap, decode
+from runtime.recording import read_decoded, read_messages
 from vrc.interop import ros2 as ros2_mod
 from vrc.interop import scene as scene_mod
 from vrc.tools import export as export_mod
@@ -49,18 +50,48 @@ def recorded_kinds() -> Counter:
 
 @pytest.fixture(scope="module")
 def foxglove_export(tmp_path_factory):
+    """The golden recording exported: the counts export_foxglove returned, every message of the file
+    (schema name, schema encoding, schema text, topic, message encoding, the message's JSON), and the
+    names of the schemas its summary lists."""
     out = tmp_path_factory.mktemp("fox") / "fox.mcap"
     counts = export_mod.export_foxglove(TRAFFIC, out)
     with open(out, "rb") as fh:
         reader = make_reader(fh)
+        summary_schemas = {s.name for s in reader.get_summary().schemas.values()}
         msgs = [(s.name, s.encoding, s.data, c.topic, c.message_encoding, json.loads(m.data))
                 for s, c, m in reader.iter_messages()]
-    return counts, msgs
+    return counts, msgs, summary_schemas
 
 
 # the tests that read the module's export go to one xdist worker: each worker that runs one of them
 # would export the golden recording again (2-3 s of CPU)
 SHARES_EXPORT = pytest.mark.xdist_group("interop-foxglove-export")
+
+
+@SHARES_EXPORT
+def test_export_foxglove_writes_what_the_recording_holds(foxglove_export):
+    """A message per recorded state, risk map and site on its topics, the five schemas in the file's
+    summary, a risk cube per anchor, the ICV's fix where the site is, and the file holds what the
+    export counted."""
+    counts, msgs, summary_schemas = foxglove_export
+    src = list(read_messages(TRAFFIC))
+    n_state = sum(1 for m in src if m.topic.endswith("/state"))
+    n_risk = sum(1 for m in src if m.topic.endswith("/cloud/risk"))
+    assert counts["/icvs"] == counts["/icv/icv-1/fix"] == counts["/icv/icv-1/mode"] == n_state
+    assert counts["/risk"] == counts["/risk/grid"] == n_risk
+    assert counts["/site"] == counts["/site/fix"] == 1
+    assert summary_schemas == {"foxglove.SceneUpdate", "foxglove.LocationFix", "foxglove.Grid", "vrc.VehicleMode",
+                               "vrc.Health"}
+    anchors = len(decode(next(m for m in src if m.topic.endswith("/cloud/risk")).payload, expect=RiskMap).risk_array())
+    seen = Counter()
+    for _name, encoding, _data, topic, msg_encoding, doc in msgs:
+        assert msg_encoding == "json" and encoding == "jsonschema"
+        seen[topic] += 1
+        if topic == "/risk":
+            assert len(doc["entities"][0]["cubes"]) == anchors
+        if topic == "/icv/icv-1/fix":
+            assert 31.0 < doc["latitude"] < 31.5 and 121.0 < doc["longitude"] < 122.0
+    assert seen == counts
 
 
 def test_vendored_schemas_are_foxglove_s_and_carry_their_license():
@@ -97,7 +128,7 @@ def spread(items: list, n: int) -> list:
 
 @SHARES_EXPORT
 def test_every_exported_message_validates_against_the_official_schema(foxglove_export):
-    counts, msgs = foxglove_export
+    counts, msgs, _ = foxglove_export
     checkers = {name: validator(official(name)) for name in scene_mod.FOXGLOVE_TYPES}
     checkers |= {name: validator(doc) for name, doc in scene_mod.OWN_SCHEMAS.items()}
     by_topic: dict[str, list] = {}
@@ -123,7 +154,7 @@ def test_every_exported_message_validates_against_the_official_schema(foxglove_e
 @SHARES_EXPORT
 def test_the_validator_refuses_what_the_export_used_to_write(foxglove_export):
     """An entity without the primitive arrays it does not use (the export's old shape) fails."""
-    _, msgs = foxglove_export
+    _, msgs, _ = foxglove_export
     doc = copy.deepcopy(next(m[5] for m in msgs if m[3] == "/objects"))
     check = validator(official("foxglove.SceneUpdate"))
     assert check.is_valid(doc)
@@ -145,7 +176,7 @@ def test_the_risk_colours_are_matplotlib_s_jet():
 
 @SHARES_EXPORT
 def test_export_counts_follow_the_recording(foxglove_export):
-    counts, msgs = foxglove_export
+    counts, msgs, _ = foxglove_export
     rec = recorded_kinds()
     n = {kind: sum(v for (k, _), v in rec.items() if k == kind) for kind in ("state", "risk", "objects", "path")}
     assert counts["/icvs"] == counts["/icv/icv-1/fix"] == counts["/icv/icv-1/mode"] == n["state"]
@@ -162,7 +193,7 @@ def test_export_counts_follow_the_recording(foxglove_export):
 
 @SHARES_EXPORT
 def test_the_risk_grid_holds_each_cell_s_largest_anchor_risk(foxglove_export):
-    _, msgs = foxglove_export
+    _, msgs, _ = foxglove_export
     site = next(m.message for m in read_decoded(TRAFFIC) if m.schema_name == "SiteMap")
     risk = next(m.message for m in read_decoded(TRAFFIC) if m.schema_name == "RiskMap").risk_array()
     grid = next(d for *_, topic, _, d in msgs if topic == "/risk/grid")

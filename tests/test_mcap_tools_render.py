@@ -1,19 +1,16 @@
 """``vrc render`` draws the risk map in the paper's colours where the anchors are, with a colour
-bar, a scale bar, a legend and a label per road user, and ``vrc export --foxglove`` writes what
-the recording holds."""
+bar, a scale bar, a legend and a label per road user; ``vrc export --foxglove`` refuses a recording
+without a site map and colours risk as the paper does (what it writes: tests/test_interop_export.py)."""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 import pytest
-from mcap.reader import make_reader
 
 from common.geo import LocalFrame
-from common.messages import ObjectList, RiskMap, VehicleState, decode
-from runtime.recording import read_messages
+from common.messages import ObjectList, VehicleState
 from vrc.tools import export as export_mod
 from vrc.tools import render as render_mod
 
@@ -114,36 +111,8 @@ def test_critical_moment_is_the_riskiest_frame_near_the_icv():
 
 
 # --------------------------------------------------------------------------- Foxglove export
-# every message against Foxglove's official schemas: tests/test_interop_export.py
-def test_export_foxglove_writes_what_the_recording_holds(tmp_path):
-    out = tmp_path / "fox.mcap"
-    counts = export_mod.export_foxglove(TRAFFIC, out)
-    src = list(read_messages(TRAFFIC))
-    n_state = sum(1 for m in src if m.topic.endswith("/state"))
-    n_risk = sum(1 for m in src if m.topic.endswith("/cloud/risk"))
-    assert counts["/icvs"] == counts["/icv/icv-1/fix"] == counts["/icv/icv-1/mode"] == n_state
-    assert counts["/risk"] == counts["/risk/grid"] == n_risk
-    assert counts["/site"] == counts["/site/fix"] == 1
-    seen = {}
-    with open(out, "rb") as fh:
-        reader = make_reader(fh)
-        summary = reader.get_summary()
-        assert {s.name for s in summary.schemas.values()} == {"foxglove.SceneUpdate", "foxglove.LocationFix",
-                                                                "foxglove.Grid", "vrc.VehicleMode", "vrc.Health"}
-        for schema, channel, message in reader.iter_messages():
-            assert channel.message_encoding == "json" and schema.encoding == "jsonschema"
-            doc = json.loads(message.data)
-            seen[channel.topic] = seen.get(channel.topic, 0) + 1
-            if channel.topic == "/risk":
-                cubes = doc["entities"][0]["cubes"]
-                risk_first = decode(next(m for m in src if m.topic.endswith("/cloud/risk")).payload,
-                                    expect=RiskMap).risk_array()
-                assert len(cubes) == len(risk_first)
-            if channel.topic == "/icv/icv-1/fix":
-                assert 31.0 < doc["latitude"] < 31.5 and 121.0 < doc["longitude"] < 122.0
-    assert seen == counts
-
-
+# what the export writes, and every message against Foxglove's official schemas: tests/test_interop_export.py
+# (one export of the golden recording for all of them)
 def test_export_rejects_a_file_without_a_site_map(tmp_path, capsys):
     from runtime.recording import McapLog
 
