@@ -172,7 +172,7 @@ class BagConverter:
     """One recorded message -> its ROS 2 messages, as (topic, type name, message)."""
 
     def __init__(self) -> None:
-        self.scene = Scene()
+        self.scene = Scene(risk_cubes=False)  # the bag carries the risk map as its OccupancyGrid only
         self.types = RosTypes()
 
     def convert(self, key: str, msg, t_ns: int) -> list[tuple[str, str, object]]:
@@ -204,7 +204,7 @@ class BagConverter:
         if item.schema == "vrc.VehicleMode":
             return [(ros_name(item.topic), "std_msgs/msg/String",
                      ty.String(data=json.dumps(item.msg, separators=(",", ":"))))]
-        return []  # the risk cubes (the grid carries the map), the paths' lines (Path does), Health
+        return []  # the paths' lines (Path does), Health
 
 
 def export_ros2(src: str | os.PathLike, dst: str | os.PathLike) -> dict[str, int]:
