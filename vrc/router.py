@@ -34,6 +34,13 @@ def router_config(listen: list[str] | None, connect: list[str] | None = None,
         conf.insert_json5("connect/endpoints", json.dumps([check_endpoint(e) for e in connect]))
     if not config_file:
         conf.insert_json5("scouting/multicast/enabled", "false")
+    # zenoh's open() waits scouting/delay (500 ms unless set) for the peers multicast scouting would
+    # find; with it off there are none, and every router start (each launch, each of a corridor's
+    # routers) waited the half second out. It listens before that wait: the ready file means the same.
+    # A config file that sets the delay keeps its own.
+    if json.loads(conf.get_json("scouting/delay")) is None and json.loads(
+            conf.get_json("scouting/multicast/enabled")) is False:
+        conf.insert_json5("scouting/delay", "0")
     return conf
 
 
