@@ -84,6 +84,8 @@ STARTUP_TIMEOUT_S = 120.0  # an agent not ready by then never will be (it is rep
 STOP_TIMEOUT_S = 15.0
 FAULT_ACTIONS = ("kill", "term", "stop", "cont", "start", "restart")
 REACTION_WINDOW_S = 10.0
+RECORDED_WAIT_S = 5.0  # at the end, the longest the launcher waits for the recorder to hold what the agents sent
+STALLED_REPORTS = 3  # the recorder's Health (every 0.5 s) this many intervals in a row without one missing message
 FOXGLOVE_PORT = 8765  # Foxglove's usual WebSocket port
 SITE_ROLES = ("rsu", "cloud")  # a corridor's agents that belong to a site (on its router); the rest to the backbone
 WIRES = ("msgpack", "etsi")  # what the roadside units send: ObjectLists, or CPMs through the ETSI gateway
@@ -325,6 +327,7 @@ class Launch:
         self.alive: dict[str, bool] = {}
         self.alive_lock = threading.Lock()
         self.recorded: dict[str, int] = {}
+        self.rec_reports = 0  # how many of the recorder's Health reports came in
         self.foxglove_port: int | None = None  # the live server's, once it serves
         if getattr(args, "foxglove", None) is not None and not 0 <= args.foxglove <= 65535:
             raise ConfigError(f"--foxglove {args.foxglove} is not a TCP port")
@@ -422,17 +425,32 @@ class Launch:
             return
         with self.alive_lock:
             self.recorded = {k.split(":", 1)[1]: v for k, v in h.counters.items() if k.startswith("recorded:")}
+            self.rec_reports += 1
 
-    def _wait_recorded(self, timeout_s: float) -> None:
-        """Wait until the recorder reports at least what the agents say they sent."""
-        sent = self._sent_by_agents()
+    def _wait_recorded(self, timeout_s: float, given_up: frozenset[str] = frozenset()) -> frozenset[str]:
+        """Wait until the recorder reports at least what the agents say they sent (but the topics in
+        ``given_up``), for ``timeout_s`` at most. Messages that can no longer arrive (sent to a router
+        that was killed or restarted, or dropped on the way) are not waited for to the end: once
+        STALLED_REPORTS of the recorder's intervals in a row brought none of the missing ones, the wait
+        ends; the topics still short are returned (the summary then says what was lost). While they
+        still arrive, however slowly, it waits on."""
+        sent = {k: v for k, v in self._sent_by_agents().items() if k not in given_up}
         deadline = time.monotonic() + timeout_s
+        behind: dict[str, int] = {}
+        seen, last, same = None, None, 0
         while time.monotonic() < deadline:
             with self.alive_lock:
-                rec = dict(self.recorded)
-            if all(rec.get(k, 0) >= v for k, v in sent.items()):
-                return
+                rec, reports = dict(self.recorded), self.rec_reports
+            behind = {k: rec.get(k, 0) for k, v in sent.items() if rec.get(k, 0) < v}
+            if not behind:
+                break
+            if reports != seen:  # a new report of the recorder's: did any of the missing ones come?
+                same = same + 1 if behind == last else 0
+                seen, last = reports, behind
+                if same >= STALLED_REPORTS:
+                    break
             time.sleep(0.05)
+        return frozenset(behind)
 
     def _summaries(self, c: Child) -> list[dict]:
         out = []
@@ -680,8 +698,10 @@ class Launch:
             code = c.reap(STOP_TIMEOUT_S)
             if code != 0 and not c.expected_exit:
                 self.failures.append(f"{c.name} exited with code {code}")
+        short: frozenset[str] = frozenset()
         if not self.args.no_record:
-            self._wait_recorded(5.0)  # the last messages in flight reach the recorder (and the referee)
+            short = self._wait_recorded(RECORDED_WAIT_S)  # the last messages in flight reach the recorder (and
+            # the referee)
         for role in ("gateway", "referee", "recorder", "router"):
             for c in self.children:
                 if c.role == role and c.proc is not None:
@@ -691,7 +711,7 @@ class Launch:
                     if code != 0 and not c.expected_exit:
                         self.failures.append(f"{c.name} exited with code {code}")
             if role == "referee" and not self.args.no_record:
-                self._wait_recorded(5.0)  # and its own last Health
+                self._wait_recorded(RECORDED_WAIT_S, short)  # and its own last Health (not again what stalled)
         summary = self._summary(t0_ns, time.monotonic() - t_start)
         if self.foxglove_port:
             summary["foxglove"] = {"url": f"ws://127.0.0.1:{self.foxglove_port}"}
