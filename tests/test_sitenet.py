@@ -45,6 +45,11 @@ def net_site():
     return sitenet.build_site_via_net(P)
 
 
+# the tests that read the module's sites go to one xdist worker: each worker that runs one of them
+# would run netconvert and build both sites again (most of a second of CPU)
+SHARES_SITES = pytest.mark.xdist_group("sitenet-sites")
+
+
 def share_within(a: np.ndarray, b: np.ndarray, tol: float) -> float:
     d, _ = cKDTree(b).query(a)
     return float(np.mean(d <= tol))
@@ -57,6 +62,7 @@ def to_polyline(pt: np.ndarray, poly: np.ndarray) -> float:
 
 
 # --------------------------------------------------------------------------- same junction, same site
+@SHARES_SITES
 def test_the_net_gives_the_parametric_site_params(net_site):
     p = net_site.params
     assert (p.lanes_per_approach, p.lane_width_m, p.arm_length_m, p.setback_m) == (2, 3.5, 60.0, 6.0)
@@ -64,6 +70,7 @@ def test_the_net_gives_the_parametric_site_params(net_site):
     assert (p.site_id, p.origin_lat_deg, p.resolution_m) == (P.site_id, P.origin_lat_deg, P.resolution_m)
 
 
+@SHARES_SITES
 def test_anchors_match_the_parametric_ones(param_site, net_site):
     a, b = param_site.anchors, net_site.anchors
     assert share_within(a, b, ANCHOR_MATCH_M) >= ANCHOR_SHARE
@@ -76,11 +83,13 @@ def test_anchors_match_the_parametric_ones(param_site, net_site):
     np.testing.assert_allclose(net_site.arm_lat_m, param_site.arm_lat_m, atol=1e-9)
 
 
+@SHARES_SITES
 def test_no_two_anchors_closer_than_half_the_resolution(net_site):
     d, _ = cKDTree(net_site.anchors).query(net_site.anchors, k=2)
     assert d[:, 1].min() >= P.resolution_m / 2 - 1e-9
 
 
+@SHARES_SITES
 def test_every_drivable_point_is_within_reach_of_an_anchor(net_site):
     g = np.arange(-75.0, 75.0, 0.5)
     pts = np.stack(np.meshgrid(g, g), axis=-1).reshape(-1, 2)
@@ -89,6 +98,7 @@ def test_every_drivable_point_is_within_reach_of_an_anchor(net_site):
     assert len(pts) > 5_000 and d.max() < 2.0  # the 2 m reach of a moving object (docs/method.md)
 
 
+@SHARES_SITES
 def test_routes_follow_the_connections_as_the_parametric_lattices(param_site, net_site):
     assert list(net_site.routes) == list(param_site.routes)
     for rid, ra in param_site.routes.items():
@@ -103,6 +113,7 @@ def test_routes_follow_the_connections_as_the_parametric_lattices(param_site, ne
         assert np.linalg.norm(net_site.anchors[rb.nodes] - rb.xy, axis=2).max() < P.resolution_m / 2
 
 
+@SHARES_SITES
 def test_netconverts_own_turn_curves_are_within_a_metre(param_site):
     own = sitenet.build_site_via_net(P, turn_shapes=False)
     for rid, ra in param_site.routes.items():
@@ -112,6 +123,7 @@ def test_netconverts_own_turn_curves_are_within_a_metre(param_site):
         assert d.max() <= (ROUTE_TOL_M if ra.maneuver == "straight" else OWN_CURVES_TURN_TOL_M), (rid, d.max())
 
 
+@SHARES_SITES
 def test_static_factors_from_edges_and_markings(param_site, net_site):
     kinds = collections.Counter(s.type for s in net_site.static)
     assert kinds == collections.Counter(s.type for s in param_site.static)
@@ -123,6 +135,7 @@ def test_static_factors_from_edges_and_markings(param_site, net_site):
     assert len(net_site.crosswalks) == 4 and all(c.shape == (4, 2) for c in net_site.crosswalks)
 
 
+@SHARES_SITES
 def test_drivable_agrees_with_the_parametric_site(param_site, net_site):
     g = np.arange(-75.0, 75.0, 0.7)
     pts = np.array([(x, y) for x in g for y in g])
@@ -132,6 +145,7 @@ def test_drivable_agrees_with_the_parametric_site(param_site, net_site):
     assert [net_site.drivable(x, y) for x, y in pts[::97]] == got[::97].tolist()
 
 
+@SHARES_SITES
 def test_the_sitemap_on_the_wire_is_the_same_structure(param_site, net_site):
     m = net_site.to_message(source="cloud", stamp_ns=1)
     back = decode(m.encode(), expect=SiteMap)
@@ -146,6 +160,7 @@ def test_the_sitemap_on_the_wire_is_the_same_structure(param_site, net_site):
 
 # --------------------------------------------------------------------------- the cloud and the planner on it
 @pytest.mark.parametrize("which", ["parametric", "net"])
+@SHARES_SITES
 def test_cloud_core_ticks_and_plans_on_either_site(which, param_site, net_site):
     site = param_site if which == "parametric" else net_site
     sc = dataclasses.replace(SC, site_params=site.params, _site=site)
@@ -161,6 +176,7 @@ def test_cloud_core_ticks_and_plans_on_either_site(which, param_site, net_site):
     assert len(pts) > 10
 
 
+@SHARES_SITES
 def test_cloud_paths_agree_between_the_two_sites(param_site, net_site):
     got = []
     for site in (param_site, net_site):
@@ -179,6 +195,7 @@ def test_cloud_paths_agree_between_the_two_sites(param_site, net_site):
     tpl.test_blocked_exit_lane_is_passed_in_the_next_lane,
     tpl.test_blocked_legal_lane_in_the_solid_zone_stops_before_it,
 ], ids=lambda f: getattr(f, "__name__", str(f))[5:40])
+@SHARES_SITES
 def test_planner_cases_on_the_net_site(net_site, case, strategy):
     case(net_site, net_site.route("W", "left"), strategy)
 
@@ -304,6 +321,7 @@ def test_the_demo_runs_on_its_net_as_on_the_parametric_site(tmp_path, monkeypatc
         assert net["min_gap_m"][obj] == pytest.approx(gap, abs=0.05), obj
 
 
+@SHARES_SITES
 def test_a_rotated_junction_gives_the_rotated_arm_grids(tmp_path, param_site):
     """The same junction turned 20 degrees anticlockwise (netconvert's own turn curves): the
     arms keep their compass names, the arm grids are the parametric ones turned, every route is there."""
@@ -336,7 +354,8 @@ def test_a_rotated_junction_gives_the_rotated_arm_grids(tmp_path, param_site):
     assert len(pts) > 1000 and cKDTree(site.anchors).query(pts)[0].max() < 2.0
 
 
-def test_a_curved_arm_has_its_grid_on_the_lanes(tmp_path):
+@SHARES_SITES
+def test_a_curved_arm_has_its_grid_on_the_lanes(tmp_path, net_site):
     """The north arm bends on its way out: its lane-centre columns lie on the lanes' own shapes
     (as netconvert drew them) and its centre column on the border between the two directions."""
     files = sitenet.write_plain_xml(P, tmp_path, turn_shapes=False)
@@ -355,4 +374,4 @@ def test_a_curved_arm_has_its_grid_on_the_lanes(tmp_path):
         assert max(to_polyline(pt, shape) for pt in pts) < 0.1, lane
     bent = site.anchors[ids[:, int(np.argmin(np.abs(lat)))]]
     assert bent[:, 0].max() > 5.0  # the grid follows the bend
-    assert sorted(site.routes) == sorted(sitenet.build_site_via_net(P).routes)
+    assert sorted(site.routes) == sorted(net_site.routes)  # the straight junction's, every one
