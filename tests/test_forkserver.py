@@ -70,14 +70,21 @@ def _seen(log: Path) -> dict:
     return json.loads(log.read_text().splitlines()[-1])
 
 
-@pytest.fixture
-def server(tmp_path):
-    fs = ForkServer(tmp_path / "forkserver.log", dict(os.environ, PYTHONUNBUFFERED="1"))
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    """One server (its imports are 0.6 s of CPU) for the tests of what its forks are: each asks it for
+    children of its own, and a server that has served the others must serve the same again."""
+    fs = ForkServer(tmp_path_factory.mktemp("forkserver") / "forkserver.log", dict(os.environ, PYTHONUNBUFFERED="1"))
     yield fs
     assert fs.close() == 0
 
 
+# the tests of the module's server go to one xdist worker: each worker that ran one would start one
+SHARES_SERVER = pytest.mark.xdist_group("forkserver-server")
+
+
 @pytest.mark.live(shares_host=True)
+@SHARES_SERVER
 def test_each_fork_is_a_process_of_its_own_as_a_fresh_interpreter_would_be(server, tmp_path):
     assert server.ready(), server.error
     (tmp_path / "work").mkdir()
@@ -106,6 +113,7 @@ def test_each_fork_is_a_process_of_its_own_as_a_fresh_interpreter_would_be(serve
 
 
 @pytest.mark.live(shares_host=True)
+@SHARES_SERVER
 def test_a_fork_is_signalled_and_waited_as_popen_is(server, tmp_path):
     p = server.spawn(PROBE, ["0", "sleep"], _env(), tmp_path / "s.log")
     assert p is not None, server.error
@@ -125,10 +133,11 @@ def test_a_fork_is_signalled_and_waited_as_popen_is(server, tmp_path):
 
 
 @pytest.mark.live(shares_host=True)
+@SHARES_SERVER
 def test_a_request_it_cannot_serve_is_refused_and_a_dead_server_serves_none(server, tmp_path, monkeypatch):
     # what an interpreter reads at its start must be the server's: else a fresh interpreter is needed
     assert server.spawn(PROBE, ["0"], _env(PYTHONHASHSEED="123"), tmp_path / "x.log") is None
-    assert "PYTHONHASHSEED" in server.refused[0] and server.error is None
+    assert "PYTHONHASHSEED" in server.refused[-1] and server.error is None
     python = sys.executable
     told = []
     monkeypatch.setattr(sys, "executable", "/bin/false")  # a server that exits at once
@@ -182,6 +191,7 @@ def _wait_t0(endpoint: str, launcher: subprocess.Popen, timeout: float = 120.0) 
 
 
 @pytest.mark.skipif(os.geteuid() != 0 or shutil.which("ip") is None, reason="needs root and iproute2 (ip netns)")
+@SHARES_SERVER
 def test_a_fork_runs_in_the_network_namespace_it_is_given_and_a_missing_one_is_its_error(server, tmp_path):
     name = f"vrcfs{os.getpid() % 100000}"
     if subprocess.run(["ip", "netns", "add", name], capture_output=True).returncode != 0:
@@ -203,6 +213,7 @@ def test_a_fork_runs_in_the_network_namespace_it_is_given_and_a_missing_one_is_i
 
 
 @pytest.mark.live(shares_host=True)
+@SHARES_SERVER
 def test_a_fork_runs_at_its_requesters_niceness_not_the_servers(server, tmp_path):
     """As a fresh interpreter started by the requester would: the suite's unit tests ask at a
     lower priority than its live runs, through the same server."""
