@@ -158,7 +158,9 @@ def test_a_request_it_cannot_serve_is_refused_and_a_dead_server_serves_none(serv
 @pytest.mark.live(shares_host=True)
 def test_a_lost_server_takes_its_children_and_serves_no_more(tmp_path):
     told = []
-    fs = ForkServer(tmp_path / "forkserver.log", dict(os.environ, PYTHONUNBUFFERED="1"), on_error=told.append)
+    # warmed with what the probe imports only: a server of its own, to be killed, for what its loss does
+    fs = ForkServer(tmp_path / "forkserver.log", dict(os.environ, PYTHONUNBUFFERED="1"), on_error=told.append,
+                    warm=("numpy", "runtime.lifeline"))
     log = tmp_path / "s.log"
     p = fs.spawn(PROBE, ["0", "sleep"], _env(), log)
     assert p is not None, fs.error
