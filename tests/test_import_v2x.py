@@ -354,13 +354,11 @@ def test_bad_arguments_and_a_missing_data_file(tmp_path, capsys, imported):
 
 # --------------------------------------------------------------------------- live
 @pytest.mark.live
-def test_launch_of_an_imported_scene_over_real_processes(tmp_path):
-    from tests.conftest import Procs
-
+def test_launch_of_an_imported_scene_over_real_processes(tmp_path, procs):
     scene = tmp_path / "s1002.toml"
     assert vrc_main(["import", "v2x-seq-tfd", str(SAMPLE), "--scene", "1002", "-o", str(scene)]) == 0
     out = tmp_path / "run"
-    res = Procs(tmp_path).run("launch", str(scene), "--no-picture", "--out", str(out), timeout=120)
+    res = procs.run("launch", str(scene), "--no-picture", "--out", str(out), timeout=120)
     assert res.returncode == 0, res.stdout + res.stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["ok"], summary["failures"]
