@@ -7,8 +7,10 @@ respectively, as the virtual-time runs at those speeds do.
 They agree because both run the same cores on the same time grid: every agent ticks
 on t0 + k * period, a roadside unit's sample is the scene at its grid instant with
 noise drawn for that sample, and in virtual time a message arrives 1 ms after it was
-sent, so it is used on the same tick as live (see vrc/sim.py). Two launches of about
-8 scenario seconds each per point; the module takes under 2 minutes on a 2-core machine (the
+sent, so it is used on the same tick as live (see vrc/sim.py). Two launches per point: the
+one below runs the point's whole scenario (about 7 s: safe to its end), the one above until
+AFTER_CONTACT_S past the instant virtual time's run touches the pedestrian (about 5 s: what
+follows a contact cannot undo it). The module takes under 2 minutes on a 2-core machine (the
 virtual-time searches about a sixth of it; their splines once took a dense, multi-threaded solve that
 a busy host made minutes long)."""
 
@@ -47,6 +49,11 @@ SATURATED_MS = 300.0
 # (8.8 and 10.8 m/s, from 4 m/s), the same maximum in 10 virtual runs instead of 20 or more; a model
 # whose maximum moved under it fails as "below range", never silently.
 POINTS = [(1, 0, 8.0), (3, 50, 10.0)]
+# the run above the maximum ends this long after virtual time's contact with the pedestrian: live runs
+# on virtual time's tick grid, so its contact comes on the same tick or the next (a run more than 15 ms
+# off that timing is run again); the rest of the scenario's 4 s tail after the arrival (experiment.TAIL_S)
+# is not needed to find the contact
+AFTER_CONTACT_S = 1.5
 
 
 class LiveRerun(UserWarning):
@@ -70,10 +77,12 @@ def path_use_tick_ms(sc, latency_ms: float) -> float:
     return first + math.ceil((arrives - first) / period) * period
 
 
-def _launch(procs, tmp_path, base, scheme: int, latency_ms: int, speed: float, attempt: int) -> tuple[dict, str, float]:
-    """One live run: the vehicle's summary and how far it strayed from virtual time's timing [ms]:
-    the latest any agent's tick ran, or how much later than the tick virtual time uses them
-    one path in ten reached the vehicle, whichever is more."""
+def _launch(procs, tmp_path, base, scheme: int, latency_ms: int, speed: float, attempt: int,
+            duration_s: float | None = None) -> tuple[dict, str, float]:
+    """One live run (of ``duration_s`` scenario seconds, else the scenario's): the vehicle's summary
+    and how far it strayed from virtual time's timing [ms]: the latest any agent's tick ran, or how
+    much later than the tick virtual time uses them one path in ten reached the vehicle, whichever is
+    more."""
     name = f"s{scheme}-{latency_ms}ms-{speed:.2f}-{attempt}"
     scenario = tmp_path / f"{name}.toml"
     scenario.write_text(E.scenario_toml(base, scheme, speed))
@@ -81,6 +90,8 @@ def _launch(procs, tmp_path, base, scheme: int, latency_ms: int, speed: float, a
     argv = ["launch", str(scenario), "--seed", str(SEED), "--out", str(out), "--no-record", "--quiet"]
     if latency_ms:
         argv += ["--latency", f"{latency_ms}ms"]
+    if duration_s is not None:
+        argv += ["--duration", repr(duration_s)]
     res = procs.run(*argv, timeout=120)
     assert res.returncode == 0, res.stdout + res.stderr
     summary = json.loads((out / "summary.json").read_text())
@@ -97,7 +108,8 @@ def _launch(procs, tmp_path, base, scheme: int, latency_ms: int, speed: float, a
     return veh, worst, late[worst]
 
 
-def _live_outcome(procs, tmp_path, base, scheme: int, latency_ms: int, speed: float, collides: bool) -> dict:
+def _live_outcome(procs, tmp_path, base, scheme: int, latency_ms: int, speed: float, collides: bool,
+                  duration_s: float | None = None) -> dict:
     """The live run at ``speed``. A run that ends otherwise than ``collides`` (with the
     pedestrian, as virtual time's run does) while some
     tick ran more than STALL_MS late, or while one path in ten reached the vehicle after
@@ -109,7 +121,7 @@ def _live_outcome(procs, tmp_path, base, scheme: int, latency_ms: int, speed: fl
     cannot be compared there."""
     strayed = []
     for attempt in range(ATTEMPTS):
-        veh, worst, late_ms = _launch(procs, tmp_path, base, scheme, latency_ms, speed, attempt)
+        veh, worst, late_ms = _launch(procs, tmp_path, base, scheme, latency_ms, speed, attempt, duration_s)
         agrees = veh["collided"] is collides and (not collides or E.PEDESTRIAN_ID in veh["collisions"])
         if agrees or late_ms <= STALL_MS:
             return veh
@@ -145,7 +157,10 @@ def test_live_runs_agree_with_the_virtual_time_maximum(procs, tmp_path, base, sc
     assert virt_lo.safe and not virt_hi.safe, \
         f"{where}: virtual time at {lo_v:.2f} / {hi_v:.2f} m/s: {virt_lo}, {virt_hi}"
     below = _live_outcome(procs, tmp_path, base, scheme, latency_ms, lo_v, collides=False)
-    above = _live_outcome(procs, tmp_path, base, scheme, latency_ms, hi_v, collides=True)
+    whole = parse_scenario(E.point_table(base, scheme, hi_v)).duration_s
+    contact = virt_hi.collisions.get(E.PEDESTRIAN_ID)
+    until = whole if contact is None else min(whole, round(contact + AFTER_CONTACT_S, 3))
+    above = _live_outcome(procs, tmp_path, base, scheme, latency_ms, hi_v, collides=True, duration_s=until)
     assert below["collided"] is False, f"{where}: live run at {lo_v:.2f} m/s collided: {below['collisions']} " \
                                        f"(virtual time: min gap {virt_lo.min_gap_pedestrian_m:.3f} m)"
     assert above["collided"] is True, (f"{where}: live run at {hi_v:.2f} m/s ended safe, min gap "
