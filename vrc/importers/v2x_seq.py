@@ -1036,6 +1036,8 @@ def import_scene(root, scene_id: str, out_toml, *, loop: str = "open", utm_zone:
     out_toml = Path(out_toml)
     if out_toml.suffix != ".toml":
         raise ConfigError(f"-o: expected a .toml file name, got {str(out_toml)!r}", field="-o")
+    # a map named on the command line is read first: a bad one is its error before the CSV files are read
+    hd = read_hdmap(Path(hdmap), Path(hdmap).name) if hdmap is not None else None
     files = read_scene(Path(root), scene_id)
     inter = str(files.cooperative["intersect_id"][0])
     site_files = [files]
@@ -1049,8 +1051,8 @@ def import_scene(root, scene_id: str, out_toml, *, loop: str = "open", utm_zone:
             cand = base / "maps" / f"hdmap{inter}.json"
             if cand.is_file():
                 hdmap = cand
+                hd = read_hdmap(cand, cand.name)
                 break
-    hd = read_hdmap(Path(hdmap), Path(hdmap).name) if hdmap is not None else None
     data_path = out_toml.with_suffix(".npz")
     imp = build_scene(files, site_files, loop=loop, utm_zone=utm_zone, site_radius_m=site_radius_m,
                       data_name=data_path.name, hdmap=hd, place=place)
