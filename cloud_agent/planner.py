@@ -772,6 +772,13 @@ class ConflictZone:
 
     @classmethod
     def of(cls, site: Site, route: Route) -> ConflictZone:
+        """The zone of ``route`` on ``site``, made once per route and site (about 10 ms: a
+        conflict interval per column), shared by every core that plans on them (read it,
+        never change it)."""
+        return _made_once(_ZONES, (route, site, route.xy), lambda: cls._of(site, route))
+
+    @classmethod
+    def _of(cls, site: Site, route: Route) -> ConflictZone:
         cols = route.cols
         s = np.zeros((route.rows, cols))
         enter, exit_ = np.full(cols, np.nan), np.full(cols, np.nan)
@@ -781,7 +788,12 @@ class ConflictZone:
             iv = conflict_interval(site, line, route.approach)
             if iv is not None:
                 enter[c], exit_[c] = iv
+        for a in (s, enter, exit_):
+            a.setflags(write=False)
         return cls(s, enter, exit_)
+
+
+_ZONES: dict[int, tuple] = {}
 
 
 def time_to_clear(dist_m: float, v0_mps: float, accel_mps2: float = CLEAR_ACCEL_MPS2,
