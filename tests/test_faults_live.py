@@ -44,7 +44,8 @@ def fault_time(s: dict, action: str, target: str) -> float:
 
 
 def test_cloud_restarted_vehicle_returns_to_cooperative(procs, tmp_path):
-    s = launch(procs, tmp_path, "--duration", "14", "--fault", "kill:cloud@4s", "--fault", "start:cloud@6s",
+    # 13 s: a second past the latest return the test allows (6 s after the restart at 6 s)
+    s = launch(procs, tmp_path, "--duration", "13", "--fault", "kill:cloud@4s", "--fault", "start:cloud@6s",
                "--no-record")
     t_kill, t_start = fault_time(s, "kill", "cloud/cloud"), fault_time(s, "start", "cloud/cloud")
     tl = modes(s)
@@ -61,7 +62,8 @@ def test_cloud_restarted_vehicle_returns_to_cooperative(procs, tmp_path):
 def test_frozen_cloud_is_detected_by_staleness(procs, tmp_path):
     """SIGSTOP keeps the cloud's sockets and liveliness token (lease 10 s) alive; the
     vehicle notices from the age of the data, long before any lease could expire."""
-    s = launch(procs, tmp_path, "--duration", "14", "--fault", "stop:cloud@5s", "--fault", "cont:cloud@9s",
+    # 12 s: a second past the latest return the test allows (2 s after the thaw at 9 s)
+    s = launch(procs, tmp_path, "--duration", "12", "--fault", "stop:cloud@5s", "--fault", "cont:cloud@9s",
                "--no-record")
     t_stop, t_cont = fault_time(s, "stop", "cloud/cloud"), fault_time(s, "cont", "cloud/cloud")
     tl = modes(s)
@@ -120,7 +122,8 @@ def test_router_restart_every_agent_resumes_on_its_own(procs, tmp_path):
 
 
 def test_three_second_downlink_outage(procs, tmp_path):
-    s = launch(procs, tmp_path, "--duration", "12", "--outage", "cloud->veh: 5s-8s", "--no-record")
+    # 10 s: a second past the latest return the test allows (recover_after_s + 0.5 s after the outage)
+    s = launch(procs, tmp_path, "--duration", "10", "--outage", "cloud->veh: 5s-8s", "--no-record")
     tl = modes(s)
     left = first_after(tl, 5.0, lambda m: m != "cooperative")
     assert left and left["t_s"] <= 5.0 + CFG.degrade_after_s + TICK + SLACK, tl

@@ -107,9 +107,12 @@ def test_cloud_output_rate_and_rsu_inputs(demo_run):
 
 def test_cloud_killed_vehicle_falls_back_and_stops(procs, tmp_path):
     """Run with --no-fork-server: every process a fresh interpreter, the way the other live runs
-    (forks of the fork server, tests/test_forkserver.py) are compared with."""
+    (forks of the fork server, tests/test_forkserver.py) are compared with. 13 s: the vehicle leaves
+    cooperative a second after the kill at 6 s and is in minimal_risk two seconds after that (its data
+    3 s old); from the degraded mode's speed cap at most (5 m/s) its comfortable stop at 2 m/s2
+    takes 2.5 s: standing by 11.5 s at the latest, with a second and a half to spare."""
     out = tmp_path / "kill"
-    res = procs.run("launch", "occluded-pedestrian", "--latency", "100ms", "--no-picture", "--duration", "14",
+    res = procs.run("launch", "occluded-pedestrian", "--latency", "100ms", "--no-picture", "--duration", "13",
                     "--fault", "kill:cloud@6s", "--no-record", "--no-fork-server", "--out", str(out),
                     timeout=240)  # no recording read
     assert res.returncode == 0, res.stdout + res.stderr
