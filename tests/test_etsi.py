@@ -12,6 +12,7 @@ import math
 import os
 import pickle
 import random
+import re
 import socket
 import sys
 import threading
@@ -55,21 +56,27 @@ def independent(which: str):
 
 
 _SPECS: dict = {}
-_SHARED: list[Path] = []  # the folder the workers of one run share their compiled specs in (set below)
+_SHARED: list[Path] = []  # the folder the runs and their workers share their compiled specs in (set below)
 
 
 @pytest.fixture(autouse=True, scope="module")
 def _shared_spec_folder(tmp_path_factory):
-    """Under pytest-xdist each worker is a process of its own: they share the run's temporary root
-    (a worker's base folder is a child of it), alone, the base folder is the run's."""
+    """The user's cache directory, as the gateway's own compiled specifications (``asn1-independent``
+    beside its ``asn1``); with the cache off (``VRC_CACHE_DIR=off``) the run's temporary root, which
+    the workers of pytest-xdist share (a worker's base folder is a child of it; alone, the base
+    folder is the run's)."""
+    from common.sitecache import user_cache_dir
+
     base = tmp_path_factory.getbasetemp()
-    _SHARED[:] = [base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base]
+    _SHARED[:] = [user_cache_dir("asn1-independent")
+                  or (base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base) / "etsi-independent-specs"]
 
 
 def _compiled(which, paths):
-    """asn1tools' own compile of the files, once a run: the first worker compiles and pickles it
-    (whole or not at all: a rename), the others wait on the lock and load the pickle (10 ms
-    against 0.5-1 s). The key is the files' bytes and the versions, so a stale pickle is never read."""
+    """asn1tools' own compile of the files, once a machine: the first worker compiles and pickles
+    it (whole or not at all: a rename), the others wait on the lock and load the pickle (10 ms
+    against 0.5-1 s). The key is the files' bytes and the versions, so a stale pickle is never read;
+    one that does not load is compiled again."""
     if which not in _SPECS:
         _SPECS[which] = _load_or_compile(which, paths) if _SHARED else _compile_files(paths)
     return _SPECS[which]
@@ -96,17 +103,22 @@ def _load_or_compile(which, paths):
     h = hashlib.sha256(f"{which}\n{sys.version}\n{asn1tools.__version__}\n".encode())
     for p in paths:
         h.update(Path(p).read_bytes())
-    folder = _SHARED[0] / "etsi-independent-specs"
+    folder = _SHARED[0]
     folder.mkdir(parents=True, exist_ok=True)
     entry = folder / f"{which}-{h.hexdigest()[:24]}.pickle"
     with open(folder / f"{which}.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
-        if entry.exists():
+        try:
             return pickle.loads(entry.read_bytes())
+        except Exception:  # missing, or damaged since: compiled again
+            pass
         spec = _compile_files(paths)
         tmp = entry.with_suffix(f".{os.getpid()}.tmp")
         tmp.write_bytes(pickle.dumps(spec))
         os.replace(tmp, entry)
+        for old in folder.glob(f"{which}-*.pickle"):  # another version's (not cpm-asn1c's for cpm)
+            if old != entry and re.fullmatch(rf"{re.escape(which)}-[0-9a-f]{{24}}\.pickle", old.name):
+                old.unlink(missing_ok=True)
         return spec
 
 
