@@ -337,6 +337,11 @@ class Link:
         prepare = DELAY_MODELS[self.spec.delay].prepare
         if prepare is not None:
             prepare()  # e.g. an import, while the link is set up, not on its first message
+        # the spec if it changes nothing and draws no random number (the fixed model at 0, no
+        # loss, outage or duplicate): deliveries() then takes its short way (the same result and
+        # counts, without the draws the general way makes to find a delay of 0); kept as the spec
+        # itself, so that a spec set on the link later is judged anew
+        self._plain = self.spec if self.spec.is_ideal and not DELAY_MODELS[self.spec.delay].random else None
 
     @property
     def dropped(self) -> int:
@@ -366,6 +371,16 @@ class Link:
         """Delivery times [ns] of a message received at ``recv_ns`` ([] = dropped)."""
         self.offered += 1
         s = self.spec
+        if s is self._plain:  # an ideal link (see __post_init__): at once, or after the one before if FIFO
+            t = recv_ns
+            if s.fifo:
+                if t < self._last_ns:
+                    t = self._last_ns
+                self._last_ns = t
+            self.delivered += 1
+            if len(self._delays_ns) < 100_000:
+                self._delays_ns.append(t - recv_ns)
+            return [t]
         if s.outages:
             t = (recv_ns - self.t0_ns) / 1e9
             if any(a <= t < b for a, b in s.outages):
@@ -404,6 +419,10 @@ class Link:
         return out
 
 
+_UNSEEN = object()
+MAX_KEYS_KEPT = 1024  # keys whose link a table remembers
+
+
 class LinkTable:
     """The links of one receiver, by sender role. Unlisted senders get an ideal link."""
 
@@ -421,9 +440,16 @@ class LinkTable:
                 self.links[snd] = Link(name, spec, seed, t0_ns)
         self.site_link = self.links.get(SITE) if crossed is not None else None
         self.crossed = crossed
+        self._by_key: dict[str, Link | None] = {}  # key -> its sender role's link (a few dozen keys a run)
 
     def deliveries(self, key: str, recv_ns: int) -> list[int]:
-        link = self.links.get(sender_role(key))
+        if not self.links:  # no link kept (every one ideal): at once (no site link either)
+            return [recv_ns]
+        link = self._by_key.get(key, _UNSEEN)
+        if link is _UNSEEN:
+            if len(self._by_key) >= MAX_KEYS_KEPT:  # a hostile publisher's many keys do not pile up
+                del self._by_key[next(iter(self._by_key))]
+            link = self._by_key[key] = self.links.get(sender_role(key))
         times = [recv_ns] if link is None else link.deliveries(recv_ns)
         if self.site_link is not None and times and self.crossed(key):  # then over the backbone
             times = [t for first in times for t in self.site_link.deliveries(first)]

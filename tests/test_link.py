@@ -244,3 +244,43 @@ def test_vehicle_cloud_links():
     assert specs["veh->cloud"] == specs["cloud->veh"] == LinkSpec("uniform", 50 * MS, 500 * MS, 0.1, True)
     assert vehicle_cloud_links(None) == {}
     assert vehicle_cloud_links(None, 0.2)["cloud->veh"] == LinkSpec(loss=0.2)
+
+
+# --------------------------------------------------------------------------- the ideal link's short way
+def _general(link: Link) -> Link:
+    link._plain = None  # the general way, draws and all
+    return link
+
+
+@pytest.mark.parametrize("spec", [LinkSpec(), LinkSpec(fifo=False)])
+def test_an_ideal_link_gives_what_the_general_way_gives_times_counts_and_stats(spec):
+    rng = np.random.default_rng(3)
+    recv = (rng.integers(0, 50, 3_000).cumsum() - rng.integers(0, 80, 3_000)).tolist()  # now and then backwards
+    fast, slow = Link("rsu->cloud", spec, 5), _general(Link("rsu->cloud", spec, 5))
+    assert fast._plain is spec
+    assert [fast.deliveries(t) for t in recv] == [slow.deliveries(t) for t in recv]
+    assert fast.stats() == slow.stats() and fast._last_ns == slow._last_ns
+    assert fast._rng.getstate() == slow._rng.getstate()  # the fixed model draws nothing either way
+    assert fast.offered == fast.delivered == 3_000
+
+
+def test_only_a_spec_that_changes_nothing_and_draws_nothing_takes_the_short_way():
+    assert Link("a->b", LinkSpec())._plain is not None
+    for spec in (LinkSpec("fixed", MS, MS), LinkSpec(loss=0.1), LinkSpec(dup=0.1), LinkSpec(outages=((1.0, 2.0),)),
+                 LinkSpec("uniform", 0, 0)):  # uniform(0, 0): ideal, but the general way draws its random numbers
+        assert Link("a->b", spec)._plain is None
+    link = Link("a->b", LinkSpec())
+    link.spec = LinkSpec("fixed", MS, MS)  # a spec set later is judged anew
+    assert link.deliveries(5) == [5 + MS]
+
+
+def test_a_table_remembers_each_keys_link_and_one_without_links_hands_over_at_once():
+    specs = {"rsu->cloud": LinkSpec("fixed", 2 * MS, 2 * MS), "veh->cloud": LinkSpec()}
+    table = LinkTable("cloud", specs, keep_ideal=True)
+    keys = ["vrc/s/rsu/r1/objects", "vrc/s/veh/v1/state", "vrc/s/cloud/risk", "not/ours"]
+    for _ in range(2):  # the second time from what the table remembers
+        assert [table.deliveries(k, 10) for k in keys] == [[10 + 2 * MS], [10], [10], [10]]
+    assert table.links["rsu"].offered == 2 and table.links["veh"].offered == 2
+    empty = LinkTable("cloud", specs)  # without keep_ideal the ideal one goes; the rsu one stays
+    assert set(empty.links) == {"rsu"}
+    assert LinkTable("cloud").deliveries("vrc/s/rsu/r1/objects", 7) == [7]
