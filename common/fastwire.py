@@ -304,7 +304,7 @@ def _receiver(cls: type) -> Any:
     error = msgspec.MsgspecError
     new = cls.__new__
     recent = _recent_items
-    ref = weakref.ref
+    ref = _ItemsRef
 
     def receive(payload: bytes | bytearray | memoryview, schemas: dict[str, type]) -> Any:
         try:
@@ -329,7 +329,9 @@ def _receiver(cls: type) -> Any:
             try:
                 if len(recent) >= _RECENT_ITEMS:
                     recent.pop(next(iter(recent)), None)
-                recent[key] = (ref(msg, lambda _ref, k=key: _drop_items(k, _ref)), items)
+                gone = ref(msg, _drop_items)
+                gone.key = key
+                recent[key] = (gone, items)
             except (RuntimeError, StopIteration):  # pragma: no cover - another thread's decode at that instant
                 pass
         return msg
@@ -355,11 +357,18 @@ def _direct(cls: type) -> tuple[str, ...] | None:
     return names if _struct(cls).__struct_fields__ == ("schema", "v") + names else None
 
 
-def _drop_items(key: int, ref: Any) -> None:
+class _ItemsRef(weakref.ref):
+    """A weak reference to a message whose items' Structs are kept, with the key they are kept
+    under (one callback for all, not a function made per message)."""
+
+    __slots__ = ("key",)
+
+
+def _drop_items(ref: _ItemsRef) -> None:
     """A message gone: its items' Structs with it (unless the id is another message's now)."""
-    hit = _recent_items.get(key)
+    hit = _recent_items.get(ref.key)
     if hit is not None and hit[0] is ref:
-        _recent_items.pop(key, None)
+        _recent_items.pop(ref.key, None)
 
 
 def item_values(msg: Any, names: tuple[str, ...]) -> list[list] | None:

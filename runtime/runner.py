@@ -38,7 +38,7 @@ from collections.abc import Callable
 from typing import Any
 
 from common import keys
-from common.clock import Clock, VirtualClock
+from common.clock import Clock, VirtualClock, WallClock
 from common.errors import DecodeError
 from common.limits import Limits, LogLimiter, RateLimiter
 from common.link import LinkTable
@@ -140,7 +140,7 @@ class Inbox:
     def wait(self, timeout_s: float) -> None:
         """Until enough is put (``wake_at``) or it is woken, or ``timeout_s`` passes; at once if
         enough waits already."""
-        if self.pressing():
+        if len(self._q) >= self.wake_at:  # pressing(), a call fewer
             self._wake.acquire(blocking=False)  # what is queued now is drained next: its wake-up is spent
         elif timeout_s > 0:
             self._wake.acquire(timeout=timeout_s)
@@ -201,7 +201,7 @@ class AgentRunner:
                  declare_alive: bool = True):
         self.core = core
         self.bus = bus
-        self.clock = clock
+        self.clock = clock  # (and its reading, _now_ns)
         self.links = links or LinkTable(core.role)
         self.limits: Limits = core.limits or Limits(inbox=inbox_size)
         self.inbox = Inbox(inbox_size if inbox_size != DEFAULT_INBOX else self.limits.inbox)
@@ -251,12 +251,23 @@ class AgentRunner:
         self.tick_late_ms_max = 0.0
         self.ticks_late = 0  # ticks later than a quarter of the period
 
+    @property
+    def clock(self) -> Clock:
+        return self._clock
+
+    @clock.setter
+    def clock(self, clock: Clock) -> None:
+        self._clock = clock
+        # its reading, taken about ten times a message live: a wall clock's is time.time_ns itself
+        # (what WallClock.now_ns returns), without a Python call around it
+        self._now_ns = time.time_ns if type(clock) is WallClock else clock.now_ns
+
     # -- lifecycle ---------------------------------------------------------------
     def start(self) -> None:
         for ke in self.core.subscriptions():
             self._handles.append(self.bus.subscribe(ke, self._on_sample))
         for ke, make in self.queryables.items():
-            self._handles.append(self.bus.serve(ke, lambda _k, make=make: make(self.clock.now_ns()).encode()))
+            self._handles.append(self.bus.serve(ke, lambda _k, make=make: make(self._now_ns()).encode()))
         if self.core.alive_watch:
             self._handles.append(self.bus.watch_alive(self.core.alive_watch, self._on_alive))
         if self.declare_alive:
@@ -268,21 +279,21 @@ class AgentRunner:
         self._handles.clear()
 
     def _on_alive(self, key: str, alive: bool) -> None:
-        self.inbox.put((key, ALIVE if alive else GONE, self.clock.now_ns()))
+        self.inbox.put((key, ALIVE if alive else GONE, self._now_ns()))
 
     def _on_sample(self, key: str, payload: bytes) -> None:
         if len(payload) > self.limits.max_payload_bytes:  # not even queued: counted in the loop
             payload = OVERSIZE
         if not self.direct:
-            self.inbox.put((key, payload, self.clock.now_ns() + self.transit_ns))
+            self.inbox.put((key, payload, self._now_ns() + self.transit_ns))
         elif payload is OVERSIZE:
             self.rejected["oversize"] += 1
         else:
-            self._schedule(key, payload, self.clock.now_ns() + self.transit_ns)
+            self._schedule(key, payload, self._now_ns() + self.transit_ns)
 
     # -- one step ----------------------------------------------------------------
     def next_event_ns(self) -> int:
-        now = self.clock.now_ns()
+        now = self._now_ns()
         inbox = self.inbox
         if self._next_tick_ns is None or len(inbox._q) >= inbox.wake_at:  # never stepped yet, or something queued
             return now
@@ -310,14 +321,14 @@ class AgentRunner:
     def step(self) -> None:
         """One turn of the loop: take what the callbacks handed over, hand the core what
         its links let through by now, tick if a tick is due, publish Health if due."""
-        now = self.clock.now_ns()
+        now = self._now_ns()
         if self._end_ns is not None and now >= self._end_ns:
             return  # the run ended while the loop turned (a busy host): nothing runs past the end
         if self.batched:
             self._take_inbox_in_time(now)
         else:
             if self.inbox._q:  # (nothing queued: nothing to take; a put meanwhile is taken next step)
-                self._take_inbox(now)
+                now = self._take_inbox(now)
             if self._pending and self._pending[0][0] <= now:
                 now = self._deliver_due(now)
         if self._next_tick_ns is None:  # the first step: the schedules start here
@@ -329,9 +340,27 @@ class AgentRunner:
             self._publish_health(now)
 
     # -- presence, links, delivery -------------------------------------------------
-    def _take_inbox(self, now: int) -> None:
-        """What the callbacks queued: presence events go to the core now, payloads to the links."""
-        for key, payload, recv_ns in self.inbox.drain():
+    def _take_inbox(self, now: int) -> int:
+        """What the callbacks queued: presence events go to the core now, payloads to the links.
+        Returns the time the step goes on at: ``now``, or, where the one payload taken was due at
+        once and handed over here, what :meth:`_deliver_due` would have returned for it."""
+        items = self.inbox.drain()
+        if len(items) == 1 and not self._pending:  # live, event-driven: one message a wake-up, as a rule
+            key, payload, recv_ns = items[0]
+            if payload is not ALIVE and payload is not GONE and payload is not OVERSIZE:
+                times = self.links.deliveries(key, recv_ns)
+                if len(times) == 1 and times[0] <= now:
+                    # due now and nothing else waits: what the link queue would hand over at once, and
+                    # in the same way (its order number taken, then _deliver_due's turn for one payload)
+                    self._n += 1
+                    tick_at = self._next_tick_ns
+                    self._deliver(key, payload, now, recv_ns)
+                    if tick_at is not None and now < tick_at <= self._now_ns():
+                        return self._now_ns()
+                    return now
+                self._queue(key, payload, recv_ns, times)
+                return now
+        for key, payload, recv_ns in items:
             if payload is ALIVE or payload is GONE:
                 if self._after_end(recv_ns):
                     continue
@@ -340,6 +369,7 @@ class AgentRunner:
                 self.rejected["oversize"] += 1
             else:
                 self._schedule(key, payload, recv_ns)
+        return now
 
     def _after_end(self, recv_ns: int) -> bool:
         """A presence event that came after the live run's end is not the core's: the agents of
@@ -379,7 +409,10 @@ class AgentRunner:
 
     def _schedule(self, key: str, payload: bytes, recv_ns: int) -> None:
         """The receiver's link decides when (and how many times) a payload is handed over."""
-        times = self.links.deliveries(key, recv_ns)
+        self._queue(key, payload, recv_ns, self.links.deliveries(key, recv_ns))
+
+    def _queue(self, key: str, payload: bytes, recv_ns: int, times: list[int]) -> None:
+        """Queue a payload at the delivery times its link gave it (none: dropped by the link)."""
         if not times:
             self.dropped_by_link += 1
         for due in times:
@@ -398,8 +431,8 @@ class AgentRunner:
         while pending and pending[0][0] <= now:
             _, _, key, payload, recv_ns = heapq.heappop(pending)
             self._deliver(key, payload, now, recv_ns)
-            if tick_at is not None and now < tick_at <= self.clock.now_ns():
-                return self.clock.now_ns()
+            if tick_at is not None and now < tick_at <= self._now_ns():
+                return self._now_ns()
         return now
 
     # -- the tick policies -----------------------------------------------------------
@@ -407,11 +440,13 @@ class AgentRunner:
         """Run the core's tick (due on the schedule or asked for by the core) and publish its output."""
         if now >= self._next_tick_ns:
             self._count_lateness(now)
-        started = self.clock.now_ns()
+        clock = self._now_ns
+        started = clock()
         for key, msg in self.core.tick(now):
             self.publish(key, msg, now)
-        self.tick_ms.append((self.clock.now_ns() - started) / 1e6)
-        self._next_tick_ns = self._next_tick(now)
+        self.tick_ms.append((clock() - started) / 1e6)
+        # (_next_tick's event-driven case, a call fewer: an event-driven core ticks at every message)
+        self._next_tick_ns = now + int(1.5 * self.core.tick_period_ns) if self._event_driven else self._next_tick(now)
 
     def _first_tick(self, now: int) -> int:
         """Now, or for a core with ``tick_align_ns`` the next instant of its tick grid
@@ -507,8 +542,9 @@ class AgentRunner:
 
     # -- output ---------------------------------------------------------------------
     def publish(self, key: str, msg: Message, now: int) -> None:
-        msg = _with_header(msg, self.core.agent_id, self._seq[key], self.clock.now_ns())
-        self._seq[key] += 1
+        seq = self._seq[key]
+        msg = _with_header(msg, self.core.agent_id, seq, self._now_ns())
+        self._seq[key] = seq + 1
         payload = msg.encode()
         self.bus.publish(key, payload)
         self.sent[key] += 1
@@ -583,17 +619,17 @@ class AgentRunner:
         self.start()
         try:
             while not stop.is_set():
-                now = self.clock.now_ns()
+                now = self._now_ns()
                 if until_ns is not None and now >= until_ns:
                     break
                 self.step()
-                wait_ns = self.next_event_ns() - self.clock.now_ns()
+                wait_ns = self.next_event_ns() - self._now_ns()
                 if until_ns is not None:
-                    wait_ns = min(wait_ns, until_ns - self.clock.now_ns())
+                    wait_ns = min(wait_ns, until_ns - self._now_ns())
                 if wait_ns > 0:
                     self.inbox.wait(min(wait_ns / 1e9, MAX_WAIT_S))
             if self.batched:  # what arrived before the end and still waits
-                end = self.clock.now_ns()
+                end = self._now_ns()
                 self._take_inbox_in_time(end if until_ns is None else min(end, until_ns))
         finally:
             self.stop()

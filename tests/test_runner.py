@@ -425,3 +425,77 @@ def test_no_step_of_a_live_run_runs_past_its_end():
     r.inbox.put((keys.alive(SITE, "rsu", "r2"), GONE, START + 100 * MS + 1))  # after it: not the core's
     r.run_live(threading.Event(), until_ns=START + 100 * MS)
     assert [e for e in core.log if e[0] == "gone"] == [("gone", START + 90 * MS)]
+
+
+# --------------------------------------------------------------------------- live, one message a wake-up
+class EventRecorder(Recorder):
+    """A recorder the runner steps at every message (event-driven), ticking when it holds one."""
+
+    event_driven = True
+
+    def __init__(self):
+        super().__init__()
+        self.held = 0
+
+    def on_message(self, key, msg, now_ns):
+        super().on_message(key, msg, now_ns)
+        self.held += 1
+
+    def wants_tick(self, now_ns):
+        return self.held > 0
+
+    def tick(self, now_ns):
+        self.held = 0
+        return super().tick(now_ns)
+
+
+def _live(links: dict | None = None, keep_ideal: bool = False):
+    core, clock = EventRecorder(), VirtualClock(START)
+    r = AgentRunner(core, VirtualBus(), clock, LinkTable("cloud", links or {}, seed=1, keep_ideal=keep_ideal),
+                    declare_alive=False)  # (its own token would be a presence event of its core's)
+    r.start()
+    r.step()  # the first step: the schedules begin (and the first tick)
+    core.log.clear()
+    return core, clock, r
+
+
+def _arrive(r: AgentRunner, clock: VirtualClock, t_ms: float, what=None) -> None:
+    t = START + int(t_ms * MS)
+    if what is None:
+        r._on_sample(keys.veh_state(SITE, "a"), state(t).encode())
+    else:
+        r.inbox.put((keys.alive(SITE, "rsu", "r1"), what, t))
+
+
+def test_a_message_taken_alone_is_handed_over_in_its_step_and_counted_as_a_queued_one_is():
+    for keep_ideal in (False, True):  # no link, and an ideal link that is kept
+        core, clock, r = _live({"veh->cloud": LinkSpec()}, keep_ideal)
+        for t_ms in (1, 2, 5):
+            clock.advance_to(START + t_ms * MS)
+            _arrive(r, clock, t_ms)
+            clock.advance_to(START + t_ms * MS + 300_000)  # the loop wakes 0.3 ms later
+            r.step()
+        at = [START + t * MS + 300_000 for t in (1, 2, 5)]
+        assert core.log == [e for t in at for e in (("msg", t - 300_000, t), ("tick", t))]
+        assert r._n == 3 and not r._pending and r.received[keys.veh_state(SITE, "a")] == 3
+        if keep_ideal:
+            st = r.links.stats()["veh->cloud"]
+            assert (st["offered"], st["delivered"], st["delay_max_ms"]) == (3, 3, 0.0)
+
+
+def test_what_is_not_one_message_due_now_goes_the_queued_way_in_order():
+    core, clock, r = _live({"veh->cloud": LinkSpec("fixed", 10 * MS, 10 * MS)})
+    clock.advance_to(START + 1 * MS)
+    _arrive(r, clock, 1)  # due at 11 ms: queued
+    r.step()
+    assert r._pending and [e for e in core.log if e[0] == "msg"] == []
+    clock.advance_to(START + 12 * MS)
+    _arrive(r, clock, 12)  # taken alone but behind the one queued: queued too, handed over after it
+    r.step()
+    assert [e[:2] for e in core.log if e[0] == "msg"] == [("msg", START + 1 * MS)]
+    core2, clock2, r2 = _live()
+    clock2.advance_to(START + 3 * MS)
+    _arrive(r2, clock2, 2, ALIVE)
+    _arrive(r2, clock2, 3)  # two taken at once: the presence event first, as ever
+    r2.step()
+    assert [e[0] for e in core2.log] == ["alive", "msg", "tick"]
