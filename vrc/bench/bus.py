@@ -6,14 +6,19 @@ round trip / 2. In the same run, for each payload:
 
 * **raw**: bytes put with zenoh-python, the echo puts them straight back from its
   callback, the sender's callback sets an event its main thread waits on;
-* **ours**: a real message encoded by our codec and published on a ``ZenohBus``; the
-  echo's callback only queues the sample (the runner's ``Inbox``), its loop passes it
-  through the link layer (a zero-delay link that is kept, so its code runs), decodes
-  and validates it, encodes it again and publishes; the sender does the same on the
-  way back.
+* **ours**: an agent at each end, the runner an agent runs (``runtime.runner.AgentRunner``)
+  on a ``ZenohBus``, with a core of the bench's: the sender's runner publishes a real
+  message (header, our codec); at the echo, zenoh's callback only queues the sample (the
+  runner's ``Inbox``), and the runner's live loop passes it through the link layer (a
+  zero-delay link that is kept, so its code runs), decodes and validates it and hands it to
+  an event-driven core, whose tick gives it back to be published (header, encode); the
+  sender's runner takes the echo the same way and hands it to its core;
+* beside them, for context, **raw over a FIFO channel**: the bytes taken from zenoh's own
+  FIFO channel by a thread of ours at each end (the idiomatic way to take samples outside
+  zenoh's callback), put back at the echo. The goal compares ours with raw.
 
-The two take turns in blocks of 50 round trips, so that a load coming and going on a
-shared host meets both alike. Payloads: a RiskMap of the demo site's size class (4 KB)
+The three take turns in blocks of 50 round trips, so that a load coming and going on a
+shared host meets them alike. Payloads: a RiskMap of the demo site's size class (4 KB)
 and an ObjectList of 20 detections. zenoh's shared memory (on by default for large
 payloads on one host) is measured both on and off; every figure says which. Writes JSON
 to ``--out``.
@@ -33,15 +38,17 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from common.keys import cloud_risk, rsu_objects, schema_for_key
+from common.clock import WallClock
+from common.keys import cloud_risk, rsu_objects, sender_role
 from common.link import LinkSpec, LinkTable
 from common.messages import DetectedObject, ObjectList, RiskMap, decode
 from common.stats import percentile
 from runtime.agentmain import ArgParser, guard
 from runtime.bus import ZenohBus, client_config
+from runtime.core import Core
 from runtime.lifeline import child_env, watch_parent
 from runtime.net import free_port
-from runtime.runner import EVENTFD, EventInbox, Inbox
+from runtime.runner import EVENTFD, AgentRunner, EventInbox, Inbox
 from vrc.bench import calibration
 
 KEYS = {  # (out key, echo key) per payload kind; the echo's keys carry the same schema
@@ -67,24 +74,97 @@ def session_config(endpoint: str, shm: bool) -> zenoh.Config:
     return conf
 
 
+# ------------------------------------------------------------------------- the cores ours runs
+class EchoCore(Core):
+    """The echo's agent: what its runner hands it on a ping key goes back on the pong key at
+    once (event-driven: the runner ticks it as soon as it holds a message, as it does the
+    event-driven cloud)."""
+
+    role, agent_id, site = "cloud", "bench-echo", "benchpong"
+    tick_period_ns = 1_000_000_000
+    event_driven = True
+
+    def __init__(self):
+        self._pong = {ping: pong for ping, pong in KEYS.values()}
+        self._out: list = []
+
+    def subscriptions(self) -> list[str]:
+        return list(self._pong)
+
+    def on_message(self, key, msg, now_ns):
+        self._out.append((self._pong[key], msg))
+
+    def wants_tick(self, now_ns) -> bool:
+        return bool(self._out)
+
+    def tick(self, now_ns):
+        out, self._out = self._out, []
+        return out
+
+
+class PongCore(Core):
+    """The sender's agent for one payload kind: it counts what its runner hands it on the pong key."""
+
+    role, site = "cloud", "benchping"
+    tick_period_ns = 1_000_000_000
+    event_driven = True
+
+    def __init__(self, kind: str, pong: str):
+        self.agent_id = f"bench-{kind}"
+        self._pong = pong
+        self.got = 0
+
+    def subscriptions(self) -> list[str]:
+        return [self._pong]
+
+    def on_message(self, key, msg, now_ns):
+        self.got += 1
+
+    def tick(self, now_ns):
+        return []
+
+
+def runner_for(core: Core, bus: ZenohBus, inbox_kind: str) -> AgentRunner:
+    """An agent's runner for ``core`` on ``bus``: a zero-delay link from each sender role of the
+    bench's keys that is kept (so that its code runs, as an impaired link's would), the runner's
+    inbox or the one ``inbox_kind`` names."""
+    links = {f"{sender_role(key)}->{core.role}": LinkSpec() for pair in KEYS.values() for key in pair}
+    runner = AgentRunner(core, bus, WallClock(), LinkTable(core.role, links, keep_ideal=True), declare_alive=False)
+    if inbox_kind != "lock":
+        runner.inbox = INBOXES[inbox_kind](runner.inbox._maxlen)
+    return runner
+
+
 # ------------------------------------------------------------------------- echo side
 INBOXES = {"lock": Inbox, "eventfd": EventInbox}  # the runner's hand-over, and the eventfd one to compare
 
+# what --steps times at the echo, in turn: zenoh's callback to the loop awake; the loop's turn to the
+# decode (the inbox drained, the link, the schedule, the rate limit); the decode; the decode's end to
+# the publish (the core's on_message and tick, the header, the encode); the publish
+STEPS = ("handover", "take", "decode", "tick_encode", "publish")
 
-STEPS = ("handover", "link", "decode", "encode", "publish")  # what --steps times at the echo, in turn
+
+def _fifo_echo(sub, pub) -> None:
+    """Raw over zenoh's FIFO channel: this thread takes each sample from the channel and puts its
+    bytes back (until the session closes)."""
+    try:
+        while True:
+            pub.put(sub.handler.recv().payload.to_bytes())
+    except zenoh.ZError:  # the channel closed with the session
+        pass
 
 
 def run_echo(endpoint: str, shm: bool, ready_file: str, inbox_kind: str = "lock", steps_skip: int | None = None) -> int:
-    """Echo raw and ours until stdin closes. With ``steps_skip`` (``--steps``), time each
-    step of ours at the echo (:data:`STEPS`: zenoh's callback handing the sample to the
-    loop's waking, the link and the inbox, the decode, the encode, the publish) and raw's
-    put from its callback, past the first ``steps_skip`` round trips of each payload, and
-    write the medians [us] beside ``ready_file`` (``<ready_file>.steps.json``) when stopped."""
+    """Echo raw, raw over a FIFO channel and ours until stdin closes. Ours is an agent: an
+    :class:`AgentRunner` live (``run_live``) with an :class:`EchoCore`. With ``steps_skip``
+    (``--steps``), time each step of ours at the echo (:data:`STEPS`) and raw's put from its
+    callback, past the first ``steps_skip`` round trips of each payload, and write the medians
+    [us] beside ``ready_file`` (``<ready_file>.steps.json``) when stopped. The timing wraps
+    the runner's callback, inbox wait, decode and publish (a call more each)."""
     watch_parent()  # the bench may be killed before it stops this echo
     zenoh.init_log_from_env_or("error")
     bus = ZenohBus(session_config(endpoint, shm))
     session = bus.session
-    pubs = {}
     raw_puts: dict[str, list[int]] = {kind: [] for kind in KEYS}
     clock = time.perf_counter_ns
 
@@ -96,52 +176,27 @@ def run_echo(endpoint: str, shm: bool, ready_file: str, inbox_kind: str = "lock"
 
     for kind, (ping, pong) in KEYS.items():
         pub = session.declare_publisher(f"{pong}/raw")
-        pubs[kind] = pub
         if steps_skip is None:
             session.declare_subscriber(f"{ping}/raw", lambda s, pub=pub: pub.put(s.payload.to_bytes()))
         else:
             session.declare_subscriber(f"{ping}/raw", lambda s, pub=pub, puts=raw_puts[kind]: timed_put(s, pub, puts))
-    inbox = INBOXES[inbox_kind]()
-    link = next(iter(LinkTable("echo", {"bench->echo": LinkSpec()}, keep_ideal=True).links.values()))
-    stop = threading.Event()
-
-    def loop():
-        while not stop.is_set():
-            inbox.wait(0.1)
-            for key, payload, recv_ns in inbox.drain():
-                for _ in link.deliveries(recv_ns):  # zero delay: at once
-                    msg = decode(payload, expect=schema_for_key(key))
-                    pong = key.replace("benchping", "benchpong")
-                    bus.publish(pong, msg.encode())
-
+        sub = session.declare_subscriber(f"{ping}/fifo", zenoh.handlers.FifoChannel(16))
+        threading.Thread(target=_fifo_echo, args=(sub, session.declare_publisher(f"{pong}/fifo")), daemon=True).start()
+    runner = runner_for(EchoCore(), bus, inbox_kind)
     timed: dict[str, list[tuple[int, ...]]] = {ping: [] for ping, _ in KEYS.values()}
-
-    def loop_timed():  # loop(), its steps timed
-        while not stop.is_set():
-            inbox.wait(0.1)
-            awake = clock()
-            for key, payload, recv_ns, called in inbox.drain():
-                for _ in link.deliveries(recv_ns):
-                    t0 = clock()
-                    msg = decode(payload, expect=schema_for_key(key))
-                    t1 = clock()
-                    data = msg.encode()
-                    t2 = clock()
-                    bus.publish(key.replace("benchping", "benchpong"), data)
-                    t3 = clock()
-                    timed[key].append((awake - called, t0 - awake, t1 - t0, t2 - t1, t3 - t2))
-
-    for ping, _ in KEYS.values():
-        if steps_skip is None:
-            bus.subscribe(ping, lambda k, p: inbox.put((k, p, time.time_ns())))
-        else:
-            bus.subscribe(ping, lambda k, p: inbox.put((k, p, time.time_ns(), clock())))
-    t = threading.Thread(target=loop if steps_skip is None else loop_timed, daemon=True)
-    t.start()
+    if steps_skip is not None:
+        _time_steps(runner, bus, timed)
+    stop = threading.Event()
+    loop = threading.Thread(target=runner.run_live, args=(stop,), daemon=True)
+    loop.start()
+    deadline = time.monotonic() + 10
+    while len(runner._handles) < len(KEYS) and time.monotonic() < deadline:  # run_live subscribes first
+        time.sleep(0.01)
     Path(ready_file).write_text("ready")
     sys.stdin.read()  # until the parent closes our stdin
     stop.set()
-    t.join(2)
+    runner.inbox.wake()
+    loop.join(2)
     bus.close()
     if steps_skip is not None:
         out = {}
@@ -155,12 +210,51 @@ def run_echo(endpoint: str, shm: bool, ready_file: str, inbox_kind: str = "lock"
     return 0
 
 
+def _time_steps(runner: AgentRunner, bus: ZenohBus, timed: dict[str, list]) -> None:
+    """Wrap the runner's callback, inbox wait, decode and publish with clocks: per ping message,
+    :data:`STEPS`' durations appended to ``timed[ping key]`` when its echo is published (the
+    bench has one message in flight at a time)."""
+    clock = time.perf_counter_ns
+    on_sample, wait, decode_, publish = runner._on_sample, runner.inbox.wait, runner._decode, bus.publish
+    pong_of = {pong: ping for ping, pong in KEYS.values()}
+    mark: dict[str, int] = {}
+
+    def timed_sample(key, payload):
+        mark["called"] = clock()
+        on_sample(key, payload)
+
+    def timed_wait(timeout_s):
+        wait(timeout_s)
+        mark["awake"] = clock()
+
+    def timed_decode(key, payload):
+        mark["decode"] = clock()
+        msg = decode_(key, payload)
+        mark["decoded"] = clock()
+        return msg
+
+    def timed_publish(key, payload):
+        t0 = clock()
+        publish(key, payload)
+        ping = pong_of.get(key)
+        if ping is not None and "decoded" in mark:
+            m = mark
+            timed[ping].append((m["awake"] - m["called"], m["decode"] - m["awake"], m["decoded"] - m["decode"],
+                                t0 - m["decoded"], clock() - t0))
+
+    runner._on_sample, runner.inbox.wait, runner._decode, bus.publish = timed_sample, timed_wait, timed_decode, \
+        timed_publish
+
+
 # ------------------------------------------------------------------------- sender side
 def measure(endpoint: str, shm: bool, n: int, warmup: int, inbox_kind: str = "lock") -> list[dict]:
     bus = ZenohBus(session_config(endpoint, shm))
     session = bus.session
     msgs = sample_messages()
     results = []
+    waiting: dict = {}  # the FIFO case's receive: since when it waits, and on which subscriber
+    watchdog = threading.Thread(target=_watch_fifo, args=(waiting,), daemon=True)
+    watchdog.start()
     try:
         for kind, (ping, pong) in KEYS.items():
             payload = msgs[kind]
@@ -169,32 +263,60 @@ def measure(endpoint: str, shm: bool, n: int, warmup: int, inbox_kind: str = "lo
             session.declare_subscriber(f"{pong}/raw", lambda s: got.set())
             pub = session.declare_publisher(f"{ping}/raw")
             raw_case = (lambda: pub.put(payload), lambda: (got.wait(2.0), got.clear())[0])
-            # ours
-            inbox = INBOXES[inbox_kind]()
-            link = LinkTable("echo", {"bench->echo": LinkSpec()}, keep_ideal=True)
-            link = next(iter(link.links.values()))
+            # raw over zenoh's FIFO channel, received by this thread
+            fsub = session.declare_subscriber(f"{pong}/fifo", zenoh.handlers.FifoChannel(16))
+            fpub = session.declare_publisher(f"{ping}/fifo")
+            fifo_case = (lambda: fpub.put(payload), lambda: _fifo_recv(fsub, waiting))
+            # ours: an agent's runner publishes the message and hands the echo to its core
             msg = decode(payload)
-            expect = type(msg)
-            bus.subscribe(pong, lambda k, p: inbox.put((k, p, time.time_ns())))
+            core = PongCore(kind, pong)
+            runner = runner_for(core, bus, inbox_kind)
+            runner.start()
+            now_ns = time.time_ns  # the runner's clock: a WallClock
 
-            def send():
-                bus.publish(ping, msg.encode())
+            def send(runner=runner, msg=msg):
+                runner.publish(ping, msg, now_ns())
 
-            def recv() -> bool:
-                deadline = time.monotonic() + 2.0
-                while time.monotonic() < deadline:
-                    inbox.wait(0.5)
-                    for _key, p, recv_ns in inbox.drain():
-                        for _ in link.deliveries(recv_ns):
-                            decode(p, expect=expect)
-                            return True
-                return False
+            def recv(runner=runner, core=core) -> bool:
+                # run_live's turn (step, then wait for the next event), begun at the wait
+                got, deadline = core.got, time.monotonic() + 2.0
+                while core.got == got:
+                    if time.monotonic() > deadline:
+                        return False
+                    wait_ns = runner.next_event_ns() - now_ns()
+                    if wait_ns > 0:
+                        runner.inbox.wait(min(wait_ns / 1e9, 0.5))
+                    runner.step()
+                return True
 
-            raw, ours = _loops([raw_case, (send, recv)], n, warmup)
-            results.append(_row(kind, len(payload), shm, raw, ours))
+            raw, ours, fifo = _loops([raw_case, (send, recv), fifo_case], n, warmup)
+            results.append(_row(kind, len(payload), shm, raw, ours, fifo))
+            runner.stop()
     finally:
+        waiting["closed"] = True
         bus.close()
     return results
+
+
+def _fifo_recv(sub, waiting: dict) -> bool:
+    """One sample from ``sub``'s FIFO channel, as the echo's thread takes it; False if it did not
+    come within 2 s (:func:`_watch_fifo` closes the subscriber then: the channel has no timeout)."""
+    waiting["since"], waiting["sub"] = time.monotonic(), sub
+    try:
+        sub.handler.recv()
+        return True
+    except zenoh.ZError:
+        return False
+    finally:
+        waiting["since"] = None
+
+
+def _watch_fifo(waiting: dict) -> None:
+    while not waiting.get("closed"):
+        time.sleep(0.25)
+        since = waiting.get("since")
+        if since is not None and time.monotonic() - since > 2.0:
+            waiting["sub"].undeclare()
 
 
 BLOCK = 50  # round trips of one case before the other's: both cases meet the same load on a shared host
@@ -202,7 +324,7 @@ BLOCK = 50  # round trips of one case before the other's: both cases meet the sa
 
 def _loops(cases: list[tuple], n: int, warmup: int) -> list[np.ndarray]:
     """One hop [ms] of each ``(send, recv)`` case, ``n`` round trips each after ``warmup``, the
-    cases taking turns in blocks of :data:`BLOCK` (raw, ours, raw, ...): a load that comes
+    cases taking turns in blocks of :data:`BLOCK` (raw, ours, ..., raw, ...): a load that comes
     and goes on the host meets both alike, where one case run after the other met it in one."""
     out: list[list[float]] = [[] for _ in cases]
     for start in range(0, n + warmup, BLOCK):
@@ -217,22 +339,27 @@ def _loops(cases: list[tuple], n: int, warmup: int) -> list[np.ndarray]:
     return [np.asarray(times) for times in out]
 
 
-def _row(kind: str, size: int, shm: bool, raw: np.ndarray, ours: np.ndarray) -> dict:
+def _row(kind: str, size: int, shm: bool, raw: np.ndarray, ours: np.ndarray, fifo: np.ndarray) -> dict:
     def p(a: np.ndarray, q: float) -> float:
         return round(percentile(a, q), 4)
 
     return {"payload": kind, "bytes": size, "shared_memory": shm, "n": len(raw),
             "raw_p50_ms": p(raw, 50), "raw_p90_ms": p(raw, 90), "ours_p50_ms": p(ours, 50), "ours_p90_ms": p(ours, 90),
             "ratio_p50": round(percentile(ours, 50) / percentile(raw, 50), 3),
-            "overhead_p50_ms": round(percentile(ours, 50) - percentile(raw, 50), 4)}
+            "overhead_p50_ms": round(percentile(ours, 50) - percentile(raw, 50), 4),
+            # beside, for context: raw bytes taken from zenoh's FIFO channel by a thread of ours
+            "raw_fifo_p50_ms": p(fifo, 50), "raw_fifo_p90_ms": p(fifo, 90),
+            "ratio_fifo_p50": round(percentile(ours, 50) / percentile(fifo, 50), 3)}
 
 
 def table(rows: list[dict]) -> str:
-    head = ("| payload | bytes | shared memory | raw p50 / p90 [ms] | ours p50 / p90 [ms] | ours / raw at p50 |\n"
-            "| --- | ---: | --- | ---: | ---: | ---: |")
+    head = ("| payload | bytes | shared memory | raw p50 / p90 [ms] | ours p50 / p90 [ms] | ours / raw at p50 "
+            "| raw over a FIFO channel p50 / p90 [ms] | ours / that at p50 |\n"
+            "| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: |")
     lines = [head] + [
         f"| {r['payload']} | {r['bytes']} | {'on' if r['shared_memory'] else 'off'} | {r['raw_p50_ms']:.3f} / "
-        f"{r['raw_p90_ms']:.3f} | {r['ours_p50_ms']:.3f} / {r['ours_p90_ms']:.3f} | {r['ratio_p50']:.2f} |"
+        f"{r['raw_p90_ms']:.3f} | {r['ours_p50_ms']:.3f} / {r['ours_p90_ms']:.3f} | {r['ratio_p50']:.2f} | "
+        f"{r['raw_fifo_p50_ms']:.3f} / {r['raw_fifo_p90_ms']:.3f} | {r['ratio_fifo_p50']:.2f} |"
         for r in rows]
     return "\n".join(lines)
 
@@ -298,7 +425,9 @@ def _bench(args) -> int:
             for r in rows[-len(KEYS):]:
                 print(f"{r['payload']:<14} {r['bytes']:>6} B  shm {'on ' if shm else 'off'}  "
                       f"raw p50 {r['raw_p50_ms']:.3f} ms"
-                      f"  ours p50 {r['ours_p50_ms']:.3f} ms  ratio {r['ratio_p50']:.2f}", file=sys.stderr)
+                      f"  ours p50 {r['ours_p50_ms']:.3f} ms  ratio {r['ratio_p50']:.2f}"
+                      f"  (raw over a FIFO channel {r['raw_fifo_p50_ms']:.3f} ms, ratio {r['ratio_fifo_p50']:.2f})",
+                      file=sys.stderr)
                 if r["payload"] in steps:
                     r["echo_steps_p50_us"] = steps[r["payload"]]
                     print("    at the echo, p50 [us]: " + "  ".join(
@@ -312,7 +441,7 @@ def _bench(args) -> int:
     result = {"bench": "bus", "machine": {"cpus": os.cpu_count(), "python": sys.version.split()[0],
                                           "zenoh": zenoh.__version__ if hasattr(zenoh, "__version__") else "?"},
               "hop": "round trip / 2, client -> router -> client, separate processes", "rows": rows,
-              "interleaved": f"raw and ours in turns of {BLOCK} round trips",
+              "interleaved": f"raw, ours and raw over a FIFO channel in turns of {BLOCK} round trips",
               "inbox": args.inbox,
               "goal": "ours at most 1.25 x raw at p50", "calibration": cal}
     out.write_text(json.dumps(result, indent=2))
