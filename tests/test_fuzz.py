@@ -19,7 +19,6 @@ counts and in its Health.
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import math
 import random
@@ -107,6 +106,13 @@ _NASTY_OTHER = [None, True, False, "", "x" * 300,
                 b"", b"\xff" * 7, [], [None], {}, {"a": 1}, {1: 2}.get(1)]
 
 
+def _randbytes(rng: random.Random, n: int) -> bytes:
+    """``bytes(rng.getrandbits(8) for _ in range(n))`` without the loop: the top byte of each of
+    the next ``n`` 32-bit words of the generator, so a seed gives the same bytes and leaves the
+    generator where the loop would."""
+    return rng.getrandbits(32 * n).to_bytes(4 * n, "little")[3::4]
+
+
 def _junk(rng: random.Random, depth: int = 0):
     r = rng.random()
     if r < 0.35:
@@ -118,10 +124,21 @@ def _junk(rng: random.Random, depth: int = 0):
     if r < 0.8:
         return rng.randint(-(2**63), 2**64 - 1)
     if r < 0.9 or depth > 2:
-        return bytes(rng.getrandbits(8) for _ in range(rng.randint(0, 17)))
+        return _randbytes(rng, rng.randint(0, 17))
     if rng.random() < 0.5:
         return [_junk(rng, depth + 1) for _ in range(rng.randint(0, 4))]
     return {str(_junk(rng, depth + 1))[:8]: _junk(rng, depth + 1) for _ in range(rng.randint(0, 4))}
+
+
+class _Repeated(list):
+    """A list of one item many times (an absurd length): :func:`_pack` packs the item once."""
+
+
+# the absurd maps, built and packed once: the mutator puts them in a message as they are and
+# never changes a value in place (it copies a map or list before it damages it)
+_BIG_MAPS = {n: {f"k{i}": 1 for i in range(n)} for n in (3, 4097, 5000)}
+_PACKED = {id(m): msgpack.packb(m, use_bin_type=True) for m in _BIG_MAPS.values()}
+_HEADERS = msgpack.Packer(use_bin_type=True)
 
 
 def _absurd_length(rng: random.Random, value):
@@ -132,11 +149,28 @@ def _absurd_length(rng: random.Random, value):
     if isinstance(value, str):
         return value + "y" * n
     if isinstance(value, list):
-        item = value[0] if value else {}
-        return [item] * rng.choice([1025, 2001, 10_001])  # beyond every list limit (1000 routes, 2000 objects)
+        items = _Repeated([value[0] if value else {}])
+        items *= rng.choice([1025, 2001, 10_001])  # beyond every list limit (1000 routes, 2000 objects)
+        return items
     if isinstance(value, dict):
-        return {f"k{i}": 1 for i in range(min(n, 5000))}
+        return _BIG_MAPS[min(n, 5000)]
     return value
+
+
+def _pack(d: dict) -> bytes:
+    """``msgpack.packb(d, use_bin_type=True)``, byte for byte, with less work where ``d`` holds
+    an absurd value: a big map packed once for all, a repeated list's item packed once."""
+    if not any(type(v) is _Repeated or id(v) in _PACKED for v in d.values()):
+        return msgpack.packb(d, use_bin_type=True)
+    parts = [_HEADERS.pack_map_header(len(d))]
+    for k, v in d.items():
+        parts.append(msgpack.packb(k, use_bin_type=True))
+        if type(v) is _Repeated:
+            parts.append(_HEADERS.pack_array_header(len(v)))
+            parts += [msgpack.packb(v[0], use_bin_type=True)] * len(v)  # joined once, below
+        else:
+            parts.append(_PACKED.get(id(v)) or msgpack.packb(v, use_bin_type=True))
+    return b"".join(parts)
 
 
 def _mutate_map(rng: random.Random, d: dict, n_ops: int) -> dict:
@@ -183,7 +217,7 @@ def _raw(rng: random.Random, payload: bytes) -> bytes:
     op = rng.randrange(5)
     b = bytearray(payload)
     if op == 0:  # random bytes
-        return bytes(rng.getrandbits(8) for _ in range(rng.randint(0, 200)))
+        return _randbytes(rng, rng.randint(0, 200))
     if op == 1:  # bit flips
         for _ in range(rng.randint(1, 8)):
             b[rng.randrange(len(b))] ^= 1 << rng.randrange(8)
@@ -192,7 +226,7 @@ def _raw(rng: random.Random, payload: bytes) -> bytes:
         return bytes(b[:rng.randrange(len(b))])
     if op == 3:  # trailing or spliced garbage
         i = rng.randrange(len(b) + 1)
-        return bytes(b[:i] + bytes(rng.getrandbits(8) for _ in range(rng.randint(1, 30))) + b[i:])
+        return bytes(b[:i] + _randbytes(rng, rng.randint(1, 30)) + b[i:])
     other = PAYLOADS[rng.choice(list(PAYLOADS))]  # halves of two different messages
     return bytes(b[: len(b) // 2] + other[len(other) // 2:])
 
@@ -201,9 +235,10 @@ def hostile(rng: random.Random, name: str) -> bytes:
     """One hostile payload derived from the valid sample of ``name``."""
     if rng.random() < 0.25:
         return _raw(rng, PAYLOADS[name])
-    d = _mutate_map(rng, copy.deepcopy(WIRE[name]), rng.randint(1, 4))
+    # a shallow copy is enough: _mutate_map replaces values, it never changes one in place
+    d = _mutate_map(rng, dict(WIRE[name]), rng.randint(1, 4))
     try:
-        return msgpack.packb(d, use_bin_type=True)
+        return _pack(d)
     except (OverflowError, ValueError, TypeError):  # a value msgpack cannot even carry
         return msgpack.packb({**WIRE[name], "seq": -1}, use_bin_type=True)
 
@@ -261,6 +296,25 @@ def test_decoder_fuzz(name):
     # the mutations reach every kind of rejection and still let valid messages through
     must = {"malformed", "schema", "missing_field", "wrong_type", "out_of_range", "oversize", "ok"}
     assert must <= set(seen), seen
+    # the shallow copies and the shared absurd maps hold only while the mutator changes nothing in place
+    assert WIRE[name] == msgpack.unpackb(PAYLOADS[name], raw=False), name
+    assert all(m == {f"k{i}": 1 for i in range(n)} for n, m in _BIG_MAPS.items())
+
+
+def test_the_mutators_packer_writes_what_msgpack_writes():
+    """:func:`_pack` (a big map packed once, a repeated list's item packed once) gives the bytes
+    msgpack gives for the same document, with every absurd value in every field of every sample."""
+    rng = random.Random(3)
+    n = 0
+    for name, wire in sorted(WIRE.items()):
+        for key in wire:
+            for _ in range(4):
+                d = dict(wire)
+                d[key] = _absurd_length(rng, d[key])
+                d["extra"] = _BIG_MAPS[rng.choice(sorted(_BIG_MAPS))]
+                assert _pack(d) == msgpack.packb(d, use_bin_type=True), (name, key)
+                n += type(d[key]) is _Repeated
+    assert n > 0
 
 
 # --------------------------------------------------------------------------- callback paths
@@ -316,7 +370,7 @@ def _valid_value(rng: random.Random, name: str, spec, now_ns: int):
             return _f32(rng, rng.choice([0, 1, 2, 5, 40]))
         if name in ("risk", "eta"):
             n = rng.choice([N_ANCHORS, N_ANCHORS, 0, 3, N_ANCHORS + 1])
-            return bytes(rng.getrandbits(8) for _ in range(n))
+            return _randbytes(rng, n)
         return b""
     if spec.kind == "list":
         return [_valid_obj(rng, spec.item, now_ns) for _ in range(rng.choice([0, 1, 3, 20]))]
@@ -467,11 +521,21 @@ def _set(doc, path, value):
 _DELETE = object()
 
 
+def _tree_copy(doc):
+    """A copy of a TOML document (tables, arrays, immutable scalars): copy.deepcopy's result
+    without its memo and dispatch, several times faster."""
+    if isinstance(doc, dict):
+        return {k: _tree_copy(v) for k, v in doc.items()}
+    if isinstance(doc, list):
+        return [_tree_copy(v) for v in doc]
+    return doc
+
+
 @settings(max_examples=500, deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.lists(st.tuples(st.sampled_from(PATHS), _toml_values | st.just(_DELETE)), min_size=1, max_size=3))
 def test_scenario_loader_fuzz(edits):
     """Damaged scenario documents (any value anywhere, deleted keys): a Scenario or a ConfigError."""
-    doc = copy.deepcopy(SCENARIO_DATA)
+    doc = _tree_copy(SCENARIO_DATA)
     for path, value in edits:
         try:
             _set(doc, path, value)
