@@ -431,6 +431,15 @@ def encode(msg: Any) -> bytes | None:
 _encoders: dict[type, Any] = {}  # class -> its encode function (_encoder_of), made at its first message
 
 
+def encoder(cls: type) -> Any:
+    """The function :func:`encode` runs for a message of ``cls`` (the same bytes), or None if the
+    compiled path does not take the class (then :func:`encode` answers None)."""
+    enc = _encoders.get(cls)
+    if enc is None:
+        enc = _encoders[cls] = _encoder_of(cls)
+    return enc or None
+
+
 def _map_header(n: int) -> bytes:
     """The msgpack header of a map of ``n`` entries, in its shortest form (as msgspec writes it)."""
     if n < 16:

@@ -30,6 +30,7 @@ import functools
 import heapq
 import logging
 import math
+import operator
 import os
 import select
 import threading
@@ -37,7 +38,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from common import keys
+from common import fastwire, keys
 from common.clock import Clock, VirtualClock, WallClock
 from common.errors import DecodeError
 from common.limits import Limits, LogLimiter, RateLimiter
@@ -86,6 +87,20 @@ def _with_header(msg: Message, source: str, seq: int, sent_ns: int) -> Message:
     return new
 
 
+_ENCODERS: dict[type, Callable[[Message], bytes]] = {}  # message class -> what encodes it (_encoder)
+
+
+def _encoder(cls: type) -> Callable[[Message], bytes]:
+    """What ``msg.encode()`` runs for a message of ``cls``: the compiled codec's encoder of the
+    class itself where the class encodes as :class:`Message` does (two calls fewer a message),
+    else ``msg.encode()`` as it is."""
+    if getattr(cls, "encode", None) is Message.encode:
+        enc = fastwire.encoder(cls)
+        if enc is not None:
+            return enc
+    return operator.methodcaller("encode")
+
+
 def _tick_p50(tick_ms) -> float:
     """:func:`common.stats.percentile` (tick_ms, 50) of a runner's tick durations (integer
     nanoseconds / 1e6: never NaN, never -0.0); at once where they are all the same (in virtual
@@ -115,14 +130,18 @@ class Inbox:
         self.overflow = 0
 
     def put(self, item: Any) -> None:
+        q = self._q
         with self._lock:
-            if len(self._q) >= self._maxlen:
-                self._q.popleft()
+            if len(q) >= self._maxlen:
+                q.popleft()
                 self.overflow += 1
-            self._q.append(item)
-            n = len(self._q)
+            q.append(item)
+            n = len(q)
         if n >= self.wake_at:
-            self.wake()
+            try:  # wake(), a call fewer on zenoh's callback thread
+                self._wake.release()
+            except RuntimeError:  # released already: a wake-up is pending
+                pass
 
     def wake(self) -> None:
         """End a :meth:`wait` now (or the next one, if none is waiting)."""
@@ -168,6 +187,17 @@ class EventInbox(Inbox):
         self._fd = os.eventfd(0, os.EFD_NONBLOCK | os.EFD_CLOEXEC)
         self._poll = select.poll()
         self._poll.register(self._fd, select.POLLIN)
+
+    def put(self, item: Any) -> None:
+        q = self._q
+        with self._lock:
+            if len(q) >= self._maxlen:
+                q.popleft()
+                self.overflow += 1
+            q.append(item)
+            n = len(q)
+        if n >= self.wake_at:
+            self.wake()
 
     def wake(self) -> None:
         os.eventfd_write(self._fd, 1)
@@ -545,7 +575,10 @@ class AgentRunner:
         seq = self._seq[key]
         msg = _with_header(msg, self.core.agent_id, seq, self._now_ns())
         self._seq[key] = seq + 1
-        payload = msg.encode()
+        enc = _ENCODERS.get(type(msg))
+        if enc is None:
+            enc = _ENCODERS[type(msg)] = _encoder(type(msg))
+        payload = enc(msg)
         self.bus.publish(key, payload)
         self.sent[key] += 1
         if self.on_publish is not None:

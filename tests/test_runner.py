@@ -499,3 +499,20 @@ def test_what_is_not_one_message_due_now_goes_the_queued_way_in_order():
     _arrive(r2, clock2, 3)  # two taken at once: the presence event first, as ever
     r2.step()
     assert [e[0] for e in core2.log] == ["alive", "msg", "tick"]
+
+
+def test_the_runners_encoder_of_a_class_writes_what_its_encode_writes():
+    from common.messages import ObjectList, RiskMap
+    from runtime.runner import _encoder
+
+    msgs = [state(START), Intention(approach="W", maneuver="left", stamp_ns=START),
+            RiskMap(layout_id="0123456789abcdef", risk=b"\x01" * 8, eta=b"\x02" * 8, stamp_ns=START),
+            ObjectList(objects=[], stamp_ns=START), Health(role="cloud", counters={"a": 1}, stamp_ns=START)]
+    for msg in msgs:
+        assert _encoder(type(msg))(msg) == msg.encode()
+
+    class Own(Intention):  # a class with an encode of its own keeps it
+        def encode(self) -> bytes:
+            return b"own"
+
+    assert _encoder(Own)(Own(approach="W", maneuver="left", stamp_ns=START)) == b"own"
