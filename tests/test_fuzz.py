@@ -31,6 +31,7 @@ from hypothesis import strategies as st
 
 from common.errors import ConfigError, DecodeError
 from common.messages import (
+    MAX_PAYLOAD_BYTES,
     SCHEMAS,
     DetectedObject,
     EtsiPdu,
@@ -139,6 +140,11 @@ class _Repeated(list):
 _BIG_MAPS = {n: {f"k{i}": 1 for i in range(n)} for n in (3, 4097, 5000)}
 _PACKED = {id(m): msgpack.packb(m, use_bin_type=True) for m in _BIG_MAPS.values()}
 _HEADERS = msgpack.Packer(use_bin_type=True)
+# A list repeated 10,001 times whose item an earlier mutation made absurd (a 300,000-byte
+# field) would be a payload of gigabytes: seconds of CPU and gigabytes of memory to make,
+# for the verdict any payload beyond MAX_PAYLOAD_BYTES gets from its size alone. Such a
+# list is packed with just enough copies to pass this, still four times that limit.
+_REPEATED_MAX_BYTES = 4 * MAX_PAYLOAD_BYTES
 
 
 def _absurd_length(rng: random.Random, value):
@@ -159,15 +165,18 @@ def _absurd_length(rng: random.Random, value):
 
 def _pack(d: dict) -> bytes:
     """``msgpack.packb(d, use_bin_type=True)``, byte for byte, with less work where ``d`` holds
-    an absurd value: a big map packed once for all, a repeated list's item packed once."""
+    an absurd value: a big map packed once for all, a repeated list's item packed once. A
+    repeated list beyond ``_REPEATED_MAX_BYTES`` holds fewer copies: just past that size."""
     if not any(type(v) is _Repeated or id(v) in _PACKED for v in d.values()):
         return msgpack.packb(d, use_bin_type=True)
     parts = [_HEADERS.pack_map_header(len(d))]
     for k, v in d.items():
         parts.append(msgpack.packb(k, use_bin_type=True))
         if type(v) is _Repeated:
-            parts.append(_HEADERS.pack_array_header(len(v)))
-            parts += [msgpack.packb(v[0], use_bin_type=True)] * len(v)  # joined once, below
+            item = msgpack.packb(v[0], use_bin_type=True)
+            n = min(len(v), _REPEATED_MAX_BYTES // len(item) + 1)
+            parts.append(_HEADERS.pack_array_header(n))
+            parts += [item] * n  # joined once, below
         else:
             parts.append(_PACKED.get(id(v)) or msgpack.packb(v, use_bin_type=True))
     return b"".join(parts)
@@ -282,11 +291,11 @@ def test_decoder_fuzz(name):
             first = msgpack.packb(d, use_bin_type=True)
         except (OverflowError, ValueError, TypeError):
             first = PAYLOADS[name]
-        cases = [first]
-        # ... then a batch of seeded structured and raw mutations
+        r = check_one(first, cls)
+        seen[r] = seen.get(r, 0) + 1
+        # ... then a batch of seeded structured and raw mutations, each checked as it is made
         for _ in range(BATCH - 1):
-            cases.append(_raw(rng, PAYLOADS[name]) if rng.random() < raw_share * 0.5 else hostile(rng, name))
-        for payload in cases:
+            payload = _raw(rng, PAYLOADS[name]) if rng.random() < raw_share * 0.5 else hostile(rng, name)
             r = check_one(payload, cls)
             seen[r] = seen.get(r, 0) + 1
 
@@ -303,18 +312,27 @@ def test_decoder_fuzz(name):
 
 def test_the_mutators_packer_writes_what_msgpack_writes():
     """:func:`_pack` (a big map packed once, a repeated list's item packed once) gives the bytes
-    msgpack gives for the same document, with every absurd value in every field of every sample."""
+    msgpack gives for the same document, with every absurd value in every field of every sample;
+    a repeated list of an absurd item, bytes past ``_REPEATED_MAX_BYTES`` of its copies."""
     rng = random.Random(3)
     n = 0
     for name, wire in sorted(WIRE.items()):
-        for key in wire:
-            for _ in range(4):
-                d = dict(wire)
-                d[key] = _absurd_length(rng, d[key])
-                d["extra"] = _BIG_MAPS[rng.choice(sorted(_BIG_MAPS))]
-                assert _pack(d) == msgpack.packb(d, use_bin_type=True), (name, key)
-                n += type(d[key]) is _Repeated
+        for i, key in enumerate([*wire] * 3):
+            d = dict(wire)
+            d[key] = _absurd_length(rng, d[key])
+            if i < 3:
+                d["extra"] = _BIG_MAPS[sorted(_BIG_MAPS)[i]]
+            assert _pack(d) == msgpack.packb(d, use_bin_type=True), (name, key)
+            n += type(d[key]) is _Repeated
     assert n > 0
+    item = {**WIRE["SignalState"]["signals"][0], "id": "y" * 300_000}
+    d = {**WIRE["SignalState"], "signals": _Repeated([item])}
+    d["signals"] *= 10_001
+    packed = _pack(d)
+    assert MAX_PAYLOAD_BYTES < _REPEATED_MAX_BYTES < len(packed) < _REPEATED_MAX_BYTES + 2 * 300_000
+    assert msgpack.unpackb(packed, raw=False) == {**d, "signals": [item] * (_REPEATED_MAX_BYTES // len(
+        msgpack.packb(item, use_bin_type=True)) + 1)}
+    assert check_one(packed, SignalState) == "oversize"
 
 
 # --------------------------------------------------------------------------- callback paths
