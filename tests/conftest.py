@@ -150,13 +150,15 @@ class Procs:
         self.children.append(p)
         return p
 
-    def run(self, *args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
+    def run(self, *args: str, env: dict | None = None, timeout: float = 120.0) -> subprocess.CompletedProcess:
+        """``vrc ARGS`` to its end, with ``env`` added to the environment; its exit code and output."""
         self._runs += 1
         out, err = self.tmp / f"run-{self._runs}.out", self.tmp / f"run-{self._runs}.err"
-        p = self._fork(args, dict(os.environ, PYTHONUNBUFFERED="1"), out, err)
+        full = dict(os.environ, PYTHONUNBUFFERED="1", **(env or {}))
+        p = self._fork(args, full, out, err)
         if p is None:
             return subprocess.run([sys.executable, "-m", "vrc.cli", *args], capture_output=True, text=True,
-                                  timeout=timeout, cwd=REPO, stdin=subprocess.DEVNULL)
+                                  timeout=timeout, cwd=REPO, stdin=subprocess.DEVNULL, env=full)
         try:
             p.wait(timeout)
         except subprocess.TimeoutExpired:

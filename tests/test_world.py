@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import os
 import subprocess
-import sys
 import textwrap
 from pathlib import Path
 
@@ -21,7 +20,6 @@ from common.scenario import load_scenario, resolve  # noqa: E402
 from common.truth import FAR, TruthHistory  # noqa: E402
 from world_agent.main import make_core  # noqa: E402
 
-REPO = Path(__file__).resolve().parents[1]
 T0 = 1_700_000_000 * 1_000_000_000
 GRID = 100_000_000
 PLAIN = resolve("sumo-crossing").parent / "sumo-crossing"  # the built-in's plain XML stem
@@ -217,31 +215,10 @@ def test_scripted_scenarios_have_a_playback_world():
 
 # -- errors: one line, exit 2, nothing left running ---------------------------------------
 @pytest.fixture
-def vrc(fork_server, tmp_path):
-    """``vrc ARGS`` to its end, with ``env`` added to the environment: a fork of the worker's fork
-    server (tests/conftest.py: the imports made once, not a second of CPU in each fresh
-    interpreter), else a fresh interpreter; its exit code and output."""
-    runs = []
-
-    def run(*args: str, env: dict | None = None, timeout: float = 120.0) -> subprocess.CompletedProcess:
-        full = {**os.environ, **(env or {})}
-        runs.append(args)
-        out, err = tmp_path / f"vrc-{len(runs)}.out", tmp_path / f"vrc-{len(runs)}.err"
-        p = None if fork_server is None else fork_server.spawn("vrc.cli", list(args), full, out, cwd=str(REPO),
-                                                                err=err)
-        if p is None:
-            return subprocess.run([sys.executable, "-m", "vrc.cli", *args], capture_output=True, text=True,
-                                  timeout=timeout, cwd=REPO, stdin=subprocess.DEVNULL, env=full)
-        try:
-            p.wait(timeout)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait(10)
-            raise
-        return subprocess.CompletedProcess(p.args, p.returncode, out.read_text(errors="replace"),
-                                           err.read_text(errors="replace"))
-
-    return run
+def vrc(procs):
+    """``vrc ARGS`` to its end (``procs.run``: a fork of the worker's fork server, else a fresh
+    interpreter), with ``env`` added to the environment; its exit code and output."""
+    return procs.run
 
 
 def one_error(res: subprocess.CompletedProcess) -> str:
