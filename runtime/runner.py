@@ -138,10 +138,7 @@ class Inbox:
             q.append(item)
             n = len(q)
         if n >= self.wake_at:
-            try:  # wake(), a call fewer on zenoh's callback thread
-                self._wake.release()
-            except RuntimeError:  # released already: a wake-up is pending
-                pass
+            self.wake()
 
     def wake(self) -> None:
         """End a :meth:`wait` now (or the next one, if none is waiting)."""
@@ -187,17 +184,6 @@ class EventInbox(Inbox):
         self._fd = os.eventfd(0, os.EFD_NONBLOCK | os.EFD_CLOEXEC)
         self._poll = select.poll()
         self._poll.register(self._fd, select.POLLIN)
-
-    def put(self, item: Any) -> None:
-        q = self._q
-        with self._lock:
-            if len(q) >= self._maxlen:
-                q.popleft()
-                self.overflow += 1
-            q.append(item)
-            n = len(q)
-        if n >= self.wake_at:
-            self.wake()
 
     def wake(self) -> None:
         os.eventfd_write(self._fd, 1)
