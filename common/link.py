@@ -419,10 +419,6 @@ class Link:
         return out
 
 
-_UNSEEN = object()
-MAX_KEYS_KEPT = 1024  # keys whose link a table remembers
-
-
 class LinkTable:
     """The links of one receiver, by sender role. Unlisted senders get an ideal link."""
 
@@ -440,16 +436,11 @@ class LinkTable:
                 self.links[snd] = Link(name, spec, seed, t0_ns)
         self.site_link = self.links.get(SITE) if crossed is not None else None
         self.crossed = crossed
-        self._by_key: dict[str, Link | None] = {}  # key -> its sender role's link (a few dozen keys a run)
 
     def deliveries(self, key: str, recv_ns: int) -> list[int]:
         if not self.links:  # no link kept (every one ideal): at once (no site link either)
             return [recv_ns]
-        link = self._by_key.get(key, _UNSEEN)
-        if link is _UNSEEN:
-            if len(self._by_key) >= MAX_KEYS_KEPT:  # a hostile publisher's many keys do not pile up
-                del self._by_key[next(iter(self._by_key))]
-            link = self._by_key[key] = self.links.get(sender_role(key))
+        link = self.links.get(sender_role(key))  # (keys.parse, under sender_role, keeps each key's parts)
         times = [recv_ns] if link is None else link.deliveries(recv_ns)
         if self.site_link is not None and times and self.crossed(key):  # then over the backbone
             times = [t for first in times for t in self.site_link.deliveries(first)]
