@@ -1,4 +1,4 @@
-"""``vrc bench bus``: raw, ours and raw over a FIFO channel take turns in blocks, ours is an
+"""``vrc bench bus``: raw, ours, raw over a FIFO channel and the codec alone take turns in blocks, ours is an
 agent's runner at each end, and ``--steps`` times ours' steps at the echo (a smoke run; no
 timing asserted)."""
 
@@ -36,7 +36,7 @@ def test_bench_bus_steps_smoke(procs, tmp_path):
                     timeout=120)
     assert res.returncode == 0, res.stdout + res.stderr
     data = json.loads(out.read_text())
-    assert data["interleaved"].startswith("raw, ours and raw over a FIFO channel in turns of")
+    assert data["interleaved"].startswith("raw, ours, raw over a FIFO channel and the codec alone in turns of")
     for r in data["rows"]:
         assert 0 < r["raw_fifo_p50_ms"] <= r["raw_fifo_p90_ms"] and r["ratio_fifo_p50"] > 0
         steps = r["echo_steps_p50_us"]

@@ -23,6 +23,8 @@ def test_bench_bus_smoke(procs, tmp_path):
         assert r["n"] == 20 and r["shared_memory"] is False
         assert 0 < r["raw_p50_ms"] <= r["raw_p90_ms"] and 0 < r["ours_p50_ms"] <= r["ours_p90_ms"]
         assert r["ratio_p50"] == pytest.approx(r["ours_p50_ms"] / r["raw_p50_ms"], rel=0.01)
+        assert 0 < r["codec_p50_ms"] <= r["codec_p90_ms"]  # the codec alone, in raw's callbacks
+        assert r["ratio_codec_p50"] == pytest.approx(r["codec_p50_ms"] / r["raw_p50_ms"], rel=0.01)
     assert "| riskmap_4kB |" in res.stdout
     check_calibration(data)
 

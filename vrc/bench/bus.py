@@ -15,9 +15,12 @@ round trip / 2. In the same run, for each payload:
   sender's runner takes the echo the same way and hands it to its core;
 * beside them, for context, **raw over a FIFO channel**: the bytes taken from zenoh's own
   FIFO channel by a thread of ours at each end (the idiomatic way to take samples outside
-  zenoh's callback), put back at the echo. The goal compares ours with raw.
+  zenoh's callback), put back at the echo; and **the codec alone**: raw's callbacks, with the
+  message encoded by the sender, decoded, checked and encoded again at the echo, decoded and
+  checked by the sender (what any agent that checks what it receives does at least, without
+  a runner). The goal compares ours with raw.
 
-The three take turns in blocks of 50 round trips, so that a load coming and going on a
+The four take turns in blocks of 50 round trips, so that a load coming and going on a
 shared host meets them alike. Payloads: a RiskMap of the demo site's size class (4 KB)
 and an ObjectList of 20 detections. zenoh's shared memory (on by default for large
 payloads on one host) is measured both on and off; every figure says which. Writes JSON
@@ -39,7 +42,7 @@ import numpy as np
 import zenoh
 
 from common.clock import WallClock
-from common.keys import cloud_risk, rsu_objects, sender_role
+from common.keys import cloud_risk, rsu_objects, schema_for_key, sender_role
 from common.link import LinkSpec, LinkTable
 from common.messages import DetectedObject, ObjectList, RiskMap, decode
 from common.stats import percentile
@@ -180,6 +183,9 @@ def run_echo(endpoint: str, shm: bool, ready_file: str, inbox_kind: str = "lock"
             session.declare_subscriber(f"{ping}/raw", lambda s, pub=pub: pub.put(s.payload.to_bytes()))
         else:
             session.declare_subscriber(f"{ping}/raw", lambda s, pub=pub, puts=raw_puts[kind]: timed_put(s, pub, puts))
+        cpub, cls = session.declare_publisher(f"{pong}/codec"), schema_for_key(ping)  # the codec alone:
+        session.declare_subscriber(f"{ping}/codec", lambda s, pub=cpub, cls=cls: pub.put(  # checked, encoded again
+            decode(s.payload.to_bytes(), expect=cls).encode()))
         sub = session.declare_subscriber(f"{ping}/fifo", zenoh.handlers.FifoChannel(16))
         threading.Thread(target=_fifo_echo, args=(sub, session.declare_publisher(f"{pong}/fifo")), daemon=True).start()
     runner = runner_for(EchoCore(), bus, inbox_kind)
@@ -267,6 +273,15 @@ def measure(endpoint: str, shm: bool, n: int, warmup: int, inbox_kind: str = "lo
             fsub = session.declare_subscriber(f"{pong}/fifo", zenoh.handlers.FifoChannel(16))
             fpub = session.declare_publisher(f"{ping}/fifo")
             fifo_case = (lambda: fpub.put(payload), lambda: _fifo_recv(fsub, waiting))
+            # the codec alone, in raw's callbacks: the message encoded here, decoded, checked and encoded
+            # again at the echo, decoded and checked here
+            cgot = threading.Event()
+            cls = schema_for_key(pong)
+            session.declare_subscriber(f"{pong}/codec", lambda s, cls=cls: (decode(s.payload.to_bytes(), expect=cls),
+                                                                           cgot.set()))
+            cpub = session.declare_publisher(f"{ping}/codec")
+            cmsg = decode(payload)
+            codec_case = (lambda: cpub.put(cmsg.encode()), lambda: (cgot.wait(2.0), cgot.clear())[0])
             # ours: an agent's runner publishes the message and hands the echo to its core
             msg = decode(payload)
             core = PongCore(kind, pong)
@@ -289,8 +304,8 @@ def measure(endpoint: str, shm: bool, n: int, warmup: int, inbox_kind: str = "lo
                     runner.step()
                 return True
 
-            raw, ours, fifo = _loops([raw_case, (send, recv), fifo_case], n, warmup)
-            results.append(_row(kind, len(payload), shm, raw, ours, fifo))
+            raw, ours, fifo, codec = _loops([raw_case, (send, recv), fifo_case, codec_case], n, warmup)
+            results.append(_row(kind, len(payload), shm, raw, ours, fifo, codec))
             runner.stop()
     finally:
         waiting["closed"] = True
@@ -339,7 +354,8 @@ def _loops(cases: list[tuple], n: int, warmup: int) -> list[np.ndarray]:
     return [np.asarray(times) for times in out]
 
 
-def _row(kind: str, size: int, shm: bool, raw: np.ndarray, ours: np.ndarray, fifo: np.ndarray) -> dict:
+def _row(kind: str, size: int, shm: bool, raw: np.ndarray, ours: np.ndarray, fifo: np.ndarray,
+         codec: np.ndarray) -> dict:
     def p(a: np.ndarray, q: float) -> float:
         return round(percentile(a, q), 4)
 
@@ -349,17 +365,22 @@ def _row(kind: str, size: int, shm: bool, raw: np.ndarray, ours: np.ndarray, fif
             "overhead_p50_ms": round(percentile(ours, 50) - percentile(raw, 50), 4),
             # beside, for context: raw bytes taken from zenoh's FIFO channel by a thread of ours
             "raw_fifo_p50_ms": p(fifo, 50), "raw_fifo_p90_ms": p(fifo, 90),
-            "ratio_fifo_p50": round(percentile(ours, 50) / percentile(fifo, 50), 3)}
+            "ratio_fifo_p50": round(percentile(ours, 50) / percentile(fifo, 50), 3),
+            # and the codec alone in raw's callbacks: the least an agent that checks what it receives adds
+            "codec_p50_ms": p(codec, 50), "codec_p90_ms": p(codec, 90),
+            "ratio_codec_p50": round(percentile(codec, 50) / percentile(raw, 50), 3)}
 
 
 def table(rows: list[dict]) -> str:
     head = ("| payload | bytes | shared memory | raw p50 / p90 [ms] | ours p50 / p90 [ms] | ours / raw at p50 "
-            "| raw over a FIFO channel p50 / p90 [ms] | ours / that at p50 |\n"
-            "| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: |")
+            "| raw over a FIFO channel p50 / p90 [ms] | ours / that at p50 | the codec alone p50 / p90 [ms] "
+            "| the codec alone / raw at p50 |\n"
+            "| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
     lines = [head] + [
         f"| {r['payload']} | {r['bytes']} | {'on' if r['shared_memory'] else 'off'} | {r['raw_p50_ms']:.3f} / "
         f"{r['raw_p90_ms']:.3f} | {r['ours_p50_ms']:.3f} / {r['ours_p90_ms']:.3f} | {r['ratio_p50']:.2f} | "
-        f"{r['raw_fifo_p50_ms']:.3f} / {r['raw_fifo_p90_ms']:.3f} | {r['ratio_fifo_p50']:.2f} |"
+        f"{r['raw_fifo_p50_ms']:.3f} / {r['raw_fifo_p90_ms']:.3f} | {r['ratio_fifo_p50']:.2f} | "
+        f"{r['codec_p50_ms']:.3f} / {r['codec_p90_ms']:.3f} | {r['ratio_codec_p50']:.2f} |"
         for r in rows]
     return "\n".join(lines)
 
@@ -426,7 +447,8 @@ def _bench(args) -> int:
                 print(f"{r['payload']:<14} {r['bytes']:>6} B  shm {'on ' if shm else 'off'}  "
                       f"raw p50 {r['raw_p50_ms']:.3f} ms"
                       f"  ours p50 {r['ours_p50_ms']:.3f} ms  ratio {r['ratio_p50']:.2f}"
-                      f"  (raw over a FIFO channel {r['raw_fifo_p50_ms']:.3f} ms, ratio {r['ratio_fifo_p50']:.2f})",
+                      f"  (raw over a FIFO channel {r['raw_fifo_p50_ms']:.3f} ms, ratio {r['ratio_fifo_p50']:.2f};"
+                      f" the codec alone {r['codec_p50_ms']:.3f} ms, {r['ratio_codec_p50']:.2f} x raw)",
                       file=sys.stderr)
                 if r["payload"] in steps:
                     r["echo_steps_p50_us"] = steps[r["payload"]]
@@ -441,7 +463,7 @@ def _bench(args) -> int:
     result = {"bench": "bus", "machine": {"cpus": os.cpu_count(), "python": sys.version.split()[0],
                                           "zenoh": zenoh.__version__ if hasattr(zenoh, "__version__") else "?"},
               "hop": "round trip / 2, client -> router -> client, separate processes", "rows": rows,
-              "interleaved": f"raw, ours and raw over a FIFO channel in turns of {BLOCK} round trips",
+              "interleaved": f"raw, ours, raw over a FIFO channel and the codec alone in turns of {BLOCK} round trips",
               "inbox": args.inbox,
               "goal": "ours at most 1.25 x raw at p50", "calibration": cal}
     out.write_text(json.dumps(result, indent=2))
