@@ -4,8 +4,9 @@ A *core* is plain Python without I/O (:class:`runtime.core.Core`: its hooks and 
 their defaults mean). The runner:
 
 1. subscribes to the core's key expressions; the zenoh callback only appends
-   ``(key, payload, recv_ns)`` to a bounded inbox (one slow zenoh callback stalls
-   the whole session; docs/architecture.md, "Cores and the runner");
+   ``(key, payload, recv_ns)`` to a bounded inbox: a core is touched by the agent's loop
+   alone, while zenoh-python calls back on a thread per subscriber (docs/architecture.md,
+   "Cores and the runner");
 2. passes each received message through the receiver's :class:`LinkTable`
    (delay/drop) and, when it is due, decodes and validates it; a rejected message is
    counted by reason and logged, never raised;

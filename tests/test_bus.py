@@ -87,6 +87,41 @@ def test_liveliness_appears_and_disappears(two_buses):
     w.close()
 
 
+def test_a_held_callback_holds_up_only_its_own_subscriber(router):
+    """zenoh-python calls each subscriber back on a thread of its own: while one subscriber's
+    callback is held (samples queued behind it), another subscriber's samples still arrive
+    (docs/architecture.md, "Cores and the runner")."""
+    with ZenohBus.connect([router]) as a, ZenohBus.connect([router]) as b:
+        release, held = threading.Event(), threading.Event()
+        in_slow, arrived_while = [False], []
+
+        def slow(key, payload):
+            if payload == b"hold":
+                in_slow[0] = True
+                held.set()
+                release.wait(30)
+                in_slow[0] = False
+
+        def fast(key, payload):
+            arrived_while.append(in_slow[0])
+
+        b.subscribe("vrc/x1/slow", slow)
+        b.subscribe("vrc/x1/fast", fast)
+        wait_for(lambda: (a.publish("vrc/x1/fast", b"probe") or True) and arrived_while, 10, "the subscriptions",
+                 period=0.1)
+        try:
+            wait_for(lambda: (a.publish("vrc/x1/slow", b"hold") or True) and held.is_set(), 10, "the held callback",
+                     period=0.2)
+            for _ in range(100):  # queued behind the held callback
+                a.publish("vrc/x1/slow", b"more")
+            arrived_while.clear()
+            wait_for(lambda: (a.publish("vrc/x1/fast", b"x") or True) and arrived_while, 10,
+                     "the other subscriber's sample while the first callback is held", period=0.1)
+            assert arrived_while[0] is True  # it came while the slow callback was still held
+        finally:
+            release.set()
+
+
 # --------------------------------------------------------------------------- the eventfd hand-over
 needs_eventfd = pytest.mark.skipif(not EVENTFD, reason="os.eventfd is Linux only")
 
