@@ -57,9 +57,10 @@ import numpy as np
 from common.config import Spec, check_fields, fail
 from common.errors import ConfigError
 from common.keys import sender_role  # a receiver's link is picked by the sender's role
-from common.stats import percentile
+from common.stats import percentile_sorted
 
 SITE = "site"  # the sender of a site link: whatever crossed the backbone from another site
+KEPT_DELAYS = 100_000  # a link's delay percentiles are over its first this many deliveries
 _DUR = re.compile(r"^\s*(\d+(?:\.\d+)?)\s*(ns|us|ms|s)?\s*$")
 _UNIT_NS = {"ns": 1, "us": 1_000, "ms": 1_000_000, "s": 1_000_000_000}
 _STD_NORMAL = statistics.NormalDist()
@@ -327,7 +328,11 @@ class Link:
     dropped_loss: int = 0
     dropped_outage: int = 0
     duplicated: int = 0
+    # delays [ns] recorded since stats() last took them in; it keeps the window's delays sorted
+    # [ms] in _kept_ms and their percentiles in _delay_stats (worked out again only when new came)
     _delays_ns: list = field(default_factory=list)
+    _kept_ms: np.ndarray = field(default_factory=lambda: np.empty(0), repr=False, compare=False)
+    _delay_stats: dict = field(default_factory=dict, repr=False, compare=False)
     _last_ns: int = 0
     _last_u: float | None = None
     _bad: bool = False
@@ -378,7 +383,7 @@ class Link:
                     t = self._last_ns
                 self._last_ns = t
             self.delivered += 1
-            if len(self._delays_ns) < 100_000:
+            if len(self._delays_ns) < KEPT_DELAYS:
                 self._delays_ns.append(t - recv_ns)
             return [t]
         if s.outages:
@@ -399,7 +404,7 @@ class Link:
                 self._last_ns = t
             out.append(t)
             self.delivered += 1
-            if len(self._delays_ns) < 100_000:
+            if len(self._delays_ns) < KEPT_DELAYS:
                 self._delays_ns.append(t - recv_ns)
         return out
 
@@ -409,14 +414,32 @@ class Link:
         return d[0] if d else None
 
     def stats(self) -> dict:
-        arr = np.asarray(self._delays_ns, dtype=np.float64) / 1e6
+        """The counts, and the delay percentiles (p50, p90, p99, max [ms]) over the link's first
+        :data:`KEPT_DELAYS` deliveries, as :func:`common.stats.percentile` gives them."""
+        self._take_delays()
         out = {"spec": self.spec.describe(), "offered": self.offered, "delivered": self.delivered,
                "dropped": self.dropped, "dropped_loss": self.dropped_loss, "dropped_outage": self.dropped_outage,
                "duplicated": self.duplicated}
-        if len(arr):
-            out.update(delay_p50_ms=percentile(arr, 50), delay_p90_ms=percentile(arr, 90),
-                       delay_p99_ms=percentile(arr, 99), delay_max_ms=float(arr.max()))
+        out.update(self._delay_stats)
         return out
+
+    def _take_delays(self) -> None:
+        """Merge the delays recorded since the last call into the sorted window (those past its
+        end are not kept) and work out its percentiles again. An agent's Health asks every second:
+        what it costs is sorting that second's delays and one copy of the window, not converting
+        and partitioning every kept delay; once the window is full, nothing."""
+        new = self._delays_ns
+        n = len(new)
+        if not n:
+            return
+        room = KEPT_DELAYS - len(self._kept_ms)
+        ms = np.sort(np.asarray(new[:min(n, room)], dtype=np.float64) / 1e6)
+        del new[:n]  # in place: the list is the one deliveries() appends to
+        if not len(ms):
+            return
+        kept = self._kept_ms = np.insert(self._kept_ms, np.searchsorted(self._kept_ms, ms), ms)
+        self._delay_stats = {"delay_p50_ms": percentile_sorted(kept, 50), "delay_p90_ms": percentile_sorted(kept, 90),
+                             "delay_p99_ms": percentile_sorted(kept, 99), "delay_max_ms": float(kept[-1])}
 
 
 class LinkTable:

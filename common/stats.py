@@ -2,6 +2,8 @@
 
 One percentile: linear interpolation between the two nearest ranks (numpy's default
 method), so the p50 of an even number of values is the mean of the middle two.
+:func:`percentile_sorted` gives the same figure, bit for bit, from values kept sorted,
+without a pass over them (a link's delays, asked for every second).
 
 :class:`StageTimes` keeps how long each stage of a core's tick took over the last
 second of ticks. A core stays sans-I/O: it never reads a clock itself; whoever runs it
@@ -12,7 +14,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 
 import numpy as np
 
@@ -21,6 +23,24 @@ def percentile(values: Iterable[float], q: float) -> float:
     """The ``q``-th percentile (0 to 100) of ``values``, linearly interpolated; nan when there are none."""
     a = np.asarray(values if isinstance(values, np.ndarray) else list(values), dtype=np.float64)
     return float(np.percentile(a, q)) if a.size else math.nan
+
+
+def percentile_sorted(values: Sequence[float], q: float) -> float:
+    """:func:`percentile` of ``values`` already sorted ascending, the same figure bit for bit, in
+    constant time: the value at rank ``(n - 1) * q / 100``, interpolated towards the next one as
+    numpy does (from the nearer end); nan when there are none."""
+    if not 0 <= q <= 100:
+        raise ValueError(f"percentile: q={q!r} is not in [0, 100]")
+    n = len(values)
+    if n == 0:
+        return math.nan
+    rank = (n - 1) * (q / 100)
+    if rank >= n - 1:
+        return float(values[-1])
+    i = math.floor(rank)
+    t = rank - i
+    a, b = float(values[i]), float(values[i + 1])
+    return b - (b - a) * (1 - t) if t >= 0.5 else a + (b - a) * t
 
 
 class StageTimes:
