@@ -32,6 +32,7 @@ def main(argv: list[str] | None = None) -> int:
     def core(sc) -> CloudCore:
         c = make_core(sc, args.id, args.t0_ns, args.seed, cycle=args.cycle)
         c.warm_kernels = True  # a process that runs on: its compiled kernels, brought in from its first tick on
+        c.frame.warm_in_background()  # its first conversion is of its first input, after t0: pyproj is in by then
         return c
 
     return guard(lambda: run_agent(args, core, queryables=keys.queryables))

@@ -4,18 +4,22 @@ The local frame is a transverse Mercator projection centred on the site origin w
 scale 1 (east = x, north = y, metres). Over a 1 km site its distortion is below
 1e-8 relative, and the round trip is exact to well under a millimetre.
 Headings: on the wire, degrees clockwise from north; locally, yaw in radians
-counter-clockwise from east.
+counter-clockwise from east. pyproj is imported with a frame's first conversion (or
+:meth:`LocalFrame.warm`), not with this module.
 """
 
 from __future__ import annotations
 
 import functools
+import logging
 import math
+import threading
 
 import numpy as np
-from pyproj import Transformer
 
 from common.errors import ConfigError
+
+log = logging.getLogger(__name__)
 
 
 class LocalFrame:
@@ -26,7 +30,34 @@ class LocalFrame:
             raise ConfigError(f"site origin ({lat0_deg}, {lon0_deg}) is not a valid WGS84 position")
         self.lat0_deg = float(lat0_deg)
         self.lon0_deg = float(lon0_deg)
-        self._fwd, self._inv, self._recent = _transformers(self.lat0_deg, self.lon0_deg)
+
+    def __getattr__(self, name):
+        # called only for what the instance lacks: its transformers, made at the first conversion
+        # (pyproj's import with them is a third of an agent's start in a fresh interpreter)
+        if name in ("_fwd", "_inv", "_recent") and "lon0_deg" in self.__dict__:
+            self.warm()
+            return self.__dict__[name]
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
+    def warm(self) -> None:
+        """Make the transformers now (else the first conversion does)."""
+        if "_fwd" not in self.__dict__:
+            self._fwd, self._inv, self._recent = _transformers(self.lat0_deg, self.lon0_deg)
+
+    def warm_in_background(self) -> threading.Thread:
+        """:meth:`warm` in a daemon thread of its own, for an agent's process: it gets ready
+        without waiting for pyproj, which is in well before t0 (a launch gives its agents
+        seconds from ready to t0). A failure there is raised again by the first conversion."""
+
+        def run():
+            try:
+                self.warm()
+            except Exception as exc:  # the first conversion raises it again, in the agent's own thread
+                log.debug("could not make the local frame's transformers ahead: %s", exc)
+
+        t = threading.Thread(target=run, name="vrc-geo-warm", daemon=True)
+        t.start()
+        return t
 
     def to_local(self, lat_deg, lon_deg):
         """(lat, lon) degrees -> (x, y) metres; scalars or arrays. A position given as
@@ -54,7 +85,7 @@ _RECENT_SIZE = 64
 
 
 @functools.lru_cache(maxsize=16)
-def _transformers(lat0_deg: float, lon0_deg: float) -> tuple[Transformer, Transformer, dict]:
+def _transformers(lat0_deg: float, lon0_deg: float) -> tuple:
     """The forward and inverse transformers of the frame at an origin, made once per
     process (every agent of a virtual-time run shares them), and the recent scalar
     conversions to the local frame. A pyproj Transformer is safe to share between
@@ -65,6 +96,8 @@ def _transformers(lat0_deg: float, lon0_deg: float) -> tuple[Transformer, Transf
     and back), so the results are the same floats; ``from_crs`` would search PROJ's
     database for them, about 20 ms per transformer on a fast machine, at every
     agent's start."""
+    from pyproj import Transformer  # here, not at the top: see LocalFrame.__getattr__
+
     tmerc = f"proj=tmerc lat_0={lat0_deg!r} lon_0={lon0_deg!r} k=1 x_0=0 y_0=0 ellps=WGS84"
     forward = f"proj=pipeline step proj=unitconvert xy_in=deg xy_out=rad step {tmerc}"
     inverse = f"proj=pipeline step inv {tmerc} step proj=unitconvert xy_in=rad xy_out=deg"

@@ -173,3 +173,40 @@ def test_wrap_angle_documented_interval():
     assert float(wrap_angle(math.pi)) == pytest.approx(-math.pi)
     assert float(wrap_angle(-math.pi)) == pytest.approx(-math.pi)
     assert float(wrap_angle(3 * math.pi / 2)) == pytest.approx(-math.pi / 2)
+
+
+# --------------------------------------------------------------------------- lazy transformers
+def test_transformers_come_at_the_first_conversion_in_a_fresh_interpreter():
+    """A frame is made without pyproj (an agent's start does not wait for its import); the
+    first conversion brings it in, and gives what a warmed frame gives."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = ("import sys; from common.geo import LocalFrame; f = LocalFrame(31.2304, 121.4737); "
+            "print('pyproj' in sys.modules, end=' '); xy = f.to_local(31.231, 121.474); "
+            "print('pyproj' in sys.modules, xy == LocalFrame(31.2304, 121.4737).to_local(31.231, 121.474))")
+    res = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[1], capture_output=True,
+                         text=True, timeout=120, stdin=subprocess.DEVNULL)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.split() == ["False", "True", "True"]
+
+
+def test_warm_in_background_makes_the_transformers_of_the_frame():
+    fr = LocalFrame(*ORIGINS[1])
+    assert "_fwd" not in vars(fr)
+    fr.warm_in_background().join(60)
+    assert {"_fwd", "_inv", "_recent"} <= set(vars(fr))
+    cold = LocalFrame(*ORIGINS[1])
+    assert fr.to_wgs84(12.5, -40.0) == cold.to_wgs84(12.5, -40.0)
+    assert fr.to_local(-33.87, 151.21) == cold.to_local(-33.87, 151.21)
+
+
+def test_a_frame_without_its_origin_has_no_transformers():
+    """What __getattr__ makes is only the transformers, and only of a frame with its origin
+    (a copy being unpickled has none yet); anything else missing is an AttributeError."""
+    fr = LocalFrame.__new__(LocalFrame)
+    with pytest.raises(AttributeError):
+        fr._fwd  # noqa: B018
+    with pytest.raises(AttributeError, match="nothing"):
+        LocalFrame(*ORIGINS[0]).nothing  # noqa: B018

@@ -27,7 +27,14 @@ def main(argv: list[str] | None = None) -> int:
                      "minimal_risk) when the cloud's data is late or missing.",
                      "vehicle id, as listed in the scenario's [[icvs]]")
     args = p.parse_args(argv)
-    return guard(lambda: run_agent(args, lambda sc: make_core(sc, args.id, args.t0_ns, args.seed)))
+
+    def core(sc):
+        c = make_core(sc, args.id, args.t0_ns, args.seed)
+        if isinstance(c, VehicleCore):  # its first conversion is its first state, at t0: pyproj is in by then
+            c.frame.warm_in_background()  # (a corridor's legs convert as they are built)
+        return c
+
+    return guard(lambda: run_agent(args, core))
 
 
 if __name__ == "__main__":
