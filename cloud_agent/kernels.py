@@ -18,7 +18,6 @@ from __future__ import annotations
 import gc
 import importlib.util
 import os
-import subprocess
 import sys
 import threading
 import time
@@ -59,6 +58,8 @@ def _compile_aside() -> None:
     process that would hold the interpreter's lock from the agent's ticks; after it, or
     with the cache already there (the process then only loads it), :func:`load` here only
     reads the cache."""
+    import subprocess  # here: only a machine's first run needs it, and every cloud would import it at start
+
     code = "from cloud_agent import kernels; kernels.load()"
     try:  # no preexec_fn: this process has threads (zenoh's), and a fork of it must only exec
         proc = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,

@@ -26,7 +26,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -194,6 +193,8 @@ class TrackActor:
 # --------------------------------------------------------------------------- the sidecar file
 @functools.lru_cache(maxsize=8)
 def _read(path: str, mtime_ns: int) -> dict[str, np.ndarray]:
+    import zipfile  # here: every scenario's load imports this module, few read a data file (np.load imports it)
+
     try:
         with np.load(path, allow_pickle=False) as z:
             return {k: z[k] for k in z.files}

@@ -15,7 +15,6 @@ import math
 import tomllib
 from dataclasses import dataclass, field
 from functools import cached_property
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -269,7 +268,9 @@ def resolve(name_or_path: str) -> Path:
             raise ConfigError(f"scenario file {name_or_path!r} does not exist")
         return p
     if name_or_path in BUILTIN:
-        return Path(str(resources.files("common") / "scenarios" / f"{name_or_path}.toml"))
+        # the package's folder as importlib.resources would give it (its import, with tempfile's and
+        # shutil's, is 10-20 ms of every agent's start)
+        return Path(__file__).with_name("scenarios") / f"{name_or_path}.toml"
     raise ConfigError(f"unknown scenario {name_or_path!r}: not a file and not a built-in ({', '.join(BUILTIN)})")
 
 
