@@ -117,7 +117,8 @@ class CloudCore(Core):
         # periodic: compute just after the roadside units sample (they tick on the t0 grid)
         self.tick_align_ns = None if t0_ns is None or self.event_driven else t0_ns + int(self.cfg.cycle_offset_s * 1e9)
         self.map = scenario.site
-        self.frame = LocalFrame(scenario.site_params.origin_lat_deg, scenario.site_params.origin_lon_deg)
+        # lazy: its first conversion is after t0; the agent's process makes it in a thread (main.py)
+        self.frame = LocalFrame(scenario.site_params.origin_lat_deg, scenario.site_params.origin_lon_deg, lazy=True)
         self.anchors = anchor_index(self.map.anchors)  # the site's, bucketed once (a private copy)
         self.static = static_layer(self.anchors, self.map.static, self.cfg.risk)
         self.signals: dict[str, SignalState] = {}  # per roadside unit, the newest (held: a red stays red)

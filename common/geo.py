@@ -4,8 +4,8 @@ The local frame is a transverse Mercator projection centred on the site origin w
 scale 1 (east = x, north = y, metres). Over a 1 km site its distortion is below
 1e-8 relative, and the round trip is exact to well under a millimetre.
 Headings: on the wire, degrees clockwise from north; locally, yaw in radians
-counter-clockwise from east. pyproj is imported with a frame's first conversion (or
-:meth:`LocalFrame.warm`), not with this module.
+counter-clockwise from east. pyproj is imported with the first frame's transformers, not
+with this module.
 """
 
 from __future__ import annotations
@@ -25,15 +25,20 @@ log = logging.getLogger(__name__)
 class LocalFrame:
     """Converts between WGS84 (lat, lon degrees) and site metres (x east, y north)."""
 
-    def __init__(self, lat0_deg: float, lon0_deg: float):
+    def __init__(self, lat0_deg: float, lon0_deg: float, *, lazy: bool = False):
+        """``lazy``: the transformers are made at the first conversion (or :meth:`warm`), not
+        here: in a fresh interpreter pyproj's import with them is a third of an agent's start,
+        which an agent whose first conversion comes after t0 makes in a thread of its own
+        (:meth:`warm_in_background`)."""
         if not (-85.0 <= lat0_deg <= 85.0 and -180.0 <= lon0_deg <= 180.0):
             raise ConfigError(f"site origin ({lat0_deg}, {lon0_deg}) is not a valid WGS84 position")
         self.lat0_deg = float(lat0_deg)
         self.lon0_deg = float(lon0_deg)
+        if not lazy:
+            self.warm()
 
     def __getattr__(self, name):
-        # called only for what the instance lacks: its transformers, made at the first conversion
-        # (pyproj's import with them is a third of an agent's start in a fresh interpreter)
+        # called only for what the instance lacks: a lazy frame's transformers, at its first conversion
         if name in ("_fwd", "_inv", "_recent") and "lon0_deg" in self.__dict__:
             self.warm()
             return self.__dict__[name]

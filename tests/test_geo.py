@@ -176,14 +176,14 @@ def test_wrap_angle_documented_interval():
 
 
 # --------------------------------------------------------------------------- lazy transformers
-def test_transformers_come_at_the_first_conversion_in_a_fresh_interpreter():
-    """A frame is made without pyproj (an agent's start does not wait for its import); the
-    first conversion brings it in, and gives what a warmed frame gives."""
+def test_a_lazy_frames_transformers_come_at_its_first_conversion_in_a_fresh_interpreter():
+    """A lazy frame is made without pyproj (an agent's start does not wait for its import);
+    the first conversion brings it in, and gives what a frame made at once gives."""
     import subprocess
     import sys
     from pathlib import Path
 
-    code = ("import sys; from common.geo import LocalFrame; f = LocalFrame(31.2304, 121.4737); "
+    code = ("import sys; from common.geo import LocalFrame; f = LocalFrame(31.2304, 121.4737, lazy=True); "
             "print('pyproj' in sys.modules, end=' '); xy = f.to_local(31.231, 121.474); "
             "print('pyproj' in sys.modules, xy == LocalFrame(31.2304, 121.4737).to_local(31.231, 121.474))")
     res = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[1], capture_output=True,
@@ -193,7 +193,8 @@ def test_transformers_come_at_the_first_conversion_in_a_fresh_interpreter():
 
 
 def test_warm_in_background_makes_the_transformers_of_the_frame():
-    fr = LocalFrame(*ORIGINS[1])
+    assert "_fwd" in vars(LocalFrame(*ORIGINS[1]))  # not lazy: made at once
+    fr = LocalFrame(*ORIGINS[1], lazy=True)
     assert "_fwd" not in vars(fr)
     fr.warm_in_background().join(60)
     assert {"_fwd", "_inv", "_recent"} <= set(vars(fr))

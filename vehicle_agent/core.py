@@ -145,7 +145,8 @@ class VehicleCore(Core):
         # the cloud's cycle (20 ms after them), and with latencies in multiples of 50 ms its states and
         # the cloud's output land about 25 ms before the tick that uses them
         self.tick_align_ns = t0_ns + round(self.cfg.tick_offset_s * 1e9)
-        self.frame = LocalFrame(scenario.site_params.origin_lat_deg, scenario.site_params.origin_lon_deg)
+        # lazy: its first conversion is after t0; the agent's process makes it in a thread (main.py)
+        self.frame = LocalFrame(scenario.site_params.origin_lat_deg, scenario.site_params.origin_lon_deg, lazy=True)
         x, y, yaw = scenario.icv_start(self.spec)
         self.state = BicycleState(x, y, yaw, self.spec.speed_mps)
         self.accel = 0.0
