@@ -48,6 +48,9 @@ except ImportError:  # pragma: no cover - the dependency is declared; the checke
     msgspec = None
 
 AVAILABLE = msgspec is not None and os.environ.get("VRC_CODEC", "compiled") != "checked"
+# what msgspec raises on a payload it does not take: its own errors, and RecursionError where it
+# skips a value nested deeper than Python's recursion limit (msgpack allows 1024 levels)
+_REFUSED = (msgspec.MsgspecError, RecursionError) if msgspec is not None else ()
 _MAX_DOUBLE = 1.7976931348623157e308
 _INT64_MAX = 2**63 - 1
 
@@ -224,7 +227,7 @@ def decode(payload: bytes | bytearray | memoryview, cls: type | None, schemas: d
             return receive(payload, schemas)
     try:
         head = _head.decode(payload)
-    except msgspec.MsgspecError:
+    except _REFUSED:
         return None
     known = schemas.get(head.schema)  # a schema the checked path knows, and the one expected
     if known is None or (cls is not None and known is not cls) or head.v != known.VERSION:
@@ -236,7 +239,7 @@ def decode(payload: bytes | bytearray | memoryview, cls: type | None, schemas: d
     decoder, checks = dec
     try:
         msg = decoder.decode(payload)
-    except msgspec.MsgspecError:
+    except _REFUSED:
         return None
     if not _holds(msg, checks):
         return None
@@ -249,7 +252,7 @@ def decode(payload: bytes | bytearray | memoryview, cls: type | None, schemas: d
         return None
     try:
         _strict(cls).decode(payload)
-    except msgspec.MsgspecError:
+    except _REFUSED:
         return None
     return msg
 
@@ -301,7 +304,7 @@ def _receiver(cls: type) -> Any:
     list_name = cls.ITEMS
     asdict = msgspec.structs.asdict
     set_dict = object.__setattr__  # past a frozen dataclass's __setattr__, as its __init__ goes
-    error = msgspec.MsgspecError
+    error = _REFUSED
     new = cls.__new__
     recent = _recent_items
     ref = _ItemsRef

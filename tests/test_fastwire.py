@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar
 
+import msgpack
 import pytest
 
 from common import fastwire
@@ -108,3 +109,15 @@ def test_a_class_the_checked_path_does_not_know_is_not_taken():
     state = PAYLOADS["VehicleState"]
     assert fastwire.decode(state, SCHEMAS["Intention"], SCHEMAS) is None
     assert public(state, SCHEMAS["Intention"]) == checked(state, SCHEMAS["Intention"])
+
+
+def test_a_payload_nested_beyond_pythons_recursion_limit_is_left_to_the_checked_path():
+    """msgspec raises RecursionError (not its own error) where it skips a value nested deeper
+    than Python's recursion limit allows; msgpack takes up to 1024 levels. The compiled path
+    answers None, and the checked path gives its verdict (here: no version)."""
+    deep = b"\x82" + msgpack.packb({"schema": "ObjectList"})[1:] + msgpack.packb("deep") + b"\x91" * 1022 + b"\xc0"
+    for cls in (None, SCHEMAS["ObjectList"]):
+        assert fastwire.decode(deep, cls, SCHEMAS, any_layout=True) is None
+        assert fastwire.decode(deep, cls, SCHEMAS) is None
+        assert public(deep, cls) == checked(deep, cls) and public(deep, cls)[1:] == (
+            "schema", "ObjectList: unsupported version None (this build speaks v1)")
