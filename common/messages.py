@@ -26,7 +26,7 @@ import msgpack
 import numpy as np
 
 from common import fastwire
-from common.config import MAX_KEY_LEN, SCALAR_KINDS, build, fail, field_specs, spec_field
+from common.config import MAX_KEY_LEN, SCALAR_KINDS, build, fail, field_specs, show, spec_field
 from common.config import Spec as Spec  # the field spec, declared here with f()
 from common.errors import FieldError, MalformedError, SchemaError
 
@@ -511,13 +511,28 @@ def _decode_checked(payload: bytes, expect: type | None) -> Message:
     name = data.get("schema")
     cls = SCHEMAS.get(name) if isinstance(name, str) else None
     if cls is None:
-        raise SchemaError(f"unknown schema {name!r}", field="schema")
+        raise SchemaError(f"unknown schema {_quoted(name)}", field="schema")
     if expect is not None and cls is not expect:
         raise SchemaError(f"got {name}, expected {expect.SCHEMA} on this key", field="schema")
     version = data.get("v")
     if isinstance(version, bool) or version != cls.VERSION:
-        raise SchemaError(f"{name}: unsupported version {version!r} (this build speaks v{cls.VERSION})", field="v")
+        raise SchemaError(f"{name}: unsupported version {_quoted(version)} (this build speaks v{cls.VERSION})",
+                          field="v")
     return _build(cls, data, "")
+
+
+QUOTED_CHARS = 64  # how much of a string or bytes value a schema error quotes
+
+
+def _quoted(value: Any) -> str:
+    """``value`` as a schema error names it: its repr, a long string or bytes value cut to
+    its first ``QUOTED_CHARS`` characters and its length (a 300,000-character schema name
+    makes no 300 kB log line), any other long value by its size (common.config.show)."""
+    if isinstance(value, str | bytes):
+        if len(value) <= QUOTED_CHARS:
+            return repr(value)
+        return f"{value[:QUOTED_CHARS]!r}... ({len(value)} {'chars' if isinstance(value, str) else 'bytes'})"
+    return show(value)
 
 
 def pack_f32(arr: np.ndarray) -> bytes:

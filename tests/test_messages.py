@@ -17,6 +17,7 @@ from common.messages import (
     MAX_OBJECTS,
     MAX_PATH_POINTS,
     MAX_PAYLOAD_BYTES,
+    QUOTED_CHARS,
     SCHEMAS,
     DetectedObject,
     EtsiPdu,
@@ -192,6 +193,38 @@ def test_unknown_schema(schema):
     d = wire(samples()["Intention"])
     d["schema"] = schema
     reject(pack(d), SchemaError, "schema", field="schema")
+
+
+def test_an_unknown_schema_is_named_short():
+    """A 300,000-character schema name makes no 300 kB error (nor log line): its first
+    ``QUOTED_CHARS`` characters and its length; a long bytes or list value by its size."""
+    d = wire(samples()["Intention"])
+    for expect in (Intention, None):
+        d["schema"] = "N" * 300_000
+        reject(pack(d), SchemaError, "schema", field="schema", expect=expect)
+        with pytest.raises(SchemaError) as ei:
+            decode(pack(d), expect=expect)
+        text = str(ei.value)
+        assert len(text) < 120 and "N" * QUOTED_CHARS in text and "N" * (QUOTED_CHARS + 1) not in text, text
+        assert "300000 chars" in text, text
+    for value, size in ((b"\x01" * 100_000, "100000 bytes"), (list(range(100_000)), "100000 items"),
+                        ({f"k{i}": i for i in range(1000)}, "1000 entries")):
+        d["schema"] = value
+        with pytest.raises(SchemaError) as ei:
+            decode(pack(d))
+        assert len(str(ei.value)) < 4 * QUOTED_CHARS + 60 and size in str(ei.value), str(ei.value)
+    d["schema"] = "Intent"
+    with pytest.raises(SchemaError, match=r"^unknown schema 'Intent'$"):
+        decode(pack(d))
+
+
+def test_a_long_version_is_named_short():
+    d = wire(samples()["Intention"])
+    d["v"] = "9" * 300_000
+    reject(pack(d), SchemaError, "schema", field="v")
+    with pytest.raises(SchemaError) as ei:
+        decode(pack(d))
+    assert len(str(ei.value)) < 200 and "300000 chars" in str(ei.value), str(ei.value)
 
 
 def test_missing_schema():
