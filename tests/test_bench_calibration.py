@@ -21,11 +21,15 @@ def check_calibration(data: dict) -> None:
     assert cal["numpy"] and cal["cpus"] >= 1 and "3 million" in cal["python_workload"]
 
 
-def test_measure_gives_both_workloads_and_a_line(monkeypatch):
-    monkeypatch.delenv(calibration.SHARED_FILE_ENV, raising=False)  # measured here, not shared
+def test_measure_gives_both_workloads_and_a_line():
+    """Both workloads really run (two fresh interpreters): here, or by the first benchmark of
+    the suite's run, whose measurement this one then takes from the suite's shared file (most
+    of a second of CPU not spent twice on the same figures; that a fresh measurement is not
+    marked reused is the next test's)."""
     cal = calibration.measure()
     check_calibration({"calibration": cal})
-    assert "reused_from" not in cal and cal["measured_utc"]
+    shared = os.environ.get(calibration.SHARED_FILE_ENV)
+    assert cal["measured_utc"] and cal.get("reused_from", shared) == shared  # made here, or the run's shared one
     text = calibration.line(cal)
     assert "python loop" in text and "numpy workload" in text
 
@@ -78,8 +82,14 @@ def test_every_bench_measures_writes_and_prints_it():
 
 @pytest.mark.live(shares_host=True)
 def test_bench_replay_carries_the_calibration(procs, tmp_path):
+    """A whole replay bench (a second replayed through a router); the sleeps timed for scale
+    cut from 5 s to a fifth of one: what is checked here is what the JSON and the output carry."""
     out = tmp_path / "replay.json"
-    res = procs.run("bench", "replay", "--duration", "1", "--out", str(out), timeout=120)
+    res = procs.run("bench", "replay", "--duration", "1", "--baseline-s", "0.2", "--out", str(out), timeout=120)
     assert res.returncode == 0, res.stdout + res.stderr
-    check_calibration(json.loads(out.read_text()))
+    data = json.loads(out.read_text())
+    check_calibration(data)
     assert "machine speed:" in res.stdout
+    assert data["baseline_s"] == 0.2 and data["sleep_baseline"]["n"] > 0
+    bad = procs.run("bench", "replay", "--baseline-s", "0")
+    assert bad.returncode == 2 and "--baseline-s" in bad.stderr

@@ -89,12 +89,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--file", default=str(GOLDEN), help="the recording whose messages are tiled")
     p.add_argument("--duration", type=float, default=60.0, metavar="S", help="seconds of recording to replay")
     p.add_argument("--rate", type=float, default=1.0)
+    p.add_argument("--baseline-s", type=float, default=5.0, metavar="S",
+                   help="seconds of plain 5 ms sleeps timed after the replay, for scale")
     p.add_argument("--out", default="bench-replay.json", metavar="FILE", help="JSON results")
     args = p.parse_args(argv)
 
     def body() -> int:
-        if args.duration <= 0 or args.rate <= 0:
-            raise ConfigError("--duration and --rate must be > 0")
+        if not (args.duration > 0 and args.rate > 0 and args.baseline_s > 0):
+            raise ConfigError("--duration, --rate and --baseline-s must be > 0")
         cal = calibration.measure()
         with tempfile.TemporaryDirectory() as tmp:
             rec = os.path.join(tmp, "tiled.mcap")
@@ -115,8 +117,8 @@ def main(argv: list[str] | None = None) -> int:
             finally:
                 router.terminate()
                 router.wait(10)
-        result["sleep_baseline"] = sleep_baseline()
-        result.update({"messages": n, "duration_s": args.duration, "rate": args.rate,
+        result["sleep_baseline"] = sleep_baseline(args.baseline_s)
+        result.update({"messages": n, "duration_s": args.duration, "rate": args.rate, "baseline_s": args.baseline_s,
                        "cpus": os.cpu_count(), "load_1min": round(os.getloadavg()[0], 2), "calibration": cal})
         Path(args.out).write_text(json.dumps(result, indent=2))
         pub, sub = result["publish"], result["receive"]
