@@ -65,6 +65,9 @@ def test_bench_on_real_frames(scenes, tmp_path, capsys):
         costs = [pf[n]["cost"][k] for n in GRAPH]
         assert max(costs) - min(costs) <= 1e-9 * max(costs)
         assert pf["astar"]["cost"][k] == pytest.approx(pf["riskocc-global"]["cost"][k])
+    for name in ("lpastar", "lpastar-graph"):  # the kept search advanced once a frame, by its timed run
+        st = d["planners"][name]["lpa_stats"]
+        assert st["frames"] == 3 == st["fresh"] + st["repaired"], (name, st)
     if lattice_edges_in_graph(site):  # the graph holds the lattice: its optimum is never dearer
         for k in range(3):
             if pf["astar"]["reached"][k] and pf["astar-graph"]["reached"][k]:

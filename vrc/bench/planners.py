@@ -234,8 +234,8 @@ def measure(sc, frames: list[dict], feed: list, repeat: int) -> dict:
         for name, (search, pcfg) in planners.items():
             lat, t_lat = timed(lambda pcfg=pcfg: Lattice.build(route, risk, start, pcfg), repeat)
             if isinstance(search, LPAStar):
-                nodes, t_search, trial = _timed_kept(search, lat, pcfg, repeat)
-                expanded = trial.stats["expanded"]
+                nodes, t_search, kept = _timed_kept(search, lat, pcfg, repeat)
+                expanded = kept.stats["expanded"]
             else:
                 nodes, t_search = timed(lambda s=search, lat=lat, pcfg=pcfg: s(lat, pcfg), repeat)
                 expanded = None
@@ -264,16 +264,16 @@ def measure(sc, frames: list[dict], feed: list, repeat: int) -> dict:
 
 def _timed_kept(search, frame, pcfg, repeat: int):
     """A search kept between frames (LPA*) timed ``repeat`` times, each from the state the
-    previous frame left (on a copy), then advanced by this frame: its result, the median
-    time and the last timed copy (for its stats)."""
+    previous frame left: the first ``repeat - 1`` runs on copies, the last on the kept search
+    itself, which that run advances by this frame (no further untimed run, and with
+    ``--repeat 1`` no copy). Its result, the median time and the kept search (for its stats)."""
     ts = []
-    for _ in range(repeat):
-        trial = copy.deepcopy(search)
+    for i in range(repeat):
+        trial = search if i == repeat - 1 else copy.deepcopy(search)
         t = time.perf_counter()
         out = trial(frame, pcfg)
         ts.append(time.perf_counter() - t)
-    search(frame, pcfg)  # advance the kept search by one frame
-    return out, float(np.median(ts)), trial
+    return out, float(np.median(ts)), search
 
 
 def _record(rec: dict, res, node_risk: np.ndarray, truth, t_lat: float, t_search: float, t_fin: float,
