@@ -200,6 +200,7 @@ if AVAILABLE:
         v: int
 
     _head = msgspec.msgpack.Decoder(_Head)
+    _raw_map = msgspec.msgpack.Decoder(dict[str, msgspec.Raw])
 
 
 @functools.cache
@@ -390,6 +391,47 @@ def item_values(msg: Any, names: tuple[str, ...]) -> list[list] | None:
     fields = type(items[0]).__struct_fields__
     columns = list(zip(*map(msgspec.structs.astuple, items)))  # a pass in C per item: 26 us for 200, not 48
     return [list(columns[fields.index(name)]) for name in names]
+
+
+@functools.cache
+def _unlimited(spec: Spec) -> Any:
+    """A decoder of a container field's own type without its length limit (None where the
+    compiled path has no type for the field)."""
+    try:
+        return msgspec.msgpack.Decoder(_type(dataclasses.replace(spec, max_len=None, optional=False), _struct))
+    except TypeError:
+        return None
+
+
+def entries(value: bytes | memoryview, spec: Spec) -> int | None:
+    """How many items (or distinct keys) the msgpack list or map ``value`` holds, if msgspec
+    reads it as the type of a field of ``spec`` without its length limit; else None. What it
+    reads so is msgpack the checked decoder reads too (every map key a string of its type's
+    names, every string valid UTF-8, nothing but the type's values), so an over-long one can
+    be refused by its length without being built as Python objects (10,001 detections: 3.3
+    ms here, where msgpack builds them in 13). Without the compiled codec: None."""
+    if not AVAILABLE:
+        return None
+    decoder = _unlimited(spec)
+    if decoder is None:
+        return None
+    try:
+        return len(decoder.decode(value))
+    except _REFUSED:
+        return None
+
+
+def raw_map(payload: bytes | bytearray | memoryview) -> dict[str, memoryview] | None:
+    """The top-level map ``payload`` as its keys and their values as raw msgpack, unbuilt
+    (msgspec skips each value: 0.7 ms for 1.5 MB here); None if msgspec reads no map of
+    string keys there (a key given twice is read once: compare the map's header), and
+    without the compiled codec."""
+    if not AVAILABLE:
+        return None
+    try:
+        return {key: memoryview(raw) for key, raw in _raw_map.decode(payload).items()}
+    except _REFUSED:
+        return None
 
 
 def _map_len(payload: bytes | bytearray | memoryview) -> int:

@@ -501,11 +501,27 @@ def item_values(msg: Message, names: tuple[str, ...]) -> list[list]:
 
 
 def _decode_checked(payload: bytes, expect: type | None) -> Message:
-    """The checked path: every defect raises the DecodeError that names it."""
+    """The checked path: every defect raises the DecodeError that names it. A payload of
+    ``EARLY_MIN_BYTES`` or more that holds a list or map beyond its field's limit is read by
+    :func:`_read_map`, which does not build such a container (:class:`_Unbuilt` stands in
+    for it); any other, or one that :func:`_read_map` cannot vouch for, is unpacked whole
+    (:func:`_unpack`). Either way :func:`_check` decides on the same map: the same
+    verdict, the same message."""
+    data = _read_map(payload, expect) if len(payload) >= EARLY_MIN_BYTES else None
+    return _check(_unpack(payload) if data is None else data, expect)
+
+
+def _unpack(payload: bytes) -> Any:
+    """The payload as msgpack unpacks it, every container built."""
     try:
-        data = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True)
+        return msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True)
     except Exception as exc:  # msgpack raises several unrelated types on garbage
         raise MalformedError(f"not a msgpack document: {type(exc).__name__}") from exc
+
+
+def _check(data: Any, expect: type | None) -> Message:
+    """The message of an unpacked payload, or the DecodeError of its first defect: the top
+    level, the schema and version, then each field in its class's order."""
     if not isinstance(data, dict):
         raise MalformedError(f"top level is {type(data).__name__}, not a map")
     name = data.get("schema")
@@ -533,6 +549,103 @@ def _quoted(value: Any) -> str:
             return repr(value)
         return f"{value[:QUOTED_CHARS]!r}... ({len(value)} {'chars' if isinstance(value, str) else 'bytes'})"
     return show(value)
+
+
+# --------------------------------------------------------------------------- over-long containers
+class _Unbuilt(list):
+    """Stands in for a list the payload holds beyond its field's limit: as long as it, with
+    none of its items (they were read, not built). :func:`_check` refuses it by its length
+    before it looks at an item, as it refuses the list itself."""
+
+    def __init__(self, count: int):
+        super().__init__()
+        self.count = count
+
+    def __len__(self) -> int:
+        return self.count
+
+
+class _UnbuiltMap(dict):
+    """Stands in for a map beyond its field's limit, as :class:`_Unbuilt` for a list (its
+    length: its distinct keys, as many as the built map would hold)."""
+
+    def __init__(self, count: int):
+        super().__init__()
+        self.count = count
+
+    def __len__(self) -> int:
+        return self.count
+
+
+_CONTAINERS = {"list": _Unbuilt, "list_str": _Unbuilt, "map_int": _UnbuiltMap, "map_float": _UnbuiltMap}
+
+
+@functools.cache
+def _limited(cls: type) -> dict[str, Spec]:
+    """The list and map fields of ``cls`` with a length limit, by name."""
+    return {name: spec for name, spec, _, _ in _fields(cls) if spec.kind in _CONTAINERS and spec.max_len is not None}
+
+
+# below this a payload is unpacked whole, which costs less than reading it so (here: a RiskMap
+# of 1,025 station names, 8 kB, 85 us whole, 137 us so; a WorldTruth of 257 signals, 17 kB, 291 vs 148 us)
+EARLY_MIN_BYTES = 16 * 1024
+
+
+def _read_map(payload: bytes, expect: type | None) -> dict | None:
+    """The top-level map of ``payload`` as :func:`_unpack` builds it, but with an
+    :class:`_Unbuilt` of its length for each list or map of a field of the payload's class
+    (``expect``, else the one its ``schema`` names) that holds more than the field's limit:
+    its items read by msgspec as the field's type (:func:`common.fastwire.entries`), not
+    built. None if it holds none, or where msgspec does not read the top map as a map of
+    distinct string keys (:func:`common.fastwire.raw_map`) or msgpack does not unpack one of
+    its values: :func:`_unpack` then builds the map, or names the defect as it names it."""
+    raw = fastwire.raw_map(payload)
+    if raw is None or len(raw) != _header_count(payload, "map"):  # a key given twice: unpacked whole
+        return None
+    try:
+        cls = expect if expect is not None else _named(raw.get("schema"))
+        over = {}
+        for key, spec in _limited(cls).items() if cls is not None else ():
+            count = _over_long(raw[key], spec) if key in raw else None
+            if count is not None:
+                over[key] = _CONTAINERS[spec.kind](count)
+        if not over:
+            return None
+        return {key: over[key] if key in over else _unpacked(value) for key, value in raw.items()}
+    except Exception:  # a bad string or key inside, nested too deep: _unpack says what
+        return None
+
+
+def _named(schema: memoryview | None) -> type | None:
+    """The class a raw ``schema`` value names, if any."""
+    name = None if schema is None else _unpacked(schema)
+    return SCHEMAS.get(name) if isinstance(name, str) else None
+
+
+def _unpacked(value: memoryview) -> Any:
+    """One value of the top map as :func:`_unpack` builds it: unpacked in a list of one, at
+    its depth in the document (msgpack counts the top map against its depth limit)."""
+    return msgpack.unpackb(b"\x91" + value, raw=False, strict_map_key=True)[0]
+
+
+def _over_long(value: bytes, spec: Spec) -> int | None:
+    """The length of the list or map ``value`` if it is beyond ``spec``'s limit and msgspec
+    reads it as the field's type (so it needs no building to be known valid), else None."""
+    if _header_count(value, spec.kind) <= spec.max_len:  # a map's duplicate keys count once: see entries
+        return None
+    count = fastwire.entries(value, spec)
+    return count if count is not None and count > spec.max_len else None
+
+
+def _header_count(value: bytes, kind: str) -> int:
+    """How many items (entries) the msgpack list (map, for a map ``kind``) ``value`` says it
+    holds, -1 for another type."""
+    head = msgpack.Unpacker()
+    head.feed(value[:5])  # the longest header: a type byte and a 32-bit count
+    try:
+        return head.read_map_header() if kind.startswith("map") else head.read_array_header()
+    except Exception:
+        return -1
 
 
 def pack_f32(arr: np.ndarray) -> bytes:
