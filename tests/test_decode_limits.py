@@ -250,3 +250,26 @@ def test_the_early_path_vouches_only_for_what_msgpack_reads_whole():
     assert pack({**data, "objects": []}) == pack({**whole, "objects": []})
     bytes_key = head + payload[1:] + b"\xc4\x03key" + pack(1)  # strict_map_key takes it, msgspec does not
     assert _read_map(bytes_key, ol) is None and agree(bytes_key, ol)[1:3] == ("oversize", "objects")
+
+
+UTF8_EDGES = {"surrogate": b"\xed\xa0\x80", "overlong": b"\xc0\x80", "beyond U+10FFFF": b"\xf4\x90\x80\x80",
+               "cut short": b"\xe2\x82", "U+FFFF": b"\xef\xbf\xbf", "NUL": b"\x00"}
+
+
+@needs_msgspec
+@pytest.mark.parametrize("edge", sorted(UTF8_EDGES))
+def test_msgspec_and_msgpack_read_utf8_alike(edge):
+    """A string msgspec reads (a top-level key, an item of the over-long list) is one msgpack reads."""
+    rm = SCHEMAS["RiskMap"]
+    text = UTF8_EDGES[edge]
+    raw_str = bytes([0xA0 | len(text)]) + text
+    body = {k: v for k, v in WIRE["RiskMap"].items() if k != "coverage_missing"}
+    head = msgpack.Packer().pack_map_header(len(body) + 3)
+    rest = b"".join(pack(k) + pack(v) for k, v in body.items()) + pack("pad") + pack(b"\x00" * EARLY_MIN_BYTES)
+    names = msgpack.Packer().pack_array_header(2050) + pack("rsu-1") * 2049
+    valid = edge in ("U+FFFF", "NUL")
+    as_item = head + rest + pack("x") + pack(1) + pack("coverage_missing") + names + raw_str
+    as_key = head + rest + raw_str + pack(1) + pack("coverage_missing") + names + pack("rsu-1")
+    for payload in (as_item, as_key):
+        assert agree(payload, rm)[1] == ("oversize" if valid else "malformed")
+        assert (early(payload, rm) is not None) == valid
