@@ -36,9 +36,12 @@ def test_bench_rejects_unknown(procs):
 
 def test_event_driven_cloud_removes_the_wait(procs, tmp_path):
     """The same short live run twice: the cloud on its clock, then event-driven. The
-    measured split must add up, and the event-driven wait must be the smaller one."""
+    measured split must add up, and the event-driven wait must be the smaller one. Two
+    scenario seconds a run: with the launch's 3 s lead the agents run about 5 s on their
+    clocks, some 80-100 paths timed (4 s gave 115-140 and the same verdicts, quiet and at a
+    third of a core, for about 1.3 s more CPU and 4 s more wall)."""
     out = tmp_path / "e2e.json"
-    res = procs.run("bench", "e2e", "--duration", "4", "--out", str(out), timeout=240)
+    res = procs.run("bench", "e2e", "--duration", "2", "--out", str(out), timeout=240)
     assert res.returncode == 0, res.stdout + res.stderr
     data = json.loads(out.read_text())
     check_calibration(data)
