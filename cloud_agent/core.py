@@ -286,11 +286,26 @@ class CloudCore(Core):
         return out
 
     def wants_tick(self, now_ns: int) -> bool:
-        """Event-driven cycle: every live roadside unit has delivered a new frame."""
+        """Event-driven cycle: every live roadside unit has delivered a new frame, and the last
+        cycle was at least ``event_min_interval_s`` ago."""
         if self.cfg.cycle != "event" or not self._new_frames:
             return False
         if self._last_tick_ns is not None and now_ns - self._last_tick_ns < self.cfg.event_min_interval_s * 1e9:
             return False
+        return self._frames_in()
+
+    def tick_wanted_at(self, now_ns: int) -> int | None:
+        """Event-driven: a full set of new frames that came less than ``event_min_interval_s``
+        after the last cycle is cycled on when that interval ends. (Left to the next message
+        instead, a cycle that once ran late, e.g. after a vehicle's state on a starved host, held
+        the next frames back until the next state came, and so on: the cycles locked onto the
+        vehicle's phase, 55-75 ms after the frames.)"""
+        if self.cfg.cycle != "event" or not self._new_frames or self._last_tick_ns is None or not self._frames_in():
+            return None
+        return self._last_tick_ns + int(self.cfg.event_min_interval_s * 1e9)
+
+    def _frames_in(self) -> bool:
+        """Whether every live roadside unit has delivered a new frame since the last cycle."""
         live = {r for r in self.rsu_ids if self.rsu_alive.get(r, r in self.rsu)}
         return live <= self._new_frames
 

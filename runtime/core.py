@@ -133,6 +133,12 @@ class Core:
         """True to tick now, before the periodic schedule says so."""
         return False
 
+    def tick_wanted_at(self, now_ns: int) -> int | None:
+        """Event-driven: the instant, if any, at which :meth:`wants_tick` turns true with no new
+        message (a minimum interval between cycles ending); the runner ticks the core then,
+        rather than at the next message or the fallback tick. Asked after a step that did not tick."""
+        return None
+
     def on_alive(self, key: str, alive: bool, now_ns: int) -> None:
         """The liveliness token ``key`` (matching ``alive_watch``) appeared or went."""
 

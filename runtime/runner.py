@@ -353,6 +353,10 @@ class AgentRunner:
             self._next_health_ns = now + HEALTH_PERIOD_NS
         if now >= self._next_tick_ns or self.core.wants_tick(now):
             self._tick(now)
+        elif self._event_driven:  # a tick the core wants by a known instant: due then
+            at = self.core.tick_wanted_at(now)
+            if at is not None and at < self._next_tick_ns:
+                self._next_tick_ns = at
         if now >= self._next_health_ns:
             self._publish_health(now)
 

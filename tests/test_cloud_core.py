@@ -336,3 +336,50 @@ def test_the_parked_truck_stays_in_the_riskmap_while_a_late_icv_passes_it():
     assert len(checked) >= 10  # the frames of the pass (2 s to 4 s), rsu-1 seeing the truck in them
     lost = [round((m.stamp_ns - T0_NS) / S, 2) for m in checked if risk_u8(m)[on_truck].max() == 0]
     assert lost == []
+
+
+def _event_cloud_cycles(vehicle_phase_ms: float) -> list[float]:
+    """The phases [ms after each 100 ms frame instant] of an event-driven cloud's cycles under
+    its runner, in virtual time, over 2 s: both units' frames arrive 4 ms after each instant,
+    icv-1's state ``vehicle_phase_ms`` after it, and the first cycle runs 58 ms after an instant
+    (as after a stalled host), so the next frames come 46 ms after it, within the 50 ms minimum
+    interval between cycles."""
+    from common.clock import VirtualClock
+    from common.link import LinkTable
+    from runtime.bus import VirtualBus
+    from runtime.runner import AgentRunner
+
+    ms = 1_000_000
+    core = CloudCore(SC, cfg=CloudConfig.from_dict({"cycle": "event"}))
+    cycles: list[int] = []
+    tick = core.tick
+    core.tick = lambda now: (cycles.append(now), tick(now))[1]
+    clock = VirtualClock(NOW)
+    r = AgentRunner(core, VirtualBus(), clock, LinkTable("cloud", {}), declare_alive=False)
+    r.start()
+    arrivals = []
+    for k in range(1, 21):
+        t = NOW + k * 100 * ms
+        arrivals += [(t + 4 * ms, keys.rsu_objects(SITE, "rsu-1"), icv_seen_by_rsu1(t)),
+                     (t + 4 * ms, keys.rsu_objects(SITE, "rsu-2"), pedestrian_list(t)),
+                     (t + int(vehicle_phase_ms * ms), keys.veh_state(SITE, "icv-1"), icv_state(t))]
+    arrivals.sort(key=lambda a: a[0])
+    clock.advance_to(NOW + 58 * ms)
+    r.step()  # the first cycle, 58 ms after the instant
+    for at, key, msg in arrivals:
+        while r.next_event_ns() < at:  # what falls due before the next arrival (a cycle the core asked for)
+            clock.advance_to(max(r.next_event_ns(), clock.now_ns()))
+            r.step()
+        clock.advance_to(at)
+        r._on_sample(key, msg.encode())
+        r.step()
+    return [((c - NOW) % (100 * ms)) / ms for c in cycles[1:]]
+
+
+def test_an_event_cycle_held_back_by_the_minimum_interval_runs_when_it_ends():
+    """The frames that came within the minimum interval after a late cycle are cycled on when
+    the interval ends, not when the next message (the vehicle's state) arrives: the cycles
+    come back to the frames' phase at once, and do not lock onto the vehicle's."""
+    phases = _event_cloud_cycles(vehicle_phase_ms=60)
+    assert phases[0] == pytest.approx(8.0)  # 58 + 50 ms: the end of the interval
+    assert all(p == pytest.approx(4.0) for p in phases[1:]), phases  # then as each set of frames comes in
