@@ -52,14 +52,16 @@ def test_event_driven_cloud_removes_the_wait(procs, tmp_path):
         # about 10 Hz; a starved host's cloud skips a late periodic tick, and an event-driven one whose
         # frames come late falls back to its clock 1.5 periods on (6.7 Hz): 7.1 Hz at a third of a core
         assert 6.0 <= r["cloud_rate_hz"] <= 11.0
-    late = rows["event"]["units_ticks_late_share"]
-    assert late is not None and 0.0 <= late <= 1.0
+    shares = [r[f"{who}_ticks_late_share"] for r in rows.values() for who in ("units", "vehicles")]
+    assert all(v is not None and 0.0 <= v <= 1.0 for v in shares), shares
+    late = max(shares)
     if late < 0.1:
         assert rows["event"]["wait_p50_ms"] < rows["periodic"]["wait_p50_ms"]
-    else:  # the units' frames came late (a starved host): the event-driven cloud's wait is theirs
-        warnings.warn(f"the roadside units ran {late:.0%} of their ticks a quarter period late or more: the "
-                      f"event-driven wait ({rows['event']['wait_p50_ms']} ms at p50) is not compared",
-                      StarvedHost, stacklevel=1)
+    else:  # a starved host: the units' frames came late, or the host stalled every process now and then
+        # (the vehicles' ticks show it), and the waits are the host's, not the cycles'
+        warnings.warn(f"the roadside units or the vehicles ran up to {late:.0%} of their ticks a quarter period "
+                      f"late or more: the event-driven wait ({rows['event']['wait_p50_ms']} ms at p50, periodic "
+                      f"{rows['periodic']['wait_p50_ms']}) is not compared", StarvedHost, stacklevel=1)
 
 
 def test_bench_startup_smoke(procs, tmp_path):

@@ -44,11 +44,20 @@ def run_one(cycle: str, duration: float, scenario: str, folder: Path) -> dict:
     but_wait = timing["hop_rsu_cloud_p50_ms"] + timing["cycle_p50_ms"] + timing["hop_cloud_veh_p50_ms"]
     # how often the host let a roadside unit's tick run a quarter period late or more: an event-driven
     # cloud waits for the last unit's frame of an instant, so on a starved host its wait is theirs
-    units = [a["summary"] for name, a in s["agents"].items() if name.startswith("rsu/") and a.get("summary")]
-    lists = sum(v for u in units for k, v in u["sent"].items() if k.endswith("/objects"))
-    late = sum(u.get("ticks_late", 0) for u in units)
+    # and the vehicles' (their ticks at 20 Hz show a host that stalls every process now and then, as a
+    # CPU quota spent before its period ends does, even where the units' ticks fall between the stalls)
     return {"cycle": cycle, **timing, "all_but_wait_p50_ms": round(but_wait, 3), "cloud_rate_hz": round(rate, 2),
-            "units_ticks_late_share": round(late / lists, 3) if lists else None}
+            "units_ticks_late_share": _late_share(s, "rsu/", "/objects"),
+            "vehicles_ticks_late_share": _late_share(s, "veh/", "/state")}
+
+
+def _late_share(summary: dict, role: str, each_tick: str) -> float | None:
+    """The share of the ticks of the ``role`` agents that ran a quarter period late or more, over
+    the messages they send once a tick (the key ending ``each_tick``)."""
+    agents = [a["summary"] for name, a in summary["agents"].items() if name.startswith(role) and a.get("summary")]
+    ticks = sum(v for a in agents for k, v in a["sent"].items() if k.endswith(each_tick))
+    late = sum(a.get("ticks_late", 0) for a in agents)
+    return round(late / ticks, 3) if ticks else None
 
 
 def table(rows: list[dict]) -> str:
